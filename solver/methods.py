@@ -1,0 +1,35 @@
+"""The registry of solver methods: name -> function(observations, **options) -> result.
+
+Every method takes parsed :class:`~solver.observations.Observations` and
+keyword options, and returns a ``motioncal.result/1`` document
+(:mod:`solver.result`). The CLI and the HTTP service dispatch through here.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+from solver.affine import solve_affine
+from solver.observations import Observations
+
+SolveFunction = Callable[..., dict[str, Any]]
+
+METHODS: dict[str, SolveFunction] = {
+    "affine": solve_affine,
+}
+
+
+def pick_auto_method(obs: Observations) -> str:
+    """``auto``: the method that fits the rig."""
+    if obs.rig == "stereo" and "stereo" in METHODS:
+        return "stereo"
+    return "affine"
+
+
+def solve(obs: Observations, method: str = "auto", **options: Any) -> dict[str, Any]:
+    """Run ``method`` (or the one ``auto`` picks) on ``obs``."""
+    name = pick_auto_method(obs) if method == "auto" else method
+    if name not in METHODS:
+        raise KeyError(f"unknown method {method!r}; known: {sorted(METHODS)} or 'auto'")
+    return METHODS[name](obs, **options)
