@@ -331,6 +331,8 @@ def solve_affine_arrays(
     diag["eq9_second_smallest_relative"] = float(s9[-2] / s9[0]) if s9[0] > 0 else 0.0
     if diag["eq9_second_smallest_relative"] < th.EQ9_SECOND_SMALLEST_MIN:
         return AffineSolution("degenerate_motion", warnings, diag, inliers=inliers)
+    if diag["eq9_second_smallest_relative"] < th.EQ9_WEAK_MOTION_WARNING:
+        warnings.append("weak_motion_conditioning")
 
     # Step 2b: eq. (10), (mu, x1).
     mu, x1, s10 = solve_eq10(fact.N, fact.n, X1_unit, R, t, eq10)
@@ -346,6 +348,10 @@ def solve_affine_arrays(
     points = np.linalg.solve(X1, (fact.S - x1).T).T
     N_cam = fact.N[0] @ X1
     n_cam = fact.N[0] @ x1 + fact.n[0]
+    s_cam = np.linalg.svd(N_cam, compute_uv=False)
+    diag["camera_singular_ratio"] = float(s_cam[1] / s_cam[0]) if s_cam[0] > 0 else 0.0
+    if diag["camera_singular_ratio"] < th.CAMERA_RANK_MIN:
+        return AffineSolution("degenerate_camera", warnings, diag, inliers=inliers)
     A, R_camera_tcp = lq_decomposition(N_cam)
 
     # The Euclidean model's reprojection: p_ji = N (R_i P_j + t_i) + n.

@@ -21,6 +21,7 @@ VERDICTS = (
     "planar_scene",
     "degenerate_motion",
     "scale_unobservable",
+    "degenerate_camera",
     "no_valid_motion",
     "missing_prior",
     "not_converged",

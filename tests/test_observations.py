@@ -1,0 +1,141 @@
+"""The observation loader: valid documents parse, every malformed one is refused
+with the field (and the view) named."""
+
+from __future__ import annotations
+
+import copy
+import json
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from solver.observations import (
+    ObservationError,
+    complete_tracks,
+    matrix_to_pose,
+    motion_tcp1_to_tcpi,
+    observations_to_document,
+    parse_observations,
+    parse_observations_json,
+    pose_to_matrix,
+)
+
+VALID = {
+    "format": "motioncal.observations/1",
+    "rig": "mono",
+    "image_size": [1280, 960],
+    "views": [
+        {"tcp_pose": [0.40, -0.10, 0.35, 3.10, 0.02, -0.05], "points": {"17": [612.4, 480.1]}},
+        {"tcp_pose": [0.41, -0.12, 0.36, 3.00, 0.10, -0.05], "points": {"17": [600.0, 470.0]}},
+    ],
+    "meta": {"robot": "UR5e"},
+}
+
+
+def broken(path: list, value: object) -> dict:
+    doc = copy.deepcopy(VALID)
+    node = doc
+    for key in path[:-1]:
+        node = node[key]
+    if value is KeyError:
+        del node[path[-1]]
+    else:
+        node[path[-1]] = value
+    return doc
+
+
+def test_valid_document_parses_and_round_trips() -> None:
+    obs = parse_observations(VALID)
+    assert obs.rig == "mono" and obs.image_size == (1280, 960) and len(obs.views) == 2
+    assert obs.views[0].points["17"] == (612.4, 480.1)
+    again = parse_observations(json.loads(json.dumps(observations_to_document(obs))))
+    assert again == obs
+
+
+@pytest.mark.parametrize(
+    ("path", "value", "field", "words"),
+    [
+        (["format"], "motioncal.observations/2", "format", "expected"),
+        (["rig"], "trinocular", "rig", "mono"),
+        (["image_size"], [1280], "image_size", "width"),
+        (["views"], {}, "views", "list"),
+        (["views"], [], "views", "at least one"),
+        (
+            ["views", 1, "tcp_pose"],
+            [0, 0, 0, 0, 0],
+            "views[1].tcp_pose",
+            "expected 6 finite numbers, got 5",
+        ),
+        (["views", 1, "tcp_pose"], [0, 0, 0, 0, 0, float("nan")], "views[1].tcp_pose", "nan"),
+        (["views", 0, "tcp_pose"], KeyError, "views[0].tcp_pose", "required"),
+        (["views", 1, "tcp_pose"], [0, 0, 0, 0, 0, "x"], "views[1].tcp_pose", "'x'"),
+        (["views", 1, "points"], [], "views[1].points", "object"),
+        (["views", 1, "points"], KeyError, "views[1].points", "missing"),
+        (["views", 1, "points", "17"], [1.0], 'views[1].points["17"]', "expected 2 finite numbers"),
+        (["views", 1, "points", "17"], [1.0, float("inf")], 'views[1].points["17"]', "inf"),
+        (["views", 0, "points_right"], {"17": [1, 2]}, "views[0].points_right", "stereo"),
+        (["priors"], {"aspect_ratio": -1}, "priors.aspect_ratio", "positive"),
+        (["priors"], {"focal": 3}, "priors.focal", "unknown"),
+        (["target"], {"points": {"1": [0, 0]}}, 'target.points["1"]', "3 finite numbers"),
+        (["meta"], [], "meta", "object"),
+    ],
+)
+def test_malformed_documents_name_the_field(path, value, field, words) -> None:
+    with pytest.raises(ObservationError) as info:
+        parse_observations(broken(path, value))
+    assert info.value.field == field
+    assert str(info.value).startswith(field + ":")
+    assert words in str(info.value)
+
+
+def test_malformed_json_is_refused_as_an_observation_error() -> None:
+    with pytest.raises(ObservationError, match="not valid JSON"):
+        parse_observations_json("{not json")
+    with pytest.raises(ObservationError, match="JSON object"):
+        parse_observations_json("[1, 2]")
+
+
+def test_stereo_right_points_need_a_left_match() -> None:
+    doc = broken(["rig"], "stereo")
+    doc["views"][0]["points_right"] = {"99": [1.0, 2.0]}
+    with pytest.raises(ObservationError) as info:
+        parse_observations(doc)
+    assert info.value.field == "views[0].points_right"
+
+
+def test_stereo_views_may_omit_the_pose() -> None:
+    doc = broken(["rig"], "stereo")
+    del doc["views"][0]["tcp_pose"]
+    doc["views"][0]["points_right"] = {"17": [600.0, 480.0]}
+    obs = parse_observations(doc)
+    assert obs.views[0].tcp_pose is None
+    assert obs.views[0].points_right == {"17": (600.0, 480.0)}
+
+
+def test_pose_conversion_matches_scipy_and_inverts() -> None:
+    pose = [0.4, -0.1, 0.35, 3.1, 0.02, -0.05]
+    T = pose_to_matrix(pose)
+    np.testing.assert_allclose(T[:3, :3], Rotation.from_rotvec(pose[3:]).as_matrix(), atol=1e-15)
+    np.testing.assert_allclose(T[:3, 3], pose[:3])
+    np.testing.assert_allclose(pose_to_matrix(matrix_to_pose(T)), T, atol=1e-12)
+
+
+def test_motion_maps_tcp1_coordinates_to_tcpi() -> None:
+    """B_1i = T_i^-1 T_1: a base point's TCP-1 coordinates go to its TCP-i ones."""
+    rng = np.random.default_rng(0)
+    T = np.stack([pose_to_matrix(np.r_[rng.normal(size=3), rng.normal(size=3)]) for _ in range(3)])
+    B = motion_tcp1_to_tcpi(T)
+    x_base = np.r_[rng.normal(size=3), 1.0]
+    x_tcp1 = np.linalg.solve(T[0], x_base)
+    for i in range(3):
+        np.testing.assert_allclose(B[i] @ x_tcp1, np.linalg.solve(T[i], x_base), atol=1e-12)
+
+
+def test_complete_tracks_keeps_only_tracks_in_every_view() -> None:
+    doc = copy.deepcopy(VALID)
+    doc["views"][0]["points"]["18"] = [1.0, 2.0]
+    obs = parse_observations(doc)
+    ids, uv = complete_tracks(obs.views)
+    assert ids == ["17"] and uv.shape == (2, 1, 2)
+    assert obs.track_ids == ["17", "18"]
