@@ -86,16 +86,17 @@ def robust_factorization(uv: np.ndarray) -> tuple[AffineFactorization, np.ndarra
     """
     k = uv.shape[1]
     inliers = np.ones(k, dtype=bool)
+    fact = affine_factorization(uv)
+    r = track_residuals(uv, fact)
     for _ in range(th.OUTLIER_MAX_ITERATIONS):
-        fact = affine_factorization(uv[:, inliers])
-        r = track_residuals(uv, fact)
         limit = max(th.OUTLIER_MIN_RESIDUAL_PX, th.OUTLIER_RESIDUAL_FACTOR * float(np.median(r)))
         new = r <= limit
         if new.sum() < th.MIN_COMPLETE_TRACKS_AFFINE or np.array_equal(new, inliers):
             break
         inliers = new
-    fact = affine_factorization(uv[:, inliers])
-    return fact, inliers, track_residuals(uv, fact)
+        fact = affine_factorization(uv[:, inliers])
+        r = track_residuals(uv, fact)
+    return fact, inliers, r
 
 
 def perspective_residual_ratio(singular_values: np.ndarray, n_views: int, k: int) -> float | None:
@@ -147,9 +148,11 @@ def eq9_system(N: np.ndarray, R: np.ndarray) -> np.ndarray:
     ``N`` is ``(n, 2, 3)``, ``R`` the motions' rotations ``(n, 3, 3)`` with
     ``R[0] = I``.
     """
-    eye = np.eye(3)
-    blocks = [np.kron(R[i].T, N[0]) - np.kron(eye, N[i]) for i in range(1, len(N))]
-    return np.vstack(blocks)
+    # kron(R^T, N1)[2a+b, 3c+d] = R[c, a] N1[b, d];  kron(I, Ni)[2a+b, 3c+d] = I[a, c] Ni[b, d]
+    m = len(N) - 1
+    first = np.einsum("ica,bd->iabcd", R[1:], N[0])
+    second = np.einsum("ac,ibd->iabcd", np.eye(3), N[1:])
+    return (first - second).reshape(6 * m, 9)
 
 
 def solve_eq9(N: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -180,12 +183,13 @@ def eq10_system(
     sign of ``mu`` right on a perspective camera.
     """
     NX = N[0] @ X1_unit
-    rows, rhs = [], []
-    for i in range(1, len(N)):
-        second = N[0] - N[i] if form == "paper" else NX @ (np.eye(3) - R[i])
-        rows.append(np.column_stack([NX @ t[i], second]))
-        rhs.append(n[i] - n[0])
-    return np.vstack(rows), np.concatenate(rhs)
+    first = (t[1:] @ NX.T)[:, :, None]  # N_1 X t_i, (m, 2, 1)
+    if form == "paper":
+        second = N[0][None] - N[1:]
+    else:
+        second = NX[None] - np.einsum("ab,ibc->iac", NX, R[1:])
+    B = np.concatenate([first, second], axis=2).reshape(-1, 4)
+    return B, (n[1:] - n[0]).reshape(-1)
 
 
 def solve_eq10(
@@ -255,14 +259,15 @@ def analyse_motions(R: np.ndarray, t: np.ndarray) -> MotionAnalysis:
     if len(axes) >= 2:
         cos = np.clip(np.abs(axes @ axes.T), 0.0, 1.0)
         max_axis = float(np.degrees(np.arccos(cos.min())))
-    screw = 0.0
-    for axis, ti in zip(axes, t[1:][rotating], strict=True):
-        norm = np.linalg.norm(ti)
-        if norm > 0:
-            screw = max(screw, abs(float(axis @ ti)) / norm)
+    t_rot = t[1:][rotating]
+    t_norm = np.linalg.norm(t_rot, axis=1)
+    moving = t_norm > 0
+    screw = float(
+        np.max(np.abs(np.sum(axes * t_rot, axis=1))[moving] / t_norm[moving], initial=0.0)
+    )
     # t_i = (I - R_i) q for one q and every motion <=> all motions fix q.
-    A = np.vstack([np.eye(3) - Ri for Ri in R[1:]])
-    b = np.concatenate(t[1:])
+    A = (np.eye(3) - R[1:]).reshape(-1, 3)
+    b = t[1:].reshape(-1)
     q, *_ = np.linalg.lstsq(A, b, rcond=None)
     norm_b = float(np.linalg.norm(b))
     fp_resid = float(np.linalg.norm(A @ q - b) / norm_b) if norm_b > 0 else 0.0
@@ -340,6 +345,13 @@ def solve_affine_arrays(
     diag["eq10_singular_values"] = s10.tolist()
     diag["eq10_condition"] = cond
     diag["mu"] = mu
+    if eq10 == "paper":
+        # Cross-check (SEED_NOTES.md): on a perspective camera the printed form's mu can
+        # change sign, which rolls the result by 180 degrees about the optical axis.
+        mu_substituted = solve_eq10(fact.N, fact.n, X1_unit, R, t, "substituted")[0]
+        diag["mu_substituted"] = mu_substituted
+        if np.sign(mu_substituted) != np.sign(mu):
+            warnings.append("eq10_paper_form_flipped")
     if motions.fixed_point_residual < th.SCALE_FIXED_POINT_TOL or cond > th.SCALE_CONDITION_MAX:
         return AffineSolution("scale_unobservable", warnings, diag, inliers=inliers)
 

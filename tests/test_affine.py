@@ -161,6 +161,22 @@ def test_pinhole_camera_has_the_affine_bias_but_no_flip() -> None:
     assert 1.0 < np.median(errs) < 5.0
 
 
+def test_paper_form_flip_on_a_perspective_camera_is_flagged() -> None:
+    """SEED_NOTES.md: eq. (10) as printed flips mu on perspective data (~180 deg roll);
+    the cross-check against the substituted form says so."""
+    flagged = 0
+    for seed in range(12):
+        doc, truth = seed000_scene(
+            np.random.default_rng(4000 + seed), camera=seed000_pinhole_camera()
+        )
+        result = solve_doc(doc, eq10="paper")
+        err = rotation_error_deg(np.array(result["hand_eye"]["R_camera_tcp"]), truth.R_camera_tcp)
+        flipped = "eq10_paper_form_flipped" in result["warnings"]
+        assert flipped == (err > 90)
+        flagged += flipped
+    assert flagged > 0
+
+
 # --------------------------------------------------------------------------- robustness
 
 
