@@ -1,20 +1,30 @@
-"""Universal Robots e-series kinematics: forward kinematics, inverse kinematics
-and joint limits, from the published Denavit-Hartenberg parameters.
+"""Universal Robots e-series kinematics: forward kinematics, inverse kinematics,
+joint limits and straight-line (``moveL``) path feasibility, from the published
+Denavit-Hartenberg parameters.
 
 Frames: ``T_base_tcp`` maps TCP-frame coordinates (the tool flange, no tool
 offset) to base-frame ones, the frame of ``ur_rtde``'s ``getActualTCPPose()``
 with a zero TCP offset. Joints ``q`` in radians, base to wrist 3.
 
 Standard DH convention: ``T_i = Rz(theta_i) Tz(d_i) Tx(a_i) Rx(alpha_i)``.
+
+Inverse kinematics is closed form (the classic decomposition of a UR arm: the
+base angle from the wrist centre, the wrist angles as ZYZ Euler angles of the
+flange in frame 1, then the planar three-link elbow), giving up to eight
+solutions; each is checked by forward kinematics and, where round-off near a
+singularity leaves it short of :data:`IK_TOLERANCE`, polished by damped least
+squares.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import math
+import warnings
+from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 _ALPHA = (np.pi / 2, 0.0, 0.0, np.pi / 2, -np.pi / 2, 0.0)
 _TWO_PI = 2 * np.pi
@@ -69,19 +79,24 @@ def get_model(name: str) -> URModel:
     return UR_MODELS[key]
 
 
+def _dh(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
+    """One standard DH link transform ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``."""
+    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    return np.array(
+        [
+            [ct, -st * ca, st * sa, a * ct],
+            [st, ct * ca, -ct * sa, a * st],
+            [0.0, sa, ca, d],
+            [0.0, 0.0, 0.0, 1.0],
+        ]
+    )
+
+
 def forward(model: URModel, q: np.ndarray | list[float]) -> np.ndarray:
     """``T_base_tcp`` (4x4) of joint angles ``q``."""
     T = np.eye(4)
     for theta, d, a, alpha in zip(q, model.d, model.a, _ALPHA, strict=True):
-        ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
-        T = T @ np.array(
-            [
-                [ct, -st * ca, st * sa, a * ct],
-                [st, ct * ca, -ct * sa, a * st],
-                [0.0, sa, ca, d],
-                [0.0, 0.0, 0.0, 1.0],
-            ]
-        )
+        T = T @ _dh(theta, d, a, alpha)
     return T
 
 
@@ -90,7 +105,8 @@ def within_limits(model: URModel, q: np.ndarray | list[float]) -> bool:
     return bool(np.all(q >= np.asarray(model.q_min)) and np.all(q <= np.asarray(model.q_max)))
 
 
-# Typical UR configurations (elbow up, wrist down) used as IK starting points.
+# Typical UR configurations (elbow up, wrist down); the first is the reference
+# configuration when no nearby joint position is given.
 _SEEDS = (
     (0.0, -1.57, 1.57, -1.57, -1.57, 0.0),
     (0.0, -1.0, 2.0, -2.5, -1.57, 0.0),
@@ -100,8 +116,15 @@ _SEEDS = (
     (3.14, -1.57, 1.57, -1.57, -1.57, 0.0),
 )
 
+HOME_JOINTS = (np.pi, -np.pi / 2, np.pi / 2, -np.pi / 2, -np.pi / 2, 0.0)
+"""Elbow up, wrist down: the configuration a cell starts from when only its TCP
+pose is known (the IK solution of the start pose nearest to it is taken)."""
+
 IK_TOLERANCE = 1e-9
 """Position (m) and rotation (rad) error below which an IK solution is exact."""
+
+_WRIST_SINGULAR = 1e-10
+"""|sin(q5)| below which the wrist is singular (joints 4 and 6 aligned)."""
 
 
 def _pose_error(q: np.ndarray, model: URModel, T_goal: np.ndarray) -> np.ndarray:
@@ -110,39 +133,188 @@ def _pose_error(q: np.ndarray, model: URModel, T_goal: np.ndarray) -> np.ndarray
     return np.concatenate([T[:3, 3] - T_goal[:3, 3], dR])
 
 
+def _polish(model: URModel, q0: np.ndarray, T_goal: np.ndarray) -> np.ndarray | None:
+    """Damped least squares from ``q0`` within joint limits; ``None`` if it stays inexact."""
+    lo, hi = np.asarray(model.q_min), np.asarray(model.q_max)
+    sol = least_squares(
+        _pose_error,
+        np.clip(q0, lo, hi),
+        args=(model, T_goal),
+        bounds=(lo, hi),
+        xtol=1e-15,
+        ftol=1e-15,
+        gtol=1e-15,
+        max_nfev=200,
+    )
+    return sol.x if np.max(np.abs(sol.fun)) <= IK_TOLERANCE else None
+
+
+def inverse_all(
+    model: URModel, T_base_tcp: np.ndarray, q6_singular: float = 0.0
+) -> list[np.ndarray]:
+    """Every closed-form IK solution (up to 8) of ``T_base_tcp``, angles in ``(-pi, pi]``,
+    not yet checked against joint limits or polished.
+
+    The wrist centre ``p05 = p06 - d6 z6`` fixes ``q1`` (its distance to the
+    plane of joints 2-4 must be ``d4``: two solutions); the flange rotation in
+    frame 1 is ``Rz(q2+q3+q4) Ry(-q5) Rz(q6)``, ZYZ Euler angles (two signs of
+    ``q5``); the origin of frame 3 then fixes the planar elbow ``q2, q3`` (two
+    solutions) and ``q4``. At a wrist singularity ``q6`` is set to ``q6_singular``.
+    """
+    d1, _, _, d4, d5, d6 = model.d
+    a2, a3 = model.a[1], model.a[2]
+    p05 = T_base_tcp[:3, 3] - d6 * T_base_tcp[:3, 2]
+    r = math.hypot(p05[0], p05[1])
+    if r < abs(d4):
+        return []
+    psi = math.atan2(p05[1], p05[0])
+    offset = math.asin(d4 / r)
+    solutions = []
+    for q1 in (psi + offset, psi + math.pi - offset):
+        T16 = np.linalg.inv(_dh(q1, d1, 0.0, _ALPHA[0])) @ T_base_tcp
+        for phi, q5, q6 in _wrist_angles(T16[:3, :3], q6_singular):
+            T14 = T16 @ np.linalg.inv(_dh(q5, d5, 0.0, _ALPHA[4]) @ _dh(q6, d6, 0.0, 0.0))
+            x, y = T14[0, 3], T14[1, 3]
+            c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2 * a2 * a3)
+            if abs(c3) > 1.0 + 1e-12:
+                continue
+            for q3 in (math.acos(min(1.0, max(-1.0, c3))), -math.acos(min(1.0, max(-1.0, c3)))):
+                q2 = math.atan2(y, x) - math.atan2(a3 * math.sin(q3), a2 + a3 * math.cos(q3))
+                q = np.array([q1, q2, q3, phi - q2 - q3, q5, q6])
+                solutions.append(np.pi - np.mod(np.pi - q, _TWO_PI))
+    return solutions
+
+
+def _wrist_angles(R16: np.ndarray, q6_singular: float) -> list[tuple[float, float, float]]:
+    """``(q2+q3+q4, q5, q6)`` with ``R16 = Rz(phi) Ry(-q5) Rz(q6)``: both signs of ``q5``."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", UserWarning)  # gimbal lock: handled below
+        phi, beta, gamma = Rotation.from_matrix(R16).as_euler("ZYZ")
+    if abs(math.sin(beta)) < _WRIST_SINGULAR:
+        # only phi + gamma (beta = 0) or phi - gamma (beta = pi) is defined
+        sign = 1.0 if math.cos(beta) > 0 else -1.0
+        phi = phi + sign * gamma - sign * q6_singular
+        return [(phi, -beta, q6_singular)]
+    return [(phi, -beta, gamma), (phi + math.pi, beta, gamma + math.pi)]
+
+
+def _nearest_equivalent(model: URModel, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray | None:
+    """``q`` with each joint moved by a multiple of 2 pi to the angle nearest ``q_ref``
+    within its limits; ``None`` when some joint has no such angle in its range."""
+    out = np.empty(6)
+    for j, (angle, ref, lo, hi) in enumerate(zip(q, q_ref, model.q_min, model.q_max, strict=True)):
+        copies = angle + _TWO_PI * np.arange(-2, 3)
+        copies = copies[(copies >= lo) & (copies <= hi)]
+        if copies.size == 0:
+            return None
+        out[j] = copies[np.argmin(np.abs(copies - ref))]
+    return out
+
+
 def inverse(
     model: URModel, T_base_tcp: np.ndarray, q_near: np.ndarray | list[float] | None = None
 ) -> np.ndarray | None:
     """Joint angles reaching ``T_base_tcp`` within joint limits, nearest to ``q_near``
-    among the solutions found; ``None`` when the pose is out of reach.
+    (default: a typical elbow-up, wrist-down configuration) among all solutions;
+    ``None`` when the pose is out of reach.
 
-    Damped least squares from ``q_near`` and typical configurations; every
-    solution is checked by forward kinematics to :data:`IK_TOLERANCE`.
+    Closed form (:func:`inverse_all`), each solution verified by forward
+    kinematics to :data:`IK_TOLERANCE` (polished by least squares if round-off
+    leaves it short); the numeric solver from typical configurations is the
+    fallback if no closed-form solution survives.
     """
     if np.linalg.norm(T_base_tcp[:3, 3]) > model.reach + 0.05:
         return None
-    starts = [] if q_near is None else [np.asarray(q_near, dtype=float)]
-    starts += [np.asarray(s) for s in _SEEDS]
-    lo, hi = np.asarray(model.q_min), np.asarray(model.q_max)
+    q_ref = np.asarray(_SEEDS[0] if q_near is None else q_near, dtype=float)
     best: np.ndarray | None = None
-    for q0 in starts:
-        sol = least_squares(
-            _pose_error,
-            np.clip(q0, lo, hi),
-            args=(model, T_base_tcp),
-            bounds=(lo, hi),
-            xtol=1e-15,
-            ftol=1e-15,
-            gtol=1e-15,
-            max_nfev=200,
-        )
-        if np.max(np.abs(sol.fun)) > IK_TOLERANCE:
+    for q in inverse_all(model, T_base_tcp, q6_singular=float(q_ref[5])):
+        cand = _nearest_equivalent(model, q, q_ref)
+        if cand is None:
             continue
-        q = sol.x
-        if q_near is None:
+        if np.max(np.abs(_pose_error(cand, model, T_base_tcp))) > IK_TOLERANCE:
+            cand = _polish(model, cand, T_base_tcp)
+            if cand is None:
+                continue
+        if best is None or np.linalg.norm(cand - q_ref) < np.linalg.norm(best - q_ref):
+            best = cand
+    if best is not None:
+        return best
+    for q0 in (q_ref, *(np.asarray(s) for s in _SEEDS)):
+        q = _polish(model, q0, T_base_tcp)
+        if q is not None:
             return q
-        if best is None or np.linalg.norm(q - q_near) < np.linalg.norm(best - q_near):
-            best = q
-        if np.linalg.norm(q - q_near) < 1.0:
-            return q
-    return best
+    return None
+
+
+# --------------------------------------------------------------------------- straight-line moves
+
+PATH_STEP_M = 0.03
+"""Spacing (m, rotations converted with :data:`ROTATION_LEVER_ARM_M`) of the
+points of a straight-line path checked by inverse kinematics."""
+
+ROTATION_LEVER_ARM_M = 0.10
+"""A tool rotation of one radian counts as a translation of this many metres (a
+point 10 cm from the flange moves at the linear speed cap)."""
+
+MAX_JOINT_STEP_RAD = 0.5
+"""Largest joint change between two checked path points: more means the linear
+path passes a singularity or flips configuration, where a real controller stops
+with a protective stop."""
+
+
+@dataclass(frozen=True)
+class LinearPath:
+    """A straight-line (``moveL``) TCP path checked point by point in joint space."""
+
+    joints: list[np.ndarray] = field(default_factory=list)  # at every checked point
+    distance: float = 0.0  # m, the larger of translation and lever-arm rotation
+    failure: str | None = None  # why the path is infeasible; None if it is feasible
+
+    @property
+    def feasible(self) -> bool:
+        return self.failure is None
+
+
+def linear_path(
+    model: URModel, T_start: np.ndarray, q_start: np.ndarray, T_goal: np.ndarray
+) -> LinearPath:
+    """Check the straight-line path from ``T_start`` (joints ``q_start``) to ``T_goal``:
+    position interpolated linearly, orientation by slerp, every
+    :data:`PATH_STEP_M` solved by IK from the previous point, no joint jumping
+    more than :data:`MAX_JOINT_STEP_RAD` between points."""
+    dp = float(np.linalg.norm(T_goal[:3, 3] - T_start[:3, 3]))
+    rotations = Rotation.from_matrix(np.stack([T_start[:3, :3], T_goal[:3, :3]]))
+    angle = float((rotations[0].inv() * rotations[1]).magnitude())
+    distance = max(dp, angle * ROTATION_LEVER_ARM_M)
+    steps = max(1, math.ceil(distance / PATH_STEP_M))
+    s_all = np.linspace(0.0, 1.0, steps + 1)[1:]
+    R_all = Slerp([0.0, 1.0], rotations)(s_all).as_matrix()
+    q = np.asarray(q_start, dtype=float)
+    joints = []
+    for s, R in zip(s_all, R_all, strict=True):
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = (1 - s) * T_start[:3, 3] + s * T_goal[:3, 3]
+        q_next = inverse(model, T, q)
+        where = "the target" if s == 1.0 else f"the path point at {100 * s:.0f}% of the way"
+        if q_next is None:
+            return LinearPath(joints, distance, f"{where} is out of reach within the joint limits")
+        if np.max(np.abs(q_next - q)) > MAX_JOINT_STEP_RAD:
+            return LinearPath(
+                joints,
+                distance,
+                f"the path passes a singularity or a configuration change near {where}",
+            )
+        joints.append(q_next)
+        q = q_next
+    return LinearPath(joints, distance)
+
+
+def motion_duration(distance: float, speed: float, acceleration: float) -> float:
+    """Time (s) of a trapezoidal (or triangular) speed profile over ``distance`` (m)."""
+    if distance <= 0:
+        return 0.0
+    d_ramp = speed * speed / acceleration  # accelerating plus decelerating distance
+    if distance >= d_ramp:
+        return distance / speed + speed / acceleration
+    return 2.0 * math.sqrt(distance / acceleration)
