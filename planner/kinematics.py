@@ -19,7 +19,6 @@ squares.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -123,7 +122,7 @@ pose is known (the IK solution of the start pose nearest to it is taken)."""
 IK_TOLERANCE = 1e-9
 """Position (m) and rotation (rad) error below which an IK solution is exact."""
 
-_WRIST_SINGULAR = 1e-10
+_WRIST_SINGULAR = 1e-12
 """|sin(q5)| below which the wrist is singular (joints 4 and 6 aligned)."""
 
 
@@ -186,16 +185,26 @@ def inverse_all(
 
 
 def _wrist_angles(R16: np.ndarray, q6_singular: float) -> list[tuple[float, float, float]]:
-    """``(q2+q3+q4, q5, q6)`` with ``R16 = Rz(phi) Ry(-q5) Rz(q6)``: both signs of ``q5``."""
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore", UserWarning)  # gimbal lock: handled below
-        phi, beta, gamma = Rotation.from_matrix(R16).as_euler("ZYZ")
-    if abs(math.sin(beta)) < _WRIST_SINGULAR:
-        # only phi + gamma (beta = 0) or phi - gamma (beta = pi) is defined
-        sign = 1.0 if math.cos(beta) > 0 else -1.0
-        phi = phi + sign * gamma - sign * q6_singular
-        return [(phi, -beta, q6_singular)]
-    return [(phi, -beta, gamma), (phi + math.pi, beta, gamma + math.pi)]
+    """``(q2+q3+q4, q5, q6)`` with ``R16 = Rz(phi) Ry(-q5) Rz(q6)`` for both signs of ``q5``.
+
+    The IK equations of the wrist, read off the third row and column of
+    ``R16`` (``cos q5 = R16[2, 2]``); taken from the entries directly rather
+    than through a generic ZYZ conversion so that they stay exact up to the
+    singularity ``sin q5 = 0``, where only ``phi -+ q6`` is defined and ``q6``
+    is set to ``q6_singular``.
+    """
+    s5 = math.hypot(R16[0, 2], R16[1, 2])
+    c5 = float(R16[2, 2])
+    if s5 < _WRIST_SINGULAR:
+        sign = 1.0 if c5 > 0 else -1.0  # R16 = Rz(phi + sign q6) up to round-off
+        phi = math.atan2(R16[1, 0], R16[0, 0]) - sign * q6_singular
+        return [(phi, 0.0 if c5 > 0 else math.pi, q6_singular)]
+    out = []
+    for sign in (1.0, -1.0):  # sin(-q5) = sign * s5
+        phi = math.atan2(sign * R16[1, 2], sign * R16[0, 2])
+        q6 = math.atan2(sign * R16[2, 1], -sign * R16[2, 0])
+        out.append((phi, -math.atan2(sign * s5, c5), q6))
+    return out
 
 
 def _nearest_equivalent(model: URModel, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray | None:
@@ -223,15 +232,16 @@ def inverse(
     leaves it short); the numeric solver from typical configurations is the
     fallback if no closed-form solution survives.
     """
-    if np.linalg.norm(T_base_tcp[:3, 3]) > model.reach + 0.05:
-        return None
+    shoulder = np.array([0.0, 0.0, model.d[0]])
+    if np.linalg.norm(T_base_tcp[:3, 3] - shoulder) > sum(map(abs, model.a + model.d[3:])):
+        return None  # farther from the shoulder than the stretched arm
     q_ref = np.asarray(_SEEDS[0] if q_near is None else q_near, dtype=float)
     best: np.ndarray | None = None
     for q in inverse_all(model, T_base_tcp, q6_singular=float(q_ref[5])):
         cand = _nearest_equivalent(model, q, q_ref)
         if cand is None:
             continue
-        if np.max(np.abs(_pose_error(cand, model, T_base_tcp))) > IK_TOLERANCE:
+        if np.max(np.abs(forward(model, cand) - T_base_tcp)) > IK_TOLERANCE:
             cand = _polish(model, cand, T_base_tcp)
             if cand is None:
                 continue
