@@ -1,0 +1,199 @@
+"""``/v1/calibrations``: start a routine (202 + job id), follow it, cancel it, export it.
+
+Clients name configured devices (``Settings.robots`` / ``cameras``); motion
+limits come from the configuration only. A second routine on a busy robot is
+a 409 (the store's unique index decides, atomically).
+"""
+
+from __future__ import annotations
+
+import asyncio
+from collections.abc import AsyncIterator
+from typing import Annotated, Literal
+
+from fastapi import APIRouter, Depends, Header, HTTPException, Query, Response, status
+from fastapi.responses import JSONResponse
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+
+from service import exports
+from service.api.deps import JobDep, ServicesDep, unprocessable
+from service.auth import require_read, require_token
+from service.config import Device, Settings
+from service.jobs import RoutineSpec
+from service.models import (
+    CalibrationRequest,
+    ErrorBody,
+    JobDetail,
+    JobList,
+    JobState,
+    JobSummary,
+    ObservationsDocument,
+)
+
+router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
+read = [Depends(require_read)]
+write = [Depends(require_token)]
+SSE_POLL_S = 0.1
+FrameName = Annotated[str, Query(pattern=exports.FRAME_NAME.pattern)]
+
+
+def _device(devices: tuple[Device, ...], name: str | None, what: str) -> Device:
+    if not devices:
+        raise unprocessable(["body", what], f"no {what} is configured")
+    found = next((d for d in devices if d.name == name), None) if name else devices[0]
+    if found is None:
+        known = [d.name for d in devices]
+        raise unprocessable(["body", what], f"no configured {what} {name!r} (configured: {known})")
+    return found
+
+
+def routine_spec(body: CalibrationRequest, settings: Settings) -> RoutineSpec:
+    """The job to run, with devices resolved and the motion caps enforced (422 otherwise)."""
+    caps = settings.motion
+    for name, value, cap in (
+        ("speed", body.speed, caps.max_speed),
+        ("acceleration", body.acceleration, caps.max_acceleration),
+    ):
+        if value is not None and value > cap:
+            raise unprocessable(["body", name], f"{value} is over the configured cap {cap}")
+    if body.plan.limits is not None:
+        raise unprocessable(
+            ["body", "plan", "limits"], "motion limits come from the service's configuration"
+        )
+    return RoutineSpec(
+        robot=_device(settings.robots, body.robot, "robot"),
+        camera=_device(settings.cameras, body.camera, "camera"),
+        method=body.method,
+        dry_run=body.dry_run,
+        speed=body.speed or caps.max_speed,
+        acceleration=body.acceleration or caps.max_acceleration,
+        start_pose=body.start_pose,
+        poses=body.poses,
+        plan_fields=body.plan.plan_request_fields(),
+        plan_image_size_given="image_size" in body.plan.model_fields_set,
+    )
+
+
+@router.post(
+    "",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=JobSummary,
+    dependencies=write,
+    responses={409: {"model": ErrorBody, "description": "the robot is busy with another job"}},
+)
+def start_calibration(
+    body: CalibrationRequest, services: ServicesDep, response: Response
+) -> JobSummary:
+    job_id = services.jobs.start(
+        routine_spec(body, services.settings), body.model_dump(mode="json")
+    )
+    response.headers["Location"] = f"/v1/calibrations/{job_id}"
+    return JobSummary.of(services.store.get_job(job_id))
+
+
+@router.get("", response_model=JobList, dependencies=read)
+def list_calibrations(
+    services: ServicesDep,
+    limit: Annotated[int, Query(ge=1, le=500)] = 50,
+    offset: Annotated[int, Query(ge=0, le=2**31)] = 0,
+    state: JobState | None = None,  # type: ignore[valid-type]
+) -> JobList:
+    jobs, total = services.store.list_jobs(limit, offset, state)
+    return JobList(jobs=[JobSummary.of(j) for j in jobs], total=total, limit=limit, offset=offset)
+
+
+@router.get("/{job_id}", response_model=JobDetail, dependencies=read)
+def get_calibration(job: JobDep, services: ServicesDep) -> JobDetail:
+    result = services.store.get_result(job.id)
+    return JobDetail.of(job, request=job.request, plan=job.plan, result=result)
+
+
+@router.get("/{job_id}/events", response_class=EventSourceResponse, dependencies=read)
+async def calibration_events(
+    job: JobDep,
+    services: ServicesDep,
+    after: Annotated[int, Query(ge=0, le=2**31, description="resume after this event id")] = 0,
+    last_event_id: Annotated[str | None, Header()] = None,
+) -> AsyncIterator[ServerSentEvent]:
+    """The job's events as server-sent events (``id`` = sequence number, ``event`` = type);
+    the stream ends with an ``end`` event once the job has finished."""
+    seq = max(after, int(last_event_id) if (last_event_id or "").isdigit() else 0)
+    store = services.store
+    while True:
+        current = store.get_job(job.id)
+        for record in store.list_events(job.id, seq):
+            seq = record.seq
+            yield ServerSentEvent(
+                data=record.event, event=str(record.event.get("type", "message")), id=str(seq)
+            )
+        if current is None or not current.active:
+            state = None if current is None else current.state
+            yield ServerSentEvent(data={"state": state}, event="end", id=str(seq))
+            return
+        await asyncio.sleep(SSE_POLL_S)
+
+
+@router.post(
+    "/{job_id}/cancel",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=JobSummary,
+    dependencies=write,
+    responses={409: {"model": ErrorBody, "description": "the job is not running"}},
+)
+def cancel_calibration(job: JobDep, services: ServicesDep) -> JobSummary:
+    if not job.active or not services.jobs.cancel(job.id):
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} is {job.state}")
+    services.store.append_event(job.id, {"type": "cancel_requested"})
+    return JobSummary.of(services.store.get_job(job.id))
+
+
+@router.get(
+    "/{job_id}/observations",
+    response_model=ObservationsDocument,
+    dependencies=read,
+    responses={404: {"model": ErrorBody}},
+)
+def get_observations(job: JobDep, services: ServicesDep) -> JSONResponse:
+    doc = services.store.get_observations(job.id)
+    if doc is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"job {job.id} has no observations")
+    return JSONResponse(doc)
+
+
+@router.get(
+    "/{job_id}/export",
+    dependencies=read,
+    response_class=Response,
+    responses={
+        200: {"content": {"application/json": {}, "application/x-yaml": {}, "application/xml": {}}},
+        409: {"model": ErrorBody, "description": "the job has nothing to export in that format"},
+    },
+)
+def export_calibration(
+    job: JobDep,
+    services: ServicesDep,
+    format: Annotated[Literal[exports.FORMATS], Query()],  # type: ignore[valid-type]
+    camera: Literal["left", "right"] = "left",
+    parent: FrameName = "tcp",
+    child: FrameName = "camera_optical_frame",
+    socket: Literal[exports.DEPTHAI_SOCKETS] = "CAM_A",  # type: ignore[valid-type]
+) -> Response:
+    result = services.store.get_result(job.id)
+    if result is None:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} has no result")
+    obs = services.store.get_observations(job.id) or {}
+    size = obs.get("image_size")
+    out = exports.export(
+        format,
+        result,
+        None if size is None else (int(size[0]), int(size[1])),
+        camera=camera,
+        parent=parent,
+        child=child,
+        socket=socket,
+        stem=f"motioncal_{job.id[:8]}",
+    )
+    disposition = f'attachment; filename="{out.filename}"'
+    return Response(
+        out.content, media_type=out.media_type, headers={"Content-Disposition": disposition}
+    )

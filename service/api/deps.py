@@ -1,0 +1,48 @@
+"""What routes are given by dependency injection: the services, the job named in the path."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Annotated
+
+from fastapi import Depends, HTTPException, Path, Request, status
+
+from service.config import Settings
+from service.jobs import JobManager, SolvePool
+from service.models import JobId
+from service.store import JobRecord, Store
+
+
+@dataclass
+class Services:
+    """Everything a request may use; one per app, built by its lifespan."""
+
+    settings: Settings
+    store: Store
+    jobs: JobManager
+    solver: SolvePool
+
+
+def get_services(request: Request) -> Services:
+    return request.app.state.services
+
+
+ServicesDep = Annotated[Services, Depends(get_services)]
+
+
+def existing_job(services: ServicesDep, job_id: Annotated[JobId, Path()]) -> JobRecord:
+    job = services.store.get_job(job_id)
+    if job is None:
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no job {job_id}")
+    return job
+
+
+JobDep = Annotated[JobRecord, Depends(existing_job)]
+
+
+def unprocessable(loc: list[str | int], message: str, field: str | None = None) -> HTTPException:
+    """A 422 in FastAPI's own error shape, naming the offending field."""
+    return HTTPException(
+        status.HTTP_422_UNPROCESSABLE_CONTENT,
+        detail=[{"loc": loc, "msg": message, "type": "value_error", "field": field}],
+    )

@@ -1,0 +1,66 @@
+"""``GET /v1/devices``: the configured robots and cameras and whether they answer.
+
+Each free device is opened through ``drivers.registry`` and closed again,
+within ``device_probe_timeout_s``; a robot that a job holds is not opened
+again (that would fight the job for the controller) but reported busy.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures
+from typing import Any
+
+from fastapi import APIRouter, Depends
+from fastapi.concurrency import run_in_threadpool
+
+from service.api.deps import Services, ServicesDep
+from service.auth import require_read
+from service.config import Device
+from service.jobs import load_module
+from service.models import Devices, DeviceStatus
+
+router = APIRouter(prefix="/v1", tags=["devices"], dependencies=[Depends(require_read)])
+
+
+def _open_and_close(kind: str, device: Device, settings: Any) -> None:
+    registry = load_module("drivers.registry", "open_arm", "open_camera")
+    if kind == "robot":
+        handle = registry.open_arm(device.url, settings.motion)
+    else:
+        handle = registry.open_camera(device.url)
+    handle.close()
+
+
+def probe(services: Services) -> Devices:
+    store, settings = services.store, services.settings
+    active = [*store.list_jobs(500, state="running")[0], *store.list_jobs(500, state="queued")[0]]
+    busy = {j.robot: j.id for j in active if j.robot}
+    entries = [("robot", d) for d in settings.robots] + [("camera", d) for d in settings.cameras]
+    pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(entries)))
+    futures = {
+        (kind, d.name): pool.submit(_open_and_close, kind, d, settings)
+        for kind, d in entries
+        if not (kind == "robot" and d.name in busy)
+    }
+    concurrent.futures.wait(futures.values(), timeout=settings.device_probe_timeout_s)
+    pool.shutdown(wait=False, cancel_futures=True)
+    statuses: dict[str, list[DeviceStatus]] = {"robot": [], "camera": []}
+    for kind, d in entries:
+        status = DeviceStatus(name=d.name, kind=kind, url=d.url, model=d.model, answers=True)
+        future = futures.get((kind, d.name))
+        if future is None:
+            status.busy_with = busy[d.name]
+        elif not future.done():
+            status.answers = False
+            status.error = f"no answer within {settings.device_probe_timeout_s:g} s"
+        elif future.exception() is not None:
+            exc = future.exception()
+            status.answers = False
+            status.error = f"{type(exc).__name__}: {exc}"
+        statuses[kind].append(status)
+    return Devices(robots=statuses["robot"], cameras=statuses["camera"])
+
+
+@router.get("/devices", response_model=Devices)
+async def list_devices(services: ServicesDep) -> Devices:
+    return await run_in_threadpool(probe, services)

@@ -1,0 +1,26 @@
+"""``/healthz`` (the process answers) and ``/readyz`` (it can serve: the store answers)."""
+
+from __future__ import annotations
+
+from fastapi import APIRouter
+from fastapi.responses import JSONResponse
+
+from service.api.deps import ServicesDep
+from service.models import Health, Ready
+
+router = APIRouter(tags=["health"])
+
+
+@router.get("/healthz", response_model=Health)
+def healthz() -> Health:
+    return Health(status="ok")
+
+
+@router.get("/readyz", response_model=Ready, responses={503: {"model": Ready}})
+def readyz(services: ServicesDep) -> JSONResponse:
+    checks = {
+        "store": services.store.ping(),
+        "data_dir": services.settings.jobs_dir.is_dir(),
+    }
+    ready = Ready(status="ready" if all(checks.values()) else "not_ready", checks=checks)
+    return JSONResponse(ready.model_dump(), status_code=200 if ready.status == "ready" else 503)

@@ -1,0 +1,142 @@
+"""The motioncal HTTP service: ``create_app(settings)`` builds the FastAPI application.
+
+Routers per resource live in :mod:`service.api`; the store, the settings, the
+job manager and the solver pool are built by the app's lifespan and injected
+into routes (:mod:`service.api.deps`). Domain errors become HTTP answers here,
+in one place: a malformed observation document is a 422 naming the field
+path, a busy robot a 409, a solve over its timeout a 504, a part of
+motioncal that is not installed a 503. OpenAPI at ``/openapi.json``, its
+pages at ``/docs``.
+"""
+
+from __future__ import annotations
+
+import re
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from typing import Any
+
+from fastapi import FastAPI, Request, status
+from fastapi.openapi.utils import get_openapi
+from fastapi.responses import JSONResponse
+
+from service.api import calibrations, devices, health, plans, solve
+from service.api.deps import Services
+from service.config import Settings
+from service.exports import ExportError
+from service.jobs import (
+    JobManager,
+    SolveFailedError,
+    SolvePool,
+    SolverBusyError,
+    SolveTimeoutError,
+    UnavailableError,
+)
+from service.models import ObservationsDocument
+from service.store import RobotBusyError, SqliteStore, Store
+from solver.observations import ObservationError
+
+API_VERSION = "1"
+_PATH_TOKEN = re.compile(r'\[(\d+)\]|\["([^"]*)"\]|([^.\[\]]+)')
+
+
+def field_loc(field_path: str) -> list[str | int]:
+    """``views[3].points["17"]`` -> ``["body", "views", 3, "points", "17"]``."""
+    if field_path.startswith("("):  # "(document)": the body as a whole
+        return ["body"]
+    loc: list[str | int] = ["body"]
+    for index, key, name in _PATH_TOKEN.findall(field_path):
+        loc.append(int(index) if index else key or name)
+    return loc
+
+
+def _error(code: int, detail: Any) -> JSONResponse:
+    return JSONResponse({"detail": detail}, status_code=code)
+
+
+async def _observation_error(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, ObservationError)
+    item = {"loc": field_loc(exc.field), "msg": exc.reason, "type": "observation_error"}
+    return _error(422, [{**item, "field": exc.field}])
+
+
+async def _solve_failed(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, SolveFailedError)
+    if exc.kind == "bad_input":
+        return _error(422, [{"loc": ["body"], "msg": str(exc), "type": "solver_refused"}])
+    return _error(500, f"the solver failed: {exc}")
+
+
+def _status(code: int) -> Callable[[Request, Exception], Any]:
+    async def handler(request: Request, exc: Exception) -> JSONResponse:
+        return _error(code, str(exc))
+
+    return handler
+
+
+def _openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
+    """OpenAPI with the observation document's schema (the solve body is read raw)."""
+
+    def build() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            schema = get_openapi(
+                title=app.title, version=app.version, description=app.description, routes=app.routes
+            )
+            doc = ObservationsDocument.model_json_schema(
+                ref_template="#/components/schemas/{model}"
+            )
+            components = schema.setdefault("components", {}).setdefault("schemas", {})
+            components.update(doc.pop("$defs", {}))
+            components["ObservationsDocument"] = doc
+            app.openapi_schema = schema
+        return app.openapi_schema
+
+    return build
+
+
+def create_app(
+    settings: Settings, store_factory: Callable[[Settings], Store] | None = None
+) -> FastAPI:
+    """The application for ``settings`` (with its token already resolved).
+
+    ``store_factory`` replaces the SQLite store (a server database, say).
+    """
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        settings.jobs_dir.mkdir(parents=True, exist_ok=True)
+        store = (store_factory or (lambda s: SqliteStore(s.db_path)))(settings)
+        jobs = JobManager(store, settings)
+        jobs.recover()
+        solver = SolvePool(settings.solve_workers, settings.solve_timeout_s)
+        solver.start()
+        app.state.services = Services(settings, store, jobs, solver)
+        try:
+            yield
+        finally:
+            jobs.shutdown()
+            solver.close()
+            store.close()
+
+    app = FastAPI(
+        title="motioncal",
+        version=API_VERSION,
+        description="Calibrate a robot-mounted camera from known robot motions: solve "
+        "observations, plan views, run and follow calibration routines, export results.",
+        lifespan=lifespan,
+        max_body_size=settings.max_body_bytes,
+    )
+    for router in (health.router, solve.router, plans.router, calibrations.router, devices.router):
+        app.include_router(router)
+    app.add_exception_handler(ObservationError, _observation_error)
+    app.add_exception_handler(SolveFailedError, _solve_failed)
+    for exc_type, code in (
+        (RobotBusyError, status.HTTP_409_CONFLICT),
+        (ExportError, status.HTTP_409_CONFLICT),
+        (SolveTimeoutError, status.HTTP_504_GATEWAY_TIMEOUT),
+        (SolverBusyError, status.HTTP_503_SERVICE_UNAVAILABLE),
+        (UnavailableError, status.HTTP_503_SERVICE_UNAVAILABLE),
+    ):
+        app.add_exception_handler(exc_type, _status(code))
+    app.openapi = _openapi(app)  # type: ignore[method-assign]
+    return app
