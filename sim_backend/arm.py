@@ -1,0 +1,269 @@
+"""A simulated Universal Robots arm: the stand-in for ``drivers.ur`` in tests and the demo.
+
+Implements :class:`drivers.interfaces.Arm` the way the real UR driver does:
+``move_linear`` to a TCP pose with speed and acceleration caps (blocking),
+``actual_tcp_pose``, ``is_reachable``, ``stop`` (from another thread, it
+interrupts a motion in progress) and ``close``. Behind it are the real UR
+e-series kinematics and joint limits of :mod:`planner.kinematics`: a pose out
+of reach, outside the workspace box, or a straight-line path that leaves the
+reachable set is refused with a :class:`MotionError` naming the cause, and
+nothing moves.
+
+Motion time is that of a trapezoidal speed profile (the caps), on a simulated
+clock (:attr:`SimArm.clock`); ``time_scale`` says how much real time one
+simulated second takes (0: none, for tests). The pose reported by
+``actual_tcp_pose`` can carry noise, as a real robot's does; the true pose is
+:meth:`SimArm.true_tcp_pose`, for the simulated camera and for tests only,
+never for a solver. Every command is logged in :attr:`SimArm.log`.
+
+Frames: ``T_base_tcp`` in UR's ``[x, y, z, rx, ry, rz]`` form (metres,
+rotation vector in radians), the TCP being the tool flange (no tool offset).
+"""
+
+from __future__ import annotations
+
+import math
+import threading
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from drivers.interfaces import MotionError, MotionLimits
+from planner.kinematics import (
+    HOME_JOINTS,
+    URModel,
+    forward,
+    get_model,
+    inverse,
+    linear_path,
+    motion_duration,
+)
+from solver.observations import matrix_to_pose, pose_to_matrix
+
+DEFAULT_START_POSE = (0.40, -0.10, 0.50, math.pi, 0.0, 0.0)
+"""TCP 50 cm above the base plane, tool z pointing straight down (UR5e)."""
+
+SETTLE_TIME_S = 0.3
+"""Simulated time a real UR needs after a linear move for vibrations to die
+down before grabbing a frame."""
+
+STOP_POLL_S = 0.005
+"""Real-time slice in which a move in progress checks for a stop request."""
+
+
+@dataclass(frozen=True)
+class PoseNoise:
+    """Noise of the reported pose: Gaussian, per axis, drawn at every read."""
+
+    position_m: float = 0.0
+    rotation_rad: float = 0.0
+
+
+def profile_fraction(t: float, total: float, distance: float, speed: float, acc: float) -> float:
+    """Fraction of the path covered at time ``t`` of a trapezoidal profile lasting ``total``."""
+    if total <= 0 or t >= total:
+        return 1.0
+    if distance >= speed * speed / acc:
+        t_acc = speed / acc
+        if t < t_acc:
+            s = 0.5 * acc * t * t
+        elif t < total - t_acc:
+            s = 0.5 * acc * t_acc * t_acc + speed * (t - t_acc)
+        else:
+            s = distance - 0.5 * acc * (total - t) ** 2
+    else:
+        half = total / 2
+        s = 0.5 * acc * t * t if t < half else distance - 0.5 * acc * (total - t) ** 2
+    return min(max(s / distance, 0.0), 1.0)
+
+
+class SimArm:
+    """A simulated UR e-series arm (see the module docstring)."""
+
+    def __init__(
+        self,
+        model: str = "ur5e",
+        limits: MotionLimits | None = None,
+        start_pose: list[float] | tuple[float, ...] = DEFAULT_START_POSE,
+        pose_noise: PoseNoise | None = None,
+        time_scale: float = 0.0,
+        seed: int = 0,
+    ) -> None:
+        self.model: URModel = get_model(model)
+        self.limits = limits or MotionLimits()
+        self.pose_noise = pose_noise or PoseNoise()
+        self.time_scale = float(time_scale)
+        self.clock = 0.0  # simulated seconds
+        self.log: list[dict[str, Any]] = []
+        self._rng = np.random.default_rng(seed)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._closed = False
+        T_start = pose_to_matrix(_check_pose(start_pose))
+        q = inverse(self.model, T_start, HOME_JOINTS)
+        if q is None:
+            raise MotionError(f"start pose {_fmt(start_pose)} is out of reach of the {model}")
+        self._q = q
+        self._T_base_tcp = forward(self.model, q)
+
+    # ------------------------------------------------------------------ reading
+
+    @property
+    def settle_time_s(self) -> float:
+        """Real time the routine should wait after a move (scaled like the motion)."""
+        return SETTLE_TIME_S * self.time_scale
+
+    def true_tcp_pose(self) -> list[float]:
+        """Where the TCP really is (ground truth: simulated camera and tests only)."""
+        with self._lock:
+            return matrix_to_pose(self._T_base_tcp)
+
+    def joint_positions(self) -> list[float]:
+        with self._lock:
+            return [float(v) for v in self._q]
+
+    def actual_tcp_pose(self) -> list[float]:
+        """The reported TCP pose: the true one plus the configured noise."""
+        with self._lock:
+            self._check_open()
+            T = self._T_base_tcp.copy()
+            n = self.pose_noise
+            if n.position_m > 0:
+                T[:3, 3] += self._rng.normal(0.0, n.position_m, 3)
+            if n.rotation_rad > 0:
+                dR = Rotation.from_rotvec(self._rng.normal(0.0, n.rotation_rad, 3))
+                T[:3, :3] = (dR * Rotation.from_matrix(T[:3, :3])).as_matrix()
+            return matrix_to_pose(T)
+
+    def is_reachable(self, pose: list[float]) -> bool:
+        """Inverse kinematics within joint limits, and inside the workspace box."""
+        try:
+            T = pose_to_matrix(_check_pose(pose))
+        except MotionError:
+            return False
+        return self.limits.contains(pose) and inverse(self.model, T, self._q) is not None
+
+    # ------------------------------------------------------------------ moving
+
+    def move_linear(self, pose: list[float], speed: float, acceleration: float) -> None:
+        """Move the TCP in a straight line to ``pose``; blocking.
+
+        Refused (``MotionError``, nothing moves) when a cap is exceeded, the
+        target is outside the workspace box or out of reach, or the straight
+        path to it is not feasible. Interrupted by :meth:`stop`: the arm stays
+        where it was and ``MotionError`` says so.
+        """
+        entry: dict[str, Any] = {
+            "command": "move_linear",
+            "pose": [float(v) for v in pose],
+            "speed": float(speed),
+            "acceleration": float(acceleration),
+            "clock": self.clock,
+        }
+        self.log.append(entry)
+        try:
+            path_q, duration, distance = self._plan_move(pose, speed, acceleration)
+        except MotionError as exc:
+            entry["outcome"] = f"refused: {exc}"
+            raise
+        self._stop.clear()
+        self._run_move(entry, path_q, duration, distance, speed, acceleration)
+
+    def _plan_move(
+        self, pose: list[float], speed: float, acceleration: float
+    ) -> tuple[list[np.ndarray], float, float]:
+        """The joint path of a straight-line move (checked), its duration and length."""
+        self._check_open()
+        target = _check_pose(pose)
+        if not (math.isfinite(speed) and 0 < speed <= self.limits.max_speed):
+            raise MotionError(f"speed {speed} m/s outside (0, {self.limits.max_speed}] m/s")
+        if not (math.isfinite(acceleration) and 0 < acceleration <= self.limits.max_acceleration):
+            raise MotionError(
+                f"acceleration {acceleration} m/s^2 outside (0, {self.limits.max_acceleration}]"
+            )
+        if not self.limits.contains(target):
+            raise MotionError(
+                f"target position {np.round(target[:3], 4).tolist()} m is outside the workspace "
+                f"box {list(self.limits.workspace_min)}..{list(self.limits.workspace_max)}"
+            )
+        with self._lock:
+            T_start, q = self._T_base_tcp.copy(), self._q.copy()
+        path = linear_path(self.model, T_start, q, pose_to_matrix(target))
+        if path.failure is not None:
+            raise MotionError(
+                f"move to {_fmt(target)} refused on the {self.model.name}: {path.failure}"
+            )
+        return path.joints, motion_duration(path.distance, speed, acceleration), path.distance
+
+    def _run_move(
+        self,
+        entry: dict[str, Any],
+        path_q: list[np.ndarray],
+        duration: float,
+        distance: float,
+        speed: float,
+        acceleration: float,
+    ) -> None:
+        entry["duration"] = duration
+        real_total = duration * self.time_scale
+        t0 = time.monotonic()
+        while real_total > 0:
+            elapsed = time.monotonic() - t0
+            if elapsed >= real_total:
+                break
+            if self._stop.wait(min(STOP_POLL_S, real_total - elapsed)):
+                t_sim = (time.monotonic() - t0) / self.time_scale
+                f = profile_fraction(t_sim, duration, distance, speed, acceleration)
+                k = min(len(path_q) - 1, int(f * len(path_q)))
+                with self._lock:
+                    # stopped between two checked path points: the last one passed
+                    self._q = path_q[k - 1] if k > 0 else self._q
+                    self._T_base_tcp = forward(self.model, self._q)
+                    self.clock += t_sim
+                entry["outcome"] = f"stopped after {t_sim:.2f} s of {duration:.2f} s"
+                raise MotionError(f"motion stopped before reaching {_fmt(entry['pose'])}")
+        with self._lock:
+            self._q = path_q[-1]
+            self._T_base_tcp = forward(self.model, self._q)
+            self.clock += duration
+        entry["outcome"] = "done"
+
+    def wait(self, seconds: float) -> None:
+        """Let simulated time pass (settling), sleeping ``seconds * time_scale``."""
+        self.clock += seconds
+        if self.time_scale > 0:
+            time.sleep(seconds * self.time_scale)
+
+    def stop(self) -> None:
+        """Stop any motion now (safe from any thread)."""
+        self.log.append({"command": "stop", "clock": self.clock})
+        self._stop.set()
+
+    def close(self) -> None:
+        self.log.append({"command": "close", "clock": self.clock})
+        self._stop.set()
+        self._closed = True
+
+    def _check_open(self) -> None:
+        if self._closed:
+            raise MotionError("the arm connection is closed")
+
+    # ------------------------------------------------------------------ log
+
+    def moves(self) -> list[dict[str, Any]]:
+        """The ``move_linear`` commands sent so far (refused ones included)."""
+        return [e for e in self.log if e["command"] == "move_linear"]
+
+
+def _check_pose(pose: Any) -> np.ndarray:
+    arr = np.asarray(pose, dtype=float).reshape(-1)
+    if arr.shape != (6,) or not np.all(np.isfinite(arr)):
+        raise MotionError(f"a pose must be 6 finite numbers [x, y, z, rx, ry, rz], got {pose!r}")
+    return arr
+
+
+def _fmt(pose: Any) -> str:
+    return "[" + ", ".join(f"{float(v):.4f}" for v in pose) + "]"
