@@ -14,6 +14,9 @@ import sys
 COMMAND_MODULES = [
     "service.commands.solve",
     "service.commands.demo",
+    "service.commands.serve",
+    "service.commands.export",
+    "service.commands.config",
 ]
 
 

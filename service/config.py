@@ -285,19 +285,26 @@ def load_settings(
     return Settings(**values)
 
 
+def with_saved_token(settings: Settings) -> Settings:
+    """The settings with the token saved in the data directory, if none is configured."""
+    if settings.token:
+        return settings
+    try:
+        token = (settings.data_dir / TOKEN_FILE).read_text(encoding="utf-8").strip()
+    except OSError:
+        return settings
+    return dataclasses.replace(settings, token=token, token_source="file") if token else settings
+
+
 def ensure_token(settings: Settings) -> tuple[Settings, bool]:
     """The settings with a token: the configured one, else the one saved in the data
     directory, else a new one saved there (mode 0600). The flag says it was generated."""
+    settings = with_saved_token(settings)
     if settings.token:
         return settings, False
-    token_path = settings.data_dir / TOKEN_FILE
-    if token_path.exists():
-        token = token_path.read_text(encoding="utf-8").strip()
-        if token:
-            return dataclasses.replace(settings, token=token, token_source="file"), False
     settings.data_dir.mkdir(parents=True, exist_ok=True)
     token = secrets.token_urlsafe(32)
-    fd = os.open(token_path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
+    fd = os.open(settings.data_dir / TOKEN_FILE, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o600)
     with os.fdopen(fd, "w", encoding="utf-8") as f:
         f.write(token + "\n")
     return dataclasses.replace(settings, token=token, token_source="generated"), True

@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from service.client import ServiceError, remote_solve
 from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail, read_observations
 from solver.methods import METHODS, solve
 
@@ -24,6 +25,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="affine method: eq. (10) with eq. (9) substituted (default) or as printed",
     )
     p.add_argument("--json", action="store_true", help="print the motioncal.result/1 JSON")
+    p.add_argument("--server", metavar="URL", help="solve on a running motioncal service")
     p.set_defaults(func=run)
 
 
@@ -37,8 +39,11 @@ def run(args: argparse.Namespace) -> int:
     if method == "affine" or (method == "auto" and obs.rig == "mono"):
         options["eq10"] = args.eq10
     try:
-        result = solve(obs, method, **options)
-    except (KeyError, ValueError) as exc:
+        if args.server:
+            result = remote_solve(args.server, obs, method, args.eq10)
+        else:
+            result = solve(obs, method, **options)
+    except (KeyError, ValueError, ServiceError) as exc:
         return fail(str(exc))
     if args.json:
         print(json.dumps(result, indent=2))

@@ -1,0 +1,195 @@
+"""A small client of the motioncal HTTP service, for the CLI's ``--server URL`` option.
+
+:class:`ServiceClient` wraps the ``/v1`` endpoints; every failure (the service
+cannot be reached, or answered 4xx/5xx) is a :class:`ServiceError` whose
+message a user can act on (a 422 names the field path). The token comes from
+``MOTIONCAL_TOKEN``, else the configuration, else the token file in the data
+directory (:func:`client_token`).
+
+One-line hooks for the CLI commands: :func:`remote_solve`, :func:`remote_plan`,
+:func:`remote_check`, :func:`remote_calibrate`.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from collections.abc import Callable, Iterator
+from typing import Any
+
+from service.config import ConfigError, load_settings, with_saved_token
+from solver.observations import Observations, observations_to_document
+
+try:  # a dev dependency today; only --server needs it
+    import httpx
+except ImportError:  # pragma: no cover - exercised only on installs without httpx
+    httpx = None  # type: ignore[assignment]
+
+DEFAULT_TIMEOUT_S = 60.0
+
+
+class ServiceError(RuntimeError):
+    """The service could not be reached or refused the request."""
+
+    def __init__(self, message: str, status: int | None = None) -> None:
+        super().__init__(message)
+        self.status = status
+
+
+def client_token() -> str | None:
+    """``MOTIONCAL_TOKEN``, else the configured token, else the data directory's token file."""
+    try:
+        return with_saved_token(load_settings()).token
+    except ConfigError:
+        return os.environ.get("MOTIONCAL_TOKEN") or None
+
+
+def _describe(response: Any) -> str:
+    try:
+        detail = response.json().get("detail")
+    except (ValueError, AttributeError):
+        detail = response.text[:500]
+    if isinstance(detail, list):
+        parts = []
+        for item in detail:
+            loc = item.get("field") or ".".join(str(x) for x in item.get("loc", [])[1:])
+            parts.append(f"{loc}: {item.get('msg')}" if loc else str(item.get("msg")))
+        detail = "; ".join(parts)
+    return f"the service answered {response.status_code}: {detail}"
+
+
+class ServiceClient:
+    """The ``/v1`` API of a running service at ``base_url``."""
+
+    def __init__(
+        self, base_url: str, token: str | None = None, timeout: float = DEFAULT_TIMEOUT_S
+    ) -> None:
+        if httpx is None:
+            raise ServiceError("--server needs the httpx package (pip install httpx)")
+        self.base_url = base_url.rstrip("/")
+        token = token if token is not None else client_token()
+        headers = {"Authorization": f"Bearer {token}"} if token else {}
+        self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
+
+    def close(self) -> None:
+        self._http.close()
+
+    def __enter__(self) -> ServiceClient:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def request(self, method: str, path: str, **kwargs: Any) -> Any:
+        try:
+            response = self._http.request(method, path, **kwargs)
+        except httpx.HTTPError as exc:
+            raise ServiceError(f"cannot reach the service at {self.base_url}: {exc}") from None
+        if response.status_code >= 400:
+            raise ServiceError(_describe(response), response.status_code)
+        return response
+
+    def solve(self, doc: dict[str, Any], method: str = "auto", **options: str) -> dict[str, Any]:
+        params = {"method": method, **options}
+        return self.request("POST", "/v1/solve", json=doc, params=params).json()
+
+    def plan(self, body: dict[str, Any]) -> dict[str, Any]:
+        return self.request("POST", "/v1/plans", json=body).json()
+
+    def check(
+        self, poses: list[list[float]], options: dict[str, Any] | None = None
+    ) -> dict[str, Any]:
+        body = {"poses": poses, "options": options or {}}
+        return self.request("POST", "/v1/plans/check", json=body).json()
+
+    def start_calibration(self, body: dict[str, Any]) -> dict[str, Any]:
+        return self.request("POST", "/v1/calibrations", json=body).json()
+
+    def calibration(self, job_id: str) -> dict[str, Any]:
+        return self.request("GET", f"/v1/calibrations/{job_id}").json()
+
+    def calibrations(self, **params: Any) -> dict[str, Any]:
+        return self.request("GET", "/v1/calibrations", params=params).json()
+
+    def cancel(self, job_id: str) -> dict[str, Any]:
+        return self.request("POST", f"/v1/calibrations/{job_id}/cancel").json()
+
+    def observations(self, job_id: str) -> dict[str, Any]:
+        return self.request("GET", f"/v1/calibrations/{job_id}/observations").json()
+
+    def export(self, job_id: str, fmt: str, **params: str) -> tuple[str, str]:
+        """The export's text and the file name the service suggests."""
+        response = self.request(
+            "GET", f"/v1/calibrations/{job_id}/export", params={"format": fmt, **params}
+        )
+        disposition = response.headers.get("content-disposition", "")
+        name = disposition.partition('filename="')[2].rstrip('"') or f"{job_id}.{fmt}"
+        return response.text, name
+
+    def events(self, job_id: str, after: int = 0) -> Iterator[tuple[str, dict[str, Any]]]:
+        """``(event type, data)`` of the job's server-sent events until its ``end`` event."""
+        path = f"/v1/calibrations/{job_id}/events"
+        try:
+            with self._http.stream("GET", path, params={"after": after}, timeout=None) as resp:
+                if resp.status_code >= 400:
+                    resp.read()
+                    raise ServiceError(_describe(resp), resp.status_code)
+                yield from parse_sse(resp.iter_lines())
+        except httpx.HTTPError as exc:
+            raise ServiceError(f"lost the event stream of job {job_id}: {exc}") from None
+
+
+def parse_sse(lines: Iterator[str]) -> Iterator[tuple[str, dict[str, Any]]]:
+    """Server-sent events (``event:`` / ``data:`` lines, blank-line separated)."""
+    event, data = "message", []
+    for line in lines:
+        if not line:
+            if data:
+                yield event, json.loads("\n".join(data))
+            event, data = "message", []
+        elif line.startswith("event:"):
+            event = line[6:].strip()
+        elif line.startswith("data:"):
+            data.append(line[5:].lstrip())
+
+
+# --------------------------------------------------------------------------- CLI hooks
+
+
+def remote_solve(server: str, obs: Observations, method: str, eq10: str) -> dict[str, Any]:
+    """``motioncal solve --server URL``: the service's result for ``obs``."""
+    with ServiceClient(server) as client:
+        return client.solve(observations_to_document(obs), method, eq10=eq10)
+
+
+def remote_plan(server: str, body: dict[str, Any]) -> dict[str, Any]:
+    """``motioncal plan --server URL``: body as ``POST /v1/plans`` takes it."""
+    with ServiceClient(server) as client:
+        return client.plan(body)
+
+
+def remote_check(
+    server: str, poses: list[list[float]], options: dict[str, Any] | None = None
+) -> dict[str, Any]:
+    """``motioncal plan --check --server URL``."""
+    with ServiceClient(server) as client:
+        return client.check(poses, options)
+
+
+def remote_calibrate(
+    server: str,
+    body: dict[str, Any],
+    on_event: Callable[[str, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """``motioncal calibrate --server URL``: start the job, follow its events, return the
+    finished job (``GET /v1/calibrations/{id}``); Ctrl-C cancels the job."""
+    with ServiceClient(server) as client:
+        job = client.start_calibration(body)
+        try:
+            for event, data in client.events(job["id"]):
+                if on_event is not None:
+                    on_event(event, data)
+        except KeyboardInterrupt:
+            client.cancel(job["id"])  # Ctrl-C stops the robot, as it does locally
+            raise
+        return client.calibration(job["id"])

@@ -1,0 +1,69 @@
+"""``motioncal serve``: run the HTTP service (uvicorn) on the configured address.
+
+Binds 127.0.0.1 unless told otherwise. With no token configured (file or
+``MOTIONCAL_TOKEN``) one is generated on first start, saved in the data
+directory (mode 0600) and printed once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ipaddress
+import sys
+
+from service.commands.common import EXIT_OK, fail
+from service.config import TOKEN_FILE, ConfigError, ensure_token, load_settings
+
+GRACEFUL_SHUTDOWN_S = 5
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="run the HTTP service")
+    p.add_argument("--host", help="bind address (default 127.0.0.1)")
+    p.add_argument("--port", type=int, help="port (default 8321)")
+    p.add_argument("--data-dir", help="where jobs and the database are kept")
+    p.add_argument("--config", help="TOML configuration file (default $MOTIONCAL_CONFIG)")
+    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.set_defaults(func=run)
+
+
+def _is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def run(args: argparse.Namespace) -> int:
+    import uvicorn
+
+    from service.app import create_app
+
+    try:
+        settings = load_settings(
+            args.config, host=args.host, port=args.port, data_dir=args.data_dir
+        )
+        settings, generated = ensure_token(settings)
+    except (ConfigError, OSError) as exc:
+        return fail(str(exc))
+    if generated:
+        print(
+            f"motioncal: no token was configured; generated one and saved it in "
+            f"{settings.data_dir / TOKEN_FILE}:\n  {settings.token}",
+            file=sys.stderr,
+        )
+    if not _is_loopback(settings.host):
+        print(
+            f"motioncal: warning: binding {settings.host}, reachable from other machines",
+            file=sys.stderr,
+        )
+    uvicorn.run(
+        create_app(settings),
+        host=settings.host,
+        port=settings.port,
+        log_level=args.log_level,
+        timeout_graceful_shutdown=GRACEFUL_SHUTDOWN_S,
+    )
+    return EXIT_OK
