@@ -87,7 +87,8 @@ def pinhole_camera(result: dict[str, Any], camera: str = "left") -> PinholeCamer
             f"(intrinsics model {model!r}); solve with a method that does ('refine', 'stereo')"
         )
     K = np.asarray(entry["K"], dtype=float)
-    dist = np.asarray(entry.get("dist") or [0.0] * 5, dtype=float).ravel()
+    dist_raw = entry.get("dist")
+    dist = np.zeros(5) if dist_raw is None else np.asarray(dist_raw, dtype=float).ravel()
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or dist.size not in (4, 5, 8, 12, 14):
         raise ExportError("the result's camera matrix or distortion is malformed")
     return PinholeCamera(K, dist)

@@ -1,0 +1,152 @@
+"""service.config and ``motioncal config show``: TOML, environment overrides, the token."""
+
+from __future__ import annotations
+
+import json
+import stat
+from pathlib import Path
+
+import pytest
+
+from service.cli import main
+from service.config import (
+    REDACTED,
+    ConfigError,
+    Device,
+    Settings,
+    ensure_token,
+    load_settings,
+    with_saved_token,
+)
+
+TOML = """
+[server]
+host = "127.0.0.1"
+port = 9123
+data_dir = "{data}"
+
+[auth]
+token = "from-the-file"
+open_reads = true
+
+[limits]
+max_points = 1000
+solve_timeout_s = 2.5
+
+[motion]
+max_speed = 0.05
+workspace_min = [-0.5, -0.5, 0.0]
+
+[robots.cell]
+url = "ur://127.0.0.2"
+model = "ur10e"
+
+[robots.spare]
+url = "sim"
+
+[cameras.oak]
+url = "oak://"
+"""
+
+
+def write_config(tmp_path: Path, text: str = TOML) -> Path:
+    path = tmp_path / "motioncal.toml"
+    path.write_text(text.format(data=tmp_path / "data"))
+    return path
+
+
+def test_defaults_bind_loopback_and_need_a_token() -> None:
+    s = load_settings(env={})
+    assert s.host == "127.0.0.1" and s.token is None and not s.open_reads
+    assert s.robots == (Device("sim", "sim", "ur5e"),) and s.cameras == (Device("sim", "sim"),)
+
+
+def test_the_file_sets_every_section(tmp_path) -> None:
+    s = load_settings(write_config(tmp_path), env={})
+    assert (s.port, s.data_dir, s.token, s.token_source) == (
+        9123,
+        tmp_path / "data",
+        "from-the-file",
+        "config",
+    )
+    assert s.open_reads and s.max_points == 1000 and s.solve_timeout_s == 2.5
+    assert s.motion.max_speed == 0.05 and s.motion.workspace_min == (-0.5, -0.5, 0.0)
+    assert s.motion.max_acceleration == 0.5  # untouched keys keep their defaults
+    assert s.robot("cell") == Device("cell", "ur://127.0.0.2", "ur10e")
+    assert s.robot("spare").model == "ur5e" and s.camera("oak").url == "oak://"
+    assert s.robot("nope") is None
+
+
+def test_environment_overrides_the_file_and_flags_override_both(tmp_path) -> None:
+    path = write_config(tmp_path)
+    env = {"MOTIONCAL_PORT": "9999", "MOTIONCAL_TOKEN": "from-env", "MOTIONCAL_OPEN_READS": "no"}
+    s = load_settings(path, env=env)
+    assert (s.port, s.token, s.token_source, s.open_reads) == (9999, "from-env", "env", False)
+    s = load_settings(path, env=env, port=7000, data_dir=str(tmp_path / "x"))
+    assert s.port == 7000 and s.data_dir == tmp_path / "x"
+    s = load_settings(env={"MOTIONCAL_CONFIG": str(path)})
+    assert s.config_file == path and s.port == 9123
+
+
+@pytest.mark.parametrize(
+    ("text", "env", "message"),
+    [
+        ("[server]\nport = -1\n", {}, r"\[server\]\.port: expected a non-negative integer"),
+        ("[server]\nbogus = 1\n", {}, r"\[server\]\.bogus: unknown key"),
+        ("[nonsense]\n", {}, r"\[nonsense\]: unknown section"),
+        ("[auth]\nopen_reads = 'yes'\n", {}, r"open_reads: expected true or false"),
+        ("[limits]\nsolve_timeout_s = 0\n", {}, r"solve_timeout_s: expected a positive number"),
+        ("[motion]\nworkspace_max = [1, 2]\n", {}, r"workspace_max: expected 3 numbers"),
+        ("[robots.x]\nurl = 'sim'\nmodel = 'ur99'\n", {}, r"\[robots\.x\]\.model"),
+        ("[cameras.x]\nmodel = 'a'\nurl = 'sim'\n", {}, r"\[cameras\.x\]\.model: unknown key"),
+        ("not toml [", {}, "not valid TOML"),
+        ("", {"MOTIONCAL_PORT": "eighty"}, "env MOTIONCAL_PORT: expected a non-negative integer"),
+    ],
+)
+def test_bad_values_are_refused_naming_the_key(tmp_path, text, env, message) -> None:
+    path = tmp_path / "c.toml"
+    path.write_text(text)
+    with pytest.raises(ConfigError, match=message):
+        load_settings(path, env=env)
+
+
+def test_a_missing_file_is_named(tmp_path) -> None:
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_settings(tmp_path / "absent.toml", env={})
+
+
+def test_a_token_is_generated_once_saved_private_and_reused(tmp_path) -> None:
+    s = Settings(data_dir=tmp_path / "data")
+    first, generated = ensure_token(s)
+    assert generated and first.token and first.token_source == "generated"
+    token_file = tmp_path / "data" / "token"
+    assert stat.S_IMODE(token_file.stat().st_mode) == 0o600
+    again, generated = ensure_token(s)
+    assert not generated and again.token == first.token and again.token_source == "file"
+    assert with_saved_token(s).token == first.token
+    configured = Settings(data_dir=tmp_path / "data", token="mine", token_source="env")
+    assert ensure_token(configured) == (configured, False)
+
+
+def test_config_show_prints_the_effective_configuration_without_the_token(
+    tmp_path, capsys, monkeypatch
+) -> None:
+    path = write_config(tmp_path)
+    monkeypatch.setenv("MOTIONCAL_TOKEN", "sekrit-token-value")
+    monkeypatch.setenv("MOTIONCAL_PORT", "9444")
+    assert main(["config", "show", "--config", str(path)]) == 0
+    out = capsys.readouterr().out
+    assert "sekrit-token-value" not in out and "from-the-file" not in out
+    assert REDACTED in out and "port = 9444" in out and 'token_source = "env"' in out
+    assert '[robots.cell]\nurl = "ur://127.0.0.2"' in out
+    assert main(["config", "show", "--config", str(path), "--json"]) == 0
+    doc = json.loads(capsys.readouterr().out)
+    assert doc["auth"]["token"] == REDACTED and doc["server"]["port"] == 9444
+    assert doc["motion"]["max_speed"] == 0.05 and doc["cameras"] == {"oak": {"url": "oak://"}}
+
+
+def test_config_show_refuses_a_bad_file_readably(tmp_path, capsys) -> None:
+    path = tmp_path / "bad.toml"
+    path.write_text("[server]\nport = 'x'\n")
+    assert main(["config", "show", "--config", str(path)]) == 2
+    assert "[server].port" in capsys.readouterr().err
