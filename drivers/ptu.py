@@ -1,0 +1,538 @@
+"""A FLIR / Directed Perception pan-tilt unit over a serial port (pyserial).
+
+The active head of seed 000's introduction as a second kind of controlled
+motion: :class:`PanTiltUnit` moves a camera head to pan/tilt angles in
+radians through the unit's ASCII protocol (PTU-D46 user's manual v2.14,
+section 4; the E series keeps the same commands), and :class:`PanTiltArm`
+presents it as a :class:`drivers.interfaces.Arm` whose "TCP" is the camera
+mounting plate, with poses from the head's kinematics
+(:mod:`planner.pan_tilt`), so the routine, the observations and the solvers
+take it unchanged.
+
+Protocol, as used here: commands are sent followed by a space delimiter;
+replies end in CR (the E series adds LF, which is skipped): ``*`` success,
+``* <value>`` a query result (terse feedback, ``FT``), ``! <message>`` a
+failure; ``!P`` / ``!T`` arrive asynchronously when an axis hits its limit.
+At opening: ``ED`` (no echo), ``FT`` (terse), ``I`` (immediate execution),
+``LE`` (the unit enforces its own limits too); then ``PR``/``TR``
+(arc-seconds per position), ``PN``/``PX``/``TN``/``TX`` (limit positions) and
+``PU``/``TU`` (speed bounds) are read; speeds are set with ``PS``/``TS``.
+A move is ``PP<n>`` and ``TP<n>``, then the positions are polled (so that a
+cancel or :meth:`PanTiltUnit.stop` from another thread halts it with ``H``
+mid-move), then ``A`` confirms that the controller has finished.
+
+Safety: a position is checked against the configured limits and the unit's
+own before anything is sent, a whole plan can be validated before the first
+motion (:meth:`PanTiltUnit.validate`), the port is locked for one owner at a
+time (``exclusive=True``: a second routine on the same unit is refused), a
+cancel, a lost connection or any exception during a move sends ``H`` (when
+the port still works) and raises :class:`PtuError`, and every command and its
+reply is logged (:attr:`PanTiltUnit.command_log`, and a JSON-lines file if
+asked).
+
+URL: ``ptu:///dev/ttyUSB0?baud=9600&timeout=1`` (``timeout``: seconds to wait
+for a reply), opened with ``serial.serial_for_url``; head geometry options
+``tilt_height``, ``axis_offset`` (m) and ``camera_offset=x,y,z`` (m, see
+:func:`planner.pan_tilt.head_geometry`) and ``speed`` (deg/s).
+
+Hardware check (not run by the test suite, which uses
+``sim_backend.ptu_emulator``): ``MOTIONCAL_HARDWARE=ptu
+MOTIONCAL_PTU_URL=ptu:///dev/ttyUSB0?baud=9600 pytest tests/test_ptu.py``.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import threading
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+from urllib.parse import parse_qs, urlsplit
+
+import numpy as np
+import serial
+
+from drivers.interfaces import MotionError, MotionLimits
+from planner.pan_tilt import (
+    PanTiltGeometry,
+    PanTiltLimits,
+    forward,
+    head_geometry,
+    inverse,
+)
+from solver.observations import matrix_to_pose, pose_to_matrix
+
+ARCSEC_PER_RAD = 180.0 * 3600.0 / np.pi
+
+DEFAULT_BAUD = 9600
+"""The PTU-D46's factory baud rate (manual, section 2)."""
+
+REPLY_TIMEOUT_S = 1.0
+"""Longest wait for the reply to one command. At 9600 baud a 40-character
+reply takes 42 ms; the controller answers within a few ms more. A second is
+long enough never to fire on a working unit and short enough to report a dead
+one quickly."""
+
+POLL_INTERVAL_S = 0.02
+"""Position polling period during a move: two short queries at 9600 baud take
+about 10 ms, so 20 ms keeps the line half idle and reacts to a stop within
+one period."""
+
+MOVE_TIMEOUT_FACTOR = 2.0
+MOVE_TIMEOUT_MARGIN_S = 2.0
+"""A move that takes longer than twice its time at the commanded speed plus
+2 s (acceleration ramps, a slow start) is declared stuck: the unit is halted
+and the move fails."""
+
+
+class PtuError(MotionError):
+    """The pan-tilt unit refused or failed a command; the message says which."""
+
+
+class PtuDisconnectedError(PtuError):
+    """The serial connection to the unit is lost (unplugged, powered off)."""
+
+
+@dataclass(frozen=True)
+class CommandRecord:
+    """One exchange with the unit (``time`` is ``time.time()``)."""
+
+    time: float
+    command: str
+    reply: str | None
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class SerialSettings:
+    """Where and how to reach a unit."""
+
+    port: str
+    baudrate: int = DEFAULT_BAUD
+    reply_timeout: float = REPLY_TIMEOUT_S
+
+
+def parse_ptu_url(url: str) -> tuple[SerialSettings, dict[str, list[str]]]:
+    """``ptu:///dev/ttyUSB0?baud=9600`` -> serial settings and the other options."""
+    parts = urlsplit(url)
+    if parts.scheme != "ptu":
+        raise ValueError(f"not a ptu:// URL: {url!r}")
+    port = parts.netloc + parts.path
+    if not port:
+        raise ValueError(f"ptu URL {url!r} names no serial port (ptu:///dev/ttyUSB0)")
+    options = parse_qs(parts.query)
+    try:
+        baud = int(options.pop("baud", [str(DEFAULT_BAUD)])[0])
+        timeout = float(options.pop("timeout", [str(REPLY_TIMEOUT_S)])[0])
+    except ValueError as exc:
+        raise ValueError(f"ptu URL {url!r}: bad baud or timeout ({exc})") from None
+    return SerialSettings(port, baud, timeout), options
+
+
+class PtuConnection:
+    """The unit's ASCII protocol over an open pyserial port (thread-safe)."""
+
+    def __init__(
+        self,
+        port: serial.SerialBase,
+        reply_timeout: float = REPLY_TIMEOUT_S,
+        log_path: Path | None = None,
+    ) -> None:
+        self._port = port
+        self._reply_timeout = reply_timeout
+        self._lock = threading.RLock()
+        self._log_path = log_path
+        self.log: list[CommandRecord] = []
+        self.limit_events: list[str] = []  # "pan" / "tilt", from async !P / !T
+        self.disconnected: str | None = None
+
+    @classmethod
+    def open(cls, settings: SerialSettings, log_path: Path | None = None) -> PtuConnection:
+        kwargs: dict[str, Any] = {"baudrate": settings.baudrate, "timeout": settings.reply_timeout}
+        kwargs["write_timeout"] = settings.reply_timeout
+        if "://" not in settings.port:
+            kwargs["exclusive"] = True  # one owner per unit (a POSIX flock on the device)
+        try:
+            port = serial.serial_for_url(settings.port, **kwargs)
+        except serial.SerialException as exc:
+            busy = "lock" in str(exc).lower()
+            why = "it is in use by another routine or program" if busy else str(exc)
+            raise PtuError(f"cannot open pan-tilt unit on {settings.port}: {why}") from exc
+        return cls(port, settings.reply_timeout, log_path)
+
+    def close(self) -> None:
+        with self._lock, contextlib.suppress(OSError, serial.SerialException):
+            self._port.close()
+
+    def _record(self, command: str, reply: str | None, error: str | None = None) -> None:
+        rec = CommandRecord(time.time(), command, reply, error)
+        self.log.append(rec)
+        if self._log_path is not None:
+            with open(self._log_path, "a", encoding="utf-8") as fh:
+                fh.write(json.dumps(asdict(rec)) + "\n")
+
+    def _strip_limit_events(self, text: str) -> str:
+        """Take the asynchronous ``!P`` / ``!T`` off the front of ``text``."""
+        while len(text) >= 2 and text[0] == "!" and text[1] in "PT" and text[2:3] != " ":
+            self.limit_events.append("pan" if text[1] == "P" else "tilt")
+            text = text[2:].lstrip("\r\n")
+        return text
+
+    def transact(self, command: str, timeout: float | None = None) -> str:
+        """Send one command; return what follows ``*`` (stripped).
+
+        Raises :class:`PtuError` with the unit's message on a ``!`` reply or
+        no reply in time, :class:`PtuDisconnectedError` when the port fails.
+        """
+        with self._lock:
+            if self.disconnected is not None:
+                raise PtuDisconnectedError(self.disconnected)
+            try:
+                pending = self._port.read(self._port.in_waiting) if self._port.in_waiting else b""
+                if pending:
+                    self._strip_limit_events(pending.decode("ascii", "replace").strip())
+                self._port.write((command + " ").encode("ascii"))
+                wait = self._reply_timeout if timeout is None else timeout
+                if self._port.timeout != wait:  # the setter reconfigures the port
+                    self._port.timeout = wait
+                raw = self._port.read_until(b"\r")
+            except (OSError, serial.SerialException) as exc:
+                self.disconnected = (
+                    f"pan-tilt unit on {self._port.port} disconnected (cable unplugged or unit "
+                    f"powered off?) during {command!r}: {exc}"
+                )
+                self._record(command, None, self.disconnected)
+                raise PtuDisconnectedError(self.disconnected) from exc
+            text = raw.decode("ascii", "replace").lstrip("\r\n")
+            if not raw.endswith(b"\r"):
+                msg = (
+                    f"no reply to {command!r} from the pan-tilt unit within {self._port.timeout} s"
+                )
+                self._record(command, text or None, msg)
+                raise PtuError(msg)
+            text = text.strip()
+            if text.upper().startswith(command.upper()):  # echo still on (before ED)
+                text = text[len(command) :].strip()
+            text = self._strip_limit_events(text)
+            self._record(command, text)
+            if text.startswith("*"):
+                return text[1:].strip()
+            if text.startswith("!"):
+                raise PtuError(f"pan-tilt unit refused {command!r}: {text[1:].strip()}")
+            raise PtuError(f"unexpected reply {text!r} to {command!r}")
+
+    def query_number(self, command: str) -> float:
+        reply = self.transact(command)
+        try:
+            return float(reply.split()[0])
+        except (IndexError, ValueError):
+            raise PtuError(f"reply {reply!r} to {command!r} is not a number") from None
+
+
+@dataclass(frozen=True)
+class UnitInfo:
+    """What the unit reports about itself at opening (positions, positions/s)."""
+
+    pan_resolution_arcsec: float
+    tilt_resolution_arcsec: float
+    pan_limits: tuple[int, int]
+    tilt_limits: tuple[int, int]
+    pan_max_speed: int
+    tilt_max_speed: int
+
+    def limits(self) -> PanTiltLimits:
+        """The unit's own limits in radians and rad/s."""
+        rp = self.pan_resolution_arcsec / ARCSEC_PER_RAD
+        rt = self.tilt_resolution_arcsec / ARCSEC_PER_RAD
+        return PanTiltLimits(
+            (self.pan_limits[0] * rp, self.pan_limits[1] * rp),
+            (self.tilt_limits[0] * rt, self.tilt_limits[1] * rt),
+            self.pan_max_speed * rp,
+            self.tilt_max_speed * rt,
+        )
+
+
+class PanTiltUnit:
+    """A pan-tilt head moved in radians; see the module docstring for safety."""
+
+    def __init__(
+        self,
+        connection: PtuConnection,
+        geometry: PanTiltGeometry | None = None,
+        limits: PanTiltLimits | None = None,
+        speed: float | None = None,
+    ) -> None:
+        self.connection = connection
+        self.geometry = geometry or head_geometry()
+        self._stop_requested = threading.Event()
+        self._moving = threading.Event()
+        try:
+            self.info = self._initialise()
+            self.limits = (limits or PanTiltLimits()).intersect(self.info.limits())
+            # Default speed: the configured cap (never above what the unit allows).
+            cap = min(self.limits.max_pan_speed, self.limits.max_tilt_speed)
+            self.set_speed(cap if speed is None else speed)
+        except BaseException:
+            connection.close()
+            raise
+
+    # ------------------------------------------------------------------ set-up
+
+    def _initialise(self) -> UnitInfo:
+        c = self.connection
+        for command in ("ED", "FT", "I", "LE"):
+            c.transact(command)
+
+        def q(cmd: str) -> float:
+            return c.query_number(cmd)
+
+        return UnitInfo(
+            q("PR"),
+            q("TR"),
+            (int(q("PN")), int(q("PX"))),
+            (int(q("TN")), int(q("TX"))),
+            int(q("PU")),
+            int(q("TU")),
+        )
+
+    @property
+    def command_log(self) -> list[CommandRecord]:
+        return self.connection.log
+
+    def _to_positions(self, pan: float, tilt: float) -> tuple[int, int]:
+        return (
+            round(pan * ARCSEC_PER_RAD / self.info.pan_resolution_arcsec),
+            round(tilt * ARCSEC_PER_RAD / self.info.tilt_resolution_arcsec),
+        )
+
+    def _to_radians(self, pan_pos: float, tilt_pos: float) -> tuple[float, float]:
+        return (
+            pan_pos * self.info.pan_resolution_arcsec / ARCSEC_PER_RAD,
+            tilt_pos * self.info.tilt_resolution_arcsec / ARCSEC_PER_RAD,
+        )
+
+    def set_speed(self, speed: float, tilt_speed: float | None = None) -> None:
+        """Axis speeds in rad/s (tilt = pan unless given), checked against the caps."""
+        tilt_speed = speed if tilt_speed is None else tilt_speed
+        for name, value, cap in (
+            ("pan", speed, self.limits.max_pan_speed),
+            ("tilt", tilt_speed, self.limits.max_tilt_speed),
+        ):
+            if not 0.0 < value <= cap * (1 + 1e-9):
+                raise MotionError(
+                    f"{name} speed {np.degrees(value):.3f} deg/s outside (0, "
+                    f"{np.degrees(cap):.3f}] deg/s"
+                )
+        pan_pos, tilt_pos = self._to_positions(speed, tilt_speed)
+        pan_pos, tilt_pos = max(pan_pos, 1), max(tilt_pos, 1)
+        self.connection.transact(f"PS{pan_pos}")
+        self.connection.transact(f"TS{tilt_pos}")
+        self._speed_positions = (pan_pos, tilt_pos)
+
+    # ------------------------------------------------------------------ state
+
+    def positions(self) -> tuple[float, float]:
+        """The current pan and tilt (rad), as the unit reports them."""
+        return self._to_radians(*self._raw_positions())
+
+    def _raw_positions(self) -> tuple[int, int]:
+        c = self.connection
+        return int(c.query_number("PP")), int(c.query_number("TP"))
+
+    def tcp_pose(self) -> list[float]:
+        """``T_base_tcp`` of the mounting plate at the current position (UR pose)."""
+        return matrix_to_pose(forward(self.geometry, *self.positions()))
+
+    # ------------------------------------------------------------------ checks
+
+    def violation(self, pan: float, tilt: float) -> str | None:
+        """Why ``(pan, tilt)`` may not be commanded, or None (no I/O)."""
+        why = self.limits.violation(pan, tilt)
+        if why is not None:
+            return why
+        p, t = self._to_positions(pan, tilt)
+        (pn, px), (tn, tx) = self.info.pan_limits, self.info.tilt_limits
+        if not (pn <= p <= px and tn <= t <= tx):
+            return f"positions ({p}, {t}) outside the unit's [{pn}, {px}] x [{tn}, {tx}]"
+        return None
+
+    def validate(self, angles: list[tuple[float, float]]) -> list[str]:
+        """Dry run of a whole plan: one reason per position that may not be sent."""
+        reasons = []
+        for i, (pan, tilt) in enumerate(angles):
+            why = self.violation(pan, tilt)
+            if why is not None:
+                reasons.append(f"position {i}: {why}")
+        return reasons
+
+    # ------------------------------------------------------------------ motion
+
+    def move_to(
+        self, pan: float, tilt: float, cancel: threading.Event | None = None
+    ) -> tuple[float, float]:
+        """Move to ``(pan, tilt)`` rad and wait; return the angles reached.
+
+        Refused before anything is sent when out of limits. Halts the unit and
+        raises :class:`PtuError` on cancel, :meth:`stop`, a limit hit, a
+        timeout or any other failure during the move.
+        """
+        why = self.violation(pan, tilt)
+        if why is not None:
+            raise MotionError(f"pan-tilt move refused: {why}")
+        target = self._to_positions(pan, tilt)
+        self._stop_requested.clear()
+        self._moving.set()
+        try:
+            start = self._raw_positions()
+            c = self.connection
+            c.transact(f"PP{target[0]}")
+            c.transact(f"TP{target[1]}")
+            duration = max(
+                abs(target[0] - start[0]) / self._speed_positions[0],
+                abs(target[1] - start[1]) / self._speed_positions[1],
+            )
+            allowed = MOVE_TIMEOUT_FACTOR * duration + MOVE_TIMEOUT_MARGIN_S
+            deadline = time.monotonic() + allowed
+            while True:
+                if cancel is not None and cancel.is_set():
+                    raise PtuError("pan-tilt move cancelled")
+                if self._stop_requested.is_set():
+                    raise PtuError("pan-tilt move stopped")
+                if c.limit_events:
+                    axis = c.limit_events[-1]
+                    raise PtuError(
+                        f"{axis} axis hit its limit: the unit lost its position and needs a "
+                        "reset (R) before further use"
+                    )
+                if self._raw_positions() == target:
+                    break
+                if time.monotonic() > deadline:
+                    raise PtuError(
+                        f"pan-tilt unit did not reach positions {target} within {allowed:.1f} s"
+                    )
+                time.sleep(POLL_INTERVAL_S)
+            c.transact("A", timeout=MOVE_TIMEOUT_MARGIN_S)
+            return self.positions()
+        except BaseException:
+            self.halt()
+            raise
+        finally:
+            self._moving.clear()
+
+    def halt(self) -> bool:
+        """Send ``H`` (stop both axes) if the port still works; never raises."""
+        try:
+            self.connection.transact("H")
+            return True
+        except PtuError:
+            return False
+
+    def stop(self) -> None:
+        """Stop any motion now (from any thread): a move in progress halts and fails."""
+        self._stop_requested.set()
+        if not self._moving.is_set():
+            self.halt()
+
+    def close(self) -> None:
+        if self._moving.is_set():
+            self.stop()
+        self.connection.close()
+
+
+class PanTiltArm:
+    """A :class:`PanTiltUnit` as an :class:`~drivers.interfaces.Arm`.
+
+    The "TCP" is the mounting plate; only poses the head's kinematics reach
+    (within :data:`planner.pan_tilt.IK_ROTATION_TOL_RAD` and
+    ``IK_POSITION_TOL_M``) are accepted. ``speed`` and ``acceleration`` of
+    :meth:`move_linear` are checked against the :class:`MotionLimits` caps
+    like an arm's; the head itself moves at its configured angular speed.
+    """
+
+    def __init__(self, unit: PanTiltUnit, limits: MotionLimits | None = None) -> None:
+        self.unit = unit
+        self.limits = limits or MotionLimits()
+
+    def actual_tcp_pose(self) -> list[float]:
+        return self.unit.tcp_pose()
+
+    def _solve(self, pose: list[float]) -> tuple[float, float]:
+        sol = inverse(self.unit.geometry, pose_to_matrix(pose))
+        if not sol.reachable:
+            raise MotionError(
+                f"pose {np.round(pose, 4).tolist()} is not reachable by the pan-tilt head "
+                f"(closest: {np.degrees(sol.rotation_error_rad):.3f} deg, "
+                f"{sol.position_error_m * 1000:.2f} mm away)"
+            )
+        why = self.unit.violation(sol.pan, sol.tilt)
+        if why is not None:
+            raise MotionError(f"pose needs {why}")
+        return sol.pan, sol.tilt
+
+    def is_reachable(self, pose: list[float]) -> bool:
+        try:
+            self._solve(pose)
+        except MotionError:
+            return False
+        return self.limits.contains(pose)
+
+    def move_linear(self, pose: list[float], speed: float, acceleration: float) -> None:
+        if speed > self.limits.max_speed or acceleration > self.limits.max_acceleration:
+            raise MotionError(
+                f"speed {speed} m/s / acceleration {acceleration} m/s^2 above the caps "
+                f"{self.limits.max_speed} / {self.limits.max_acceleration}"
+            )
+        if not self.limits.contains(pose):
+            raise MotionError(f"pose {np.round(pose, 4).tolist()} outside the workspace box")
+        self.unit.move_to(*self._solve(pose))
+
+    def stop(self) -> None:
+        self.unit.stop()
+
+    def close(self) -> None:
+        self.unit.close()
+
+
+def _geometry_from_options(options: dict[str, list[str]]) -> PanTiltGeometry:
+    kwargs: dict[str, Any] = {}
+    try:
+        if "tilt_height" in options:
+            kwargs["tilt_height"] = float(options.pop("tilt_height")[0])
+        if "axis_offset" in options:
+            kwargs["axis_offset"] = float(options.pop("axis_offset")[0])
+        if "camera_offset" in options:
+            values = [float(v) for v in options.pop("camera_offset")[0].split(",")]
+            if len(values) != 3:
+                raise ValueError("camera_offset needs x,y,z")
+            kwargs["camera_offset"] = values
+    except ValueError as exc:
+        raise ValueError(f"ptu URL: bad head geometry option ({exc})") from None
+    return head_geometry(**kwargs)
+
+
+def open_ptu(
+    url: str,
+    geometry: PanTiltGeometry | None = None,
+    limits: PanTiltLimits | None = None,
+    log_path: Path | None = None,
+) -> PanTiltUnit:
+    """Open ``ptu:///dev/ttyUSB0?baud=9600[&timeout=..][&speed=deg/s][&geometry...]``."""
+    settings, options = parse_ptu_url(url)
+    speed = None
+    if "speed" in options:
+        try:
+            speed = np.deg2rad(float(options.pop("speed")[0]))
+        except ValueError:
+            raise ValueError(f"ptu URL {url!r}: bad speed") from None
+    url_geometry = _geometry_from_options(options)
+    if options:
+        raise ValueError(f"ptu URL {url!r}: unknown options {sorted(options)}")
+    connection = PtuConnection.open(settings, log_path)
+    return PanTiltUnit(connection, geometry or url_geometry, limits, speed)
+
+
+def open_ptu_arm(url: str, limits: MotionLimits | None = None) -> PanTiltArm:
+    """The registry's entry: a pan-tilt unit as an arm."""
+    return PanTiltArm(open_ptu(url), limits)
