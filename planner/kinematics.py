@@ -210,14 +210,14 @@ def _wrist_angles(R16: np.ndarray, q6_singular: float) -> list[tuple[float, floa
 def _nearest_equivalent(model: URModel, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray | None:
     """``q`` with each joint moved by a multiple of 2 pi to the angle nearest ``q_ref``
     within its limits; ``None`` when some joint has no such angle in its range."""
-    out = np.empty(6)
-    for j, (angle, ref, lo, hi) in enumerate(zip(q, q_ref, model.q_min, model.q_max, strict=True)):
-        copies = angle + _TWO_PI * np.arange(-2, 3)
-        copies = copies[(copies >= lo) & (copies <= hi)]
-        if copies.size == 0:
-            return None
-        out[j] = copies[np.argmin(np.abs(copies - ref))]
-    return out
+    copies = q[:, None] + _TWO_PI * np.arange(-2, 3)  # (6, 5)
+    inside = (copies >= np.asarray(model.q_min)[:, None]) & (
+        copies <= np.asarray(model.q_max)[:, None]
+    )
+    if not np.all(inside.any(axis=1)):
+        return None
+    distance = np.where(inside, np.abs(copies - np.asarray(q_ref)[:, None]), np.inf)
+    return copies[np.arange(6), np.argmin(distance, axis=1)]
 
 
 def inverse(
@@ -227,10 +227,10 @@ def inverse(
     (default: a typical elbow-up, wrist-down configuration) among all solutions;
     ``None`` when the pose is out of reach.
 
-    Closed form (:func:`inverse_all`), each solution verified by forward
-    kinematics to :data:`IK_TOLERANCE` (polished by least squares if round-off
-    leaves it short); the numeric solver from typical configurations is the
-    fallback if no closed-form solution survives.
+    Closed form (:func:`inverse_all`, complete: no closed-form solution within
+    the limits means none exists), each solution verified by forward
+    kinematics to :data:`IK_TOLERANCE` and polished by least squares if
+    round-off near a singularity leaves it short.
     """
     shoulder = np.array([0.0, 0.0, model.d[0]])
     if np.linalg.norm(T_base_tcp[:3, 3] - shoulder) > sum(map(abs, model.a + model.d[3:])):
@@ -247,13 +247,7 @@ def inverse(
                 continue
         if best is None or np.linalg.norm(cand - q_ref) < np.linalg.norm(best - q_ref):
             best = cand
-    if best is not None:
-        return best
-    for q0 in (q_ref, *(np.asarray(s) for s in _SEEDS)):
-        q = _polish(model, q0, T_base_tcp)
-        if q is not None:
-            return q
-    return None
+    return best
 
 
 # --------------------------------------------------------------------------- straight-line moves

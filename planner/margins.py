@@ -1,0 +1,177 @@
+"""The planner's named constants: what a plan must clear, and by how much.
+
+The solvers' thresholds (:mod:`solver.thresholds`, :mod:`solver.stereo_thresholds`)
+decide when data are refused; a plan must clear them with a margin, so that
+pose noise, perspective and pixel noise on the real cell do not push it back
+under. Every planner requirement is written here as a solver threshold times
+a margin, or, where the solver has no counterpart (visibility, travel), with
+the line that says how it was chosen. Angles in degrees, lengths in metres,
+image quantities in pixels or fractions of the image.
+"""
+
+from __future__ import annotations
+
+from solver import stereo_thresholds as sth
+from solver import thresholds as th
+
+# ---- uniqueness (seed 000, section 4) ------------------------------------------
+
+AXIS_ANGLE_MARGIN = 5.0
+"""Condition (i): a plan's widest angle between two rotation axes must be this
+many times the solver's :data:`solver.thresholds.MIN_AXIS_ANGLE_DEG`."""
+
+MIN_AXIS_ANGLE_DEG = AXIS_ANGLE_MARGIN * th.MIN_AXIS_ANGLE_DEG
+"""15 degrees with the solver's 3: the eq. (9) spectrum of two axes 15-20 degrees
+apart is near the solver's weak-motion warning (thresholds.py), so this is the
+least a plan may have; the planner's own designs spread axes over 60-90."""
+
+EQ9_MARGIN = 2.0
+"""The noise-free eq. (9) spectrum ``s8/s1`` of a plan must be this many times
+the solver's weak-motion warning level :data:`solver.thresholds.EQ9_WEAK_MOTION_WARNING`."""
+
+MIN_EQ9_SECOND_SMALLEST = EQ9_MARGIN * th.EQ9_WEAK_MOTION_WARNING
+"""0.1: the planner's 30-degree designs give 0.17 (3 views) to 0.45; seed 000's
+jittered 12-view set 0.1-0.45 (thresholds.py)."""
+
+FIXED_POINT_MARGIN = 2.0
+"""Scale: the motions' common-fixed-point residual must be this many times the
+solver's :data:`solver.thresholds.SCALE_FIXED_POINT_TOL` (the solver refuses
+below it even when eq. (10) is well conditioned)."""
+
+MIN_FIXED_POINT_RESIDUAL = FIXED_POINT_MARGIN * th.SCALE_FIXED_POINT_TOL
+"""0.04 of the translations' norm: a look-at orbit gives 0 (to round-off)."""
+
+EQ10_CONDITION_MARGIN = 5.0
+"""Scale: the noise-free eq. (10) condition number of a plan must be this many
+times below the solver's :data:`solver.thresholds.SCALE_CONDITION_MAX`."""
+
+MAX_EQ10_CONDITION = th.SCALE_CONDITION_MAX / EQ10_CONDITION_MARGIN
+"""200: the planner's designs give 30-150. The condition number catches what the
+fixed-point test cannot: views that keep the scene centre on one image point
+(look-at views, whatever their distances and rolls) leave eq. (10)'s
+right-hand side zero and the system singular (condition ~1e15 in simulation)."""
+
+SCREW_FRACTION_CLEAR = 0.1
+"""Reported, not required: a motion whose translation has at least this fraction
+along its rotation axis is a clear screw motion (condition (ii) of seed 000,
+sufficient but not necessary: non-concurrent axes also fix the scale)."""
+
+# ---- stereo (seed 001) ---------------------------------------------------------
+
+STEREO_ROTATION_MARGIN = 3.0
+"""Each stereo motion must rotate by this many times the stereo solver's
+:data:`solver.stereo_thresholds.MIN_ROTATION_DEG`."""
+
+MIN_STEREO_ROTATION_DEG = STEREO_ROTATION_MARGIN * sth.MIN_ROTATION_DEG
+"""9 degrees (SEED_NOTES.md: under ~3 degrees is useless with noise)."""
+
+STEREO_AXIS_PLANE_MARGIN = 3.0
+"""Each stereo motion's axis (camera frame) must be this many times the stereo
+solver's :data:`solver.stereo_thresholds.MIN_AXIS_PLANE_DEG` away from the
+camera's x-z and y-z planes (eq. (22) is 0/0 in them)."""
+
+MIN_STEREO_AXIS_PLANE_DEG = STEREO_AXIS_PLANE_MARGIN * sth.MIN_AXIS_PLANE_DEG
+"""15 degrees: pan (axis = camera y), tilt (x) and roll (z) are all in a plane."""
+
+STEREO_SCREW_MARGIN = 3.0
+"""Each stereo motion's planarity ratio (s3/s1 of ``H - I``) must be this many
+times the stereo solver's :data:`solver.stereo_thresholds.PLANAR_MOTION_RATIO`
+(eq. (22) rejects planar motions)."""
+
+MIN_STEREO_SCREW_RATIO = STEREO_SCREW_MARGIN * sth.PLANAR_MOTION_RATIO
+"""0.06, computed by the planner on the Euclidean motion in a frame centred on
+the scene with unit scene radius (the solver measures it on the point-normalised
+projective reconstruction: the same quantity up to that frame's choice)."""
+
+MIN_STEREO_GOOD_MOTIONS = 2
+"""The stereo method combines motions by a median and rejects 14-56 % of single
+noisy motions (SEED_NOTES.md): fewer than two good motions is refused."""
+
+# ---- the planner's designs -------------------------------------------------------
+
+MAX_TILT_DEG = 30.0
+"""How far a planned view's direction to the scene turns from the start's. In
+simulation (1100 px, 5 cm scene at 50 cm, 0.5 px) the rotation error falls from
+0.32 (10 degrees) to 0.11 (30 degrees); beyond ~30-40 degrees of viewpoint
+change feature descriptors stop matching reliably (seed 000 used a 25-degree
+cone)."""
+
+MAX_ROLL_DEG = 30.0
+"""Roll about the line of sight added to the tilt: it tilts the rotation axes
+out of the image plane (rotation error 0.108 -> 0.082 deg at 30 degrees of tilt,
+simulation), and rotation-invariant descriptors do not mind it."""
+
+TILT_FALLBACKS = (1.0, 0.75, 0.5)
+"""Fractions of the tilt tried, in turn, for a view out of reach or out of view."""
+
+AZIMUTH_FALLBACKS_DEG = (0.0, 20.0, -20.0, 40.0, -40.0)
+"""... and turns of its azimuth about the line of sight."""
+
+SHIFT_STEPS_PX = (10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 60.0, 80.0)
+"""Image shifts of the scene centre (px, planned views against the start) tried,
+smallest first, until eq. (10) and the fixed-point test clear their margins.
+A shift is what makes the scale (and the sign of eq. (10)'s ``mu``, hence the
+hand-eye rotation) observable, and what costs the affine bias on a real
+camera: in simulation the bias grew from ~0.5 to ~2.5 degrees between 20 and
+40 px; the smallest shift that clears the margins is taken."""
+
+SHIFT_DIRECTIONS = 8
+"""Image directions of the shift tried (equally spaced); the one with the
+least predicted perspective bias is kept (it varied 4x with direction)."""
+
+# ---- visibility and the affine model ---------------------------------------------
+
+IMAGE_MARGIN_FRACTION = 0.05
+"""The scene's disc must stay this fraction of the image's smaller side inside
+the image border (feature detectors ignore a border; lens distortion grows there)."""
+
+MAX_CENTRE_OFFSET_FRACTION = 0.15
+"""Reason ``off_centre`` (marginal) when the scene centre's image is farther
+than this fraction of the smaller image side from the image centre: the affine
+model's bias on a real camera is about the angle between the optical axis and
+the ray to the scene (SEED_NOTES.md), ~8 degrees at 15 % of a 60-degree view."""
+
+MIN_SCENE_FRACTION = 0.05
+"""Reason ``scene_small`` (marginal) when the scene's image diameter is below this
+fraction of the smaller image side: few features, poor conditioning."""
+
+MAX_RELIEF_RATIO = 0.25
+"""Verdict ``depth_out_of_range`` (affine method) when the scene radius exceeds
+this fraction of its distance in some view: perspective then dominates (at 0.25
+the near and far sides of the scene differ by 67 % in magnification)."""
+
+FAIR_RELIEF_RATIO = 0.12
+"""Reason (marginal) above this relief ratio: seed 000's 5x4x4 cm box at 50 cm
+has 0.075 and already costs ~2.7 degrees of affine bias (SEED_NOTES.md)."""
+
+MAX_DEPTH_VARIATION = 0.15
+"""Reason (marginal) when a view's scene distance differs from the start's by
+more than this fraction: the affine camera is one fixed projection, so its
+magnification must not change much between views."""
+
+MARGINAL_BIAS_DEG = 2.0
+"""Reason ``perspective_bias`` (marginal) when the predicted affine bias on a
+pinhole camera of the stated field of view exceeds this (the perspective
+refinement removes it; the closed form alone does not)."""
+
+# ---- motion ---------------------------------------------------------------------
+
+MAX_MOTION_TIME_S = 300.0
+"""Reason ``slow`` (marginal) when the speed caps make the routine's motion take
+longer than this (5 minutes: a calibration should not hold a cell longer)."""
+
+MAX_ORDER_REPAIRS = 6
+"""Orderings tried when a straight-line move of the shortest one is infeasible."""
+
+# ---- prediction ---------------------------------------------------------------------
+
+PREDICTION_TRACKS = 100
+"""Tracks assumed in the predicted accuracy (the error scales as 1/sqrt(tracks))."""
+
+PREDICTION_TRIALS = 40
+"""Monte Carlo trials of the predicted accuracy: the median of 40 trials is within
+~15 % of the true median (its relative standard error ~1.25/sqrt(40))."""
+
+DESIGN_TRIALS = 12
+"""Trials per candidate design when the planner compares designs (common
+random numbers, so differences are not noise)."""

@@ -1,0 +1,835 @@
+"""The motion planner: robot displacements that make the calibration unique and well
+conditioned, and the same checks on any list of poses.
+
+Seed 000, section 4: the hand-eye rotation, the affine intrinsics and the
+metric scale are unique when (i) two motions ``B_1i`` rotate about clearly
+different axes and (ii) the scale is observable, which seed 000 guarantees by
+a screw motion and which also holds for axes that do not meet in one point
+(SEED_NOTES.md). A look-at orbit fails (ii): every axis passes through the
+scene centre. So does any set of views that keeps the scene centre on one
+image point: eq. (10)'s right-hand side, the image motion of the scene's
+centroid, is then zero (:mod:`planner.margins`, ``MAX_EQ10_CONDITION``).
+
+:func:`plan` designs the views as the start view turned about the scene centre
+(:mod:`planner.views`): tilts of the line of sight at azimuths spread round the
+start image (distinct axes), rolls about it (axes out of the image plane), and
+one small image shift of the scene against the start (the scale, hence the
+sign of eq. (10)'s ``mu``). It keeps each view reachable (closed-form IK within
+joint limits, inside the workspace box), the scene inside the image and near
+its centre at the start's distance (the affine model's fair range), picks the
+design with the smallest predicted error (:mod:`planner.predict`), orders the
+views for short travel with every straight-line move feasible, and predicts
+the accuracy. :func:`check` runs the same checks on any poses.
+
+For the stereo method (seed 001) each motion between consecutive views (what
+:func:`solver.stereo.solve_stereo` uses by default) must rotate clearly, about
+an axis clear of the camera's x-z and y-z planes (eq. (22) is 0/0 there), and
+not be planar (eq. (22) rejects planar motions).
+
+Frames: poses are ``T_base_tcp`` in UR's ``[x, y, z, rx, ry, rz]``;
+``T_camera_tcp`` maps TCP-frame coordinates to camera-frame ones; motions
+``B_1i = T_i^-1 T_1`` (TCP frame of view 1 to that of view i).
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from drivers.interfaces import MotionLimits
+from planner import margins as mg
+from planner.kinematics import (
+    HOME_JOINTS,
+    ROTATION_LEVER_ARM_M,
+    URModel,
+    get_model,
+    inverse,
+    linear_path,
+    motion_duration,
+)
+from planner.predict import (
+    SceneModel,
+    conditioning,
+    design_score,
+    perspective_bias,
+    predict,
+    start_depth,
+)
+from planner.views import ViewCamera, ViewDesign, Visibility, designed_camera_pose, visibility
+from solver import thresholds as th
+from solver.observations import matrix_to_pose, pose_to_matrix
+from solver.result import to_jsonable
+
+METHODS = ("affine", "stereo")
+MAX_VIEWS = 60
+
+
+class PlanError(ValueError):
+    """A malformed plan request; ``field`` names the offending field."""
+
+    def __init__(self, field_path: str, message: str) -> None:
+        super().__init__(f"{field_path}: {message}")
+        self.field = field_path
+        self.reason = message
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """What the planner needs to know (see the contract in notes/contracts.md)."""
+
+    start_pose: list[float]  # T_base_tcp of the start, UR [x, y, z, rx, ry, rz]
+    robot: str = "ur5e"  # ur3e | ur5e | ur10e | ur16e
+    scene_distance: float = 0.5  # m along the camera's optical axis at the start pose
+    scene_radius: float = 0.05  # m
+    scene_centre_base: list[float] | None = None  # overrides scene_distance when given
+    n_views: int = 6  # positions including the start (the method needs >= 3)
+    method: str = "affine"  # "affine" | "stereo"
+    T_camera_tcp_nominal: list[list[float]] | None = None  # None: camera axes = TCP axes
+    image_size: tuple[int, int] = (1280, 960)
+    fov_deg: tuple[float, float] = (60.0, 47.0)  # horizontal, vertical
+    limits: MotionLimits = field(default_factory=MotionLimits)
+    noise_px: float = 0.5  # for the predicted accuracy
+    seed: int = 0
+
+
+@dataclass
+class Plan:
+    """Planned (or checked) poses, the verdict on them and what is predicted."""
+
+    poses: list[list[float]]  # base<-TCP UR poses, the first is the start
+    verdict: str  # "ok" or a named reason
+    reasons: list[str]  # one per failed or marginal condition
+    predicted: dict[str, Any]
+
+    def to_document(self) -> dict[str, Any]:
+        """``{"poses", "verdict", "reasons", "predicted"}``, JSON-ready."""
+        return to_jsonable(
+            {
+                "poses": self.poses,
+                "verdict": self.verdict,
+                "reasons": self.reasons,
+                "predicted": self.predicted,
+            }
+        )
+
+
+VERDICT_ORDER = (
+    "insufficient_views",
+    "degenerate_motion",
+    "scale_unobservable",
+    "unreachable",
+    "out_of_view",
+    "depth_out_of_range",
+)
+"""The verdict is the first failed condition in this order (the motions' own
+defects first: they do not go away by moving the cell)."""
+
+
+# --------------------------------------------------------------------------- validation
+
+
+@dataclass(frozen=True)
+class _Setup:
+    """A validated request, in the planner's terms."""
+
+    request: PlanRequest
+    model: URModel
+    T_base_tcp_start: np.ndarray
+    scene: SceneModel
+
+    @property
+    def T_base_camera_start(self) -> np.ndarray:
+        return self.scene.camera_poses(self.T_base_tcp_start[None])[0]
+
+
+def _finite(value: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise PlanError(where, f"expected numbers of shape {shape}, got {value!r}") from None
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        raise PlanError(where, f"expected finite numbers of shape {shape}, got {value!r}")
+    return arr
+
+
+def _positive(value: Any, where: str) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+        raise PlanError(where, f"expected a positive number, got {value!r}")
+    if not math.isfinite(value):
+        raise PlanError(where, f"expected a finite number, got {value!r}")
+    return float(value)
+
+
+def _setup(request: PlanRequest) -> _Setup:
+    """Check every field of ``request``; :class:`PlanError` names the first bad one."""
+    T_start = pose_to_matrix(_finite(request.start_pose, (6,), "start_pose"))
+    try:
+        model = get_model(str(request.robot))
+    except KeyError as exc:
+        raise PlanError("robot", str(exc.args[0])) from None
+    radius = _positive(request.scene_radius, "scene_radius")
+    if request.method not in METHODS:
+        raise PlanError("method", f"expected one of {list(METHODS)}, got {request.method!r}")
+    n = request.n_views
+    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_VIEWS:
+        raise PlanError("n_views", f"expected an integer in 1..{MAX_VIEWS}, got {n!r}")
+    if request.T_camera_tcp_nominal is None:
+        T_camera_tcp = np.eye(4)
+    else:
+        T_camera_tcp = _finite(request.T_camera_tcp_nominal, (4, 4), "T_camera_tcp_nominal")
+        R = T_camera_tcp[:3, :3]
+        if not (
+            np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+            and np.linalg.det(R) > 0
+            and np.allclose(T_camera_tcp[3], [0, 0, 0, 1])
+        ):
+            raise PlanError("T_camera_tcp_nominal", "expected a rigid 4x4 transform")
+    size = request.image_size
+    if (
+        not isinstance(size, list | tuple)
+        or len(size) != 2
+        or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)
+    ):
+        raise PlanError(
+            "image_size", f"expected [width, height] as positive integers, got {size!r}"
+        )
+    fov = _finite(request.fov_deg, (2,), "fov_deg")
+    if not np.all((fov > 0) & (fov < 180)):
+        raise PlanError("fov_deg", f"expected two angles in (0, 180) degrees, got {list(fov)}")
+    lim = request.limits
+    _positive(lim.max_speed, "limits.max_speed")
+    _positive(lim.max_acceleration, "limits.max_acceleration")
+    lo = _finite(lim.workspace_min, (3,), "limits.workspace_min")
+    hi = _finite(lim.workspace_max, (3,), "limits.workspace_max")
+    if not np.all(lo < hi):
+        raise PlanError("limits.workspace_max", "expected every coordinate above workspace_min")
+    noise = request.noise_px
+    if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0 <= noise < 100:
+        raise PlanError("noise_px", f"expected a number in [0, 100) px, got {noise!r}")
+    if isinstance(request.seed, bool) or not isinstance(request.seed, int):
+        raise PlanError("seed", f"expected an integer, got {request.seed!r}")
+    T_base_camera = T_start @ np.linalg.inv(T_camera_tcp)
+    if request.scene_centre_base is not None:
+        centre = _finite(request.scene_centre_base, (3,), "scene_centre_base")
+    else:
+        distance = _positive(request.scene_distance, "scene_distance")
+        centre = T_base_camera[:3, 3] + distance * T_base_camera[:3, 2]
+    camera = ViewCamera.from_fov((int(size[0]), int(size[1])), (float(fov[0]), float(fov[1])))
+    return _Setup(request, model, T_start, SceneModel(centre, radius, camera, T_camera_tcp))
+
+
+# --------------------------------------------------------------------------- the checks
+
+
+@dataclass
+class _Findings:
+    """Failed conditions (by verdict) and marginal ones, as they are found."""
+
+    failed: dict[str, list[str]] = field(default_factory=dict)
+    marginal: list[str] = field(default_factory=list)
+
+    def fail(self, verdict: str, reason: str) -> None:
+        self.failed.setdefault(verdict, []).append(f"{verdict}: {reason}")
+
+    def note(self, name: str, reason: str) -> None:
+        self.marginal.append(f"{name}: {reason}")
+
+    def verdict(self) -> str:
+        return next((v for v in VERDICT_ORDER if v in self.failed), "ok")
+
+    def reasons(self) -> list[str]:
+        ordered = [r for v in VERDICT_ORDER for r in self.failed.get(v, [])]
+        return ordered + self.marginal
+
+
+def _check_motions(pred: dict[str, Any], shift_px: float, method: str, f: _Findings) -> None:
+    """Seed 000's uniqueness condition (section 4) with the planner's margins.
+
+    ``shift_px``: how far the scene centre's image moves from the start's, at most.
+    """
+    motions = pred["motions"]
+    angles = np.asarray(motions["rotation_angles_deg"])
+    if not np.any(angles > th.MIN_ROTATION_DEG):
+        f.fail(
+            "degenerate_motion",
+            f"no motion rotates by more than {th.MIN_ROTATION_DEG:g} deg (pure translations): "
+            "eq. (9) cannot fix the affine-to-Euclidean upgrade (seed 000, section 4 (i))",
+        )
+        return
+    spread = motions["max_axis_angle_deg"]
+    if spread < mg.MIN_AXIS_ANGLE_DEG:
+        f.fail(
+            "degenerate_motion",
+            f"the rotation axes are {spread:.1f} deg apart at most (a single rotation axis); "
+            f"a plan needs two at {mg.MIN_AXIS_ANGLE_DEG:g} deg or more "
+            f"(the solver refuses below {th.MIN_AXIS_ANGLE_DEG:g})",
+        )
+        return  # X1 is not determined, so eq. (10), built on it, says nothing
+    if pred["eq9_second_smallest_relative"] < mg.MIN_EQ9_SECOND_SMALLEST:
+        f.fail(
+            "degenerate_motion",
+            f"eq. (9) is weakly conditioned: s8/s1 = {pred['eq9_second_smallest_relative']:.3f} "
+            f"< {mg.MIN_EQ9_SECOND_SMALLEST:g} (rotations too small or axes too close)",
+        )
+        return
+    if method == "stereo":
+        return  # the stereo method does not use eq. (10); its own checks follow
+    fp = motions["fixed_point_residual"]
+    cond = pred["eq10_condition"]
+    if fp < mg.MIN_FIXED_POINT_RESIDUAL:
+        f.fail(
+            "scale_unobservable",
+            f"every motion is a rotation about an axis through one point (fixed-point "
+            f"residual {fp:.3f} < {mg.MIN_FIXED_POINT_RESIDUAL:g}, eq. (10) condition "
+            f"{cond:.3g}): translations orthogonal to concurrent axes, as in a look-at orbit "
+            "or on a pan-tilt head; add screw pitch or non-concurrent axes",
+        )
+    elif not cond <= mg.MAX_EQ10_CONDITION:
+        f.fail(
+            "scale_unobservable",
+            f"eq. (10) condition number {cond:.3g} > {mg.MAX_EQ10_CONDITION:g}: the scene "
+            f"centre's image moves {shift_px:.0f} px at most, too little for its image motion "
+            "to fix the scale and the sign of mu; shift the scene in the image between views",
+        )
+
+
+def _camera_motion(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Angle (deg), unit axis and translation of the camera motion from view a to b, in
+    camera-a coordinates (``T_camera_a <- camera_b``)."""
+    M = np.linalg.inv(T_a) @ T_b
+    rv = Rotation.from_matrix(M[:3, :3]).as_rotvec()
+    angle = float(np.linalg.norm(rv))
+    axis = rv / angle if angle > 0 else np.zeros(3)
+    return float(np.degrees(angle)), axis, M[:3, 3]
+
+
+def stereo_pair_problems(
+    T_base_camera_a: np.ndarray, T_base_camera_b: np.ndarray, scene: SceneModel
+) -> list[str]:
+    """Why the rig motion between two views is poor for seed 001 (empty: it is good)."""
+    angle, axis, _t = _camera_motion(T_base_camera_a, T_base_camera_b)
+    problems = []
+    if angle < mg.MIN_STEREO_ROTATION_DEG:
+        return [f"rotates {angle:.1f} deg < {mg.MIN_STEREO_ROTATION_DEG:g}"]
+    plane = np.degrees(np.arcsin(np.minimum(np.abs(axis), 1.0)))  # to the planes x=0, y=0
+    if min(plane[0], plane[1]) < mg.MIN_STEREO_AXIS_PLANE_DEG:
+        which = "y-z" if plane[0] < plane[1] else "x-z"
+        problems.append(
+            f"axis {min(plane[0], plane[1]):.1f} deg from the camera's {which} plane "
+            f"< {mg.MIN_STEREO_AXIS_PLANE_DEG:g} (eq. (22) is 0/0 there)"
+        )
+    ratio = _planar_ratio(T_base_camera_a, T_base_camera_b, scene)
+    if ratio < mg.MIN_STEREO_SCREW_RATIO:
+        problems.append(
+            f"nearly planar (s3/s1 of H - I {ratio:.3f} < {mg.MIN_STEREO_SCREW_RATIO:g}): "
+            "translation orthogonal to the axis; eq. (22) rejects planar motions"
+        )
+    return problems
+
+
+def _planar_ratio(T_a: np.ndarray, T_b: np.ndarray, scene: SceneModel) -> float:
+    """Seed 001, section 4.2's motion type, on the Euclidean motion: the third over the
+    first singular value of ``H - I`` in a frame centred on the scene with unit
+    scene radius (0 for a planar motion)."""
+    M = np.linalg.inv(T_a) @ T_b
+    c = np.linalg.inv(T_a)[:3, :3] @ scene.centre_base + np.linalg.inv(T_a)[:3, 3]
+    R = M[:3, :3]
+    t_centred = (M[:3, 3] + R @ c - c) / scene.radius
+    H_minus_I = np.zeros((4, 4))
+    H_minus_I[:3, :3] = R - np.eye(3)
+    H_minus_I[:3, 3] = t_centred
+    s = np.linalg.svd(H_minus_I, compute_uv=False)
+    return float(s[2] / s[0]) if s[0] > 0 else 0.0
+
+
+def _check_stereo(T_base_camera: np.ndarray, setup: _Setup, f: _Findings) -> dict[str, Any]:
+    good, details = 0, []
+    for i in range(1, len(T_base_camera)):
+        problems = stereo_pair_problems(T_base_camera[i - 1], T_base_camera[i], setup.scene)
+        good += not problems
+        details.append({"views": [i - 1, i], "problems": problems})
+        for p in problems:
+            f.note("stereo_motion", f"views {i - 1}->{i}: {p}")
+    if good < mg.MIN_STEREO_GOOD_MOTIONS:
+        f.fail(
+            "degenerate_motion",
+            f"{good} consecutive motion(s) fit seed 001's closed form; "
+            f"the stereo method needs {mg.MIN_STEREO_GOOD_MOTIONS}",
+        )
+    return {"good_motions": good, "motions": details}
+
+
+def _check_reach(
+    T_base_tcp: np.ndarray, setup: _Setup, f: _Findings
+) -> tuple[list[list[float]] | None, list[float]]:
+    """Every pose inside the box and within joint limits, every straight move feasible;
+    the joint positions and each move's time (None where unknown)."""
+    lim = setup.request.limits
+    model = setup.model
+    q = inverse(model, T_base_tcp[0], HOME_JOINTS)
+    joints: list[list[float]] = []
+    times: list[float] = []
+    for i, T in enumerate(T_base_tcp):
+        if not lim.contains(T[:3, 3]):
+            f.fail(
+                "unreachable",
+                f"pose {i} at {np.round(T[:3, 3], 3).tolist()} m is outside the workspace box "
+                f"{list(lim.workspace_min)}..{list(lim.workspace_max)}",
+            )
+        if q is None:
+            break
+        if i == 0:
+            joints.append(q.tolist())
+            continue
+        path = linear_path(model, T_base_tcp[i - 1], q, T)
+        if not path.feasible:
+            reached = inverse(model, T, q)
+            where = (
+                f"pose {i} is out of reach of the {model.name} within its joint limits"
+                if reached is None
+                else f"the straight move from pose {i - 1} to pose {i}: {path.failure}"
+            )
+            f.fail("unreachable", where)
+            q = reached
+            if q is None:
+                break
+            joints.append(q.tolist())
+            continue
+        t_linear = motion_duration(path.distance, lim.max_speed, lim.max_acceleration)
+        joint_travel = np.abs(np.diff(np.vstack([q, *path.joints]), axis=0)).sum(axis=0)
+        times.append(max(t_linear, float(joint_travel.max()) / model.max_joint_speed))
+        q = path.joints[-1]
+        joints.append(q.tolist())
+    if q is None and not joints:
+        f.fail("unreachable", f"the start pose is out of reach of the {model.name}")
+    if len(joints) < len(T_base_tcp):
+        return None, times
+    return joints, times
+
+
+def _check_view(i: int, vis: Visibility, setup: _Setup, depth0: float, f: _Findings) -> None:
+    camera = setup.scene.camera
+    r = setup.scene.radius
+    if vis.centre_px is None:
+        f.fail("out_of_view", f"pose {i}: the scene is behind the camera or around it")
+        return
+    if not vis.in_view(camera):
+        margin = mg.IMAGE_MARGIN_FRACTION * min(camera.image_size)
+        f.fail(
+            "out_of_view",
+            f"pose {i}: the scene (centre at {np.round(vis.centre_px, 1).tolist()} px, radius "
+            f"{vis.radius_px:.0f} px) is {max(0.0, margin - vis.border_px):.0f} px short of "
+            f"staying {margin:.0f} px inside the image",
+        )
+    if vis.centre_offset_px > mg.MAX_CENTRE_OFFSET_FRACTION * min(camera.image_size):
+        f.note(
+            "off_centre",
+            f"pose {i}: the scene centre is {vis.centre_offset_px:.0f} px from the image centre "
+            "(the affine model's bias grows with it)",
+        )
+    if 2 * vis.radius_px < mg.MIN_SCENE_FRACTION * min(camera.image_size):
+        f.note("scene_small", f"pose {i}: the scene is {2 * vis.radius_px:.0f} px across")
+    if setup.request.method != "affine":
+        return
+    relief = r / vis.depth_m
+    if relief > mg.MAX_RELIEF_RATIO:
+        f.fail(
+            "depth_out_of_range",
+            f"pose {i}: scene radius / distance = {relief:.2f} > {mg.MAX_RELIEF_RATIO:g}: "
+            "too close for an affine camera",
+        )
+    elif relief > mg.FAIR_RELIEF_RATIO:
+        f.note("relief", f"pose {i}: scene radius / distance = {relief:.2f}")
+    if i and abs(vis.depth_m / depth0 - 1) > mg.MAX_DEPTH_VARIATION:
+        f.note(
+            "depth_variation",
+            f"pose {i}: scene distance {vis.depth_m:.3f} m against {depth0:.3f} m at the start",
+        )
+
+
+def _evaluate(T_base_tcp: np.ndarray, setup: _Setup) -> Plan:
+    """All checks and the prediction for poses ``(n, 4, 4)``."""
+    req = setup.request
+    f = _Findings()
+    poses = [matrix_to_pose(T) for T in T_base_tcp]
+    n = len(T_base_tcp)
+    T_base_camera = setup.scene.camera_poses(T_base_tcp)
+    vis = [
+        visibility(T, setup.scene.camera, setup.scene.centre_base, setup.scene.radius)
+        for T in T_base_camera
+    ]
+    if n < th.MIN_VIEWS_AFFINE:
+        f.fail(
+            "insufficient_views",
+            f"{n} position(s); the method needs {th.MIN_VIEWS_AFFINE} "
+            "(two motions, seed 000 section 3)",
+        )
+    pred = predict(T_base_tcp, setup.scene, req.noise_px, req.seed) if n >= 2 else {}
+    if n >= 2 and pred.get("motions") is not None:
+        centres = [v.centre_px for v in vis if v.centre_px is not None]
+        shift = (
+            max(float(np.linalg.norm(np.subtract(c, centres[0]))) for c in centres)
+            if centres
+            else 0.0
+        )
+        _check_motions(pred, shift, req.method, f)
+    if req.method == "stereo" and n >= 2:
+        pred["stereo"] = _check_stereo(T_base_camera, setup, f)
+    joints, times = _check_reach(T_base_tcp, setup, f)
+    for i, v in enumerate(vis):
+        _check_view(i, v, setup, vis[0].depth_m, f)
+    bias = pred.get("perspective_bias_deg")
+    if bias is not None and bias > mg.MARGINAL_BIAS_DEG:
+        f.note(
+            "perspective_bias",
+            f"the affine closed form is predicted {bias:.1f} deg off on a pinhole camera "
+            "(refine it with a perspective model)",
+        )
+    total = float(sum(times))
+    if total > mg.MAX_MOTION_TIME_S:
+        f.note("slow", f"the moves take {total:.0f} s at the speed caps")
+    pred["motion_time_s"] = total
+    pred["move_times_s"] = times
+    pred["travel_m"] = float(np.sum(np.linalg.norm(np.diff(T_base_tcp[:, :3, 3], axis=0), axis=1)))
+    pred["joint_positions"] = joints
+    pred["views"] = [
+        {
+            "depth_m": v.depth_m,
+            "scene_centre_px": v.centre_px,
+            "scene_radius_px": v.radius_px,
+            "border_px": v.border_px,
+        }
+        for v in vis
+    ]
+    pred["method"] = req.method
+    return Plan(poses, f.verdict(), f.reasons(), pred)
+
+
+def check(poses: list[list[float]], request: PlanRequest | None = None) -> Plan:
+    """The planner's checks on any poses (an operator's own, or recorded ones).
+
+    The first pose is the start: the scene estimate (``scene_distance`` along
+    its optical axis, or ``scene_centre_base``), the mount, the camera and the
+    robot come from ``request`` (default: :class:`PlanRequest` with this start).
+    Raises :class:`PlanError` naming a malformed field.
+    """
+    if not isinstance(poses, list | tuple) or not poses:
+        raise PlanError("poses", "expected a non-empty list of [x, y, z, rx, ry, rz]")
+    T = np.stack([pose_to_matrix(_finite(p, (6,), f"poses[{i}]")) for i, p in enumerate(poses)])
+    if request is None:
+        request = PlanRequest(start_pose=[float(v) for v in poses[0]])
+    setup = _setup(request)
+    setup = _Setup(setup.request, setup.model, T[0], setup.scene)
+    return _evaluate(T, setup)
+
+
+# --------------------------------------------------------------------------- planning
+
+
+def _azimuth_patterns(m: int, method: str) -> list[np.ndarray]:
+    """Azimuths (rad) of the ``m`` planned views' tilts, one array per pattern.
+
+    Affine: spread round the circle (axes spread over the image plane, views
+    all round the scene), in two interleavings for even and odd ``m``. Stereo:
+    on the diagonals of the image (axes clear of the camera's x-z and y-z
+    planes), turned by +-15 degrees from one round to the next.
+    """
+    i = np.arange(m)
+    if method == "stereo":
+        jitter = np.radians(15.0) * np.array([0.0, 1.0, -1.0])[(i // 4) % 3]
+        return [np.radians(45.0) + i * np.pi / 2 + jitter]
+    return [2 * np.pi * i / m, np.pi * i / m + np.pi * (i % 2)]
+
+
+def _candidate_designs(m: int, method: str) -> list[list[ViewDesign]]:
+    tilt, roll = np.radians(mg.MAX_TILT_DEG), np.radians(mg.MAX_ROLL_DEG)
+    signs = np.where(np.arange(m) % 2 == 0, -1.0, 1.0)
+    designs = []
+    for azimuths in _azimuth_patterns(m, method):
+        for phase in np.arange(4) * (2 * np.pi / max(m, 1)) / 4:
+            for roll_signs in (signs, -signs):
+                designs.append(
+                    [
+                        ViewDesign(tilt, float(a + phase), float(s * roll))
+                        for a, s in zip(azimuths, roll_signs, strict=True)
+                    ]
+                )
+    return designs
+
+
+def _view_ok(T_base_camera: np.ndarray, setup: _Setup, q_start: np.ndarray) -> bool:
+    """Pose-level checks of one designed view: box, IK, scene in the image."""
+    T_base_tcp = T_base_camera @ setup.scene.T_camera_tcp
+    if not setup.request.limits.contains(T_base_tcp[:3, 3]):
+        return False
+    vis = visibility(T_base_camera, setup.scene.camera, setup.scene.centre_base, setup.scene.radius)
+    if not vis.in_view(setup.scene.camera):
+        return False
+    return inverse(setup.model, T_base_tcp, q_start) is not None
+
+
+def _realise(
+    designs: list[ViewDesign], setup: _Setup, q_start: np.ndarray
+) -> tuple[list[ViewDesign], np.ndarray] | None:
+    """The designs made feasible one by one (smaller tilt, turned azimuth), with their
+    ``T_base_camera``; ``None`` if some view cannot be made feasible."""
+    done, poses = [], []
+    for d in designs:
+        for tilt_f in mg.TILT_FALLBACKS:
+            found = None
+            for daz in mg.AZIMUTH_FALLBACKS_DEG:
+                trial = ViewDesign(
+                    d.tilt * tilt_f, d.azimuth + math.radians(daz), d.roll, d.shift_px
+                )
+                T = designed_camera_pose(
+                    setup.T_base_camera_start, setup.scene.centre_base, setup.scene.camera, trial
+                )
+                if _view_ok(T, setup, q_start):
+                    found = (trial, T)
+                    break
+            if found is not None:
+                break
+        if found is None:
+            return None
+        done.append(found[0])
+        poses.append(found[1])
+    return done, np.stack(poses)
+
+
+def _tcp_poses(setup: _Setup, T_base_camera_views: np.ndarray) -> np.ndarray:
+    return np.concatenate(
+        [setup.T_base_tcp_start[None], T_base_camera_views @ setup.scene.T_camera_tcp]
+    )
+
+
+def _scale_ok(T_base_tcp: np.ndarray, setup: _Setup) -> bool:
+    """Eq. (10) and the fixed-point test clear their margins (noise-free)."""
+    pred = conditioning(T_base_tcp, setup.scene, start_depth(setup.scene, T_base_tcp))
+    return (
+        pred["motions"]["fixed_point_residual"] >= mg.MIN_FIXED_POINT_RESIDUAL
+        and pred["eq10_condition"] <= mg.MAX_EQ10_CONDITION
+    )
+
+
+def _choose_shift(
+    designs: list[ViewDesign], setup: _Setup, q_start: np.ndarray
+) -> tuple[list[ViewDesign], np.ndarray, dict[str, Any]] | None:
+    """The image shift that makes the scale observable at the least perspective bias."""
+    best: tuple[float, list[ViewDesign], np.ndarray, dict[str, Any]] | None = None
+    for k in range(mg.SHIFT_DIRECTIONS):
+        angle = 2 * np.pi * k / mg.SHIFT_DIRECTIONS
+        direction = np.array([math.cos(angle), math.sin(angle)])
+        for step in mg.SHIFT_STEPS_PX:
+            shifted = [
+                ViewDesign(
+                    d.tilt,
+                    d.azimuth,
+                    d.roll,
+                    (float(step * direction[0]), float(step * direction[1])),
+                )
+                for d in designs
+            ]
+            T_cam = np.stack(
+                [
+                    designed_camera_pose(
+                        setup.T_base_camera_start, setup.scene.centre_base, setup.scene.camera, d
+                    )
+                    for d in shifted
+                ]
+            )
+            T_tcp = _tcp_poses(setup, T_cam)
+            if not _scale_ok(T_tcp, setup):
+                continue
+            if not all(_view_ok(T, setup, q_start) for T in T_cam):
+                break  # a larger shift in this direction will not come back into view
+            bias, _ = perspective_bias(T_tcp, setup.scene)
+            score = math.inf if bias is None else bias
+            if best is None or score < best[0]:
+                best = (
+                    score,
+                    shifted,
+                    T_tcp,
+                    {
+                        "shift_px": step,
+                        "shift_direction_deg": math.degrees(angle),
+                        "perspective_bias_deg": bias,
+                    },
+                )
+            break
+    if best is None:
+        return None
+    return best[1], best[2], best[3]
+
+
+def _order(T_base_tcp: np.ndarray, setup: _Setup) -> tuple[np.ndarray, list[str]]:
+    """The views after the start in an order of short travel (nearest neighbour, then
+    2-opt on the estimated move times) whose every straight move is feasible."""
+    n = len(T_base_tcp)
+    lim = setup.request.limits
+    cost = np.zeros((n, n))
+    for a in range(n):
+        for b in range(n):
+            if a != b:
+                dp = float(np.linalg.norm(T_base_tcp[a, :3, 3] - T_base_tcp[b, :3, 3]))
+                dr = Rotation.from_matrix(
+                    T_base_tcp[a, :3, :3].T @ T_base_tcp[b, :3, :3]
+                ).magnitude()
+                cost[a, b] = motion_duration(
+                    max(dp, dr * ROTATION_LEVER_ARM_M), lim.max_speed, lim.max_acceleration
+                )
+    if setup.request.method == "stereo":
+        T_cam = setup.scene.camera_poses(T_base_tcp)
+        for a in range(n):
+            for b in range(n):
+                if a != b and stereo_pair_problems(T_cam[a], T_cam[b], setup.scene):
+                    cost[a, b] += 1e3  # a poor stereo motion: avoid, but allow
+    notes: list[str] = []
+    order = _shortest_open_path(cost)
+    for _ in range(mg.MAX_ORDER_REPAIRS):
+        q = inverse(setup.model, T_base_tcp[0], HOME_JOINTS)
+        bad = None
+        for a, b in itertools.pairwise(order):
+            path = linear_path(setup.model, T_base_tcp[a], q, T_base_tcp[b])
+            if not path.feasible:
+                bad = (a, b, path.failure)
+                break
+            q = path.joints[-1]
+        if bad is None:
+            return T_base_tcp[order], notes
+        cost[bad[0], bad[1]] = cost[bad[1], bad[0]] = math.inf
+        notes.append(f"move {bad[0]}->{bad[1]} avoided: {bad[2]}")
+        order = _shortest_open_path(cost)
+    return T_base_tcp[order], notes
+
+
+def _shortest_open_path(cost: np.ndarray) -> list[int]:
+    """An open path from node 0 through every node, short by ``cost``: nearest neighbour
+    then 2-opt (segment reversals) until no reversal shortens it."""
+    n = len(cost)
+    order, left = [0], set(range(1, n))
+    while left:
+        nxt = min(left, key=lambda j: cost[order[-1], j])
+        order.append(nxt)
+        left.remove(nxt)
+
+    def length(o: list[int]) -> float:
+        return float(sum(cost[a, b] for a, b in itertools.pairwise(o)))
+
+    improved = True
+    while improved:
+        improved = False
+        for i in range(1, n - 1):
+            for j in range(i + 1, n):
+                cand = order[:i] + order[i : j + 1][::-1] + order[j + 1 :]
+                if length(cand) < length(order) - 1e-12:
+                    order, improved = cand, True
+    return order
+
+
+def plan(request: PlanRequest) -> Plan:
+    """Plan ``request.n_views`` positions (the start first); see the module docstring.
+
+    Raises :class:`PlanError` naming a malformed field of ``request``.
+    """
+    t0 = time.perf_counter()
+    setup = _setup(request)
+    start = setup.T_base_tcp_start[None]
+    m = request.n_views - 1
+    q_start = inverse(setup.model, setup.T_base_tcp_start, HOME_JOINTS)
+    vis0 = visibility(
+        setup.T_base_camera_start, setup.scene.camera, setup.scene.centre_base, setup.scene.radius
+    )
+    if m < th.MIN_VIEWS_AFFINE - 1 or q_start is None or not vis0.in_view(setup.scene.camera):
+        return _with_timing(_evaluate(start, setup), t0, {})
+
+    # 1. the rotations: the feasible design with the least predicted eq. (9) error
+    scored = []
+    for designs in _candidate_designs(m, request.method):
+        realised = _realise(designs, setup, q_start)
+        if realised is None:
+            continue
+        done, T_cam = realised
+        T_tcp = _tcp_poses(setup, T_cam)
+        score = design_score(T_tcp, setup.scene, request.noise_px, request.seed)
+        if request.method == "stereo":
+            T_all = setup.scene.camera_poses(T_tcp)
+            bad = sum(bool(stereo_pair_problems(T_all[0], T, setup.scene)) for T in T_all[1:])
+            score += bad
+        scored.append((score, done))
+    if not scored:
+        plan_ = _evaluate(start, setup)
+        plan_.verdict = "unreachable"
+        plan_.reasons.insert(
+            0,
+            "unreachable: no design of views at the scene's distance stays reachable, inside "
+            "the workspace box and with the scene in view; move the start or the scene",
+        )
+        return _with_timing(
+            plan_, t0, {"designs_tried": len(_candidate_designs(m, request.method))}
+        )
+    scored.sort(key=lambda s: s[0])
+    design_info: dict[str, Any] = {
+        "designs_feasible": len(scored),
+        "eq9_design_error_deg": scored[0][0],
+    }
+
+    # 2. the image shift that fixes the scale and the sign of mu
+    designs = scored[0][1]
+    if request.method == "affine":
+        chosen = _choose_shift(designs, setup, q_start)
+        if chosen is not None:
+            designs, T_tcp, shift_info = chosen
+            design_info.update(shift_info)
+        else:
+            T_tcp = _tcp_poses(
+                setup,
+                np.stack(
+                    [
+                        designed_camera_pose(
+                            setup.T_base_camera_start,
+                            setup.scene.centre_base,
+                            setup.scene.camera,
+                            d,
+                        )
+                        for d in designs
+                    ]
+                ),
+            )
+    else:
+        T_tcp = _tcp_poses(
+            setup,
+            np.stack(
+                [
+                    designed_camera_pose(
+                        setup.T_base_camera_start, setup.scene.centre_base, setup.scene.camera, d
+                    )
+                    for d in designs
+                ]
+            ),
+        )
+    design_info["views"] = [
+        {
+            "tilt_deg": math.degrees(d.tilt),
+            "azimuth_deg": math.degrees(d.azimuth) % 360,
+            "roll_deg": math.degrees(d.roll),
+            "shift_px": list(d.shift_px),
+        }
+        for d in designs
+    ]
+
+    # 3. the order, then every check and the prediction on the result
+    ordered, notes = _order(T_tcp, setup)
+    design_info["order_repairs"] = notes
+    return _with_timing(_evaluate(ordered, setup), t0, design_info)
+
+
+def _with_timing(plan_: Plan, t0: float, design: dict[str, Any]) -> Plan:
+    plan_.predicted["design"] = design
+    plan_.predicted["planning_time_s"] = time.perf_counter() - t0
+    return plan_
