@@ -17,6 +17,7 @@ COMMAND_MODULES = [
     "service.commands.serve",
     "service.commands.export",
     "service.commands.config",
+    "service.commands.plan",
 ]
 
 

@@ -1,0 +1,235 @@
+"""``motioncal plan``: plan calibration motions for a UR arm, or check given poses.
+
+    motioncal plan --robot ur5e --start X,Y,Z,RX,RY,RZ --scene-distance 0.5 [--views N] [--json]
+    motioncal plan --check POSES.json [--robot ...] [--json]
+
+``POSES.json`` is a plan document (``{"poses": [[x, y, z, rx, ry, rz], ...]}``,
+what ``--json`` prints) or a ``motioncal.observations/1`` file (its views'
+``tcp_pose``; its image size and rig are used). Poses are ``T_base_tcp`` in
+UR's form (metres, rotation vector in radians), the first being the start.
+Exit status: 0 verdict ``ok``, 3 another verdict, 2 bad input (the field named).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.interfaces import MotionLimits
+from planner import Plan, PlanError, PlanRequest, check, plan
+from planner.kinematics import UR_MODELS
+from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail
+from solver.observations import FORMAT, ObservationError, parse_observations, pose_to_matrix
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "plan",
+        help="plan calibration motions (or --check given poses)",
+        description=__doc__.split("\n\n")[0],
+    )
+    p.add_argument("--robot", default="ur5e", choices=sorted(UR_MODELS))
+    p.add_argument("--start", help="start TCP pose X,Y,Z,RX,RY,RZ (m, rad), base frame")
+    p.add_argument("--check", metavar="POSES.json", help="check these poses instead of planning")
+    p.add_argument("--views", type=int, default=6, help="positions including the start")
+    p.add_argument("--method", default="affine", choices=["affine", "stereo"])
+    p.add_argument(
+        "--scene-distance", type=float, default=0.5, help="m along the optical axis at the start"
+    )
+    p.add_argument("--scene-centre", help="scene centre X,Y,Z in the base frame (m)")
+    p.add_argument("--scene-radius", type=float, default=0.05, help="m")
+    p.add_argument(
+        "--camera-mount",
+        metavar="X,Y,Z,RX,RY,RZ",
+        help="nominal T_camera_tcp as a UR pose (default: camera axes = TCP axes)",
+    )
+    p.add_argument("--image-size", default="1280,960", help="W,H (px)")
+    p.add_argument("--fov", default="60,47", help="horizontal,vertical field of view (deg)")
+    p.add_argument("--max-speed", type=float, default=MotionLimits.max_speed, help="m/s")
+    p.add_argument(
+        "--max-acceleration", type=float, default=MotionLimits.max_acceleration, help="m/s^2"
+    )
+    p.add_argument("--workspace-min", help="X,Y,Z of the workspace box (m, base frame)")
+    p.add_argument("--workspace-max", help="X,Y,Z of the workspace box (m, base frame)")
+    p.add_argument("--noise", type=float, default=0.5, help="pixel noise for the prediction (px)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", action="store_true", help="print the plan document as JSON")
+    p.set_defaults(func=run)
+
+
+def _numbers(text: str | None, count: int, option: str) -> list[float] | None:
+    if text is None:
+        return None
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        raise BadInputError(
+            f"{option}: expected {count} comma-separated numbers, got {text!r}"
+        ) from None
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise BadInputError(f"{option}: expected {count} comma-separated numbers, got {text!r}")
+    return values
+
+
+def _read_poses(path: str) -> tuple[list[list[float]], dict[str, Any]]:
+    """Poses from a plan document or an observations file, and request fields it implies."""
+    try:
+        doc = json.loads(Path(path).read_bytes())
+    except OSError as exc:
+        raise BadInputError(f"{path}: cannot read: {exc.strerror}") from None
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise BadInputError(f"{path}: not valid JSON: {exc}") from None
+    if isinstance(doc, dict) and doc.get("format") == FORMAT:
+        try:
+            obs = parse_observations(doc)
+        except ObservationError as exc:
+            raise BadInputError(f"{path}: {exc}") from None
+        missing = [i for i, v in enumerate(obs.views) if v.tcp_pose is None]
+        if missing:
+            raise BadInputError(f"{path}: views[{missing[0]}].tcp_pose: required to check poses")
+        implied = {
+            "image_size": obs.image_size,
+            "method": "stereo" if obs.rig == "stereo" else None,
+        }
+        return [list(v.tcp_pose) for v in obs.views if v.tcp_pose is not None], implied
+    if not isinstance(doc, dict) or "poses" not in doc:
+        raise BadInputError(
+            f'{path}: poses: expected a plan document with "poses" or a {FORMAT} file'
+        )
+    poses = doc["poses"]
+    if not isinstance(poses, list) or not poses:
+        raise BadInputError(f"{path}: poses: expected a non-empty list of [x, y, z, rx, ry, rz]")
+    for i, pose in enumerate(poses):
+        ok = isinstance(pose, list) and len(pose) == 6
+        ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in pose)
+        if not ok or not all(math.isfinite(v) for v in pose):
+            raise BadInputError(f"{path}: poses[{i}]: expected 6 finite numbers, got {pose!r}")
+    return poses, {}
+
+
+def _request(args: argparse.Namespace, start: list[float], implied: dict[str, Any]) -> PlanRequest:
+    defaults = MotionLimits()
+    wmin = _numbers(args.workspace_min, 3, "--workspace-min")
+    wmax = _numbers(args.workspace_max, 3, "--workspace-max")
+    limits = MotionLimits(
+        max_speed=args.max_speed,
+        max_acceleration=args.max_acceleration,
+        workspace_min=tuple(wmin) if wmin else defaults.workspace_min,
+        workspace_max=tuple(wmax) if wmax else defaults.workspace_max,
+    )
+    mount = _numbers(args.camera_mount, 6, "--camera-mount")
+    size = _numbers(args.image_size, 2, "--image-size")
+    assert size is not None
+    if not all(v > 0 and v == int(v) for v in size):
+        raise BadInputError(
+            f"--image-size: expected two positive integers, got {args.image_size!r}"
+        )
+    image_size = implied.get("image_size") or (int(size[0]), int(size[1]))
+    fov = _numbers(args.fov, 2, "--fov")
+    assert fov is not None
+    return PlanRequest(
+        start_pose=start,
+        robot=args.robot,
+        scene_distance=args.scene_distance,
+        scene_radius=args.scene_radius,
+        scene_centre_base=_numbers(args.scene_centre, 3, "--scene-centre"),
+        n_views=args.views,
+        method=implied.get("method") or args.method,
+        T_camera_tcp_nominal=None if mount is None else pose_to_matrix(mount).tolist(),
+        image_size=image_size,
+        fov_deg=(fov[0], fov[1]),
+        limits=limits,
+        noise_px=args.noise,
+        seed=args.seed,
+    )
+
+
+_OPTION = {
+    "start_pose": "--start",
+    "robot": "--robot",
+    "scene_distance": "--scene-distance",
+    "scene_radius": "--scene-radius",
+    "scene_centre_base": "--scene-centre",
+    "n_views": "--views",
+    "method": "--method",
+    "T_camera_tcp_nominal": "--camera-mount",
+    "image_size": "--image-size",
+    "fov_deg": "--fov",
+    "limits.max_speed": "--max-speed",
+    "limits.max_acceleration": "--max-acceleration",
+    "limits.workspace_min": "--workspace-min",
+    "limits.workspace_max": "--workspace-max",
+    "noise_px": "--noise",
+    "seed": "--seed",
+}
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        if args.check:
+            poses, implied = _read_poses(args.check)
+            result = check(poses, _request(args, [float(v) for v in poses[0]], implied))
+        else:
+            start = _numbers(args.start, 6, "--start")
+            if start is None:
+                raise BadInputError("--start: required unless --check is given")
+            result = plan(_request(args, start, {}))
+    except BadInputError as exc:
+        return fail(str(exc))
+    except PlanError as exc:
+        where = _OPTION.get(exc.field, exc.field)
+        if exc.field.startswith("poses"):
+            where = f"{args.check}: {exc.field}"
+        return fail(f"{where}: {exc.reason}")
+    if args.json:
+        print(json.dumps(result.to_document(), indent=2))
+    else:
+        print(summarise(result))
+    return EXIT_OK if result.verdict == "ok" else EXIT_VERDICT
+
+
+def summarise(result: Plan) -> str:
+    """A short human-readable account of a plan or a check."""
+    pred = result.predicted
+    lines = [f"verdict  {result.verdict}"]
+    lines += [f"  - {r}" for r in result.reasons]
+    lines.append(f"poses    {len(result.poses)} (base<-TCP, m and rad; the first is the start)")
+    for i, pose in enumerate(result.poses):
+        lines.append(f"  {i:2d}  " + "  ".join(f"{v:+.4f}" for v in pose))
+    err = pred.get("rotation_error_deg")
+    if err is not None:
+        lines.append(
+            f"predicted hand-eye rotation error {err:.3f} deg median, "
+            f"{pred['rotation_error_p90_deg']:.3f} deg p90 at {pred['noise_px']:g} px "
+            f"({pred['tracks']} tracks, affine camera; solver ok in "
+            f"{100 * pred['solver_ok_fraction']:.0f}% of {pred['trials']} trials)"
+        )
+    bias = pred.get("perspective_bias_deg")
+    if bias is not None:
+        lines.append(f"predicted affine bias on a pinhole camera {bias:.2f} deg (no noise)")
+    s9 = pred.get("eq9_singular_values")
+    if s9:
+        rel = np.asarray(s9) / s9[0]
+        lines.append(f"eq. (9) smallest singular values / largest: {rel[-2]:.3g}, {rel[-1]:.3g}")
+    if pred.get("eq10_condition") is not None:
+        lines.append(f"eq. (10) condition number {pred['eq10_condition']:.3g}")
+    motions = pred.get("motions")
+    if motions:
+        lines.append(
+            f"motions  axes up to {motions['max_axis_angle_deg']:.1f} deg apart, fixed-point "
+            f"residual {motions['fixed_point_residual']:.3f}, screw fraction "
+            f"{motions['max_screw_fraction']:.2f}"
+        )
+    if "motion_time_s" in pred:
+        lines.append(
+            f"travel   {pred['travel_m']:.2f} m, "
+            f"{pred['motion_time_s']:.1f} s of motion at the speed caps"
+        )
+    if "planning_time_s" in pred:
+        lines.append(f"planned in {pred['planning_time_s']:.2f} s")
+    return "\n".join(lines)
