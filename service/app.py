@@ -17,11 +17,13 @@ from contextlib import asynccontextmanager
 from typing import Any
 
 from fastapi import FastAPI, Request, status
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 
 from service.api import calibrations, devices, health, plans, solve
-from service.api.deps import Services
+from service.api.deps import FiniteJSONResponse, Services
 from service.config import Settings
 from service.exports import ExportError
 from service.jobs import (
@@ -58,6 +60,12 @@ async def _observation_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ObservationError)
     item = {"loc": field_loc(exc.field), "msg": exc.reason, "type": "observation_error"}
     return _error(422, [{**item, "field": exc.field}])
+
+
+async def _request_invalid(request: Request, exc: Exception) -> JSONResponse:
+    """FastAPI's 422, with inputs that are not JSON (NaN) made printable."""
+    assert isinstance(exc, RequestValidationError)
+    return FiniteJSONResponse({"detail": jsonable_encoder(exc.errors())}, status_code=422)
 
 
 async def _solve_failed(request: Request, exc: Exception) -> JSONResponse:
@@ -128,6 +136,7 @@ def create_app(
     )
     for router in (health.router, solve.router, plans.router, calibrations.router, devices.router):
         app.include_router(router)
+    app.add_exception_handler(RequestValidationError, _request_invalid)
     app.add_exception_handler(ObservationError, _observation_error)
     app.add_exception_handler(SolveFailedError, _solve_failed)
     for exc_type, code in (

@@ -376,6 +376,7 @@ def export(
         raise ExportError(f"format: expected one of {list(FORMATS)}, got {fmt!r}")
     if camera not in CAMERAS:
         raise ExportError(f"camera: expected one of {list(CAMERAS)}, got {camera!r}")
+    pinhole_camera(result, camera)  # what the result lacks comes before what the caller does
     if image_size is None:
         raise ExportError(f"format {fmt!r} needs the image size (from the observations)")
     if fmt == "opencv":

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Annotated
+from typing import Annotated, Any
 
 from fastapi import Depends, HTTPException, Path, Request, status
+from fastapi.responses import JSONResponse
 
 from service.config import Settings
 from service.jobs import JobManager, SolvePool
 from service.models import JobId
 from service.store import JobRecord, Store
+from solver.result import to_jsonable
 
 
 @dataclass
@@ -46,3 +48,13 @@ def unprocessable(loc: list[str | int], message: str, field: str | None = None) 
         status.HTTP_422_UNPROCESSABLE_CONTENT,
         detail=[{"loc": loc, "msg": message, "type": "value_error", "field": field}],
     )
+
+
+class FiniteJSONResponse(JSONResponse):
+    """JSON whose non-finite floats (not JSON) become ``null`` instead of a 500."""
+
+    def render(self, content: Any) -> bytes:
+        try:
+            return super().render(content)
+        except ValueError:
+            return super().render(to_jsonable(content))

@@ -8,16 +8,16 @@ data are degenerate). The solve runs in a worker process with a timeout (504).
 
 from __future__ import annotations
 
+import inspect
 from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
-from fastapi.responses import JSONResponse
 
-from service.api.deps import ServicesDep
+from service.api.deps import FiniteJSONResponse, ServicesDep
 from service.auth import require_token
 from service.models import ErrorBody, MethodName, ResultDocument, ValidationErrorBody
-from solver.methods import pick_auto_method
+from solver.methods import METHODS, pick_auto_method
 from solver.observations import Observations, parse_observations_json
 
 router = APIRouter(prefix="/v1", tags=["solve"])
@@ -36,10 +36,12 @@ def count_points(obs: Observations) -> int:
     return sum(len(v.points) + len(v.points_right or {}) for v in obs.views)
 
 
-def method_options(obs: Observations, method: str, eq10: str) -> dict[str, Any]:
-    """The options the chosen method takes (``eq10`` is the affine method's)."""
+def method_options(obs: Observations, method: str, **options: Any) -> dict[str, Any]:
+    """The query options the chosen method takes (``eq10`` is the affine closed form's,
+    which the refinement starts from); the others do not apply to it."""
     name = pick_auto_method(obs) if method == "auto" else method
-    return {"eq10": eq10} if name == "affine" else {}
+    accepted = inspect.signature(METHODS[name]).parameters if name in METHODS else {}
+    return {k: v for k, v in options.items() if k in accepted}
 
 
 def parse_body(body: bytes, max_points: int) -> Observations:
@@ -71,8 +73,8 @@ async def solve_observations(
     eq10: Annotated[
         Literal["substituted", "paper"], Query(description="affine: the eq. (10) form")
     ] = "substituted",
-) -> JSONResponse:
+) -> FiniteJSONResponse:
     obs = parse_body(await request.body(), services.settings.max_points)
-    options = method_options(obs, method, eq10)
+    options = method_options(obs, method, eq10=eq10)
     result = await run_in_threadpool(services.solver.solve, obs, method, options)
-    return JSONResponse(result)
+    return FiniteJSONResponse(result)
