@@ -12,19 +12,23 @@ from typing import Any
 
 from solver.affine import solve_affine
 from solver.observations import Observations
+from solver.refine import solve_refine
 
 SolveFunction = Callable[..., dict[str, Any]]
 
 METHODS: dict[str, SolveFunction] = {
     "affine": solve_affine,
+    "refine": solve_refine,
 }
 
 
 def pick_auto_method(obs: Observations) -> str:
-    """``auto``: the method that fits the rig."""
-    if obs.rig == "stereo" and "stereo" in METHODS:
-        return "stereo"
-    return "affine"
+    """``auto``: the closed form that fits the rig, then the perspective refinement
+    (``refine`` picks the closed form itself); a stereo rig without the
+    refinement's stereo support gets the stereo closed form alone."""
+    if obs.rig == "stereo":
+        return "stereo" if "stereo" in METHODS else "refine"
+    return "refine"
 
 
 def solve(obs: Observations, method: str = "auto", **options: Any) -> dict[str, Any]:

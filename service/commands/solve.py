@@ -65,6 +65,13 @@ def summarise(result: dict[str, Any]) -> str:
         )
     if "K" in intr:
         lines.append("K        " + np.array2string(np.array(intr["K"]), precision=2))
+    if "dist" in intr:
+        lines.append(f"dist     {np.array2string(np.array(intr['dist']), precision=5)}")
+    if intr.get("uncertainty"):
+        u = intr["uncertainty"]
+        lines.append(
+            f"  1-sigma fx {u['fx']:.3g} fy {u['fy']:.3g} cx {u['cx']:.3g} cy {u['cy']:.3g} px"
+        )
     hand_eye = result.get("hand_eye") or {}
     if "R_camera_tcp" in hand_eye:
         R = np.array(hand_eye["R_camera_tcp"])
@@ -76,6 +83,12 @@ def summarise(result: dict[str, Any]) -> str:
     if "t_camera_tcp" in hand_eye:
         lines.append(
             f"t_camera_tcp (m) {np.array2string(np.array(hand_eye['t_camera_tcp']), precision=4)}"
+        )
+    if hand_eye.get("uncertainty"):
+        u = hand_eye["uncertainty"]
+        lines.append(
+            f"  1-sigma rotation {u['rotation_deg']:.3g} deg, "
+            f"translation {1000 * u['translation_m']:.3g} mm"
         )
     if result.get("points_tcp"):
         lines.append(f"points   {len(result['points_tcp'])} reconstructed (TCP frame of view 1, m)")
@@ -89,6 +102,8 @@ def summarise(result: dict[str, Any]) -> str:
         "planar_ratio",
         "eq9_nullspace_gap",
         "eq10_condition",
+        "reprojection_rms_px",
+        "inlier_observations",
     ):
         if key in d and d[key] is not None:
             value = d[key]
@@ -97,4 +112,11 @@ def summarise(result: dict[str, Any]) -> str:
             )
     if d.get("excluded_tracks"):
         lines.append(f"  excluded tracks      {[e['track'] for e in d['excluded_tracks']]}")
+    pose = d.get("robot_pose") or {}
+    if pose.get("modelled"):
+        lines.append(
+            f"  robot pose corrections RMS {pose['correction_rms_deg']:.3g} deg, "
+            f"{pose['correction_rms_mm']:.3g} mm (prior {pose['prior_sigma_deg']:.3g} deg, "
+            f"{pose['prior_sigma_mm']:.3g} mm)"
+        )
     return "\n".join(lines)

@@ -1,0 +1,155 @@
+"""The pinhole camera with OpenCV's distortion, and its derivatives, in numpy.
+
+The model the perspective refinement (:mod:`solver.refine`) fits. It is
+OpenCV's (``cv2.projectPoints`` with ``k1, k2, p1, p2, k3``), written out here
+so that its Jacobian is analytic; the simulator projects with OpenCV itself,
+which checks this code independently.
+
+For a camera-frame point ``x_camera = (x, y, z)``:
+
+- normalised coordinates ``xn = x / z``, ``yn = y / z``, ``r2 = xn^2 + yn^2``;
+- radial factor ``1 + k1 r2 + k2 r2^2 + k3 r2^3``;
+- ``xd = xn radial + 2 p1 xn yn + p2 (r2 + 2 xn^2)``,
+  ``yd = yn radial + p1 (r2 + 2 yn^2) + 2 p2 xn yn``;
+- pixels ``u = fx xd + s yd + cx``, ``v = fy yd + cy`` (``K = [[fx, s, cx],
+  [0, fy, cy], [0, 0, 1]]``, OpenCV's upper-triangular ``K``).
+
+Image ``v`` points down (OBSERVATIONS.md). The rotation derivative
+:func:`rotation_derivatives` is the closed form of Gallego and Yezzi, "A
+compact formula for the derivative of a 3-D rotation in exponential
+coordinates" (J. Math. Imaging Vis., 2015), eq. (9); rotations themselves are
+built with ``scipy.spatial.transform``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+DIST_TERMS = ("k1", "k2", "p1", "p2", "k3")
+"""OpenCV's first five distortion coefficients, in OpenCV's order."""
+
+INTRINSIC_TERMS = ("fx", "fy", "cx", "cy", "skew")
+
+
+@dataclass(frozen=True)
+class Projection:
+    """Pixels and first derivatives of a batch of projections.
+
+    ``uv`` ``(k, 2)``; ``d_x`` ``(k, 2, 3)`` with respect to ``x_camera``;
+    ``d_intrinsics`` ``(k, 2, 5)`` with respect to ``(fx, fy, cx, cy, skew)``;
+    ``d_dist`` ``(k, 2, 5)`` with respect to ``(k1, k2, p1, p2, k3)``.
+    """
+
+    uv: np.ndarray
+    d_x: np.ndarray
+    d_intrinsics: np.ndarray
+    d_dist: np.ndarray
+
+
+def camera_matrix(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0) -> np.ndarray:
+    """OpenCV's ``K`` from its five entries."""
+    return np.array([[fx, skew, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def _distort(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray):
+    k1, k2, p1, p2, k3 = dist
+    r2 = xn * xn + yn * yn
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn)
+    yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn
+    return xd, yd, r2, radial
+
+
+def full_dist(dist: np.ndarray | list[float] | None) -> np.ndarray:
+    """Distortion padded with zeros to OpenCV's five ``(k1, k2, p1, p2, k3)``."""
+    out = np.zeros(5)
+    if dist is not None:
+        d = np.asarray(dist, dtype=float).ravel()[:5]
+        out[: len(d)] = d
+    return out
+
+
+def project(x_camera: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None) -> np.ndarray:
+    """Pixels ``(k, 2)`` of camera-frame points ``(k, 3)`` (the model above)."""
+    x_camera = np.asarray(x_camera, dtype=float)
+    z = x_camera[:, 2]
+    xd, yd, _, _ = _distort(x_camera[:, 0] / z, x_camera[:, 1] / z, full_dist(dist))
+    return np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
+
+
+def project_with_jacobians(
+    x_camera: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None
+) -> Projection:
+    """Pixels of camera-frame points and the analytic derivatives (see module text)."""
+    x, y, z = x_camera[:, 0], x_camera[:, 1], x_camera[:, 2]
+    k1, k2, p1, p2, k3 = d = full_dist(dist)
+    fx, s, fy = K[0, 0], K[0, 1], K[1, 1]
+    iz = 1.0 / z
+    xn, yn = x * iz, y * iz
+    xd, yd, r2, radial = _distort(xn, yn, d)
+    uv = np.column_stack([fx * xd + s * yd + K[0, 2], fy * yd + K[1, 2]])
+
+    # d(xd, yd) / d(xn, yn)
+    D = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
+    dxd_dxn = radial + 2.0 * D * xn * xn + 2.0 * p1 * yn + 6.0 * p2 * xn
+    cross = 2.0 * D * xn * yn + 2.0 * p1 * xn + 2.0 * p2 * yn
+    dyd_dyn = radial + 2.0 * D * yn * yn + 6.0 * p1 * yn + 2.0 * p2 * xn
+    # d(u, v) / d(xn, yn) = [[fx, s], [0, fy]] @ d(xd, yd) / d(xn, yn)
+    du_dxn = fx * dxd_dxn + s * cross
+    du_dyn = fx * cross + s * dyd_dyn
+    dv_dxn = fy * cross
+    dv_dyn = fy * dyd_dyn
+    k = len(z)
+    d_x = np.empty((k, 2, 3))
+    d_x[:, 0, 0] = du_dxn * iz
+    d_x[:, 0, 1] = du_dyn * iz
+    d_x[:, 0, 2] = -(du_dxn * xn + du_dyn * yn) * iz
+    d_x[:, 1, 0] = dv_dxn * iz
+    d_x[:, 1, 1] = dv_dyn * iz
+    d_x[:, 1, 2] = -(dv_dxn * xn + dv_dyn * yn) * iz
+
+    d_intr = np.zeros((k, 2, 5))
+    d_intr[:, 0, 0] = xd
+    d_intr[:, 1, 1] = yd
+    d_intr[:, 0, 2] = 1.0
+    d_intr[:, 1, 3] = 1.0
+    d_intr[:, 0, 4] = yd
+
+    # d(xd, yd) / d(k1, k2, p1, p2, k3), then through [[fx, s], [0, fy]]
+    dxd = np.stack([xn * r2, xn * r2 * r2, 2.0 * xn * yn, r2 + 2.0 * xn * xn, xn * r2**3], axis=1)
+    dyd = np.stack([yn * r2, yn * r2 * r2, r2 + 2.0 * yn * yn, 2.0 * xn * yn, yn * r2**3], axis=1)
+    d_dist = np.stack([fx * dxd + s * dyd, fy * dyd], axis=1)
+    return Projection(uv, d_x, d_intr, d_dist)
+
+
+def rotation_derivatives(rotvec: np.ndarray) -> np.ndarray:
+    """``dR / d rotvec_k`` for ``R = exp([rotvec]_x)``, shape ``(3, 3, 3)`` (index k first).
+
+    Gallego and Yezzi (2015), eq. (9):
+    ``dR/dv_k = (v_k [v]_x + [v x ((I - R) e_k)]_x) R / |v|^2``; at ``v = 0``
+    it is ``[e_k]_x``.
+    """
+    v = np.asarray(rotvec, dtype=float)
+    theta2 = float(v @ v)
+    if theta2 < 1e-24:
+        return np.stack([_skew(e) for e in np.eye(3)])
+    R = Rotation.from_rotvec(v).as_matrix()
+    I_minus_R = np.eye(3) - R
+    out = np.empty((3, 3, 3))
+    vx = _skew(v)
+    for k in range(3):
+        out[k] = (v[k] * vx + _skew(np.cross(v, I_minus_R[:, k]))) @ R / theta2
+    return out
+
+
+def rotation_derivatives_batch(rotvecs: np.ndarray) -> np.ndarray:
+    """:func:`rotation_derivatives` for a stack ``(n, 3)``: shape ``(n, 3, 3, 3)``."""
+    return np.stack([rotation_derivatives(v) for v in np.asarray(rotvecs).reshape(-1, 3)])
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``[v]_x``, the cross-product matrix: ``[v]_x w = v x w``."""
+    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])

@@ -1,0 +1,364 @@
+"""Initial values for the perspective refinement where seed 000's closed form refuses.
+
+Beyond the seeds (issue 4, "Real data"). The affine factorization needs a
+3-D scene; a dot grid or a checkerboard is planar and seed 000 refuses it
+(``planar_scene``). This module starts from the other end, a nominal pinhole
+camera, and uses only two-view geometry and the known robot motions:
+
+1. for each candidate focal length (a grid of nominal values, principal point
+   at the image centre, no distortion), the relative rotation of the camera
+   between view pairs: by decomposing the inter-image homography (planar
+   scenes) or from the essential matrix (3-D scenes);
+2. the rotation-only hand-eye solve: camera motions are the robot motions
+   conjugated by the hand-eye rotation, ``R_A = R_camera_tcp R_B
+   R_camera_tcp^T``, so their rotation axes satisfy ``a_A = R_camera_tcp a_B``
+   (the rotation part of the classical ``AX = XB`` solution), solved by
+   ``Rotation.align_vectors``;
+3. the hand-eye translation and the scene points jointly by linear least
+   squares (each observation's ray constraint is linear in both once the
+   rotation and the robot poses are known), the points eliminated by a Schur
+   complement per point;
+4. the candidate that reprojects best is the initial value; the bundle
+   adjustment (:mod:`solver.refine`) takes it from there.
+
+Frames: ``T_base_tcp`` (reported robot pose), ``T_camera_tcp`` (maps TCP
+coordinates to camera ones), scene points in the base frame; the camera
+motion between views ``i`` and ``j`` is ``A_ij = T_camera_tcp B_ij
+T_camera_tcp^-1`` with ``B_ij = T_j^-1 T_i`` (SEED_NOTES.md's ``B_1i``
+generalised to any pair). Pure functions of arrays (OpenCV for the
+two-view estimators).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from solver import refine_thresholds as rth
+from solver.camera_model import camera_matrix, full_dist, project
+
+
+@dataclass(frozen=True)
+class TrackedPoints:
+    """Flattened image observations: ``uv[l]`` is point ``point[l]`` seen in view ``view[l]``."""
+
+    uv: np.ndarray  # (m, 2)
+    view: np.ndarray  # (m,) int
+    point: np.ndarray  # (m,) int
+    n_points: int
+
+
+@dataclass
+class Initialisation:
+    """A starting point for the bundle adjustment, or the reason there is none."""
+
+    verdict: str
+    K: np.ndarray | None = None
+    R_camera_tcp: np.ndarray | None = None
+    t_camera_tcp: np.ndarray | None = None
+    points_base: np.ndarray | None = None  # (k, 3)
+    diagnostics: dict[str, Any] = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- linear pieces
+
+
+def normalised_rays(uv: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None) -> np.ndarray:
+    """Undistorted normalised image coordinates ``(m, 2)`` (``x/z, y/z``)."""
+    d = full_dist(dist)
+    if not np.any(d):
+        Kinv = np.linalg.inv(K)
+        h = np.column_stack([uv, np.ones(len(uv))]) @ Kinv.T
+        return h[:, :2] / h[:, 2:]
+    pts = cv2.undistortPoints(np.ascontiguousarray(uv, dtype=float).reshape(-1, 1, 2), K, d)
+    return pts.reshape(-1, 2)
+
+
+def _ray_rows(xy: np.ndarray) -> np.ndarray:
+    """The two rows ``a`` of each observation's constraint ``a . x_camera = 0``:
+    ``x_n e3 - e1`` and ``y_n e3 - e2`` (from ``x_n = x/z``, ``y_n = y/z``); ``(m, 2, 3)``."""
+    m = len(xy)
+    a = np.zeros((m, 2, 3))
+    a[:, 0, 0] = -1.0
+    a[:, 1, 1] = -1.0
+    a[:, 0, 2] = xy[:, 0]
+    a[:, 1, 2] = xy[:, 1]
+    return a
+
+
+def triangulate(
+    tracked: TrackedPoints, K: np.ndarray, dist: np.ndarray | None, T_camera_base: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Linear multi-view triangulation with known cameras: points ``(k, 3)`` in the
+    base frame and a mask of the points seen in at least two views."""
+    xy = normalised_rays(tracked.uv, K, dist)
+    a = _ray_rows(xy)
+    R = T_camera_base[tracked.view, :3, :3]
+    t = T_camera_base[tracked.view, :3, 3]
+    A = a @ R  # (m, 2, 3): a . (R X + t) = 0
+    b = -np.einsum("lab,lb->la", a, t)
+    N = np.zeros((tracked.n_points, 3, 3))
+    rhs = np.zeros((tracked.n_points, 3))
+    np.add.at(N, tracked.point, np.einsum("lai,laj->lij", A, A))
+    np.add.at(rhs, tracked.point, np.einsum("lai,la->li", A, b))
+    counts = np.bincount(tracked.point, minlength=tracked.n_points)
+    ok = (counts >= 2) & (np.abs(np.linalg.det(N)) > 1e-30)
+    X = np.full((tracked.n_points, 3), np.nan)
+    X[ok] = np.linalg.solve(N[ok], rhs[ok][..., None])[..., 0]
+    return X, ok
+
+
+def translation_and_points(
+    tracked: TrackedPoints, K: np.ndarray, R_camera_tcp: np.ndarray, T_base_tcp: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Hand-eye translation and scene points by linear least squares.
+
+    With ``x_camera = R_camera_tcp (R_tb_i X + t_tb_i) + t`` each ray row
+    ``a . x_camera = 0`` is linear in ``X`` and ``t``. The points are eliminated
+    point by point (Schur complement), ``t`` solved from the reduced 3x3
+    system, then every point back-substituted. Returns ``t``, the points
+    ``(k, 3)`` (base frame) and the reduced system's condition number.
+    """
+    T_tcp_base = np.linalg.inv(T_base_tcp)
+    xy = normalised_rays(tracked.uv, K)
+    a = _ray_rows(xy)
+    M = R_camera_tcp @ T_tcp_base[:, :3, :3]  # (n, 3, 3)
+    c = T_tcp_base[:, :3, 3] @ R_camera_tcp.T  # (n, 3)
+    A = a @ M[tracked.view]  # coefficient of X
+    Bt = a  # coefficient of t
+    beta = -np.einsum("lab,lb->la", a, c[tracked.view])
+    k = tracked.n_points
+    N_pp = np.zeros((k, 3, 3))
+    N_pt = np.zeros((k, 3, 3))
+    b_p = np.zeros((k, 3))
+    np.add.at(N_pp, tracked.point, np.einsum("lai,laj->lij", A, A))
+    np.add.at(N_pt, tracked.point, np.einsum("lai,laj->lij", A, Bt))
+    np.add.at(b_p, tracked.point, np.einsum("lai,la->li", A, beta))
+    N_tt = np.einsum("lai,laj->ij", Bt, Bt)
+    b_t = np.einsum("lai,la->i", Bt, beta)
+    N_pp_inv = np.linalg.inv(N_pp)
+    S = N_tt - np.einsum("kai,kab,kbj->ij", N_pt, N_pp_inv, N_pt)
+    rhs = b_t - np.einsum("kai,kab,kb->i", N_pt, N_pp_inv, b_p)
+    t = np.linalg.solve(S, rhs)
+    X = np.einsum("kab,kb->ka", N_pp_inv, b_p - N_pt @ t)
+    return t, X, float(np.linalg.cond(S))
+
+
+def hand_eye_rotation(R_camera_motions: np.ndarray, R_tcp_motions: np.ndarray) -> np.ndarray:
+    """Rotation-only hand-eye solve: ``R_A = R_camera_tcp R_B R_camera_tcp^T`` for ``R_camera_tcp``.
+
+    The rotation vectors of conjugate rotations are related by
+    ``v_A = R_camera_tcp v_B`` (the rotation part of ``AX = XB``); their
+    angle-weighted alignment is ``Rotation.align_vectors``.
+    """
+    v_A = Rotation.from_matrix(R_camera_motions).as_rotvec()
+    v_B = Rotation.from_matrix(R_tcp_motions).as_rotvec()
+    R, _ = Rotation.align_vectors(v_A, v_B)
+    return R.as_matrix()
+
+
+# --------------------------------------------------------------------------- two-view geometry
+
+
+@dataclass(frozen=True)
+class ViewPair:
+    """Two views with enough common points; what is known of the pair."""
+
+    i: int
+    j: int
+    uv_i: np.ndarray  # (c, 2) common points
+    uv_j: np.ndarray
+    R_tcp_motion: np.ndarray  # B_ij rotation: TCP coordinates of view i -> view j
+    homography: np.ndarray | None  # when the pair sees a plane
+    homography_rms_px: float
+
+
+def view_pairs(
+    tracked: TrackedPoints,
+    T_base_tcp: np.ndarray,
+    image_size: tuple[int, int],
+    max_pairs_per_view: int = 4,
+) -> list[ViewPair]:
+    """Pairs of views with at least 8 common points and a robot rotation of at
+    least ``MIN_PAIR_ROTATION_DEG``; each view paired with its nearest
+    ``max_pairs_per_view`` neighbours in view order."""
+    n = len(T_base_tcp)
+    by_view: list[dict[int, np.ndarray]] = [{} for _ in range(n)]
+    for uv, v, j in zip(tracked.uv, tracked.view, tracked.point, strict=True):
+        by_view[v][int(j)] = uv
+    diag = float(np.hypot(*image_size))
+    pairs = []
+    for i in range(n):
+        for j in range(i + 1, min(n, i + 1 + max_pairs_per_view)):
+            common = sorted(set(by_view[i]) & set(by_view[j]))
+            if len(common) < 8:
+                continue
+            B = np.linalg.inv(T_base_tcp[j]) @ T_base_tcp[i]
+            angle = np.degrees(Rotation.from_matrix(B[:3, :3]).magnitude())
+            if angle < rth.MIN_PAIR_ROTATION_DEG:
+                continue
+            uv_i = np.array([by_view[i][c] for c in common])
+            uv_j = np.array([by_view[j][c] for c in common])
+            H, _ = cv2.findHomography(uv_i, uv_j, 0)
+            rms = float("inf")
+            if H is not None:
+                h = np.column_stack([uv_i, np.ones(len(uv_i))]) @ H.T
+                rms = float(np.sqrt(np.mean(np.sum((h[:, :2] / h[:, 2:] - uv_j) ** 2, axis=1))))
+            planar = rms < rth.PLANAR_HOMOGRAPHY_RMS_FRACTION * diag
+            pairs.append(ViewPair(i, j, uv_i, uv_j, B[:3, :3], H if planar else None, rms))
+    return pairs
+
+
+def camera_rotation_candidates(pair: ViewPair, K: np.ndarray) -> list[np.ndarray]:
+    """Physically possible rotations of the camera from view ``i`` to view ``j``.
+
+    Planar pair: the decompositions of ``H = K (R + t n^T / d) K^-1`` that keep
+    the points in front of both cameras (up to two). 3-D pair: the rotation of
+    the essential matrix that passes the cheirality test.
+    """
+    if pair.homography is not None:
+        _, Rs, _, normals = cv2.decomposeHomographyMat(pair.homography, K)
+        xi = normalised_rays(pair.uv_i, K).reshape(-1, 1, 2).astype(np.float32)
+        xj = normalised_rays(pair.uv_j, K).reshape(-1, 1, 2).astype(np.float32)
+        keep = cv2.filterHomographyDecompByVisibleRefpoints(Rs, normals, xi, xj)
+        idx = range(len(Rs)) if keep is None else [int(k) for k in np.ravel(keep)]
+        return [np.asarray(Rs[k]) for k in idx]
+    xi = normalised_rays(pair.uv_i, K)
+    xj = normalised_rays(pair.uv_j, K)
+    thresh = 2.0 / K[0, 0]
+    E, mask = cv2.findEssentialMat(xi, xj, np.eye(3), cv2.RANSAC, 0.999, thresh)
+    if E is None or E.shape != (3, 3):
+        return []
+    _, R, _, _ = cv2.recoverPose(E, xi, xj, np.eye(3), mask=mask)
+    return [np.asarray(R)]
+
+
+def _choose_rotations(
+    candidates: list[list[np.ndarray]], R_tcp: list[np.ndarray]
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Pick one candidate per pair and the hand-eye rotation consistent with them.
+
+    Start from the candidate whose angle matches the robot's (conjugate rotations
+    have equal angles), solve the hand-eye rotation, re-pick each pair's
+    candidate nearest to ``R_camera_tcp R_B R_camera_tcp^T``, and repeat.
+    """
+    angle_B = [Rotation.from_matrix(R).magnitude() for R in R_tcp]
+    chosen = [
+        min(c, key=lambda R, a=a: abs(Rotation.from_matrix(R).magnitude() - a))
+        for c, a in zip(candidates, angle_B, strict=True)
+    ]
+    R_ct = hand_eye_rotation(np.stack(chosen), np.stack(R_tcp))
+    for _ in range(3):
+        predicted = [R_ct @ RB @ R_ct.T for RB in R_tcp]
+        chosen = [
+            min(c, key=lambda R, P=P: Rotation.from_matrix(R @ P.T).magnitude())
+            for c, P in zip(candidates, predicted, strict=True)
+        ]
+        R_ct = hand_eye_rotation(np.stack(chosen), np.stack(R_tcp))
+    return R_ct, chosen
+
+
+# --------------------------------------------------------------------------- the initialisation
+
+
+def reprojection_errors(
+    tracked: TrackedPoints,
+    K: np.ndarray,
+    T_camera_base: np.ndarray,
+    points_base: np.ndarray,
+    dist: np.ndarray | None = None,
+) -> np.ndarray:
+    """Reprojection error (px) of every observation; ``inf`` behind the camera."""
+    R = T_camera_base[tracked.view, :3, :3]
+    t = T_camera_base[tracked.view, :3, 3]
+    x_cam = np.einsum("lab,lb->la", R, points_base[tracked.point]) + t
+    err = np.full(len(x_cam), np.inf)
+    front = x_cam[:, 2] > 0
+    if front.any():
+        uv = project(x_cam[front], K, dist)
+        err[front] = np.linalg.norm(uv - tracked.uv[front], axis=1)
+    return err
+
+
+def camera_poses(T_base_tcp: np.ndarray, T_camera_tcp: np.ndarray) -> np.ndarray:
+    """``T_camera_base`` of every view, ``(n, 4, 4)``."""
+    return T_camera_tcp @ np.linalg.inv(T_base_tcp)
+
+
+def initialise_with_K(
+    tracked: TrackedPoints, T_base_tcp: np.ndarray, K: np.ndarray, pairs: list[ViewPair]
+) -> Initialisation:
+    """Steps 1-3 for one nominal ``K``; ``diagnostics['median_reprojection_px']`` scores it."""
+    cands, R_tcp = [], []
+    for pair in pairs:
+        c = camera_rotation_candidates(pair, K)
+        if c:
+            cands.append(c)
+            R_tcp.append(pair.R_tcp_motion)
+    diag: dict[str, Any] = {"focal_px": float(K[0, 0]), "pairs_used": len(cands)}
+    if len(cands) < 2:
+        return Initialisation("degenerate_motion", diagnostics=diag)
+    axes = Rotation.from_matrix(np.stack(R_tcp)).as_rotvec()
+    axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
+    spread = float(np.degrees(np.arccos(np.clip(np.abs(axes @ axes.T), 0, 1).min())))
+    diag["max_axis_angle_deg"] = spread
+    if spread < 5.0:
+        return Initialisation("degenerate_motion", diagnostics=diag)
+    R_ct, chosen = _choose_rotations(cands, R_tcp)
+    resid = [
+        np.degrees(Rotation.from_matrix(RA @ (R_ct @ RB @ R_ct.T).T).magnitude())
+        for RA, RB in zip(chosen, R_tcp, strict=True)
+    ]
+    diag["rotation_residual_deg_median"] = float(np.median(resid))
+    t, X, cond = translation_and_points(tracked, K, R_ct, T_base_tcp)
+    diag["translation_condition"] = cond
+    T_ct = np.eye(4)
+    T_ct[:3, :3], T_ct[:3, 3] = R_ct, t
+    err = reprojection_errors(tracked, K, camera_poses(T_base_tcp, T_ct), X)
+    diag["median_reprojection_px"] = float(np.median(err))
+    diag["in_front_fraction"] = float(np.mean(np.isfinite(err)))
+    return Initialisation("ok", K, R_ct, t, X, diag)
+
+
+def initialise(
+    tracked: TrackedPoints,
+    T_base_tcp: np.ndarray,
+    image_size: tuple[int, int],
+    focal_px: float | None = None,
+) -> Initialisation:
+    """The general initialisation (module text): the best of a grid of nominal
+    focal lengths, or ``focal_px`` alone when it is known."""
+    w, h = image_size
+    pairs = view_pairs(tracked, T_base_tcp, image_size)
+    planar = sum(p.homography is not None for p in pairs)
+    diag: dict[str, Any] = {
+        "method": "two_view_rotations",
+        "pairs": len(pairs),
+        "planar_pairs": planar,
+    }
+    if len(pairs) < 2:
+        return Initialisation("degenerate_motion", diagnostics=diag)
+    focals = [focal_px] if focal_px else [g * w for g in rth.NOMINAL_FOCAL_GRID]
+    tried = []
+    best: Initialisation | None = None
+    for f in focals:
+        K = camera_matrix(f, f, (w - 1) / 2.0, (h - 1) / 2.0)
+        cand = initialise_with_K(tracked, T_base_tcp, K, pairs)
+        score = cand.diagnostics.get("median_reprojection_px", float("inf"))
+        tried.append({"focal_px": f, "median_reprojection_px": score})
+        if cand.verdict == "ok" and (
+            best is None or score < best.diagnostics["median_reprojection_px"]
+        ):
+            best = cand
+    diag["candidates"] = tried
+    if best is None:
+        return Initialisation("degenerate_motion", diagnostics=diag)
+    diag.update(best.diagnostics)
+    best.diagnostics = diag
+    if not best.diagnostics["median_reprojection_px"] < rth.MAX_INIT_RMS_PX:
+        best.verdict = "not_converged"
+    return best

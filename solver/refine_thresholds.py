@@ -1,0 +1,132 @@
+"""Named constants of the perspective refinement, the initialisation and the target method.
+
+The section of :mod:`solver.thresholds` that belongs to :mod:`solver.refine`,
+:mod:`solver.initialise` and :mod:`solver.target`, kept in its own module.
+Each constant says how it was chosen.
+"""
+
+# ---- optimiser ---------------------------------------------------------------
+
+LSMR_TOL = 1.0e-12
+"""``atol`` and ``btol`` of scipy's ``lsmr`` sub-solver. SEED_NOTES.md: the
+default (1e-6) stops ~5 % of the error short of the minimum; 1e-12 does not
+move when tightened further (tests/test_refine.py checks it)."""
+
+STEP_TOL = 1.0e-10
+"""``ftol``, ``xtol`` and ``gtol`` of ``least_squares``: zero-noise problems
+reach the truth to ~1e-9 with it (tests); it costs 1-2 evaluations more than
+scipy's 1e-8."""
+
+ROBUST_STEP_TOL = 1.0e-8
+"""The same tolerances for the robust (Huber) stage: scipy re-weights the
+problem at every step, so convergence there is linear, and 1e-10 costs 100+
+evaluations for a change in the cost of 1e-7 of itself (parameters move by
+<1 % of their 1-sigma); scipy's default 1e-8 stops after 3-5."""
+
+MAX_EVALUATIONS = 200
+"""Function evaluations per stage. From the closed forms the refinement
+needs 6-30 (SEED_NOTES.md: ~6); a stage that uses all 200 has not converged."""
+
+HUBER_SCALE_SIGMAS = 3.0
+"""Huber's ``f_scale`` in units of the robust (MAD) pixel-noise estimate of
+the linear-loss fit: residuals of Gaussian noise stay in the quadratic zone
+(99.7 %), so the robust stage costs no efficiency; mismatches are down-weighted."""
+
+HUBER_MIN_SCALE_PX = 0.5
+"""Floor of Huber's ``f_scale``: on exact or nearly exact data the MAD is
+~0 and the loss would turn into L1; half a pixel is below any real noise."""
+
+OUTLIER_SIGMAS = 5.0
+"""An observation whose residual after the robust stage exceeds this many
+robust sigmas is a mismatch: excluded from the final linear fit and listed.
+Gaussian noise passes 5 sigma once in ~1.7 million observations."""
+
+OUTLIER_MIN_PX = 2.0
+"""... and exceeds this absolute floor, so that exact data never loses
+observations to round-off (the same floor as the affine method's)."""
+
+MAX_MEDIAN_RESIDUAL_PX = 5.0
+"""Verdict ``not_converged`` when the median reprojection error (px) at the
+end is above this: pixel noise of detected points is 0.1-2 px, a wrong local
+minimum leaves tens of pixels (3-view simulations)."""
+
+INFORMATION_CONDITION_MAX = 1.0e12
+"""Condition number of the (column-normalised) reduced information matrix
+above which a parameter is not determined by the data: verdict
+``degenerate_motion`` with the weakest direction in the diagnostics. Well-posed
+seed-000 scenes give 1e3-1e6; a pure-translation set gives > 1e14."""
+
+MIN_VIEWS_REFINE = 3
+"""Views needed: with two views a known-motion bundle adjustment is barely
+determined; seed 000 needs three as well."""
+
+MIN_VIEWS_PER_POINT = 2
+"""A scene point seen in fewer views carries no information on the camera."""
+
+MIN_POINTS_REFINE = 6
+"""Scene points needed (each seen in >= 2 views): the camera has 10-15
+unknowns, each point adds 3 unknowns and >= 4 equations."""
+
+DISTORTION_BIC_MARGIN = 0.0
+"""Distortion ``auto``: the model with distortion is chosen when its Bayesian
+information criterion (m log(RSS/m) + p log m) is lower by more than this.
+BIC's own penalty (log m per parameter, ~8 per coefficient here) keeps a
+distortion-free simulation at no distortion in >99 % of trials."""
+
+EXACT_RSS_FLOOR_PX = 1.0e-6
+"""RMS (px) below which residuals are round-off: the BIC compares models with
+their RSS floored at this, so two exact fits pick the simpler model."""
+
+# ---- robot pose corrections ----------------------------------------------------
+
+ROBOT_POSE_SIGMA_DEG = 0.05
+"""Default prior on each view's robot orientation error (1 sigma, degrees):
+UR e-series repeatability is +-0.03 mm, but the reported pose of a loaded arm
+differs from the true flange pose by its kinematic model error, a few
+hundredths of a degree (UR's own calibration reports)."""
+
+ROBOT_POSE_SIGMA_MM = 0.5
+"""Default prior on each view's robot position error (1 sigma, mm), the
+same reasoning: absolute accuracy of an uncalibrated UR arm is ~0.5-1 mm."""
+
+PRIOR_PIXEL_SIGMA_FLOOR = 0.05
+"""Floor (px) of the pixel noise that weighs the pose prior against the image
+residuals. On exact data the measured noise is ~0 and the prior would vanish,
+leaving the common part of the corrections (which is a hand-eye change) free;
+0.05 px is below any real detector's noise (0.1-0.3 px for dots and corners)."""
+
+# ---- initialisation (solver/initialise.py) -----------------------------------------
+
+NOMINAL_FOCAL_GRID = (0.5, 0.7, 0.9, 1.1, 1.4, 1.8, 2.4, 3.2)
+"""Focal lengths tried by the general initialisation, in units of the image
+width: lenses from ~100 degrees (0.5 w) down to ~18 degrees field of view
+(3.2 w) horizontally; neighbouring values are 30 % apart, well inside the
+refinement's basin of convergence (SEED_NOTES.md: a factor of 3 in the
+assumed depth still converges)."""
+
+PLANAR_HOMOGRAPHY_RMS_FRACTION = 0.002
+"""A view pair whose homography transfer RMS is below this fraction of the
+image diagonal is taken as a plane (homography decomposition rather than an
+essential matrix): ~2 px on a 1280 x 960 image, well above detection noise,
+far below the parallax of a 3-D scene seen from a few degrees apart."""
+
+MIN_PAIR_ROTATION_DEG = 3.0
+"""A view pair must rotate at least this much to enter the rotation-only
+hand-eye solve (SEED_NOTES.md: rotations under ~3 degrees are useless with noise)."""
+
+MAX_INIT_RMS_PX = 50.0
+"""The best initialisation must reproject to better than this (px) with its
+nominal camera; otherwise the initialisation reports ``not_converged``."""
+
+# ---- target method (solver/target.py) ---------------------------------------------
+
+MIN_TARGET_POINTS_PER_VIEW = 6
+"""Known-target points a view needs for its own pose (PnP): six is the
+minimum of the DLT-based initialisation OpenCV uses for a non-planar target."""
+
+# ---- result document ---------------------------------------------------------------
+
+MAX_REPORTED_RESIDUALS = 20000
+"""Residual vectors carried in the result for the report: every observation up
+to this many, every n-th beyond (a 50 x 2000 problem would otherwise add
+~10 MB of JSON). Per-view RMS always uses every observation."""

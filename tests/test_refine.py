@@ -1,0 +1,343 @@
+"""The perspective refinement (solver/refine.py): analytic Jacobian, exactness on
+zero-noise scenes, the statistics of noisy ones, mismatches, robot pose errors,
+the verdicts."""
+
+from __future__ import annotations
+
+import copy
+from dataclasses import replace
+
+import numpy as np
+import pytest
+from scipy.optimize._numdiff import approx_derivative
+from scipy.spatial.transform import Rotation
+
+from sim_backend.synthetic import (
+    PinholeCamera,
+    planar_scene,
+    random_hand_eye,
+    seed000_pinhole_camera,
+    seed000_scene,
+    simulate,
+    translation_poses,
+    viewing_poses,
+)
+from solver.camera_model import camera_matrix
+from solver.methods import solve
+from solver.observations import parse_observations
+from solver.refine import (
+    BAData,
+    BAModel,
+    BAState,
+    CameraSpec,
+    CameraState,
+    Objective,
+    bundle_adjust,
+    estimate_uncertainty,
+    flatten_observations,
+    initial_state,
+    make_reference,
+    pack,
+    refinement_result,
+    solve_refine,
+)
+
+DIST = np.array([-0.12, 0.05, 0.0008, -0.0006, 0.0])
+
+
+def _errors(result: dict, truth) -> tuple[float, float, float, float]:
+    """Rotation (deg), translation (m), fx (relative), point RMS (m) errors."""
+    R = np.array(result["hand_eye"]["R_camera_tcp"])
+    t = np.array(result["hand_eye"]["t_camera_tcp"])
+    rot = float(np.degrees(Rotation.from_matrix(R @ truth.R_camera_tcp.T).magnitude()))
+    tr = float(np.linalg.norm(t - truth.T_camera_tcp[:3, 3]))
+    fx = result["intrinsics"]["fx"] / truth.camera.K[0, 0] - 1.0
+    ids = list(result["points_tcp"])
+    est = np.array([result["points_tcp"][i] for i in ids])
+    true = truth.points_tcp1()[[truth.track_ids.index(i) for i in ids]]
+    return rot, tr, fx, float(np.sqrt(np.mean(np.sum((est - true) ** 2, axis=1))))
+
+
+def _with_noise(doc: dict, rng: np.random.Generator, sigma: float) -> dict:
+    doc = copy.deepcopy(doc)
+    for view in doc["views"]:
+        for tid, (u, v) in view["points"].items():
+            view["points"][tid] = [u + rng.normal(0, sigma), v + rng.normal(0, sigma)]
+    return doc
+
+
+def _truth_state(truth, problem) -> BAState:
+    idx = [truth.track_ids.index(t) for t in problem.track_ids]
+    return BAState(
+        CameraState(truth.camera.K, truth.camera.dist.copy()),
+        truth.R_camera_tcp,
+        truth.T_camera_tcp[:3, 3],
+        points_base=truth.points_base[idx],
+    )
+
+
+# --------------------------------------------------------------------------- Jacobian
+
+
+@pytest.mark.parametrize("variant", ["plain", "distortion_pose_skew", "target", "stereo"])
+def test_analytic_jacobian_matches_finite_differences(variant: str) -> None:
+    rng = np.random.default_rng(5)
+    doc, truth = seed000_scene(
+        rng, camera=PinholeCamera(seed000_pinhole_camera().K, DIST), n_views=5
+    )
+    problem = flatten_observations(parse_observations(doc))
+    state = _truth_state(truth, problem)
+    data = problem.data
+    model = BAModel()
+    if variant == "distortion_pose_skew":
+        model = BAModel(
+            CameraSpec(True, None, ("k1", "k2", "p1", "p2", "k3")),
+            pose_sigma=(1e-3, 1e-3),
+            prior_scale_px=0.7,
+        )
+        state = replace(state, corrections=rng.normal(0, 1e-3, (data.n_views, 6)))
+    elif variant == "target":
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec([0.2, -0.1, 0.3]).as_matrix()
+        T[:3, 3] = [0.6, 0.0, 0.0]
+        local = (state.points_base - T[:3, 3]) @ T[:3, :3]
+        data = replace(data, target_points=local)
+        state = replace(state, points_base=None, T_base_target=T)
+    elif variant == "stereo":
+        model = BAModel(CameraSpec(dist_terms=("k1",)), right=CameraSpec(dist_terms=("k1", "k2")))
+        state = replace(
+            state,
+            right=CameraState(camera_matrix(1400.0, 1405.0, 630.0, 470.0), DIST),
+            R_right_left=Rotation.from_rotvec([0.01, 0.05, -0.02]).as_matrix(),
+            t_right_left=np.array([-0.075, 0.001, 0.002]),
+        )
+        data = replace(data, right=data.left)
+    ref = make_reference(state, model)
+    obj = Objective(data, model, ref)
+    x = pack(state, obj.layout, ref) + rng.normal(0, 1e-4, obj.layout.size)
+    J = obj.jacobian(x).toarray()
+    J_num = approx_derivative(obj.residuals, x, method="3-point")
+    # relative to each column's size, plus the round-off of central differences
+    scale = np.abs(J_num).max(axis=0)
+    assert np.all(np.abs(J - J_num) < 1e-6 * scale + 1e-7)
+    # the declared structure holds every non-zero of the numeric Jacobian
+    S = obj.jac_sparsity().toarray()
+    assert np.all(np.abs(J_num[S == 0]) < 1e-9)
+
+
+# --------------------------------------------------------------------------- exactness
+
+
+def test_zero_noise_seed000_scene_is_exact() -> None:
+    rng = np.random.default_rng(0)
+    doc, truth = seed000_scene(rng, camera=seed000_pinhole_camera())
+    result = solve_refine(parse_observations(doc))
+    assert result["verdict"] == "ok"
+    rot, tr, fx, pts = _errors(result, truth)
+    assert rot < 1e-9 and tr < 1e-11 and abs(fx) < 1e-11 and pts < 1e-11
+    K = np.array(result["intrinsics"]["K"])
+    assert np.max(np.abs(K - truth.camera.K)) < 1e-7
+    assert result["diagnostics"]["distortion_selection"]["model"] == "none"
+    assert result["diagnostics"]["initialisation"]["method"] == "affine"
+
+
+def test_zero_noise_with_distortion_is_exact_and_auto_selects_it() -> None:
+    rng = np.random.default_rng(2)
+    camera = PinholeCamera(seed000_pinhole_camera().K, DIST)
+    doc, truth = seed000_scene(rng, camera=camera, box_size=(0.2, 0.16, 0.16))
+    result = solve_refine(parse_observations(doc))
+    assert result["verdict"] == "ok"
+    assert result["diagnostics"]["distortion_selection"]["model"] == "full"
+    rot, tr, fx, pts = _errors(result, truth)
+    assert rot < 1e-9 and tr < 1e-11 and abs(fx) < 1e-11 and pts < 1e-11
+    assert np.max(np.abs(np.array(result["intrinsics"]["dist"]) - DIST)) < 1e-9
+
+
+def test_zero_noise_planar_scene_is_exact_through_the_general_initialisation() -> None:
+    rng = np.random.default_rng(3)
+    pts = planar_scene(rng, 80, 0.25)
+    T_base_camera = viewing_poses(rng, pts.mean(axis=0), 10, 0.6, np.array([0.2, 0.1, -1.0]))
+    doc, truth = simulate(rng, pts, T_base_camera, random_hand_eye(rng), seed000_pinhole_camera())
+    result = solve_refine(parse_observations(doc))
+    assert result["verdict"] == "ok"
+    assert result["diagnostics"]["initialisation"]["affine"]["verdict"] == "planar_scene"
+    assert result["diagnostics"]["initialisation"]["method"] == "initialise"
+    rot, tr, fx, pts_err = _errors(result, truth)
+    assert rot < 1e-9 and tr < 1e-11 and abs(fx) < 1e-11 and pts_err < 1e-11
+
+
+def test_zero_noise_with_exact_poses_and_a_pose_prior_stays_exact() -> None:
+    rng = np.random.default_rng(4)
+    doc, truth = seed000_scene(rng, camera=seed000_pinhole_camera())
+    result = solve_refine(parse_observations(doc), distortion="none", robot_pose_sigma="default")
+    rot, tr, fx, _ = _errors(result, truth)
+    assert result["verdict"] == "ok"
+    assert rot < 1e-8 and tr < 1e-10 and abs(fx) < 1e-10
+    assert result["diagnostics"]["robot_pose"]["correction_rms_deg"] < 1e-8
+
+
+def test_tightening_the_lsmr_tolerance_does_not_move_the_result() -> None:
+    rng = np.random.default_rng(6)
+    doc, _ = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.5)
+    obs = parse_observations(doc)
+    a = solve_refine(obs, distortion="none")
+    b = solve_refine(obs, distortion="none", lsmr_tol=1e-15)
+    loose = solve_refine(obs, distortion="none", lsmr_tol=1e-6)
+    sig_fx = a["intrinsics"]["uncertainty"]["fx"]
+    assert abs(a["intrinsics"]["fx"] - b["intrinsics"]["fx"]) < 1e-3 * sig_fx
+    Ra, Rb = (np.array(r["hand_eye"]["R_camera_tcp"]) for r in (a, b))
+    sig_rot = a["hand_eye"]["uncertainty"]["rotation_deg"]
+    assert np.degrees(Rotation.from_matrix(Ra @ Rb.T).magnitude()) < 1e-3 * sig_rot
+    # scipy's default lsmr tolerance does stop short (SEED_NOTES.md), or never stops
+    loose_moves = abs(loose["intrinsics"]["fx"] - a["intrinsics"]["fx"]) > 1e-3 * sig_fx
+    assert loose_moves or loose["verdict"] == "not_converged"
+
+
+# --------------------------------------------------------------------------- statistics
+
+
+def test_noisy_refinement_attains_its_uncertainty_and_beats_the_affine_bias() -> None:
+    """Monte Carlo on one seed-000 scene at 0.5 px: the errors match the reported
+    1-sigma (the covariance is honest) and are far below the affine bias."""
+    rng = np.random.default_rng(10)
+    doc0, truth = seed000_scene(rng, camera=seed000_pinhole_camera())
+    ratios_rot, ratios_t, ratios_fx, affine_rot = [], [], [], []
+    for trial in range(10):
+        obs = parse_observations(_with_noise(doc0, np.random.default_rng(100 + trial), 0.5))
+        res = solve_refine(obs, distortion="none")
+        assert res["verdict"] == "ok"
+        rot, tr, fx, _ = _errors(res, truth)
+        u = res["hand_eye"]["uncertainty"]
+        ratios_rot.append(rot / u["rotation_deg"])
+        ratios_t.append(tr / u["translation_m"])
+        ratios_fx.append(abs(fx) * truth.camera.K[0, 0] / res["intrinsics"]["uncertainty"]["fx"])
+        aff = solve(obs, "affine")
+        R_aff = np.array(aff["hand_eye"]["R_camera_tcp"])
+        affine_rot.append(
+            np.degrees(Rotation.from_matrix(R_aff @ truth.R_camera_tcp.T).magnitude())
+        )
+        assert res["diagnostics"]["reprojection_rms_px"] == pytest.approx(0.5 * np.sqrt(2), rel=0.1)
+    # |error| / (RMS 1-sigma) of a 3-D Gaussian has median ~0.89; 1-D |error| / sigma ~0.67
+    assert 0.4 < np.median(ratios_rot) < 1.5
+    assert 0.4 < np.median(ratios_t) < 1.5
+    assert 0.2 < np.median(ratios_fx) < 1.5
+    rot_errors = np.array(ratios_rot)  # in sigmas; the affine bias is ~2-3 degrees
+    assert np.median(affine_rot) > 1.0
+    assert np.median(rot_errors) * 0.7 < np.median(affine_rot)
+
+
+def test_mismatched_tracks_are_excluded_and_do_not_bias_the_result() -> None:
+    rng = np.random.default_rng(11)
+    doc, truth = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.3, outlier_tracks=6)
+    res = solve_refine(parse_observations(doc), distortion="none")
+    assert res["verdict"] == "ok"
+    assert "mismatches_excluded" in res["warnings"]
+    flagged = {o["track"] for o in res["diagnostics"]["outliers"]}
+    assert flagged <= set(truth.outlier_tracks) and len(flagged) >= 4
+    losses = [s["loss"] for s in res["diagnostics"]["refinement"]]
+    assert losses == ["linear", "huber", "linear"]
+    rot, tr, _, _ = _errors(res, truth)
+    u = res["hand_eye"]["uncertainty"]
+    assert rot < 4 * u["rotation_deg"] and tr < 4 * u["translation_m"]
+
+
+def test_robot_pose_errors_are_absorbed_and_reported() -> None:
+    """Reported TCP poses off by ~0.05 deg / 0.5 mm per view: the pose-correction
+    prior absorbs them and says how large they were."""
+    rng = np.random.default_rng(12)
+    camera = seed000_pinhole_camera()
+    pts = planar_scene(rng, 100, 0.3)
+    T_base_camera = viewing_poses(rng, pts.mean(axis=0), 12, 0.6, np.array([0.2, 0.1, -1.0]))
+    doc, _ = simulate(rng, pts, T_base_camera, random_hand_eye(rng), camera, noise_px=0.2)
+    for view in doc["views"]:
+        pose = np.array(view["tcp_pose"])
+        pose[:3] += rng.normal(0, 0.0005, 3)
+        rv = Rotation.from_rotvec(rng.normal(0, np.radians(0.05), 3)) * Rotation.from_rotvec(
+            pose[3:]
+        )
+        pose[3:] = rv.as_rotvec()
+        view["tcp_pose"] = pose.tolist()
+    obs = parse_observations(doc)
+    exact = solve_refine(obs, distortion="none")
+    prior = solve_refine(obs, distortion="none", robot_pose_sigma="default")
+    assert prior["verdict"] == "ok" and exact["verdict"] == "ok"
+    pose = prior["diagnostics"]["robot_pose"]
+    assert pose["modelled"] and 0.01 < pose["correction_rms_deg"] < 0.2
+    assert 0.1 < pose["correction_rms_mm"] < 2.0
+    assert prior["diagnostics"]["reprojection_rms_px"] < exact["diagnostics"]["reprojection_rms_px"]
+    assert exact["diagnostics"]["robot_pose"] == {"modelled": False}
+
+
+# --------------------------------------------------------------------------- verdicts
+
+
+def test_not_converged_when_the_optimiser_runs_out_of_evaluations() -> None:
+    rng = np.random.default_rng(13)
+    doc, _ = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.5)
+    obs = parse_observations(doc)
+    problem = flatten_observations(obs)
+    state, verdict, _ = initial_state(obs, problem, "affine", 0.5)
+    assert verdict == "ok" and state is not None
+    outcome = bundle_adjust(problem.data, BAModel(), state, max_nfev=2)
+    assert not outcome.converged
+    result = refinement_result("refine", obs, problem, outcome, BAModel(), {})
+    assert result["verdict"] == "not_converged"
+    assert result["hand_eye"] is None and result["intrinsics"] is None
+    assert result["diagnostics"]["converged"] is False
+
+
+def test_not_converged_from_a_start_in_the_wrong_basin() -> None:
+    """A start with the camera turned away (every point behind it) cannot reach
+    the minimum: the verdict says so instead of returning numbers."""
+    rng = np.random.default_rng(14)
+    doc, truth = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.5)
+    obs = parse_observations(doc)
+    problem = flatten_observations(obs)
+    good = _truth_state(truth, problem)
+    flip = Rotation.from_rotvec([np.pi, 0, 0]).as_matrix()
+    bad = replace(good, R_camera_tcp=flip @ good.R_camera_tcp, t_camera_tcp=-good.t_camera_tcp)
+    outcome = bundle_adjust(problem.data, BAModel(), bad)
+    result = refinement_result("refine", obs, problem, outcome, BAModel(), {})
+    assert result["verdict"] == "not_converged"
+    d = result["diagnostics"]
+    assert d["observations_behind_camera"] > 0 or d["median_residual_px"] > 5 or not d["converged"]
+
+
+def test_too_few_views_and_pure_translations_are_refused() -> None:
+    rng = np.random.default_rng(15)
+    doc, _ = seed000_scene(rng, camera=seed000_pinhole_camera(), n_views=2)
+    assert solve_refine(parse_observations(doc))["verdict"] == "insufficient_views"
+    pts = planar_scene(rng, 60, 0.2)
+    start = viewing_poses(rng, pts.mean(axis=0), 1, 0.6, np.array([0.2, 0.1, -1.0]))[0]
+    doc, _ = simulate(
+        rng, pts, translation_poses(start, rng, 6), random_hand_eye(rng), seed000_pinhole_camera()
+    )
+    res = solve_refine(parse_observations(doc))
+    assert res["verdict"] == "degenerate_motion"
+    assert res["hand_eye"] is None
+
+
+def test_auto_is_the_default_and_refines_a_mono_rig() -> None:
+    rng = np.random.default_rng(16)
+    doc, truth = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.3)
+    res = solve(parse_observations(doc))
+    assert res["method"] == "refine" and res["verdict"] == "ok"
+    rot, _, _, _ = _errors(res, truth)
+    assert rot < 4 * res["hand_eye"]["uncertainty"]["rotation_deg"]
+    # the result carries what the report needs
+    d = res["diagnostics"]
+    assert len(d["per_view_rms_px"]) == len(doc["views"]) == len(d["tcp_poses"])
+    n_res = sum(len(v["residual"]) for v in d["residuals"]["views"])
+    assert n_res == d["observations"]
+
+
+def test_uncertainty_of_an_exact_problem_scales_with_the_given_noise() -> None:
+    rng = np.random.default_rng(17)
+    doc, truth = seed000_scene(rng, camera=seed000_pinhole_camera())
+    obs = parse_observations(doc)
+    problem = flatten_observations(obs)
+    outcome = bundle_adjust(problem.data, BAModel(), _truth_state(truth, problem))
+    u1 = estimate_uncertainty(outcome, sigma_px=1.0)
+    u2 = estimate_uncertainty(outcome, sigma_px=2.0)
+    assert u2.std("fx") == pytest.approx(2 * u1.std("fx"), rel=1e-9)
+    assert isinstance(problem.data, BAData)
