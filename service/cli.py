@@ -18,6 +18,7 @@ COMMAND_MODULES = [
     "service.commands.export",
     "service.commands.config",
     "service.commands.plan",
+    "service.commands.sim",
 ]
 
 
