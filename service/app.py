@@ -71,7 +71,9 @@ async def _request_invalid(request: Request, exc: Exception) -> JSONResponse:
 async def _solve_failed(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, SolveFailedError)
     if exc.kind == "bad_input":
-        return _error(422, [{"loc": ["body"], "msg": str(exc), "type": "solver_refused"}])
+        loc = ["body"] if exc.field is None else field_loc(exc.field)
+        item = {"loc": loc, "msg": str(exc), "type": "refused", "field": exc.field}
+        return _error(422, [item])
     return _error(500, f"the solver failed: {exc}")
 
 

@@ -1,8 +1,9 @@
 """Background work of the service: solver worker processes and calibration routines.
 
-:class:`SolvePool` runs ``solver.methods.solve`` in worker processes so that a
-solve that overruns its timeout can be stopped for real (its process is
-killed and replaced) instead of burning a core after the client got its 504.
+:class:`SolvePool` runs ``solver.methods.solve`` and the planner in worker
+processes so that a solve or plan that overruns its timeout is stopped for
+real (its process is killed and replaced) instead of burning a core after the
+client got its 504.
 
 :class:`JobManager` runs the calibration routine (``service.routine.run_routine``)
 of each job in its own thread: it opens the configured arm and camera through
@@ -32,7 +33,6 @@ from typing import Any
 
 from service.config import Device, Settings
 from service.store import Store
-from solver.methods import solve
 from solver.observations import Observations
 
 OBSERVATIONS_FILE = "observations.json"
@@ -52,40 +52,55 @@ _TERMINAL = ("succeeded", "failed", "cancelled", "dry_run")
 
 
 class SolveTimeoutError(RuntimeError):
-    """The solve did not finish within the configured timeout (its worker was killed)."""
+    """The task did not finish within the configured timeout (its worker was killed)."""
 
 
 class SolverBusyError(RuntimeError):
-    """Every solver worker stayed busy for a whole timeout."""
+    """Every worker stayed busy for a whole timeout."""
 
 
 class SolveFailedError(RuntimeError):
-    """The solver refused the input (``bad_input``) or crashed (``internal``)."""
+    """The task refused its input (``bad_input``; ``field`` names it when known) or
+    crashed (``internal``)."""
 
-    def __init__(self, kind: str, message: str) -> None:
+    def __init__(self, kind: str, message: str, field_path: str | None = None) -> None:
         super().__init__(message)
         self.kind = kind
+        self.field = field_path
 
 
-def _solve_message(obs: Observations, method: str, options: dict[str, Any]) -> tuple[str, Any]:
+# What a worker may run: task name -> (module, function). Nothing else crosses the pipe.
+TASKS = {
+    "solve": ("solver.methods", "solve"),
+    "plan": ("planner", "plan"),
+    "check": ("planner", "check"),
+}
+Reply = tuple[str, Any, str | None]  # kind, result or message, field path
+
+
+def run_task(task: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Reply:
+    """Run one of :data:`TASKS`; refusals (``ValueError``: ObservationError, PlanError...)
+    and crashes become replies, never exceptions."""
+    module, name = TASKS[task]
     try:
-        return "ok", solve(obs, method, **options)
+        function = getattr(importlib.import_module(module), name)
+        return "ok", function(*args, **kwargs), None
     except KeyError as exc:
-        return "bad_input", str(exc.args[0]) if exc.args else "unknown key"
+        return "bad_input", str(exc.args[0]) if exc.args else "unknown key", None
     except (ValueError, TypeError) as exc:
-        return "bad_input", str(exc)
+        return "bad_input", str(exc), getattr(exc, "field", None)
     except Exception as exc:
-        return "internal", f"{type(exc).__name__}: {exc}"
+        return "internal", f"{type(exc).__name__}: {exc}", None
 
 
 def _worker_main(conn: Connection) -> None:
-    """A solver worker process: answer (observations, method, options) messages."""
+    """A worker process: answer (task, args, kwargs) messages."""
     while True:
         try:
-            obs, method, options = conn.recv()
+            task, args, kwargs = conn.recv()
         except (EOFError, OSError):
             return
-        conn.send(_solve_message(obs, method, options))
+        conn.send(run_task(task, args, kwargs))
 
 
 class _Worker:
@@ -116,8 +131,8 @@ class _Worker:
 
 
 class SolvePool:
-    """``workers`` solver processes (started on first use); ``workers == 0`` solves in
-    the calling thread, where a timeout cannot be enforced."""
+    """``workers`` processes that run solves and plans with a timeout; ``workers == 0``
+    runs them in the calling thread, where a timeout cannot be enforced."""
 
     def __init__(self, workers: int, timeout_s: float) -> None:
         self.timeout_s = timeout_s
@@ -129,34 +144,39 @@ class SolvePool:
             self._idle.put(w)
 
     def start(self) -> None:
-        """Start the worker processes now rather than on the first solve."""
+        """Start the worker processes now rather than on the first task."""
         for w in self._all:
             w.ensure()
 
-    def solve(self, obs: Observations, method: str, options: dict[str, Any]) -> dict[str, Any]:
+    def run(self, task: str, *args: Any, **kwargs: Any) -> Any:
+        """The task's result; :class:`SolveFailedError`, :class:`SolveTimeoutError`,
+        :class:`SolverBusyError` otherwise."""
         if self.workers == 0:
-            kind, payload = _solve_message(obs, method, options)
+            kind, payload, field_path = run_task(task, args, kwargs)
         else:
-            kind, payload = self._remote(obs, method, options)
+            kind, payload, field_path = self._remote(task, args, kwargs)
         if kind != "ok":
-            raise SolveFailedError(kind, payload)
+            raise SolveFailedError(kind, payload, field_path)
         return payload
 
-    def _remote(self, obs: Observations, method: str, options: dict[str, Any]) -> tuple[str, Any]:
+    def solve(self, obs: Observations, method: str, options: dict[str, Any]) -> dict[str, Any]:
+        return self.run("solve", obs, method, **options)
+
+    def _remote(self, task: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Reply:
         try:
             worker = self._idle.get(timeout=self.timeout_s)
         except queue.Empty:
             raise SolverBusyError("every solver worker is busy; retry later") from None
         try:
             conn = worker.ensure()
-            conn.send((obs, method, options))
+            conn.send((task, args, kwargs))
             if not conn.poll(self.timeout_s):
                 worker.kill()
-                raise SolveTimeoutError(f"the solve took longer than {self.timeout_s:g} s")
+                raise SolveTimeoutError(f"the {task} took longer than {self.timeout_s:g} s")
             return conn.recv()
         except (EOFError, OSError):
             worker.kill()
-            return "internal", "the solver worker process died"
+            return "internal", f"the worker process died during the {task}", None
         finally:
             self._idle.put(worker)
 

@@ -152,7 +152,7 @@ class PlanOptions(Strict):
         47.0,
     )
     limits: MotionLimitsModel | None = None
-    noise_px: float = Field(0.5, ge=0.0, le=100.0)
+    noise_px: float = Field(0.5, ge=0.0, lt=100.0)
     seed: int = Field(0, ge=0, le=2**32 - 1)
 
     @model_validator(mode="after")
@@ -169,7 +169,7 @@ class PlanOptions(Strict):
         return self
 
     def plan_request_fields(self) -> dict[str, Any]:
-        fields = self.model_dump(exclude={"limits"})
+        fields = self.model_dump(exclude={"limits", "start_pose"})
         fields["image_size"] = tuple(self.image_size)
         fields["fov_deg"] = tuple(self.fov_deg)
         if self.limits is not None:

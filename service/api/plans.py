@@ -1,10 +1,16 @@
-"""``POST /v1/plans`` (plan views from constraints) and ``POST /v1/plans/check``."""
+"""``POST /v1/plans`` (plan views from constraints) and ``POST /v1/plans/check``.
+
+Planning runs in the solver worker processes, under the same timeout as a solve.
+"""
 
 from __future__ import annotations
+
+from typing import Any
 
 from fastapi import APIRouter, Depends
 from fastapi.concurrency import run_in_threadpool
 
+from service.api.deps import ServicesDep
 from service.auth import require_token
 from service.jobs import PLANNER_API, load_module
 from service.models import ErrorBody, PlanCheckRequest, PlanDocument, PlanRequestModel
@@ -13,28 +19,26 @@ router = APIRouter(
     prefix="/v1/plans",
     tags=["plans"],
     dependencies=[Depends(require_token)],
-    responses={503: {"model": ErrorBody, "description": "the planner is not installed"}},
+    responses={
+        503: {"model": ErrorBody, "description": "the planner is not installed"},
+        504: {"model": ErrorBody, "description": "planning timed out"},
+    },
 )
 
 
-def _plan(body: PlanRequestModel) -> dict:
-    planner = load_module("planner", *PLANNER_API)
-    request = planner.PlanRequest(start_pose=body.start_pose, **body.plan_request_fields())
-    return planner.plan(request).to_document()
-
-
-def _check(body: PlanCheckRequest) -> dict:
-    planner = load_module("planner", *PLANNER_API)
-    fields = body.options.plan_request_fields()
-    request = planner.PlanRequest(start_pose=body.poses[0], **fields)
-    return planner.check(body.poses, request).to_document()
+def _request(start_pose: list[float], fields: dict[str, Any]) -> Any:
+    return load_module("planner", *PLANNER_API).PlanRequest(start_pose=start_pose, **fields)
 
 
 @router.post("", response_model=PlanDocument)
-async def plan_views(body: PlanRequestModel) -> dict:
-    return await run_in_threadpool(_plan, body)
+async def plan_views(body: PlanRequestModel, services: ServicesDep) -> dict[str, Any]:
+    request = _request(body.start_pose, body.plan_request_fields())
+    plan = await run_in_threadpool(services.solver.run, "plan", request)
+    return plan.to_document()
 
 
 @router.post("/check", response_model=PlanDocument)
-async def check_poses(body: PlanCheckRequest) -> dict:
-    return await run_in_threadpool(_check, body)
+async def check_poses(body: PlanCheckRequest, services: ServicesDep) -> dict[str, Any]:
+    request = _request(body.poses[0], body.options.plan_request_fields())
+    plan = await run_in_threadpool(services.solver.run, "check", body.poses, request)
+    return plan.to_document()
