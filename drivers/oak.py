@@ -52,13 +52,13 @@ import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 import cv2
 import depthai as dai
 import numpy as np
 
 from drivers.interfaces import Frame
+from drivers.url_options import split_device_url
 
 CM_PER_M = 100.0
 """depthai gives extrinsic translations in centimetres."""
@@ -108,11 +108,6 @@ class OakError(RuntimeError):
 # --------------------------------------------------------------------------- settings
 
 
-def _size(text: str) -> tuple[int, int]:
-    w, _, h = text.lower().partition("x")
-    return int(w), int(h)
-
-
 @dataclass(frozen=True)
 class OakSettings:
     """What to ask of the camera. ``mode`` decides what :meth:`OakCamera.grab`
@@ -149,32 +144,24 @@ def parse_oak_url(url: str) -> tuple[str | None, OakSettings]:
     """``oak://`` (first device), ``oak://MXID`` or ``oak://IP``, with options
     ``mode``, ``rgb=WxH``, ``mono=WxH``, ``fps``, ``focus``, ``exposure_us``,
     ``iso``, ``timeout`` (grab timeout, s)."""
-    parts = urlsplit(url)
-    if parts.scheme != "oak":
-        raise ValueError(f"not an oak:// URL: {url!r}")
-    device_id = (parts.netloc + parts.path).strip("/") or None
-    options = {k: v[0] for k, v in parse_qs(parts.query).items()}
+    where, options = split_device_url(url, "oak")
     kwargs: dict[str, Any] = {}
+    if "mode" in options:
+        kwargs["mode"] = options.pop_str("mode")
+    for key, field_name in (("rgb", "rgb_size"), ("mono", "mono_size")):
+        if key in options:
+            kwargs[field_name] = options.pop_size(key)
+    for key, field_name in (("fps", "fps"), ("timeout", "grab_timeout_s")):
+        if key in options:
+            kwargs[field_name] = options.pop_float(key)
+    for key in ("focus", "exposure_us", "iso"):
+        if key in options:
+            kwargs[key] = options.pop_int(key)
+    options.finish()
     try:
-        if "mode" in options:
-            kwargs["mode"] = options.pop("mode")
-        if "rgb" in options:
-            kwargs["rgb_size"] = _size(options.pop("rgb"))
-        if "mono" in options:
-            kwargs["mono_size"] = _size(options.pop("mono"))
-        if "fps" in options:
-            kwargs["fps"] = float(options.pop("fps"))
-        for key in ("focus", "exposure_us", "iso"):
-            if key in options:
-                kwargs[key] = int(options.pop(key))
-        if "timeout" in options:
-            kwargs["grab_timeout_s"] = float(options.pop("timeout"))
-        settings = OakSettings(**kwargs)
+        return where.strip("/") or None, OakSettings(**kwargs)
     except ValueError as exc:
         raise ValueError(f"oak URL {url!r}: {exc}") from None
-    if options:
-        raise ValueError(f"oak URL {url!r}: unknown options {sorted(options)}")
-    return device_id, settings
 
 
 # --------------------------------------------------------------------------- calibration

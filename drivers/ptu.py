@@ -49,12 +49,12 @@ import time
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 import numpy as np
 import serial
 
 from drivers.interfaces import MotionError, MotionLimits
+from drivers.url_options import UrlOptions, split_device_url
 from planner.pan_tilt import (
     PanTiltGeometry,
     PanTiltLimits,
@@ -91,6 +91,10 @@ class PtuError(MotionError):
     """The pan-tilt unit refused or failed a command; the message says which."""
 
 
+class PtuBusyError(PtuError):
+    """Another routine or program already has the unit's serial port."""
+
+
 class PtuDisconnectedError(PtuError):
     """The serial connection to the unit is lost (unplugged, powered off)."""
 
@@ -114,20 +118,13 @@ class SerialSettings:
     reply_timeout: float = REPLY_TIMEOUT_S
 
 
-def parse_ptu_url(url: str) -> tuple[SerialSettings, dict[str, list[str]]]:
+def parse_ptu_url(url: str) -> tuple[SerialSettings, UrlOptions]:
     """``ptu:///dev/ttyUSB0?baud=9600`` -> serial settings and the other options."""
-    parts = urlsplit(url)
-    if parts.scheme != "ptu":
-        raise ValueError(f"not a ptu:// URL: {url!r}")
-    port = parts.netloc + parts.path
+    port, options = split_device_url(url, "ptu")
     if not port:
         raise ValueError(f"ptu URL {url!r} names no serial port (ptu:///dev/ttyUSB0)")
-    options = parse_qs(parts.query)
-    try:
-        baud = int(options.pop("baud", [str(DEFAULT_BAUD)])[0])
-        timeout = float(options.pop("timeout", [str(REPLY_TIMEOUT_S)])[0])
-    except ValueError as exc:
-        raise ValueError(f"ptu URL {url!r}: bad baud or timeout ({exc})") from None
+    baud = options.pop_int("baud") if "baud" in options else DEFAULT_BAUD
+    timeout = options.pop_float("timeout") if "timeout" in options else REPLY_TIMEOUT_S
     return SerialSettings(port, baud, timeout), options
 
 
@@ -157,9 +154,12 @@ class PtuConnection:
         try:
             port = serial.serial_for_url(settings.port, **kwargs)
         except serial.SerialException as exc:
-            busy = "lock" in str(exc).lower()
-            why = "it is in use by another routine or program" if busy else str(exc)
-            raise PtuError(f"cannot open pan-tilt unit on {settings.port}: {why}") from exc
+            if "lock" in str(exc).lower():
+                raise PtuBusyError(
+                    f"cannot open pan-tilt unit on {settings.port}: it is in use by another "
+                    "routine or program"
+                ) from exc
+            raise PtuError(f"cannot open pan-tilt unit on {settings.port}: {exc}") from exc
         return cls(port, settings.reply_timeout, log_path)
 
     def close(self) -> None:
@@ -495,20 +495,13 @@ class PanTiltArm:
         self.unit.close()
 
 
-def _geometry_from_options(options: dict[str, list[str]]) -> PanTiltGeometry:
+def _geometry_from_options(options: UrlOptions) -> PanTiltGeometry:
     kwargs: dict[str, Any] = {}
-    try:
-        if "tilt_height" in options:
-            kwargs["tilt_height"] = float(options.pop("tilt_height")[0])
-        if "axis_offset" in options:
-            kwargs["axis_offset"] = float(options.pop("axis_offset")[0])
-        if "camera_offset" in options:
-            values = [float(v) for v in options.pop("camera_offset")[0].split(",")]
-            if len(values) != 3:
-                raise ValueError("camera_offset needs x,y,z")
-            kwargs["camera_offset"] = values
-    except ValueError as exc:
-        raise ValueError(f"ptu URL: bad head geometry option ({exc})") from None
+    for key in ("tilt_height", "axis_offset"):
+        if key in options:
+            kwargs[key] = options.pop_float(key)
+    if "camera_offset" in options:
+        kwargs["camera_offset"] = options.pop_floats("camera_offset", 3)
     return head_geometry(**kwargs)
 
 
@@ -520,15 +513,9 @@ def open_ptu(
 ) -> PanTiltUnit:
     """Open ``ptu:///dev/ttyUSB0?baud=9600[&timeout=..][&speed=deg/s][&geometry...]``."""
     settings, options = parse_ptu_url(url)
-    speed = None
-    if "speed" in options:
-        try:
-            speed = np.deg2rad(float(options.pop("speed")[0]))
-        except ValueError:
-            raise ValueError(f"ptu URL {url!r}: bad speed") from None
+    speed = np.deg2rad(options.pop_float("speed")) if "speed" in options else None
     url_geometry = _geometry_from_options(options)
-    if options:
-        raise ValueError(f"ptu URL {url!r}: unknown options {sorted(options)}")
+    options.finish()
     connection = PtuConnection.open(settings, log_path)
     return PanTiltUnit(connection, geometry or url_geometry, limits, speed)
 

@@ -37,12 +37,12 @@ import sys
 import time
 from dataclasses import dataclass, field
 from typing import Any
-from urllib.parse import parse_qs, urlsplit
 
 import cv2
 import numpy as np
 
 from drivers.interfaces import Frame
+from drivers.url_options import split_device_url
 
 DEVICE_FLUSH_FRAMES = 4
 """Frames dropped before a grab from a live device: V4L2's default capture
@@ -91,33 +91,27 @@ class UvcSettings:
 
 def parse_uvc_url(url: str) -> tuple[int | str, UvcSettings]:
     """``uvc://INDEX`` / ``uvc:///dev/videoN`` / ``uvc:///path`` and options."""
-    parts = urlsplit(url)
-    if parts.scheme != "uvc":
-        raise ValueError(f"not a uvc:// URL: {url!r}")
-    where = parts.netloc + parts.path
+    where, options = split_device_url(url, "uvc")
     if not where:
         raise ValueError(f"uvc URL {url!r} names no camera (uvc://0 or uvc:///dev/video0)")
     source: int | str = int(where) if where.isdigit() else where
-    options = {k: v[0] for k, v in parse_qs(parts.query).items()}
     kwargs: dict[str, Any] = {}
+    for key, field_name in (("width", "width"), ("height", "height"), ("flush", "flush_frames")):
+        if key in options:
+            kwargs[field_name] = options.pop_int(key)
+    for key in ("fps", "exposure", "focus"):
+        if key in options:
+            kwargs[key] = options.pop_float(key)
+    for key in ("fourcc", "layout"):
+        if key in options:
+            kwargs[key] = options.pop_str(key)
+    if "lock_exposure" in options:
+        kwargs["lock_exposure"] = options.pop_bool("lock_exposure")
+    options.finish()
     try:
-        for key in ("width", "height", "flush"):
-            if key in options:
-                kwargs["flush_frames" if key == "flush" else key] = int(options.pop(key))
-        for key in ("fps", "exposure", "focus"):
-            if key in options:
-                kwargs[key] = float(options.pop(key))
-        for key in ("fourcc", "layout"):
-            if key in options:
-                kwargs[key] = options.pop(key)
-        if "lock_exposure" in options:
-            kwargs["lock_exposure"] = options.pop("lock_exposure") not in ("0", "false", "no")
-        settings = UvcSettings(**kwargs)
+        return source, UvcSettings(**kwargs)
     except ValueError as exc:
         raise ValueError(f"uvc URL {url!r}: {exc}") from None
-    if options:
-        raise ValueError(f"uvc URL {url!r}: unknown options {sorted(options)}")
-    return source, settings
 
 
 def _is_device(source: int | str) -> bool:

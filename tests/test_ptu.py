@@ -13,11 +13,13 @@ import time
 
 import numpy as np
 import pytest
+from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import Arm, MotionError, MotionLimits
 from drivers.ptu import (
     ARCSEC_PER_RAD,
     PanTiltArm,
+    PtuBusyError,
     PtuDisconnectedError,
     PtuError,
     open_ptu,
@@ -25,6 +27,8 @@ from drivers.ptu import (
 )
 from planner.pan_tilt import PanTiltLimits, forward, head_geometry, plan_pan_tilt, spread_angles
 from sim_backend.ptu_emulator import D46_RESOLUTION_ARCSEC, PtuEmulator, PtuSpec
+from sim_backend.synthetic import box_faces_scene, seed000_affine_camera
+from solver.affine import solve_affine_arrays
 from solver.observations import matrix_to_pose, pose_to_matrix
 
 STEP_RAD = D46_RESOLUTION_ARCSEC / ARCSEC_PER_RAD
@@ -188,7 +192,7 @@ def test_an_axis_limit_hit_fails_the_move(emulator):
 def test_one_owner_at_a_time(emulator):
     unit = _open(emulator)
     try:
-        with pytest.raises(PtuError, match="in use"):
+        with pytest.raises(PtuBusyError, match="in use"):
             _open(emulator)
     finally:
         unit.close()
@@ -259,12 +263,39 @@ def test_a_head_drives_as_an_arm(emulator):
         arm.close()
 
 
+def test_a_calibration_run_on_the_emulated_head(emulator):
+    """Plan, move the emulated head as an arm, record the poses it reports, solve:
+    the affine method recovers the hand-eye rotation from the reached poses."""
+    geometry = head_geometry(axis_offset=0.05)
+    arm = PanTiltArm(_open(emulator, geometry=geometry))
+    try:
+        plan = plan_pan_tilt(geometry, spread_angles(8, np.deg2rad(24), np.deg2rad(16)))
+        assert plan.verdict == "ok"
+        reached = []
+        for pose in plan.poses:
+            arm.move_linear(pose, speed=0.05, acceleration=0.2)
+            reached.append(pose_to_matrix(arm.actual_tcp_pose()))
+    finally:
+        arm.close()
+    T_base_tcp = np.stack(reached)
+    rng = np.random.default_rng(5)
+    points = box_faces_scene(rng, 60, (0.05, 0.04, 0.04), centre=np.array([0.5, 0.0, 0.05]))
+    camera = seed000_affine_camera(distance=0.5)
+    R_camera_tcp = Rotation.from_rotvec([0.02, -0.03, 0.05]).as_matrix()
+    uv = np.array(
+        [camera.project((points - T[:3, 3]) @ T[:3, :3] @ R_camera_tcp.T) for T in T_base_tcp]
+    )
+    sol = solve_affine_arrays(uv, T_base_tcp)
+    assert sol.verdict == "ok"
+    assert Rotation.from_matrix(sol.R_camera_tcp @ R_camera_tcp.T).magnitude() < 1e-8
+
+
 def test_bad_urls_are_named():
     assert parse_ptu_url("ptu:///dev/ttyUSB0?baud=19200")[0].baudrate == 19200
     assert parse_ptu_url("ptu:///dev/ttyUSB0")[0].port == "/dev/ttyUSB0"
     with pytest.raises(ValueError, match="no serial port"):
         parse_ptu_url("ptu://")
-    with pytest.raises(ValueError, match="bad baud"):
+    with pytest.raises(ValueError, match="baud=.fast. is not an integer"):
         parse_ptu_url("ptu:///dev/ttyUSB0?baud=fast")
     with pytest.raises(ValueError, match="not a ptu"):
         parse_ptu_url("uvc://0")
