@@ -64,6 +64,15 @@ in the 4x4 products is ~1e-16 m, and the relative fixed-point residual of
 :func:`solver.affine.analyse_motions` is then round-off over round-off, so the
 planner decides this case on the absolute size."""
 
+SCALE_MARGINAL_RESIDUAL = 0.2
+"""Below this fixed-point residual (but above the solver's
+``SCALE_FIXED_POINT_TOL``) a plan is ``ok`` with a reason saying the scale is
+weakly observable. Measured (tests/test_pan_tilt_planner.py's scene: 12
+positions over +-15 deg pan and +-10 deg tilt, a 5 x 4 x 4 cm object at 0.5 m,
+an affine camera, 0.5 px, 30 trials): axes 5 mm / 1 cm / 3 cm / 10 cm apart
+give residuals 0.08 / 0.16 / 0.37 / 0.53 and median scale errors 18 % / 8.6 %
+/ 2.8 % / 0.8 %; 0.2 separates the cases worse than about 5 %."""
+
 AXES_MEET_TOL_M = 1.0e-4
 """Pan and tilt axes closer than this (common perpendicular) are reported as
 meeting; the motion test below decides the verdict, this only words it."""
@@ -333,6 +342,18 @@ def plan_pan_tilt(
             "offset the tilt axis from the pan axis or carry the head on an arm"
         )
         return PanTiltPlan(angle_list, poses, "scale_unobservable", reasons, predicted)
+    # How much translation is left once the best common rotation centre is removed:
+    # the lever that fixes the scale (SEED_NOTES.md, "Scale").
+    A = np.vstack([np.eye(3) - Ri for Ri in B[1:, :3, :3]])
+    lever = (A @ motions.fixed_point - np.concatenate(B[1:, :3, 3])).reshape(-1, 3)
+    predicted["scale_lever_m"] = float(np.sqrt(np.mean(np.sum(lever**2, axis=1))))
+    if motions.fixed_point_residual < SCALE_MARGINAL_RESIDUAL:
+        reasons.append(
+            f"scale weakly observable: residual {motions.fixed_point_residual:.2f} < "
+            f"{SCALE_MARGINAL_RESIDUAL} (a {predicted['scale_lever_m'] * 1000:.1f} mm lever; "
+            f"axes {d_axes * 1000:.1f} mm apart); expect a scale error of several percent "
+            "at 0.5 px: offset the axes further or widen the motions"
+        )
     return PanTiltPlan(angle_list, poses, "ok", reasons, predicted)
 
 

@@ -115,6 +115,10 @@ def test_axes_nearly_meeting_are_said_so_and_an_offset_head_is_ok():
     assert "only 0.5 mm apart" in near.reasons[0]
     offset = plan_pan_tilt(head_geometry(axis_offset=0.03), spread_angles(6))
     assert offset.verdict == "ok" and offset.reasons == []
+    assert 0.001 < offset.predicted["scale_lever_m"] < 0.03
+    weak = plan_pan_tilt(head_geometry(axis_offset=0.005), spread_angles(6))
+    assert weak.verdict == "ok" and weak.reasons[0].startswith("scale weakly observable")
+    assert weak.predicted["scale_lever_m"] < offset.predicted["scale_lever_m"] / 4
     assert offset.predicted["fixed_point_residual"] > th.SCALE_FIXED_POINT_TOL
     assert offset.predicted["axes_distance_m"] == pytest.approx(0.03)
 
