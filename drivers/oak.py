@@ -404,6 +404,8 @@ class OakCamera:
             return
         streams = dict(cal.streams)
         for name, sc in cal.streams.items():
+            if name not in self._streams:
+                continue
             K_frame = frame_intrinsics(group[name])
             if K_frame is None:
                 continue
@@ -468,6 +470,12 @@ class OakCamera:
             ),
             "calibration_notes": list(self.calibration_notes),
         }
+
+    def __enter__(self) -> OakCamera:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
     def close(self) -> None:
         """Stop the pipeline and release the device (idempotent)."""

@@ -435,6 +435,12 @@ class PanTiltUnit:
         if not self._moving.is_set():
             self.halt()
 
+    def __enter__(self) -> PanTiltUnit:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
         if self._moving.is_set():
             self.stop()

@@ -233,6 +233,12 @@ class UvcCamera:
             )
         return Frame(image, stamp)
 
+    def __enter__(self) -> UvcCamera:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
     def close(self) -> None:
         self._capture.release()
 

@@ -196,7 +196,8 @@ def test_one_owner_at_a_time(emulator):
             _open(emulator)
     finally:
         unit.close()
-    _open(emulator).close()  # free again once the first owner closed
+    with _open(emulator) as again:  # free again once the first owner closed
+        assert again.positions() == (0.0, 0.0)
 
 
 def test_every_command_is_logged_to_a_file(emulator, tmp_path):
@@ -295,7 +296,7 @@ def test_bad_urls_are_named():
     assert parse_ptu_url("ptu:///dev/ttyUSB0")[0].port == "/dev/ttyUSB0"
     with pytest.raises(ValueError, match="no serial port"):
         parse_ptu_url("ptu://")
-    with pytest.raises(ValueError, match="baud=.fast. is not an integer"):
+    with pytest.raises(ValueError, match=r"baud=.fast. is not an integer"):
         parse_ptu_url("ptu:///dev/ttyUSB0?baud=fast")
     with pytest.raises(ValueError, match="not a ptu"):
         parse_ptu_url("uvc://0")

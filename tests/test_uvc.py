@@ -88,9 +88,8 @@ def test_explicit_exposure_or_focus_a_source_cannot_take_is_an_error(video):
     with pytest.raises(UvcError, match="refused focus"):
         open_uvc(f"uvc://{video}?focus=30")
     # The best-effort defaults are reported, not raised, on a source without controls.
-    cam = UvcCamera(str(video))
-    assert cam.settings_report == {"autofocus_off": False, "exposure_locked": False}
-    cam.close()
+    with UvcCamera(str(video)) as cam:
+        assert cam.settings_report == {"autofocus_off": False, "exposure_locked": False}
 
 
 def test_flushing_drops_queued_frames(video):
