@@ -13,12 +13,14 @@ from typing import Any
 from solver.affine import solve_affine
 from solver.observations import Observations
 from solver.refine import solve_refine
+from solver.target import solve_target
 
 SolveFunction = Callable[..., dict[str, Any]]
 
 METHODS: dict[str, SolveFunction] = {
     "affine": solve_affine,
     "refine": solve_refine,
+    "target": solve_target,
 }
 
 

@@ -27,11 +27,13 @@ rank (SEED_NOTES.md, "Refinement").
 Solver: ``scipy.optimize.least_squares`` (trust-region reflective) with an
 analytic sparse Jacobian whose structure is explicit (the same structure is
 the ``jac_sparsity`` of the finite-difference option), ``lsmr`` with
-``atol = btol = 1e-12`` (SEED_NOTES.md), the linear loss first and then
-Huber's loss from that minimum, then a final linear fit without the
-mismatches it found. Uncertainty: the covariance ``sigma^2 (J^T J)^-1`` at
-the solution, ``sigma^2`` the residual variance, with the scene points
-eliminated by a Schur complement so that the Jacobian is never densified.
+``atol = btol = 1e-12`` (SEED_NOTES.md), the linear loss first and, when
+any residual is beyond the outlier limit, Huber's loss (in its smooth,
+pseudo-Huber form, see ``refine_thresholds.ROBUST_LOSS``) from that minimum,
+then a final linear fit without the mismatches it found. Uncertainty: the
+covariance ``sigma^2 (J^T J)^-1`` at the solution, ``sigma^2`` the residual
+variance, with the scene points eliminated by a Schur complement so that the
+Jacobian is never densified.
 
 Rotations are parameterised as ``R = exp([w]_x) R_0`` about the initial
 ``R_0`` (``w`` starts at zero and stays far from pi); every conversion goes
@@ -617,6 +619,19 @@ def robust_sigma(residual_px: np.ndarray) -> float:
     return float(1.4826 * np.median(np.abs(residual_px)))
 
 
+def _conform(state: BAState, model: BAModel) -> BAState:
+    """``state`` with the distortion terms the model does not estimate set to zero."""
+
+    def zeroed(cam: CameraState, spec: CameraSpec) -> CameraState:
+        keep = np.array([t in spec.dist_terms for t in DIST_TERMS])
+        return CameraState(cam.K, np.where(keep, full_dist(cam.dist), 0.0))
+
+    right = state.right
+    if right is not None and model.right is not None:
+        right = zeroed(right, model.right)
+    return replace(state, camera=zeroed(state.camera, model.left), right=right)
+
+
 def _outliers(r_px: np.ndarray, sigma: float) -> np.ndarray:
     """Observations whose reprojection error is beyond ``OUTLIER_SIGMAS`` robust
     sigmas and the absolute floor ``OUTLIER_MIN_PX``; ``(m,)`` bool."""
@@ -633,13 +648,14 @@ def bundle_adjust(
     lsmr_tol: float = rth.LSMR_TOL,
     max_nfev: int = rth.MAX_EVALUATIONS,
 ) -> BAOutcome:
-    """Linear loss; if any observation is beyond the outlier limit, Huber's loss
-    from that minimum, then the linear loss again without the mismatches.
+    """Linear loss; if any observation is beyond the outlier limit, the robust
+    (pseudo-Huber) loss from that minimum, then the linear loss again without the mismatches.
 
     With a robot-pose prior, the prior's pixel scale is the robust noise of a
     first fit with the poses exact, so that the prior means what its sigmas say.
     """
     stages: list[StageReport] = []
+    initial = _conform(initial, model)
     if model.pose_sigma is not None:
         exact_model = replace(model, pose_sigma=None)
         ref0 = make_reference(initial, exact_model)
@@ -674,7 +690,7 @@ def bundle_adjust(
         return _outcome(objective, x, stages, data, inlier_left, sigma, converged, inlier_right)
 
     f_scale = max(rth.HUBER_MIN_SCALE_PX, rth.HUBER_SCALE_SIGMAS * sigma)
-    x, rep = _solve_stage(objective, x, "huber", f_scale, jacobian, lsmr_tol, max_nfev)
+    x, rep = _solve_stage(objective, x, rth.ROBUST_LOSS, f_scale, jacobian, lsmr_tol, max_nfev)
     stages.append(rep)
     converged = rep.status > 0
     r_px = objective.residuals(x)[: objective.n_pixel_residuals]

@@ -12,20 +12,30 @@ LSMR_TOL = 1.0e-12
 default (1e-6) stops ~5 % of the error short of the minimum; 1e-12 does not
 move when tightened further (tests/test_refine.py checks it)."""
 
-STEP_TOL = 1.0e-10
-"""``ftol``, ``xtol`` and ``gtol`` of ``least_squares``: zero-noise problems
-reach the truth to ~1e-9 with it (tests); it costs 1-2 evaluations more than
-scipy's 1e-8."""
+STEP_TOL = 1.0e-12
+"""``ftol``, ``xtol`` and ``gtol`` of the linear-loss stages: zero-noise problems
+reach the truth to ~1e-10 with it (1e-10 stopped a zero-noise box-target fit at
+5e-9 degrees on ``xtol``); on noisy data ``ftol`` stops it first, at the same
+evaluation count as scipy's 1e-8 plus 0-1."""
 
 ROBUST_STEP_TOL = 1.0e-8
-"""The same tolerances for the robust (Huber) stage: scipy re-weights the
-problem at every step, so convergence there is linear, and 1e-10 costs 100+
-evaluations for a change in the cost of 1e-7 of itself (parameters move by
-<1 % of their 1-sigma); scipy's default 1e-8 stops after 3-5."""
+"""The same tolerances for the robust stage, scipy's default: it re-weights the
+problem at every step, so convergence there is slower, and 1e-10 cost 100+
+evaluations (with the piecewise Huber loss) for a change in the cost of 1e-7 of
+itself (parameters moving by <1 % of their 1-sigma). The final linear fit on
+the inliers polishes to STEP_TOL anyway."""
 
 MAX_EVALUATIONS = 200
 """Function evaluations per stage. From the closed forms the refinement
 needs 6-30 (SEED_NOTES.md: ~6); a stage that uses all 200 has not converged."""
+
+ROBUST_LOSS = "soft_l1"
+"""The robust stage's loss: Huber's in its smooth form (pseudo-Huber,
+``rho(z) = 2 (sqrt(1 + z) - 1)``, scipy's ``soft_l1``): quadratic for small
+residuals, linear for large ones like Huber's. scipy's piecewise ``huber`` has
+a second derivative that jumps at ``f_scale``, and its trust-region scaling
+then converges linearly: 110-140 evaluations on the robot_cal_tools set
+against 5 for ``soft_l1`` from the same linear-loss minimum."""
 
 HUBER_SCALE_SIGMAS = 3.0
 """Huber's ``f_scale`` in units of the robust (MAD) pixel-noise estimate of

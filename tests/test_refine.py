@@ -189,8 +189,11 @@ def test_tightening_the_lsmr_tolerance_does_not_move_the_result() -> None:
     sig_rot = a["hand_eye"]["uncertainty"]["rotation_deg"]
     assert np.degrees(Rotation.from_matrix(Ra @ Rb.T).magnitude()) < 1e-3 * sig_rot
     # scipy's default lsmr tolerance does stop short (SEED_NOTES.md), or never stops
-    loose_moves = abs(loose["intrinsics"]["fx"] - a["intrinsics"]["fx"]) > 1e-3 * sig_fx
-    assert loose_moves or loose["verdict"] == "not_converged"
+    if loose["verdict"] == "ok":
+        assert abs(loose["intrinsics"]["fx"] - a["intrinsics"]["fx"]) > 1e-3 * sig_fx
+    else:
+        assert loose["verdict"] == "not_converged"
+        assert loose["diagnostics"]["refinement"][0]["status"] == 0  # ran out of evaluations
 
 
 # --------------------------------------------------------------------------- statistics
@@ -235,7 +238,7 @@ def test_mismatched_tracks_are_excluded_and_do_not_bias_the_result() -> None:
     flagged = {o["track"] for o in res["diagnostics"]["outliers"]}
     assert flagged <= set(truth.outlier_tracks) and len(flagged) >= 4
     losses = [s["loss"] for s in res["diagnostics"]["refinement"]]
-    assert losses == ["linear", "huber", "linear"]
+    assert losses == ["linear", "soft_l1", "linear"]
     rot, tr, _, _ = _errors(res, truth)
     u = res["hand_eye"]["uncertainty"]
     assert rot < 4 * u["rotation_deg"] and tr < 4 * u["translation_m"]

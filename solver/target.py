@@ -1,0 +1,310 @@
+"""Calibration with a known target: OpenCV's two-stage baseline, then motioncal's joint refinement.
+
+Beyond the seeds (issue 4, "With a known target"). What users run today is
+two separate least-squares problems: ``cv2.calibrateCamera`` for ``K`` and the
+distortion (each view's target pose a nuisance), then ``cv2.calibrateHandEye``
+on the per-view target poses and the robot poses (five classical methods:
+Tsai-Lenz, Park-Martin, Horaud-Dornaika, Andreff, Daniilidis). Neither stage
+knows what the other measured, so neither is a maximum-likelihood estimate of
+the hand-eye transform. motioncal's ``target`` method starts from OpenCV's
+answer and refines everything jointly: the bundle adjustment of
+:mod:`solver.refine` with the target's geometry known, so that the target's
+pose in the robot base frame (6 numbers) is the only scene unknown.
+
+Frames and conventions: ``T_base_tcp`` (reported robot pose), ``T_camera_tcp``
+(TCP to camera coordinates), ``T_camera_target`` (target to camera, OpenCV's
+``rvec, tvec``), ``T_base_target``. ``cv2.calibrateHandEye`` takes
+gripper-to-base (``T_base_tcp``) and target-to-camera (``T_camera_target``)
+and returns camera-to-gripper, ``T_tcp_camera``: the inverse of
+``T_camera_tcp`` (SEED_NOTES.md, "For comparison").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import cv2
+import numpy as np
+import scipy.linalg
+from scipy.spatial.transform import Rotation
+
+from solver import refine_thresholds as rth
+from solver.camera_model import full_dist, project
+from solver.observations import Observations
+from solver.refine import (
+    BAData,
+    BAModel,
+    BAState,
+    CameraState,
+    Observed,
+    Problem,
+    camera_spec,
+    fit_model,
+    pose_prior,
+    refinement_result,
+)
+from solver.result import make_result, to_jsonable
+
+HAND_EYE_METHODS: dict[str, int] = {
+    "tsai": cv2.CALIB_HAND_EYE_TSAI,
+    "park": cv2.CALIB_HAND_EYE_PARK,
+    "horaud": cv2.CALIB_HAND_EYE_HORAUD,
+    "andreff": cv2.CALIB_HAND_EYE_ANDREFF,
+    "daniilidis": cv2.CALIB_HAND_EYE_DANIILIDIS,
+}
+"""OpenCV's five hand-eye methods, by the names motioncal reports them under."""
+
+
+@dataclass(frozen=True)
+class TargetView:
+    """One view's correspondences with the known target."""
+
+    view: int  # index into obs.views
+    track_ids: list[str]
+    object_points: np.ndarray  # (c, 3) target frame, metres
+    image_points: np.ndarray  # (c, 2) pixels
+
+
+@dataclass
+class Baseline:
+    """OpenCV's two-stage answer."""
+
+    K: np.ndarray
+    dist: np.ndarray
+    rms_px: float | None  # calibrateCamera's RMS (None when K was given)
+    views: list[int]  # obs.views indices with a target pose
+    T_camera_target: np.ndarray  # (v, 4, 4)
+    hand_eye: dict[str, np.ndarray] = field(default_factory=dict)  # name -> T_camera_tcp
+    T_base_target: dict[str, np.ndarray] = field(default_factory=dict)
+
+
+def _rigid(R: np.ndarray, t: np.ndarray) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = R
+    T[:3, 3] = np.ravel(t)
+    return T
+
+
+def target_views(obs: Observations) -> list[TargetView]:
+    """Each view's points that lie on the target, views with at least
+    ``MIN_TARGET_POINTS_PER_VIEW`` of them."""
+    assert obs.target is not None
+    geometry = obs.target.points
+    order = [t for t in obs.track_ids if t in geometry]
+    out = []
+    for i, view in enumerate(obs.views):
+        ids = [t for t in order if t in view.points]
+        if len(ids) < rth.MIN_TARGET_POINTS_PER_VIEW:
+            continue
+        obj = np.array([geometry[t] for t in ids], dtype=float)
+        img = np.array([view.points[t] for t in ids], dtype=float)
+        out.append(TargetView(i, ids, obj, img))
+    return out
+
+
+def is_planar(points: np.ndarray, rel_tol: float = 1e-6) -> bool:
+    """Whether target points ``(k, 3)`` lie in a plane (smallest singular value of
+    the centred points below ``rel_tol`` of the largest)."""
+    s = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return bool(s[-1] <= rel_tol * s[0])
+
+
+def dlt_camera_matrix(object_points: np.ndarray, image_points: np.ndarray) -> np.ndarray:
+    """``K`` of one view of a non-planar target by the direct linear transform:
+    ``P`` (3x4) from >= 6 correspondences, then ``P[:, :3] = K R`` by an RQ
+    decomposition with a positive diagonal (an initial guess for OpenCV, which
+    needs one for 3-D targets)."""
+    rows = []
+    for (X, Y, Z), (u, v) in zip(object_points, image_points, strict=True):
+        p = [X, Y, Z, 1.0]
+        rows.append([*p, 0, 0, 0, 0, *(-u * np.array(p))])
+        rows.append([0, 0, 0, 0, *p, *(-v * np.array(p))])
+    _, _, Vt = np.linalg.svd(np.array(rows))
+    P = Vt[-1].reshape(3, 4)
+    K, _ = scipy.linalg.rq(P[:, :3])
+    K = K @ np.diag(np.sign(np.diag(K)))
+    return K / K[2, 2]
+
+
+def opencv_intrinsics(
+    views: list[TargetView], image_size: tuple[int, int]
+) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
+    """``cv2.calibrateCamera`` with its default model (k1, k2, p1, p2, k3);
+    a 3-D target starts from the DLT's ``K`` (OpenCV requires a guess for one).
+    Returns ``K``, ``dist``, the RMS (px) and the per-view ``T_camera_target``."""
+    obj = [v.object_points.astype(np.float32) for v in views]
+    img = [v.image_points.astype(np.float32) for v in views]
+    flags = 0
+    K0 = None
+    if not is_planar(np.vstack([v.object_points for v in views])):
+        best = max(views, key=lambda v: len(v.track_ids))
+        K0 = dlt_camera_matrix(best.object_points, best.image_points)
+        K0[0, 1] = 0.0
+        flags = cv2.CALIB_USE_INTRINSIC_GUESS
+    rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, image_size, K0, None, flags=flags)
+    T = np.stack(
+        [
+            _rigid(Rotation.from_rotvec(np.ravel(r)).as_matrix(), t)
+            for r, t in zip(rvecs, tvecs, strict=True)
+        ]
+    )
+    return np.asarray(K, float), full_dist(np.ravel(dist)), float(rms), T
+
+
+def target_poses_pnp(views: list[TargetView], K: np.ndarray, dist: np.ndarray) -> np.ndarray:
+    """Each view's ``T_camera_target`` by ``cv2.solvePnP`` (iterative, i.e.
+    Levenberg-Marquardt on the reprojection error) with a known camera."""
+    out = []
+    for v in views:
+        ok, rvec, tvec = cv2.solvePnP(v.object_points, v.image_points, K, dist)
+        if not ok:
+            raise ValueError(f"views[{v.view}]: solvePnP found no target pose")
+        out.append(_rigid(Rotation.from_rotvec(np.ravel(rvec)).as_matrix(), tvec))
+    return np.stack(out)
+
+
+def opencv_hand_eye(
+    T_base_tcp: np.ndarray, T_camera_target: np.ndarray
+) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
+    """``cv2.calibrateHandEye`` by all five methods: ``T_camera_tcp`` each (the
+    inverse of what OpenCV returns), and the target pose in the base frame
+    each implies (rotation mean and mean translation over the views)."""
+    R_g2b = [T[:3, :3] for T in T_base_tcp]
+    t_g2b = [T[:3, 3].reshape(3, 1) for T in T_base_tcp]
+    R_t2c = [T[:3, :3] for T in T_camera_target]
+    t_t2c = [T[:3, 3].reshape(3, 1) for T in T_camera_target]
+    hand_eye, base_target = {}, {}
+    for name, flag in HAND_EYE_METHODS.items():
+        R_c2g, t_c2g = cv2.calibrateHandEye(R_g2b, t_g2b, R_t2c, t_t2c, method=flag)
+        T_tcp_camera = _rigid(R_c2g, t_c2g)
+        hand_eye[name] = np.linalg.inv(T_tcp_camera)
+        T_bt = T_base_tcp @ T_tcp_camera @ T_camera_target
+        mean = _rigid(
+            Rotation.from_matrix(T_bt[:, :3, :3]).mean().as_matrix(), T_bt[:, :3, 3].mean(0)
+        )
+        base_target[name] = mean
+    return hand_eye, base_target
+
+
+def opencv_baseline(
+    obs: Observations, K: np.ndarray | None = None, dist: np.ndarray | None = None
+) -> Baseline:
+    """What users run today: ``calibrateCamera`` (or, given ``K``, ``solvePnP``
+    per view), then ``calibrateHandEye`` by its five methods."""
+    views = target_views(obs)
+    if K is None:
+        K_est, dist_est, rms, T_ct = opencv_intrinsics(views, obs.image_size)
+    else:
+        K_est, dist_est, rms = np.asarray(K, float), full_dist(dist), None
+        T_ct = target_poses_pnp(views, K_est, dist_est)
+    T_base_tcp = obs.T_base_tcp_all()[[v.view for v in views]]
+    hand_eye, base_target = opencv_hand_eye(T_base_tcp, T_ct)
+    return Baseline(K_est, dist_est, rms, [v.view for v in views], T_ct, hand_eye, base_target)
+
+
+# --------------------------------------------------------------------------- motioncal's method
+
+
+def target_problem(obs: Observations) -> Problem:
+    """The bundle adjustment's data with the target's geometry known: every
+    observation of a target point (other tracks are not used)."""
+    assert obs.target is not None
+    geometry = obs.target.points
+    seen = {t for v in obs.views for t in v.points if t in geometry}
+    ids = [t for t in obs.track_ids if t in seen]
+    index = {t: j for j, t in enumerate(ids)}
+    uv, vi, pj = [], [], []
+    for i, view in enumerate(obs.views):
+        for tid, p in view.points.items():
+            if tid in index:
+                uv.append(p)
+                vi.append(i)
+                pj.append(index[tid])
+    left = Observed(np.array(uv, float).reshape(-1, 2), np.array(vi, int), np.array(pj, int))
+    target_points = np.array([geometry[t] for t in ids], dtype=float).reshape(-1, 3)
+    data = BAData(left, obs.T_base_tcp_all(), len(ids), target_points=target_points)
+    never = sorted(set(geometry) - seen)
+    return Problem(data, ids, never)
+
+
+def reprojection_rms(
+    problem: Problem,
+    K: np.ndarray,
+    dist: np.ndarray,
+    T_camera_tcp: np.ndarray,
+    T_base_target: np.ndarray,
+) -> float:
+    """RMS reprojection error (px) of the target through the robot poses."""
+    data = problem.data
+    assert data.target_points is not None
+    X = data.target_points @ T_base_target[:3, :3].T + T_base_target[:3, 3]
+    T_cb = T_camera_tcp @ np.linalg.inv(data.T_base_tcp)
+    x = np.einsum("lab,lb->la", T_cb[data.left.view, :3, :3], X[data.left.point])
+    x += T_cb[data.left.view, :3, 3]
+    if np.any(x[:, 2] <= 0):
+        return float("inf")
+    uv = project(x, K, dist)
+    return float(np.sqrt(np.mean(np.sum((uv - data.left.uv) ** 2, axis=1))))
+
+
+def solve_target(
+    obs: Observations,
+    distortion: str = "auto",
+    robot_pose_sigma: tuple[float, float] | str | None = None,
+    robust: bool = True,
+) -> dict[str, Any]:
+    """``--method target``: OpenCV's baseline, then the joint refinement from it.
+
+    The result is motioncal's refined answer; OpenCV's (``calibrateCamera``'s
+    ``K``, ``dist`` and RMS, and the five hand-eye answers with their
+    reprojection RMS through the robot poses) is in ``baseline``.
+    """
+    if obs.target is None:
+        return make_result(
+            "target", "missing_prior", [], {"missing": "target", "reason": "no target geometry"}
+        )
+    if obs.rig != "mono":
+        raise ValueError("target: only a mono rig is supported")
+    views = target_views(obs)
+    diag: dict[str, Any] = {"target": obs.target.name, "target_views": len(views)}
+    if len(views) < rth.MIN_VIEWS_REFINE:
+        return make_result("target", "insufficient_views", [], diag)
+    base = opencv_baseline(obs)
+    problem = target_problem(obs)
+    baseline: dict[str, Any] = {
+        "calibrate_camera": {
+            "K": base.K.tolist(),
+            "dist": base.dist.tolist(),
+            "rms_px": base.rms_px,
+        },
+        "hand_eye": {},
+    }
+    best, best_rms = None, float("inf")
+    for name, T_ct in base.hand_eye.items():
+        rms = reprojection_rms(problem, base.K, base.dist, T_ct, base.T_base_target[name])
+        baseline["hand_eye"][name] = {
+            "R_camera_tcp": T_ct[:3, :3].tolist(),
+            "t_camera_tcp": T_ct[:3, 3].tolist(),
+            "reprojection_rms_px": rms,
+        }
+        if rms < best_rms:
+            best, best_rms = name, rms
+    assert best is not None
+    baseline["start"] = best
+    T_ct = base.hand_eye[best]
+    state = BAState(
+        CameraState(base.K, base.dist),
+        T_ct[:3, :3],
+        T_ct[:3, 3],
+        T_base_target=base.T_base_target[best],
+    )
+    model = BAModel(camera_spec(obs), pose_sigma=pose_prior(robot_pose_sigma))
+    outcome, model, ddiag = fit_model(problem.data, model, state, distortion, robust)
+    diag["distortion_selection"] = ddiag
+    diag["initialisation"] = {"method": f"opencv ({best})"}
+    untracked = {t for v in obs.views for t in v.points} - set(obs.target.points)
+    diag["tracks_not_on_target"] = len(untracked)
+    result = refinement_result("target", obs, problem, outcome, model, diag)
+    result["baseline"] = to_jsonable(baseline)
+    return result
