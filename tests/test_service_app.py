@@ -109,6 +109,10 @@ def _mutate(doc: dict, path: list, value: Any) -> dict:
         (["views", 1, "points", "7"], [1.0], 'views[1].points["7"]'),
         (["views", 0, "points_right"], {"7": [1.0, 2.0]}, "views[0].points_right"),
         (["priors"], {"focal": 3}, "priors.focal"),
+        # numbers no camera or robot produces (service/api/solve.py's limits)
+        (["views", 2, "points", "9"], [1e9, 10.0], 'views[2].points["9"]'),
+        (["views", 4, "tcp_pose"], [0.1, 0.2, 1e4, 0, 0, 0], "views[4].tcp_pose"),
+        (["views", 4, "tcp_pose"], [0.1, 0.2, 0.3, 1e3, 0, 0], "views[4].tcp_pose"),
     ],
 )
 def test_malformed_observations_are_a_422_naming_the_field(client, scene, path, value, field):

@@ -11,6 +11,7 @@ from __future__ import annotations
 import inspect
 from typing import Annotated, Any, Literal
 
+import numpy as np
 from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 from fastapi.concurrency import run_in_threadpool
 
@@ -18,7 +19,7 @@ from service.api.deps import FiniteJSONResponse, ServicesDep
 from service.auth import require_token
 from service.models import ErrorBody, MethodName, ResultDocument, ValidationErrorBody
 from solver.methods import METHODS, pick_auto_method
-from solver.observations import Observations, parse_observations_json
+from solver.observations import ObservationError, Observations, parse_observations_json
 
 router = APIRouter(prefix="/v1", tags=["solve"])
 
@@ -30,6 +31,48 @@ OBSERVATIONS_BODY = {
         },
     }
 }
+
+
+IMAGE_MARGIN = 1.0
+"""Image points may lie up to this many image widths/heights outside the image
+(undistorted coordinates can leave it a little; anything farther is not a
+measurement but a unit or sign error, and only makes the solvers' arithmetic
+overflow)."""
+
+POSITION_LIMIT_M = 100.0
+"""|x|, |y|, |z| of a TCP pose: the largest UR reaches 1.3 m; 100 m is a unit error."""
+
+ROTATION_LIMIT_RAD = 100.0
+"""Norm of a pose's rotation vector: any angle needs at most pi; past 100 rad the
+conversion loses the precision the solvers need."""
+
+
+def check_plausible(obs: Observations) -> None:
+    """Refuse numbers no camera or robot produces, naming the field (a 422)."""
+    w, h = obs.image_size
+    lo, hi = -IMAGE_MARGIN * np.array([w, h]), (1 + IMAGE_MARGIN) * np.array([w, h])
+    for i, view in enumerate(obs.views):
+        if view.tcp_pose is not None:
+            pose = np.asarray(view.tcp_pose)
+            if np.any(np.abs(pose[:3]) > POSITION_LIMIT_M):
+                raise ObservationError(
+                    f"views[{i}].tcp_pose", f"a position beyond {POSITION_LIMIT_M:g} m"
+                )
+            if np.linalg.norm(pose[3:]) > ROTATION_LIMIT_RAD:
+                raise ObservationError(
+                    f"views[{i}].tcp_pose", f"a rotation vector beyond {ROTATION_LIMIT_RAD:g} rad"
+                )
+        for name, points in (("points", view.points), ("points_right", view.points_right)):
+            if not points:
+                continue
+            uv = np.array(list(points.values()))
+            bad = np.flatnonzero(np.any((uv < lo) | (uv > hi), axis=1))
+            if bad.size:
+                track = list(points)[bad[0]]
+                raise ObservationError(
+                    f'views[{i}].{name}["{track}"]',
+                    f"{list(points[track])} is far outside the {w}x{h} image",
+                )
 
 
 def count_points(obs: Observations) -> int:
@@ -46,6 +89,7 @@ def method_options(obs: Observations, method: str, **options: Any) -> dict[str, 
 
 def parse_body(body: bytes, max_points: int) -> Observations:
     obs = parse_observations_json(body)
+    check_plausible(obs)
     n = count_points(obs)
     if n > max_points:
         raise HTTPException(

@@ -1,0 +1,222 @@
+"""A bounded fuzz run of the OpenAPI document: no request, valid or not, is answered 500.
+
+Hypothesis draws, for every operation in ``/openapi.json``, path and query
+parameters and bodies from the operation's own JSON schemas (so a new endpoint
+is fuzzed without touching this file), mixed with arbitrary JSON and junk
+strings, and sends them authenticated (to get past the 401s); the solve
+endpoint also gets valid observation documents with odd edits (extreme but
+plausible numbers, dropped points and views) so that the solvers themselves
+run on the fuzzed data. Every answer
+must be a documented kind of refusal or success: never a 5xx other than the
+503 (a part not installed) and 504 (a solve or plan over its timeout) that the
+service documents.
+"""
+
+from __future__ import annotations
+
+import json
+from typing import Any
+
+import numpy as np
+import pytest
+from fastapi.testclient import TestClient
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from service.app import create_app
+from service.config import Settings
+from sim_backend.synthetic import seed000_scene
+from solver.methods import solve
+from solver.observations import parse_observations
+
+TOKEN = "fuzz-token"
+AUTH = {"Authorization": f"Bearer {TOKEN}"}
+EXAMPLES_PER_OPERATION = 25
+ALLOWED_5XX = {503, 504}
+
+json_values = st.recursive(
+    st.none()
+    | st.booleans()
+    | st.integers(-(2**40), 2**40)
+    | st.floats(allow_nan=False)
+    | st.text(max_size=12),
+    lambda inner: (
+        st.lists(inner, max_size=4) | st.dictionaries(st.text(max_size=6), inner, max_size=4)
+    ),
+    max_leaves=12,
+)
+
+
+def from_schema(schema: dict[str, Any], defs: dict[str, Any], depth: int = 0) -> st.SearchStrategy:
+    """A strategy for values of a (pydantic-generated) JSON schema, with some junk mixed in."""
+    if "$ref" in schema:
+        return from_schema(defs[schema["$ref"].rsplit("/", 1)[-1]], defs, depth)
+    if depth > 6:
+        return st.none()
+    for key in ("anyOf", "oneOf"):
+        if key in schema:
+            return st.one_of([from_schema(s, defs, depth + 1) for s in schema[key]])
+    if "allOf" in schema:
+        return from_schema(schema["allOf"][0], defs, depth)
+    if "const" in schema:
+        return st.just(schema["const"])
+    if "enum" in schema:
+        return st.sampled_from(schema["enum"])
+    kind = schema.get("type")
+    if kind == "object" or "properties" in schema:
+        props = schema.get("properties", {})
+        required = set(schema.get("required", []))
+        fields = {k: from_schema(v, defs, depth + 1) for k, v in props.items()}
+        extra = schema.get("additionalProperties")
+        extras = (
+            st.dictionaries(st.text(max_size=4), from_schema(extra, defs, depth + 1), max_size=3)
+            if isinstance(extra, dict)
+            else st.just({})
+        )
+        return st.fixed_dictionaries(
+            {k: v for k, v in fields.items() if k in required},
+            optional={k: v for k, v in fields.items() if k not in required},
+        ).flatmap(lambda d: extras.map(lambda e: {**e, **d}))
+    if kind == "array":
+        if "prefixItems" in schema:
+            return st.tuples(*[from_schema(s, defs, depth + 1) for s in schema["prefixItems"]]).map(
+                list
+            )
+        items = from_schema(schema.get("items", {}), defs, depth + 1)
+        lo = schema.get("minItems", 0)
+        return st.lists(items, min_size=lo, max_size=max(lo, min(schema.get("maxItems", 8), 8)))
+    if kind == "string":
+        if "pattern" in schema:
+            return st.from_regex(schema["pattern"], fullmatch=True)
+        if schema.get("format") == "date-time":
+            return st.just("2026-01-01T00:00:00Z")
+        return st.text(max_size=16)
+    if kind == "integer":
+        lo = schema.get("minimum", schema.get("exclusiveMinimum", -1000) + 1)
+        hi = schema.get("maximum", schema.get("exclusiveMaximum", 10**6) - 1)
+        return st.integers(lo, min(hi, lo + 10**6))
+    if kind == "number":
+        return st.floats(
+            min_value=schema.get("minimum", schema.get("exclusiveMinimum")),
+            max_value=schema.get("maximum", schema.get("exclusiveMaximum")),
+            exclude_min="exclusiveMinimum" in schema,
+            exclude_max="exclusiveMaximum" in schema,
+            allow_nan=False,
+            allow_infinity=False,
+        )
+    if kind == "boolean":
+        return st.booleans()
+    if kind == "null":
+        return st.none()
+    return json_values
+
+
+def maybe_junk(strategy: st.SearchStrategy) -> st.SearchStrategy:
+    return st.one_of(strategy, strategy, strategy, json_values)
+
+
+BASE_SCENE, _ = seed000_scene(np.random.default_rng(0), n_views=5, n_points=24)
+huge_or_odd = st.floats(allow_nan=False, allow_infinity=False) | st.sampled_from([0.0, -0.0, 1e300])
+
+
+@st.composite
+def mutated_scene(draw: st.DrawFn) -> dict[str, Any]:
+    """A valid observation document, then a few edits that keep it parseable but make
+    the data odd: extreme numbers, dropped or duplicated views, collapsed points."""
+    doc = json.loads(json.dumps(BASE_SCENE))
+    views = doc["views"]
+    for _ in range(draw(st.integers(0, 4))):
+        edit = draw(st.sampled_from(["pose", "point", "drop_point", "dup_view", "drop_view"]))
+        view = views[draw(st.integers(0, len(views) - 1))]
+        track = draw(st.sampled_from(sorted(view["points"]))) if view["points"] else None
+        if edit == "pose":
+            view["tcp_pose"][draw(st.integers(0, 5))] = draw(huge_or_odd)
+        elif edit == "point" and track is not None:
+            view["points"][track][draw(st.integers(0, 1))] = draw(huge_or_odd)
+        elif edit == "drop_point" and track is not None:
+            del view["points"][track]
+        elif edit == "dup_view":
+            views.append(json.loads(json.dumps(view)))
+        elif edit == "drop_view" and len(views) > 1:
+            views.remove(view)
+        elif edit == "collapse":
+            view["points"] = {k: [640.0, 480.0] for k in view["points"]}
+    return doc
+
+
+@pytest.fixture(scope="module")
+def app_client(tmp_path_factory):
+    settings_ = Settings(
+        data_dir=tmp_path_factory.mktemp("fuzz"),
+        token=TOKEN,
+        solve_timeout_s=2.0,
+        device_probe_timeout_s=2.0,
+        max_body_bytes=200_000,
+    )
+    with TestClient(create_app(settings_), raise_server_exceptions=False) as client:
+        store = client.app.state.services.store
+        job = store.create_job({}, None, None, False)
+        store.put_observations(job.id, BASE_SCENE)
+        store.put_result(job.id, solve(parse_observations(BASE_SCENE), "affine"))
+        store.update_job(job.id, state="succeeded")
+        yield client, [job.id]
+
+
+def _operations() -> list[tuple[str, str]]:
+    settings_ = Settings(token=TOKEN)
+    doc = create_app(settings_).openapi()
+    return [(m, p) for p, item in doc["paths"].items() for m in item]
+
+
+@pytest.mark.parametrize(("method", "path"), _operations())
+def test_no_request_is_answered_500(app_client, method, path) -> None:
+    client, job_ids = app_client
+    doc = client.app.openapi()
+    op = doc["paths"][path][method]
+    defs = doc.get("components", {}).get("schemas", {})
+    params = op.get("parameters", [])
+    query = {
+        p["name"]: maybe_junk(from_schema(p["schema"], defs)) for p in params if p["in"] == "query"
+    }
+    job_id = (
+        st.sampled_from(job_ids)
+        | st.from_regex(r"[0-9a-f]{32}", fullmatch=True)
+        | st.text(alphabet="abcxyz0-_.", min_size=1, max_size=40)
+    )
+    body_schema = (
+        op.get("requestBody", {}).get("content", {}).get("application/json", {}).get("schema")
+    )
+    body = maybe_junk(from_schema(body_schema, defs)) if body_schema else st.none()
+    if path == "/v1/solve":
+        body = body | mutated_scene() | mutated_scene()
+    examples = {
+        "/v1/solve": 3 * EXAMPLES_PER_OPERATION,
+        "/v1/plans": EXAMPLES_PER_OPERATION // 3,
+    }.get(path, EXAMPLES_PER_OPERATION)
+
+    @settings(
+        max_examples=examples,
+        deadline=None,
+        suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture],
+        derandomize=True,
+        database=None,
+    )
+    @given(
+        job=job_id,
+        query=st.fixed_dictionaries({}, optional=query),
+        body=body,
+    )
+    def run(job: str, query: dict[str, Any], body: Any) -> None:
+        url = path.replace("{job_id}", job)
+        params = {k: v if isinstance(v, str) else json.dumps(v) for k, v in query.items()}
+        kwargs: dict[str, Any] = {"params": params, "headers": AUTH}
+        if body_schema:
+            kwargs["content"] = json.dumps(body)
+            kwargs["headers"] = {**AUTH, "Content-Type": "application/json"}
+        r = client.request(method.upper(), url, **kwargs)
+        assert r.status_code < 500 or r.status_code in ALLOWED_5XX, (
+            f"{method.upper()} {url} {params} {kwargs.get('content', '')[:300]} -> "
+            f"{r.status_code} {r.text[:500]}"
+        )
+
+    run()
