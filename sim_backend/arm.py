@@ -111,11 +111,6 @@ class SimArm:
 
     # ------------------------------------------------------------------ reading
 
-    @property
-    def settle_time_s(self) -> float:
-        """Real time the routine should wait after a move (scaled like the motion)."""
-        return SETTLE_TIME_S * self.time_scale
-
     def true_tcp_pose(self) -> list[float]:
         """Where the TCP really is (ground truth: simulated camera and tests only)."""
         with self._lock:
@@ -231,11 +226,12 @@ class SimArm:
             self.clock += duration
         entry["outcome"] = "done"
 
-    def wait(self, seconds: float) -> None:
-        """Let simulated time pass (settling), sleeping ``seconds * time_scale``."""
-        self.clock += seconds
+    def settle(self) -> None:
+        """Wait for the arm to come to rest after a move: :data:`SETTLE_TIME_S` of
+        simulated time (``SETTLE_TIME_S * time_scale`` of real time)."""
+        self.clock += SETTLE_TIME_S
         if self.time_scale > 0:
-            time.sleep(seconds * self.time_scale)
+            time.sleep(SETTLE_TIME_S * self.time_scale)
 
     def stop(self) -> None:
         """Stop any motion now (safe from any thread)."""

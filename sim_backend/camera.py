@@ -19,6 +19,7 @@ right-camera ones (the right camera sits ``baseline`` along the left one's
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -52,11 +53,15 @@ BASELINE_M = 0.075
 R_RIGHT_LEFT_ROTVEC = (0.002, -0.004, 0.001)
 """A stereo pair is never exactly parallel: a few tenths of a degree."""
 
-T_CAMERA_TCP_ROTVEC = (0.035, -0.06, 0.11)
+NOMINAL_R_CAMERA_TCP_ROTVEC = (0.0, 0.0, math.pi / 2)
 T_CAMERA_TCP_ORIGIN_TCP = (0.0, 0.07, 0.035)
-"""The simulated mount: the camera 7 cm beside the flange axis, 3.5 cm in front
-of the flange, looking along the tool ``z`` axis but misaligned by about 7.5
-degrees (what a bracket and an unknown lens centring give)."""
+"""The simulated mount as drawn (the nominal a user gives the planner): the camera
+7 cm beside the flange axis and 3.5 cm in front of the flange, looking along the
+tool ``z`` axis, turned 90 degrees about it (its image ``x`` along the tool ``y``)."""
+
+MISALIGNMENT_ROTVEC = (0.03, -0.025, 0.02)
+"""What the drawing does not say: 2.7 degrees of bracket and lens-centring error.
+The ground truth is this rotation applied to the nominal mount."""
 
 SCENE_DISTANCE_M = 0.5
 """Distance along the optical axis from the camera to the table, at the pose the
@@ -66,11 +71,21 @@ NOISE_GREY = 2.0
 """Pixel noise (grey levels, standard deviation) of a well-lit global-shutter sensor."""
 
 
-def default_T_camera_tcp() -> np.ndarray:
-    """The simulated mount's ground-truth ``T_camera_tcp`` (see the constants)."""
+def default_nominal() -> np.ndarray:
+    """The simulated mount as drawn (what a user would give the planner)."""
     T = np.eye(4)
-    T[:3, :3] = Rotation.from_rotvec(T_CAMERA_TCP_ROTVEC).as_matrix()
+    T[:3, :3] = Rotation.from_rotvec(NOMINAL_R_CAMERA_TCP_ROTVEC).as_matrix()
     T[:3, 3] = -T[:3, :3] @ np.asarray(T_CAMERA_TCP_ORIGIN_TCP)
+    return T
+
+
+def default_T_camera_tcp() -> np.ndarray:
+    """The simulated mount's ground-truth ``T_camera_tcp``: the nominal one misaligned
+    by :data:`MISALIGNMENT_ROTVEC` about the camera's own axes."""
+    T = default_nominal()
+    R = Rotation.from_rotvec(MISALIGNMENT_ROTVEC).as_matrix() @ T[:3, :3]
+    T[:3, :3] = R
+    T[:3, 3] = -R @ np.asarray(T_CAMERA_TCP_ORIGIN_TCP)
     return T
 
 
@@ -155,12 +170,17 @@ class SimCamera:
         dist_right: np.ndarray | None = None,
         T_right_left: np.ndarray | None = None,
         fov_deg: tuple[float, float] = NOMINAL_FOV_DEG,
+        nominal_T_camera_tcp: np.ndarray | None = None,
         seed: int = 0,
     ) -> None:
         self.arm = arm
         self.stereo = bool(stereo)
         self.image_size = (int(image_size[0]), int(image_size[1]))
-        self.fov_deg = fov_deg
+        self.fov_deg = fov_deg  # datasheet values, for the planner
+        if nominal_T_camera_tcp is None:
+            # the mount as drawn (for the planner): the default's drawing, or a given truth
+            nominal_T_camera_tcp = default_nominal() if T_camera_tcp is None else T_camera_tcp
+        self.nominal_T_camera_tcp = np.asarray(nominal_T_camera_tcp, float)
         self.noise_grey = float(noise_grey)
         self.render_seconds = 0.0  # wall time spent rendering (for benchmarks)
         self._rng = np.random.default_rng(seed)

@@ -34,6 +34,7 @@ TEXTURE_BLOB_M = (0.0015, 0.004)
 pixels to a few tens of pixels at 0.5 m, what corner detectors and KLT like."""
 
 LIGHT_DIRECTION_SCENE = (0.3, -0.4, 0.87)
+UNIT_SQUARE = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
 """Direction towards the light in the scene frame: faces differ in brightness."""
 
 
@@ -47,6 +48,7 @@ class Facet:
     texture: np.ndarray  # (H, W) uint8
     shade: float = 1.0  # brightness factor (fixed lighting)
     mipmaps: tuple[np.ndarray, ...] = field(default=(), repr=False)
+    outline: np.ndarray = field(default_factory=lambda: UNIT_SQUARE)  # (m, 2) convex, in (a, b)
 
     @property
     def normal(self) -> np.ndarray:
@@ -54,9 +56,18 @@ class Facet:
         return n / np.linalg.norm(n)
 
     def corners(self) -> np.ndarray:
-        """The four corners ``(4, 3)`` in order around the rectangle."""
-        o, u, v = self.origin, self.edge_u, self.edge_v
-        return np.stack([o, o + u, o + u + v, o + v])
+        """The outline's vertices ``(m, 3)`` in order around the facet."""
+        return self.origin + self.outline[:, :1] * self.edge_u + self.outline[:, 1:] * self.edge_v
+
+    def contains(self, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+        """Whether facet coordinates ``(a, b)`` (``X = origin + a edge_u + b edge_v``)
+        lie inside the (convex, counter-clockwise) outline."""
+        inside = np.ones(np.shape(a), bool)
+        m = len(self.outline)
+        for i in range(m):
+            (a0, b0), (a1, b1) = self.outline[i], self.outline[(i + 1) % m]
+            inside &= (a1 - a0) * (b - b0) - (b1 - b0) * (a - a0) >= -1e-12
+        return inside
 
     def texel_to_base(self) -> np.ndarray:
         """3x3 ``M`` with ``X_base = M @ [s, t, 1]`` for texel coordinates of level 0."""
@@ -72,7 +83,7 @@ class Scene:
     facets: tuple[Facet, ...]
     background: float = 90.0
     T_base_scene: np.ndarray = field(default_factory=lambda: np.eye(4))
-    block_corners_base: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
+    object_corners_base: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))
 
     def raycast(
         self, origins_base: np.ndarray, directions_base: np.ndarray
@@ -93,7 +104,7 @@ class Scene:
             rel = x - f.origin
             a = rel @ f.edge_u / (f.edge_u @ f.edge_u)
             b = rel @ f.edge_v / (f.edge_v @ f.edge_v)
-            hit = (denom < 0) & (t > 0) & (a >= 0) & (a <= 1) & (b >= 0) & (b <= 1) & (t < best_t)
+            hit = (denom < 0) & (t > 0) & (t < best_t) & f.contains(a, b)
             best_t[hit] = t[hit]
             best_f[hit] = index
         points = o + np.where(np.isfinite(best_t), best_t, np.nan)[:, None] * d
@@ -133,14 +144,16 @@ def make_facet(
     texel_m: float,
     shade: float,
     contrast: float = 1.0,
+    outline: np.ndarray | None = None,
 ) -> Facet:
-    """A facet with a fresh random texture of ``texel_m`` resolution."""
+    """A facet with a fresh random texture of ``texel_m`` resolution spanning the
+    parallelogram of its edges (the outline, default the whole of it, cuts it)."""
     w = max(4, round(np.linalg.norm(edge_u) / texel_m))
     h = max(4, round(np.linalg.norm(edge_v) / texel_m))
     tex = random_texture(rng, (h, w), texel_m, contrast)
     return Facet(
         np.asarray(origin, float), np.asarray(edge_u, float), np.asarray(edge_v, float), tex,
-        shade, _mipmaps(tex),
+        shade, _mipmaps(tex), UNIT_SQUARE if outline is None else np.asarray(outline, float),
     )  # fmt: skip
 
 
@@ -156,19 +169,34 @@ class Block:
     yaw_rad: float
 
 
+@dataclass(frozen=True)
+class Frustum:
+    """A square truncated pyramid standing on the table (scene frame, m): its four
+    sloped faces are seen from straight above as well as from the side."""
+
+    centre_xy: tuple[float, float]
+    base: float  # side of the square base
+    top: float  # side of the square top
+    height: float
+    yaw_rad: float
+
+
+DEFAULT_FRUSTUM = Frustum((0.0, 0.0), 0.085, 0.03, 0.03, 0.35)
+"""8.5 cm base, 3 cm top, 3 cm high: faces sloped at 47 degrees, visible from the
+start view and from the planner's 30-degree tilts."""
+
 DEFAULT_BLOCKS = (
-    Block((0.000, 0.000), (0.05, 0.04, 0.10), 0.3),
-    Block((0.050, -0.030), (0.040, 0.045, 0.045), -0.4),
-    Block((-0.045, 0.035), (0.035, 0.035, 0.075), 0.9),
-    Block((-0.035, -0.045), (0.060, 0.030, 0.030), 0.1),
-    Block((0.040, 0.050), (0.035, 0.040, 0.060), -1.1),
+    Block((0.050, -0.012), (0.020, 0.030, 0.020), 0.35),
+    Block((-0.046, 0.022), (0.025, 0.020, 0.015), 0.35),
 )
-"""A 14 cm cluster of boxes 3-10 cm high: relief for the affine method (its
-affine shape must be far from rank 2, see solver.thresholds.PLANAR_SINGULAR_RATIO)."""
+"""Two small boxes beside the pyramid, all inside the planner's default 5 cm scene
+ball: relief for the affine method (an affine shape far from rank 2,
+solver.thresholds.PLANAR_SINGULAR_RATIO), yet a depth range of ~6 % of a 0.5 m
+viewing distance, where the affine model is fair (seed 000: 4 cm at 50 cm)."""
 
 TABLE_CONTRAST = 0.45
-"""The table's texture contrast relative to the blocks': the corner detector then
-prefers the blocks (the relief) but still finds the table."""
+"""The table's texture contrast relative to the objects': the corner detector then
+prefers the objects (the relief) but still finds the table."""
 
 
 def _shade(normal_scene: np.ndarray) -> float:
@@ -176,13 +204,50 @@ def _shade(normal_scene: np.ndarray) -> float:
     return float(0.55 + 0.45 * max(0.0, float(normal_scene @ light)))
 
 
+def _frustum_faces(f: Frustum) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """``(origin, edge_u, edge_v, outline)`` of the frustum's top and sloped faces
+    (scene frame), ``edge_u x edge_v`` pointing outwards."""
+    R_yaw = Rotation.from_rotvec([0.0, 0.0, f.yaw_rad]).as_matrix()
+    c = np.array([*f.centre_xy, 0.0])
+    hb, ht = f.base / 2, f.top / 2
+    faces = []
+    top_corner = c + R_yaw @ np.array([-ht, -ht, f.height])
+    faces.append((top_corner, R_yaw[:, 0] * f.top, R_yaw[:, 1] * f.top, UNIT_SQUARE))
+    # each sloped face: from its bottom edge (length base) up to its top edge (top)
+    inset = (hb - ht) / f.base
+    trapezoid = np.array([[0.0, 0.0], [1.0, 0.0], [1.0 - inset, 1.0], [inset, 1.0]])
+    for k in range(4):
+        R_k = R_yaw @ Rotation.from_rotvec([0.0, 0.0, k * np.pi / 2]).as_matrix()
+        bottom_left = c + R_k @ np.array([-hb, -hb, 0.0])
+        edge_u = R_k @ np.array([f.base, 0.0, 0.0])
+        edge_v = R_k @ np.array([0.0, hb - ht, f.height])
+        faces.append((bottom_left, edge_u, edge_v, trapezoid))
+    return faces
+
+
+def _block_faces(b: Block) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """``(origin, edge_u, edge_v, outline)`` of a box's top and sides (scene frame)."""
+    R_yaw = Rotation.from_rotvec([0.0, 0.0, b.yaw_rad]).as_matrix()
+    ex, ey, ez = (R_yaw[:, i] * b.size[i] for i in range(3))
+    c = np.array([*b.centre_xy, 0.0]) - ex / 2 - ey / 2  # bottom corner
+    return [
+        (c + ez, ex, ey, UNIT_SQUARE),  # top
+        (c, ez, ey, UNIT_SQUARE),  # -x side: ez x ey = -ex
+        (c + ex, ey, ez, UNIT_SQUARE),  # +x side
+        (c, ex, ez, UNIT_SQUARE),  # -y side: ex x ez = -ey
+        (c + ey, ez, ex, UNIT_SQUARE),  # +y side
+    ]
+
+
 def blocks_on_table(
     rng: np.random.Generator,
     T_base_scene: np.ndarray,
     blocks: tuple[Block, ...] = DEFAULT_BLOCKS,
+    frustums: tuple[Frustum, ...] = (DEFAULT_FRUSTUM,),
     table_size: float = TABLE_SIZE_M,
 ) -> Scene:
-    """The table (top at the scene origin, ``z`` up) with ``blocks`` on it, in the base frame."""
+    """The table (top at the scene origin, ``z`` up) with ``frustums`` and ``blocks``
+    standing on it, in the base frame."""
     R, t = T_base_scene[:3, :3], T_base_scene[:3, 3]
 
     def to_base(p: np.ndarray) -> np.ndarray:
@@ -201,30 +266,19 @@ def blocks_on_table(
             TABLE_CONTRAST,
         )
     )
+    faces = [face for f in frustums for face in _frustum_faces(f)]
+    faces += [face for b in blocks for face in _block_faces(b)]
     corners = []
-    for b in blocks:
-        R_yaw = Rotation.from_rotvec([0.0, 0.0, b.yaw_rad]).as_matrix()
-        ex, ey, ez = (R_yaw[:, i] * b.size[i] for i in range(3))
-        c = np.array([*b.centre_xy, 0.0]) - ex / 2 - ey / 2  # bottom corner
-        corners.extend(c + i * ex + j * ey + k * ez for i in (0, 1) for j in (0, 1) for k in (0, 1))
-        # (origin, edge_u, edge_v) with edge_u x edge_v pointing outwards
-        faces = [
-            (c + ez, ex, ey),  # top
-            (c, ez, ey),  # -x side: ez x ey = -ex
-            (c + ex, ey, ez),  # +x side
-            (c, ex, ez),  # -y side: ex x ez = -ey
-            (c + ey, ez, ex),  # +y side
-        ]
-        for origin, eu, ev in faces:
-            n = np.cross(eu, ev)
-            facets.append(
-                make_facet(
-                    rng, to_base(origin), R @ eu, R @ ev, BLOCK_TEXEL_M,
-                    _shade(n / np.linalg.norm(n)),
-                )
-            )  # fmt: skip
+    for origin, eu, ev, outline in faces:
+        n = np.cross(eu, ev)
+        facet = make_facet(
+            rng, to_base(origin), R @ eu, R @ ev, BLOCK_TEXEL_M, _shade(n / np.linalg.norm(n)),
+            outline=outline,
+        )  # fmt: skip
+        facets.append(facet)
+        corners.extend(origin + outline[:, :1] * eu + outline[:, 1:] * ev)
     corners_base = np.array(corners) @ R.T + t if corners else np.zeros((0, 3))
-    return Scene(tuple(facets), T_base_scene=T_base_scene, block_corners_base=corners_base)
+    return Scene(tuple(facets), T_base_scene=T_base_scene, object_corners_base=corners_base)
 
 
 def scene_frame_in_front(T_base_camera: np.ndarray, distance: float) -> np.ndarray:

@@ -1,0 +1,402 @@
+"""The calibration routine: plan -> for each pose: move, settle, grab -> track -> solve.
+
+One function, :func:`run_routine`, drives any :class:`~drivers.interfaces.Arm`
+and :class:`~drivers.interfaces.Camera` (the simulated cell now, real devices
+through ``drivers.registry``) through a :class:`~planner.Plan`:
+
+- before anything moves, the plan's verdict and every pose's reachability are
+  checked; a dry run stops there;
+- each view: ``move_linear`` with the speed and acceleration caps, settle, read
+  the TCP pose the arm actually reached, grab, write the frame(s) to
+  ``job_dir/frames/view_NNN.png`` (``view_NNN_right.png`` for a stereo pair) and
+  ``job_dir/observations.json`` (poses so far, no points yet), so that a crash
+  loses nothing and memory does not grow with the views;
+- then the frames are read back one at a time and tracked
+  (:func:`solver.tracking.track_views`), the observations rewritten with the
+  points, and solved through :func:`solver.methods.solve`; ``result.json``.
+
+Progress is reported through ``on_event`` as JSON-ready dicts (``type`` among
+``plan``, ``progress``, ``pose_reached``, ``frame_grabbed``, ``tracked``,
+``solved``, ``failed``, ``cancelled``, with ``index``, ``total``, ``stage``).
+Setting ``cancel`` stops the arm at once (from a watcher thread, also during a
+move); on cancel or any error ``arm.stop()`` is called, no further motion is
+sent, and the observations gathered so far are kept.
+
+The contract is in notes/contracts.md (ROUTINE). Poses are ``T_base_tcp`` in
+UR's ``[x, y, z, rx, ry, rz]``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import cv2
+import numpy as np
+
+from drivers.interfaces import Arm, Camera, MotionError, MotionLimits
+from planner import Plan, PlanRequest
+from solver.methods import solve
+from solver.observations import FORMAT, ObservationError, parse_observations
+from solver.result import to_jsonable
+from solver.tracking import TrackingError, TrackingOptions, track_views
+
+STATES = ("succeeded", "failed", "cancelled", "dry_run")
+
+DEFAULT_SETTLE_S = 0.3
+"""Wait after a move before grabbing, for an arm without its own ``settle()``:
+a UR's tool vibration after a moveL at calibration speeds dies down in ~0.2 s."""
+
+ROI_MARGIN = 1.1
+"""The tracked region of the first view: the planner's predicted scene circle
+(``predicted["views"][0]``), its radius enlarged by 10 % for the uncertainty of
+the nominal camera mount. Tracks beyond the scene ball add perspective bias to
+the affine method (SEED_NOTES.md) and background planes that flatten it."""
+
+DEFAULT_ROI_FRACTION = 0.15
+"""Without a predicted scene circle: a circle of this fraction of the image width
+around the image centre (the planner keeps the scene there)."""
+
+CANCEL_POLL_S = 0.02
+"""How often the cancel watcher looks at the cancel event."""
+
+EventSink = Callable[[dict[str, Any]], None]
+
+
+@dataclass
+class RoutineOutcome:
+    """What a routine did (notes/contracts.md, ROUTINE)."""
+
+    state: str  # "succeeded" | "failed" | "cancelled" | "dry_run"
+    plan: Plan
+    observations: dict[str, Any] | None  # motioncal.observations/1 of what was gathered
+    result: dict[str, Any] | None  # motioncal.result/1 when solved
+    error: str | None  # a clear message when failed
+
+
+class CancelledError(Exception):
+    """Raised inside the routine when ``cancel`` is set."""
+
+
+# --------------------------------------------------------------------------- helpers
+
+
+def plan_request_for(
+    arm: Arm,
+    camera: Camera,
+    *,
+    n_views: int = 6,
+    method: str = "auto",
+    scene_distance: float = 0.5,
+    scene_radius: float = 0.05,
+    robot: str | None = None,
+    limits: MotionLimits | None = None,
+    noise_px: float = 0.5,
+    seed: int = 0,
+) -> PlanRequest:
+    """A :class:`PlanRequest` for these devices, starting where the arm is now.
+
+    The robot model, the workspace limits, the nominal camera mount and the
+    field of view are taken from the devices when they say them (``model``,
+    ``limits``, ``nominal_T_camera_tcp``, ``fov_deg`` attributes), else the
+    planner's defaults. ``method="auto"`` plans for the rig: stereo for a pair.
+    """
+    model = getattr(arm, "model", None)
+    robot = robot or getattr(model, "name", None) or "ur5e"
+    limits = limits or getattr(arm, "limits", None) or MotionLimits()
+    nominal = getattr(camera, "nominal_T_camera_tcp", None)
+    fov = getattr(camera, "fov_deg", None)
+    plan_method = ("stereo" if camera.stereo else "affine") if method == "auto" else method
+    extra: dict[str, Any] = {}
+    if fov is not None:
+        extra["fov_deg"] = tuple(float(v) for v in fov)
+    return PlanRequest(
+        start_pose=[float(v) for v in arm.actual_tcp_pose()],
+        robot=robot,
+        scene_distance=scene_distance,
+        scene_radius=scene_radius,
+        n_views=n_views,
+        method=plan_method,
+        T_camera_tcp_nominal=None if nominal is None else np.asarray(nominal).tolist(),
+        image_size=tuple(camera.image_size),
+        limits=limits,
+        noise_px=noise_px,
+        seed=seed,
+        **extra,
+    )
+
+
+def scene_roi(plan: Plan, image_size: tuple[int, int]) -> tuple[float, float, float, float]:
+    """The region of the first view to track: the plan's predicted scene circle
+    enlarged by :data:`ROI_MARGIN` (``(u0, v0, u1, v1)``, pixels)."""
+    w, h = image_size
+    views = plan.predicted.get("views") if isinstance(plan.predicted, dict) else None
+    first = views[0] if views else None
+    if isinstance(first, dict) and "scene_centre_px" in first and "scene_radius_px" in first:
+        cu, cv = (float(v) for v in first["scene_centre_px"])
+        r = float(first["scene_radius_px"]) * ROI_MARGIN
+    else:
+        cu, cv, r = (w - 1) / 2, (h - 1) / 2, DEFAULT_ROI_FRACTION * w
+    return (max(cu - r, 0.0), max(cv - r, 0.0), min(cu + r, w - 1.0), min(cv + r, h - 1.0))
+
+
+class SavedFrames:
+    """The frames of a job directory as a lazy sequence: each is read when indexed."""
+
+    def __init__(self, job_dir: Path, count: int, stereo: bool) -> None:
+        self.job_dir, self.count, self.stereo = Path(job_dir), count, stereo
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __getitem__(self, i: int) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        if not 0 <= i < self.count:
+            raise IndexError(i)
+        left = _read_image(self.job_dir / frame_path(i))
+        if not self.stereo:
+            return left
+        return left, _read_image(self.job_dir / frame_path(i, right=True))
+
+
+def frame_path(index: int, right: bool = False) -> str:
+    """A frame's path relative to the job directory."""
+    return f"frames/view_{index:03d}{'_right' if right else ''}.png"
+
+
+def _read_image(path: Path) -> np.ndarray:
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if image is None:
+        raise TrackingError(f"{path}: cannot read the frame")
+    return image
+
+
+def _write_image(path: Path, image: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise OSError(f"{path}: cannot write the frame")
+
+
+def _write_json(path: Path, doc: dict[str, Any]) -> None:
+    """Write atomically (a crash never leaves half a file)."""
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(json.dumps(to_jsonable(doc), indent=1))
+    os.replace(tmp, path)
+
+
+def _raw_observations(
+    poses: list[list[float]], stereo: bool, image_size: tuple[int, int], meta: dict[str, Any]
+) -> dict[str, Any]:
+    """The observations of the views gathered so far, before tracking (no points)."""
+    return {
+        "format": FORMAT,
+        "rig": "stereo" if stereo else "mono",
+        "image_size": list(image_size),
+        "views": [{"tcp_pose": p, "points": {}} for p in poses],
+        "meta": meta,
+    }
+
+
+class _CancelWatcher:
+    """Calls ``arm.stop()`` the moment ``cancel`` is set (also during a blocking move)."""
+
+    def __init__(self, arm: Arm, cancel: threading.Event | None) -> None:
+        self._arm, self._cancel = arm, cancel
+        self._done = threading.Event()
+        self._thread: threading.Thread | None = None
+        if cancel is not None:
+            self._thread = threading.Thread(target=self._watch, daemon=True)
+            self._thread.start()
+
+    def _watch(self) -> None:
+        assert self._cancel is not None
+        while not self._done.is_set():
+            if self._cancel.wait(CANCEL_POLL_S):
+                self._arm.stop()
+                return
+
+    def close(self) -> None:
+        self._done.set()
+        if self._thread is not None:
+            self._thread.join()
+
+
+# --------------------------------------------------------------------------- the routine
+
+
+def run_routine(
+    arm: Arm,
+    camera: Camera,
+    plan: Plan,
+    job_dir: Path,
+    *,
+    method: str = "auto",
+    speed: float = 0.1,
+    acceleration: float = 0.5,
+    dry_run: bool = False,
+    on_event: EventSink | None = None,
+    cancel: threading.Event | None = None,
+    settle_s: float | None = None,
+    tracking: TrackingOptions | None = None,
+) -> RoutineOutcome:
+    """Run ``plan`` on the devices; everything goes to ``job_dir`` (see the module
+    docstring). ``settle_s`` overrides the wait after each move (default: the
+    arm's own ``settle()`` when it has one, else :data:`DEFAULT_SETTLE_S`);
+    ``tracking`` overrides the tracker's options (default: the plan's scene
+    region, :func:`scene_roi`)."""
+    job_dir = Path(job_dir)
+    (job_dir / "frames").mkdir(parents=True, exist_ok=True)
+    poses = [[float(v) for v in p] for p in plan.poses]
+    total = len(poses)
+    state: dict[str, Any] = {"stage": "planning", "index": 0}
+
+    def emit(kind: str, **fields: Any) -> None:
+        if on_event is not None:
+            event = {"type": kind, "index": state["index"], "total": total}
+            event["stage"] = state["stage"]
+            event.update(fields)
+            on_event(to_jsonable(event))
+
+    _write_json(job_dir / "plan.json", plan.to_document())
+    emit("plan", plan=plan.to_document())
+    outcome = RoutineOutcome("failed", plan, None, None, None)
+
+    problem = _check_before_moving(arm, camera, plan, poses, method)
+    if problem is not None:
+        outcome.error = problem
+        emit("failed", error=problem)
+        return outcome
+    if dry_run:
+        outcome.state = "dry_run"
+        return outcome
+
+    watcher = _CancelWatcher(arm, cancel)
+    reached: list[list[float]] = []
+    meta: dict[str, Any] = {"source": "service.routine", "frames": []}
+    if camera.stereo:
+        meta["frames_right"] = []
+    try:
+        for i, pose in enumerate(poses):
+            state.update(index=i, stage="moving")
+            _check_cancel(cancel)
+            emit("progress")
+            arm.move_linear(pose, speed, acceleration)
+            _check_cancel(cancel)
+            _settle(arm, settle_s)
+            actual = [float(v) for v in arm.actual_tcp_pose()]
+            emit("pose_reached", pose=actual, commanded=pose)
+            state["stage"] = "grabbing"
+            frame = camera.grab()
+            _write_image(job_dir / frame_path(i), frame.image)
+            meta["frames"].append(frame_path(i))
+            fields: dict[str, Any] = {"frame": frame_path(i), "timestamp": frame.timestamp}
+            if camera.stereo:
+                if frame.image_right is None:
+                    raise RuntimeError(f"view {i}: the stereo camera returned no right image")
+                _write_image(job_dir / frame_path(i, right=True), frame.image_right)
+                meta["frames_right"].append(frame_path(i, right=True))
+                fields["frame_right"] = frame_path(i, right=True)
+            del frame
+            reached.append(actual)
+            outcome.observations = _raw_observations(
+                reached, camera.stereo, tuple(camera.image_size), dict(meta)
+            )
+            _write_json(job_dir / "observations.json", outcome.observations)
+            emit("frame_grabbed", **fields)
+        watcher.close()
+
+        state.update(index=total - 1, stage="tracking")
+        emit("progress")
+        options = tracking or TrackingOptions(roi=scene_roi(plan, tuple(camera.image_size)))
+        doc, report = track_views(
+            SavedFrames(job_dir, total, camera.stereo), reached, options, meta=dict(meta)
+        )
+        outcome.observations = doc
+        _write_json(job_dir / "observations.json", doc)
+        emit(
+            "tracked",
+            tracks=report.complete_tracks,
+            summary=report.summary(),
+            report=report.to_dict(),
+        )
+
+        state["stage"] = "solving"
+        emit("progress")
+        result = solve(parse_observations(doc), method)
+        outcome.result = result
+        _write_json(job_dir / "result.json", result)
+        emit("solved", verdict=result["verdict"], method=result.get("method"))
+        outcome.state = "succeeded"
+        return outcome
+    except CancelledError:
+        arm.stop()
+        outcome.state = "cancelled"
+        outcome.error = f"cancelled at view {state['index'] + 1} of {total} ({state['stage']})"
+        emit("cancelled", error=outcome.error)
+        return outcome
+    except Exception as exc:  # any failure: stop the arm, keep what was gathered
+        arm.stop()
+        if cancel is not None and cancel.is_set():
+            outcome.state = "cancelled"
+            outcome.error = f"cancelled at view {state['index'] + 1} of {total} ({state['stage']})"
+            emit("cancelled", error=outcome.error)
+            return outcome
+        outcome.error = _describe(exc, state, total)
+        emit("failed", error=outcome.error)
+        return outcome
+    finally:
+        watcher.close()
+
+
+def _check_before_moving(
+    arm: Arm, camera: Camera, plan: Plan, poses: list[list[float]], method: str
+) -> str | None:
+    """Why the plan cannot be run on these devices, or ``None``."""
+    if not poses:
+        return "the plan has no poses"
+    if plan.verdict != "ok":
+        why = "; ".join(plan.reasons) if plan.reasons else "no reason given"
+        return f"the plan's verdict is {plan.verdict!r} ({why}); nothing was moved"
+    if method == "stereo" and not camera.stereo:
+        return "method 'stereo' needs a stereo camera; this one is mono"
+    for i, pose in enumerate(poses):
+        if len(pose) != 6 or not all(np.isfinite(pose)):
+            return f"pose {i + 1} of {len(poses)} is not 6 finite numbers: {pose}"
+        if not arm.is_reachable(pose):
+            shown = "[" + ", ".join(f"{v:.4f}" for v in pose) + "]"
+            return (
+                f"pose {i + 1} of {len(poses)} {shown} is unreachable by the arm "
+                "(inverse kinematics within the joint limits and the workspace box); "
+                "nothing was moved"
+            )
+    return None
+
+
+def _check_cancel(cancel: threading.Event | None) -> None:
+    if cancel is not None and cancel.is_set():
+        raise CancelledError
+
+
+def _settle(arm: Arm, settle_s: float | None) -> None:
+    settle = getattr(arm, "settle", None)
+    if settle_s is None and callable(settle):
+        settle()
+    else:
+        time.sleep(DEFAULT_SETTLE_S if settle_s is None else settle_s)
+
+
+def _describe(exc: Exception, state: dict[str, Any], total: int) -> str:
+    where = f"view {state['index'] + 1} of {total}, {state['stage']}"
+    if isinstance(exc, MotionError):
+        kind = "the arm refused or failed"
+    elif isinstance(exc, TrackingError):
+        kind = "tracking failed"
+    elif isinstance(exc, ObservationError):
+        kind = "the tracked observations are invalid"
+    else:
+        kind = type(exc).__name__
+    return f"{kind} ({where}): {exc}"
