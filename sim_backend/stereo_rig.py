@@ -228,13 +228,18 @@ def planar_rig_poses(
 
 
 def screw_motion_poses(
-    T_base_left_start: np.ndarray, axis_base: np.ndarray, angles_deg: np.ndarray, pitch_m: float
+    T_base_left_start: np.ndarray,
+    axis_base: np.ndarray,
+    angles_deg: np.ndarray,
+    pitch_m: float,
+    pivot_base: np.ndarray | None = None,
 ) -> np.ndarray:
-    """Poses ``T_base_left`` obtained by rotating the rig about ``axis_base`` (through its
-    left optical centre) by ``angles_deg`` while translating ``pitch_m`` per radian along
-    the axis: a screw motion with a chosen axis, for degenerate-case tests."""
+    """Poses ``T_base_left`` obtained by rotating the rig about ``axis_base`` through
+    ``pivot_base`` (default: the left optical centre) by ``angles_deg`` while translating
+    ``pitch_m`` per radian along the axis: a screw motion with a chosen axis, for
+    degenerate-case tests."""
     axis = np.asarray(axis_base, float) / np.linalg.norm(axis_base)
-    centre = T_base_left_start[:3, 3]
+    centre = T_base_left_start[:3, 3] if pivot_base is None else np.asarray(pivot_base, float)
     poses = []
     for a in np.deg2rad(np.asarray(angles_deg, float)):
         D = np.eye(4)

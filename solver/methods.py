@@ -13,6 +13,7 @@ from typing import Any
 from solver.affine import solve_affine
 from solver.observations import Observations
 from solver.refine import solve_refine
+from solver.stereo import solve_stereo
 from solver.target import solve_target
 
 SolveFunction = Callable[..., dict[str, Any]]
@@ -20,6 +21,7 @@ SolveFunction = Callable[..., dict[str, Any]]
 METHODS: dict[str, SolveFunction] = {
     "affine": solve_affine,
     "refine": solve_refine,
+    "stereo": solve_stereo,
     "target": solve_target,
 }
 

@@ -1,0 +1,451 @@
+"""Seed 001 (Csurka, Demirdjian, Ruf, Horaud): self-calibration of a stereo rig from its motions.
+
+The intrinsics of both cameras of a rigid stereo pair, with no target and no
+robot poses, from one or more rigid motions of the rig, in closed form:
+
+1. ``F`` from all left/right matches of all views, robust to mismatches, or a
+   given ``F`` (:mod:`solver.epipolar`);
+2. per view a projective reconstruction in the canonical frame
+   ``P = [I|0]``, ``P' = [[e']x F | e']`` in Hartley-normalised coordinates;
+3. per pair of views the collineation ``H12`` and its normalisation
+   (section 3; :mod:`solver.collineation`);
+4. the motion type from the singular values of ``H12 - I`` (section 4.2):
+   general -> eq. (22), four-parameter camera (zero skew); planar -> eq. (25),
+   three-parameter camera with the aspect ratio of the ``priors``. Eq. (25)
+   also solves general motions exactly (``formula="eq25"``);
+5. ``K`` by Cholesky of ``K K^T`` (upper triangular, ``K33 = 1``), mapped back
+   to pixels (``K = T^-1 K_n``); the right camera the same way with the roles
+   of the two cameras exchanged (``F -> F^T``);
+6. invalid motions rejected with their reasons (``tau <= 0``, ``sigma <= 0``,
+   ``K K^T`` not positive definite, a small rotation, an axis in a camera
+   coordinate plane, an ill-conditioned ``H12``: section 7) and the valid ones
+   combined by the median of each parameter.
+
+Frames: each camera's ``K`` in OpenCV's convention (pixels, origin at the
+centre of the top-left pixel, ``v`` down). Motions are between views ``i`` and
+``j`` of the observations, ``H12`` mapping view ``i``'s reconstruction to
+view ``j``'s. ``x_right^T F x_left = 0``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from solver import stereo_thresholds as th
+from solver.collineation import (
+    ClosedForm,
+    Collineation,
+    JordanVectors,
+    eq22_dual_conic,
+    eq25_dual_conic,
+    estimate_collineation,
+    intrinsics_from_dual_conic,
+    jordan_vectors,
+)
+from solver.epipolar import (
+    CanonicalFrame,
+    canonical_frame,
+    hartley_normalisation,
+    rank2,
+    robust_fundamental,
+    sampson_distance,
+)
+from solver.observations import ObservationError, Observations
+from solver.result import make_result
+
+Formula = Literal["auto", "eq22", "eq25"]
+PairChoice = Literal["consecutive", "all"]
+FORMULAS = ("auto", "eq22", "eq25")
+PAIRS = ("consecutive", "all")
+CAMERAS = ("left", "right")
+PARAMETERS = ("alpha", "k", "u0", "v0")
+METHOD_NAMES = {"eq22": "stereo-general", "eq25": "stereo-planar"}
+
+
+# --------------------------------------------------------------------------- one motion
+
+
+@dataclass
+class MotionEstimate:
+    """One camera's closed form for one motion, and why it is (not) trusted."""
+
+    points: int
+    reasons: list[str] = field(default_factory=list)
+    angle_deg: float | None = None
+    motion_type: str | None = None  # "general" | "planar"
+    singular_values: np.ndarray | None = None  # of H12 - I (rho-normalised frame)
+    closed_form: ClosedForm | None = None
+    formula: str | None = None
+    K: np.ndarray | None = None  # pixels
+    axis_camera: np.ndarray | None = None  # unit rotation axis in this camera's frame
+    excluded_points: int = 0
+    conditioning: dict[str, float] = field(default_factory=dict)
+
+    @property
+    def valid(self) -> bool:
+        return not self.reasons and self.K is not None
+
+    def parameters(self) -> dict[str, float]:
+        assert self.K is not None
+        return describe_K(self.K)
+
+    def diagnostics(self) -> dict[str, Any]:
+        cf = self.closed_form
+        d: dict[str, Any] = {
+            "valid": self.valid,
+            "reasons": list(self.reasons),
+            "points": self.points,
+            "excluded_points": self.excluded_points,
+            "angle_deg": self.angle_deg,
+            "motion_type": self.motion_type,
+            "singular_values_H_minus_I": self.singular_values,
+            "formula": self.formula,
+            "tau": None if cf is None else cf.tau,
+            "sigma": None if cf is None else cf.sigma,
+            "mu": None if cf is None else cf.mu,
+            "axis_camera": self.axis_camera,
+            "conditioning": self.conditioning,
+        }
+        if self.K is not None:
+            d["estimate"] = describe_K(self.K)
+        return d
+
+
+def describe_K(K: np.ndarray) -> dict[str, Any]:
+    """Seed 001's parameters (eq. (3)) of an upper triangular ``K`` with ``K33 = 1``."""
+    return {
+        "K": K.tolist(),
+        "alpha": float(K[0, 0]),
+        "k": float(K[1, 1] / K[0, 0]),
+        "u0": float(K[0, 2]),
+        "v0": float(K[1, 2]),
+    }
+
+
+def motion_type(singular_values: np.ndarray) -> str:
+    """Section 4.2: two small singular values of ``H12 - I`` -> planar, one -> general."""
+    s = singular_values
+    return "planar" if s[2] <= th.PLANAR_MOTION_RATIO * s[0] else "general"
+
+
+@dataclass(frozen=True)
+class MotionGeometry:
+    """The collineation of one motion in one camera's canonical frame, before any formula."""
+
+    collineation: Collineation | None
+    jordan: JordanVectors | None
+    points: int
+
+
+def motion_geometry(
+    M1: np.ndarray, M2: np.ndarray, frame: CanonicalFrame, px_per_unit: float
+) -> MotionGeometry:
+    """Steps 3 and 4 for one pair of reconstructions ``(k, 4)`` of the same points."""
+    k = len(M1)
+    if k < th.MIN_POINTS_COLLINEATION:
+        return MotionGeometry(None, None, k)
+    col = estimate_collineation(M1, M2, frame.P_right, px_per_unit)
+    return MotionGeometry(col, jordan_vectors(col.H), k)
+
+
+def closed_form_estimate(
+    geo: MotionGeometry, frame: CanonicalFrame, formula: str, k_prior: float | None
+) -> MotionEstimate:
+    """Steps 4-5 for one motion and one camera: checks, eq. (22) or (25), ``K``."""
+    est = MotionEstimate(geo.points, formula=formula)
+    col, J = geo.collineation, geo.jordan
+    if col is None or J is None:
+        est.reasons.append("insufficient_points")
+        return est
+    used = int(col.inliers.sum())
+    est.points, est.excluded_points = used, geo.points - used
+    est.angle_deg, est.singular_values = J.angle_deg, J.singular_values
+    s = col.judged_singular_values
+    est.motion_type = motion_type(s)
+    gap = float(s[3] / s[2]) if est.motion_type == "general" else float(s[2] / s[1])
+    s_sys = col.system_singular_values
+    nullspace_gap = float(s_sys[-1] / s_sys[-2]) if s_sys[-2] > 0 else 1.0
+    est.conditioning = {
+        "judged_singular_values": s,
+        "fixed_point_gap": gap,
+        "collineation_second_smallest": float(s_sys[-2]),
+        "collineation_nullspace_gap": nullspace_gap,
+        "trace": float(np.trace(col.H)),
+        "eigenvalue_modulus_deviation": float(np.max(np.abs(np.abs(np.linalg.eigvals(col.H)) - 1))),
+    }
+    if used < th.MIN_POINTS_COLLINEATION:
+        est.reasons.append("insufficient_points")
+    if s_sys[-2] < th.DEGENERATE_RELATIVE or nullspace_gap > th.COLLINEATION_GAP_MAX:
+        est.reasons.append("planar_points")
+    det = float(np.linalg.det(col.H))
+    if (
+        not det > 0
+        or not -th.TRACE_TOLERANCE <= np.trace(col.H) <= 4 + th.TRACE_TOLERANCE
+        or est.conditioning["eigenvalue_modulus_deviation"] > th.EIGENVALUE_MODULUS_TOLERANCE
+    ):
+        est.reasons.append("ill_conditioned")
+    if J.angle_deg < th.MIN_ROTATION_DEG:
+        est.reasons.append("small_rotation")
+    if formula == "eq22" and est.motion_type == "planar":
+        est.reasons.append("planar_motion")
+    if gap > th.EIGENVECTOR_GAP_MAX and "ill_conditioned" not in est.reasons:
+        est.reasons.append("ill_conditioned")
+    if formula == "eq25":
+        if k_prior is None:
+            est.reasons.append("missing_prior")
+            return est
+        cf = eq25_dual_conic(J.u1, J.u2, J.u3, J.u4, k_prior)
+        b = J.u3 + cf.mu * J.u4
+    else:
+        cf = eq22_dual_conic(J.u1, J.u2, J.u3)
+        b = J.u3
+    est.closed_form = cf
+    if cf.degenerate:
+        est.reasons.append("axis_in_camera_plane")
+        return est
+    if not np.isfinite(cf.tau) or cf.tau <= 0:
+        est.reasons.append("tau_not_positive")
+    if not np.isfinite(cf.sigma) or cf.sigma <= 0:
+        est.reasons.append("sigma_not_positive")
+    K_n = intrinsics_from_dual_conic(cf.A)
+    if K_n is None:
+        est.reasons.append("dual_conic_not_positive_definite")
+        return est
+    axis = np.linalg.solve(K_n, b[:3])
+    axis /= np.linalg.norm(axis)
+    est.axis_camera = axis
+    plane_deg = np.degrees(np.arcsin(np.minimum(np.abs(axis), 1.0)))  # to the planes x=0, y=0, z=0
+    if formula == "eq22":
+        near_plane = min(plane_deg[0], plane_deg[1]) < th.MIN_AXIS_PLANE_DEG
+    else:
+        near_plane = 90.0 - plane_deg[2] < th.MIN_AXIS_PLANE_DEG  # along the optical axis
+    if near_plane:
+        est.reasons.append("axis_in_camera_plane")
+    est.K = np.linalg.solve(frame.T_left, K_n)
+    return est
+
+
+# --------------------------------------------------------------------------- the data
+
+
+@dataclass(frozen=True)
+class StereoMatches:
+    """The stereo pairs of every view, flattened: ``view[m]``, ``track[m]``, pixels."""
+
+    view: np.ndarray  # (m,) int
+    track: list[str]
+    x_left: np.ndarray  # (m, 2)
+    x_right: np.ndarray  # (m, 2)
+
+
+def stereo_matches(obs: Observations) -> StereoMatches:
+    """Every (view, track) seen by both cameras."""
+    view, track, xl, xr = [], [], [], []
+    for i, v in enumerate(obs.views):
+        for tid, uv_r in (v.points_right or {}).items():
+            view.append(i)
+            track.append(tid)
+            xl.append(v.points[tid])
+            xr.append(uv_r)
+    return StereoMatches(
+        np.asarray(view, dtype=int),
+        track,
+        np.asarray(xl, float).reshape(-1, 2),
+        np.asarray(xr, float).reshape(-1, 2),
+    )
+
+
+def view_pairs(n_views: int, pairs: str) -> list[tuple[int, int]]:
+    """Consecutive views ``(i, i+1)`` (seed 001's ``H_i,i+1``) or every pair ``i < j``."""
+    if pairs == "consecutive":
+        return [(i, i + 1) for i in range(n_views - 1)]
+    return [(i, j) for i in range(n_views) for j in range(i + 1, n_views)]
+
+
+def _given_F(F: Any, warnings: list[str]) -> np.ndarray:
+    F = np.asarray(F, dtype=float)
+    if F.shape != (3, 3) or not np.all(np.isfinite(F)) or not np.any(F):
+        raise ValueError(f"F: expected a non-zero 3x3 matrix of finite numbers, got {F!r}")
+    s = np.linalg.svd(F, compute_uv=False)
+    if s[1] <= 1e-12 * s[0]:
+        raise ValueError("F: rank below 2, not a fundamental matrix")
+    if s[2] > 1e-9 * s[0]:
+        warnings.append("given_F_rank_corrected")
+        F = rank2(F)
+    return F / np.linalg.norm(F)
+
+
+# --------------------------------------------------------------------------- the method
+
+
+def combine(estimates: list[MotionEstimate]) -> dict[str, Any] | None:
+    """Step 6: the median of each parameter over the valid motions, and its spread."""
+    valid = [e.parameters() for e in estimates if e.valid]
+    if not valid:
+        return None
+    med = {p: float(np.median([v[p] for v in valid])) for p in PARAMETERS}
+    K = np.array(
+        [[med["alpha"], 0.0, med["u0"]], [0.0, med["k"] * med["alpha"], med["v0"]], [0.0, 0.0, 1.0]]
+    )
+    out = describe_K(K)
+    out["motions_used"] = len(valid)
+    out["spread"] = {
+        p: float(1.4826 * np.median([abs(v[p] - med[p]) for v in valid])) for p in PARAMETERS
+    }
+    return out
+
+
+def solve_stereo(
+    obs: Observations,
+    formula: str = "auto",
+    F: np.ndarray | None = None,
+    pairs: str = "all",
+    seed: int = 0,
+    **options: Any,
+) -> dict[str, Any]:
+    """Seed 001's closed form on parsed stereo observations: a ``motioncal.result/1``.
+
+    ``formula``: ``"auto"`` (eq. (22) for general motions, eq. (25) when most
+    motions are planar), ``"eq22"`` or ``"eq25"`` (for every motion; needs the
+    ``aspect_ratio`` prior). ``F``: a known fundamental matrix
+    (``x_right^T F x_left = 0``, pixels) instead of estimating it. ``pairs``:
+    the motions used, between consecutive views or every pair of views.
+    ``seed``: the robust F estimate's sampling.
+    """
+    if options:
+        raise ValueError(f"unknown option(s) for the stereo method: {sorted(options)}")
+    if formula not in FORMULAS:
+        raise ValueError(f"formula: expected one of {list(FORMULAS)}, got {formula!r}")
+    if pairs not in PAIRS:
+        raise ValueError(f"pairs: expected one of {list(PAIRS)}, got {pairs!r}")
+    if obs.rig != "stereo":
+        raise ObservationError("rig", f"the stereo method needs a stereo rig, got {obs.rig!r}")
+    warnings: list[str] = []
+    diag: dict[str, Any] = {"views": len(obs.views), "formula_requested": formula, "pairs": pairs}
+    name = METHOD_NAMES["eq25" if formula == "eq25" else "eq22"]
+    if len(obs.views) < th.MIN_VIEWS_STEREO:
+        return make_result(name, "insufficient_views", warnings, diag)
+
+    # Step 1: epipolar geometry.
+    sm = stereo_matches(obs)
+    diag["stereo_matches"] = len(sm.track)
+    if F is not None:
+        F_px = _given_F(F, warnings)
+        r = sampson_distance(F_px, sm.x_left, sm.x_right)
+        sigma = 1.4826 * float(np.median(np.abs(r))) if len(r) else 0.0
+        inliers = np.abs(r) <= max(th.F_INLIER_SIGMAS * sigma, th.F_INLIER_FLOOR_PX)
+        diag["F"] = {"source": "given", "robust_sigma_px": sigma}
+    else:
+        if len(sm.track) < th.MIN_MATCHES_F:
+            return make_result(name, "insufficient_points", warnings, diag)
+        est = robust_fundamental(sm.x_left, sm.x_right, seed=seed)
+        F_px, r, inliers = est.F, est.residuals_px, est.inliers
+        second = float(est.system_singular_values[-2])
+        diag["F"] = {
+            "source": "estimated",
+            "robust_sigma_px": est.robust_sigma_px,
+            "samples": est.samples,
+            "system_second_smallest_relative": second,
+        }
+        if second < th.PLANAR_MATCHES_RATIO:
+            return make_result(name, "planar_scene", warnings, diag)
+    diag["F"]["matrix"] = F_px
+    diag["F"]["inliers"] = int(inliers.sum())
+    diag["F"]["rms_sampson_px"] = (
+        float(np.sqrt(np.mean(r[inliers] ** 2))) if inliers.any() else None
+    )
+    diag["mismatched_pairs"] = [
+        {"view": int(sm.view[m]), "track": sm.track[m], "sampson_px": float(r[m])}
+        for m in np.flatnonzero(~inliers)
+    ]
+    if diag["mismatched_pairs"]:
+        warnings.append("mismatched_pairs_excluded")
+
+    # Step 2: the canonical frames (left, and right with the roles exchanged).
+    Tl = hartley_normalisation(sm.x_left[inliers])
+    Tr = hartley_normalisation(sm.x_right[inliers])
+    frames = {"left": canonical_frame(F_px, Tl, Tr)}
+    frames["right"] = frames["left"].swapped()
+    px_per_unit = {"left": 1.0 / Tl[0, 0], "right": 1.0 / Tr[0, 0]}
+    recon: dict[str, list[dict[str, np.ndarray]]] = {c: [] for c in CAMERAS}
+    for i in range(len(obs.views)):
+        sel = np.flatnonzero((sm.view == i) & inliers)
+        tracks = [sm.track[m] for m in sel]
+        for cam, (a, b) in (("left", (sm.x_left, sm.x_right)), ("right", (sm.x_right, sm.x_left))):
+            M = frames[cam].reconstruct(a[sel], b[sel]) if len(sel) else np.zeros((0, 4))
+            recon[cam].append(dict(zip(tracks, M, strict=True)))
+
+    # Steps 3-4: collineations and motion types.
+    motions = []
+    for i, j in view_pairs(len(obs.views), pairs):
+        shared = [t for t in recon["left"][i] if t in recon["left"][j]]
+        geo = {}
+        for cam in CAMERAS:
+            M1 = np.array([recon[cam][i][t] for t in shared]).reshape(-1, 4)
+            M2 = np.array([recon[cam][j][t] for t in shared]).reshape(-1, 4)
+            geo[cam] = motion_geometry(M1, M2, frames[cam], px_per_unit[cam])
+        motions.append(((i, j), shared, geo))
+    types = [
+        motion_type(g["left"].collineation.judged_singular_values)
+        for _, _, g in motions
+        if g["left"].collineation is not None and g["left"].jordan.angle_deg >= th.MIN_ROTATION_DEG
+    ]
+    chosen = formula
+    if formula == "auto":
+        chosen = "eq25" if types and types.count("planar") > len(types) / 2 else "eq22"
+    name = METHOD_NAMES[chosen]
+    diag["formula"] = chosen
+    diag["motion_types"] = {"general": types.count("general"), "planar": types.count("planar")}
+
+    # Steps 4-5: the closed form per motion and camera.
+    k_prior = {"left": obs.priors.aspect_ratio, "right": obs.priors.aspect_ratio_right}
+    if chosen == "eq25" and k_prior["right"] is None and k_prior["left"] is not None:
+        k_prior["right"] = k_prior["left"]
+        warnings.append("aspect_ratio_right_assumed_equal_to_left")
+    if chosen == "eq25" and k_prior["left"] is None:
+        diag["missing_prior"] = "priors.aspect_ratio (eq. (25) needs the aspect ratio k = fy/fx)"
+        return make_result(name, "missing_prior", warnings, diag)
+    estimates: dict[str, list[MotionEstimate]] = {c: [] for c in CAMERAS}
+    motion_diag = []
+    for (i, j), shared, geo in motions:
+        entry: dict[str, Any] = {"views": [i, j], "shared_points": len(shared)}
+        for cam in CAMERAS:
+            e = closed_form_estimate(geo[cam], frames[cam], chosen, k_prior[cam])
+            estimates[cam].append(e)
+            entry[cam] = e.diagnostics()
+        motion_diag.append(entry)
+    diag["motions"] = motion_diag
+
+    # Step 6: combination.
+    combined = {cam: combine(estimates[cam]) for cam in CAMERAS}
+    diag["motions_used"] = {cam: sum(e.valid for e in estimates[cam]) for cam in CAMERAS}
+    diag["motions_rejected"] = {cam: sum(not e.valid for e in estimates[cam]) for cam in CAMERAS}
+    if any(e.excluded_points for cam in CAMERAS for e in estimates[cam]):
+        warnings.append("tracks_excluded")
+    if any(diag["motions_rejected"].values()):
+        warnings.append("motions_rejected")
+    left, right = combined["left"], combined["right"]
+    if left is None or right is None:
+        return make_result(name, _rejection_verdict(estimates), warnings, diag)
+    if min(left["motions_used"], right["motions_used"]) == 1:
+        warnings.append("single_motion")
+    intrinsics = {"model": "pinhole", "left": left, "right": right}
+    return make_result(name, "ok", warnings, diag, intrinsics=intrinsics)
+
+
+def _rejection_verdict(estimates: dict[str, list[MotionEstimate]]) -> str:
+    """Every motion of a camera was rejected: a specific verdict when one reason explains
+    all of them (no points, coplanar points), else ``no_valid_motion``."""
+    reasons = [set(e.reasons) for cam in CAMERAS for e in estimates[cam]]
+    if not reasons:
+        return "insufficient_views"
+    for reason, verdict in (
+        ("insufficient_points", "insufficient_points"),
+        ("planar_points", "planar_scene"),
+    ):
+        if all(reason in r for r in reasons):
+            return verdict
+    return "no_valid_motion"
