@@ -20,6 +20,7 @@ Poses are UR's ``[x, y, z, rx, ry, rz]`` (``T_base_tcp``).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import importlib
 import json
 import multiprocessing
@@ -40,10 +41,11 @@ RESULT_FILE = "result.json"
 # events after which the routine has rewritten observations.json
 _OBSERVATION_EVENTS = ("frame_grabbed", "tracked", "solved", "failed", "cancelled")
 PLANNER_API = ("PlanRequest", "plan", "check")
+ROUTINE_PLAN_ARGS = ("n_views", "scene_distance", "scene_radius", "noise_px", "seed")
 ROUTINE_PARTS = {
     "drivers.registry": ("open_arm", "open_camera"),
     "planner": PLANNER_API,
-    "service.routine": ("run_routine",),
+    "service.routine": ("run_routine", "plan_request_for"),
 }
 _TERMINAL = ("succeeded", "failed", "cancelled", "dry_run")
 
@@ -200,8 +202,9 @@ class RoutineSpec:
     acceleration: float = 0.5
     start_pose: list[float] | None = None
     poses: list[list[float]] | None = None
-    plan_fields: dict[str, Any] = field(default_factory=dict)  # planner.PlanRequest fields
-    plan_image_size_given: bool = False
+    plan_overrides: dict[str, Any] = field(
+        default_factory=dict
+    )  # PlanRequest fields the client set
 
 
 class UnavailableError(RuntimeError):
@@ -327,30 +330,27 @@ class JobManager:
             camera = registry.open_camera(spec.camera.url, arm)
             plan = self._plan(spec, arm, camera)
             store.update_job(job_id, plan=plan.to_document())
-            if plan.verdict != "ok" and not spec.dry_run:
-                error = f"the plan's verdict is {plan.verdict!r}: " + "; ".join(plan.reasons)
-                self._event(job_id, job_dir, {"type": "failed", "error": error})
-            else:
-                outcome = load_module("service.routine", "run_routine").run_routine(
-                    arm,
-                    camera,
-                    plan,
-                    job_dir,
-                    method=spec.method,
-                    speed=spec.speed,
-                    acceleration=spec.acceleration,
-                    dry_run=spec.dry_run,
-                    on_event=lambda e: self._event(job_id, job_dir, e),
-                    cancel=cancel,
-                )
-                state, error = outcome.state, outcome.error
-                if outcome.observations is not None:
-                    store.put_observations(job_id, outcome.observations)
-                if outcome.result is not None:
-                    store.put_result(job_id, outcome.result)
-                    verdict = outcome.result.get("verdict")
-                if state == "cancelled" and self._stopping:
-                    state, error = "interrupted", error or "the service was stopped"
+            # the routine refuses a plan whose verdict is not ok before anything moves
+            outcome = load_module("service.routine", "run_routine").run_routine(
+                arm,
+                camera,
+                plan,
+                job_dir,
+                method=spec.method,
+                speed=spec.speed,
+                acceleration=spec.acceleration,
+                dry_run=spec.dry_run,
+                on_event=lambda e: self._event(job_id, job_dir, e),
+                cancel=cancel,
+            )
+            state, error = outcome.state, outcome.error
+            if outcome.observations is not None:
+                store.put_observations(job_id, outcome.observations)
+            if outcome.result is not None:
+                store.put_result(job_id, outcome.result)
+                verdict = outcome.result.get("verdict")
+            if state == "cancelled" and self._stopping:
+                state, error = "interrupted", error or "the service was stopped"
         except Exception as exc:
             state, error = "failed", f"{type(exc).__name__}: {exc}"
             if arm is not None:
@@ -374,14 +374,26 @@ class JobManager:
                 self._cancels.pop(job_id, None)
 
     def _plan(self, spec: RoutineSpec, arm: Any, camera: Any) -> Any:
+        """The plan request the routine derives from the devices (model, mount, field of
+        view, image size, where the arm is), with what the client set; then plan, or
+        check the client's poses."""
         planner = load_module("planner", *PLANNER_API)
-        fields = dict(spec.plan_fields)
-        fields["robot"] = spec.robot.model or fields.get("robot", "ur5e")
-        fields["limits"] = self.settings.motion
-        if not spec.plan_image_size_given:
-            fields["image_size"] = tuple(camera.image_size)
+        routine = load_module("service.routine", "plan_request_for")
+        overrides = dict(spec.plan_overrides)
+        passed = {k: overrides.pop(k) for k in ROUTINE_PLAN_ARGS if k in overrides}
+        request = routine.plan_request_for(
+            arm,
+            camera,
+            method=overrides.pop("method", "auto"),
+            robot=spec.robot.model,
+            limits=self.settings.motion,
+            **passed,
+        )
         if spec.poses is not None:
-            request = planner.PlanRequest(start_pose=list(spec.poses[0]), **fields)
+            overrides["start_pose"] = list(spec.poses[0])
+        elif spec.start_pose is not None:
+            overrides["start_pose"] = list(spec.start_pose)
+        request = dataclasses.replace(request, **overrides)
+        if spec.poses is not None:
             return planner.check([list(p) for p in spec.poses], request)
-        start = spec.start_pose if spec.start_pose is not None else arm.actual_tcp_pose()
-        return planner.plan(planner.PlanRequest(start_pose=list(start), **fields))
+        return planner.plan(request)

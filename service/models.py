@@ -168,10 +168,13 @@ class PlanOptions(Strict):
                 raise ValueError("T_camera_tcp_nominal: expected a rigid 4x4 transform")
         return self
 
-    def plan_request_fields(self) -> dict[str, Any]:
-        fields = self.model_dump(exclude={"limits", "start_pose"})
-        fields["image_size"] = tuple(self.image_size)
-        fields["fov_deg"] = tuple(self.fov_deg)
+    def plan_request_fields(self, only_set: bool = False) -> dict[str, Any]:
+        """``planner.PlanRequest`` keyword arguments (all, or those the client set)."""
+        include = set(self.model_fields_set) if only_set else None
+        fields = self.model_dump(include=include, exclude={"limits", "start_pose"})
+        for key in ("image_size", "fov_deg"):
+            if key in fields:
+                fields[key] = tuple(fields[key])
         if self.limits is not None:
             fields["limits"] = self.limits.to_limits()
         return fields

@@ -60,8 +60,13 @@ def routine_spec(body: CalibrationRequest, settings: Settings) -> RoutineSpec:
         raise unprocessable(
             ["body", "plan", "limits"], "motion limits come from the service's configuration"
         )
+    robot = _device(settings.robots, body.robot, "robot")
+    if "robot" in body.plan.model_fields_set and body.plan.robot != robot.model:
+        raise unprocessable(
+            ["body", "plan", "robot"], f"robot {robot.name!r} is configured as a {robot.model}"
+        )
     return RoutineSpec(
-        robot=_device(settings.robots, body.robot, "robot"),
+        robot=robot,
         camera=_device(settings.cameras, body.camera, "camera"),
         method=body.method,
         dry_run=body.dry_run,
@@ -69,8 +74,7 @@ def routine_spec(body: CalibrationRequest, settings: Settings) -> RoutineSpec:
         acceleration=body.acceleration or caps.max_acceleration,
         start_pose=body.start_pose,
         poses=body.poses,
-        plan_fields=body.plan.plan_request_fields(),
-        plan_image_size_given="image_size" in body.plan.model_fields_set,
+        plan_overrides=body.plan.plan_request_fields(only_set=True),
     )
 
 
