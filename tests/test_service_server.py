@@ -1,0 +1,222 @@
+"""The service as it runs: ``motioncal serve`` (uvicorn) in its own process on loopback.
+
+Server-sent events of a live routine, a job killed with the process (SIGKILL)
+and found ``interrupted`` after a restart with its observations intact, two
+routines raced on one robot, the generated token, and the CLI's ``--server``.
+Every wait has a timeout; ports are distinct free loopback ports.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import stat
+import subprocess
+import sys
+import threading
+import time
+from pathlib import Path
+
+import httpx
+import numpy as np
+import pytest
+
+from service.cli import main
+from service.client import ServiceClient
+from sim_backend.synthetic import seed000_scene
+
+ROOT = Path(__file__).resolve().parent.parent
+START_TIMEOUT_S = 60.0
+JOB_TIMEOUT_S = 90.0
+# the simulated arm in real time (time_scale=1): a routine lasts long enough to be killed
+SLOW_ROBOT = "sim?time_scale=1"
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+class Server:
+    """``motioncal serve`` in a child process with its own data directory."""
+
+    def __init__(self, data_dir: Path, token: str | None, config: str = "") -> None:
+        self.data_dir = data_dir
+        self.port = free_port()
+        self.url = f"http://127.0.0.1:{self.port}"
+        self.env = {k: v for k, v in os.environ.items() if not k.startswith("MOTIONCAL_")}
+        self.env["PYTHONPATH"] = str(ROOT)
+        if token is not None:
+            self.env["MOTIONCAL_TOKEN"] = token
+        self.config = data_dir / "motioncal.toml"
+        data_dir.mkdir(parents=True, exist_ok=True)
+        self.config.write_text(config)
+        self.proc: subprocess.Popen | None = None
+        self.stderr = b""
+
+    def start(self) -> Server:
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "service.cli", "serve", "--port", str(self.port),
+             "--data-dir", str(self.data_dir), "--config", str(self.config),
+             "--log-level", "warning"],
+            env=self.env, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+        )  # fmt: skip
+        deadline = time.monotonic() + START_TIMEOUT_S
+        while time.monotonic() < deadline:
+            if self.proc.poll() is not None:
+                raise RuntimeError(f"serve exited: {self.proc.stderr.read().decode()}")
+            try:
+                if httpx.get(f"{self.url}/readyz", timeout=1.0).status_code == 200:
+                    return self
+            except httpx.HTTPError:
+                time.sleep(0.1)
+        raise RuntimeError("serve did not become ready")
+
+    def stop(self, sig: int = signal.SIGTERM) -> None:
+        if self.proc is None:
+            return
+        self.proc.send_signal(sig)
+        try:
+            _, err = self.proc.communicate(timeout=20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            _, err = self.proc.communicate(timeout=10)
+        self.stderr += err
+        self.proc = None
+
+
+@pytest.fixture
+def servers():
+    started: list[Server] = []
+    yield started
+    for s in started:
+        s.stop(signal.SIGKILL)
+
+
+def wait_for(predicate, timeout: float = JOB_TIMEOUT_S, poll: float = 0.05):
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        value = predicate()
+        if value:
+            return value
+        time.sleep(poll)
+    raise TimeoutError("condition not met in time")
+
+
+def test_first_start_generates_a_token_and_the_cli_talks_to_the_service(
+    tmp_path, servers, monkeypatch, capsys
+) -> None:
+    server = Server(tmp_path / "data", token=None)
+    servers.append(server.start())
+    token_file = tmp_path / "data" / "token"
+    token = token_file.read_text().strip()
+    assert stat.S_IMODE(token_file.stat().st_mode) == 0o600
+    assert httpx.post(f"{server.url}/v1/solve", json={}).status_code == 401
+    # the CLI finds the token through the data directory, as an operator's would
+    monkeypatch.setenv("MOTIONCAL_DATA_DIR", str(tmp_path / "data"))
+    doc, _ = seed000_scene(np.random.default_rng(2), noise_px=0.3)
+    obs_file = tmp_path / "obs.json"
+    obs_file.write_text(json.dumps(doc))
+    args = ["solve", str(obs_file), "--method", "affine", "--json", "--server", server.url]
+    assert main(args) == 0
+    remote = json.loads(capsys.readouterr().out)
+    assert main(args[:-2]) == 0  # the same, locally
+    assert remote == json.loads(capsys.readouterr().out)
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({**doc, "views": doc["views"][:2]}))
+    assert main(["solve", str(bad), "--method", "affine", "--server", server.url]) == 3
+    capsys.readouterr()
+    server.stop()
+    assert token.encode() in server.stderr  # printed once, on the first start
+    server.start()  # the saved token is used again, not regenerated
+    assert token_file.read_text().strip() == token
+    with ServiceClient(server.url, token=token) as client:
+        assert client.calibrations()["total"] == 0
+    monkeypatch.setenv("MOTIONCAL_TOKEN", "wrong")
+    assert main(["solve", str(obs_file), "--server", server.url]) == 2
+    assert "401" in capsys.readouterr().err
+
+
+def start_job(server: Server, token: str, body: dict) -> httpx.Response:
+    return httpx.post(
+        f"{server.url}/v1/calibrations",
+        json=body,
+        headers={"Authorization": f"Bearer {token}"},
+        timeout=30,
+    )
+
+
+def test_events_stream_live_and_a_killed_job_is_interrupted_after_restart(
+    tmp_path, servers
+) -> None:
+    token = "server-token"
+    config = f'[robots.slow]\nurl = "{SLOW_ROBOT}"\nmodel = "ur5e"\n\n[cameras.sim]\nurl = "sim"\n'
+    server = Server(tmp_path / "data", token, config)
+    servers.append(server.start())
+    job = start_job(server, token, {"robot": "slow", "plan": {"n_views": 6}}).json()
+    assert job["state"] in ("queued", "running")
+    seen: list[tuple[str, dict]] = []
+    with ServiceClient(server.url, token=token) as client:
+        for event, data in client.events(job["id"]):  # SSE from the live job
+            seen.append((event, data))
+            if sum(e == "frame_grabbed" for e, _ in seen) == 2:
+                break
+        assert seen[0][0] == "plan"
+        assert {"progress", "pose_reached", "frame_grabbed"} <= {e for e, _ in seen}
+        stored = wait_for(lambda: len(client.observations(job["id"])["views"]) >= 2, 10)
+        assert stored
+    server.stop(signal.SIGKILL)  # the process dies mid-run, with the arm moving
+    server.start()
+    with ServiceClient(server.url, token=token) as client:
+        after = client.calibration(job["id"])
+        assert after["state"] == "interrupted" and after["error"]
+        obs = client.observations(job["id"])
+        assert obs["format"] == "motioncal.observations/1" and len(obs["views"]) >= 2
+        on_disk = json.loads(
+            (tmp_path / "data" / "jobs" / job["id"] / "observations.json").read_text()
+        )
+        assert obs == on_disk  # the routine's last write, recovered into the store
+        events = [e for e, _ in client.events(job["id"])]
+        assert events[-2:] == ["interrupted", "end"]
+        # the robot is free again: a dry run on it starts and finishes
+        dry = start_job(server, token, {"robot": "slow", "dry_run": True, "plan": {"n_views": 4}})
+        assert dry.status_code == 202
+        final = wait_for(
+            lambda: (j := client.calibration(dry.json()["id"]))["state"] != "running" and j
+        )
+        assert final["state"] in ("dry_run", "failed")
+
+
+def test_two_concurrent_routines_on_one_robot_exactly_one_starts(tmp_path, servers) -> None:
+    token = "race-token"
+    config = f'[robots.slow]\nurl = "{SLOW_ROBOT}"\nmodel = "ur5e"\n\n[cameras.sim]\nurl = "sim"\n'
+    server = Server(tmp_path / "data", token, config)
+    servers.append(server.start())
+    barrier = threading.Barrier(2)
+    answers: list[httpx.Response] = []
+
+    def race() -> None:
+        barrier.wait(timeout=10)
+        answers.append(start_job(server, token, {"robot": "slow", "plan": {"n_views": 4}}))
+
+    threads = [threading.Thread(target=race) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    codes = sorted(r.status_code for r in answers)
+    assert codes == [202, 409], [r.text for r in answers]
+    busy = next(r for r in answers if r.status_code == 409)
+    assert "busy" in busy.json()["detail"]
+    started = next(r for r in answers if r.status_code == 202).json()
+    with ServiceClient(server.url, token=token) as client:
+        cancelled = client.cancel(started["id"])
+        assert cancelled["id"] == started["id"]
+        final = wait_for(
+            lambda: (j := client.calibration(started["id"]))["state"] != "running" and j
+        )
+        assert final["state"] == "cancelled"
+        assert [e for e, _ in client.events(started["id"])][-2:] == ["cancelled", "end"]
