@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES = [
     "service.commands.solve",
     "service.commands.demo",
+    "service.commands.calibrate",
     "service.commands.serve",
     "service.commands.export",
     "service.commands.config",

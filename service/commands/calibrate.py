@@ -1,0 +1,221 @@
+"""``motioncal calibrate --robot URL --camera URL``: plan, move, grab, track, solve.
+
+Opens the devices through :mod:`drivers.registry` (``sim``, ``sim:stereo``,
+``ur://HOST``, ``oak://``...), plans the views from where the arm is
+(:mod:`planner`), prints the plan and its predicted accuracy, runs
+:func:`service.routine.run_routine` with a progress bar, prints the result
+and, on the simulator, its error against the ground truth. Ctrl-C cancels:
+the arm is stopped and what was gathered is kept in the data directory.
+
+Exit status: 0 a result with verdict ``ok``; 2 bad input (devices, plan
+request); 3 a verdict other than ``ok`` (the plan's or the solver's); 4 the
+routine failed or was cancelled.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import threading
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from drivers.registry import DeviceUrlError, open_arm, open_camera
+from planner import Plan, PlanError, plan
+from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
+from service.commands.solve import summarise
+from service.routine import RoutineOutcome, plan_request_for, run_routine
+from solver.methods import METHODS
+
+EXIT_ROUTINE = 4
+BAR_WIDTH = 24
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "calibrate", help="run the calibration routine: plan, move, grab, track, solve"
+    )
+    add_routine_arguments(p)
+    p.add_argument("--robot", default="sim", help="arm URL: sim, sim:ur10e, ur://HOST, ...")
+    p.add_argument("--camera", default="sim", help="camera URL: sim, sim:stereo, oak://, ...")
+    p.add_argument("--data-dir", help="job directory for frames and results (default: a new one)")
+    p.add_argument("--dry-run", action="store_true", help="plan and check only, no motion")
+    p.set_defaults(func=run)
+
+
+def add_routine_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared with ``motioncal demo``."""
+    p.add_argument("--views", type=int, default=6, help="positions including the start")
+    p.add_argument("--method", default="auto", choices=[*sorted(METHODS), "auto"])
+    p.add_argument("--scene-distance", type=float, default=0.5, help="m along the optical axis")
+    p.add_argument("--scene-radius", type=float, default=0.05, help="m")
+    p.add_argument("--speed", type=float, default=0.1, help="tool speed cap, m/s")
+    p.add_argument("--acceleration", type=float, default=0.5, help="tool acceleration cap, m/s^2")
+    p.add_argument("--seed", type=int, default=0, help="planner seed")
+
+
+def run(args: argparse.Namespace) -> int:
+    try:
+        arm = open_arm(args.robot)
+        camera = open_camera(args.camera, arm)
+    except DeviceUrlError as exc:
+        return fail(str(exc))
+    try:
+        return calibrate(arm, camera, args)
+    finally:
+        camera.close()
+        arm.close()
+
+
+def calibrate(arm: Any, camera: Any, args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+    """Plan, print the plan, run the routine (or stop after the checks), print the outcome."""
+    try:
+        request = plan_request_for(
+            arm, camera, n_views=args.views, method=args.method,
+            scene_distance=args.scene_distance, scene_radius=args.scene_radius, seed=args.seed,
+        )  # fmt: skip
+        the_plan = plan(request)
+    except (PlanError, KeyError, ValueError) as exc:
+        return fail(f"cannot plan: {exc}")
+    print(describe_plan(the_plan), file=out)
+    if the_plan.verdict != "ok":
+        return EXIT_VERDICT
+    job_dir = Path(args.data_dir) if args.data_dir else Path(tempfile.mkdtemp(prefix="motioncal-"))
+    print(f"\njob directory  {job_dir}", file=out)
+    outcome = _run_with_cancel(
+        arm, camera, the_plan, job_dir, args.method, args.speed, args.acceleration, args.dry_run
+    )
+    if outcome.state == "dry_run":
+        print("dry run: every pose is reachable; nothing was moved", file=out)
+        return EXIT_OK
+    if outcome.state != "succeeded" or outcome.result is None:
+        print(f"\nroutine {outcome.state}: {outcome.error}", file=out)
+        if outcome.observations:
+            print(f"kept: {job_dir / 'observations.json'} and the frames", file=out)
+        return EXIT_ROUTINE
+    print("\n" + summarise(outcome.result), file=out)
+    truth = getattr(camera, "ground_truth", None)
+    if truth is not None:
+        print("\nagainst the simulator's ground truth", file=out)
+        for line in truth_lines(outcome.result, truth):
+            print("  " + line, file=out)
+    return EXIT_OK if outcome.result["verdict"] == "ok" else EXIT_VERDICT
+
+
+def describe_plan(the_plan: Plan) -> str:
+    """The plan and its predicted accuracy, for the operator."""
+    pred = the_plan.predicted or {}
+    lines = [f"plan     {len(the_plan.poses)} views, verdict {the_plan.verdict}"]
+    lines += [f"  reason   {r}" for r in the_plan.reasons]
+    for key, label, unit in (
+        ("rotation_error_deg", "predicted hand-eye rotation error", "deg"),
+        ("rotation_error_p90_deg", "  90th percentile", "deg"),
+        ("perspective_bias_deg", "predicted affine bias (perspective)", "deg"),
+        ("noise_px", "for a pixel noise of", "px"),
+        ("motion_time_s", "motion time", "s"),
+        ("travel_m", "travel", "m"),
+    ):
+        value = pred.get(key)
+        if isinstance(value, int | float):
+            lines.append(f"  {label:38s} {value:.3g} {unit}")
+    for i, pose in enumerate(the_plan.poses):
+        shown = ", ".join(f"{v:+.4f}" for v in pose)
+        lines.append(f"  pose {i + 1:2d}  [{shown}]")
+    return "\n".join(lines)
+
+
+def truth_lines(result: dict[str, Any], truth: Any) -> list[str]:
+    """The result's errors against a simulated camera's ground truth."""
+    lines = []
+    hand_eye = result.get("hand_eye") or {}
+    if "R_camera_tcp" in hand_eye:
+        R = np.asarray(hand_eye["R_camera_tcp"])
+        err = np.degrees(Rotation.from_matrix(R @ truth.R_camera_tcp.T).magnitude())
+        lines.append(f"hand-eye rotation error    {err:.3f} deg")
+    if "t_camera_tcp" in hand_eye:
+        dt = np.asarray(hand_eye["t_camera_tcp"]) - truth.T_camera_tcp[:3, 3]
+        lines.append(f"hand-eye translation error {1000 * np.linalg.norm(dt):.2f} mm")
+    intr = result.get("intrinsics") or {}
+    for name, K_true in (("", truth.K), ("right ", truth.K_right)):
+        K = _estimated_K(intr, name.strip())
+        if K is None or K_true is None:
+            continue
+        rel = abs(K[0, 0] - K_true[0, 0]) / K_true[0, 0]
+        pp = np.hypot(K[0, 2] - K_true[0, 2], K[1, 2] - K_true[1, 2])
+        lines.append(
+            f"{name}focal length fx        {K[0, 0]:.1f} px (true {K_true[0, 0]:.1f}, "
+            f"{100 * rel:.2f} % off); principal point {pp:.1f} px off"
+        )
+    if intr.get("model") == "affine":
+        true_ratio = truth.K[1, 1] / truth.K[0, 0]
+        lines.append(
+            f"aspect ratio fy/fx         {intr['aspect_ratio']:.4f} (true {true_ratio:.4f})"
+        )
+    return lines
+
+
+def _estimated_K(intrinsics: dict[str, Any], side: str) -> np.ndarray | None:
+    """The estimated ``K`` of the left/only (``side=""``) or right camera, if any."""
+    if side == "right":
+        right = intrinsics.get("right")
+        K = right.get("K") if isinstance(right, dict) else intrinsics.get("K_right")
+    else:
+        left = intrinsics.get("left")
+        K = left.get("K") if isinstance(left, dict) else intrinsics.get("K")
+    return None if K is None else np.asarray(K, float)
+
+
+def _run_with_cancel(
+    arm: Any,
+    camera: Any,
+    the_plan: Plan,
+    job_dir: Path,
+    method: str,
+    speed: float,
+    acceleration: float,
+    dry_run: bool,
+) -> RoutineOutcome:
+    """The routine in a worker thread, a progress bar on stderr; Ctrl-C cancels."""
+    cancel = threading.Event()
+    box: dict[str, RoutineOutcome] = {}
+
+    def work() -> None:
+        box["outcome"] = run_routine(
+            arm, camera, the_plan, job_dir, method=method, speed=speed,
+            acceleration=acceleration, dry_run=dry_run, on_event=progress_bar, cancel=cancel,
+        )  # fmt: skip
+
+    worker = threading.Thread(target=work, daemon=True)
+    worker.start()
+    while worker.is_alive():
+        try:
+            worker.join(0.2)
+        except KeyboardInterrupt:
+            print("\ncancelling: stopping the arm...", file=sys.stderr)
+            cancel.set()
+    print(file=sys.stderr)
+    return box["outcome"]
+
+
+def progress_bar(event: dict[str, Any], stream: TextIO | None = None) -> None:
+    """One line on ``stream`` (stderr) redrawn at every event."""
+    stream = stream or sys.stderr
+    total = max(int(event.get("total") or 1), 1)
+    stage = event.get("stage", "")
+    done = int(event.get("index", 0)) + (1 if event["type"] == "frame_grabbed" else 0)
+    if stage in ("tracking", "solving") or event["type"] in ("tracked", "solved"):
+        done = total
+    filled = round(BAR_WIDTH * done / total)
+    text = f"[{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {done}/{total} {stage:9s}"
+    if event["type"] == "tracked":
+        text += f" {event.get('tracks', 0)} tracks"
+    elif event["type"] == "solved":
+        text += f" verdict {event.get('verdict')}"
+    elif event["type"] in ("failed", "cancelled"):
+        text += f" {event['type']}"
+    stream.write("\r" + text.ljust(60))
+    stream.flush()
