@@ -5,12 +5,14 @@
   robot mode, safety status and runtime state; ``RTDEControlInterface``
   sends ``moveL``/``moveJ`` (asynchronously, so the driver watches the arm
   while it moves), ``stopL``, ``stopScript``, ``getInverseKinematics``
-  (reachability) and ``getForwardKinematics``; ``DashboardClient`` checks the
+  (reachability) and ``getTCPOffset``; ``DashboardClient`` checks the
   robot mode and safety status before connecting and stops the program when
   the RTDE link cannot be trusted.
 - Safety: every motion is checked before it is sent (finite pose inside the
   workspace box, speed and acceleration within :class:`MotionLimits`, target
-  reachable by the controller's IK); refused, never clamped. During a motion
+  reachable by the controller's IK; for ``moveJ`` the whole joint path inside
+  the box, by the model's kinematics and the controller's TCP offset);
+  refused, never clamped. During a motion
   a protective stop, an emergency stop, a lost connection, a frozen data
   stream, a stopped control program or a timeout ends it with a
   :class:`MotionError` naming the cause, after which the arm is *latched*: no
@@ -55,7 +57,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import MotionError, MotionLimits
-from planner.kinematics import ROTATION_LEVER_ARM_M, motion_duration
+from planner.kinematics import ROTATION_LEVER_ARM_M, URModel, forward, get_model, motion_duration
+from solver.observations import matrix_to_pose, pose_to_matrix
 
 logger = logging.getLogger("motioncal.drivers.ur")
 
@@ -107,6 +110,9 @@ STOP_DECELERATION = 2.0
 
 STOP_TIMEOUT_S = 3.0
 """How long :meth:`URArm.stop` keeps trying the dashboard when RTDE cannot be used."""
+
+JOINT_PATH_SAMPLES = 20
+"""Points of a ``moveJ`` path (linear in joint space) checked against the workspace box."""
 
 MAX_JOINT_SPEED = 1.0
 MAX_JOINT_ACCELERATION = 1.4
@@ -395,6 +401,18 @@ class URArm:
             raise MotionError(f"RTDE control connection to {self.host} failed: {text}") from None
         self._last_ts, self._last_ts_wall = self._rtde_r.getTimestamp(), time.monotonic()
         self._record("control_script_uploaded")
+        self.model = self._robot_model()
+        tcp_offset = self._send("getTCPOffset", self._rtde_c.getTCPOffset)
+        self.T_flange_tcp = pose_to_matrix(_check_vector(tcp_offset, "the TCP offset"))
+
+    def _robot_model(self) -> URModel:
+        """The model, from the dashboard's name ("UR5") and the controller generation."""
+        name = self._send("dashboard get robot model", self._dashboard.getRobotModel).strip()
+        key = name.lower() + ("e" if self.controller_version[0] >= 5 else "")
+        try:
+            return get_model(key)
+        except KeyError:
+            raise MotionError(f"unsupported robot model {name!r} at {self.host}") from None
 
     def _dashboard_query(self, request: str) -> str:
         method = {"robotmode": "robotmode", "safetystatus": "safetystatus"}[request]
@@ -583,16 +601,16 @@ class URArm:
             speed, acceleration, self.max_joint_speed, self.max_joint_acceleration, "rad/s"
         )
         self._check_can_move()
-        c = self._rtde_c
-        with self._cmd_lock:
-            pose = self._send("getForwardKinematics", c.getForwardKinematics, joints, [0.0] * 6)
-        if not self.limits.contains(pose):
-            raise MotionError(
-                f"joints {_fmt(joints)} put the TCP at {_fmt(pose[:3])} m, outside the "
-                "workspace box"
-            )
-        start = self.actual_joint_positions()
-        distance = float(np.max(np.abs(np.asarray(joints) - np.asarray(start))))
+        start = np.asarray(self.actual_joint_positions())
+        for s in np.linspace(0.0, 1.0, JOINT_PATH_SAMPLES + 1)[1:]:
+            T = forward(self.model, start + s * (np.asarray(joints) - start)) @ self.T_flange_tcp
+            if not self.limits.contains(T[:3, 3]):
+                raise MotionError(
+                    f"moveJ to {_fmt(joints)} takes the TCP to {_fmt(T[:3, 3])} m "
+                    f"({100 * s:.0f}% of the way), outside the workspace box"
+                )
+        pose = matrix_to_pose(forward(self.model, joints) @ self.T_flange_tcp)
+        distance = float(np.max(np.abs(np.asarray(joints) - start)))
         duration = motion_duration(distance, speed, acceleration)
         self._run_motion("moveJ", joints, [joints, speed, acceleration, True], duration, pose)
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import signal
 import sys
 
@@ -58,10 +59,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         help="seconds a protective stop lasts before the dashboard can unlock it",
     )
     parser.add_argument("--verbose", action="store_true", help="log every controller event")
+    parser.add_argument("--parent-pid", type=int, default=None, help=argparse.SUPPRESS)
 
 
-def serve(host: str, model: str = "ur5e", unlock_hold_s: float = 5.0, verbose: bool = False) -> int:
-    """Serve until SIGINT/SIGTERM or a ``shutdown`` on the control port; exit status."""
+def serve(
+    host: str,
+    model: str = "ur5e",
+    unlock_hold_s: float = 5.0,
+    verbose: bool = False,
+    parent_pid: int | None = None,
+) -> int:
+    """Serve until SIGINT/SIGTERM, a ``shutdown`` on the control port, or (with
+    ``parent_pid``) the end of that process; returns the exit status."""
     logging.basicConfig(level=logging.DEBUG if verbose else logging.INFO, format="%(message)s")
     if not host.startswith("127."):
         print(f"ur emulator: {host} is not a loopback address", file=sys.stderr)
@@ -80,7 +89,8 @@ def serve(host: str, model: str = "ur5e", unlock_hold_s: float = 5.0, verbose: b
         flush=True,
     )
     while not emulator.wait(0.2):
-        pass
+        if parent_pid is not None and os.getppid() != parent_pid:
+            emulator.shutdown()  # the process that started us is gone
     return 0
 
 
@@ -88,4 +98,4 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="python -m sim_backend.ur_emulator")
     add_arguments(parser)
     args = parser.parse_args(argv)
-    return serve(args.host, args.model, args.unlock_hold, args.verbose)
+    return serve(args.host, args.model, args.unlock_hold, args.verbose, args.parent_pid)

@@ -62,7 +62,11 @@ PROGRAM_STOP_DECELERATION = 2.0
 """Path deceleration of the brake when a program is stopped (dashboard ``stop``)."""
 
 SNAP_TOLERANCE = 1e-12
-"""Actual joints closer than this to a resting target are set equal to it (at rest)."""
+"""Actual joints closer than this to a resting target are set equal to it."""
+
+REST_TOLERANCE = 1e-9
+"""The arm is at rest (``is_steady``, the state's ``moving``) when no motion runs and
+the actual joints are this close (rad) to the target."""
 
 DEFAULT_VERSION = (5, 15, 0, 10000)
 """PolyScope 5.15: new enough for every command ``ur_rtde`` 1.6 uses."""
@@ -114,6 +118,8 @@ class Trapezoid:
         tau = t - self.t0
         if tau <= 0:
             return 0.0, 0.0
+        if t >= self.end_time:
+            return self.length, 0.0
         if tau < ta:
             return 0.5 * a * tau * tau, a * tau
         if tau < ta + tf:
@@ -208,7 +214,8 @@ class Controller:
         if q0 is None:
             raise ValueError(f"start pose {start_pose} is out of reach of the {model}")
         self.T_flange_tcp = np.eye(4)
-        self.target_q = np.array(q0, dtype=float)
+        self._q_start = np.array(q0, dtype=float)
+        self.target_q = self._q_start.copy()
         self.target_qd = np.zeros(6)
         self.target_qdd = np.zeros(6)
         self.actual_q = self.target_q.copy()
@@ -356,7 +363,8 @@ class Controller:
 
     def is_steady(self) -> bool:
         with self.lock:
-            return self.motion is None and bool(np.all(self.actual_q == self.target_q))
+            lag = float(np.max(np.abs(self.actual_q - self.target_q)))
+            return self.motion is None and lag < REST_TOLERANCE
 
     # ------------------------------------------------------------ the servo loop
 
@@ -632,6 +640,22 @@ class Controller:
                 g[name] = lambda value=value: value
         return g
 
+    def reset(self) -> None:
+        """Back to the state after boot: no program, no motion, safety normal, robot
+        running, joints at the start pose, registers cleared (the command log stays)."""
+        self.stop_program("reset")
+        with self.lock:
+            if self.motion is not None:
+                self._finish_motion(self.motion)
+            self.safety_mode, self.robot_mode = SafetyMode.NORMAL, RobotMode.RUNNING
+            self.target_q = self._q_start.copy()
+            self.actual_q = self._q_start.copy()
+            self.target_qd, self.actual_qd = np.zeros(6), np.zeros(6)
+            self.T_flange_tcp = np.eye(4)
+            for registers in (self.in_int, self.in_double, self.out_int, self.out_double):
+                registers[:] = [0] * N_REGISTERS
+        self.log("reset")
+
     # ------------------------------------------------------------ state for tests
 
     def snapshot(self) -> dict[str, Any]:
@@ -644,8 +668,7 @@ class Controller:
                 "actual_tcp_pose": matrix_to_pose(self.actual_T),
                 "target_tcp_pose": matrix_to_pose(self.target_T),
                 "actual_tcp_speed": self.actual_speed.tolist(),
-                "moving": self.motion is not None
-                or not bool(np.all(self.actual_q == self.target_q)),
+                "moving": not self.is_steady(),
                 "robot_mode": self.robot_mode.name,
                 "safety_mode": self.safety_mode.name,
                 "runtime_state": self.runtime_state.name,

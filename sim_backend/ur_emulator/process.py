@@ -130,6 +130,8 @@ class EmulatorProcess:
             self.model,
             "--unlock-hold",
             str(self.unlock_hold_s),
+            "--parent-pid",
+            str(os.getpid()),
         ]
         env = dict(os.environ, PYTHONUNBUFFERED="1")
         self.proc = subprocess.Popen(
@@ -186,6 +188,21 @@ class EmulatorProcess:
 
     def clear(self) -> None:
         self.request("clear")
+
+    def reset(self) -> None:
+        """Faults cleared, the controller as after boot (the command log stays)."""
+        self.request("reset")
+
+    def wait_until_still(self, timeout: float = 5.0) -> dict[str, Any]:
+        """The emulator's state once the arm is at rest (EmulatorError after ``timeout``)."""
+        deadline = time.monotonic() + timeout
+        while True:
+            state = self.state()
+            if not state["moving"]:
+                return state
+            if time.monotonic() > deadline:
+                raise EmulatorError(f"the emulated arm still moves after {timeout} s")
+            time.sleep(0.02)
 
     # ------------------------------------------------------------ stopping
 

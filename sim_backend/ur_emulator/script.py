@@ -16,10 +16,16 @@ command, with its register protocol:
   16-23, bit 15 set while running).
 - command ids: 1 movej, 2 movej_ik, 3 movel, 4 movel_fk, 29 set_tcp,
   30 get_inverse_kin (with qnear), 31 protective_stop, 33 stopl, 34 stopj,
-  43/44 get_forward_kin, 46 get_inverse_kin (default), 47 is_steady,
+  40 get_tcp_offset, 43/44 get_forward_kin, 46 get_inverse_kin (default), 47 is_steady,
   58 get_actual_tool_flange_pose, 60/61 get_inverse_kin_has_solution,
   255 stop script. Any other id is a runtime error of the program (the
   emulator does not pretend to have executed it).
+
+Data packages are decoded by the recipe they name; one whose size does not
+match that recipe is ignored (``ur_rtde`` 1.6.5 sends
+``getForwardKinematics(q, tcp_offset)``'s twelve values with a six-value
+recipe, and without a TCP offset the script reads stale registers for it: a
+driver should not rely on that call).
 
 A failing ``get_inverse_kin`` or an infeasible ``movel`` is a runtime error,
 as on the real controller: the program stops, ``runtime_state`` goes to
@@ -263,6 +269,10 @@ class RTDEControlProgram:
             raise ProgramKilledError("protective stop")
         elif cmd in (33, 34):
             self._stop(cmd, a(0)[0], asynchronous)
+        elif cmd == 40:
+            self.ctl.log_command(cmd, "get_tcp_offset")
+            with self.ctl.lock:
+                self.out_doubles(0, matrix_to_pose(self.ctl.T_flange_tcp))
         elif cmd in (43, 44):
             self.ctl.log_command(cmd, "get_forward_kin")
             if cmd == 43:

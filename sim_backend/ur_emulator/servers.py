@@ -372,7 +372,8 @@ class Emulator:
         ops: ``ping``; ``state`` (joints, poses, modes, command counts);
         ``commands`` (every script command executed, optional ``since`` index);
         ``events``; ``fault`` (``kind``, ``delay``, ``on_motion``, ``duration``);
-        ``clear``; ``release_emergency_stop``; ``shutdown``.
+        ``clear``; ``reset`` (faults cleared, controller as after boot);
+        ``release_emergency_stop``; ``shutdown``.
         """
         op = request.get("op")
         ctl = self.controller
@@ -398,6 +399,10 @@ class Emulator:
             return {"ok": True}
         if op == "clear":
             self.clear_faults()
+            return {"ok": True}
+        if op == "reset":
+            self.clear_faults()
+            ctl.reset()
             return {"ok": True}
         if op == "release_emergency_stop":
             ctl.release_emergency_stop()
@@ -463,6 +468,7 @@ class RTDEConnection:
             if "NOT_FOUND" not in types and "IN_USE" not in types:
                 recipe_id = len(self.inputs) + 1
                 self.inputs[recipe_id] = Recipe(recipe_id, names, types)
+                self.ctl.log("rtde_input_recipe", connection=self.id, id=recipe_id, names=names)
             self.send(msg, bytes([recipe_id]) + ",".join(types).encode())
         elif msg == Msg.START:
             self.streaming.set()
@@ -473,7 +479,12 @@ class RTDEConnection:
         elif msg == Msg.DATA_PACKAGE:
             recipe = self.inputs.get(payload[0]) if payload else None
             if recipe is None or len(payload) - 1 != recipe.size:
-                self.ctl.log("rtde_package_ignored", recipe=payload[0] if payload else None)
+                self.ctl.log(
+                    "rtde_package_ignored",
+                    recipe=payload[0] if payload else None,
+                    size=len(payload) - 1,
+                    expected=None if recipe is None else recipe.size,
+                )
                 return
             self.ctl.write_inputs(recipe.unpack(payload[1:]))
         else:
