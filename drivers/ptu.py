@@ -33,7 +33,9 @@ asked).
 URL: ``ptu:///dev/ttyUSB0?baud=9600&timeout=1`` (``timeout``: seconds to wait
 for a reply), opened with ``serial.serial_for_url``; head geometry options
 ``tilt_height``, ``axis_offset`` (m) and ``camera_offset=x,y,z`` (m, see
-:func:`planner.pan_tilt.head_geometry`) and ``speed`` (deg/s).
+:func:`planner.pan_tilt.head_geometry`), ``speed`` (deg/s), and limits
+``max_speed`` (deg/s, default 30), ``pan_range`` / ``tilt_range`` (``lo,hi``
+degrees), tightening the unit's own.
 
 Hardware check (not run by the test suite, which uses
 ``sim_backend.ptu_emulator``): ``MOTIONCAL_HARDWARE=ptu
@@ -511,19 +513,35 @@ def _geometry_from_options(options: UrlOptions) -> PanTiltGeometry:
     return head_geometry(**kwargs)
 
 
+def _limits_from_options(options: UrlOptions) -> PanTiltLimits:
+    default = PanTiltLimits()
+    pan = options.pop_floats("pan_range", 2) if "pan_range" in options else None
+    tilt = options.pop_floats("tilt_range", 2) if "tilt_range" in options else None
+    speed = np.deg2rad(options.pop_float("max_speed")) if "max_speed" in options else None
+    return PanTiltLimits(
+        default.pan if pan is None else (np.deg2rad(pan[0]), np.deg2rad(pan[1])),
+        default.tilt if tilt is None else (np.deg2rad(tilt[0]), np.deg2rad(tilt[1])),
+        default.max_pan_speed if speed is None else speed,
+        default.max_tilt_speed if speed is None else speed,
+    )
+
+
 def open_ptu(
     url: str,
     geometry: PanTiltGeometry | None = None,
     limits: PanTiltLimits | None = None,
     log_path: Path | None = None,
 ) -> PanTiltUnit:
-    """Open ``ptu:///dev/ttyUSB0?baud=9600[&timeout=..][&speed=deg/s][&geometry...]``."""
+    """Open ``ptu:///dev/ttyUSB0?baud=9600[&timeout=..][&speed=deg/s][&geometry...]``;
+    ``limits`` (or the URL's ``max_speed`` in deg/s, ``pan_range`` and ``tilt_range``
+    as ``lo,hi`` in degrees) tighten the unit's own limits."""
     settings, options = parse_ptu_url(url)
     speed = np.deg2rad(options.pop_float("speed")) if "speed" in options else None
     url_geometry = _geometry_from_options(options)
+    url_limits = _limits_from_options(options)
     options.finish()
     connection = PtuConnection.open(settings, log_path)
-    return PanTiltUnit(connection, geometry or url_geometry, limits, speed)
+    return PanTiltUnit(connection, geometry or url_geometry, limits or url_limits, speed)
 
 
 def open_ptu_arm(url: str, limits: MotionLimits | None = None) -> PanTiltArm:

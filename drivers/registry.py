@@ -21,6 +21,7 @@ Simulated devices (``sim_backend``):
 
 from __future__ import annotations
 
+import importlib
 from collections.abc import Callable
 from urllib.parse import parse_qs
 
@@ -87,11 +88,15 @@ def _open_sim_camera(url: str, arm: Arm | None) -> Camera:
 
 ARM_SCHEMES: dict[str, ArmOpener] = {
     "sim": _open_sim_arm,
+    "ptu": lambda url, limits: importlib.import_module("drivers.ptu").open_ptu_arm(url, limits),
+    "ur": lambda url, limits: importlib.import_module("drivers.ur").open_ur_arm(url, limits),
 }
 """Arm URL scheme -> opener ``(url, limits) -> Arm``."""
 
 CAMERA_SCHEMES: dict[str, CameraOpener] = {
     "sim": _open_sim_camera,
+    "oak": lambda url, arm: importlib.import_module("drivers.oak").open_oak(url),
+    "uvc": lambda url, arm: importlib.import_module("drivers.uvc").open_uvc(url),
 }
 """Camera URL scheme -> opener ``(url, arm) -> Camera`` (``arm``: what it is mounted on)."""
 

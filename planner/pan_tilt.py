@@ -284,7 +284,7 @@ def plan_pan_tilt(
     poses = [matrix_to_pose(Ti) for Ti in T] if T is not None else []
     reasons: list[str] = []
     d_axes = geometry.axes_distance()
-    predicted: dict[str, Any] = {"axes_distance_m": d_axes, "views": len(angle_list)}
+    predicted: dict[str, Any] = {"axes_distance_m": d_axes, "positions": len(angle_list)}
 
     if limits is not None:
         for i, (p, t) in enumerate(angle_list):

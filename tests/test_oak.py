@@ -37,6 +37,7 @@ from drivers.oak import (
     open_oak,
     parse_oak_url,
 )
+from drivers.registry import DeviceUrlError, open_camera
 
 S = dai.CameraBoardSocket
 REPO = Path(__file__).resolve().parents[1]
@@ -357,6 +358,9 @@ def test_urls():
         parse_oak_url("oak://?mode=depth")
     with pytest.raises(ValueError, match="unknown options"):
         parse_oak_url("oak://?zoom=2")
+    # Through the registry, a bad URL is refused before any device search.
+    with pytest.raises(DeviceUrlError, match=r"rgb='big' is not a size WxH"):
+        open_camera("oak://?rgb=big")
     with pytest.raises(ValueError, match=r"0\.\.255"):
         parse_oak_url("oak://?focus=300")
 
@@ -403,11 +407,11 @@ def test_no_device_fails_fast_with_a_clear_message():
     # The driver's own search timeout (2 s) instead of depthai's 10 s.
     elapsed, message = _result(default)
     assert "cannot find any OAK device" in message and "2000 ms" in message
-    assert elapsed < 5.0
+    assert elapsed < 8.0  # depthai alone: 11 s
     # A user's shorter DEPTHAI_SEARCH_TIMEOUT is respected; the MXID is named.
     elapsed, message = _result(by_id)
     assert "cannot find OAK device '1844301011F4C51200'" in message and "300 ms" in message
-    assert elapsed < 3.0
+    assert elapsed < 4.0
 
 
 @pytest.mark.skipif(

@@ -25,11 +25,14 @@ from drivers.ptu import (
     open_ptu,
     parse_ptu_url,
 )
+from drivers.registry import DeviceUrlError, open_arm, open_camera
 from planner.pan_tilt import PanTiltLimits, forward, head_geometry, plan_pan_tilt, spread_angles
+from service.routine import run_routine
 from sim_backend.ptu_emulator import D46_RESOLUTION_ARCSEC, PtuEmulator, PtuSpec
 from sim_backend.synthetic import box_faces_scene, seed000_affine_camera
 from solver.affine import solve_affine_arrays
 from solver.observations import matrix_to_pose, pose_to_matrix
+from solver.result import VERDICTS
 
 STEP_RAD = D46_RESOLUTION_ARCSEC / ARCSEC_PER_RAD
 FAST = PanTiltLimits(max_pan_speed=np.deg2rad(120.0), max_tilt_speed=np.deg2rad(120.0))
@@ -291,6 +294,39 @@ def test_a_calibration_run_on_the_emulated_head(emulator):
     assert Rotation.from_matrix(sol.R_camera_tcp @ R_camera_tcp.T).magnitude() < 1e-8
 
 
+def test_the_routine_runs_a_head_opened_through_the_registry(tmp_path):
+    """ptu:// through drivers.registry, a simulated camera on the head, the routine:
+    a dry run sends no motion, a run records the poses the head reports, a cancel
+    mid-move halts the head and keeps what was gathered."""
+    with PtuEmulator(PtuSpec(default_speed=2900)) as emu:
+        arm = open_arm(f"ptu://{emu.device}?axis_offset=0.05&max_speed=120&speed=120")
+        try:
+            camera = open_camera("sim", arm)
+            plan = plan_pan_tilt(arm.unit.geometry, spread_angles(5, np.deg2rad(20), 0.25))
+            assert plan.verdict == "ok"
+            sent = len(emu.received)
+            dry = run_routine(arm, camera, plan, tmp_path / "dry", dry_run=True)
+            assert dry.state == "dry_run" and len(emu.received) == sent  # checked, not moved
+            out = run_routine(arm, camera, plan, tmp_path / "run", method="affine", settle_s=0.0)
+            assert out.state == "succeeded", out.error
+            views = out.observations["views"]
+            assert len(views) == 5 and out.result["verdict"] in VERDICTS
+            for view, pose in zip(views, plan.poses, strict=True):
+                T = pose_to_matrix(view["tcp_pose"])
+                assert np.linalg.norm(T[:3, 3] - pose_to_matrix(pose)[:3, 3]) < 1e-4
+            # Cancel during a slow move: the watcher's stop() halts the head at once.
+            arm.unit.set_speed(np.deg2rad(5.0))
+            cancel = threading.Event()
+            threading.Timer(0.3, cancel.set).start()
+            p, t = arm.unit.positions()  # the first view where the head already is
+            far = plan_pan_tilt(arm.unit.geometry, [(p, t), (p + 0.4, t), (p + 0.4, t + 0.2)])
+            out = run_routine(arm, camera, far, tmp_path / "cancel", cancel=cancel, settle_s=0.0)
+            assert out.state == "cancelled" and "H" in emu.received
+            assert out.observations is not None and len(out.observations["views"]) == 1
+        finally:
+            arm.close()
+
+
 def test_bad_urls_are_named():
     assert parse_ptu_url("ptu:///dev/ttyUSB0?baud=19200")[0].baudrate == 19200
     assert parse_ptu_url("ptu:///dev/ttyUSB0")[0].port == "/dev/ttyUSB0"
@@ -304,6 +340,8 @@ def test_bad_urls_are_named():
         open_ptu("ptu:///dev/does-not-exist")
     with pytest.raises(ValueError, match="unknown options"):
         open_ptu("ptu:///dev/does-not-exist?colour=red")
+    with pytest.raises(DeviceUrlError, match="pan_range='10' is not 2 comma-separated"):
+        open_arm("ptu:///dev/does-not-exist?pan_range=10")
 
 
 @pytest.mark.skipif(

@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 from drivers.interfaces import Camera
+from drivers.registry import DeviceUrlError, open_camera
 from drivers.uvc import UvcCamera, UvcError, UvcSettings, open_uvc, parse_uvc_url
 
 SIZE = (320, 240)
@@ -112,6 +113,13 @@ def test_an_image_sequence_stream(tmp_path):
             assert np.array_equal(cam.grab().image, _frame(i, (64, 48)))  # lossless
     finally:
         cam.close()
+
+
+def test_opened_through_the_registry(video):
+    with open_camera(f"uvc://{video}?layout=side_by_side") as cam:
+        assert isinstance(cam, UvcCamera) and cam.stereo
+    with pytest.raises(DeviceUrlError, match=r"width='wide' is not an integer"):
+        open_camera(f"uvc://{video}?width=wide&height=240")
 
 
 def test_missing_cameras_and_bad_urls_are_named():
