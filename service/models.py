@@ -279,7 +279,7 @@ class DeviceStatus(BaseModel):
     url: str
     model: str | None = None
     answers: bool
-    busy_with: str | None = Field(None, description="the job that holds the robot")
+    busy_with: str | None = Field(None, description="the job that holds the device")
     error: str | None = None
 
 

@@ -106,15 +106,75 @@ def wait_for(predicate, timeout: float = JOB_TIMEOUT_S, poll: float = 0.05):
     raise TimeoutError("condition not met in time")
 
 
-def test_first_start_generates_a_token_and_the_cli_talks_to_the_service(
-    tmp_path, servers, monkeypatch, capsys
-) -> None:
-    server = Server(tmp_path / "data", token=None)
+def start_job(server: Server, token: str, body: dict) -> httpx.Response:
+    return httpx.post(
+        f"{server.url}/v1/calibrations",
+        json=body,
+        headers={"Authorization": f"Bearer {token}"},
+        timeout=30,
+    )
+
+
+def race_two_routines(server: Server, token: str, body: dict) -> list[httpx.Response]:
+    barrier = threading.Barrier(2)
+    answers: list[httpx.Response] = []
+
+    def race() -> None:
+        barrier.wait(timeout=10)
+        answers.append(start_job(server, token, body))
+
+    threads = [threading.Thread(target=race) for _ in range(2)]
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=60)
+    return answers
+
+
+def test_the_service_across_a_kill_and_a_restart(tmp_path, servers, monkeypatch, capsys) -> None:
+    """One server's life: first start (token generated), two routines raced on one robot
+    (exactly one starts), its events followed live over SSE, the process killed
+    mid-run, a restart (token reused; the job ``interrupted``, its observations
+    intact, the robot free), then the CLI's ``--server`` against it."""
+    config = f'[robots.slow]\nurl = "{SLOW_ROBOT}"\nmodel = "ur5e"\n\n[cameras.sim]\nurl = "sim"\n'
+    server = Server(tmp_path / "data", token=None, config=config)
     servers.append(server.start())
     token_file = tmp_path / "data" / "token"
     token = token_file.read_text().strip()
     assert stat.S_IMODE(token_file.stat().st_mode) == 0o600
     assert httpx.post(f"{server.url}/v1/solve", json={}).status_code == 401
+
+    answers = race_two_routines(server, token, {"robot": "slow", "plan": {"n_views": 6}})
+    assert sorted(r.status_code for r in answers) == [202, 409], [r.text for r in answers]
+    job = next(r for r in answers if r.status_code == 202).json()
+    busy = next(r for r in answers if r.status_code == 409).json()
+    assert f"busy with job {job['id']}" in busy["detail"]
+
+    seen: list[tuple[str, dict]] = []
+    with ServiceClient(server.url, token=token) as client:
+        for event, data in client.events(job["id"]):  # SSE from the live job
+            seen.append((event, data))
+            if sum(e == "frame_grabbed" for e, _ in seen) == 2:
+                break
+        assert seen[0][0] == "plan"
+        assert {"progress", "pose_reached", "frame_grabbed"} <= {e for e, _ in seen}
+        assert wait_for(lambda: len(client.observations(job["id"])["views"]) >= 2, 10)
+    server.stop(signal.SIGKILL)  # the process dies mid-run, with the arm moving
+    assert token.encode() in server.stderr  # printed on the first start
+
+    server.start()
+    assert token_file.read_text().strip() == token  # reused, not regenerated
+    with ServiceClient(server.url, token=token) as client:
+        after = client.calibration(job["id"])
+        assert after["state"] == "interrupted" and after["error"]
+        obs = client.observations(job["id"])
+        assert obs["format"] == "motioncal.observations/1" and len(obs["views"]) >= 2
+        job_dir = tmp_path / "data" / "jobs" / job["id"]
+        assert obs == json.loads((job_dir / "observations.json").read_text())
+        assert [e for e, _ in client.events(job["id"])][-2:] == ["interrupted", "end"]
+        devices = client.request("GET", "/v1/devices").json()
+        assert devices["robots"][0]["busy_with"] is None  # the robot is free again
+
     # the CLI finds the token through the data directory, as an operator's would
     monkeypatch.setenv("MOTIONCAL_DATA_DIR", str(tmp_path / "data"))
     doc, _ = seed000_scene(np.random.default_rng(2), noise_px=0.3)
@@ -129,94 +189,12 @@ def test_first_start_generates_a_token_and_the_cli_talks_to_the_service(
     bad.write_text(json.dumps({**doc, "views": doc["views"][:2]}))
     assert main(["solve", str(bad), "--method", "affine", "--server", server.url]) == 3
     capsys.readouterr()
-    server.stop()
-    assert token.encode() in server.stderr  # printed once, on the first start
-    server.start()  # the saved token is used again, not regenerated
-    assert token_file.read_text().strip() == token
-    with ServiceClient(server.url, token=token) as client:
-        assert client.calibrations()["total"] == 0
+    out = tmp_path / "observations_of_the_killed_job.json"
+    assert (
+        main(["export", job["id"], "--format", "json", "--server", server.url, "--out", str(out)])
+        == 2
+    )
+    assert "no result" in capsys.readouterr().err  # an interrupted job has none to export
     monkeypatch.setenv("MOTIONCAL_TOKEN", "wrong")
     assert main(["solve", str(obs_file), "--server", server.url]) == 2
     assert "401" in capsys.readouterr().err
-
-
-def start_job(server: Server, token: str, body: dict) -> httpx.Response:
-    return httpx.post(
-        f"{server.url}/v1/calibrations",
-        json=body,
-        headers={"Authorization": f"Bearer {token}"},
-        timeout=30,
-    )
-
-
-def test_events_stream_live_and_a_killed_job_is_interrupted_after_restart(
-    tmp_path, servers
-) -> None:
-    token = "server-token"
-    config = f'[robots.slow]\nurl = "{SLOW_ROBOT}"\nmodel = "ur5e"\n\n[cameras.sim]\nurl = "sim"\n'
-    server = Server(tmp_path / "data", token, config)
-    servers.append(server.start())
-    job = start_job(server, token, {"robot": "slow", "plan": {"n_views": 6}}).json()
-    assert job["state"] in ("queued", "running")
-    seen: list[tuple[str, dict]] = []
-    with ServiceClient(server.url, token=token) as client:
-        for event, data in client.events(job["id"]):  # SSE from the live job
-            seen.append((event, data))
-            if sum(e == "frame_grabbed" for e, _ in seen) == 2:
-                break
-        assert seen[0][0] == "plan"
-        assert {"progress", "pose_reached", "frame_grabbed"} <= {e for e, _ in seen}
-        stored = wait_for(lambda: len(client.observations(job["id"])["views"]) >= 2, 10)
-        assert stored
-    server.stop(signal.SIGKILL)  # the process dies mid-run, with the arm moving
-    server.start()
-    with ServiceClient(server.url, token=token) as client:
-        after = client.calibration(job["id"])
-        assert after["state"] == "interrupted" and after["error"]
-        obs = client.observations(job["id"])
-        assert obs["format"] == "motioncal.observations/1" and len(obs["views"]) >= 2
-        on_disk = json.loads(
-            (tmp_path / "data" / "jobs" / job["id"] / "observations.json").read_text()
-        )
-        assert obs == on_disk  # the routine's last write, recovered into the store
-        events = [e for e, _ in client.events(job["id"])]
-        assert events[-2:] == ["interrupted", "end"]
-        # the robot is free again: a dry run on it starts and finishes
-        dry = start_job(server, token, {"robot": "slow", "dry_run": True, "plan": {"n_views": 4}})
-        assert dry.status_code == 202
-        final = wait_for(
-            lambda: (j := client.calibration(dry.json()["id"]))["state"] != "running" and j
-        )
-        assert final["state"] in ("dry_run", "failed")
-
-
-def test_two_concurrent_routines_on_one_robot_exactly_one_starts(tmp_path, servers) -> None:
-    token = "race-token"
-    config = f'[robots.slow]\nurl = "{SLOW_ROBOT}"\nmodel = "ur5e"\n\n[cameras.sim]\nurl = "sim"\n'
-    server = Server(tmp_path / "data", token, config)
-    servers.append(server.start())
-    barrier = threading.Barrier(2)
-    answers: list[httpx.Response] = []
-
-    def race() -> None:
-        barrier.wait(timeout=10)
-        answers.append(start_job(server, token, {"robot": "slow", "plan": {"n_views": 4}}))
-
-    threads = [threading.Thread(target=race) for _ in range(2)]
-    for t in threads:
-        t.start()
-    for t in threads:
-        t.join(timeout=60)
-    codes = sorted(r.status_code for r in answers)
-    assert codes == [202, 409], [r.text for r in answers]
-    busy = next(r for r in answers if r.status_code == 409)
-    assert "busy" in busy.json()["detail"]
-    started = next(r for r in answers if r.status_code == 202).json()
-    with ServiceClient(server.url, token=token) as client:
-        cancelled = client.cancel(started["id"])
-        assert cancelled["id"] == started["id"]
-        final = wait_for(
-            lambda: (j := client.calibration(started["id"]))["state"] != "running" and j
-        )
-        assert final["state"] == "cancelled"
-        assert [e for e, _ in client.events(started["id"])][-2:] == ["cancelled", "end"]

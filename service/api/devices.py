@@ -1,8 +1,8 @@
 """``GET /v1/devices``: the configured robots and cameras and whether they answer.
 
 Each free device is opened through ``drivers.registry`` and closed again,
-within ``device_probe_timeout_s``; a robot that a job holds is not opened
-again (that would fight the job for the controller) but reported busy.
+within ``device_probe_timeout_s``; a device that a job holds is not opened
+again (that would fight the job for it) but reported busy.
 """
 
 from __future__ import annotations
@@ -25,22 +25,28 @@ router = APIRouter(prefix="/v1", tags=["devices"], dependencies=[Depends(require
 def _open_and_close(kind: str, device: Device, settings: Any) -> None:
     registry = load_module("drivers.registry", "open_arm", "open_camera")
     if kind == "robot":
-        handle = registry.open_arm(device.url, settings.motion)
-    else:
-        handle = registry.open_camera(device.url)
-    handle.close()
+        registry.open_arm(device.url, settings.motion).close()
+        return
+    # a simulated camera renders from an arm: a simulated one stands in for the probe
+    arm = registry.open_arm("sim", settings.motion) if device.url.startswith("sim") else None
+    try:
+        registry.open_camera(device.url, arm).close()
+    finally:
+        if arm is not None:
+            arm.close()
 
 
 def probe(services: Services) -> Devices:
     store, settings = services.store, services.settings
     active = [*store.list_jobs(500, state="running")[0], *store.list_jobs(500, state="queued")[0]]
-    busy = {j.robot: j.id for j in active if j.robot}
+    busy = {("robot", j.robot): j.id for j in active if j.robot}
+    busy.update({("camera", j.camera): j.id for j in active if j.camera})
     entries = [("robot", d) for d in settings.robots] + [("camera", d) for d in settings.cameras]
     pool = concurrent.futures.ThreadPoolExecutor(max_workers=max(1, len(entries)))
     futures = {
         (kind, d.name): pool.submit(_open_and_close, kind, d, settings)
         for kind, d in entries
-        if not (kind == "robot" and d.name in busy)
+        if (kind, d.name) not in busy
     }
     concurrent.futures.wait(futures.values(), timeout=settings.device_probe_timeout_s)
     pool.shutdown(wait=False, cancel_futures=True)
@@ -49,7 +55,7 @@ def probe(services: Services) -> Devices:
         status = DeviceStatus(name=d.name, kind=kind, url=d.url, model=d.model, answers=True)
         future = futures.get((kind, d.name))
         if future is None:
-            status.busy_with = busy[d.name]
+            status.busy_with = busy[(kind, d.name)]
         elif not future.done():
             status.answers = False
             status.error = f"no answer within {settings.device_probe_timeout_s:g} s"
