@@ -270,7 +270,8 @@ def analyse_motions(R: np.ndarray, t: np.ndarray) -> MotionAnalysis:
     b = t[1:].reshape(-1)
     q, *_ = np.linalg.lstsq(A, b, rcond=None)
     norm_b = float(np.linalg.norm(b))
-    fp_resid = float(np.linalg.norm(A @ q - b) / norm_b) if norm_b > 0 else 0.0
+    # translations of a micron or less are no translation at all: q = 0 is a fixed point
+    fp_resid = float(np.linalg.norm(A @ q - b) / norm_b) if norm_b > th.NO_TRANSLATION_M else 0.0
     return MotionAnalysis(np.degrees(angles), max_axis, screw, fp_resid, q)
 
 

@@ -53,6 +53,11 @@ this fraction of the translations' norm, a pure rotation about an axis through
 one common point q (t_i = (I - R_i) q), eq. (10) has rank 3 (SEED_NOTES.md).
 Robot pose noise is far below 2 % of a calibration motion's translation."""
 
+NO_TRANSLATION_M = 1.0e-6
+"""Motions whose translations together amount to less than this (a micron,
+below any robot's repeatability) have no translation: every such motion fixes
+the origin, and the fixed-point test must not divide round-off by round-off."""
+
 SCALE_CONDITION_MAX = 1.0e3
 """Condition number (columns scaled to unit norm) of the 2(n-1) x 4 (mu, x1)
 system above which the scale is declared unobservable. SEED_NOTES.md: with
