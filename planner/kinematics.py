@@ -250,6 +250,22 @@ def inverse(
     return best
 
 
+def configuration(model: URModel, q: np.ndarray | list[float]) -> tuple[int, int, int]:
+    """The IK branch of ``q``: shoulder, elbow and wrist signs (each +1 or -1).
+
+    Shoulder: which of the two base angles of :func:`inverse_all` (the arm on
+    one side of the wrist centre or the other); elbow: the sign of ``q3``;
+    wrist: the sign of ``sin q5``. A straight-line move between poses of
+    different branches must pass a singularity.
+    """
+    q = np.asarray(q, dtype=float)
+    T = forward(model, q)
+    p05 = T[:3, 3] - model.d[5] * T[:3, 2]
+    psi = math.atan2(p05[1], p05[0])
+    shoulder = 1 if math.cos(q[0] - psi) >= 0 else -1
+    return shoulder, 1 if math.sin(q[2]) >= 0 else -1, 1 if math.sin(q[4]) >= 0 else -1
+
+
 # --------------------------------------------------------------------------- straight-line moves
 
 PATH_STEP_M = 0.03

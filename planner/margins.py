@@ -73,15 +73,32 @@ camera's x-z and y-z planes (eq. (22) is 0/0 in them)."""
 MIN_STEREO_AXIS_PLANE_DEG = STEREO_AXIS_PLANE_MARGIN * sth.MIN_AXIS_PLANE_DEG
 """15 degrees: pan (axis = camera y), tilt (x) and roll (z) are all in a plane."""
 
-STEREO_SCREW_MARGIN = 3.0
-"""Each stereo motion's planarity ratio (s3/s1 of ``H - I``) must be this many
-times the stereo solver's :data:`solver.stereo_thresholds.PLANAR_MOTION_RATIO`
-(eq. (22) rejects planar motions)."""
+MIN_STEREO_SCREW_RATIO = 0.1
+"""A stereo view pair is planar (eq. (22) rejects it) when the third over the
+first singular value of ``H - I`` of its Euclidean motion, in a frame centred
+on the scene with unit scene radius, is below this. The solver measures the
+same rank on its projective reconstruction in another frame
+(:data:`solver.stereo_thresholds.PLANAR_MOTION_RATIO`), so the two numbers do not
+compare directly: on 4 planned stereo sets simulated at 0.5-1 px, every pair
+with 0 here was classified planar by the solver, every pair at 0.13 or more
+general."""
 
-MIN_STEREO_SCREW_RATIO = STEREO_SCREW_MARGIN * sth.PLANAR_MOTION_RATIO
-"""0.06, computed by the planner on the Euclidean motion in a frame centred on
-the scene with unit scene radius (the solver measures it on the point-normalised
-projective reconstruction: the same quantity up to that frame's choice)."""
+STEREO_ROLL_DEG = 15.0
+"""Roll of the stereo designs (alternating in sign): consecutive views differ by a
+21-degree diagonal tilt step and twice this roll, an axis ~22 degrees clear of
+the camera planes (first order), above :data:`MIN_STEREO_AXIS_PLANE_DEG`."""
+
+STEREO_DEPTH_STEP = 0.06
+"""Stereo designs alternate the scene distance by this fraction up and down:
+look-at views at one distance differ by rotations about the scene centre, all
+planar motions; +-6 % at 50 cm gives a few centimetres of screw pitch, far
+above :data:`MIN_STEREO_SCREW_RATIO` for a 5 cm scene."""
+
+STEREO_SHIFT_PX = 60.0
+"""Image shift of the scene centre in the stereo designs, in a direction turning
+from view to view: with the tilt axes in the image plane it gives pairs of
+views a screw pitch of ~3 cm at 50 cm (60 px at 880 px focal length); the pinhole
+model of seed 001 has no affine bias to lose by it."""
 
 MIN_STEREO_GOOD_MOTIONS = 2
 """The stereo method combines motions by a median and rejects 14-56 % of single
@@ -101,10 +118,10 @@ MAX_ROLL_DEG = 30.0
 out of the image plane (rotation error 0.108 -> 0.082 deg at 30 degrees of tilt,
 simulation), and rotation-invariant descriptors do not mind it."""
 
-TILT_FALLBACKS = (1.0, 0.75, 0.5)
+TILT_FALLBACKS = (1.0, 0.75, 0.5, 0.35)
 """Fractions of the tilt tried, in turn, for a view out of reach or out of view."""
 
-AZIMUTH_FALLBACKS_DEG = (0.0, 20.0, -20.0, 40.0, -40.0)
+AZIMUTH_FALLBACKS_DEG = (0.0, 20.0, -20.0, 40.0, -40.0, 70.0, -70.0)
 """... and turns of its azimuth about the line of sight."""
 
 SHIFT_STEPS_PX = (10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 60.0, 80.0)
@@ -162,6 +179,9 @@ longer than this (5 minutes: a calibration should not hold a cell longer)."""
 
 MAX_ORDER_REPAIRS = 6
 """Orderings tried when a straight-line move of the shortest one is infeasible."""
+
+MAX_DESIGNS_ORDERED = 4
+"""Designs tried, best first, when no feasible order of a design's views is found."""
 
 # ---- prediction ---------------------------------------------------------------------
 

@@ -36,7 +36,7 @@ from __future__ import annotations
 import itertools
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -48,6 +48,7 @@ from planner.kinematics import (
     HOME_JOINTS,
     ROTATION_LEVER_ARM_M,
     URModel,
+    configuration,
     get_model,
     inverse,
     linear_path,
@@ -299,37 +300,38 @@ def _check_motions(pred: dict[str, Any], shift_px: float, method: str, f: _Findi
         )
 
 
-def _camera_motion(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
-    """Angle (deg), unit axis and translation of the camera motion from view a to b, in
+def _camera_motion(T_a: np.ndarray, T_b: np.ndarray) -> tuple[float, np.ndarray]:
+    """Angle (deg) and unit axis of the camera motion from view a to view b, in
     camera-a coordinates (``T_camera_a <- camera_b``)."""
-    M = np.linalg.inv(T_a) @ T_b
-    rv = Rotation.from_matrix(M[:3, :3]).as_rotvec()
+    rv = Rotation.from_matrix(T_a[:3, :3].T @ T_b[:3, :3]).as_rotvec()
     angle = float(np.linalg.norm(rv))
-    axis = rv / angle if angle > 0 else np.zeros(3)
-    return float(np.degrees(angle)), axis, M[:3, 3]
+    return float(np.degrees(angle)), (rv / angle if angle > 0 else np.zeros(3))
+
+
+STEREO_PROBLEMS = {
+    "small_rotation": f"rotate less than {mg.MIN_STEREO_ROTATION_DEG:g} deg",
+    "axis_in_camera_plane": (
+        f"turn about an axis within {mg.MIN_STEREO_AXIS_PLANE_DEG:g} deg of the camera's x-z or "
+        "y-z plane (eq. (22) is 0/0 there)"
+    ),
+    "planar": "are (nearly) planar, translation orthogonal to the axis (eq. (22) rejects them)",
+}
 
 
 def stereo_pair_problems(
     T_base_camera_a: np.ndarray, T_base_camera_b: np.ndarray, scene: SceneModel
 ) -> list[str]:
-    """Why the rig motion between two views is poor for seed 001 (empty: it is good)."""
-    angle, axis, _t = _camera_motion(T_base_camera_a, T_base_camera_b)
-    problems = []
+    """Why the rig motion between two views is poor for seed 001, as keys of
+    :data:`STEREO_PROBLEMS` (empty: it is good)."""
+    angle, axis = _camera_motion(T_base_camera_a, T_base_camera_b)
     if angle < mg.MIN_STEREO_ROTATION_DEG:
-        return [f"rotates {angle:.1f} deg < {mg.MIN_STEREO_ROTATION_DEG:g}"]
+        return ["small_rotation"]
+    problems = []
     plane = np.degrees(np.arcsin(np.minimum(np.abs(axis), 1.0)))  # to the planes x=0, y=0
     if min(plane[0], plane[1]) < mg.MIN_STEREO_AXIS_PLANE_DEG:
-        which = "y-z" if plane[0] < plane[1] else "x-z"
-        problems.append(
-            f"axis {min(plane[0], plane[1]):.1f} deg from the camera's {which} plane "
-            f"< {mg.MIN_STEREO_AXIS_PLANE_DEG:g} (eq. (22) is 0/0 there)"
-        )
-    ratio = _planar_ratio(T_base_camera_a, T_base_camera_b, scene)
-    if ratio < mg.MIN_STEREO_SCREW_RATIO:
-        problems.append(
-            f"nearly planar (s3/s1 of H - I {ratio:.3f} < {mg.MIN_STEREO_SCREW_RATIO:g}): "
-            "translation orthogonal to the axis; eq. (22) rejects planar motions"
-        )
+        problems.append("axis_in_camera_plane")
+    if _planar_ratio(T_base_camera_a, T_base_camera_b, scene) < mg.MIN_STEREO_SCREW_RATIO:
+        problems.append("planar")
     return problems
 
 
@@ -340,29 +342,39 @@ def _planar_ratio(T_a: np.ndarray, T_b: np.ndarray, scene: SceneModel) -> float:
     M = np.linalg.inv(T_a) @ T_b
     c = np.linalg.inv(T_a)[:3, :3] @ scene.centre_base + np.linalg.inv(T_a)[:3, 3]
     R = M[:3, :3]
-    t_centred = (M[:3, 3] + R @ c - c) / scene.radius
     H_minus_I = np.zeros((4, 4))
     H_minus_I[:3, :3] = R - np.eye(3)
-    H_minus_I[:3, 3] = t_centred
+    H_minus_I[:3, 3] = (M[:3, 3] + R @ c - c) / scene.radius
     s = np.linalg.svd(H_minus_I, compute_uv=False)
     return float(s[2] / s[0]) if s[0] > 0 else 0.0
 
 
-def _check_stereo(T_base_camera: np.ndarray, setup: _Setup, f: _Findings) -> dict[str, Any]:
-    good, details = 0, []
-    for i in range(1, len(T_base_camera)):
-        problems = stereo_pair_problems(T_base_camera[i - 1], T_base_camera[i], setup.scene)
+def stereo_pairs(T_base_camera: np.ndarray, scene: SceneModel) -> dict[str, Any]:
+    """Seed 001's view pairs (every pair ``i < j``, as :func:`solver.stereo.solve_stereo`
+    uses by default): how many are good, and how many are poor for each reason."""
+    poor = dict.fromkeys(STEREO_PROBLEMS, 0)
+    pairs = list(itertools.combinations(range(len(T_base_camera)), 2))
+    good = 0
+    for i, j in pairs:
+        problems = stereo_pair_problems(T_base_camera[i], T_base_camera[j], scene)
         good += not problems
-        details.append({"views": [i - 1, i], "problems": problems})
         for p in problems:
-            f.note("stereo_motion", f"views {i - 1}->{i}: {p}")
-    if good < mg.MIN_STEREO_GOOD_MOTIONS:
+            poor[p] += 1
+    return {"pairs": len(pairs), "good_pairs": good, "poor_pairs": poor}
+
+
+def _check_stereo(T_base_camera: np.ndarray, setup: _Setup, f: _Findings) -> dict[str, Any]:
+    out = stereo_pairs(T_base_camera, setup.scene)
+    for key, count in out["poor_pairs"].items():
+        if count:
+            f.note("stereo_motion", f"{count} of {out['pairs']} view pairs {STEREO_PROBLEMS[key]}")
+    if out["good_pairs"] < mg.MIN_STEREO_GOOD_MOTIONS:
         f.fail(
             "degenerate_motion",
-            f"{good} consecutive motion(s) fit seed 001's closed form; "
+            f"{out['good_pairs']} of {out['pairs']} view pairs fit seed 001's closed form; "
             f"the stereo method needs {mg.MIN_STEREO_GOOD_MOTIONS}",
         )
-    return {"good_motions": good, "motions": details}
+    return out
 
 
 def _check_reach(
@@ -413,43 +425,73 @@ def _check_reach(
     return joints, times
 
 
-def _check_view(i: int, vis: Visibility, setup: _Setup, depth0: float, f: _Findings) -> None:
+def _poses_text(indices: list[int]) -> str:
+    return ("pose " if len(indices) == 1 else "poses ") + ", ".join(map(str, indices))
+
+
+def _check_views(vis: list[Visibility], setup: _Setup, f: _Findings) -> None:
+    """Visibility, centring and (affine) depth of every view; marginal conditions are
+    reported once each, with the poses concerned and the worst value."""
     camera = setup.scene.camera
-    r = setup.scene.radius
-    if vis.centre_px is None:
-        f.fail("out_of_view", f"pose {i}: the scene is behind the camera or around it")
-        return
-    if not vis.in_view(camera):
-        margin = mg.IMAGE_MARGIN_FRACTION * min(camera.image_size)
-        f.fail(
-            "out_of_view",
-            f"pose {i}: the scene (centre at {np.round(vis.centre_px, 1).tolist()} px, radius "
-            f"{vis.radius_px:.0f} px) is {max(0.0, margin - vis.border_px):.0f} px short of "
-            f"staying {margin:.0f} px inside the image",
-        )
-    if vis.centre_offset_px > mg.MAX_CENTRE_OFFSET_FRACTION * min(camera.image_size):
+    side = min(camera.image_size)
+    margin = mg.IMAGE_MARGIN_FRACTION * side
+    for i, v in enumerate(vis):
+        if v.centre_px is None:
+            f.fail("out_of_view", f"pose {i}: the scene is behind the camera or around it")
+        elif not v.in_view(camera):
+            f.fail(
+                "out_of_view",
+                f"pose {i}: the scene (centre at {np.round(v.centre_px, 1).tolist()} px, radius "
+                f"{v.radius_px:.0f} px) is {margin - v.border_px:.0f} px short of staying "
+                f"{margin:.0f} px inside the image",
+            )
+    seen = [(i, v) for i, v in enumerate(vis) if v.centre_px is not None]
+    off = [
+        (i, v.centre_offset_px)
+        for i, v in seen
+        if v.centre_offset_px > mg.MAX_CENTRE_OFFSET_FRACTION * side
+    ]
+    if off:
         f.note(
             "off_centre",
-            f"pose {i}: the scene centre is {vis.centre_offset_px:.0f} px from the image centre "
-            "(the affine model's bias grows with it)",
+            f"{_poses_text([i for i, _ in off])}: the scene centre is up to "
+            f"{max(o for _, o in off):.0f} px from the image centre "
+            "(the affine bias grows with it)",
         )
-    if 2 * vis.radius_px < mg.MIN_SCENE_FRACTION * min(camera.image_size):
-        f.note("scene_small", f"pose {i}: the scene is {2 * vis.radius_px:.0f} px across")
-    if setup.request.method != "affine":
+    small = [
+        (i, 2 * v.radius_px) for i, v in seen if 2 * v.radius_px < mg.MIN_SCENE_FRACTION * side
+    ]
+    if small:
+        f.note(
+            "scene_small",
+            f"{_poses_text([i for i, _ in small])}: the scene is only "
+            f"{min(d for _, d in small):.0f} px across",
+        )
+    if setup.request.method != "affine" or not seen:
         return
-    relief = r / vis.depth_m
-    if relief > mg.MAX_RELIEF_RATIO:
+    relief = [(i, setup.scene.radius / v.depth_m) for i, v in seen]
+    far = [(i, r) for i, r in relief if r > mg.MAX_RELIEF_RATIO]
+    if far:
         f.fail(
             "depth_out_of_range",
-            f"pose {i}: scene radius / distance = {relief:.2f} > {mg.MAX_RELIEF_RATIO:g}: "
+            f"{_poses_text([i for i, _ in far])}: scene radius / distance up to "
+            f"{max(r for _, r in far):.2f} > {mg.MAX_RELIEF_RATIO:g}, "
             "too close for an affine camera",
         )
-    elif relief > mg.FAIR_RELIEF_RATIO:
-        f.note("relief", f"pose {i}: scene radius / distance = {relief:.2f}")
-    if i and abs(vis.depth_m / depth0 - 1) > mg.MAX_DEPTH_VARIATION:
+    fair = [(i, r) for i, r in relief if mg.FAIR_RELIEF_RATIO < r <= mg.MAX_RELIEF_RATIO]
+    if fair:
+        f.note(
+            "relief",
+            f"{_poses_text([i for i, _ in fair])}: scene radius / distance up to "
+            f"{max(r for _, r in fair):.2f} > {mg.FAIR_RELIEF_RATIO:g} (perspective grows)",
+        )
+    depth0 = vis[0].depth_m
+    varied = [i for i, v in seen if i and abs(v.depth_m / depth0 - 1) > mg.MAX_DEPTH_VARIATION]
+    if varied:
         f.note(
             "depth_variation",
-            f"pose {i}: scene distance {vis.depth_m:.3f} m against {depth0:.3f} m at the start",
+            f"{_poses_text(varied)}: the scene distance differs by more than "
+            f"{100 * mg.MAX_DEPTH_VARIATION:.0f}% from the start's {depth0:.3f} m",
         )
 
 
@@ -482,8 +524,7 @@ def _evaluate(T_base_tcp: np.ndarray, setup: _Setup) -> Plan:
     if req.method == "stereo" and n >= 2:
         pred["stereo"] = _check_stereo(T_base_camera, setup, f)
     joints, times = _check_reach(T_base_tcp, setup, f)
-    for i, v in enumerate(vis):
-        _check_view(i, v, setup, vis[0].depth_m, f)
+    _check_views(vis, setup, f)
     bias = pred.get("perspective_bias_deg")
     if bias is not None and bias > mg.MARGINAL_BIAS_DEG:
         f.note(
@@ -532,27 +573,16 @@ def check(poses: list[list[float]], request: PlanRequest | None = None) -> Plan:
 # --------------------------------------------------------------------------- planning
 
 
-def _azimuth_patterns(m: int, method: str) -> list[np.ndarray]:
-    """Azimuths (rad) of the ``m`` planned views' tilts, one array per pattern.
-
-    Affine: spread round the circle (axes spread over the image plane, views
-    all round the scene), in two interleavings for even and odd ``m``. Stereo:
-    on the diagonals of the image (axes clear of the camera's x-z and y-z
-    planes), turned by +-15 degrees from one round to the next.
-    """
-    i = np.arange(m)
-    if method == "stereo":
-        jitter = np.radians(15.0) * np.array([0.0, 1.0, -1.0])[(i // 4) % 3]
-        return [np.radians(45.0) + i * np.pi / 2 + jitter]
-    return [2 * np.pi * i / m, np.pi * i / m + np.pi * (i % 2)]
-
-
-def _candidate_designs(m: int, method: str) -> list[list[ViewDesign]]:
+def _affine_designs(m: int) -> list[list[ViewDesign]]:
+    """Views of full tilt and roll for the affine method: azimuths spread round the
+    circle (axes spread over the image plane, views all round the scene) in two
+    interleavings, turned by four phases; rolls alternating in sign, both ways."""
     tilt, roll = np.radians(mg.MAX_TILT_DEG), np.radians(mg.MAX_ROLL_DEG)
-    signs = np.where(np.arange(m) % 2 == 0, -1.0, 1.0)
+    i = np.arange(m)
+    signs = np.where(i % 2 == 0, -1.0, 1.0)
     designs = []
-    for azimuths in _azimuth_patterns(m, method):
-        for phase in np.arange(4) * (2 * np.pi / max(m, 1)) / 4:
+    for azimuths in (2 * np.pi * i / m, np.pi * i / m + np.pi * (i % 2)):
+        for phase in np.arange(4) * (2 * np.pi / m) / 4:
             for roll_signs in (signs, -signs):
                 designs.append(
                     [
@@ -563,15 +593,66 @@ def _candidate_designs(m: int, method: str) -> list[list[ViewDesign]]:
     return designs
 
 
+_GOLDEN = (math.sqrt(5.0) - 1) / 2
+"""Image shifts of the stereo views turn by the golden angle: no two alike."""
+
+_STEREO_RING = ((1, 1), (2, 0), (1, -1), (0, -2), (-1, -1), (-2, 0), (-1, 1), (0, 2))
+"""Tilt rotation vectors (units of half the maximum tilt, start-image x and y) of the
+stereo designs: every step between neighbours, and from the start to a corner,
+is diagonal in the image."""
+
+
+def _stereo_designs(m: int) -> list[list[ViewDesign]]:
+    """Views for seed 001, where each motion between consecutive views counts.
+
+    The views walk round :data:`_STEREO_RING` from one of its corners: every
+    consecutive motion turns about an axis near an image diagonal (clear of the
+    camera's x-z and y-z planes), plus the alternating roll (out of the image
+    plane). A pair of look-at views differs by a rotation about the scene
+    centre, a planar motion; its screw pitch is the difference of the scene
+    centre's camera coordinates along the axis, so the distance alternates
+    (:data:`~planner.margins.STEREO_DEPTH_STEP`) and the scene's image
+    position differs from view to view (:data:`~planner.margins.STEREO_SHIFT_PX`).
+    """
+    unit = np.radians(mg.MAX_TILT_DEG) / 2
+    roll = np.radians(mg.STEREO_ROLL_DEG)
+    shift = mg.STEREO_SHIFT_PX
+    designs = []
+    for first in (0, 2, 4, 6):
+        for way in (1, -1):
+            views = []
+            for k in range(m):
+                i, j = _STEREO_RING[(first + way * k) % len(_STEREO_RING)]
+                sign = -1.0 if (k + k // len(_STEREO_RING)) % 2 == 0 else 1.0  # laps alternate
+                turn = 2 * np.pi * ((k * _GOLDEN) % 1.0)
+                views.append(
+                    ViewDesign(
+                        unit * math.hypot(i, j),
+                        math.atan2(j, i),
+                        sign * roll,
+                        shift_px=(shift * math.cos(turn), shift * math.sin(turn)),
+                        depth_factor=1 + sign * mg.STEREO_DEPTH_STEP,
+                    )
+                )
+            designs.append(views)
+    return designs
+
+
+def _candidate_designs(m: int, method: str) -> list[list[ViewDesign]]:
+    return _stereo_designs(m) if method == "stereo" else _affine_designs(m)
+
+
 def _view_ok(T_base_camera: np.ndarray, setup: _Setup, q_start: np.ndarray) -> bool:
-    """Pose-level checks of one designed view: box, IK, scene in the image."""
+    """Pose-level checks of one designed view: box, scene in the image, IK on the start's
+    branch (a move to a pose on another branch passes a singularity)."""
     T_base_tcp = T_base_camera @ setup.scene.T_camera_tcp
     if not setup.request.limits.contains(T_base_tcp[:3, 3]):
         return False
     vis = visibility(T_base_camera, setup.scene.camera, setup.scene.centre_base, setup.scene.radius)
     if not vis.in_view(setup.scene.camera):
         return False
-    return inverse(setup.model, T_base_tcp, q_start) is not None
+    q = inverse(setup.model, T_base_tcp, q_start)
+    return q is not None and configuration(setup.model, q) == configuration(setup.model, q_start)
 
 
 def _realise(
@@ -584,8 +665,11 @@ def _realise(
         for tilt_f in mg.TILT_FALLBACKS:
             found = None
             for daz in mg.AZIMUTH_FALLBACKS_DEG:
-                trial = ViewDesign(
-                    d.tilt * tilt_f, d.azimuth + math.radians(daz), d.roll, d.shift_px
+                trial = replace(
+                    d,
+                    tilt=d.tilt * tilt_f,
+                    azimuth=d.azimuth + math.radians(daz),
+                    shift_px=(d.shift_px[0] * tilt_f, d.shift_px[1] * tilt_f),
                 )
                 T = designed_camera_pose(
                     setup.T_base_camera_start, setup.scene.centre_base, setup.scene.camera, trial
@@ -600,6 +684,18 @@ def _realise(
         done.append(found[0])
         poses.append(found[1])
     return done, np.stack(poses)
+
+
+def _camera_poses(setup: _Setup, designs: list[ViewDesign]) -> np.ndarray:
+    """``T_base_camera`` of designed views ``(m, 4, 4)``."""
+    return np.stack(
+        [
+            designed_camera_pose(
+                setup.T_base_camera_start, setup.scene.centre_base, setup.scene.camera, d
+            )
+            for d in designs
+        ]
+    )
 
 
 def _tcp_poses(setup: _Setup, T_base_camera_views: np.ndarray) -> np.ndarray:
@@ -626,23 +722,9 @@ def _choose_shift(
         angle = 2 * np.pi * k / mg.SHIFT_DIRECTIONS
         direction = np.array([math.cos(angle), math.sin(angle)])
         for step in mg.SHIFT_STEPS_PX:
-            shifted = [
-                ViewDesign(
-                    d.tilt,
-                    d.azimuth,
-                    d.roll,
-                    (float(step * direction[0]), float(step * direction[1])),
-                )
-                for d in designs
-            ]
-            T_cam = np.stack(
-                [
-                    designed_camera_pose(
-                        setup.T_base_camera_start, setup.scene.centre_base, setup.scene.camera, d
-                    )
-                    for d in shifted
-                ]
-            )
+            shift = (float(step * direction[0]), float(step * direction[1]))
+            shifted = [replace(d, shift_px=shift) for d in designs]
+            T_cam = _camera_poses(setup, shifted)
             T_tcp = _tcp_poses(setup, T_cam)
             if not _scale_ok(T_tcp, setup):
                 continue
@@ -667,9 +749,10 @@ def _choose_shift(
     return best[1], best[2], best[3]
 
 
-def _order(T_base_tcp: np.ndarray, setup: _Setup) -> tuple[np.ndarray, list[str]]:
+def _order(T_base_tcp: np.ndarray, setup: _Setup) -> tuple[np.ndarray, list[str], bool]:
     """The views after the start in an order of short travel (nearest neighbour, then
-    2-opt on the estimated move times) whose every straight move is feasible."""
+    2-opt on the estimated move times) whose every straight move is feasible; the
+    moves avoided on the way, and whether such an order was found."""
     n = len(T_base_tcp)
     lim = setup.request.limits
     cost = np.zeros((n, n))
@@ -683,12 +766,6 @@ def _order(T_base_tcp: np.ndarray, setup: _Setup) -> tuple[np.ndarray, list[str]
                 cost[a, b] = motion_duration(
                     max(dp, dr * ROTATION_LEVER_ARM_M), lim.max_speed, lim.max_acceleration
                 )
-    if setup.request.method == "stereo":
-        T_cam = setup.scene.camera_poses(T_base_tcp)
-        for a in range(n):
-            for b in range(n):
-                if a != b and stereo_pair_problems(T_cam[a], T_cam[b], setup.scene):
-                    cost[a, b] += 1e3  # a poor stereo motion: avoid, but allow
     notes: list[str] = []
     order = _shortest_open_path(cost)
     for _ in range(mg.MAX_ORDER_REPAIRS):
@@ -701,11 +778,11 @@ def _order(T_base_tcp: np.ndarray, setup: _Setup) -> tuple[np.ndarray, list[str]
                 break
             q = path.joints[-1]
         if bad is None:
-            return T_base_tcp[order], notes
+            return T_base_tcp[order], notes, True
         cost[bad[0], bad[1]] = cost[bad[1], bad[0]] = math.inf
         notes.append(f"move {bad[0]}->{bad[1]} avoided: {bad[2]}")
         order = _shortest_open_path(cost)
-    return T_base_tcp[order], notes
+    return T_base_tcp[order], notes, False
 
 
 def _shortest_open_path(cost: np.ndarray) -> list[int]:
@@ -739,14 +816,13 @@ def plan(request: PlanRequest) -> Plan:
     """
     t0 = time.perf_counter()
     setup = _setup(request)
-    start = setup.T_base_tcp_start[None]
     m = request.n_views - 1
     q_start = inverse(setup.model, setup.T_base_tcp_start, HOME_JOINTS)
     vis0 = visibility(
         setup.T_base_camera_start, setup.scene.camera, setup.scene.centre_base, setup.scene.radius
     )
     if m < th.MIN_VIEWS_AFFINE - 1 or q_start is None or not vis0.in_view(setup.scene.camera):
-        return _with_timing(_evaluate(start, setup), t0, {})
+        return _with_timing(_start_only(setup), t0, {})
 
     # 1. the rotations: the feasible design with the least predicted eq. (9) error
     scored = []
@@ -757,76 +833,60 @@ def plan(request: PlanRequest) -> Plan:
         done, T_cam = realised
         T_tcp = _tcp_poses(setup, T_cam)
         score = design_score(T_tcp, setup.scene, request.noise_px, request.seed)
-        if request.method == "stereo":
-            T_all = setup.scene.camera_poses(T_tcp)
-            bad = sum(bool(stereo_pair_problems(T_all[0], T, setup.scene)) for T in T_all[1:])
-            score += bad
+        if request.method == "stereo":  # the share of poor view pairs outweighs accuracy
+            pairs = stereo_pairs(setup.scene.camera_poses(T_tcp), setup.scene)
+            score += 1.0 - pairs["good_pairs"] / pairs["pairs"]
         scored.append((score, done))
     if not scored:
-        plan_ = _evaluate(start, setup)
-        plan_.verdict = "unreachable"
-        plan_.reasons.insert(
-            0,
-            "unreachable: no design of views at the scene's distance stays reachable, inside "
-            "the workspace box and with the scene in view; move the start or the scene",
+        reason = (
+            "unreachable: no design of views at the scene's distance stays reachable (on the "
+            "start's IK branch), inside the workspace box and with the scene in view; move "
+            "the start or the scene"
         )
-        return _with_timing(
-            plan_, t0, {"designs_tried": len(_candidate_designs(m, request.method))}
-        )
+        tried = {"designs_tried": len(_candidate_designs(m, request.method))}
+        return _with_timing(_start_only(setup, reason), t0, tried)
     scored.sort(key=lambda s: s[0])
-    design_info: dict[str, Any] = {
-        "designs_feasible": len(scored),
-        "eq9_design_error_deg": scored[0][0],
-    }
 
-    # 2. the image shift that fixes the scale and the sign of mu
-    designs = scored[0][1]
-    if request.method == "affine":
-        chosen = _choose_shift(designs, setup, q_start)
+    # 2. the image shift that fixes the scale and the sign of mu (stereo designs have
+    # theirs); 3. an order of short travel with every straight move feasible. The best
+    # designs are tried in turn until one can be ordered.
+    for attempt, (score, designs) in enumerate(scored[: mg.MAX_DESIGNS_ORDERED]):
+        chosen = _choose_shift(designs, setup, q_start) if request.method == "affine" else None
+        info: dict[str, Any] = {"designs_feasible": len(scored), "design_score": score}
         if chosen is not None:
             designs, T_tcp, shift_info = chosen
-            design_info.update(shift_info)
+            info.update(shift_info)
         else:
-            T_tcp = _tcp_poses(
-                setup,
-                np.stack(
-                    [
-                        designed_camera_pose(
-                            setup.T_base_camera_start,
-                            setup.scene.centre_base,
-                            setup.scene.camera,
-                            d,
-                        )
-                        for d in designs
-                    ]
-                ),
-            )
-    else:
-        T_tcp = _tcp_poses(
-            setup,
-            np.stack(
-                [
-                    designed_camera_pose(
-                        setup.T_base_camera_start, setup.scene.centre_base, setup.scene.camera, d
-                    )
-                    for d in designs
-                ]
-            ),
-        )
-    design_info["views"] = [
-        {
-            "tilt_deg": math.degrees(d.tilt),
-            "azimuth_deg": math.degrees(d.azimuth) % 360,
-            "roll_deg": math.degrees(d.roll),
-            "shift_px": list(d.shift_px),
-        }
-        for d in designs
-    ]
+            T_tcp = _tcp_poses(setup, _camera_poses(setup, designs))
+        ordered, notes, feasible = _order(T_tcp, setup)
+        info["order_repairs"] = notes
+        info["designs_rejected_for_their_moves"] = attempt
+        info["views"] = [
+            {
+                "tilt_deg": math.degrees(d.tilt),
+                "azimuth_deg": math.degrees(d.azimuth) % 360,
+                "roll_deg": math.degrees(d.roll),
+                "shift_px": list(d.shift_px),
+                "depth_factor": d.depth_factor,
+            }
+            for d in designs
+        ]
+        if feasible:
+            break
+    return _with_timing(_evaluate(ordered, setup), t0, info)
 
-    # 3. the order, then every check and the prediction on the result
-    ordered, notes = _order(T_tcp, setup)
-    design_info["order_repairs"] = notes
-    return _with_timing(_evaluate(ordered, setup), t0, design_info)
+
+def _start_only(setup: _Setup, failure: str | None = None) -> Plan:
+    """The plan of the start alone, when no views could be planned: the start's own
+    problems (out of reach, scene not in view) or ``failure`` as the verdict."""
+    result = _evaluate(setup.T_base_tcp_start[None], setup)
+    if setup.request.n_views >= th.MIN_VIEWS_AFFINE:
+        result.reasons = [r for r in result.reasons if not r.startswith("insufficient_views:")]
+    if failure is not None:
+        result.reasons.insert(0, failure)
+    failed = {r.split(":", 1)[0] for r in result.reasons}
+    result.verdict = next((v for v in VERDICT_ORDER if v in failed), "ok")
+    return result
 
 
 def _with_timing(plan_: Plan, t0: float, design: dict[str, Any]) -> Plan:

@@ -11,7 +11,8 @@ A planned view is the start view turned about the scene centre (seed 000's
 calibration motions are rotations; section 4): a *tilt* of the line of sight
 by an angle about an axis perpendicular to it, at an *azimuth* measured in the
 start image, a *roll* about the line of sight, and a *shift* of the scene
-centre's image against where the start sees it, at the start's distance.
+centre's image against where the start sees it, at (a multiple of) the
+start's distance.
 """
 
 from __future__ import annotations
@@ -56,6 +57,7 @@ class ViewDesign:
     azimuth: float
     roll: float
     shift_px: tuple[float, float] = (0.0, 0.0)
+    depth_factor: float = 1.0  # scene distance over the start's
 
 
 @dataclass(frozen=True)
@@ -111,8 +113,8 @@ def designed_camera_pose(
     turned by ``tilt`` about ``cos(az) e1 + sin(az) e2`` (``e1, e2`` the start
     camera's ``x, y`` axes made perpendicular to ``s``) and the camera rolled
     about ``s`` by ``roll``; the camera is then placed so that the scene centre
-    sits at the start's distance and at the start's image position plus
-    ``shift_px``.
+    sits at ``depth_factor`` times the start's distance and at the start's
+    image position plus ``shift_px``.
     """
     R_start = Rotation.from_matrix(T_base_camera_start[:3, :3])
     sight = centre_base - T_base_camera_start[:3, 3]
@@ -126,8 +128,8 @@ def designed_camera_pose(
         Rotation.from_rotvec(axis * design.tilt) * Rotation.from_rotvec(sight * design.roll)
     ) * R_start
     x_start = scene_in_camera(T_base_camera_start, centre_base)
-    depth = float(x_start[2])
-    uv_centred = camera.K[:2, :2] @ (x_start[:2] / depth) + np.asarray(design.shift_px)
+    uv_centred = camera.K[:2, :2] @ (x_start[:2] / x_start[2]) + np.asarray(design.shift_px)
+    depth = float(x_start[2]) * design.depth_factor
     x_view = np.append(np.linalg.solve(camera.K[:2, :2], uv_centred) * depth, depth)
     T = np.eye(4)
     T[:3, :3] = R_view.as_matrix()

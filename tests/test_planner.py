@@ -1,0 +1,333 @@
+"""Tests of planner/plan.py (with planner/views.py and planner/predict.py): planned
+motions satisfy seed 000's uniqueness condition, reachability and visibility;
+degenerate motions are refused by ``check`` with the right verdict; the predicted
+accuracy agrees with an independent Monte Carlo."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from drivers.interfaces import MotionLimits
+from planner import PlanError, PlanRequest, check, plan
+from planner import margins as mg
+from planner.kinematics import UR_MODELS, get_model, inverse, within_limits
+from planner.plan import _shortest_open_path, stereo_pairs
+from planner.predict import SceneModel
+from planner.views import ViewCamera
+from sim_backend.arm import SimArm
+from sim_backend.synthetic import (
+    SEED000_BOX_M,
+    AffineCamera,
+    PinholeCamera,
+    box_faces_scene,
+    look_at,
+    orbit_poses,
+    simulate,
+    single_axis_poses,
+    translation_poses,
+)
+from solver.affine import analyse_motions, solve_affine
+from solver.observations import (
+    matrix_to_pose,
+    motion_tcp1_to_tcpi,
+    parse_observations,
+    pose_to_matrix,
+)
+
+START = [0.4, -0.1, 0.5, math.pi, 0.0, 0.0]  # 50 cm above the base plane, tool down (UR5e)
+
+
+def _matrices(poses: list[list[float]]) -> np.ndarray:
+    return np.stack([pose_to_matrix(p) for p in poses])
+
+
+def _scene_centre(request: PlanRequest) -> np.ndarray:
+    T = pose_to_matrix(request.start_pose)
+    return T[:3, 3] + request.scene_distance * T[:3, 2]
+
+
+def _pinhole(request: PlanRequest) -> PinholeCamera:
+    w, h = request.image_size
+    fx = (w / 2) / math.tan(math.radians(request.fov_deg[0]) / 2)
+    fy = (h / 2) / math.tan(math.radians(request.fov_deg[1]) / 2)
+    return PinholeCamera(np.array([[fx, 0, w / 2], [0, fy, h / 2], [0, 0, 1.0]]))
+
+
+def assert_plan_sound(request: PlanRequest, poses: list[list[float]]) -> None:
+    """The planned poses, checked independently of the planner's own bookkeeping."""
+    T = _matrices(poses)
+    assert len(poses) == request.n_views
+    assert np.allclose(T[0], pose_to_matrix(request.start_pose))
+    # seed 000's uniqueness condition with the planner's margins
+    B = motion_tcp1_to_tcpi(T)
+    motions = analyse_motions(B[:, :3, :3], B[:, :3, 3])
+    assert motions.max_axis_angle_deg >= mg.MIN_AXIS_ANGLE_DEG
+    if request.method == "affine":
+        assert motions.fixed_point_residual >= mg.MIN_FIXED_POINT_RESIDUAL
+    # reachability: in the box, IK within limits, and the simulated arm runs the moves
+    model = get_model(request.robot)
+    for pose in T:
+        assert request.limits.contains(pose[:3, 3])
+        q = inverse(model, pose)
+        assert q is not None and within_limits(model, q)
+    arm = SimArm(request.robot, request.limits, start_pose=request.start_pose)
+    for pose in poses[1:]:
+        arm.move_linear(pose, request.limits.max_speed, request.limits.max_acceleration)
+    assert np.allclose(arm.true_tcp_pose(), poses[-1], atol=1e-7)
+    # visibility: the whole scene ball projects inside the image with the margin
+    camera = _pinhole(request)
+    rng = np.random.default_rng(0)
+    sphere = rng.normal(size=(200, 3))
+    sphere = _scene_centre(request) + request.scene_radius * sphere / np.linalg.norm(
+        sphere, axis=1, keepdims=True
+    )
+    w, h = request.image_size
+    margin = mg.IMAGE_MARGIN_FRACTION * min(w, h) - 2.0  # the planner's disc is a bound
+    for pose in T:  # identity mount: camera frame = TCP frame
+        x_camera = (sphere - pose[:3, 3]) @ pose[:3, :3]
+        assert np.all(x_camera[:, 2] > 0)
+        uv = camera.project(x_camera)
+        assert np.all((uv >= margin) & (uv <= np.array([w, h]) - margin))
+
+
+@st.composite
+def requests(draw: st.DrawFn, method: str = "affine") -> PlanRequest:
+    robot = draw(st.sampled_from(sorted(UR_MODELS)))
+    reach = get_model(robot).reach
+    rho = draw(st.floats(0.35, 0.6)) * reach
+    azimuth = draw(st.floats(0.0, 2 * math.pi))
+    height = draw(st.floats(0.3, 0.6)) * reach
+    yaw = draw(st.floats(0.0, 2 * math.pi))
+    lean = draw(st.lists(st.floats(-0.25, 0.25), min_size=3, max_size=3))
+    R = (
+        Rotation.from_rotvec(lean)
+        * Rotation.from_euler("z", yaw)
+        * Rotation.from_rotvec([math.pi, 0, 0])
+    )
+    start = [rho * math.cos(azimuth), rho * math.sin(azimuth), height, *R.as_rotvec()]
+    return PlanRequest(
+        start_pose=[float(v) for v in start],
+        robot=robot,
+        scene_distance=draw(st.floats(0.35, 0.65)) * reach,
+        n_views=draw(st.integers(3, 7)),
+        method=method,
+        seed=draw(st.integers(0, 100)),
+    )
+
+
+@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(request=requests())
+def test_every_affine_plan_is_unique_reachable_and_in_view(request: PlanRequest) -> None:
+    result = plan(request)
+    assert result.verdict == "ok", result.reasons
+    assert_plan_sound(request, result.poses)
+    assert check(result.poses, request).verdict == "ok"
+
+
+@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(request=requests(method="stereo"))
+def test_every_stereo_plan_has_good_view_pairs(request: PlanRequest) -> None:
+    result = plan(request)
+    assert result.verdict == "ok", result.reasons
+    assert_plan_sound(request, result.poses)
+    T = _matrices(result.poses)  # identity mount: the camera poses
+    scene = SceneModel(
+        _scene_centre(request),
+        request.scene_radius,
+        ViewCamera.from_fov(request.image_size, request.fov_deg),
+        np.eye(4),
+    )
+    pairs = stereo_pairs(T, scene)
+    assert pairs["good_pairs"] >= max(mg.MIN_STEREO_GOOD_MOTIONS, pairs["pairs"] // 3)
+
+
+def test_plan_is_deterministic_and_its_document_is_json() -> None:
+    request = PlanRequest(start_pose=START, n_views=4)
+    a, b = plan(request), plan(request)
+    assert a.poses == b.poses
+    doc = json.loads(json.dumps(a.to_document()))
+    assert set(doc) == {"poses", "verdict", "reasons", "predicted"}
+    pred = doc["predicted"]
+    assert pred["noise_px"] == request.noise_px
+    assert len(pred["eq9_singular_values"]) == 9
+    assert pred["eq9_second_smallest_relative"] >= mg.MIN_EQ9_SECOND_SMALLEST
+    assert pred["eq10_condition"] <= mg.MAX_EQ10_CONDITION
+    assert pred["motion_time_s"] > 0 and len(pred["move_times_s"]) == 3
+
+
+def test_too_few_views_is_insufficient_views() -> None:
+    result = plan(PlanRequest(start_pose=START, n_views=2))
+    assert result.verdict == "insufficient_views"
+    assert check([START, START]).verdict == "insufficient_views"
+
+
+@pytest.mark.parametrize(
+    ("field", "changes"),
+    [
+        ("start_pose", {"start_pose": [0.4, 0.0, 0.5]}),
+        ("robot", {"robot": "ur7e"}),
+        ("n_views", {"n_views": 0}),
+        ("method", {"method": "bundle"}),
+        ("scene_radius", {"scene_radius": -0.1}),
+        ("fov_deg", {"fov_deg": (200.0, 40.0)}),
+        ("T_camera_tcp_nominal", {"T_camera_tcp_nominal": (2 * np.eye(4)).tolist()}),
+        ("limits.max_speed", {"limits": MotionLimits(max_speed=0.0)}),
+    ],
+)
+def test_bad_requests_name_the_field(field: str, changes: dict) -> None:
+    request = PlanRequest(**{"start_pose": START, **changes})
+    with pytest.raises(PlanError) as err:
+        plan(request)
+    assert err.value.field == field
+
+
+# --------------------------------------------------------------------------- refusals
+
+
+def _camera_start() -> tuple[np.ndarray, np.ndarray]:
+    T0 = pose_to_matrix(START)
+    return T0, T0[:3, 3] + 0.5 * T0[:3, 2]
+
+
+def _check(T_base_camera: np.ndarray, **request_fields) -> tuple[str, list[str]]:
+    poses = [matrix_to_pose(T) for T in T_base_camera]  # identity mount
+    result = check(poses, PlanRequest(start_pose=poses[0], **request_fields))
+    return result.verdict, result.reasons
+
+
+def test_look_at_orbit_is_scale_unobservable() -> None:
+    _, centre = _camera_start()
+    orbit = orbit_poses(centre, 6, 0.5, 25.0, direction=np.array([0.0, 0.0, -1.0]))
+    verdict, reasons = _check(orbit, scene_centre_base=centre.tolist())
+    assert verdict == "scale_unobservable"
+    assert "through one point" in reasons[0] and "orbit" in reasons[0]
+
+
+def test_look_at_views_at_varied_distances_are_scale_unobservable() -> None:
+    """No common fixed point (the solver's motion test passes), but the scene centre
+    stays on the image centre: eq. (10)'s right-hand side vanishes."""
+    T0, centre = _camera_start()
+    rng = np.random.default_rng(4)
+    views = [T0]
+    for i in range(5):
+        d = Rotation.from_rotvec(rng.normal(0, 0.3, 3)).apply([0.0, 0.0, -1.0])
+        views.append(look_at(centre - (0.45 + 0.02 * i) * d, centre, rng.uniform(-0.5, 0.5)))
+    B = motion_tcp1_to_tcpi(np.stack(views))
+    assert analyse_motions(B[:, :3, :3], B[:, :3, 3]).fixed_point_residual > 0.05
+    verdict, reasons = _check(np.stack(views), scene_centre_base=centre.tolist())
+    assert verdict == "scale_unobservable"
+    assert "eq. (10) condition" in reasons[0] and "moves 0 px" in reasons[0]
+
+
+def test_single_axis_rotations_are_degenerate_motion() -> None:
+    T0, centre = _camera_start()
+    poses = single_axis_poses(
+        T0, np.array([1.0, 0.3, 0.2]), centre, np.array([0, 10, 20, -10, -20, 30])
+    )
+    verdict, reasons = _check(poses)
+    assert verdict == "degenerate_motion"
+    assert "single rotation axis" in reasons[0]
+
+
+def test_pure_translations_are_degenerate_motion() -> None:
+    T0, _ = _camera_start()
+    verdict, reasons = _check(translation_poses(T0, np.random.default_rng(0), 6, 0.04))
+    assert verdict == "degenerate_motion"
+    assert "pure translations" in reasons[0]
+
+
+def _pan_tilt(T0: np.ndarray, pivot: np.ndarray) -> np.ndarray:
+    """A pan-tilt head: pan about the vertical through ``pivot``, tilt about the
+    camera's x axis through it."""
+    poses = []
+    for pan, tilt in [(0, 0), (15, 0), (-15, 0), (0, 12), (15, 12), (-15, -12)]:
+        R = (
+            Rotation.from_rotvec([0, 0, math.radians(pan)])
+            * Rotation.from_rotvec(T0[:3, 0] * math.radians(tilt))
+        ).as_matrix()
+        S = np.eye(4)
+        S[:3, :3] = R
+        S[:3, 3] = pivot - R @ pivot
+        poses.append(S @ T0)
+    return np.stack(poses)
+
+
+def test_pan_tilt_motions_are_refused_for_both_methods() -> None:
+    T0, _ = _camera_start()
+    poses = _pan_tilt(T0, T0[:3, 3] + np.array([0.0, 0.0, 0.05]))
+    verdict, reasons = _check(poses)
+    assert verdict == "scale_unobservable"
+    assert "pan-tilt" in reasons[0]
+    verdict, reasons = _check(poses, method="stereo")
+    assert verdict == "degenerate_motion"
+    assert "seed 001" in reasons[0]
+    assert any("x-z or y-z plane" in r for r in reasons)
+    assert any("planar" in r for r in reasons)
+
+
+def test_unreachable_and_out_of_view_poses_are_named() -> None:
+    good = plan(PlanRequest(start_pose=START, n_views=4)).poses
+    far = [*good[:3], [2.0, 0.0, 0.5, math.pi, 0.0, 0.0]]
+    verdict, reasons = check(far).verdict, check(far).reasons
+    assert verdict == "unreachable"
+    assert any("pose 3" in r and "workspace box" in r for r in reasons)
+    assert any("pose 3 is out of reach" in r for r in reasons)
+    away = [
+        *good[:3],
+        matrix_to_pose(pose_to_matrix(good[3]) @ pose_to_matrix([0, 0, 0, 0.9, 0, 0])),
+    ]
+    result = check(away)
+    assert result.verdict == "out_of_view"
+    assert any(r.startswith("out_of_view: pose 3") for r in result.reasons)
+
+
+def test_shortest_open_path_orders_points_on_a_line() -> None:
+    x = np.array([0.0, 0.7, 0.2, 0.9, 0.4])
+    cost = np.abs(x[:, None] - x[None, :])
+    assert _shortest_open_path(cost) == [0, 2, 4, 1, 3]
+
+
+# --------------------------------------------------------------------------- prediction
+
+
+@pytest.mark.parametrize(("n_views", "noise_px"), [(3, 0.5), (6, 1.0)])
+def test_predicted_accuracy_agrees_with_monte_carlo(n_views: int, noise_px: float) -> None:
+    """Seed 000's 5x4x4 cm box (a different scene from the planner's model) observed
+    from the planned poses by an exact affine camera, solved through the document path."""
+    half_diagonal = float(np.linalg.norm(SEED000_BOX_M)) / 2
+    request = PlanRequest(
+        start_pose=START, n_views=n_views, noise_px=noise_px, scene_radius=half_diagonal
+    )
+    result = plan(request)
+    assert result.verdict == "ok"
+    predicted = result.predicted["rotation_error_deg"]
+    T_base_camera = _matrices(result.poses)  # identity mount
+    depth = result.predicted["model"]["start_depth_m"]
+    fx, fy = result.predicted["model"]["focal_px"]
+    camera = AffineCamera(np.diag([fx / depth, fy / depth]), np.array([640.0, 480.0]))
+    rng = np.random.default_rng(2024)
+    errors = []
+    for _ in range(60):
+        points = box_faces_scene(rng, mg.PREDICTION_TRACKS, SEED000_BOX_M, _scene_centre(request))
+        doc, truth = simulate(rng, points, T_base_camera, np.eye(4), camera, noise_px)
+        out = solve_affine(parse_observations(doc))
+        assert out["verdict"] == "ok"
+        R = np.array(out["hand_eye"]["R_camera_tcp"])
+        errors.append(np.degrees(Rotation.from_matrix(R @ truth.R_camera_tcp.T).magnitude()))
+    measured = float(np.median(errors))
+    assert 0.5 < predicted / measured < 2.0, (predicted, measured)
+
+
+def test_zero_noise_prediction_is_exact_and_bias_is_reported() -> None:
+    result = plan(PlanRequest(start_pose=START, n_views=5, noise_px=0.0))
+    assert result.verdict == "ok"
+    assert result.predicted["rotation_error_deg"] < 1e-6
+    assert result.predicted["solver_ok_fraction"] == 1.0
+    assert result.predicted["perspective_bias_deg"] is not None
