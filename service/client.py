@@ -6,14 +6,17 @@ message a user can act on (a 422 names the field path). The token comes from
 ``MOTIONCAL_TOKEN``, else the configuration, else the token file in the data
 directory (:func:`client_token`).
 
-One-line hooks for the CLI commands: :func:`remote_solve`, :func:`remote_plan`,
-:func:`remote_check`, :func:`remote_calibrate`.
+Hooks for the CLI commands' ``--server``: :func:`remote_solve`, :func:`remote_plan`,
+:func:`remote_check` (``planner.Plan`` in and out, as the local planner), and
+:func:`calibrate_remote` (the whole ``motioncal calibrate`` run).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+import sys
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -162,18 +165,31 @@ def remote_solve(server: str, obs: Observations, method: str, eq10: str) -> dict
         return client.solve(observations_to_document(obs), method, eq10=eq10)
 
 
-def remote_plan(server: str, body: dict[str, Any]) -> dict[str, Any]:
-    """``motioncal plan --server URL``: body as ``POST /v1/plans`` takes it."""
-    with ServiceClient(server) as client:
-        return client.plan(body)
+def plan_request_body(request: Any) -> dict[str, Any]:
+    """A ``planner.PlanRequest`` as ``POST /v1/plans`` takes it (the field names are the same)."""
+    body = dataclasses.asdict(request)
+    body["limits"] = {k: list(v) if isinstance(v, tuple) else v for k, v in body["limits"].items()}
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in body.items()}
 
 
-def remote_check(
-    server: str, poses: list[list[float]], options: dict[str, Any] | None = None
-) -> dict[str, Any]:
-    """``motioncal plan --check --server URL``."""
+def _plan(doc: dict[str, Any]) -> Any:
+    from planner import Plan
+
+    return Plan(doc["poses"], doc["verdict"], doc["reasons"], doc["predicted"])
+
+
+def remote_plan(server: str, request: Any) -> Any:
+    """``motioncal plan --server URL``: the service's ``planner.Plan`` for ``request``."""
     with ServiceClient(server) as client:
-        return client.check(poses, options)
+        return _plan(client.plan(plan_request_body(request)))
+
+
+def remote_check(server: str, poses: list[list[float]], request: Any) -> Any:
+    """``motioncal plan --check --server URL``: the service's check of ``poses``."""
+    options = plan_request_body(request)
+    options.pop("start_pose")
+    with ServiceClient(server) as client:
+        return _plan(client.check([list(p) for p in poses], options))
 
 
 def remote_calibrate(
@@ -193,3 +209,49 @@ def remote_calibrate(
             client.cancel(job["id"])  # Ctrl-C stops the robot, as it does locally
             raise
         return client.calibration(job["id"])
+
+
+def calibrate_remote(args: Any) -> int:
+    """``motioncal calibrate --server URL``: ``--robot`` and ``--camera`` name devices the
+    service has configured; progress on stderr, the result on stdout; the exit status
+    of ``motioncal calibrate`` (0 ok, 2 refused, 3 a verdict, 4 failed or cancelled)."""
+    from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
+    from service.commands.solve import summarise
+
+    body = {
+        "robot": args.robot,
+        "camera": args.camera,
+        "method": args.method,
+        "dry_run": args.dry_run,
+        "speed": args.speed,
+        "acceleration": args.acceleration,
+        "plan": {
+            "n_views": args.views,
+            "scene_distance": args.scene_distance,
+            "scene_radius": args.scene_radius,
+            "seed": args.seed,
+        },
+    }
+
+    def progress(event: str, data: dict[str, Any]) -> None:
+        if event == "end":
+            return
+        where = (
+            f"{int(data.get('index', 0)) + 1}/{data.get('total', '?')}" if "total" in data else ""
+        )
+        print(f"\r{event:15s} {where:7s} {data.get('stage', '')}", end="", file=sys.stderr)
+
+    try:
+        job = remote_calibrate(args.server, body, progress)
+    except ServiceError as exc:
+        return fail(str(exc))
+    print(file=sys.stderr)
+    print(f"job      {job['id']} on {args.server}: {job['state']}")
+    if job["state"] == "dry_run":
+        return EXIT_OK
+    if job["state"] != "succeeded" or job.get("result") is None:
+        print(f"routine {job['state']}: {job.get('error')}")
+        plan_verdict = (job.get("plan") or {}).get("verdict", "ok")
+        return EXIT_VERDICT if plan_verdict != "ok" else 4
+    print(summarise(job["result"]))
+    return EXIT_OK if job["result"]["verdict"] == "ok" else EXIT_VERDICT

@@ -26,6 +26,7 @@ from scipy.spatial.transform import Rotation
 
 from drivers.registry import DeviceUrlError, open_arm, open_camera
 from planner import Plan, PlanError, plan
+from service.client import calibrate_remote
 from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
 from service.commands.solve import summarise
 from service.routine import RoutineOutcome, plan_request_for, run_routine
@@ -44,6 +45,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", default="sim", help="camera URL: sim, sim:stereo, oak://, ...")
     p.add_argument("--data-dir", help="job directory for frames and results (default: a new one)")
     p.add_argument("--dry-run", action="store_true", help="plan and check only, no motion")
+    p.add_argument(
+        "--server", metavar="URL", help="run on a service; --robot/--camera name its devices"
+    )
     p.set_defaults(func=run)
 
 
@@ -59,6 +63,8 @@ def add_routine_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    if getattr(args, "server", None):
+        return calibrate_remote(args)
     try:
         arm = open_arm(args.robot)
         camera = open_camera(args.camera, arm)

@@ -23,6 +23,7 @@ import numpy as np
 from drivers.interfaces import MotionLimits
 from planner import Plan, PlanError, PlanRequest, check, plan
 from planner.kinematics import UR_MODELS
+from service.client import ServiceError, remote_check, remote_plan
 from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail
 from solver.observations import FORMAT, ObservationError, parse_observations, pose_to_matrix
 
@@ -59,6 +60,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--noise", type=float, default=0.5, help="pixel noise for the prediction (px)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", action="store_true", help="print the plan document as JSON")
+    p.add_argument("--server", metavar="URL", help="plan on a running motioncal service")
     p.set_defaults(func=run)
 
 
@@ -173,13 +175,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         if args.check:
             poses, implied = _read_poses(args.check)
-            result = check(poses, _request(args, [float(v) for v in poses[0]], implied))
+            request = _request(args, [float(v) for v in poses[0]], implied)
+            result = (
+                remote_check(args.server, poses, request) if args.server else check(poses, request)
+            )
         else:
             start = _numbers(args.start, 6, "--start")
             if start is None:
                 raise BadInputError("--start: required unless --check is given")
-            result = plan(_request(args, start, {}))
-    except BadInputError as exc:
+            request = _request(args, start, {})
+            result = remote_plan(args.server, request) if args.server else plan(request)
+    except (BadInputError, ServiceError) as exc:
         return fail(str(exc))
     except PlanError as exc:
         where = _OPTION.get(exc.field, exc.field)
