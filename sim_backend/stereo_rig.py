@@ -172,23 +172,26 @@ def general_rig_poses(
     ``pitch_m`` (either sign) along that axis. An axis through the target keeps the
     target where it was in the image; the translation along the axis is what makes the
     motion a screw rather than a planar motion."""
-    start = look_at(
-        target - distance * np.array([0.9, 0.3, -0.45]) / np.linalg.norm([0.9, 0.3, -0.45]),
-        target,
-        np.deg2rad(rng.uniform(-20.0, 20.0)),
-    )
-    poses = [start]
+    poses = [_facing(target, distance, np.array([0.9, 0.3, -0.45]), rng.uniform(-20.0, 20.0))]
     for _ in range(n_views - 1):
         axis = Rotation.random(random_state=rng).apply(np.array([0.0, 0.0, 1.0]))
         pivot = target + rng.uniform(-axis_offset_m, axis_offset_m, 3)
         angle = np.deg2rad(rng.uniform(*angle_deg))
         D = np.eye(4)
         D[:3, :3] = Rotation.from_rotvec(axis * angle).as_matrix()
-        D[:3, 3] = (
-            pivot - D[:3, :3] @ pivot + axis * rng.choice([-1.0, 1.0]) * rng.uniform(*pitch_m)
-        )
+        along = rng.choice([-1.0, 1.0]) * rng.uniform(*pitch_m)
+        D[:3, 3] = pivot - D[:3, :3] @ pivot + axis * along
         poses.append(D @ poses[-1])
     return np.stack(poses)
+
+
+def _facing(
+    target: np.ndarray, distance: float, direction: np.ndarray, roll_deg: float
+) -> np.ndarray:
+    """``T_base_left`` of a camera ``distance`` from ``target`` along ``-direction``, aiming at
+    it, rolled by ``roll_deg``."""
+    direction = np.asarray(direction, float) / np.linalg.norm(direction)
+    return look_at(target - distance * direction, target, np.deg2rad(roll_deg))
 
 
 def planar_rig_poses(
@@ -207,11 +210,8 @@ def planar_rig_poses(
     (seed 001, section 5.2). The pitch and roll keep the axis out of the camera's
     coordinate planes."""
     tilt = np.deg2rad(rng.uniform(*tilt_deg))
-    start = look_at(
-        target - distance * np.array([np.cos(tilt), 0.0, -np.sin(tilt)]),
-        target,
-        np.deg2rad(rng.uniform(*roll_deg)),
-    )
+    direction = np.array([np.cos(tilt), 0.0, -np.sin(tilt)])
+    start = _facing(target, distance, direction, rng.uniform(*roll_deg))
     phi = 0.0
     poses = []
     for i in range(n_views):
@@ -224,28 +224,6 @@ def planar_rig_poses(
         offset[:2] = rng.uniform(-position_jitter, position_jitter, 2)
         T[:3, 3] = target + Rz @ (start[:3, 3] - target) + offset
         poses.append(T)
-    return np.stack(poses)
-
-
-def screw_motion_poses(
-    T_base_left_start: np.ndarray,
-    axis_base: np.ndarray,
-    angles_deg: np.ndarray,
-    pitch_m: float,
-    pivot_base: np.ndarray | None = None,
-) -> np.ndarray:
-    """Poses ``T_base_left`` obtained by rotating the rig about ``axis_base`` through
-    ``pivot_base`` (default: the left optical centre) by ``angles_deg`` while translating
-    ``pitch_m`` per radian along the axis: a screw motion with a chosen axis, for
-    degenerate-case tests."""
-    axis = np.asarray(axis_base, float) / np.linalg.norm(axis_base)
-    centre = T_base_left_start[:3, 3] if pivot_base is None else np.asarray(pivot_base, float)
-    poses = []
-    for a in np.deg2rad(np.asarray(angles_deg, float)):
-        D = np.eye(4)
-        D[:3, :3] = Rotation.from_rotvec(axis * a).as_matrix()
-        D[:3, 3] = centre - D[:3, :3] @ centre + axis * pitch_m * a
-        poses.append(D @ T_base_left_start)
     return np.stack(poses)
 
 

@@ -363,25 +363,31 @@ def eq25_dual_conic(
 
 
 def eq25_sigma_printed(
-    u1: np.ndarray, u2: np.ndarray, u3: np.ndarray, u4: np.ndarray, k: float
+    u1: np.ndarray,
+    u2: np.ndarray,
+    u3: np.ndarray,
+    u4: np.ndarray,
+    k: float,
+    corrected: bool = True,
 ) -> float:
-    """Eq. (25)'s ``sigma`` in the paper's own form, misprint corrected (SEED_NOTES.md):
-    the first two terms of the denominator exchange ``m^1`` and ``m^2`` (with their
-    ``u4`` partners), giving ``k m^3 (u3^1 (u4^3 m^2 - u4^2 m^3) - u3^2 (u4^3 m^1 -
-    u4^1 m^3) + u3^3 (u4^2 m^1 - u4^1 m^2)) = -k m^3 det(u3, u4, m)``. A cross-check of
-    :func:`eq25_dual_conic` on planar motions."""
+    """Eq. (25)'s ``sigma`` in the paper's own form. As printed the first two terms of
+    the denominator have ``m^1`` and ``m^2`` (with their ``u4`` partners) exchanged
+    (SEED_NOTES.md: ~100 % error); ``corrected`` gives ``k m^3 (u3^1 (u4^3 m^2 - u4^2
+    m^3) - u3^2 (u4^3 m^1 - u4^1 m^3) + u3^3 (u4^2 m^1 - u4^1 m^2)) = -k m^3 det(u3, u4,
+    m)``, exact on planar motions: a cross-check of :func:`eq25_dual_conic`."""
     m, n = _m_n(u1, u2)
     num = (
         k**2 * m[2] * n[0] * u4[0]
         + m[2] * n[1] * u4[1]
         - u4[2] * (m[0] * n[0] * k**2 + m[1] * n[1])
     )
+    i, j = (1, 0) if corrected else (0, 1)
     den = (
         k
         * m[2]
         * (
-            u3[0] * (u4[2] * m[1] - u4[1] * m[2])
-            - u3[1] * (u4[2] * m[0] - u4[0] * m[2])
+            u3[0] * (u4[2] * m[i] - u4[i] * m[2])
+            - u3[1] * (u4[2] * m[j] - u4[j] * m[2])
             + u3[2] * (u4[1] * m[0] - u4[0] * m[1])
         )
     )

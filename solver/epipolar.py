@@ -77,9 +77,9 @@ def sampson_distance(F: np.ndarray, x_left: np.ndarray, x_right: np.ndarray) -> 
     """Signed Sampson distance (pixels, first-order geometric error) of each match to ``F``;
     ``F`` may be a stack ``(m, 3, 3)``, giving ``(m, k)``."""
     hl, hr = homogeneous(x_left), homogeneous(x_right)
-    Fx = np.einsum("...ij,kj->...ki", F, hl)
-    Ftx = np.einsum("...ji,kj->...ki", F, hr)
-    num = np.einsum("ki,...ki->...k", hr, Fx)
+    Fx = hl @ np.swapaxes(F, -1, -2)  # rows F x_left
+    Ftx = hr @ F  # rows F^T x_right
+    num = np.sum(hr * Fx, axis=-1)
     den = np.sqrt(Fx[..., 0] ** 2 + Fx[..., 1] ** 2 + Ftx[..., 0] ** 2 + Ftx[..., 1] ** 2)
     return num / np.where(den > 0, den, np.inf)
 
@@ -124,7 +124,7 @@ def robust_fundamental(
     idx = np.argsort(rng.uniform(size=(n_samples, k)), axis=1)[:, : th.MIN_MATCHES_F]
     _, _, Vt = np.linalg.svd(A_all[idx])
     F_n = rank2(Vt[:, -1].reshape(-1, 3, 3))
-    F_s = np.einsum("ji,mjk,kl->mil", Tr, F_n, Tl)
+    F_s = Tr.T @ F_n @ Tl
     med = np.median(sampson_distance(F_s, x_left, x_right) ** 2, axis=1)
     best = int(np.argmin(med))
     inliers = _classify(sampson_distance(F_s[best], x_left, x_right), med[best], k)

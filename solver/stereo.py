@@ -82,7 +82,7 @@ class MotionEstimate:
     K: np.ndarray | None = None  # pixels
     axis_camera: np.ndarray | None = None  # unit rotation axis in this camera's frame
     excluded_points: int = 0
-    conditioning: dict[str, float] = field(default_factory=dict)
+    conditioning: dict[str, Any] = field(default_factory=dict)
 
     @property
     def valid(self) -> bool:
@@ -151,10 +151,50 @@ def motion_geometry(
     return MotionGeometry(col, jordan_vectors(col.H), k)
 
 
+def check_collineation(
+    col: Collineation, J: JordanVectors, formula: str
+) -> tuple[str, dict[str, Any], list[str]]:
+    """Section 7's conditioning checks of one collineation: the motion type, the measures
+    and the reasons to reject it before any closed form."""
+    s = col.judged_singular_values
+    kind = motion_type(s)
+    s_sys = col.system_singular_values
+    eigenvalues = np.linalg.eigvals(col.H)
+    cond: dict[str, Any] = {
+        "judged_singular_values": s,
+        "fixed_point_gap": float(s[3] / s[2]) if kind == "general" else float(s[2] / s[1]),
+        "collineation_second_smallest": float(s_sys[-2]),
+        "collineation_nullspace_gap": float(s_sys[-1] / s_sys[-2]) if s_sys[-2] > 0 else 1.0,
+        "trace": float(np.trace(col.H)),
+        "determinant": float(np.linalg.det(col.H)),
+        "eigenvalue_modulus_deviation": float(np.max(np.abs(np.abs(eigenvalues) - 1.0))),
+    }
+    reasons = []
+    if int(col.inliers.sum()) < th.MIN_POINTS_COLLINEATION:
+        reasons.append("insufficient_points")
+    if (
+        cond["collineation_second_smallest"] < th.DEGENERATE_RELATIVE
+        or cond["collineation_nullspace_gap"] > th.COLLINEATION_GAP_MAX
+    ):
+        reasons.append("planar_points")
+    if (
+        not cond["determinant"] > 0
+        or not -th.TRACE_TOLERANCE <= cond["trace"] <= 4 + th.TRACE_TOLERANCE
+        or cond["eigenvalue_modulus_deviation"] > th.EIGENVALUE_MODULUS_TOLERANCE
+        or cond["fixed_point_gap"] > th.EIGENVECTOR_GAP_MAX
+    ):
+        reasons.append("ill_conditioned")
+    if J.angle_deg < th.MIN_ROTATION_DEG:
+        reasons.append("small_rotation")
+    if formula == "eq22" and kind == "planar":
+        reasons.append("planar_motion")
+    return kind, cond, reasons
+
+
 def closed_form_estimate(
     geo: MotionGeometry, frame: CanonicalFrame, formula: str, k_prior: float | None
 ) -> MotionEstimate:
-    """Steps 4-5 for one motion and one camera: checks, eq. (22) or (25), ``K``."""
+    """Steps 4-5 for one motion and one camera: checks, eq. (22) or (25), ``K`` in pixels."""
     est = MotionEstimate(geo.points, formula=formula)
     col, J = geo.collineation, geo.jordan
     if col is None or J is None:
@@ -163,36 +203,7 @@ def closed_form_estimate(
     used = int(col.inliers.sum())
     est.points, est.excluded_points = used, geo.points - used
     est.angle_deg, est.singular_values = J.angle_deg, J.singular_values
-    s = col.judged_singular_values
-    est.motion_type = motion_type(s)
-    gap = float(s[3] / s[2]) if est.motion_type == "general" else float(s[2] / s[1])
-    s_sys = col.system_singular_values
-    nullspace_gap = float(s_sys[-1] / s_sys[-2]) if s_sys[-2] > 0 else 1.0
-    est.conditioning = {
-        "judged_singular_values": s,
-        "fixed_point_gap": gap,
-        "collineation_second_smallest": float(s_sys[-2]),
-        "collineation_nullspace_gap": nullspace_gap,
-        "trace": float(np.trace(col.H)),
-        "eigenvalue_modulus_deviation": float(np.max(np.abs(np.abs(np.linalg.eigvals(col.H)) - 1))),
-    }
-    if used < th.MIN_POINTS_COLLINEATION:
-        est.reasons.append("insufficient_points")
-    if s_sys[-2] < th.DEGENERATE_RELATIVE or nullspace_gap > th.COLLINEATION_GAP_MAX:
-        est.reasons.append("planar_points")
-    det = float(np.linalg.det(col.H))
-    if (
-        not det > 0
-        or not -th.TRACE_TOLERANCE <= np.trace(col.H) <= 4 + th.TRACE_TOLERANCE
-        or est.conditioning["eigenvalue_modulus_deviation"] > th.EIGENVALUE_MODULUS_TOLERANCE
-    ):
-        est.reasons.append("ill_conditioned")
-    if J.angle_deg < th.MIN_ROTATION_DEG:
-        est.reasons.append("small_rotation")
-    if formula == "eq22" and est.motion_type == "planar":
-        est.reasons.append("planar_motion")
-    if gap > th.EIGENVECTOR_GAP_MAX and "ill_conditioned" not in est.reasons:
-        est.reasons.append("ill_conditioned")
+    est.motion_type, est.conditioning, est.reasons = check_collineation(col, J, formula)
     if formula == "eq25":
         if k_prior is None:
             est.reasons.append("missing_prior")
@@ -214,14 +225,15 @@ def closed_form_estimate(
     if K_n is None:
         est.reasons.append("dual_conic_not_positive_definite")
         return est
+    # The rotation axis in the camera frame: b ~ K r (eqs. (20), (23)).
     axis = np.linalg.solve(K_n, b[:3])
     axis /= np.linalg.norm(axis)
     est.axis_camera = axis
-    plane_deg = np.degrees(np.arcsin(np.minimum(np.abs(axis), 1.0)))  # to the planes x=0, y=0, z=0
+    to_plane_deg = np.degrees(np.arcsin(np.minimum(np.abs(axis), 1.0)))  # to x=0, y=0, z=0
     if formula == "eq22":
-        near_plane = min(plane_deg[0], plane_deg[1]) < th.MIN_AXIS_PLANE_DEG
-    else:
-        near_plane = 90.0 - plane_deg[2] < th.MIN_AXIS_PLANE_DEG  # along the optical axis
+        near_plane = min(to_plane_deg[0], to_plane_deg[1]) < th.MIN_AXIS_PLANE_DEG
+    else:  # eq. (25) is 0/0 only for an axis along the optical axis (in both planes)
+        near_plane = 90.0 - to_plane_deg[2] < th.MIN_AXIS_PLANE_DEG
     if near_plane:
         est.reasons.append("axis_in_camera_plane")
     est.K = np.linalg.solve(frame.T_left, K_n)
@@ -266,9 +278,14 @@ def view_pairs(n_views: int, pairs: str) -> list[tuple[int, int]]:
 
 
 def _given_F(F: Any, warnings: list[str]) -> np.ndarray:
-    F = np.asarray(F, dtype=float)
+    """A user's ``F``, checked: 3x3, finite, rank 2 (projected to rank 2 if nearly so)."""
+    what = "F: expected a non-zero 3x3 matrix of finite numbers"
+    try:
+        F = np.asarray(F, dtype=float)
+    except (TypeError, ValueError):
+        raise ValueError(f"{what}, got {F!r}") from None
     if F.shape != (3, 3) or not np.all(np.isfinite(F)) or not np.any(F):
-        raise ValueError(f"F: expected a non-zero 3x3 matrix of finite numbers, got {F!r}")
+        raise ValueError(f"{what}, got {F.tolist()!r}")
     s = np.linalg.svd(F, compute_uv=False)
     if s[1] <= 1e-12 * s[0]:
         raise ValueError("F: rank below 2, not a fundamental matrix")
@@ -363,6 +380,8 @@ def solve_stereo(
     ]
     if diag["mismatched_pairs"]:
         warnings.append("mismatched_pairs_excluded")
+    if inliers.sum() < th.MIN_POINTS_COLLINEATION:
+        return make_result(name, "insufficient_points", warnings, diag)
 
     # Step 2: the canonical frames (left, and right with the roles exchanged).
     Tl = hartley_normalisation(sm.x_left[inliers])

@@ -50,11 +50,12 @@ H_OUTLIER_FACTOR = 5.0
 residual is a tracking mismatch (the median is robust to up to half the points being
 bad; Gaussian noise alone stays below ~3x the median)."""
 
-H_SUSPECT_FACTOR = 3.0
+H_SUSPECT_FACTOR = 4.5
 """The least-squares fit over all points is suspected of mismatches (and the sampling
-run) when one residual exceeds this many times the median: a mismatch drags the fit
-and inflates the median, so the trigger is lower than the classification factor.
-Gaussian noise alone: the largest of 40 residuals is ~2.3x the median."""
+run) when one residual exceeds this many times the median. Simulated (40 points,
+0.3-2 px, no mismatches): the largest residual is 2.5x the median (median), 3.2x (90th
+percentile), 3.9x (99th); motions with 3 of 40 tracks mismatched: 6.7x (75th percentile)
+to several hundred times."""
 
 H_OUTLIER_FLOOR_PX = 1.0e-3
 """... and exceeds this absolute floor (pixels): far below any detector's precision,

@@ -12,7 +12,6 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from solver.collineation import (
-    _m_n,
     eq22_dual_conic,
     eq25_dual_conic,
     eq25_sigma_printed,
@@ -132,24 +131,10 @@ def test_eq25_sigma_as_printed_is_wrong() -> None:
     rng = np.random.default_rng(4)
     K, H, _ = _exact_H(rng, planar=True)
     J = jordan_vectors(H)
-    u3, u4, k = J.u3, J.u4, K[1, 1] / K[0, 0]
-    m, n = _m_n(J.u1, J.u2)
-    num = (
-        k**2 * m[2] * n[0] * u4[0]
-        + m[2] * n[1] * u4[1]
-        - u4[2] * (m[0] * n[0] * k**2 + m[1] * n[1])
-    )
-    den = (
-        k
-        * m[2]
-        * (
-            u3[0] * (u4[2] * m[0] - u4[0] * m[2])
-            - u3[1] * (u4[2] * m[1] - u4[1] * m[2])
-            + u3[2] * (u4[1] * m[0] - u4[0] * m[1])
-        )
-    )
-    sigma = eq25_dual_conic(J.u1, J.u2, u3, u4, k).sigma
-    assert abs((num / den) ** 2 - sigma) > 0.3 * sigma
+    k = K[1, 1] / K[0, 0]
+    sigma = eq25_dual_conic(J.u1, J.u2, J.u3, J.u4, k).sigma
+    printed = eq25_sigma_printed(J.u1, J.u2, J.u3, J.u4, k, corrected=False)
+    assert abs(printed - sigma) > 0.3 * sigma
 
 
 def test_level_camera_is_fine_for_eq25() -> None:

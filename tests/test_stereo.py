@@ -18,10 +18,10 @@ from sim_backend.stereo_rig import (
     box_scene,
     general_rig_poses,
     make_rig,
-    screw_motion_poses,
     seed001_scene,
     simulate_stereo,
 )
+from sim_backend.synthetic import single_axis_poses
 from solver.methods import METHODS, solve
 from solver.observations import ObservationError, parse_observations
 from solver.stereo import solve_stereo
@@ -162,7 +162,9 @@ def _scene_with_poses(seed: int, poses_of, baseline: float = WIDE_BASELINE_M, **
 def test_small_rotations_are_rejected() -> None:
     def poses(rng, target):
         start = general_rig_poses(rng, target, 1)[0]
-        return screw_motion_poses(start, [0.3, 0.5, 0.8], [0, 0.5, 1.0, 1.5], 0.3, target)
+        return single_axis_poses(
+            start, np.array([0.3, 0.5, 0.8]), target, np.array([0, 0.5, 1, 1.5]), 0.3
+        )
 
     doc, _ = _scene_with_poses(0, poses)
     result = solve_stereo(parse_observations(doc))
@@ -176,7 +178,7 @@ def test_an_axis_in_a_camera_coordinate_plane_is_rejected() -> None:
 
     def poses(rng, target):
         start = general_rig_poses(rng, target, 1)[0]
-        return screw_motion_poses(start, start[:3, 1], [0, 10, 20, 30], 0.3, target)
+        return single_axis_poses(start, start[:3, 1], target, np.array([0, 10, 20, 30]), 0.3)
 
     doc, _ = _scene_with_poses(1, poses)
     result = solve_stereo(parse_observations(doc))
@@ -298,6 +300,8 @@ def test_bad_input_is_refused_with_the_field() -> None:
         solve_stereo(obs, pairs="some")
     with pytest.raises(ValueError, match="F: expected"):
         solve_stereo(obs, F=np.eye(2))
+    with pytest.raises(ValueError, match="F: expected"):
+        solve_stereo(obs, F=[[1, 2, 3], [4, 5]])
     with pytest.raises(ValueError, match="F: rank"):
         solve_stereo(obs, F=np.diag([1.0, 0.0, 0.0]))
     with pytest.raises(ValueError, match="unknown option"):
@@ -339,3 +343,20 @@ def test_cli_solves_a_stereo_file(tmp_path, capsys) -> None:
     doc, _ = seed001_scene(np.random.default_rng(11), "planar", with_priors=False)
     path.write_text(json.dumps(doc))
     assert cli_main(["solve", str(path), "--method", "stereo"]) == 3  # missing_prior
+
+
+def test_cli_takes_a_formula_and_a_known_fundamental_matrix(tmp_path, capsys) -> None:
+    doc, truth = seed001_scene(np.random.default_rng(12), "general")
+    obs_path, f_path = tmp_path / "obs.json", tmp_path / "F.json"
+    obs_path.write_text(json.dumps(doc))
+    f_path.write_text(json.dumps(truth.rig.fundamental_matrix().tolist()))
+    args = ["solve", str(obs_path), "--formula", "eq25", "--fundamental", str(f_path), "--json"]
+    assert cli_main(args) == 0
+    result = json.loads(capsys.readouterr().out)
+    assert result["method"] == "stereo-planar" and result["diagnostics"]["F"]["source"] == "given"
+    assert _K_error(result, truth) < 1e-9
+    assert cli_main(["solve", str(obs_path)]) == 0  # auto: the stereo method, a summary
+    assert "alpha=" in capsys.readouterr().out
+    f_path.write_text("[[1, 2], [3, 4]]")
+    assert cli_main(["solve", str(obs_path), "--fundamental", str(f_path)]) == 2
+    assert "F: expected" in capsys.readouterr().err

@@ -14,7 +14,6 @@ from sim_backend.stereo_rig import (
     general_rig_poses,
     make_rig,
     planar_rig_poses,
-    screw_motion_poses,
     seed001_scene,
     simulate_stereo,
 )
@@ -75,17 +74,6 @@ def test_general_poses_are_screw_motions_and_planar_poses_are_planar() -> None:
         _, axis_cam, along_cam, _ = _screw(D_cam)
         assert abs(along_cam) < 1e-12
         assert np.min(np.abs(axis_cam)) > np.sin(np.radians(1.0))
-
-
-def test_screw_motion_poses_keep_the_chosen_axis_and_pitch() -> None:
-    rng = np.random.default_rng(3)
-    start = general_rig_poses(rng, np.array([1.0, 0.0, 0.3]), 1)[0]
-    axis = start[:3, 1]  # the camera's own y axis
-    poses = screw_motion_poses(start, axis, np.array([0.0, 10.0, 25.0]), pitch_m=0.1)
-    angle, axis_cam, along, _ = _screw(np.linalg.inv(poses[2]) @ poses[0])
-    assert angle == pytest.approx(25.0)
-    np.testing.assert_allclose(np.abs(axis_cam), [0, 1, 0], atol=1e-12)
-    assert abs(along) == pytest.approx(0.1 * np.radians(25.0))
 
 
 def test_observations_parse_and_match_the_truth() -> None:

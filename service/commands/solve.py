@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -11,7 +12,7 @@ from scipy.spatial.transform import Rotation
 
 from service.client import ServiceError, remote_solve
 from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail, read_observations
-from solver.methods import METHODS, solve
+from solver.methods import METHODS, pick_auto_method, solve
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -23,6 +24,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="substituted",
         choices=["substituted", "paper"],
         help="affine method: eq. (10) with eq. (9) substituted (default) or as printed",
+    )
+    p.add_argument(
+        "--formula",
+        default="auto",
+        choices=["auto", "eq22", "eq25"],
+        help="stereo method: seed 001's eq. (22) (general motions), eq. (25) (needs the "
+        "aspect_ratio prior), or auto (from the motions)",
+    )
+    p.add_argument(
+        "--fundamental",
+        metavar="F.json",
+        help="stereo method: a known fundamental matrix (JSON 3x3, x_right^T F x_left = 0)",
     )
     p.add_argument("--json", action="store_true", help="print the motioncal.result/1 JSON")
     p.add_argument("--server", metavar="URL", help="solve on a running motioncal service")
@@ -38,6 +51,13 @@ def run(args: argparse.Namespace) -> int:
     method = args.method
     if method == "affine" or (method == "auto" and obs.rig == "mono"):
         options["eq10"] = args.eq10
+    if (pick_auto_method(obs) if method == "auto" else method) == "stereo":
+        options["formula"] = args.formula
+        if args.fundamental:
+            try:
+                options["F"] = json.loads(Path(args.fundamental).read_text())
+            except (OSError, ValueError) as exc:
+                return fail(f"{args.fundamental}: cannot read a 3x3 JSON matrix: {exc}")
     try:
         if args.server:
             result = remote_solve(args.server, obs, method, args.eq10)
@@ -65,6 +85,13 @@ def summarise(result: dict[str, Any]) -> str:
         )
     if "K" in intr:
         lines.append("K        " + np.array2string(np.array(intr["K"]), precision=2))
+    for cam in ("left", "right"):
+        if cam in intr:
+            c = intr[cam]
+            lines.append(
+                f"{cam:8s} alpha={c['alpha']:.2f} k={c['k']:.4f} u0={c['u0']:.2f} "
+                f"v0={c['v0']:.2f} px ({c['motions_used']} motions)"
+            )
     if "dist" in intr:
         lines.append(f"dist     {np.array2string(np.array(intr['dist']), precision=5)}")
     if intr.get("uncertainty"):
