@@ -39,6 +39,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from solver import refine_thresholds as rth
+from solver import thresholds as th
 from solver.camera_model import camera_matrix, full_dist, project
 
 
@@ -121,7 +122,8 @@ def translation_and_points(
     ``a . x_camera = 0`` is linear in ``X`` and ``t``. The points are eliminated
     point by point (Schur complement), ``t`` solved from the reduced 3x3
     system, then every point back-substituted. Returns ``t``, the points
-    ``(k, 3)`` (base frame) and the reduced system's condition number.
+    ``(k, 3)`` (base frame; NaN for a point seen in fewer than two views) and
+    the reduced system's condition number.
     """
     T_tcp_base = np.linalg.inv(T_base_tcp)
     xy = normalised_rays(tracked.uv, K)
@@ -132,19 +134,26 @@ def translation_and_points(
     Bt = a  # coefficient of t
     beta = -np.einsum("lab,lb->la", a, c[tracked.view])
     k = tracked.n_points
+    # only points seen in two views or more carry information on t
+    use = np.bincount(tracked.point, minlength=k)[tracked.point] >= 2
+    p = tracked.point[use]
+    A, Bt, beta = A[use], Bt[use], beta[use]
     N_pp = np.zeros((k, 3, 3))
     N_pt = np.zeros((k, 3, 3))
     b_p = np.zeros((k, 3))
-    np.add.at(N_pp, tracked.point, np.einsum("lai,laj->lij", A, A))
-    np.add.at(N_pt, tracked.point, np.einsum("lai,laj->lij", A, Bt))
-    np.add.at(b_p, tracked.point, np.einsum("lai,la->li", A, beta))
+    np.add.at(N_pp, p, np.einsum("lai,laj->lij", A, A))
+    np.add.at(N_pt, p, np.einsum("lai,laj->lij", A, Bt))
+    np.add.at(b_p, p, np.einsum("lai,la->li", A, beta))
     N_tt = np.einsum("lai,laj->ij", Bt, Bt)
     b_t = np.einsum("lai,la->i", Bt, beta)
-    N_pp_inv = np.linalg.inv(N_pp)
+    ok = np.abs(np.linalg.det(N_pp)) > 1e-30
+    N_pp_inv = np.zeros_like(N_pp)
+    N_pp_inv[ok] = np.linalg.inv(N_pp[ok])
     S = N_tt - np.einsum("kai,kab,kbj->ij", N_pt, N_pp_inv, N_pt)
     rhs = b_t - np.einsum("kai,kab,kb->i", N_pt, N_pp_inv, b_p)
     t = np.linalg.solve(S, rhs)
     X = np.einsum("kab,kb->ka", N_pp_inv, b_p - N_pt @ t)
+    X[~ok] = np.nan
     return t, X, float(np.linalg.cond(S))
 
 
@@ -306,7 +315,7 @@ def initialise_with_K(
     axes = axes / np.linalg.norm(axes, axis=1, keepdims=True)
     spread = float(np.degrees(np.arccos(np.clip(np.abs(axes @ axes.T), 0, 1).min())))
     diag["max_axis_angle_deg"] = spread
-    if spread < 5.0:
+    if spread < th.MIN_AXIS_ANGLE_DEG:
         return Initialisation("degenerate_motion", diagnostics=diag)
     R_ct, chosen = _choose_rotations(cands, R_tcp)
     resid = [
@@ -329,9 +338,11 @@ def initialise(
     T_base_tcp: np.ndarray,
     image_size: tuple[int, int],
     focal_px: float | None = None,
+    K: np.ndarray | None = None,
 ) -> Initialisation:
     """The general initialisation (module text): the best of a grid of nominal
-    focal lengths, or ``focal_px`` alone when it is known."""
+    focal lengths; or ``focal_px`` alone when it is known; or a known camera
+    matrix ``K`` (e.g. seed 001's closed form for a stereo rig)."""
     w, h = image_size
     pairs = view_pairs(tracked, T_base_tcp, image_size)
     planar = sum(p.homography is not None for p in pairs)
@@ -342,14 +353,17 @@ def initialise(
     }
     if len(pairs) < 2:
         return Initialisation("degenerate_motion", diagnostics=diag)
-    focals = [focal_px] if focal_px else [g * w for g in rth.NOMINAL_FOCAL_GRID]
+    if K is not None:
+        cameras = [np.asarray(K, dtype=float)]
+    else:
+        focals = [focal_px] if focal_px else [g * w for g in rth.NOMINAL_FOCAL_GRID]
+        cameras = [camera_matrix(f, f, (w - 1) / 2.0, (h - 1) / 2.0) for f in focals]
     tried = []
     best: Initialisation | None = None
-    for f in focals:
-        K = camera_matrix(f, f, (w - 1) / 2.0, (h - 1) / 2.0)
-        cand = initialise_with_K(tracked, T_base_tcp, K, pairs)
+    for K_try in cameras:
+        cand = initialise_with_K(tracked, T_base_tcp, K_try, pairs)
         score = cand.diagnostics.get("median_reprojection_px", float("inf"))
-        tried.append({"focal_px": f, "median_reprojection_px": score})
+        tried.append({"focal_px": float(K_try[0, 0]), "median_reprojection_px": score})
         if cand.verdict == "ok" and (
             best is None or score < best.diagnostics["median_reprojection_px"]
         ):

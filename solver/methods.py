@@ -27,11 +27,16 @@ METHODS: dict[str, SolveFunction] = {
 
 
 def pick_auto_method(obs: Observations) -> str:
-    """``auto``: the closed form that fits the rig, then the perspective refinement
-    (``refine`` picks the closed form itself); a stereo rig without the
-    refinement's stereo support gets the stereo closed form alone."""
+    """``auto``: the closed form that fits the rig, then the perspective refinement.
+
+    A mono rig gets ``refine`` (which starts from seed 000's closed form, or
+    from :mod:`solver.initialise` where that refuses). A stereo rig keeps seed
+    001's closed form alone for now: ``refine`` does refine a stereo rig that
+    has robot poses (starting from seed 001's ``K``, ``K'``), but the stereo
+    method's own tests and CLI options still expect ``auto`` to mean it.
+    """
     if obs.rig == "stereo":
-        return "stereo" if "stereo" in METHODS else "refine"
+        return "stereo"
     return "refine"
 
 

@@ -56,12 +56,14 @@ from solver.camera_model import (
     DIST_TERMS,
     camera_matrix,
     full_dist,
+    project,
     project_with_jacobians,
     rotation_derivatives,
 )
 from solver.initialise import TrackedPoints, camera_poses, initialise, triangulate
 from solver.observations import Observations, complete_tracks, matrix_to_pose
 from solver.result import make_result, to_jsonable
+from solver.stereo import solve_stereo
 
 JacobianKind = Literal["analytic", "2-point", "3-point"]
 
@@ -461,10 +463,11 @@ class Objective:
             else:
                 cam, spec = state.camera, model.left
                 x_eval = x_cam
+            if not with_jacobian:
+                residual_parts.append((project(x_eval, cam.K, cam.dist) - obs.uv).ravel())
+                continue
             proj = project_with_jacobians(x_eval, cam.K, cam.dist)
             residual_parts.append((proj.uv - obs.uv).ravel())
-            if not with_jacobian:
-                continue
             # d pixels / d x_camera (through the right-from-left transform for the right camera)
             Jx = proj.d_x @ state.R_right_left if right else proj.d_x  # (m, 2, 3)
             cols = []
@@ -1021,6 +1024,7 @@ def fit_model(
     robust: bool = True,
     jacobian: JacobianKind = "analytic",
     lsmr_tol: float = rth.LSMR_TOL,
+    max_nfev: int = rth.MAX_EVALUATIONS,
 ) -> tuple[BAOutcome, BAModel, dict[str, Any]]:
     """The bundle adjustment with the distortion model chosen (``distortion``: a
     key of :data:`DISTORTION_MODELS` or ``auto``)."""
@@ -1030,14 +1034,16 @@ def fit_model(
                 f"distortion: expected one of {[*DISTORTION_MODELS, 'auto']}, got {distortion!r}"
             )
         model = _with_dist(model, DISTORTION_MODELS[distortion])
-        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol)
+        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev)
         return out, model, {"model": distortion, "selected_by": "option"}
     m0 = _with_dist(model, ())
-    o0 = bundle_adjust(data, m0, initial, robust, jacobian, lsmr_tol)
+    o0 = bundle_adjust(data, m0, initial, robust, jacobian, lsmr_tol, max_nfev)
     if not o0.converged:
         return o0, m0, {"model": "none", "selected_by": "auto: fit without distortion failed"}
     m1 = _with_dist(model, DISTORTION_MODELS["full"])
-    o1 = bundle_adjust(data, m1, replace(o0.state, corrections=None), robust, jacobian, lsmr_tol)
+    o1 = bundle_adjust(
+        data, m1, replace(o0.state, corrections=None), robust, jacobian, lsmr_tol, max_nfev
+    )
     # compare on the observations both fits keep, each with all of its parameters
     common = _inlier_mask(o0) & _inlier_mask(o1)
     r0 = pixel_residuals(o0.state, data, m0)[common]
@@ -1395,6 +1401,52 @@ def initial_state(
     return state, "ok", diag
 
 
+def initial_state_stereo(
+    obs: Observations, problem: Problem, **stereo_options: Any
+) -> tuple[BAState | None, str, dict[str, Any]]:
+    """Initial values for a stereo rig on a robot: ``K`` and ``K'`` from seed 001's
+    closed form (a nominal-focal grid where it fails), then each camera's
+    hand-eye transform by :func:`solver.initialise.initialise` with that ``K``;
+    ``T_right_left = T_right_tcp T_left_tcp^-1``; the points from the left camera."""
+    data = problem.data
+    assert data.right is not None
+    closed = solve_stereo(obs, **stereo_options)
+    diag: dict[str, Any] = {"method": "stereo+initialise", "stereo": {"verdict": closed["verdict"]}}
+    Ks: dict[str, np.ndarray | None] = {"left": None, "right": None}
+    if closed["verdict"] == "ok":
+        for cam in Ks:
+            Ks[cam] = np.array(closed["intrinsics"][cam]["K"], dtype=float)
+    inits = {}
+    for cam, observed in (("left", data.left), ("right", data.right)):
+        tracked = tracked_points(observed, data.n_points)
+        ini = initialise(tracked, data.T_base_tcp, obs.image_size, K=Ks[cam])
+        if ini.verdict != "ok" and Ks[cam] is not None:
+            ini = initialise(tracked, data.T_base_tcp, obs.image_size)
+        diag[cam] = {k: v for k, v in ini.diagnostics.items() if k != "candidates"}
+        if ini.verdict != "ok":
+            return None, ini.verdict, diag
+        inits[cam] = ini
+    L, R = inits["left"], inits["right"]
+    assert L.K is not None and L.R_camera_tcp is not None and L.t_camera_tcp is not None
+    assert R.K is not None and R.R_camera_tcp is not None and R.t_camera_tcp is not None
+    assert L.points_base is not None
+    R_rl = R.R_camera_tcp @ L.R_camera_tcp.T
+    t_rl = R.t_camera_tcp - R_rl @ L.t_camera_tcp
+    X = L.points_base.copy()
+    bad = ~np.isfinite(X).all(axis=1)
+    X[bad] = np.mean(X[~bad], axis=0)
+    state = BAState(
+        CameraState(L.K, np.zeros(5)),
+        L.R_camera_tcp,
+        L.t_camera_tcp,
+        X,
+        right=CameraState(R.K, np.zeros(5)),
+        R_right_left=R_rl,
+        t_right_left=t_rl,
+    )
+    return state, "ok", diag
+
+
 def solve_refine(
     obs: Observations,
     init: str = "auto",
@@ -1406,6 +1458,8 @@ def solve_refine(
     lsmr_tol: float = rth.LSMR_TOL,
     eq10: Eq10Form = "substituted",
     method_name: str = "refine",
+    max_nfev: int = rth.MAX_EVALUATIONS,
+    **stereo_options: Any,
 ) -> dict[str, Any]:
     """Closed form, then the bundle adjustment; a ``motioncal.result/1`` document.
 
@@ -1415,10 +1469,16 @@ def solve_refine(
     exact), ``"default"`` or ``(deg, mm)`` for per-view pose corrections with a
     Gaussian prior. ``depth_m``: the assumed scene depth that turns the affine
     magnification into a focal length; ``eq10`` the form of seed 000's eq. (10)
-    in the affine initialisation.
+    in the affine initialisation. A stereo rig (with robot poses) starts from
+    seed 001's closed form, ``stereo_options`` (``formula``, ``F``) passed to it.
+    ``max_nfev``: evaluations per optimisation stage.
     """
-    if obs.rig != "mono":
-        raise ValueError("refine: stereo rigs are refined by the 'stereo' initialisation")
+    if stereo_options and obs.rig != "stereo":
+        raise ValueError(f"unknown option(s) for a mono rig: {sorted(stereo_options)}")
+    missing = [i for i, v in enumerate(obs.views) if v.tcp_pose is None]
+    if missing:
+        diag0 = {"missing": f"views{missing[:5]}.tcp_pose (the refinement needs the robot poses)"}
+        return _refusal(method_name, "missing_prior", diag0)
     problem = flatten_observations(obs)
     data = problem.data
     diag: dict[str, Any] = {"views": data.n_views, "points": data.n_points}
@@ -1426,11 +1486,17 @@ def solve_refine(
         return _refusal(method_name, "insufficient_views", diag)
     if data.n_points < rth.MIN_POINTS_REFINE:
         return _refusal(method_name, "insufficient_points", diag)
-    state, verdict, idiag = initial_state(obs, problem, init, depth_m, eq10)
+    if obs.rig == "stereo":
+        state, verdict, idiag = initial_state_stereo(obs, problem, **stereo_options)
+    else:
+        state, verdict, idiag = initial_state(obs, problem, init, depth_m, eq10)
     diag["initialisation"] = idiag
     if state is None:
         return _refusal(method_name, verdict, diag)
-    model = BAModel(camera_spec(obs), pose_sigma=pose_prior(robot_pose_sigma))
-    outcome, model, ddiag = fit_model(data, model, state, distortion, robust, jacobian, lsmr_tol)
+    right = camera_spec(obs, right=True) if obs.rig == "stereo" else None
+    model = BAModel(camera_spec(obs), right, pose_prior(robot_pose_sigma))
+    outcome, model, ddiag = fit_model(
+        data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev
+    )
     diag["distortion_selection"] = ddiag
     return refinement_result(method_name, obs, problem, outcome, model, diag)

@@ -12,6 +12,7 @@ import pytest
 from scipy.optimize._numdiff import approx_derivative
 from scipy.spatial.transform import Rotation
 
+from sim_backend.stereo_rig import seed001_scene
 from sim_backend.synthetic import (
     PinholeCamera,
     planar_scene,
@@ -344,3 +345,52 @@ def test_uncertainty_of_an_exact_problem_scales_with_the_given_noise() -> None:
     u2 = estimate_uncertainty(outcome, sigma_px=2.0)
     assert u2.std("fx") == pytest.approx(2 * u1.std("fx"), rel=1e-9)
     assert isinstance(problem.data, BAData)
+
+
+# --------------------------------------------------------------------------- stereo rig
+
+
+def _stereo_errors(res: dict, truth) -> tuple[float, float, float, float]:
+    Kl, Kr = np.array(res["intrinsics"]["K"]), np.array(res["intrinsics"]["right"]["K"])
+    R = np.array(res["hand_eye"]["R_camera_tcp"])
+    rot = float(np.degrees(Rotation.from_matrix(R @ truth.T_left_tcp[:3, :3].T).magnitude()))
+    tr = float(np.linalg.norm(np.array(res["hand_eye"]["t_camera_tcp"]) - truth.T_left_tcp[:3, 3]))
+    t_rl = np.array(res["hand_eye"]["right_left"]["t_right_left"])
+    fx = max(
+        abs(Kl[0, 0] / truth.rig.left.K[0, 0] - 1), abs(Kr[0, 0] / truth.rig.right.K[0, 0] - 1)
+    )
+    return rot, tr, fx, float(np.linalg.norm(t_rl - truth.rig.T_right_left[:3, 3]))
+
+
+def test_stereo_rig_on_a_robot_is_exact_at_zero_noise() -> None:
+    doc, truth = seed001_scene(np.random.default_rng(30), n_views=8, n_points=60)
+    res = solve_refine(parse_observations(doc), distortion="none")
+    assert res["verdict"] == "ok"
+    assert res["diagnostics"]["initialisation"]["stereo"]["verdict"] == "ok"
+    rot, tr, fx, base = _stereo_errors(res, truth)
+    assert rot < 1e-9 and tr < 1e-11 and fx < 1e-11 and base < 1e-11
+    assert len(res["diagnostics"]["per_view_rms_px_right"]) == 8
+
+
+def test_noisy_stereo_refinement_matches_its_uncertainty() -> None:
+    rots, fxs = [], []
+    for trial in range(4):
+        doc, truth = seed001_scene(
+            np.random.default_rng(40 + trial), noise_px=0.5, n_views=8, n_points=60
+        )
+        res = solve_refine(parse_observations(doc), distortion="none")
+        assert res["verdict"] == "ok"
+        rot, _, fx, _ = _stereo_errors(res, truth)
+        rots.append(rot / res["hand_eye"]["uncertainty"]["rotation_deg"])
+        fxs.append(fx)
+    assert np.median(rots) < 2.0
+    # seed 001's closed form alone loses ~10-30 % on the focal length at this noise
+    assert np.median(fxs) < 0.01
+
+
+def test_stereo_without_robot_poses_needs_them() -> None:
+    doc, _ = seed001_scene(np.random.default_rng(31), n_views=5)
+    for view in doc["views"]:
+        del view["tcp_pose"]
+    res = solve_refine(parse_observations(doc))
+    assert res["verdict"] == "missing_prior" and "tcp_pose" in res["diagnostics"]["missing"]
