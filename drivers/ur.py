@@ -1,5 +1,5 @@
 """A Universal Robots e-series arm over ``ur_rtde``: :class:`URArm` implements
-:class:`drivers.interfaces.Arm` (selected by ``ur://HOST``).
+:class:`drivers.interfaces.Arm` (selected by ``ur://HOST``, :func:`open_ur_arm`).
 
 - ``RTDEReceiveInterface`` streams the actual TCP pose, joints, TCP speed,
   robot mode, safety status and runtime state; ``RTDEControlInterface``
@@ -57,6 +57,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import MotionError, MotionLimits
+from drivers.url_options import split_device_url
 from planner.kinematics import ROTATION_LEVER_ARM_M, URModel, forward, get_model, motion_duration
 from solver.observations import matrix_to_pose, pose_to_matrix
 
@@ -676,6 +677,13 @@ class URArm:
                 f"{math.degrees(angle):.2f} deg from the target {_fmt(target_pose)}"
             )
 
+    def settle(self) -> None:
+        """Wait until the arm is steady (the routine calls this before each grab;
+        :meth:`move_linear` has already done so when it returns)."""
+        if self._closed:
+            raise MotionError(f"the connection to the robot at {self.host} is closed")
+        self._settle()
+
     def _settle(self, ignore_problems: bool = False) -> None:
         """Wait until the actual TCP speed has stayed ~0 for :data:`SETTLE_HOLD_S`."""
         t_end = time.monotonic() + SETTLE_TIMEOUT_S
@@ -796,6 +804,22 @@ class URArm:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def open_ur_arm(url: str, limits: MotionLimits | None = None) -> URArm:
+    """The registry's entry: ``ur://HOST[?frequency=HZ&stream_timeout=S&lock_dir=DIR]``."""
+    host, options = split_device_url(url, "ur")
+    if not host:
+        raise ValueError(f"{url!r}: a UR arm URL names its controller, ur://HOST")
+    kwargs: dict[str, Any] = {}
+    if "frequency" in options:
+        kwargs["frequency"] = options.pop_float("frequency")
+    if "stream_timeout" in options:
+        kwargs["stream_timeout"] = options.pop_float("stream_timeout")
+    if "lock_dir" in options:
+        kwargs["lock_dir"] = options.pop_str("lock_dir")
+    options.finish()
+    return URArm(host.rstrip("/"), limits, **kwargs)
 
 
 def _quiet_disconnect(client: Any) -> None:

@@ -267,3 +267,16 @@ def test_limits_from_configuration(emu: EmulatorProcess, tmp_path: Path) -> None
     with pytest.raises(MotionError, match="closed"):
         arm.actual_tcp_pose()
     assert control_request(emu.host, {"op": "state"})["program"] is None  # stopScript on close
+
+
+def test_ur_urls(tmp_path: Path) -> None:
+    from drivers.registry import DeviceUrlError, open_arm
+
+    with pytest.raises(DeviceUrlError, match="names its controller"):
+        open_arm("ur://")
+    with pytest.raises(DeviceUrlError, match="unknown options"):
+        open_arm("ur://127.0.0.254?speed=3")
+    with pytest.raises(DeviceUrlError, match="not a number"):
+        open_arm("ur://127.0.0.254?frequency=fast")
+    with pytest.raises(MotionError, match="no RTDE answer"):
+        open_arm(f"ur://127.0.0.254?frequency=125&lock_dir={tmp_path}")

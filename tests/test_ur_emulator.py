@@ -8,8 +8,11 @@ with a traceback rather than letting it hang.
 from __future__ import annotations
 
 import faulthandler
+import signal
 import socket
 import struct
+import subprocess
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -22,7 +25,12 @@ import rtde_control
 import rtde_receive
 
 from planner.kinematics import forward, get_model, motion_duration
-from sim_backend.ur_emulator import EmulatorProcess
+from sim_backend.ur_emulator import (
+    EmulatorError,
+    EmulatorProcess,
+    control_request,
+    pick_loopback_host,
+)
 from sim_backend.ur_emulator.controller import Brake, Controller, Trapezoid
 from sim_backend.ur_emulator.protocol import HEADER, OUTPUT_FIELDS, Msg, read_message
 from solver.observations import matrix_to_pose, pose_to_matrix
@@ -69,10 +77,13 @@ def timed(fn: Callable[..., Any], *args: Any, timeout: float = 10.0) -> Any:
     return box["value"]
 
 
-@pytest.fixture
-def clients(emu: EmulatorProcess) -> Iterator[tuple[Any, Any]]:
-    r = rtde_receive.RTDEReceiveInterface(emu.host, 125.0)
-    c = rtde_control.RTDEControlInterface(emu.host, 125.0)
+@pytest.fixture(scope="class")
+def clients(emulator: EmulatorProcess) -> Iterator[tuple[Any, Any]]:
+    """One receive/control pair for a class of tests (each costs 0.5 s to disconnect
+    and 0.5 s more to destroy); the emulator is not reset between its tests."""
+    emulator.reset()
+    r = rtde_receive.RTDEReceiveInterface(emulator.host, 125.0)
+    c = rtde_control.RTDEControlInterface(emulator.host, 125.0)
     yield r, c
     disconnect_all(c, r)
 
@@ -250,37 +261,70 @@ def test_a_foreign_program_runs_and_ends(emu: EmulatorProcess) -> None:
 # ---------------------------------------------------------------- the ur_rtde client
 
 
-def test_connect_and_read_a_pose_consistent_with_the_joints(
-    emu: EmulatorProcess, clients: tuple[Any, Any]
-) -> None:
-    r, c = clients
-    assert c.isProgramRunning()
-    pose, q = r.getActualTCPPose(), r.getActualQ()
-    assert np.allclose(pose, emu.state()["actual_tcp_pose"], atol=1e-12)
-    assert np.allclose(pose_to_matrix(pose), forward(MODEL, q), atol=1e-9)
-    assert r.getRobotMode() == 7 and r.getSafetyMode() == 1 and r.getRuntimeState() == 2
-    t0 = r.getTimestamp()
-    time.sleep(0.2)
-    assert r.getTimestamp() - t0 == pytest.approx(0.2, abs=0.05)
+class TestTheClient:
+    """``rtde_receive`` and ``rtde_control`` against the emulator, in this order (the
+    last test's failing IK stops the control program)."""
 
+    def test_connect_and_read_a_pose_consistent_with_the_joints(
+        self, emulator: EmulatorProcess, clients: tuple[Any, Any]
+    ) -> None:
+        r, c = clients
+        assert c.isProgramRunning()
+        pose, q = r.getActualTCPPose(), r.getActualQ()
+        assert np.allclose(pose, emulator.state()["actual_tcp_pose"], atol=1e-12)
+        assert np.allclose(pose_to_matrix(pose), forward(MODEL, q), atol=1e-9)
+        assert r.getRobotMode() == 7 and r.getSafetyMode() == 1 and r.getRuntimeState() == 2
+        t0 = r.getTimestamp()
+        time.sleep(0.2)
+        assert r.getTimestamp() - t0 == pytest.approx(0.2, abs=0.05)
 
-def test_moveL_reaches_the_target_in_real_time(
-    emu: EmulatorProcess, clients: tuple[Any, Any]
-) -> None:
-    r, c = clients
-    start = r.getActualTCPPose()
-    target = [start[0] + 0.10, start[1] + 0.05, start[2] - 0.05, *start[3:]]
-    distance = float(np.linalg.norm(np.subtract(target[:3], start[:3])))
-    t0 = time.monotonic()
-    assert timed(c.moveL, target, 0.1, 0.5)
-    elapsed = time.monotonic() - t0
-    expected = motion_duration(distance, 0.1, 0.5)
-    assert expected <= elapsed < expected + 0.4
-    wait_steady(r)
-    assert np.allclose(r.getActualTCPPose(), target, atol=1e-9)
-    assert np.allclose(pose_to_matrix(target), forward(MODEL, r.getActualQ()), atol=1e-9)
-    moves = [cmd for cmd in emu.commands() if cmd["name"] == "movel"]
-    assert moves[-1]["pose"] == pytest.approx(target) and moves[-1]["v"] == 0.1
+    def test_moveL_reaches_the_target_in_real_time(
+        self, emulator: EmulatorProcess, clients: tuple[Any, Any]
+    ) -> None:
+        r, c = clients
+        start = r.getActualTCPPose()
+        target = [start[0] + 0.10, start[1] + 0.05, start[2] - 0.05, *start[3:]]
+        distance = float(np.linalg.norm(np.subtract(target[:3], start[:3])))
+        t0 = time.monotonic()
+        assert timed(c.moveL, target, 0.1, 0.5)
+        elapsed = time.monotonic() - t0
+        expected = motion_duration(distance, 0.1, 0.5)
+        assert expected <= elapsed < expected + 0.4
+        wait_steady(r)
+        assert np.allclose(r.getActualTCPPose(), target, atol=1e-9)
+        assert np.allclose(pose_to_matrix(target), forward(MODEL, r.getActualQ()), atol=1e-9)
+        moves = [cmd for cmd in emulator.commands() if cmd["name"] == "movel"]
+        assert moves[-1]["pose"] == pytest.approx(target) and moves[-1]["v"] == 0.1
+
+    def test_stop_mid_motion(self, emulator: EmulatorProcess, clients: tuple[Any, Any]) -> None:
+        r, c = clients
+        start = r.getActualTCPPose()
+        target = [start[0], start[1] + 0.3, *start[2:]]
+        assert timed(c.moveL, target, 0.1, 0.5, True)
+        assert c.getAsyncOperationProgressEx().isAsyncOperationRunning()
+        time.sleep(0.6)
+        timed(c.stopL, 2.0)
+        wait_steady(r)
+        y = r.getActualTCPPose()[1]
+        assert start[1] + 0.01 < y < target[1] - 0.1  # stopped about a third of the way
+        assert not c.getAsyncOperationProgressEx().isAsyncOperationRunning()
+        assert [cmd["name"] for cmd in emulator.commands()[-2:]] == ["movel", "stopl"]
+        assert not emulator.state()["moving"]
+
+    def test_inverse_kinematics(self, emulator: EmulatorProcess, clients: tuple[Any, Any]) -> None:
+        r, c = clients
+        pose = list(r.getActualTCPPose())
+        pose[0] += 0.08
+        q = timed(c.getInverseKinematics, pose)
+        assert np.allclose(forward(MODEL, q), pose_to_matrix(pose), atol=1e-9)
+        assert timed(c.getInverseKinematicsHasSolution, pose) is True
+        far = [1.5, 0.0, 0.5, *pose[3:]]
+        assert timed(c.getInverseKinematicsHasSolution, far) is False
+        assert c.isProgramRunning()
+        # like the real controller, a failing get_inverse_kin is a runtime error of the script
+        assert timed(c.getInverseKinematics, far) == []
+        assert not c.isProgramRunning()
+        assert emulator.state()["runtime_state"] == "STOPPED"
 
 
 def test_moveJ_and_the_upper_register_range(emu: EmulatorProcess) -> None:
@@ -302,33 +346,27 @@ def test_moveJ_and_the_upper_register_range(emu: EmulatorProcess) -> None:
         disconnect_all(c, r)
 
 
-def test_inverse_kinematics(emu: EmulatorProcess, clients: tuple[Any, Any]) -> None:
-    r, c = clients
-    pose = list(r.getActualTCPPose())
-    pose[0] += 0.08
-    q = timed(c.getInverseKinematics, pose)
-    assert np.allclose(forward(MODEL, q), pose_to_matrix(pose), atol=1e-9)
-    assert timed(c.getInverseKinematicsHasSolution, pose) is True
-    far = [1.5, 0.0, 0.5, *pose[3:]]
-    assert timed(c.getInverseKinematicsHasSolution, far) is False
-    assert c.isProgramRunning()
-    # like the real controller, a failing get_inverse_kin is a runtime error of the script
-    assert timed(c.getInverseKinematics, far) == []
-    assert not c.isProgramRunning()
-    assert emu.state()["runtime_state"] == "STOPPED"
-
-
-def test_stop_mid_motion(emu: EmulatorProcess, clients: tuple[Any, Any]) -> None:
-    r, c = clients
-    start = r.getActualTCPPose()
-    target = [start[0], start[1] + 0.3, *start[2:]]
-    assert timed(c.moveL, target, 0.1, 0.5, True)
-    assert c.getAsyncOperationProgressEx().isAsyncOperationRunning()
-    time.sleep(0.6)
-    timed(c.stopL, 2.0)
-    wait_steady(r)
-    y = r.getActualTCPPose()[1]
-    assert start[1] + 0.01 < y < target[1] - 0.1  # stopped about a third of the way
-    assert not c.getAsyncOperationProgressEx().isAsyncOperationRunning()
-    assert [cmd["name"] for cmd in emu.commands()[-2:]] == ["movel", "stopl"]
-    assert not emu.state()["moving"]
+def test_motioncal_sim_ur_runs_in_the_foreground() -> None:
+    host = pick_loopback_host()
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "sim", "ur", "--host", host, "--model", "ur10e"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+    )
+    try:
+        deadline = time.monotonic() + 15
+        while True:
+            try:
+                assert control_request(host, {"op": "ping"}, timeout=0.5)["model"] == "ur10e"
+                break
+            except EmulatorError:
+                assert proc.poll() is None and time.monotonic() < deadline
+                time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        assert proc.wait(10) == 0
+        assert proc.stdout is not None
+        assert f"UR emulator (ur10e) on {host}" in proc.stdout.read().decode()
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait(5)

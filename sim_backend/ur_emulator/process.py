@@ -179,11 +179,12 @@ class EmulatorProcess:
         kind: str,
         *,
         delay: float = 0.0,
-        on_motion: bool = False,
+        on_motion: int = 0,
         duration: float | None = None,
     ) -> None:
         """Schedule a fault: ``protective_stop``, ``emergency_stop``, ``drop_connection``,
-        ``freeze_stream`` (see :mod:`sim_backend.ur_emulator.servers`)."""
+        ``freeze_stream``, ``delay`` s from now or after the ``on_motion``-th motion from
+        now starts (see :meth:`sim_backend.ur_emulator.servers.Emulator.inject`)."""
         self.request("fault", kind=kind, delay=delay, on_motion=on_motion, duration=duration)
 
     def clear(self) -> None:

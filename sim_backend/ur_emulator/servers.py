@@ -22,8 +22,8 @@ RTDE connections open at that moment neither send data packages nor read
 what the client sends, and new RTDE connections are refused, for
 ``duration`` seconds or until ``clear``; the dashboard and script ports keep
 working and a motion in progress goes on). Each can fire now, after a delay,
-or a delay after the next motion starts (``on_motion``), so a test can hit a
-motion in progress.
+or a delay after the N-th motion from now starts (``on_motion=N``), so a test
+can hit a given motion in progress.
 
 Refusing connections during an outage or a freeze matters for the client:
 ``ur_rtde``'s control interface reconnects by itself when its stream stops,
@@ -206,16 +206,18 @@ class Emulator:
         kind: str,
         *,
         delay: float = 0.0,
-        on_motion: bool = False,
+        on_motion: int = 0,
         duration: float | None = None,
     ) -> None:
-        """Schedule fault ``kind`` (one of :data:`FAULT_KINDS`)."""
+        """Schedule fault ``kind`` (one of :data:`FAULT_KINDS`): ``delay`` seconds from
+        now, or with ``on_motion=N`` ``delay`` seconds after the N-th motion from now
+        starts (``True`` counts as 1)."""
         if kind not in FAULT_KINDS:
             raise ValueError(f"unknown fault {kind!r}; known: {', '.join(FAULT_KINDS)}")
-        entry = {"kind": kind, "duration": duration, "delay": float(delay)}
+        entry: dict[str, Any] = {"kind": kind, "duration": duration, "delay": float(delay)}
         with self._conn_lock:
-            if on_motion:
-                entry["armed"] = True
+            if int(on_motion) > 0:
+                entry["motions_to_go"] = int(on_motion)
             else:
                 entry["at"] = time.monotonic() + float(delay)
             self._pending.append(entry)
@@ -224,8 +226,11 @@ class Emulator:
     def _on_motion(self, motion: Motion) -> None:
         with self._conn_lock:
             for entry in self._pending:
-                if entry.pop("armed", False):
-                    entry["at"] = time.monotonic() + entry["delay"]
+                if "motions_to_go" in entry:
+                    entry["motions_to_go"] -= 1
+                    if entry["motions_to_go"] == 0:
+                        del entry["motions_to_go"]
+                        entry["at"] = time.monotonic() + entry["delay"]
 
     def _fault_clock(self) -> None:
         while not self._shutdown.wait(0.002):
@@ -371,7 +376,8 @@ class Emulator:
 
         ops: ``ping``; ``state`` (joints, poses, modes, command counts);
         ``commands`` (every script command executed, optional ``since`` index);
-        ``events``; ``fault`` (``kind``, ``delay``, ``on_motion``, ``duration``);
+        ``events``; ``fault`` (``kind``, ``delay``, ``on_motion`` (a count of motions),
+        ``duration``);
         ``clear``; ``reset`` (faults cleared, controller as after boot);
         ``release_emergency_stop``; ``shutdown``.
         """
@@ -393,7 +399,7 @@ class Emulator:
             self.inject(
                 str(request.get("kind")),
                 delay=float(request.get("delay", 0.0)),
-                on_motion=bool(request.get("on_motion", False)),
+                on_motion=int(request.get("on_motion", 0)),
                 duration=request.get("duration"),
             )
             return {"ok": True}
