@@ -159,7 +159,9 @@ def solve_eq9(N: np.ndarray, R: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``X_1`` up to scale (unit Frobenius norm) from eq. (9) by SVD; and the
     system's singular values (descending)."""
     A = eq9_system(N, R)
-    _, s, Vt = np.linalg.svd(A)
+    # the thin SVD has the same s and Vt when A has 9 rows or more, and is ~40x faster
+    # (a full U is 6(n-1) x 6(n-1); multithreaded OpenBLAS takes ~9 ms for it at 20 views)
+    _, s, Vt = np.linalg.svd(A, full_matrices=A.shape[0] < A.shape[1])
     return Vt[-1].reshape(3, 3, order="F"), s
 
 
