@@ -7,7 +7,6 @@ emulator's own command log shows what the driver sent.
 
 from __future__ import annotations
 
-import faulthandler
 import json
 import math
 import subprocess
@@ -19,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import test_ur_emulator as shared
 
 from drivers.interfaces import Arm, MotionError, MotionLimits
 from drivers.ur import ArmBusyError, URArm
@@ -26,20 +26,8 @@ from planner.kinematics import forward, get_model, motion_duration
 from sim_backend.ur_emulator import EmulatorProcess, control_request
 from solver.observations import pose_to_matrix
 
-HANG_LIMIT_S = 60.0
-
-
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(HANG_LIMIT_S, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-@pytest.fixture(scope="module")
-def emulator() -> Iterator[EmulatorProcess]:
-    with EmulatorProcess(unlock_hold_s=0.2) as emu:
-        yield emu
+_watchdog = shared._watchdog  # the shared pytest fixtures: no hang, one emulator
+emulator = shared.emulator
 
 
 @pytest.fixture

@@ -35,12 +35,13 @@ from sim_backend.ur_emulator.controller import Brake, Controller, Trapezoid
 from sim_backend.ur_emulator.protocol import HEADER, OUTPUT_FIELDS, Msg, read_message
 from solver.observations import matrix_to_pose, pose_to_matrix
 
-HANG_LIMIT_S = 60.0
+HANG_LIMIT_S = 90.0
 MODEL = get_model("ur5e")
 
 
 @pytest.fixture(autouse=True)
 def _watchdog() -> Iterator[None]:
+    """End the run with a traceback rather than hang (also the other UR test modules')."""
     faulthandler.dump_traceback_later(HANG_LIMIT_S, exit=True)
     yield
     faulthandler.cancel_dump_traceback_later()
@@ -48,6 +49,7 @@ def _watchdog() -> Iterator[None]:
 
 @pytest.fixture(scope="module")
 def emulator() -> Iterator[EmulatorProcess]:
+    """One emulator process per module (imported by the other UR test modules)."""
     with EmulatorProcess(unlock_hold_s=0.2) as emu:
         yield emu
 

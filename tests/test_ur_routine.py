@@ -6,15 +6,14 @@ ending it cleanly: arm stopped, error named, the views gathered so far kept.
 
 from __future__ import annotations
 
-import faulthandler
 import json
 import time
-from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import pytest
+import test_ur_emulator as shared
 from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import MotionLimits
@@ -25,7 +24,6 @@ from service.routine import RoutineOutcome, plan_request_for, run_routine
 from sim_backend.ur_emulator import EmulatorProcess
 from solver.observations import parse_observations
 
-HANG_LIMIT_S = 90.0
 SPEED, ACCELERATION = 0.5, 2.0
 """Faster than the routine's defaults (the emulated arm moves in real time)."""
 LIMITS = MotionLimits(max_speed=SPEED, max_acceleration=ACCELERATION)
@@ -35,17 +33,8 @@ HAND_EYE_TOLERANCE_DEG = 1.0
 these views; 1 deg is the margin for this one seeded run."""
 
 
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    faulthandler.dump_traceback_later(HANG_LIMIT_S, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-@pytest.fixture(scope="module")
-def emulator() -> Iterator[EmulatorProcess]:
-    with EmulatorProcess(unlock_hold_s=0.2) as emu:
-        yield emu
+_watchdog = shared._watchdog  # the shared pytest fixtures: no hang, one emulator
+emulator = shared.emulator
 
 
 def routine(

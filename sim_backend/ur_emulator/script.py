@@ -51,6 +51,9 @@ SCRIPT_PERIOD_S = 0.002
 REALTIME_COMMANDS = frozenset({6, 9, 10, 11, 24, 25, 26, 27, 38, 58, 66, 67, 68, 69, 70, 71})
 """Commands the script processes and answers 'ready' to without the done handshake."""
 
+MOVES = {1: ("movej", "q"), 2: ("movej_ik", "pose"), 3: ("movel", "pose"), 4: ("movel_fk", "q")}
+"""Motion commands: name, and what their six input doubles are (then speed, acceleration)."""
+
 READY, DONE = 1, 2
 _OFFSET = re.compile(r"reg_offset_int\s*=\s*(?:#[^\n]*\n)?\s*(\d+)")
 _PROGRAM = re.compile(r"^def\s+(\w+)\s*\(\s*\)\s*:\s*$", re.MULTILINE)
@@ -229,24 +232,17 @@ class RTDEControlProgram:
         """Execute command ``cmd``; False ends the program (stop script)."""
         a = self.in_double
         asynchronous = self.in_int(1) == 1
-        if cmd == 1:
-            q, v, acc = a(0, 6), a(6)[0], a(7)[0]
-            self.ctl.log_command(cmd, "movej", q=q, v=v, a=acc, asynchronous=asynchronous)
-            self._move(self.ctl.plan_joint(q, v, acc), asynchronous)
-        elif cmd == 2:
-            pose, v, acc = a(0, 6), a(6)[0], a(7)[0]
-            self.ctl.log_command(cmd, "movej_ik", pose=pose, v=v, a=acc, asynchronous=asynchronous)
-            q = self._ik(pose, None, "movej_ik")
-            self._move(self.ctl.plan_joint(q.tolist(), v, acc), asynchronous)
-        elif cmd == 3:
-            pose, v, acc = a(0, 6), a(6)[0], a(7)[0]
-            self.ctl.log_command(cmd, "movel", pose=pose, v=v, a=acc, asynchronous=asynchronous)
-            self._move(self.ctl.plan_linear(pose, v, acc), asynchronous)
-        elif cmd == 4:
-            q, v, acc = a(0, 6), a(6)[0], a(7)[0]
-            self.ctl.log_command(cmd, "movel_fk", q=q, v=v, a=acc, asynchronous=asynchronous)
-            pose = matrix_to_pose(self.ctl.fk(np.asarray(q)))
-            self._move(self.ctl.plan_linear(pose, v, acc), asynchronous)
+        if cmd in MOVES:
+            name, arg = MOVES[cmd]
+            target, v, acc = a(0, 6), a(6)[0], a(7)[0]
+            details = {arg: target, "v": v, "a": acc, "asynchronous": asynchronous}
+            self.ctl.log_command(cmd, name, **details)
+            if cmd == 2:  # movej to the IK solution of a pose
+                target = self._ik(target, None, name).tolist()
+            elif cmd == 4:  # movel to the pose of joints
+                target = matrix_to_pose(self.ctl.fk(np.asarray(target)))
+            plan = self.ctl.plan_joint if cmd in (1, 2) else self.ctl.plan_linear
+            self._move(plan(target, v, acc), asynchronous)
         elif cmd == 29:
             pose = a(0, 6)
             self.ctl.log_command(cmd, "set_tcp", pose=pose)
