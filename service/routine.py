@@ -348,6 +348,9 @@ def run_routine(
         outcome.error = _describe(exc, state, total)
         emit("failed", error=outcome.error)
         return outcome
+    except BaseException:  # KeyboardInterrupt, SystemExit: stop the arm, then let it go
+        arm.stop()
+        raise
     finally:
         watcher.close()
 

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 
 import cv2
 import numpy as np
+from scipy.interpolate import RectBivariateSpline
 
 from sim_backend.scene3d import Facet, Scene
 
@@ -31,6 +32,10 @@ NEAR_PLANE_M = 0.01
 
 DISTORTION_MARGIN_PX = 4
 """Extra canvas around the undistorted positions of the image's pixels."""
+
+DISTORTION_GRID_PX = 16
+"""Spacing of the grid on which the undistortion is computed exactly; a bicubic
+spline in between is within 1e-4 px for lens distortions of a few pixels."""
 
 
 @dataclass(frozen=True)
@@ -48,12 +53,20 @@ def make_canvas(K: np.ndarray, dist: np.ndarray | None, image_size: tuple[int, i
     w, h = image_size
     if dist is None or not np.any(np.asarray(dist) != 0):
         return Canvas(np.asarray(K, float), (w, h), None, None)
-    u, v = np.meshgrid(np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64))
+    # undistorted positions on a coarse grid (covering the image), cubic in between
+    step = DISTORTION_GRID_PX
+    gu = np.arange(-step, w + 2 * step, step, dtype=np.float64)
+    gv = np.arange(-step, h + 2 * step, step, dtype=np.float64)
+    u, v = np.meshgrid(gu, gv)
     pix = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
-    ideal = cv2.undistortPoints(
+    coarse = cv2.undistortPoints(
         pix, K, np.asarray(dist, float), P=K,
-        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-6),
-    ).reshape(h, w, 2)  # fmt: skip
+        criteria=(cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-9),
+    ).reshape(len(gv), len(gu), 2)  # fmt: skip
+    rows, cols = np.arange(h, dtype=np.float64), np.arange(w, dtype=np.float64)
+    ideal = np.stack(
+        [RectBivariateSpline(gv, gu, coarse[..., k])(rows, cols) for k in (0, 1)], axis=-1
+    )
     lo = np.floor(ideal.reshape(-1, 2).min(axis=0)) - DISTORTION_MARGIN_PX
     hi = np.ceil(ideal.reshape(-1, 2).max(axis=0)) + DISTORTION_MARGIN_PX
     lo = np.minimum(lo, 0)

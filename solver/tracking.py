@@ -11,7 +11,7 @@ point in every view:
    started from a prediction by a homography fitted to ORB matches between the
    two views (so that motions of a few hundred pixels are followed too), with a
    forward-backward consistency check;
-3. geometric outlier rejection: RANSAC (MAGSAC++) on the epipolar constraint
+3. geometric outlier rejection: a robust fit (LMedS) of the epipolar geometry
    between the first view and each later one; a track that fails it anywhere is
    removed from every view (a mismatch may have started earlier);
 4. stereo: every left point is matched into the right image (Lucas-Kanade from
@@ -40,6 +40,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from solver.epipolar import robust_fundamental
 from solver.observations import FORMAT, pose_to_matrix
 
 # ---- parameters (each with how it was chosen) --------------------------------
@@ -52,6 +53,10 @@ CORNER_QUALITY = 0.01
 """``goodFeaturesToTrack`` quality level (fraction of the strongest corner)."""
 
 MIN_CORNER_DISTANCE_PX = 10.0
+
+SUBPIXEL_MAX_SHIFT_PX = 1.0
+"""A corner that ``cornerSubPix`` moves further than this from its pixel is not a
+well-defined corner (an edge, a saddle of blurred blobs): it is dropped."""
 """Spacing of detected corners: KLT windows of 21 px overlap by half at most."""
 
 KLT_WINDOW_PX = 21
@@ -77,6 +82,10 @@ EPIPOLAR_MAX_PX = 1.5
 uncorrected lens distortion of a few pixels at the corners bends epipolar lines
 by up to ~1 px, which must not be taken for an outlier; a mismatch is off by
 several pixels."""
+
+MIN_EPIPOLAR_MATCHES = 15
+"""Fewer matches than this between two views are not tested against each other:
+the 8-point samples of a robust fit need several times their size."""
 
 ORB_FEATURES = 2000
 ORB_FAST_THRESHOLD = 5
@@ -235,8 +244,10 @@ def detect_corners(image: np.ndarray, options: TrackingOptions) -> np.ndarray:
     if corners is None:
         return np.zeros((0, 2), np.float32)
     criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
-    corners = cv2.cornerSubPix(image, corners.astype(np.float32), (5, 5), (-1, -1), criteria)
-    return corners.reshape(-1, 2)
+    pixel = corners.reshape(-1, 2).astype(np.float32)
+    refined = cv2.cornerSubPix(image, pixel.copy(), (5, 5), (-1, -1), criteria)
+    stable = np.linalg.norm(refined - pixel, axis=1) <= SUBPIXEL_MAX_SHIFT_PX
+    return refined[stable]
 
 
 @dataclass(frozen=True)
@@ -634,18 +645,20 @@ def _local_affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
 def epipolar_inliers(
     pts_a: np.ndarray, pts_b: np.ndarray, threshold_px: float
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """RANSAC (MAGSAC++) fundamental matrix between two point sets: the inlier mask and
-    ``F`` (``x_b^T F x_a = 0``); all inliers and ``None`` when there are too few points."""
+    """Matches within ``threshold_px`` (Sampson distance) of the epipolar geometry
+    fitted robustly to them (:func:`solver.epipolar.robust_fundamental`: LMedS on
+    normalised 8-point samples, polished), and ``F`` (``x_b^T F x_a = 0``); all
+    inliers and ``None`` when there are too few matches to decide.
+
+    A scene dominated by one plane (or parallel planes) leaves the epipole weakly
+    determined: a mismatch displaced like the parallax of another epipole then
+    passes. The test is a safeguard; the solvers' residual tests decide last.
+    """
     n = len(pts_a)
-    if n < 15:
+    if n < MIN_EPIPOLAR_MATCHES:
         return np.ones(n, bool), None
-    F, mask = cv2.findFundamentalMat(
-        pts_a.astype(np.float64), pts_b.astype(np.float64), cv2.USAC_MAGSAC, threshold_px,
-        0.9999, 20000,
-    )  # fmt: skip
-    if F is None or mask is None or F.shape != (3, 3):
-        return np.ones(n, bool), None
-    return mask.ravel().astype(bool), F
+    estimate = robust_fundamental(np.asarray(pts_a, float), np.asarray(pts_b, float))
+    return np.abs(estimate.residuals_px) <= threshold_px, estimate.F
 
 
 def epipolar_distance(F: np.ndarray, pts_a: np.ndarray, pts_b: np.ndarray) -> np.ndarray:
@@ -754,8 +767,8 @@ def track_views(
         image, right = load(view)
         if parent < 0:
             first_pts = detect_corners(image, options).astype(np.float64)
-            templates = make_templates(image, first_pts)
-            first_pts = first_pts[templates.valid]
+            if len(first_pts):
+                first_pts = first_pts[make_templates(image, first_pts).valid]
             if len(first_pts) == 0:
                 raise TrackingError("no corners detected in the first view")
             templates = make_templates(image, first_pts)
