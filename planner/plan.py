@@ -37,6 +37,7 @@ import itertools
 import math
 import time
 from dataclasses import dataclass, field, replace
+from functools import cached_property
 from typing import Any
 
 import numpy as np
@@ -62,7 +63,14 @@ from planner.predict import (
     predict,
     start_depth,
 )
-from planner.views import ViewCamera, ViewDesign, Visibility, designed_camera_pose, visibility
+from planner.views import (
+    StartFrame,
+    ViewCamera,
+    ViewDesign,
+    Visibility,
+    designed_camera_pose,
+    visibility,
+)
 from solver import thresholds as th
 from solver.observations import matrix_to_pose, pose_to_matrix
 from solver.result import to_jsonable
@@ -147,6 +155,10 @@ class _Setup:
     @property
     def T_base_camera_start(self) -> np.ndarray:
         return self.scene.camera_poses(self.T_base_tcp_start[None])[0]
+
+    @cached_property
+    def start_frame(self) -> StartFrame:
+        return StartFrame.of(self.T_base_camera_start, self.scene.centre_base)
 
 
 def _finite(value: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
@@ -512,8 +524,8 @@ def _evaluate(T_base_tcp: np.ndarray, setup: _Setup) -> Plan:
             f"{n} position(s); the method needs {th.MIN_VIEWS_AFFINE} "
             "(two motions, seed 000 section 3)",
         )
-    pred = predict(T_base_tcp, setup.scene, req.noise_px, req.seed) if n >= 2 else {}
-    if n >= 2 and pred.get("motions") is not None:
+    pred = predict(T_base_tcp, setup.scene, req.noise_px, req.seed)
+    if pred["motions"] is not None:
         centres = [v.centre_px for v in vis if v.centre_px is not None]
         shift = (
             max(float(np.linalg.norm(np.subtract(c, centres[0]))) for c in centres)
@@ -671,9 +683,7 @@ def _realise(
                     azimuth=d.azimuth + math.radians(daz),
                     shift_px=(d.shift_px[0] * tilt_f, d.shift_px[1] * tilt_f),
                 )
-                T = designed_camera_pose(
-                    setup.T_base_camera_start, setup.scene.centre_base, setup.scene.camera, trial
-                )
+                T = designed_camera_pose(setup.start_frame, setup.scene.camera, trial)
                 if _view_ok(T, setup, q_start):
                     found = (trial, T)
                     break
@@ -689,12 +699,7 @@ def _realise(
 def _camera_poses(setup: _Setup, designs: list[ViewDesign]) -> np.ndarray:
     """``T_base_camera`` of designed views ``(m, 4, 4)``."""
     return np.stack(
-        [
-            designed_camera_pose(
-                setup.T_base_camera_start, setup.scene.centre_base, setup.scene.camera, d
-            )
-            for d in designs
-        ]
+        [designed_camera_pose(setup.start_frame, setup.scene.camera, d) for d in designs]
     )
 
 

@@ -196,19 +196,38 @@ def monte_carlo(
 def predict(
     T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int
 ) -> dict[str, Any]:
-    """Everything above for one plan (see the module docstring); JSON-ready values."""
+    """Everything above for one plan (see the module docstring); JSON-ready values, the
+    same keys always (``None`` where nothing can be predicted: fewer than two poses, or
+    the scene not in front of the first camera)."""
     depth = start_depth(scene, T_base_tcp)
-    if not depth > scene.radius or len(T_base_tcp) < 2:
-        return {"noise_px": noise_px, "rotation_error_deg": None, "eq9_singular_values": None}
-    out = conditioning(T_base_tcp, scene, depth)
-    out.update(monte_carlo(T_base_tcp, scene, noise_px, seed))
-    bias, verdict = perspective_bias(T_base_tcp, scene)
-    out["perspective_bias_deg"] = bias
-    out["perspective_solver_verdict"] = verdict
-    out["model"] = {
-        "camera": "affine, equivalent to the stated field of view at the start's distance",
-        "scene": "points on three faces of the cube inscribed in the scene ball",
-        "start_depth_m": depth,
-        "focal_px": scene.camera.focal_px.tolist(),
+    out: dict[str, Any] = {
+        "motions": None,
+        "eq9_singular_values": None,
+        "eq9_second_smallest_relative": None,
+        "eq10_singular_values": None,
+        "eq10_condition": None,
+        "rotation_error_deg": None,
+        "rotation_error_p90_deg": None,
+        "solver_ok_fraction": None,
+        "flip_fraction": None,
+        "solver_verdicts": {},
+        "trials": 0,
+        "tracks": mg.PREDICTION_TRACKS,
+        "noise_px": noise_px,
+        "perspective_bias_deg": None,
+        "perspective_solver_verdict": None,
+        "model": {
+            "camera": "affine, equivalent to the stated field of view at the start's distance",
+            "scene": "points on three faces of the cube inscribed in the scene ball",
+            "start_depth_m": depth,
+            "focal_px": scene.camera.focal_px.tolist(),
+        },
     }
+    if not depth > scene.radius or len(T_base_tcp) < 2:
+        return out
+    out.update(conditioning(T_base_tcp, scene, depth))
+    out.update(monte_carlo(T_base_tcp, scene, noise_px, seed))
+    out["perspective_bias_deg"], out["perspective_solver_verdict"] = perspective_bias(
+        T_base_tcp, scene
+    )
     return out

@@ -101,12 +101,30 @@ def visibility(
     return Visibility(depth, (float(uv[0]), float(uv[1])), radius_px, float(border), offset)
 
 
-def designed_camera_pose(
-    T_base_camera_start: np.ndarray,
-    centre_base: np.ndarray,
-    camera: ViewCamera,
-    design: ViewDesign,
-) -> np.ndarray:
+@dataclass(frozen=True)
+class StartFrame:
+    """The start view's line of sight and image basis, shared by all its designed views."""
+
+    R_base_camera: Rotation  # the start camera's orientation
+    sight: np.ndarray  # unit line of sight, start camera centre to the scene centre (base)
+    e1: np.ndarray  # the start camera's x axis made perpendicular to the sight
+    e2: np.ndarray  # sight x e1
+    centre_base: np.ndarray
+    x_start: np.ndarray  # the scene centre in start-camera coordinates
+
+    @classmethod
+    def of(cls, T_base_camera_start: np.ndarray, centre_base: np.ndarray) -> StartFrame:
+        R = Rotation.from_matrix(T_base_camera_start[:3, :3])
+        sight = centre_base - T_base_camera_start[:3, 3]
+        sight = sight / np.linalg.norm(sight)
+        e1 = R.apply([1.0, 0.0, 0.0])
+        e1 = e1 - sight * (e1 @ sight)
+        e1 /= np.linalg.norm(e1)
+        x_start = scene_in_camera(T_base_camera_start, centre_base)
+        return cls(R, sight, e1, np.cross(sight, e1), np.asarray(centre_base, float), x_start)
+
+
+def designed_camera_pose(start: StartFrame, camera: ViewCamera, design: ViewDesign) -> np.ndarray:
     """``T_base_camera`` of a designed view (see the module docstring).
 
     The line of sight ``s`` (start camera centre to the scene centre) is
@@ -116,22 +134,14 @@ def designed_camera_pose(
     sits at ``depth_factor`` times the start's distance and at the start's
     image position plus ``shift_px``.
     """
-    R_start = Rotation.from_matrix(T_base_camera_start[:3, :3])
-    sight = centre_base - T_base_camera_start[:3, 3]
-    sight /= np.linalg.norm(sight)
-    e1 = R_start.apply([1.0, 0.0, 0.0])
-    e1 -= sight * (e1 @ sight)
-    e1 /= np.linalg.norm(e1)
-    e2 = np.cross(sight, e1)
-    axis = math.cos(design.azimuth) * e1 + math.sin(design.azimuth) * e2
-    R_view = (
-        Rotation.from_rotvec(axis * design.tilt) * Rotation.from_rotvec(sight * design.roll)
-    ) * R_start
-    x_start = scene_in_camera(T_base_camera_start, centre_base)
-    uv_centred = camera.K[:2, :2] @ (x_start[:2] / x_start[2]) + np.asarray(design.shift_px)
-    depth = float(x_start[2]) * design.depth_factor
+    axis = math.cos(design.azimuth) * start.e1 + math.sin(design.azimuth) * start.e2
+    tilt_roll = Rotation.from_rotvec(np.stack([axis * design.tilt, start.sight * design.roll]))
+    R_view = tilt_roll[0] * tilt_roll[1] * start.R_base_camera
+    x = start.x_start
+    uv_centred = camera.K[:2, :2] @ (x[:2] / x[2]) + np.asarray(design.shift_px)
+    depth = float(x[2]) * design.depth_factor
     x_view = np.append(np.linalg.solve(camera.K[:2, :2], uv_centred) * depth, depth)
     T = np.eye(4)
     T[:3, :3] = R_view.as_matrix()
-    T[:3, 3] = centre_base - R_view.apply(x_view)
+    T[:3, 3] = start.centre_base - R_view.apply(x_view)
     return T

@@ -10,7 +10,7 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
@@ -21,7 +21,8 @@ from planner.kinematics import UR_MODELS, get_model, inverse, within_limits
 from planner.plan import _shortest_open_path, stereo_pairs
 from planner.predict import SceneModel
 from planner.views import ViewCamera
-from sim_backend.arm import SimArm
+from sim_backend.arm import DEFAULT_START_POSE, SimArm
+from sim_backend.camera import IMAGE_SIZE, NOMINAL_FOV_DEG, default_T_camera_tcp
 from sim_backend.synthetic import (
     SEED000_BOX_M,
     AffineCamera,
@@ -48,8 +49,14 @@ def _matrices(poses: list[list[float]]) -> np.ndarray:
     return np.stack([pose_to_matrix(p) for p in poses])
 
 
+def _mount(request: PlanRequest) -> np.ndarray:
+    """``T_camera_tcp`` of the request."""
+    m = request.T_camera_tcp_nominal
+    return np.eye(4) if m is None else np.asarray(m, dtype=float)
+
+
 def _scene_centre(request: PlanRequest) -> np.ndarray:
-    T = pose_to_matrix(request.start_pose)
+    T = pose_to_matrix(request.start_pose) @ np.linalg.inv(_mount(request))
     return T[:3, 3] + request.scene_distance * T[:3, 2]
 
 
@@ -90,7 +97,7 @@ def assert_plan_sound(request: PlanRequest, poses: list[list[float]]) -> None:
     )
     w, h = request.image_size
     margin = mg.IMAGE_MARGIN_FRACTION * min(w, h) - 2.0  # the planner's disc is a bound
-    for pose in T:  # identity mount: camera frame = TCP frame
+    for pose in T @ np.linalg.inv(_mount(request)):  # T_base_camera
         x_camera = (sphere - pose[:3, 3]) @ pose[:3, :3]
         assert np.all(x_camera[:, 2] > 0)
         uv = camera.project(x_camera)
@@ -112,6 +119,7 @@ def requests(draw: st.DrawFn, method: str = "affine") -> PlanRequest:
         * Rotation.from_rotvec([math.pi, 0, 0])
     )
     start = [rho * math.cos(azimuth), rho * math.sin(azimuth), height, *R.as_rotvec()]
+    assume(inverse(get_model(robot), pose_to_matrix(start)) is not None)  # a start it can be at
     return PlanRequest(
         start_pose=[float(v) for v in start],
         robot=robot,
@@ -146,6 +154,22 @@ def test_every_stereo_plan_has_good_view_pairs(request: PlanRequest) -> None:
     )
     pairs = stereo_pairs(T, scene)
     assert pairs["good_pairs"] >= max(mg.MIN_STEREO_GOOD_MOTIONS, pairs["pairs"] // 3)
+
+
+def test_plan_for_the_simulated_cell_mount_and_lens() -> None:
+    """The simulated cell's camera: 7 cm off the flange axis, ~7.5 degrees misaligned,
+    a 72x49 degree lens on 1280x800 (what the routine plans for)."""
+    request = PlanRequest(
+        start_pose=list(DEFAULT_START_POSE),
+        n_views=8,
+        scene_radius=0.08,
+        T_camera_tcp_nominal=default_T_camera_tcp().tolist(),
+        image_size=IMAGE_SIZE,
+        fov_deg=NOMINAL_FOV_DEG,
+    )
+    result = plan(request)
+    assert result.verdict == "ok", result.reasons
+    assert_plan_sound(request, result.poses)
 
 
 def test_plan_is_deterministic_and_its_document_is_json() -> None:
