@@ -305,12 +305,16 @@ def _identity_imu() -> list[list[float]]:
     return [[1.0 if i == j else 0.0 for j in range(4)] for i in range(3)]
 
 
+def _check_socket(socket: str) -> None:
+    if socket not in DEPTHAI_SOCKETS:
+        raise ExportError(f"socket: expected one of {list(DEPTHAI_SOCKETS)}, got {socket!r}")
+
+
 def to_depthai_json(
     result: dict[str, Any], image_size: tuple[int, int], socket: str = "CAM_A"
 ) -> str:
     """A depthai EEPROM calibration (version 7) for ``dai.CalibrationHandler``."""
-    if socket not in DEPTHAI_SOCKETS:
-        raise ExportError(f"socket: expected one of {list(DEPTHAI_SOCKETS)}, got {socket!r}")
+    _check_socket(socket)
     _usable(result)
     intr = result.get("intrinsics") or {}
     if "left" in intr and "right" in intr:
@@ -376,6 +380,7 @@ def export(
         raise ExportError(f"format: expected one of {list(FORMATS)}, got {fmt!r}")
     if camera not in CAMERAS:
         raise ExportError(f"camera: expected one of {list(CAMERAS)}, got {camera!r}")
+    _check_socket(socket)
     pinhole_camera(result, camera)  # what the result lacks comes before what the caller does
     if image_size is None:
         raise ExportError(f"format {fmt!r} needs the image size (from the observations)")

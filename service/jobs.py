@@ -95,8 +95,16 @@ def run_task(task: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Reply:
         return "internal", f"{type(exc).__name__}: {exc}", None
 
 
+WORKER_START_TIMEOUT_S = 120.0
+"""How long a (re)started worker may take to import the solvers before it is given
+up; not part of any task's timeout (a worker killed by a timeout must not make the
+next task time out while its replacement imports numpy and scipy)."""
+
+
 def _worker_main(conn: Connection) -> None:
-    """A worker process: answer (task, args, kwargs) messages."""
+    """A worker process: import the solvers, say so, answer (task, args, kwargs) messages."""
+    importlib.import_module("solver.methods")
+    conn.send(("ready", None, None))
     while True:
         try:
             task, args, kwargs = conn.recv()
@@ -110,8 +118,10 @@ class _Worker:
         self._ctx = ctx
         self.process: Any = None
         self.conn: Connection | None = None
+        self.ready = False
 
-    def ensure(self) -> Connection:
+    def launch(self) -> None:
+        """Start the process if it is not running (it then imports, and says it is ready)."""
         if self.process is None or not self.process.is_alive():
             parent, child = self._ctx.Pipe()
             self.process = self._ctx.Process(
@@ -119,8 +129,17 @@ class _Worker:
             )
             self.process.start()
             child.close()
-            self.conn = parent
+            self.conn, self.ready = parent, False
+
+    def ensure(self) -> Connection:
+        """The connection to a running worker that has finished starting."""
+        self.launch()
         assert self.conn is not None
+        if not self.ready:
+            if not self.conn.poll(WORKER_START_TIMEOUT_S) or self.conn.recv()[0] != "ready":
+                self.kill()
+                raise SolverBusyError("a solver worker did not start; retry later")
+            self.ready = True
         return self.conn
 
     def kill(self) -> None:
@@ -146,9 +165,10 @@ class SolvePool:
             self._idle.put(w)
 
     def start(self) -> None:
-        """Start the worker processes now rather than on the first task."""
+        """Start the worker processes now (without waiting for them) rather than on the
+        first task."""
         for w in self._all:
-            w.ensure()
+            w.launch()
 
     def run(self, task: str, *args: Any, **kwargs: Any) -> Any:
         """The task's result; :class:`SolveFailedError`, :class:`SolveTimeoutError`,
@@ -170,7 +190,7 @@ class SolvePool:
         except queue.Empty:
             raise SolverBusyError("every solver worker is busy; retry later") from None
         try:
-            conn = worker.ensure()
+            conn = worker.ensure()  # a worker's start-up does not count against the timeout
             conn.send((task, args, kwargs))
             if not conn.poll(self.timeout_s):
                 worker.kill()

@@ -28,6 +28,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
+from solver.result import to_jsonable
+
 JOB_STATES = (
     "queued",
     "running",
@@ -176,7 +178,11 @@ _UPDATABLE = ("state", "started_at", "finished_at", "progress", "plan", "verdict
 
 
 def _dumps(value: Any) -> str:
-    return json.dumps(value, separators=(",", ":"), allow_nan=False)
+    """Strict JSON; numpy values and non-finite floats (``null``) made JSON first if need be."""
+    try:
+        return json.dumps(value, separators=(",", ":"), allow_nan=False)
+    except (TypeError, ValueError):
+        return json.dumps(to_jsonable(value), separators=(",", ":"), allow_nan=False)
 
 
 class SqliteStore:

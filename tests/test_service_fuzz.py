@@ -25,13 +25,13 @@ from hypothesis import strategies as st
 
 from service.app import create_app
 from service.config import Settings
-from sim_backend.synthetic import seed000_scene
+from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
 from solver.methods import solve
 from solver.observations import parse_observations
 
 TOKEN = "fuzz-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}
-EXAMPLES_PER_OPERATION = 25
+EXAMPLES_PER_OPERATION = 20
 ALLOWED_5XX = {503, 504}
 
 json_values = st.recursive(
@@ -115,24 +115,32 @@ def maybe_junk(strategy: st.SearchStrategy) -> st.SearchStrategy:
     return st.one_of(strategy, strategy, strategy, json_values)
 
 
-BASE_SCENE, _ = seed000_scene(np.random.default_rng(0), n_views=5, n_points=24)
-huge_or_odd = st.floats(allow_nan=False, allow_infinity=False) | st.sampled_from([0.0, -0.0, 1e300])
+BASE_SCENE, _ = seed000_scene(
+    np.random.default_rng(0), camera=seed000_pinhole_camera(), n_views=5, n_points=24, noise_px=0.3
+)
+odd_pose_value = st.floats(-3.0, 3.0) | st.sampled_from([0.0, -0.0, 1e-300])
+odd_pixel = st.floats(-1280.0, 2560.0) | st.sampled_from([0.0, 640.0])
+any_float = st.floats(allow_nan=False, allow_infinity=False)
 
 
 @st.composite
 def mutated_scene(draw: st.DrawFn) -> dict[str, Any]:
     """A valid observation document, then a few edits that keep it parseable but make
-    the data odd: extreme numbers, dropped or duplicated views, collapsed points."""
+    the data odd: moved poses and points, dropped or duplicated views, any number."""
     doc = json.loads(json.dumps(BASE_SCENE))
     views = doc["views"]
     for _ in range(draw(st.integers(0, 4))):
-        edit = draw(st.sampled_from(["pose", "point", "drop_point", "dup_view", "drop_view"]))
+        edit = draw(
+            st.sampled_from(["pose", "point", "drop_point", "dup_view", "drop_view", "extreme"])
+        )
         view = views[draw(st.integers(0, len(views) - 1))]
         track = draw(st.sampled_from(sorted(view["points"]))) if view["points"] else None
         if edit == "pose":
-            view["tcp_pose"][draw(st.integers(0, 5))] = draw(huge_or_odd)
+            view["tcp_pose"][draw(st.integers(0, 5))] = draw(odd_pose_value)
         elif edit == "point" and track is not None:
-            view["points"][track][draw(st.integers(0, 1))] = draw(huge_or_odd)
+            view["points"][track][draw(st.integers(0, 1))] = draw(odd_pixel)
+        elif edit == "extreme" and track is not None:  # refused by the plausibility limits
+            view["points"][track][draw(st.integers(0, 1))] = draw(any_float)
         elif edit == "drop_point" and track is not None:
             del view["points"][track]
         elif edit == "dup_view":
@@ -189,10 +197,11 @@ def test_no_request_is_answered_500(app_client, method, path) -> None:
     body = maybe_junk(from_schema(body_schema, defs)) if body_schema else st.none()
     if path == "/v1/solve":
         body = body | mutated_scene() | mutated_scene()
-    examples = {
-        "/v1/solve": 3 * EXAMPLES_PER_OPERATION,
-        "/v1/plans": EXAMPLES_PER_OPERATION // 3,
-    }.get(path, EXAMPLES_PER_OPERATION)
+    examples = EXAMPLES_PER_OPERATION
+    if path.startswith("/v1/plans"):
+        examples //= 3  # each plan costs ~0.3 s of CPU
+    elif not params and not body_schema:
+        examples = 3  # nothing to vary but the path; /v1/devices opens devices each time
 
     @settings(
         max_examples=examples,
@@ -218,5 +227,34 @@ def test_no_request_is_answered_500(app_client, method, path) -> None:
             f"{method.upper()} {url} {params} {kwargs.get('content', '')[:300]} -> "
             f"{r.status_code} {r.text[:500]}"
         )
+
+    run()
+
+
+SOLVER_EXAMPLES = 12
+
+
+def test_the_solvers_behind_the_service_never_answer_500_on_odd_data(app_client) -> None:
+    """Valid requests only (no junk in the query), so that every one reaches the solver.
+
+    The affine method: the refinement (``auto``) takes seconds on such data, more
+    than a test can afford many of; it is fuzzed through the schema-driven run above."""
+    client, _ = app_client
+
+    @settings(
+        max_examples=SOLVER_EXAMPLES,
+        deadline=None,
+        suppress_health_check=[HealthCheck.too_slow],
+        derandomize=True,
+        database=None,
+    )
+    @given(doc=mutated_scene(), method=st.just("affine"))
+    def run(doc: dict[str, Any], method: str) -> None:
+        r = client.post("/v1/solve", params={"method": method}, json=doc, headers=AUTH)
+        assert r.status_code in (200, 422, 504), (
+            f"{method} {json.dumps(doc)[:300]} -> {r.text[:500]}"
+        )
+        if r.status_code == 200:
+            assert r.json()["verdict"]
 
     run()

@@ -121,6 +121,18 @@ def test_listing_is_newest_first_with_a_total_and_a_state_filter(store) -> None:
     assert n == 1 and failed[0].id == ids[1] and failed[0].error == "x"
 
 
+def test_documents_with_numpy_values_or_non_finite_numbers_are_stored_as_json(store) -> None:
+    import numpy as np
+
+    job = store.create_job({}, None, None, False)
+    store.put_result(job.id, {"K": np.eye(3), "rms": np.float64(0.5), "bad": float("nan")})
+    assert store.get_result(job.id) == {
+        "K": [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+        "rms": 0.5,
+        "bad": None,
+    }
+
+
 def test_updates_are_checked(store) -> None:
     job = store.create_job({}, None, None, False)
     with pytest.raises(ValueError, match="unknown job state"):
