@@ -21,17 +21,17 @@ AXIS_ANGLE_MARGIN = 5.0
 many times the solver's :data:`solver.thresholds.MIN_AXIS_ANGLE_DEG`."""
 
 MIN_AXIS_ANGLE_DEG = AXIS_ANGLE_MARGIN * th.MIN_AXIS_ANGLE_DEG
-"""15 degrees with the solver's 3: the eq. (9) spectrum of two axes 15-20 degrees
-apart is near the solver's weak-motion warning (thresholds.py), so this is the
-least a plan may have; the planner's own designs spread axes over 60-90."""
+"""15 degrees with the solver's 3, a little above the ~12 degrees of axis spread at
+which the solver starts warning of weak motion (thresholds.py,
+``EQ9_WEAK_MOTION_WARNING``); the planner's own designs spread axes over 60-90."""
 
 EQ9_MARGIN = 2.0
 """The noise-free eq. (9) spectrum ``s8/s1`` of a plan must be this many times
 the solver's weak-motion warning level :data:`solver.thresholds.EQ9_WEAK_MOTION_WARNING`."""
 
 MIN_EQ9_SECOND_SMALLEST = EQ9_MARGIN * th.EQ9_WEAK_MOTION_WARNING
-"""0.1: the planner's 30-degree designs give 0.17 (3 views) to 0.45; seed 000's
-jittered 12-view set 0.1-0.45 (thresholds.py)."""
+"""0.1: the planner's 30-degree designs give 0.17-0.26 (3 views) to 0.35-0.45 (6 and
+more); seed 000's jittered 12-view set 0.1-0.45 (thresholds.py)."""
 
 FIXED_POINT_MARGIN = 2.0
 """Scale: the motions' common-fixed-point residual must be this many times the
@@ -50,11 +50,6 @@ MAX_EQ10_CONDITION = th.SCALE_CONDITION_MAX / EQ10_CONDITION_MARGIN
 fixed-point test cannot: views that keep the scene centre on one image point
 (look-at views, whatever their distances and rolls) leave eq. (10)'s
 right-hand side zero and the system singular (condition ~1e15 in simulation)."""
-
-SCREW_FRACTION_CLEAR = 0.1
-"""Reported, not required: a motion whose translation has at least this fraction
-along its rotation axis is a clear screw motion (condition (ii) of seed 000,
-sufficient but not necessary: non-concurrent axes also fix the scale)."""
 
 # ---- stereo (seed 001) ---------------------------------------------------------
 
@@ -84,9 +79,9 @@ with 0 here was classified planar by the solver, every pair at 0.13 or more
 general."""
 
 STEREO_ROLL_DEG = 15.0
-"""Roll of the stereo designs (alternating in sign): consecutive views differ by a
-21-degree diagonal tilt step and twice this roll, an axis ~22 degrees clear of
-the camera planes (first order), above :data:`MIN_STEREO_AXIS_PLANE_DEG`."""
+"""Roll of the stereo designs (alternating in sign): neighbouring views of the design
+differ by a 21-degree diagonal tilt step and twice this roll, an axis ~22 degrees
+clear of the camera planes (first order), above :data:`MIN_STEREO_AXIS_PLANE_DEG`."""
 
 STEREO_DEPTH_STEP = 0.06
 """Stereo designs alternate the scene distance by this fraction up and down:
@@ -101,8 +96,8 @@ views a screw pitch of ~3 cm at 50 cm (60 px at 880 px focal length); the pinhol
 model of seed 001 has no affine bias to lose by it."""
 
 MIN_STEREO_GOOD_MOTIONS = 2
-"""The stereo method combines motions by a median and rejects 14-56 % of single
-noisy motions (SEED_NOTES.md): fewer than two good motions is refused."""
+"""The stereo method combines motions (view pairs) by a median and rejects 14-56 %
+of single noisy motions (SEED_NOTES.md): fewer than two good pairs is refused."""
 
 # ---- the planner's designs -------------------------------------------------------
 
@@ -129,8 +124,9 @@ SHIFT_STEPS_PX = (10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 60.0, 80.0)
 smallest first, until eq. (10) and the fixed-point test clear their margins.
 A shift is what makes the scale (and the sign of eq. (10)'s ``mu``, hence the
 hand-eye rotation) observable, and what costs the affine bias on a real
-camera: in simulation the bias grew from ~0.5 to ~2.5 degrees between 20 and
-40 px; the smallest shift that clears the margins is taken."""
+camera: in simulation (one shift for all views) the bias about doubled from
+20 to 40 px (0.4-0.7 to 1.0-1.2 degrees); the smallest shift that clears the
+margins is taken (20-30 px for 30-degree designs)."""
 
 SHIFT_DIRECTIONS = 8
 """Image directions of the shift tried (equally spaced); the one with the
@@ -146,7 +142,7 @@ MAX_CENTRE_OFFSET_FRACTION = 0.15
 """Reason ``off_centre`` (marginal) when the scene centre's image is farther
 than this fraction of the smaller image side from the image centre: the affine
 model's bias on a real camera is about the angle between the optical axis and
-the ray to the scene (SEED_NOTES.md), ~8 degrees at 15 % of a 60-degree view."""
+the ray to the scene (SEED_NOTES.md), ~7 degrees at 15 % with the default lens."""
 
 MIN_SCENE_FRACTION = 0.05
 """Reason ``scene_small`` (marginal) when the scene's image diameter is below this

@@ -21,10 +21,12 @@ design with the smallest predicted error (:mod:`planner.predict`), orders the
 views for short travel with every straight-line move feasible, and predicts
 the accuracy. :func:`check` runs the same checks on any poses.
 
-For the stereo method (seed 001) each motion between consecutive views (what
-:func:`solver.stereo.solve_stereo` uses by default) must rotate clearly, about
-an axis clear of the camera's x-z and y-z planes (eq. (22) is 0/0 there), and
-not be planar (eq. (22) rejects planar motions).
+For the stereo method (seed 001) the rig motions between views (every pair of
+views, as :func:`solver.stereo.solve_stereo` uses by default) should rotate
+clearly, about an axis clear of the camera's x-z and y-z planes (eq. (22) is
+0/0 there), and not be planar (eq. (22) rejects planar motions); at least two
+must. Verdicts: ``ok`` or the first failed condition of :data:`VERDICT_ORDER`;
+reasons list every failed condition, then the marginal ones.
 
 Frames: poses are ``T_base_tcp`` in UR's ``[x, y, z, rx, ry, rz]``;
 ``T_camera_tcp`` maps TCP-frame coordinates to camera-frame ones; motions
@@ -35,6 +37,7 @@ from __future__ import annotations
 
 import itertools
 import math
+import numbers
 import time
 from dataclasses import dataclass, field, replace
 from functools import cached_property
@@ -72,20 +75,17 @@ from planner.views import (
     visibility,
 )
 from solver import thresholds as th
-from solver.observations import matrix_to_pose, pose_to_matrix
+from solver.observations import ObservationError, matrix_to_pose, pose_to_matrix
 from solver.result import to_jsonable
 
 METHODS = ("affine", "stereo")
 MAX_VIEWS = 60
 
 
-class PlanError(ValueError):
-    """A malformed plan request; ``field`` names the offending field."""
-
-    def __init__(self, field_path: str, message: str) -> None:
-        super().__init__(f"{field_path}: {message}")
-        self.field = field_path
-        self.reason = message
+class PlanError(ObservationError):
+    """A malformed plan request: like an observation error, ``field`` names the
+    offending field (``start_pose``, ``limits.max_speed``, ``poses[3]``) and
+    ``reason`` says what is wrong with it."""
 
 
 @dataclass(frozen=True)
@@ -172,7 +172,7 @@ def _finite(value: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
 
 
 def _positive(value: Any, where: str) -> float:
-    if isinstance(value, bool) or not isinstance(value, int | float) or not value > 0:
+    if isinstance(value, bool) or not isinstance(value, numbers.Real) or not value > 0:
         raise PlanError(where, f"expected a positive number, got {value!r}")
     if not math.isfinite(value):
         raise PlanError(where, f"expected a finite number, got {value!r}")
@@ -190,7 +190,7 @@ def _setup(request: PlanRequest) -> _Setup:
     if request.method not in METHODS:
         raise PlanError("method", f"expected one of {list(METHODS)}, got {request.method!r}")
     n = request.n_views
-    if isinstance(n, bool) or not isinstance(n, int) or not 1 <= n <= MAX_VIEWS:
+    if isinstance(n, bool) or not isinstance(n, numbers.Integral) or not 1 <= n <= MAX_VIEWS:
         raise PlanError("n_views", f"expected an integer in 1..{MAX_VIEWS}, got {n!r}")
     if request.T_camera_tcp_nominal is None:
         T_camera_tcp = np.eye(4)
@@ -207,7 +207,9 @@ def _setup(request: PlanRequest) -> _Setup:
     if (
         not isinstance(size, list | tuple)
         or len(size) != 2
-        or not all(isinstance(v, int) and not isinstance(v, bool) and v > 0 for v in size)
+        or not all(
+            isinstance(v, numbers.Integral) and not isinstance(v, bool) and v > 0 for v in size
+        )
     ):
         raise PlanError(
             "image_size", f"expected [width, height] as positive integers, got {size!r}"
@@ -223,9 +225,9 @@ def _setup(request: PlanRequest) -> _Setup:
     if not np.all(lo < hi):
         raise PlanError("limits.workspace_max", "expected every coordinate above workspace_min")
     noise = request.noise_px
-    if isinstance(noise, bool) or not isinstance(noise, int | float) or not 0 <= noise < 100:
+    if isinstance(noise, bool) or not isinstance(noise, numbers.Real) or not 0 <= noise < 100:
         raise PlanError("noise_px", f"expected a number in [0, 100) px, got {noise!r}")
-    if isinstance(request.seed, bool) or not isinstance(request.seed, int):
+    if isinstance(request.seed, bool) or not isinstance(request.seed, numbers.Integral):
         raise PlanError("seed", f"expected an integer, got {request.seed!r}")
     T_base_camera = T_start @ np.linalg.inv(T_camera_tcp)
     if request.scene_centre_base is not None:
@@ -567,19 +569,20 @@ def _evaluate(T_base_tcp: np.ndarray, setup: _Setup) -> Plan:
 def check(poses: list[list[float]], request: PlanRequest | None = None) -> Plan:
     """The planner's checks on any poses (an operator's own, or recorded ones).
 
-    The first pose is the start: the scene estimate (``scene_distance`` along
-    its optical axis, or ``scene_centre_base``), the mount, the camera and the
-    robot come from ``request`` (default: :class:`PlanRequest` with this start).
+    The first pose is the start (it replaces ``request.start_pose``): the
+    scene is ``scene_distance`` along its optical axis unless
+    ``scene_centre_base`` is given; the mount, the camera, the robot and the
+    limits come from ``request`` (default: :class:`PlanRequest`'s defaults).
     Raises :class:`PlanError` naming a malformed field.
     """
     if not isinstance(poses, list | tuple) or not poses:
         raise PlanError("poses", "expected a non-empty list of [x, y, z, rx, ry, rz]")
     T = np.stack([pose_to_matrix(_finite(p, (6,), f"poses[{i}]")) for i, p in enumerate(poses)])
-    if request is None:
-        request = PlanRequest(start_pose=[float(v) for v in poses[0]])
-    setup = _setup(request)
-    setup = _Setup(setup.request, setup.model, T[0], setup.scene)
-    return _evaluate(T, setup)
+    start = [float(v) for v in poses[0]]
+    request = (
+        PlanRequest(start_pose=start) if request is None else replace(request, start_pose=start)
+    )
+    return _evaluate(T, _setup(request))
 
 
 # --------------------------------------------------------------------------- planning
