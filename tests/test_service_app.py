@@ -65,6 +65,17 @@ def test_health_and_readiness_need_no_token(client) -> None:
     assert ready.status_code == 200 and ready.json()["status"] == "ready"
 
 
+def test_readiness_fails_when_the_store_does_not_answer(tmp_path) -> None:
+    with service(tmp_path, solve_workers=0) as c:
+        c.app.state.services.store.close()
+        r = c.get("/readyz")
+        assert r.status_code == 503 and r.json() == {
+            "status": "not_ready",
+            "checks": {"store": False, "data_dir": True},
+        }
+        assert c.get("/healthz").status_code == 200  # alive, not ready
+
+
 @pytest.mark.parametrize("eq10", ["substituted", "paper"])
 def test_solve_answers_what_the_solver_answers_locally(client, scene, eq10) -> None:
     r = client.post(
