@@ -9,6 +9,7 @@ data are degenerate). The solve runs in a worker process with a timeout (504).
 from __future__ import annotations
 
 import inspect
+from itertools import chain
 from typing import Annotated, Any, Literal
 
 import numpy as np
@@ -47,10 +48,34 @@ ROTATION_LIMIT_RAD = 100.0
 conversion loses the precision the solvers need."""
 
 
+def _bounds(obs: Observations) -> tuple[np.ndarray, np.ndarray]:
+    size = np.array(obs.image_size, dtype=float)
+    return -IMAGE_MARGIN * size, (1 + IMAGE_MARGIN) * size
+
+
+def _plausible(obs: Observations) -> bool:
+    """Every number within the limits (one vectorised pass; the common case)."""
+    lo, hi = _bounds(obs)
+    poses = np.array([v.tcp_pose for v in obs.views if v.tcp_pose is not None]).reshape(-1, 6)
+    uv = np.fromiter(
+        chain.from_iterable(
+            uv for v in obs.views for pts in (v.points, v.points_right or {}) for uv in pts.values()
+        ),
+        dtype=float,
+    ).reshape(-1, 2)
+    return bool(
+        np.all(np.abs(poses[:, :3]) <= POSITION_LIMIT_M)
+        and np.all(np.linalg.norm(poses[:, 3:], axis=1) <= ROTATION_LIMIT_RAD)
+        and np.all((uv >= lo) & (uv <= hi))
+    )
+
+
 def check_plausible(obs: Observations) -> None:
     """Refuse numbers no camera or robot produces, naming the field (a 422)."""
+    if _plausible(obs):
+        return
+    lo, hi = _bounds(obs)
     w, h = obs.image_size
-    lo, hi = -IMAGE_MARGIN * np.array([w, h]), (1 + IMAGE_MARGIN) * np.array([w, h])
     for i, view in enumerate(obs.views):
         if view.tcp_pose is not None:
             pose = np.asarray(view.tcp_pose)
@@ -63,16 +88,12 @@ def check_plausible(obs: Observations) -> None:
                     f"views[{i}].tcp_pose", f"a rotation vector beyond {ROTATION_LIMIT_RAD:g} rad"
                 )
         for name, points in (("points", view.points), ("points_right", view.points_right)):
-            if not points:
-                continue
-            uv = np.array(list(points.values()))
-            bad = np.flatnonzero(np.any((uv < lo) | (uv > hi), axis=1))
-            if bad.size:
-                track = list(points)[bad[0]]
-                raise ObservationError(
-                    f'views[{i}].{name}["{track}"]',
-                    f"{list(points[track])} is far outside the {w}x{h} image",
-                )
+            for track, uv in (points or {}).items():
+                if np.any(np.asarray(uv) < lo) or np.any(np.asarray(uv) > hi):
+                    raise ObservationError(
+                        f'views[{i}].{name}["{track}"]',
+                        f"{list(uv)} is far outside the {w}x{h} image",
+                    )
 
 
 def count_points(obs: Observations) -> int:
