@@ -7,7 +7,9 @@ echo endpoint receives the same bytes and sends them back. Reported:
 
 - latency p50 / p99 of sequential requests, and throughput with concurrent
   clients, for both servers; the ratio solve / echo is the figure;
-- the solve alone in-process (what the service adds on top of it);
+- in-process medians of the steps a solve request makes (parsing, the
+  plausibility limits, the solve), to read the ratio against, and the load
+  average (the machine is shared: the figures move with it);
 - memory per stored job: database bytes per job (observations of 12 x 132,
   a result, 30 events) and the server's resident memory growth per job after
   every job has been read back once over HTTP.
@@ -26,6 +28,7 @@ import sys
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -78,6 +81,15 @@ def rss_kib(pid: int) -> int:
         if line.startswith("VmRSS:"):
             return int(line.split()[1])
     raise RuntimeError("no VmRSS")
+
+
+def median_ms(step: Callable[[], object], n: int) -> float:
+    times = []
+    for _ in range(n):
+        t0 = time.perf_counter()
+        step()
+        times.append(time.perf_counter() - t0)
+    return 1e3 * float(np.median(times))
 
 
 def latencies(url: str, payload: bytes, n: int) -> np.ndarray:
@@ -157,18 +169,22 @@ def main() -> None:
 
     import httpx
 
+    from service.api.solve import check_plausible
     from sim_backend.synthetic import seed000_scene
     from solver.affine import solve_affine
-    from solver.observations import parse_observations
+    from solver.observations import parse_observations, parse_observations_json
 
     doc, _ = seed000_scene(np.random.default_rng(0), noise_px=0.5)
     payload = json.dumps(doc).encode()
     obs = parse_observations(doc)
-    t_solve = []
-    for _ in range(50):
-        t0 = time.perf_counter()
-        result = solve_affine(obs)
-        t_solve.append(time.perf_counter() - t0)
+    result = solve_affine(obs)
+    steps = {
+        "parse_observations_json": lambda: parse_observations_json(payload),
+        "plausibility limits": lambda: check_plausible(obs),
+        "solve_affine": lambda: solve_affine(obs),
+    }
+    in_process = {name: median_ms(step, 50) for name, step in steps.items()}
+    load0 = os.getloadavg()[0]
 
     tmp = Path(tempfile.mkdtemp(prefix="motioncal-bench-"))
     ports = free_port(), free_port()
@@ -198,7 +214,8 @@ def main() -> None:
             print(f"{name:26s} {1e3 * p50:8.2f} {1e3 * p99:8.2f} {tput:8.1f}")
         (_, s50, s99, st), (_, e50, e99, et) = rows
         print(f"{'ratio solve / echo':26s} {s50 / e50:8.2f} {s99 / e99:8.2f} {st / et:8.2f}")
-        print(f"solve_affine in-process: median {1e3 * np.median(t_solve):.2f} ms")
+        print("in-process medians: " + ", ".join(f"{k} {v:.2f} ms" for k, v in in_process.items()))
+        print(f"load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
 
         size0 = db_bytes(tmp)
         rss0 = rss_kib(service.pid)
