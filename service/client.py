@@ -29,6 +29,9 @@ except ImportError:  # pragma: no cover - exercised only on installs without htt
     httpx = None  # type: ignore[assignment]
 
 DEFAULT_TIMEOUT_S = 60.0
+EVENT_READ_TIMEOUT_S = 60.0
+"""Longest silence on an event stream before the client gives up: the service sends
+a keep-alive comment every 15 s (FastAPI's SSE ping), so 60 s means it is gone."""
 
 
 class ServiceError(RuntimeError):
@@ -133,7 +136,8 @@ class ServiceClient:
         """``(event type, data)`` of the job's server-sent events until its ``end`` event."""
         path = f"/v1/calibrations/{job_id}/events"
         try:
-            with self._http.stream("GET", path, params={"after": after}, timeout=None) as resp:
+            timeout = httpx.Timeout(DEFAULT_TIMEOUT_S, read=EVENT_READ_TIMEOUT_S)
+            with self._http.stream("GET", path, params={"after": after}, timeout=timeout) as resp:
                 if resp.status_code >= 400:
                     resp.read()
                     raise ServiceError(_describe(resp), resp.status_code)

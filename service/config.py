@@ -55,6 +55,7 @@ ENV_PREFIX = "MOTIONCAL_"
 CONFIG_ENV = "MOTIONCAL_CONFIG"
 TOKEN_FILE = "token"
 REDACTED = "***redacted***"
+MAX_PORT = 65535
 
 
 class ConfigError(ValueError):
@@ -282,6 +283,8 @@ def load_settings(
     for key, value in overrides.items():
         if value is not None:
             values[key] = Path(value).expanduser() if key == "data_dir" else value
+    if not 0 <= values.get("port", 0) <= MAX_PORT:
+        raise ConfigError(f"port: expected 0..{MAX_PORT}, got {values['port']}")
     return Settings(**values)
 
 

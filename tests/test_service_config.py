@@ -101,6 +101,7 @@ def test_environment_overrides_the_file_and_flags_override_both(tmp_path) -> Non
         ("[cameras.x]\nmodel = 'a'\nurl = 'sim'\n", {}, r"\[cameras\.x\]\.model: unknown key"),
         ("not toml [", {}, "not valid TOML"),
         ("", {"MOTIONCAL_PORT": "eighty"}, "env MOTIONCAL_PORT: expected a non-negative integer"),
+        ("", {"MOTIONCAL_PORT": "70000"}, r"port: expected 0\.\.65535"),
     ],
 )
 def test_bad_values_are_refused_naming_the_key(tmp_path, text, env, message) -> None:
