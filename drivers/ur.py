@@ -416,19 +416,28 @@ class URArm:
             raise MotionError(f"unsupported robot model {name!r} at {self.host}") from None
 
     def _dashboard_query(self, request: str) -> str:
-        method = {"robotmode": "robotmode", "safetystatus": "safetystatus"}[request]
-        return self._send(f"dashboard {request}", getattr(self._dashboard, method)).strip()
+        """``robotmode`` or ``safetystatus`` from the dashboard, e.g. "Robotmode: RUNNING"."""
+        return self._send(f"dashboard {request}", getattr(self._dashboard, request)).strip()
 
     # ------------------------------------------------------------ logging
 
     def _record(self, command: str, **details: Any) -> dict[str, Any]:
+        """Log a command (or event) as it is sent; :meth:`_outcome` adds how it ended."""
         entry = {"time": time.time(), "host": self.host, "command": command, **details}
         self.log.append(entry)
         logger.info("%s %s %s", self.host, command, json.dumps(details, default=str))
+        self._write_log(entry)
+        return entry
+
+    def _outcome(self, entry: dict[str, Any], outcome: Any) -> None:
+        entry["outcome"] = outcome
+        logger.info("%s %s -> %s", self.host, entry["command"], outcome)
+        self._write_log({"time": time.time(), "command": entry["command"], "outcome": outcome})
+
+    def _write_log(self, line: dict[str, Any]) -> None:
         if self._log_path is not None:
             with self._log_path.open("a") as f:
-                f.write(json.dumps(entry, default=str) + "\n")
-        return entry
+                f.write(json.dumps(line, default=str) + "\n")
 
     def _send(self, what: str, fn: Callable[..., Any], *args: Any) -> Any:
         """Send one command to the controller (logged, with a timeout)."""
@@ -436,12 +445,12 @@ class URArm:
         try:
             result = self._worker.call(what, fn, *args, timeout=self.command_timeout)
         except _CallTimeoutError as exc:
-            entry["outcome"] = str(exc)
+            self._outcome(entry, str(exc))
             raise MotionError(str(exc)) from None
         except RuntimeError as exc:
-            entry["outcome"] = f"error: {exc}"
+            self._outcome(entry, f"error: {exc}")
             raise MotionError(f"{what} failed: {exc}") from None
-        entry["outcome"] = result if isinstance(result, bool | int | float | list) else "ok"
+        self._outcome(entry, result if isinstance(result, bool | int | float | list) else "ok")
         return result
 
     # ------------------------------------------------------------ health
@@ -483,7 +492,7 @@ class URArm:
         if int(r.getRuntimeState()) != RUNTIME_PLAYING:
             return f"the control program on the robot at {self.host} stopped"
         if not self._rtde_c.isConnected():
-            return f"lost the RTDE control connection to the robot at {self.host}"
+            return f"lost connection to the robot at {self.host} (the RTDE control link closed)"
         return None
 
     def _latch(self, reason: str) -> MotionError:
@@ -671,7 +680,7 @@ class URArm:
         dp, angle = pose_distance(reached, target_pose)
         entry = self._record(f"{command} reached", pose=reached, error_m=dp, error_rad=angle)
         if dp > REACHED_POSITION_TOLERANCE_M or angle > REACHED_ROTATION_TOLERANCE_RAD:
-            entry["outcome"] = "short of target"
+            self._outcome(entry, "short of target")
             raise self._latch(
                 f"{command} ended at {_fmt(reached)}, {1000 * dp:.1f} mm and "
                 f"{math.degrees(angle):.2f} deg from the target {_fmt(target_pose)}"
@@ -748,14 +757,14 @@ class URArm:
             try:
                 dash.connect(500)
                 dash.stop()
-                entry["outcome"] = "Stopped"
+                self._outcome(entry, "Stopped")
                 return
             except RuntimeError as exc:
                 last_error = str(exc)
             finally:
                 dash.disconnect()
             if time.monotonic() > t_end:
-                entry["outcome"] = f"failed: {last_error}"
+                self._outcome(entry, f"failed: {last_error}")
                 logger.error(
                     "could not stop the robot at %s: %s; it may finish its current move",
                     self.host,

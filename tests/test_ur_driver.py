@@ -95,9 +95,11 @@ class TestHealthyArm:
         assert sent["pose"] == pytest.approx(target) and sent["v"] == 0.1 and sent["a"] == 0.5
         assert sent["asynchronous"] is True
         assert arm._log_path is not None
-        logged = [json.loads(line)["command"] for line in arm._log_path.read_text().splitlines()]
+        lines = [json.loads(line) for line in arm._log_path.read_text().splitlines()]
         expected_log = {"getInverseKinematicsHasSolution", "getInverseKinematics", "moveL"}
-        assert expected_log | {"moveL reached"} <= set(logged)
+        assert expected_log | {"moveL reached"} <= {line["command"] for line in lines}
+        sent = [line for line in lines if line["command"] == "moveL"][-2:]
+        assert sent[0]["args"][0] == pytest.approx(target) and sent[1]["outcome"] is True
 
     def test_move_joints(self, arm: URArm) -> None:
         q = arm.actual_joint_positions()
@@ -166,8 +168,8 @@ def test_a_fault_mid_motion_ends_it_and_latches_the_arm(
     arm = fresh
     start = arm.actual_tcp_pose()
     target = shifted(start, dy=0.3)
-    # the outage ends after 0.5 s, so the driver's dashboard stop gets through
-    emu.inject(kind, on_motion=True, delay=0.4, duration=0.5 if kind == "drop_connection" else None)
+    # the outage ends after 1 s, so the driver's dashboard stop (retried for 3 s) gets through
+    emu.inject(kind, on_motion=True, delay=0.4, duration=1.0 if kind == "drop_connection" else None)
     with pytest.raises(MotionError, match=FAULTS[kind]) as info:
         arm.move_linear(target, 0.1, 0.5)
     assert "during moveL" in str(info.value)

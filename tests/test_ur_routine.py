@@ -52,7 +52,7 @@ def routine(
         assert the_plan.verdict == "ok", the_plan.reasons
         if fault is not None:
             # 0.3 s into the third move (the first one goes to the start pose)
-            duration = 0.5 if fault == "drop_connection" else None
+            duration = 1.0 if fault == "drop_connection" else None
             emu.inject(fault, on_motion=3, delay=0.3, duration=duration)
         outcome = run_routine(
             arm, camera, the_plan, job_dir, speed=SPEED, acceleration=ACCELERATION
