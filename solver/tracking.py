@@ -6,19 +6,24 @@ one camera (or a stereo pair) grabbed at successive robot poses it builds a
 point in every view:
 
 1. detection in the first view: Shi-Tomasi corners (``goodFeaturesToTrack``)
-   inside a region of interest, refined to subpixel (``cornerSubPix``);
-2. tracking from view to view: pyramidal Lucas-Kanade (``calcOpticalFlowPyrLK``)
-   started from a prediction by a homography fitted to ORB matches between the
-   two views (so that motions of a few hundred pixels are followed too), with a
-   forward-backward consistency check;
-3. geometric outlier rejection: a robust fit (LMedS) of the epipolar geometry
-   between the first view and each later one; a track that fails it anywhere is
+   inside a region of interest; the patch around each is the track's template;
+2. order: the views form a spanning tree of short steps (:func:`tracking_order`,
+   from the robot poses), each view tracked from its parent;
+3. prediction for large motions (:func:`predict_motion`): homographies of the
+   scene's dominant planes from ORB matches, and dense DIS flow for the
+   parallax off the background (the parent image warped by its homography);
+4. subpixel refinement (:func:`affine_refine`): inverse compositional affine
+   Lucas-Kanade of the *first view's* patch into the view (no drift, the
+   patch's foreshortening followed), coarse to fine, accepted on normalised
+   cross-correlation; failed tracks are tried again from the local affine map
+   of their successful neighbours (:func:`refine_tracks`);
+5. geometric outlier rejection: a robust fit (LMedS) of the epipolar geometry
+   between the first view and each later one; a track failing it anywhere is
    removed from every view (a mismatch may have started earlier);
-4. stereo: every left point is matched into the right image (Lucas-Kanade from
-   a plane-induced prediction, forward-backward checked) and the match is kept
-   only if it lies on its epipolar line of the rig's fundamental matrix, which
-   is estimated robustly from the matches of all views at once (the rig is
-   rigid, so one matrix holds for every view).
+6. stereo: every left point is matched into the right image of the same view
+   (steps 3-4 with the left image as template) and kept only on its epipolar
+   line of the rig's fundamental matrix, fitted robustly to the matches of all
+   views at once (the rig is rigid, so one matrix holds for every view).
 
 A lost track keeps its earlier observations (a solver that needs complete
 tracks drops it and says so). :class:`TrackingReport` says how many tracks
@@ -32,7 +37,7 @@ unchanged as ``views[i].tcp_pose`` (``T_base_tcp``, UR ``[x, y, z, rx, ry, rz]``
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import cv2
@@ -53,29 +58,12 @@ CORNER_QUALITY = 0.01
 """``goodFeaturesToTrack`` quality level (fraction of the strongest corner)."""
 
 MIN_CORNER_DISTANCE_PX = 10.0
-
-SUBPIXEL_MAX_SHIFT_PX = 1.0
-"""A corner that ``cornerSubPix`` moves further than this from its pixel is not a
-well-defined corner (an edge, a saddle of blurred blobs): it is dropped."""
-"""Spacing of detected corners: KLT windows of 21 px overlap by half at most."""
-
-KLT_WINDOW_PX = 21
-"""Lucas-Kanade window: it spans several texture blobs."""
-
-KLT_REFINE_LEVELS = 1
-"""Pyramid levels (0-based) of the Lucas-Kanade refinement of the dense-flow
-prediction: the prediction is within a pixel or two (DIS on the homography-
-warped image, measured on the simulated cell), one level above the image
-captures ~4 px; a coarser start let the window be dragged by nearby surfaces
-moving differently (90th percentile error 23 px instead of 2 px)."""
+"""Spacing of detected corners: the 21 px patches overlap by half at most."""
 
 DIS_PRESET = cv2.DISOPTICAL_FLOW_PRESET_FAST
-"""DIS optical flow preset: MEDIUM predicts table and block points to 0.1-0.3 px
-(median) where FAST gives 0.3-0.8 px, at ~0.15 s per 1280 x 800 pair."""
-
-FB_MAX_PX = 0.5
-"""Forward-backward disagreement above which a KLT match is dropped: a sound
-match on a textured patch returns to within ~0.05 px."""
+"""DIS optical flow preset for the parallax off the background plane: FAST
+predicts the simulated cell's points to 0.3-0.8 px (median) at ~0.03 s per
+1280 x 800 pair, well inside the affine refinement's reach."""
 
 EPIPOLAR_MAX_PX = 1.5
 """RANSAC inlier distance to the epipolar line. Pixel noise gives ~0.1 px; an
@@ -111,16 +99,17 @@ front of it (block tops: their parallax off the background reaches 80 px for a
 PLANE_VOTE_NEIGHBOURS = 7
 """ORB matches nearest to a point that vote for the plane it is tried on first."""
 
-KLT_UNPREDICTED_LEVELS = 3
-"""Pyramid levels of plain Lucas-Kanade when there is no prediction (small motions)."""
+PLANE_ATTEMPTS = 2
+"""Planes a point is tried on before growing from its neighbours: the one its
+neighbours vote for and the next; further ones rarely recovered a track."""
 
 AFFINE_HALF_WINDOW_PX = 10
 AFFINE_LEVELS = 2
-AFFINE_ITERATIONS = 30
+AFFINE_ITERATIONS = 20
 AFFINE_CONVERGED_PX = 0.005
 """Affine Lucas-Kanade refinement: 21 x 21 patches, two pyramid levels (the
 prediction is within a few pixels), iterations until the position moves less
-than 0.005 px."""
+than 0.005 px (20 iterations at most per level; most converge in 3-6)."""
 
 AFFINE_MIN_NCC = 0.9
 """Normalised cross-correlation with the first view's patch below which a track
@@ -157,12 +146,9 @@ class TrackingOptions:
     quality: float = CORNER_QUALITY
     min_distance_px: float = MIN_CORNER_DISTANCE_PX
     roi: tuple[float, float, float, float] | None = None  # (u0, v0, u1, v1) in the first view
-    window_px: int = KLT_WINDOW_PX
-    levels: int = KLT_REFINE_LEVELS
-    fb_max_px: float = FB_MAX_PX
     min_ncc: float = AFFINE_MIN_NCC
     epipolar_max_px: float = EPIPOLAR_MAX_PX
-    predict: bool = True  # ORB homography + dense-flow prediction (False: plain pyramidal KLT)
+    predict: bool = True  # ORB planes + dense flow (False: dense flow on the raw images)
     seed: int = 0  # OpenCV's RNG for RANSAC (deterministic results)
 
 
@@ -174,9 +160,8 @@ class ViewStats:
     parent: int = -1  # the view it was tracked from (-1: the first view)
     entering: int = 0  # alive tracks of the parent view
     prediction_inliers: int = 0  # ORB matches explained by the predicted planes
-    klt_failed: int = 0  # the KLT prediction did not converge (the refinement may recover)
-    fb_failed: int = 0  # ... or failed the forward-backward check (ditto)
-    recovered: int = 0  # ... recovered by growing from successful neighbours
+    retried: int = 0  # failed from the first plane's guess, tracked from another's
+    recovered: int = 0  # failed from every plane, tracked from their neighbours' motion
     lost_affine: int = 0  # the affine refinement diverged or matched badly: lost
     rejected_epipolar: int = 0  # RANSAC outliers against the first view: removed everywhere
     alive: int = 0
@@ -228,7 +213,7 @@ def _grey(image: np.ndarray) -> np.ndarray:
 
 
 def detect_corners(image: np.ndarray, options: TrackingOptions) -> np.ndarray:
-    """Subpixel Shi-Tomasi corners ``(k, 2)`` inside the region of interest."""
+    """Shi-Tomasi corners ``(k, 2)`` inside the region of interest."""
     h, w = image.shape
     mask = np.zeros((h, w), np.uint8)
     u0, v0, u1, v1 = options.roi or (0, 0, w - 1, h - 1)
@@ -243,11 +228,11 @@ def detect_corners(image: np.ndarray, options: TrackingOptions) -> np.ndarray:
     )  # fmt: skip
     if corners is None:
         return np.zeros((0, 2), np.float32)
-    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
-    pixel = corners.reshape(-1, 2).astype(np.float32)
-    refined = cv2.cornerSubPix(image, pixel.copy(), (5, 5), (-1, -1), criteria)
-    stable = np.linalg.norm(refined - pixel, axis=1) <= SUBPIXEL_MAX_SHIFT_PX
-    return refined[stable]
+    # The first view's position defines the track (the patch around it is the
+    # template every later view is aligned to, to subpixel): no refinement here.
+    # cornerSubPix would move most of these blob-texture features by more than a
+    # pixel towards saddle points, which are no better to track.
+    return corners.reshape(-1, 2).astype(np.float64)
 
 
 @dataclass(frozen=True)
@@ -336,49 +321,15 @@ def _apply_h(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return cv2.perspectiveTransform(pts.reshape(-1, 1, 2).astype(np.float64), H).reshape(-1, 2)
 
 
-def klt(
-    image_from: np.ndarray,
-    image_to: np.ndarray,
-    pts_from: np.ndarray,
-    pts_guess: np.ndarray,
-    options: TrackingOptions,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Pyramidal Lucas-Kanade with a forward-backward check: the tracked points, the
-    mask of KLT successes and the mask of those that also passed the FB check."""
-    if len(pts_from) == 0:
-        empty = np.zeros(0, bool)
-        return np.zeros((0, 2), np.float32), empty, empty
-    win = (options.window_px, options.window_px)
-    criteria = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 0.001)
-    p0 = pts_from.reshape(-1, 1, 2).astype(np.float32)
-    guess = pts_guess.reshape(-1, 1, 2).astype(np.float32).copy()
-    p1, st, _ = cv2.calcOpticalFlowPyrLK(
-        image_from, image_to, p0, guess, winSize=win, maxLevel=options.levels,
-        criteria=criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-    )  # fmt: skip
-    back = p0.copy()
-    pb, st_b, _ = cv2.calcOpticalFlowPyrLK(
-        image_to, image_from, p1, back, winSize=win, maxLevel=options.levels,
-        criteria=criteria, flags=cv2.OPTFLOW_USE_INITIAL_FLOW,
-    )  # fmt: skip
-    p1 = p1.reshape(-1, 2)
-    h, w = image_to.shape
-    inside = (p1[:, 0] >= 0) & (p1[:, 1] >= 0) & (p1[:, 0] <= w - 1) & (p1[:, 1] <= h - 1)
-    ok = (st.ravel() == 1) & inside
-    fb = np.linalg.norm(pb.reshape(-1, 2) - p0.reshape(-1, 2), axis=1)
-    ok_fb = ok & (st_b.ravel() == 1) & (fb <= options.fb_max_px)
-    return p1, ok, ok_fb
+@dataclass(frozen=True)
+class MotionPrediction:
+    """Where points of one image are expected in the next: per point, a guess and the
+    local affine part of the motion for each of the planes it may lie on, in the
+    order the nearby ORB matches vote for (:func:`predict_motion`)."""
 
-
-@dataclass
-class Prediction:
-    """Where points are expected in the next image, from :func:`klt_predicted`."""
-
-    points: np.ndarray  # (k, 2) tracked positions
-    ok: np.ndarray  # (k,) KLT converged inside the image
-    ok_fb: np.ndarray  # (k,) ... and passed the forward-backward check
-    jacobian: np.ndarray  # (k, 2, 2) local affine part of the image motion at each point
-    inliers: int  # ORB matches the planes explain (0: no prediction)
+    guesses: np.ndarray  # (attempts, k, 2)
+    jacobians: np.ndarray  # (attempts, k, 2, 2)
+    inliers: int  # ORB matches the planes explain (0: no plane found)
 
 
 def _homography_jacobian(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
@@ -389,28 +340,26 @@ def _homography_jacobian(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return J / (w**2)[:, None, None]
 
 
-def klt_predicted(
+def predict_motion(
     image_from: np.ndarray,
     image_to: np.ndarray,
     pts_from: np.ndarray,
     options: TrackingOptions,
     features_from: OrbFeatures | None = None,
     features_to: OrbFeatures | None = None,
-) -> Prediction:
-    """Track ``pts_from`` into ``image_to`` for motions of any size.
+) -> MotionPrediction:
+    """Predict where ``pts_from`` move into ``image_to``, however large the motion.
 
     The scene's dominant planes are found from ORB matches
     (:func:`predict_planes`; pass the images' :func:`orb_features` when they
-    are at hand). ``image_from`` warped by a plane's homography differs from
-    ``image_to`` by the parallax off that plane only: rotations about the
-    optical axis and changes of scale are gone. For the largest plane (the
-    background) DIS dense flow between the warped image and ``image_to``
-    predicts that parallax at every point. Each point tries the planes in the
-    order its nearest ORB matches vote for, until one passes the
-    forward-backward check; Lucas-Kanade refines each prediction over
-    :data:`KLT_REFINE_LEVELS` pyramid levels only (a coarse level would let a
-    nearby high-contrast surface moving differently drag the window along).
-    The local affine part of the motion is that of the homography used.
+    are at hand). A point on a plane moves by that plane's homography, whose
+    derivative is the local affine deformation of its patch: rotations about
+    the optical axis, changes of scale and foreshortening. For the largest
+    plane (the background) DIS dense flow between ``image_from`` warped by its
+    homography and ``image_to`` adds the parallax of whatever is off it. Each
+    point gets one guess per plane, ordered by the votes of its nearest ORB
+    matches (:data:`PLANE_ATTEMPTS` at most); with no plane found (or
+    ``options.predict`` false), the dense flow between the raw images.
     """
     pts_from = np.asarray(pts_from, np.float64).reshape(-1, 2)
     n = len(pts_from)
@@ -420,36 +369,24 @@ def klt_predicted(
             features_from or orb_features(image_from), features_to or orb_features(image_to)
         )
     if not planes:
-        plain = replace(options, levels=KLT_UNPREDICTED_LEVELS)
-        tracked, ok, ok_fb = klt(image_from, image_to, pts_from, pts_from, plain)
-        return Prediction(tracked, ok, ok_fb, np.tile(np.eye(2), (n, 1, 1)), 0)
-    pred = Prediction(
-        np.zeros((n, 2)), np.zeros(n, bool), np.zeros(n, bool), np.zeros((n, 2, 2)),
-        sum(len(p.support) for p in planes),
-    )  # fmt: skip
-    order = _plane_preference(planes, pts_from)
+        guess = pts_from + _sample(dense_flow(image_from, image_to), pts_from)
+        return MotionPrediction(guess[None], np.tile(np.eye(2), (1, n, 1, 1)), 0)
     h, w = image_to.shape
-    warped: dict[int, np.ndarray] = {}
-    flow: np.ndarray | None = None
-    for attempt in range(len(planes)):
-        for k, plane in enumerate(planes):
-            sel = np.flatnonzero(~pred.ok_fb & (order[:, attempt] == k))
-            if len(sel) == 0:
-                continue
-            if k not in warped:
-                warped[k] = cv2.warpPerspective(image_from, plane.H, (w, h), flags=cv2.INTER_LINEAR)
-            q = _apply_h(plane.H, pts_from[sel])
-            guess = q
-            if k == 0:
-                flow = dense_flow(warped[0], image_to) if flow is None else flow
-                guess = q + _sample(flow, q)
-            t, ok, fb = klt(warped[k], image_to, q, guess, options)
-            take = sel[fb | (attempt == 0)]
-            pred.points[take] = t[fb | (attempt == 0)]
-            pred.jacobian[take] = _homography_jacobian(plane.H, pts_from[take])
-            pred.ok[sel] |= ok
-            pred.ok_fb[sel] = fb
-    return pred
+    background = cv2.warpPerspective(image_from, planes[0].H, (w, h), flags=cv2.INTER_LINEAR)
+    parallax = dense_flow(background, image_to)
+    guesses, jacobians = [], []
+    for k, plane in enumerate(planes):
+        q = _apply_h(plane.H, pts_from)
+        guesses.append(q + _sample(parallax, q) if k == 0 else q)
+        jacobians.append(_homography_jacobian(plane.H, pts_from))
+    order = _plane_preference(planes, pts_from)[:, :PLANE_ATTEMPTS]  # (n, attempts)
+    rows = np.arange(n)
+    g, J = np.stack(guesses), np.stack(jacobians)
+    return MotionPrediction(
+        np.stack([g[order[:, a], rows] for a in range(order.shape[1])]),
+        np.stack([J[order[:, a], rows] for a in range(order.shape[1])]),
+        sum(len(p.support) for p in planes),
+    )
 
 
 # ---- affine refinement against the first view ---------------------------------------
@@ -473,24 +410,24 @@ def _pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
     return pyr
 
 
-def _patch_grid() -> tuple[np.ndarray, np.ndarray]:
-    r = AFFINE_HALF_WINDOW_PX
-    g = np.arange(-r, r + 1, dtype=np.float64)
+def _patch_grid(pad: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel offsets ``(P, P)`` of a patch around its centre (``P = 2 r + 1 + 2 pad``)."""
+    r = AFFINE_HALF_WINDOW_PX + pad
+    g = np.arange(-r, r + 1, dtype=np.float32)
     gx, gy = np.meshgrid(g, g)
     return gx, gy
 
 
 def _sample_patches(image: np.ndarray, A: np.ndarray, c: np.ndarray, pad: int = 0) -> np.ndarray:
-    """Patches ``(k, P + 2 pad, P + 2 pad)`` of ``image`` at ``x' = A x + c`` over the grid."""
-    r = AFFINE_HALF_WINDOW_PX + pad
-    g = np.arange(-r, r + 1, dtype=np.float64)
-    gx, gy = np.meshgrid(g, g)
-    xs = A[:, 0, 0, None, None] * gx + A[:, 0, 1, None, None] * gy + c[:, 0, None, None]
-    ys = A[:, 1, 0, None, None] * gx + A[:, 1, 1, None, None] * gy + c[:, 1, None, None]
-    k, P = len(c), 2 * r + 1
+    """Patches ``(k, P, P)`` of ``image`` at ``x' = A x + c`` over the patch grid."""
+    gx, gy = _patch_grid(pad)
+    Af, cf = A.astype(np.float32), c.astype(np.float32)
+    xs = Af[:, 0, 0, None, None] * gx + Af[:, 0, 1, None, None] * gy + cf[:, 0, None, None]
+    ys = Af[:, 1, 0, None, None] * gx + Af[:, 1, 1, None, None] * gy + cf[:, 1, None, None]
+    k, P = len(c), gx.shape[0]
     out = cv2.remap(
-        image, xs.reshape(k * P, P).astype(np.float32), ys.reshape(k * P, P).astype(np.float32),
-        cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0,
+        image, xs.reshape(k * P, P), ys.reshape(k * P, P), cv2.INTER_LINEAR,
+        borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0,
     )  # fmt: skip
     return out.reshape(k, P, P)
 
@@ -567,15 +504,16 @@ def affine_refine(
             err = (norm - T[active]).reshape(len(active), -1, 1)
             dp = (Hinv[active] @ (sdT[active] @ err))[:, :, 0]
             dp[~inside] = 0.0
-            # W <- W o W(dp)^-1 (inverse compositional update)
-            D = np.zeros((len(active), 3, 3))
-            D[:, 0, 0], D[:, 0, 1], D[:, 0, 2] = 1 + dp[:, 0], dp[:, 1], dp[:, 4]
-            D[:, 1, 0], D[:, 1, 1], D[:, 1, 2] = dp[:, 2], 1 + dp[:, 3], dp[:, 5]
-            D[:, 2, 2] = 1.0
-            W = np.zeros((len(active), 3, 3))
-            W[:, :2, :2], W[:, :2, 2], W[:, 2, 2] = A[active], cl[active], 1.0
-            W = W @ np.linalg.inv(D)
-            A[active], cl[active] = W[:, :2, :2], W[:, :2, 2]
+            # W <- W o W(dp)^-1 (inverse compositional update): with W(dp) = [D | d],
+            # W(dp)^-1 = [D^-1 | -D^-1 d], so A <- A D^-1, c <- c - A D^-1 d
+            D = np.stack([1 + dp[:, 0], dp[:, 1], dp[:, 2], 1 + dp[:, 3]], axis=1)
+            D = D.reshape(-1, 2, 2)
+            det_d = D[:, 0, 0] * D[:, 1, 1] - D[:, 0, 1] * D[:, 1, 0]
+            D_inv = np.stack([D[:, 1, 1], -D[:, 0, 1], -D[:, 1, 0], D[:, 0, 0]], axis=1)
+            D_inv = D_inv.reshape(-1, 2, 2) / det_d[:, None, None]
+            A_new = A[active] @ D_inv
+            cl[active] = cl[active] - (A_new @ dp[:, 4:, None])[:, :, 0]
+            A[active] = A_new
             moving = inside & (np.abs(dp[:, 4:]).max(axis=1) >= AFFINE_CONVERGED_PX)
             active = active[moving]
             if len(active) == 0:
@@ -596,22 +534,39 @@ def refine_tracks(
     image: np.ndarray,
     pts_from: np.ndarray,
     A_from: np.ndarray,
-    prediction: Prediction,
+    prediction: MotionPrediction,
     min_ncc: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int]:
-    """:func:`affine_refine` from the prediction, then grown from the tracks that
-    succeeded: a failed point is tried again from the local affine map of its
-    nearest successful neighbours (in the image it comes from), which follows
-    the parallax of its own surface where the plane prediction missed it.
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
+    """:func:`affine_refine` of every point from its first guess, the failures from
+    their next guesses (other planes), then grown from the tracks that succeeded: a
+    point still failing is tried from the local affine map of its nearest
+    successful neighbours (in the image it comes from), which follows the
+    parallax of its own surface where the planes missed it.
 
-    Returns positions, warps, NCC (as :func:`affine_refine`) and the number of
-    tracks the growing recovered.
+    ``A_from`` is each track's warp (first view to ``pts_from``'s image).
+    Returns positions, warps, NCC (as :func:`affine_refine`), and how many
+    tracks the other planes and the growing recovered.
     """
-    c, A, ncc = affine_refine(
-        templates, index, image, prediction.jacobian @ A_from, prediction.points
-    )
+    n = len(index)
+    c = np.zeros((n, 2))
+    A = np.tile(np.eye(2), (n, 1, 1))
+    ncc = np.full(n, -1.0)
+    retried = 0
+    for attempt in range(len(prediction.guesses)):
+        todo = np.flatnonzero(ncc < min_ncc)
+        if len(todo) == 0:
+            break
+        c_t, A_t, ncc_t = affine_refine(
+            templates, index[todo], image,
+            prediction.jacobians[attempt][todo] @ A_from[todo], prediction.guesses[attempt][todo],
+        )  # fmt: skip
+        better = ncc_t > ncc[todo]
+        if attempt:
+            retried += int((better & (ncc_t >= min_ncc)).sum())
+        take = todo[better]
+        c[take], A[take], ncc[take] = c_t[better], A_t[better], ncc_t[better]
     good = ncc >= min_ncc
-    recovered = 0
+    grown = 0
     for _ in range(GROW_ROUNDS):
         failed = np.flatnonzero(~good)
         if len(failed) == 0 or good.sum() < GROW_NEIGHBOURS:
@@ -626,11 +581,11 @@ def refine_tracks(
         new = ncc_f >= min_ncc
         if not new.any():
             break
-        recovered += int(new.sum())
+        grown += int(new.sum())
         take = failed[new]
         c[take], A[take], ncc[take] = c_f[new], A_f[new], ncc_f[new]
         good[take] = True
-    return c, A, ncc, recovered
+    return c, A, ncc, retried, grown
 
 
 def _local_affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:
@@ -781,14 +736,12 @@ def track_views(
             prev_pts = np.array([points[parent][j] for j in ids]).reshape(-1, 2)
             stats.parent = parent
             stats.entering = len(ids)
-            pred = klt_predicted(
+            pred = predict_motion(
                 prev, image, prev_pts, options, orb(parent, prev), orb(view, image)
             )
             stats.prediction_inliers = pred.inliers
-            stats.klt_failed = int((~pred.ok).sum())
-            stats.fb_failed = int((pred.ok & ~pred.ok_fb).sum())
             A_parent = warps[parent][np.searchsorted(warp_ids[parent], ids)]
-            pts, A, ncc, stats.recovered = refine_tracks(
+            pts, A, ncc, stats.retried, stats.recovered = refine_tracks(
                 templates, ids, image, prev_pts, A_parent, pred, options.min_ncc
             )
             good = ncc >= options.min_ncc
@@ -824,16 +777,16 @@ def _stereo_candidates(
     stats: ViewStats,
     features_left: OrbFeatures | None,
 ) -> dict[int, np.ndarray]:
-    """Left points matched into the right image: the plane-predicted KLT of
-    :func:`klt_predicted`, refined by :func:`affine_refine` against the left patches."""
+    """Left points matched into the right image of the same view: predicted by
+    :func:`predict_motion`, refined by :func:`refine_tracks` against the left patches."""
     stats.stereo_candidates = len(ids)
     if len(ids) == 0:
         return {}
-    pred = klt_predicted(left, right, pts, options, features_left)
+    pred = predict_motion(left, right, pts, options, features_left)
     templates = make_templates(left, pts)
     idx = np.arange(len(pts))
     eye = np.tile(np.eye(2), (len(pts), 1, 1))
-    matched, _, ncc, _ = refine_tracks(templates, idx, right, pts, eye, pred, options.min_ncc)
+    matched, _, ncc, _, _ = refine_tracks(templates, idx, right, pts, eye, pred, options.min_ncc)
     good = (ncc >= options.min_ncc) & templates.valid
     stats.stereo_lost_affine = int((~good).sum())
     return {int(j): p for j, p, k in zip(ids, matched, good, strict=True) if k}
