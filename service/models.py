@@ -12,22 +12,41 @@ vector in radians).
 
 from __future__ import annotations
 
+import math
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, model_validator
+from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
 
 from drivers.interfaces import MotionLimits
 from service.store import JOB_STATES, JobRecord
 from solver.methods import METHODS
 
+POSITION_LIMIT_M = 100.0
+"""|x|, |y|, |z| of a TCP pose: the largest UR reaches 1.3 m; 100 m is a unit error."""
+
+ROTATION_LIMIT_RAD = 100.0
+"""Norm of a pose's rotation vector: any angle needs at most pi; past 100 rad the
+conversion loses the precision the solvers need."""
+
+
+def _plausible_pose(pose: list[float]) -> list[float]:
+    if max(abs(v) for v in pose[:3]) > POSITION_LIMIT_M:
+        raise ValueError(f"a position beyond {POSITION_LIMIT_M:g} m")
+    if math.sqrt(sum(v * v for v in pose[3:])) > ROTATION_LIMIT_RAD:
+        raise ValueError(f"a rotation vector beyond {ROTATION_LIMIT_RAD:g} rad")
+    return pose
+
+
 FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
 Pose = Annotated[
     list[FiniteFloat],
     Field(min_length=6, max_length=6, description="UR pose [x, y, z, rx, ry, rz] (m, rad)"),
+    AfterValidator(_plausible_pose),
 ]
-Vector3 = Annotated[list[FiniteFloat], Field(min_length=3, max_length=3)]
+Coordinate = Annotated[float, Field(ge=-POSITION_LIMIT_M, le=POSITION_LIMIT_M)]
+Vector3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
 DeviceName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
 JobId = Annotated[str, Field(pattern=r"^[0-9a-f]{32}$")]
 MethodName = Literal[(*sorted(METHODS), "auto")]  # type: ignore[valid-type]
@@ -164,6 +183,7 @@ class PlanOptions(Strict):
                 np.allclose(T[3], [0, 0, 0, 1])
                 and np.allclose(R @ R.T, np.eye(3), atol=1e-6)
                 and np.linalg.det(R) > 0
+                and np.all(np.abs(T[:3, 3]) <= POSITION_LIMIT_M)
             ):
                 raise ValueError("T_camera_tcp_nominal: expected a rigid 4x4 transform")
         return self

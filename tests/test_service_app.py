@@ -10,6 +10,7 @@ from __future__ import annotations
 import copy
 import json
 import os
+import re
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -49,6 +50,11 @@ def client(tmp_path_factory):
 def scene() -> dict:
     doc, _ = seed000_scene(np.random.default_rng(0), noise_px=0.5)
     return doc
+
+
+def fill(path: str, job_id: str = FAKE_ID) -> str:
+    """An OpenAPI path with its parameters filled: the job id, and 0 for any other."""
+    return re.sub(r"\{(\w+)\}", lambda m: job_id if m[1] == "job_id" else "0", path)
 
 
 def operations(client: TestClient) -> list[tuple[str, str, dict]]:
@@ -203,7 +209,7 @@ def test_every_write_endpoint_refuses_a_missing_or_wrong_token(client) -> None:
     for method, path, op in writes:
         assert op.get("security") == [{"token": []}], f"{method} {path} declares no token"
         for headers in wrong:
-            r = client.request(method, path.format(job_id=FAKE_ID), headers=headers, json={})
+            r = client.request(method, fill(path), headers=headers, json={})
             assert r.status_code == 401, (method, path, headers, r.status_code)
             assert r.headers["www-authenticate"] == "Bearer"
 
@@ -212,10 +218,10 @@ def test_reads_need_the_token_unless_reads_are_opened(client, tmp_path) -> None:
     reads = [p for m, p, _ in operations(client) if m == "get" and p not in ("/healthz", "/readyz")]
     assert "/v1/devices" in reads and "/v1/calibrations/{job_id}/export" in reads
     for path in reads:
-        assert client.get(path.format(job_id=FAKE_ID)).status_code == 401, path
+        assert client.get(fill(path)).status_code == 401, path
     with service(tmp_path, solve_workers=0, open_reads=True) as c:
         for path in reads:
-            assert c.get(path.format(job_id=FAKE_ID)).status_code != 401, path
+            assert c.get(fill(path)).status_code != 401, path
         assert c.post("/v1/solve", json={}).status_code == 401  # writes stay closed
 
 
@@ -322,11 +328,9 @@ def test_jobs_without_what_is_asked_are_a_409_and_unknown_jobs_a_404(client, sce
     assert r.status_code == 409 and "no pinhole camera matrix" in r.json()["detail"]
     for method, path, _ in operations(client):
         if "{job_id}" in path:
-            r = client.request(
-                method, path.format(job_id=FAKE_ID), params={"format": "json"}, headers=AUTH
-            )
+            r = client.request(method, fill(path), params={"format": "json"}, headers=AUTH)
             assert r.status_code == 404, path
-            r = client.request(method, path.format(job_id="not-an-id"), headers=AUTH)
+            r = client.request(method, fill(path, "not-an-id"), headers=AUTH)
             assert r.status_code == 422, path
 
 

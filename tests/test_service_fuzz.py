@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import json
 from typing import Any
+from urllib.parse import quote
 
 import numpy as np
 import pytest
@@ -186,6 +187,13 @@ def test_no_request_is_answered_500(app_client, method, path) -> None:
     query = {
         p["name"]: maybe_junk(from_schema(p["schema"], defs)) for p in params if p["in"] == "query"
     }
+    path_params = {
+        p["name"]: maybe_junk(from_schema(p["schema"], defs)).map(
+            lambda v: v if isinstance(v, str) else json.dumps(v)
+        )
+        for p in params
+        if p["in"] == "path" and p["name"] != "job_id"
+    }
     job_id = (
         st.sampled_from(job_ids)
         | st.from_regex(r"[0-9a-f]{32}", fullmatch=True)
@@ -212,11 +220,14 @@ def test_no_request_is_answered_500(app_client, method, path) -> None:
     )
     @given(
         job=job_id,
+        others=st.fixed_dictionaries(path_params),
         query=st.fixed_dictionaries({}, optional=query),
         body=body,
     )
-    def run(job: str, query: dict[str, Any], body: Any) -> None:
+    def run(job: str, others: dict[str, str], query: dict[str, Any], body: Any) -> None:
         url = path.replace("{job_id}", job)
+        for name, value in others.items():
+            url = url.replace(f"{{{name}}}", quote(value, safe="") or "x")
         params = {k: v if isinstance(v, str) else json.dumps(v) for k, v in query.items()}
         kwargs: dict[str, Any] = {"params": params, "headers": AUTH}
         if body_schema:

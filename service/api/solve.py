@@ -18,7 +18,14 @@ from fastapi.concurrency import run_in_threadpool
 
 from service.api.deps import FiniteJSONResponse, ServicesDep
 from service.auth import require_token
-from service.models import ErrorBody, MethodName, ResultDocument, ValidationErrorBody
+from service.models import (
+    POSITION_LIMIT_M,
+    ROTATION_LIMIT_RAD,
+    ErrorBody,
+    MethodName,
+    ResultDocument,
+    ValidationErrorBody,
+)
 from solver.methods import METHODS, pick_auto_method
 from solver.observations import ObservationError, Observations, parse_observations_json
 
@@ -39,13 +46,6 @@ IMAGE_MARGIN = 1.0
 (undistorted coordinates can leave it a little; anything farther is not a
 measurement but a unit or sign error, and only makes the solvers' arithmetic
 overflow)."""
-
-POSITION_LIMIT_M = 100.0
-"""|x|, |y|, |z| of a TCP pose: the largest UR reaches 1.3 m; 100 m is a unit error."""
-
-ROTATION_LIMIT_RAD = 100.0
-"""Norm of a pose's rotation vector: any angle needs at most pi; past 100 rad the
-conversion loses the precision the solvers need."""
 
 
 def _bounds(obs: Observations) -> tuple[np.ndarray, np.ndarray]:
