@@ -46,6 +46,14 @@ from solver.observations import matrix_to_pose, pose_to_matrix
 DEFAULT_START_POSE = (0.40, -0.10, 0.50, math.pi, 0.0, 0.0)
 """TCP 50 cm above the base plane, tool z pointing straight down (UR5e)."""
 
+START_POSES = {
+    "ur3e": (0.25, -0.10, 0.30, math.pi, 0.0, 0.0),
+    "ur5e": DEFAULT_START_POSE,
+    "ur10e": (0.55, -0.15, 0.60, math.pi, 0.0, 0.0),
+    "ur16e": (0.50, -0.15, 0.55, math.pi, 0.0, 0.0),
+}
+"""Each model's default start: tool down, well inside its reach."""
+
 SETTLE_TIME_S = 0.3
 """Simulated time a real UR needs after a linear move for vibrations to die
 down before grabbing a frame."""
@@ -87,7 +95,7 @@ class SimArm:
         self,
         model: str = "ur5e",
         limits: MotionLimits | None = None,
-        start_pose: list[float] | tuple[float, ...] = DEFAULT_START_POSE,
+        start_pose: list[float] | tuple[float, ...] | None = None,
         pose_noise: PoseNoise | None = None,
         time_scale: float = 0.0,
         seed: int = 0,
@@ -102,6 +110,7 @@ class SimArm:
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._closed = False
+        start_pose = START_POSES[self.model.name] if start_pose is None else start_pose
         T_start = pose_to_matrix(_check_pose(start_pose))
         q = inverse(self.model, T_start, HOME_JOINTS)
         if q is None:

@@ -77,8 +77,9 @@ def run(args: argparse.Namespace) -> int:
         arm.close()
 
 
-def calibrate(arm: Any, camera: Any, args: argparse.Namespace, out: TextIO = sys.stdout) -> int:
+def calibrate(arm: Any, camera: Any, args: argparse.Namespace, out: TextIO | None = None) -> int:
     """Plan, print the plan, run the routine (or stop after the checks), print the outcome."""
+    out = out or sys.stdout
     try:
         request = plan_request_for(
             arm, camera, n_views=args.views, method=args.method,
