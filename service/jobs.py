@@ -71,9 +71,14 @@ class SolveFailedError(RuntimeError):
         self.field = field_path
 
 
+class RequestTooLargeError(Exception):
+    """A request within the byte limit but over another (image points): a 413."""
+
+
 # What a worker may run: task name -> (module, function). Nothing else crosses the pipe.
 TASKS = {
     "solve": ("solver.methods", "solve"),
+    "solve_document": ("service.api.solve", "solve_document"),
     "plan": ("planner", "plan"),
     "check": ("planner", "check"),
 }
@@ -87,10 +92,13 @@ def run_task(task: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Reply:
     try:
         function = getattr(importlib.import_module(module), name)
         return "ok", function(*args, **kwargs), None
+    except RequestTooLargeError as exc:
+        return "too_large", str(exc), None
     except KeyError as exc:
         return "bad_input", str(exc.args[0]) if exc.args else "unknown key", None
     except (ValueError, TypeError) as exc:
-        return "bad_input", str(exc), getattr(exc, "field", None)
+        # ObservationError and PlanError name the field and say why apart
+        return "bad_input", str(getattr(exc, "reason", exc)), getattr(exc, "field", None)
     except Exception as exc:
         return "internal", f"{type(exc).__name__}: {exc}", None
 

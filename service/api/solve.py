@@ -1,9 +1,10 @@
 """``POST /v1/solve``: a ``motioncal.observations/1`` body in, ``motioncal.result/1`` out.
 
 The body is validated by :func:`solver.observations.parse_observations` (a
-malformed one is a 422 naming the field path); method options are query
-parameters; a verdict other than ``ok`` is a 200 (the request was fine, the
-data are degenerate). The solve runs in a worker process with a timeout (504).
+malformed one is a 422 naming the field path) and the plausibility limits
+below; method options are query parameters; a verdict other than ``ok`` is a
+200 (the request was fine, the data are degenerate). Parsing and solving run
+in a worker process (:func:`solve_document`) with a timeout (504).
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ from fastapi.concurrency import run_in_threadpool
 
 from service.api.deps import FiniteJSONResponse, ServicesDep
 from service.auth import require_token
+from service.jobs import RequestTooLargeError, SolveFailedError
 from service.models import (
     POSITION_LIMIT_M,
     ROTATION_LIMIT_RAD,
@@ -26,7 +28,7 @@ from service.models import (
     ResultDocument,
     ValidationErrorBody,
 )
-from solver.methods import METHODS, pick_auto_method
+from solver.methods import METHODS, pick_auto_method, solve
 from solver.observations import ObservationError, Observations, parse_observations_json
 
 router = APIRouter(prefix="/v1", tags=["solve"])
@@ -108,16 +110,16 @@ def method_options(obs: Observations, method: str, **options: Any) -> dict[str, 
     return {k: v for k, v in options.items() if k in accepted}
 
 
-def parse_body(body: bytes, max_points: int) -> Observations:
+def solve_document(body: bytes, method: str, eq10: str, max_points: int) -> dict[str, Any]:
+    """The whole request, run in a solver worker: parse and check the observation
+    document (:class:`ObservationError` names the field), enforce the point limit
+    (:class:`RequestTooLargeError`), solve with the options the method takes."""
     obs = parse_observations_json(body)
     check_plausible(obs)
     n = count_points(obs)
     if n > max_points:
-        raise HTTPException(
-            status.HTTP_413_CONTENT_TOO_LARGE,
-            detail=f"{n} image points in the request; the limit is {max_points}",
-        )
-    return obs
+        raise RequestTooLargeError(f"{n} image points in the request; the limit is {max_points}")
+    return solve(obs, method, **method_options(obs, method, eq10=eq10))
 
 
 @router.post(
@@ -139,7 +141,13 @@ async def solve_observations(
         Literal["substituted", "paper"], Query(description="affine: the eq. (10) form")
     ] = "substituted",
 ) -> FiniteJSONResponse:
-    obs = parse_body(await request.body(), services.settings.max_points)
-    options = method_options(obs, method, eq10=eq10)
-    result = await run_in_threadpool(services.solver.solve, obs, method, options)
+    body, limit = await request.body(), services.settings.max_points
+    try:  # parsing too runs in the worker: the event loop only moves bytes
+        result = await run_in_threadpool(
+            services.solver.run, "solve_document", body, method, eq10, limit
+        )
+    except SolveFailedError as exc:
+        if exc.kind != "too_large":
+            raise
+        raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, detail=str(exc)) from None
     return FiniteJSONResponse(result)
