@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
+from typing import Any
 from urllib.parse import parse_qs
 
 import numpy as np
@@ -101,33 +102,31 @@ CAMERA_SCHEMES: dict[str, CameraOpener] = {
 """Camera URL scheme -> opener ``(url, arm) -> Camera`` (``arm``: what it is mounted on)."""
 
 
-def open_arm(url: str, limits: MotionLimits | None = None) -> Arm:
-    """The arm at ``url`` (``sim``, ``sim:ur5e``, ``ur://HOST``, ...), its motions capped
-    by ``limits`` (default: the driver's)."""
+def _opener(kind: str, schemes: dict[str, Callable[..., Any]], url: str) -> Callable[..., Any]:
     scheme, _, _ = _split(url)
-    opener = ARM_SCHEMES.get(scheme)
+    opener = schemes.get(scheme)
     if opener is None:
-        raise DeviceUrlError(f"{url!r}: no arm driver for {scheme!r}; known: {sorted(ARM_SCHEMES)}")
+        raise DeviceUrlError(f"{url!r}: no {kind} driver for {scheme!r}; known: {sorted(schemes)}")
+    return opener
+
+
+def _open(opener: Callable[..., Any], url: str, extra: Any) -> Any:
+    """``opener(url, extra)``; a driver's ``ValueError`` (a bad option) as a URL error."""
     try:
-        return opener(url, limits)
+        return opener(url, extra)
     except DeviceUrlError:
         raise
     except ValueError as exc:
         raise DeviceUrlError(str(exc)) from None
+
+
+def open_arm(url: str, limits: MotionLimits | None = None) -> Arm:
+    """The arm at ``url`` (``sim``, ``sim:ur5e``, ``ur://HOST``, ...), its motions capped
+    by ``limits`` (default: the driver's)."""
+    return _open(_opener("arm", ARM_SCHEMES, url), url, limits)
 
 
 def open_camera(url: str, arm: Arm | None = None) -> Camera:
     """The camera at ``url`` (``sim``, ``sim:stereo``, ``oak://[MXID]``, ``uvc://INDEX``,
     ...); ``arm`` is the arm it is mounted on (a simulated camera renders from it)."""
-    scheme, _, _ = _split(url)
-    opener = CAMERA_SCHEMES.get(scheme)
-    if opener is None:
-        raise DeviceUrlError(
-            f"{url!r}: no camera driver for {scheme!r}; known: {sorted(CAMERA_SCHEMES)}"
-        )
-    try:
-        return opener(url, arm)
-    except DeviceUrlError:
-        raise
-    except ValueError as exc:
-        raise DeviceUrlError(str(exc)) from None
+    return _open(_opener("camera", CAMERA_SCHEMES, url), url, arm)
