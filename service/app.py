@@ -22,7 +22,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 
-from service.api import calibrations, devices, health, plans, solve
+from service.api import calibrations, devices, health, plans, solve, web
 from service.api.deps import FiniteJSONResponse, Services
 from service.config import Settings
 from service.exports import ExportError
@@ -136,7 +136,15 @@ def create_app(
         lifespan=lifespan,
         max_body_size=settings.max_body_bytes,
     )
-    for router in (health.router, solve.router, plans.router, calibrations.router, devices.router):
+    for router in (
+        health.router,
+        solve.router,
+        plans.router,
+        calibrations.router,
+        devices.router,
+        web.media_router,
+        web.page_router,
+    ):
         app.include_router(router)
     app.add_exception_handler(RequestValidationError, _request_invalid)
     app.add_exception_handler(ObservationError, _observation_error)
