@@ -28,11 +28,10 @@ import numpy as np
 
 from sim_backend.stereo_rig import OAKD_BASELINE_M, WIDE_BASELINE_M, seed001_scene
 from solver.observations import parse_observations
-from solver.stereo import solve_stereo
+from solver.stereo import PARAMETERS, solve_stereo
 
 NOISE_PX = (0.3, 0.5, 1.0, 1.5, 2.0)
 BASELINES = (OAKD_BASELINE_M, WIDE_BASELINE_M)
-PARAMETERS = ("alpha", "k", "u0", "v0")
 CASES = (  # (motion, formula, pairs)
     ("general", "eq22", "consecutive"),
     ("general", "eq25", "consecutive"),

@@ -29,6 +29,7 @@ view ``j``'s. ``x_right^T F x_left = 0``.
 
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -442,6 +443,9 @@ def solve_stereo(
     combined = {cam: combine(estimates[cam]) for cam in CAMERAS}
     diag["motions_used"] = {cam: sum(e.valid for e in estimates[cam]) for cam in CAMERAS}
     diag["motions_rejected"] = {cam: sum(not e.valid for e in estimates[cam]) for cam in CAMERAS}
+    diag["rejection_reasons"] = {
+        cam: dict(Counter(r for e in estimates[cam] for r in e.reasons)) for cam in CAMERAS
+    }
     if any(e.excluded_points for cam in CAMERAS for e in estimates[cam]):
         warnings.append("tracks_excluded")
     if any(diag["motions_rejected"].values()):

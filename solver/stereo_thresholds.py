@@ -68,11 +68,15 @@ clean sample with 35 % of the points mismatched (0.65^5 = 0.116, 1 - 0.884^60)."
 H_OUTLIER_ITERATIONS = 3
 """Refit-and-reclassify rounds after the sampling."""
 
-COLLINEATION_GAP_MAX = 0.5
+COLLINEATION_GAP_MAX = 0.6
 """Smallest over second-smallest singular value of the collineation's linear system
-above which the points do not determine H12: coplanar points leave a 5-dimensional
-null space (H + v pi^T), so noise alone fills the gap. A 3-D scene keeps it below ~0.1
-(0.7 x 0.45 x 0.45 m box at 1 m, 2 px); a plane gives ~1."""
+above which the points do not determine H12 (reason ``planar_points``): coplanar points
+leave a 5-dimensional null space (H + v pi^T), so the second-smallest singular value is
+noise too. Simulated (40 points): a plane gives 0.53-0.63 at the 5th percentile and
+~0.8 at the median at any noise; the 0.7 x 0.45 x 0.45 m box gives 95th percentiles of
+0.08 at 0.3 px, 0.29 at 1 px and 0.55 at 2 px on a 7.5 cm baseline (0.22 at 2 px on
+20 cm): beyond 0.6 the scene's relief is lost in the noise. Exact coplanar data are
+caught by ``DEGENERATE_RELATIVE`` on the second-smallest value itself."""
 
 
 # ---- motions -----------------------------------------------------------------

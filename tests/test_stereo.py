@@ -171,6 +171,7 @@ def test_small_rotations_are_rejected() -> None:
     assert result["verdict"] == "no_valid_motion" and result["intrinsics"] is None
     for cam in CAMERAS:
         assert all(r == ["small_rotation"] for r in _reasons(result, cam))
+        assert result["diagnostics"]["rejection_reasons"][cam] == {"small_rotation": 6}
 
 
 def test_an_axis_in_a_camera_coordinate_plane_is_rejected() -> None:
