@@ -12,6 +12,7 @@ points. Run on one core: ``taskset -c 0 python bench/stereo_speed.py``;
 
 from __future__ import annotations
 
+import time
 from collections.abc import Callable
 
 import numpy as np
@@ -22,8 +23,22 @@ from solver.epipolar import canonical_frame, hartley_normalisation
 from solver.observations import Observations, parse_observations
 from solver.stereo import closed_form_estimate, motion_geometry, solve_stereo, stereo_matches
 
-Row = tuple[str, int, int, float, float]  # what, points per view, motions, median ms, ms/motion
-HEADER = f"{'what':38s} {'points':>6s} {'motions':>7s} | {'median ms':>9s} | {'ms/motion':>9s}"
+Row = tuple[str, int, int, float, float, float]
+"""what, points per view, motions, median wall ms, mean CPU ms, CPU ms per motion."""
+HEADER = (
+    f"{'what':42s} {'points':>6s} {'motions':>7s} | {'wall ms':>8s} | {'cpu ms':>8s} | "
+    f"{'cpu ms/motion':>13s}"
+)
+
+
+def timings(fn: Callable[[], object], repeats: int) -> tuple[float, float]:
+    """Median wall time and mean CPU time (``time.process_time``, which a busy shared
+    machine disturbs less) of ``fn``, in milliseconds."""
+    wall = median_time(fn, repeats)
+    t0 = time.process_time()
+    for _ in range(repeats):
+        fn()
+    return 1e3 * wall, 1e3 * (time.process_time() - t0) / repeats
 
 
 def _scene(n_points: int, motion: str = "general") -> tuple[Observations, np.ndarray]:
@@ -63,32 +78,34 @@ def one_motion(obs: Observations, F: np.ndarray, formula: str = "eq22") -> Calla
 def stereo_rows(repeats: int = 30) -> list[Row]:
     """Timing rows: per motion vs points, and per 5-view solve."""
     rows: list[Row] = []
-    for n_points in (20, 40, 100, 200):
-        obs, F = _scene(n_points)
-        t = median_time(one_motion(obs, F), repeats * 3)
-        rows.append(("one motion, both cameras (eq. 22)", n_points, 1, 1e3 * t, 1e3 * t))
-    obs, F = _scene(40, "planar")
-    t = median_time(one_motion(obs, F, "eq25"), repeats * 3)
-    rows.append(("one motion, both cameras (eq. 25)", 40, 1, 1e3 * t, 1e3 * t))
+    cases = [("general", "eq22", n) for n in (20, 40, 100, 200)] + [("planar", "eq25", 40)]
+    for motion, formula, n_points in cases:
+        obs, F = _scene(n_points, motion)
+        wall, cpu = timings(one_motion(obs, F, formula), repeats * 3)
+        rows.append((f"one motion, both cameras, {motion}, {formula}", n_points, 1, wall, cpu, cpu))
     for motion in ("general", "planar"):
         obs, F = _scene(40, motion)
         for pairs, n in (("consecutive", 4), ("all", 10)):
-            t = median_time(lambda obs=obs, F=F, p=pairs: solve_stereo(obs, F=F, pairs=p), repeats)
-            rows.append((f"5-view solve, {motion}, given F, {pairs}", 40, n, 1e3 * t, 1e3 * t / n))
-        t = median_time(lambda obs=obs: solve_stereo(obs), repeats)
-        rows.append((f"5-view solve, {motion}, F estimated, all", 40, 10, 1e3 * t, 1e3 * t / 10))
+            wall, cpu = timings(
+                lambda obs=obs, F=F, p=pairs: solve_stereo(obs, F=F, pairs=p), repeats
+            )
+            rows.append((f"5-view solve, {motion}, given F, {pairs}", 40, n, wall, cpu, cpu / n))
+        wall, cpu = timings(lambda obs=obs: solve_stereo(obs), repeats)
+        rows.append((f"5-view solve, {motion}, F estimated, all", 40, 10, wall, cpu, cpu / 10))
     return rows
 
 
 def format_rows(rows: list[Row]) -> str:
     lines = [HEADER]
-    for what, points, motions, ms, per in rows:
-        lines.append(f"{what:38s} {points:6d} {motions:7d} | {ms:9.3f} | {per:9.3f}")
+    for what, points, motions, wall, cpu, per in rows:
+        lines.append(
+            f"{what:42s} {points:6d} {motions:7d} | {wall:8.3f} | {cpu:8.3f} | {per:13.3f}"
+        )
     return "\n".join(lines)
 
 
 def main() -> None:
-    print("stereo closed form (seed 001), median wall time")
+    print("stereo closed form (seed 001)")
     print(format_rows(stereo_rows()))
 
 
