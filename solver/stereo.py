@@ -7,7 +7,8 @@ robot poses, from one or more rigid motions of the rig, in closed form:
    given ``F`` (:mod:`solver.epipolar`);
 2. per view a projective reconstruction in the canonical frame
    ``P = [I|0]``, ``P' = [[e']x F | e']`` in Hartley-normalised coordinates;
-3. per pair of views the collineation ``H12`` and its normalisation
+3. per pair of views (consecutive ones, seed 001's ``H_i,i+1``, or every
+   pair, the default) the collineation ``H12`` and its normalisation
    (section 3; :mod:`solver.collineation`);
 4. the motion type from the singular values of ``H12 - I`` (section 4.2):
    general -> eq. (22), four-parameter camera (zero skew); planar -> eq. (25),
