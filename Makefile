@@ -18,9 +18,10 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+BENCHES := affine_accuracy solve_speed stereo_accuracy planner routine service compare
+
 bench: $(STAMP)
-	$(PY) bench/affine_accuracy.py
-	$(PY) bench/solve_speed.py
+	for b in $(BENCHES); do echo "== bench/$$b.py"; $(PY) bench/$$b.py || exit 1; done
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .
