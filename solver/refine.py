@@ -77,8 +77,11 @@ class CameraSpec:
     estimate_skew: bool = False
     aspect_ratio: float | None = None  # fixed fy / fx; None: fy free
     dist_terms: tuple[str, ...] = ()  # estimated subset of DIST_TERMS; the rest fixed at 0
+    fixed_intrinsics: bool = False  # K and distortion known: nothing of the camera estimated
 
     def intrinsic_names(self) -> list[str]:
+        if self.fixed_intrinsics:
+            return []
         names = ["fx"] + ([] if self.aspect_ratio is not None else ["fy"]) + ["cx", "cy"]
         return names + (["skew"] if self.estimate_skew else [])
 
@@ -230,8 +233,14 @@ def _intrinsics_vector(cam: CameraState, spec: CameraSpec) -> list[float]:
 
 
 def _camera_from_vector(
-    x_intr: np.ndarray, x_dist: np.ndarray, spec: CameraSpec, fixed_dist: np.ndarray
+    x_intr: np.ndarray,
+    x_dist: np.ndarray,
+    spec: CameraSpec,
+    fixed_dist: np.ndarray,
+    fixed_matrix: np.ndarray,
 ) -> CameraState:
+    if spec.fixed_intrinsics:
+        return CameraState(fixed_matrix, fixed_dist)
     v = dict(zip(spec.intrinsic_names(), x_intr, strict=True))
     fy = v["fx"] * spec.aspect_ratio if spec.aspect_ratio is not None else v["fy"]
     dist = fixed_dist.copy()
@@ -250,11 +259,15 @@ class Reference:
     R_base_target: np.ndarray | None
     fixed_dist: np.ndarray
     fixed_dist_right: np.ndarray | None
+    fixed_matrix: np.ndarray  # the K used when the intrinsics are not estimated
+    fixed_matrix_right: np.ndarray | None
 
 
 def make_reference(state: BAState, model: BAModel) -> Reference:
     def fixed(dist: np.ndarray, spec: CameraSpec) -> np.ndarray:
         out = full_dist(dist)
+        if spec.fixed_intrinsics:
+            return out
         for name in spec.dist_terms:
             out[DIST_TERMS.index(name)] = 0.0
         return out
@@ -267,6 +280,8 @@ def make_reference(state: BAState, model: BAModel) -> Reference:
         None
         if state.right is None or model.right is None
         else fixed(state.right.dist, model.right),
+        state.camera.K.copy(),
+        None if state.right is None else state.right.K.copy(),
     )
 
 
@@ -308,13 +323,20 @@ def unpack(x: np.ndarray, layout: Layout, ref: Reference) -> BAState:
     def rot(w: np.ndarray, R0: np.ndarray) -> np.ndarray:
         return Rotation.from_rotvec(w).as_matrix() @ R0
 
-    camera = _camera_from_vector(x[b["intr"]], x[b["dist"]], model.left, ref.fixed_dist)
+    camera = _camera_from_vector(
+        x[b["intr"]], x[b["dist"]], model.left, ref.fixed_dist, ref.fixed_matrix
+    )
     he = x[b["he"]]
     right = R_rl = t_rl = None
     if model.right is not None:
         assert ref.fixed_dist_right is not None and ref.R_right_left is not None
+        assert ref.fixed_matrix_right is not None
         right = _camera_from_vector(
-            x[b["intr_r"]], x[b["dist_r"]], model.right, ref.fixed_dist_right
+            x[b["intr_r"]],
+            x[b["dist_r"]],
+            model.right,
+            ref.fixed_dist_right,
+            ref.fixed_matrix_right,
         )
         rl = x[b["rl"]]
         R_rl, t_rl = rot(rl[:3], ref.R_right_left), rl[3:].copy()
@@ -510,6 +532,8 @@ class Objective:
 
     def _intrinsic_columns(self, proj: Any, spec: CameraSpec) -> list[np.ndarray]:
         d = proj.d_intrinsics
+        if spec.fixed_intrinsics:
+            return [d[:, :, :0]]
         cols = [d[:, :, 0] + (spec.aspect_ratio * d[:, :, 1] if spec.aspect_ratio else 0.0)]
         if spec.aspect_ratio is None:
             cols.append(d[:, :, 1])
@@ -584,16 +608,27 @@ def _solve_stage(
     kwargs: dict[str, Any] = {}
     if jacobian != "analytic":
         kwargs["jac_sparsity"] = objective.jac_sparsity()
+    rows, cols = len(objective.residuals(x0)), objective.layout.size
+    small = cols <= rth.EXACT_SOLVER_MAX_PARAMS and rows * cols <= rth.EXACT_SOLVER_MAX_ENTRIES
+    if small and loss != "linear":
+        return _irls_stage(objective, x0, loss, f_scale, jacobian, tol, max_nfev)
+    if small:
+        # few unknowns (a known target): MINPACK's Levenberg-Marquardt, exact
+        # steps by its own QR (no threaded LAPACK, which a loaded machine stalls)
+        if jacobian == "analytic":
+            jac = lambda x: objective.jacobian(x).toarray()  # noqa: E731
+        kwargs = {}
+        method = "lm"
+    else:
+        kwargs.update(tr_solver="lsmr", tr_options={"atol": lsmr_tol, "btol": lsmr_tol})
+        kwargs.update(loss=loss, f_scale=f_scale)
+        method = "trf"
     res = least_squares(
         objective.residuals,
         x0,
         jac=jac,
-        method="trf",
-        loss=loss,
-        f_scale=f_scale,
+        method=method,
         x_scale="jac",
-        tr_solver="lsmr",
-        tr_options={"atol": lsmr_tol, "btol": lsmr_tol},
         ftol=tol,
         xtol=tol,
         gtol=tol,
@@ -601,7 +636,7 @@ def _solve_stage(
         **kwargs,
     )
     r = objective.residuals(res.x)[: objective.n_pixel_residuals]
-    rms = float(np.sqrt(np.mean(r**2))) if len(r) else 0.0
+    rms = float(np.sqrt(2 * np.mean(r**2))) if len(r) else 0.0  # per point, like OpenCV's
     report = StageReport(
         loss,
         int(res.nfev),
@@ -615,6 +650,68 @@ def _solve_stage(
     return res.x, report
 
 
+def _irls_stage(
+    objective: Objective,
+    x0: np.ndarray,
+    loss: str,
+    f_scale: float,
+    jacobian: JacobianKind,
+    tol: float,
+    max_nfev: int,
+) -> tuple[np.ndarray, StageReport]:
+    """The robust loss by iteratively re-weighted least squares, for small
+    problems: each round a weighted linear-loss fit (MINPACK ``lm``) with the
+    weights ``sqrt(rho'(z))``, ``z = (r / f_scale)^2``, of the previous round's
+    residuals; the fixed point is the robust loss's minimum. (scipy's trf
+    with a robust loss needs lsmr here, whose inexact steps crawl.)"""
+    if loss != "soft_l1":
+        raise ValueError(f"robust loss {loss!r}: only soft_l1 is implemented for small problems")
+    x = x0.copy()
+    nfev, status, message = 0, 0, "no round run"
+    w = np.ones(len(objective.residuals(x0)))
+    for _ in range(rth.IRLS_MAX_ROUNDS):
+        r = objective.residuals(x)
+        w_new = (1.0 + (r / f_scale) ** 2) ** -0.25  # sqrt(rho'(z)) of soft_l1
+        if nfev and np.max(np.abs(w_new - w)) < rth.IRLS_WEIGHT_TOL:
+            break
+        w = w_new
+        if jacobian == "analytic":
+            jac: Any = lambda y, w=w: objective.jacobian(y).multiply(w[:, None]).toarray()  # noqa: E731
+        else:
+            jac = jacobian
+        res = least_squares(
+            lambda y, w=w: w * objective.residuals(y),
+            x,
+            jac=jac,
+            method="lm",
+            x_scale="jac",
+            ftol=tol,
+            xtol=tol,
+            gtol=tol,
+            max_nfev=max(max_nfev - nfev, 1),
+        )
+        x, nfev, status, message = res.x, nfev + int(res.nfev), int(res.status), str(res.message)
+        if nfev >= max_nfev:
+            status = 0
+            break
+    r_all = objective.residuals(x)
+    z = (r_all / f_scale) ** 2
+    cost = float(0.5 * f_scale**2 * np.sum(2.0 * (np.sqrt(1.0 + z) - 1.0)))
+    r = r_all[: objective.n_pixel_residuals]
+    rms = float(np.sqrt(2 * np.mean(r**2))) if len(r) else 0.0
+    report = StageReport(
+        f"{loss} (IRLS)",
+        nfev,
+        status,
+        message,
+        cost,
+        rms,
+        f_scale,
+        objective.n_pixel_residuals // 2,
+    )
+    return x, report
+
+
 def robust_sigma(residual_px: np.ndarray) -> float:
     """Pixel noise per coordinate from the median absolute residual (1.4826 MAD)."""
     if residual_px.size == 0:
@@ -626,6 +723,8 @@ def _conform(state: BAState, model: BAModel) -> BAState:
     """``state`` with the distortion terms the model does not estimate set to zero."""
 
     def zeroed(cam: CameraState, spec: CameraSpec) -> CameraState:
+        if spec.fixed_intrinsics:
+            return cam
         keep = np.array([t in spec.dist_terms for t in DIST_TERMS])
         return CameraState(cam.K, np.where(keep, full_dist(cam.dist), 0.0))
 
@@ -655,11 +754,17 @@ def bundle_adjust(
     (pseudo-Huber) loss from that minimum, then the linear loss again without the mismatches.
 
     With a robot-pose prior, the prior's pixel scale is the robust noise of a
-    first fit with the poses exact, so that the prior means what its sigmas say.
+    first fit with the poses exact (or of the start, when it comes with
+    corrections), so that the prior means what its sigmas say.
     """
     stages: list[StageReport] = []
     initial = _conform(initial, model)
-    if model.pose_sigma is not None:
+    if model.pose_sigma is not None and initial.corrections is not None:
+        # corrections given with the start (e.g. from a known target's per-view
+        # poses): the prior's pixel scale is the noise of that start
+        r0 = pixel_residuals(initial, data, model)
+        model = replace(model, prior_scale_px=max(robust_sigma(r0), rth.PRIOR_PIXEL_SIGMA_FLOOR))
+    elif model.pose_sigma is not None:
         exact_model = replace(model, pose_sigma=None)
         ref0 = make_reference(initial, exact_model)
         obj0 = Objective(data, exact_model, ref0)
@@ -1027,7 +1132,10 @@ def fit_model(
     max_nfev: int = rth.MAX_EVALUATIONS,
 ) -> tuple[BAOutcome, BAModel, dict[str, Any]]:
     """The bundle adjustment with the distortion model chosen (``distortion``: a
-    key of :data:`DISTORTION_MODELS` or ``auto``)."""
+    key of :data:`DISTORTION_MODELS` or ``auto``; not used when the camera is known)."""
+    if model.left.fixed_intrinsics:
+        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev)
+        return out, model, {"model": "given", "selected_by": "known camera"}
     if distortion != "auto":
         if distortion not in DISTORTION_MODELS:
             raise ValueError(
@@ -1041,9 +1149,7 @@ def fit_model(
     if not o0.converged:
         return o0, m0, {"model": "none", "selected_by": "auto: fit without distortion failed"}
     m1 = _with_dist(model, DISTORTION_MODELS["full"])
-    o1 = bundle_adjust(
-        data, m1, replace(o0.state, corrections=None), robust, jacobian, lsmr_tol, max_nfev
-    )
+    o1 = bundle_adjust(data, m1, o0.state, robust, jacobian, lsmr_tol, max_nfev)
     # compare on the observations both fits keep, each with all of its parameters
     common = _inlier_mask(o0) & _inlier_mask(o1)
     r0 = pixel_residuals(o0.state, data, m0)[common]
@@ -1107,7 +1213,9 @@ def _camera_description(
 ) -> dict[str, Any]:
     K = cam.K
     sig = {n: unc.std(prefix + n) for n in spec.intrinsic_names()}
-    if spec.aspect_ratio is not None:
+    if spec.fixed_intrinsics:
+        sig = {n: 0.0 for n in ("fx", "fy", "cx", "cy")}
+    elif spec.aspect_ratio is not None:
         sig["fy"] = sig["fx"] * spec.aspect_ratio
     return {
         "model": "pinhole",
@@ -1451,7 +1559,7 @@ def solve_refine(
     obs: Observations,
     init: str = "auto",
     distortion: str = "auto",
-    robot_pose_sigma: tuple[float, float] | str | None = None,
+    robot_pose_sigma: tuple[float, float] | str | None = "default",
     depth_m: float = 0.5,
     robust: bool = True,
     jacobian: JacobianKind = "analytic",
@@ -1465,12 +1573,14 @@ def solve_refine(
 
     ``init``: ``auto`` (seed 000's closed form, :mod:`solver.initialise` where it
     refuses), ``affine`` or ``initialise``. ``distortion``: a key of
-    :data:`DISTORTION_MODELS` or ``auto``. ``robot_pose_sigma``: ``None`` (poses
-    exact), ``"default"`` or ``(deg, mm)`` for per-view pose corrections with a
-    Gaussian prior. ``depth_m``: the assumed scene depth that turns the affine
-    magnification into a focal length; ``eq10`` the form of seed 000's eq. (10)
-    in the affine initialisation. A stereo rig (with robot poses) starts from
-    seed 001's closed form, ``stereo_options`` (``formula``, ``F``) passed to it.
+    :data:`DISTORTION_MODELS` or ``auto``. ``robot_pose_sigma``: ``"default"``
+    (per-view pose corrections with a Gaussian prior of the UR-level sigmas of
+    :mod:`solver.refine_thresholds`), ``(deg, mm)`` for other sigmas, or
+    ``None`` / ``"exact"`` to take the reported poses as exact. ``depth_m``: the
+    assumed scene depth that turns the affine magnification into a focal length;
+    ``eq10`` the form of seed 000's eq. (10) in the affine initialisation. A
+    stereo rig (with robot poses) starts from seed 001's closed form,
+    ``stereo_options`` (``formula``, ``F``) passed to it.
     ``max_nfev``: evaluations per optimisation stage.
     """
     if stereo_options and obs.rig != "stereo":

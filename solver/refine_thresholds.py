@@ -25,6 +25,20 @@ evaluations (with the piecewise Huber loss) for a change in the cost of 1e-7 of
 itself (parameters moving by <1 % of their 1-sigma). The final linear fit on
 the inliers polishes to STEP_TOL anyway."""
 
+EXACT_SOLVER_MAX_PARAMS = 200
+"""Up to this many unknowns (and EXACT_SOLVER_MAX_ENTRIES Jacobian entries) the
+linear-loss stages take exact steps (MINPACK's Levenberg-Marquardt, ``lm``)
+instead of lsmr's: a known target leaves 20-30 unknowns plus 6 per view for
+robot-pose corrections, and there lsmr's inexact steps crawl (the
+robot_cal_tools set with pose corrections: 200 evaluations without
+converging, against 10 exact ones). ``lm`` rather than trf's ``exact``: the
+latter's SVD runs in threaded LAPACK, 100x slower on a loaded 2-core machine
+(2 s against 20 ms for 3000 x 116). The seed-000 scene's 412 unknowns stay
+with lsmr (~0.1 s)."""
+
+EXACT_SOLVER_MAX_ENTRIES = 600_000
+"""... a dense Jacobian of at most ~5 MB."""
+
 MAX_EVALUATIONS = 200
 """Function evaluations per stage. From the closed forms the refinement
 needs 6-30 (SEED_NOTES.md: ~6); a stage that uses all 200 has not converged."""
@@ -36,6 +50,14 @@ residuals, linear for large ones like Huber's. scipy's piecewise ``huber`` has
 a second derivative that jumps at ``f_scale``, and its trust-region scaling
 then converges linearly: 110-140 evaluations on the robot_cal_tools set
 against 5 for ``soft_l1`` from the same linear-loss minimum."""
+
+IRLS_MAX_ROUNDS = 10
+"""Re-weighting rounds of the robust stage on small problems (known target):
+the weights settle to IRLS_WEIGHT_TOL in 3-6 rounds on the robot_cal_tools set
+and on simulated mismatches."""
+
+IRLS_WEIGHT_TOL = 1.0e-4
+"""Largest change of a weight between rounds at which the re-weighting stops."""
 
 HUBER_SCALE_SIGMAS = 3.0
 """Huber's ``f_scale`` in units of the robust (MAD) pixel-noise estimate of

@@ -21,7 +21,7 @@ and returns camera-to-gripper, ``T_tcp_camera``: the inverse of
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import cv2
@@ -169,14 +169,20 @@ def opencv_hand_eye(
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
     """``cv2.calibrateHandEye`` by all five methods: ``T_camera_tcp`` each (the
     inverse of what OpenCV returns), and the target pose in the base frame
-    each implies (rotation mean and mean translation over the views)."""
+    each implies (rotation mean and mean translation over the views). A method
+    OpenCV fails on (it raises for some noisy inputs) is left out."""
     R_g2b = [T[:3, :3] for T in T_base_tcp]
     t_g2b = [T[:3, 3].reshape(3, 1) for T in T_base_tcp]
     R_t2c = [T[:3, :3] for T in T_camera_target]
     t_t2c = [T[:3, 3].reshape(3, 1) for T in T_camera_target]
     hand_eye, base_target = {}, {}
     for name, flag in HAND_EYE_METHODS.items():
-        R_c2g, t_c2g = cv2.calibrateHandEye(R_g2b, t_g2b, R_t2c, t_t2c, method=flag)
+        try:
+            R_c2g, t_c2g = cv2.calibrateHandEye(R_g2b, t_g2b, R_t2c, t_t2c, method=flag)
+        except cv2.error:  # e.g. "Rotation normalization issue" on noisy data: no answer
+            continue
+        if not (np.all(np.isfinite(R_c2g)) and np.all(np.isfinite(t_c2g))):
+            continue  # some methods return NaN instead of raising
         T_tcp_camera = _rigid(R_c2g, t_c2g)
         hand_eye[name] = np.linalg.inv(T_tcp_camera)
         T_bt = T_base_tcp @ T_tcp_camera @ T_camera_target
@@ -248,17 +254,50 @@ def reprojection_rms(
     return float(np.sqrt(np.mean(np.sum((uv - data.left.uv) ** 2, axis=1))))
 
 
+def implied_corrections(obs: Observations, base: Baseline, name: str) -> np.ndarray:
+    """Per-view robot pose corrections ``(n, 6)`` (rotation vector, translation;
+    the convention of :mod:`solver.refine`) that make each reported TCP pose
+    agree with OpenCV's target pose of that view, given hand-eye method
+    ``name``'s ``T_camera_tcp`` and ``T_base_target``: what the images say the
+    robot got wrong. Views without a target pose get zero."""
+    T_ct, T_bt = base.hand_eye[name], base.T_base_target[name]
+    out = np.zeros((len(obs.views), 6))
+    for i, T_cam_target in zip(base.views, base.T_camera_target, strict=True):
+        T_tcp_base = np.linalg.inv(T_ct) @ T_cam_target @ np.linalg.inv(T_bt)
+        C = T_tcp_base @ obs.views[i].T_base_tcp
+        out[i] = [*Rotation.from_matrix(C[:3, :3]).as_rotvec(), *C[:3, 3]]
+    return out
+
+
+def measured_pose_sigma(corrections: np.ndarray) -> tuple[float, float]:
+    """``(deg, mm)`` per axis: the RMS of the implied corrections, floored at the
+    named defaults (a robot cannot be trusted beyond its own accuracy)."""
+    deg = float(np.degrees(np.sqrt(np.mean(corrections[:, :3] ** 2))))
+    mm = float(1000 * np.sqrt(np.mean(corrections[:, 3:] ** 2)))
+    return max(deg, rth.ROBOT_POSE_SIGMA_DEG), max(mm, rth.ROBOT_POSE_SIGMA_MM)
+
+
 def solve_target(
     obs: Observations,
     distortion: str = "auto",
-    robot_pose_sigma: tuple[float, float] | str | None = None,
+    robot_pose_sigma: tuple[float, float] | str | None = "auto",
     robust: bool = True,
+    K: np.ndarray | list | None = None,
+    dist: np.ndarray | list | None = None,
 ) -> dict[str, Any]:
     """``--method target``: OpenCV's baseline, then the joint refinement from it.
 
     The result is motioncal's refined answer; OpenCV's (``calibrateCamera``'s
     ``K``, ``dist`` and RMS, and the five hand-eye answers with their
-    reprojection RMS through the robot poses) is in ``baseline``.
+    reprojection RMS through the robot poses) is in ``baseline``. With a known
+    camera (``K``, optionally ``dist``) OpenCV's stage one is ``solvePnP`` and
+    the refinement estimates the hand-eye transform and the target pose only.
+
+    ``robot_pose_sigma``: ``"auto"`` (default) models per-view robot pose errors
+    with a prior as wide as the inconsistency the target measures (the RMS of
+    :func:`implied_corrections`, floored at the UR-level defaults), starting
+    from those corrections; ``None`` treats the poses as exact; ``"default"`` or
+    ``(deg, mm)`` as in :func:`solver.refine.solve_refine`.
     """
     if obs.target is None:
         return make_result(
@@ -270,7 +309,10 @@ def solve_target(
     diag: dict[str, Any] = {"target": obs.target.name, "target_views": len(views)}
     if len(views) < rth.MIN_VIEWS_REFINE:
         return make_result("target", "insufficient_views", [], diag)
-    base = opencv_baseline(obs)
+    K_known = None if K is None else np.asarray(K, dtype=float)
+    if K_known is not None and K_known.shape != (3, 3):
+        raise ValueError(f"K: expected a 3x3 matrix, got shape {K_known.shape}")
+    base = opencv_baseline(obs, K_known, None if dist is None else np.asarray(dist, float))
     problem = target_problem(obs)
     baseline: dict[str, Any] = {
         "calibrate_camera": {
@@ -290,7 +332,9 @@ def solve_target(
         }
         if rms < best_rms:
             best, best_rms = name, rms
-    assert best is not None
+    if best is None:
+        diag["baseline"] = baseline
+        return make_result("target", "not_converged", [], diag)
     baseline["start"] = best
     T_ct = base.hand_eye[best]
     state = BAState(
@@ -299,7 +343,19 @@ def solve_target(
         T_ct[:3, 3],
         T_base_target=base.T_base_target[best],
     )
-    model = BAModel(camera_spec(obs), pose_sigma=pose_prior(robot_pose_sigma))
+    spec = camera_spec(obs)
+    if K_known is not None:
+        spec = replace(spec, fixed_intrinsics=True)
+    if robot_pose_sigma == "auto":
+        corrections = implied_corrections(obs, base, best)
+        robot_pose_sigma = measured_pose_sigma(corrections)
+        state = replace(state, corrections=corrections)
+        diag["robot_pose_measured"] = {
+            "sigma_deg": robot_pose_sigma[0],
+            "sigma_mm": robot_pose_sigma[1],
+            "source": f"reported poses against OpenCV's target poses ({best})",
+        }
+    model = BAModel(spec, pose_sigma=pose_prior(robot_pose_sigma))
     outcome, model, ddiag = fit_model(problem.data, model, state, distortion, robust)
     diag["distortion_selection"] = ddiag
     diag["initialisation"] = {"method": f"opencv ({best})"}

@@ -208,7 +208,7 @@ def test_noisy_refinement_attains_its_uncertainty_and_beats_the_affine_bias() ->
     ratios_rot, ratios_t, ratios_fx, affine_rot = [], [], [], []
     for trial in range(10):
         obs = parse_observations(_with_noise(doc0, np.random.default_rng(100 + trial), 0.5))
-        res = solve_refine(obs, distortion="none")
+        res = solve_refine(obs, distortion="none", robot_pose_sigma=None)  # poses exact here
         assert res["verdict"] == "ok"
         rot, tr, fx, _ = _errors(res, truth)
         u = res["hand_eye"]["uncertainty"]
@@ -233,7 +233,7 @@ def test_noisy_refinement_attains_its_uncertainty_and_beats_the_affine_bias() ->
 def test_mismatched_tracks_are_excluded_and_do_not_bias_the_result() -> None:
     rng = np.random.default_rng(11)
     doc, truth = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.3, outlier_tracks=6)
-    res = solve_refine(parse_observations(doc), distortion="none")
+    res = solve_refine(parse_observations(doc), distortion="none", robot_pose_sigma=None)
     assert res["verdict"] == "ok"
     assert "mismatches_excluded" in res["warnings"]
     flagged = {o["track"] for o in res["diagnostics"]["outliers"]}
@@ -262,8 +262,8 @@ def test_robot_pose_errors_are_absorbed_and_reported() -> None:
         pose[3:] = rv.as_rotvec()
         view["tcp_pose"] = pose.tolist()
     obs = parse_observations(doc)
-    exact = solve_refine(obs, distortion="none")
-    prior = solve_refine(obs, distortion="none", robot_pose_sigma="default")
+    exact = solve_refine(obs, distortion="none", robot_pose_sigma=None)
+    prior = solve_refine(obs, distortion="none")  # the default: UR-level pose prior
     assert prior["verdict"] == "ok" and exact["verdict"] == "ok"
     pose = prior["diagnostics"]["robot_pose"]
     assert pose["modelled"] and 0.01 < pose["correction_rms_deg"] < 0.2
