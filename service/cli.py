@@ -20,6 +20,7 @@ COMMAND_MODULES = [
     "service.commands.config",
     "service.commands.plan",
     "service.commands.sim",
+    "service.commands.report",
 ]
 
 

@@ -1092,8 +1092,9 @@ DISTORTION_MODELS: dict[str, tuple[str, ...]] = {
     "full": ("k1", "k2", "p1", "p2"),
     "full_k3": ("k1", "k2", "p1", "p2", "k3"),
 }
-"""Named sets of estimated distortion coefficients; ``auto`` picks between
-``none`` and ``full`` by the Bayesian information criterion."""
+"""Named sets of estimated distortion coefficients; ``auto`` picks among
+``refine_thresholds.DISTORTION_AUTO_CANDIDATES`` by the Bayesian information
+criterion."""
 
 
 def pixel_residuals(state: BAState, data: BAData, model: BAModel) -> np.ndarray:
@@ -1144,30 +1145,39 @@ def fit_model(
         model = _with_dist(model, DISTORTION_MODELS[distortion])
         out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev)
         return out, model, {"model": distortion, "selected_by": "option"}
-    m0 = _with_dist(model, ())
-    o0 = bundle_adjust(data, m0, initial, robust, jacobian, lsmr_tol, max_nfev)
-    if not o0.converged:
-        return o0, m0, {"model": "none", "selected_by": "auto: fit without distortion failed"}
-    m1 = _with_dist(model, DISTORTION_MODELS["full"])
-    o1 = bundle_adjust(data, m1, o0.state, robust, jacobian, lsmr_tol, max_nfev)
-    # compare on the observations both fits keep, each with all of its parameters
-    common = _inlier_mask(o0) & _inlier_mask(o1)
-    r0 = pixel_residuals(o0.state, data, m0)[common]
-    r1 = pixel_residuals(o1.state, data, m1)[common]
+    fits: list[tuple[str, BAOutcome, BAModel]] = []
+    start = initial
+    for name in rth.DISTORTION_AUTO_CANDIDATES:
+        m = _with_dist(model, DISTORTION_MODELS[name])
+        o = bundle_adjust(data, m, start, robust, jacobian, lsmr_tol, max_nfev)
+        if not o.converged:
+            if not fits:
+                return o, m, {"model": name, "selected_by": "auto: the first fit failed"}
+            break
+        fits.append((name, o, m))
+        start = _full_state(o)  # the next, richer model starts from this one
+    # compare on the observations every fit keeps, each with all of its parameters
+    common = np.logical_and.reduce([_inlier_mask(o) for _, o, _ in fits])
     m_res = 2 * int(common.sum())
-    p0, p1 = o0.objective.layout.size, o1.objective.layout.size
-    bic0, bic1 = _bic(float(np.sum(r0**2)), m_res, p0), _bic(float(np.sum(r1**2)), m_res, p1)
-    choose = o1.converged and bic1 < bic0 - rth.DISTORTION_BIC_MARGIN
-    diag = {
-        "model": "full" if choose else "none",
-        "selected_by": "auto (BIC)",
-        "bic": {"none": bic0, "full": bic1},
-        "rms_px": {
-            "none": float(np.sqrt(np.mean(r0**2))) if len(r0) else None,
-            "full": float(np.sqrt(np.mean(r1**2))) if len(r1) else None,
-        },
-    }
-    return (o1, m1, diag) if choose else (o0, m0, diag)
+    bic, rms = {}, {}
+    for name, o, m in fits:
+        r = pixel_residuals(_full_state(o), data, m)[common]
+        bic[name] = _bic(float(np.sum(r**2)), m_res, o.objective.layout.size)
+        rms[name] = float(np.sqrt(np.mean(np.sum(r**2, axis=1)))) if len(r) else None
+    best = 0
+    for k in range(1, len(fits)):
+        if bic[fits[k][0]] < bic[fits[best][0]] - rth.DISTORTION_BIC_MARGIN:
+            best = k
+    name, o, m = fits[best]
+    return o, m, {"model": name, "selected_by": "auto (BIC)", "bic": bic, "rms_px": rms}
+
+
+def _full_state(outcome: BAOutcome) -> BAState:
+    """The outcome's state with every point of the data it was given (points the
+    robust stage dropped keep their last estimate)."""
+    if outcome.points_all is None:
+        return outcome.state
+    return replace(outcome.state, points_base=outcome.points_all)
 
 
 def assess(outcome: BAOutcome, unc: Uncertainty) -> tuple[str, dict[str, Any]]:
@@ -1266,10 +1276,7 @@ def _residual_diagnostics(
 ) -> dict[str, Any]:
     """Per-view reprojection RMS and the residual vectors, on every observation
     (the excluded mismatches flagged), for the report."""
-    state = outcome.state
-    if outcome.points_all is not None:
-        state = replace(state, points_base=outcome.points_all)
-    r = pixel_residuals(state, full_data, model)
+    r = pixel_residuals(_full_state(outcome), full_data, model)
     inl = _inlier_mask(outcome)
     cams = [("left", full_data.left)]
     if full_data.right is not None:
@@ -1591,7 +1598,11 @@ def solve_refine(
         return _refusal(method_name, "missing_prior", diag0)
     problem = flatten_observations(obs)
     data = problem.data
-    diag: dict[str, Any] = {"views": data.n_views, "points": data.n_points}
+    diag: dict[str, Any] = {
+        "views": data.n_views,
+        "points": data.n_points,
+        "tcp_poses": [list(v.tcp_pose) for v in obs.views if v.tcp_pose is not None],
+    }
     if data.n_views < rth.MIN_VIEWS_REFINE:
         return _refusal(method_name, "insufficient_views", diag)
     if data.n_points < rth.MIN_POINTS_REFINE:

@@ -99,6 +99,11 @@ MIN_POINTS_REFINE = 6
 """Scene points needed (each seen in >= 2 views): the camera has 10-15
 unknowns, each point adds 3 unknowns and >= 4 equations."""
 
+DISTORTION_AUTO_CANDIDATES = ("none", "full", "full_k3")
+"""The distortion models ``auto`` fits, each from the previous one's answer, and
+chooses among by BIC: no distortion, OpenCV's k1, k2, p1, p2, and with k3
+(the robot_cal_tools lens needs it: OpenCV's own calibration gives k3 ~0.5)."""
+
 DISTORTION_BIC_MARGIN = 0.0
 """Distortion ``auto``: the model with distortion is chosen when its Bayesian
 information criterion (m log(RSS/m) + p log m) is lower by more than this.

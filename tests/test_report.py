@@ -1,0 +1,140 @@
+"""``motioncal report``: the page and its plots are produced from real results, and
+the numbers it shows are the result's."""
+
+from __future__ import annotations
+
+import json
+import re
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from service.cli import main as cli_main
+from service.report import build_report, motion_axes
+from sim_backend.stereo_rig import seed001_scene
+from sim_backend.synthetic import (
+    planar_scene,
+    random_hand_eye,
+    seed000_pinhole_camera,
+    seed000_scene,
+    simulate,
+    translation_poses,
+    viewing_poses,
+)
+from solver.methods import solve
+from solver.observations import parse_observations, pose_to_matrix
+
+PNG = b"\x89PNG\r\n\x1a\n"
+
+
+def _numbers(html_text: str) -> dict:
+    m = re.search(
+        r"<script type='application/json' id='report-numbers'>(.*?)</script>", html_text, re.S
+    )
+    assert m, "the page embeds its numbers"
+    return json.loads(m.group(1).replace("<\\/", "</"))
+
+
+@pytest.fixture(scope="module")
+def refined():
+    doc, _ = seed000_scene(
+        np.random.default_rng(3),
+        camera=seed000_pinhole_camera(),
+        noise_px=0.5,
+        n_views=8,
+        outlier_tracks=3,
+    )
+    result = solve(parse_observations(doc), "refine")
+    assert result["verdict"] == "ok"
+    return json.loads(json.dumps(result))  # as a file would hold it
+
+
+def test_cli_writes_the_page_and_every_plot(refined, tmp_path, capsys) -> None:
+    path = tmp_path / "result.json"
+    path.write_text(json.dumps(refined))
+    out = tmp_path / "report"
+    assert cli_main(["report", str(path), "--out", str(out)]) == 0
+    assert str(out / "index.html") in capsys.readouterr().out
+    page = (out / "index.html").read_text()
+    for name in ("residuals", "residual_vectors", "scene", "motions"):
+        png = out / f"{name}.png"
+        assert png.read_bytes()[:8] == PNG and png.stat().st_size > 10_000
+        assert f"src='{name}.png'" in page
+    assert "verdict ok" in re.sub(r"<[^>]+>", "", page).replace("\xa0", " ").replace("&nbsp;", "")
+
+
+def test_the_numbers_shown_are_the_results(refined, tmp_path) -> None:
+    report = build_report(refined, tmp_path)
+    page = report.html.read_text()
+    numbers = _numbers(page)
+    assert numbers == json.loads(json.dumps(report.numbers))
+    d = refined["diagnostics"]
+    assert numbers["verdict"] == refined["verdict"] and numbers["method"] == "refine"
+    params = {(p["group"], p["name"]): p for p in numbers["parameters"]}
+    intr = refined["intrinsics"]
+    for name in ("fx", "fy", "cx", "cy"):
+        row = params[("camera", name)]
+        assert row["value"] == intr[name] and row["sigma"] == intr["uncertainty"][name]
+        assert f"{intr[name]:.7g}" in page
+    he = refined["hand_eye"]
+    rv = np.degrees(Rotation.from_matrix(np.array(he["R_camera_tcp"])).as_rotvec())
+    group = "hand-eye (T_camera_tcp)"
+    assert params[(group, "rotvec x")]["value"] == pytest.approx(rv[0], abs=1e-12)
+    assert params[(group, "t z")]["value"] == pytest.approx(1000 * he["t_camera_tcp"][2], abs=1e-12)
+    assert params[(group, "rotation (RMS 1-sigma)")]["sigma"] == he["uncertainty"]["rotation_deg"]
+    assert numbers["per_view_rms_px"] == d["per_view_rms_px"]
+    # the residual vectors the plots draw reproduce the result's reprojection RMS
+    assert numbers["residuals"]["stride"] == 1
+    assert numbers["residuals"]["rms_px"] == pytest.approx(d["reprojection_rms_px"], rel=1e-12)
+    assert numbers["residuals"]["outliers"] == len(d["outliers"]) > 0
+    assert numbers["points"] == len(refined["points_tcp"])
+
+
+def test_motion_axes_are_those_of_the_robot_poses(refined) -> None:
+    poses = refined["diagnostics"]["tcp_poses"]
+    motions = motion_axes(poses)
+    assert len(motions) == len(poses) - 1
+    T0 = pose_to_matrix(poses[0])
+    for m in motions:
+        B = np.linalg.inv(pose_to_matrix(poses[m["view"]])) @ T0
+        rv = Rotation.from_matrix(B[:3, :3]).as_rotvec()
+        assert m["angle_deg"] == pytest.approx(np.degrees(np.linalg.norm(rv)), abs=1e-9)
+        assert np.allclose(np.array(m["axis_tcp"]) * np.linalg.norm(rv), rv, atol=1e-12)
+
+
+def test_a_refusal_is_reported_with_its_diagnostics(tmp_path) -> None:
+    rng = np.random.default_rng(4)
+    pts = planar_scene(rng, 60, 0.2)
+    start = viewing_poses(rng, pts.mean(axis=0), 1, 0.6, np.array([0.2, 0.1, -1.0]))[0]
+    camera = seed000_pinhole_camera()
+    doc, _ = simulate(rng, pts, translation_poses(start, rng, 6), random_hand_eye(rng), camera)
+    result = solve(parse_observations(doc), "refine")
+    assert result["verdict"] == "degenerate_motion"
+    report = build_report(result, tmp_path)
+    page = report.html.read_text()
+    assert "degenerate_motion" in page
+    assert {"residuals", "residual_vectors", "scene"} <= set(report.skipped)
+    assert "Not shown" in page
+    # the robot motions are in the result even so: no rotation at all, which is why
+    assert "motions" in report.images
+    assert max(m["angle_deg"] for m in report.numbers["motions"]) < 1e-6
+    affine = build_report(solve(parse_observations(doc), "affine"), tmp_path / "affine")
+    assert affine.numbers["verdict"] == "degenerate_motion" and "motions" in affine.skipped
+
+
+def test_a_stereo_closed_form_result_shows_both_cameras(tmp_path) -> None:
+    doc, _ = seed001_scene(np.random.default_rng(5), noise_px=0.3)
+    result = solve(parse_observations(doc), "stereo")
+    numbers = build_report(result, tmp_path).numbers
+    groups = {p["group"] for p in numbers["parameters"]}
+    assert {"left camera", "right camera"} <= groups
+
+
+def test_bad_input_is_refused_with_a_message(tmp_path, capsys) -> None:
+    path = tmp_path / "x.json"
+    path.write_text(json.dumps({"format": "motioncal.observations/1"}))
+    assert cli_main(["report", str(path), "--out", str(tmp_path / "r")]) == 2
+    assert "motioncal.result/1" in capsys.readouterr().err
+    path.write_text("{not json")
+    assert cli_main(["report", str(path), "--out", str(tmp_path / "r")]) == 2
