@@ -164,6 +164,13 @@ def target_poses_pnp(views: list[TargetView], K: np.ndarray, dist: np.ndarray) -
     return np.stack(out)
 
 
+def _is_rotation(R: np.ndarray, tol: float = 1e-6) -> bool:
+    R = np.asarray(R, dtype=float)
+    if R.shape != (3, 3) or not np.all(np.isfinite(R)):
+        return False
+    return bool(np.max(np.abs(R.T @ R - np.eye(3))) < tol and np.linalg.det(R) > 0)
+
+
 def opencv_hand_eye(
     T_base_tcp: np.ndarray, T_camera_target: np.ndarray
 ) -> tuple[dict[str, np.ndarray], dict[str, np.ndarray]]:
@@ -181,8 +188,8 @@ def opencv_hand_eye(
             R_c2g, t_c2g = cv2.calibrateHandEye(R_g2b, t_g2b, R_t2c, t_t2c, method=flag)
         except cv2.error:  # e.g. "Rotation normalization issue" on noisy data: no answer
             continue
-        if not (np.all(np.isfinite(R_c2g)) and np.all(np.isfinite(t_c2g))):
-            continue  # some methods return NaN instead of raising
+        if not _is_rotation(R_c2g) or not np.all(np.isfinite(t_c2g)):
+            continue  # on noisy input some methods return NaN or a non-rotation
         T_tcp_camera = _rigid(R_c2g, t_c2g)
         hand_eye[name] = np.linalg.inv(T_tcp_camera)
         T_bt = T_base_tcp @ T_tcp_camera @ T_camera_target
