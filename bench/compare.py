@@ -89,17 +89,22 @@ def _errors_of(res: dict, truth) -> tuple[float, float, float] | None:
     return rot, tr, fx
 
 
-def bounds(obs, truth, sigma: float) -> dict[str, tuple[float, float, float]]:
-    """1-sigma RMS bounds (rotation deg, translation mm, fx %) at the truth."""
-    out = {}
-    free = flatten_observations(obs)
-    idx = [truth.track_ids.index(t) for t in free.track_ids]
-    st = BAState(
+def truth_state(truth, track_ids: list[str]) -> BAState:
+    """The true parameters, the points in the order of ``track_ids``."""
+    idx = [truth.track_ids.index(t) for t in track_ids]
+    return BAState(
         CameraState(truth.camera.K, np.zeros(5)),
         truth.R_camera_tcp,
         truth.T_camera_tcp[:3, 3],
         points_base=truth.points_base[idx],
     )
+
+
+def bounds(obs, truth, sigma: float) -> dict[str, tuple[float, float, float]]:
+    """1-sigma RMS bounds (rotation deg, translation mm, fx %) at the truth."""
+    out = {}
+    free = flatten_observations(obs)
+    st = truth_state(truth, free.track_ids)
     tp = target_problem(obs)
     T_bt = np.eye(4)  # the bench's target frame is the base frame
     st_t = replace(st, points_base=None, T_base_target=T_bt)
@@ -359,14 +364,7 @@ def table_bound_vs_size(trials: int) -> None:
             b_all.append([*b["free"], b["target"][0], b["target+K"][0]])
             if s == 0:
                 free = flatten_observations(obs)
-                idx = [truth.track_ids.index(t) for t in free.track_ids]
-                st = BAState(
-                    CameraState(truth.camera.K, np.zeros(5)),
-                    truth.R_camera_tcp,
-                    truth.T_camera_tcp[:3, 3],
-                    points_base=truth.points_base[idx],
-                )
-                weak = _unc(free.data, st, 0.5).weakest_direction
+                weak = _unc(free.data, truth_state(truth, free.track_ids), 0.5).weakest_direction
         rms = np.sqrt(np.mean(np.array(b_all) ** 2, axis=0))
         base = rms[0] if base is None else base
         w = ", ".join(f"{k} {v:+.2f}" for k, v in weak.items())
