@@ -17,7 +17,7 @@ wrote.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 import cv2
 from fastapi import APIRouter, Depends, HTTPException, Query, status
@@ -27,11 +27,13 @@ from fastapi.responses import FileResponse, HTMLResponse, Response
 from service.api.deps import JobDep, ServicesDep
 from service.auth import require_read
 from service.models import ErrorBody
+from service.report import ReportError, build_report
 from service.routine import frame_path
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 ASSETS = {"style.css": "text/css", "app.js": "text/javascript"}
 REPORT_DIR = "report"
+REPORT_MEDIA = {".png": "image/png", ".html": "text/html"}
 
 page_router = APIRouter(include_in_schema=False)
 media_router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
@@ -79,3 +81,52 @@ def get_frame(
             status.HTTP_500_INTERNAL_SERVER_ERROR, detail="could not encode the frame"
         )
     return Response(png.tobytes(), media_type="image/png")
+
+
+def _report_dir(services: ServicesDep, job_id: str) -> Path:
+    return services.jobs.job_dir(job_id) / REPORT_DIR
+
+
+@media_router.get(
+    "/{job_id}/report",
+    dependencies=read,
+    responses={409: {"model": ErrorBody, "description": "the job has no result yet"}},
+)
+def get_report(job: JobDep, services: ServicesDep) -> dict[str, Any]:
+    """The report of the job's result (``motioncal report``): its page and its plots.
+
+    Made on the first request and kept in the job's directory."""
+    result = services.store.get_result(job.id)
+    if result is None:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} has no result")
+    out = _report_dir(services, job.id)
+    index = out / "index.html"
+    skipped: dict[str, str] = {}
+    if not index.is_file():
+        try:
+            skipped = build_report(result, out, title=f"motioncal job {job.id}").skipped
+        except ReportError as exc:
+            raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    base = f"/v1/calibrations/{job.id}/report"
+    plots = [
+        {"name": p.name, "title": p.stem.replace("_", " "), "url": f"{base}/{p.name}"}
+        for p in sorted(out.glob("*.png"))
+    ]
+    return {"html": f"{base}/index.html", "plots": plots, "skipped": skipped}
+
+
+@media_router.get(
+    "/{job_id}/report/{name}",
+    dependencies=read,
+    response_class=FileResponse,
+    responses={200: {"content": {"image/png": {}, "text/html": {}}}, 404: {"model": ErrorBody}},
+)
+def get_report_file(job: JobDep, services: ServicesDep, name: str) -> FileResponse:
+    """One file the report wrote (its page or a plot); any other name is a 404."""
+    out = _report_dir(services, job.id)
+    written = {p.name: p for p in out.glob("*") if p.suffix in REPORT_MEDIA} if out.is_dir() else {}
+    if name not in written:
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND, detail=f"job {job.id} has no report file {name!r}"
+        )
+    return FileResponse(written[name], media_type=REPORT_MEDIA[written[name].suffix])

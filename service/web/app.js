@@ -186,7 +186,8 @@ function showPlan(plan, job) {
   const table = $("plan-predicted");
   table.innerHTML = `<tr><th>poses</th><td class="num">${plan.poses.length}</td></tr>`;
   for (const [k, v] of Object.entries(plan.predicted || {})) {
-    if (typeof v === "number" || Array.isArray(v)) {
+    const short = Array.isArray(v) && v.length <= 10 && v.every((x) => typeof x === "number");
+    if (typeof v === "number" || short) {
       table.innerHTML += `<tr><th>${k}</th><td class="num">${fmtArray(v, 3)}</td></tr>`;
     }
   }

@@ -1,0 +1,203 @@
+"""The operator's page in a real browser: Debian's Chromium driven headless by
+Playwright, against a real uvicorn process serving the simulated cell on loopback.
+
+Loads the page, enters the token, plans (a dry run), runs a simulated
+calibration to the end, checks the result, a plot and an export, compares two
+results, then cancels a second run midway. A screenshot of the finished page
+is written under the test's temporary directory.
+"""
+
+from __future__ import annotations
+
+import os
+import shutil
+import socket
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Iterator
+from pathlib import Path
+
+import cv2
+import pytest
+from playwright import sync_api as playwright_sync
+
+CHROMIUM = shutil.which("chromium") or "/usr/bin/chromium"
+TOKEN = "page-test-token"
+CHROMIUM_ARGS = [
+    "--no-sandbox",
+    "--disable-gpu",
+    "--disable-quic",
+    "--no-first-run",
+    "--disable-background-networking",
+    "--disable-component-update",
+    "--disable-sync",
+]
+
+
+def _free_port(host: str) -> int:
+    with socket.socket() as s:
+        s.bind((host, 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    host = "127.0.0.1"
+    port = _free_port(host)
+    data = tmp_path_factory.mktemp("service-data")
+    env = {**os.environ, "MOTIONCAL_TOKEN": TOKEN}
+    env.pop("MOTIONCAL_CONFIG", None)
+    log = open(data / "server.log", "w")  # noqa: SIM115 - closed below
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "service.cli",
+            "serve",
+            "--host",
+            host,
+            "--port",
+            str(port),
+            "--data-dir",
+            str(data),
+            "--log-level",
+            "warning",
+        ],
+        env=env,
+        stdout=log,
+        stderr=subprocess.STDOUT,
+    )
+    url = f"http://{host}:{port}"
+    deadline = time.monotonic() + 60
+    while time.monotonic() < deadline:
+        try:
+            with urllib.request.urlopen(f"{url}/healthz", timeout=2) as resp:
+                if resp.status == 200:
+                    break
+        except OSError:
+            time.sleep(0.2)
+    else:
+        proc.kill()
+        raise AssertionError(f"the service did not start: {(data / 'server.log').read_text()}")
+    try:
+        yield url
+    finally:
+        proc.terminate()
+        try:
+            proc.wait(timeout=20)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        log.close()
+
+
+@pytest.fixture(scope="module")
+def browser() -> Iterator[object]:
+    assert Path(CHROMIUM).exists(), "Debian's chromium is needed (.ci/run installs it)"
+    with playwright_sync.sync_playwright() as p:
+        b = p.chromium.launch(executable_path=CHROMIUM, headless=True, args=CHROMIUM_ARGS)
+        try:
+            yield b
+        finally:
+            b.close()
+
+
+def canvas_has_drawing(page, selector: str) -> bool:
+    """Whether the canvas holds more than one colour (something was drawn)."""
+    return page.eval_on_selector(
+        selector,
+        """c => { const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
+                  const first = d.slice(0, 4).join(); let other = 0;
+                  for (let i = 0; i < d.length; i += 4 * 7)
+                      if (d.slice(i, i + 4).join() !== first) other++;
+                  return other > 20; }""",
+    )
+
+
+def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path: Path) -> None:
+    context = browser.new_context(accept_downloads=True, viewport={"width": 1400, "height": 1800})
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(server + "/")
+    assert page.title().startswith("motioncal")
+
+    # the token, once; reads need it too (open_reads is off by default)
+    page.fill("#token", TOKEN)
+    page.click("#token-use")
+    page.wait_for_selector("#device-rows td:has-text('sim')")
+    assert page.locator("#device-rows .badge.ok").count() == 2  # robot and camera answer
+
+    # plan: a dry run validates the plan; poses, axes, uniqueness check, prediction
+    page.fill("#views", "6")
+    page.fill("#scene-distance", "0.5")
+    page.click("#plan-button")
+    page.wait_for_selector("#plan-out:not([hidden])", timeout=60_000)
+    assert page.inner_text("#plan-verdict") == "ok"
+    assert "dry run: dry_run" in page.inner_text("#plan-reasons")
+    assert "rotation_error_deg" in page.inner_text("#plan-predicted")
+    assert canvas_has_drawing(page, "#plot-top") and canvas_has_drawing(page, "#plot-side")
+
+    # run to the end, following the SSE stream
+    page.click("#start-button")
+    page.wait_for_selector("#result-out:not([hidden])", timeout=180_000)
+    log = page.inner_text("#event-log")
+    for event in ("pose_reached", "frame_grabbed", "tracked", "solved", "end: succeeded"):
+        assert event in log
+    assert page.inner_text("#result-verdict") == "ok"
+    assert float(page.get_attribute("#run-progress", "value")) == 6
+    assert canvas_has_drawing(page, "#thumbnail")
+    params = page.inner_text("#result-params")
+    assert "R_camera_tcp" in params and "K" in params
+    page.wait_for_function(
+        "() => [...document.querySelectorAll('#report-plots img')].some(i => i.naturalWidth > 0)",
+        timeout=60_000,
+    )
+
+    # export: every format has a button; the OpenCV file is what cv::FileStorage reads
+    formats = page.eval_on_selector_all("#exports button", "bs => bs.map(b => b.dataset.format)")
+    assert set(formats) >= {"json", "opencv", "camera_info", "urdf", "xacro", "depthai"}
+    with page.expect_download() as download:
+        page.click("#exports button[data-format=opencv]")
+    saved = tmp_path / download.value.suggested_filename
+    download.value.save_as(saved)
+    fs = cv2.FileStorage(str(saved), cv2.FILE_STORAGE_READ)
+    K = fs.getNode("camera_matrix").mat()
+    fs.release()
+    assert K.shape == (3, 3) and K[0, 0] > 100
+
+    # a second run, cancelled midway: the robot stops, the job says so
+    page.click("#start-button")
+    page.wait_for_function(
+        "() => document.querySelector('#event-log').innerText.includes('frame_grabbed')",
+        timeout=60_000,
+    )
+    page.click("#cancel-button")
+    page.wait_for_function(
+        "() => document.querySelector('#run-job').innerText.includes('cancelled')", timeout=60_000
+    )
+    assert "cancel requested" in page.inner_text("#event-log")
+
+    # history: both runs are listed; two results side by side
+    page.click("#history-refresh")
+    page.wait_for_selector("#history-rows tr:has-text('succeeded')")
+    assert page.locator("#history-rows tr:has-text('cancelled')").count() >= 1
+    page.click("#start-button")
+    page.wait_for_function(
+        "() => document.querySelectorAll('#history-rows tr').length >= 4"
+        " && document.querySelector('#run-job').innerText.includes('succeeded')",
+        timeout=180_000,
+    )
+    rows = page.locator("#history-rows tr:has-text('succeeded') input.pick")
+    rows.nth(0).check()
+    rows.nth(1).check()
+    page.click("#compare-button")
+    page.wait_for_selector("#compare-rotation")
+    drift = float(page.inner_text("#compare-rotation").split()[0])
+    assert 0 <= drift < 5  # the same simulated mount twice
+
+    page.screenshot(path=str(tmp_path / "operator_page.png"), full_page=True)
+    assert (tmp_path / "operator_page.png").stat().st_size > 10_000
+    assert errors == []
+    context.close()
