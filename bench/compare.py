@@ -193,6 +193,8 @@ def trial(
     if "target" in methods or "cc+opencv" in methods:
         res = solve_target(obs, distortion="none", robot_pose_sigma=None)
         errs["target"] = _errors_of(res, truth)
+        if "baseline" not in res:
+            return errs, (bounds(obs, truth, noise) if with_bounds and noise > 0 else {})
         K_cc = np.array(res["baseline"]["calibrate_camera"]["K"])
         fx_cc = 100 * abs(K_cc[0, 0] / truth.camera.K[0, 0] - 1)
         for name, h in res["baseline"]["hand_eye"].items():

@@ -41,6 +41,8 @@ from solver.refine import (
     Problem,
     camera_spec,
     fit_model,
+    flatten_observations,
+    initial_state,
     pose_prior,
     refinement_result,
 )
@@ -127,21 +129,27 @@ def dlt_camera_matrix(object_points: np.ndarray, image_points: np.ndarray) -> np
     return K / K[2, 2]
 
 
+NO_DISTORTION_FLAGS = (
+    cv2.CALIB_ZERO_TANGENT_DIST | cv2.CALIB_FIX_K1 | cv2.CALIB_FIX_K2 | cv2.CALIB_FIX_K3
+)
+
+
 def opencv_intrinsics(
-    views: list[TargetView], image_size: tuple[int, int]
+    views: list[TargetView], image_size: tuple[int, int], distortion: bool = True
 ) -> tuple[np.ndarray, np.ndarray, float, np.ndarray]:
-    """``cv2.calibrateCamera`` with its default model (k1, k2, p1, p2, k3);
-    a 3-D target starts from the DLT's ``K`` (OpenCV requires a guess for one).
-    Returns ``K``, ``dist``, the RMS (px) and the per-view ``T_camera_target``."""
+    """``cv2.calibrateCamera`` with its default model (k1, k2, p1, p2, k3), or
+    none (``distortion=False``); a 3-D target starts from the DLT's ``K``
+    (OpenCV requires a guess for one). Returns ``K``, ``dist``, the RMS (px)
+    and the per-view ``T_camera_target``."""
     obj = [v.object_points.astype(np.float32) for v in views]
     img = [v.image_points.astype(np.float32) for v in views]
-    flags = 0
+    flags = 0 if distortion else NO_DISTORTION_FLAGS
     K0 = None
     if not is_planar(np.vstack([v.object_points for v in views])):
         best = max(views, key=lambda v: len(v.track_ids))
         K0 = dlt_camera_matrix(best.object_points, best.image_points)
         K0[0, 1] = 0.0
-        flags = cv2.CALIB_USE_INTRINSIC_GUESS
+        flags |= cv2.CALIB_USE_INTRINSIC_GUESS
     rms, K, dist, rvecs, tvecs = cv2.calibrateCamera(obj, img, image_size, K0, None, flags=flags)
     T = np.stack(
         [
@@ -153,13 +161,21 @@ def opencv_intrinsics(
 
 
 def target_poses_pnp(views: list[TargetView], K: np.ndarray, dist: np.ndarray) -> np.ndarray:
-    """Each view's ``T_camera_target`` by ``cv2.solvePnP`` (iterative, i.e.
-    Levenberg-Marquardt on the reprojection error) with a known camera."""
+    """Each view's ``T_camera_target`` with a known camera: ``cv2.solvePnPGeneric``
+    with SQPnP (a global solver), then ``cv2.solvePnPRefineLM``. OpenCV's default
+    ``solvePnP`` (iterative, from a DLT start) flips on a small 3-D target at
+    2 px: 7 of 12 views of seed 000's box off by 4-180 degrees, against < 1
+    degree with SQPnP."""
     out = []
     for v in views:
-        ok, rvec, tvec = cv2.solvePnP(v.object_points, v.image_points, K, dist)
-        if not ok:
+        n, rvecs, tvecs, _ = cv2.solvePnPGeneric(
+            v.object_points, v.image_points, K, dist, flags=cv2.SOLVEPNP_SQPNP
+        )
+        if not n:
             raise ValueError(f"views[{v.view}]: solvePnP found no target pose")
+        rvec, tvec = cv2.solvePnPRefineLM(
+            v.object_points, v.image_points, K, dist, rvecs[0].copy(), tvecs[0].copy()
+        )
         out.append(_rigid(Rotation.from_rotvec(np.ravel(rvec)).as_matrix(), tvec))
     return np.stack(out)
 
@@ -201,13 +217,16 @@ def opencv_hand_eye(
 
 
 def opencv_baseline(
-    obs: Observations, K: np.ndarray | None = None, dist: np.ndarray | None = None
+    obs: Observations,
+    K: np.ndarray | None = None,
+    dist: np.ndarray | None = None,
+    distortion: bool = True,
 ) -> Baseline:
     """What users run today: ``calibrateCamera`` (or, given ``K``, ``solvePnP``
     per view), then ``calibrateHandEye`` by its five methods."""
     views = target_views(obs)
     if K is None:
-        K_est, dist_est, rms, T_ct = opencv_intrinsics(views, obs.image_size)
+        K_est, dist_est, rms, T_ct = opencv_intrinsics(views, obs.image_size, distortion)
     else:
         K_est, dist_est, rms = np.asarray(K, float), full_dist(dist), None
         T_ct = target_poses_pnp(views, K_est, dist_est)
@@ -284,6 +303,25 @@ def measured_pose_sigma(corrections: np.ndarray) -> tuple[float, float]:
     return max(deg, rth.ROBOT_POSE_SIGMA_DEG), max(mm, rth.ROBOT_POSE_SIGMA_MM)
 
 
+def _target_free_start(obs: Observations) -> BAState | None:
+    """Initial values from the target-free closed form (seed 000's, or the general
+    initialisation), the target placed by aligning its geometry with the
+    reconstructed points (``Rotation.align_vectors`` on the centred sets)."""
+    assert obs.target is not None
+    free = flatten_observations(obs)
+    state, _, _ = initial_state(obs, free, "auto", 0.5)
+    if state is None or state.points_base is None:
+        return None
+    ids = [t for t in free.track_ids if t in obs.target.points]
+    if len(ids) < 3:
+        return None
+    X = state.points_base[[free.track_ids.index(t) for t in ids]]
+    P = np.array([obs.target.points[t] for t in ids], dtype=float)
+    R, _ = Rotation.align_vectors(X - X.mean(axis=0), P - P.mean(axis=0))
+    T_bt = _rigid(R.as_matrix(), X.mean(axis=0) - R.apply(P.mean(axis=0)))
+    return replace(state, points_base=None, T_base_target=T_bt)
+
+
 def solve_target(
     obs: Observations,
     distortion: str = "auto",
@@ -329,20 +367,33 @@ def solve_target(
         },
         "hand_eye": {},
     }
-    best, best_rms = None, float("inf")
-    for name, T_ct in base.hand_eye.items():
-        rms = reprojection_rms(problem, base.K, base.dist, T_ct, base.T_base_target[name])
-        baseline["hand_eye"][name] = {
-            "R_camera_tcp": T_ct[:3, :3].tolist(),
-            "t_camera_tcp": T_ct[:3, 3].tolist(),
-            "reprojection_rms_px": rms,
-        }
-        if rms < best_rms:
-            best, best_rms = name, rms
-    if best is None:
-        diag["baseline"] = baseline
-        return make_result("target", "not_converged", [], diag)
-    baseline["start"] = best
+    # the start: the best of OpenCV's answers through the robot poses; without a
+    # known K also from calibrateCamera without distortion, which a small
+    # target's five-coefficient fit can spoil at high noise
+    candidates = {"": base}
+    if K_known is None:
+        candidates[" without distortion"] = opencv_baseline(obs, distortion=False)
+    best, best_rms, start = None, float("inf"), base
+    for label, cand in candidates.items():
+        for name, T_ct in cand.hand_eye.items():
+            rms = reprojection_rms(problem, cand.K, cand.dist, T_ct, cand.T_base_target[name])
+            if not label:
+                baseline["hand_eye"][name] = {
+                    "R_camera_tcp": T_ct[:3, :3].tolist(),
+                    "t_camera_tcp": T_ct[:3, 3].tolist(),
+                    "reprojection_rms_px": rms,
+                }
+            if rms < best_rms:
+                best, best_rms, start = name, rms, cand
+                baseline["start"] = name + label
+    if best is None and base.hand_eye:
+        best = "park" if "park" in base.hand_eye else next(iter(base.hand_eye))
+        baseline["start"] = best
+    if best is None:  # OpenCV gave no hand-eye answer at all
+        result = make_result("target", "not_converged", ["opencv_failed"], diag)
+        result["baseline"] = to_jsonable(baseline)
+        return result
+    base = start
     T_ct = base.hand_eye[best]
     state = BAState(
         CameraState(base.K, base.dist),
@@ -350,10 +401,30 @@ def solve_target(
         T_ct[:3, 3],
         T_base_target=base.T_base_target[best],
     )
+    if not best_rms < rth.MAX_INIT_RMS_PX and K_known is None:
+        # OpenCV's answers do not reproject (calibrateCamera fails on a small 3-D
+        # target at high noise): start from motioncal's target-free closed form
+        free_start = _target_free_start(obs)
+        if free_start is not None:
+            state, best_rms = (
+                free_start,
+                reprojection_rms(
+                    problem,
+                    free_start.camera.K,
+                    free_start.camera.dist,
+                    free_start.T_camera_tcp(),
+                    free_start.T_base_target,  # type: ignore[arg-type]
+                ),
+            )
+            baseline["start"] = "target-free closed form (OpenCV's answers do not reproject)"
+            best = None
     spec = camera_spec(obs)
     if K_known is not None:
         spec = replace(spec, fixed_intrinsics=True)
+    if robot_pose_sigma == "auto" and best is None:
+        robot_pose_sigma = "default"  # no per-view target poses to measure against
     if robot_pose_sigma == "auto":
+        assert best is not None
         corrections = implied_corrections(obs, base, best)
         robot_pose_sigma = measured_pose_sigma(corrections)
         state = replace(state, corrections=corrections)
@@ -365,7 +436,7 @@ def solve_target(
     model = BAModel(spec, pose_sigma=pose_prior(robot_pose_sigma))
     outcome, model, ddiag = fit_model(problem.data, model, state, distortion, robust)
     diag["distortion_selection"] = ddiag
-    diag["initialisation"] = {"method": f"opencv ({best})"}
+    diag["initialisation"] = {"method": baseline["start"]}
     untracked = {t for v in obs.views for t in v.points} - set(obs.target.points)
     diag["tracks_not_on_target"] = len(untracked)
     result = refinement_result("target", obs, problem, outcome, model, diag)

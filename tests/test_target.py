@@ -128,3 +128,23 @@ def test_without_a_target_the_method_says_what_is_missing() -> None:
     res = solve_target(parse_observations(doc))
     assert res["verdict"] == "missing_prior" and res["diagnostics"]["missing"] == "target"
     assert res["hand_eye"] is None
+
+
+def test_where_opencv_fails_the_target_method_starts_from_the_closed_form() -> None:
+    """calibrateCamera cannot calibrate from seed 000's 5 cm box at 2 px (its
+    answers reproject hundreds of pixels off through the robot poses): the
+    target method starts from the target-free closed form instead and converges."""
+    rng = np.random.default_rng(18)
+    doc, truth = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=2.0)
+    points = {t: p.tolist() for t, p in zip(truth.track_ids, truth.points_base, strict=True)}
+    doc["target"] = {"name": "box, target frame = base frame", "points": points}
+    res = solve_target(parse_observations(doc), distortion="none")
+    assert res["verdict"] == "ok"
+    assert res["baseline"]["start"].startswith("target-free closed form")
+    rot, _ = _errors(res["hand_eye"]["R_camera_tcp"], res["hand_eye"]["t_camera_tcp"], truth)
+    assert rot < 4 * res["hand_eye"]["uncertainty"]["rotation_deg"]
+    opencv_best = min(
+        _errors(h["R_camera_tcp"], h["t_camera_tcp"], truth)[0]
+        for h in res["baseline"]["hand_eye"].values()
+    )
+    assert opencv_best > 10.0
