@@ -230,13 +230,14 @@ def collect(
     )
 
 
-def _best_cc(rows: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Replace the five cc+opencv-<m> rows by the best of them (by median rotation error)."""
+def _best_cc(rows: dict[str, np.ndarray], name_it: bool = True) -> dict[str, np.ndarray]:
+    """Replace the five cc+opencv-<m> rows by the best of them (by median rotation
+    error), named ``cc+opencv-<m>``, or ``cc+opencv-best`` when ``name_it`` is off."""
     cc = {m: v for m, v in rows.items() if m.startswith("cc+opencv-")}
     out = {m: v for m, v in rows.items() if not m.startswith("cc+opencv-")}
     if cc:
         best = min(cc, key=lambda m: np.median(cc[m][:, 0]))
-        out[f"cc+{best[3:]}"] = cc[best]
+        out[f"cc+{best[3:]}" if name_it else "cc+opencv-best"] = cc[best]
     return out
 
 
@@ -336,7 +337,7 @@ def table_views_needed(trials: int) -> None:
         rows, _, _ = collect(
             range(trials), lambda s, n=n: trial(s, 0.5, n, BOX_20CM, methods, False)
         )
-        for m, v in _best_cc(rows).items():
+        for m, v in _best_cc(rows, name_it=False).items():
             med.setdefault(m, {})[n] = float(np.median(v[:, 0]))
     print(
         "\nbox 20 cm, 0.5 px: median rotation error (deg) vs views, and views needed for"

@@ -1147,8 +1147,13 @@ def fit_model(
         return out, model, {"model": distortion, "selected_by": "option"}
     fits: list[tuple[str, BAOutcome, BAModel]] = []
     start = initial
+    score: dict[str, float] = {}
     for name in rth.DISTORTION_AUTO_CANDIDATES:
         m = _with_dist(model, DISTORTION_MODELS[name])
+        if fits:
+            score[name] = predicted_bic_gain(fits[-1][1], m)
+            if score[name] <= rth.DISTORTION_BIC_MARGIN:
+                break  # the score test says the richer model would not be chosen
         o = bundle_adjust(data, m, start, robust, jacobian, lsmr_tol, max_nfev)
         if not o.converged:
             if not fits:
@@ -1169,7 +1174,41 @@ def fit_model(
         if bic[fits[k][0]] < bic[fits[best][0]] - rth.DISTORTION_BIC_MARGIN:
             best = k
     name, o, m = fits[best]
-    return o, m, {"model": name, "selected_by": "auto (BIC)", "bic": bic, "rms_px": rms}
+    diag = {"model": name, "selected_by": "auto (BIC)", "bic": bic, "rms_px": rms}
+    diag["predicted_bic_gain"] = score
+    return o, m, diag
+
+
+def predicted_bic_gain(previous: BAOutcome, richer: BAModel) -> float:
+    """The score (Lagrange multiplier) test for a richer model at the previous
+    model's minimum: one Gauss-Newton step's predicted drop of the residual sum
+    of squares, ``g^T (J^T J)^-1 g`` with ``g = J^T r`` (the scene points
+    eliminated by the Schur complement), turned into the BIC gain
+    ``m log(RSS / (RSS - drop)) - (extra parameters) log m``. Positive: the
+    richer model is worth fitting."""
+    state, data = previous.state, previous.data
+    richer = replace(richer, prior_scale_px=previous.objective.model.prior_scale_px)
+    ref = make_reference(state, richer)
+    obj = Objective(data, richer, ref)
+    x = pack(_conform(state, richer), obj.layout, ref)
+    J, r = obj.jacobian(x), obj.residuals(x)
+    mask = obj.layout.is_point_column()
+    S, H_gp, C_inv = information_reduced(J, mask)
+    g = J.T @ r
+    g_g = g[~mask]
+    if H_gp is not None and C_inv is not None:
+        k = len(C_inv)
+        g_p = np.einsum("kab,kb->ka", C_inv, g[mask].reshape(k, 3)).ravel()
+        g_g = g_g - H_gp @ g_p
+    try:
+        drop = float(g_g @ np.linalg.solve(S, g_g))
+    except np.linalg.LinAlgError:
+        return float("inf")  # cannot tell: fit it
+    m_res = obj.n_pixel_residuals
+    rss = max(float(r @ r), m_res * rth.EXACT_RSS_FLOOR_PX**2)
+    drop = min(max(drop, 0.0), rss * (1 - 1e-12))
+    extra = obj.layout.size - previous.objective.layout.size
+    return float(m_res * np.log(rss / (rss - drop)) - extra * np.log(m_res))
 
 
 def _full_state(outcome: BAOutcome) -> BAState:

@@ -394,3 +394,22 @@ def test_stereo_without_robot_poses_needs_them() -> None:
         del view["tcp_pose"]
     res = solve_refine(parse_observations(doc))
     assert res["verdict"] == "missing_prior" and "tcp_pose" in res["diagnostics"]["missing"]
+
+
+def test_the_score_test_predicts_the_bic_of_the_richer_distortion_model() -> None:
+    """Distortion ``auto`` skips a richer model when one Gauss-Newton step at the
+    simpler model's minimum predicts no BIC gain; the prediction matches a fit."""
+    rng = np.random.default_rng(18)
+    doc, _ = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.5)
+    obs = parse_observations(doc)
+    auto = solve_refine(obs, robot_pose_sigma=None)
+    sel = auto["diagnostics"]["distortion_selection"]
+    assert sel["model"] == "none" and set(sel["bic"]) == {"none"}
+    predicted = sel["predicted_bic_gain"]["full"]
+    full = solve_refine(obs, robot_pose_sigma=None, distortion="full")
+    r_full = np.concatenate([v["residual"] for v in full["diagnostics"]["residuals"]["views"]])
+    r_none = np.concatenate([v["residual"] for v in auto["diagnostics"]["residuals"]["views"]])
+    m = r_none.size
+    actual = m * np.log(np.sum(r_none**2) / np.sum(r_full**2)) - 4 * np.log(m)
+    assert predicted < 0 and actual < 0
+    assert predicted == pytest.approx(actual, abs=3.0)
