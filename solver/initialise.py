@@ -79,6 +79,28 @@ def normalised_rays(uv: np.ndarray, K: np.ndarray, dist: np.ndarray | None = Non
     return pts.reshape(-1, 2)
 
 
+def collapsed_view(uv: np.ndarray) -> dict[str, Any] | None:
+    """Why one view's image points ``(c, 2)`` carry no geometry, or ``None``.
+
+    A view whose (two or more) points all sit within ``MIN_VIEW_SPREAD_PX`` of
+    their centroid (RMS) sees every scene point along one ray: a tracker fault,
+    not a scene. No camera explains it, and OpenCV's two-view estimators
+    assert on it; such a view is excluded, with this as the reason.
+    """
+    uv = np.asarray(uv, dtype=float).reshape(-1, 2)
+    if len(uv) < 2:
+        return None
+    spread = float(np.sqrt(np.mean(np.sum((uv - uv.mean(axis=0)) ** 2, axis=1))))
+    if spread >= rth.MIN_VIEW_SPREAD_PX:
+        return None
+    return {
+        "reason": "collapsed_view: all points within "
+        f"{rth.MIN_VIEW_SPREAD_PX:g} px (RMS) of one pixel",
+        "spread_px": spread,
+        "points": len(uv),
+    }
+
+
 def _ray_rows(xy: np.ndarray) -> np.ndarray:
     """The two rows ``a`` of each observation's constraint ``a . x_camera = 0``:
     ``x_n e3 - e1`` and ``y_n e3 - e2`` (from ``x_n = x/z``, ``y_n = y/z``); ``(m, 2, 3)``."""
@@ -123,7 +145,8 @@ def translation_and_points(
     point by point (Schur complement), ``t`` solved from the reduced 3x3
     system, then every point back-substituted. Returns ``t``, the points
     ``(k, 3)`` (base frame; NaN for a point seen in fewer than two views) and
-    the reduced system's condition number.
+    the reduced system's condition number (all NaN and an infinite condition
+    when the reduced system is singular: no view pair constrains ``t``).
     """
     T_tcp_base = np.linalg.inv(T_base_tcp)
     xy = normalised_rays(tracked.uv, K)
@@ -151,7 +174,12 @@ def translation_and_points(
     N_pp_inv[ok] = np.linalg.inv(N_pp[ok])
     S = N_tt - np.einsum("kai,kab,kbj->ij", N_pt, N_pp_inv, N_pt)
     rhs = b_t - np.einsum("kai,kab,kb->i", N_pt, N_pp_inv, b_p)
-    t = np.linalg.solve(S, rhs)
+    if not np.all(np.isfinite(S)) or not np.all(np.isfinite(rhs)):
+        return np.full(3, np.nan), np.full((k, 3), np.nan), float("inf")
+    try:
+        t = np.linalg.solve(S, rhs)
+    except np.linalg.LinAlgError:  # no view pair constrains the translation
+        return np.full(3, np.nan), np.full((k, 3), np.nan), float("inf")
     X = np.einsum("kab,kb->ka", N_pp_inv, b_p - N_pt @ t)
     X[~ok] = np.nan
     return t, X, float(np.linalg.cond(S))
@@ -212,7 +240,7 @@ def view_pairs(
                 continue
             uv_i = np.array([by_view[i][c] for c in common])
             uv_j = np.array([by_view[j][c] for c in common])
-            H, _ = cv2.findHomography(uv_i, uv_j, 0)
+            H = _homography(uv_i, uv_j)
             rms = float("inf")
             if H is not None:
                 h = np.column_stack([uv_i, np.ones(len(uv_i))]) @ H.T
@@ -222,13 +250,35 @@ def view_pairs(
     return pairs
 
 
+def _homography(uv_i: np.ndarray, uv_j: np.ndarray) -> np.ndarray | None:
+    """Least-squares homography ``uv_i -> uv_j``; ``None`` where OpenCV has none
+    (degenerate points: coincident or collinear ones make its solver assert)."""
+    try:
+        H, _ = cv2.findHomography(uv_i, uv_j, 0)
+    except cv2.error:
+        return None
+    if H is None or H.shape != (3, 3) or not np.all(np.isfinite(H)):
+        return None
+    return H
+
+
 def camera_rotation_candidates(pair: ViewPair, K: np.ndarray) -> list[np.ndarray]:
     """Physically possible rotations of the camera from view ``i`` to view ``j``.
 
     Planar pair: the decompositions of ``H = K (R + t n^T / d) K^-1`` that keep
     the points in front of both cameras (up to two). 3-D pair: the rotation of
-    the essential matrix that passes the cheirality test.
+    the essential matrix that passes the cheirality test. No candidate (an
+    empty list) where OpenCV's estimators fail on degenerate points: e.g. a
+    view whose points all sit at one pixel makes ``findEssentialMat``'s
+    polynomial solver assert (``solvePoly``), which raises ``cv2.error``.
     """
+    try:
+        return _rotation_candidates(pair, K)
+    except cv2.error:
+        return []
+
+
+def _rotation_candidates(pair: ViewPair, K: np.ndarray) -> list[np.ndarray]:
     if pair.homography is not None:
         _, Rs, _, normals = cv2.decomposeHomographyMat(pair.homography, K)
         xi = normalised_rays(pair.uv_i, K).reshape(-1, 1, 2).astype(np.float32)
@@ -243,7 +293,8 @@ def camera_rotation_candidates(pair: ViewPair, K: np.ndarray) -> list[np.ndarray
     if E is None or E.shape != (3, 3):
         return []
     _, R, _, _ = cv2.recoverPose(E, xi, xj, np.eye(3), mask=mask)
-    return [np.asarray(R)]
+    R = np.asarray(R)
+    return [R] if np.all(np.isfinite(R)) else []
 
 
 def _choose_rotations(
@@ -308,7 +359,11 @@ def initialise_with_K(
         if c:
             cands.append(c)
             R_tcp.append(pair.R_tcp_motion)
-    diag: dict[str, Any] = {"focal_px": float(K[0, 0]), "pairs_used": len(cands)}
+    diag: dict[str, Any] = {
+        "focal_px": float(K[0, 0]),
+        "pairs_used": len(cands),
+        "pairs_without_rotation": len(pairs) - len(cands),
+    }
     if len(cands) < 2:
         return Initialisation("degenerate_motion", diagnostics=diag)
     axes = Rotation.from_matrix(np.stack(R_tcp)).as_rotvec()
@@ -325,6 +380,8 @@ def initialise_with_K(
     diag["rotation_residual_deg_median"] = float(np.median(resid))
     t, X, cond = translation_and_points(tracked, K, R_ct, T_base_tcp)
     diag["translation_condition"] = cond
+    if not np.all(np.isfinite(t)):
+        return Initialisation("degenerate_motion", diagnostics=diag)
     T_ct = np.eye(4)
     T_ct[:3, :3], T_ct[:3, 3] = R_ct, t
     err = reprojection_errors(tracked, K, camera_poses(T_base_tcp, T_ct), X)
@@ -342,14 +399,27 @@ def initialise(
 ) -> Initialisation:
     """The general initialisation (module text): the best of a grid of nominal
     focal lengths; or ``focal_px`` alone when it is known; or a known camera
-    matrix ``K`` (e.g. seed 001's closed form for a stereo rig)."""
+    matrix ``K`` (e.g. seed 001's closed form for a stereo rig). Collapsed
+    views (:func:`collapsed_view`) are left out, listed in
+    ``diagnostics['excluded_views']``; the rest decide."""
     w, h = image_size
+    excluded = []
+    for i in range(len(T_base_tcp)):
+        why = collapsed_view(tracked.uv[tracked.view == i])
+        if why is not None:
+            excluded.append({"view": i, **why})
+    if excluded:
+        keep = ~np.isin(tracked.view, [e["view"] for e in excluded])
+        tracked = TrackedPoints(
+            tracked.uv[keep], tracked.view[keep], tracked.point[keep], tracked.n_points
+        )
     pairs = view_pairs(tracked, T_base_tcp, image_size)
     planar = sum(p.homography is not None for p in pairs)
     diag: dict[str, Any] = {
         "method": "two_view_rotations",
         "pairs": len(pairs),
         "planar_pairs": planar,
+        "excluded_views": excluded,
     }
     if len(pairs) < 2:
         return Initialisation("degenerate_motion", diagnostics=diag)

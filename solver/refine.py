@@ -60,7 +60,13 @@ from solver.camera_model import (
     project_with_jacobians,
     rotation_derivatives,
 )
-from solver.initialise import TrackedPoints, camera_poses, initialise, triangulate
+from solver.initialise import (
+    TrackedPoints,
+    camera_poses,
+    collapsed_view,
+    initialise,
+    triangulate,
+)
 from solver.observations import Observations, complete_tracks, matrix_to_pose
 from solver.result import make_result, to_jsonable
 from solver.stereo import solve_stereo
@@ -918,29 +924,55 @@ class Uncertainty:
     condition: float  # of the column-normalised reduced information
     weakest_direction: dict[str, float]  # largest components, normalised parameters
     point_sigma_m: np.ndarray | None  # (k,) RMS 1-sigma position of each point
+    unavailable: str | None = None  # why there is no covariance (then all NaN)
 
     def std(self, name: str) -> float:
+        """1-sigma of one parameter; NaN (``null`` in JSON) when unavailable."""
         i = self.names.index(name)
-        return float(np.sqrt(max(self.covariance[i, i], 0.0)))
+        v = float(self.covariance[i, i])
+        return float(np.sqrt(max(v, 0.0))) if np.isfinite(v) else float("nan")
 
     def block(self, names: list[str]) -> np.ndarray:
         idx = [self.names.index(n) for n in names]
         return self.covariance[np.ix_(idx, idx)]
 
 
+def _invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses of the 3x3 point information blocks ``(k, 3, 3)``, and which
+    points they leave undetermined ``(k,)`` bool.
+
+    A block that is not finite, or whose condition exceeds
+    ``POINT_BLOCK_CONDITION_MAX`` (a point seen along one ray only, or driven
+    far away by a diverged fit), gets the pseudo-inverse (zero where not
+    finite): exact for a null direction, which carries no information on the
+    other parameters either (``J_p v = 0`` implies ``H_gp v = 0``).
+    """
+    finite = np.isfinite(blocks).all(axis=(1, 2))
+    safe = np.where(finite[:, None, None], blocks, 0.0)
+    sv = np.linalg.svd(safe, compute_uv=False)
+    good = finite & (sv[:, -1] > sv[:, 0] / rth.POINT_BLOCK_CONDITION_MAX)
+    C_inv = np.empty_like(safe)
+    C_inv[good] = np.linalg.inv(safe[good])
+    C_inv[~good] = np.linalg.pinv(safe[~good], hermitian=True)
+    return C_inv, ~good
+
+
 def information_reduced(J: sp.csr_matrix, point_mask: np.ndarray):
     """``J^T J`` with the scene points eliminated (Schur complement).
 
     Returns the reduced information ``S`` of the non-point parameters, and what
-    is needed for the points' marginals: ``H_gp`` (dense, g x 3k) and the
-    inverted 3x3 point blocks ``(k, 3, 3)`` (or ``None`` without points).
+    is needed for the points' marginals: ``H_gp`` (dense, g x 3k), the
+    inverted 3x3 point blocks ``(k, 3, 3)`` and the mask of undetermined
+    points ``(k,)`` (the last three ``None`` without points). Never raises on
+    a degenerate point block (:func:`_invert_point_blocks`); ``S`` may then
+    be ill-conditioned or, from a diverged fit, not finite.
     """
     H = (J.T @ J).tocsr()
     g_idx = np.flatnonzero(~point_mask)
     p_idx = np.flatnonzero(point_mask)
     H_gg = H[g_idx][:, g_idx].toarray()
     if len(p_idx) == 0:
-        return H_gg, None, None
+        return H_gg, None, None, None
     H_gp = H[g_idx][:, p_idx].toarray()
     H_pp = H[p_idx][:, p_idx].tocsr()
     k = len(p_idx) // 3
@@ -949,18 +981,48 @@ def information_reduced(J: sp.csr_matrix, point_mask: np.ndarray):
         for c in range(3):
             # entry (3j + a, 3j + c) sits at index 3j + min(a, c) of diagonal c - a
             blocks[:, a, c] = H_pp.diagonal(c - a)[min(a, c) :: 3][:k]
-    C_inv = np.linalg.inv(blocks)
-    HC = np.einsum("gkb,kbc->gkc", H_gp.reshape(len(g_idx), k, 3), C_inv)
-    S = H_gg - HC.reshape(len(g_idx), -1) @ H_gp.T
-    return S, H_gp, C_inv
+    C_inv, undetermined = _invert_point_blocks(blocks)
+    with np.errstate(all="ignore"):
+        HC = np.einsum("gkb,kbc->gkc", H_gp.reshape(len(g_idx), k, 3), C_inv)
+        S = H_gg - HC.reshape(len(g_idx), -1) @ H_gp.T
+    return S, H_gp, C_inv, undetermined
+
+
+def information_problem(S: np.ndarray) -> str | None:
+    """Why the reduced information ``S`` gives no covariance, or ``None``:
+    entries that are not finite (a diverged fit: points at hundreds of metres,
+    whose Schur complement overflows), or a diagonal entry that is not positive
+    (a parameter with no information, or all of it cancelled by round-off)."""
+    if not np.all(np.isfinite(S)):
+        return "information matrix not finite"
+    if np.any(np.diag(S) <= 0):
+        return "information matrix has a non-positive diagonal entry"
+    return None
 
 
 def _weakest_direction(S: np.ndarray, names: list[str]) -> tuple[float, dict[str, float]]:
     """Condition of the column-normalised ``S`` and its weakest eigenvector's
-    largest components (which parameters the data cannot tell apart)."""
-    d = np.sqrt(np.clip(np.diag(S), 1e-300, None))
-    Sn = S / np.outer(d, d)
-    evals, evecs = np.linalg.eigh(Sn)
+    largest components (which parameters the data cannot tell apart).
+
+    An information matrix that :func:`information_problem` rejects, or whose
+    eigen-decomposition fails (LAPACK's "did not converge" on a matrix of
+    ~1e300 dynamic range), has an infinite condition; its weakest direction is
+    then the parameters without positive information (empty if none is known).
+    """
+    problem = information_problem(S)
+    if problem is not None:
+        d = np.diag(S)
+        bad = np.flatnonzero(~(np.isfinite(d) & (d > 0)))[:4]
+        return float("inf"), {names[i]: 1.0 for i in bad}
+    d = np.sqrt(np.diag(S))
+    with np.errstate(all="ignore"):
+        Sn = S / np.outer(d, d)
+    if not np.all(np.isfinite(Sn)):
+        return float("inf"), {}
+    try:
+        evals, evecs = np.linalg.eigh(Sn)
+    except np.linalg.LinAlgError:
+        return float("inf"), {}
     cond = float(evals[-1] / evals[0]) if evals[0] > 0 else float("inf")
     v = evecs[:, 0]
     order = np.argsort(-np.abs(v))[:4]
@@ -972,29 +1034,38 @@ def estimate_uncertainty(outcome: BAOutcome, sigma_px: float | None = None) -> U
 
     ``sigma^2`` is the residual variance (RSS over the degrees of freedom)
     unless ``sigma_px`` is given (the Cramer-Rao bound at a known noise).
+    Never raises: an information matrix that is not finite or not positive on
+    its diagonal (:func:`information_problem`), or singular, gives a NaN
+    covariance (``null`` sigmas in the result) with ``unavailable`` saying
+    why, and an infinite condition; undetermined points get an infinite sigma.
     """
     obj = outcome.objective
     J = obj.jacobian(outcome.x)
     r = obj.residuals(outcome.x)
     mask = obj.layout.is_point_column()
-    S, H_gp, C_inv = information_reduced(J, mask)
+    S, H_gp, C_inv, undetermined = information_reduced(J, mask)
     names = [n for n, m in zip(obj.layout.names, mask, strict=True) if not m]
     dof = max(len(r) - obj.layout.size, 1)
     sigma = float(np.sqrt(r @ r / dof)) if sigma_px is None else float(sigma_px)
     cond, weakest = _weakest_direction(S, names)
-    try:
-        S_inv = np.linalg.inv(S)
-    except np.linalg.LinAlgError:
-        S_inv = np.full_like(S, np.inf)
+    unavailable = information_problem(S)
+    S_inv = np.full_like(S, np.nan)
+    if unavailable is None:
+        try:
+            S_inv = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            unavailable = "information matrix singular"
     cov = sigma**2 * S_inv
     point_sigma = None
-    if H_gp is not None and C_inv is not None:
+    if H_gp is not None and C_inv is not None and undetermined is not None:
         k = len(C_inv)
-        B = np.einsum("kab,gkb->kag", C_inv, H_gp.reshape(len(names), k, 3))  # C^-1 H_pg
-        extra = np.einsum("kag,gh,kbh->kab", B, S_inv, B)
-        point_cov = sigma**2 * (C_inv + extra)
-        point_sigma = np.sqrt(np.clip(np.trace(point_cov, axis1=1, axis2=2), 0, None))
-    return Uncertainty(names, cov, sigma, dof, cond, weakest, point_sigma)
+        with np.errstate(all="ignore"):
+            B = np.einsum("kab,gkb->kag", C_inv, H_gp.reshape(len(names), k, 3))  # C^-1 H_pg
+            extra = np.einsum("kag,gh,kbh->kab", B, S_inv, B)
+            point_cov = sigma**2 * (C_inv + extra)
+            point_sigma = np.sqrt(np.clip(np.trace(point_cov, axis1=1, axis2=2), 0, None))
+        point_sigma[undetermined] = np.inf
+    return Uncertainty(names, cov, sigma, dof, cond, weakest, point_sigma, unavailable)
 
 
 # --------------------------------------------------------------------------- from observations
@@ -1050,6 +1121,7 @@ def initial_from_affine(
     problem: Problem,
     image_size: tuple[int, int],
     depth_m: float,
+    reference_view: int = 0,
 ) -> BAState:
     """Initial values from seed 000's closed form (SEED_NOTES.md, "Refinement").
 
@@ -1058,6 +1130,8 @@ def initial_from_affine(
     ``t_camera_tcp`` puts the image of the TCP origin where the affine model
     has it (``n = A t_xy + c``) at the assumed mean depth; the points of the
     affine reconstruction, the other tracks triangulated with that camera.
+    ``reference_view``: the view whose TCP frame the closed form's points are
+    in (its first view; not 0 when views without points were left out of it).
     """
     assert sol.A is not None and sol.R_camera_tcp is not None
     assert sol.points_tcp1 is not None and sol.n is not None and sol.inliers is not None
@@ -1074,7 +1148,7 @@ def initial_from_affine(
     data = problem.data
     T_camera_base = camera_poses(data.T_base_tcp, T_ct)
     X, _ = triangulate(tracked_points(data.left, data.n_points), K, None, T_camera_base)
-    T_b1 = data.T_base_tcp[0]
+    T_b1 = data.T_base_tcp[reference_view]
     index = {tid: j for j, tid in enumerate(problem.track_ids)}
     inlier_ids = [complete_ids[j] for j in np.flatnonzero(sol.inliers)]
     for tid, p in zip(inlier_ids, sol.points_tcp1, strict=True):
@@ -1193,7 +1267,9 @@ def predicted_bic_gain(previous: BAOutcome, richer: BAModel) -> float:
     x = pack(_conform(state, richer), obj.layout, ref)
     J, r = obj.jacobian(x), obj.residuals(x)
     mask = obj.layout.is_point_column()
-    S, H_gp, C_inv = information_reduced(J, mask)
+    S, H_gp, C_inv, _ = information_reduced(J, mask)
+    if information_problem(S) is not None:
+        return float("inf")  # cannot tell: fit it
     g = J.T @ r
     g_g = g[~mask]
     if H_gp is not None and C_inv is not None:
@@ -1204,6 +1280,8 @@ def predicted_bic_gain(previous: BAOutcome, richer: BAModel) -> float:
         drop = float(g_g @ np.linalg.solve(S, g_g))
     except np.linalg.LinAlgError:
         return float("inf")  # cannot tell: fit it
+    if not np.isfinite(drop):
+        return float("inf")
     m_res = obj.n_pixel_residuals
     rss = max(float(r @ r), m_res * rth.EXACT_RSS_FLOOR_PX**2)
     drop = min(max(drop, 0.0), rss * (1 - 1e-12))
@@ -1414,6 +1492,9 @@ def refinement_result(
     diag["tracks"] = len(problem.track_ids) + len(problem.dropped_tracks)
     diag["dropped_single_view_tracks"] = problem.dropped_tracks
     diag["refinement"] = [s.__dict__ for s in outcome.stages]
+    diag["uncertainty_unavailable"] = unc.unavailable
+    if unc.unavailable is not None:
+        warnings.append("uncertainty_unavailable")
     diag["residual_sigma_px"] = unc.sigma_px
     diag["robust_sigma_px"] = outcome.robust_sigma_px
     diag["degrees_of_freedom"] = unc.dof
@@ -1515,8 +1596,40 @@ def pose_prior(robot_pose_sigma: tuple[float, float] | str | None) -> tuple[floa
     return float(np.radians(deg)), float(mm) / 1000.0
 
 
-def _refusal(method: str, verdict: str, diag: dict[str, Any]) -> dict[str, Any]:
-    return make_result(method, verdict, [], diag)
+def _refusal(
+    method: str, verdict: str, diag: dict[str, Any], warnings: list[str] | None = None
+) -> dict[str, Any]:
+    return make_result(method, verdict, warnings or [], diag)
+
+
+def exclude_collapsed_views(obs: Observations) -> tuple[Observations, list[dict[str, Any]]]:
+    """``obs`` with the points of collapsed views removed
+    (:func:`solver.initialise.collapsed_view`: every point at one pixel, which no
+    camera explains), and the list of what was removed and why.
+
+    The views themselves stay (their robot poses, the view-1 TCP frame of the
+    points, the per-view diagnostics keep their indices); only their image
+    points go, per camera of a stereo rig.
+    """
+    views, excluded = [], []
+    for i, view in enumerate(obs.views):
+        left = collapsed_view(np.array(list(view.points.values()), dtype=float))
+        right = None
+        if view.points_right:
+            right = collapsed_view(np.array(list(view.points_right.values()), dtype=float))
+        for camera, why in (("left", left), ("right", right)):
+            if why is not None:
+                excluded.append({"view": i, "camera": camera, **why})
+        if left is not None or right is not None:
+            view = replace(
+                view,
+                points={} if left is not None else view.points,
+                points_right={} if right is not None else view.points_right,
+            )
+        views.append(view)
+    if not excluded:
+        return obs, []
+    return replace(obs, views=tuple(views)), excluded
 
 
 def initial_state(
@@ -1531,13 +1644,16 @@ def initial_state(
     data = problem.data
     diag: dict[str, Any] = {}
     if init in ("auto", "affine"):
-        ids, uv = complete_tracks(obs.views)
-        sol = solve_affine_arrays(uv, data.T_base_tcp, eq10)
+        # the closed form on the views that have points (excluded views have none)
+        used = [i for i, v in enumerate(obs.views) if v.points]
+        ids, uv = complete_tracks([obs.views[i] for i in used])
+        sol = solve_affine_arrays(uv, data.T_base_tcp[used], eq10)
         diag["affine"] = {"verdict": sol.verdict}
         if sol.verdict == "ok":
             diag["method"] = "affine"
             diag["assumed_depth_m"] = depth_m
-            return initial_from_affine(sol, ids, problem, obs.image_size, depth_m), "ok", diag
+            state = initial_from_affine(sol, ids, problem, obs.image_size, depth_m, used[0])
+            return state, "ok", diag
         if init == "affine":
             diag["affine"].update(sol.diagnostics)
             return None, sol.verdict, diag
@@ -1635,28 +1751,33 @@ def solve_refine(
     if missing:
         diag0 = {"missing": f"views{missing[:5]}.tcp_pose (the refinement needs the robot poses)"}
         return _refusal(method_name, "missing_prior", diag0)
+    obs, excluded = exclude_collapsed_views(obs)
+    warnings = ["views_excluded"] if excluded else []
     problem = flatten_observations(obs)
     data = problem.data
     diag: dict[str, Any] = {
         "views": data.n_views,
         "points": data.n_points,
+        "excluded_views": excluded,
         "tcp_poses": [list(v.tcp_pose) for v in obs.views if v.tcp_pose is not None],
     }
-    if data.n_views < rth.MIN_VIEWS_REFINE:
-        return _refusal(method_name, "insufficient_views", diag)
+    seen = len(np.unique(data.left.view))
+    diag["views_with_points"] = seen
+    if seen < rth.MIN_VIEWS_REFINE:
+        return _refusal(method_name, "insufficient_views", diag, warnings)
     if data.n_points < rth.MIN_POINTS_REFINE:
-        return _refusal(method_name, "insufficient_points", diag)
+        return _refusal(method_name, "insufficient_points", diag, warnings)
     if obs.rig == "stereo":
         state, verdict, idiag = initial_state_stereo(obs, problem, **stereo_options)
     else:
         state, verdict, idiag = initial_state(obs, problem, init, depth_m, eq10)
     diag["initialisation"] = idiag
     if state is None:
-        return _refusal(method_name, verdict, diag)
+        return _refusal(method_name, verdict, diag, warnings)
     right = camera_spec(obs, right=True) if obs.rig == "stereo" else None
     model = BAModel(camera_spec(obs), right, pose_prior(robot_pose_sigma))
     outcome, model, ddiag = fit_model(
         data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev
     )
     diag["distortion_selection"] = ddiag
-    return refinement_result(method_name, obs, problem, outcome, model, diag)
+    return refinement_result(method_name, obs, problem, outcome, model, diag, warnings)

@@ -88,6 +88,15 @@ above which a parameter is not determined by the data: verdict
 ``degenerate_motion`` with the weakest direction in the diagnostics. Well-posed
 seed-000 scenes give 1e3-1e6; a pure-translation set gives > 1e14."""
 
+POINT_BLOCK_CONDITION_MAX = 1.0e10
+"""Condition number of a scene point's 3x3 information block above which the
+point is undetermined (pseudo-inverse in the Schur complement, infinite
+sigma). Measured: seed 000 scenes with a pinhole camera at 0.5 px give 14-40
+(12x132 and 5x24); a point 100x farther than the views' baseline has about
+(depth / baseline)^2 = 1e4; fits driven off by a 0.47 m robot pose error
+give 1e6-1e18 (their points at hundreds of metres). 1e10 leaves five decades
+above any real geometry and keeps the inverse accurate to ~6 digits."""
+
 MIN_VIEWS_REFINE = 3
 """Views needed: with two views a known-motion bundle adjustment is barely
 determined; seed 000 needs three as well."""
@@ -150,6 +159,13 @@ far below the parallax of a 3-D scene seen from a few degrees apart."""
 MIN_PAIR_ROTATION_DEG = 3.0
 """A view pair must rotate at least this much to enter the rotation-only
 hand-eye solve (SEED_NOTES.md: rotations under ~3 degrees are useless with noise)."""
+
+MIN_VIEW_SPREAD_PX = 2.0
+"""A view whose points all lie within this RMS distance (px) of their centroid
+is collapsed (a tracker fault: every point reported at one pixel) and is
+excluded: 2 px is the top of detection noise (0.1-2 px), while a real view of
+a scene spreads its points over tens to hundreds of pixels (seed 000's 5 cm
+box at 50 cm: ~100 px)."""
 
 MAX_INIT_RMS_PX = 50.0
 """The best initialisation must reproject to better than this (px) with its
