@@ -17,7 +17,10 @@ from sim_backend.synthetic import (
 )
 from solver.initialise import (
     TrackedPoints,
+    ViewPair,
     camera_poses,
+    camera_rotation_candidates,
+    collapsed_view,
     hand_eye_rotation,
     initialise,
     translation_and_points,
@@ -109,3 +112,30 @@ def test_too_few_rotating_pairs_is_degenerate() -> None:
     doc["views"] = doc["views"][:2]
     tracked, T_base_tcp, _ = _tracked(doc)
     assert initialise(tracked, T_base_tcp, (1280, 960)).verdict == "degenerate_motion"
+
+
+def test_a_collapsed_view_is_left_out_and_opencv_failures_give_no_candidate() -> None:
+    """Every point of one view at one pixel made findEssentialMat's polynomial
+    solver assert (cv2.error out of the solver). The view is now left out
+    with its reason, the other four decide; a pair with such a view gives no
+    rotation candidate instead of an exception."""
+    doc, truth = seed000_scene(
+        np.random.default_rng(0), camera=seed000_pinhole_camera(), n_views=5, n_points=24
+    )
+    tracked, T_base_tcp, _ = _tracked(doc)
+    uv = tracked.uv.copy()
+    uv[tracked.view == 0] = [640.0, 480.0]
+    collapsed = TrackedPoints(uv, tracked.view, tracked.point, tracked.n_points)
+    ini = initialise(collapsed, T_base_tcp, (1280, 960))
+    assert ini.verdict == "ok"
+    [ex] = ini.diagnostics["excluded_views"]
+    assert ex["view"] == 0 and ex["reason"].startswith("collapsed_view") and ex["points"] == 24
+    assert _rot_err_deg(ini.R_camera_tcp, truth.R_camera_tcp) < 10.0
+    assert collapsed_view(uv[tracked.view == 1]) is None
+    assert collapsed_view(uv[tracked.view == 0][:1]) is None  # one point is not a collapse
+    # the OpenCV guard itself: the pair (0, 1) as it was before the exclusion
+    a, b = (tracked.view == 0), (tracked.view == 1)
+    assert np.array_equal(tracked.point[a], tracked.point[b])
+    B = np.linalg.inv(T_base_tcp[1]) @ T_base_tcp[0]
+    pair = ViewPair(0, 1, uv[a], uv[b], B[:3, :3], None, float("inf"))
+    assert camera_rotation_candidates(pair, truth.camera.K) == []

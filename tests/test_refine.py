@@ -5,6 +5,7 @@ the verdicts."""
 from __future__ import annotations
 
 import copy
+import json
 from dataclasses import replace
 
 import numpy as np
@@ -33,6 +34,8 @@ from solver.refine import (
     CameraSpec,
     CameraState,
     Objective,
+    _invert_point_blocks,
+    _weakest_direction,
     bundle_adjust,
     estimate_uncertainty,
     flatten_observations,
@@ -413,3 +416,119 @@ def test_the_score_test_predicts_the_bic_of_the_richer_distortion_model() -> Non
     actual = m * np.log(np.sum(r_none**2) / np.sum(r_full**2)) - 4 * np.log(m)
     assert predicted < 0 and actual < 0
     assert predicted == pytest.approx(actual, abs=3.0)
+
+
+# --------------------------------------------------------------------------- degenerate input
+
+
+def _collapse(doc: dict, view: int, pixel: tuple[float, float] = (640.0, 480.0)) -> dict:
+    """Every point of one view reported at one pixel (a tracker fault)."""
+    doc = copy.deepcopy(doc)
+    for tid in doc["views"][view]["points"]:
+        doc["views"][view]["points"][tid] = list(pixel)
+    return doc
+
+
+def test_a_collapsed_view_is_excluded_and_the_rest_solve_exactly() -> None:
+    """The fuzz case: with every point of view 0 at one pixel, findEssentialMat
+    raised cv2.error from the initialisation. Now the view is excluded with its
+    reason, the other views solve; at zero noise to the truth, the points still
+    in view 0's TCP frame and the per-view diagnostics at their indices."""
+    doc, truth = seed000_scene(
+        np.random.default_rng(0), camera=seed000_pinhole_camera(), n_views=5, n_points=24
+    )
+    for view, init in ((0, "affine"), (2, "initialise")):
+        res = solve(parse_observations(_collapse(doc, view)), "auto")
+        assert res["verdict"] == "ok" and "views_excluded" in res["warnings"]
+        d = res["diagnostics"]
+        [ex] = d["excluded_views"]
+        assert ex["view"] == view and ex["reason"].startswith("collapsed_view")
+        assert ex["spread_px"] == 0.0 and ex["points"] == 24
+        assert d["initialisation"]["method"] == init and d["views_with_points"] == 4
+        assert d["per_view_observations"][view] == 0 and d["per_view_rms_px"][view] is None
+        assert len(d["tcp_poses"]) == len(d["camera_poses_base"]) == 5
+        rot, tr, fx, pts = _errors(res, truth)
+        assert rot < 1e-9 and tr < 1e-11 and abs(fx) < 1e-9 and pts < 1e-11
+    # the fuzzer's own case: an affine camera (which no finite pinhole explains:
+    # not_converged with or without the collapse), no exception either way
+    doc, _ = seed000_scene(np.random.default_rng(0), n_views=5, n_points=24)
+    clean = solve(parse_observations(doc), "auto")
+    res = solve(parse_observations(_collapse(doc, 0)), "auto")
+    assert res["verdict"] == clean["verdict"] == "not_converged"
+    assert res["diagnostics"]["excluded_views"][0]["view"] == 0
+
+
+def test_noisy_refinement_with_a_collapsed_view_attains_its_uncertainty() -> None:
+    """The hand-eye rotation error over its reported 1-sigma (RMS of three axes,
+    so ~0.9 expected; measured over 6 seeds: median 0.96, max 1.9)."""
+    ratios = []
+    for seed in range(3):
+        doc, truth = seed000_scene(
+            np.random.default_rng(40 + seed),
+            camera=seed000_pinhole_camera(),
+            noise_px=0.5,
+            n_views=8,
+            n_points=60,
+        )
+        res = solve(parse_observations(_collapse(doc, 3, (100.0, 900.0))), "auto")
+        assert res["verdict"] == "ok" and res["diagnostics"]["excluded_views"][0]["view"] == 3
+        rot, _, _, _ = _errors(res, truth)
+        ratios.append(rot / res["hand_eye"]["uncertainty"]["rotation_deg"])
+    assert np.median(ratios) < 2.5
+
+
+def test_collapsed_views_that_leave_too_few_views_are_refused() -> None:
+    doc, _ = seed000_scene(
+        np.random.default_rng(1), camera=seed000_pinhole_camera(), n_views=3, n_points=24
+    )
+    res = solve(parse_observations(_collapse(doc, 1)), "auto")
+    assert res["verdict"] == "insufficient_views" and res["hand_eye"] is None
+    assert res["diagnostics"]["excluded_views"][0]["view"] == 1
+    assert res["diagnostics"]["views_with_points"] == 2
+
+
+def _wrong_pose(seed: int, view: int, n_views: int, n_points: int) -> dict:
+    """An affine-camera seed-000 scene (0.5 px) with one view's TCP x wrong by
+    0.47 m and four of its points moved by ~30 px (the fuzz case)."""
+    rng = np.random.default_rng(seed)
+    doc, _ = seed000_scene(rng, noise_px=0.5, n_views=n_views, n_points=n_points)
+    v = doc["views"][view]
+    v["tcp_pose"][0] += 0.47
+    for tid in list(v["points"])[:4]:
+        v["points"][tid] = list(np.asarray(v["points"][tid]) + rng.normal(0, 30, 2))
+    return doc
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_a_wrong_robot_pose_gives_a_verdict_not_an_exception() -> None:
+    """The fuzz case: the fit is driven off (points at hundreds of metres), the
+    Schur complement loses its positive diagonal, and np.linalg.eigh raised
+    "Eigenvalues did not converge" (6 x 40) or the point blocks' inverse
+    "Singular matrix" (5 x 24, in the distortion score test). Now: a named
+    verdict, null sigmas, a warning, a result that is valid JSON."""
+    for seed, view, n_views, n_points in ((0, 0, 6, 40), (0, 1, 5, 24)):
+        res = solve(parse_observations(_wrong_pose(seed, view, n_views, n_points)), "auto")
+        assert res["verdict"] == "not_converged" and res["hand_eye"] is None
+        assert "uncertainty_unavailable" in res["warnings"]
+        d = res["diagnostics"]
+        assert d["uncertainty_unavailable"].startswith("information matrix")
+        assert d["information_condition"] is None  # infinite
+        assert all(v is None for v in d["parameter_sigma"].values())
+        json.dumps(res, allow_nan=False)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_weakest_direction_and_point_blocks_survive_degenerate_information() -> None:
+    names = ["a", "b", "c"]
+    # not finite, a zero diagonal, and off-diagonal terms that overflow the
+    # normalisation (the eigen-decomposition of inf failed to converge)
+    overflow = np.array([[1e-300, 1e10, 0.0], [1e10, 1e-300, 0.0], [0.0, 0.0, 1.0]])
+    for S in (np.full((3, 3), np.nan), np.diag([1.0, 0.0, 2.0]), overflow):
+        assert _weakest_direction(S, names)[0] == np.inf
+    assert _weakest_direction(np.diag([1.0, 0.0, 2.0]), names)[1] == {"b": 1.0}
+    assert abs(_weakest_direction(np.diag([1.0, 4.0, 2.0]), names)[0] - 1.0) < 1e-12
+    blocks = np.stack([np.diag([2.0, 4.0, 8.0]), np.diag([1.0, 1.0, 0.0]), np.full((3, 3), np.nan)])
+    C_inv, undetermined = _invert_point_blocks(blocks)
+    assert undetermined.tolist() == [False, True, True] and np.all(np.isfinite(C_inv))
+    assert np.allclose(C_inv[0], np.diag([0.5, 0.25, 0.125]))
+    assert np.allclose(C_inv[1], np.diag([1.0, 1.0, 0.0])) and not np.any(C_inv[2])
