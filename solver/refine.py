@@ -1609,7 +1609,8 @@ def exclude_collapsed_views(obs: Observations) -> tuple[Observations, list[dict[
 
     The views themselves stay (their robot poses, the view-1 TCP frame of the
     points, the per-view diagnostics keep their indices); only their image
-    points go, per camera of a stereo rig.
+    points go: of both cameras of a stereo rig when either collapses (seed
+    001's closed form pairs each left point with its right one).
     """
     views, excluded = [], []
     for i, view in enumerate(obs.views):
@@ -1621,11 +1622,7 @@ def exclude_collapsed_views(obs: Observations) -> tuple[Observations, list[dict[
             if why is not None:
                 excluded.append({"view": i, "camera": camera, **why})
         if left is not None or right is not None:
-            view = replace(
-                view,
-                points={} if left is not None else view.points,
-                points_right={} if right is not None else view.points_right,
-            )
+            view = replace(view, points={}, points_right={} if obs.rig == "stereo" else None)
         views.append(view)
     if not excluded:
         return obs, []

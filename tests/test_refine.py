@@ -477,6 +477,23 @@ def test_noisy_refinement_with_a_collapsed_view_attains_its_uncertainty() -> Non
     assert np.median(ratios) < 2.5
 
 
+def test_a_collapsed_camera_of_a_stereo_view_excludes_the_view_of_both() -> None:
+    """Seed 001's closed form pairs each left point with its right one, so a
+    collapsed right image takes the view's left points out too (a KeyError in
+    the stereo closed form when only one camera's points went)."""
+    doc, truth = seed001_scene(np.random.default_rng(30), n_views=8, n_points=60)
+    doc = copy.deepcopy(doc)
+    for tid in doc["views"][2]["points_right"]:
+        doc["views"][2]["points_right"][tid] = [10.0, 20.0]
+    res = solve_refine(parse_observations(doc), distortion="none")
+    assert res["verdict"] == "ok"
+    d = res["diagnostics"]
+    assert [(e["view"], e["camera"]) for e in d["excluded_views"]] == [(2, "right")]
+    assert d["per_view_observations"][2] == d["per_view_observations_right"][2] == 0
+    rot, tr, fx, base = _stereo_errors(res, truth)
+    assert rot < 1e-9 and tr < 1e-11 and fx < 1e-11 and base < 1e-11
+
+
 def test_collapsed_views_that_leave_too_few_views_are_refused() -> None:
     doc, _ = seed000_scene(
         np.random.default_rng(1), camera=seed000_pinhole_camera(), n_views=3, n_points=24
