@@ -657,17 +657,31 @@ def _candidate_designs(m: int, method: str) -> list[list[ViewDesign]]:
     return _stereo_designs(m) if method == "stereo" else _affine_designs(m)
 
 
+def _start_branch_joints(
+    model: URModel, T_base_tcp: np.ndarray, q_start: np.ndarray
+) -> np.ndarray | None:
+    """The joints reaching ``T_base_tcp`` continuously from ``q_start``: on the start's IK
+    branch (a move to another branch passes a singularity) and with no joint more than
+    half a turn from the start's. :func:`~planner.kinematics.inverse` wraps a joint that
+    would pass its +-360 degree limit by a full turn (the solution nearest ``q_start``
+    within the limits); no move from the start reaches that one without turning the
+    joint the long way round, so it counts as out of reach. ``None`` if there is none."""
+    q = inverse(model, T_base_tcp, q_start)
+    if q is None or configuration(model, q) != configuration(model, q_start):
+        return None
+    return q if np.all(np.abs(q - q_start) < np.pi) else None
+
+
 def _view_ok(T_base_camera: np.ndarray, setup: _Setup, q_start: np.ndarray) -> bool:
-    """Pose-level checks of one designed view: box, scene in the image, IK on the start's
-    branch (a move to a pose on another branch passes a singularity)."""
+    """Pose-level checks of one designed view: box, scene in the image, joints reached
+    continuously from the start's (:func:`_start_branch_joints`)."""
     T_base_tcp = T_base_camera @ setup.scene.T_camera_tcp
     if not setup.request.limits.contains(T_base_tcp[:3, 3]):
         return False
     vis = visibility(T_base_camera, setup.scene.camera, setup.scene.centre_base, setup.scene.radius)
     if not vis.in_view(setup.scene.camera):
         return False
-    q = inverse(setup.model, T_base_tcp, q_start)
-    return q is not None and configuration(setup.model, q) == configuration(setup.model, q_start)
+    return _start_branch_joints(setup.model, T_base_tcp, q_start) is not None
 
 
 def _realise(
