@@ -119,6 +119,14 @@ TILT_FALLBACKS = (1.0, 0.75, 0.5, 0.35)
 AZIMUTH_FALLBACKS_DEG = (0.0, 20.0, -20.0, 40.0, -40.0, 70.0, -70.0)
 """... and turns of its azimuth about the line of sight."""
 
+FAR_AZIMUTH_FALLBACKS_DEG = (105.0, -105.0, 140.0, -140.0, 180.0)
+"""Turns of the azimuth round to the far side, tried at every tilt of
+:data:`TILT_FALLBACKS` when the nearer turns fail at all of them: a start next to
+the workspace box's wall, or with a joint a few degrees from its +-360 degree
+limit (the base, where the start's joints nearest
+:data:`~planner.kinematics.HOME_JOINTS` can put it), has feasible views on one
+side of the scene only (seen with 90-120 degrees of azimuth left, ur3e and ur10e)."""
+
 SHIFT_STEPS_PX = (10.0, 15.0, 20.0, 25.0, 30.0, 40.0, 50.0, 60.0, 80.0)
 """Image shifts of the scene centre (px, planned views against the start) tried,
 smallest first, until eq. (10) and the fixed-point test clear their margins.

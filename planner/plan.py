@@ -39,6 +39,7 @@ import itertools
 import math
 import numbers
 import time
+from collections.abc import Iterator
 from dataclasses import dataclass, field, replace
 from functools import cached_property
 from typing import Any
@@ -684,32 +685,36 @@ def _view_ok(T_base_camera: np.ndarray, setup: _Setup, q_start: np.ndarray) -> b
     return _start_branch_joints(setup.model, T_base_tcp, q_start) is not None
 
 
+def _fallback_designs(design: ViewDesign) -> Iterator[ViewDesign]:
+    """``design`` and its fallbacks, in the order tried: the near azimuth turns at every
+    tilt (largest first), then the far ones."""
+    for turns in (mg.AZIMUTH_FALLBACKS_DEG, mg.FAR_AZIMUTH_FALLBACKS_DEG):
+        for tilt_f in mg.TILT_FALLBACKS:
+            for daz in turns:
+                yield replace(
+                    design,
+                    tilt=design.tilt * tilt_f,
+                    azimuth=design.azimuth + math.radians(daz),
+                    shift_px=(design.shift_px[0] * tilt_f, design.shift_px[1] * tilt_f),
+                )
+
+
 def _realise(
     designs: list[ViewDesign], setup: _Setup, q_start: np.ndarray
 ) -> tuple[list[ViewDesign], np.ndarray] | None:
-    """The designs made feasible one by one (smaller tilt, turned azimuth), with their
-    ``T_base_camera``; ``None`` if some view cannot be made feasible."""
+    """The designs made feasible one by one (the first feasible of
+    :func:`_fallback_designs`), with their ``T_base_camera``; ``None`` if some view
+    cannot be made feasible."""
     done, poses = [], []
     for d in designs:
-        for tilt_f in mg.TILT_FALLBACKS:
-            found = None
-            for daz in mg.AZIMUTH_FALLBACKS_DEG:
-                trial = replace(
-                    d,
-                    tilt=d.tilt * tilt_f,
-                    azimuth=d.azimuth + math.radians(daz),
-                    shift_px=(d.shift_px[0] * tilt_f, d.shift_px[1] * tilt_f),
-                )
-                T = designed_camera_pose(setup.start_frame, setup.scene.camera, trial)
-                if _view_ok(T, setup, q_start):
-                    found = (trial, T)
-                    break
-            if found is not None:
+        for trial in _fallback_designs(d):
+            T = designed_camera_pose(setup.start_frame, setup.scene.camera, trial)
+            if _view_ok(T, setup, q_start):
+                done.append(trial)
+                poses.append(T)
                 break
-        if found is None:
+        else:
             return None
-        done.append(found[0])
-        poses.append(found[1])
     return done, np.stack(poses)
 
 
