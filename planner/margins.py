@@ -184,8 +184,16 @@ longer than this (5 minutes: a calibration should not hold a cell longer)."""
 MAX_ORDER_REPAIRS = 6
 """Orderings tried when a straight-line move of the shortest one is infeasible."""
 
-MAX_DESIGNS_ORDERED = 4
-"""Designs tried, best first, when no feasible order of a design's views is found."""
+MAX_ORDER_SEARCH_STEPS = 20_000
+"""Steps of the depth-first search for an order of feasible moves when the repairs fail
+(each step tries one move, checked once per design and cached): a 60-view plan has
+3540 moves; the bound only stops a search lost among dead ends on a sparse set of
+feasible moves."""
+
+MOVE_END_TOLERANCE_RAD = 1e-6
+"""A checked straight move must end on the joints reached continuously from the start
+to within this (rad): inverse kinematics reproduces a solution to ~1e-9, a move that
+ends on another solution differs by a large fraction of a turn."""
 
 # ---- prediction ---------------------------------------------------------------------
 

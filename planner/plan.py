@@ -776,40 +776,118 @@ def _choose_shift(
     return best[1], best[2], best[3]
 
 
-def _order(T_base_tcp: np.ndarray, setup: _Setup) -> tuple[np.ndarray, list[str], bool]:
-    """The views after the start in an order of short travel (nearest neighbour, then
-    2-opt on the estimated move times) whose every straight move is feasible; the
-    moves avoided on the way, and whether such an order was found."""
+def _travel_costs(T_base_tcp: np.ndarray, limits: MotionLimits) -> np.ndarray:
+    """Estimated time (s) of the straight move between every two poses ``(n, n)``."""
     n = len(T_base_tcp)
-    lim = setup.request.limits
     cost = np.zeros((n, n))
-    for a in range(n):
-        for b in range(n):
-            if a != b:
-                dp = float(np.linalg.norm(T_base_tcp[a, :3, 3] - T_base_tcp[b, :3, 3]))
-                dr = Rotation.from_matrix(
-                    T_base_tcp[a, :3, :3].T @ T_base_tcp[b, :3, :3]
-                ).magnitude()
-                cost[a, b] = motion_duration(
-                    max(dp, dr * ROTATION_LEVER_ARM_M), lim.max_speed, lim.max_acceleration
-                )
+    for a, b in itertools.permutations(range(n), 2):
+        dp = float(np.linalg.norm(T_base_tcp[a, :3, 3] - T_base_tcp[b, :3, 3]))
+        dr = Rotation.from_matrix(T_base_tcp[a, :3, :3].T @ T_base_tcp[b, :3, :3]).magnitude()
+        cost[a, b] = motion_duration(
+            max(dp, dr * ROTATION_LEVER_ARM_M), limits.max_speed, limits.max_acceleration
+        )
+    return cost
+
+
+@dataclass
+class _Moves:
+    """The straight moves between the poses of one design, each checked once, lazily.
+
+    Every pose has one joint position, the one reached continuously from the start's
+    (:func:`_start_branch_joints`), and a move counts as feasible only when its path
+    ends there: whether a move is feasible then does not depend on the moves before
+    it, so an order can be searched for move by move.
+    """
+
+    model: URModel
+    T_base_tcp: np.ndarray
+    joints: list[np.ndarray | None]
+    failures: dict[tuple[int, int], str | None] = field(default_factory=dict)
+
+    @classmethod
+    def of(cls, T_base_tcp: np.ndarray, model: URModel, q_start: np.ndarray) -> _Moves:
+        joints = [q_start] + [_start_branch_joints(model, T, q_start) for T in T_base_tcp[1:]]
+        return cls(model, T_base_tcp, joints)
+
+    def failure(self, a: int, b: int) -> str | None:
+        """Why the straight move from pose ``a`` to pose ``b`` is infeasible (None: it is not)."""
+        if (a, b) not in self.failures:
+            q_a, q_b = self.joints[a], self.joints[b]
+            if q_a is None or q_b is None:
+                reason = "an end is not reached continuously from the start's joints"
+            else:
+                path = linear_path(self.model, self.T_base_tcp[a], q_a, self.T_base_tcp[b])
+                if not path.feasible:
+                    reason = path.failure
+                elif np.max(np.abs(path.joints[-1] - q_b)) > mg.MOVE_END_TOLERANCE_RAD:
+                    reason = "it ends on joints other than those reached from the start"
+                else:
+                    reason = None
+            self.failures[(a, b)] = reason
+        return self.failures[(a, b)]
+
+
+def _motions_ok(T_base_tcp: np.ndarray, setup: _Setup, shifted: bool) -> bool:
+    """Whether a design's motions can pass the final check: for the affine method an
+    image shift made the scale observable; for the stereo method enough view pairs fit
+    seed 001's closed form."""
+    if setup.request.method == "affine":
+        return shifted
+    pairs = stereo_pairs(setup.scene.camera_poses(T_base_tcp), setup.scene)
+    return pairs["good_pairs"] >= mg.MIN_STEREO_GOOD_MOTIONS
+
+
+def _order(
+    T_base_tcp: np.ndarray, setup: _Setup, q_start: np.ndarray
+) -> tuple[list[int], list[str], bool]:
+    """The views after the start in an order of short travel whose every straight move is
+    feasible, the moves avoided on the way, and whether such an order was found (if not,
+    the order of short travel).
+
+    The shortest order by estimated move times (nearest neighbour, then 2-opt) is
+    taken if its moves are feasible; an infeasible move is priced out (one way) and the
+    order recomputed, :data:`~planner.margins.MAX_ORDER_REPAIRS` times; then a
+    depth-first search over feasible moves, cheapest first, settles it.
+    """
+    moves = _Moves.of(T_base_tcp, setup.model, q_start)
+    cost = _travel_costs(T_base_tcp, setup.request.limits)
     notes: list[str] = []
     order = _shortest_open_path(cost)
     for _ in range(mg.MAX_ORDER_REPAIRS):
-        q = inverse(setup.model, T_base_tcp[0], HOME_JOINTS)
-        bad = None
-        for a, b in itertools.pairwise(order):
-            path = linear_path(setup.model, T_base_tcp[a], q, T_base_tcp[b])
-            if not path.feasible:
-                bad = (a, b, path.failure)
-                break
-            q = path.joints[-1]
+        bad = next(((a, b) for a, b in itertools.pairwise(order) if moves.failure(a, b)), None)
         if bad is None:
-            return T_base_tcp[order], notes, True
-        cost[bad[0], bad[1]] = cost[bad[1], bad[0]] = math.inf
-        notes.append(f"move {bad[0]}->{bad[1]} avoided: {bad[2]}")
+            return order, notes, True
+        cost[bad] = math.inf
+        notes.append(f"move {bad[0]}->{bad[1]} avoided: {moves.failure(*bad)}")
         order = _shortest_open_path(cost)
-    return T_base_tcp[order], notes, False
+        if not np.isfinite(sum(cost[a, b] for a, b in itertools.pairwise(order))):
+            break  # no order by short travel avoids the moves found infeasible
+    found = _feasible_open_path(cost, moves)
+    return (order, notes, False) if found is None else (found, notes, True)
+
+
+def _feasible_open_path(cost: np.ndarray, moves: _Moves) -> list[int] | None:
+    """An open path from node 0 through every node by feasible moves only: depth first,
+    the cheapest move first; ``None`` if there is none or the search gives up after
+    :data:`~planner.margins.MAX_ORDER_SEARCH_STEPS` steps."""
+    n = len(cost)
+    path, left = [0], set(range(1, n))
+    branches = [sorted(left, key=lambda j: cost[0, j])]
+    for _ in range(mg.MAX_ORDER_SEARCH_STEPS):
+        if not left:
+            return path
+        if not branches[-1]:  # every continuation of this path is a dead end
+            branches.pop()
+            if not branches:
+                return None
+            left.add(path.pop())
+            continue
+        nxt = branches[-1].pop(0)
+        if moves.failure(path[-1], nxt) is None:
+            path.append(nxt)
+            left.remove(nxt)
+            branches.append(sorted(left, key=lambda j, a=nxt: cost[a, j]))
+    return None
 
 
 def _shortest_open_path(cost: np.ndarray) -> list[int]:
@@ -876,18 +954,32 @@ def plan(request: PlanRequest) -> Plan:
 
     # 2. the image shift that fixes the scale and the sign of mu (stereo designs have
     # theirs); 3. an order of short travel with every straight move feasible. The best
-    # designs are tried in turn until one can be ordered.
-    for attempt, (score, designs) in enumerate(scored[: mg.MAX_DESIGNS_ORDERED]):
-        chosen = _choose_shift(designs, setup, q_start) if request.method == "affine" else None
+    # designs are tried in turn until one has both (all of them if need be, ~0.1 s each).
+    tried: list[tuple[np.ndarray, dict[str, Any]]] = []
+    for attempt, (score, designs) in enumerate(scored):
         info: dict[str, Any] = {"designs_feasible": len(scored), "design_score": score}
+        info["designs_rejected"] = attempt
+        chosen = _choose_shift(designs, setup, q_start) if request.method == "affine" else None
         if chosen is not None:
             designs, T_tcp, shift_info = chosen
             info.update(shift_info)
         else:
             T_tcp = _tcp_poses(setup, _camera_poses(setup, designs))
-        ordered, notes, feasible = _order(T_tcp, setup)
+        if _motions_ok(T_tcp, setup, chosen is not None):
+            order, notes, feasible = _order(T_tcp, setup, q_start)
+        else:  # the final check refuses the motions: not worth checking the moves
+            order = _shortest_open_path(_travel_costs(T_tcp, request.limits))
+            notes, feasible = [], False
+        ordered = T_tcp[order]
+        if feasible:  # the final check's own walk, joints carried from move to move
+            reach = _Findings()
+            _check_reach(ordered, setup, reach)
+            if "unreachable" in reach.failed:
+                notes += [
+                    f"order refused by the final check: {r}" for r in reach.failed["unreachable"]
+                ]
+                feasible = False
         info["order_repairs"] = notes
-        info["designs_rejected_for_their_moves"] = attempt
         info["views"] = [
             {
                 "tilt_deg": math.degrees(d.tilt),
@@ -899,8 +991,20 @@ def plan(request: PlanRequest) -> Plan:
             for d in designs
         ]
         if feasible:
-            break
-    return _with_timing(_evaluate(ordered, setup), t0, info)
+            return _with_timing(_evaluate(ordered, setup), t0, info)
+        tried.append((ordered, info))
+    ordered, info = tried[0]  # the best design, in its shortest order, with its failures
+    result = _evaluate(ordered, setup)
+    first = next((i for i, r in enumerate(result.reasons) if r.startswith("unreachable:")), None)
+    if first is not None:
+        result.reasons.insert(
+            first,
+            f"unreachable: none of the {len(tried)} feasible designs has an order of its views "
+            "with every straight move feasible from the start's joints (and, for the affine "
+            "method, an image shift that makes the scale observable); move the start or the "
+            "scene",
+        )
+    return _with_timing(result, t0, info)
 
 
 def _start_only(setup: _Setup, failure: str | None = None) -> Plan:
