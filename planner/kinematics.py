@@ -80,7 +80,7 @@ def get_model(name: str) -> URModel:
 
 def _dh(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
     """One standard DH link transform ``Rz(theta) Tz(d) Tx(a) Rx(alpha)``."""
-    ct, st, ca, sa = np.cos(theta), np.sin(theta), np.cos(alpha), np.sin(alpha)
+    ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
     return np.array(
         [
             [ct, -st * ca, st * sa, a * ct],
@@ -89,6 +89,14 @@ def _dh(theta: float, d: float, a: float, alpha: float) -> np.ndarray:
             [0.0, 0.0, 0.0, 1.0],
         ]
     )
+
+
+def _rigid_inverse(T: np.ndarray) -> np.ndarray:
+    """The inverse of a rigid transform ``[R t; 0 1]``: ``[R^T -R^T t; 0 1]``."""
+    inv = np.eye(4)
+    inv[:3, :3] = T[:3, :3].T
+    inv[:3, 3] = -T[:3, :3].T @ T[:3, 3]
+    return inv
 
 
 def forward(model: URModel, q: np.ndarray | list[float]) -> np.ndarray:
@@ -170,9 +178,9 @@ def inverse_all(
     offset = math.asin(d4 / r)
     solutions = []
     for q1 in (psi + offset, psi + math.pi - offset):
-        T16 = np.linalg.inv(_dh(q1, d1, 0.0, _ALPHA[0])) @ T_base_tcp
+        T16 = _rigid_inverse(_dh(q1, d1, 0.0, _ALPHA[0])) @ T_base_tcp
         for phi, q5, q6 in _wrist_angles(T16[:3, :3], q6_singular):
-            T14 = T16 @ np.linalg.inv(_dh(q5, d5, 0.0, _ALPHA[4]) @ _dh(q6, d6, 0.0, 0.0))
+            T14 = T16 @ _rigid_inverse(_dh(q5, d5, 0.0, _ALPHA[4]) @ _dh(q6, d6, 0.0, 0.0))
             x, y = T14[0, 3], T14[1, 3]
             c3 = (x * x + y * y - a2 * a2 - a3 * a3) / (2 * a2 * a3)
             if abs(c3) > 1.0 + 1e-12:
@@ -207,17 +215,16 @@ def _wrist_angles(R16: np.ndarray, q6_singular: float) -> list[tuple[float, floa
     return out
 
 
-def _nearest_equivalent(model: URModel, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray | None:
-    """``q`` with each joint moved by a multiple of 2 pi to the angle nearest ``q_ref``
-    within its limits; ``None`` when some joint has no such angle in its range."""
-    copies = q[:, None] + _TWO_PI * np.arange(-2, 3)  # (6, 5)
-    inside = (copies >= np.asarray(model.q_min)[:, None]) & (
-        copies <= np.asarray(model.q_max)[:, None]
-    )
-    if not np.all(inside.any(axis=1)):
-        return None
+def _nearest_equivalents(model: URModel, q: np.ndarray, q_ref: np.ndarray) -> np.ndarray:
+    """Solutions ``q`` ``(k, 6)`` with each joint moved by a multiple of 2 pi to the angle
+    nearest ``q_ref`` within its limits; the solutions where some joint has no such
+    angle in its range are dropped."""
+    copies = q[:, :, None] + _TWO_PI * np.arange(-2, 3)  # (k, 6, 5)
+    lo, hi = np.asarray(model.q_min)[:, None], np.asarray(model.q_max)[:, None]
+    inside = (copies >= lo) & (copies <= hi)
     distance = np.where(inside, np.abs(copies - np.asarray(q_ref)[:, None]), np.inf)
-    return copies[np.arange(6), np.argmin(distance, axis=1)]
+    nearest = np.take_along_axis(copies, np.argmin(distance, axis=2)[:, :, None], axis=2)
+    return nearest[:, :, 0][inside.any(axis=2).all(axis=1)]
 
 
 def inverse(
@@ -228,25 +235,32 @@ def inverse(
     ``None`` when the pose is out of reach.
 
     Closed form (:func:`inverse_all`, complete: no closed-form solution within
-    the limits means none exists), each solution verified by forward
+    the limits means none exists), the nearest solution verified by forward
     kinematics to :data:`IK_TOLERANCE` and polished by least squares if
-    round-off near a singularity leaves it short.
+    round-off near a singularity leaves it short (the next nearest is tried if
+    polishing fails).
     """
     shoulder = np.array([0.0, 0.0, model.d[0]])
     if np.linalg.norm(T_base_tcp[:3, 3] - shoulder) > sum(map(abs, model.a + model.d[3:])):
         return None  # farther from the shoulder than the stretched arm
     q_ref = np.asarray(_SEEDS[0] if q_near is None else q_near, dtype=float)
-    best: np.ndarray | None = None
-    for q in inverse_all(model, T_base_tcp, q6_singular=float(q_ref[5])):
-        cand = _nearest_equivalent(model, q, q_ref)
-        if cand is None:
-            continue
+    solutions = inverse_all(model, T_base_tcp, q6_singular=float(q_ref[5]))
+    if not solutions:
+        return None
+    candidates = _nearest_equivalents(model, np.stack(solutions), q_ref)
+    distances = np.linalg.norm(candidates - q_ref, axis=1)
+    best, best_distance = None, math.inf
+    for k in np.argsort(distances, kind="stable"):
+        if distances[k] >= best_distance:
+            break  # sorted: none of the rest is nearer
+        cand = candidates[k]
         if np.max(np.abs(forward(model, cand) - T_base_tcp)) > IK_TOLERANCE:
             cand = _polish(model, cand, T_base_tcp)
             if cand is None:
                 continue
-        if best is None or np.linalg.norm(cand - q_ref) < np.linalg.norm(best - q_ref):
-            best = cand
+        distance = float(np.linalg.norm(cand - q_ref))
+        if distance < best_distance:
+            best, best_distance = cand, distance
     return best
 
 
