@@ -126,10 +126,15 @@ def eq9_rotation_error_deg(
     """
     fact = affine_factorization(uv)
     X1, _ = solve_eq9(fact.N, R_motions)
-    return min(
-        rotation_error_deg(lq_decomposition(fact.N[0] @ (sign * X1))[1], R_camera_tcp)
-        for sign in (1.0, -1.0)
-    )
+    _, R = lq_decomposition(fact.N[0] @ X1)
+    # -X1: the LQ with a positive diagonal is unique, so its rotation's first two rows
+    # change sign and their cross product, the third, does not
+    R_both = np.stack([R, _FLIP_XY @ R])
+    errors = Rotation.from_matrix(R_both @ R_camera_tcp.T).magnitude()
+    return float(np.degrees(errors.min()))
+
+
+_FLIP_XY = np.diag([-1.0, -1.0, 1.0])
 
 
 def design_score(T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int) -> float:
