@@ -10,15 +10,28 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import MotionLimits
 from planner import PlanError, PlanRequest, check, plan
 from planner import margins as mg
-from planner.kinematics import UR_MODELS, get_model, inverse, within_limits
-from planner.plan import _shortest_open_path, stereo_pairs
+from planner.kinematics import (
+    HOME_JOINTS,
+    UR_MODELS,
+    configuration,
+    get_model,
+    inverse,
+    linear_path,
+    within_limits,
+)
+from planner.plan import (
+    _feasible_open_path,
+    _shortest_open_path,
+    _start_branch_joints,
+    stereo_pairs,
+)
 from planner.predict import SceneModel
 from planner.views import ViewCamera
 from sim_backend.arm import DEFAULT_START_POSE, SimArm
@@ -130,7 +143,80 @@ def requests(draw: st.DrawFn, method: str = "affine") -> PlanRequest:
     )
 
 
-@settings(max_examples=8, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+PROPERTY_SETTINGS = settings(
+    derandomize=True, deadline=None, suppress_health_check=[HealthCheck.too_slow]
+)
+"""The planner's property tests run the same examples on every run (no flaky CI);
+the hard cases found so far are pinned with ``@example``."""
+
+BASE_AT_ITS_LIMIT = PlanRequest(
+    start_pose=[-0.3410672692305788, -0.08108546688625691, 0.38244374999999997, math.pi, 0, 0],
+    robot="ur3e",
+    scene_distance=0.33995,
+    n_views=3,
+)
+"""Found by this test: the start's joints nearest HOME_JOINTS put the base 8.6 degrees
+from its +360 degree limit; the designed view that needs the base turned further is
+on the start's IK branch only one full turn of the base away, so no straight move
+reaches it. The planner used to return such a plan, refused by its own final check."""
+
+WALL_AND_BASE_LIMIT = PlanRequest(
+    start_pose=[
+        -0.8610230179516017,
+        -0.10491711194393395,
+        0.883603699285819,
+        -2.8722864255585963,
+        -0.549753952384232,
+        -0.07658484474224268,
+    ],
+    robot="ur10e",
+    scene_distance=0.8220127694887435,
+    n_views=5,
+    seed=46,
+)
+"""4 cm from the workspace box's wall and the base 3 degrees from its limit: feasible
+views on one side of the scene only (far azimuth fallbacks)."""
+
+SHIFT_OUT_OF_REACH = PlanRequest(
+    start_pose=[
+        -0.25150870710276657,
+        -0.0988557745341393,
+        0.25259401725325714,
+        -2.2674281447158537,
+        -2.00202574047267,
+        -0.08791928193952418,
+    ],
+    robot="ur3e",
+    scene_distance=0.3731228842111158,
+    n_views=6,
+    seed=85,
+)
+"""The best design's views have no image shift that keeps them reachable (the planner
+used to return it scale_unobservable); the next design has, after a repaired order."""
+
+EIGHTH_DESIGN = PlanRequest(
+    start_pose=[
+        -0.3532986159372462,
+        -0.11019746751187032,
+        0.22104603511628096,
+        -1.9769192592828444,
+        -2.1099855649255255,
+        0.0642995410894701,
+    ],
+    robot="ur3e",
+    scene_distance=0.3740654731107228,
+    n_views=4,
+    seed=14,
+)
+"""The seven best designs have no order of feasible straight moves (the planner used
+to give up after four, unreachable); the eighth has."""
+
+
+@settings(PROPERTY_SETTINGS, max_examples=8)
+@example(request=BASE_AT_ITS_LIMIT)
+@example(request=WALL_AND_BASE_LIMIT)
+@example(request=SHIFT_OUT_OF_REACH)
+@example(request=EIGHTH_DESIGN)
 @given(request=requests())
 def test_every_affine_plan_is_unique_reachable_and_in_view(request: PlanRequest) -> None:
     result = plan(request)
@@ -139,7 +225,26 @@ def test_every_affine_plan_is_unique_reachable_and_in_view(request: PlanRequest)
     assert check(result.poses, request).verdict == "ok"
 
 
-@settings(max_examples=3, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+MANY_MOVES_AVOIDED = PlanRequest(
+    start_pose=[
+        0.11669701405341841,
+        0.280911733171921,
+        0.21758217354490395,
+        -0.3867056158189315,
+        3.0680254539552365,
+        0.1267954781202206,
+    ],
+    robot="ur3e",
+    scene_distance=0.3449450342100494,
+    n_views=7,
+    method="stereo",
+    seed=68,
+)
+"""A stereo plan whose shortest orders pass singularities (several moves avoided)."""
+
+
+@settings(PROPERTY_SETTINGS, max_examples=3)
+@example(request=MANY_MOVES_AVOIDED)
 @given(request=requests(method="stereo"))
 def test_every_stereo_plan_has_good_view_pairs(request: PlanRequest) -> None:
     result = plan(request)
@@ -310,6 +415,42 @@ def test_unreachable_and_out_of_view_poses_are_named() -> None:
     result = check(away)
     assert result.verdict == "out_of_view"
     assert any(r.startswith("out_of_view: pose 3") for r in result.reasons)
+
+
+def test_a_view_one_base_turn_away_is_out_of_reach_from_the_start() -> None:
+    """The cause of BASE_AT_ITS_LIMIT: a pose on the start's IK branch whose joints,
+    within the limits, are a full base turn away; no straight move gets there."""
+    model = get_model(BASE_AT_ITS_LIMIT.robot)
+    T_start = pose_to_matrix(BASE_AT_ITS_LIMIT.start_pose)
+    q_start = inverse(model, T_start, HOME_JOINTS)
+    assert q_start[0] > 2 * math.pi - math.radians(9)  # the base 8.6 deg from +360 deg
+    view = [-0.34851446783750295, -0.21687268163168893, 0.35415324940063725]
+    view += [-2.6721977275801483, -0.716013223121382, -0.18820808816172724]
+    T_view = pose_to_matrix(view)  # a view the planner used to accept
+    q_view = inverse(model, T_view, q_start)
+    assert configuration(model, q_view) == configuration(model, q_start)
+    assert abs(q_view[0] - q_start[0]) > math.pi  # wrapped round by the limit
+    assert _start_branch_joints(model, T_view, q_start) is None
+    assert not linear_path(model, T_start, q_start, T_view).feasible
+
+
+class _ForbiddenMoves:
+    """Moves between graph nodes, feasible unless listed (for the order search alone)."""
+
+    def __init__(self, forbidden: set[tuple[int, int]]) -> None:
+        self.forbidden = forbidden
+
+    def failure(self, a: int, b: int) -> str | None:
+        return "forbidden" if (a, b) in self.forbidden else None
+
+
+def test_feasible_open_path_backtracks_round_infeasible_moves() -> None:
+    x = np.array([0.0, 1.0, 2.0, 3.0])
+    cost = np.abs(x[:, None] - x[None, :])
+    moves = _ForbiddenMoves({(0, 1), (1, 3), (2, 3)})  # 0-2-1 and 0-2-3 are dead ends
+    assert _shortest_open_path(cost) == [0, 1, 2, 3]
+    assert _feasible_open_path(cost, moves) == [0, 3, 2, 1]
+    assert _feasible_open_path(cost, _ForbiddenMoves({(0, 1), (0, 2), (0, 3)})) is None
 
 
 def test_shortest_open_path_orders_points_on_a_line() -> None:
