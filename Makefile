@@ -15,8 +15,10 @@ $(STAMP): pyproject.toml
 demo: $(STAMP)
 	$(VENV)/bin/motioncal demo
 
+# One BLAS thread per process: the tests run servers and emulators beside the solver on
+# 2 cores, where threaded OpenBLAS made single SVDs up to 100x slower.
 test: $(STAMP)
-	$(PY) -m pytest -q
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q
 
 BENCHES := affine_accuracy solve_speed stereo_accuracy planner routine service compare
 

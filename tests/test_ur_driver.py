@@ -142,7 +142,7 @@ class TestHealthyArm:
     ) -> None:
         start = arm.actual_tcp_pose()
         target = shifted(start, dy=0.3)
-        threading.Timer(0.6, arm.stop).start()
+        threading.Timer(1.2, arm.stop).start()  # mid-move even when the machine is loaded
         with pytest.raises(MotionError, match="stopped on request"):
             arm.move_linear(target, 0.1, 0.5)
         y = arm.actual_tcp_pose()[1]
