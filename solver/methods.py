@@ -29,13 +29,12 @@ METHODS: dict[str, SolveFunction] = {
 def pick_auto_method(obs: Observations) -> str:
     """``auto``: the closed form that fits the rig, then the perspective refinement.
 
-    A mono rig gets ``refine`` (which starts from seed 000's closed form, or
-    from :mod:`solver.initialise` where that refuses). A stereo rig keeps seed
-    001's closed form alone for now: ``refine`` does refine a stereo rig that
-    has robot poses (starting from seed 001's ``K``, ``K'``), but the stereo
-    method's own tests and CLI options still expect ``auto`` to mean it.
+    ``refine`` starts from the closed form of the rig: seed 000's for a mono
+    rig (or :mod:`solver.initialise` where it refuses), seed 001's ``K``, ``K'``
+    for a stereo rig. A stereo rig without robot poses (they are optional for
+    it) cannot be refined with known motions: it gets seed 001's closed form.
     """
-    if obs.rig == "stereo":
+    if obs.rig == "stereo" and any(view.tcp_pose is None for view in obs.views):
         return "stereo"
     return "refine"
 

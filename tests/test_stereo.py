@@ -319,7 +319,7 @@ def test_bad_input_is_refused_with_the_field() -> None:
 
 def test_result_document_and_per_motion_diagnostics() -> None:
     doc, _ = seed001_scene(np.random.default_rng(10), "general", noise_px=0.5)
-    result = solve(parse_observations(doc), "auto")  # auto picks the stereo method
+    result = solve(parse_observations(doc), "stereo")
     assert result["format"] == "motioncal.result/1" and result["method"] == "stereo-general"
     intr = result["intrinsics"]
     assert intr["model"] == "pinhole"
@@ -351,13 +351,18 @@ def test_cli_takes_a_formula_and_a_known_fundamental_matrix(tmp_path, capsys) ->
     obs_path, f_path = tmp_path / "obs.json", tmp_path / "F.json"
     obs_path.write_text(json.dumps(doc))
     f_path.write_text(json.dumps(truth.rig.fundamental_matrix().tolist()))
-    args = ["solve", str(obs_path), "--formula", "eq25", "--fundamental", str(f_path), "--json"]
+    args = ["solve", str(obs_path), "--method", "stereo", "--formula", "eq25"]
+    args += ["--fundamental", str(f_path), "--json"]
     assert cli_main(args) == 0
     result = json.loads(capsys.readouterr().out)
     assert result["method"] == "stereo-planar" and result["diagnostics"]["F"]["source"] == "given"
     assert _K_error(result, truth) < 1e-9
-    assert cli_main(["solve", str(obs_path)]) == 0  # auto: the stereo method, a summary
+    assert cli_main(["solve", str(obs_path), "--method", "stereo"]) == 0  # a summary
     assert "alpha=" in capsys.readouterr().out
+    # auto on a rig with robot poses: seed 001's closed form (given F) refined
+    assert cli_main(["solve", str(obs_path), "--fundamental", str(f_path), "--json"]) == 0
+    refined = json.loads(capsys.readouterr().out)
+    assert refined["method"] == "refine" and refined["verdict"] == "ok"
     f_path.write_text("[[1, 2], [3, 4]]")
     assert cli_main(["solve", str(obs_path), "--fundamental", str(f_path)]) == 2
     assert "F: expected" in capsys.readouterr().err

@@ -51,7 +51,9 @@ def run(args: argparse.Namespace) -> int:
     method = args.method
     if method == "affine" or (method == "auto" and obs.rig == "mono"):
         options["eq10"] = args.eq10
-    if (pick_auto_method(obs) if method == "auto" else method) == "stereo":
+    resolved = pick_auto_method(obs) if method == "auto" else method
+    if resolved == "stereo" or (resolved == "refine" and obs.rig == "stereo"):
+        # seed 001's closed form: alone, or as the start of the refinement
         options["formula"] = args.formula
         if args.fundamental:
             try:
