@@ -27,7 +27,7 @@ from typing import Any, Literal
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from sim_backend.synthetic import PinholeCamera, look_at, random_hand_eye
+from sim_backend.synthetic import PinholeCamera, look_at, random_hand_eye, screw_motion
 from solver.observations import FORMAT, matrix_to_pose
 
 OAKD_BASELINE_M = 0.075  # an OAK-D's left/right mono pair
@@ -177,11 +177,8 @@ def general_rig_poses(
         axis = Rotation.random(random_state=rng).apply(np.array([0.0, 0.0, 1.0]))
         pivot = target + rng.uniform(-axis_offset_m, axis_offset_m, 3)
         angle = np.deg2rad(rng.uniform(*angle_deg))
-        D = np.eye(4)
-        D[:3, :3] = Rotation.from_rotvec(axis * angle).as_matrix()
         along = rng.choice([-1.0, 1.0]) * rng.uniform(*pitch_m)
-        D[:3, 3] = pivot - D[:3, :3] @ pivot + axis * along
-        poses.append(D @ poses[-1])
+        poses.append(screw_motion(axis, pivot, angle, along) @ poses[-1])
     return np.stack(poses)
 
 

@@ -203,6 +203,17 @@ def orbit_poses(
     return np.stack(poses)
 
 
+def screw_motion(
+    axis: np.ndarray, pivot: np.ndarray, angle_rad: float, along_m: float
+) -> np.ndarray:
+    """The 4x4 screw motion rotating by ``angle_rad`` about the line through ``pivot``
+    with unit direction ``axis`` and translating by ``along_m`` along it."""
+    screw = np.eye(4)
+    screw[:3, :3] = Rotation.from_rotvec(axis * angle_rad).as_matrix()
+    screw[:3, 3] = pivot - screw[:3, :3] @ pivot + axis * along_m
+    return screw
+
+
 def single_axis_poses(
     T_base_camera_start: np.ndarray,
     axis_base: np.ndarray,
@@ -215,10 +226,7 @@ def single_axis_poses(
     axis = np.asarray(axis_base, float) / np.linalg.norm(axis_base)
     poses = []
     for a in np.deg2rad(angles_deg):
-        screw = np.eye(4)
-        screw[:3, :3] = Rotation.from_rotvec(axis * a).as_matrix()
-        screw[:3, 3] = pivot_base - screw[:3, :3] @ pivot_base + axis * pitch_m_per_rad * a
-        poses.append(screw @ T_base_camera_start)
+        poses.append(screw_motion(axis, pivot_base, a, pitch_m_per_rad * a) @ T_base_camera_start)
     return np.stack(poses)
 
 
