@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation
 
 from sim_backend.synthetic import seed000_affine_camera, seed000_pinhole_camera, seed000_scene
 from solver.affine import solve_affine
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 
 NOISES_PX = (0.0, 0.3, 0.5, 1.0, 2.0)
 

@@ -46,7 +46,7 @@ from scipy.spatial.transform import Rotation
 from sim_backend.stereo_rig import seed001_scene
 from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
 from solver.affine import solve_affine
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 from solver.refine import (
     BAModel,
     BAOutcome,

@@ -39,7 +39,7 @@ from planner.predict import SceneModel, observe, rotation_error_deg  # noqa: E40
 from planner.views import StartFrame, ViewDesign, designed_camera_pose  # noqa: E402
 from sim_backend.synthetic import SEED000_BOX_M, AffineCamera, box_faces_scene  # noqa: E402
 from solver.affine import solve_affine_arrays  # noqa: E402
-from solver.observations import pose_to_matrix  # noqa: E402
+from solver.poses import pose_to_matrix  # noqa: E402
 
 VIEWS = (3, 4, 5, 6, 8, 10, 12, 16, 20)
 

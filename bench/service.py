@@ -169,18 +169,18 @@ def main() -> None:
 
     import httpx
 
-    from service.api.solve import check_plausible
     from sim_backend.synthetic import seed000_scene
     from solver.affine import solve_affine
-    from solver.observations import parse_observations, parse_observations_json
+    from solver.documents.observations import parse_observations, parse_observations_json
 
     doc, _ = seed000_scene(np.random.default_rng(0), noise_px=0.5)
     payload = json.dumps(doc).encode()
     obs = parse_observations(doc)
     result = solve_affine(obs)
     steps = {
-        "parse_observations_json": lambda: parse_observations_json(payload),
-        "plausibility limits": lambda: check_plausible(obs),
+        "parse_observations_json (with the plausibility limits)": lambda: parse_observations_json(
+            payload
+        ),
         "solve_affine": lambda: solve_affine(obs),
     }
     in_process = {name: median_ms(step, 50) for name, step in steps.items()}

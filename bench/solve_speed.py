@@ -17,7 +17,7 @@ import numpy as np
 
 from sim_backend.synthetic import seed000_scene
 from solver.affine import solve_affine, solve_affine_arrays
-from solver.observations import complete_tracks, parse_observations
+from solver.documents.observations import complete_tracks, parse_observations
 
 
 def median_time(fn, repeats: int) -> float:

@@ -27,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from sim_backend.stereo_rig import OAKD_BASELINE_M, WIDE_BASELINE_M, seed001_scene
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 from solver.stereo import PARAMETERS, solve_stereo
 
 NOISE_PX = (0.3, 0.5, 1.0, 1.5, 2.0)

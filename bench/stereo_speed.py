@@ -19,8 +19,8 @@ import numpy as np
 from solve_speed import median_time
 
 from sim_backend.stereo_rig import WIDE_BASELINE_M, seed001_scene
+from solver.documents.observations import Observations, parse_observations
 from solver.epipolar import canonical_frame, hartley_normalisation
-from solver.observations import Observations, parse_observations
 from solver.stereo import closed_form_estimate, motion_geometry, solve_stereo, stereo_matches
 
 Row = tuple[str, int, int, float, float, float]

@@ -64,7 +64,7 @@ from planner.pan_tilt import (
     head_geometry,
     inverse,
 )
-from solver.observations import matrix_to_pose, pose_to_matrix
+from solver.poses import matrix_to_pose, pose_to_matrix
 
 ARCSEC_PER_RAD = 180.0 * 3600.0 / np.pi
 

@@ -45,7 +45,7 @@ from scipy.spatial.transform import Rotation
 
 from solver import thresholds as th
 from solver.affine import analyse_motions
-from solver.observations import matrix_to_pose, motion_tcp1_to_tcpi
+from solver.poses import matrix_to_pose, motion_tcp1_to_tcpi
 
 IK_ROTATION_TOL_RAD = 1.0e-3
 """A pose is within a head's reach when the closest pan/tilt orientation is

@@ -76,7 +76,8 @@ from planner.views import (
     visibility,
 )
 from solver import thresholds as th
-from solver.observations import ObservationError, matrix_to_pose, pose_to_matrix
+from solver.documents.observations import ObservationError
+from solver.poses import matrix_to_pose, pose_to_matrix
 from solver.result import to_jsonable
 
 METHODS = ("affine", "stereo")

@@ -42,7 +42,7 @@ from solver.affine import (
     solve_eq9,
     solve_eq10,
 )
-from solver.observations import motion_tcp1_to_tcpi
+from solver.poses import motion_tcp1_to_tcpi
 
 
 @dataclass(frozen=True)

@@ -34,9 +34,8 @@ from service.jobs import (
     SolveTimeoutError,
     UnavailableError,
 )
-from service.models import ObservationsDocument
 from service.store import RobotBusyError, SqliteStore, Store
-from solver.observations import ObservationError
+from solver.documents.observations import ObservationError, ObservationsDocument
 
 API_VERSION = "1"
 _PATH_TOKEN = re.compile(r'\[(\d+)\]|\["([^"]*)"\]|([^.\[\]]+)')

@@ -21,7 +21,7 @@ from collections.abc import Callable, Iterator
 from typing import Any
 
 from service.config import ConfigError, load_settings, with_saved_token
-from solver.observations import Observations, observations_to_document
+from solver.documents.observations import Observations, observations_to_document
 
 try:  # a dev dependency today; only --server needs it
     import httpx

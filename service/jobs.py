@@ -34,7 +34,7 @@ from typing import Any
 
 from service.config import Device, Settings
 from service.store import Store
-from solver.observations import Observations
+from solver.documents.observations import Observations
 
 OBSERVATIONS_FILE = "observations.json"
 RESULT_FILE = "result.json"

@@ -2,9 +2,9 @@
 
 Bodies are validated here, at the edge (finite numbers, bounded sizes, named
 devices rather than URLs); inside, the service trusts them. The observation
-document of ``POST /v1/solve`` is the exception: it is validated by
-:func:`solver.observations.parse_observations` (the one loader of that
-format), and :class:`ObservationsDocument` only describes it for OpenAPI.
+document of ``POST /v1/solve`` has its one schema in the solver
+(:class:`solver.documents.observations.ObservationsDocument`), which also
+gives its OpenAPI.
 
 Poses are UR's ``[x, y, z, rx, ry, rz]`` (``T_base_tcp``: metres, rotation
 vector in radians).
@@ -12,7 +12,6 @@ vector in radians).
 
 from __future__ import annotations
 
-import math
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
@@ -22,20 +21,13 @@ from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validat
 from drivers.interfaces import MotionLimits
 from service.store import JOB_STATES, JobRecord
 from solver.methods import METHODS
-
-POSITION_LIMIT_M = 100.0
-"""|x|, |y|, |z| of a TCP pose: the largest UR reaches 1.3 m; 100 m is a unit error."""
-
-ROTATION_LIMIT_RAD = 100.0
-"""Norm of a pose's rotation vector: any angle needs at most pi; past 100 rad the
-conversion loses the precision the solvers need."""
+from solver.poses import POSITION_LIMIT_M, pose_problem
 
 
 def _plausible_pose(pose: list[float]) -> list[float]:
-    if max(abs(v) for v in pose[:3]) > POSITION_LIMIT_M:
-        raise ValueError(f"a position beyond {POSITION_LIMIT_M:g} m")
-    if math.sqrt(sum(v * v for v in pose[3:])) > ROTATION_LIMIT_RAD:
-        raise ValueError(f"a rotation vector beyond {ROTATION_LIMIT_RAD:g} rad")
+    problem = pose_problem(pose)
+    if problem is not None:
+        raise ValueError(problem)
     return pose
 
 
@@ -50,6 +42,7 @@ Vector3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
 DeviceName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
 JobId = Annotated[str, Field(pattern=r"^[0-9a-f]{32}$")]
 MethodName = Literal[(*sorted(METHODS), "auto")]  # type: ignore[valid-type]
+Eq10Form = Literal["substituted", "paper"]
 RobotModel = Literal["ur3e", "ur5e", "ur10e", "ur16e"]
 MAX_POSES = 200
 
@@ -89,26 +82,6 @@ class Ready(BaseModel):
 
 
 # --------------------------------------------------------------------------- solve
-
-
-class ObservationView(BaseModel):
-    tcp_pose: Pose | None = None
-    points: dict[str, Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]]
-    points_right: (
-        dict[str, Annotated[list[FiniteFloat], Field(min_length=2, max_length=2)]] | None
-    ) = None
-
-
-class ObservationsDocument(BaseModel):
-    """``motioncal.observations/1`` (shared/OBSERVATIONS.md); for documentation only."""
-
-    format: Literal["motioncal.observations/1"]
-    rig: Literal["mono", "stereo"]
-    image_size: Annotated[list[Annotated[int, Field(gt=0)]], Field(min_length=2, max_length=2)]
-    views: Annotated[list[ObservationView], Field(min_length=1)]
-    priors: dict[str, Any] | None = None
-    target: dict[str, Any] | None = None
-    meta: dict[str, Any] | None = None
 
 
 class ResultDocument(BaseModel):

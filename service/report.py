@@ -36,7 +36,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy.spatial.transform import Rotation
 
-from solver.observations import pose_to_matrix
+from solver.poses import pose_to_matrix
 
 RESULT_FORMAT = "motioncal.result/1"
 

@@ -42,8 +42,8 @@ import numpy as np
 
 from drivers.interfaces import Arm, Camera, MotionError, MotionLimits
 from planner import Plan, PlanRequest
+from solver.documents.observations import FORMAT, ObservationError, parse_observations
 from solver.methods import solve
-from solver.observations import FORMAT, ObservationError, parse_observations
 from solver.result import to_jsonable
 from solver.tracking import TrackingError, TrackingOptions, track_views
 

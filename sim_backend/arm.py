@@ -41,7 +41,7 @@ from planner.kinematics import (
     linear_path,
     motion_duration,
 )
-from solver.observations import matrix_to_pose, pose_to_matrix
+from solver.poses import matrix_to_pose, pose_to_matrix
 
 DEFAULT_START_POSE = (0.40, -0.10, 0.50, math.pi, 0.0, 0.0)
 """TCP 50 cm above the base plane, tool z pointing straight down (UR5e)."""

@@ -30,7 +30,7 @@ from scipy.spatial.transform import Rotation
 from drivers.interfaces import Arm, Frame
 from sim_backend.render import Canvas, make_canvas, render
 from sim_backend.scene3d import Scene, blocks_on_table, scene_frame_in_front
-from solver.observations import pose_to_matrix
+from solver.poses import pose_to_matrix
 
 IMAGE_SIZE = (1280, 800)
 """An OAK-D's OV9282 global-shutter mono sensors."""

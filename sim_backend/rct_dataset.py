@@ -30,7 +30,7 @@ import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
 
-from solver.observations import FORMAT
+from solver.documents.observations import FORMAT
 
 
 @dataclass(frozen=True)

@@ -28,7 +28,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from sim_backend.synthetic import PinholeCamera, look_at, random_hand_eye, screw_motion
-from solver.observations import FORMAT, matrix_to_pose
+from solver.documents.observations import FORMAT
+from solver.poses import matrix_to_pose
 
 OAKD_BASELINE_M = 0.075  # an OAK-D's left/right mono pair
 WIDE_BASELINE_M = 0.20  # the wider rig of the issue and SEED_NOTES.md

@@ -23,7 +23,8 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from solver.observations import FORMAT, matrix_to_pose
+from solver.documents.observations import FORMAT
+from solver.poses import matrix_to_pose
 
 SEED000_BOX_M = (0.05, 0.04, 0.04)  # seed 000, section 6: a 5 x 4 x 4 cm parallelepiped
 SEED000_DISTANCE_M = 0.5  # ... about 50 cm from the camera

@@ -27,7 +27,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from solver import thresholds as th
-from solver.observations import Observations, complete_tracks, motion_tcp1_to_tcpi
+from solver.documents.observations import Observations, complete_tracks
+from solver.poses import motion_tcp1_to_tcpi
 from solver.result import make_result
 
 Eq10Form = Literal["substituted", "paper"]

@@ -33,7 +33,7 @@ from typing import Any, Literal
 import cv2
 import numpy as np
 
-from solver.observations import FORMAT
+from solver.documents.observations import FORMAT
 
 BoardKind = Literal["charuco", "checkerboard", "circle_grid"]
 

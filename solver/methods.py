@@ -1,17 +1,21 @@
 """The registry of solver methods: name -> function(observations, **options) -> result.
 
-Every method takes parsed :class:`~solver.observations.Observations` and
-keyword options, and returns a ``motioncal.result/1`` document
-(:mod:`solver.result`). The CLI and the HTTP service dispatch through here.
+Every method takes parsed :class:`~solver.documents.observations.Observations`
+and keyword options, and returns a ``motioncal.result/1`` document
+(:mod:`solver.result`). The CLI and the HTTP service dispatch through here:
+``auto`` is resolved here (:func:`resolve_method`), once per solve, and the
+options a method takes are told apart from those it does not here
+(:func:`method_options`).
 """
 
 from __future__ import annotations
 
+import inspect
 from collections.abc import Callable
 from typing import Any
 
 from solver.affine import solve_affine
-from solver.observations import Observations
+from solver.documents.observations import Observations
 from solver.refine import solve_refine
 from solver.stereo import solve_stereo
 from solver.target import solve_target
@@ -39,9 +43,22 @@ def pick_auto_method(obs: Observations) -> str:
     return "refine"
 
 
-def solve(obs: Observations, method: str = "auto", **options: Any) -> dict[str, Any]:
-    """Run ``method`` (or the one ``auto`` picks) on ``obs``."""
+def resolve_method(obs: Observations, method: str = "auto") -> str:
+    """The registered method ``method`` names (``auto``: :func:`pick_auto_method`)."""
     name = pick_auto_method(obs) if method == "auto" else method
     if name not in METHODS:
         raise KeyError(f"unknown method {method!r}; known: {sorted(METHODS)} or 'auto'")
-    return METHODS[name](obs, **options)
+    return name
+
+
+def method_options(name: str, **options: Any) -> dict[str, Any]:
+    """Of ``options``, those the registered method ``name`` takes (``eq10`` is the
+    affine closed form's, which the refinement starts from; a mono rig's
+    refinement has no use for ``formula``)."""
+    accepted = inspect.signature(METHODS[name]).parameters
+    return {key: value for key, value in options.items() if key in accepted}
+
+
+def solve(obs: Observations, method: str = "auto", **options: Any) -> dict[str, Any]:
+    """Run ``method`` (or the one ``auto`` picks) on ``obs``."""
+    return METHODS[resolve_method(obs, method)](obs, **options)

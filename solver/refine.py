@@ -60,6 +60,7 @@ from solver.camera_model import (
     project_with_jacobians,
     rotation_derivatives,
 )
+from solver.documents.observations import Observations, complete_tracks
 from solver.initialise import (
     TrackedPoints,
     camera_poses,
@@ -67,7 +68,7 @@ from solver.initialise import (
     initialise,
     triangulate,
 )
-from solver.observations import Observations, complete_tracks, matrix_to_pose
+from solver.poses import matrix_to_pose
 from solver.result import make_result, to_jsonable
 from solver.stereo import solve_stereo
 

@@ -47,6 +47,7 @@ from solver.collineation import (
     intrinsics_from_dual_conic,
     jordan_vectors,
 )
+from solver.documents.observations import ObservationError, Observations
 from solver.epipolar import (
     CanonicalFrame,
     canonical_frame,
@@ -55,7 +56,6 @@ from solver.epipolar import (
     robust_fundamental,
     sampson_distance,
 )
-from solver.observations import ObservationError, Observations
 from solver.result import make_result
 
 Formula = Literal["auto", "eq22", "eq25"]

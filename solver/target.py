@@ -31,7 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from solver import refine_thresholds as rth
 from solver.camera_model import full_dist, project
-from solver.observations import Observations
+from solver.documents.observations import Observations
 from solver.refine import (
     BAData,
     BAModel,

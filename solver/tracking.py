@@ -45,8 +45,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
+from solver.documents.observations import FORMAT
 from solver.epipolar import robust_fundamental
-from solver.observations import FORMAT, pose_to_matrix
+from solver.poses import pose_to_matrix
 
 # ---- parameters (each with how it was chosen) --------------------------------
 

@@ -23,7 +23,7 @@ from sim_backend.synthetic import (
 )
 from solver import thresholds as th
 from solver.affine import eq9_system, lq_decomposition, solve_affine
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 
 
 def rotation_error_deg(R_est: np.ndarray, R_true: np.ndarray) -> float:

@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from sim_backend.synthetic import look_at, random_hand_eye, seed000_pinhole_camera
 from solver.board_detection import Board, board_observations, detect
-from solver.observations import matrix_to_pose, parse_observations
+from solver.documents.observations import parse_observations
+from solver.poses import matrix_to_pose
 from solver.target import solve_target
 
 PPM = 2000.0  # rendering resolution, pixels per metre of board

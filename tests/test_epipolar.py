@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from sim_backend.stereo_rig import WIDE_BASELINE_M, seed001_scene
+from solver.documents.observations import parse_observations
 from solver.epipolar import (
     canonical_frame,
     eight_point,
@@ -15,7 +16,6 @@ from solver.epipolar import (
     robust_fundamental,
     sampson_distance,
 )
-from solver.observations import parse_observations
 from solver.stereo import stereo_matches
 
 

@@ -15,6 +15,7 @@ from sim_backend.synthetic import (
     simulate,
     viewing_poses,
 )
+from solver.documents.observations import parse_observations
 from solver.initialise import (
     TrackedPoints,
     ViewPair,
@@ -26,7 +27,6 @@ from solver.initialise import (
     translation_and_points,
     triangulate,
 )
-from solver.observations import parse_observations
 
 
 def _tracked(doc: dict) -> tuple[TrackedPoints, np.ndarray, list[str]]:

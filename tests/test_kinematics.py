@@ -23,7 +23,7 @@ from planner.kinematics import (
     motion_duration,
     within_limits,
 )
-from solver.observations import pose_to_matrix
+from solver.poses import pose_to_matrix
 
 MODELS = sorted(UR_MODELS)
 DOWN = (math.pi, 0.0, 0.0)  # tool z pointing down

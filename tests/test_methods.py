@@ -7,8 +7,8 @@ import pytest
 
 from sim_backend.stereo_rig import seed001_scene
 from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
+from solver.documents.observations import parse_observations
 from solver.methods import METHODS, pick_auto_method, solve
-from solver.observations import parse_observations
 
 
 def test_auto_refines_a_mono_rig() -> None:

@@ -10,16 +10,14 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from solver.observations import (
+from solver.documents.observations import (
     ObservationError,
     complete_tracks,
-    matrix_to_pose,
-    motion_tcp1_to_tcpi,
     observations_to_document,
     parse_observations,
     parse_observations_json,
-    pose_to_matrix,
 )
+from solver.poses import matrix_to_pose, motion_tcp1_to_tcpi, pose_to_matrix
 
 VALID = {
     "format": "motioncal.observations/1",

@@ -20,7 +20,7 @@ from planner.pan_tilt import (
 from sim_backend.synthetic import box_faces_scene, seed000_affine_camera
 from solver import thresholds as th
 from solver.affine import solve_affine_arrays
-from solver.observations import pose_to_matrix
+from solver.poses import pose_to_matrix
 
 T_CAMERA_TCP = np.eye(4)
 T_CAMERA_TCP[:3, :3] = Rotation.from_rotvec([0.02, -0.03, 0.05]).as_matrix()

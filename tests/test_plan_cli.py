@@ -12,7 +12,7 @@ import pytest
 
 from service.cli import main
 from sim_backend.synthetic import AffineCamera, box_faces_scene, orbit_poses, simulate
-from solver.observations import pose_to_matrix
+from solver.poses import pose_to_matrix
 
 START = "0.4,-0.1,0.5,3.141592653589793,0,0"
 

@@ -48,12 +48,8 @@ from sim_backend.synthetic import (
     translation_poses,
 )
 from solver.affine import analyse_motions, solve_affine
-from solver.observations import (
-    matrix_to_pose,
-    motion_tcp1_to_tcpi,
-    parse_observations,
-    pose_to_matrix,
-)
+from solver.documents.observations import parse_observations
+from solver.poses import matrix_to_pose, motion_tcp1_to_tcpi, pose_to_matrix
 
 START = [0.4, -0.1, 0.5, math.pi, 0.0, 0.0]  # 50 cm above the base plane, tool down (UR5e)
 

@@ -18,7 +18,7 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sim_backend.rct_dataset import load_rct_dataset
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 from solver.refine import solve_refine
 from solver.target import solve_target
 

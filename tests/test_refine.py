@@ -25,8 +25,8 @@ from sim_backend.synthetic import (
     viewing_poses,
 )
 from solver.camera_model import camera_matrix
+from solver.documents.observations import parse_observations
 from solver.methods import solve
-from solver.observations import parse_observations
 from solver.refine import (
     BAData,
     BAModel,

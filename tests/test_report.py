@@ -22,8 +22,9 @@ from sim_backend.synthetic import (
     translation_poses,
     viewing_poses,
 )
+from solver.documents.observations import parse_observations
 from solver.methods import solve
-from solver.observations import parse_observations, pose_to_matrix
+from solver.poses import pose_to_matrix
 
 PNG = b"\x89PNG\r\n\x1a\n"
 

@@ -31,8 +31,12 @@ from planner import Plan, plan
 from service.routine import frame_path, plan_request_for, run_routine
 from sim_backend.arm import SimArm
 from sim_backend.camera import SimCamera
+from solver.documents.observations import (
+    complete_tracks,
+    parse_observations,
+    parse_observations_json,
+)
 from solver.methods import solve
-from solver.observations import complete_tracks, parse_observations, parse_observations_json
 
 AFFINE_BOUND_DEG = 3.0
 TRACKING_EXCESS_DEG = 0.3

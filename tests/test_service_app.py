@@ -24,8 +24,8 @@ from service.app import create_app, field_loc
 from service.client import parse_sse
 from service.config import Settings
 from sim_backend.synthetic import seed000_scene
+from solver.documents.observations import parse_observations
 from solver.methods import solve
-from solver.observations import parse_observations
 from solver.result import make_result
 
 TOKEN = "test-token-0123456789"

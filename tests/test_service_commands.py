@@ -22,7 +22,7 @@ from service.config import Settings
 from service.store import SqliteStore
 from sim_backend.synthetic import seed000_scene
 from solver.affine import solve_affine
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 from solver.result import make_result
 
 TOKEN = "commands-token"

@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 from service.exports import FORMATS, ExportError, export, joint_origin
 from sim_backend.synthetic import seed000_scene
 from solver.affine import solve_affine
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 from solver.result import make_result
 
 SIZE = (1280, 960)

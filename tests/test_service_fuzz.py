@@ -27,8 +27,8 @@ from hypothesis import strategies as st
 from service.app import create_app
 from service.config import Settings
 from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
+from solver.documents.observations import parse_observations
 from solver.methods import solve
-from solver.observations import parse_observations
 
 TOKEN = "fuzz-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -12,7 +12,7 @@ from planner import PlanRequest, check, plan
 from service.app import create_app
 from service.config import Settings
 from sim_backend.synthetic import orbit_poses
-from solver.observations import matrix_to_pose
+from solver.poses import matrix_to_pose
 
 TOKEN = "plans-token"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 from drivers.interfaces import Arm, MotionError, MotionLimits
 from planner.kinematics import forward, within_limits
 from sim_backend.arm import DEFAULT_START_POSE, SETTLE_TIME_S, PoseNoise, SimArm, profile_fraction
-from solver.observations import pose_to_matrix
+from solver.poses import pose_to_matrix
 
 NEAR = [0.45, -0.05, 0.45, 3.0, 0.3, 0.1]  # 8 cm and ~14 degrees from the start
 

@@ -22,8 +22,8 @@ from sim_backend.stereo_rig import (
     simulate_stereo,
 )
 from sim_backend.synthetic import single_axis_poses
+from solver.documents.observations import ObservationError, parse_observations
 from solver.methods import METHODS, solve
-from solver.observations import ObservationError, parse_observations
 from solver.stereo import solve_stereo
 
 CAMERAS = ("left", "right")

@@ -18,7 +18,7 @@ from sim_backend.stereo_rig import (
     simulate_stereo,
 )
 from sim_backend.synthetic import look_at
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 
 
 def _screw(D: np.ndarray) -> tuple[float, np.ndarray, float, float]:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 
 
 def test_document_is_valid_and_projects_the_truth() -> None:

@@ -17,7 +17,7 @@ from sim_backend.synthetic import (
     simulate,
     viewing_poses,
 )
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 from solver.target import dlt_camera_matrix, is_planar, opencv_baseline, solve_target
 
 T_BASE_TARGET = np.eye(4)

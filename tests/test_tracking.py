@@ -11,7 +11,8 @@ from scipy.spatial.transform import Rotation
 
 from sim_backend.arm import SimArm
 from sim_backend.camera import SimCamera
-from solver.observations import matrix_to_pose, parse_observations, pose_to_matrix
+from solver.documents.observations import parse_observations
+from solver.poses import matrix_to_pose, pose_to_matrix
 from solver.tracking import (
     TrackingError,
     TrackingOptions,

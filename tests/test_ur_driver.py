@@ -24,7 +24,7 @@ from drivers.interfaces import Arm, MotionError, MotionLimits
 from drivers.ur import ArmBusyError, URArm
 from planner.kinematics import forward, get_model, motion_duration
 from sim_backend.ur_emulator import EmulatorProcess, control_request
-from solver.observations import pose_to_matrix
+from solver.poses import pose_to_matrix
 
 _watchdog = shared._watchdog  # the shared pytest fixtures: no hang, one emulator
 emulator = shared.emulator

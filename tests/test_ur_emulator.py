@@ -33,7 +33,7 @@ from sim_backend.ur_emulator import (
 )
 from sim_backend.ur_emulator.controller import Brake, Controller, Trapezoid
 from sim_backend.ur_emulator.protocol import HEADER, OUTPUT_FIELDS, Msg, read_message
-from solver.observations import matrix_to_pose, pose_to_matrix
+from solver.poses import matrix_to_pose, pose_to_matrix
 
 HANG_LIMIT_S = 90.0
 MODEL = get_model("ur5e")

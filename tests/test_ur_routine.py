@@ -22,7 +22,7 @@ from drivers.ur import URArm
 from planner import plan
 from service.routine import RoutineOutcome, plan_request_for, run_routine
 from sim_backend.ur_emulator import EmulatorProcess
-from solver.observations import parse_observations
+from solver.documents.observations import parse_observations
 
 SPEED, ACCELERATION = 0.5, 2.0
 """Faster than the routine's defaults (the emulated arm moves in real time)."""

@@ -27,8 +27,8 @@ from service.models import (
     JobList,
     JobState,
     JobSummary,
-    ObservationsDocument,
 )
+from solver.documents.observations import ObservationsDocument
 
 router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
 read = [Depends(require_read)]

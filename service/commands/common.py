@@ -5,7 +5,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-from solver.observations import ObservationError, Observations, parse_observations_json
+from solver.documents.observations import ObservationError, Observations, parse_observations_json
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2

@@ -25,7 +25,8 @@ from planner import Plan, PlanError, PlanRequest, check, plan
 from planner.kinematics import UR_MODELS
 from service.client import ServiceError, remote_check, remote_plan
 from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail
-from solver.observations import FORMAT, ObservationError, parse_observations, pose_to_matrix
+from solver.documents.observations import FORMAT, ObservationError, parse_observations
+from solver.poses import pose_to_matrix
 
 
 def register(sub: argparse._SubParsersAction) -> None:

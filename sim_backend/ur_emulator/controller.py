@@ -47,7 +47,7 @@ from sim_backend.ur_emulator.protocol import (
     SafetyMode,
     register_of,
 )
-from solver.observations import matrix_to_pose, pose_to_matrix
+from solver.poses import matrix_to_pose, pose_to_matrix
 
 TICK_HZ = 500.0
 """Rate of the motion update, the e-series servo-loop rate."""

@@ -43,7 +43,7 @@ from typing import Any
 import numpy as np
 
 from sim_backend.ur_emulator.controller import Controller, Motion, ProgramError
-from solver.observations import matrix_to_pose, pose_to_matrix
+from solver.poses import matrix_to_pose, pose_to_matrix
 
 SCRIPT_PERIOD_S = 0.002
 """One ``sync()`` of the script's main loop (500 Hz)."""

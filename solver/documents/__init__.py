@@ -1,0 +1,1 @@
+"""The documents motioncal exchanges, one typed schema each (docs/observations.md)."""
