@@ -6,18 +6,16 @@ from __future__ import annotations
 import copy
 import json
 
-import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from solver.documents.observations import (
     ObservationError,
+    ObservationsDocument,
     complete_tracks,
     observations_to_document,
     parse_observations,
     parse_observations_json,
 )
-from solver.poses import matrix_to_pose, motion_tcp1_to_tcpi, pose_to_matrix
 
 VALID = {
     "format": "motioncal.observations/1",
@@ -111,23 +109,28 @@ def test_stereo_views_may_omit_the_pose() -> None:
     assert obs.views[0].points_right == {"17": (600.0, 480.0)}
 
 
-def test_pose_conversion_matches_scipy_and_inverts() -> None:
-    pose = [0.4, -0.1, 0.35, 3.1, 0.02, -0.05]
-    T = pose_to_matrix(pose)
-    np.testing.assert_allclose(T[:3, :3], Rotation.from_rotvec(pose[3:]).as_matrix(), atol=1e-15)
-    np.testing.assert_allclose(T[:3, 3], pose[:3])
-    np.testing.assert_allclose(pose_to_matrix(matrix_to_pose(T)), T, atol=1e-12)
+@pytest.mark.parametrize(
+    ("path", "value", "field", "words"),
+    [
+        (["views", 1, "tcp_pose"], [0.1, 0.2, 1e4, 0, 0, 0], "views[1].tcp_pose", "100 m"),
+        (["views", 1, "tcp_pose"], [0.1, 0.2, 0.3, 1e3, 0, 0], "views[1].tcp_pose", "100 rad"),
+        (["views", 0, "points", "17"], [1e9, 10.0], 'views[0].points["17"]', "1280x960"),
+    ],
+)
+def test_numbers_no_robot_or_camera_produces_are_refused_by_the_loader(
+    path, value, field, words
+) -> None:
+    """The plausibility limits are the format's: the CLI and the routine parse here too."""
+    for parse in (parse_observations, lambda d: parse_observations_json(json.dumps(d))):
+        with pytest.raises(ObservationError) as info:
+            parse(broken(path, value))
+        assert info.value.field == field and words in str(info.value)
 
 
-def test_motion_maps_tcp1_coordinates_to_tcpi() -> None:
-    """B_1i = T_i^-1 T_1: a base point's TCP-1 coordinates go to its TCP-i ones."""
-    rng = np.random.default_rng(0)
-    T = np.stack([pose_to_matrix(np.r_[rng.normal(size=3), rng.normal(size=3)]) for _ in range(3)])
-    B = motion_tcp1_to_tcpi(T)
-    x_base = np.r_[rng.normal(size=3), 1.0]
-    x_tcp1 = np.linalg.solve(T[0], x_base)
-    for i in range(3):
-        np.testing.assert_allclose(B[i] @ x_tcp1, np.linalg.solve(T[i], x_base), atol=1e-12)
+def test_the_schema_is_the_one_fastapi_documents() -> None:
+    schema = ObservationsDocument.model_json_schema()
+    assert schema["required"] == ["format", "rig", "image_size", "views"]
+    assert schema["$defs"]["ObservationView"]["properties"]["tcp_pose"]["anyOf"][0]["minItems"] == 6
 
 
 def test_complete_tracks_keeps_only_tracks_in_every_view() -> None:

@@ -183,7 +183,10 @@ class ObservationsDocument(BaseModel):
     """``motioncal.observations/1`` (docs/observations.md): the one schema of the format."""
 
     format: Literal["motioncal.observations/1"]
-    rig: Literal["mono", "stereo"]
+    rig: Literal["mono", "stereo"] = Field(
+        description="mono: every view needs its tcp_pose; stereo: tcp_pose optional, "
+        "points_right allowed"
+    )
     image_size: Annotated[tuple[Side, ...], Field(min_length=2, max_length=2)]
     views: Annotated[list[ObservationView], Field(min_length=1)]
     priors: PriorsDocument | None = None
