@@ -19,9 +19,9 @@ import numpy as np
 from solve_speed import median_time
 
 from sim_backend.stereo_rig import WIDE_BASELINE_M, seed001_scene
-from solver.epipolar import canonical_frame, hartley_normalisation
 from solver.observations import Observations, parse_observations
 from solver.stereo import closed_form_estimate, motion_geometry, solve_stereo, stereo_matches
+from solver.stereo.epipolar import canonical_frame, hartley_normalisation
 
 Row = tuple[str, int, int, float, float, float]
 """what, points per view, motions, median wall ms, mean CPU ms, CPU ms per motion."""

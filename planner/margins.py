@@ -11,8 +11,8 @@ image quantities in pixels or fractions of the image.
 
 from __future__ import annotations
 
-from solver import stereo_thresholds as sth
-from solver import thresholds as th
+from solver.affine import thresholds as th
+from solver.stereo import thresholds as sth
 
 # ---- uniqueness (seed 000, section 4) ------------------------------------------
 

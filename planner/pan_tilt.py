@@ -43,8 +43,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from solver import thresholds as th
 from solver.affine import analyse_motions
+from solver.affine import thresholds as th
 from solver.observations import matrix_to_pose, motion_tcp1_to_tcpi
 
 IK_ROTATION_TOL_RAD = 1.0e-3

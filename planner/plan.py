@@ -75,7 +75,7 @@ from planner.views import (
     designed_camera_pose,
     visibility,
 )
-from solver import thresholds as th
+from solver.affine import thresholds as th
 from solver.observations import ObservationError, matrix_to_pose, pose_to_matrix
 from solver.result import to_jsonable
 

@@ -45,8 +45,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
-from solver.epipolar import robust_fundamental
 from solver.observations import FORMAT, pose_to_matrix
+from solver.stereo.epipolar import robust_fundamental
 
 # ---- parameters (each with how it was chosen) --------------------------------
 

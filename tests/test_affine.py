@@ -21,8 +21,8 @@ from sim_backend.synthetic import (
     translation_poses,
     viewing_poses,
 )
-from solver import thresholds as th
 from solver.affine import eq9_system, lq_decomposition, solve_affine
+from solver.affine import thresholds as th
 from solver.observations import parse_observations
 
 

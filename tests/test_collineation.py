@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from solver.collineation import (
+from solver.stereo.collineation import (
     eq22_dual_conic,
     eq25_dual_conic,
     eq25_sigma_printed,

@@ -6,7 +6,9 @@ import numpy as np
 import pytest
 
 from sim_backend.stereo_rig import WIDE_BASELINE_M, seed001_scene
-from solver.epipolar import (
+from solver.observations import parse_observations
+from solver.stereo import stereo_matches
+from solver.stereo.epipolar import (
     canonical_frame,
     eight_point,
     epipoles,
@@ -15,8 +17,6 @@ from solver.epipolar import (
     robust_fundamental,
     sampson_distance,
 )
-from solver.observations import parse_observations
-from solver.stereo import stereo_matches
 
 
 def _matches(seed: int, noise_px: float = 0.0, **kwargs):

@@ -15,7 +15,8 @@ from sim_backend.synthetic import (
     simulate,
     viewing_poses,
 )
-from solver.initialise import (
+from solver.observations import parse_observations
+from solver.refine.initialise import (
     TrackedPoints,
     ViewPair,
     camera_poses,
@@ -26,7 +27,6 @@ from solver.initialise import (
     translation_and_points,
     triangulate,
 )
-from solver.observations import parse_observations
 
 
 def _tracked(doc: dict) -> tuple[TrackedPoints, np.ndarray, list[str]]:

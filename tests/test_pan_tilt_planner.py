@@ -18,8 +18,8 @@ from planner.pan_tilt import (
     spread_angles,
 )
 from sim_backend.synthetic import box_faces_scene, seed000_affine_camera
-from solver import thresholds as th
 from solver.affine import solve_affine_arrays
+from solver.affine import thresholds as th
 from solver.observations import pose_to_matrix
 
 T_CAMERA_TCP = np.eye(4)

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from sim_backend.rct_dataset import load_rct_dataset
-from solver import thresholds as th
 from solver.affine import solve_affine
+from solver.affine import thresholds as th
 from solver.observations import parse_observations
 
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "robot_cal_tools_10x10"

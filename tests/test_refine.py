@@ -34,8 +34,6 @@ from solver.refine import (
     CameraSpec,
     CameraState,
     Objective,
-    _invert_point_blocks,
-    _weakest_direction,
     bundle_adjust,
     estimate_uncertainty,
     flatten_observations,
@@ -45,6 +43,7 @@ from solver.refine import (
     refinement_result,
     solve_refine,
 )
+from solver.refine.uncertainty import _invert_point_blocks, _weakest_direction
 
 DIST = np.array([-0.12, 0.05, 0.0008, -0.0006, 0.0])
 

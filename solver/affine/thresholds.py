@@ -1,7 +1,9 @@
-"""Named constants that decide verdicts and warnings, with how each was chosen.
+"""Named constants that decide the affine method's verdicts and warnings, with how each was chosen.
 
-Every threshold a solver compares a diagnostic against lives here, so that a
-verdict can always be traced to one number and the reason it has that value.
+Every threshold seed 000's method (:mod:`solver.affine`) compares a diagnostic
+against lives here, so that a verdict can always be traced to one number and
+the reason it has that value. The stereo method's are in
+:mod:`solver.stereo.thresholds`, the refinement's in :mod:`solver.refine.thresholds`.
 """
 
 # ---- affine method (seed 000) ------------------------------------------------

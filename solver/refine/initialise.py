@@ -19,7 +19,7 @@ camera, and uses only two-view geometry and the known robot motions:
    rotation and the robot poses are known), the points eliminated by a Schur
    complement per point;
 4. the candidate that reprojects best is the initial value; the bundle
-   adjustment (:mod:`solver.refine`) takes it from there.
+   adjustment (:mod:`solver.refine.optimiser`) takes it from there.
 
 Frames: ``T_base_tcp`` (reported robot pose), ``T_camera_tcp`` (maps TCP
 coordinates to camera ones), scene points in the base frame; the camera
@@ -38,9 +38,9 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from solver import refine_thresholds as rth
-from solver import thresholds as th
+from solver.affine import thresholds as th
 from solver.camera_model import camera_matrix, full_dist, project
+from solver.refine import thresholds as rth
 
 
 @dataclass(frozen=True)

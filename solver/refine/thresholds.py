@@ -1,7 +1,7 @@
 """Named constants of the perspective refinement, the initialisation and the target method.
 
-The section of :mod:`solver.thresholds` that belongs to :mod:`solver.refine`,
-:mod:`solver.initialise` and :mod:`solver.target`, kept in its own module.
+The counterpart of :mod:`solver.affine.thresholds` for :mod:`solver.refine`
+(its initialisation :mod:`solver.refine.initialise` included) and :mod:`solver.target`.
 Each constant says how it was chosen.
 """
 

@@ -25,7 +25,7 @@ reconstructions are related by a 4x4 collineation ``H12 ~ H_PE^-1 D12 H_PE``
   by a Cholesky factorization of ``K K^T``.
 
 Frames: projective points are 4-vectors ``(x, y, 1, rho)`` of the canonical
-frame of :mod:`solver.epipolar` (``P = [I|0]``, so ``(x, y)`` is the left image
+frame of :mod:`solver.stereo.epipolar` (``P = [I|0]``, so ``(x, y)`` is the left image
 point in normalised coordinates). ``H12`` maps points of reconstruction 1 to
 those of reconstruction 2. The collineation is computed, and analysed, in a
 frame where ``rho`` is centred and scaled (:func:`rho_normalisation`): a
@@ -40,7 +40,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from solver import stereo_thresholds as th
+from solver.stereo import thresholds as th
 
 
 def rho_normalisation(*point_sets: np.ndarray) -> np.ndarray:

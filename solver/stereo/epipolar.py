@@ -24,7 +24,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from solver import stereo_thresholds as th
+from solver.stereo import thresholds as th
 
 
 def hartley_normalisation(points: np.ndarray) -> np.ndarray:

@@ -1,8 +1,8 @@
 """Named constants of the stereo-rig method (seed 001), with how each was chosen.
 
-The stereo counterpart of :mod:`solver.thresholds`: every number that decides
-a verdict, a rejected motion or an excluded match in :mod:`solver.epipolar`,
-:mod:`solver.collineation` and :mod:`solver.stereo` lives here.
+The stereo counterpart of :mod:`solver.affine.thresholds`: every number that decides
+a verdict, a rejected motion or an excluded match in :mod:`solver.stereo.epipolar`,
+:mod:`solver.stereo.collineation` and :mod:`solver.stereo.method` lives here.
 """
 
 # ---- epipolar geometry -------------------------------------------------------
@@ -88,7 +88,7 @@ it (the rotation-plane eigenvectors of H12 are not separated from the noise)."""
 PLANAR_MOTION_RATIO = 0.08
 """Motion type: a motion is planar (geometric multiplicity 2 of the eigenvalue 1,
 seed 001 section 4) when the third singular value of H12 - I over the first, in the
-rho-decorrelated frame (:func:`solver.collineation.rho_decorrelation`), is below this.
+rho-decorrelated frame (:func:`solver.stereo.collineation.rho_decorrelation`), is below this.
 Simulated (1 m scene, 40 points, 5 views): planar motions give 1e-16 exact, a 95th
 percentile of 0.07 at 1 px on a 7.5 cm baseline (0.15 at 2 px, 0.05 at 2 px on 20 cm);
 general screws with 8-20 cm of translation along the axis give a 5th percentile of

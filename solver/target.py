@@ -29,7 +29,6 @@ import numpy as np
 import scipy.linalg
 from scipy.spatial.transform import Rotation
 
-from solver import refine_thresholds as rth
 from solver.camera_model import full_dist, project
 from solver.observations import Observations
 from solver.refine import (
@@ -46,6 +45,7 @@ from solver.refine import (
     pose_prior,
     refinement_result,
 )
+from solver.refine import thresholds as rth
 from solver.result import make_result, to_jsonable
 
 HAND_EYE_METHODS: dict[str, int] = {
@@ -322,6 +322,99 @@ def _target_free_start(obs: Observations) -> BAState | None:
     return replace(state, points_base=None, T_base_target=T_bt)
 
 
+def _opencv_start(
+    obs: Observations, base: Baseline, problem: Problem, K_known: np.ndarray | None
+) -> tuple[str | None, float, Baseline, dict[str, Any]]:
+    """The start: the best of OpenCV's hand-eye answers through the robot poses;
+    without a known K also from calibrateCamera without distortion, which a small
+    target's five-coefficient fit can spoil at high noise. Returns the chosen
+    answer's name (``None`` when OpenCV gave none), its RMS, the baseline it came
+    from, and the ``baseline`` section of the result."""
+    baseline: dict[str, Any] = {
+        "calibrate_camera": {
+            "K": base.K.tolist(),
+            "dist": base.dist.tolist(),
+            "rms_px": base.rms_px,
+        },
+        "hand_eye": {},
+    }
+    candidates = {"": base}
+    if K_known is None:
+        candidates[" without distortion"] = opencv_baseline(obs, distortion=False)
+    best, best_rms, start = None, float("inf"), base
+    for label, cand in candidates.items():
+        for name, T_ct in cand.hand_eye.items():
+            rms = reprojection_rms(problem, cand.K, cand.dist, T_ct, cand.T_base_target[name])
+            if not label:
+                baseline["hand_eye"][name] = {
+                    "R_camera_tcp": T_ct[:3, :3].tolist(),
+                    "t_camera_tcp": T_ct[:3, 3].tolist(),
+                    "reprojection_rms_px": rms,
+                }
+            if rms < best_rms:
+                best, best_rms, start = name, rms, cand
+                baseline["start"] = name + label
+    if best is None and base.hand_eye:
+        best = "park" if "park" in base.hand_eye else next(iter(base.hand_eye))
+        baseline["start"] = best
+    return best, best_rms, start, baseline
+
+
+def _start_state(
+    obs: Observations,
+    problem: Problem,
+    base: Baseline,
+    best: str,
+    best_rms: float,
+    K_known: np.ndarray | None,
+    baseline: dict[str, Any],
+) -> tuple[BAState, str | None]:
+    """The initial state from OpenCV's answer ``best``; when it does not reproject
+    (calibrateCamera fails on a small 3-D target at high noise) and ``K`` is not
+    known, from motioncal's target-free closed form. Returns the state and the
+    OpenCV answer it came from (``None`` for the target-free start)."""
+    T_ct = base.hand_eye[best]
+    state = BAState(
+        CameraState(base.K, base.dist),
+        T_ct[:3, :3],
+        T_ct[:3, 3],
+        T_base_target=base.T_base_target[best],
+    )
+    if best_rms < rth.MAX_INIT_RMS_PX or K_known is not None:
+        return state, best
+    free_start = _target_free_start(obs)
+    if free_start is None:
+        return state, best
+    baseline["start"] = "target-free closed form (OpenCV's answers do not reproject)"
+    return free_start, None
+
+
+def _robot_pose_prior(
+    obs: Observations,
+    base: Baseline,
+    best: str | None,
+    robot_pose_sigma: tuple[float, float] | str | None,
+    state: BAState,
+    diag: dict[str, Any],
+) -> tuple[tuple[float, float] | str | None, BAState]:
+    """``robot_pose_sigma="auto"``: the prior as wide as the inconsistency the target
+    measures against OpenCV's answer ``best``, the start carrying those corrections
+    (``"default"`` when there is no per-view target pose to measure against)."""
+    if robot_pose_sigma == "auto" and best is None:
+        robot_pose_sigma = "default"  # no per-view target poses to measure against
+    if robot_pose_sigma == "auto":
+        assert best is not None
+        corrections = implied_corrections(obs, base, best)
+        robot_pose_sigma = measured_pose_sigma(corrections)
+        state = replace(state, corrections=corrections)
+        diag["robot_pose_measured"] = {
+            "sigma_deg": robot_pose_sigma[0],
+            "sigma_mm": robot_pose_sigma[1],
+            "source": f"reported poses against OpenCV's target poses ({best})",
+        }
+    return robot_pose_sigma, state
+
+
 def solve_target(
     obs: Observations,
     distortion: str = "auto",
@@ -359,80 +452,18 @@ def solve_target(
         raise ValueError(f"K: expected a 3x3 matrix, got shape {K_known.shape}")
     base = opencv_baseline(obs, K_known, None if dist is None else np.asarray(dist, float))
     problem = target_problem(obs)
-    baseline: dict[str, Any] = {
-        "calibrate_camera": {
-            "K": base.K.tolist(),
-            "dist": base.dist.tolist(),
-            "rms_px": base.rms_px,
-        },
-        "hand_eye": {},
-    }
-    # the start: the best of OpenCV's answers through the robot poses; without a
-    # known K also from calibrateCamera without distortion, which a small
-    # target's five-coefficient fit can spoil at high noise
-    candidates = {"": base}
-    if K_known is None:
-        candidates[" without distortion"] = opencv_baseline(obs, distortion=False)
-    best, best_rms, start = None, float("inf"), base
-    for label, cand in candidates.items():
-        for name, T_ct in cand.hand_eye.items():
-            rms = reprojection_rms(problem, cand.K, cand.dist, T_ct, cand.T_base_target[name])
-            if not label:
-                baseline["hand_eye"][name] = {
-                    "R_camera_tcp": T_ct[:3, :3].tolist(),
-                    "t_camera_tcp": T_ct[:3, 3].tolist(),
-                    "reprojection_rms_px": rms,
-                }
-            if rms < best_rms:
-                best, best_rms, start = name, rms, cand
-                baseline["start"] = name + label
-    if best is None and base.hand_eye:
-        best = "park" if "park" in base.hand_eye else next(iter(base.hand_eye))
-        baseline["start"] = best
+    best, best_rms, base, baseline = _opencv_start(obs, base, problem, K_known)
     if best is None:  # OpenCV gave no hand-eye answer at all
         result = make_result("target", "not_converged", ["opencv_failed"], diag)
         result["baseline"] = to_jsonable(baseline)
         return result
-    base = start
-    T_ct = base.hand_eye[best]
-    state = BAState(
-        CameraState(base.K, base.dist),
-        T_ct[:3, :3],
-        T_ct[:3, 3],
-        T_base_target=base.T_base_target[best],
-    )
-    if not best_rms < rth.MAX_INIT_RMS_PX and K_known is None:
-        # OpenCV's answers do not reproject (calibrateCamera fails on a small 3-D
-        # target at high noise): start from motioncal's target-free closed form
-        free_start = _target_free_start(obs)
-        if free_start is not None:
-            state, best_rms = (
-                free_start,
-                reprojection_rms(
-                    problem,
-                    free_start.camera.K,
-                    free_start.camera.dist,
-                    free_start.T_camera_tcp(),
-                    free_start.T_base_target,  # type: ignore[arg-type]
-                ),
-            )
-            baseline["start"] = "target-free closed form (OpenCV's answers do not reproject)"
-            best = None
+    state, measured_from = _start_state(obs, problem, base, best, best_rms, K_known, baseline)
     spec = camera_spec(obs)
     if K_known is not None:
         spec = replace(spec, fixed_intrinsics=True)
-    if robot_pose_sigma == "auto" and best is None:
-        robot_pose_sigma = "default"  # no per-view target poses to measure against
-    if robot_pose_sigma == "auto":
-        assert best is not None
-        corrections = implied_corrections(obs, base, best)
-        robot_pose_sigma = measured_pose_sigma(corrections)
-        state = replace(state, corrections=corrections)
-        diag["robot_pose_measured"] = {
-            "sigma_deg": robot_pose_sigma[0],
-            "sigma_mm": robot_pose_sigma[1],
-            "source": f"reported poses against OpenCV's target poses ({best})",
-        }
+    robot_pose_sigma, state = _robot_pose_prior(
+        obs, base, measured_from, robot_pose_sigma, state, diag
+    )
     model = BAModel(spec, pose_sigma=pose_prior(robot_pose_sigma))
     outcome, model, ddiag = fit_model(problem.data, model, state, distortion, robust)
     diag["distortion_selection"] = ddiag

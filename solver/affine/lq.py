@@ -1,0 +1,26 @@
+"""Seed 000, step 3: the decomposition ``N = A R_2x3`` of eq. (5).
+
+The paper calls it a QR decomposition; it is an LQ (``A`` lower triangular),
+done as a QR of ``N^T`` (SEED_NOTES.md). Signs are fixed by flipping whole rows
+of ``R_2x3``; the rows of ``R_camera_tcp`` are ``r1, r2, r1 x r2``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def lq_decomposition(N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``N = A R_2x3`` with ``A`` lower triangular, positive diagonal (eq. (5)).
+
+    Seed 000 calls it a QR decomposition; it is an LQ, done as a QR of ``N^T``
+    (SEED_NOTES.md). Signs are fixed by flipping whole rows of ``R_2x3``.
+    Returns ``A`` (2x2) and the rotation ``[r1; r2; r1 x r2]`` (3x3).
+    """
+    Q, Rt = np.linalg.qr(N.T)
+    A, R23 = Rt.T, Q.T
+    signs = np.sign(np.diag(A))
+    signs[signs == 0] = 1.0
+    A = A * signs  # flips columns of A ...
+    R23 = R23 * signs[:, None]  # ... and the matching rows of R
+    return A, np.vstack([R23, np.cross(R23[0], R23[1])])

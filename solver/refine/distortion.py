@@ -1,0 +1,142 @@
+"""The distortion model of the refinement, chosen by the Bayesian information criterion.
+
+:func:`fit_model` fits the candidates of
+``thresholds.DISTORTION_AUTO_CANDIDATES`` from the simplest up, each from the
+previous one's minimum, stopping when the score (Lagrange multiplier) test
+:func:`predicted_bic_gain` says the richer model would not be chosen; the BIC
+is compared on the observations every fit keeps.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from solver.refine import thresholds as rth
+from solver.refine.jacobian import Objective, pixel_residuals
+from solver.refine.layout import make_reference, pack
+from solver.refine.model import BAData, BAModel, BAState
+from solver.refine.optimiser import (
+    BAOutcome,
+    JacobianKind,
+    bundle_adjust,
+    conform,
+    full_state,
+    inlier_mask,
+)
+from solver.refine.uncertainty import information_problem, information_reduced
+
+DISTORTION_MODELS: dict[str, tuple[str, ...]] = {
+    "none": (),
+    "radial": ("k1", "k2"),
+    "full": ("k1", "k2", "p1", "p2"),
+    "full_k3": ("k1", "k2", "p1", "p2", "k3"),
+}
+"""Named sets of estimated distortion coefficients; ``auto`` picks among
+``thresholds.DISTORTION_AUTO_CANDIDATES`` by the Bayesian information
+criterion."""
+
+
+def _with_dist(model: BAModel, terms: tuple[str, ...]) -> BAModel:
+    right = None if model.right is None else replace(model.right, dist_terms=terms)
+    return replace(model, left=replace(model.left, dist_terms=terms), right=right)
+
+
+def _bic(rss: float, m: int, p: int) -> float:
+    rss = max(rss, m * rth.EXACT_RSS_FLOOR_PX**2)
+    return float(m * np.log(rss / m) + p * np.log(m))
+
+
+def fit_model(
+    data: BAData,
+    model: BAModel,
+    initial: BAState,
+    distortion: str = "auto",
+    robust: bool = True,
+    jacobian: JacobianKind = "analytic",
+    lsmr_tol: float = rth.LSMR_TOL,
+    max_nfev: int = rth.MAX_EVALUATIONS,
+) -> tuple[BAOutcome, BAModel, dict[str, Any]]:
+    """The bundle adjustment with the distortion model chosen (``distortion``: a
+    key of :data:`DISTORTION_MODELS` or ``auto``; not used when the camera is known)."""
+    if model.left.fixed_intrinsics:
+        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev)
+        return out, model, {"model": "given", "selected_by": "known camera"}
+    if distortion != "auto":
+        if distortion not in DISTORTION_MODELS:
+            raise ValueError(
+                f"distortion: expected one of {[*DISTORTION_MODELS, 'auto']}, got {distortion!r}"
+            )
+        model = _with_dist(model, DISTORTION_MODELS[distortion])
+        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev)
+        return out, model, {"model": distortion, "selected_by": "option"}
+    fits: list[tuple[str, BAOutcome, BAModel]] = []
+    start = initial
+    score: dict[str, float] = {}
+    for name in rth.DISTORTION_AUTO_CANDIDATES:
+        m = _with_dist(model, DISTORTION_MODELS[name])
+        if fits:
+            score[name] = predicted_bic_gain(fits[-1][1], m)
+            if score[name] <= rth.DISTORTION_BIC_MARGIN:
+                break  # the score test says the richer model would not be chosen
+        o = bundle_adjust(data, m, start, robust, jacobian, lsmr_tol, max_nfev)
+        if not o.converged:
+            if not fits:
+                return o, m, {"model": name, "selected_by": "auto: the first fit failed"}
+            break
+        fits.append((name, o, m))
+        start = full_state(o)  # the next, richer model starts from this one
+    # compare on the observations every fit keeps, each with all of its parameters
+    common = np.logical_and.reduce([inlier_mask(o) for _, o, _ in fits])
+    m_res = 2 * int(common.sum())
+    bic, rms = {}, {}
+    for name, o, m in fits:
+        r = pixel_residuals(full_state(o), data, m)[common]
+        bic[name] = _bic(float(np.sum(r**2)), m_res, o.objective.layout.size)
+        rms[name] = float(np.sqrt(np.mean(np.sum(r**2, axis=1)))) if len(r) else None
+    best = 0
+    for k in range(1, len(fits)):
+        if bic[fits[k][0]] < bic[fits[best][0]] - rth.DISTORTION_BIC_MARGIN:
+            best = k
+    name, o, m = fits[best]
+    diag = {"model": name, "selected_by": "auto (BIC)", "bic": bic, "rms_px": rms}
+    diag["predicted_bic_gain"] = score
+    return o, m, diag
+
+
+def predicted_bic_gain(previous: BAOutcome, richer: BAModel) -> float:
+    """The score (Lagrange multiplier) test for a richer model at the previous
+    model's minimum: one Gauss-Newton step's predicted drop of the residual sum
+    of squares, ``g^T (J^T J)^-1 g`` with ``g = J^T r`` (the scene points
+    eliminated by the Schur complement), turned into the BIC gain
+    ``m log(RSS / (RSS - drop)) - (extra parameters) log m``. Positive: the
+    richer model is worth fitting."""
+    state, data = previous.state, previous.data
+    richer = replace(richer, prior_scale_px=previous.objective.model.prior_scale_px)
+    ref = make_reference(state, richer)
+    obj = Objective(data, richer, ref)
+    x = pack(conform(state, richer), obj.layout, ref)
+    J, r = obj.jacobian(x), obj.residuals(x)
+    mask = obj.layout.is_point_column()
+    S, H_gp, C_inv, _ = information_reduced(J, mask)
+    if information_problem(S) is not None:
+        return float("inf")  # cannot tell: fit it
+    g = J.T @ r
+    g_g = g[~mask]
+    if H_gp is not None and C_inv is not None:
+        k = len(C_inv)
+        g_p = np.einsum("kab,kb->ka", C_inv, g[mask].reshape(k, 3)).ravel()
+        g_g = g_g - H_gp @ g_p
+    try:
+        drop = float(g_g @ np.linalg.solve(S, g_g))
+    except np.linalg.LinAlgError:
+        return float("inf")  # cannot tell: fit it
+    if not np.isfinite(drop):
+        return float("inf")
+    m_res = obj.n_pixel_residuals
+    rss = max(float(r @ r), m_res * rth.EXACT_RSS_FLOOR_PX**2)
+    drop = min(max(drop, 0.0), rss * (1 - 1e-12))
+    extra = obj.layout.size - previous.objective.layout.size
+    return float(m_res * np.log(rss / (rss - drop)) - extra * np.log(m_res))

@@ -1,0 +1,237 @@
+"""The refinement's objective: residuals ``[left px, right px, robot-pose prior]``
+and their analytic sparse Jacobian.
+
+Pixels by OpenCV's pinhole model with distortion (:mod:`solver.camera_model`,
+whose derivatives this module chains); the rotation derivative is Gallego and
+Yezzi's closed form (:func:`solver.camera_model.rotation_derivatives`). The
+same sparsity structure is the ``jac_sparsity`` of the finite-difference option.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial.transform import Rotation
+
+from solver.camera_model import (
+    DIST_TERMS,
+    project,
+    project_with_jacobians,
+    rotation_derivatives,
+)
+from solver.refine.layout import Layout, Reference, make_reference, pack, unpack
+from solver.refine.model import BAData, BAModel, BAState, CameraSpec, Observed
+
+
+class Objective:
+    """Residuals ``[left px, right px, robot-pose prior]`` and their sparse Jacobian.
+
+    The Jacobian's structure (which unknowns each residual row depends on) is
+    fixed at construction; each evaluation only fills in the values.
+    """
+
+    def __init__(self, data: BAData, model: BAModel, ref: Reference) -> None:
+        self.data, self.model, self.ref = data, model, ref
+        self.layout = Layout(data, model)
+        self._cache_x: np.ndarray | None = None
+        self._cache: tuple[np.ndarray, sp.csr_matrix | None] | None = None
+        self._structure = self._build_structure()
+
+    # ---- structure
+
+    def _row_columns(self, obs: Observed, right: bool) -> np.ndarray:
+        """Column indices ``(m, width)`` of each observation's two residual rows."""
+        b, m = self.layout.blocks, len(obs)
+        parts = []
+
+        def block(name: str) -> np.ndarray:
+            s = b[name]
+            return np.broadcast_to(np.arange(s.start, s.stop), (m, s.stop - s.start))
+
+        if right:
+            parts += [block("he"), block("intr_r"), block("dist_r"), block("rl")]
+        else:
+            parts += [block("intr"), block("dist"), block("he")]
+        if self.data.target_points is not None:
+            parts.append(block("scene"))
+        else:
+            parts.append(b["scene"].start + 3 * obs.point[:, None] + np.arange(3))
+        if self.model.pose_sigma is not None:
+            parts.append(b["corr"].start + 6 * obs.view[:, None] + np.arange(6))
+        return np.concatenate(parts, axis=1)
+
+    def _build_structure(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """CSR ``indices`` and ``indptr`` of the Jacobian, and the number of rows."""
+        idx, counts = [], []
+        for obs, right in self._cameras():
+            cols = self._row_columns(obs, right)
+            idx.append(np.repeat(cols[:, None, :], 2, axis=1).ravel())
+            counts.append(np.full(2 * len(obs), cols.shape[1]))
+        if self.model.pose_sigma is not None:
+            c = self.layout.blocks["corr"]
+            idx.append(np.arange(c.start, c.stop))
+            counts.append(np.ones(c.stop - c.start, dtype=int))
+        counts_all = np.concatenate(counts)
+        indptr = np.concatenate([[0], np.cumsum(counts_all)])
+        return np.concatenate(idx).astype(np.int64), indptr.astype(np.int64), len(counts_all)
+
+    def _cameras(self) -> list[tuple[Observed, bool]]:
+        cams = [(self.data.left, False)]
+        if self.data.right is not None and self.model.right is not None:
+            cams.append((self.data.right, True))
+        return cams
+
+    def jac_sparsity(self) -> sp.csr_matrix:
+        """The Jacobian's structure as a 0/1 sparse matrix (``least_squares``'s
+        ``jac_sparsity`` for the finite-difference options)."""
+        indices, indptr, rows = self._structure
+        data = np.ones(len(indices))
+        return sp.csr_matrix((data, indices, indptr), shape=(rows, self.layout.size))
+
+    @property
+    def n_pixel_residuals(self) -> int:
+        return 2 * sum(len(obs) for obs, _ in self._cameras())
+
+    # ---- evaluation
+
+    def residuals(self, x: np.ndarray) -> np.ndarray:
+        return self._evaluate(x, with_jacobian=False)[0]
+
+    def jacobian(self, x: np.ndarray) -> sp.csr_matrix:
+        J = self._evaluate(x, with_jacobian=True)[1]
+        assert J is not None
+        return J
+
+    def _evaluate(
+        self, x: np.ndarray, with_jacobian: bool
+    ) -> tuple[np.ndarray, sp.csr_matrix | None]:
+        if (
+            self._cache_x is not None
+            and self._cache is not None
+            and np.array_equal(x, self._cache_x)
+            and (self._cache[1] is not None or not with_jacobian)
+        ):
+            return self._cache
+        out = self._compute(x, with_jacobian)
+        self._cache_x, self._cache = x.copy(), out
+        return out
+
+    def _compute(
+        self, x: np.ndarray, with_jacobian: bool
+    ) -> tuple[np.ndarray, sp.csr_matrix | None]:
+        data, model, ref, b = self.data, self.model, self.ref, self.layout.blocks
+        state = unpack(x, self.layout, ref)
+        n = data.n_views
+        T_tcp_base = np.linalg.inv(data.T_base_tcp)
+        if model.pose_sigma is not None:
+            assert state.corrections is not None
+            phi = state.corrections[:, :3]
+            R_corr = Rotation.from_rotvec(phi).as_matrix()
+            rho = state.corrections[:, 3:]
+        else:
+            R_corr, rho = np.tile(np.eye(3), (n, 1, 1)), np.zeros((n, 3))
+        X = state.scene_points_base(data)
+        R_ct, t_ct = state.R_camera_tcp, state.t_camera_tcp
+        # per view: x_camera = M_i X + m_i with M_i = R_ct R_corr_i R_tb_i
+        R_tb, t_tb = T_tcp_base[:, :3, :3], T_tcp_base[:, :3, 3]
+        M = R_ct @ R_corr @ R_tb
+
+        residual_parts, value_parts = [], []
+        for obs, right in self._cameras():
+            v, j = obs.view, obs.point
+            x_tcp = np.einsum("lab,lb->la", R_tb[v], X[j]) + t_tb[v]
+            y = np.einsum("lab,lb->la", R_corr[v], x_tcp) + rho[v]
+            x_cam = y @ R_ct.T + t_ct
+            if right:
+                assert state.right is not None and state.R_right_left is not None
+                assert state.t_right_left is not None and model.right is not None
+                cam, spec = state.right, model.right
+                x_eval = x_cam @ state.R_right_left.T + state.t_right_left
+            else:
+                cam, spec = state.camera, model.left
+                x_eval = x_cam
+            if not with_jacobian:
+                residual_parts.append((project(x_eval, cam.K, cam.dist) - obs.uv).ravel())
+                continue
+            proj = project_with_jacobians(x_eval, cam.K, cam.dist)
+            residual_parts.append((proj.uv - obs.uv).ravel())
+            # d pixels / d x_camera (through the right-from-left transform for the right camera)
+            Jx = proj.d_x @ state.R_right_left if right else proj.d_x  # (m, 2, 3)
+            cols = []
+            if right:
+                cols.append(self._hand_eye_columns(Jx, y, x))
+                cols += self._intrinsic_columns(proj, spec)
+                assert ref.R_right_left is not None
+                dR_rl = rotation_derivatives(x[b["rl"]][:3]) @ ref.R_right_left
+                d_w = np.einsum("kab,lb->lak", dR_rl, x_cam)
+                cols.append(np.concatenate([proj.d_x @ d_w, proj.d_x], axis=2))
+            else:
+                cols += self._intrinsic_columns(proj, spec)
+                cols.append(self._hand_eye_columns(Jx, y, x))
+            cols.append(self._scene_columns(Jx, M, obs, x))
+            if model.pose_sigma is not None:
+                assert state.corrections is not None
+                G = np.stack([rotation_derivatives(p) for p in state.corrections[:, :3]])
+                d_phi = np.einsum("ab,lkbc,lc->lak", R_ct, G[v], x_tcp)
+                cols.append(np.concatenate([Jx @ d_phi, Jx @ R_ct], axis=2))
+            value_parts.append(np.concatenate(cols, axis=2).ravel())
+        if model.pose_sigma is not None:
+            assert state.corrections is not None
+            w = self._prior_weights()
+            residual_parts.append(state.corrections.ravel() * w)
+            value_parts.append(w)
+        r = np.concatenate(residual_parts)
+        if not with_jacobian:
+            return r, None
+        indices, indptr, rows = self._structure
+        J = sp.csr_matrix(
+            (np.concatenate(value_parts), indices, indptr), shape=(rows, self.layout.size)
+        )
+        return r, J
+
+    def _prior_weights(self) -> np.ndarray:
+        assert self.model.pose_sigma is not None
+        s_rot, s_trans = self.model.pose_sigma
+        w = np.array([1 / s_rot] * 3 + [1 / s_trans] * 3) * self.model.prior_scale_px
+        return np.tile(w, self.data.n_views)
+
+    def _intrinsic_columns(self, proj: Any, spec: CameraSpec) -> list[np.ndarray]:
+        d = proj.d_intrinsics
+        if spec.fixed_intrinsics:
+            return [d[:, :, :0]]
+        cols = [d[:, :, 0] + (spec.aspect_ratio * d[:, :, 1] if spec.aspect_ratio else 0.0)]
+        if spec.aspect_ratio is None:
+            cols.append(d[:, :, 1])
+        cols += [d[:, :, 2], d[:, :, 3]]
+        if spec.estimate_skew:
+            cols.append(d[:, :, 4])
+        out = [np.stack(cols, axis=2)]
+        idx = [DIST_TERMS.index(t) for t in spec.dist_terms]
+        out.append(proj.d_dist[:, :, idx])
+        return out
+
+    def _hand_eye_columns(self, Jx: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+        w = x[self.layout.blocks["he"]][:3]
+        dR = rotation_derivatives(w) @ self.ref.R_camera_tcp  # (3, 3, 3), k first
+        d_w = np.einsum("kab,lb->lak", dR, y)  # (m, 3, 3)
+        return np.concatenate([Jx @ d_w, Jx], axis=2)
+
+    def _scene_columns(self, Jx: np.ndarray, M: np.ndarray, obs: Observed, x: np.ndarray):
+        JM = Jx @ M[obs.view]  # d px / d X_base, (m, 2, 3)
+        if self.data.target_points is None:
+            return JM
+        assert self.ref.R_base_target is not None
+        w = x[self.layout.blocks["scene"]][:3]
+        dR = rotation_derivatives(w) @ self.ref.R_base_target
+        d_w = np.einsum("kab,lb->lak", dR, self.data.target_points[obs.point])
+        return np.concatenate([JM @ d_w, JM], axis=2)
+
+
+def pixel_residuals(state: BAState, data: BAData, model: BAModel) -> np.ndarray:
+    """Reprojection residuals ``(m, 2)`` of ``state`` on every observation
+    (left, then right), robot-pose corrections included."""
+    ref = make_reference(state, model)
+    obj = Objective(data, model, ref)
+    return obj.residuals(pack(state, obj.layout, ref))[: obj.n_pixel_residuals].reshape(-1, 2)

@@ -1,0 +1,151 @@
+"""The perspective refinement as a solver method: :func:`solve_refine`.
+
+Closed form (:mod:`solver.refine.start`), then the bundle adjustment with the
+distortion model chosen (:mod:`solver.refine.distortion`), then the result
+document (:mod:`solver.refine.result`). Refuses with a verdict when the robot
+poses are missing or there are too few views or points.
+"""
+
+from __future__ import annotations
+
+from dataclasses import replace
+from typing import Any
+
+import numpy as np
+
+from solver.affine import Eq10Form
+from solver.observations import Observations
+from solver.refine import thresholds as rth
+from solver.refine.distortion import fit_model
+from solver.refine.initialise import (
+    collapsed_view,
+)
+from solver.refine.model import BAModel, CameraSpec, flatten_observations
+from solver.refine.optimiser import JacobianKind
+from solver.refine.result import refinement_result
+from solver.refine.start import initial_state, initial_state_stereo
+from solver.result import make_result
+
+
+def camera_spec(obs: Observations, right: bool = False) -> CameraSpec:
+    """What the priors allow to estimate: skew unless ``zero_skew``; fy tied to
+    fx when the aspect ratio is given."""
+    p = obs.priors
+    aspect = p.aspect_ratio_right if right else p.aspect_ratio
+    return CameraSpec(estimate_skew=not p.zero_skew, aspect_ratio=aspect)
+
+
+def pose_prior(robot_pose_sigma: tuple[float, float] | str | None) -> tuple[float, float] | None:
+    """``(rad, m)`` from ``(deg, mm)``; ``"default"`` uses the named defaults; ``None``
+    or ``"exact"`` treats the reported robot poses as exact."""
+    if robot_pose_sigma is None or robot_pose_sigma == "exact":
+        return None
+    if robot_pose_sigma == "default":
+        robot_pose_sigma = (rth.ROBOT_POSE_SIGMA_DEG, rth.ROBOT_POSE_SIGMA_MM)
+    if isinstance(robot_pose_sigma, str):
+        raise ValueError(
+            f"robot_pose_sigma: expected 'exact', 'default' or (deg, mm), got {robot_pose_sigma!r}"
+        )
+    deg, mm = robot_pose_sigma
+    if not (deg > 0 and mm > 0):
+        raise ValueError(f"robot_pose_sigma: expected two positive numbers, got {robot_pose_sigma}")
+    return float(np.radians(deg)), float(mm) / 1000.0
+
+
+def _refusal(
+    method: str, verdict: str, diag: dict[str, Any], warnings: list[str] | None = None
+) -> dict[str, Any]:
+    return make_result(method, verdict, warnings or [], diag)
+
+
+def exclude_collapsed_views(obs: Observations) -> tuple[Observations, list[dict[str, Any]]]:
+    """``obs`` with the points of collapsed views removed
+    (:func:`solver.refine.initialise.collapsed_view`: every point at one pixel, which no
+    camera explains), and the list of what was removed and why.
+
+    The views themselves stay (their robot poses, the view-1 TCP frame of the
+    points, the per-view diagnostics keep their indices); only their image
+    points go: of both cameras of a stereo rig when either collapses (seed
+    001's closed form pairs each left point with its right one).
+    """
+    views, excluded = [], []
+    for i, view in enumerate(obs.views):
+        left = collapsed_view(np.array(list(view.points.values()), dtype=float))
+        right = None
+        if view.points_right:
+            right = collapsed_view(np.array(list(view.points_right.values()), dtype=float))
+        for camera, why in (("left", left), ("right", right)):
+            if why is not None:
+                excluded.append({"view": i, "camera": camera, **why})
+        if left is not None or right is not None:
+            view = replace(view, points={}, points_right={} if obs.rig == "stereo" else None)
+        views.append(view)
+    if not excluded:
+        return obs, []
+    return replace(obs, views=tuple(views)), excluded
+
+
+def solve_refine(
+    obs: Observations,
+    init: str = "auto",
+    distortion: str = "auto",
+    robot_pose_sigma: tuple[float, float] | str | None = "default",
+    depth_m: float = 0.5,
+    robust: bool = True,
+    jacobian: JacobianKind = "analytic",
+    lsmr_tol: float = rth.LSMR_TOL,
+    eq10: Eq10Form = "substituted",
+    method_name: str = "refine",
+    max_nfev: int = rth.MAX_EVALUATIONS,
+    **stereo_options: Any,
+) -> dict[str, Any]:
+    """Closed form, then the bundle adjustment; a ``motioncal.result/1`` document.
+
+    ``init``: ``auto`` (seed 000's closed form, :mod:`solver.refine.initialise` where it
+    refuses), ``affine`` or ``initialise``. ``distortion``: a key of
+    :data:`DISTORTION_MODELS` or ``auto``. ``robot_pose_sigma``: ``"default"``
+    (per-view pose corrections with a Gaussian prior of the UR-level sigmas of
+    :mod:`solver.refine.thresholds`), ``(deg, mm)`` for other sigmas, or
+    ``None`` / ``"exact"`` to take the reported poses as exact. ``depth_m``: the
+    assumed scene depth that turns the affine magnification into a focal length;
+    ``eq10`` the form of seed 000's eq. (10) in the affine initialisation. A
+    stereo rig (with robot poses) starts from seed 001's closed form,
+    ``stereo_options`` (``formula``, ``F``) passed to it.
+    ``max_nfev``: evaluations per optimisation stage.
+    """
+    if stereo_options and obs.rig != "stereo":
+        raise ValueError(f"unknown option(s) for a mono rig: {sorted(stereo_options)}")
+    missing = [i for i, v in enumerate(obs.views) if v.tcp_pose is None]
+    if missing:
+        diag0 = {"missing": f"views{missing[:5]}.tcp_pose (the refinement needs the robot poses)"}
+        return _refusal(method_name, "missing_prior", diag0)
+    obs, excluded = exclude_collapsed_views(obs)
+    warnings = ["views_excluded"] if excluded else []
+    problem = flatten_observations(obs)
+    data = problem.data
+    diag: dict[str, Any] = {
+        "views": data.n_views,
+        "points": data.n_points,
+        "excluded_views": excluded,
+        "tcp_poses": [list(v.tcp_pose) for v in obs.views if v.tcp_pose is not None],
+    }
+    seen = len(np.unique(data.left.view))
+    diag["views_with_points"] = seen
+    if seen < rth.MIN_VIEWS_REFINE:
+        return _refusal(method_name, "insufficient_views", diag, warnings)
+    if data.n_points < rth.MIN_POINTS_REFINE:
+        return _refusal(method_name, "insufficient_points", diag, warnings)
+    if obs.rig == "stereo":
+        state, verdict, idiag = initial_state_stereo(obs, problem, **stereo_options)
+    else:
+        state, verdict, idiag = initial_state(obs, problem, init, depth_m, eq10)
+    diag["initialisation"] = idiag
+    if state is None:
+        return _refusal(method_name, verdict, diag, warnings)
+    right = camera_spec(obs, right=True) if obs.rig == "stereo" else None
+    model = BAModel(camera_spec(obs), right, pose_prior(robot_pose_sigma))
+    outcome, model, ddiag = fit_model(
+        data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev
+    )
+    diag["distortion_selection"] = ddiag
+    return refinement_result(method_name, obs, problem, outcome, model, diag, warnings)

@@ -1,0 +1,172 @@
+"""The refinement's uncertainty: the covariance ``sigma^2 (J^T J)^-1`` at the solution.
+
+``sigma^2`` is the residual variance; the scene points are eliminated by a
+Schur complement (their 3x3 blocks inverted one by one) so that the Jacobian
+is never densified. The robot motions leave no gauge freedom: the Fisher
+information is full rank (SEED_NOTES.md, "Refinement").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from solver.refine import thresholds as rth
+from solver.refine.optimiser import BAOutcome
+
+
+@dataclass
+class Uncertainty:
+    """Covariance of the non-point parameters, and 1-sigma of the scene points."""
+
+    names: list[str]  # of the non-point parameters
+    covariance: np.ndarray  # (g, g)
+    sigma_px: float  # residual standard deviation per coordinate
+    dof: int
+    condition: float  # of the column-normalised reduced information
+    weakest_direction: dict[str, float]  # largest components, normalised parameters
+    point_sigma_m: np.ndarray | None  # (k,) RMS 1-sigma position of each point
+    unavailable: str | None = None  # why there is no covariance (then all NaN)
+
+    def std(self, name: str) -> float:
+        """1-sigma of one parameter; NaN (``null`` in JSON) when unavailable."""
+        i = self.names.index(name)
+        v = float(self.covariance[i, i])
+        return float(np.sqrt(max(v, 0.0))) if np.isfinite(v) else float("nan")
+
+    def block(self, names: list[str]) -> np.ndarray:
+        idx = [self.names.index(n) for n in names]
+        return self.covariance[np.ix_(idx, idx)]
+
+
+def _invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses of the 3x3 point information blocks ``(k, 3, 3)``, and which
+    points they leave undetermined ``(k,)`` bool.
+
+    A block that is not finite, or whose condition exceeds
+    ``POINT_BLOCK_CONDITION_MAX`` (a point seen along one ray only, or driven
+    far away by a diverged fit), gets the pseudo-inverse (zero where not
+    finite): exact for a null direction, which carries no information on the
+    other parameters either (``J_p v = 0`` implies ``H_gp v = 0``).
+    """
+    finite = np.isfinite(blocks).all(axis=(1, 2))
+    safe = np.where(finite[:, None, None], blocks, 0.0)
+    sv = np.linalg.svd(safe, compute_uv=False)
+    good = finite & (sv[:, -1] > sv[:, 0] / rth.POINT_BLOCK_CONDITION_MAX)
+    C_inv = np.empty_like(safe)
+    C_inv[good] = np.linalg.inv(safe[good])
+    C_inv[~good] = np.linalg.pinv(safe[~good], hermitian=True)
+    return C_inv, ~good
+
+
+def information_reduced(J: sp.csr_matrix, point_mask: np.ndarray):
+    """``J^T J`` with the scene points eliminated (Schur complement).
+
+    Returns the reduced information ``S`` of the non-point parameters, and what
+    is needed for the points' marginals: ``H_gp`` (dense, g x 3k), the
+    inverted 3x3 point blocks ``(k, 3, 3)`` and the mask of undetermined
+    points ``(k,)`` (the last three ``None`` without points). Never raises on
+    a degenerate point block (:func:`_invert_point_blocks`); ``S`` may then
+    be ill-conditioned or, from a diverged fit, not finite.
+    """
+    H = (J.T @ J).tocsr()
+    g_idx = np.flatnonzero(~point_mask)
+    p_idx = np.flatnonzero(point_mask)
+    H_gg = H[g_idx][:, g_idx].toarray()
+    if len(p_idx) == 0:
+        return H_gg, None, None, None
+    H_gp = H[g_idx][:, p_idx].toarray()
+    H_pp = H[p_idx][:, p_idx].tocsr()
+    k = len(p_idx) // 3
+    blocks = np.empty((k, 3, 3))
+    for a in range(3):
+        for c in range(3):
+            # entry (3j + a, 3j + c) sits at index 3j + min(a, c) of diagonal c - a
+            blocks[:, a, c] = H_pp.diagonal(c - a)[min(a, c) :: 3][:k]
+    C_inv, undetermined = _invert_point_blocks(blocks)
+    with np.errstate(all="ignore"):
+        HC = np.einsum("gkb,kbc->gkc", H_gp.reshape(len(g_idx), k, 3), C_inv)
+        S = H_gg - HC.reshape(len(g_idx), -1) @ H_gp.T
+    return S, H_gp, C_inv, undetermined
+
+
+def information_problem(S: np.ndarray) -> str | None:
+    """Why the reduced information ``S`` gives no covariance, or ``None``:
+    entries that are not finite (a diverged fit: points at hundreds of metres,
+    whose Schur complement overflows), or a diagonal entry that is not positive
+    (a parameter with no information, or all of it cancelled by round-off)."""
+    if not np.all(np.isfinite(S)):
+        return "information matrix not finite"
+    if np.any(np.diag(S) <= 0):
+        return "information matrix has a non-positive diagonal entry"
+    return None
+
+
+def _weakest_direction(S: np.ndarray, names: list[str]) -> tuple[float, dict[str, float]]:
+    """Condition of the column-normalised ``S`` and its weakest eigenvector's
+    largest components (which parameters the data cannot tell apart).
+
+    An information matrix that :func:`information_problem` rejects, or whose
+    eigen-decomposition fails (LAPACK's "did not converge" on a matrix of
+    ~1e300 dynamic range), has an infinite condition; its weakest direction is
+    then the parameters without positive information (empty if none is known).
+    """
+    problem = information_problem(S)
+    if problem is not None:
+        d = np.diag(S)
+        bad = np.flatnonzero(~(np.isfinite(d) & (d > 0)))[:4]
+        return float("inf"), {names[i]: 1.0 for i in bad}
+    d = np.sqrt(np.diag(S))
+    with np.errstate(all="ignore"):
+        Sn = S / np.outer(d, d)
+    if not np.all(np.isfinite(Sn)):
+        return float("inf"), {}
+    try:
+        evals, evecs = np.linalg.eigh(Sn)
+    except np.linalg.LinAlgError:
+        return float("inf"), {}
+    cond = float(evals[-1] / evals[0]) if evals[0] > 0 else float("inf")
+    v = evecs[:, 0]
+    order = np.argsort(-np.abs(v))[:4]
+    return cond, {names[i]: float(v[i]) for i in order if abs(v[i]) > 0.1}
+
+
+def estimate_uncertainty(outcome: BAOutcome, sigma_px: float | None = None) -> Uncertainty:
+    """Covariance ``sigma^2 (J^T J)^-1`` at the solution.
+
+    ``sigma^2`` is the residual variance (RSS over the degrees of freedom)
+    unless ``sigma_px`` is given (the Cramer-Rao bound at a known noise).
+    Never raises: an information matrix that is not finite or not positive on
+    its diagonal (:func:`information_problem`), or singular, gives a NaN
+    covariance (``null`` sigmas in the result) with ``unavailable`` saying
+    why, and an infinite condition; undetermined points get an infinite sigma.
+    """
+    obj = outcome.objective
+    J = obj.jacobian(outcome.x)
+    r = obj.residuals(outcome.x)
+    mask = obj.layout.is_point_column()
+    S, H_gp, C_inv, undetermined = information_reduced(J, mask)
+    names = [n for n, m in zip(obj.layout.names, mask, strict=True) if not m]
+    dof = max(len(r) - obj.layout.size, 1)
+    sigma = float(np.sqrt(r @ r / dof)) if sigma_px is None else float(sigma_px)
+    cond, weakest = _weakest_direction(S, names)
+    unavailable = information_problem(S)
+    S_inv = np.full_like(S, np.nan)
+    if unavailable is None:
+        try:
+            S_inv = np.linalg.inv(S)
+        except np.linalg.LinAlgError:
+            unavailable = "information matrix singular"
+    cov = sigma**2 * S_inv
+    point_sigma = None
+    if H_gp is not None and C_inv is not None and undetermined is not None:
+        k = len(C_inv)
+        with np.errstate(all="ignore"):
+            B = np.einsum("kab,gkb->kag", C_inv, H_gp.reshape(len(names), k, 3))  # C^-1 H_pg
+            extra = np.einsum("kag,gh,kbh->kab", B, S_inv, B)
+            point_cov = sigma**2 * (C_inv + extra)
+            point_sigma = np.sqrt(np.clip(np.trace(point_cov, axis1=1, axis2=2), 0, None))
+        point_sigma[undetermined] = np.inf
+    return Uncertainty(names, cov, sigma, dof, cond, weakest, point_sigma, unavailable)
