@@ -191,7 +191,7 @@ DEFAULT_BLOCKS = (
 )
 """Two small boxes beside the pyramid, all inside the planner's default 5 cm scene
 ball: relief for the affine method (an affine shape far from rank 2,
-solver.thresholds.PLANAR_SINGULAR_RATIO), yet a depth range of ~6 % of a 0.5 m
+solver.affine.thresholds.PLANAR_SINGULAR_RATIO), yet a depth range of ~6 % of a 0.5 m
 viewing distance, where the affine model is fair (seed 000: 4 cm at 50 cm)."""
 
 TABLE_CONTRAST = 0.45

@@ -1,4 +1,4 @@
-"""The collineation H12 and seed 001's closed forms (solver/collineation.py), on exact algebra.
+"""The collineation H12 and seed 001's closed forms (solver/stereo/collineation.py), exact algebra.
 
 Projective reconstructions are built from the paper's own model: ``M ~ H_PE^-1 M_E``
 with ``H_PE = [[K^-1, 0], [a^T, lambda]]`` (Proposition 1, eq. (7)), so that

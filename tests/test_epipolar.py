@@ -1,4 +1,4 @@
-"""Epipolar geometry and the canonical projective frame (solver/epipolar.py), seed 001 step 1-2."""
+"""Epipolar geometry and the canonical frame (solver/stereo/epipolar.py), seed 001 steps 1-2."""
 
 from __future__ import annotations
 

@@ -1,4 +1,4 @@
-"""The general initialisation (solver/initialise.py): its linear pieces exact on
+"""The general initialisation (solver/refine/initialise.py): its linear pieces exact on
 zero-noise data, and the whole chain close enough to the truth for the
 refinement on planar and 3-D scenes."""
 

@@ -1,4 +1,4 @@
-"""The perspective refinement (solver/refine.py): analytic Jacobian, exactness on
+"""The perspective refinement (solver/refine/): analytic Jacobian, exactness on
 zero-noise scenes, the statistics of noisy ones, mismatches, robot pose errors,
 the verdicts."""
 

@@ -1,4 +1,4 @@
-"""Seed 001's stereo-rig closed form end to end (solver/stereo.py), against simulated truth."""
+"""Seed 001's stereo-rig closed form end to end (solver/stereo/), against simulated truth."""
 
 from __future__ import annotations
 

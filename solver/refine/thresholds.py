@@ -141,7 +141,7 @@ residuals. On exact data the measured noise is ~0 and the prior would vanish,
 leaving the common part of the corrections (which is a hand-eye change) free;
 0.05 px is below any real detector's noise (0.1-0.3 px for dots and corners)."""
 
-# ---- initialisation (solver/initialise.py) -----------------------------------------
+# ---- initialisation (initialise.py) -----------------------------------------
 
 NOMINAL_FOCAL_GRID = (0.5, 0.7, 0.9, 1.1, 1.4, 1.8, 2.4, 3.2)
 """Focal lengths tried by the general initialisation, in units of the image
