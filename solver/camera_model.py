@@ -14,7 +14,7 @@ For a camera-frame point ``x_camera = (x, y, z)``:
 - pixels ``u = fx xd + s yd + cx``, ``v = fy yd + cy`` (``K = [[fx, s, cx],
   [0, fy, cy], [0, 0, 1]]``, OpenCV's upper-triangular ``K``).
 
-Image ``v`` points down (OBSERVATIONS.md). The rotation derivative
+Image ``v`` points down (docs/conventions.md). The rotation derivative
 :func:`rotation_derivatives` is the closed form of Gallego and Yezzi, "A
 compact formula for the derivative of a 3-D rotation in exponential
 coordinates" (J. Math. Imaging Vis., 2015), eq. (9); rotations themselves are

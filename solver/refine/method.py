@@ -17,9 +17,7 @@ from solver.affine import Eq10Form
 from solver.observations import Observations
 from solver.refine import thresholds as rth
 from solver.refine.distortion import fit_model
-from solver.refine.initialise import (
-    collapsed_view,
-)
+from solver.refine.initialise import collapsed_view
 from solver.refine.model import BAModel, CameraSpec, flatten_observations
 from solver.refine.optimiser import JacobianKind
 from solver.refine.result import refinement_result

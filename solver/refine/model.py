@@ -13,7 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import RigidTransform, Rotation
 
 from solver.observations import Observations
 from solver.refine import thresholds as rth
@@ -121,10 +121,9 @@ def corrected_tcp_from_base(T_base_tcp: np.ndarray, corrections: np.ndarray | No
     T_tcp_base = np.linalg.inv(T_base_tcp)
     if corrections is None:
         return T_tcp_base
-    C = np.tile(np.eye(4), (len(T_base_tcp), 1, 1))
-    C[:, :3, :3] = Rotation.from_rotvec(corrections[:, :3]).as_matrix()
-    C[:, :3, 3] = corrections[:, 3:]
-    return C @ T_tcp_base
+    # C_i = (exp([phi_i]_x), rho_i): y = R(phi_i) x_tcp + rho_i
+    C = RigidTransform.from_components(corrections[:, 3:], Rotation.from_rotvec(corrections[:, :3]))
+    return C.as_matrix() @ T_tcp_base
 
 
 @dataclass(frozen=True)

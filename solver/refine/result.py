@@ -94,8 +94,6 @@ def _rigid_description(
 ) -> dict[str, Any]:
     rot = unc.block([f"{prefix}.w{a}" for a in "xyz"])
     tr = unc.block([f"{prefix}.t{a}" for a in "xyz"])
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, t
     return {
         R_name: R.tolist(),
         t_name: t.tolist(),

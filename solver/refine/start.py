@@ -13,9 +13,7 @@ from typing import Any
 import numpy as np
 
 from solver.affine import AffineSolution, Eq10Form, solve_affine_arrays
-from solver.camera_model import (
-    camera_matrix,
-)
+from solver.camera_model import camera_matrix
 from solver.observations import Observations, complete_tracks
 from solver.refine.initialise import (
     TrackedPoints,
