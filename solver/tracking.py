@@ -46,8 +46,8 @@ from scipy.spatial import cKDTree
 from scipy.spatial.transform import Rotation
 
 from solver.documents.observations import FORMAT
-from solver.epipolar import robust_fundamental
 from solver.poses import pose_to_matrix
+from solver.stereo.epipolar import robust_fundamental
 
 # ---- parameters (each with how it was chosen) --------------------------------
 

@@ -1,4 +1,4 @@
-"""Epipolar geometry and the canonical projective frame (solver/epipolar.py), seed 001 step 1-2."""
+"""Epipolar geometry and the canonical frame (solver/stereo/epipolar.py), seed 001 steps 1-2."""
 
 from __future__ import annotations
 
@@ -7,7 +7,8 @@ import pytest
 
 from sim_backend.stereo_rig import WIDE_BASELINE_M, seed001_scene
 from solver.documents.observations import parse_observations
-from solver.epipolar import (
+from solver.stereo import stereo_matches
+from solver.stereo.epipolar import (
     canonical_frame,
     eight_point,
     epipoles,
@@ -16,7 +17,6 @@ from solver.epipolar import (
     robust_fundamental,
     sampson_distance,
 )
-from solver.stereo import stereo_matches
 
 
 def _matches(seed: int, noise_px: float = 0.0, **kwargs):

@@ -1,0 +1,405 @@
+"""The optimisation of the refinement: the stages and the outlier handling.
+
+``scipy.optimize.least_squares`` (trust-region reflective) with the analytic
+sparse Jacobian, ``lsmr`` with ``atol = btol = 1e-12`` (SEED_NOTES.md), the
+linear loss first and, when any residual is beyond the outlier limit, Huber's
+loss (in its smooth, pseudo-Huber form, see ``thresholds.ROBUST_LOSS``) from
+that minimum, then a final linear fit without the mismatches it found. Small
+problems (a known target) use MINPACK's Levenberg-Marquardt, and IRLS for the
+robust loss.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+from typing import Any, Literal
+
+import numpy as np
+from scipy.optimize import least_squares
+
+from solver.camera_model import (
+    DIST_TERMS,
+    full_dist,
+)
+from solver.refine import thresholds as rth
+from solver.refine.jacobian import Objective, pixel_residuals
+from solver.refine.layout import make_reference, pack, unpack
+from solver.refine.model import BAData, BAModel, BAState, CameraSpec, CameraState, Observed
+
+JacobianKind = Literal["analytic", "2-point", "3-point"]
+
+
+@dataclass
+class StageReport:
+    loss: str
+    nfev: int
+    status: int
+    message: str
+    cost: float
+    rms_px: float
+    f_scale: float | None = None
+    observations: int = 0
+
+
+@dataclass
+class BAOutcome:
+    """The end of :func:`bundle_adjust`."""
+
+    state: BAState
+    x: np.ndarray
+    objective: Objective
+    converged: bool
+    stages: list[StageReport]
+    inlier_left: np.ndarray  # (m,) bool over data.left
+    inlier_right: np.ndarray | None
+    robust_sigma_px: float
+    data: BAData  # the inlier data of the last fit
+    point_index: np.ndarray  # original index of each scene point of ``data``
+    points_all: np.ndarray | None  # every original point (dropped ones from the robust stage)
+
+
+def _solve_stage(
+    objective: Objective,
+    x0: np.ndarray,
+    loss: str,
+    f_scale: float,
+    jacobian: JacobianKind,
+    lsmr_tol: float,
+    max_nfev: int,
+) -> tuple[np.ndarray, StageReport]:
+    tol = rth.STEP_TOL if loss == "linear" else rth.ROBUST_STEP_TOL
+    jac: Any = objective.jacobian if jacobian == "analytic" else jacobian
+    kwargs: dict[str, Any] = {}
+    if jacobian != "analytic":
+        kwargs["jac_sparsity"] = objective.jac_sparsity()
+    rows, cols = len(objective.residuals(x0)), objective.layout.size
+    small = cols <= rth.EXACT_SOLVER_MAX_PARAMS and rows * cols <= rth.EXACT_SOLVER_MAX_ENTRIES
+    if small and loss != "linear":
+        return _irls_stage(objective, x0, loss, f_scale, jacobian, tol, max_nfev)
+    if small:
+        # few unknowns (a known target): MINPACK's Levenberg-Marquardt, exact
+        # steps by its own QR (no threaded LAPACK, which a loaded machine stalls)
+        if jacobian == "analytic":
+            jac = lambda x: objective.jacobian(x).toarray()  # noqa: E731
+        kwargs = {}
+        method = "lm"
+    else:
+        kwargs.update(tr_solver="lsmr", tr_options={"atol": lsmr_tol, "btol": lsmr_tol})
+        kwargs.update(loss=loss, f_scale=f_scale)
+        method = "trf"
+    res = least_squares(
+        objective.residuals,
+        x0,
+        jac=jac,
+        method=method,
+        x_scale="jac",
+        ftol=tol,
+        xtol=tol,
+        gtol=tol,
+        max_nfev=max_nfev,
+        **kwargs,
+    )
+    r = objective.residuals(res.x)[: objective.n_pixel_residuals]
+    rms = float(np.sqrt(2 * np.mean(r**2))) if len(r) else 0.0  # per point, like OpenCV's
+    report = StageReport(
+        loss,
+        int(res.nfev),
+        int(res.status),
+        str(res.message),
+        float(res.cost),
+        rms,
+        f_scale if loss != "linear" else None,
+        objective.n_pixel_residuals // 2,
+    )
+    return res.x, report
+
+
+def _irls_stage(
+    objective: Objective,
+    x0: np.ndarray,
+    loss: str,
+    f_scale: float,
+    jacobian: JacobianKind,
+    tol: float,
+    max_nfev: int,
+) -> tuple[np.ndarray, StageReport]:
+    """The robust loss by iteratively re-weighted least squares, for small
+    problems: each round a weighted linear-loss fit (MINPACK ``lm``) with the
+    weights ``sqrt(rho'(z))``, ``z = (r / f_scale)^2``, of the previous round's
+    residuals; the fixed point is the robust loss's minimum. (scipy's trf
+    with a robust loss needs lsmr here, whose inexact steps crawl.)"""
+    if loss != "soft_l1":
+        raise ValueError(f"robust loss {loss!r}: only soft_l1 is implemented for small problems")
+    x = x0.copy()
+    nfev, status, message = 0, 0, "no round run"
+    w = np.ones(len(objective.residuals(x0)))
+    for _ in range(rth.IRLS_MAX_ROUNDS):
+        r = objective.residuals(x)
+        w_new = (1.0 + (r / f_scale) ** 2) ** -0.25  # sqrt(rho'(z)) of soft_l1
+        if nfev and np.max(np.abs(w_new - w)) < rth.IRLS_WEIGHT_TOL:
+            break
+        w = w_new
+        if jacobian == "analytic":
+            jac: Any = lambda y, w=w: objective.jacobian(y).multiply(w[:, None]).toarray()  # noqa: E731
+        else:
+            jac = jacobian
+        res = least_squares(
+            lambda y, w=w: w * objective.residuals(y),
+            x,
+            jac=jac,
+            method="lm",
+            x_scale="jac",
+            ftol=tol,
+            xtol=tol,
+            gtol=tol,
+            max_nfev=max(max_nfev - nfev, 1),
+        )
+        x, nfev, status, message = res.x, nfev + int(res.nfev), int(res.status), str(res.message)
+        if nfev >= max_nfev:
+            status = 0
+            break
+    r_all = objective.residuals(x)
+    z = (r_all / f_scale) ** 2
+    cost = float(0.5 * f_scale**2 * np.sum(2.0 * (np.sqrt(1.0 + z) - 1.0)))
+    r = r_all[: objective.n_pixel_residuals]
+    rms = float(np.sqrt(2 * np.mean(r**2))) if len(r) else 0.0
+    report = StageReport(
+        f"{loss} (IRLS)",
+        nfev,
+        status,
+        message,
+        cost,
+        rms,
+        f_scale,
+        objective.n_pixel_residuals // 2,
+    )
+    return x, report
+
+
+def robust_sigma(residual_px: np.ndarray) -> float:
+    """Pixel noise per coordinate from the median absolute residual (1.4826 MAD)."""
+    if residual_px.size == 0:
+        return 0.0
+    return float(1.4826 * np.median(np.abs(residual_px)))
+
+
+def conform(state: BAState, model: BAModel) -> BAState:
+    """``state`` with the distortion terms the model does not estimate set to zero."""
+
+    def zeroed(cam: CameraState, spec: CameraSpec) -> CameraState:
+        if spec.fixed_intrinsics:
+            return cam
+        keep = np.array([t in spec.dist_terms for t in DIST_TERMS])
+        return CameraState(cam.K, np.where(keep, full_dist(cam.dist), 0.0))
+
+    right = state.right
+    if right is not None and model.right is not None:
+        right = zeroed(right, model.right)
+    return replace(state, camera=zeroed(state.camera, model.left), right=right)
+
+
+def _outliers(r_px: np.ndarray, sigma: float) -> np.ndarray:
+    """Observations whose reprojection error is beyond ``OUTLIER_SIGMAS`` robust
+    sigmas and the absolute floor ``OUTLIER_MIN_PX``; ``(m,)`` bool."""
+    err = np.linalg.norm(r_px.reshape(-1, 2), axis=1)
+    return err > max(rth.OUTLIER_MIN_PX, rth.OUTLIER_SIGMAS * sigma)
+
+
+StageOptions = tuple[JacobianKind, float, int]
+"""``(jacobian, lsmr_tol, max_nfev)`` of every stage of one bundle adjustment."""
+
+
+def _prior_scale(
+    data: BAData, model: BAModel, initial: BAState, stages: list[StageReport], opts: StageOptions
+) -> tuple[BAModel, BAState, BAOutcome | None]:
+    """The robot-pose prior's pixel scale: the robust noise of the start when it comes
+    with corrections (e.g. from a known target's per-view poses), else of a first fit
+    with the poses exact (which becomes the start). Returns the model with that
+    scale, the start, and the outcome when that first fit failed (else ``None``)."""
+    if initial.corrections is not None:
+        r0 = pixel_residuals(initial, data, model)
+        model = replace(model, prior_scale_px=max(robust_sigma(r0), rth.PRIOR_PIXEL_SIGMA_FLOOR))
+        return model, initial, None
+    exact_model = replace(model, pose_sigma=None)
+    ref0 = make_reference(initial, exact_model)
+    obj0 = Objective(data, exact_model, ref0)
+    x0, rep = _solve_stage(obj0, pack(initial, obj0.layout, ref0), "linear", 1.0, *opts)
+    stages.append(rep)
+    sigma0 = robust_sigma(obj0.residuals(x0))
+    scale = max(sigma0, rth.PRIOR_PIXEL_SIGMA_FLOOR)
+    model = replace(model, prior_scale_px=scale)
+    initial = replace(unpack(x0, obj0.layout, ref0), corrections=np.zeros((data.n_views, 6)))
+    if rep.status <= 0:
+        failed = _outcome(obj0, x0, stages, data, np.ones(len(data.left), bool), sigma0, False)
+        return model, initial, failed
+    return model, initial, None
+
+
+def _refit_without_outliers(
+    data: BAData,
+    model: BAModel,
+    state: BAState,
+    inlier_left: np.ndarray,
+    inlier_right: np.ndarray | None,
+    stages: list[StageReport],
+    opts: StageOptions,
+) -> BAOutcome:
+    """The final linear fit without the mismatches the robust stage found (and the
+    points they leave with too few observations); the dropped points keep their
+    robust-stage estimate in ``points_all``."""
+    data_in, state_in, kept, inlier_left, inlier_right = _drop_outliers(
+        data, state, inlier_left, inlier_right
+    )
+    ref2 = make_reference(state_in, model)
+    objective2 = Objective(data_in, model, ref2)
+    x2, rep = _solve_stage(
+        objective2, pack(state_in, objective2.layout, ref2), "linear", 1.0, *opts
+    )
+    stages.append(rep)
+    sigma = robust_sigma(objective2.residuals(x2)[: objective2.n_pixel_residuals])
+    out = _outcome(
+        objective2, x2, stages, data_in, inlier_left, sigma, rep.status > 0, inlier_right
+    )
+    out.point_index = kept
+    if state.points_base is not None and out.state.points_base is not None:
+        points_all = state.points_base.copy()
+        points_all[kept] = out.state.points_base
+        out.points_all = points_all
+    return out
+
+
+def bundle_adjust(
+    data: BAData,
+    model: BAModel,
+    initial: BAState,
+    robust: bool = True,
+    jacobian: JacobianKind = "analytic",
+    lsmr_tol: float = rth.LSMR_TOL,
+    max_nfev: int = rth.MAX_EVALUATIONS,
+) -> BAOutcome:
+    """Linear loss; if any observation is beyond the outlier limit, the robust
+    (pseudo-Huber) loss from that minimum, then the linear loss again without the mismatches.
+
+    With a robot-pose prior, the prior's pixel scale is the robust noise of a
+    first fit with the poses exact (or of the start, when it comes with
+    corrections), so that the prior means what its sigmas say.
+    """
+    opts: StageOptions = (jacobian, lsmr_tol, max_nfev)
+    stages: list[StageReport] = []
+    initial = conform(initial, model)
+    if model.pose_sigma is not None:
+        model, initial, failed = _prior_scale(data, model, initial, stages, opts)
+        if failed is not None:
+            return failed
+
+    ref = make_reference(initial, model)
+    objective = Objective(data, model, ref)
+    x, rep = _solve_stage(objective, pack(initial, objective.layout, ref), "linear", 1.0, *opts)
+    stages.append(rep)
+    converged = rep.status > 0
+    n_left = len(data.left)
+    inlier_left = np.ones(n_left, dtype=bool)
+    inlier_right = None if data.right is None else np.ones(len(data.right), dtype=bool)
+    r_px = objective.residuals(x)[: objective.n_pixel_residuals]
+    sigma = robust_sigma(r_px)
+    suspects = _outliers(r_px, sigma)
+    if not converged or not robust or not suspects.any():
+        # no residual beyond the outlier limit: the linear minimum is the answer
+        # (the Huber stage would only re-weight a few Gaussian tail residuals)
+        return _outcome(objective, x, stages, data, inlier_left, sigma, converged, inlier_right)
+
+    f_scale = max(rth.HUBER_MIN_SCALE_PX, rth.HUBER_SCALE_SIGMAS * sigma)
+    x, rep = _solve_stage(objective, x, rth.ROBUST_LOSS, f_scale, *opts)
+    stages.append(rep)
+    converged = rep.status > 0
+    r_px = objective.residuals(x)[: objective.n_pixel_residuals]
+    sigma = robust_sigma(r_px)
+    inlier_all = ~_outliers(r_px, sigma)
+    inlier_left = inlier_all[:n_left]
+    if inlier_right is not None:
+        inlier_right = inlier_all[n_left:]
+    if inlier_all.all() or not converged:
+        return _outcome(objective, x, stages, data, inlier_left, sigma, converged, inlier_right)
+    state = unpack(x, objective.layout, ref)
+    return _refit_without_outliers(data, model, state, inlier_left, inlier_right, stages, opts)
+
+
+def _drop_outliers(
+    data: BAData, state: BAState, inlier_left: np.ndarray, inlier_right: np.ndarray | None
+):
+    """The data without the mismatched observations, and without the scene points
+    left with fewer than two inlier observations (their 3x3 information block
+    would be singular). Returns the reduced data and state, the kept points'
+    original indices, and the inlier masks (the dropped points' observations
+    cleared)."""
+    kept = np.arange(data.n_points)
+    if data.target_points is None:
+        counts = np.bincount(data.left.point[inlier_left], minlength=data.n_points)
+        if data.right is not None and inlier_right is not None:
+            counts += np.bincount(data.right.point[inlier_right], minlength=data.n_points)
+        keep_point = counts >= rth.MIN_VIEWS_PER_POINT
+        kept = np.flatnonzero(keep_point)
+        inlier_left = inlier_left & keep_point[data.left.point]
+        if data.right is not None and inlier_right is not None:
+            inlier_right = inlier_right & keep_point[data.right.point]
+    new_index = np.full(data.n_points, -1)
+    new_index[kept] = np.arange(len(kept))
+
+    def reduce(obs: Observed, mask: np.ndarray) -> Observed:
+        sub = obs.subset(mask)
+        return Observed(sub.uv, sub.view, new_index[sub.point])
+
+    data_in = replace(
+        data,
+        left=reduce(data.left, inlier_left),
+        right=None
+        if data.right is None or inlier_right is None
+        else reduce(data.right, inlier_right),
+        n_points=len(kept) if data.target_points is None else data.n_points,
+    )
+    state_in = state
+    if state.points_base is not None:
+        state_in = replace(state, points_base=state.points_base[kept])
+    return data_in, state_in, kept, inlier_left, inlier_right
+
+
+def _outcome(
+    objective: Objective,
+    x: np.ndarray,
+    stages: list[StageReport],
+    data: BAData,
+    inlier_left: np.ndarray,
+    sigma: float,
+    converged: bool,
+    inlier_right: np.ndarray | None = None,
+) -> BAOutcome:
+    state = unpack(x, objective.layout, objective.ref)
+    n_points = data.n_points
+    return BAOutcome(
+        state,
+        x,
+        objective,
+        converged,
+        stages,
+        inlier_left,
+        inlier_right,
+        sigma,
+        objective.data,
+        np.arange(n_points),
+        state.points_base,
+    )
+
+
+def inlier_mask(outcome: BAOutcome) -> np.ndarray:
+    parts = [outcome.inlier_left]
+    if outcome.inlier_right is not None:
+        parts.append(outcome.inlier_right)
+    return np.concatenate(parts)
+
+
+def full_state(outcome: BAOutcome) -> BAState:
+    """The outcome's state with every point of the data it was given (points the
+    robust stage dropped keep their last estimate)."""
+    if outcome.points_all is None:
+        return outcome.state
+    return replace(outcome.state, points_base=outcome.points_all)
