@@ -4,7 +4,8 @@ Routers per resource live in :mod:`service.api`; the store, the settings, the
 job manager and the solver pool are built by the app's lifespan and injected
 into routes (:mod:`service.api.deps`). Domain errors become HTTP answers here,
 in one place: a malformed observation document is a 422 naming the field
-path, a busy robot a 409, a solve over its timeout a 504, a part of
+path, a request for what the configuration does not offer or allow a 422
+naming its field, a busy robot a 409, a solve over its timeout a 504, a part of
 motioncal that is not installed a 503. OpenAPI at ``/openapi.json``, its
 pages at ``/docs``.
 """
@@ -24,7 +25,7 @@ from fastapi.responses import JSONResponse
 
 from service.api import calibrations, devices, health, plans, solve, web
 from service.api.deps import FiniteJSONResponse, Services
-from service.config import Settings
+from service.config import RefusedError, Settings
 from service.exports import ExportError
 from service.jobs import (
     JobManager,
@@ -60,6 +61,12 @@ async def _observation_error(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, ObservationError)
     item = {"loc": field_loc(exc.field), "msg": exc.reason, "type": "observation_error"}
     return _error(422, [{**item, "field": exc.field}])
+
+
+async def _refused(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, RefusedError)
+    item = {"loc": ["body", *exc.key], "msg": str(exc), "type": "value_error", "field": None}
+    return _error(422, [item])
 
 
 async def _request_invalid(request: Request, exc: Exception) -> JSONResponse:
@@ -104,10 +111,39 @@ def _openapi(app: FastAPI) -> Callable[[], dict[str, Any]]:
     return build
 
 
+ROUTERS = (
+    health.router,
+    solve.router,
+    plans.router,
+    calibrations.router,
+    devices.router,
+    web.media_router,
+    web.page_router,
+)
+ERROR_STATUS = (
+    (RobotBusyError, status.HTTP_409_CONFLICT),
+    (ExportError, status.HTTP_409_CONFLICT),
+    (SolveTimeoutError, status.HTTP_504_GATEWAY_TIMEOUT),
+    (SolverBusyError, status.HTTP_503_SERVICE_UNAVAILABLE),
+    (UnavailableError, status.HTTP_503_SERVICE_UNAVAILABLE),
+)
+"""Domain errors answered with their message alone, and the status of each."""
+
+
+def _add_error_handlers(app: FastAPI) -> None:
+    app.add_exception_handler(RequestValidationError, _request_invalid)
+    app.add_exception_handler(ObservationError, _observation_error)
+    app.add_exception_handler(RefusedError, _refused)
+    app.add_exception_handler(SolveFailedError, _solve_failed)
+    for exc_type, code in ERROR_STATUS:
+        app.add_exception_handler(exc_type, _status(code))
+
+
 def create_app(
     settings: Settings, store_factory: Callable[[Settings], Store] | None = None
 ) -> FastAPI:
-    """The application for ``settings`` (with its token already resolved).
+    """The application for ``settings`` (with its token already resolved), which its
+    routes are given as a dependency (:data:`service.api.deps.SettingsDep`).
 
     ``store_factory`` replaces the SQLite store (a server database, say).
     """
@@ -136,26 +172,8 @@ def create_app(
         lifespan=lifespan,
         max_body_size=settings.max_body_bytes,
     )
-    for router in (
-        health.router,
-        solve.router,
-        plans.router,
-        calibrations.router,
-        devices.router,
-        web.media_router,
-        web.page_router,
-    ):
+    for router in ROUTERS:
         app.include_router(router)
-    app.add_exception_handler(RequestValidationError, _request_invalid)
-    app.add_exception_handler(ObservationError, _observation_error)
-    app.add_exception_handler(SolveFailedError, _solve_failed)
-    for exc_type, code in (
-        (RobotBusyError, status.HTTP_409_CONFLICT),
-        (ExportError, status.HTTP_409_CONFLICT),
-        (SolveTimeoutError, status.HTTP_504_GATEWAY_TIMEOUT),
-        (SolverBusyError, status.HTTP_503_SERVICE_UNAVAILABLE),
-        (UnavailableError, status.HTTP_503_SERVICE_UNAVAILABLE),
-    ):
-        app.add_exception_handler(exc_type, _status(code))
+    _add_error_handlers(app)
     app.openapi = _openapi(app)  # type: ignore[method-assign]
     return app

@@ -13,9 +13,10 @@ from __future__ import annotations
 import hmac
 from typing import Annotated
 
-from fastapi import Depends, HTTPException, Request, status
+from fastapi import Depends, HTTPException, status
 from fastapi.security import HTTPAuthorizationCredentials, HTTPBearer
 
+from service.api.deps import SettingsDep
 from service.config import Settings
 
 bearer = HTTPBearer(
@@ -24,10 +25,6 @@ bearer = HTTPBearer(
     description="The service token (configuration, MOTIONCAL_TOKEN, or printed on first start).",
 )
 Credentials = Annotated[HTTPAuthorizationCredentials | None, Depends(bearer)]
-
-
-def _settings(request: Request) -> Settings:
-    return request.app.state.services.settings
 
 
 def _refuse(message: str) -> HTTPException:
@@ -47,13 +44,12 @@ def check_token(settings: Settings, credentials: HTTPAuthorizationCredentials | 
         raise _refuse("invalid token")
 
 
-def require_token(request: Request, credentials: Credentials) -> None:
+def require_token(settings: SettingsDep, credentials: Credentials) -> None:
     """Dependency of every endpoint that writes or moves hardware."""
-    check_token(_settings(request), credentials)
+    check_token(settings, credentials)
 
 
-def require_read(request: Request, credentials: Credentials) -> None:
+def require_read(settings: SettingsDep, credentials: Credentials) -> None:
     """Dependency of read-only endpoints: the token unless reads are open."""
-    settings = _settings(request)
     if not settings.open_reads:
         check_token(settings, credentials)

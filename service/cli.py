@@ -8,20 +8,12 @@ input (message on stderr, no traceback), 3 a verdict other than ``ok``.
 from __future__ import annotations
 
 import argparse
-import importlib
 import sys
 
-COMMAND_MODULES = [
-    "service.commands.solve",
-    "service.commands.demo",
-    "service.commands.calibrate",
-    "service.commands.serve",
-    "service.commands.export",
-    "service.commands.config",
-    "service.commands.plan",
-    "service.commands.sim",
-    "service.commands.report",
-]
+from service.commands import calibrate, config, demo, export, plan, report, serve, sim, solve
+
+COMMANDS = (solve, demo, calibrate, serve, export, config, plan, sim, report)
+"""The subcommand modules, in the order ``motioncal --help`` lists them."""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -30,8 +22,8 @@ def build_parser() -> argparse.ArgumentParser:
         description="Calibrate a robot-mounted camera from known robot motions.",
     )
     sub = parser.add_subparsers(dest="command", required=True)
-    for name in COMMAND_MODULES:
-        importlib.import_module(name).register(sub)
+    for command in COMMANDS:
+        command.register(sub)
     return parser
 
 

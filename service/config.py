@@ -18,7 +18,7 @@ Layout of the file (every key optional)::
     solve_workers = 1           # solver worker processes (0: solve in a thread, no kill)
     device_probe_timeout_s = 3.0
 
-    [motion]                    # drivers.interfaces.MotionLimits, applied to every routine
+    [motion]                    # MotionLimits, applied to every routine
     max_speed = 0.1
     max_acceleration = 0.5
     workspace_min = [-0.9, -0.9, -0.2]
@@ -35,21 +35,29 @@ Every scalar key can be overridden by ``MOTIONCAL_<KEY>`` (``MOTIONCAL_PORT``,
 ``MOTIONCAL_TOKEN``, ``MOTIONCAL_OPEN_READS``...); ``MOTIONCAL_CONFIG`` names
 the file. Clients name configured devices; no endpoint takes a device URL,
 a path or a command from the client.
+
+Every setting is declared once, as a field of :class:`Settings`: its type and
+default are the field's, its file table, its bound and its command-line flag
+(``motioncal serve``) the field's :class:`Setting`. :func:`load_settings` is the
+only reader of the file and the environment; the app gets the result injected
+(``service.api.deps``) and nothing reads a setting from a global.
 """
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import os
 import secrets
 import tomllib
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 from drivers.interfaces import MotionLimits
+from planner.kinematics import UR_MODELS
 
 ENV_PREFIX = "MOTIONCAL_"
 CONFIG_ENV = "MOTIONCAL_CONFIG"
@@ -62,6 +70,15 @@ class ConfigError(ValueError):
     """A configuration value that cannot be used; the message names the key and its source."""
 
 
+class RefusedError(ValueError):
+    """A request that asks for what the configuration does not offer or allow;
+    ``key`` is the path of the request's field (the HTTP app answers 422 naming it)."""
+
+    def __init__(self, key: tuple[str, ...], message: str) -> None:
+        super().__init__(message)
+        self.key = key
+
+
 @dataclass(frozen=True)
 class Device:
     """A configured robot or camera: its name (what clients ask for) and its registry URL."""
@@ -71,36 +88,105 @@ class Device:
     model: str | None = None  # robots: the UR model the planner uses
 
 
-def default_data_dir() -> Path:
-    base = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+def default_data_dir(env: Mapping[str, str] | None = None) -> Path:
+    env = os.environ if env is None else env
+    base = env.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
     return Path(base) / "motioncal"
+
+
+@dataclass(frozen=True)
+class Setting:
+    """The declaration of one scalar setting, beside its type and default (the field's).
+
+    Its value comes from the file's ``[section]`` table, the environment variable
+    ``MOTIONCAL_<NAME>``, or (``flag``) the command-line flag ``--<name>``, each
+    overriding the one before. Integers are counts (>= 0) and floats durations or
+    rates (> 0, finite); ``maximum`` bounds an integer further."""
+
+    section: str
+    help: str
+    maximum: int | None = None
+    flag: bool = False
+
+    def env_var(self, name: str) -> str:
+        return ENV_PREFIX + name.upper()
+
+
+def _declare(section: str, help: str, **spec: Any) -> dict[str, Setting]:
+    """A Settings field's metadata: its :class:`Setting`."""
+    return {"setting": Setting(section, help, **spec)}
 
 
 @dataclass(frozen=True)
 class Settings:
     """The effective configuration (file, then environment, then command-line flags)."""
 
-    host: str = "127.0.0.1"
-    port: int = 8321
-    data_dir: Path = field(default_factory=default_data_dir)
-    token: str | None = None
+    host: str = field(default="127.0.0.1", metadata=_declare("server", "bind address", flag=True))
+    port: int = field(
+        default=8321, metadata=_declare("server", "port", maximum=MAX_PORT, flag=True)
+    )
+    data_dir: Path = field(
+        default_factory=default_data_dir,
+        metadata=_declare("server", "where jobs and the database are kept", flag=True),
+    )
+    token: str | None = field(
+        default=None, metadata=_declare("auth", "the bearer token every write needs")
+    )
+    open_reads: bool = field(default=False, metadata=_declare("auth", "GET endpoints are open"))
+    max_body_bytes: int = field(
+        default=8 * 1024 * 1024, metadata=_declare("limits", "request bodies over this: 413")
+    )
+    max_points: int = field(
+        default=500_000, metadata=_declare("limits", "image points per solve over this: 413")
+    )
+    solve_timeout_s: float = field(
+        default=60.0, metadata=_declare("limits", "a solve that takes longer: 504")
+    )
+    solve_workers: int = field(
+        default=1, metadata=_declare("limits", "solver processes (0: a thread, no kill)")
+    )
+    device_probe_timeout_s: float = field(
+        default=3.0, metadata=_declare("limits", "how long GET /v1/devices waits for one")
+    )
     token_source: str = "unset"  # "env", "config", "file", "generated", "unset"
-    open_reads: bool = False
-    max_body_bytes: int = 8 * 1024 * 1024
-    max_points: int = 500_000
-    solve_timeout_s: float = 60.0
-    solve_workers: int = 1
-    device_probe_timeout_s: float = 3.0
     motion: MotionLimits = field(default_factory=MotionLimits)
     robots: tuple[Device, ...] = (Device("sim", "sim", "ur5e"),)
     cameras: tuple[Device, ...] = (Device("sim", "sim"),)
     config_file: Path | None = None
+
+    def __post_init__(self) -> None:
+        for name, spec in SETTINGS.items():
+            _check_bound(name, spec, getattr(self, name))
 
     def robot(self, name: str) -> Device | None:
         return next((d for d in self.robots if d.name == name), None)
 
     def camera(self, name: str) -> Device | None:
         return next((d for d in self.cameras if d.name == name), None)
+
+    def device(self, kind: Literal["robot", "camera"], name: str | None) -> Device:
+        """The configured robot or camera ``name`` (the first one when ``None``);
+        :class:`RefusedError` otherwise."""
+        devices = self.robots if kind == "robot" else self.cameras
+        if not devices:
+            raise RefusedError((kind,), f"no {kind} is configured")
+        found = (self.robot(name) if kind == "robot" else self.camera(name)) if name else devices[0]
+        if found is None:
+            known = [d.name for d in devices]
+            raise RefusedError((kind,), f"no configured {kind} {name!r} (configured: {known})")
+        return found
+
+    def capped_motion(self, speed: float | None, acceleration: float | None) -> tuple[float, float]:
+        """The speed and acceleration a routine moves at: the ones asked for, else the
+        configured caps; :class:`RefusedError` for one over its cap."""
+        caps = self.motion
+        for name, value, cap in (
+            ("speed", speed, caps.max_speed),
+            ("acceleration", acceleration, caps.max_acceleration),
+        ):
+            if value is not None and value > cap:
+                raise RefusedError((name,), f"{value} is over the configured cap {cap}")
+        return speed or caps.max_speed, acceleration or caps.max_acceleration
 
     @property
     def db_path(self) -> Path:
@@ -112,7 +198,7 @@ class Settings:
 
     def redacted(self) -> dict[str, Any]:
         """The configuration as a JSON-ready dict, the token replaced by a marker."""
-        doc = {
+        return {
             "config_file": None if self.config_file is None else str(self.config_file),
             "server": {"host": self.host, "port": self.port, "data_dir": str(self.data_dir)},
             "auth": {
@@ -120,7 +206,7 @@ class Settings:
                 "token_source": self.token_source,
                 "open_reads": self.open_reads,
             },
-            "limits": {k: getattr(self, k) for k in _SECTIONS["limits"]},
+            "limits": {k: getattr(self, k) for k in SECTIONS["limits"]},
             "motion": {
                 k: list(v) if isinstance(v, tuple) else v
                 for k, v in dataclasses.asdict(self.motion).items()
@@ -128,71 +214,94 @@ class Settings:
             "robots": {d.name: {"url": d.url, "model": d.model} for d in self.robots},
             "cameras": {d.name: {"url": d.url} for d in self.cameras},
         }
-        return doc
 
 
-# section -> the Settings fields it holds (scalars, overridable from the environment)
-_SECTIONS: dict[str, tuple[str, ...]] = {
-    "server": ("host", "port", "data_dir"),
-    "auth": ("token", "open_reads"),
-    "limits": (
-        "max_body_bytes",
-        "max_points",
-        "solve_timeout_s",
-        "solve_workers",
-        "device_probe_timeout_s",
-    ),
+SETTINGS: dict[str, Setting] = {
+    f.name: f.metadata["setting"] for f in dataclasses.fields(Settings) if "setting" in f.metadata
 }
-_FIELD_TYPES = {f.name: f.type for f in dataclasses.fields(Settings)}
-_ROBOT_MODELS = ("ur3e", "ur5e", "ur10e", "ur16e")
+"""Every scalar setting by name, in the order of the file's tables."""
+SECTIONS: dict[str, tuple[str, ...]] = {}
+for _name, _spec in SETTINGS.items():
+    SECTIONS[_spec.section] = (*SECTIONS.get(_spec.section, ()), _name)
+_KIND = {f.name: str(f.type).removesuffix(" | None") for f in dataclasses.fields(Settings)}
 
 
-def _coerce(name: str, value: Any, where: str) -> Any:
-    """A file or environment value to the type of Settings field ``name``."""
-    kind = _FIELD_TYPES[name]
-    from_env = isinstance(value, str) and where.startswith("env ")
-    try:
-        if kind == "bool":
-            if from_env:
-                low = value.strip().lower()
-                if low not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
-                    raise ValueError
-                return low in ("1", "true", "yes", "on")
-            if not isinstance(value, bool):
-                raise ValueError
-            return value
-        if kind == "int":
-            if isinstance(value, bool):
-                raise ValueError
-            number = int(value) if from_env or isinstance(value, int) else None
-            if number is None or number < 0:
-                raise ValueError
-            return number
-        if kind == "float":
-            if isinstance(value, bool):
-                raise ValueError
-            number = float(value)
-            if not math.isfinite(number) or number <= 0:
-                raise ValueError
-            return number
-        if kind == "Path":
-            if not isinstance(value, str) or not value:
-                raise ValueError
-            return Path(value).expanduser()
-        if not isinstance(value, str) or not value:
+# --------------------------------------------------------------------------- values
+
+
+def _parse_bool(value: Any, from_env: bool) -> bool:
+    if from_env:
+        low = value.strip().lower()
+        if low not in ("1", "0", "true", "false", "yes", "no", "on", "off"):
             raise ValueError
-        return value
+        return low in ("1", "true", "yes", "on")
+    if not isinstance(value, bool):
+        raise ValueError
+    return value
+
+
+def _parse_int(value: Any, from_env: bool) -> int:
+    if isinstance(value, bool):
+        raise ValueError
+    number = int(value) if from_env or isinstance(value, int) else None
+    if number is None or number < 0:
+        raise ValueError
+    return number
+
+
+def _parse_float(value: Any, from_env: bool) -> float:
+    if isinstance(value, bool):
+        raise ValueError
+    number = float(value)
+    if not math.isfinite(number) or number <= 0:
+        raise ValueError
+    return number
+
+
+def _parse_path(value: Any, from_env: bool) -> Path:
+    if not isinstance(value, str) or not value:
+        raise ValueError
+    return Path(value).expanduser()
+
+
+def _parse_str(value: Any, from_env: bool) -> str:
+    if not isinstance(value, str) or not value:
+        raise ValueError
+    return value
+
+
+# type -> (a file or environment value to that type, what it expects)
+_PARSERS: dict[str, tuple[Callable[[Any, bool], Any], str]] = {
+    "bool": (_parse_bool, "true or false"),
+    "int": (_parse_int, "a non-negative integer"),
+    "float": (_parse_float, "a positive number"),
+    "Path": (_parse_path, "a directory path"),
+    "str": (_parse_str, "a non-empty string"),
+}
+
+
+def _coerce(kind: str, value: Any, where: str) -> Any:
+    """A file or environment value (``where`` says which) to type ``kind``."""
+    parse, expected = _PARSERS[kind]
+    try:
+        return parse(value, where.startswith("env ") and isinstance(value, str))
     except (TypeError, ValueError):
-        raise ConfigError(f"{where}: expected {_describe(kind)}, got {value!r}") from None
+        raise ConfigError(f"{where}: expected {expected}, got {value!r}") from None
 
 
-def _describe(kind: str) -> str:
-    return {
-        "bool": "true or false",
-        "int": "a non-negative integer",
-        "float": "a positive number",
-        "Path": "a directory path",
-    }.get(kind, "a non-empty string")
+def _check_bound(name: str, spec: Setting, value: Any) -> None:
+    """Refuse a number outside its setting's bound, however it was given."""
+    kind = _KIND[name]
+    if kind not in ("int", "float") or value is None:
+        return
+    low_ok = value >= 0 if kind == "int" else math.isfinite(value) and value > 0
+    if spec.maximum is not None and not (low_ok and value <= spec.maximum):
+        raise ConfigError(f"{name}: expected 0..{spec.maximum}, got {value}")
+    if not low_ok:
+        raise ConfigError(f"{name}: expected {_PARSERS[kind][1]}, got {value!r}")
+
+
+# --------------------------------------------------------------------------- sources
 
 
 def _devices(raw: Any, section: str, robots: bool) -> tuple[Device, ...]:
@@ -209,13 +318,14 @@ def _devices(raw: Any, section: str, robots: bool) -> tuple[Device, ...]:
         if unknown:
             raise ConfigError(f"{where}.{unknown[0]}: unknown key")
         model = entry.get("model", "ur5e") if robots else None
-        if robots and model not in _ROBOT_MODELS:
-            raise ConfigError(f"{where}.model: expected one of {list(_ROBOT_MODELS)}")
+        if robots and model not in UR_MODELS:
+            raise ConfigError(f"{where}.model: expected one of {list(UR_MODELS)}")
         devices.append(Device(name, entry["url"], model))
     return tuple(devices)
 
 
 def _motion(raw: Any) -> MotionLimits:
+    """The ``[motion]`` table: MotionLimits' positive numbers and 3-vectors (base frame, m)."""
     if not isinstance(raw, dict):
         raise ConfigError("[motion]: expected a table")
     defaults = MotionLimits()
@@ -233,8 +343,48 @@ def _motion(raw: Any) -> MotionLimits:
                 raise ConfigError(f"{where}: expected 3 numbers, got {value!r}")
             values[key] = tuple(float(x) for x in value)
         else:
-            values[key] = _coerce("solve_timeout_s", value, where)  # a positive float, as that one
-    return MotionLimits(**{**dataclasses.asdict(defaults), **values})
+            values[key] = _coerce("float", value, where)
+    return dataclasses.replace(defaults, **values)
+
+
+def _from_file(path: Path) -> dict[str, Any]:
+    """The Settings fields the TOML file at ``path`` sets."""
+    try:
+        raw = tomllib.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    values: dict[str, Any] = {"config_file": path}
+    for section, content in raw.items():
+        if section in SECTIONS:
+            if not isinstance(content, dict):
+                raise ConfigError(f"{path}: [{section}]: expected a table")
+            for key, value in content.items():
+                if key not in SECTIONS[section]:
+                    raise ConfigError(f"{path}: [{section}].{key}: unknown key")
+                values[key] = _coerce(_KIND[key], value, f"{path}: [{section}].{key}")
+        elif section == "motion":
+            values["motion"] = _motion(content)
+        elif section in ("robots", "cameras"):
+            values[section] = _devices(content, section, section == "robots")
+        else:
+            raise ConfigError(f"{path}: [{section}]: unknown section")
+    if "token" in values:
+        values["token_source"] = "config"
+    return values
+
+
+def _from_env(env: Mapping[str, str]) -> dict[str, Any]:
+    """The Settings fields the ``MOTIONCAL_*`` variables set (empty ones do not)."""
+    values: dict[str, Any] = {}
+    for name, spec in SETTINGS.items():
+        var = spec.env_var(name)
+        if env.get(var):
+            values[name] = _coerce(_KIND[name], env[var], f"env {var}")
+            if name == "token":
+                values["token_source"] = "env"
+    return values
 
 
 def load_settings(
@@ -244,48 +394,36 @@ def load_settings(
 ) -> Settings:
     """Settings from the TOML file (``path``, else ``$MOTIONCAL_CONFIG``, else none),
     then the ``MOTIONCAL_*`` environment variables, then ``overrides`` (command-line
-    flags; ``None`` values are ignored)."""
+    flags; ``None`` values are ignored). The one place that reads either source."""
     env = os.environ if env is None else env
     path = path or env.get(CONFIG_ENV) or None
-    values: dict[str, Any] = {}
+    values: dict[str, Any] = {"data_dir": default_data_dir(env)}
     if path is not None:
-        path = Path(path).expanduser()
-        try:
-            raw = tomllib.loads(path.read_text(encoding="utf-8"))
-        except OSError as exc:
-            raise ConfigError(f"{path}: cannot read: {exc.strerror}") from None
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{path}: not valid TOML: {exc}") from None
-        values["config_file"] = path
-        for section, content in raw.items():
-            if section in _SECTIONS:
-                if not isinstance(content, dict):
-                    raise ConfigError(f"{path}: [{section}]: expected a table")
-                for key, value in content.items():
-                    if key not in _SECTIONS[section]:
-                        raise ConfigError(f"{path}: [{section}].{key}: unknown key")
-                    values[key] = _coerce(key, value, f"{path}: [{section}].{key}")
-            elif section == "motion":
-                values["motion"] = _motion(content)
-            elif section in ("robots", "cameras"):
-                values[section] = _devices(content, section, section == "robots")
-            else:
-                raise ConfigError(f"{path}: [{section}]: unknown section")
-        if "token" in values:
-            values["token_source"] = "config"
-    for keys in _SECTIONS.values():
-        for key in keys:
-            name = ENV_PREFIX + key.upper()
-            if env.get(name):
-                values[key] = _coerce(key, env[name], f"env {name}")
-                if key == "token":
-                    values["token_source"] = "env"
+        values.update(_from_file(Path(path).expanduser()))
+    values.update(_from_env(env))
     for key, value in overrides.items():
         if value is not None:
-            values[key] = Path(value).expanduser() if key == "data_dir" else value
-    if not 0 <= values.get("port", 0) <= MAX_PORT:
-        raise ConfigError(f"port: expected 0..{MAX_PORT}, got {values['port']}")
+            values[key] = Path(value).expanduser() if _KIND.get(key) == "Path" else value
     return Settings(**values)
+
+
+def add_flags(parser: argparse.ArgumentParser) -> None:
+    """The command-line flags of the settings that have one (``--host``, ``--port``...)."""
+    for f in dataclasses.fields(Settings):
+        spec = f.metadata.get("setting")
+        if spec is None or not spec.flag:
+            continue
+        default = "" if f.default is dataclasses.MISSING else f" (default {f.default})"
+        parser.add_argument(
+            "--" + f.name.replace("_", "-"),
+            type=int if _KIND[f.name] == "int" else str,
+            help=spec.help + default,
+        )
+
+
+def flag_values(args: argparse.Namespace) -> dict[str, Any]:
+    """The settings given on the command line (flags from :func:`add_flags`)."""
+    return {name: getattr(args, name) for name, spec in SETTINGS.items() if spec.flag}
 
 
 def with_saved_token(settings: Settings) -> Settings:

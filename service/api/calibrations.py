@@ -1,7 +1,7 @@
 """``/v1/calibrations``: start a routine (202 + job id), follow it, cancel it, export it.
 
-Clients name configured devices (``Settings.robots`` / ``cameras``); motion
-limits come from the configuration only. A second routine on a busy robot is
+Clients name configured devices (``Settings.device``); motion limits come
+from the configuration only (``Settings.capped_motion``). A second routine on a busy robot is
 a 409 (the store's unique index decides, atomically).
 """
 
@@ -9,16 +9,16 @@ from __future__ import annotations
 
 import asyncio
 from collections.abc import AsyncIterator
-from typing import Annotated, Literal
+from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Response, status
 from fastapi.responses import JSONResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 
 from service import exports
-from service.api.deps import JobDep, ServicesDep, unprocessable
+from service.api.deps import JobDep, ServicesDep
 from service.auth import require_read, require_token
-from service.config import Device, Settings
+from service.config import RefusedError, Settings
 from service.jobs import RoutineSpec
 from service.models import (
     CalibrationRequest,
@@ -37,45 +37,36 @@ SSE_POLL_S = 0.1
 FrameName = Annotated[str, Query(pattern=exports.FRAME_NAME.pattern)]
 
 
-def _device(devices: tuple[Device, ...], name: str | None, what: str) -> Device:
-    if not devices:
-        raise unprocessable(["body", what], f"no {what} is configured")
-    found = next((d for d in devices if d.name == name), None) if name else devices[0]
-    if found is None:
-        known = [d.name for d in devices]
-        raise unprocessable(["body", what], f"no configured {what} {name!r} (configured: {known})")
-    return found
-
-
 def routine_spec(body: CalibrationRequest, settings: Settings) -> RoutineSpec:
-    """The job to run, with devices resolved and the motion caps enforced (422 otherwise)."""
-    caps = settings.motion
-    for name, value, cap in (
-        ("speed", body.speed, caps.max_speed),
-        ("acceleration", body.acceleration, caps.max_acceleration),
-    ):
-        if value is not None and value > cap:
-            raise unprocessable(["body", name], f"{value} is over the configured cap {cap}")
+    """The job to run: devices and motion caps from the configuration
+    (:class:`RefusedError`, a 422, names what it does not allow)."""
+    speed, acceleration = settings.capped_motion(body.speed, body.acceleration)
     if body.plan.limits is not None:
-        raise unprocessable(
-            ["body", "plan", "limits"], "motion limits come from the service's configuration"
+        raise RefusedError(
+            ("plan", "limits"), "motion limits come from the service's configuration"
         )
-    robot = _device(settings.robots, body.robot, "robot")
+    robot = settings.device("robot", body.robot)
     if "robot" in body.plan.model_fields_set and body.plan.robot != robot.model:
-        raise unprocessable(
-            ["body", "plan", "robot"], f"robot {robot.name!r} is configured as a {robot.model}"
+        raise RefusedError(
+            ("plan", "robot"), f"robot {robot.name!r} is configured as a {robot.model}"
         )
     return RoutineSpec(
         robot=robot,
-        camera=_device(settings.cameras, body.camera, "camera"),
+        camera=settings.device("camera", body.camera),
         method=body.method,
         dry_run=body.dry_run,
-        speed=body.speed or caps.max_speed,
-        acceleration=body.acceleration or caps.max_acceleration,
+        speed=speed,
+        acceleration=acceleration,
         start_pose=body.start_pose,
         poses=body.poses,
         plan_overrides=body.plan.plan_request_fields(only_set=True),
     )
+
+
+def _image_size(observations: dict[str, Any] | None) -> tuple[int, int] | None:
+    """The job's image size (width, height) from its observations, if it has any."""
+    size = (observations or {}).get("image_size")
+    return None if size is None else (int(size[0]), int(size[1]))
 
 
 @router.post(
@@ -185,12 +176,10 @@ def export_calibration(
     result = services.store.get_result(job.id)
     if result is None:
         raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} has no result")
-    obs = services.store.get_observations(job.id) or {}
-    size = obs.get("image_size")
     out = exports.export(
         format,
         result,
-        None if size is None else (int(size[0]), int(size[1])),
+        _image_size(services.store.get_observations(job.id)),
         camera=camera,
         parent=parent,
         child=child,

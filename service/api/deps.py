@@ -1,4 +1,10 @@
-"""What routes are given by dependency injection: the services, the job named in the path."""
+"""What routes are given by dependency injection: the services, the settings, the job
+named in the path.
+
+The settings are the ones :func:`service.app.create_app` was built with
+(``service.config.load_settings``); a route or dependency that needs one asks for
+:data:`SettingsDep` instead of reading the file, the environment or a global.
+"""
 
 from __future__ import annotations
 
@@ -32,6 +38,13 @@ def get_services(request: Request) -> Services:
 ServicesDep = Annotated[Services, Depends(get_services)]
 
 
+def get_settings(services: ServicesDep) -> Settings:
+    return services.settings
+
+
+SettingsDep = Annotated[Settings, Depends(get_settings)]
+
+
 def existing_job(services: ServicesDep, job_id: Annotated[JobId, Path()]) -> JobRecord:
     job = services.store.get_job(job_id)
     if job is None:
@@ -40,14 +53,6 @@ def existing_job(services: ServicesDep, job_id: Annotated[JobId, Path()]) -> Job
 
 
 JobDep = Annotated[JobRecord, Depends(existing_job)]
-
-
-def unprocessable(loc: list[str | int], message: str, field: str | None = None) -> HTTPException:
-    """A 422 in FastAPI's own error shape, naming the offending field."""
-    return HTTPException(
-        status.HTTP_422_UNPROCESSABLE_CONTENT,
-        detail=[{"loc": loc, "msg": message, "type": "value_error", "field": field}],
-    )
 
 
 class FiniteJSONResponse(JSONResponse):

@@ -1,0 +1,1 @@
+"""The ``motioncal`` subcommands, one module each; ``service.cli`` lists and registers them."""

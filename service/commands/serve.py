@@ -12,16 +12,21 @@ import ipaddress
 import sys
 
 from service.commands.common import EXIT_OK, fail
-from service.config import TOKEN_FILE, ConfigError, ensure_token, load_settings
+from service.config import (
+    TOKEN_FILE,
+    ConfigError,
+    add_flags,
+    ensure_token,
+    flag_values,
+    load_settings,
+)
 
 GRACEFUL_SHUTDOWN_S = 5
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="run the HTTP service")
-    p.add_argument("--host", help="bind address (default 127.0.0.1)")
-    p.add_argument("--port", type=int, help="port (default 8321)")
-    p.add_argument("--data-dir", help="where jobs and the database are kept")
+    add_flags(p)  # --host, --port, --data-dir
     p.add_argument("--config", help="TOML configuration file (default $MOTIONCAL_CONFIG)")
     p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
     p.set_defaults(func=run)
@@ -37,15 +42,13 @@ def _is_loopback(host: str) -> bool:
 
 
 def run(args: argparse.Namespace) -> int:
+    # deferred: the web stack is for this command only, not for every motioncal call
     import uvicorn
 
     from service.app import create_app
 
     try:
-        settings = load_settings(
-            args.config, host=args.host, port=args.port, data_dir=args.data_dir
-        )
-        settings, generated = ensure_token(settings)
+        settings, generated = ensure_token(load_settings(args.config, **flag_values(args)))
     except (ConfigError, OSError) as exc:
         return fail(str(exc))
     if generated:

@@ -1,0 +1,61 @@
+"""What the operator's page shows of a job, read from the job's directory: its frames
+and its report.
+
+Frames are the PNGs the routine wrote (:func:`service.routine.frame_path`), scaled
+down on request for thumbnails. The report (:func:`service.report.build_report`) is
+made from the job's result on first request and kept in ``<job dir>/report``.
+Nothing here opens a path a client named: frames are found by index, report files
+by checking the name against the files the report wrote.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import cv2
+
+from service.report import build_report
+from service.routine import frame_path
+
+REPORT_DIR = "report"
+REPORT_MEDIA = {".png": "image/png", ".html": "text/html"}
+
+
+class MediaError(RuntimeError):
+    """A file of the job that exists but cannot be served."""
+
+
+def frame_png(job_dir: Path, index: int, right: bool, max_width: int | None) -> bytes | None:
+    """Frame ``index`` (the right camera's with ``right``) as PNG, at most ``max_width``
+    pixels across; ``None`` when the job has no such frame."""
+    path = job_dir / frame_path(index, right=right)
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
+    if image is None:
+        return None
+    if max_width is not None and image.shape[1] > max_width:
+        height = max(1, round(image.shape[0] * max_width / image.shape[1]))
+        image = cv2.resize(image, (max_width, height), interpolation=cv2.INTER_AREA)
+    ok, png = cv2.imencode(".png", image)
+    if not ok:
+        raise MediaError("could not encode the frame")
+    return png.tobytes()
+
+
+def job_report(
+    job_dir: Path, result: dict[str, Any], title: str
+) -> tuple[list[Path], dict[str, str]]:
+    """The report's plots and the plots it skipped (name -> why), making the report
+    first if the job has none yet (:class:`service.report.ReportError` if it cannot)."""
+    out = job_dir / REPORT_DIR
+    skipped: dict[str, str] = {}
+    if not (out / "index.html").is_file():
+        skipped = build_report(result, out, title=title).skipped
+    return sorted(out.glob("*.png")), skipped
+
+
+def report_file(job_dir: Path, name: str) -> Path | None:
+    """The report's file ``name`` (its page or a plot); ``None`` for any other name."""
+    out = job_dir / REPORT_DIR
+    written = {p.name: p for p in out.glob("*") if p.suffix in REPORT_MEDIA} if out.is_dir() else {}
+    return written.get(name)
