@@ -2,19 +2,25 @@
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import json
 import stat
 from pathlib import Path
 
 import pytest
 
-from service.cli import main
+from service.cli import COMMANDS, build_parser, main
 from service.config import (
     REDACTED,
+    SETTINGS,
     ConfigError,
     Device,
+    RefusedError,
     Settings,
+    add_flags,
     ensure_token,
+    flag_values,
     load_settings,
     with_saved_token,
 )
@@ -151,3 +157,72 @@ def test_config_show_refuses_a_bad_file_readably(tmp_path, capsys) -> None:
     path.write_text("[server]\nport = 'x'\n")
     assert main(["config", "show", "--config", str(path)]) == 2
     assert "[server].port" in capsys.readouterr().err
+
+
+# a field's type -> (an environment value, what it reads as)
+ENV_VALUES = {
+    "int": ("7", 7),
+    "float": ("2.5", 2.5),
+    "bool": ("on", True),
+    "str": ("abc", "abc"),
+    "str | None": ("abc", "abc"),
+    "Path": ("/tmp/mc", Path("/tmp/mc")),
+}
+
+
+def test_every_scalar_setting_has_a_table_and_an_environment_variable(tmp_path) -> None:
+    doc = Settings().redacted()
+    kinds = {f.name: f.type for f in dataclasses.fields(Settings)}
+    for name, spec in SETTINGS.items():
+        assert name in doc[spec.section], name
+        text, value = ENV_VALUES[kinds[name]]
+        assert getattr(load_settings(env={spec.env_var(name): text}), name) == value, name
+        path = tmp_path / f"{name}.toml"
+        path.write_text(f"[{spec.section}]\n{name} = {{}}\n")
+        with pytest.raises(ConfigError, match=rf"\[{spec.section}\]\.{name}: expected"):
+            load_settings(path, env={})
+
+
+def test_bounds_hold_however_a_setting_is_given() -> None:
+    with pytest.raises(ConfigError, match=r"port: expected 0\.\.65535, got 70000"):
+        Settings(port=70000)
+    with pytest.raises(ConfigError, match=r"port: expected 0\.\.65535, got -1"):
+        load_settings(env={}, port=-1)
+    with pytest.raises(ConfigError, match="solve_timeout_s: expected a positive number"):
+        Settings(solve_timeout_s=0)
+    with pytest.raises(ConfigError, match="max_points: expected a non-negative integer"):
+        Settings(max_points=-1)
+    assert Settings(solve_timeout_s=120, solve_workers=0).solve_timeout_s == 120
+
+
+def test_the_serve_flags_are_the_declared_ones(tmp_path) -> None:
+    parser = argparse.ArgumentParser()
+    add_flags(parser)
+    args = parser.parse_args(["--port", "9000", "--data-dir", str(tmp_path / "d")])
+    assert flag_values(args) == {"host": None, "port": 9000, "data_dir": str(tmp_path / "d")}
+    s = load_settings(env={"MOTIONCAL_PORT": "9999"}, **flag_values(args))
+    assert (s.host, s.port, s.data_dir) == ("127.0.0.1", 9000, tmp_path / "d")
+    assert "bind address (default 127.0.0.1)" in parser.format_help()
+
+
+def test_requests_are_resolved_against_the_configured_devices_and_caps() -> None:
+    s = Settings(robots=(Device("a", "sim", "ur5e"), Device("b", "sim", "ur10e")))
+    assert s.device("robot", None).name == "a" and s.device("robot", "b").model == "ur10e"
+    assert s.device("camera", None) == Device("sim", "sim")
+    with pytest.raises(RefusedError, match=r"no configured robot 'c' \(configured: \['a', 'b'\]\)"):
+        s.device("robot", "c")
+    with pytest.raises(RefusedError, match="no camera is configured") as refused:
+        Settings(cameras=()).device("camera", None)
+    assert refused.value.key == ("camera",)
+    caps = s.motion
+    assert s.capped_motion(None, None) == (caps.max_speed, caps.max_acceleration)
+    assert s.capped_motion(caps.max_speed / 2, None)[0] == caps.max_speed / 2
+    with pytest.raises(RefusedError, match="over the configured cap") as refused:
+        s.capped_motion(None, caps.max_acceleration * 2)
+    assert refused.value.key == ("acceleration",)
+
+
+def test_the_cli_registers_one_subcommand_per_command_module() -> None:
+    parser = build_parser()
+    names = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
+    assert list(names) == [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
