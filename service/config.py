@@ -220,9 +220,11 @@ SETTINGS: dict[str, Setting] = {
     f.name: f.metadata["setting"] for f in dataclasses.fields(Settings) if "setting" in f.metadata
 }
 """Every scalar setting by name, in the order of the file's tables."""
-SECTIONS: dict[str, tuple[str, ...]] = {}
-for _name, _spec in SETTINGS.items():
-    SECTIONS[_spec.section] = (*SECTIONS.get(_spec.section, ()), _name)
+SECTIONS: dict[str, tuple[str, ...]] = {
+    section: tuple(name for name, spec in SETTINGS.items() if spec.section == section)
+    for section in dict.fromkeys(spec.section for spec in SETTINGS.values())
+}
+"""The file's tables of scalar settings: ``server``, ``auth``, ``limits``."""
 _KIND = {f.name: str(f.type).removesuffix(" | None") for f in dataclasses.fields(Settings)}
 
 
