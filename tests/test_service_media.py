@@ -12,8 +12,8 @@ from service.media import REPORT_DIR, frame_png, job_report, report_file
 from service.report import ReportError
 from service.routine import frame_path
 from sim_backend.synthetic import seed000_scene
+from solver.documents.observations import parse_observations
 from solver.methods import solve
-from solver.observations import parse_observations
 
 
 def _decode(png: bytes) -> np.ndarray:
