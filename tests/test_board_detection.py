@@ -1,4 +1,4 @@
-"""Board geometry and detection (solver/board_detection.py) on rendered images:
+"""Board geometry and detection (tracking/boards.py) on rendered images:
 points where the rendering put them, ids consistent with the geometry, and the
 whole chain from images to a target calibration."""
 
@@ -10,9 +10,9 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from sim_backend.synthetic import look_at, random_hand_eye, seed000_pinhole_camera
-from solver.board_detection import Board, board_observations, detect
-from solver.observations import matrix_to_pose, parse_observations
+from solver.observations import matrix_to_pose
 from solver.target import solve_target
+from tracking.boards import Board, board_observations, detect
 
 PPM = 2000.0  # rendering resolution, pixels per metre of board
 MARGIN = 40
@@ -123,9 +123,9 @@ def test_images_of_a_charuco_board_to_a_target_calibration() -> None:
         image = cv2.warpPerspective(flat, H_board @ S, (1280, 960), flags=cv2.INTER_LINEAR)
         images.append(image)
         poses.append(matrix_to_pose(T_base_camera @ T_camera_tcp))
-    doc, missed = board_observations(images, poses, board)
-    assert missed == [] and len(doc["views"]) == 8
-    res = solve_target(parse_observations(doc), distortion="none")
+    obs, missed = board_observations(images, poses, board)
+    assert missed == [] and len(obs.views) == 8
+    res = solve_target(obs, distortion="none")
     assert res["verdict"] == "ok"
     R = np.array(res["hand_eye"]["R_camera_tcp"])
     rot = np.degrees(Rotation.from_matrix(R @ T_camera_tcp[:3, :3].T).magnitude())

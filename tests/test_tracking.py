@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 
 import cv2
@@ -11,8 +12,14 @@ from scipy.spatial.transform import Rotation
 
 from sim_backend.arm import SimArm
 from sim_backend.camera import SimCamera
-from solver.observations import matrix_to_pose, parse_observations, pose_to_matrix
-from solver.tracking import (
+from solver.observations import (
+    Observations,
+    matrix_to_pose,
+    observations_to_document,
+    parse_observations,
+    pose_to_matrix,
+)
+from tracking import (
     TrackingError,
     TrackingOptions,
     TrackingReport,
@@ -71,20 +78,22 @@ def small() -> Sequence:
 
 
 @pytest.fixture(scope="module")
-def small_tracked(small: Sequence) -> tuple[dict, TrackingReport]:
+def small_tracked(small: Sequence) -> tuple[Observations, TrackingReport]:
     return track_views(small.frames, small.poses, TrackingOptions(roi=ROI))
 
 
-def _truth_errors(seq: Sequence, doc: dict, right: bool = False) -> tuple[np.ndarray, np.ndarray]:
+def _truth_errors(
+    seq: Sequence, obs: Observations, right: bool = False
+) -> tuple[np.ndarray, np.ndarray]:
     """Per (view, track) distance (px) of the tracked points to the truth's projection
     of the scene point the first view's point sees; and whether the track's first
     patch lies on one facet (a corner where a surface ends in front of another is
     no scene point: it slides along the occluding edge as the view turns)."""
     truth = seq.camera.ground_truth
-    first = doc["views"][0]["points"]
+    first = obs.views[0].points
     errors, clean = [], []
-    for view, pose in zip(doc["views"], seq.poses, strict=True):
-        pts = view["points_right"] if right else view["points"]
+    for view, pose in zip(obs.views, seq.poses, strict=True):
+        pts = view.points_right if right else view.points
         ids = sorted(pts)
         uv0 = np.array([first[i] for i in ids]).reshape(-1, 2)
         X = truth.scene_points(uv0, seq.poses[0])
@@ -102,12 +111,11 @@ def _truth_errors(seq: Sequence, doc: dict, right: bool = False) -> tuple[np.nda
 
 
 def test_tracks_match_the_projected_ground_truth_to_subpixel(
-    small: Sequence, small_tracked: tuple[dict, TrackingReport]
+    small: Sequence, small_tracked: tuple[Observations, TrackingReport]
 ) -> None:
-    doc, report = small_tracked
-    obs = parse_observations(doc)
+    obs, report = small_tracked
     assert obs.rig == "mono" and len(obs.views) == 5
-    err, clean = _truth_errors(small, doc)
+    err, clean = _truth_errors(small, obs)
     assert np.median(err) < 0.1
     assert np.percentile(err, 95) < 0.5
     assert err[clean].max() < 1.5  # no mismatch survives
@@ -115,42 +123,41 @@ def test_tracks_match_the_projected_ground_truth_to_subpixel(
 
 
 def test_track_ids_are_stable_and_the_report_adds_up(
-    small: Sequence, small_tracked: tuple[dict, TrackingReport]
+    small: Sequence, small_tracked: tuple[Observations, TrackingReport]
 ) -> None:
-    doc, report = small_tracked
-    views = doc["views"]
-    first = set(views[0]["points"])
-    assert all(set(v["points"]) <= first for v in views)
+    obs, report = small_tracked
+    views = obs.views
+    first = set(views[0].points)
+    assert all(set(v.points) <= first for v in views)
     assert report.detected == len(first) + report.outlier_tracks
     for stats in report.views[1:]:
         assert stats.entering == report.views[stats.parent].alive
         lost = stats.lost_affine + stats.rejected_epipolar
         assert stats.alive == stats.entering - lost
-    complete = set.intersection(*(set(v["points"]) for v in views))
+    complete = set.intersection(*(set(v.points) for v in views))
     assert report.complete_tracks == len(complete)
-    assert doc["meta"]["tracking"]["complete_tracks"] == len(complete)
-    assert [v["tcp_pose"] for v in views] == small.poses
-    roi_u = [p[0] for p in views[0]["points"].values()]
+    assert obs.meta["tracking"]["complete_tracks"] == len(complete)
+    assert [list(v.tcp_pose) for v in views] == small.poses
+    roi_u = [p[0] for p in views[0].points.values()]
     assert ROI[0] - 1 <= min(roi_u) and max(roi_u) <= ROI[2] + 1  # subpixel refinement: 1 px
 
 
 def test_large_view_changes_are_followed() -> None:
     """30-degree tilts with 30-degree rolls, as the planner designs them."""
     seq = _sequence([([0.45, 0.25, 0.5], [0.0, 0.0, 0.0]), ([-0.35, 0.35, -0.5], [0.01, 0.0, 0.0])])
-    doc, report = track_views(seq.frames, seq.poses, TrackingOptions(roi=ROI))
-    err, clean = _truth_errors(seq, doc)
+    obs, report = track_views(seq.frames, seq.poses, TrackingOptions(roi=ROI))
+    err, clean = _truth_errors(seq, obs)
     assert report.complete_tracks >= 0.4 * report.detected
     assert np.median(err) < 0.1 and err[clean].max() < 1.5
 
 
 def test_stereo_matches_lie_where_the_right_camera_sees_the_points() -> None:
     seq = _sequence(SMALL_TURNS[:2], stereo=True)
-    doc, report = track_views(seq.frames, seq.poses, TrackingOptions(roi=ROI))
-    obs = parse_observations(doc)
+    obs, report = track_views(seq.frames, seq.poses, TrackingOptions(roi=ROI))
     assert obs.rig == "stereo"
     for view in obs.views:
         assert view.points_right and set(view.points_right) <= set(view.points)
-    err, clean = _truth_errors(seq, doc, right=True)
+    err, clean = _truth_errors(seq, obs, right=True)
     assert np.median(err) < 0.1 and err[clean].max() < 1.5
     assert report.stereo_complete_tracks is not None and report.stereo_complete_tracks > 50
     assert report.rig_fundamental_inliers is not None
@@ -192,8 +199,8 @@ def test_a_corrupted_view_loses_tracks_instead_of_mismatching(small: Sequence) -
     broken = frames[2].copy()
     broken[300:420, 560:700] = np.rot90(frames[2][100:240, 100:220])
     frames[2] = broken
-    doc, report = track_views(frames, small.poses, TrackingOptions(roi=ROI))
-    err, clean = _truth_errors(small, doc)
+    obs, report = track_views(frames, small.poses, TrackingOptions(roi=ROI))
+    err, clean = _truth_errors(small, obs)
     assert err[clean].max() < 1.5
     assert report.views[2].lost_affine + report.views[2].rejected_epipolar > 0
 
@@ -249,3 +256,11 @@ def test_bad_inputs_are_refused(small: Sequence) -> None:
     with pytest.raises(TrackingError, match="no corners"):
         flat = np.full((800, 1280), 128, np.uint8)
         track_views([flat, flat], small.poses[:2])
+
+
+def test_the_observations_are_what_the_parser_reads_from_their_document(
+    small_tracked: tuple[Observations, TrackingReport],
+) -> None:
+    obs, _ = small_tracked
+    doc = json.loads(json.dumps(observations_to_document(obs)))
+    assert parse_observations(doc) == obs

@@ -1,11 +1,12 @@
 """Known calibration boards: their geometry, and finding them in an image.
 
-For the target-based method (:mod:`solver.target`): each detector takes a
+Frames of a known board to observations, for the target-based method
+(:mod:`solver.target`): each detector takes a
 grey-level image (a numpy array, no file I/O) and returns the image points
 keyed by a track id that names the same board point in every image; each
 board's ``geometry`` gives those points in the board frame (metres, ``z = 0``,
 origin at the first point, ``x`` along a row, ``y`` down the columns), the
-``target`` field of ``motioncal.observations/1``.
+``target`` of the observations (:class:`~solver.observations.Target`).
 
 - ChArUco (``cv2.aruco.CharucoDetector``, OpenCV >= 4.7 / 5.x API): the
   track id is the ChArUco corner id; corners are found from the markers, so a
@@ -28,12 +29,12 @@ Pixel convention: OpenCV's, origin at the centre of the top-left pixel
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 import cv2
 import numpy as np
 
-from solver.observations import FORMAT
+from solver.observations import Observations, Target, View
 
 BoardKind = Literal["charuco", "checkerboard", "circle_grid"]
 
@@ -87,9 +88,10 @@ class Board:
                 pts[str(r * self.cols + c)] = [float(x), float(y), 0.0]
         return pts
 
-    def target(self) -> dict[str, Any]:
-        """The ``target`` field of an observations document."""
-        return {"name": self.name, "points": self.geometry()}
+    def target(self) -> Target:
+        """The observations' ``target``: this board's points by track id."""
+        points = {k: (p[0], p[1], p[2]) for k, p in self.geometry().items()}
+        return Target(self.name, points)
 
 
 def _gray(image: np.ndarray) -> np.ndarray:
@@ -128,24 +130,18 @@ def detect(image: np.ndarray, board: Board) -> dict[str, list[float]]:
 
 def board_observations(
     images: list[np.ndarray], tcp_poses: list[list[float]], board: Board, min_points: int = 6
-) -> tuple[dict[str, Any], list[int]]:
-    """A ``motioncal.observations/1`` document (mono rig, ``target`` filled in)
-    from images and the TCP pose of each; and the indices of the images in
-    which the board was not found (left out)."""
+) -> tuple[Observations, list[int]]:
+    """The :class:`Observations` of a mono rig (``target`` filled in) from images and the
+    TCP pose of each; and the indices of the images in which the board was not found
+    (left out)."""
     views, missed = [], []
-    size = None
+    size = (0, 0)
     for i, (image, pose) in enumerate(zip(images, tcp_poses, strict=True)):
         points = detect(image, board)
         if len(points) < min_points:
             missed.append(i)
             continue
-        size = [int(image.shape[1]), int(image.shape[0])]
-        views.append({"tcp_pose": [float(v) for v in pose], "points": points})
-    doc = {
-        "format": FORMAT,
-        "rig": "mono",
-        "image_size": size or [0, 0],
-        "views": views,
-        "target": board.target(),
-    }
-    return doc, missed
+        size = (int(image.shape[1]), int(image.shape[0]))
+        uv = {k: (p[0], p[1]) for k, p in points.items()}
+        views.append(View(tuple(float(v) for v in pose), uv))
+    return Observations("mono", size, tuple(views), target=board.target()), missed

@@ -1,0 +1,48 @@
+"""The tracker's knobs (:class:`TrackingOptions`), their defaults, and its refusal.
+
+Each default is a named constant with how it was chosen; the constants that are
+not options live in the module that uses them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+MAX_FEATURES = 400
+"""Corners detected in the first view: seed 000 used 132 points; a few hundred
+leave enough after losses and outlier rejection at a few ms per view."""
+
+CORNER_QUALITY = 0.01
+"""``goodFeaturesToTrack`` quality level (fraction of the strongest corner)."""
+
+MIN_CORNER_DISTANCE_PX = 10.0
+"""Spacing of detected corners: the 21 px patches overlap by half at most."""
+
+EPIPOLAR_MAX_PX = 1.5
+"""RANSAC inlier distance to the epipolar line. Pixel noise gives ~0.1 px; an
+uncorrected lens distortion of a few pixels at the corners bends epipolar lines
+by up to ~1 px, which must not be taken for an outlier; a mismatch is off by
+several pixels."""
+
+AFFINE_MIN_NCC = 0.9
+"""Normalised cross-correlation with the first view's patch below which a track
+is taken as lost (occluded, or matched to the wrong surface). Pixel noise of 2
+grey levels on these textures leaves correct matches at 0.97-0.99."""
+
+
+@dataclass(frozen=True)
+class TrackingOptions:
+    """Knobs of :func:`track_views`; the defaults are the constants above."""
+
+    max_features: int = MAX_FEATURES
+    quality: float = CORNER_QUALITY
+    min_distance_px: float = MIN_CORNER_DISTANCE_PX
+    roi: tuple[float, float, float, float] | None = None  # (u0, v0, u1, v1) in the first view
+    min_ncc: float = AFFINE_MIN_NCC
+    epipolar_max_px: float = EPIPOLAR_MAX_PX
+    predict: bool = True  # ORB planes + dense flow (False: dense flow on the raw images)
+    seed: int = 0  # OpenCV's RNG for RANSAC (deterministic results)
+
+
+class TrackingError(ValueError):
+    """Frames that cannot be tracked (none, inconsistent sizes, nothing detected)."""

@@ -1,0 +1,181 @@
+"""The tracker: :func:`track_views` takes the views in :func:`~tracking.order.tracking_order`,
+detects corners in the first (:mod:`tracking.features`), follows them into each later
+view from its parent (:mod:`tracking.prediction`, :mod:`tracking.lucas_kanade`),
+rejects the tracks off the epipolar geometry (:mod:`tracking.epipolar`), matches the
+right images of a stereo pair (:mod:`tracking.stereo`) and returns the solver's
+:class:`~solver.observations.Observations` (:mod:`tracking.build`).
+
+Poses are passed through unchanged as ``views[i].tcp_pose`` (``T_base_tcp``, UR
+``[x, y, z, rx, ry, rz]``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import cv2
+import numpy as np
+
+from solver.observations import Observations
+from tracking.build import observations_of
+from tracking.epipolar import epipolar_inliers
+from tracking.features import detect_corners, grey
+from tracking.lucas_kanade import Templates, make_templates, refine_tracks
+from tracking.options import TrackingError, TrackingOptions
+from tracking.order import tracking_order
+from tracking.prediction import OrbFeatures, orb_features, predict_motion
+from tracking.report import TrackingReport, ViewStats
+from tracking.stereo import stereo_candidates, stereo_filter
+
+Frame = np.ndarray | tuple[np.ndarray, np.ndarray | None]
+
+CACHED_IMAGES = 3
+"""Grey left images kept in memory: the parent of the next view is almost always
+among the last few tracked (a lazy frame sequence reads the others again)."""
+
+
+def track_views(
+    frames: Sequence[Frame],
+    tcp_poses: Sequence[list[float] | None],
+    options: TrackingOptions | None = None,
+    meta: dict[str, Any] | None = None,
+) -> tuple[Observations, TrackingReport]:
+    """Track the frames of the views into the solver's :class:`Observations`.
+
+    ``frames[i]`` is view *i*'s image (mono) or ``(left, right)`` pair (stereo);
+    a lazy sequence that reads each frame from disk when indexed keeps only a
+    few images in memory. ``tcp_poses[i]`` is view *i*'s ``T_base_tcp`` (it
+    also decides the :func:`tracking_order`). Returns the observations and the
+    :class:`TrackingReport` (also stored under ``meta["tracking"]``).
+    """
+    options = options or TrackingOptions()
+    if len(frames) == 0:
+        raise TrackingError("no frames to track")
+    if len(tcp_poses) != len(frames):
+        raise TrackingError(f"{len(frames)} frames but {len(tcp_poses)} poses")
+    cv2.setRNGSeed(options.seed)
+    tracker = _Tracker(frames, options)
+    for view, parent in tracking_order(tcp_poses):
+        tracker.track(view, parent)
+    return tracker.finish(tcp_poses, meta)
+
+
+class _Tracker:
+    """The tracks as they grow, one view at a time."""
+
+    def __init__(self, frames: Sequence[Frame], options: TrackingOptions) -> None:
+        n_views = len(frames)
+        self.frames, self.options = frames, options
+        first = frames[0]
+        self.stereo = isinstance(first, tuple) and first[1] is not None
+        self.first_shape = grey(first[0] if isinstance(first, tuple) else first).shape
+        self.report = TrackingReport(views=[ViewStats(view=i) for i in range(n_views)])
+        self.cache: dict[int, np.ndarray] = {}
+        self.features: dict[int, OrbFeatures] = {}
+        self.points: list[dict[int, np.ndarray]] = [{} for _ in range(n_views)]
+        self.right_candidates: list[dict[int, np.ndarray]] = [{} for _ in range(n_views)]
+        self.outliers: set[int] = set()
+        self.first_pts = np.zeros((0, 2))
+        self.templates: Templates | None = None
+        self.warps: dict[int, np.ndarray] = {}  # per view, the affine warp of each alive track
+        self.warp_ids: dict[int, np.ndarray] = {}  # ... and the tracks' indices (sorted)
+
+    def orb(self, i: int, image: np.ndarray) -> OrbFeatures | None:
+        """View ``i``'s ORB features (computed once), when the options predict motion."""
+        if not self.options.predict:
+            return None
+        if i not in self.features:
+            self.features[i] = orb_features(image)
+        return self.features[i]
+
+    def load(self, i: int) -> tuple[np.ndarray, np.ndarray | None]:
+        """View ``i``'s grey images (left, right or ``None``), checked against view 0's."""
+        item = self.frames[i]
+        left, right = item if isinstance(item, tuple) else (item, None)
+        left = grey(left)
+        if left.shape != self.first_shape:
+            raise TrackingError(f"view {i}: image size {left.shape[::-1]} differs from view 0's")
+        if (right is not None) != self.stereo:
+            raise TrackingError(f"view {i}: a stereo sequence needs a right image in every view")
+        if len(self.cache) >= CACHED_IMAGES:
+            self.cache.pop(next(iter(self.cache)))
+        self.cache[i] = left
+        return left, None if right is None else grey(right)
+
+    def track(self, view: int, parent: int) -> None:
+        """Detect (the first view) or follow the tracks from ``parent`` into ``view``."""
+        stats = self.report.views[view]
+        image, right = self.load(view)
+        if parent < 0:
+            ids, pts = self._detect(view, image)
+        else:
+            ids, pts = self._follow(view, parent, image, stats)
+        stats.alive = len(ids)
+        self.warp_ids[view] = ids
+        self.points[view] = {int(j): p for j, p in zip(ids, pts, strict=True)}
+        if right is not None:
+            self.right_candidates[view] = stereo_candidates(
+                image, right, ids, pts, self.options, stats, self.orb(view, image)
+            )
+
+    def _detect(self, view: int, image: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The first view's corners that have a template: every track starts here."""
+        first_pts = detect_corners(image, self.options).astype(np.float64)
+        if len(first_pts):
+            first_pts = first_pts[make_templates(image, first_pts).valid]
+        if len(first_pts) == 0:
+            raise TrackingError("no corners detected in the first view")
+        self.first_pts = first_pts
+        self.templates = make_templates(image, first_pts)
+        self.report.detected = len(first_pts)
+        ids = np.arange(len(first_pts))
+        self.warps[view] = np.tile(np.eye(2), (len(ids), 1, 1))
+        return ids, first_pts
+
+    def _follow(
+        self, view: int, parent: int, image: np.ndarray, stats: ViewStats
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The parent's alive tracks predicted, refined against the first view's patches,
+        and tested against the first view's epipolar geometry."""
+        assert self.templates is not None
+        options, points = self.options, self.points
+        prev = self.cache[parent] if parent in self.cache else self.load(parent)[0]
+        ids = np.array(sorted(points[parent]), dtype=int)
+        prev_pts = np.array([points[parent][j] for j in ids]).reshape(-1, 2)
+        stats.parent = parent
+        stats.entering = len(ids)
+        pred = predict_motion(
+            prev, image, prev_pts, options, self.orb(parent, prev), self.orb(view, image)
+        )
+        stats.prediction_inliers = pred.inliers
+        A_parent = self.warps[parent][np.searchsorted(self.warp_ids[parent], ids)]
+        pts, A, ncc, stats.retried, stats.recovered = refine_tracks(
+            self.templates, ids, image, prev_pts, A_parent, pred, options.min_ncc
+        )
+        good = ncc >= options.min_ncc
+        stats.lost_affine = int((~good).sum())
+        ids, pts, A = ids[good], pts[good], A[good]
+        inl, _ = epipolar_inliers(self.first_pts[ids], pts, options.epipolar_max_px)
+        self.warps[view] = A[inl]
+        stats.rejected_epipolar = int((~inl).sum())
+        self.outliers.update(ids[~inl].tolist())
+        return ids[inl], pts[inl]
+
+    def finish(
+        self, tcp_poses: Sequence[list[float] | None], meta: dict[str, Any] | None
+    ) -> tuple[Observations, TrackingReport]:
+        """Outlier tracks removed from every view, the stereo matches filtered, the
+        observations built."""
+        report = self.report
+        report.outlier_tracks = len(self.outliers)
+        points = [{j: p for j, p in v.items() if j not in self.outliers} for v in self.points]
+        right_points = (
+            stereo_filter(points, self.right_candidates, self.options, report)
+            if self.stereo
+            else None
+        )
+        report.complete_tracks = len(set.intersection(*(set(v) for v in points)))
+        h, w = self.first_shape
+        meta = {**(meta or {}), "source": "tracking", "tracking": report.to_dict()}
+        return observations_of(points, right_points, tcp_poses, (w, h), meta), report
