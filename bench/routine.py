@@ -32,7 +32,8 @@ import numpy as np  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
 from planner import plan  # noqa: E402
-from service.routine import plan_request_for, run_routine  # noqa: E402
+from service.calibration import plan_request_for  # noqa: E402
+from service.routine import run_routine  # noqa: E402
 from sim_backend.arm import SimArm  # noqa: E402
 from sim_backend.camera import SimCamera  # noqa: E402
 

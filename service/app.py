@@ -4,8 +4,8 @@ Routers per resource live in :mod:`service.api`; the store, the settings, the
 job manager and the solver pool are built by the app's lifespan and injected
 into routes (:mod:`service.api.deps`). Domain errors become HTTP answers here,
 in one place: a malformed observation document is a 422 naming the field
-path, a busy robot a 409, a solve over its timeout a 504, a part of
-motioncal that is not installed a 503. OpenAPI at ``/openapi.json``, its
+path, a busy robot a 409, a solve over its timeout a 504, every solver
+worker busy a 503. OpenAPI at ``/openapi.json``, its
 pages at ``/docs``.
 """
 
@@ -27,12 +27,12 @@ from service.api.deps import FiniteJSONResponse, Services
 from service.config import Settings
 from service.exports import ExportError
 from service.jobs import (
+    TASKS,
     JobManager,
     SolveFailedError,
     SolvePool,
     SolverBusyError,
     SolveTimeoutError,
-    UnavailableError,
 )
 from service.models import ObservationsDocument
 from service.store import RobotBusyError, SqliteStore, Store
@@ -118,7 +118,10 @@ def create_app(
         store = (store_factory or (lambda s: SqliteStore(s.db_path)))(settings)
         jobs = JobManager(store, settings)
         jobs.recover()
-        solver = SolvePool(settings.solve_workers, settings.solve_timeout_s)
+        solver = SolvePool(
+            settings.solve_workers, settings.solve_timeout_s,
+            {**TASKS, "solve_document": solve.solve_document},
+        )  # fmt: skip
         solver.start()
         app.state.services = Services(settings, store, jobs, solver)
         try:
@@ -154,7 +157,6 @@ def create_app(
         (ExportError, status.HTTP_409_CONFLICT),
         (SolveTimeoutError, status.HTTP_504_GATEWAY_TIMEOUT),
         (SolverBusyError, status.HTTP_503_SERVICE_UNAVAILABLE),
-        (UnavailableError, status.HTTP_503_SERVICE_UNAVAILABLE),
     ):
         app.add_exception_handler(exc_type, _status(code))
     app.openapi = _openapi(app)  # type: ignore[method-assign]

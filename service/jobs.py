@@ -19,34 +19,27 @@ Poses are UR's ``[x, y, z, rx, ry, rz]`` (``T_base_tcp``).
 
 from __future__ import annotations
 
-import contextlib
-import dataclasses
-import importlib
 import json
 import multiprocessing
 import queue
 import threading
 import time
-from dataclasses import dataclass, field
+from collections.abc import Callable, Mapping
 from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
-from service.config import Device, Settings
+from planner import Plan, check, plan
+from service.calibration import CalibrationHooks, CalibrationSpec, PlanningError, calibrate
+from service.config import Settings
 from service.store import Store
+from solver.methods import solve
 from solver.observations import Observations
 
 OBSERVATIONS_FILE = "observations.json"
 RESULT_FILE = "result.json"
 # events after which the routine has rewritten observations.json
 _OBSERVATION_EVENTS = ("frame_grabbed", "tracked", "solved", "failed", "cancelled")
-PLANNER_API = ("PlanRequest", "plan", "check")
-ROUTINE_PLAN_ARGS = ("n_views", "scene_distance", "scene_radius", "noise_px", "seed")
-ROUTINE_PARTS = {
-    "drivers.registry": ("open_arm", "open_camera"),
-    "planner": PLANNER_API,
-    "service.routine": ("run_routine", "plan_request_for"),
-}
 _TERMINAL = ("succeeded", "failed", "cancelled", "dry_run")
 
 
@@ -75,22 +68,18 @@ class RequestTooLargeError(Exception):
     """A request within the byte limit but over another (image points): a 413."""
 
 
-# What a worker may run: task name -> (module, function). Nothing else crosses the pipe.
-TASKS = {
-    "solve": ("solver.methods", "solve"),
-    "solve_document": ("service.api.solve", "solve_document"),
-    "plan": ("planner", "plan"),
-    "check": ("planner", "check"),
-}
+Task = Callable[..., Any]
+TASKS: dict[str, Task] = {"solve": solve, "plan": plan, "check": check}
+"""What a worker may run, by name: a pool is given this table (the HTTP solve adds its
+``solve_document``) and hands it to its workers when it starts them; only task names
+and their arguments cross the pipe."""
 Reply = tuple[str, Any, str | None]  # kind, result or message, field path
 
 
-def run_task(task: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Reply:
-    """Run one of :data:`TASKS`; refusals (``ValueError``: ObservationError, PlanError...)
-    and crashes become replies, never exceptions."""
-    module, name = TASKS[task]
+def run_task(function: Task, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Reply:
+    """Run a task; refusals (``ValueError``: ObservationError, PlanError...) and crashes
+    become replies, never exceptions."""
     try:
-        function = getattr(importlib.import_module(module), name)
         return "ok", function(*args, **kwargs), None
     except RequestTooLargeError as exc:
         return "too_large", str(exc), None
@@ -109,21 +98,22 @@ up; not part of any task's timeout (a worker killed by a timeout must not make t
 next task time out while its replacement imports numpy and scipy)."""
 
 
-def _worker_main(conn: Connection) -> None:
-    """A worker process: import the solvers, say so, answer (task, args, kwargs) messages."""
-    importlib.import_module("solver.methods")
+def _worker_main(conn: Connection, tasks: Mapping[str, Task]) -> None:
+    """A worker process (its tasks' modules, the solvers, imported when ``tasks`` arrived):
+    say so, answer (task, args, kwargs) messages."""
     conn.send(("ready", None, None))
     while True:
         try:
             task, args, kwargs = conn.recv()
         except (EOFError, OSError):
             return
-        conn.send(run_task(task, args, kwargs))
+        conn.send(run_task(tasks[task], args, kwargs))
 
 
 class _Worker:
-    def __init__(self, ctx: Any) -> None:
+    def __init__(self, ctx: Any, tasks: Mapping[str, Task]) -> None:
         self._ctx = ctx
+        self._tasks = tasks
         self.process: Any = None
         self.conn: Connection | None = None
         self.ready = False
@@ -133,7 +123,7 @@ class _Worker:
         if self.process is None or not self.process.is_alive():
             parent, child = self._ctx.Pipe()
             self.process = self._ctx.Process(
-                target=_worker_main, args=(child,), daemon=True, name="motioncal-solver"
+                target=_worker_main, args=(child, self._tasks), daemon=True, name="motioncal-solver"
             )
             self.process.start()
             child.close()
@@ -160,15 +150,18 @@ class _Worker:
 
 
 class SolvePool:
-    """``workers`` processes that run solves and plans with a timeout; ``workers == 0``
-    runs them in the calling thread, where a timeout cannot be enforced."""
+    """``workers`` processes that run solves and plans (``tasks``, by name) with a timeout;
+    ``workers == 0`` runs them in the calling thread, where a timeout cannot be enforced."""
 
-    def __init__(self, workers: int, timeout_s: float) -> None:
+    def __init__(
+        self, workers: int, timeout_s: float, tasks: Mapping[str, Task] | None = None
+    ) -> None:
         self.timeout_s = timeout_s
         self.workers = workers
+        self.tasks = dict(TASKS if tasks is None else tasks)
         self._ctx = multiprocessing.get_context("spawn")
         self._idle: queue.Queue[_Worker] = queue.Queue()
-        self._all = [_Worker(self._ctx) for _ in range(workers)]
+        self._all = [_Worker(self._ctx, self.tasks) for _ in range(workers)]
         for w in self._all:
             self._idle.put(w)
 
@@ -181,8 +174,9 @@ class SolvePool:
     def run(self, task: str, *args: Any, **kwargs: Any) -> Any:
         """The task's result; :class:`SolveFailedError`, :class:`SolveTimeoutError`,
         :class:`SolverBusyError` otherwise."""
+        function = self.tasks[task]
         if self.workers == 0:
-            kind, payload, field_path = run_task(task, args, kwargs)
+            kind, payload, field_path = run_task(function, args, kwargs)
         else:
             kind, payload, field_path = self._remote(task, args, kwargs)
         if kind != "ok":
@@ -218,40 +212,6 @@ class SolvePool:
 # --------------------------------------------------------------------------- routines
 
 
-@dataclass(frozen=True)
-class RoutineSpec:
-    """A calibration job as the API accepted it (devices resolved from the configuration)."""
-
-    robot: Device
-    camera: Device
-    method: str = "auto"
-    dry_run: bool = False
-    speed: float = 0.1
-    acceleration: float = 0.5
-    start_pose: list[float] | None = None
-    poses: list[list[float]] | None = None
-    plan_overrides: dict[str, Any] = field(
-        default_factory=dict
-    )  # PlanRequest fields the client set
-
-
-class UnavailableError(RuntimeError):
-    """A part of motioncal this installation lacks (the planner, the drivers, the routine)."""
-
-
-def load_module(name: str, *attrs: str) -> Any:
-    """Import a module another engineer provides; :class:`UnavailableError` if it (or one
-    of ``attrs``) is not there."""
-    try:
-        module = importlib.import_module(name)
-    except ModuleNotFoundError as exc:
-        raise UnavailableError(f"{name} is not available in this installation ({exc})") from None
-    missing = [a for a in attrs if not hasattr(module, a)]
-    if missing:
-        raise UnavailableError(f"{name} has no {', '.join(missing)} in this installation")
-    return module
-
-
 def read_observations_file(job_dir: Path) -> dict[str, Any] | None:
     """The routine's ``observations.json``, or ``None`` if absent or half-written."""
     try:
@@ -284,11 +244,8 @@ class JobManager:
             self.store.append_event(job_id, {"type": "interrupted"})
         return ids
 
-    def start(self, spec: RoutineSpec, request: dict[str, Any]) -> str:
-        """Create the job and start its thread; :class:`RobotBusyError` if the robot is busy,
-        :class:`UnavailableError` if the drivers, the planner or the routine are missing."""
-        for module, attrs in ROUTINE_PARTS.items():
-            load_module(module, *attrs)
+    def start(self, spec: CalibrationSpec, request: dict[str, Any]) -> str:
+        """Create the job and start its thread; :class:`RobotBusyError` if the robot is busy."""
         job = self.store.create_job(request, spec.robot.name, spec.camera.name, spec.dry_run)
         self.job_dir(job.id).mkdir(parents=True, exist_ok=True)
         cancel = threading.Event()
@@ -347,30 +304,15 @@ class JobManager:
             if doc is not None:
                 self.store.put_observations(job_id, doc)
 
-    def _run(self, job_id: str, spec: RoutineSpec, cancel: threading.Event) -> None:
+    def _run(self, job_id: str, spec: CalibrationSpec, cancel: threading.Event) -> None:
+        """The job's calibration (:func:`service.calibration.calibrate`), its outcome stored."""
         store, job_dir = self.store, self.job_dir(job_id)
         store.update_job(job_id, state="running", started_at=time.time())
         state, error, verdict = "failed", None, None
-        arm = camera = None
         try:
-            registry = load_module("drivers.registry", *ROUTINE_PARTS["drivers.registry"])
-            arm = registry.open_arm(spec.robot.url, self.settings.motion)
-            camera = registry.open_camera(spec.camera.url, arm)
-            plan = self._plan(spec, arm, camera)
-            store.update_job(job_id, plan=plan.to_document())
             # the routine refuses a plan whose verdict is not ok before anything moves
-            outcome = load_module("service.routine", "run_routine").run_routine(
-                arm,
-                camera,
-                plan,
-                job_dir,
-                method=spec.method,
-                speed=spec.speed,
-                acceleration=spec.acceleration,
-                dry_run=spec.dry_run,
-                on_event=lambda e: self._event(job_id, job_dir, e),
-                cancel=cancel,
-            )
+            outcome = calibrate(spec, _JobHooks(self, job_id, job_dir, cancel)).routine
+            assert outcome is not None  # the job's hooks always run the routine
             state, error = outcome.state, outcome.error
             if outcome.observations is not None:
                 store.put_observations(job_id, outcome.observations)
@@ -379,20 +321,14 @@ class JobManager:
                 verdict = outcome.result.get("verdict")
             if state == "cancelled" and self._stopping:
                 state, error = "interrupted", error or "the service was stopped"
-        except Exception as exc:
-            state, error = "failed", f"{type(exc).__name__}: {exc}"
-            if arm is not None:
-                with contextlib.suppress(Exception):
-                    arm.stop()
+        except Exception as exc:  # the devices or the planner (calibrate stopped the arm)
+            cause = exc.__cause__ if isinstance(exc, PlanningError) else exc
+            state, error = "failed", f"{type(cause).__name__}: {exc}"
             doc = read_observations_file(job_dir)
             if doc is not None:
                 store.put_observations(job_id, doc)
             store.append_event(job_id, {"type": "failed", "error": error})
         finally:
-            for device in (camera, arm):
-                if device is not None:
-                    with contextlib.suppress(Exception):
-                        device.close()
             if state not in _TERMINAL and state != "interrupted":
                 state = "failed"
             store.update_job(
@@ -401,27 +337,17 @@ class JobManager:
             with self._lock:
                 self._cancels.pop(job_id, None)
 
-    def _plan(self, spec: RoutineSpec, arm: Any, camera: Any) -> Any:
-        """The plan request the routine derives from the devices (model, mount, field of
-        view, image size, where the arm is), with what the client set; then plan, or
-        check the client's poses."""
-        planner = load_module("planner", *PLANNER_API)
-        routine = load_module("service.routine", "plan_request_for")
-        overrides = dict(spec.plan_overrides)
-        passed = {k: overrides.pop(k) for k in ROUTINE_PLAN_ARGS if k in overrides}
-        request = routine.plan_request_for(
-            arm,
-            camera,
-            method=overrides.pop("method", "auto"),
-            robot=spec.robot.model,
-            limits=self.settings.motion,
-            **passed,
-        )
-        if spec.poses is not None:
-            overrides["start_pose"] = list(spec.poses[0])
-        elif spec.start_pose is not None:
-            overrides["start_pose"] = list(spec.start_pose)
-        request = dataclasses.replace(request, **overrides)
-        if spec.poses is not None:
-            return planner.check([list(p) for p in spec.poses], request)
-        return planner.plan(request)
+
+class _JobHooks(CalibrationHooks):
+    """A job's side of the calibration: the plan stored, the routine run in the job's
+    directory with its events stored and its cancel."""
+
+    def __init__(
+        self, jobs: JobManager, job_id: str, job_dir: Path, cancel: threading.Event
+    ) -> None:
+        self.jobs, self.job_id, self.job_dir, self.cancel = jobs, job_id, job_dir, cancel
+        self.on_event = lambda event: jobs._event(job_id, job_dir, event)
+
+    def planned(self, the_plan: Plan) -> Path:
+        self.jobs.store.update_job(self.job_id, plan=the_plan.to_document())
+        return self.job_dir

@@ -12,8 +12,11 @@ through ``drivers.registry``) through a :class:`~planner.Plan`:
   ``job_dir/observations.json`` (poses so far, no points yet), so that a crash
   loses nothing and memory does not grow with the views;
 - then the frames are read back one at a time and tracked
-  (:func:`solver.tracking.track_views`), the observations rewritten with the
-  points, and solved through :func:`solver.methods.solve`; ``result.json``.
+  (:func:`tracking.track_views`, which returns the solver's
+  :class:`~solver.observations.Observations`), the observations rewritten with
+  the points, and that same value solved through :func:`solver.methods.solve`
+  (nothing is parsed back); ``result.json``. Each write serialises the value
+  once (:func:`solver.observations.observations_to_document`).
 
 Progress is reported through ``on_event`` as JSON-ready dicts (``type`` among
 ``plan``, ``progress``, ``pose_reached``, ``frame_grabbed``, ``tracked``,
@@ -22,7 +25,8 @@ Setting ``cancel`` stops the arm at once (from a watcher thread, also during a
 move); on cancel or any error ``arm.stop()`` is called, no further motion is
 sent, and the observations gathered so far are kept.
 
-The contract is in notes/contracts.md (ROUTINE). Poses are ``T_base_tcp`` in
+The plan request for a pair of devices is built by :mod:`service.calibration`.
+The contract is in docs/contracts.md (ROUTINE). Poses are ``T_base_tcp`` in
 UR's ``[x, y, z, rx, ry, rz]``.
 """
 
@@ -40,12 +44,12 @@ from typing import Any
 import cv2
 import numpy as np
 
-from drivers.interfaces import Arm, Camera, MotionError, MotionLimits
-from planner import Plan, PlanRequest
+from drivers.interfaces import Arm, Camera, MotionError
+from planner import Plan
 from solver.methods import solve
-from solver.observations import FORMAT, ObservationError, parse_observations
+from solver.observations import ObservationError, Observations, View, observations_to_document
 from solver.result import to_jsonable
-from solver.tracking import TrackingError, TrackingOptions, track_views
+from tracking import TrackingError, TrackingOptions, track_views
 
 STATES = ("succeeded", "failed", "cancelled", "dry_run")
 
@@ -71,11 +75,11 @@ EventSink = Callable[[dict[str, Any]], None]
 
 @dataclass
 class RoutineOutcome:
-    """What a routine did (notes/contracts.md, ROUTINE)."""
+    """What a routine did (docs/contracts.md, ROUTINE)."""
 
     state: str  # "succeeded" | "failed" | "cancelled" | "dry_run"
     plan: Plan
-    observations: dict[str, Any] | None  # motioncal.observations/1 of what was gathered
+    observations: dict[str, Any] | None  # motioncal.observations/1 as written, of what was gathered
     result: dict[str, Any] | None  # motioncal.result/1 when solved
     error: str | None  # a clear message when failed
 
@@ -85,51 +89,6 @@ class CancelledError(Exception):
 
 
 # --------------------------------------------------------------------------- helpers
-
-
-def plan_request_for(
-    arm: Arm,
-    camera: Camera,
-    *,
-    n_views: int = 6,
-    method: str = "auto",
-    scene_distance: float = 0.5,
-    scene_radius: float = 0.05,
-    robot: str | None = None,
-    limits: MotionLimits | None = None,
-    noise_px: float = 0.5,
-    seed: int = 0,
-) -> PlanRequest:
-    """A :class:`PlanRequest` for these devices, starting where the arm is now.
-
-    The robot model, the workspace limits, the nominal camera mount and the
-    field of view are taken from the devices when they say them (``model``,
-    ``limits``, ``nominal_T_camera_tcp``, ``fov_deg`` attributes), else the
-    planner's defaults. ``method="auto"`` plans for the rig: stereo for a pair.
-    """
-    model = getattr(arm, "model", None)
-    robot = robot or getattr(model, "name", None) or "ur5e"
-    limits = limits or getattr(arm, "limits", None) or MotionLimits()
-    nominal = getattr(camera, "nominal_T_camera_tcp", None)
-    fov = getattr(camera, "fov_deg", None)
-    plan_method = ("stereo" if camera.stereo else "affine") if method == "auto" else method
-    extra: dict[str, Any] = {}
-    if fov is not None:
-        extra["fov_deg"] = tuple(float(v) for v in fov)
-    return PlanRequest(
-        start_pose=[float(v) for v in arm.actual_tcp_pose()],
-        robot=robot,
-        scene_distance=scene_distance,
-        scene_radius=scene_radius,
-        n_views=n_views,
-        method=plan_method,
-        T_camera_tcp_nominal=None if nominal is None else np.asarray(nominal).tolist(),
-        image_size=tuple(camera.image_size),
-        limits=limits,
-        noise_px=noise_px,
-        seed=seed,
-        **extra,
-    )
 
 
 def scene_roi(plan: Plan, image_size: tuple[int, int]) -> tuple[float, float, float, float]:
@@ -188,17 +147,12 @@ def _write_json(path: Path, doc: dict[str, Any]) -> None:
     os.replace(tmp, path)
 
 
-def _raw_observations(
+def _gathered(
     poses: list[list[float]], stereo: bool, image_size: tuple[int, int], meta: dict[str, Any]
-) -> dict[str, Any]:
+) -> Observations:
     """The observations of the views gathered so far, before tracking (no points)."""
-    return {
-        "format": FORMAT,
-        "rig": "stereo" if stereo else "mono",
-        "image_size": list(image_size),
-        "views": [{"tcp_pose": p, "points": {}} for p in poses],
-        "meta": meta,
-    }
+    views = tuple(View(tuple(p), {}) for p in poses)
+    return Observations("stereo" if stereo else "mono", image_size, views, meta=meta)
 
 
 class _CancelWatcher:
@@ -248,111 +202,147 @@ def run_routine(
     arm's own ``settle()`` when it has one, else :data:`DEFAULT_SETTLE_S`);
     ``tracking`` overrides the tracker's options (default: the plan's scene
     region, :func:`scene_roi`)."""
-    job_dir = Path(job_dir)
-    (job_dir / "frames").mkdir(parents=True, exist_ok=True)
-    poses = [[float(v) for v in p] for p in plan.poses]
-    total = len(poses)
-    state: dict[str, Any] = {"stage": "planning", "index": 0}
-
-    def emit(kind: str, **fields: Any) -> None:
-        if on_event is not None:
-            event = {"type": kind, "index": state["index"], "total": total}
-            event["stage"] = state["stage"]
-            event.update(fields)
-            on_event(to_jsonable(event))
-
-    _write_json(job_dir / "plan.json", plan.to_document())
-    emit("plan", plan=plan.to_document())
-    outcome = RoutineOutcome("failed", plan, None, None, None)
-
-    problem = _check_before_moving(arm, camera, plan, poses, method)
+    run = _Run(arm, camera, plan, Path(job_dir), on_event, cancel)
+    (run.job_dir / "frames").mkdir(parents=True, exist_ok=True)
+    _write_json(run.job_dir / "plan.json", plan.to_document())
+    run.emit("plan", plan=plan.to_document())
+    outcome = run.outcome
+    problem = _check_before_moving(arm, camera, plan, run.poses, method)
     if problem is not None:
         outcome.error = problem
-        emit("failed", error=problem)
+        run.emit("failed", error=problem)
         return outcome
     if dry_run:
         outcome.state = "dry_run"
         return outcome
 
     watcher = _CancelWatcher(arm, cancel)
-    reached: list[list[float]] = []
-    meta: dict[str, Any] = {"source": "service.routine", "frames": []}
-    if camera.stereo:
-        meta["frames_right"] = []
     try:
-        for i, pose in enumerate(poses):
-            state.update(index=i, stage="moving")
-            _check_cancel(cancel)
-            emit("progress")
-            arm.move_linear(pose, speed, acceleration)
-            _check_cancel(cancel)
-            _settle(arm, settle_s)
-            actual = [float(v) for v in arm.actual_tcp_pose()]
-            emit("pose_reached", pose=actual, commanded=pose)
-            state["stage"] = "grabbing"
-            frame = camera.grab()
-            _write_image(job_dir / frame_path(i), frame.image)
-            meta["frames"].append(frame_path(i))
-            fields: dict[str, Any] = {"frame": frame_path(i), "timestamp": frame.timestamp}
-            if camera.stereo:
-                if frame.image_right is None:
-                    raise RuntimeError(f"view {i}: the stereo camera returned no right image")
-                _write_image(job_dir / frame_path(i, right=True), frame.image_right)
-                meta["frames_right"].append(frame_path(i, right=True))
-                fields["frame_right"] = frame_path(i, right=True)
-            del frame
-            reached.append(actual)
-            outcome.observations = _raw_observations(
-                reached, camera.stereo, tuple(camera.image_size), dict(meta)
-            )
-            _write_json(job_dir / "observations.json", outcome.observations)
-            emit("frame_grabbed", **fields)
+        for i, pose in enumerate(run.poses):
+            run.gather(i, pose, speed, acceleration, settle_s)
         watcher.close()
-
-        state.update(index=total - 1, stage="tracking")
-        emit("progress")
-        options = tracking or TrackingOptions(roi=scene_roi(plan, tuple(camera.image_size)))
-        doc, report = track_views(
-            SavedFrames(job_dir, total, camera.stereo), reached, options, meta=dict(meta)
-        )
-        outcome.observations = doc
-        _write_json(job_dir / "observations.json", doc)
-        emit(
-            "tracked",
-            tracks=report.complete_tracks,
-            summary=report.summary(),
-            report=report.to_dict(),
-        )
-
-        state["stage"] = "solving"
-        emit("progress")
-        result = solve(parse_observations(doc), method)
-        outcome.result = result
-        _write_json(job_dir / "result.json", result)
-        emit("solved", verdict=result["verdict"], method=result.get("method"))
+        observations = run.track(tracking)
+        run.solve(observations, method)
         outcome.state = "succeeded"
         return outcome
     except CancelledError:
         arm.stop()
-        outcome.state = "cancelled"
-        outcome.error = f"cancelled at view {state['index'] + 1} of {total} ({state['stage']})"
-        emit("cancelled", error=outcome.error)
-        return outcome
+        return run.cancelled()
     except Exception as exc:  # any failure: stop the arm, keep what was gathered
         arm.stop()
         if cancel is not None and cancel.is_set():
-            outcome.state = "cancelled"
-            outcome.error = f"cancelled at view {state['index'] + 1} of {total} ({state['stage']})"
-            emit("cancelled", error=outcome.error)
-            return outcome
-        outcome.error = _describe(exc, state, total)
-        emit("failed", error=outcome.error)
+            return run.cancelled()
+        outcome.error = _describe(exc, run.state, run.total)
+        run.emit("failed", error=outcome.error)
         return outcome
     except BaseException:  # KeyboardInterrupt, SystemExit: stop the arm, then let it go
         arm.stop()
         raise
     finally:
         watcher.close()
+
+
+class _Run:
+    """One run of the routine: the devices, the job directory, where it is (``state``:
+    ``stage`` and view ``index``, carried by every event) and what it gathered."""
+
+    def __init__(
+        self,
+        arm: Arm,
+        camera: Camera,
+        plan: Plan,
+        job_dir: Path,
+        on_event: EventSink | None,
+        cancel: threading.Event | None,
+    ) -> None:
+        self.arm, self.camera, self.plan, self.job_dir = arm, camera, plan, job_dir
+        self.on_event, self.cancel = on_event, cancel
+        self.poses = [[float(v) for v in p] for p in plan.poses]
+        self.total = len(self.poses)
+        self.state: dict[str, Any] = {"stage": "planning", "index": 0}
+        self.outcome = RoutineOutcome("failed", plan, None, None, None)
+        self.reached: list[list[float]] = []
+        self.meta: dict[str, Any] = {"source": "service.routine", "frames": []}
+        if camera.stereo:
+            self.meta["frames_right"] = []
+
+    def emit(self, kind: str, **fields: Any) -> None:
+        if self.on_event is not None:
+            event = {"type": kind, "index": self.state["index"], "total": self.total}
+            event["stage"] = self.state["stage"]
+            event.update(fields)
+            self.on_event(to_jsonable(event))
+
+    def write_observations(self, observations: Observations) -> None:
+        """The one serialisation of the observations: kept in the outcome, written to disk."""
+        self.outcome.observations = observations_to_document(observations)
+        _write_json(self.job_dir / "observations.json", self.outcome.observations)
+
+    def gather(
+        self, i: int, pose: list[float], speed: float, acceleration: float, settle_s: float | None
+    ) -> None:
+        """View ``i``: move, settle, read the pose reached, grab, write the frame(s) and the
+        observations so far."""
+        arm, camera = self.arm, self.camera
+        self.state.update(index=i, stage="moving")
+        _check_cancel(self.cancel)
+        self.emit("progress")
+        arm.move_linear(pose, speed, acceleration)
+        _check_cancel(self.cancel)
+        _settle(arm, settle_s)
+        actual = [float(v) for v in arm.actual_tcp_pose()]
+        self.emit("pose_reached", pose=actual, commanded=pose)
+        self.state["stage"] = "grabbing"
+        frame = camera.grab()
+        _write_image(self.job_dir / frame_path(i), frame.image)
+        self.meta["frames"].append(frame_path(i))
+        fields: dict[str, Any] = {"frame": frame_path(i), "timestamp": frame.timestamp}
+        if camera.stereo:
+            if frame.image_right is None:
+                raise RuntimeError(f"view {i}: the stereo camera returned no right image")
+            _write_image(self.job_dir / frame_path(i, right=True), frame.image_right)
+            self.meta["frames_right"].append(frame_path(i, right=True))
+            fields["frame_right"] = frame_path(i, right=True)
+        del frame
+        self.reached.append(actual)
+        size = tuple(camera.image_size)
+        self.write_observations(_gathered(self.reached, camera.stereo, size, dict(self.meta)))
+        self.emit("frame_grabbed", **fields)
+
+    def track(self, tracking: TrackingOptions | None) -> Observations:
+        """The saved frames tracked (read back one at a time); the observations rewritten."""
+        camera = self.camera
+        self.state.update(index=self.total - 1, stage="tracking")
+        self.emit("progress")
+        options = tracking or TrackingOptions(roi=scene_roi(self.plan, tuple(camera.image_size)))
+        frames = SavedFrames(self.job_dir, self.total, camera.stereo)
+        observations, report = track_views(frames, self.reached, options, meta=dict(self.meta))
+        self.write_observations(observations)
+        self.emit(
+            "tracked",
+            tracks=report.complete_tracks,
+            summary=report.summary(),
+            report=report.to_dict(),
+        )
+        return observations
+
+    def solve(self, observations: Observations, method: str) -> None:
+        """The tracked observations solved; ``result.json``."""
+        self.state["stage"] = "solving"
+        self.emit("progress")
+        result = solve(observations, method)
+        self.outcome.result = result
+        _write_json(self.job_dir / "result.json", result)
+        self.emit("solved", verdict=result["verdict"], method=result.get("method"))
+
+    def cancelled(self) -> RoutineOutcome:
+        state = self.state
+        self.outcome.state = "cancelled"
+        self.outcome.error = (
+            f"cancelled at view {state['index'] + 1} of {self.total} ({state['stage']})"
+        )
+        self.emit("cancelled", error=self.outcome.error)
+        return self.outcome
 
 
 def _check_before_moving(

@@ -28,7 +28,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from planner import Plan, plan
-from service.routine import frame_path, plan_request_for, run_routine
+from service.calibration import plan_request_for
+from service.routine import frame_path, run_routine
 from sim_backend.arm import SimArm
 from sim_backend.camera import SimCamera
 from solver.methods import solve

@@ -20,7 +20,8 @@ from drivers.interfaces import MotionLimits
 from drivers.registry import open_arm, open_camera
 from drivers.ur import URArm
 from planner import plan
-from service.routine import RoutineOutcome, plan_request_for, run_routine
+from service.calibration import plan_request_for
+from service.routine import RoutineOutcome, run_routine
 from sim_backend.ur_emulator import EmulatorProcess
 from solver.observations import parse_observations
 

@@ -26,6 +26,15 @@ point in every view:
    line of the rig's fundamental matrix, fitted robustly to the matches of all
    views at once (the rig is rigid, so one matrix holds for every view).
 
+Modules, one stage each: :mod:`tracking.features` (1), :mod:`tracking.order`
+(2), :mod:`tracking.prediction` (3), :mod:`tracking.lucas_kanade` (4),
+:mod:`tracking.epipolar` (5), :mod:`tracking.stereo` (6), :mod:`tracking.build`
+(the :class:`~solver.observations.Observations` value), :mod:`tracking.tracker`
+(:func:`track_views`, composing them); :mod:`tracking.options` and
+:mod:`tracking.report` (the knobs and the counts); :mod:`tracking.boards`
+(known calibration boards found in images, for the target method). Imports
+only :mod:`solver` (and numpy, scipy, OpenCV).
+
 A lost track keeps its earlier observations (a solver that needs complete
 tracks drops it and says so). :class:`TrackingReport` says how many tracks
 survived each stage. A pure function of the images: no file I/O.

@@ -18,8 +18,8 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 from service import exports
 from service.api.deps import JobDep, ServicesDep, unprocessable
 from service.auth import require_read, require_token
+from service.calibration import CalibrationSpec
 from service.config import Device, Settings
-from service.jobs import RoutineSpec
 from service.models import (
     CalibrationRequest,
     ErrorBody,
@@ -47,8 +47,9 @@ def _device(devices: tuple[Device, ...], name: str | None, what: str) -> Device:
     return found
 
 
-def routine_spec(body: CalibrationRequest, settings: Settings) -> RoutineSpec:
-    """The job to run, with devices resolved and the motion caps enforced (422 otherwise)."""
+def routine_spec(body: CalibrationRequest, settings: Settings) -> CalibrationSpec:
+    """The job to run, with devices resolved and the motion caps enforced (422 otherwise);
+    the defaults are merged by :func:`service.calibration.plan_request`."""
     caps = settings.motion
     for name, value, cap in (
         ("speed", body.speed, caps.max_speed),
@@ -65,16 +66,17 @@ def routine_spec(body: CalibrationRequest, settings: Settings) -> RoutineSpec:
         raise unprocessable(
             ["body", "plan", "robot"], f"robot {robot.name!r} is configured as a {robot.model}"
         )
-    return RoutineSpec(
+    return CalibrationSpec(
         robot=robot,
         camera=_device(settings.cameras, body.camera, "camera"),
+        limits=caps,
         method=body.method,
         dry_run=body.dry_run,
-        speed=body.speed or caps.max_speed,
-        acceleration=body.acceleration or caps.max_acceleration,
+        speed=body.speed,
+        acceleration=body.acceleration,
         start_pose=body.start_pose,
         poses=body.poses,
-        plan_overrides=body.plan.plan_request_fields(only_set=True),
+        plan=body.plan.plan_request_fields(only_set=True),
     )
 
 

@@ -13,17 +13,16 @@ from typing import Any
 from fastapi import APIRouter, Depends
 from fastapi.concurrency import run_in_threadpool
 
+from drivers import registry
 from service.api.deps import Services, ServicesDep
 from service.auth import require_read
 from service.config import Device
-from service.jobs import load_module
 from service.models import Devices, DeviceStatus
 
 router = APIRouter(prefix="/v1", tags=["devices"], dependencies=[Depends(require_read)])
 
 
 def _open_and_close(kind: str, device: Device, settings: Any) -> None:
-    registry = load_module("drivers.registry", "open_arm", "open_camera")
     if kind == "robot":
         registry.open_arm(device.url, settings.motion).close()
         return

@@ -10,9 +10,9 @@ from typing import Any
 from fastapi import APIRouter, Depends
 from fastapi.concurrency import run_in_threadpool
 
+from planner import PlanRequest
 from service.api.deps import ServicesDep
 from service.auth import require_token
-from service.jobs import PLANNER_API, load_module
 from service.models import ErrorBody, PlanCheckRequest, PlanDocument, PlanRequestModel
 
 router = APIRouter(
@@ -20,14 +20,14 @@ router = APIRouter(
     tags=["plans"],
     dependencies=[Depends(require_token)],
     responses={
-        503: {"model": ErrorBody, "description": "the planner is not installed"},
+        503: {"model": ErrorBody, "description": "every solver worker is busy"},
         504: {"model": ErrorBody, "description": "planning timed out"},
     },
 )
 
 
-def _request(start_pose: list[float], fields: dict[str, Any]) -> Any:
-    return load_module("planner", *PLANNER_API).PlanRequest(start_pose=start_pose, **fields)
+def _request(start_pose: list[float], fields: dict[str, Any]) -> PlanRequest:
+    return PlanRequest(start_pose=start_pose, **fields)
 
 
 @router.post("", response_model=PlanDocument)

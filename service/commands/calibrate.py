@@ -1,10 +1,11 @@
 """``motioncal calibrate --robot URL --camera URL``: plan, move, grab, track, solve.
 
-Opens the devices through :mod:`drivers.registry` (``sim``, ``sim:stereo``,
-``ur://HOST``, ``oak://``...), plans the views from where the arm is
-(:mod:`planner`), prints the plan and its predicted accuracy, runs
-:func:`service.routine.run_routine` with a progress bar, prints the result
-and, on the simulator, its error against the ground truth. Ctrl-C cancels:
+Runs the one calibration sequence (:func:`service.calibration.calibrate`:
+devices opened by URL, ``sim``, ``sim:stereo``, ``ur://HOST``, ``oak://``...;
+views planned from where the arm is; the routine) with the flags as the
+operator's part of its :class:`~service.calibration.CalibrationSpec`; prints
+the plan and its predicted accuracy, a progress bar, the result and, on the
+simulator, its error against the ground truth. Ctrl-C cancels:
 the arm is stopped and what was gathered is kept in the data directory.
 
 Exit status: 0 a result with verdict ``ok``; 2 bad input (devices, plan
@@ -18,18 +19,27 @@ import argparse
 import sys
 import tempfile
 import threading
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.registry import DeviceUrlError, open_arm, open_camera
-from planner import Plan, PlanError, plan
+from drivers.registry import DeviceUrlError
+from planner import Plan
+from service.calibration import (
+    CalibrationHooks,
+    CalibrationOutcome,
+    CalibrationSpec,
+    PlanningError,
+    calibrate,
+)
 from service.client import calibrate_remote
 from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
 from service.commands.solve import summarise
-from service.routine import RoutineOutcome, plan_request_for, run_routine
+from service.config import Device
+from service.routine import RoutineOutcome
 from solver.methods import METHODS
 
 EXIT_ROUTINE = 4
@@ -65,37 +75,77 @@ def add_routine_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "server", None):
         return calibrate_remote(args)
-    try:
-        arm = open_arm(args.robot)
-        camera = open_camera(args.camera, arm)
-    except DeviceUrlError as exc:
-        return fail(str(exc))
-    try:
-        return calibrate(arm, camera, args)
-    finally:
-        camera.close()
-        arm.close()
+    return run_local(args, args.robot, args.camera)
 
 
-def calibrate(arm: Any, camera: Any, args: argparse.Namespace, out: TextIO | None = None) -> int:
+def spec_of(args: argparse.Namespace, robot_url: str, camera_url: str) -> CalibrationSpec:
+    """The flags as a :class:`CalibrationSpec` (no configuration: the drivers' limits)."""
+    plan_fields = {
+        "n_views": args.views, "scene_distance": args.scene_distance,
+        "scene_radius": args.scene_radius, "seed": args.seed,
+    }  # fmt: skip
+    return CalibrationSpec(
+        robot=Device(robot_url, robot_url), camera=Device(camera_url, camera_url),
+        method=args.method, dry_run=args.dry_run, speed=args.speed,
+        acceleration=args.acceleration, plan=plan_fields,
+    )  # fmt: skip
+
+
+def run_local(
+    args: argparse.Namespace, robot_url: str, camera_url: str, out: TextIO | None = None
+) -> int:
     """Plan, print the plan, run the routine (or stop after the checks), print the outcome."""
     out = out or sys.stdout
+    hooks = _TerminalHooks(out, args.data_dir)
     try:
-        request = plan_request_for(
-            arm, camera, n_views=args.views, method=args.method,
-            scene_distance=args.scene_distance, scene_radius=args.scene_radius, seed=args.seed,
-        )  # fmt: skip
-        the_plan = plan(request)
-    except (PlanError, KeyError, ValueError) as exc:
+        done = calibrate(spec_of(args, robot_url, camera_url), hooks)
+    except DeviceUrlError as exc:
+        return fail(str(exc))
+    except PlanningError as exc:
         return fail(f"cannot plan: {exc}")
-    print(describe_plan(the_plan), file=out)
-    if the_plan.verdict != "ok":
+    return report(done, hooks.job_dir, out)
+
+
+class _TerminalHooks(CalibrationHooks):
+    """The plan printed, the job directory made, the routine run with a progress bar
+    on stderr; Ctrl-C cancels."""
+
+    def __init__(self, out: TextIO, data_dir: str | None) -> None:
+        self.out, self.data_dir = out, data_dir
+        self.job_dir: Path | None = None
+        self.on_event = progress_bar
+        self.cancel = threading.Event()
+
+    def planned(self, the_plan: Plan) -> Path | None:
+        print(describe_plan(the_plan), file=self.out)
+        if the_plan.verdict != "ok":
+            return None
+        self.job_dir = (
+            Path(self.data_dir) if self.data_dir else Path(tempfile.mkdtemp(prefix="motioncal-"))
+        )
+        print(f"\njob directory  {self.job_dir}", file=self.out)
+        return self.job_dir
+
+    def run(self, routine: Callable[[], RoutineOutcome]) -> RoutineOutcome:
+        """The routine in a worker thread; Ctrl-C in this one sets the cancel."""
+        box: dict[str, RoutineOutcome] = {}
+        worker = threading.Thread(target=lambda: box.update(outcome=routine()), daemon=True)
+        worker.start()
+        while worker.is_alive():
+            try:
+                worker.join(0.2)
+            except KeyboardInterrupt:
+                print("\ncancelling: stopping the arm...", file=sys.stderr)
+                self.cancel.set()
+        print(file=sys.stderr)
+        return box["outcome"]
+
+
+def report(done: CalibrationOutcome, job_dir: Path | None, out: TextIO) -> int:
+    """The routine's outcome for the operator, and the exit status."""
+    outcome = done.routine
+    if outcome is None:  # the plan's verdict is not ok
         return EXIT_VERDICT
-    job_dir = Path(args.data_dir) if args.data_dir else Path(tempfile.mkdtemp(prefix="motioncal-"))
-    print(f"\njob directory  {job_dir}", file=out)
-    outcome = _run_with_cancel(
-        arm, camera, the_plan, job_dir, args.method, args.speed, args.acceleration, args.dry_run
-    )
     if outcome.state == "dry_run":
         print("dry run: every pose is reachable; nothing was moved", file=out)
         return EXIT_OK
@@ -105,10 +155,9 @@ def calibrate(arm: Any, camera: Any, args: argparse.Namespace, out: TextIO | Non
             print(f"kept: {job_dir / 'observations.json'} and the frames", file=out)
         return EXIT_ROUTINE
     print("\n" + summarise(outcome.result), file=out)
-    truth = getattr(camera, "ground_truth", None)
-    if truth is not None:
+    if done.ground_truth is not None:
         print("\nagainst the simulator's ground truth", file=out)
-        for line in truth_lines(outcome.result, truth):
+        for line in truth_lines(outcome.result, done.ground_truth):
             print("  " + line, file=out)
     return EXIT_OK if outcome.result["verdict"] == "ok" else EXIT_VERDICT
 
@@ -174,38 +223,6 @@ def _estimated_K(intrinsics: dict[str, Any], side: str) -> np.ndarray | None:
         left = intrinsics.get("left")
         K = left.get("K") if isinstance(left, dict) else intrinsics.get("K")
     return None if K is None else np.asarray(K, float)
-
-
-def _run_with_cancel(
-    arm: Any,
-    camera: Any,
-    the_plan: Plan,
-    job_dir: Path,
-    method: str,
-    speed: float,
-    acceleration: float,
-    dry_run: bool,
-) -> RoutineOutcome:
-    """The routine in a worker thread, a progress bar on stderr; Ctrl-C cancels."""
-    cancel = threading.Event()
-    box: dict[str, RoutineOutcome] = {}
-
-    def work() -> None:
-        box["outcome"] = run_routine(
-            arm, camera, the_plan, job_dir, method=method, speed=speed,
-            acceleration=acceleration, dry_run=dry_run, on_event=progress_bar, cancel=cancel,
-        )  # fmt: skip
-
-    worker = threading.Thread(target=work, daemon=True)
-    worker.start()
-    while worker.is_alive():
-        try:
-            worker.join(0.2)
-        except KeyboardInterrupt:
-            print("\ncancelling: stopping the arm...", file=sys.stderr)
-            cancel.set()
-    print(file=sys.stderr)
-    return box["outcome"]
 
 
 def progress_bar(event: dict[str, Any], stream: TextIO | None = None) -> None:

@@ -4,7 +4,8 @@ A simulated UR5e with a camera on its flange looks at a textured frustum and
 two boxes on a table: the planner designs the views, the routine moves the
 arm, renders and saves the frames, tracks them and solves, then the result is
 printed beside the simulator's ground truth. The same code path as
-``motioncal calibrate --robot sim --camera sim`` (:mod:`service.commands.calibrate`);
+``motioncal calibrate --robot sim --camera sim`` (:mod:`service.commands.calibrate`,
+:func:`service.calibration.calibrate`);
 ``--stereo`` uses an OAK-D-like pair instead. Takes a few seconds.
 """
 
@@ -12,8 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from drivers.registry import open_arm, open_camera
-from service.commands.calibrate import add_routine_arguments, calibrate
+from service.commands.calibrate import add_routine_arguments, run_local
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,15 +25,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    arm = open_arm("sim")
-    camera = open_camera("sim:stereo" if args.stereo else "sim", arm)
     print(
         "simulated cell: UR5e, "
         + ("OAK-D-like stereo pair" if args.stereo else "1280x800 camera")
         + " on the flange, a textured frustum and two boxes 0.5 m below\n"
     )
-    try:
-        return calibrate(arm, camera, args)
-    finally:
-        camera.close()
-        arm.close()
+    return run_local(args, "sim", "sim:stereo" if args.stereo else "sim")

@@ -1,0 +1,228 @@
+"""One calibration, from what the operator asked for to the job directory.
+
+``motioncal calibrate`` / ``motioncal demo`` (:mod:`service.commands.calibrate`)
+and the service's job manager (:class:`service.jobs.JobManager`) both run
+:func:`calibrate`:
+
+1. open the arm and the camera by URL through :mod:`drivers.registry`;
+2. the plan request (:func:`plan_request`), the one place where the overrides
+   are merged, in this order: the planner's defaults, what the devices say
+   (:func:`plan_request_for`: model, workspace limits, nominal mount, field of
+   view, image size, where the arm is), the configuration (the robot's model,
+   the motion limits: :class:`CalibrationSpec` ``robot`` / ``limits``), then
+   what the operator set (CLI flags or the HTTP request:
+   :class:`CalibrationSpec` ``plan``, ``method``, ``start_pose``, ``poses``);
+3. plan the views (:func:`planner.plan`), or check the operator's poses
+   (:func:`planner.check`);
+4. the caller sees the plan and says where the job directory is (or stops);
+5. the routine (:func:`service.routine.run_routine`): move, grab, track, solve,
+   everything written to the job directory;
+6. the devices are closed, whatever happened (and the arm stopped when an error
+   escapes).
+
+The CLI and the HTTP path only translate their inputs into a
+:class:`CalibrationSpec`; neither applies defaults of its own. Poses are
+``T_base_tcp`` in UR's ``[x, y, z, rx, ry, rz]``. The routine's contract is in
+docs/contracts.md (ROUTINE).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import threading
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from drivers.interfaces import Arm, Camera, MotionLimits
+from drivers.registry import open_arm, open_camera
+from planner import Plan, PlanError, PlanRequest, check, plan
+from planner.plan import METHODS as PLAN_METHODS
+from service.config import Device
+from service.routine import EventSink, RoutineOutcome, run_routine
+
+REQUEST_ARGS = ("n_views", "scene_distance", "scene_radius", "noise_px", "seed")
+"""Plan request fields the operator may set that :func:`plan_request_for` takes as
+arguments; the others replace the request's fields afterwards."""
+
+
+@dataclass(frozen=True)
+class CalibrationSpec:
+    """A calibration as asked for: the devices (``model`` of a configured robot), the
+    configured motion limits (``None``: the driver's), and what the operator set
+    (``None`` / absent: the default of :func:`plan_request`)."""
+
+    robot: Device
+    camera: Device
+    limits: MotionLimits | None = None
+    method: str = "auto"  # the solver's method (solver.methods.solve)
+    dry_run: bool = False
+    speed: float | None = None  # m/s; None: the motion limits' max_speed
+    acceleration: float | None = None  # m/s^2; None: the limits' max_acceleration
+    start_pose: list[float] | None = None  # None: where the arm is
+    poses: list[list[float]] | None = None  # the operator's own poses, checked; None: planned
+    plan: dict[str, Any] = field(default_factory=dict)  # PlanRequest fields the operator set
+
+
+class PlanningError(ValueError):
+    """The plan request or the planner refused what was asked (the cause is chained)."""
+
+
+@dataclass
+class CalibrationOutcome:
+    """The plan, what the routine did (``None`` when the caller stopped after the plan)
+    and, on a simulated camera, its ground truth."""
+
+    plan: Plan
+    routine: RoutineOutcome | None = None
+    ground_truth: Any = None
+
+
+class CalibrationHooks:
+    """What the caller of :func:`calibrate` does between the steps: the CLI prints and
+    waits on a terminal, the job manager stores. The defaults do nothing."""
+
+    on_event: EventSink | None = None
+    cancel: threading.Event | None = None
+
+    def planned(self, the_plan: Plan) -> Path | None:
+        """The job directory to run ``the_plan`` in; ``None`` stops before the routine."""
+        raise NotImplementedError
+
+    def run(self, routine: Callable[[], RoutineOutcome]) -> RoutineOutcome:
+        """Run the routine (the CLI runs it in a thread and turns Ctrl-C into a cancel)."""
+        return routine()
+
+
+# --------------------------------------------------------------------------- the merge
+
+
+def plan_request_for(
+    arm: Arm,
+    camera: Camera,
+    *,
+    n_views: int = 6,
+    method: str = "auto",
+    scene_distance: float = 0.5,
+    scene_radius: float = 0.05,
+    robot: str | None = None,
+    limits: MotionLimits | None = None,
+    noise_px: float = 0.5,
+    seed: int = 0,
+) -> PlanRequest:
+    """A :class:`PlanRequest` for these devices, starting where the arm is now.
+
+    The robot model, the workspace limits, the nominal camera mount and the
+    field of view are taken from the devices when they say them (``model``,
+    ``limits``, ``nominal_T_camera_tcp``, ``fov_deg`` attributes), else the
+    planner's defaults. ``method="auto"`` plans for the rig: stereo for a pair.
+    """
+    model = getattr(arm, "model", None)
+    robot = robot or getattr(model, "name", None) or "ur5e"
+    limits = limits or getattr(arm, "limits", None) or MotionLimits()
+    nominal = getattr(camera, "nominal_T_camera_tcp", None)
+    fov = getattr(camera, "fov_deg", None)
+    plan_method = ("stereo" if camera.stereo else "affine") if method == "auto" else method
+    extra: dict[str, Any] = {}
+    if fov is not None:
+        extra["fov_deg"] = tuple(float(v) for v in fov)
+    return PlanRequest(
+        start_pose=[float(v) for v in arm.actual_tcp_pose()],
+        robot=robot,
+        scene_distance=scene_distance,
+        scene_radius=scene_radius,
+        n_views=n_views,
+        method=plan_method,
+        T_camera_tcp_nominal=None if nominal is None else np.asarray(nominal).tolist(),
+        image_size=tuple(camera.image_size),
+        limits=limits,
+        noise_px=noise_px,
+        seed=seed,
+        **extra,
+    )
+
+
+def plan_request(spec: CalibrationSpec, arm: Arm, camera: Camera) -> PlanRequest:
+    """The plan request: the devices' defaults, the configuration, then the operator's
+    fields (see the module docstring). The planner's method is the operator's
+    ``plan["method"]``, else the solver's method when it is one the planner
+    designs for (affine, stereo), else the rig's (``auto``)."""
+    overrides = dict(spec.plan)
+    passed = {k: overrides.pop(k) for k in REQUEST_ARGS if k in overrides}
+    method = overrides.pop("method", spec.method if spec.method in PLAN_METHODS else "auto")
+    request = plan_request_for(
+        arm, camera, method=method, robot=spec.robot.model, limits=spec.limits, **passed
+    )
+    if spec.poses is not None:
+        overrides["start_pose"] = list(spec.poses[0])
+    elif spec.start_pose is not None:
+        overrides["start_pose"] = list(spec.start_pose)
+    return dataclasses.replace(request, **overrides)
+
+
+def plan_for(spec: CalibrationSpec, arm: Arm, camera: Camera) -> Plan:
+    """Plan the views, or check the operator's poses; :class:`PlanningError` if refused."""
+    try:
+        request = plan_request(spec, arm, camera)
+        if spec.poses is not None:
+            return check([list(p) for p in spec.poses], request)
+        return plan(request)
+    except (PlanError, KeyError, ValueError) as exc:
+        raise PlanningError(str(exc)) from exc
+
+
+def motion_caps(spec: CalibrationSpec, arm: Arm) -> tuple[float, float]:
+    """The routine's speed and acceleration: the operator's, else the motion limits'."""
+    limits = spec.limits or getattr(arm, "limits", None) or MotionLimits()
+    speed = limits.max_speed if spec.speed is None else spec.speed
+    acceleration = limits.max_acceleration if spec.acceleration is None else spec.acceleration
+    return speed, acceleration
+
+
+# --------------------------------------------------------------------------- the sequence
+
+
+def calibrate(spec: CalibrationSpec, hooks: CalibrationHooks) -> CalibrationOutcome:
+    """Open the devices, plan, let ``hooks`` see the plan, run the routine, close the
+    devices (the module docstring's steps). Raises what opening the devices raises
+    (:class:`~drivers.registry.DeviceUrlError` for a bad URL) and
+    :class:`PlanningError`; the routine's own failures are in its outcome."""
+    arm = open_arm(spec.robot.url, spec.limits)
+    camera: Camera | None = None
+    try:
+        camera = open_camera(spec.camera.url, arm)
+        return _plan_and_run(spec, arm, camera, hooks)
+    except Exception:
+        with contextlib.suppress(Exception):
+            arm.stop()
+        raise
+    finally:
+        for device in (camera, arm):
+            if device is not None:
+                with contextlib.suppress(Exception):
+                    device.close()
+
+
+def _plan_and_run(
+    spec: CalibrationSpec, arm: Arm, camera: Camera, hooks: CalibrationHooks
+) -> CalibrationOutcome:
+    the_plan = plan_for(spec, arm, camera)
+    outcome = CalibrationOutcome(the_plan, ground_truth=getattr(camera, "ground_truth", None))
+    job_dir = hooks.planned(the_plan)
+    if job_dir is None:
+        return outcome
+    speed, acceleration = motion_caps(spec, arm)
+
+    def routine() -> RoutineOutcome:
+        return run_routine(
+            arm, camera, the_plan, job_dir, method=spec.method, speed=speed,
+            acceleration=acceleration, dry_run=spec.dry_run, on_event=hooks.on_event,
+            cancel=hooks.cancel,
+        )  # fmt: skip
+
+    outcome.routine = hooks.run(routine)
+    return outcome
