@@ -84,7 +84,9 @@ class CalibrationOutcome:
 
 class CalibrationHooks:
     """What the caller of :func:`calibrate` does between the steps: the CLI prints and
-    waits on a terminal, the job manager stores. The defaults do nothing."""
+    waits on a terminal, the job manager stores. A caller must say where the job
+    directory is (:meth:`planned`); the others default to no events, no cancel and the
+    routine run in the calling thread."""
 
     on_event: EventSink | None = None
     cancel: threading.Event | None = None
