@@ -5,8 +5,8 @@ job manager and the solver pool are built by the app's lifespan and injected
 into routes (:mod:`service.api.deps`). Domain errors become HTTP answers here,
 in one place: a malformed observation document is a 422 naming the field
 path, a request for what the configuration does not offer or allow a 422
-naming its field, a busy robot a 409, a solve over its timeout a 504, a part of
-motioncal that is not installed a 503. OpenAPI at ``/openapi.json``, its
+naming its field, a busy robot a 409, a solve over its timeout a 504, every solver
+worker busy a 503. OpenAPI at ``/openapi.json``, its
 pages at ``/docs``.
 """
 
@@ -28,12 +28,12 @@ from service.api.deps import FiniteJSONResponse, Services
 from service.config import RefusedError, Settings
 from service.exports import ExportError
 from service.jobs import (
+    TASKS,
     JobManager,
     SolveFailedError,
     SolvePool,
     SolverBusyError,
     SolveTimeoutError,
-    UnavailableError,
 )
 from service.store import RobotBusyError, SqliteStore, Store
 from solver.documents.observations import ObservationError, ObservationsDocument
@@ -124,7 +124,6 @@ ERROR_STATUS = (
     (ExportError, status.HTTP_409_CONFLICT),
     (SolveTimeoutError, status.HTTP_504_GATEWAY_TIMEOUT),
     (SolverBusyError, status.HTTP_503_SERVICE_UNAVAILABLE),
-    (UnavailableError, status.HTTP_503_SERVICE_UNAVAILABLE),
 )
 """Domain errors answered with their message alone, and the status of each."""
 
@@ -153,7 +152,10 @@ def create_app(
         store = (store_factory or (lambda s: SqliteStore(s.db_path)))(settings)
         jobs = JobManager(store, settings)
         jobs.recover()
-        solver = SolvePool(settings.solve_workers, settings.solve_timeout_s)
+        solver = SolvePool(
+            settings.solve_workers, settings.solve_timeout_s,
+            {**TASKS, "solve_document": solve.solve_document},
+        )  # fmt: skip
         solver.start()
         app.state.services = Services(settings, store, jobs, solver)
         try:

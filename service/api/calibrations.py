@@ -18,8 +18,8 @@ from fastapi.sse import EventSourceResponse, ServerSentEvent
 from service import exports
 from service.api.deps import JobDep, ServicesDep
 from service.auth import require_read, require_token
+from service.calibration import CalibrationSpec
 from service.config import RefusedError, Settings
-from service.jobs import RoutineSpec
 from service.models import (
     CalibrationRequest,
     ErrorBody,
@@ -37,7 +37,7 @@ SSE_POLL_S = 0.1
 FrameName = Annotated[str, Query(pattern=exports.FRAME_NAME.pattern)]
 
 
-def routine_spec(body: CalibrationRequest, settings: Settings) -> RoutineSpec:
+def routine_spec(body: CalibrationRequest, settings: Settings) -> CalibrationSpec:
     """The job to run: devices and motion caps from the configuration
     (:class:`RefusedError`, a 422, names what it does not allow)."""
     speed, acceleration = settings.capped_motion(body.speed, body.acceleration)
@@ -50,16 +50,17 @@ def routine_spec(body: CalibrationRequest, settings: Settings) -> RoutineSpec:
         raise RefusedError(
             ("plan", "robot"), f"robot {robot.name!r} is configured as a {robot.model}"
         )
-    return RoutineSpec(
+    return CalibrationSpec(
         robot=robot,
         camera=settings.device("camera", body.camera),
+        limits=settings.motion,
         method=body.method,
         dry_run=body.dry_run,
         speed=speed,
         acceleration=acceleration,
         start_pose=body.start_pose,
         poses=body.poses,
-        plan_overrides=body.plan.plan_request_fields(only_set=True),
+        plan=body.plan.plan_request_fields(only_set=True),
     )
 
 
