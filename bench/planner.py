@@ -34,8 +34,8 @@ from scipy.spatial.transform import Rotation  # noqa: E402
 
 from planner import PlanRequest, plan  # noqa: E402
 from planner import margins as mg  # noqa: E402
-from planner.plan import _setup  # noqa: E402
 from planner.predict import SceneModel, observe, rotation_error_deg  # noqa: E402
+from planner.request import setup_for as _setup  # noqa: E402
 from planner.views import StartFrame, ViewDesign, designed_camera_pose  # noqa: E402
 from sim_backend.synthetic import SEED000_BOX_M, AffineCamera, box_faces_scene  # noqa: E402
 from solver.affine import solve_affine_arrays  # noqa: E402

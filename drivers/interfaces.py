@@ -23,20 +23,6 @@ class MotionError(RuntimeError):
     stop, lost connection). The message names the cause."""
 
 
-@dataclass(frozen=True)
-class MotionLimits:
-    """Caps applied to every motion, checked before it is sent."""
-
-    max_speed: float = 0.10  # m/s, tool linear speed
-    max_acceleration: float = 0.5  # m/s^2
-    workspace_min: tuple[float, float, float] = (-0.9, -0.9, -0.2)  # base frame, m
-    workspace_max: tuple[float, float, float] = (0.9, 0.9, 1.2)
-
-    def contains(self, pose: list[float] | tuple[float, ...] | np.ndarray) -> bool:
-        p = np.asarray(pose, dtype=float)[:3]
-        return bool(np.all(p >= self.workspace_min) and np.all(p <= self.workspace_max))
-
-
 @runtime_checkable
 class Arm(Protocol):
     """A robot arm that moves its TCP and reports where it really is."""

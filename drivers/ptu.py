@@ -55,11 +55,11 @@ from typing import Any
 import numpy as np
 import serial
 
-from drivers.interfaces import MotionError, MotionLimits
+from drivers.interfaces import MotionError
 from drivers.url_options import UrlOptions, split_device_url
+from planner.limits import MotionLimits, PanTiltLimits
 from planner.pan_tilt import (
     PanTiltGeometry,
-    PanTiltLimits,
     forward,
     head_geometry,
     inverse,

@@ -28,8 +28,9 @@ from urllib.parse import parse_qs
 
 import numpy as np
 
-from drivers.interfaces import Arm, Camera, MotionLimits
+from drivers.interfaces import Arm, Camera
 from drivers.url_options import UrlOptions
+from planner.limits import MotionLimits
 
 
 class DeviceUrlError(ValueError):

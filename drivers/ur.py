@@ -56,9 +56,10 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.interfaces import MotionError, MotionLimits
+from drivers.interfaces import MotionError
 from drivers.url_options import split_device_url
 from planner.kinematics import ROTATION_LEVER_ARM_M, URModel, forward, get_model, motion_duration
+from planner.limits import MotionLimits
 from solver.observations import matrix_to_pose, pose_to_matrix
 
 logger = logging.getLogger("motioncal.drivers.ur")

@@ -1,5 +1,8 @@
 """Motion planning for calibration: UR kinematics, view design, checks and predictions."""
 
-from planner.plan import Plan, PlanError, PlanRequest, check, plan
+from planner.checks import Plan
+from planner.limits import MotionLimits
+from planner.plan import check, plan
+from solver.documents.plan_request import PlanError, PlanRequest
 
-__all__ = ["Plan", "PlanError", "PlanRequest", "check", "plan"]
+__all__ = ["MotionLimits", "Plan", "PlanError", "PlanRequest", "check", "plan"]

@@ -352,3 +352,18 @@ def motion_duration(distance: float, speed: float, acceleration: float) -> float
     if distance >= d_ramp:
         return distance / speed + speed / acceleration
     return 2.0 * math.sqrt(distance / acceleration)
+
+
+def start_branch_joints(
+    model: URModel, T_base_tcp: np.ndarray, q_start: np.ndarray
+) -> np.ndarray | None:
+    """The joints reaching ``T_base_tcp`` continuously from ``q_start``: on the start's IK
+    branch (a move to another branch passes a singularity) and with no joint more than
+    half a turn from the start's. :func:`inverse` wraps a joint that
+    would pass its +-360 degree limit by a full turn (the solution nearest ``q_start``
+    within the limits); no move from the start reaches that one without turning the
+    joint the long way round, so it counts as out of reach. ``None`` if there is none."""
+    q = inverse(model, T_base_tcp, q_start)
+    if q is None or configuration(model, q) != configuration(model, q_start):
+        return None
+    return q if np.all(np.abs(q - q_start) < np.pi) else None

@@ -43,8 +43,9 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from planner.limits import PanTiltLimits
 from solver import thresholds as th
-from solver.affine import analyse_motions
+from solver.affine import MotionAnalysis, analyse_motions
 from solver.observations import matrix_to_pose, motion_tcp1_to_tcpi
 
 IK_ROTATION_TOL_RAD = 1.0e-3
@@ -212,35 +213,6 @@ def inverse(geometry: PanTiltGeometry, T_base_tcp: np.ndarray) -> HeadSolution:
     return HeadSolution(pan, tilt, rot_err, pos_err)
 
 
-@dataclass(frozen=True)
-class PanTiltLimits:
-    """Angle ranges (rad) and speed caps (rad/s) allowed for a head."""
-
-    pan: tuple[float, float] = (-np.pi, np.pi)
-    tilt: tuple[float, float] = (-np.pi / 2, np.pi / 2)
-    max_pan_speed: float = np.deg2rad(30.0)
-    max_tilt_speed: float = np.deg2rad(30.0)
-
-    def violation(self, pan: float, tilt: float) -> str | None:
-        """Why ``(pan, tilt)`` is outside the limits, or None."""
-        for name, value, (lo, hi) in (("pan", pan, self.pan), ("tilt", tilt, self.tilt)):
-            if not lo <= value <= hi:
-                return (
-                    f"{name} {np.degrees(value):.3f} deg outside "
-                    f"[{np.degrees(lo):.3f}, {np.degrees(hi):.3f}] deg"
-                )
-        return None
-
-    def intersect(self, other: PanTiltLimits) -> PanTiltLimits:
-        """The tighter of two sets of limits (configuration and the unit's own)."""
-        return PanTiltLimits(
-            (max(self.pan[0], other.pan[0]), min(self.pan[1], other.pan[1])),
-            (max(self.tilt[0], other.tilt[0]), min(self.tilt[1], other.tilt[1])),
-            min(self.max_pan_speed, other.max_pan_speed),
-            min(self.max_tilt_speed, other.max_tilt_speed),
-        )
-
-
 @dataclass
 class PanTiltPlan:
     """Head positions, their mount poses, and what they can calibrate.
@@ -282,49 +254,58 @@ def plan_pan_tilt(
     angle_list = [(float(p), float(t)) for p, t in angles_arr]
     T = np.stack([forward(geometry, p, t) for p, t in angle_list]) if angle_list else None
     poses = [matrix_to_pose(Ti) for Ti in T] if T is not None else []
-    reasons: list[str] = []
     d_axes = geometry.axes_distance()
     predicted: dict[str, Any] = {"axes_distance_m": d_axes, "positions": len(angle_list)}
 
-    if limits is not None:
-        for i, (p, t) in enumerate(angle_list):
-            why = limits.violation(p, t)
-            if why is not None:
-                reasons.append(f"position {i}: {why}")
-        if reasons:
-            return PanTiltPlan(angle_list, poses, "unreachable", reasons, predicted)
-    if len(angle_list) < th.MIN_VIEWS_AFFINE:
-        reasons.append(
-            f"{len(angle_list)} positions; seed 000 needs at least {th.MIN_VIEWS_AFFINE}"
-        )
-        return PanTiltPlan(angle_list, poses, "insufficient_views", reasons, predicted)
+    def result(verdict: str, reasons: list[str]) -> PanTiltPlan:
+        return PanTiltPlan(angle_list, poses, verdict, reasons, predicted)
 
+    if limits is not None:
+        outside = [(i, limits.violation(p, t)) for i, (p, t) in enumerate(angle_list)]
+        reasons = [f"position {i}: {why}" for i, why in outside if why is not None]
+        if reasons:
+            return result("unreachable", reasons)
+    if len(angle_list) < th.MIN_VIEWS_AFFINE:
+        return result(
+            "insufficient_views",
+            [f"{len(angle_list)} positions; seed 000 needs at least {th.MIN_VIEWS_AFFINE}"],
+        )
     # The motions B_1i and seed 000's conditions on them (as solver.affine tests them).
     B = motion_tcp1_to_tcpi(T)
     motions = analyse_motions(B[:, :3, :3], B[:, :3, 3])
+    predicted.update(_motion_summary(B, motions))
+    return result(*_judge_motions(B, motions, d_axes, predicted))
+
+
+def _motion_summary(B: np.ndarray, motions: MotionAnalysis) -> dict[str, Any]:
+    """What the motions ``B_1i`` show of seed 000's conditions, JSON-ready."""
     rotvecs = Rotation.from_matrix(B[1:, :3, :3]).as_rotvec()
-    predicted.update(
-        {
-            "rotation_angles_deg": motions.angles_deg.tolist(),
-            "rotation_axes_tcp": [
-                (r / np.linalg.norm(r)).tolist() if np.linalg.norm(r) > 0 else None for r in rotvecs
-            ],
-            "max_axis_angle_deg": motions.max_axis_angle_deg,
-            "max_screw_fraction": motions.screw_fraction,
-            "fixed_point_residual": motions.fixed_point_residual,
-            "max_translation_m": float(np.linalg.norm(B[1:, :3, 3], axis=1).max()),
-            "fixed_point_tcp1": (
-                motions.fixed_point.tolist() if motions.fixed_point is not None else None
-            ),
-        }
-    )
+    return {
+        "rotation_angles_deg": motions.angles_deg.tolist(),
+        "rotation_axes_tcp": [
+            (r / np.linalg.norm(r)).tolist() if np.linalg.norm(r) > 0 else None for r in rotvecs
+        ],
+        "max_axis_angle_deg": motions.max_axis_angle_deg,
+        "max_screw_fraction": motions.screw_fraction,
+        "fixed_point_residual": motions.fixed_point_residual,
+        "max_translation_m": float(np.linalg.norm(B[1:, :3, 3], axis=1).max()),
+        "fixed_point_tcp1": (
+            motions.fixed_point.tolist() if motions.fixed_point is not None else None
+        ),
+    }
+
+
+def _judge_motions(
+    B: np.ndarray, motions: MotionAnalysis, d_axes: float, predicted: dict[str, Any]
+) -> tuple[str, list[str]]:
+    """The verdict on the motions (seed 000, section 4) and its reasons; ``predicted``
+    gets the scale lever when the scale is observable."""
     if motions.max_axis_angle_deg < th.MIN_AXIS_ANGLE_DEG:
-        reasons.append(
+        return "degenerate_motion", [
             f"the rotation axes span {motions.max_axis_angle_deg:.2f} deg "
             f"(< {th.MIN_AXIS_ANGLE_DEG} deg): one axis only (seed 000, section 4, "
             "condition (i)); combine pan and tilt"
-        )
-        return PanTiltPlan(angle_list, poses, "degenerate_motion", reasons, predicted)
+        ]
     pure_rotations = bool(np.all(np.linalg.norm(B[1:, :3, 3], axis=1) < ZERO_TRANSLATION_M))
     if pure_rotations or motions.fixed_point_residual < th.SCALE_FIXED_POINT_TOL:
         q = motions.fixed_point
@@ -333,28 +314,27 @@ def plan_pan_tilt(
             if d_axes < AXES_MEET_TOL_M
             else f"the axes are only {d_axes * 1000:.1f} mm apart"
         )
-        reasons.append(
+        return "scale_unobservable", [
             f"every motion is a rotation about one point ({where}; the point is "
             f"{np.linalg.norm(q):.3f} m from the mount, residual "
             f"{0.0 if pure_rotations else motions.fixed_point_residual:.2g} < "
             f"{th.SCALE_FIXED_POINT_TOL}): the "
             "rotation and affine intrinsics are determined, the metric scale is not; "
             "offset the tilt axis from the pan axis or carry the head on an arm"
-        )
-        return PanTiltPlan(angle_list, poses, "scale_unobservable", reasons, predicted)
+        ]
     # How much translation is left once the best common rotation centre is removed:
     # the lever that fixes the scale (SEED_NOTES.md, "Scale").
     A = np.vstack([np.eye(3) - Ri for Ri in B[1:, :3, :3]])
     lever = (A @ motions.fixed_point - np.concatenate(B[1:, :3, 3])).reshape(-1, 3)
     predicted["scale_lever_m"] = float(np.sqrt(np.mean(np.sum(lever**2, axis=1))))
-    if motions.fixed_point_residual < SCALE_MARGINAL_RESIDUAL:
-        reasons.append(
-            f"scale weakly observable: residual {motions.fixed_point_residual:.2f} < "
-            f"{SCALE_MARGINAL_RESIDUAL} (a {predicted['scale_lever_m'] * 1000:.1f} mm lever; "
-            f"axes {d_axes * 1000:.1f} mm apart); expect a scale error of several percent "
-            "at 0.5 px: offset the axes further or widen the motions"
-        )
-    return PanTiltPlan(angle_list, poses, "ok", reasons, predicted)
+    if motions.fixed_point_residual >= SCALE_MARGINAL_RESIDUAL:
+        return "ok", []
+    return "ok", [
+        f"scale weakly observable: residual {motions.fixed_point_residual:.2f} < "
+        f"{SCALE_MARGINAL_RESIDUAL} (a {predicted['scale_lever_m'] * 1000:.1f} mm lever; "
+        f"axes {d_axes * 1000:.1f} mm apart); expect a scale error of several percent "
+        "at 0.5 px: offset the axes further or widen the motions"
+    ]
 
 
 def spread_angles(

@@ -2,7 +2,7 @@
 
 Before anything moves, the planned TCP poses are "observed" in simulation: a
 scene model (points on three faces of a cube inscribed in the stated scene
-ball, :func:`sim_backend.synthetic.box_faces_scene`) is projected through the
+ball, :func:`planner.scene.box_faces_scene`) is projected through the
 nominal mount into an exact affine camera equivalent to the stated field of
 view at the start's distance (seed 000, section 2), and
 
@@ -32,8 +32,8 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from planner import margins as mg
+from planner.scene import box_faces_scene
 from planner.views import ViewCamera, scene_in_camera
-from sim_backend.synthetic import AffineCamera, PinholeCamera, box_faces_scene
 from solver.affine import (
     affine_factorization,
     analyse_motions,
@@ -42,6 +42,7 @@ from solver.affine import (
     solve_eq9,
     solve_eq10,
 )
+from solver.camera_model import AffineCamera, project
 from solver.observations import motion_tcp1_to_tcpi
 
 
@@ -67,11 +68,24 @@ class SceneModel:
         """The exact affine camera equivalent to the pinhole at ``depth`` (weak perspective)."""
         return AffineCamera(np.diag(self.camera.focal_px / depth), self.camera.centre_px.copy())
 
-    def pinhole_camera(self) -> PinholeCamera:
-        return PinholeCamera(self.camera.K.copy())
+    def pinhole_camera(self) -> PinholeProjection:
+        """The stated pinhole camera, without distortion (:func:`solver.camera_model.project`)."""
+        return PinholeProjection(self.camera.K.copy())
 
 
-def observe(T_base_camera: np.ndarray, points_base: np.ndarray, camera: Any) -> np.ndarray:
+@dataclass(frozen=True)
+class PinholeProjection:
+    """A pinhole camera ``K`` as :func:`observe` projects through it."""
+
+    K: np.ndarray
+
+    def project(self, x_camera: np.ndarray) -> np.ndarray:
+        return project(x_camera, self.K)
+
+
+def observe(
+    T_base_camera: np.ndarray, points_base: np.ndarray, camera: AffineCamera | PinholeProjection
+) -> np.ndarray:
     """Noise-free image points ``(n, k, 2)`` of ``points_base`` in every view."""
     uv = []
     for T in T_base_camera:

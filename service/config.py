@@ -49,7 +49,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from drivers.interfaces import MotionLimits
+from planner.limits import MotionLimits
 
 ENV_PREFIX = "MOTIONCAL_"
 CONFIG_ENV = "MOTIONCAL_CONFIG"

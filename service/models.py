@@ -7,50 +7,27 @@ document of ``POST /v1/solve`` is the exception: it is validated by
 format), and :class:`ObservationsDocument` only describes it for OpenAPI.
 
 Poses are UR's ``[x, y, z, rx, ry, rz]`` (``T_base_tcp``: metres, rotation
-vector in radians).
+vector in radians). The plan request is not defined here: ``POST /v1/plans``
+takes :class:`solver.documents.plan_request.PlanRequest` itself, other bodies
+its :class:`~solver.documents.plan_request.PlanOptions`.
 """
 
 from __future__ import annotations
 
-import math
 from datetime import UTC, datetime
 from typing import Annotated, Any, Literal
 
-import numpy as np
-from pydantic import AfterValidator, BaseModel, ConfigDict, Field, model_validator
+from pydantic import BaseModel, ConfigDict, Field
 
-from drivers.interfaces import MotionLimits
 from service.store import JOB_STATES, JobRecord
+from solver.documents.plan_request import POSITION_LIMIT_M as POSITION_LIMIT_M
+from solver.documents.plan_request import ROTATION_LIMIT_RAD as ROTATION_LIMIT_RAD
+from solver.documents.plan_request import FiniteFloat, PlanOptions, Pose
 from solver.methods import METHODS
 
-POSITION_LIMIT_M = 100.0
-"""|x|, |y|, |z| of a TCP pose: the largest UR reaches 1.3 m; 100 m is a unit error."""
-
-ROTATION_LIMIT_RAD = 100.0
-"""Norm of a pose's rotation vector: any angle needs at most pi; past 100 rad the
-conversion loses the precision the solvers need."""
-
-
-def _plausible_pose(pose: list[float]) -> list[float]:
-    if max(abs(v) for v in pose[:3]) > POSITION_LIMIT_M:
-        raise ValueError(f"a position beyond {POSITION_LIMIT_M:g} m")
-    if math.sqrt(sum(v * v for v in pose[3:])) > ROTATION_LIMIT_RAD:
-        raise ValueError(f"a rotation vector beyond {ROTATION_LIMIT_RAD:g} rad")
-    return pose
-
-
-FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
-Pose = Annotated[
-    list[FiniteFloat],
-    Field(min_length=6, max_length=6, description="UR pose [x, y, z, rx, ry, rz] (m, rad)"),
-    AfterValidator(_plausible_pose),
-]
-Coordinate = Annotated[float, Field(ge=-POSITION_LIMIT_M, le=POSITION_LIMIT_M)]
-Vector3 = Annotated[list[Coordinate], Field(min_length=3, max_length=3)]
 DeviceName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
 JobId = Annotated[str, Field(pattern=r"^[0-9a-f]{32}$")]
 MethodName = Literal[(*sorted(METHODS), "auto")]  # type: ignore[valid-type]
-RobotModel = Literal["ur3e", "ur5e", "ur10e", "ur16e"]
 MAX_POSES = 200
 
 
@@ -129,95 +106,11 @@ class ResultDocument(BaseModel):
 # --------------------------------------------------------------------------- plans
 
 
-class MotionLimitsModel(Strict):
-    max_speed: float = Field(MotionLimits().max_speed, gt=0, le=3.0)
-    max_acceleration: float = Field(MotionLimits().max_acceleration, gt=0, le=20.0)
-    workspace_min: Vector3 = list(MotionLimits().workspace_min)
-    workspace_max: Vector3 = list(MotionLimits().workspace_max)
-
-    def to_limits(self) -> MotionLimits:
-        return MotionLimits(
-            self.max_speed,
-            self.max_acceleration,
-            tuple(self.workspace_min),  # type: ignore[arg-type]
-            tuple(self.workspace_max),  # type: ignore[arg-type]
-        )
-
-
-class PlanOptions(Strict):
-    """What the planner needs besides the start pose (planner.PlanRequest)."""
-
-    robot: RobotModel = "ur5e"
-    scene_distance: float = Field(0.5, gt=0.0, le=5.0, description="m along the optical axis")
-    scene_radius: float = Field(0.05, gt=0.0, le=2.0, description="m")
-    scene_centre_base: Vector3 | None = None
-    n_views: int = Field(6, ge=3, le=50)
-    method: Literal["affine", "stereo"] = "affine"
-    T_camera_tcp_nominal: (
-        Annotated[
-            list[Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]],
-            Field(min_length=4, max_length=4),
-        ]
-        | None
-    ) = None
-    image_size: tuple[
-        Annotated[int, Field(gt=0, le=20000)], Annotated[int, Field(gt=0, le=20000)]
-    ] = (
-        1280,
-        960,
-    )
-    fov_deg: tuple[Annotated[float, Field(gt=0, lt=180)], Annotated[float, Field(gt=0, lt=180)]] = (
-        60.0,
-        47.0,
-    )
-    limits: MotionLimitsModel | None = None
-    noise_px: float = Field(0.5, ge=0.0, lt=100.0)
-    seed: int = Field(0, ge=0, le=2**32 - 1)
-
-    @model_validator(mode="after")
-    def _rigid_mount(self) -> PlanOptions:
-        if self.T_camera_tcp_nominal is not None:
-            T = np.asarray(self.T_camera_tcp_nominal)
-            R = T[:3, :3]
-            if not (
-                np.allclose(T[3], [0, 0, 0, 1])
-                and np.allclose(R @ R.T, np.eye(3), atol=1e-6)
-                and np.linalg.det(R) > 0
-                and np.all(np.abs(T[:3, 3]) <= POSITION_LIMIT_M)
-            ):
-                raise ValueError("T_camera_tcp_nominal: expected a rigid 4x4 transform")
-        return self
-
-    def plan_request_fields(self, only_set: bool = False) -> dict[str, Any]:
-        """``planner.PlanRequest`` keyword arguments (all, or those the client set)."""
-        include = set(self.model_fields_set) if only_set else None
-        fields = self.model_dump(include=include, exclude={"limits", "start_pose"})
-        for key in ("image_size", "fov_deg"):
-            if key in fields:
-                fields[key] = tuple(fields[key])
-        if self.limits is not None:
-            fields["limits"] = self.limits.to_limits()
-        return fields
-
-
-class PlanRequestModel(PlanOptions):
-    """``POST /v1/plans``: plan views from a start pose and a rough scene."""
-
-    start_pose: Pose
-
-
 class PlanCheckRequest(Strict):
     """``POST /v1/plans/check``: the planner's condition checks on given poses."""
 
     poses: Annotated[list[Pose], Field(min_length=1, max_length=MAX_POSES)]
     options: PlanOptions = Field(default_factory=PlanOptions)
-
-
-class PlanDocument(BaseModel):
-    poses: list[list[float]]
-    verdict: str
-    reasons: list[str]
-    predicted: dict[str, Any]
 
 
 # --------------------------------------------------------------------------- calibrations

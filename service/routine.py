@@ -40,8 +40,9 @@ from typing import Any
 import cv2
 import numpy as np
 
-from drivers.interfaces import Arm, Camera, MotionError, MotionLimits
+from drivers.interfaces import Arm, Camera, MotionError
 from planner import Plan, PlanRequest
+from planner.limits import MotionLimits
 from solver.methods import solve
 from solver.observations import FORMAT, ObservationError, parse_observations
 from solver.result import to_jsonable

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.interfaces import MotionError, MotionLimits
+from drivers.interfaces import MotionError
 from planner.kinematics import (
     HOME_JOINTS,
     URModel,
@@ -41,6 +41,7 @@ from planner.kinematics import (
     linear_path,
     motion_duration,
 )
+from planner.limits import MotionLimits
 from solver.observations import matrix_to_pose, pose_to_matrix
 
 DEFAULT_START_POSE = (0.40, -0.10, 0.50, math.pi, 0.0, 0.0)

@@ -23,27 +23,12 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from planner.scene import SEED000_BOX_M, SEED000_POINTS, box_faces_scene
+from solver.camera_model import AffineCamera
 from solver.observations import FORMAT, matrix_to_pose
 
-SEED000_BOX_M = (0.05, 0.04, 0.04)  # seed 000, section 6: a 5 x 4 x 4 cm parallelepiped
-SEED000_DISTANCE_M = 0.5  # ... about 50 cm from the camera
-SEED000_POINTS = 132  # ... 132 tracked points on three faces
+SEED000_DISTANCE_M = 0.5  # seed 000, section 6: the box (planner.scene) about 50 cm away
 SEED000_VIEWS = 12  # ... seen from 12 positions
-
-
-@dataclass(frozen=True)
-class AffineCamera:
-    """An exact affine camera in the camera frame: ``p = A @ x_camera[:2] + p0``.
-
-    ``A`` is lower triangular (seed 000, eq. (5)) in pixels per metre.
-    """
-
-    A: np.ndarray
-    p0: np.ndarray
-
-    def project(self, x_camera: np.ndarray) -> np.ndarray:
-        """Image points ``(k, 2)`` of camera-frame points ``(k, 3)``."""
-        return x_camera[:, :2] @ self.A.T + self.p0
 
 
 @dataclass(frozen=True)
@@ -86,27 +71,6 @@ class GroundTruth:
 
 
 # --------------------------------------------------------------------------- scenes
-
-
-def box_faces_scene(
-    rng: np.random.Generator,
-    n_points: int = SEED000_POINTS,
-    size: tuple[float, float, float] = SEED000_BOX_M,
-    centre: np.ndarray | None = None,
-) -> np.ndarray:
-    """Random points on three mutually orthogonal faces of a box, ``(k, 3)``, base frame.
-
-    The faces are those meeting at the box corner nearest the base origin
-    side (``-x, -y, +z``), as on seed 000's parallelepiped (section 6).
-    """
-    size_arr = np.asarray(size, dtype=float)
-    centre = np.array([0.6, 0.0, 0.0]) if centre is None else np.asarray(centre, dtype=float)
-    face = rng.integers(0, 3, n_points)
-    local = rng.uniform(-0.5, 0.5, (n_points, 3))
-    local[face == 0, 0] = -0.5  # the -x face
-    local[face == 1, 1] = -0.5  # the -y face
-    local[face == 2, 2] = +0.5  # the top face
-    return centre + local * size_arr
 
 
 def planar_scene(

@@ -19,6 +19,9 @@ Image ``v`` points down (OBSERVATIONS.md). The rotation derivative
 compact formula for the derivative of a 3-D rotation in exponential
 coordinates" (J. Math. Imaging Vis., 2015), eq. (9); rotations themselves are
 built with ``scipy.spatial.transform``.
+
+Beside it, seed 000's exact affine camera (:class:`AffineCamera`, section 2),
+which the planner predicts with and the simulator observes through.
 """
 
 from __future__ import annotations
@@ -153,3 +156,18 @@ def rotation_derivatives_batch(rotvecs: np.ndarray) -> np.ndarray:
 def _skew(v: np.ndarray) -> np.ndarray:
     """``[v]_x``, the cross-product matrix: ``[v]_x w = v x w``."""
     return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
+
+
+@dataclass(frozen=True)
+class AffineCamera:
+    """An exact affine camera in the camera frame: ``p = A @ x_camera[:2] + p0``.
+
+    ``A`` is lower triangular (seed 000, eq. (5)) in pixels per metre.
+    """
+
+    A: np.ndarray
+    p0: np.ndarray
+
+    def project(self, x_camera: np.ndarray) -> np.ndarray:
+        """Image points ``(k, 2)`` of camera-frame points ``(k, 3)``."""
+        return x_camera[:, :2] @ self.A.T + self.p0

@@ -23,6 +23,7 @@ from planner.kinematics import (
     motion_duration,
     within_limits,
 )
+from solver.documents.plan_request import ROBOT_MODELS
 from solver.observations import pose_to_matrix
 
 MODELS = sorted(UR_MODELS)
@@ -161,3 +162,7 @@ def test_motion_duration_is_the_trapezoidal_profile(
     t_ramp = min(speed / acceleration, t / 2)
     covered = acceleration * t_ramp**2 + min(speed, acceleration * t_ramp) * (t - 2 * t_ramp)
     assert covered == pytest.approx(distance, rel=1e-9, abs=1e-12)
+
+
+def test_the_plan_request_names_the_robots_the_planner_has_kinematics_for() -> None:
+    assert set(ROBOT_MODELS) == set(UR_MODELS)

@@ -65,8 +65,15 @@ def test_check_an_observations_file_of_an_orbit(
     assert len(result["poses"]) == 5
 
 
-def test_too_few_views_is_a_verdict_not_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
-    status, out, _ = run(["--start", START, "--views", "2"], capsys)
+def test_too_few_views_is_bad_input_and_too_few_poses_a_verdict(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    # the plan request's one bound (3..60 views) names the option; poses to check are data
+    status, out, err = run(["--start", START, "--views", "2"], capsys)
+    assert status == 2 and out == "" and "--views" in err
+    path = tmp_path / "two.json"
+    path.write_text(json.dumps({"poses": [[float(v) for v in START.split(",")]] * 2}))
+    status, out, _ = run(["--check", str(path)], capsys)
     assert status == 3
     assert out.startswith("verdict  insufficient_views")
 

@@ -1,4 +1,5 @@
-"""Tests of planner/plan.py (with planner/views.py and planner/predict.py): planned
+"""Tests of the planner (planner/plan.py and the request, checks, design, ordering,
+views and predict modules it composes): planned
 motions satisfy seed 000's uniqueness condition, reachability and visibility;
 degenerate motions are refused by ``check`` with the right verdict; the predicted
 accuracy agrees with an independent Monte Carlo."""
@@ -14,9 +15,9 @@ from hypothesis import HealthCheck, assume, example, given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from drivers.interfaces import MotionLimits
 from planner import PlanError, PlanRequest, check, plan
 from planner import margins as mg
+from planner.checks import stereo_pairs
 from planner.kinematics import (
     HOME_JOINTS,
     UR_MODELS,
@@ -24,14 +25,11 @@ from planner.kinematics import (
     get_model,
     inverse,
     linear_path,
+    start_branch_joints,
     within_limits,
 )
-from planner.plan import (
-    _feasible_open_path,
-    _shortest_open_path,
-    _start_branch_joints,
-    stereo_pairs,
-)
+from planner.limits import MotionLimits
+from planner.ordering import feasible_open_path, shortest_open_path
 from planner.predict import SceneModel
 from planner.views import ViewCamera
 from sim_backend.arm import DEFAULT_START_POSE, SimArm
@@ -93,13 +91,14 @@ def assert_plan_sound(request: PlanRequest, poses: list[list[float]]) -> None:
         assert motions.fixed_point_residual >= mg.MIN_FIXED_POINT_RESIDUAL
     # reachability: in the box, IK within limits, and the simulated arm runs the moves
     model = get_model(request.robot)
+    limits = MotionLimits.of(request.limits)  # the request's limits as the drivers apply them
     for pose in T:
-        assert request.limits.contains(pose[:3, 3])
+        assert limits.contains(pose[:3, 3])
         q = inverse(model, pose)
         assert q is not None and within_limits(model, q)
-    arm = SimArm(request.robot, request.limits, start_pose=request.start_pose)
+    arm = SimArm(request.robot, limits, start_pose=request.start_pose)
     for pose in poses[1:]:
-        arm.move_linear(pose, request.limits.max_speed, request.limits.max_acceleration)
+        arm.move_linear(pose, limits.max_speed, limits.max_acceleration)
     assert np.allclose(arm.true_tcp_pose(), poses[-1], atol=1e-7)
     # visibility: the whole scene ball projects inside the image with the margin
     camera = _pinhole(request)
@@ -292,8 +291,11 @@ def test_plan_is_deterministic_and_its_document_is_json() -> None:
 
 
 def test_too_few_views_is_insufficient_views() -> None:
-    result = plan(PlanRequest(start_pose=START, n_views=2))
-    assert result.verdict == "insufficient_views"
+    # a request for fewer than seed 000's three views is malformed (one bound, 3..60,
+    # in solver/documents/plan_request.py); fewer poses to check are a verdict
+    with pytest.raises(PlanError) as err:
+        plan(PlanRequest(start_pose=START, n_views=2))
+    assert err.value.field == "n_views"
     assert check([START, START]).verdict == "insufficient_views"
 
 
@@ -430,7 +432,7 @@ def test_a_view_one_base_turn_away_is_out_of_reach_from_the_start() -> None:
     q_view = inverse(model, T_view, q_start)
     assert configuration(model, q_view) == configuration(model, q_start)
     assert abs(q_view[0] - q_start[0]) > math.pi  # wrapped round by the limit
-    assert _start_branch_joints(model, T_view, q_start) is None
+    assert start_branch_joints(model, T_view, q_start) is None
     assert not linear_path(model, T_start, q_start, T_view).feasible
 
 
@@ -448,15 +450,15 @@ def test_feasible_open_path_backtracks_round_infeasible_moves() -> None:
     x = np.array([0.0, 1.0, 2.0, 3.0])
     cost = np.abs(x[:, None] - x[None, :])
     moves = _ForbiddenMoves({(0, 1), (1, 3), (2, 3)})  # 0-2-1 and 0-2-3 are dead ends
-    assert _shortest_open_path(cost) == [0, 1, 2, 3]
-    assert _feasible_open_path(cost, moves) == [0, 3, 2, 1]
-    assert _feasible_open_path(cost, _ForbiddenMoves({(0, 1), (0, 2), (0, 3)})) is None
+    assert shortest_open_path(cost) == [0, 1, 2, 3]
+    assert feasible_open_path(cost, moves) == [0, 3, 2, 1]
+    assert feasible_open_path(cost, _ForbiddenMoves({(0, 1), (0, 2), (0, 3)})) is None
 
 
 def test_shortest_open_path_orders_points_on_a_line() -> None:
     x = np.array([0.0, 0.7, 0.2, 0.9, 0.4])
     cost = np.abs(x[:, None] - x[None, :])
-    assert _shortest_open_path(cost) == [0, 2, 4, 1, 3]
+    assert shortest_open_path(cost) == [0, 2, 4, 1, 3]
 
 
 # --------------------------------------------------------------------------- prediction

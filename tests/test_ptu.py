@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from drivers.interfaces import Arm, MotionError, MotionLimits
+from drivers.interfaces import Arm, MotionError
 from drivers.ptu import (
     ARCSEC_PER_RAD,
     PanTiltArm,
@@ -26,7 +26,8 @@ from drivers.ptu import (
     parse_ptu_url,
 )
 from drivers.registry import DeviceUrlError, open_arm, open_camera
-from planner.pan_tilt import PanTiltLimits, forward, head_geometry, plan_pan_tilt, spread_angles
+from planner.limits import MotionLimits, PanTiltLimits
+from planner.pan_tilt import forward, head_geometry, plan_pan_tilt, spread_angles
 from service.routine import run_routine
 from sim_backend.ptu_emulator import D46_RESOLUTION_ARCSEC, PtuEmulator, PtuSpec
 from sim_backend.synthetic import box_faces_scene, seed000_affine_camera

@@ -5,8 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from drivers.interfaces import Arm, Camera, MotionLimits
+from drivers.interfaces import Arm, Camera
 from drivers.registry import ARM_SCHEMES, CAMERA_SCHEMES, DeviceUrlError, open_arm, open_camera
+from planner.limits import MotionLimits
 from sim_backend.arm import SimArm
 from sim_backend.camera import SimCamera
 

@@ -10,8 +10,9 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from drivers.interfaces import Arm, MotionError, MotionLimits
+from drivers.interfaces import Arm, MotionError
 from planner.kinematics import forward, within_limits
+from planner.limits import MotionLimits
 from sim_backend.arm import DEFAULT_START_POSE, SETTLE_TIME_S, PoseNoise, SimArm, profile_fraction
 from solver.observations import pose_to_matrix
 

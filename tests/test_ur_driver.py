@@ -20,9 +20,10 @@ import numpy as np
 import pytest
 import test_ur_emulator as shared
 
-from drivers.interfaces import Arm, MotionError, MotionLimits
+from drivers.interfaces import Arm, MotionError
 from drivers.ur import ArmBusyError, URArm
 from planner.kinematics import forward, get_model, motion_duration
+from planner.limits import MotionLimits
 from sim_backend.ur_emulator import EmulatorProcess, control_request
 from solver.observations import pose_to_matrix
 

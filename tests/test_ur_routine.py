@@ -16,10 +16,10 @@ import pytest
 import test_ur_emulator as shared
 from scipy.spatial.transform import Rotation
 
-from drivers.interfaces import MotionLimits
 from drivers.registry import open_arm, open_camera
 from drivers.ur import URArm
 from planner import plan
+from planner.limits import MotionLimits
 from service.routine import RoutineOutcome, plan_request_for, run_routine
 from sim_backend.ur_emulator import EmulatorProcess
 from solver.observations import parse_observations

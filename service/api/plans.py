@@ -1,6 +1,10 @@
 """``POST /v1/plans`` (plan views from constraints) and ``POST /v1/plans/check``.
 
-Planning runs in the solver worker processes, under the same timeout as a solve.
+The body of ``POST /v1/plans`` is the plan request itself
+(:class:`solver.documents.plan_request.PlanRequest`: FastAPI's schema and 422s
+come from its annotations); the check takes the same fields but the start as
+``options``. Planning runs in the solver worker processes, under the same
+timeout as a solve.
 """
 
 from __future__ import annotations
@@ -10,10 +14,11 @@ from typing import Any
 from fastapi import APIRouter, Depends
 from fastapi.concurrency import run_in_threadpool
 
+from planner import Plan
 from service.api.deps import ServicesDep
 from service.auth import require_token
-from service.jobs import PLANNER_API, load_module
-from service.models import ErrorBody, PlanCheckRequest, PlanDocument, PlanRequestModel
+from service.models import ErrorBody, PlanCheckRequest
+from solver.documents.plan_request import PlanRequest
 
 router = APIRouter(
     prefix="/v1/plans",
@@ -26,19 +31,14 @@ router = APIRouter(
 )
 
 
-def _request(start_pose: list[float], fields: dict[str, Any]) -> Any:
-    return load_module("planner", *PLANNER_API).PlanRequest(start_pose=start_pose, **fields)
-
-
-@router.post("", response_model=PlanDocument)
-async def plan_views(body: PlanRequestModel, services: ServicesDep) -> dict[str, Any]:
-    request = _request(body.start_pose, body.plan_request_fields())
-    plan = await run_in_threadpool(services.solver.run, "plan", request)
+@router.post("", response_model=Plan)
+async def plan_views(body: PlanRequest, services: ServicesDep) -> dict[str, Any]:
+    plan = await run_in_threadpool(services.solver.run, "plan", body)
     return plan.to_document()
 
 
-@router.post("/check", response_model=PlanDocument)
+@router.post("/check", response_model=Plan)
 async def check_poses(body: PlanCheckRequest, services: ServicesDep) -> dict[str, Any]:
-    request = _request(body.poses[0], body.options.plan_request_fields())
+    request = PlanRequest(start_pose=body.poses[0], **body.options.plan_request_fields())
     plan = await run_in_threadpool(services.solver.run, "check", body.poses, request)
     return plan.to_document()

@@ -20,11 +20,11 @@ from typing import Any
 
 import numpy as np
 
-from drivers.interfaces import MotionLimits
-from planner import Plan, PlanError, PlanRequest, check, plan
+from planner import Plan, PlanError, check, plan
 from planner.kinematics import UR_MODELS
 from service.client import ServiceError, remote_check, remote_plan
 from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail
+from solver.documents.plan_request import PlanLimits, PlanOptions, PlanRequest
 from solver.observations import FORMAT, ObservationError, parse_observations, pose_to_matrix
 
 
@@ -34,31 +34,39 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="plan calibration motions (or --check given poses)",
         description=__doc__.split("\n\n")[0],
     )
-    p.add_argument("--robot", default="ur5e", choices=sorted(UR_MODELS))
+    # No defaults here: an option not given leaves the plan request's own default
+    # (solver/documents/plan_request.py), shown in the help.
+    d = PlanOptions()
+    lim = PlanLimits()
+    p.add_argument("--robot", choices=sorted(UR_MODELS), help=f"default {d.robot}")
     p.add_argument("--start", help="start TCP pose X,Y,Z,RX,RY,RZ (m, rad), base frame")
     p.add_argument("--check", metavar="POSES.json", help="check these poses instead of planning")
-    p.add_argument("--views", type=int, default=6, help="positions including the start")
-    p.add_argument("--method", default="affine", choices=["affine", "stereo"])
+    p.add_argument("--views", type=int, help=f"positions including the start (default {d.n_views})")
+    p.add_argument("--method", choices=["affine", "stereo"], help=f"default {d.method}")
     p.add_argument(
-        "--scene-distance", type=float, default=0.5, help="m along the optical axis at the start"
+        "--scene-distance",
+        type=float,
+        help=f"m along the optical axis at the start (default {d.scene_distance})",
     )
     p.add_argument("--scene-centre", help="scene centre X,Y,Z in the base frame (m)")
-    p.add_argument("--scene-radius", type=float, default=0.05, help="m")
+    p.add_argument("--scene-radius", type=float, help=f"m (default {d.scene_radius})")
     p.add_argument(
         "--camera-mount",
         metavar="X,Y,Z,RX,RY,RZ",
         help="nominal T_camera_tcp as a UR pose (default: camera axes = TCP axes)",
     )
-    p.add_argument("--image-size", default="1280,960", help="W,H (px)")
-    p.add_argument("--fov", default="60,47", help="horizontal,vertical field of view (deg)")
-    p.add_argument("--max-speed", type=float, default=MotionLimits.max_speed, help="m/s")
+    p.add_argument("--image-size", help="W,H (px, default {},{})".format(*d.image_size))
     p.add_argument(
-        "--max-acceleration", type=float, default=MotionLimits.max_acceleration, help="m/s^2"
+        "--fov", help="horizontal,vertical field of view (deg, default {},{})".format(*d.fov_deg)
     )
+    p.add_argument("--max-speed", type=float, help=f"m/s (default {lim.max_speed})")
+    p.add_argument("--max-acceleration", type=float, help=f"m/s^2 (default {lim.max_acceleration})")
     p.add_argument("--workspace-min", help="X,Y,Z of the workspace box (m, base frame)")
     p.add_argument("--workspace-max", help="X,Y,Z of the workspace box (m, base frame)")
-    p.add_argument("--noise", type=float, default=0.5, help="pixel noise for the prediction (px)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument(
+        "--noise", type=float, help=f"pixel noise for the prediction (px, default {d.noise_px})"
+    )
+    p.add_argument("--seed", type=int, help=f"default {d.seed}")
     p.add_argument("--json", action="store_true", help="print the plan document as JSON")
     p.add_argument("--server", metavar="URL", help="plan on a running motioncal service")
     p.set_defaults(func=run)
@@ -115,40 +123,39 @@ def _read_poses(path: str) -> tuple[list[list[float]], dict[str, Any]]:
 
 
 def _request(args: argparse.Namespace, start: list[float], implied: dict[str, Any]) -> PlanRequest:
-    defaults = MotionLimits()
-    wmin = _numbers(args.workspace_min, 3, "--workspace-min")
-    wmax = _numbers(args.workspace_max, 3, "--workspace-max")
-    limits = MotionLimits(
-        max_speed=args.max_speed,
-        max_acceleration=args.max_acceleration,
-        workspace_min=tuple(wmin) if wmin else defaults.workspace_min,
-        workspace_max=tuple(wmax) if wmax else defaults.workspace_max,
-    )
+    """The plan request of the options given (the others keep the request's defaults)."""
+    limits = {
+        "max_speed": args.max_speed,
+        "max_acceleration": args.max_acceleration,
+        "workspace_min": _numbers(args.workspace_min, 3, "--workspace-min"),
+        "workspace_max": _numbers(args.workspace_max, 3, "--workspace-max"),
+    }
     mount = _numbers(args.camera_mount, 6, "--camera-mount")
     size = _numbers(args.image_size, 2, "--image-size")
-    assert size is not None
-    if not all(v > 0 and v == int(v) for v in size):
+    if size is not None and not all(v > 0 and v == int(v) for v in size):
         raise BadInputError(
             f"--image-size: expected two positive integers, got {args.image_size!r}"
         )
-    image_size = implied.get("image_size") or (int(size[0]), int(size[1]))
     fov = _numbers(args.fov, 2, "--fov")
-    assert fov is not None
-    return PlanRequest(
-        start_pose=start,
-        robot=args.robot,
-        scene_distance=args.scene_distance,
-        scene_radius=args.scene_radius,
-        scene_centre_base=_numbers(args.scene_centre, 3, "--scene-centre"),
-        n_views=args.views,
-        method=implied.get("method") or args.method,
-        T_camera_tcp_nominal=None if mount is None else pose_to_matrix(mount).tolist(),
-        image_size=image_size,
-        fov_deg=(fov[0], fov[1]),
-        limits=limits,
-        noise_px=args.noise,
-        seed=args.seed,
-    )
+    fields = {
+        "robot": args.robot,
+        "scene_distance": args.scene_distance,
+        "scene_radius": args.scene_radius,
+        "scene_centre_base": _numbers(args.scene_centre, 3, "--scene-centre"),
+        "n_views": args.views,
+        "method": implied.get("method") or args.method,
+        "T_camera_tcp_nominal": None if mount is None else pose_to_matrix(mount).tolist(),
+        "image_size": implied.get("image_size") or (size and (int(size[0]), int(size[1]))),
+        "fov_deg": fov and (fov[0], fov[1]),
+        "noise_px": args.noise,
+        "seed": args.seed,
+    }
+    given = {k: v for k, v in fields.items() if v is not None}
+    given_limits = {k: tuple(v) if isinstance(v, list) else v for k, v in limits.items()}
+    given_limits = {k: v for k, v in given_limits.items() if v is not None}
+    if given_limits:
+        given["limits"] = PlanLimits(**given_limits)
+    return PlanRequest(start_pose=start, **given)
 
 
 _OPTION = {

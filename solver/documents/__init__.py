@@ -1,0 +1,1 @@
+"""The documents every layer exchanges, one typed schema each."""

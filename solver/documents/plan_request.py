@@ -1,0 +1,221 @@
+"""The plan request: what the motion planner is asked, with every bound and default.
+
+One typed schema, read by every layer that builds or checks a plan request:
+the planner validates it on entry (:func:`validate_plan_request`), the HTTP API
+takes :class:`PlanRequest` as the body of ``POST /v1/plans`` (FastAPI builds
+its schema and its 422s from the annotations below) and :class:`PlanOptions`
+(the same fields without the start) inside other bodies, and the CLI leaves
+unset options to the defaults written here. Pydantic reads the constraints;
+the classes themselves are plain frozen dataclasses, so building one never
+raises and :func:`dataclasses.replace` works on them.
+
+Frames: ``start_pose`` is ``T_base_tcp`` of the start in UR's ``[x, y, z, rx,
+ry, rz]`` (metres, rotation vector in radians); ``T_camera_tcp_nominal`` maps
+TCP-frame coordinates to camera-frame ones; ``scene_centre_base`` and the
+workspace box are in the robot base frame.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import typing
+from dataclasses import dataclass, field
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import (
+    AfterValidator,
+    BaseModel,
+    ConfigDict,
+    Field,
+    TypeAdapter,
+    ValidationError,
+    ValidationInfo,
+    create_model,
+)
+
+from solver import thresholds as th
+from solver.observations import ObservationError
+
+POSITION_LIMIT_M = 100.0
+"""|x|, |y|, |z| of a pose or a point: the largest UR reaches 1.3 m; 100 m is a unit error."""
+
+ROTATION_LIMIT_RAD = 100.0
+"""Norm of a pose's rotation vector: any angle needs at most pi; past 100 rad the
+conversion loses the precision the solvers need."""
+
+MIN_VIEWS = th.MIN_VIEWS_AFFINE
+"""Fewest positions a plan request may ask for (the start included): seed 000 needs
+two motions, hence three views, for a mono calibration (section 3); the stereo
+planner needs two good view pairs, which three views are the fewest to give."""
+
+MAX_VIEWS = 60
+"""Most positions a plan request may ask for: the planner's order search is sized
+for it (:data:`planner.margins.MAX_ORDER_SEARCH_STEPS`, 3540 moves at 60 views)
+and a 60-view plan takes ~1 min on one core; more views than that add little
+accuracy (the error falls as 1/sqrt(views))."""
+
+ROBOT_MODELS = ("ur3e", "ur5e", "ur10e", "ur16e")
+"""The arms the planner has kinematics for (``planner.kinematics.UR_MODELS``; a
+test keeps the two lists equal)."""
+
+PLAN_METHODS = ("affine", "stereo")
+"""What a plan is designed for: seed 000's affine method (mono) or seed 001's (stereo)."""
+
+
+class PlanError(ObservationError):
+    """A malformed plan request: like an observation error, ``field`` names the
+    offending field (``start_pose``, ``limits.max_speed``, ``poses[3]``) and
+    ``reason`` says what is wrong with it."""
+
+
+def _plausible_pose(pose: list[float]) -> list[float]:
+    if max(abs(v) for v in pose[:3]) > POSITION_LIMIT_M:
+        raise ValueError(f"a position beyond {POSITION_LIMIT_M:g} m")
+    if math.sqrt(sum(v * v for v in pose[3:])) > ROTATION_LIMIT_RAD:
+        raise ValueError(f"a rotation vector beyond {ROTATION_LIMIT_RAD:g} rad")
+    return pose
+
+
+def _rigid(T: list[list[float]]) -> list[list[float]]:
+    M = np.asarray(T)
+    R = M[:3, :3]
+    if not (
+        np.allclose(M[3], [0, 0, 0, 1])
+        and np.allclose(R @ R.T, np.eye(3), atol=1e-6)
+        and np.linalg.det(R) > 0
+        and np.all(np.abs(M[:3, 3]) <= POSITION_LIMIT_M)
+    ):
+        raise ValueError("expected a rigid 4x4 transform")
+    return T
+
+
+def _above_workspace_min(hi: tuple[float, ...], info: ValidationInfo) -> tuple[float, ...]:
+    lo = info.data.get("workspace_min")
+    if lo is not None and not all(a < b for a, b in zip(lo, hi, strict=True)):
+        raise ValueError("expected every coordinate above workspace_min")
+    return hi
+
+
+FiniteFloat = Annotated[float, Field(allow_inf_nan=False)]
+Pose = Annotated[
+    list[FiniteFloat],
+    Field(min_length=6, max_length=6, description="UR pose [x, y, z, rx, ry, rz] (m, rad)"),
+    AfterValidator(_plausible_pose),
+]
+Coordinate = Annotated[float, Field(ge=-POSITION_LIMIT_M, le=POSITION_LIMIT_M)]
+Vector3 = tuple[Coordinate, Coordinate, Coordinate]
+Row4 = Annotated[list[FiniteFloat], Field(min_length=4, max_length=4)]
+Transform = Annotated[list[Row4], Field(min_length=4, max_length=4), AfterValidator(_rigid)]
+Pixels = Annotated[int, Field(gt=0, le=20000)]
+Angle = Annotated[float, Field(gt=0.0, lt=180.0)]
+_STRICT = ConfigDict(extra="forbid")
+
+
+@dataclass(frozen=True)
+class PlanLimits:
+    """The motion caps and workspace box a plan request carries (the drivers' limits,
+    :class:`planner.limits.MotionLimits`, are these with the test they apply)."""
+
+    __pydantic_config__ = _STRICT
+
+    max_speed: Annotated[float, Field(gt=0.0, le=3.0, description="m/s, tool linear")] = 0.10
+    max_acceleration: Annotated[float, Field(gt=0.0, le=20.0, description="m/s^2")] = 0.5
+    workspace_min: Vector3 = (-0.9, -0.9, -0.2)  # base frame, m
+    workspace_max: Annotated[Vector3, AfterValidator(_above_workspace_min)] = (0.9, 0.9, 1.2)
+
+
+@dataclass(frozen=True)
+class PlanRequest:
+    """What the planner needs to know: the start and a rough description of the cell."""
+
+    __pydantic_config__ = _STRICT
+
+    start_pose: Pose  # T_base_tcp of the start
+    robot: Literal[ROBOT_MODELS] = "ur5e"  # type: ignore[valid-type]
+    scene_distance: Annotated[
+        float, Field(gt=0.0, le=5.0, description="m along the optical axis at the start")
+    ] = 0.5
+    scene_radius: Annotated[float, Field(gt=0.0, le=2.0, description="m")] = 0.05
+    scene_centre_base: Annotated[
+        Vector3 | None, Field(description="base frame, m; overrides scene_distance")
+    ] = None
+    n_views: Annotated[
+        int, Field(ge=MIN_VIEWS, le=MAX_VIEWS, description="positions including the start")
+    ] = 6
+    method: Literal[PLAN_METHODS] = "affine"  # type: ignore[valid-type]
+    T_camera_tcp_nominal: Annotated[
+        Transform | None, Field(description="None: camera axes = TCP axes")
+    ] = None
+    image_size: tuple[Pixels, Pixels] = (1280, 960)  # width, height
+    fov_deg: tuple[Angle, Angle] = (60.0, 47.0)  # horizontal, vertical
+    limits: PlanLimits = field(default_factory=PlanLimits)
+    noise_px: Annotated[float, Field(ge=0.0, lt=100.0, description="for the prediction")] = 0.5
+    seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+
+
+_REQUEST = TypeAdapter(PlanRequest)
+_POSE = TypeAdapter(Pose)
+
+
+def _error(exc: ValidationError, prefix: str = "") -> PlanError:
+    """The first of pydantic's errors as a :class:`PlanError` naming the field: the
+    dotted path up to the first index (``fov_deg``, ``limits.workspace_max``)."""
+    err = exc.errors()[0]
+    names = []
+    for part in err["loc"]:
+        if isinstance(part, int):
+            break
+        names.append(str(part))
+    where = prefix + ".".join(names) if names else prefix or "(request)"
+    return PlanError(where, f"{err['msg']}, got {err.get('input')!r}")
+
+
+def validate_plan_request(request: PlanRequest) -> PlanRequest:
+    """``request`` checked against every bound above, with its values coerced (lists to
+    tuples, integral floats to ints); :class:`PlanError` names the first bad field."""
+    try:
+        return _REQUEST.validate_python(dataclasses.asdict(request))
+    except ValidationError as exc:
+        raise _error(exc) from None
+
+
+def validate_pose(pose: Any, where: str) -> list[float]:
+    """One UR pose checked as :data:`Pose`; :class:`PlanError` names ``where``."""
+    try:
+        return _POSE.validate_python(pose)
+    except ValidationError as exc:
+        raise _error(exc, where) from None
+
+
+class _Options(BaseModel):
+    model_config = _STRICT
+
+    def plan_request_fields(self, only_set: bool = False) -> dict[str, Any]:
+        """:class:`PlanRequest` keyword arguments (all given, or those the client set)."""
+        names = self.model_fields_set if only_set else type(self).model_fields
+        fields = {name: getattr(self, name) for name in names}
+        if fields.get("limits") is None:
+            fields.pop("limits", None)
+        return fields
+
+
+def _options_model() -> type[BaseModel]:
+    """:class:`PlanRequest`'s fields but the start, as a pydantic model (which fields a
+    client set is known): ``limits`` defaults to ``None``, "not given" (the planner's
+    defaults, or for a calibration the service's configured caps)."""
+    hints = typing.get_type_hints(PlanRequest, include_extras=True)
+    fields: dict[str, Any] = {}
+    for f in dataclasses.fields(PlanRequest):
+        if f.name == "start_pose":
+            continue
+        if f.name == "limits":
+            fields[f.name] = (hints[f.name] | None, None)
+        else:
+            fields[f.name] = (hints[f.name], f.default)
+    return create_model("PlanOptions", __base__=_Options, __doc__=_OPTIONS_DOC, **fields)
+
+
+_OPTIONS_DOC = "What the planner needs besides the start pose (:class:`PlanRequest`'s fields)."
+PlanOptions = _options_model()
