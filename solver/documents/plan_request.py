@@ -52,9 +52,10 @@ planner needs two good view pairs, which three views are the fewest to give."""
 
 MAX_VIEWS = 60
 """Most positions a plan request may ask for: the planner's order search is sized
-for it (:data:`planner.margins.MAX_ORDER_SEARCH_STEPS`, 3540 moves at 60 views)
-and a 60-view plan takes ~1 min on one core; more views than that add little
-accuracy (the error falls as 1/sqrt(views))."""
+for it (:data:`planner.margins.MAX_ORDER_SEARCH_STEPS`, 3540 moves at 60 views),
+and 50 or 60 views from the default start plan in 3-4 s on one core (measured),
+well inside the service's timeout. (The planner allowed 1..60, the HTTP API
+3..50; 60 keeps every plan the CLI and the routine could make.)"""
 
 ROBOT_MODELS = ("ur3e", "ur5e", "ur10e", "ur16e")
 """The arms the planner has kinematics for (``planner.kinematics.UR_MODELS``; a
