@@ -38,12 +38,13 @@ from typing import Any
 
 import numpy as np
 
-from drivers.interfaces import Arm, Camera, MotionLimits
+from drivers.interfaces import Arm, Camera
 from drivers.registry import open_arm, open_camera
 from planner import Plan, PlanError, PlanRequest, check, plan
-from planner.plan import METHODS as PLAN_METHODS
+from planner.limits import MotionLimits
 from service.config import Device
 from service.routine import EventSink, RoutineOutcome, run_routine
+from solver.documents.plan_request import PLAN_METHODS
 
 REQUEST_ARGS = ("n_views", "scene_distance", "scene_radius", "noise_px", "seed")
 """Plan request fields the operator may set that :func:`plan_request_for` takes as

@@ -56,8 +56,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-from drivers.interfaces import MotionLimits
 from planner.kinematics import UR_MODELS
+from planner.limits import MotionLimits
 
 ENV_PREFIX = "MOTIONCAL_"
 CONFIG_ENV = "MOTIONCAL_CONFIG"
