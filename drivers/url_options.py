@@ -4,6 +4,8 @@
 ``ptu:///dev/ttyUSB0?baud=9600``: :func:`split_device_url` checks the scheme
 and returns where the device is and its options; :class:`UrlOptions` takes
 typed values out of them and refuses options nobody took, naming the URL.
+:func:`parse_device_url` also reads the short form ``sim:ur5e?seed=2``, and
+is how the device registry finds a URL's scheme.
 """
 
 from __future__ import annotations
@@ -80,3 +82,15 @@ def split_device_url(url: str, scheme: str) -> tuple[str, UrlOptions]:
         raise ValueError(f"not a {scheme}:// URL: {url!r}")
     options = {key: values[-1] for key, values in parse_qs(parts.query).items()}
     return parts.netloc + parts.path, UrlOptions(url, options)
+
+
+def parse_device_url(url: str) -> tuple[str, str, UrlOptions]:
+    """``scheme`` (lower case), what follows it (``sim:ur5e`` -> ``ur5e``, ``ur://host``
+    -> ``host``) and the query options."""
+    head, _, query = url.partition("?")
+    if "://" in head:
+        scheme, rest = head.split("://", 1)
+    else:
+        scheme, _, rest = head.partition(":")
+    options = {key: values[-1] for key, values in parse_qs(query).items()}
+    return scheme.lower(), rest, UrlOptions(url, options)

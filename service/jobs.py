@@ -43,7 +43,7 @@ _OBSERVATION_EVENTS = ("frame_grabbed", "tracked", "solved", "failed", "cancelle
 PLANNER_API = ("PlanRequest", "plan", "check")
 ROUTINE_PLAN_ARGS = ("n_views", "scene_distance", "scene_radius", "noise_px", "seed")
 ROUTINE_PARTS = {
-    "drivers.registry": ("open_arm", "open_camera"),
+    "service.registry": ("open_arm", "open_camera"),
     "planner": PLANNER_API,
     "service.routine": ("run_routine", "plan_request_for"),
 }
@@ -353,7 +353,7 @@ class JobManager:
         state, error, verdict = "failed", None, None
         arm = camera = None
         try:
-            registry = load_module("drivers.registry", *ROUTINE_PARTS["drivers.registry"])
+            registry = load_module("service.registry", *ROUTINE_PARTS["service.registry"])
             arm = registry.open_arm(spec.robot.url, self.settings.motion)
             camera = registry.open_camera(spec.camera.url, arm)
             plan = self._plan(spec, arm, camera)

@@ -32,6 +32,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import MotionError, MotionLimits
+from drivers.url_options import parse_device_url
 from planner.kinematics import (
     HOME_JOINTS,
     URModel,
@@ -261,6 +262,26 @@ class SimArm:
     def moves(self) -> list[dict[str, Any]]:
         """The ``move_linear`` commands sent so far (refused ones included)."""
         return [e for e in self.log if e["command"] == "move_linear"]
+
+
+def open_sim_arm(url: str, limits: MotionLimits | None = None) -> SimArm:
+    """The device registry's entry:
+    ``sim[:MODEL][?time_scale=S&pose_noise_m=M&pose_noise_rad=R&seed=N]``, a
+    :class:`SimArm` (UR3e/5e/10e/16e, default UR5e) at its default start pose;
+    ``time_scale`` real seconds per simulated second (0: instantaneous, the
+    default). A bad option or model is a ``ValueError`` naming the URL."""
+    _, model, options = parse_device_url(url)
+    noise = PoseNoise(
+        options.pop_float("pose_noise_m") if "pose_noise_m" in options else 0.0,
+        options.pop_float("pose_noise_rad") if "pose_noise_rad" in options else 0.0,
+    )
+    time_scale = options.pop_float("time_scale") if "time_scale" in options else 0.0
+    seed = options.pop_int("seed") if "seed" in options else 0
+    options.finish()
+    try:
+        return SimArm(model or "ur5e", limits, pose_noise=noise, time_scale=time_scale, seed=seed)
+    except KeyError as exc:
+        raise ValueError(f"{url!r}: {exc.args[0]}") from None
 
 
 def _check_pose(pose: Any) -> np.ndarray:

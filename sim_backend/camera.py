@@ -28,6 +28,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import Arm, Frame
+from drivers.url_options import parse_device_url
 from sim_backend.render import Canvas, make_canvas, render
 from sim_backend.scene3d import Scene, blocks_on_table, scene_frame_in_front
 from solver.observations import pose_to_matrix
@@ -236,3 +237,22 @@ class SimCamera:
 
     def close(self) -> None:
         """Nothing to release."""
+
+
+def open_sim_camera(url: str, arm: Arm | None) -> SimCamera:
+    """The device registry's entry: ``sim[:mono|:stereo][?noise=GREY&distortion=0&seed=N]``,
+    a :class:`SimCamera` mounted on ``arm`` (any arm: the simulated one or an emulated
+    UR), rendering its scene. A bad option, or no arm, is a ``ValueError`` naming the URL."""
+    _, kind, options = parse_device_url(url)
+    if kind not in ("", "mono", "stereo"):
+        raise ValueError(f"{url!r}: a simulated camera is 'sim', 'sim:mono' or 'sim:stereo'")
+    if arm is None:
+        raise ValueError(f"{url!r}: a simulated camera renders from an arm; none was given")
+    noise = options.pop_float("noise") if "noise" in options else NOISE_GREY
+    seed = options.pop_int("seed") if "seed" in options else 0
+    distortion = options.pop_bool("distortion") if "distortion" in options else True
+    options.finish()
+    zero = None if distortion else np.zeros(5)
+    return SimCamera(
+        arm, stereo=kind == "stereo", noise_grey=noise, seed=seed, dist=zero, dist_right=zero
+    )

@@ -37,7 +37,7 @@ from drivers.oak import (
     open_oak,
     parse_oak_url,
 )
-from drivers.registry import DeviceUrlError, open_camera
+from service.registry import DeviceUrlError, open_camera
 
 S = dai.CameraBoardSocket
 REPO = Path(__file__).resolve().parents[1]

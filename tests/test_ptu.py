@@ -25,7 +25,7 @@ from drivers.ptu import (
     open_ptu,
     parse_ptu_url,
 )
-from drivers.registry import DeviceUrlError, open_arm, open_camera
+from service.registry import DeviceUrlError, open_arm, open_camera
 from planner.pan_tilt import PanTiltLimits, forward, head_geometry, plan_pan_tilt, spread_angles
 from service.routine import run_routine
 from sim_backend.ptu_emulator import D46_RESOLUTION_ARCSEC, PtuEmulator, PtuSpec
@@ -295,7 +295,7 @@ def test_a_calibration_run_on_the_emulated_head(emulator):
 
 
 def test_the_routine_runs_a_head_opened_through_the_registry(tmp_path):
-    """ptu:// through drivers.registry, a simulated camera on the head, the routine:
+    """ptu:// through service.registry, a simulated camera on the head, the routine:
     a dry run sends no motion, a run records the poses the head reports, a cancel
     mid-move halts the head and keeps what was gathered."""
     with PtuEmulator(PtuSpec(default_speed=2900)) as emu:

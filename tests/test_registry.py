@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from drivers.interfaces import Arm, Camera, MotionLimits
-from drivers.registry import ARM_SCHEMES, CAMERA_SCHEMES, DeviceUrlError, open_arm, open_camera
+from service.registry import ARM_SCHEMES, CAMERA_SCHEMES, DeviceUrlError, open_arm, open_camera
 from sim_backend.arm import SimArm
 from sim_backend.camera import SimCamera
 

@@ -1,6 +1,6 @@
 """``/v1/calibrations`` and ``/v1/devices`` on the simulated cell, through httpx (TestClient).
 
-The routine really runs (service.routine on drivers.registry's ``sim`` arm and
+The routine really runs (service.routine on service.registry's ``sim`` arm and
 rendered camera): a full calibration recovers the simulated mount, a dry run
 moves nothing, a cancel stops the arm and keeps the observations, a busy
 robot is a 409, a stop of the service leaves running jobs ``interrupted``.

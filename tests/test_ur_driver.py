@@ -260,7 +260,7 @@ def test_limits_from_configuration(emu: EmulatorProcess, tmp_path: Path) -> None
 
 
 def test_ur_urls(tmp_path: Path) -> None:
-    from drivers.registry import DeviceUrlError, open_arm
+    from service.registry import DeviceUrlError, open_arm
 
     with pytest.raises(DeviceUrlError, match="names its controller"):
         open_arm("ur://")

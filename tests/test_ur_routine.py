@@ -17,7 +17,7 @@ import test_ur_emulator as shared
 from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import MotionLimits
-from drivers.registry import open_arm, open_camera
+from service.registry import open_arm, open_camera
 from drivers.ur import URArm
 from planner import plan
 from service.routine import RoutineOutcome, plan_request_for, run_routine

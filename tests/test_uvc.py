@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from drivers.interfaces import Camera
-from drivers.registry import DeviceUrlError, open_camera
+from service.registry import DeviceUrlError, open_camera
 from drivers.uvc import UvcCamera, UvcError, UvcSettings, open_uvc, parse_uvc_url
 
 SIZE = (320, 240)

@@ -1,6 +1,6 @@
 """``GET /v1/devices``: the configured robots and cameras and whether they answer.
 
-Each free device is opened through ``drivers.registry`` and closed again,
+Each free device is opened through ``service.registry`` and closed again,
 within ``device_probe_timeout_s``; a device that a job holds is not opened
 again (that would fight the job for it) but reported busy.
 """
@@ -16,21 +16,20 @@ from fastapi.concurrency import run_in_threadpool
 from service.api.deps import Services, ServicesDep
 from service.auth import require_read
 from service.config import Device
-from service.jobs import load_module
 from service.models import Devices, DeviceStatus
+from service.registry import open_arm, open_camera
 
 router = APIRouter(prefix="/v1", tags=["devices"], dependencies=[Depends(require_read)])
 
 
 def _open_and_close(kind: str, device: Device, settings: Any) -> None:
-    registry = load_module("drivers.registry", "open_arm", "open_camera")
     if kind == "robot":
-        registry.open_arm(device.url, settings.motion).close()
+        open_arm(device.url, settings.motion).close()
         return
     # a simulated camera renders from an arm: a simulated one stands in for the probe
-    arm = registry.open_arm("sim", settings.motion) if device.url.startswith("sim") else None
+    arm = open_arm("sim", settings.motion) if device.url.startswith("sim") else None
     try:
-        registry.open_camera(device.url, arm).close()
+        open_camera(device.url, arm).close()
     finally:
         if arm is not None:
             arm.close()

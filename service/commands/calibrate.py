@@ -24,7 +24,7 @@ from typing import Any, TextIO
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.registry import DeviceUrlError, open_arm, open_camera
+from service.registry import DeviceUrlError, open_arm, open_camera
 from planner import Plan, PlanError, plan
 from service.client import calibrate_remote
 from service.commands.common import EXIT_OK, EXIT_VERDICT, fail

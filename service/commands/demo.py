@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import argparse
 
-from drivers.registry import open_arm, open_camera
+from service.registry import open_arm, open_camera
 from service.commands.calibrate import add_routine_arguments, calibrate
 
 
