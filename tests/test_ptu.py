@@ -25,8 +25,8 @@ from drivers.ptu import (
     open_ptu,
     parse_ptu_url,
 )
-from service.registry import DeviceUrlError, open_arm, open_camera
 from planner.pan_tilt import PanTiltLimits, forward, head_geometry, plan_pan_tilt, spread_angles
+from service.registry import DeviceUrlError, open_arm, open_camera
 from service.routine import run_routine
 from sim_backend.ptu_emulator import D46_RESOLUTION_ARCSEC, PtuEmulator, PtuSpec
 from sim_backend.synthetic import box_faces_scene, seed000_affine_camera

@@ -94,8 +94,8 @@ class TestHealthyArm:
         sent = [c for c in emu.commands() if c["name"] == "movel"][-1]
         assert sent["pose"] == pytest.approx(target) and sent["v"] == 0.1 and sent["a"] == 0.5
         assert sent["asynchronous"] is True
-        assert arm._log_path is not None
-        lines = [json.loads(line) for line in arm._log_path.read_text().splitlines()]
+        assert arm.log_path is not None
+        lines = [json.loads(line) for line in arm.log_path.read_text().splitlines()]
         expected_log = {"getInverseKinematicsHasSolution", "getInverseKinematics", "moveL"}
         assert expected_log | {"moveL reached"} <= {line["command"] for line in lines}
         sent = [line for line in lines if line["command"] == "moveL"][-2:]

@@ -17,9 +17,9 @@ import test_ur_emulator as shared
 from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import MotionLimits
-from service.registry import open_arm, open_camera
 from drivers.ur import URArm
 from planner import plan
+from service.registry import open_arm, open_camera
 from service.routine import RoutineOutcome, plan_request_for, run_routine
 from sim_backend.ur_emulator import EmulatorProcess
 from solver.observations import parse_observations

@@ -14,8 +14,8 @@ import numpy as np
 import pytest
 
 from drivers.interfaces import Camera
-from service.registry import DeviceUrlError, open_camera
 from drivers.uvc import UvcCamera, UvcError, UvcSettings, open_uvc, parse_uvc_url
+from service.registry import DeviceUrlError, open_camera
 
 SIZE = (320, 240)
 

@@ -24,11 +24,11 @@ from typing import Any, TextIO
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from service.registry import DeviceUrlError, open_arm, open_camera
 from planner import Plan, PlanError, plan
 from service.client import calibrate_remote
 from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
 from service.commands.solve import summarise
+from service.registry import DeviceUrlError, open_arm, open_camera
 from service.routine import RoutineOutcome, plan_request_for, run_routine
 from solver.methods import METHODS
 

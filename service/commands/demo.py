@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import argparse
 
-from service.registry import open_arm, open_camera
 from service.commands.calibrate import add_routine_arguments, calibrate
+from service.registry import open_arm, open_camera
 
 
 def register(sub: argparse._SubParsersAction) -> None:
