@@ -1,5 +1,14 @@
 """UVC (USB video class) cameras, and anything else OpenCV's ``VideoCapture`` opens.
 
+Behaviour contract: the image geometry is fixed for the whole routine or the
+camera is refused (the resolution and frame rate are read back and a camera
+that delivers another mode is an error; autofocus off, a requested focus
+set; exposure set, or locked once the auto-exposure has settled); an
+explicit setting the backend refuses is a :class:`UvcError` naming it, never
+silently dropped; every frame :meth:`UvcCamera.grab` returns was exposed
+after the call (the buffered frames are dropped first); a lost stream is a
+:class:`UvcError`, never a stale frame.
+
 Implements :class:`drivers.interfaces.Camera` for a webcam or industrial UVC
 camera (``uvc://0``, ``uvc:///dev/video2``: V4L2 on Linux), and, through the
 same code, a video file or an image sequence (``uvc:///path/to/views.avi``,
@@ -166,7 +175,13 @@ class UvcCamera:
         return ok
 
     def _configure(self) -> None:
-        s, cap, report = self.settings, self._capture, self.settings_report
+        self._configure_mode()
+        self._configure_focus()
+        self._configure_exposure()
+
+    def _configure_mode(self) -> None:
+        """Pixel format, resolution and frame rate, each read back: another mode is refused."""
+        s, cap = self.settings, self._capture
         if s.fourcc is not None:
             self._set(cv2.CAP_PROP_FOURCC, cv2.VideoWriter_fourcc(*s.fourcc), "fourcc", True)
         if s.width is not None and s.height is not None:
@@ -189,12 +204,18 @@ class UvcCamera:
                     f"UVC camera {self.source!r} runs at {actual_fps:g} fps, not the requested "
                     f"{s.fps:g}"
                 )
-        # Focus: autofocus off where there is one; a requested focus must be taken.
+
+    def _configure_focus(self) -> None:
+        """Autofocus off where there is one; a requested focus must be taken."""
+        report = self.settings_report
         report["autofocus_off"] = self._set(cv2.CAP_PROP_AUTOFOCUS, 0, "autofocus", False)
-        if s.focus is not None:
-            self._set(cv2.CAP_PROP_FOCUS, s.focus, "focus", True)
-            report["focus"] = float(cap.get(cv2.CAP_PROP_FOCUS))
-        # Exposure: a requested value, or the automatic one locked once settled.
+        if self.settings.focus is not None:
+            self._set(cv2.CAP_PROP_FOCUS, self.settings.focus, "focus", True)
+            report["focus"] = float(self._capture.get(cv2.CAP_PROP_FOCUS))
+
+    def _configure_exposure(self) -> None:
+        """A requested exposure, or the automatic one locked once settled (live devices)."""
+        s, cap, report = self.settings, self._capture, self.settings_report
         if s.exposure is not None:
             self._set(cv2.CAP_PROP_AUTO_EXPOSURE, V4L2_MANUAL_EXPOSURE, "manual exposure", True)
             self._set(cv2.CAP_PROP_EXPOSURE, s.exposure, "exposure", True)
