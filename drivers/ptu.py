@@ -1,5 +1,13 @@
 """A FLIR / Directed Perception pan-tilt unit over a serial port (pyserial).
 
+Safety contract: refuse, never clamp (a position outside the configured
+limits or the unit's own is refused before anything is sent, and a whole
+plan can be validated before the first motion); one owner per unit (the
+serial port is locked); a cancel, a stop, a limit hit, a lost connection, a
+timeout or any exception during a move halts the unit (``H``) and raises
+:class:`PtuError`; a timeout around every reply; every command and its reply
+is logged. Details under "Safety" below.
+
 The active head of seed 000's introduction as a second kind of controlled
 motion: :class:`PanTiltUnit` moves a camera head to pan/tilt angles in
 radians through the unit's ASCII protocol (PTU-D46 user's manual v2.14,
@@ -191,39 +199,45 @@ class PtuConnection:
         with self._lock:
             if self.disconnected is not None:
                 raise PtuDisconnectedError(self.disconnected)
-            try:
-                pending = self._port.read(self._port.in_waiting) if self._port.in_waiting else b""
-                if pending:
-                    self._strip_limit_events(pending.decode("ascii", "replace").strip())
-                self._port.write((command + " ").encode("ascii"))
-                wait = self._reply_timeout if timeout is None else timeout
-                if self._port.timeout != wait:  # the setter reconfigures the port
-                    self._port.timeout = wait
-                raw = self._port.read_until(b"\r")
-            except (OSError, serial.SerialException) as exc:
-                self.disconnected = (
-                    f"pan-tilt unit on {self._port.port} disconnected (cable unplugged or unit "
-                    f"powered off?) during {command!r}: {exc}"
-                )
-                self._record(command, None, self.disconnected)
-                raise PtuDisconnectedError(self.disconnected) from exc
-            text = raw.decode("ascii", "replace").lstrip("\r\n")
-            if not raw.endswith(b"\r"):
-                msg = (
-                    f"no reply to {command!r} from the pan-tilt unit within {self._port.timeout} s"
-                )
-                self._record(command, text or None, msg)
-                raise PtuError(msg)
-            text = text.strip()
-            if text.upper().startswith(command.upper()):  # echo still on (before ED)
-                text = text[len(command) :].strip()
-            text = self._strip_limit_events(text)
-            self._record(command, text)
-            if text.startswith("*"):
-                return text[1:].strip()
-            if text.startswith("!"):
-                raise PtuError(f"pan-tilt unit refused {command!r}: {text[1:].strip()}")
-            raise PtuError(f"unexpected reply {text!r} to {command!r}")
+            raw = self._exchange(command, timeout)
+            return self._read_reply(command, raw)
+
+    def _exchange(self, command: str, timeout: float | None) -> bytes:
+        """Write ``command`` and read up to the reply's CR (limit events before it kept)."""
+        try:
+            pending = self._port.read(self._port.in_waiting) if self._port.in_waiting else b""
+            if pending:
+                self._strip_limit_events(pending.decode("ascii", "replace").strip())
+            self._port.write((command + " ").encode("ascii"))
+            wait = self._reply_timeout if timeout is None else timeout
+            if self._port.timeout != wait:  # the setter reconfigures the port
+                self._port.timeout = wait
+            return self._port.read_until(b"\r")
+        except (OSError, serial.SerialException) as exc:
+            self.disconnected = (
+                f"pan-tilt unit on {self._port.port} disconnected (cable unplugged or unit "
+                f"powered off?) during {command!r}: {exc}"
+            )
+            self._record(command, None, self.disconnected)
+            raise PtuDisconnectedError(self.disconnected) from exc
+
+    def _read_reply(self, command: str, raw: bytes) -> str:
+        """The value of a ``*`` reply; :class:`PtuError` for ``!``, garbage or no reply."""
+        text = raw.decode("ascii", "replace").lstrip("\r\n")
+        if not raw.endswith(b"\r"):
+            msg = f"no reply to {command!r} from the pan-tilt unit within {self._port.timeout} s"
+            self._record(command, text or None, msg)
+            raise PtuError(msg)
+        text = text.strip()
+        if text.upper().startswith(command.upper()):  # echo still on (before ED)
+            text = text[len(command) :].strip()
+        text = self._strip_limit_events(text)
+        self._record(command, text)
+        if text.startswith("*"):
+            return text[1:].strip()
+        if text.startswith("!"):
+            raise PtuError(f"pan-tilt unit refused {command!r}: {text[1:].strip()}")
+        raise PtuError(f"unexpected reply {text!r} to {command!r}")
 
     def query_number(self, command: str) -> float:
         reply = self.transact(command)
@@ -253,6 +267,20 @@ class UnitInfo:
             (self.tilt_limits[0] * rt, self.tilt_limits[1] * rt),
             self.pan_max_speed * rp,
             self.tilt_max_speed * rt,
+        )
+
+    def to_positions(self, pan: float, tilt: float) -> tuple[int, int]:
+        """Radians (or rad/s) -> the unit's positions (or positions/s), rounded."""
+        return (
+            round(pan * ARCSEC_PER_RAD / self.pan_resolution_arcsec),
+            round(tilt * ARCSEC_PER_RAD / self.tilt_resolution_arcsec),
+        )
+
+    def to_radians(self, pan_pos: float, tilt_pos: float) -> tuple[float, float]:
+        """The unit's positions -> radians."""
+        return (
+            pan_pos * self.pan_resolution_arcsec / ARCSEC_PER_RAD,
+            tilt_pos * self.tilt_resolution_arcsec / ARCSEC_PER_RAD,
         )
 
 
@@ -303,18 +331,6 @@ class PanTiltUnit:
     def command_log(self) -> list[CommandRecord]:
         return self.connection.log
 
-    def _to_positions(self, pan: float, tilt: float) -> tuple[int, int]:
-        return (
-            round(pan * ARCSEC_PER_RAD / self.info.pan_resolution_arcsec),
-            round(tilt * ARCSEC_PER_RAD / self.info.tilt_resolution_arcsec),
-        )
-
-    def _to_radians(self, pan_pos: float, tilt_pos: float) -> tuple[float, float]:
-        return (
-            pan_pos * self.info.pan_resolution_arcsec / ARCSEC_PER_RAD,
-            tilt_pos * self.info.tilt_resolution_arcsec / ARCSEC_PER_RAD,
-        )
-
     def set_speed(self, speed: float, tilt_speed: float | None = None) -> None:
         """Axis speeds in rad/s (tilt = pan unless given), checked against the caps."""
         tilt_speed = speed if tilt_speed is None else tilt_speed
@@ -327,7 +343,7 @@ class PanTiltUnit:
                     f"{name} speed {np.degrees(value):.3f} deg/s outside (0, "
                     f"{np.degrees(cap):.3f}] deg/s"
                 )
-        pan_pos, tilt_pos = self._to_positions(speed, tilt_speed)
+        pan_pos, tilt_pos = self.info.to_positions(speed, tilt_speed)
         pan_pos, tilt_pos = max(pan_pos, 1), max(tilt_pos, 1)
         self.connection.transact(f"PS{pan_pos}")
         self.connection.transact(f"TS{tilt_pos}")
@@ -337,7 +353,7 @@ class PanTiltUnit:
 
     def positions(self) -> tuple[float, float]:
         """The current pan and tilt (rad), as the unit reports them."""
-        return self._to_radians(*self._raw_positions())
+        return self.info.to_radians(*self._raw_positions())
 
     def _raw_positions(self) -> tuple[int, int]:
         c = self.connection
@@ -354,7 +370,7 @@ class PanTiltUnit:
         why = self.limits.violation(pan, tilt)
         if why is not None:
             return why
-        p, t = self._to_positions(pan, tilt)
+        p, t = self.info.to_positions(pan, tilt)
         (pn, px), (tn, tx) = self.info.pan_limits, self.info.tilt_limits
         if not (pn <= p <= px and tn <= t <= tx):
             return f"positions ({p}, {t}) outside the unit's [{pn}, {px}] x [{tn}, {tx}]"
@@ -383,7 +399,7 @@ class PanTiltUnit:
         why = self.violation(pan, tilt)
         if why is not None:
             raise MotionError(f"pan-tilt move refused: {why}")
-        target = self._to_positions(pan, tilt)
+        target = self.info.to_positions(pan, tilt)
         self._stop_requested.clear()
         self._moving.set()
         try:
@@ -395,26 +411,9 @@ class PanTiltUnit:
                 abs(target[0] - start[0]) / self._speed_positions[0],
                 abs(target[1] - start[1]) / self._speed_positions[1],
             )
-            allowed = MOVE_TIMEOUT_FACTOR * duration + MOVE_TIMEOUT_MARGIN_S
-            deadline = time.monotonic() + allowed
-            while True:
-                if cancel is not None and cancel.is_set():
-                    raise PtuError("pan-tilt move cancelled")
-                if self._stop_requested.is_set():
-                    raise PtuError("pan-tilt move stopped")
-                if c.limit_events:
-                    axis = c.limit_events[-1]
-                    raise PtuError(
-                        f"{axis} axis hit its limit: the unit lost its position and needs a "
-                        "reset (R) before further use"
-                    )
-                if self._raw_positions() == target:
-                    break
-                if time.monotonic() > deadline:
-                    raise PtuError(
-                        f"pan-tilt unit did not reach positions {target} within {allowed:.1f} s"
-                    )
-                time.sleep(POLL_INTERVAL_S)
+            self._wait_until_reached(
+                target, MOVE_TIMEOUT_FACTOR * duration + MOVE_TIMEOUT_MARGIN_S, cancel
+            )
             c.transact("A", timeout=MOVE_TIMEOUT_MARGIN_S)
             return self.positions()
         except BaseException:
@@ -422,6 +421,32 @@ class PanTiltUnit:
             raise
         finally:
             self._moving.clear()
+
+    def _wait_until_reached(
+        self, target: tuple[int, int], allowed: float, cancel: threading.Event | None
+    ) -> None:
+        """Poll the positions until ``target``; :class:`PtuError` on cancel, :meth:`stop`,
+        a limit hit or after ``allowed`` seconds."""
+        c = self.connection
+        deadline = time.monotonic() + allowed
+        while True:
+            if cancel is not None and cancel.is_set():
+                raise PtuError("pan-tilt move cancelled")
+            if self._stop_requested.is_set():
+                raise PtuError("pan-tilt move stopped")
+            if c.limit_events:
+                axis = c.limit_events[-1]
+                raise PtuError(
+                    f"{axis} axis hit its limit: the unit lost its position and needs a "
+                    "reset (R) before further use"
+                )
+            if self._raw_positions() == target:
+                return
+            if time.monotonic() > deadline:
+                raise PtuError(
+                    f"pan-tilt unit did not reach positions {target} within {allowed:.1f} s"
+                )
+            time.sleep(POLL_INTERVAL_S)
 
     def halt(self) -> bool:
         """Send ``H`` (stop both axes) if the port still works; never raises."""
