@@ -1,6 +1,15 @@
 """Luxonis OAK cameras through depthai v3: synchronised RGB and stereo frames and
 the factory calibration.
 
+Behaviour contract: a grab returns a complete, synchronised frame set whose
+every frame was exposed after the grab was asked for (so the arm had
+settled), or raises :class:`OakError` within ``grab_timeout_s``, never a
+stale or partial set; the image geometry is fixed for the routine (focus
+held, exposure locked); the factory calibration reported is the one of the
+output actually delivered (the frames' own intrinsics win when they differ,
+with a note); a missing device fails fast with an :class:`OakError` that says
+where to look; closing stops the pipeline and releases the device.
+
 :class:`OakCamera` implements :class:`drivers.interfaces.Camera`. On a device
 (:func:`open_oak`, ``oak://[MXID or IP]``) it builds one depthai v3 pipeline:
 ``dai.node.Camera`` nodes on ``CAM_A`` (RGB) and ``CAM_B`` / ``CAM_C`` (the
@@ -262,6 +271,34 @@ def frame_intrinsics(frame: dai.ImgFrame) -> np.ndarray | None:
     return np.array(transformation.getIntrinsicMatrix(), dtype=float)
 
 
+def reconcile_intrinsics(
+    cal: OakCalibration, group: dai.MessageGroup, streams: tuple[str, ...]
+) -> tuple[OakCalibration, list[str]]:
+    """The calibration with each stream's ``K`` replaced by its frame's own where they
+    differ by more than :data:`INTRINSICS_AGREEMENT_PX`, and a note for each."""
+    notes: list[str] = []
+    reconciled = dict(cal.streams)
+    for name, sc in cal.streams.items():
+        if name not in streams:
+            continue
+        K_frame = frame_intrinsics(group[name])
+        if K_frame is None:
+            continue
+        diff = float(np.abs(K_frame[:2] - sc.K[:2]).max())
+        if diff > INTRINSICS_AGREEMENT_PX:
+            notes.append(
+                f"{name}: the frames' intrinsics differ from readCalibration's at "
+                f"{sc.image_size[0]}x{sc.image_size[1]} by {diff:.2f} px; using the frames'"
+            )
+            reconciled[name] = StreamCalibration(
+                sc.socket, sc.image_size, K_frame, sc.dist, sc.model
+            )
+    calibration = OakCalibration(
+        reconciled, cal.T_right_left, cal.T_rgb_left, cal.rgb_lens_position, cal.product
+    )
+    return calibration, notes
+
+
 # --------------------------------------------------------------------------- pipeline pieces
 
 
@@ -399,28 +436,12 @@ class OakCamera:
     def _check_intrinsics(self, group: dai.MessageGroup) -> None:
         """Compare the frames' own intrinsics with the calibration's, once."""
         self._checked_intrinsics = True
-        cal = self.factory_calibration
-        if cal is None:
+        if self.factory_calibration is None:
             return
-        streams = dict(cal.streams)
-        for name, sc in cal.streams.items():
-            if name not in self._streams:
-                continue
-            K_frame = frame_intrinsics(group[name])
-            if K_frame is None:
-                continue
-            diff = float(np.abs(K_frame[:2] - sc.K[:2]).max())
-            if diff > INTRINSICS_AGREEMENT_PX:
-                self.calibration_notes.append(
-                    f"{name}: the frames' intrinsics differ from readCalibration's at "
-                    f"{sc.image_size[0]}x{sc.image_size[1]} by {diff:.2f} px; using the frames'"
-                )
-                streams[name] = StreamCalibration(
-                    sc.socket, sc.image_size, K_frame, sc.dist, sc.model
-                )
-        self.factory_calibration = OakCalibration(
-            streams, cal.T_right_left, cal.T_rgb_left, cal.rgb_lens_position, cal.product
+        self.factory_calibration, notes = reconcile_intrinsics(
+            self.factory_calibration, group, self._streams
         )
+        self.calibration_notes.extend(notes)
 
     def grab_set(self) -> OakFrameSet:
         """The next synchronised set of every stream, all exposed after this call."""
@@ -513,6 +534,22 @@ def open_device(device_id: str | None = None) -> dai.Device:
         ) from exc
 
 
+def build_device_pipeline(
+    device: dai.Device, streams: tuple[str, ...], s: OakSettings, lens: int | None
+) -> tuple[dai.Pipeline, dai.MessageQueue, dict[str, dai.InputQueue]]:
+    """One camera node per stream at its output size, all into a Sync node: the pipeline,
+    its host queue of frame sets and each camera's control queue (``lens``: RGB focus)."""
+    pipeline = dai.Pipeline(device)
+    outputs, controls = {}, {}
+    for name in streams:
+        node = pipeline.create(dai.node.Camera).build(SOCKETS[name])
+        outputs[name] = node.requestOutput(s.size_of(name), FRAME_TYPES[name], fps=s.fps)
+        apply_camera_settings(node.initialControl, s, lens if name == "rgb" else None, False)
+        controls[name] = node.inputControl.createInputQueue()
+    queue = link_synced(pipeline, outputs, s.sync_threshold_s)
+    return pipeline, queue, controls
+
+
 def open_oak(url: str = "oak://", settings: OakSettings | None = None) -> OakCamera:
     """Open an OAK by URL (see :func:`parse_oak_url`); ``settings`` override the URL's."""
     device_id, url_settings = parse_oak_url(url)
@@ -534,14 +571,7 @@ def open_oak(url: str = "oak://", settings: OakSettings | None = None) -> OakCam
             if autofocus
             else None
         )
-        pipeline = dai.Pipeline(device)
-        outputs, controls = {}, {}
-        for name in streams:
-            node = pipeline.create(dai.node.Camera).build(SOCKETS[name])
-            outputs[name] = node.requestOutput(s.size_of(name), FRAME_TYPES[name], fps=s.fps)
-            apply_camera_settings(node.initialControl, s, lens if name == "rgb" else None, False)
-            controls[name] = node.inputControl.createInputQueue()
-        queue = link_synced(pipeline, outputs, s.sync_threshold_s)
+        pipeline, queue, controls = build_device_pipeline(device, streams, s, lens)
         return OakCamera(pipeline, queue, streams, s, calibration, controls, lens, device, label)
     except BaseException as exc:
         device.close()
