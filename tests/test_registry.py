@@ -75,3 +75,21 @@ def test_the_schemes_are_listed() -> None:
         open_arm("nothing://")
     for scheme in ARM_SCHEMES:
         assert repr(scheme) in str(info.value)
+
+
+def test_drivers_know_nothing_of_the_simulator_or_the_service() -> None:
+    """drivers/ sits below sim_backend/ and service/: no import of either, at any level."""
+    import ast
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1] / "drivers"
+    offenders = []
+    for path in sorted(root.rglob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            names = [a.name for a in node.names] if isinstance(node, ast.Import) else []
+            if isinstance(node, ast.ImportFrom) and node.module:
+                names = [node.module]
+            offenders += [
+                f"{path.name}: {n}" for n in names if n.split(".")[0] in ("sim_backend", "service")
+            ]
+    assert offenders == []
