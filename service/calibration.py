@@ -4,7 +4,7 @@
 and the service's job manager (:class:`service.jobs.JobManager`) both run
 :func:`calibrate`:
 
-1. open the arm and the camera by URL through :mod:`drivers.registry`;
+1. open the arm and the camera by URL through :mod:`service.registry`;
 2. the plan request (:func:`plan_request`), the one place where the overrides
    are merged, in this order: the planner's defaults, what the devices say
    (:func:`plan_request_for`: model, workspace limits, nominal mount, field of
@@ -39,10 +39,10 @@ from typing import Any
 import numpy as np
 
 from drivers.interfaces import Arm, Camera
-from drivers.registry import open_arm, open_camera
 from planner import Plan, PlanError, PlanRequest, check, plan
 from planner.limits import MotionLimits
 from service.config import Device
+from service.registry import open_arm, open_camera
 from service.routine import EventSink, RoutineOutcome, run_routine
 from solver.documents.plan_request import PLAN_METHODS
 
@@ -192,7 +192,7 @@ def motion_caps(spec: CalibrationSpec, arm: Arm) -> tuple[float, float]:
 def calibrate(spec: CalibrationSpec, hooks: CalibrationHooks) -> CalibrationOutcome:
     """Open the devices, plan, let ``hooks`` see the plan, run the routine, close the
     devices (the module docstring's steps). Raises what opening the devices raises
-    (:class:`~drivers.registry.DeviceUrlError` for a bad URL) and
+    (:class:`~service.registry.DeviceUrlError` for a bad URL) and
     :class:`PlanningError`; the routine's own failures are in its outcome."""
     arm = open_arm(spec.robot.url, spec.limits)
     camera: Camera | None = None

@@ -24,7 +24,7 @@ Layout of the file (every key optional)::
     workspace_min = [-0.9, -0.9, -0.2]
     workspace_max = [0.9, 0.9, 1.2]
 
-    [robots.cell]               # name -> device URL for drivers.registry (and the UR model)
+    [robots.cell]               # name -> device URL for service.registry (and the UR model)
     url = "ur://192.168.1.10"
     model = "ur5e"
 

@@ -7,7 +7,7 @@ client got its 504.
 
 :class:`JobManager` runs the calibration routine (``service.routine.run_routine``)
 of each job in its own thread: it opens the configured arm and camera through
-``drivers.registry``, plans (``planner.plan``) or checks the operator's poses
+``service.registry``, plans (``planner.plan``) or checks the operator's poses
 (``planner.check``), and stores every event the routine emits, the
 observations as they grow (the routine rewrites ``observations.json`` in the
 job directory after every view) and the outcome. One job per robot at a time

@@ -2,7 +2,7 @@
 
 One function, :func:`run_routine`, drives any :class:`~drivers.interfaces.Arm`
 and :class:`~drivers.interfaces.Camera` (the simulated cell now, real devices
-through ``drivers.registry``) through a :class:`~planner.Plan`:
+through ``service.registry``) through a :class:`~planner.Plan`:
 
 - before anything moves, the plan's verdict and every pose's reachability are
   checked; a dry run stops there;

@@ -25,9 +25,9 @@ from drivers.ptu import (
     open_ptu,
     parse_ptu_url,
 )
-from drivers.registry import DeviceUrlError, open_arm, open_camera
 from planner.limits import MotionLimits, PanTiltLimits
 from planner.pan_tilt import forward, head_geometry, plan_pan_tilt, spread_angles
+from service.registry import DeviceUrlError, open_arm, open_camera
 from service.routine import run_routine
 from sim_backend.ptu_emulator import D46_RESOLUTION_ARCSEC, PtuEmulator, PtuSpec
 from sim_backend.synthetic import box_faces_scene, seed000_affine_camera
@@ -296,7 +296,7 @@ def test_a_calibration_run_on_the_emulated_head(emulator):
 
 
 def test_the_routine_runs_a_head_opened_through_the_registry(tmp_path):
-    """ptu:// through drivers.registry, a simulated camera on the head, the routine:
+    """ptu:// through service.registry, a simulated camera on the head, the routine:
     a dry run sends no motion, a run records the poses the head reports, a cancel
     mid-move halts the head and keeps what was gathered."""
     with PtuEmulator(PtuSpec(default_speed=2900)) as emu:

@@ -16,11 +16,11 @@ import pytest
 import test_ur_emulator as shared
 from scipy.spatial.transform import Rotation
 
-from drivers.registry import open_arm, open_camera
 from drivers.ur import URArm
 from planner import plan
 from planner.limits import MotionLimits
 from service.calibration import plan_request_for
+from service.registry import open_arm, open_camera
 from service.routine import RoutineOutcome, run_routine
 from sim_backend.ur_emulator import EmulatorProcess
 from solver.documents.observations import parse_observations

@@ -26,7 +26,6 @@ from typing import Any, TextIO
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.registry import DeviceUrlError
 from planner import Plan
 from service.calibration import (
     CalibrationHooks,
@@ -39,6 +38,7 @@ from service.client import calibrate_remote
 from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
 from service.commands.solve import summarise
 from service.config import Device
+from service.registry import DeviceUrlError
 from service.routine import RoutineOutcome
 from solver.methods import METHODS
 
