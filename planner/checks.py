@@ -44,8 +44,8 @@ from planner.predict import SceneModel, predict
 from planner.request import Setup
 from planner.views import Visibility, visibility
 from solver.affine import thresholds as th
+from solver.documents.result import to_jsonable
 from solver.poses import matrix_to_pose
-from solver.result import to_jsonable
 
 
 @dataclass

@@ -21,6 +21,7 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from service.store import JOB_STATES, JobRecord
 from solver.documents.plan_request import PlanOptions, Pose
+from solver.documents.result import ResultDocument
 from solver.methods import METHODS
 
 DeviceName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
@@ -62,24 +63,6 @@ class Health(BaseModel):
 class Ready(BaseModel):
     status: Literal["ready", "not_ready"]
     checks: dict[str, bool]
-
-
-# --------------------------------------------------------------------------- solve
-
-
-class ResultDocument(BaseModel):
-    """``motioncal.result/1`` (solver/result.py): estimates are null unless ``verdict == "ok"``."""
-
-    model_config = ConfigDict(extra="allow")
-
-    format: Literal["motioncal.result/1"]
-    method: str
-    verdict: str
-    warnings: list[str]
-    intrinsics: dict[str, Any] | None
-    hand_eye: dict[str, Any] | None
-    points_tcp: dict[str, list[float | None]] | None
-    diagnostics: dict[str, Any]
 
 
 # --------------------------------------------------------------------------- plans

@@ -52,8 +52,8 @@ from solver.documents.observations import (
     View,
     observations_to_document,
 )
+from solver.documents.result import to_jsonable
 from solver.methods import solve
-from solver.result import to_jsonable
 from tracking import TrackingError, TrackingOptions, track_views
 
 STATES = ("succeeded", "failed", "cancelled", "dry_run")

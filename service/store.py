@@ -28,7 +28,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from solver.result import to_jsonable
+from solver.documents.result import to_jsonable
 
 JOB_STATES = (
     "queued",

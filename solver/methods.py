@@ -2,7 +2,7 @@
 
 Every method takes parsed :class:`~solver.documents.observations.Observations`
 and keyword options, and returns a ``motioncal.result/1`` document
-(:mod:`solver.result`). The CLI and the HTTP service dispatch through here:
+(:mod:`solver.documents.result`). The CLI and the HTTP service dispatch through here:
 ``auto`` is resolved here (:func:`resolve_method`), once per solve, and the
 options a method takes are told apart from those it does not here
 (:func:`method_options`).

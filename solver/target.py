@@ -31,6 +31,7 @@ from scipy.spatial.transform import Rotation
 
 from solver.camera_model import full_dist, project
 from solver.documents.observations import Observations
+from solver.documents.result import make_result, to_jsonable
 from solver.refine import (
     BAData,
     BAModel,
@@ -46,7 +47,6 @@ from solver.refine import (
     refinement_result,
 )
 from solver.refine import thresholds as rth
-from solver.result import make_result, to_jsonable
 
 HAND_EYE_METHODS: dict[str, int] = {
     "tsai": cv2.CALIB_HAND_EYE_TSAI,

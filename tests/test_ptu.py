@@ -32,8 +32,8 @@ from service.routine import run_routine
 from sim_backend.ptu_emulator import D46_RESOLUTION_ARCSEC, PtuEmulator, PtuSpec
 from sim_backend.synthetic import box_faces_scene, seed000_affine_camera
 from solver.affine import solve_affine_arrays
+from solver.documents.result import VERDICTS
 from solver.poses import matrix_to_pose, pose_to_matrix
-from solver.result import VERDICTS
 
 STEP_RAD = D46_RESOLUTION_ARCSEC / ARCSEC_PER_RAD
 FAST = PanTiltLimits(max_pan_speed=np.deg2rad(120.0), max_tilt_speed=np.deg2rad(120.0))

@@ -25,8 +25,8 @@ from service.client import parse_sse
 from service.config import Settings
 from sim_backend.synthetic import seed000_scene
 from solver.documents.observations import parse_observations
+from solver.documents.result import make_result
 from solver.methods import solve
-from solver.result import make_result
 
 TOKEN = "test-token-0123456789"
 AUTH = {"Authorization": f"Bearer {TOKEN}"}

@@ -23,7 +23,7 @@ from service.store import SqliteStore
 from sim_backend.synthetic import seed000_scene
 from solver.affine import solve_affine
 from solver.documents.observations import parse_observations
-from solver.result import make_result
+from solver.documents.result import make_result
 
 TOKEN = "commands-token"
 START = "0.4,-0.1,0.5,3.141592653589793,0,0"

@@ -15,7 +15,7 @@ from service.exports import FORMATS, ExportError, export, joint_origin
 from sim_backend.synthetic import seed000_scene
 from solver.affine import solve_affine
 from solver.documents.observations import parse_observations
-from solver.result import make_result
+from solver.documents.result import make_result
 
 SIZE = (1280, 960)
 

@@ -18,7 +18,7 @@ from service.config import Settings
 from service.jobs import JobManager, SolvePool
 from service.models import JobId
 from service.store import JobRecord, Store
-from solver.result import to_jsonable
+from solver.documents.result import to_jsonable
 
 
 @dataclass

@@ -33,8 +33,8 @@ from solver.affine.factorization import (
 from solver.affine.lq import lq_decomposition
 from solver.affine.motions import MotionAnalysis, analyse_motions
 from solver.documents.observations import Observations, complete_tracks
+from solver.documents.result import make_result
 from solver.poses import motion_tcp1_to_tcpi
-from solver.result import make_result
 
 
 def _perspective_effects(diag: dict[str, Any], s: np.ndarray, n_views: int, k: int) -> bool:

@@ -15,6 +15,7 @@ import numpy as np
 
 from solver.affine import Eq10Form
 from solver.documents.observations import Observations
+from solver.documents.result import make_result
 from solver.refine import thresholds as rth
 from solver.refine.distortion import fit_model
 from solver.refine.initialise import collapsed_view
@@ -22,7 +23,6 @@ from solver.refine.model import BAModel, CameraSpec, flatten_observations
 from solver.refine.optimiser import JacobianKind
 from solver.refine.result import refinement_result
 from solver.refine.start import initial_state, initial_state_stereo
-from solver.result import make_result
 
 
 def camera_spec(obs: Observations, right: bool = False) -> CameraSpec:

@@ -14,13 +14,13 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from solver.documents.observations import Observations
+from solver.documents.result import make_result, to_jsonable
 from solver.poses import matrix_to_pose
 from solver.refine import thresholds as rth
 from solver.refine.jacobian import pixel_residuals
 from solver.refine.model import BAData, BAModel, BAState, CameraSpec, CameraState, Problem
 from solver.refine.optimiser import BAOutcome, full_state, inlier_mask
 from solver.refine.uncertainty import Uncertainty, estimate_uncertainty
-from solver.result import make_result, to_jsonable
 
 
 def assess(outcome: BAOutcome, unc: Uncertainty) -> tuple[str, dict[str, Any]]:

@@ -37,7 +37,7 @@ from typing import Any, Literal
 import numpy as np
 
 from solver.documents.observations import ObservationError, Observations
-from solver.result import make_result
+from solver.documents.result import make_result
 from solver.stereo import thresholds as th
 from solver.stereo.epipolar import (
     CanonicalFrame,
