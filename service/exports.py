@@ -19,7 +19,10 @@
 - ``depthai``: a depthai EEPROM calibration JSON (version 7) that
   ``dai.CalibrationHandler`` loads: the camera's intrinsics at the observed
   image size and its distortion (14 coefficients, OpenCV's order, zero-padded).
-  A stereo result fills the OAK-D's left (``CAM_B``) and right (``CAM_C``).
+  A stereo result (of the closed form or the refinement) fills the OAK-D's
+  left (``CAM_B``) and right (``CAM_C``).
+
+Every format reads the result through :func:`solver.documents.result.decode_result`.
 
 Frames: OpenCV's camera frame (x right, y down, z forward) is ROS's optical
 frame. ``R_camera_tcp`` maps TCP-frame coordinates to camera-frame ones.
@@ -30,7 +33,7 @@ from __future__ import annotations
 
 import json
 import re
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 from xml.sax.saxutils import quoteattr
 
@@ -38,6 +41,8 @@ import cv2
 import numpy as np
 import yaml
 from scipy.spatial.transform import Rotation
+
+from solver.documents.result import Camera, Estimates, ResultError, decode_result
 
 FORMATS = ("json", "opencv", "camera_info", "urdf", "xacro", "depthai")
 CAMERAS = ("left", "right")
@@ -58,53 +63,41 @@ class Export:
     filename: str
 
 
-@dataclass(frozen=True)
-class PinholeCamera:
-    K: np.ndarray  # 3x3, OpenCV's camera matrix
-    dist: np.ndarray  # OpenCV's distortion coefficients (k1, k2, p1, p2[, k3[, k4, k5, k6]])
-
-
-def _usable(result: dict[str, Any]) -> None:
-    if not isinstance(result, dict) or result.get("format") != "motioncal.result/1":
-        raise ExportError("not a motioncal.result/1 document")
-    if result.get("verdict") != "ok":
+def _estimates(result: dict[str, Any]) -> Estimates:
+    """The result decoded (:func:`solver.documents.result.decode_result`), if it has any."""
+    try:
+        est = decode_result(result)
+    except ResultError as exc:
+        raise ExportError(f"not a usable motioncal.result/1 document: {exc}") from None
+    if est.verdict != "ok":
         raise ExportError(
-            f"the result's verdict is {result.get('verdict')!r}: it carries no estimate to export"
+            f"the result's verdict is {est.verdict!r}: it carries no estimate to export"
         )
+    return est
 
 
-def pinhole_camera(result: dict[str, Any], camera: str = "left") -> PinholeCamera:
-    """``K`` and distortion of the result's camera (``left``/``right`` of a stereo rig)."""
-    _usable(result)
-    intr = result.get("intrinsics") or {}
-    entry = intr.get(camera) if camera in intr else intr
-    if camera == "right" and "right" not in intr:
+def pinhole_camera(result: dict[str, Any], camera: str = "left") -> Camera:
+    """``K`` and distortion of the result's camera (``left``/``right`` of a stereo rig);
+    a method that estimates no distortion exports five zeros."""
+    est = _estimates(result)
+    if camera == "right" and est.cameras and not est.stereo:
         raise ExportError("the result has no right camera")
-    if not isinstance(entry, dict) or "K" not in entry:
-        model = intr.get("model", "none")
+    if camera not in est.cameras:
         raise ExportError(
-            f"the {result.get('method')!r} method estimates no pinhole camera matrix "
-            f"(intrinsics model {model!r}); solve with a method that does ('refine', 'stereo')"
+            f"the {est.method!r} method estimates no pinhole camera matrix "
+            f"(intrinsics model {est.model or 'none'!r}); solve with a method that does "
+            "('refine', 'stereo')"
         )
-    K = np.asarray(entry["K"], dtype=float)
-    dist_raw = entry.get("dist")
-    dist = np.zeros(5) if dist_raw is None else np.asarray(dist_raw, dtype=float).ravel()
-    if K.shape != (3, 3) or not np.all(np.isfinite(K)) or dist.size not in (4, 5, 8, 12, 14):
-        raise ExportError("the result's camera matrix or distortion is malformed")
-    return PinholeCamera(K, dist)
+    cam = est.cameras[camera]
+    return cam if cam.dist is not None else replace(cam, dist=np.zeros(5))
 
 
 def hand_eye(result: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | None]:
     """``R_camera_tcp`` and, when the method estimated it, ``t_camera_tcp`` (m)."""
-    _usable(result)
-    he = result.get("hand_eye") or {}
-    if "R_camera_tcp" not in he:
+    est = _estimates(result)
+    if est.hand_eye is None:
         raise ExportError("the result has no hand-eye rotation")
-    R = np.asarray(he["R_camera_tcp"], dtype=float)
-    if R.shape != (3, 3) or not np.allclose(R @ R.T, np.eye(3), atol=1e-6):
-        raise ExportError("the result's R_camera_tcp is not a rotation matrix")
-    t = he.get("t_camera_tcp")
-    return R, None if t is None else np.asarray(t, dtype=float).reshape(3)
+    return est.hand_eye.R, est.hand_eye.t
 
 
 # --------------------------------------------------------------------------- formats
@@ -124,8 +117,7 @@ def to_opencv_yaml(
     fs.write("image_height", int(image_size[1]))
     fs.write("camera_matrix", cam.K)
     fs.write("distortion_coefficients", cam.dist.reshape(1, -1))
-    he = result.get("hand_eye") or {}
-    if "R_camera_tcp" in he:
+    if _estimates(result).hand_eye is not None:
         R, t = hand_eye(result)
         fs.write("R_camera_tcp", R)
         if t is not None:
@@ -281,7 +273,7 @@ def _depthai_extrinsics() -> dict[str, Any]:
     }
 
 
-def _depthai_camera(cam: PinholeCamera, image_size: tuple[int, int]) -> dict[str, Any]:
+def _depthai_camera(cam: Camera, image_size: tuple[int, int]) -> dict[str, Any]:
     if cam.dist.size > DEPTHAI_DISTORTION_COEFFICIENTS:
         raise ExportError(f"depthai holds at most {DEPTHAI_DISTORTION_COEFFICIENTS} coefficients")
     dist = np.pad(cam.dist, (0, DEPTHAI_DISTORTION_COEFFICIENTS - cam.dist.size))
@@ -315,9 +307,7 @@ def to_depthai_json(
 ) -> str:
     """A depthai EEPROM calibration (version 7) for ``dai.CalibrationHandler``."""
     _check_socket(socket)
-    _usable(result)
-    intr = result.get("intrinsics") or {}
-    if "left" in intr and "right" in intr:
+    if _estimates(result).stereo:
         cameras = [
             (DEPTHAI_SOCKETS.index("CAM_B"), pinhole_camera(result, "left")),
             (DEPTHAI_SOCKETS.index("CAM_C"), pinhole_camera(result, "right")),

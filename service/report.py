@@ -13,7 +13,8 @@ document:
 
 Everything shown is read from the result (``diagnostics.residuals``,
 ``diagnostics.tcp_poses``, ``diagnostics.camera_poses_base`` and the
-estimates); nothing is recomputed from observations. The numbers the page
+estimates, decoded by :func:`solver.documents.result.decode_result`); nothing
+is recomputed from observations. The numbers the page
 shows are also embedded in it as JSON (``<script id="report-numbers">``) so
 that they can be checked against the result.
 
@@ -36,9 +37,15 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy.spatial.transform import Rotation
 
+from solver.documents.result import (
+    AffineCamera,
+    Camera,
+    Estimates,
+    ResultError,
+    Rigid,
+    decode_result,
+)
 from solver.poses import pose_to_matrix
-
-RESULT_FORMAT = "motioncal.result/1"
 
 
 class ReportError(ValueError):
@@ -58,113 +65,67 @@ class Report:
 # --------------------------------------------------------------------------- numbers
 
 
-def _parameters(result: dict[str, Any]) -> list[dict[str, Any]]:
+def _decode(result: Any) -> Estimates:
+    try:
+        return decode_result(result)
+    except ResultError as exc:
+        raise ReportError(str(exc)) from None
+
+
+def _row(group: str, name: str, value: Any, sigma: Any, unit: str) -> dict[str, Any]:
+    return {"group": group, "name": name, "value": value, "sigma": sigma, "unit": unit}
+
+
+def _camera_rows(group: str, cam: Camera) -> list[dict[str, Any]]:
+    """``fx, fy, cx, cy, skew`` (px) and the distortion coefficients, with their 1-sigma."""
+    rows = [
+        _row(group, name, getattr(cam, name), cam.sigma.get(name), "px")
+        for name in ("fx", "fy", "cx", "cy", "skew")
+    ]
+    rows += [_row(group, n, v, cam.dist_sigma.get(n), "") for n, v in cam.dist_terms()]
+    return rows
+
+
+def _affine_rows(affine: AffineCamera) -> list[dict[str, Any]]:
+    return [
+        _row("affine camera", name, getattr(affine, name), None, "")
+        for name in ("k", "aspect_ratio", "skew")
+    ]
+
+
+def _rigid_rows(group: str, rigid: Rigid) -> list[dict[str, Any]]:
+    """The rotation vector (deg) and the translation (mm), with their 1-sigma."""
+    rv = np.degrees(Rotation.from_matrix(rigid.R).as_rotvec())
+    axes_sigma = rigid.sigma_axes_deg or [None] * 3
+    rows = [
+        _row(group, f"rotvec {a}", float(v), s, "deg")
+        for a, v, s in zip("xyz", rv, axes_sigma, strict=True)
+    ]
+    if rigid.sigma_rotation_deg is not None:
+        rows.append(_row(group, "rotation (RMS 1-sigma)", None, rigid.sigma_rotation_deg, "deg"))
+    if rigid.t is not None:
+        t_sigma = rigid.sigma_t_m or [None] * 3
+        rows += [
+            _row(group, f"t {a}", 1000 * float(v), None if s is None else 1000 * s, "mm")
+            for a, v, s in zip("xyz", rigid.t, t_sigma, strict=True)
+        ]
+    return rows
+
+
+def _parameters(est: Estimates) -> list[dict[str, Any]]:
     """Rows ``{group, name, value, sigma, unit}`` of every estimate with its uncertainty."""
     rows: list[dict[str, Any]] = []
-    intr = result.get("intrinsics") or {}
-
-    def camera(group: str, c: dict[str, Any]) -> None:
-        u = c.get("uncertainty") or {}
-        for name in ("fx", "fy", "cx", "cy", "skew"):
-            if name in c:
-                rows.append(
-                    {
-                        "group": group,
-                        "name": name,
-                        "value": c[name],
-                        "sigma": u.get(name),
-                        "unit": "px",
-                    }
-                )
-        dist_sigma = u.get("dist") or {}
-        for name, value in zip(("k1", "k2", "p1", "p2", "k3"), c.get("dist") or [], strict=False):
-            rows.append(
-                {
-                    "group": group,
-                    "name": name,
-                    "value": value,
-                    "sigma": dist_sigma.get(name),
-                    "unit": "",
-                }
-            )
-
-    if intr.get("model") == "pinhole" and "K" in intr:
-        camera("camera", intr)
-        if isinstance(intr.get("right"), dict) and "fx" in intr["right"]:
-            camera("right camera", intr["right"])
-    elif intr.get("model") == "pinhole":  # the stereo closed form: left and right K
-        for cam in ("left", "right"):
-            if isinstance(intr.get(cam), dict) and "K" in intr[cam]:
-                K = np.array(intr[cam]["K"])
-                for name, v in (("fx", K[0, 0]), ("fy", K[1, 1]), ("cx", K[0, 2]), ("cy", K[1, 2])):
-                    rows.append(
-                        {
-                            "group": f"{cam} camera",
-                            "name": name,
-                            "value": float(v),
-                            "sigma": None,
-                            "unit": "px",
-                        }
-                    )
-    elif intr.get("model") == "affine":
-        for name in ("k", "aspect_ratio", "skew"):
-            if name in intr:
-                rows.append(
-                    {
-                        "group": "affine camera",
-                        "name": name,
-                        "value": intr[name],
-                        "sigma": None,
-                        "unit": "",
-                    }
-                )
-
-    def rigid(group: str, d: dict[str, Any], R_key: str, t_key: str) -> None:
-        u = d.get("uncertainty") or {}
-        if R_key in d:
-            rv = np.degrees(Rotation.from_matrix(np.array(d[R_key])).as_rotvec())
-            axes_sigma = u.get("rotation_axes_deg") or [None] * 3
-            for a, v, s in zip("xyz", rv, axes_sigma, strict=True):
-                rows.append(
-                    {
-                        "group": group,
-                        "name": f"rotvec {a}",
-                        "value": float(v),
-                        "sigma": s,
-                        "unit": "deg",
-                    }
-                )
-            if "rotation_deg" in u:
-                rows.append(
-                    {
-                        "group": group,
-                        "name": "rotation (RMS 1-sigma)",
-                        "value": None,
-                        "sigma": u["rotation_deg"],
-                        "unit": "deg",
-                    }
-                )
-        if t_key in d:
-            t_sigma = u.get(f"{t_key}_m") or [None] * 3
-            for a, v, s in zip("xyz", d[t_key], t_sigma, strict=True):
-                rows.append(
-                    {
-                        "group": group,
-                        "name": f"t {a}",
-                        "value": 1000 * v,
-                        "sigma": None if s is None else 1000 * s,
-                        "unit": "mm",
-                    }
-                )
-
-    he = result.get("hand_eye") or {}
-    rigid("hand-eye (T_camera_tcp)", he, "R_camera_tcp", "t_camera_tcp")
-    if isinstance(he.get("right_left"), dict):
-        rigid("right from left (T_right_left)", he["right_left"], "R_right_left", "t_right_left")
-    if isinstance(result.get("target_pose"), dict):
-        rigid(
-            "target pose (T_base_target)", result["target_pose"], "R_base_target", "t_base_target"
-        )
+    for name, cam in est.cameras.items():
+        rows += _camera_rows(f"{name} camera" if est.stereo else "camera", cam)
+    if est.affine is not None:
+        rows += _affine_rows(est.affine)
+    for group, rigid in (
+        ("hand-eye (T_camera_tcp)", est.hand_eye),
+        ("right from left (T_right_left)", est.right_left),
+        ("target pose (T_base_target)", est.target_pose),
+    ):
+        if rigid is not None:
+            rows += _rigid_rows(group, rigid)
     return rows
 
 
@@ -216,13 +177,14 @@ def motion_axes(tcp_poses: list[list[float]]) -> list[dict[str, Any]]:
 
 def report_numbers(result: dict[str, Any]) -> dict[str, Any]:
     """Every number the page shows, as plain JSON."""
+    est = _decode(result)
     d = result.get("diagnostics") or {}
     res = _residuals(result)
     numbers: dict[str, Any] = {
         "method": result.get("method"),
         "verdict": result.get("verdict"),
         "warnings": list(result.get("warnings") or []),
-        "parameters": _parameters(result),
+        "parameters": _parameters(est),
         "reprojection_rms_px": d.get("reprojection_rms_px"),
         "per_view_rms_px": d.get("per_view_rms_px"),
         "per_view_rms_px_right": d.get("per_view_rms_px_right"),
@@ -300,9 +262,8 @@ def plot_residual_vectors(result: dict[str, Any], path: Path) -> Path | None:
     res = _residuals(result)
     if res is None:
         return None
-    size = (result.get("intrinsics") or {}).get("image_size") or (
-        (result.get("diagnostics") or {}).get("image_size")
-    )
+    sizes = [c.image_size for c in _decode(result).cameras.values() if c.image_size]
+    size = sizes[0] if sizes else (result.get("diagnostics") or {}).get("image_size")
     cams = sorted(set(res["camera"].tolist()))
     fig = Figure(figsize=(7 * len(cams), 5.5))
     axes = np.atleast_1d(fig.subplots(1, len(cams)))
@@ -346,7 +307,7 @@ def plot_residual_vectors(result: dict[str, Any], path: Path) -> Path | None:
     return _save(fig, path)
 
 
-def _rect(size: list[int]):
+def _rect(size: tuple[int, int] | list[int]):
     from matplotlib.patches import Rectangle
 
     return Rectangle((0, 0), size[0], size[1], fill=False, ec="0.5", lw=1)
@@ -564,9 +525,7 @@ img { max-width: 100%; border: 1px solid #ddd; margin: 0.4em 0; } pre { font-siz
 
 def build_report(result: dict[str, Any], out_dir: str | Path, title: str | None = None) -> Report:
     """Write ``index.html`` and its plots for ``result`` into ``out_dir``."""
-    if not isinstance(result, dict) or result.get("format") != RESULT_FORMAT:
-        got = result.get("format") if isinstance(result, dict) else type(result).__name__
-        raise ReportError(f"format: expected {RESULT_FORMAT!r}, got {got!r}")
+    _decode(result)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     report = Report(out / "index.html", numbers=report_numbers(result))
