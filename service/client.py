@@ -8,7 +8,9 @@ directory (:func:`client_token`).
 
 Hooks for the CLI commands' ``--server``: :func:`remote_solve`, :func:`remote_plan`,
 :func:`remote_check` (``planner.Plan`` in and out, as the local planner), and
-:func:`calibrate_remote` (the whole ``motioncal calibrate`` run).
+:func:`remote_calibrate` (a whole calibration job, its events followed). The
+client knows nothing of the CLI: ``motioncal calibrate --server`` prints and
+decides its exit status in :mod:`service.commands.calibrate_remote`.
 """
 
 from __future__ import annotations
@@ -16,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import sys
 from collections.abc import Callable, Iterator
 from typing import Any
 
@@ -213,49 +214,3 @@ def remote_calibrate(
             client.cancel(job["id"])  # Ctrl-C stops the robot, as it does locally
             raise
         return client.calibration(job["id"])
-
-
-def calibrate_remote(args: Any) -> int:
-    """``motioncal calibrate --server URL``: ``--robot`` and ``--camera`` name devices the
-    service has configured; progress on stderr, the result on stdout; the exit status
-    of ``motioncal calibrate`` (0 ok, 2 refused, 3 a verdict, 4 failed or cancelled)."""
-    from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
-    from service.commands.solve import summarise
-
-    body = {
-        "robot": args.robot,
-        "camera": args.camera,
-        "method": args.method,
-        "dry_run": args.dry_run,
-        "speed": args.speed,
-        "acceleration": args.acceleration,
-        "plan": {
-            "n_views": args.views,
-            "scene_distance": args.scene_distance,
-            "scene_radius": args.scene_radius,
-            "seed": args.seed,
-        },
-    }
-
-    def progress(event: str, data: dict[str, Any]) -> None:
-        if event == "end":
-            return
-        where = (
-            f"{int(data.get('index', 0)) + 1}/{data.get('total', '?')}" if "total" in data else ""
-        )
-        print(f"\r{event:15s} {where:7s} {data.get('stage', '')}", end="", file=sys.stderr)
-
-    try:
-        job = remote_calibrate(args.server, body, progress)
-    except ServiceError as exc:
-        return fail(str(exc))
-    print(file=sys.stderr)
-    print(f"job      {job['id']} on {args.server}: {job['state']}")
-    if job["state"] == "dry_run":
-        return EXIT_OK
-    if job["state"] != "succeeded" or job.get("result") is None:
-        print(f"routine {job['state']}: {job.get('error')}")
-        plan_verdict = (job.get("plan") or {}).get("verdict", "ok")
-        return EXIT_VERDICT if plan_verdict != "ok" else 4
-    print(summarise(job["result"]))
-    return EXIT_OK if job["result"]["verdict"] == "ok" else EXIT_VERDICT

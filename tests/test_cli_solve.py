@@ -112,3 +112,19 @@ def test_console_script_runs_without_traceback(tmp_path) -> None:
     assert proc.returncode == 2
     assert "format: expected 'motioncal.observations/1'" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_a_stereo_file_prints_both_cameras_and_the_pair(tmp_path, capsys) -> None:
+    """Issue 15: the summary of a stereo rig (refined, and seed 001's closed form) used
+    to stop with KeyError 'alpha'; it prints both cameras and T_right_left."""
+    from sim_backend.stereo_rig import seed001_scene
+
+    doc, _ = seed001_scene(np.random.default_rng(12), "general", noise_px=0.2)
+    path = write(tmp_path, doc)
+    assert main(["solve", path]) == 0  # auto: the closed form, then the refinement
+    out = capsys.readouterr().out
+    assert "method   refine" in out and "left K" in out and "right K" in out
+    assert "T_right_left baseline" in out and "1-sigma fx" in out
+    assert main(["solve", path, "--method", "stereo"]) == 0
+    out = capsys.readouterr().out
+    assert "left     alpha=" in out and "right    alpha=" in out

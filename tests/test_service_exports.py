@@ -202,6 +202,35 @@ def test_depthai_json_of_a_stereo_result_fills_left_and_right(tmp_path) -> None:
     )
 
 
+def refined_stereo_result(rng: np.random.Generator) -> dict:
+    """A refined stereo rig as solver/refine.py documents it: the left camera at the top
+    level of ``intrinsics``, the right one in ``intrinsics.right``."""
+    left, right = (pinhole_result(rng)["intrinsics"] for _ in range(2))
+    result = pinhole_result(rng)
+    result["intrinsics"] = {**left, "right": {**right}}
+    return result
+
+
+def test_depthai_json_of_a_refined_stereo_result_fills_left_and_right() -> None:
+    """Issue 15: the refinement's stereo shape used to export the left camera alone (CAM_A)."""
+    dai = pytest.importorskip("depthai")
+    result = refined_stereo_result(np.random.default_rng(7))
+    doc = json.loads(export("depthai", result, SIZE).content)
+    assert [socket for socket, _ in doc["cameraData"]] == [1, 2]  # CAM_B, CAM_C
+    handler = dai.CalibrationHandler.fromJson(doc)
+    for K, socket in (
+        (result["intrinsics"]["K"], dai.CameraBoardSocket.CAM_B),
+        (result["intrinsics"]["right"]["K"], dai.CameraBoardSocket.CAM_C),
+    ):
+        np.testing.assert_allclose(handler.getCameraIntrinsics(socket), K, rtol=1e-6)
+    right = read_filestorage(export("opencv", result, SIZE, camera="right").content)
+    np.testing.assert_array_equal(
+        right.getNode("camera_matrix").mat(), result["intrinsics"]["right"]["K"]
+    )
+    left = read_filestorage(export("opencv", result, SIZE).content)
+    np.testing.assert_array_equal(left.getNode("camera_matrix").mat(), result["intrinsics"]["K"])
+
+
 def test_json_is_the_result_itself(affine_result) -> None:
     assert json.loads(export("json", affine_result, None).content) == affine_result
 
@@ -234,3 +263,7 @@ def test_a_result_without_an_estimate_exports_nothing_but_json() -> None:
         export("opencv", pinhole_result(np.random.default_rng(0)), None)
     with pytest.raises(ExportError, match="no right camera"):
         export("opencv", pinhole_result(np.random.default_rng(0)), SIZE, camera="right")
+    broken = pinhole_result(np.random.default_rng(0))
+    broken["intrinsics"]["dist"] = [0.1, 0.2, 0.3]
+    with pytest.raises(ExportError, match=r"intrinsics\.dist: expected"):
+        export("opencv", broken, SIZE)

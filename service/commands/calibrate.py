@@ -35,11 +35,11 @@ from service.calibration import (
     PlanningError,
     calibrate,
 )
-from service.client import calibrate_remote
+from service.commands.calibrate_remote import calibrate_remote
 from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
-from service.commands.solve import summarise
 from service.config import Device
 from service.routine import RoutineOutcome
+from service.summary import summarise
 from solver.methods import METHODS
 
 EXIT_ROUTINE = 4

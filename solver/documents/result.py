@@ -327,9 +327,10 @@ class Rigid:
 
     R: np.ndarray
     t: np.ndarray | None  # None: the method estimates no translation (m)
-    sigma_rotation_deg: float | None = None  # RMS over the three axes
+    sigma_rotation_deg: float | None = None  # sqrt of the trace of its covariance
     sigma_axes_deg: list[float | None] | None = None
-    sigma_t_m: list[float | None] | None = None
+    sigma_translation_m: float | None = None  # sqrt of the trace of its covariance
+    sigma_t_m: list[float | None] | None = None  # per axis
 
 
 @dataclass(frozen=True)
@@ -424,6 +425,7 @@ def _rigid(d: dict[str, Any], frames: str, where: str) -> Rigid:
         None if t is None else np.asarray(t, dtype=float),
         u.get("rotation_deg"),
         u.get("rotation_axes_deg"),
+        u.get("translation_m"),
         u.get(f"{t_key}_m"),
     )
 

@@ -1,0 +1,123 @@
+"""solver.documents.result: the one definition of ``motioncal.result/1``: every method's
+document follows the schema and decodes to the same cameras, the builder refuses what
+the schema does not describe, and the HTTP API describes results with this schema."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from service.app import create_app
+from service.config import Settings
+from sim_backend.stereo_rig import seed001_scene
+from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
+from solver.documents.observations import parse_observations
+from solver.documents.result import (
+    RESULT_SCHEMA,
+    ResultError,
+    check_result,
+    decode_result,
+    make_result,
+    to_jsonable,
+)
+from solver.methods import solve
+
+
+@pytest.fixture(scope="module")
+def results() -> dict[str, dict]:
+    mono, _ = seed000_scene(np.random.default_rng(0), camera=seed000_pinhole_camera(), n_views=8)
+    stereo, _ = seed001_scene(np.random.default_rng(12), "general", noise_px=0.2)
+    out = {
+        "affine": solve(parse_observations(mono), "affine"),
+        "refine": solve(parse_observations(mono), "refine"),
+        "stereo": solve(parse_observations(stereo), "stereo"),
+        "refine-stereo": solve(parse_observations(stereo), "refine"),
+    }
+    verdicts = {k: r["verdict"] for k, r in out.items()}
+    assert set(verdicts.values()) == {"ok"}, verdicts
+    return {k: json.loads(json.dumps(r)) for k, r in out.items()}  # as a file holds them
+
+
+def test_every_shape_of_intrinsics_decodes_to_its_cameras(results) -> None:
+    affine = decode_result(results["affine"])
+    assert affine.cameras == {} and affine.model == "affine" and affine.affine is not None
+    assert affine.hand_eye is not None and affine.hand_eye.t is None
+    mono = decode_result(results["refine"])
+    assert list(mono.cameras) == ["left"] and not mono.stereo
+    intr = results["refine"]["intrinsics"]
+    np.testing.assert_array_equal(mono.cameras["left"].K, intr["K"])
+    assert mono.cameras["left"].sigma["fx"] == intr["uncertainty"]["fx"]
+    assert mono.cameras["left"].image_size == tuple(intr["image_size"])
+    for name in ("stereo", "refine-stereo"):
+        est = decode_result(results[name])
+        assert list(est.cameras) == ["left", "right"] and est.stereo, name
+    closed, refined = (results[n]["intrinsics"] for n in ("stereo", "refine-stereo"))
+    cams = decode_result(results["stereo"]).cameras
+    np.testing.assert_array_equal(cams["right"].K, closed["right"]["K"])
+    assert (
+        cams["right"].dist is None and cams["right"].motions_used == closed["right"]["motions_used"]
+    )
+    est = decode_result(results["refine-stereo"])
+    np.testing.assert_array_equal(est.cameras["left"].K, refined["K"])
+    np.testing.assert_array_equal(est.cameras["right"].K, refined["right"]["K"])
+    assert est.right_left is not None
+    t = results["refine-stereo"]["hand_eye"]["right_left"]["t_right_left"]
+    np.testing.assert_array_equal(est.right_left.t, t)
+
+
+def test_a_refusal_decodes_to_no_estimate(results) -> None:
+    refused = make_result("refine", "degenerate_motion", [], {"views": 3})
+    est = decode_result(refused)
+    assert est.cameras == {} and est.hand_eye is None and est.verdict == "degenerate_motion"
+
+
+def test_the_builder_refuses_what_the_schema_does_not_describe() -> None:
+    with pytest.raises(ResultError, match=r"^intrinsics\."):
+        make_result("refine", "ok", [], {}, intrinsics={"model": "pinhole", "fx": 1.0})
+    with pytest.raises(ValueError, match="unknown verdict"):
+        make_result("refine", "fine", [], {})
+    # a verdict other than ok carries no estimate, whatever the method passed
+    doc = make_result("affine", "planar_scene", [], {}, intrinsics={"model": "nonsense"})
+    assert doc["intrinsics"] is None
+
+
+def test_malformed_documents_name_the_field(results) -> None:
+    with pytest.raises(ResultError, match=r"format: expected 'motioncal\.result/1'"):
+        check_result({"format": "motioncal.observations/1"})
+    bad = json.loads(json.dumps(results["refine"]))
+    bad["hand_eye"]["R_camera_tcp"] = [[2.0, 0, 0], [0, 1, 0], [0, 0, 1]]
+    with pytest.raises(ResultError, match=r"hand_eye\.R_camera_tcp: not a rotation matrix"):
+        decode_result(bad)
+    bad["hand_eye"]["R_camera_tcp"] = [[1.0, 0, 0], [0, 1, 0]]
+    with pytest.raises(ResultError, match=r"^hand_eye\.R_camera_tcp"):
+        decode_result(bad)
+
+
+def test_the_builder_keeps_the_json_plain() -> None:
+    doc = make_result(
+        "affine",
+        "ok",
+        [],
+        {"x": np.float64(math.nan), "n": np.int64(3)},
+        hand_eye={"R_camera_tcp": np.eye(3)},
+    )
+    assert doc["diagnostics"] == {"x": None, "n": 3}
+    assert doc["hand_eye"] == {"R_camera_tcp": np.eye(3).tolist()}
+    assert to_jsonable((np.bool_(True), np.inf)) == [True, None]
+    json.dumps(doc, allow_nan=False)
+
+
+def test_the_api_describes_results_with_this_schema(tmp_path) -> None:
+    api = create_app(Settings(data_dir=tmp_path, token="t" * 20)).openapi()
+    ok = api["paths"]["/v1/solve"]["post"]["responses"]["200"]["content"]["application/json"]
+    assert ok["schema"] == {"$ref": "#/components/schemas/ResultDocument"}
+    mine = RESULT_SCHEMA.json_schema(ref_template="#/components/schemas/{model}")
+    served = api["components"]["schemas"]
+    assert served["ResultDocument"]["properties"] == mine["properties"]
+    for name, schema in mine["$defs"].items():
+        assert served[name] == schema, name
+    verdicts = served["ResultDocument"]["properties"]["verdict"]["enum"]
+    assert "ok" in verdicts and "scale_unobservable" in verdicts
