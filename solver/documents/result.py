@@ -296,25 +296,11 @@ class Camera:
     dist_sigma: dict[str, float | None] = field(default_factory=dict)  # by DIST_NAMES
     motions_used: int | None = None  # seed 001's closed form: the motions combined
 
-    @property
-    def fx(self) -> float:
-        return float(self.K[0, 0])
-
-    @property
-    def fy(self) -> float:
-        return float(self.K[1, 1])
-
-    @property
-    def cx(self) -> float:
-        return float(self.K[0, 2])
-
-    @property
-    def cy(self) -> float:
-        return float(self.K[1, 2])
-
-    @property
-    def skew(self) -> float:
-        return float(self.K[0, 1])
+    fx = property(lambda self: float(self.K[0, 0]), doc="focal length in x (px)")
+    fy = property(lambda self: float(self.K[1, 1]), doc="focal length in y (px)")
+    cx = property(lambda self: float(self.K[0, 2]), doc="principal point u (px)")
+    cy = property(lambda self: float(self.K[1, 2]), doc="principal point v (px)")
+    skew = property(lambda self: float(self.K[0, 1]), doc="K[0, 1] (px)")
 
     def dist_terms(self) -> list[tuple[str, float]]:
         """``(name, value)`` of each distortion coefficient, in OpenCV's order."""
