@@ -9,6 +9,7 @@ import math
 
 import numpy as np
 import pytest
+from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.config import Settings
@@ -121,3 +122,19 @@ def test_the_api_describes_results_with_this_schema(tmp_path) -> None:
         assert served[name] == schema, name
     verdicts = served["ResultDocument"]["properties"]["verdict"]["enum"]
     assert "ok" in verdicts and "scale_unobservable" in verdicts
+
+
+def test_the_api_serves_a_stored_result_unchanged(results, tmp_path) -> None:
+    """The job detail validates its result against the schema and serves it as stored."""
+    token = "t" * 20
+    with TestClient(create_app(Settings(data_dir=tmp_path, token=token))) as client:
+        store = client.app.state.services.store
+        for result in results.values():
+            job = store.create_job({}, None, None, False)
+            store.put_result(job.id, result)
+            store.update_job(job.id, state="succeeded")
+            detail = client.get(
+                f"/v1/calibrations/{job.id}", headers={"Authorization": f"Bearer {token}"}
+            )
+            assert detail.status_code == 200, detail.text
+            assert detail.json()["result"] == result
