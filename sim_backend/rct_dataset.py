@@ -2,10 +2,13 @@
 
 A recorded data set stands in for the hardware the same way the simulator
 does: it is what a real arm and camera produced. This reads the layout of
-``shared/data/robot_cal_tools_10x10/`` (``cal_data.yaml`` pairs of pose and
+``tests/data/robot_cal_tools_10x10/`` (``cal_data.yaml`` pairs of pose and
 image files, ``poses/N.yaml`` base<-wrist poses as position + quaternion,
 ``target.yaml`` the dot grid) and turns it into a ``motioncal.observations/1``
 document:
+
+- images may be colour (the original release) or 8-bit grayscale (the copy in
+  ``tests/data``); the grid is found on the grayscale image either way;
 
 - the grid is found with ``cv2.findCirclesGrid`` (dark dots, the blob
   detector settings of ``target.yaml``);
@@ -80,6 +83,14 @@ def _canonical_grid(
     return grid
 
 
+def _grayscale(image: np.ndarray) -> np.ndarray:
+    """The 8-bit grayscale image the detector works on, from a gray, BGR or BGRA file."""
+    if image.ndim == 2:
+        return image
+    code = cv2.COLOR_BGRA2GRAY if image.shape[2] == 4 else cv2.COLOR_BGR2GRAY
+    return cv2.cvtColor(image, code)
+
+
 def _read_yaml(path: Path) -> Any:
     return yaml.safe_load(path.read_text())
 
@@ -103,11 +114,11 @@ def load_rct_dataset(root: str | Path) -> RecordedSet:
     views, images, files, undetected = [], [], [], []
     size = None
     for entry in pairs:
-        image = cv2.imread(str(root / entry["image"]))
+        image = cv2.imread(str(root / entry["image"]), cv2.IMREAD_UNCHANGED)
         if image is None:
             undetected.append(entry["image"])
             continue
-        gray = cv2.cvtColor(image, cv2.COLOR_BGR2GRAY)
+        gray = _grayscale(image)
         found, centres = cv2.findCirclesGrid(
             gray, (cols, rows), flags=cv2.CALIB_CB_SYMMETRIC_GRID, blobDetector=detector
         )

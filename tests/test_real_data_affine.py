@@ -1,4 +1,4 @@
-"""The real eye-in-hand set (shared/data/robot_cal_tools_10x10): a planar dot grid.
+"""The real eye-in-hand set (tests/data/robot_cal_tools_10x10): a planar dot grid.
 
 Seed 000's factorization needs a rank-3 affine shape; a planar target has rank
 2, so the affine method must refuse with `planar_scene`, never return a
@@ -17,12 +17,12 @@ from solver import thresholds as th
 from solver.affine import solve_affine
 from solver.observations import parse_observations
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "robot_cal_tools_10x10"
+DATA = Path(__file__).resolve().parent / "data" / "robot_cal_tools_10x10"
 
 
 @pytest.fixture(scope="module")
 def recorded():
-    assert DATA.is_dir(), f"the shared data set is missing: {DATA}"
+    assert DATA.is_dir(), f"the recorded data set is missing: {DATA}"
     return load_rct_dataset(DATA)
 
 

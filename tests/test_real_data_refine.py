@@ -1,4 +1,4 @@
-"""The robot_cal_tools 10x10 dot-grid set (shared/data): the target method and the
+"""The robot_cal_tools 10x10 dot-grid set (tests/data): the target method and the
 target-free refinement on real images and real robot poses.
 
 The set is imperfect (issue 4): its poses and images disagree by up to a degree
@@ -22,12 +22,12 @@ from solver.observations import parse_observations
 from solver.refine import solve_refine
 from solver.target import solve_target
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "robot_cal_tools_10x10"
+DATA = Path(__file__).resolve().parent / "data" / "robot_cal_tools_10x10"
 
 
 @pytest.fixture(scope="module")
 def recorded():
-    assert DATA.is_dir(), f"the shared data set is missing: {DATA}"
+    assert DATA.is_dir(), f"the recorded data set is missing: {DATA}"
     return load_rct_dataset(DATA)
 
 
