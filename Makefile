@@ -17,8 +17,12 @@ demo: $(STAMP)
 
 # One BLAS thread per process: the tests run servers and emulators beside the solver on
 # 2 cores, where threaded OpenBLAS made single SVDs up to 100x slower.
+# Two pytest-xdist workers, one test file each at a time (module fixtures such as the UR
+# emulator start once per file): many tests wait on emulators, servers and real-time
+# motions, and the other worker computes meanwhile. Whole suite on 2 cores beside other
+# test runs (load average 8-10): 556 s in one process, 334-405 s with two workers.
 test: $(STAMP)
-	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q
+	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n 2 --dist loadfile
 
 BENCHES := affine_accuracy solve_speed stereo_accuracy planner routine service compare
 
