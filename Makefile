@@ -19,8 +19,9 @@ demo: $(STAMP)
 # 2 cores, where threaded OpenBLAS made single SVDs up to 100x slower.
 # Two pytest-xdist workers, one test file each at a time (module fixtures such as the UR
 # emulator start once per file): many tests wait on emulators, servers and real-time
-# motions, and the other worker computes meanwhile. Whole suite on 2 cores beside other
-# test runs (load average 8-10): 556 s in one process, 334-405 s with two workers.
+# motions, and the other worker computes meanwhile. Whole suite on 2 cores, one process
+# -> two workers: 207 s -> 158 s on a lightly loaded machine (load average 1-5), 556 s ->
+# 334-405 s beside other test runs (load average 8-12).
 test: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n 2 --dist loadfile
 
