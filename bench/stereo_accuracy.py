@@ -13,7 +13,7 @@ estimated from the noisy matches, motions combined by the median.
   5 views (the solver's default).
 - Fig. 3: errors vs the number of consecutive motions combined (1 to 7, an
   8-view trajectory) at 1 px.
-- The share of single motions rejected, and why (SEED_NOTES.md: 14-56 %).
+- The share of single motions rejected, and why (docs/seed_notes.md: 14-56 %).
 
 ``python bench/stereo_accuracy.py [--trials N]`` (default 100; ~10 min at 100).
 """

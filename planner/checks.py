@@ -4,7 +4,7 @@ Seed 000, section 4: the hand-eye rotation, the affine intrinsics and the
 metric scale are unique when (i) two motions ``B_1i`` rotate about clearly
 different axes and (ii) the scale is observable, which seed 000 guarantees by
 a screw motion and which also holds for axes that do not meet in one point
-(SEED_NOTES.md). A look-at orbit fails (ii): every axis passes through the
+(docs/seed_notes.md). A look-at orbit fails (ii): every axis passes through the
 scene centre. So does any set of views that keeps the scene centre on one
 image point: eq. (10)'s right-hand side, the image motion of the scene's
 centroid, is then zero (:mod:`planner.margins`, ``MAX_EQ10_CONDITION``).

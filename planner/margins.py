@@ -1,6 +1,6 @@
 """The planner's named constants: what a plan must clear, and by how much.
 
-The solvers' thresholds (:mod:`solver.thresholds`, :mod:`solver.stereo_thresholds`)
+The solvers' thresholds (:mod:`solver.affine.thresholds`, :mod:`solver.stereo.thresholds`)
 decide when data are refused; a plan must clear them with a margin, so that
 pose noise, perspective and pixel noise on the real cell do not push it back
 under. Every planner requirement is written here as a solver threshold times
@@ -18,7 +18,7 @@ from solver.stereo import thresholds as sth
 
 AXIS_ANGLE_MARGIN = 5.0
 """Condition (i): a plan's widest angle between two rotation axes must be this
-many times the solver's :data:`solver.thresholds.MIN_AXIS_ANGLE_DEG`."""
+many times the solver's :data:`solver.affine.thresholds.MIN_AXIS_ANGLE_DEG`."""
 
 MIN_AXIS_ANGLE_DEG = AXIS_ANGLE_MARGIN * th.MIN_AXIS_ANGLE_DEG
 """15 degrees with the solver's 3, a little above the ~12 degrees of axis spread at
@@ -27,7 +27,7 @@ which the solver starts warning of weak motion (thresholds.py,
 
 EQ9_MARGIN = 2.0
 """The noise-free eq. (9) spectrum ``s8/s1`` of a plan must be this many times
-the solver's weak-motion warning level :data:`solver.thresholds.EQ9_WEAK_MOTION_WARNING`."""
+the solver's weak-motion warning level :data:`solver.affine.thresholds.EQ9_WEAK_MOTION_WARNING`."""
 
 MIN_EQ9_SECOND_SMALLEST = EQ9_MARGIN * th.EQ9_WEAK_MOTION_WARNING
 """0.1: the planner's 30-degree designs give 0.17-0.26 (3 views) to 0.35-0.45 (6 and
@@ -35,7 +35,7 @@ more); seed 000's jittered 12-view set 0.1-0.45 (thresholds.py)."""
 
 FIXED_POINT_MARGIN = 2.0
 """Scale: the motions' common-fixed-point residual must be this many times the
-solver's :data:`solver.thresholds.SCALE_FIXED_POINT_TOL` (the solver refuses
+solver's :data:`solver.affine.thresholds.SCALE_FIXED_POINT_TOL` (the solver refuses
 below it even when eq. (10) is well conditioned)."""
 
 MIN_FIXED_POINT_RESIDUAL = FIXED_POINT_MARGIN * th.SCALE_FIXED_POINT_TOL
@@ -43,7 +43,7 @@ MIN_FIXED_POINT_RESIDUAL = FIXED_POINT_MARGIN * th.SCALE_FIXED_POINT_TOL
 
 EQ10_CONDITION_MARGIN = 5.0
 """Scale: the noise-free eq. (10) condition number of a plan must be this many
-times below the solver's :data:`solver.thresholds.SCALE_CONDITION_MAX`."""
+times below the solver's :data:`solver.affine.thresholds.SCALE_CONDITION_MAX`."""
 
 MAX_EQ10_CONDITION = th.SCALE_CONDITION_MAX / EQ10_CONDITION_MARGIN
 """200: the planner's designs give 30-150. The condition number catches what the
@@ -55,14 +55,14 @@ right-hand side zero and the system singular (condition ~1e15 in simulation)."""
 
 STEREO_ROTATION_MARGIN = 3.0
 """Each stereo motion must rotate by this many times the stereo solver's
-:data:`solver.stereo_thresholds.MIN_ROTATION_DEG`."""
+:data:`solver.stereo.thresholds.MIN_ROTATION_DEG`."""
 
 MIN_STEREO_ROTATION_DEG = STEREO_ROTATION_MARGIN * sth.MIN_ROTATION_DEG
-"""9 degrees (SEED_NOTES.md: under ~3 degrees is useless with noise)."""
+"""9 degrees (docs/seed_notes.md: under ~3 degrees is useless with noise)."""
 
 STEREO_AXIS_PLANE_MARGIN = 3.0
 """Each stereo motion's axis (camera frame) must be this many times the stereo
-solver's :data:`solver.stereo_thresholds.MIN_AXIS_PLANE_DEG` away from the
+solver's :data:`solver.stereo.thresholds.MIN_AXIS_PLANE_DEG` away from the
 camera's x-z and y-z planes (eq. (22) is 0/0 in them)."""
 
 MIN_STEREO_AXIS_PLANE_DEG = STEREO_AXIS_PLANE_MARGIN * sth.MIN_AXIS_PLANE_DEG
@@ -73,7 +73,7 @@ MIN_STEREO_SCREW_RATIO = 0.1
 first singular value of ``H - I`` of its Euclidean motion, in a frame centred
 on the scene with unit scene radius, is below this. The solver measures the
 same rank on its projective reconstruction in another frame
-(:data:`solver.stereo_thresholds.PLANAR_MOTION_RATIO`), so the two numbers do not
+(:data:`solver.stereo.thresholds.PLANAR_MOTION_RATIO`), so the two numbers do not
 compare directly: on 4 planned stereo sets simulated at 0.5-1 px, every pair
 with 0 here was classified planar by the solver, every pair at 0.13 or more
 general."""
@@ -97,7 +97,7 @@ model of seed 001 has no affine bias to lose by it."""
 
 MIN_STEREO_GOOD_MOTIONS = 2
 """The stereo method combines motions (view pairs) by a median and rejects 14-56 %
-of single noisy motions (SEED_NOTES.md): fewer than two good pairs is refused."""
+of single noisy motions (docs/seed_notes.md): fewer than two good pairs is refused."""
 
 # ---- the planner's designs -------------------------------------------------------
 
@@ -150,7 +150,7 @@ MAX_CENTRE_OFFSET_FRACTION = 0.15
 """Reason ``off_centre`` (marginal) when the scene centre's image is farther
 than this fraction of the smaller image side from the image centre: the affine
 model's bias on a real camera is about the angle between the optical axis and
-the ray to the scene (SEED_NOTES.md), ~7 degrees at 15 % with the default lens."""
+the ray to the scene (docs/seed_notes.md), ~7 degrees at 15 % with the default lens."""
 
 MIN_SCENE_FRACTION = 0.05
 """Reason ``scene_small`` (marginal) when the scene's image diameter is below this
@@ -163,7 +163,7 @@ the near and far sides of the scene differ by 67 % in magnification)."""
 
 FAIR_RELIEF_RATIO = 0.12
 """Reason (marginal) above this relief ratio: seed 000's 5x4x4 cm box at 50 cm
-has 0.075 and already costs ~2.7 degrees of affine bias (SEED_NOTES.md)."""
+has 0.075 and already costs ~2.7 degrees of affine bias (docs/seed_notes.md)."""
 
 MAX_DEPTH_VARIATION = 0.15
 """Reason (marginal) when a view's scene distance differs from the start's by

@@ -6,7 +6,7 @@ only: the pan axis, fixed in the head's base, and the tilt axis, carried by
 the pan stage. Every pose it reaches is a rotation about the pan axis after a
 rotation about the tilt axis; when the two axes meet in one point ``c`` (the
 usual head design), every relative motion ``B_1i`` is a rotation about that
-same point. Seed 000's eq. (10) then loses rank (SEED_NOTES.md, "Scale"): the
+same point. Seed 000's eq. (10) then loses rank (docs/seed_notes.md, "Scale"): the
 camera's rotation relative to the mount and its affine intrinsics are still
 determined, the metric scale is not. Where the camera sits relative to the
 axes does not change this (the fixed point moves with it); what makes the
@@ -14,7 +14,7 @@ scale observable is axes that do not meet (a tilt axis offset from the pan
 axis, or a head carried on a moving base). :func:`plan_pan_tilt` says which
 case a planned set of positions is in, with the numbers that show it, by the
 same motion test the affine solver applies (:func:`solver.affine.analyse_motions`
-and the constants of :mod:`solver.thresholds`).
+and the constants of :mod:`solver.affine.thresholds`).
 
 Kinematics (product of exponentials): with ``S(w, q, a)`` the rigid motion
 rotating by ``a`` about the axis through ``q`` with unit direction ``w``,
@@ -323,7 +323,7 @@ def _judge_motions(
             "offset the tilt axis from the pan axis or carry the head on an arm"
         ]
     # How much translation is left once the best common rotation centre is removed:
-    # the lever that fixes the scale (SEED_NOTES.md, "Scale").
+    # the lever that fixes the scale (docs/seed_notes.md, "Scale").
     A = np.vstack([np.eye(3) - Ri for Ri in B[1:, :3, :3]])
     lever = (A @ motions.fixed_point - np.concatenate(B[1:, :3, 3])).reshape(-1, 3)
     predicted["scale_lever_m"] = float(np.sqrt(np.mean(np.sum(lever**2, axis=1))))

@@ -15,7 +15,7 @@ view at the start's distance (seed 000, section 2), and
   rotation error (median and 90th percentile, degrees) and how often the
   solver would refuse or flip;
 - one noise-free solve through a pinhole camera of the same field of view
-  gives the affine model's perspective bias (SEED_NOTES.md).
+  gives the affine model's perspective bias (docs/seed_notes.md).
 
 Frames: ``T_base_tcp`` ``(n, 4, 4)``; ``T_camera_tcp`` maps TCP-frame
 coordinates to camera-frame ones; motions ``B_1i = T_i^-1 T_1``.

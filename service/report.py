@@ -21,7 +21,7 @@ that they can be checked against the result.
 Frames: the 3-D plot is drawn in the TCP frame of the first view (the frame of
 ``points_tcp``); cameras are placed by ``T_tcp1_camera = T_base_tcp1^-1
 T_base_camera``. Motion axes are those of ``B_1i = T_i^-1 T_1`` in the TCP
-frame (SEED_NOTES.md's convention).
+frame (docs/seed_notes.md's convention).
 """
 
 from __future__ import annotations

@@ -13,10 +13,10 @@ through ``service.registry``) through a :class:`~planner.Plan`:
   loses nothing and memory does not grow with the views;
 - then the frames are read back one at a time and tracked
   (:func:`tracking.track_views`, which returns the solver's
-  :class:`~solver.observations.Observations`), the observations rewritten with
+  :class:`~solver.documents.observations.Observations`), the observations rewritten with
   the points, and that same value solved through :func:`solver.methods.solve`
   (nothing is parsed back); ``result.json``. Each write serialises the value
-  once (:func:`solver.observations.observations_to_document`).
+  once (:func:`solver.documents.observations.observations_to_document`).
 
 Progress is reported through ``on_event`` as JSON-ready dicts (``type`` among
 ``plan``, ``progress``, ``pose_reached``, ``frame_grabbed``, ``tracked``,
@@ -66,7 +66,7 @@ ROI_MARGIN = 1.1
 """The tracked region of the first view: the planner's predicted scene circle
 (``predicted["views"][0]``), its radius enlarged by 10 % for the uncertainty of
 the nominal camera mount. Tracks beyond the scene ball add perspective bias to
-the affine method (SEED_NOTES.md) and background planes that flatten it."""
+the affine method (docs/seed_notes.md) and background planes that flatten it."""
 
 DEFAULT_ROI_FRACTION = 0.15
 """Without a predicted scene circle: a circle of this fraction of the image width

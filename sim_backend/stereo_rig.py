@@ -14,7 +14,7 @@ is the left camera's pose in it (maps left-camera coordinates to base ones);
 ``T_right_left`` maps left-camera coordinates to right-camera ones (the
 ``R, t`` of seed 001, section 3); ``T_left_tcp`` maps TCP-frame coordinates to
 left-camera ones (the hand-eye transform, for the optional ``tcp_pose``). The
-fundamental matrix satisfies ``x_right^T F x_left = 0`` (SEED_NOTES.md).
+fundamental matrix satisfies ``x_right^T F x_left = 0`` (docs/seed_notes.md).
 Projection goes through :class:`sim_backend.synthetic.PinholeCamera`
 (``cv2.projectPoints``), independent of the solver's own algebra.
 """
@@ -32,12 +32,12 @@ from solver.documents.observations import FORMAT
 from solver.poses import matrix_to_pose
 
 OAKD_BASELINE_M = 0.075  # an OAK-D's left/right mono pair
-WIDE_BASELINE_M = 0.20  # the wider rig of the issue and SEED_NOTES.md
+WIDE_BASELINE_M = 0.20  # the wider rig of the issue and docs/seed_notes.md
 OAKD_IMAGE_SIZE = (1280, 800)  # OV9282 mono sensors
 OAKD_FOCAL_PX = 870.0  # about 72 degrees horizontal field of view at 1280 px
 SEED001_POINTS = 40  # seed 001, section 6.1: "a scene of about 40 3-D points"
 SEED001_VIEWS = 5  # ... "generated for five different points of view"
-SCENE_DISTANCE_M = 1.0  # SEED_NOTES.md: an OAK-D-like rig at about 1 m
+SCENE_DISTANCE_M = 1.0  # docs/seed_notes.md: an OAK-D-like rig at about 1 m
 SCENE_SIZE_M = (0.7, 0.45, 0.45)  # a box of points that fills most of the image at 1 m
 
 MotionKind = Literal["general", "planar"]

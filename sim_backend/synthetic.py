@@ -130,7 +130,7 @@ def viewing_poses(
     Viewing directions spread over a cone of ``spread_deg``, distances and aim
     points jittered: the motions between views then have axes that do not all
     meet in one point, so the metric scale is observable (seed 000, section 4;
-    SEED_NOTES.md on look-at orbits).
+    docs/seed_notes.md on look-at orbits).
     """
     direction = np.array([1.0, 1.0, -1.4]) if direction is None else np.asarray(direction, float)
     direction = direction / np.linalg.norm(direction)
@@ -155,7 +155,7 @@ def orbit_poses(
     direction: np.ndarray | None = None,
 ) -> np.ndarray:
     """A look-at orbit: same distance, same aim point. Every motion fixes ``target``,
-    so the scale is unobservable (SEED_NOTES.md)."""
+    so the scale is unobservable (docs/seed_notes.md)."""
     direction = np.array([1.0, 1.0, -1.4]) if direction is None else np.asarray(direction, float)
     direction = direction / np.linalg.norm(direction)
     perp = _unit_perpendicular(direction)
@@ -234,7 +234,7 @@ def seed000_affine_camera(
 
 
 def seed000_pinhole_camera(dist: np.ndarray | None = None) -> PinholeCamera:
-    """A 1500 px pinhole camera on a 1280 x 960 sensor (SEED_NOTES.md's perspective case)."""
+    """A 1500 px pinhole camera on a 1280 x 960 sensor (docs/seed_notes.md's perspective case)."""
     K = np.array([[1500.0, 0.0, 640.0], [0.0, 1510.0, 480.0], [0.0, 0.0, 1.0]])
     return PinholeCamera(K, np.zeros(5) if dist is None else np.asarray(dist, float))
 

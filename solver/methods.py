@@ -34,7 +34,7 @@ def pick_auto_method(obs: Observations) -> str:
     """``auto``: the closed form that fits the rig, then the perspective refinement.
 
     ``refine`` starts from the closed form of the rig: seed 000's for a mono
-    rig (or :mod:`solver.initialise` where it refuses), seed 001's ``K``, ``K'``
+    rig (or :mod:`solver.refine.initialise` where it refuses), seed 001's ``K``, ``K'``
     for a stereo rig. A stereo rig without robot poses (they are optional for
     it) cannot be refined with known motions: it gets seed 001's closed form.
     """

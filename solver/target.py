@@ -16,7 +16,7 @@ Frames and conventions: ``T_base_tcp`` (reported robot pose), ``T_camera_tcp``
 ``rvec, tvec``), ``T_base_target``. ``cv2.calibrateHandEye`` takes
 gripper-to-base (``T_base_tcp``) and target-to-camera (``T_camera_target``)
 and returns camera-to-gripper, ``T_tcp_camera``: the inverse of
-``T_camera_tcp`` (SEED_NOTES.md, "For comparison").
+``T_camera_tcp`` (docs/seed_notes.md, "For comparison").
 """
 
 from __future__ import annotations

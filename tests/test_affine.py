@@ -145,7 +145,7 @@ def test_errors_grow_with_noise() -> None:
 
 
 def test_pinhole_camera_has_the_affine_bias_but_no_flip() -> None:
-    """SEED_NOTES.md: ~2.7 deg median bias on a 1500 px pinhole camera, never ~180 deg."""
+    """docs/seed_notes.md: ~2.7 deg median bias on a 1500 px pinhole camera, never ~180 deg."""
     errs = []
     for seed in range(10):
         doc, truth = seed000_scene(
@@ -162,7 +162,7 @@ def test_pinhole_camera_has_the_affine_bias_but_no_flip() -> None:
 
 
 def test_paper_form_flip_on_a_perspective_camera_is_flagged() -> None:
-    """SEED_NOTES.md: eq. (10) as printed flips mu on perspective data (~180 deg roll);
+    """docs/seed_notes.md: eq. (10) as printed flips mu on perspective data (~180 deg roll);
     the cross-check against the substituted form says so."""
     flagged = 0
     for seed in range(12):
@@ -320,7 +320,7 @@ def test_verdict_scale_unobservable_for_a_look_at_orbit(noise: float) -> None:
 
 
 def test_orthogonal_translations_about_axes_that_do_not_meet_still_give_the_scale() -> None:
-    """Condition (ii) of section 4 is sufficient, not necessary (SEED_NOTES.md)."""
+    """Condition (ii) of section 4 is sufficient, not necessary (docs/seed_notes.md)."""
     rng = np.random.default_rng(15)
     points, centre, start = _box_and_start(rng)
     poses = [start]

@@ -117,7 +117,7 @@ def test_eq25_is_exact_for_planar_and_general_motions(planar: bool) -> None:
         assert cf.tau > 0 and cf.sigma > 0 and not cf.degenerate
         np.testing.assert_allclose(intrinsics_from_dual_conic(cf.A), K, atol=1e-11 * K[0, 0])
         A = cf.A / cf.A[2, 2]
-        # eq. (24), third constraint as corrected in SEED_NOTES.md ...
+        # eq. (24), third constraint as corrected in docs/seed_notes.md ...
         assert k**2 * (A[0, 0] - A[0, 2] ** 2) == pytest.approx(A[1, 1] - A[1, 2] ** 2, rel=1e-10)
         # ... and as printed (A12 for A13) it does not hold
         assert abs(k**2 * (A[0, 0] - A[0, 1] ** 2) - (A[1, 1] - A[1, 2] ** 2)) > 1e-3
@@ -127,7 +127,7 @@ def test_eq25_is_exact_for_planar_and_general_motions(planar: bool) -> None:
 
 
 def test_eq25_sigma_as_printed_is_wrong() -> None:
-    """SEED_NOTES.md: with m^1 and m^2 as printed in the denominator, sigma is ~100 % off."""
+    """docs/seed_notes.md: with m^1 and m^2 as printed in the denominator, sigma is ~100 % off."""
     rng = np.random.default_rng(4)
     K, H, _ = _exact_H(rng, planar=True)
     J = jordan_vectors(H)
@@ -139,7 +139,7 @@ def test_eq25_sigma_as_printed_is_wrong() -> None:
 
 def test_level_camera_is_fine_for_eq25() -> None:
     """A planar motion about the camera's own y axis (a level rig on the ground): eq. (25)
-    stays exact (no 0/0, SEED_NOTES.md) while eq. (22) would be degenerate."""
+    stays exact (no 0/0, docs/seed_notes.md) while eq. (22) would be degenerate."""
     rng = np.random.default_rng(5)
     K, H, _ = _exact_H(rng, planar=True, axis=np.array([0.0, 1.0, 0.0]))
     J = jordan_vectors(H)

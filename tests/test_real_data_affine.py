@@ -46,7 +46,7 @@ def test_affine_method_refuses_the_planar_grid(recorded) -> None:
     assert result["hand_eye"] is None and result["points_tcp"] is None
     ratio = result["diagnostics"]["planar_ratio"]
     assert ratio < th.PLANAR_SINGULAR_RATIO
-    # SEED_NOTES.md: real planar targets give 0.026-0.068
+    # docs/seed_notes.md: real planar targets give 0.026-0.068
     assert 0.01 < ratio < 0.07
     # the motions themselves are fine: two distinct axes, so it is the scene that fails
     assert result["diagnostics"]["motions"]["max_axis_angle_deg"] > th.MIN_AXIS_ANGLE_DEG

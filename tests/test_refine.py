@@ -191,7 +191,7 @@ def test_tightening_the_lsmr_tolerance_does_not_move_the_result() -> None:
     Ra, Rb = (np.array(r["hand_eye"]["R_camera_tcp"]) for r in (a, b))
     sig_rot = a["hand_eye"]["uncertainty"]["rotation_deg"]
     assert np.degrees(Rotation.from_matrix(Ra @ Rb.T).magnitude()) < 1e-3 * sig_rot
-    # scipy's default lsmr tolerance does stop short (SEED_NOTES.md), or never stops
+    # scipy's default lsmr tolerance does stop short (docs/seed_notes.md), or never stops
     if loose["verdict"] == "ok":
         assert abs(loose["intrinsics"]["fx"] - a["intrinsics"]["fx"]) > 1e-3 * sig_fx
     else:

@@ -4,13 +4,13 @@ solved; cancel, dry run and refusals before moving.
 Bounds (how they were chosen):
 
 - Mono, seed 000's affine method, 6 planned views: the hand-eye rotation is off
-  by the affine model's bias on a pinhole camera (SEED_NOTES.md), which on this
+  by the affine model's bias on a pinhole camera (docs/seed_notes.md), which on this
   cell (a 9 cm frustum and two boxes at 0.5 m, an 880 px camera) measured
   0.7-1.8 degrees over 8 seeds, the same to 0.05 degree when the solver is given
   the exact projections of the very same tracks instead of the tracked points.
   Bound: 3 degrees; and the tracking may add at most 0.3 degree to the bias.
 - Stereo, seed 001's closed form: fx came out 1.0-1.8 % high on 9 seeds (the
-  unmodelled lens distortion of ~4 px at the corners; SEED_NOTES.md's ~10 %
+  unmodelled lens distortion of ~4 px at the corners; docs/seed_notes.md's ~10 %
   at 0.3 px is for noisier matches than these ~0.05 px ones), the principal
   point 5-17 px off. Bounds: 3 % and 25 px.
 """

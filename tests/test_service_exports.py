@@ -21,7 +21,7 @@ SIZE = (1280, 960)
 
 
 def pinhole_result(rng: np.random.Generator, n_dist: int = 5) -> dict:
-    """A refined-method result as solver/refine.py documents it (K, dist, R and t)."""
+    """A refined-method result as solver/refine/result.py documents it (K, dist, R and t)."""
     fx = rng.uniform(800, 2000)
     fy = fx * rng.uniform(0.98, 1.02)
     K = [[fx, 0.0, rng.uniform(600, 680)], [0.0, fy, rng.uniform(440, 520)], [0.0, 0.0, 1.0]]
@@ -203,7 +203,7 @@ def test_depthai_json_of_a_stereo_result_fills_left_and_right(tmp_path) -> None:
 
 
 def refined_stereo_result(rng: np.random.Generator) -> dict:
-    """A refined stereo rig as solver/refine.py documents it: the left camera at the top
+    """A refined stereo rig as solver/refine/result.py documents it: the left camera at the top
     level of ``intrinsics``, the right one in ``intrinsics.right``."""
     left, right = (pinhole_result(rng)["intrinsics"] for _ in range(2))
     result = pinhole_result(rng)

@@ -2,7 +2,7 @@
 
 The image-processing front end of the calibration routine. From the frames of
 one camera (or a stereo pair) grabbed at successive robot poses it builds a
-:class:`~solver.observations.Observations` value (the parsed
+:class:`~solver.documents.observations.Observations` value (the parsed
 ``motioncal.observations/1`` document) whose track ids name the same scene
 point in every view:
 
@@ -29,7 +29,7 @@ point in every view:
 Modules, one stage each: :mod:`tracking.features` (1), :mod:`tracking.order`
 (2), :mod:`tracking.prediction` (3), :mod:`tracking.lucas_kanade` (4),
 :mod:`tracking.epipolar` (5), :mod:`tracking.stereo` (6), :mod:`tracking.build`
-(the :class:`~solver.observations.Observations` value), :mod:`tracking.tracker`
+(the :class:`~solver.documents.observations.Observations` value), :mod:`tracking.tracker`
 (:func:`track_views`, composing them); :mod:`tracking.options` and
 :mod:`tracking.report` (the knobs and the counts); :mod:`tracking.boards`
 (known calibration boards found in images, for the target method). Imports
@@ -40,7 +40,7 @@ tracks drops it and says so). :class:`TrackingReport` says how many tracks
 survived each stage. A pure function of the images: no file I/O.
 
 Pixels: origin at the centre of the top-left pixel, ``u`` right, ``v`` down
-(OpenCV's and OBSERVATIONS.md's convention). Poses are passed through
+(OpenCV's and docs/observations.md's convention). Poses are passed through
 unchanged as ``views[i].tcp_pose`` (``T_base_tcp``, UR ``[x, y, z, rx, ry, rz]``).
 """
 

@@ -6,7 +6,7 @@ grey-level image (a numpy array, no file I/O) and returns the image points
 keyed by a track id that names the same board point in every image; each
 board's ``geometry`` gives those points in the board frame (metres, ``z = 0``,
 origin at the first point, ``x`` along a row, ``y`` down the columns), the
-``target`` of the observations (:class:`~solver.observations.Target`).
+``target`` of the observations (:class:`~solver.documents.observations.Target`).
 
 - ChArUco (``cv2.aruco.CharucoDetector``, OpenCV >= 4.7 / 5.x API): the
   track id is the ChArUco corner id; corners are found from the markers, so a
@@ -23,7 +23,7 @@ corner, which is consistent across views as long as the board is not seen
 half-turned between them (a ChArUco board has no ambiguity).
 
 Pixel convention: OpenCV's, origin at the centre of the top-left pixel
-(OBSERVATIONS.md).
+(docs/observations.md).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@ Track ids become strings in numeric order, pixels ``(u, v)`` floats (origin at
 the centre of the top-left pixel), poses ``T_base_tcp`` in UR's ``[x, y, z, rx,
 ry, rz]``. The value is built directly, never as a document to be parsed again:
 whoever writes it out serialises it once
-(:func:`solver.observations.observations_to_document`).
+(:func:`solver.documents.observations.observations_to_document`).
 """
 
 from __future__ import annotations

@@ -15,7 +15,7 @@ def epipolar_inliers(
     pts_a: np.ndarray, pts_b: np.ndarray, threshold_px: float
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """Matches within ``threshold_px`` (Sampson distance) of the epipolar geometry
-    fitted robustly to them (:func:`solver.epipolar.robust_fundamental`: LMedS on
+    fitted robustly to them (:func:`solver.stereo.epipolar.robust_fundamental`: LMedS on
     normalised 8-point samples, polished), and ``F`` (``x_b^T F x_a = 0``); all
     inliers and ``None`` when there are too few matches to decide.
 

@@ -3,7 +3,7 @@ detects corners in the first (:mod:`tracking.features`), follows them into each 
 view from its parent (:mod:`tracking.prediction`, :mod:`tracking.lucas_kanade`),
 rejects the tracks off the epipolar geometry (:mod:`tracking.epipolar`), matches the
 right images of a stereo pair (:mod:`tracking.stereo`) and returns the solver's
-:class:`~solver.observations.Observations` (:mod:`tracking.build`).
+:class:`~solver.documents.observations.Observations` (:mod:`tracking.build`).
 
 Poses are passed through unchanged as ``views[i].tcp_pose`` (``T_base_tcp``, UR
 ``[x, y, z, rx, ry, rz]``).

@@ -7,7 +7,7 @@ the hand-eye rotation and a Euclidean reconstruction, all linear:
 2. the Euclidean upgrade ``Y1`` from eq. (9) (the ``6(n-1) x 9`` homogeneous
    system, eq. (22)) and eq. (10) (the ``2(n-1) x 4`` system for ``(mu, x1)``);
 3. ``P_j = Y1^-1 S_j`` (eq. (11)), ``M = M1 Y1`` (eq. (7)) and the
-   decomposition ``N = A R_2x3`` (eq. (5); an LQ, see SEED_NOTES.md).
+   decomposition ``N = A R_2x3`` (eq. (5); an LQ, see docs/seed_notes.md).
 
 Frames: ``T_base_tcp`` of view *i* is ``T_i``; the motion ``B_1i = T_i^-1 T_1``
 maps TCP-frame coordinates of view 1 to those of view *i*. The camera model in

@@ -2,7 +2,7 @@
 
 Two forms, switchable so that a test can pin the misprint: ``paper``, eq. (10)
 as printed (``mu N_1 X t_i + (N_1 - N_i) x_1 = n_i - n_1``), and
-``substituted`` (SEED_NOTES.md), eq. (9) substituted into it so that only
+``substituted`` (docs/seed_notes.md), eq. (9) substituted into it so that only
 ``N_1``, ``X_1`` and the known motions appear, which keeps the sign of ``mu``
 right on a perspective camera. Only ``mu`` fixes the sign of the solution.
 """
@@ -29,7 +29,7 @@ def eq10_system(
     ``form="paper"``: eq. (10) as printed,
     ``mu N_1 X t_i + (N_1 - N_i) x_1 = n_i - n_1``, unknowns ``(mu, x_1)``.
 
-    ``form="substituted"`` (SEED_NOTES.md): with eq. (9) substituted,
+    ``form="substituted"`` (docs/seed_notes.md): with eq. (9) substituted,
     ``N_i x_1 = N_i X_1 c = N_1 X_1 R_i c`` where ``x_1 = X_1 c``, so
     ``mu N_1 X (t_i + (I - R_i) c) = n_i - n_1``, unknowns ``(mu, mu c)``:
     only ``N_1``, ``X_1`` and the known motions appear, which is what keeps the

@@ -1,7 +1,7 @@
 """Seed 000, step 2a: ``X_1`` up to scale from eq. (9), ``N_1 X_1 R_i = N_i X_1``.
 
 The ``6(n-1) x 9`` homogeneous system (the paper's eq. (22)) vectorised
-column-major, ``(R_i^T kron N_1 - I_3 kron N_i) vec(X_1) = 0`` (SEED_NOTES.md);
+column-major, ``(R_i^T kron N_1 - I_3 kron N_i) vec(X_1) = 0`` (docs/seed_notes.md);
 its null vector by SVD. ``R_i`` are the rotations of the known motions
 ``B_1i = T_i^-1 T_1``, ``R_1 = I``.
 """
@@ -15,7 +15,7 @@ def eq9_system(N: np.ndarray, R: np.ndarray) -> np.ndarray:
     """The stacked ``6(n-1) x 9`` matrix of eq. (9) (the paper's eq. (22) system).
 
     ``N_1 X_1 R_i = N_i X_1`` vectorised column-major:
-    ``(R_i^T kron N_1 - I_3 kron N_i) vec(X_1) = 0`` (SEED_NOTES.md).
+    ``(R_i^T kron N_1 - I_3 kron N_i) vec(X_1) = 0`` (docs/seed_notes.md).
     ``N`` is ``(n, 2, 3)``, ``R`` the motions' rotations ``(n, 3, 3)`` with
     ``R[0] = I``.
     """

@@ -1,7 +1,7 @@
 """Seed 000, step 3: the decomposition ``N = A R_2x3`` of eq. (5).
 
 The paper calls it a QR decomposition; it is an LQ (``A`` lower triangular),
-done as a QR of ``N^T`` (SEED_NOTES.md). Signs are fixed by flipping whole rows
+done as a QR of ``N^T`` (docs/seed_notes.md). Signs are fixed by flipping whole rows
 of ``R_2x3``; the rows of ``R_camera_tcp`` are ``r1, r2, r1 x r2``.
 """
 
@@ -14,7 +14,7 @@ def lq_decomposition(N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """``N = A R_2x3`` with ``A`` lower triangular, positive diagonal (eq. (5)).
 
     Seed 000 calls it a QR decomposition; it is an LQ, done as a QR of ``N^T``
-    (SEED_NOTES.md). Signs are fixed by flipping whole rows of ``R_2x3``.
+    (docs/seed_notes.md). Signs are fixed by flipping whole rows of ``R_2x3``.
     Returns ``A`` (2x2) and the rotation ``[r1; r2; r1 x r2]`` (3x3).
     """
     Q, Rt = np.linalg.qr(N.T)

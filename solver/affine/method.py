@@ -142,7 +142,7 @@ def eq10_step(
     diag["eq10_condition"] = cond
     diag["mu"] = mu
     if eq10 == "paper":
-        # Cross-check (SEED_NOTES.md): on a perspective camera the printed form's mu can
+        # Cross-check (docs/seed_notes.md): on a perspective camera the printed form's mu can
         # change sign, which rolls the result by 180 degrees about the optical axis.
         mu_substituted = solve_eq10(fact.N, fact.n, X1_unit, R, t, "substituted")[0]
         diag["mu_substituted"] = mu_substituted

@@ -1,7 +1,7 @@
 """Seed 000, section 4: what the robot motions alone say about uniqueness.
 
 (i) two distinct rotation axes, (ii) a translation not orthogonal to its axis;
-and the stronger scale test of SEED_NOTES.md: when all motions are rotations
+and the stronger scale test of docs/seed_notes.md: when all motions are rotations
 about axes through one point, eq. (10) loses rank and the metric scale is
 unobservable. Motions are ``B_1i = T_i^-1 T_1`` (TCP-1 to TCP-i coordinates).
 """
@@ -29,7 +29,7 @@ class MotionAnalysis:
 
 def analyse_motions(R: np.ndarray, t: np.ndarray) -> MotionAnalysis:
     """Seed 000, section 4: (i) two distinct rotation axes, (ii) a translation not
-    orthogonal to its axis; and the stronger scale test of SEED_NOTES.md (all
+    orthogonal to its axis; and the stronger scale test of docs/seed_notes.md (all
     motions rotations about axes through one point)."""
     rotvecs = Rotation.from_matrix(R[1:]).as_rotvec()
     angles = np.linalg.norm(rotvecs, axis=1)

@@ -16,7 +16,7 @@ MIN_COMPLETE_TRACKS_AFFINE = 4
 
 PLANAR_SINGULAR_RATIO = 0.09
 """3rd / 2nd singular value of the centred measurement matrix below which the
-affine shape is taken as rank 2 (a planar scene). SEED_NOTES.md: real planar
+affine shape is taken as rank 2 (a planar scene). docs/seed_notes.md: real planar
 targets with distortion and perspective gave 0.026-0.068; seed 000's 3-D scene
 0.14-0.20. 0.09 sits between them with margin on both sides. The ratio also
 falls with the rotation angles (depth is seen only through rotation): seed
@@ -52,7 +52,7 @@ errors, against 0.5-1.3 degrees for 45 degrees of spread."""
 SCALE_FIXED_POINT_TOL = 0.02
 """Motion-based test for an unobservable scale: if every motion is, within
 this fraction of the translations' norm, a pure rotation about an axis through
-one common point q (t_i = (I - R_i) q), eq. (10) has rank 3 (SEED_NOTES.md).
+one common point q (t_i = (I - R_i) q), eq. (10) has rank 3 (docs/seed_notes.md).
 Robot pose noise is far below 2 % of a calibration motion's translation."""
 
 NO_TRANSLATION_M = 1.0e-6
@@ -62,7 +62,7 @@ the origin, and the fixed-point test must not divide round-off by round-off."""
 
 SCALE_CONDITION_MAX = 1.0e3
 """Condition number (columns scaled to unit norm) of the 2(n-1) x 4 (mu, x1)
-system above which the scale is declared unobservable. SEED_NOTES.md: with
+system above which the scale is declared unobservable. docs/seed_notes.md: with
 noise, an orbit gives condition numbers in the hundreds to thousands; the
 jittered 12-view seed 000 set gives about 10-30."""
 

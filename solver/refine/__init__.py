@@ -22,7 +22,7 @@ observable), the right camera and ``T_right_left`` for a stereo rig, and the
 scene: the points in the base frame, or, with a known target
 (:mod:`solver.target`), the target's pose ``T_base_target`` alone. The
 robot motions have no gauge freedom to remove: the Fisher information is full
-rank (SEED_NOTES.md, "Refinement").
+rank (docs/seed_notes.md, "Refinement").
 
 The modules, in the order of the data flow:
 

@@ -24,7 +24,7 @@ camera, and uses only two-view geometry and the known robot motions:
 Frames: ``T_base_tcp`` (reported robot pose), ``T_camera_tcp`` (maps TCP
 coordinates to camera ones), scene points in the base frame; the camera
 motion between views ``i`` and ``j`` is ``A_ij = T_camera_tcp B_ij
-T_camera_tcp^-1`` with ``B_ij = T_j^-1 T_i`` (SEED_NOTES.md's ``B_1i``
+T_camera_tcp^-1`` with ``B_ij = T_j^-1 T_i`` (docs/seed_notes.md's ``B_1i``
 generalised to any pair). Pure functions of arrays (OpenCV for the
 two-view estimators).
 """

@@ -1,7 +1,7 @@
 """The optimisation of the refinement: the stages and the outlier handling.
 
 ``scipy.optimize.least_squares`` (trust-region reflective) with the analytic
-sparse Jacobian, ``lsmr`` with ``atol = btol = 1e-12`` (SEED_NOTES.md), the
+sparse Jacobian, ``lsmr`` with ``atol = btol = 1e-12`` (docs/seed_notes.md), the
 linear loss first and, when any residual is beyond the outlier limit, Huber's
 loss (in its smooth, pseudo-Huber form, see ``thresholds.ROBUST_LOSS``) from
 that minimum, then a final linear fit without the mismatches it found. Small

@@ -37,7 +37,7 @@ def initial_from_affine(
     depth_m: float,
     reference_view: int = 0,
 ) -> BAState:
-    """Initial values from seed 000's closed form (SEED_NOTES.md, "Refinement").
+    """Initial values from seed 000's closed form (docs/seed_notes.md, "Refinement").
 
     ``R_camera_tcp`` from the affine solve; ``fx, fy`` the affine magnifications
     times an assumed depth; the principal point at the image centre;

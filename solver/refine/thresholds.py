@@ -8,7 +8,7 @@ Each constant says how it was chosen.
 # ---- optimiser ---------------------------------------------------------------
 
 LSMR_TOL = 1.0e-12
-"""``atol`` and ``btol`` of scipy's ``lsmr`` sub-solver. SEED_NOTES.md: the
+"""``atol`` and ``btol`` of scipy's ``lsmr`` sub-solver. docs/seed_notes.md: the
 default (1e-6) stops ~5 % of the error short of the minimum; 1e-12 does not
 move when tightened further (tests/test_refine.py checks it)."""
 
@@ -41,7 +41,7 @@ EXACT_SOLVER_MAX_ENTRIES = 600_000
 
 MAX_EVALUATIONS = 200
 """Function evaluations per stage. From the closed forms the refinement
-needs 6-30 (SEED_NOTES.md: ~6); a stage that uses all 200 has not converged."""
+needs 6-30 (docs/seed_notes.md: ~6); a stage that uses all 200 has not converged."""
 
 ROBUST_LOSS = "soft_l1"
 """The robust stage's loss: Huber's in its smooth form (pseudo-Huber,
@@ -147,7 +147,7 @@ NOMINAL_FOCAL_GRID = (0.5, 0.7, 0.9, 1.1, 1.4, 1.8, 2.4, 3.2)
 """Focal lengths tried by the general initialisation, in units of the image
 width: lenses from ~100 degrees (0.5 w) down to ~18 degrees field of view
 (3.2 w) horizontally; neighbouring values are 30 % apart, well inside the
-refinement's basin of convergence (SEED_NOTES.md: a factor of 3 in the
+refinement's basin of convergence (docs/seed_notes.md: a factor of 3 in the
 assumed depth still converges)."""
 
 PLANAR_HOMOGRAPHY_RMS_FRACTION = 0.002
@@ -158,7 +158,7 @@ far below the parallax of a 3-D scene seen from a few degrees apart."""
 
 MIN_PAIR_ROTATION_DEG = 3.0
 """A view pair must rotate at least this much to enter the rotation-only
-hand-eye solve (SEED_NOTES.md: rotations under ~3 degrees are useless with noise)."""
+hand-eye solve (docs/seed_notes.md: rotations under ~3 degrees are useless with noise)."""
 
 MIN_VIEW_SPREAD_PX = 2.0
 """A view whose points all lie within this RMS distance (px) of their centroid

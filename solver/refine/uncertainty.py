@@ -3,7 +3,7 @@
 ``sigma^2`` is the residual variance; the scene points are eliminated by a
 Schur complement (their 3x3 blocks inverted one by one) so that the Jacobian
 is never densified. The robot motions leave no gauge freedom: the Fisher
-information is full rank (SEED_NOTES.md, "Refinement").
+information is full rank (docs/seed_notes.md, "Refinement").
 """
 
 from __future__ import annotations

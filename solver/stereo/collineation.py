@@ -20,7 +20,7 @@ reconstructions are related by a 4x4 collineation ``H12 ~ H_PE^-1 D12 H_PE``
   ``H12 - I`` of its smallest singular values;
 - :func:`eq22_dual_conic` (general motion, four-parameter camera) and
   :func:`eq25_dual_conic` (planar motion, or any motion, with a known aspect
-  ratio; the misprints of SEED_NOTES.md corrected);
+  ratio; the misprints of docs/seed_notes.md corrected);
 - :func:`intrinsics_from_dual_conic`: ``K`` upper triangular with ``K33 = 1``
   by a Cholesky factorization of ``K K^T``.
 
@@ -254,8 +254,8 @@ class JordanVectors:
 def jordan_vectors(H: np.ndarray) -> JordanVectors:
     """Section 4.2: ``cos(theta) = (trace(H) - 2) / 2``, ``sin(theta) >= 0``; ``(u1, u2)``
     the null vector of ``[[H - cI, -sI], [sI, H - cI]]`` (its null space is
-    two-dimensional, ``(u1, u2)`` and ``(u2, -u1)``: either is valid, SEED_NOTES.md);
-    ``u3``, ``u4`` rows of ``V^T`` of ``H - I`` (SEED_NOTES.md)."""
+    two-dimensional, ``(u1, u2)`` and ``(u2, -u1)``: either is valid, docs/seed_notes.md);
+    ``u3``, ``u4`` rows of ``V^T`` of ``H - I`` (docs/seed_notes.md)."""
     c = (np.trace(H) - 2.0) / 2.0
     c_clip = float(np.clip(c, -1.0, 1.0))
     s = float(np.sqrt(1.0 - c_clip**2))
@@ -344,11 +344,11 @@ def eq25_dual_conic(
     ``mu`` as printed:
     ``mu = -(k^2 n^1 g^1(u3) + n^2 g^2(u3)) / (k^2 n^1 g^1(u4) + n^2 g^2(u4))`` with
     ``g^j(u) = u^3 m^j - u^j m^3``. With ``b = u3 + mu u4`` the constraints (24)
-    (third one corrected, SEED_NOTES.md: ``k^2 (A11 - A13^2) = A22 - A23^2``) give
+    (third one corrected, docs/seed_notes.md: ``k^2 (A11 - A13^2) = A22 - A23^2``) give
     ``g(b) = t (n^2, -k^2 n^1)`` and ``sigma = 1 / (k t)^2``: this is the printed
     ``sigma`` with its misprint corrected, written with ``t`` the least-squares
     coefficient of ``g(b)`` on ``(n^2, -k^2 n^1)`` so that it is never 0/0 for a level
-    camera (SEED_NOTES.md). ``tau = (1 - sigma (u3^3 + mu u4^3)^2) / m^3`` as printed.
+    camera (docs/seed_notes.md). ``tau = (1 - sigma (u3^3 + mu u4^3)^2) / m^3`` as printed.
     The printed form is :func:`eq25_sigma_printed` (a cross-check).
     """
     m, n = _m_n(u1, u2)
@@ -379,7 +379,7 @@ def eq25_sigma_printed(
 ) -> float:
     """Eq. (25)'s ``sigma`` in the paper's own form. As printed the first two terms of
     the denominator have ``m^1`` and ``m^2`` (with their ``u4`` partners) exchanged
-    (SEED_NOTES.md: ~100 % error); ``corrected`` gives ``k m^3 (u3^1 (u4^3 m^2 - u4^2
+    (docs/seed_notes.md: ~100 % error); ``corrected`` gives ``k m^3 (u3^1 (u4^3 m^2 - u4^2
     m^3) - u3^2 (u4^3 m^1 - u4^1 m^3) + u3^3 (u4^2 m^1 - u4^1 m^2)) = -k m^3 det(u3, u4,
     m)``, exact on planar motions: a cross-check of :func:`eq25_dual_conic`."""
     m, n = _m_n(u1, u2)

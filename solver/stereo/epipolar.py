@@ -8,7 +8,7 @@ least squares on the Sampson distances of the inliers; then the canonical
 cameras ``P = [I|0]``, ``P' = [[e']x F + e' a^T | e']`` and the linear
 triangulation of each match into the rig's projective frame.
 
-Conventions (SEED_NOTES.md): ``x_right^T F x_left = 0``; the right epipole
+Conventions (docs/seed_notes.md): ``x_right^T F x_left = 0``; the right epipole
 ``e'`` satisfies ``F^T e' = 0``. Image points are pixels (``u`` right, ``v``
 down); the canonical frame is built in Hartley-normalised image coordinates
 (:func:`hartley_normalisation`, isotropic, so zero skew and the aspect ratio

@@ -82,7 +82,7 @@ caught by ``DEGENERATE_RELATIVE`` on the second-smallest value itself."""
 # ---- motions -----------------------------------------------------------------
 
 MIN_ROTATION_DEG = 3.0
-"""SEED_NOTES.md: rotations under ~3 degrees are exact without noise and useless with
+"""docs/seed_notes.md: rotations under ~3 degrees are exact without noise and useless with
 it (the rotation-plane eigenvectors of H12 are not separated from the noise)."""
 
 PLANAR_MOTION_RATIO = 0.08
@@ -116,7 +116,7 @@ per-motion error grows only mildly with it, so the bound is set for gross violat
 
 MIN_AXIS_PLANE_DEG = 5.0
 """Eq. (22) is 0/0 when the rotation axis lies in the camera's x-z or y-z plane
-(SEED_NOTES.md); motions whose axis is within this angle of one are rejected (and,
+(docs/seed_notes.md); motions whose axis is within this angle of one are rejected (and,
 for eq. (25), an axis within this angle of the optical axis)."""
 
 DEGENERATE_RELATIVE = 1.0e-9
