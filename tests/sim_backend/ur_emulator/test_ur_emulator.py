@@ -7,7 +7,6 @@ with a traceback rather than letting it hang.
 
 from __future__ import annotations
 
-import faulthandler
 import signal
 import socket
 import struct
@@ -35,23 +34,8 @@ from sim_backend.ur_emulator.controller import Brake, Controller, Trapezoid
 from sim_backend.ur_emulator.protocol import HEADER, OUTPUT_FIELDS, Msg, read_message
 from solver.poses import matrix_to_pose, pose_to_matrix
 
-HANG_LIMIT_S = 90.0
+pytestmark = pytest.mark.usefixtures("ur_watchdog")  # tests/conftest.py
 MODEL = get_model("ur5e")
-
-
-@pytest.fixture(autouse=True)
-def _watchdog() -> Iterator[None]:
-    """End the run with a traceback rather than hang (also the other UR test modules')."""
-    faulthandler.dump_traceback_later(HANG_LIMIT_S, exit=True)
-    yield
-    faulthandler.cancel_dump_traceback_later()
-
-
-@pytest.fixture(scope="module")
-def emulator() -> Iterator[EmulatorProcess]:
-    """One emulator process per module (imported by the other UR test modules)."""
-    with EmulatorProcess(unlock_hold_s=0.2) as emu:
-        yield emu
 
 
 @pytest.fixture

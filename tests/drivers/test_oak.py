@@ -40,7 +40,7 @@ from drivers.oak import (
 from service.registry import DeviceUrlError, open_camera
 
 S = dai.CameraBoardSocket
-REPO = Path(__file__).resolve().parents[1]
+REPO = Path(__file__).resolve().parents[2]
 
 K_RGB = [[1500.0, 0.0, 960.0], [0.0, 1502.0, 540.0], [0.0, 0.0, 1.0]]  # at 1920 x 1080
 K_LEFT = [[800.0, 0.0, 641.5], [0.0, 801.0, 399.5], [0.0, 0.0, 1.0]]  # at 1280 x 800

@@ -17,7 +17,7 @@ from solver.affine import solve_affine
 from solver.affine import thresholds as th
 from solver.documents.observations import parse_observations
 
-DATA = Path(__file__).resolve().parent / "data" / "robot_cal_tools_10x10"
+DATA = Path(__file__).resolve().parents[2] / "data" / "robot_cal_tools_10x10"
 
 
 @pytest.fixture(scope="module")

@@ -22,7 +22,7 @@ from solver.documents.observations import parse_observations
 from solver.refine import solve_refine
 from solver.target import solve_target
 
-DATA = Path(__file__).resolve().parent / "data" / "robot_cal_tools_10x10"
+DATA = Path(__file__).resolve().parents[2] / "data" / "robot_cal_tools_10x10"
 
 
 @pytest.fixture(scope="module")

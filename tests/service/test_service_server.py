@@ -27,7 +27,7 @@ from service.cli import main
 from service.client import ServiceClient
 from sim_backend.synthetic import seed000_scene
 
-ROOT = Path(__file__).resolve().parent.parent
+ROOT = Path(__file__).resolve().parents[2]
 START_TIMEOUT_S = 60.0
 JOB_TIMEOUT_S = 90.0
 # the simulated arm in real time (time_scale=1): a routine lasts long enough to be killed

@@ -18,7 +18,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-import test_ur_emulator as shared
 
 from drivers.interfaces import Arm, MotionError
 from drivers.ur import ArmBusyError, URArm
@@ -27,8 +26,7 @@ from planner.limits import MotionLimits
 from sim_backend.ur_emulator import EmulatorProcess, control_request
 from solver.poses import pose_to_matrix
 
-_watchdog = shared._watchdog  # the shared pytest fixtures: no hang, one emulator
-emulator = shared.emulator
+pytestmark = pytest.mark.usefixtures("ur_watchdog")  # tests/conftest.py: no hang, one emulator
 
 
 @pytest.fixture

@@ -13,7 +13,6 @@ from typing import Any
 
 import numpy as np
 import pytest
-import test_ur_emulator as shared
 from scipy.spatial.transform import Rotation
 
 from drivers.ur import URArm
@@ -34,8 +33,7 @@ HAND_EYE_TOLERANCE_DEG = 1.0
 these views; 1 deg is the margin for this one seeded run."""
 
 
-_watchdog = shared._watchdog  # the shared pytest fixtures: no hang, one emulator
-emulator = shared.emulator
+pytestmark = pytest.mark.usefixtures("ur_watchdog")  # tests/conftest.py: no hang, one emulator
 
 
 def routine(

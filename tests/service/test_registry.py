@@ -83,7 +83,7 @@ def test_drivers_know_nothing_of_the_simulator_or_the_service() -> None:
     import ast
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[1] / "drivers"
+    root = Path(__file__).resolve().parents[2] / "drivers"
     offenders = []
     for path in sorted(root.rglob("*.py")):
         for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
