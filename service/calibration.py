@@ -108,16 +108,14 @@ def plan_request_for(
     arm: Arm,
     camera: Camera,
     *,
-    n_views: int = 6,
     method: str = "auto",
-    scene_distance: float = 0.5,
-    scene_radius: float = 0.05,
     robot: str | None = None,
     limits: MotionLimits | None = None,
-    noise_px: float = 0.5,
-    seed: int = 0,
+    **fields: Any,
 ) -> PlanRequest:
-    """A :class:`PlanRequest` for these devices, starting where the arm is now.
+    """A :class:`PlanRequest` for these devices, starting where the arm is now; ``fields``
+    (``n_views``, ``scene_distance``, ``scene_radius``, ``noise_px``, ``seed``) set what
+    the operator gave, the others keep the request's own defaults.
 
     The robot model, the workspace limits, the nominal camera mount and the
     field of view are taken from the devices when they say them (``model``,
@@ -125,27 +123,22 @@ def plan_request_for(
     planner's defaults. ``method="auto"`` plans for the rig: stereo for a pair.
     """
     model = getattr(arm, "model", None)
-    robot = robot or getattr(model, "name", None) or "ur5e"
-    limits = limits or getattr(arm, "limits", None) or MotionLimits()
+    robot = robot or getattr(model, "name", None)
+    limits = limits or getattr(arm, "limits", None)
     nominal = getattr(camera, "nominal_T_camera_tcp", None)
     fov = getattr(camera, "fov_deg", None)
     plan_method = ("stereo" if camera.stereo else "affine") if method == "auto" else method
-    extra: dict[str, Any] = {}
+    from_devices: dict[str, Any] = {"robot": robot, "limits": limits}
     if fov is not None:
-        extra["fov_deg"] = tuple(float(v) for v in fov)
+        from_devices["fov_deg"] = tuple(float(v) for v in fov)
+    given = {k: v for k, v in from_devices.items() if v is not None}
     return PlanRequest(
         start_pose=[float(v) for v in arm.actual_tcp_pose()],
-        robot=robot,
-        scene_distance=scene_distance,
-        scene_radius=scene_radius,
-        n_views=n_views,
         method=plan_method,
         T_camera_tcp_nominal=None if nominal is None else np.asarray(nominal).tolist(),
         image_size=tuple(camera.image_size),
-        limits=limits,
-        noise_px=noise_px,
-        seed=seed,
-        **extra,
+        **given,
+        **fields,
     )
 
 

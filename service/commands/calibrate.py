@@ -36,11 +36,11 @@ from service.calibration import (
 )
 from service.commands.calibrate_remote import calibrate_remote
 from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
+from service.commands.routine_args import add_routine_arguments, plan_fields
 from service.config import Device
 from service.registry import DeviceUrlError
 from service.routine import RoutineOutcome
 from service.summary import summarise
-from solver.methods import METHODS
 
 EXIT_ROUTINE = 4
 BAR_WIDTH = 24
@@ -61,17 +61,6 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=run)
 
 
-def add_routine_arguments(p: argparse.ArgumentParser) -> None:
-    """Options shared with ``motioncal demo``."""
-    p.add_argument("--views", type=int, default=6, help="positions including the start")
-    p.add_argument("--method", default="auto", choices=[*sorted(METHODS), "auto"])
-    p.add_argument("--scene-distance", type=float, default=0.5, help="m along the optical axis")
-    p.add_argument("--scene-radius", type=float, default=0.05, help="m")
-    p.add_argument("--speed", type=float, default=0.1, help="tool speed cap, m/s")
-    p.add_argument("--acceleration", type=float, default=0.5, help="tool acceleration cap, m/s^2")
-    p.add_argument("--seed", type=int, default=0, help="planner seed")
-
-
 def run(args: argparse.Namespace) -> int:
     if getattr(args, "server", None):
         return calibrate_remote(args)
@@ -80,14 +69,10 @@ def run(args: argparse.Namespace) -> int:
 
 def spec_of(args: argparse.Namespace, robot_url: str, camera_url: str) -> CalibrationSpec:
     """The flags as a :class:`CalibrationSpec` (no configuration: the drivers' limits)."""
-    plan_fields = {
-        "n_views": args.views, "scene_distance": args.scene_distance,
-        "scene_radius": args.scene_radius, "seed": args.seed,
-    }  # fmt: skip
     return CalibrationSpec(
         robot=Device(robot_url, robot_url), camera=Device(camera_url, camera_url),
         method=args.method, dry_run=args.dry_run, speed=args.speed,
-        acceleration=args.acceleration, plan=plan_fields,
+        acceleration=args.acceleration, plan=plan_fields(args),
     )  # fmt: skip
 
 

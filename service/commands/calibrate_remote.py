@@ -13,6 +13,7 @@ from typing import Any
 
 from service.client import ServiceError, remote_calibrate
 from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
+from service.commands.routine_args import plan_fields
 from service.summary import summarise
 
 
@@ -25,15 +26,9 @@ def calibrate_remote(args: Any) -> int:
         "camera": args.camera,
         "method": args.method,
         "dry_run": args.dry_run,
-        "speed": args.speed,
-        "acceleration": args.acceleration,
-        "plan": {
-            "n_views": args.views,
-            "scene_distance": args.scene_distance,
-            "scene_radius": args.scene_radius,
-            "seed": args.seed,
-        },
+        "plan": plan_fields(args),
     }
+    body.update({k: v for k in ("speed", "acceleration") if (v := getattr(args, k)) is not None})
 
     def progress(event: str, data: dict[str, Any]) -> None:
         if event == "end":

@@ -13,7 +13,8 @@ from __future__ import annotations
 
 import argparse
 
-from service.commands.calibrate import add_routine_arguments, run_local
+from service.commands.calibrate import run_local
+from service.commands.routine_args import add_routine_arguments
 
 
 def register(sub: argparse._SubParsersAction) -> None:

@@ -274,11 +274,20 @@ def test_synchronised_fresh_stereo_sets_through_the_sync_node(cleanup):
     assert int(frame.image.flat[0]) == int(frame.image_right.flat[0])
 
 
+def recorded_controls(sensor, timeout_s: float = 5.0) -> list[dict]:
+    """The controls a host sensor has received; its thread reads them once per frame,
+    so one sent just before a grab may be recorded a frame period later."""
+    deadline = time.monotonic() + timeout_s
+    while not sensor.controls and time.monotonic() < deadline:
+        time.sleep(0.01)
+    return sensor.controls
+
+
 def test_focus_and_exposure_are_locked_when_the_routine_starts(cleanup):
     cam, sensors = host_camera(OakSettings(**SMALL))
     cleanup.append(cam)
     cam.grab()
-    rgb, left = sensors["rgb"].controls, sensors["left"].controls
+    rgb, left = recorded_controls(sensors["rgb"]), recorded_controls(sensors["left"])
     assert len(rgb) == 1 and len(left) == 1
     assert rgb[0]["ae_lock"] and rgb[0]["af_mode"] and rgb[0]["lens"] == LENS
     assert left[0]["ae_lock"] and left[0]["lens"] is None  # fixed-focus mono sensors
@@ -286,7 +295,7 @@ def test_focus_and_exposure_are_locked_when_the_routine_starts(cleanup):
     cam2, sensors2 = host_camera(manual)
     cleanup.append(cam2)
     cam2.grab()
-    ctrl = sensors2["right"].controls[0]
+    ctrl = recorded_controls(sensors2["right"])[0]
     assert ctrl["exposure_us"] == pytest.approx(8000) and ctrl["iso"] == 800
     assert not ctrl["ae_lock"]
 

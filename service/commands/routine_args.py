@@ -1,0 +1,44 @@
+"""The routine's command-line options, shared by ``motioncal calibrate`` (local and
+``--server``) and ``motioncal demo``: what the operator gave, nothing else, so that
+every default is the plan request's or the motion limits' own."""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from solver.documents.plan_request import PlanLimits, PlanOptions
+from solver.methods import METHODS
+
+
+def add_routine_arguments(p: argparse.ArgumentParser) -> None:
+    """Options shared with ``motioncal demo``. No defaults here: an option not given
+    keeps the plan request's default (:class:`~solver.documents.plan_request.PlanOptions`)
+    or the motion limits' (:class:`~solver.documents.plan_request.PlanLimits`)."""
+    d, lim = PlanOptions(), PlanLimits()
+    p.add_argument("--views", type=int, help=f"positions including the start (default {d.n_views})")
+    p.add_argument("--method", default="auto", choices=[*sorted(METHODS), "auto"])
+    p.add_argument(
+        "--scene-distance",
+        type=float,
+        help=f"m along the optical axis (default {d.scene_distance})",
+    )
+    p.add_argument("--scene-radius", type=float, help=f"m (default {d.scene_radius})")
+    p.add_argument("--speed", type=float, help=f"tool speed cap, m/s (default {lim.max_speed})")
+    p.add_argument(
+        "--acceleration",
+        type=float,
+        help=f"tool acceleration cap, m/s^2 (default {lim.max_acceleration})",
+    )
+    p.add_argument("--seed", type=int, help=f"planner seed (default {d.seed})")
+
+
+def plan_fields(args: argparse.Namespace) -> dict[str, Any]:
+    """The plan request fields the operator gave on the command line."""
+    given = {
+        "n_views": args.views,
+        "scene_distance": args.scene_distance,
+        "scene_radius": args.scene_radius,
+        "seed": args.seed,
+    }
+    return {k: v for k, v in given.items() if v is not None}
