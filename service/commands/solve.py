@@ -10,7 +10,7 @@ from typing import Any
 from service.client import ServiceError, remote_solve
 from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail, read_observations
 from service.summary import summarise
-from solver.methods import METHODS, pick_auto_method, solve
+from solver.methods import METHODS, method_options, resolve_method
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -45,24 +45,21 @@ def run(args: argparse.Namespace) -> int:
         obs = read_observations(args.observations)
     except BadInputError as exc:
         return fail(str(exc))
-    options: dict[str, Any] = {}
-    method = args.method
-    if method == "affine" or (method == "auto" and obs.rig == "mono"):
-        options["eq10"] = args.eq10
-    resolved = pick_auto_method(obs) if method == "auto" else method
-    if resolved == "stereo" or (resolved == "refine" and obs.rig == "stereo"):
-        # seed 001's closed form: alone, or as the start of the refinement
-        options["formula"] = args.formula
-        if args.fundamental:
-            try:
-                options["F"] = json.loads(Path(args.fundamental).read_text())
-            except (OSError, ValueError) as exc:
-                return fail(f"{args.fundamental}: cannot read a 3x3 JSON matrix: {exc}")
+    try:
+        name = resolve_method(obs, args.method)  # `auto` resolved once, as on the HTTP path
+    except KeyError as exc:
+        return fail(str(exc))
+    given: dict[str, Any] = {"eq10": args.eq10, "formula": args.formula}
+    if args.fundamental:
+        try:
+            given["F"] = json.loads(Path(args.fundamental).read_text())
+        except (OSError, ValueError) as exc:
+            return fail(f"{args.fundamental}: cannot read a 3x3 JSON matrix: {exc}")
     try:
         if args.server:
-            result = remote_solve(args.server, obs, method, args.eq10)
+            result = remote_solve(args.server, obs, args.method, args.eq10)
         else:
-            result = solve(obs, method, **options)
+            result = METHODS[name](obs, **method_options(name, **given))
     except (KeyError, ValueError, ServiceError) as exc:
         return fail(str(exc))
     if args.json:
