@@ -54,7 +54,10 @@ def pose_problem(pose: tuple[float, ...] | list[float] | np.ndarray) -> str | No
     """Why ``pose`` is no pose a robot reports (a unit or sign error), or ``None``."""
     pose = np.asarray(pose, dtype=float)
     if np.any(np.abs(pose[:3]) > POSITION_LIMIT_M):
-        return f"a position beyond {POSITION_LIMIT_M:g} m"
+        return f"a position beyond {POSITION_LIMIT_M:g} m (poses are in metres: millimetres?)"
     if np.linalg.norm(pose[3:6]) > ROTATION_LIMIT_RAD:
-        return f"a rotation vector beyond {ROTATION_LIMIT_RAD:g} rad"
+        return (
+            f"a rotation vector beyond {ROTATION_LIMIT_RAD:g} rad "
+            "(rotations are rotation vectors in radians: degrees?)"
+        )
     return None

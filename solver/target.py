@@ -446,7 +446,8 @@ def solve_target(
     views = target_views(obs)
     diag: dict[str, Any] = {"target": obs.target.name, "target_views": len(views)}
     if len(views) < rth.MIN_VIEWS_REFINE:
-        return make_result("target", "insufficient_views", [], diag)
+        poses = [v.tcp_pose for v in obs.views]
+        return make_result("target", "insufficient_views", [], diag, tcp_poses=poses)
     K_known = None if K is None else np.asarray(K, dtype=float)
     if K_known is not None and K_known.shape != (3, 3):
         raise ValueError(f"K: expected a 3x3 matrix, got shape {K_known.shape}")
@@ -454,7 +455,11 @@ def solve_target(
     problem = target_problem(obs)
     best, best_rms, base, baseline = _opencv_start(obs, base, problem, K_known)
     if best is None:  # OpenCV gave no hand-eye answer at all
-        result = make_result("target", "not_converged", ["opencv_failed"], diag)
+        why = ["OpenCV's calibrateHandEye gave no answer on these views"]
+        poses = [v.tcp_pose for v in obs.views]
+        result = make_result(
+            "target", "not_converged", ["opencv_failed"], diag, reasons=why, tcp_poses=poses
+        )
         result["baseline"] = to_jsonable(baseline)
         return result
     state, measured_from = _start_state(obs, problem, base, best, best_rms, K_known, baseline)

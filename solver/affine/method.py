@@ -260,7 +260,8 @@ def solve_affine(obs: Observations, eq10: Eq10Form = "substituted") -> dict[str,
     diag.pop("track_residual_px", None)
     diag["excluded_tracks"] = excluded
     if sol.verdict != "ok":
-        return make_result("affine", sol.verdict, sol.warnings, diag)
+        poses = [v.tcp_pose for v in obs.views]
+        return make_result("affine", sol.verdict, sol.warnings, diag, tcp_poses=poses)
     assert sol.A is not None and sol.R_camera_tcp is not None and sol.points_tcp1 is not None
     assert sol.n is not None and sol.inliers is not None
     inlier_ids = [ids[j] for j in np.flatnonzero(sol.inliers)]

@@ -1,10 +1,11 @@
 """The result document ``motioncal.result/1`` every method returns: its one definition.
 
-One shape for all methods: ``format``, ``method``, ``verdict``, ``warnings``,
-``intrinsics``, ``hand_eye``, ``points_tcp`` and ``diagnostics`` (plus
+One shape for all methods: ``format``, ``method``, ``verdict``, ``reasons``,
+``warnings``, ``intrinsics``, ``hand_eye``, ``points_tcp`` and ``diagnostics`` (plus
 ``target_pose`` and ``baseline`` of the target method). A verdict other than
 ``ok`` carries ``null`` for every estimate (a solver never returns a number it
-cannot stand behind) and the diagnostics that show why.
+cannot stand behind), the diagnostics that show why, and ``reasons``: the same
+in words an operator can act on (:mod:`solver.documents.reasons`).
 
 This module holds the three things every user of the document shares:
 
@@ -43,6 +44,8 @@ from typing import Annotated, Any, Literal, NotRequired
 import numpy as np
 from pydantic import ConfigDict, Field, TypeAdapter, ValidationError, with_config
 from typing_extensions import TypedDict
+
+from solver.documents.reasons import verdict_reasons
 
 RESULT_FORMAT = "motioncal.result/1"
 
@@ -203,6 +206,7 @@ class ResultDocument(TypedDict):
     format: Literal["motioncal.result/1"]
     method: str
     verdict: Verdict  # type: ignore[valid-type]
+    reasons: NotRequired[list[str]]  # why the verdict is not ok; empty for ok
     warnings: list[str]
     intrinsics: Intrinsics | None
     hand_eye: HandEye | None
@@ -243,9 +247,16 @@ def make_result(
     intrinsics: dict[str, Any] | None = None,
     hand_eye: dict[str, Any] | None = None,
     points_tcp: dict[str, list[float]] | None = None,
+    reasons: list[str] | None = None,
+    tcp_poses: Any = None,
     **extra: Any,
 ) -> dict[str, Any]:
-    """Assemble a JSON-ready result; estimates only when ``verdict == "ok"``."""
+    """Assemble a JSON-ready result; estimates only when ``verdict == "ok"``.
+
+    A refusal gets its ``reasons`` (:func:`solver.documents.reasons.verdict_reasons`):
+    the method's own ``reasons`` first, then what the diagnostics show, what to do,
+    and the unit hints the robot poses (``tcp_poses``, else ``diagnostics["tcp_poses"]``)
+    call for."""
     if verdict not in VERDICTS:
         raise ValueError(f"unknown verdict {verdict!r}")
     ok = verdict == "ok"
@@ -253,6 +264,7 @@ def make_result(
         "format": RESULT_FORMAT,
         "method": method,
         "verdict": verdict,
+        "reasons": verdict_reasons(verdict, diagnostics, reasons, tcp_poses),
         "warnings": list(warnings),
         "intrinsics": to_jsonable(intrinsics) if ok else None,
         "hand_eye": to_jsonable(hand_eye) if ok else None,

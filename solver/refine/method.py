@@ -51,9 +51,13 @@ def pose_prior(robot_pose_sigma: tuple[float, float] | str | None) -> tuple[floa
 
 
 def _refusal(
-    method: str, verdict: str, diag: dict[str, Any], warnings: list[str] | None = None
+    method: str,
+    verdict: str,
+    diag: dict[str, Any],
+    warnings: list[str] | None = None,
+    reasons: list[str] | None = None,
 ) -> dict[str, Any]:
-    return make_result(method, verdict, warnings or [], diag)
+    return make_result(method, verdict, warnings or [], diag, reasons=reasons)
 
 
 def exclude_collapsed_views(obs: Observations) -> tuple[Observations, list[dict[str, Any]]]:
@@ -139,7 +143,8 @@ def solve_refine(
         state, verdict, idiag = initial_state(obs, problem, init, depth_m, eq10)
     diag["initialisation"] = idiag
     if state is None:
-        return _refusal(method_name, verdict, diag, warnings)
+        why = [f"the closed form the refinement starts from refused: {verdict}"]
+        return _refusal(method_name, verdict, diag, warnings, why)
     right = camera_spec(obs, right=True) if obs.rig == "stereo" else None
     model = BAModel(camera_spec(obs), right, pose_prior(robot_pose_sigma))
     outcome, model, ddiag = fit_model(

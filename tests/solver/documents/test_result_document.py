@@ -14,10 +14,19 @@ from fastapi.testclient import TestClient
 from service.app import create_app
 from service.config import Settings
 from sim_backend.stereo_rig import seed001_scene
-from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
-from solver.documents.observations import parse_observations
+from sim_backend.synthetic import (
+    random_hand_eye,
+    seed000_affine_camera,
+    seed000_pinhole_camera,
+    seed000_scene,
+    simulate,
+    single_axis_poses,
+)
+from solver.documents.observations import ObservationError, parse_observations
+from solver.documents.reasons import POSE_UNITS, WHAT_TO_DO
 from solver.documents.result import (
     RESULT_SCHEMA,
+    VERDICTS,
     ResultError,
     check_result,
     decode_result,
@@ -138,3 +147,50 @@ def test_the_api_serves_a_stored_result_unchanged(results, tmp_path) -> None:
             )
             assert detail.status_code == 200, detail.text
             assert detail.json()["result"] == result
+
+
+# --------------------------------------------------------------------------- reasons (issue 16)
+
+
+def test_every_refusal_carries_reasons_an_operator_can_act_on() -> None:
+    """Before: a failed solve printed only its verdict (``degenerate_motion``)."""
+    for verdict in VERDICTS:
+        doc = make_result("refine", verdict, [], {})
+        if verdict == "ok":
+            assert doc["reasons"] == []
+            continue
+        assert len(doc["reasons"]) >= 2, verdict
+        assert WHAT_TO_DO[verdict] in doc["reasons"], verdict
+        assert all(isinstance(r, str) and r for r in doc["reasons"])
+
+
+def test_a_single_axis_plan_is_refused_with_its_axis_spread_and_the_pose_units() -> None:
+    rng = np.random.default_rng(10)
+    points = rng.uniform(-0.1, 0.1, (40, 3)) + [0.5, 0.0, 0.0]
+    start = np.eye(4)
+    start[:3, 3] = [0.0, 0.0, 0.05]
+    T = single_axis_poses(start, rng.normal(size=3), points.mean(axis=0), np.linspace(-25, 25, 8))
+    doc, _ = simulate(rng, points, T, random_hand_eye(rng), seed000_affine_camera(rng), 0.5)
+    result = solve(parse_observations(doc), "affine")
+    assert result["verdict"] == "degenerate_motion"
+    spread = result["diagnostics"]["motions"]["max_axis_angle_deg"]
+    assert f"the motions' rotation axes spread over only {spread:.1f} deg" in result["reasons"]
+    assert WHAT_TO_DO["degenerate_motion"] in result["reasons"]
+    assert POSE_UNITS in result["reasons"]  # no unit mistake seen: the reminder
+
+
+def test_poses_in_millimetres_or_degrees_get_the_hint() -> None:
+    """Before: poses in mm or degrees were refused (or solved) with no hint."""
+    poses = [[400.0, -100.0, 350.0, 0.1, 0.2, 0.3], [420.0, -90.0, 360.0, 0.2, 0.1, 0.3]]
+    mm = make_result("affine", "degenerate_motion", [], {}, tcp_poses=poses)
+    assert any("millimetres" in r for r in mm["reasons"]) and POSE_UNITS not in mm["reasons"]
+    degrees = [[0.4, -0.1, 0.35, 10.0, 20.0, 30.0], [0.4, -0.1, 0.36, 12.0, 20.0, 30.0]]
+    deg = make_result("refine", "not_converged", [], {"tcp_poses": degrees})
+    assert any("degrees" in r for r in deg["reasons"])
+    # the observation loader's refusal of a pose a thousand times too far says so too
+    mono, _ = seed000_scene(np.random.default_rng(0), camera=seed000_pinhole_camera(), n_views=4)
+    pose = mono["views"][0]["tcp_pose"]
+    mono["views"][0]["tcp_pose"] = [1000 * v for v in pose[:3]] + list(pose[3:])
+    assert max(abs(v) for v in mono["views"][0]["tcp_pose"][:3]) > 100
+    with pytest.raises(ObservationError, match="millimetres"):
+        parse_observations(mono)
