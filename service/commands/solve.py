@@ -68,5 +68,5 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(result, indent=2))
     else:
-        print(summarise(result))
+        print(summarise(result, obs))
     return EXIT_OK if result["verdict"] == "ok" else EXIT_VERDICT

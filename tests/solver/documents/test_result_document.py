@@ -166,7 +166,7 @@ def test_every_refusal_carries_reasons_an_operator_can_act_on() -> None:
 
 def test_a_single_axis_plan_is_refused_with_its_axis_spread_and_the_pose_units() -> None:
     rng = np.random.default_rng(10)
-    points = rng.uniform(-0.1, 0.1, (40, 3)) + [0.5, 0.0, 0.0]
+    points = rng.uniform(-0.1, 0.1, (40, 3)) + np.array([0.5, 0.0, 0.0])
     start = np.eye(4)
     start[:3, 3] = [0.0, 0.0, 0.05]
     T = single_axis_poses(start, rng.normal(size=3), points.mean(axis=0), np.linspace(-25, 25, 8))
