@@ -358,15 +358,28 @@ def _fit_section(result: dict[str, Any], epipolar_px: float | None) -> Section:
     return Section("fit", "fit (how well the result explains the images)", rows)
 
 
-def epipolar_rms(est: Estimates, observations: Any) -> float | None:
-    """Sampson RMS (px) of the stereo matches in ``observations`` against the
-    fundamental matrix of a refined rig, ``F = K_r^-T [t]x R K_l^-1`` (points
-    undistorted first); ``None`` without a refined rig or observations."""
+def _residual_views(result: dict[str, Any]) -> list[tuple[dict[str, Any], dict[str, Any]]]:
+    """``(points, points_right)`` per view from the residual sample a refined result
+    carries (each observation with its view and track)."""
+    res = (result.get("diagnostics") or {}).get("residuals") or {}
+    views: dict[int, tuple[dict[str, Any], dict[str, Any]]] = {}
+    for v in res.get("views") or []:
+        pair = views.setdefault(v["view"], ({}, {}))
+        side = pair[1] if v.get("camera") == "right" else pair[0]
+        side.update(zip(v.get("tracks") or [], v.get("uv") or [], strict=False))
+    return list(views.values())
+
+
+def epipolar_rms(est: Estimates, result: dict[str, Any], observations: Any) -> float | None:
+    """Sampson RMS (px) of the stereo matches (those of ``observations``, else of the
+    result's residual sample) against the fundamental matrix of a refined rig,
+    ``F = K_r^-T [t]x R K_l^-1`` (points undistorted first); ``None`` without a
+    refined rig."""
     rl, cams = est.right_left, est.cameras
     if rl is None or rl.t is None or not est.stereo:
         return None
     left, right = [], []
-    for points, pr in _views(observations):
+    for points, pr in _views(observations) or _residual_views(result):
         for track, uv in points.items():
             if track in pr:
                 left.append(uv)
@@ -563,7 +576,7 @@ def present(result: dict[str, Any], observations: Any = None) -> Presentation:
         sections.append(_right_left_section(est.right_left))
     if est.target_pose is not None:
         sections.append(_target_section(est.target_pose))
-    sections.append(_fit_section(result, epipolar_rms(est, observations)))
+    sections.append(_fit_section(result, epipolar_rms(est, result, observations)))
     warnings = [
         WarningLine(w, WARNING_TEXT.get(w, w.replace("_", " "))) for w in result["warnings"]
     ]

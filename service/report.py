@@ -4,8 +4,9 @@
 (matplotlib's Agg canvas, no pyplot state) for a ``motioncal.result/1``
 document:
 
-- the verdict, its warnings and the diagnostics behind it;
-- the parameters with their 1-sigma uncertainty;
+- the verdict, its reasons, its warnings and the diagnostics behind it;
+- the parameters (:mod:`service.presentation`: each with its frame, unit,
+  1-sigma and status; the hand-eye both ways round);
 - residual histogram and per-view reprojection RMS;
 - the residual vectors over the image;
 - the reconstructed points and the camera poses in 3-D, from two sides;
@@ -28,7 +29,7 @@ from __future__ import annotations
 
 import html
 import json
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -37,14 +38,8 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy.spatial.transform import Rotation
 
-from solver.documents.result import (
-    AffineCamera,
-    Camera,
-    Estimates,
-    ResultError,
-    Rigid,
-    decode_result,
-)
+from service.presentation import Presentation, format_sigma, format_value, present
+from solver.documents.result import Estimates, ResultError, decode_result
 from solver.poses import pose_to_matrix
 
 
@@ -72,61 +67,17 @@ def _decode(result: Any) -> Estimates:
         raise ReportError(str(exc)) from None
 
 
-def _row(group: str, name: str, value: Any, sigma: Any, unit: str) -> dict[str, Any]:
-    return {"group": group, "name": name, "value": value, "sigma": sigma, "unit": unit}
-
-
-def _camera_rows(group: str, cam: Camera) -> list[dict[str, Any]]:
-    """``fx, fy, cx, cy, skew`` (px) and the distortion coefficients, with their 1-sigma."""
+def _parameters(result: dict[str, Any]) -> tuple[list[dict[str, Any]], Presentation]:
+    """Rows ``{group, title, name, value, sigma, unit, status, note}`` of every estimate
+    (:func:`service.presentation.present`), the fit left out (shown apart)."""
+    presentation = present(result)
     rows = [
-        _row(group, name, getattr(cam, name), cam.sigma.get(name), "px")
-        for name in ("fx", "fy", "cx", "cy", "skew")
+        {"group": s.key, "title": s.title, **asdict(r)}
+        for s in presentation.sections
+        if s.key != "fit"
+        for r in s.rows
     ]
-    rows += [_row(group, n, v, cam.dist_sigma.get(n), "") for n, v in cam.dist_terms()]
-    return rows
-
-
-def _affine_rows(affine: AffineCamera) -> list[dict[str, Any]]:
-    return [
-        _row("affine camera", name, getattr(affine, name), None, "")
-        for name in ("k", "aspect_ratio", "skew")
-    ]
-
-
-def _rigid_rows(group: str, rigid: Rigid) -> list[dict[str, Any]]:
-    """The rotation vector (deg) and the translation (mm), with their 1-sigma."""
-    rv = np.degrees(Rotation.from_matrix(rigid.R).as_rotvec())
-    axes_sigma = rigid.sigma_axes_deg or [None] * 3
-    rows = [
-        _row(group, f"rotvec {a}", float(v), s, "deg")
-        for a, v, s in zip("xyz", rv, axes_sigma, strict=True)
-    ]
-    if rigid.sigma_rotation_deg is not None:
-        rows.append(_row(group, "rotation (RMS 1-sigma)", None, rigid.sigma_rotation_deg, "deg"))
-    if rigid.t is not None:
-        t_sigma = rigid.sigma_t_m or [None] * 3
-        rows += [
-            _row(group, f"t {a}", 1000 * float(v), None if s is None else 1000 * s, "mm")
-            for a, v, s in zip("xyz", rigid.t, t_sigma, strict=True)
-        ]
-    return rows
-
-
-def _parameters(est: Estimates) -> list[dict[str, Any]]:
-    """Rows ``{group, name, value, sigma, unit}`` of every estimate with its uncertainty."""
-    rows: list[dict[str, Any]] = []
-    for name, cam in est.cameras.items():
-        rows += _camera_rows(f"{name} camera" if est.stereo else "camera", cam)
-    if est.affine is not None:
-        rows += _affine_rows(est.affine)
-    for group, rigid in (
-        ("hand-eye (T_camera_tcp)", est.hand_eye),
-        ("right from left (T_right_left)", est.right_left),
-        ("target pose (T_base_target)", est.target_pose),
-    ):
-        if rigid is not None:
-            rows += _rigid_rows(group, rigid)
-    return rows
+    return rows, presentation
 
 
 def _residuals(result: dict[str, Any]) -> dict[str, Any] | None:
@@ -177,14 +128,18 @@ def motion_axes(tcp_poses: list[list[float]]) -> list[dict[str, Any]]:
 
 def report_numbers(result: dict[str, Any]) -> dict[str, Any]:
     """Every number the page shows, as plain JSON."""
-    est = _decode(result)
+    _decode(result)
     d = result.get("diagnostics") or {}
     res = _residuals(result)
+    parameters, presentation = _parameters(result)
+    fit = presentation.section("fit")
     numbers: dict[str, Any] = {
         "method": result.get("method"),
         "verdict": result.get("verdict"),
-        "warnings": list(result.get("warnings") or []),
-        "parameters": _parameters(est),
+        "reasons": presentation.reasons,
+        "warnings": [asdict(w) for w in presentation.warnings],
+        "parameters": parameters,
+        "fit": [asdict(r) for r in fit.rows] if fit else [],
         "reprojection_rms_px": d.get("reprojection_rms_px"),
         "per_view_rms_px": d.get("per_view_rms_px"),
         "per_view_rms_px_right": d.get("per_view_rms_px_right"),
@@ -419,19 +374,54 @@ def _header(*names: str) -> str:
 
 
 def _parameter_table(rows: list[dict[str, Any]]) -> str:
+    """One table per frame, its title saying which; value and 1-sigma in the unit shown."""
     if not rows:
         return "<p>No estimates: the verdict is not <code>ok</code>.</p>"
-    out = [
-        "<table><tr><th>group</th><th>parameter</th><th>value</th><th>1-sigma</th><th>unit</th></tr>"
-    ]
+    out, group = [], None
     for r in rows:
+        if r["group"] != group:
+            if group is not None:
+                out.append("</table>")
+            group = r["group"]
+            out.append(
+                f"<h3>{html.escape(r['title'])}</h3><table class=params data-group='{group}'>"
+                + _header("parameter", "value", "1-sigma", "unit", "status")
+            )
+        unit = "" if r["unit"] == "-" else r["unit"]
+        note = f" <span class=note>{html.escape(r['note'])}</span>" if r["note"] else ""
         out.append(
-            f"<tr><td>{html.escape(r['group'])}</td><td>{html.escape(r['name'])}</td>"
-            f"<td class=num>{_fmt(r['value'], 7)}</td><td class=num>{_fmt(r['sigma'], 3)}</td>"
-            f"<td>{html.escape(r['unit'])}</td></tr>"
+            f"<tr><td>{html.escape(r['name'])}</td>"
+            f"<td class=num>{html.escape(format_value(r['value'], r['unit']))}</td>"
+            f"<td class=num>{html.escape(format_sigma(r['sigma']))}</td>"
+            f"<td>{html.escape(unit)}</td><td>{html.escape(r['status'])}{note}</td></tr>"
         )
     out.append("</table>")
     return "\n".join(out)
+
+
+def _fit_table(rows: list[dict[str, Any]]) -> str:
+    body = [
+        f"<tr><td>{html.escape(r['name'])}</td>"
+        f"<td class=num>{html.escape(format_value(r['value'], r['unit']))}</td>"
+        f"<td>{'' if r['unit'] == '-' else html.escape(r['unit'])}</td></tr>"
+        for r in rows
+    ]
+    return "<table class=small>" + "\n".join(body) + "</table>" if body else ""
+
+
+def _verdict_block(numbers: dict[str, Any]) -> str:
+    """The reasons of a refusal and every warning, each in a sentence."""
+    parts = []
+    if numbers["reasons"]:
+        items = "".join(f"<li>{html.escape(r)}</li>" for r in numbers["reasons"])
+        parts.append(f"<p><b>Why:</b></p><ul class=reasons>{items}</ul>")
+    if numbers["warnings"]:
+        items = "".join(
+            f"<li><code>{html.escape(w['code'])}</code>: {html.escape(w['message'])}</li>"
+            for w in numbers["warnings"]
+        )
+        parts.append(f"<p><b>Warnings:</b></p><ul class=warnings>{items}</ul>")
+    return "\n".join(parts)
 
 
 def _key_diagnostics(d: dict[str, Any]) -> str:
@@ -518,6 +508,7 @@ h1 { margin-bottom: 0.2em; }
 table { border-collapse: collapse; margin: 0.6em 0; }
 td, th { border: 1px solid #ccc; padding: 2px 8px; }
 th { background: #f2f2f2; } td.num { text-align: right; font-family: monospace; }
+.note { color: #666; font-size: 0.9em; } h3 { font-size: 1em; margin: 1em 0 0.2em; }
 table.small { font-size: 0.85em; display: inline-table; vertical-align: top; margin-right: 2em; }
 img { max-width: 100%; border: 1px solid #ddd; margin: 0.4em 0; } pre { font-size: 0.8em; }
 """
@@ -538,6 +529,7 @@ def build_report(result: dict[str, Any], out_dir: str | Path, title: str | None 
     d = result.get("diagnostics") or {}
     verdict = str(result.get("verdict"))
     warnings = ", ".join(html.escape(w) for w in result.get("warnings") or []) or "none"
+    numbers = report.numbers
     parts = [
         "<!doctype html><html><head><meta charset=utf-8>",
         f"<title>{html.escape(title or 'motioncal report')}</title>",
@@ -546,8 +538,11 @@ def build_report(result: dict[str, Any], out_dir: str | Path, title: str | None 
         f"<p>method <b>{html.escape(str(result.get('method')))}</b> &nbsp; verdict "
         f"<span class='verdict {'ok' if verdict == 'ok' else 'bad'}'>{html.escape(verdict)}</span>"
         f" &nbsp; warnings: {warnings}</p>",
+        _verdict_block(numbers),
         "<h2>Parameters and their uncertainty</h2>",
-        _parameter_table(report.numbers["parameters"]),
+        _parameter_table(numbers["parameters"]),
+        "<h2>Fit</h2>",
+        _fit_table(numbers["fit"]),
         "<h2>Verdict and diagnostics</h2>",
         _key_diagnostics(d),
     ]

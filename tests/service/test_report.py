@@ -77,13 +77,31 @@ def test_the_numbers_shown_are_the_results(refined, tmp_path) -> None:
     for name in ("fx", "fy", "cx", "cy"):
         row = params[("camera", name)]
         assert row["value"] == intr[name] and row["sigma"] == intr["uncertainty"][name]
-        assert f"{intr[name]:.7g}" in page
+        assert row["unit"] == "px" and row["status"] == "estimated"
+        assert f"{intr[name]:.2f}" in page
     he = refined["hand_eye"]
-    rv = np.degrees(Rotation.from_matrix(np.array(he["R_camera_tcp"])).as_rotvec())
-    group = "hand-eye (T_camera_tcp)"
-    assert params[(group, "rotvec x")]["value"] == pytest.approx(rv[0], abs=1e-12)
-    assert params[(group, "t z")]["value"] == pytest.approx(1000 * he["t_camera_tcp"][2], abs=1e-12)
-    assert params[(group, "rotation (RMS 1-sigma)")]["sigma"] == he["uncertainty"]["rotation_deg"]
+    R = np.array(he["R_camera_tcp"])
+    rv = np.degrees(Rotation.from_matrix(R).as_rotvec())
+    group = "camera_tcp"
+    assert params[(group, "rotation vector x")]["value"] == pytest.approx(rv[0], abs=1e-12)
+    assert params[(group, "z")]["value"] == pytest.approx(1000 * he["t_camera_tcp"][2], abs=1e-12)
+    assert params[(group, "z")]["sigma"] == pytest.approx(
+        1000 * he["uncertainty"]["t_camera_tcp_m"][2], rel=1e-12
+    )
+    assert params[(group, "rotation angle")]["sigma"] == he["uncertainty"]["rotation_deg"]
+    # the camera's pose in the TCP frame, the other way round, in mm and deg
+    xyz = -R.T @ np.array(he["t_camera_tcp"])
+    for axis, value in zip("xyz", xyz, strict=True):
+        row = params[("tcp_camera", axis)]
+        assert row["value"] == pytest.approx(1000 * value, abs=1e-9) and row["unit"] == "mm"
+        assert row["sigma"] > 0
+    yaw = np.degrees(Rotation.from_matrix(R.T).as_euler("xyz"))[2]
+    assert params[("tcp_camera", "yaw")]["value"] == pytest.approx(yaw, abs=1e-9)
+    assert "T_tcp_camera" in page and "T_camera_tcp" in page
+    # distortion the model selection left out is marked fixed, not shown as an estimate
+    for name in ("k1", "k2", "p1", "p2", "k3"):
+        if name not in intr["estimated"]:
+            assert params[("camera", name)]["status"] == "fixed"
     assert numbers["per_view_rms_px"] == d["per_view_rms_px"]
     # the residual vectors the plots draw reproduce the result's reprojection RMS
     assert numbers["residuals"]["stride"] == 1
@@ -115,6 +133,8 @@ def test_a_refusal_is_reported_with_its_diagnostics(tmp_path) -> None:
     report = build_report(result, tmp_path)
     page = report.html.read_text()
     assert "degenerate_motion" in page
+    assert report.numbers["reasons"] == result["reasons"] and result["reasons"]
+    assert "Why:" in page and result["reasons"][-1] in page.replace("&#x27;", "'")
     assert {"residuals", "residual_vectors", "scene"} <= set(report.skipped)
     assert "Not shown" in page
     # the robot motions are in the result even so: no rotation at all, which is why
@@ -129,7 +149,8 @@ def test_a_stereo_closed_form_result_shows_both_cameras(tmp_path) -> None:
     result = solve(parse_observations(doc), "stereo")
     numbers = build_report(result, tmp_path).numbers
     groups = {p["group"] for p in numbers["parameters"]}
-    assert {"left camera", "right camera"} <= groups
+    assert {"left_camera", "right_camera"} <= groups
+    assert any(r["name"] == "epipolar RMS" and r["unit"] == "px" for r in numbers["fit"])
 
 
 def test_bad_input_is_refused_with_a_message(tmp_path, capsys) -> None:
@@ -139,3 +160,26 @@ def test_bad_input_is_refused_with_a_message(tmp_path, capsys) -> None:
     assert "motioncal.result/1" in capsys.readouterr().err
     path.write_text("{not json")
     assert cli_main(["report", str(path), "--out", str(tmp_path / "r")]) == 2
+
+
+def test_a_refined_stereo_result_shows_both_cameras_the_pair_and_the_epipolar_rms(tmp_path) -> None:
+    """Issue 15: a stereo rig renders like a mono one: both cameras' K and distortion
+    with 1-sigma, T_right_left with the baseline in mm, the left camera's hand-eye,
+    the epipolar RMS."""
+    doc, _ = seed001_scene(np.random.default_rng(12), "general", noise_px=0.2)
+    result = json.loads(json.dumps(solve(parse_observations(doc), "refine")))
+    assert result["verdict"] == "ok"
+    report = build_report(result, tmp_path)
+    params = {(p["group"], p["name"]): p for p in report.numbers["parameters"]}
+    for cam, intr in (("left", result["intrinsics"]), ("right", result["intrinsics"]["right"])):
+        row = params[(f"{cam}_camera", "fx")]
+        assert row["value"] == intr["fx"] and row["sigma"] == intr["uncertainty"]["fx"] > 0
+    rl = result["hand_eye"]["right_left"]
+    baseline = params[("right_left", "baseline |t|")]
+    assert baseline["value"] == pytest.approx(1000 * np.linalg.norm(rl["t_right_left"]))
+    assert baseline["unit"] == "mm" and baseline["sigma"] > 0
+    assert ("camera_tcp", "x") in params and ("tcp_camera", "roll") in params
+    fit = {r["name"]: r for r in report.numbers["fit"]}
+    assert 0 < fit["epipolar RMS"]["value"] < 1.0  # 0.2 px of noise
+    page = report.html.read_text()
+    assert "hand-eye of the left camera" in page and "T_right_left" in page
