@@ -172,6 +172,8 @@ def create_app(
         "observations, plan views, run and follow calibration routines, export results.",
         lifespan=lifespan,
         max_body_size=settings.max_body_bytes,
+        docs_url=None,  # served from local files by service.api.web (no CDN)
+        redoc_url=None,
     )
     for router in ROUTERS:
         app.include_router(router)

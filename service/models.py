@@ -113,10 +113,17 @@ class JobSummary(BaseModel):
     progress: dict[str, Any] | None
     verdict: str | None
     error: str | None
+    method: str | None = Field(None, description="the method asked for")
+    views: int | None = Field(None, description="the views planned or given")
 
     @classmethod
     def of(cls, job: JobRecord, **extra: Any) -> Any:
+        request = job.request or {}
+        planned = (job.plan or {}).get("poses") or request.get("poses")
+        views = len(planned) if planned else (request.get("plan") or {}).get("n_views")
         return cls(
+            method=request.get("method"),
+            views=views,
             id=job.id,
             state=job.state,
             robot=job.robot,

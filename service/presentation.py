@@ -43,6 +43,7 @@ import numpy as np
 from scipy.spatial import ConvexHull, QhullError
 from scipy.spatial.transform import Rotation
 
+from planner.kinematics import get_model
 from service.exports import joint_origin
 from solver.documents.result import Camera, Estimates, Rigid, decode_result
 
@@ -618,3 +619,63 @@ __all__ = [
     "format_value",
     "present",
 ]
+
+
+# --------------------------------------------------------------------------- a plan
+
+
+def present_plan(plan: dict[str, Any], robot_model: str | None = None) -> dict[str, Any]:
+    """A plan document (``poses``, ``verdict``, ``reasons``, ``predicted``) in the terms
+    an operator decides on: the predicted accuracy, the motion time, and how close
+    the poses come to the arm's reach and joint limits (``robot_model``'s,
+    :mod:`planner.kinematics`). The solver internals stay in ``predicted``."""
+    p = plan.get("predicted") or {}
+    rows = [Row("views", len(plan.get("poses") or []), "-", None, "measured")]
+    for key, name in (
+        ("rotation_error_deg", "predicted hand-eye rotation error (median)"),
+        ("rotation_error_p90_deg", "predicted hand-eye rotation error (90 %)"),
+        ("perspective_bias_deg", "predicted affine bias (perspective)"),
+    ):
+        if p.get(key) is not None:
+            rows.append(Row(name, p[key], "deg"))
+    if p.get("noise_px") is not None:
+        rows.append(Row("for a pixel noise of", p["noise_px"], "px", None, "fixed"))
+    if p.get("motion_time_s") is not None:
+        rows.append(Row("motion time", p["motion_time_s"], "s", None, "estimated"))
+    if p.get("travel_m") is not None:
+        rows.append(Row("travel", 1000 * p["travel_m"], "mm", None, "estimated"))
+    rows += _reach_rows(plan, robot_model)
+    section = Section("plan", "the plan in operator terms", rows)
+    return {
+        "verdict": plan.get("verdict"),
+        "reasons": list(plan.get("reasons") or []),
+        "sections": [asdict(section)],
+    }
+
+
+def _reach_rows(plan: dict[str, Any], robot_model: str | None) -> list[Row]:
+    """The smallest margin to the arm's reach (mm) and to a joint limit (deg)."""
+    try:
+        model = get_model(robot_model or "")
+    except KeyError:
+        return []
+    rows = []
+    poses = np.asarray(plan.get("poses") or [], float).reshape(-1, 6)
+    if len(poses):
+        shoulder = np.array([0.0, 0.0, model.d[0]])
+        margin = model.reach - np.linalg.norm(poses[:, :3] - shoulder, axis=1)
+        i = int(np.argmin(margin))
+        rows.append(
+            Row("closest to the arm's reach", 1000 * float(margin[i]), "mm", None, "estimated",
+                f"view {i + 1}, {model.name} reach {1000 * model.reach:.0f} mm")
+        )  # fmt: skip
+    joints = (plan.get("predicted") or {}).get("joint_positions")
+    if joints:
+        q = np.asarray(joints, float)
+        to_limit = np.minimum(q - np.array(model.q_min), np.array(model.q_max) - q)
+        i, j = np.unravel_index(int(np.argmin(to_limit)), to_limit.shape)
+        rows.append(
+            Row("closest to a joint limit", float(np.degrees(to_limit[i, j])), "deg", None,
+                "estimated", f"view {i + 1}, joint {j + 1}")
+        )  # fmt: skip
+    return rows

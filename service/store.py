@@ -164,6 +164,10 @@ class Store(Protocol):
 
     def get_result(self, job_id: str) -> dict[str, Any] | None: ...
 
+    def delete_job(self, job_id: str) -> bool:
+        """Forget a job with its events and documents; whether it existed."""
+        ...
+
     def mark_interrupted(self) -> list[str]:
         """Every ``queued``/``running`` job becomes ``interrupted``; their ids."""
         ...
@@ -321,6 +325,10 @@ class SqliteStore:
 
     def get_result(self, job_id: str) -> dict[str, Any] | None:
         return self._get_doc("results", job_id)
+
+    def delete_job(self, job_id: str) -> bool:
+        # events, observations and results go with it (ON DELETE CASCADE)
+        return self._execute("DELETE FROM jobs WHERE id = ?", (job_id,)).rowcount > 0
 
     # ----------------------------------------------------------------- lifecycle
 

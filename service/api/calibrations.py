@@ -8,6 +8,7 @@ a 409 (the store's unique index decides, atomically).
 from __future__ import annotations
 
 import asyncio
+import shutil
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
 
@@ -141,6 +142,21 @@ def cancel_calibration(job: JobDep, services: ServicesDep) -> JobSummary:
         raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} is {job.state}")
     services.store.append_event(job.id, {"type": "cancel_requested"})
     return JobSummary.of(services.store.get_job(job.id))
+
+
+@router.delete(
+    "/{job_id}",
+    status_code=status.HTTP_204_NO_CONTENT,
+    dependencies=write,
+    responses={409: {"model": ErrorBody, "description": "the job is still active"}},
+)
+def delete_calibration(job: JobDep, services: ServicesDep) -> Response:
+    """Forget a finished job: its record, events, documents and its directory."""
+    if job.active:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} is {job.state}")
+    services.store.delete_job(job.id)
+    shutil.rmtree(services.jobs.job_dir(job.id), ignore_errors=True)
+    return Response(status_code=status.HTTP_204_NO_CONTENT)
 
 
 @router.get(

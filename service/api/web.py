@@ -3,7 +3,17 @@
 The page is static (``service/web/``: HTML, CSS and a little JavaScript, no
 build step) and carries no data, so it is served without a token; everything
 it shows comes from the ``/v1`` API with the token the operator types in,
-which the page keeps in the tab's memory only.
+which the page keeps for the browser tab's session (``sessionStorage``).
+
+``GET /docs`` serves the API's documentation with no request leaving the
+machine (a robot cell's network is usually offline): Swagger UI from the
+``swagger-ui-bundle`` package's files when it is installed, else the page's own
+reader of ``/openapi.json`` (``service/web/docs.html``).
+
+``GET /v1/calibrations/{id}/presentation`` gives the job's result as
+:mod:`service.presentation` shows it (every estimate with its frame, unit,
+1-sigma and status; the warnings; the reasons of a refusal) and its plan in
+operator terms, so that the page, the CLI and the report show the same rows.
 
 ``GET /v1/calibrations/{id}/frames/{index}`` serves a grabbed frame as PNG
 (optionally scaled down for a thumbnail); ``GET /v1/calibrations/{id}/report``
@@ -20,16 +30,25 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, status
 from fastapi import Path as PathParam
+from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, Response
 
 from service.api.deps import JobDep, ServicesDep
 from service.auth import require_read
 from service.media import REPORT_MEDIA, MediaError, frame_png, job_report, report_file
 from service.models import ErrorBody
+from service.presentation import present, present_plan
 from service.report import ReportError
+from solver.documents.result import ResultError
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
-ASSETS = {"style.css": "text/css", "app.js": "text/javascript"}
+ASSETS = {"style.css": "text/css", "app.js": "text/javascript", "docs.js": "text/javascript"}
+SWAGGER_ASSETS = {
+    "swagger-ui-bundle.js": "text/javascript",
+    "swagger-ui.css": "text/css",
+    "favicon-32x32.png": "image/png",
+}
+"""The files of Swagger UI that ``/docs`` loads, from the ``swagger-ui-bundle`` package."""
 
 page_router = APIRouter(include_in_schema=False)
 media_router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
@@ -46,6 +65,61 @@ def page_asset(name: str) -> FileResponse:
     if name not in ASSETS:
         raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no asset {name!r}")
     return FileResponse(WEB_DIR / name, media_type=ASSETS[name])
+
+
+def swagger_ui_dir() -> Path | None:
+    """Where the ``swagger-ui-bundle`` package keeps Swagger UI, if it is installed."""
+    try:
+        import swagger_ui_bundle  # type: ignore[import-not-found]
+    except ImportError:
+        return None
+    where = getattr(swagger_ui_bundle, "swagger_ui_path", None)
+    if where is None:
+        return None
+    path = Path(where)
+    return path if (path / "swagger-ui-bundle.js").is_file() else None
+
+
+@page_router.get("/docs", response_class=HTMLResponse)
+def api_docs() -> HTMLResponse:
+    """The API documentation, every file served from here (no CDN)."""
+    if swagger_ui_dir() is None:
+        return HTMLResponse((WEB_DIR / "docs.html").read_text(encoding="utf-8"))
+    return get_swagger_ui_html(
+        openapi_url="/openapi.json",
+        title="motioncal API",
+        swagger_js_url="/docs/assets/swagger-ui-bundle.js",
+        swagger_css_url="/docs/assets/swagger-ui.css",
+        swagger_favicon_url="/docs/assets/favicon-32x32.png",
+    )
+
+
+@page_router.get("/docs/assets/{name}")
+def docs_asset(name: str) -> FileResponse:
+    bundle = swagger_ui_dir()
+    if bundle is None or name not in SWAGGER_ASSETS or not (bundle / name).is_file():
+        raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no docs asset {name!r}")
+    return FileResponse(bundle / name, media_type=SWAGGER_ASSETS[name])
+
+
+@media_router.get(
+    "/{job_id}/presentation",
+    dependencies=read,
+    responses={409: {"model": ErrorBody, "description": "the stored result is malformed"}},
+)
+def get_presentation(job: JobDep, services: ServicesDep) -> dict[str, Any]:
+    """The job's result and plan as the operator reads them (:mod:`service.presentation`):
+    ``result`` (null until there is one) and ``plan`` (null without one)."""
+    result = services.store.get_result(job.id)
+    robot = services.settings.robot(job.robot) if job.robot else None
+    try:
+        shown = None if result is None else present(result, services.store.get_observations(job.id))
+    except ResultError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    return {
+        "result": None if shown is None else shown.as_json(),
+        "plan": None if not job.plan else present_plan(job.plan, robot and robot.model),
+    }
 
 
 @media_router.get(
