@@ -1,9 +1,27 @@
 // motioncal operator page: plan, watch and judge a calibration. Plain JavaScript, no build.
-// Talks only to the service's /v1 API. The token lives in this tab's memory, nowhere else.
+// Talks only to the service's /v1 API. The token is kept for this tab's session
+// (sessionStorage: gone when the tab closes), nowhere else.
 "use strict";
 
-const state = { token: null, job: null, lastFrame: null, history: [], abort: null };
+const TOKEN_KEY = "motioncal.token";
+const state = { token: sessionStorage.getItem(TOKEN_KEY), job: null, lastFrame: null, history: [], abort: null };
 const $ = (id) => document.getElementById(id);
+
+// An error shown next to the action that caused it; one the token caused is marked so
+// that it is cleared once a valid token is in use.
+function showError(id, err) {
+  const el = $(id);
+  el.textContent = err ? err.message || String(err) : "";
+  if (err && err.auth) el.dataset.auth = "1";
+  else delete el.dataset.auth;
+}
+
+function clearAuthErrors() {
+  for (const el of document.querySelectorAll("[data-auth='1']")) {
+    el.textContent = "";
+    delete el.dataset.auth;
+  }
+}
 
 // ----------------------------------------------------------------------------- HTTP
 
@@ -19,7 +37,9 @@ async function api(method, path, body) {
   const resp = await fetch(path, init);
   if (resp.status === 401 || resp.status === 403) {
     $("token-state").textContent = state.token ? "token refused" : "token needed";
-    throw new Error(`${method} ${path}: the service wants a valid token (${resp.status})`);
+    const err = new Error(`${method} ${path}: the service wants a valid token (${resp.status})`);
+    err.auth = true;
+    throw err;
   }
   const text = await resp.text();
   let data = null;
@@ -68,6 +88,7 @@ async function streamEvents(jobId, onEvent, signal) {
 
 // ----------------------------------------------------------------------------- numbers
 
+const esc = (s) => String(s ?? "").replace(/[&<>"']/g, (c) => ({ "&": "&amp;", "<": "&lt;", ">": "&gt;", '"': "&quot;", "'": "&#39;" })[c]);
 const fmt = (x, digits = 4) => (typeof x === "number" && isFinite(x) ? x.toPrecision(digits) : "—");
 const fmtArray = (a, digits = 4) => (Array.isArray(a) ? `[${a.map((v) => fmtArray(v, digits)).join(", ")}]` : fmt(a, digits));
 
@@ -128,8 +149,11 @@ async function loadDevices() {
       }
     }
     $("service-state").textContent = "connected";
+    if (state.token) $("token-state").textContent = "in use (this tab's session)";
+    clearAuthErrors();
   } catch (err) {
-    rows.innerHTML = `<tr><td colspan="5" class="error">${err.message}</td></tr>`;
+    rows.innerHTML = `<tr><td colspan="5" class="error" ${err.auth ? "data-auth='1'" : ""}>${esc(err.message)}</td></tr>`;
+    if (err.auth) showError("token-error", err);
   }
 }
 
@@ -155,22 +179,23 @@ async function waitForJob(id) {
 }
 
 async function planDryRun() {
-  $("plan-error").textContent = "";
+  showError("plan-error", null);
   $("plan-button").disabled = true;
   try {
     const started = await api("POST", "/v1/calibrations", calibrationRequest(true));
     const job = await waitForJob(started.id);
     if (!job.plan) throw new Error(job.error || `the dry run ended ${job.state} without a plan`);
-    showPlan(job.plan, job);
+    await showPlan(job.plan, job);
     loadHistory();
   } catch (err) {
-    $("plan-error").textContent = err.message;
+    showError("plan-error", err);
   } finally {
     $("plan-button").disabled = false;
   }
 }
 
-function showPlan(plan, job) {
+// The plan in operator terms (the service's presentation of it), the internals behind "details".
+async function showPlan(plan, job, jobId) {
   $("plan-out").hidden = false;
   badge($("plan-verdict"), plan.verdict);
   const reasons = $("plan-reasons");
@@ -182,6 +207,18 @@ function showPlan(plan, job) {
     const li = document.createElement("li");
     li.textContent = r;
     reasons.appendChild(li);
+  }
+  const id = job ? job.id : jobId;
+  $("plan-summary").innerHTML = "";
+  if (id) {
+    try {
+      const shown = await api("GET", `/v1/calibrations/${id}/presentation`);
+      if (shown.plan) $("plan-summary").innerHTML = shown.plan.sections[0].rows.map((r) =>
+        `<tr><th>${esc(r.name)}</th><td class="num">${fmtValue(r.value, r.unit)}</td><td>${r.unit === "-" ? "" : esc(r.unit)}</td>` +
+        `<td class="muted">${esc(r.note)}</td></tr>`).join("");
+    } catch (err) {
+      showError("plan-error", err);
+    }
   }
   const table = $("plan-predicted");
   table.innerHTML = `<tr><th>poses</th><td class="num">${plan.poses.length}</td></tr>`;
@@ -247,7 +284,7 @@ function log(line) {
 }
 
 async function startRun() {
-  $("run-error").textContent = "";
+  showError("run-error", null);
   $("event-log").innerHTML = "";
   $("start-button").disabled = true;
   try {
@@ -260,7 +297,7 @@ async function startRun() {
     const done = await api("GET", `/v1/calibrations/${job.id}`);
     finishRun(done);
   } catch (err) {
-    if (err.name !== "AbortError") $("run-error").textContent = err.message;
+    if (err.name !== "AbortError") showError("run-error", err);
   } finally {
     $("start-button").disabled = false;
     $("cancel-button").disabled = true;
@@ -277,7 +314,7 @@ function onRunEvent(type, ev) {
     $("run-progress").value = ev.stage === "solving" || type === "solved" ? ev.total : done;
     $("run-stage").textContent = `pose ${ev.index + 1} of ${ev.total}, ${ev.stage || type}`;
   }
-  if (type === "plan" && ev.plan) showPlan(ev.plan, null);
+  if (type === "plan" && ev.plan) showPlan(ev.plan, null, state.job);
   if (type === "frame_grabbed") showFrame(state.job, ev.index, null);
   if (type === "tracked") showTrackedPoints(state.job);
 }
@@ -326,7 +363,7 @@ async function cancelRun() {
     await api("POST", `/v1/calibrations/${state.job}/cancel`);
     log("cancel requested");
   } catch (err) {
-    $("run-error").textContent = err.message;
+    showError("run-error", err);
   }
 }
 
@@ -340,37 +377,53 @@ function finishRun(job) {
 
 const EXPORTS = ["json", "opencv", "camera_info", "urdf", "xacro", "depthai"];
 
-function paramRows(prefix, obj, sigmas, rows) {
-  for (const [key, value] of Object.entries(obj || {})) {
-    if (key === "uncertainty" || key === "model") continue;
-    const name = prefix ? `${prefix}.${key}` : key;
-    const sigma = sigmas && sigmas[key] !== undefined ? sigmas[key] : null;
-    if (typeof value === "number" || (Array.isArray(value) && value.every((v) => typeof v === "number" || Array.isArray(v)))) {
-      rows.push([name, value, sigma]);
-    } else if (value && typeof value === "object" && !Array.isArray(value)) {
-      paramRows(name, value, sigmas && typeof sigmas[key] === "object" ? sigmas[key] : value.uncertainty, rows);
-    }
-  }
+const UNIT_DIGITS = { mm: 2, deg: 3, px: 2, s: 1 };
+
+function fmtValue(v, unit) {
+  if (v === null || v === undefined) return "—";
+  if (typeof v === "string") return esc(v);
+  if (Number.isInteger(v) && unit === "-") return String(v);
+  return unit in UNIT_DIGITS ? v.toFixed(UNIT_DIGITS[unit]) : v.toPrecision(5);
+}
+const fmtSigma = (s) => (typeof s === "number" ? `± ${s.toPrecision(2)}` : "");
+
+// One table per frame: the section's title names it; value and 1-sigma in the unit shown.
+function sectionTables(sections) {
+  return sections.map((s) =>
+    `<div class="frame-title" data-key="${esc(s.key)}">${esc(s.title)}</div>` +
+    (s.note ? `<p class="frame-note">${esc(s.note)}</p>` : "") +
+    `<table class="rows" data-key="${esc(s.key)}"><thead><tr><th>parameter</th><th>value</th><th>1σ</th><th>unit</th><th>status</th></tr></thead><tbody>` +
+    s.rows.map((r) => `<tr><td>${esc(r.name)}</td><td class="num">${fmtValue(r.value, r.unit)}</td>` +
+      `<td class="num">${fmtSigma(r.sigma)}</td><td>${r.unit === "-" ? "" : esc(r.unit)}</td>` +
+      `<td class="status ${esc(r.status)}">${r.status === "measured" ? "" : esc(r.status)}${r.note ? ` — ${esc(r.note)}` : ""}</td></tr>`).join("") +
+    "</tbody></table>").join("");
 }
 
-function showResult(job) {
+function listItems(id, items) {
+  $(id).innerHTML = items.map((t) => `<li>${esc(t)}</li>`).join("");
+}
+
+async function showResult(job) {
+  showError("export-error", null);
+  if (!job.result) { // a dry run or a failed run: no result to show, say so where the click was
+    if (job.plan) await showPlan(job.plan, job);
+    showError("history-error", new Error(`job ${job.id.slice(0, 8)} has no result (${job.dry_run ? "a dry run: its plan is shown above" : job.state}${job.error ? `: ${job.error}` : ""})`));
+    return;
+  }
   const result = job.result;
   $("result-empty").hidden = true;
   $("result-out").hidden = false;
   badge($("result-verdict"), result.verdict);
   $("result-method").textContent = `method ${result.method}, job ${job.id}`;
-  $("result-warnings").textContent = result.warnings.length ? `warnings: ${result.warnings.join(", ")}` : "";
-  const rows = [];
-  for (const part of ["intrinsics", "hand_eye"]) {
-    if (result[part]) paramRows(part, result[part], result[part].uncertainty, rows);
+  let shown = null;
+  try {
+    shown = (await api("GET", `/v1/calibrations/${job.id}/presentation`)).result;
+  } catch (err) {
+    showError("export-error", err);
   }
-  const diag = result.diagnostics || {};
-  for (const key of Object.keys(diag)) {
-    if (/rms|verdict|converged|views|tracks/.test(key) && typeof diag[key] !== "object") rows.push([`diagnostics.${key}`, diag[key], null]);
-  }
-  $("result-params").innerHTML = rows.map(([n, v, s]) =>
-    `<tr><td>${n}</td><td class="num">${typeof v === "number" ? fmt(v, 6) : Array.isArray(v) ? fmtArray(v, 5) : String(v)}</td>` +
-    `<td class="num">${s === null || s === undefined ? "" : fmtArray(s, 3)}</td></tr>`).join("");
+  listItems("result-reasons", shown ? shown.reasons : result.reasons || []);
+  listItems("result-warnings", shown ? shown.warnings.map((w) => `${w.code}: ${w.message}`) : result.warnings);
+  $("result-params").innerHTML = shown ? sectionTables(shown.sections) : "";
   const ex = $("exports");
   ex.innerHTML = "export: ";
   for (const format of EXPORTS) {
@@ -387,9 +440,14 @@ async function download(jobId, format) {
   const resp = await fetch(`/v1/calibrations/${jobId}/export?format=${format}`, { headers: headers() });
   if (!resp.ok) {
     const text = await resp.text();
-    $("run-error").textContent = `export ${format}: ${resp.status} ${describe(JSON.parse(text || "{}"))}`;
+    let body = text;
+    try { body = JSON.parse(text || "{}"); } catch { /* keep the text */ }
+    const err = new Error(`export ${format}: ${resp.status} ${describe(body)}`);
+    err.auth = resp.status === 401 || resp.status === 403;
+    showError("export-error", err);
     return;
   }
+  showError("export-error", null);
   const name = (resp.headers.get("Content-Disposition") || "").match(/filename="([^"]+)"/);
   const url = URL.createObjectURL(await resp.blob());
   const a = document.createElement("a");
@@ -429,45 +487,90 @@ async function loadHistory() {
     const list = await api("GET", "/v1/calibrations?limit=50");
     state.history = list.jobs;
     $("history-rows").innerHTML = list.jobs.map((j) =>
-      `<tr><td><input type="checkbox" class="pick" value="${j.id}"></td><td>${j.id.slice(0, 8)}</td>` +
-      `<td>${new Date(j.created_at).toLocaleString()}</td><td>${j.state}${j.dry_run ? " (dry run)" : ""}</td>` +
-      `<td>${j.verdict ? `<span class="badge ${j.verdict === "ok" ? "ok" : "bad"}">${j.verdict}</span>` : ""}</td>` +
-      `<td><button class="open" data-id="${j.id}">open</button></td></tr>`).join("");
+      `<tr data-id="${esc(j.id)}"><td><input type="checkbox" class="pick" value="${esc(j.id)}"></td><td>${esc(j.id.slice(0, 8))}</td>` +
+      `<td>${new Date(j.created_at).toLocaleString()}</td><td>${esc(j.method || "")}</td><td class="num">${j.views ?? ""}</td>` +
+      `<td>${esc([j.robot, j.camera].filter(Boolean).join(" + "))}</td><td>${esc(j.state)}${j.dry_run ? " (dry run)" : ""}</td>` +
+      `<td>${j.verdict ? `<span class="badge ${j.verdict === "ok" ? "ok" : "bad"}">${esc(j.verdict)}</span>` : ""}</td>` +
+      `<td><button class="open" data-id="${esc(j.id)}">open</button></td>` +
+      `<td><button class="delete" data-id="${esc(j.id)}" ${["queued", "running"].includes(j.state) ? "disabled" : ""}>delete</button></td></tr>`).join("");
     for (const b of document.querySelectorAll("#history-rows button.open")) {
-      b.onclick = async () => showResult(await api("GET", `/v1/calibrations/${b.dataset.id}`));
+      b.onclick = async () => {
+        showError("history-error", null);
+        try { await showResult(await api("GET", `/v1/calibrations/${b.dataset.id}`)); } catch (err) { showError("history-error", err); }
+      };
+    }
+    for (const b of document.querySelectorAll("#history-rows button.delete")) {
+      b.onclick = () => deleteJob(b.dataset.id);
     }
     for (const c of document.querySelectorAll("#history-rows input.pick")) {
       c.onchange = () => { $("compare-button").disabled = document.querySelectorAll("#history-rows input.pick:checked").length !== 2; };
     }
+    $("compare-button").disabled = true;
   } catch (err) {
-    $("history-rows").innerHTML = `<tr><td colspan="6" class="error">${err.message}</td></tr>`;
+    $("history-rows").innerHTML = "";
+    showError("history-error", err);
   }
 }
 
+async function deleteJob(id) {
+  if (!window.confirm(`delete job ${id.slice(0, 8)}, its frames and its result?`)) return;
+  try {
+    await api("DELETE", `/v1/calibrations/${id}`);
+    showError("history-error", null);
+    await loadHistory();
+  } catch (err) {
+    showError("history-error", err);
+  }
+}
+
+// Two results side by side: every shared row with its difference and its significance
+// (the difference over the combined 1-sigma), and the hand-eye rotation and translation
+// between the two.
 async function compareTwo() {
-  const ids = [...document.querySelectorAll("#history-rows input.pick:checked")].map((c) => c.value);
-  const [a, b] = await Promise.all(ids.map((id) => api("GET", `/v1/calibrations/${id}`)));
+  showError("history-error", null);
   const out = $("compare-out");
-  if (!a.result || !b.result || !a.result.intrinsics || !b.result.intrinsics) {
-    out.innerHTML = "<p class='error'>both jobs need a result with estimates to compare</p>";
-    return;
+  try {
+    const ids = [...document.querySelectorAll("#history-rows input.pick:checked")].map((c) => c.value);
+    const jobs = await Promise.all(ids.map((id) => api("GET", `/v1/calibrations/${id}`)));
+    if (jobs.some((j) => !j.result || j.result.verdict !== "ok")) {
+      throw new Error("both jobs need a result with verdict ok to compare");
+    }
+    const shown = await Promise.all(ids.map((id) => api("GET", `/v1/calibrations/${id}/presentation`)));
+    const rowsOf = (p) => Object.fromEntries(p.result.sections.flatMap((s) => s.rows.map((r) => [`${s.key}|${r.name}`, { ...r, section: s.key }])));
+    const [ra, rb] = shown.map(rowsOf);
+    const signif = (d, a, b) => (typeof a.sigma === "number" && typeof b.sigma === "number" && (a.sigma || b.sigma) ? Math.abs(d) / Math.hypot(a.sigma, b.sigma) : null);
+    const rows = [];
+    for (const [key, a] of Object.entries(ra)) {
+      const b = rb[key];
+      if (!b || typeof a.value !== "number" || typeof b.value !== "number" || a.status === "measured") continue;
+      const d = b.value - a.value;
+      const z = signif(d, a, b);
+      rows.push(`<tr><td>${esc(a.section)}</td><td>${esc(a.name)}</td><td class="num">${fmtValue(a.value, a.unit)}</td><td class="num">${fmtValue(b.value, b.unit)}</td>` +
+        `<td class="num">${fmtValue(d, a.unit)}</td><td>${a.unit === "-" ? "" : esc(a.unit)}</td><td class="num">${z === null ? "" : `${z.toFixed(1)} σ`}</td></tr>`);
+    }
+    const [A, B] = jobs.map((j) => j.result.hand_eye);
+    let drift = "";
+    if (A && B) {
+      const sa = ra["camera_tcp|rotation angle"], sb = rb["camera_tcp|rotation angle"];
+      const angle = rotationAngleDeg(A.R_camera_tcp, B.R_camera_tcp);
+      const zr = sa && sb ? signif(angle, sa, sb) : null;
+      drift = `<p>hand-eye rotation between the two: <b id="compare-rotation">${angle.toFixed(3)} deg</b>` +
+        `${zr === null ? "" : ` <span id="compare-rotation-significance">(${zr.toFixed(1)} σ)</span>`}`;
+      if (A.t_camera_tcp && B.t_camera_tcp) {
+        const d = [0, 1, 2].map((i) => 1000 * (B.t_camera_tcp[i] - A.t_camera_tcp[i]));
+        const zs = ["x", "y", "z"].map((a, i) => signif(d[i], ra[`camera_tcp|${a}`], rb[`camera_tcp|${a}`]));
+        const z = zs.every((v) => v !== null) ? Math.sqrt(zs.reduce((s, v) => s + v * v, 0) / 3) : null;
+        drift += `; translation: <b id="compare-translation">${Math.hypot(...d).toFixed(2)} mm</b>` +
+          `${z === null ? "" : ` <span id="compare-translation-significance">(${z.toFixed(1)} σ RMS over the axes)</span>`}`;
+      }
+      drift += ". Differences under 2 σ are within the two results' uncertainty.</p>";
+    }
+    out.innerHTML = `${drift}<table><thead><tr><th>frame</th><th>parameter</th><th>${esc(ids[0].slice(0, 8))}</th>` +
+      `<th>${esc(ids[1].slice(0, 8))}</th><th>difference</th><th>unit</th><th>significance</th></tr></thead><tbody>${rows.join("")}</tbody></table>`;
+  } catch (err) {
+    out.innerHTML = "";
+    showError("history-error", err);
   }
-  const rows = [];
-  const ra = [], rb = [];
-  paramRows("", { intrinsics: a.result.intrinsics, hand_eye: a.result.hand_eye }, null, ra);
-  paramRows("", { intrinsics: b.result.intrinsics, hand_eye: b.result.hand_eye }, null, rb);
-  const other = Object.fromEntries(rb.map(([n, v]) => [n, v]));
-  for (const [name, va] of ra) {
-    const vb = other[name];
-    if (vb === undefined) continue;
-    const diff = typeof va === "number" && typeof vb === "number" ? fmt(vb - va, 3) : "";
-    rows.push(`<tr><td>${name}</td><td class="num">${fmtArray(va, 5)}</td><td class="num">${fmtArray(vb, 5)}</td><td class="num">${diff}</td></tr>`);
-  }
-  const Ra = a.result.hand_eye && a.result.hand_eye.R_camera_tcp;
-  const Rb = b.result.hand_eye && b.result.hand_eye.R_camera_tcp;
-  const drift = Ra && Rb ? `<p>hand-eye rotation between the two: <b id="compare-rotation">${rotationAngleDeg(Ra, Rb).toFixed(3)} deg</b></p>` : "";
-  out.innerHTML = `${drift}<table><thead><tr><th>parameter</th><th>${a.id.slice(0, 8)}</th>` +
-    `<th>${b.id.slice(0, 8)}</th><th>difference</th></tr></thead><tbody>${rows.join("")}</tbody></table>`;
 }
 
 // ----------------------------------------------------------------------------- wiring
@@ -475,10 +578,14 @@ async function compareTwo() {
 $("token-use").onclick = () => {
   state.token = $("token").value.trim() || null;
   $("token").value = "";
-  $("token-state").textContent = state.token ? "set (this tab only)" : "not set";
+  if (state.token) sessionStorage.setItem(TOKEN_KEY, state.token);
+  else sessionStorage.removeItem(TOKEN_KEY);
+  $("token-state").textContent = state.token ? "set (this tab's session)" : "not set";
+  showError("token-error", null);
   loadDevices();
   loadHistory();
 };
+if (state.token) $("token-state").textContent = "remembered for this tab's session";
 $("devices-refresh").onclick = loadDevices;
 $("plan-button").onclick = planDryRun;
 $("start-button").onclick = startRun;

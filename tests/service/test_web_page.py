@@ -5,6 +5,14 @@ Loads the page, enters the token, plans (a dry run), runs a simulated
 calibration to the end, checks the result, a plot and an export, compares two
 results, then cancels a second run midway. A screenshot of the finished page
 is written under the test's temporary directory.
+
+Issue 16's page defects each have a check here: the token note, the token kept
+for the tab's session and stale 401 messages cleared; the plan panel in operator
+terms with the internals behind "details"; the result card with both transform
+directions, units and 1-sigma (screenshotted: ``result_card.png``); an export
+error next to the export buttons; history with method, views, devices and
+delete; "open" on a dry-run row; a comparison of rotation and translation with
+its significance; the API docs with every request kept on the machine.
 """
 
 from __future__ import annotations
@@ -120,14 +128,27 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     page = context.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.on("dialog", lambda dialog: dialog.accept())  # "delete job ...?"
     page.goto(server + "/")
     assert page.title().startswith("motioncal")
+    # where the token comes from, said on the page
+    note = page.inner_text("#token-note")
+    assert "MOTIONCAL_TOKEN" in note and "motioncal serve" in note
 
+    # without a token the reads are refused, and the page says so next to the token
+    page.wait_for_selector("#token-error:has-text('valid token')")
     # the token, once; reads need it too (open_reads is off by default)
     page.fill("#token", TOKEN)
     page.click("#token-use")
     page.wait_for_selector("#device-rows td:has-text('sim')")
     assert page.locator("#device-rows .badge.ok").count() == 2  # robot and camera answer
+    # the stale 401 messages are gone once the token works
+    page.wait_for_function("() => !document.querySelector('[data-auth]')")
+    assert page.inner_text("#token-error") == "" and "401" not in page.inner_text("body")
+    # kept for the tab's session: a reload needs no new token
+    page.reload()
+    page.wait_for_selector("#device-rows td:has-text('sim')")
+    assert "session" in page.inner_text("#token-state")
 
     # plan: a dry run validates the plan; poses, axes, uniqueness check, prediction
     page.fill("#views", "6")
@@ -136,6 +157,16 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     page.wait_for_selector("#plan-out:not([hidden])", timeout=60_000)
     assert page.inner_text("#plan-verdict") == "ok"
     assert "dry run: dry_run" in page.inner_text("#plan-reasons")
+    # the plan in operator terms; the solver's internals only behind "details"
+    page.wait_for_selector("#plan-summary tr:has-text('motion time')")
+    summary = page.inner_text("#plan-summary")
+    for term in ("predicted hand-eye rotation error", "motion time", "closest to the arm's reach",
+                 "closest to a joint limit"):  # fmt: skip
+        assert term in summary, term
+    assert "eq9" not in summary and "flip_fraction" not in summary
+    assert not page.is_visible("#plan-predicted")
+    page.click("#plan-details summary")
+    assert page.is_visible("#plan-predicted")
     assert "rotation_error_deg" in page.inner_text("#plan-predicted")
     assert canvas_has_drawing(page, "#plot-top") and canvas_has_drawing(page, "#plot-side")
 
@@ -148,8 +179,18 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     assert page.inner_text("#result-verdict") == "ok"
     assert float(page.get_attribute("#run-progress", "value")) == 6
     assert canvas_has_drawing(page, "#thumbnail")
+    # the result card: both transform directions, labelled, every value with its unit and 1-sigma
+    page.wait_for_selector("#result-params table[data-key=tcp_camera]")
     params = page.inner_text("#result-params")
-    assert "R_camera_tcp" in params and "K" in params
+    assert "camera <- TCP (T_camera_tcp" in params and "pose in the TCP frame (T_tcp_camera" in params
+    for key, unit in (("camera", "px"), ("camera_tcp", "mm"), ("camera_tcp", "deg"),
+                      ("tcp_camera", "mm"), ("tcp_camera", "deg")):  # fmt: skip
+        rows = page.locator(f"#result-params table[data-key={key}] tbody tr:has-text(' {unit}')")
+        assert rows.count() >= 3, (key, unit)
+        assert "±" in rows.first.inner_text(), (key, unit)
+    assert "fixed" in page.inner_text("#result-params table[data-key=camera]")  # skew, distortion
+    page.locator("#result").screenshot(path=str(tmp_path / "result_card.png"))
+    assert (tmp_path / "result_card.png").stat().st_size > 10_000
     page.wait_for_function(
         "() => [...document.querySelectorAll('#report-plots img')].some(i => i.naturalWidth > 0)",
         timeout=60_000,
@@ -166,6 +207,14 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     K = fs.getNode("camera_matrix").mat()
     fs.release()
     assert K.shape == (3, 3) and K[0, 0] > 100
+    # an export error lands next to the export buttons, in the result card
+    page.route(
+        "**/export?format=urdf*",
+        lambda route: route.fulfill(status=409, body='{"detail": "urdf: test refusal"}'),
+    )
+    page.click("#exports button[data-format=urdf]")
+    page.wait_for_selector("#result #export-error:has-text('test refusal')")
+    assert page.inner_text("#run-error") == ""
 
     # a second run, cancelled midway: the robot stops, the job says so
     page.click("#start-button")
@@ -179,10 +228,15 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     )
     assert "cancel requested" in page.inner_text("#event-log")
 
-    # history: both runs are listed; two results side by side
+    # history: both runs are listed with method, views and devices; two results side by side
     page.click("#history-refresh")
     page.wait_for_selector("#history-rows tr:has-text('succeeded')")
     assert page.locator("#history-rows tr:has-text('cancelled')").count() >= 1
+    done = page.inner_text("#history-rows tr:has-text('succeeded')")
+    assert "auto" in done and "\t6\t" in done and "sim + sim" in done
+    # "open" on a dry-run row shows its plan and says there is no result: no TypeError
+    page.click("#history-rows tr:has-text('dry run') button.open")
+    page.wait_for_selector("#history-error:has-text('a dry run')")
     page.click("#start-button")
     page.wait_for_function(
         "() => document.querySelectorAll('#history-rows tr').length >= 4"
@@ -196,8 +250,45 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     page.wait_for_selector("#compare-rotation")
     drift = float(page.inner_text("#compare-rotation").split()[0])
     assert 0 <= drift < 5  # the same simulated mount twice
+    shift = float(page.inner_text("#compare-translation").split()[0])
+    assert 0 <= shift < 100
+    for which in ("rotation", "translation"):
+        assert page.inner_text(f"#compare-{which}-significance").endswith("σ)") or "σ" in (
+            page.inner_text(f"#compare-{which}-significance")
+        )
+    assert "σ" in page.inner_text("#compare-out table")
+    # delete: the cancelled run leaves the history
+    cancelled = page.locator("#history-rows tr:has-text('cancelled')").count()
+    page.click("#history-rows tr:has-text('cancelled') button.delete")
+    page.wait_for_function(
+        f"() => [...document.querySelectorAll('#history-rows tr')]"
+        f".filter(r => r.innerText.includes('cancelled')).length === {cancelled - 1}"
+    )
 
     page.screenshot(path=str(tmp_path / "operator_page.png"), full_page=True)
     assert (tmp_path / "operator_page.png").stat().st_size > 10_000
     assert errors == []
+    context.close()
+
+
+def test_the_api_docs_need_no_internet(server: str, browser) -> None:
+    """Before: /docs was blank without internet (Swagger UI came from a CDN)."""
+    context = browser.new_context()
+    outside: list[str] = []
+
+    def only_the_service(route) -> None:
+        if route.request.url.startswith(server):
+            route.continue_()
+        else:
+            outside.append(route.request.url)
+            route.abort()
+
+    context.route("**/*", only_the_service)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(server + "/docs")
+    page.wait_for_selector(".op[data-path='/v1/solve']", timeout=30_000)
+    assert "/v1/calibrations" in page.inner_text("body")
+    assert outside == [] and errors == []
     context.close()
