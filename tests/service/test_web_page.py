@@ -182,7 +182,8 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     # the result card: both transform directions, labelled, every value with its unit and 1-sigma
     page.wait_for_selector("#result-params table[data-key=tcp_camera]")
     params = page.inner_text("#result-params")
-    assert "camera <- TCP (T_camera_tcp" in params and "pose in the TCP frame (T_tcp_camera" in params
+    assert "camera <- TCP (T_camera_tcp" in params
+    assert "pose in the TCP frame (T_tcp_camera" in params
     for key, unit in (("camera", "px"), ("camera_tcp", "mm"), ("camera_tcp", "deg"),
                       ("tcp_camera", "mm"), ("tcp_camera", "deg")):  # fmt: skip
         rows = page.locator(f"#result-params table[data-key={key}] tbody tr:has-text(' {unit}')")
