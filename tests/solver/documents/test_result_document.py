@@ -13,15 +13,9 @@ from fastapi.testclient import TestClient
 
 from service.app import create_app
 from service.config import Settings
+from sim_backend import synthetic
 from sim_backend.stereo_rig import seed001_scene
-from sim_backend.synthetic import (
-    random_hand_eye,
-    seed000_affine_camera,
-    seed000_pinhole_camera,
-    seed000_scene,
-    simulate,
-    single_axis_poses,
-)
+from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
 from solver.documents.observations import ObservationError, parse_observations
 from solver.documents.reasons import POSE_UNITS, WHAT_TO_DO
 from solver.documents.result import (
@@ -169,8 +163,10 @@ def test_a_single_axis_plan_is_refused_with_its_axis_spread_and_the_pose_units()
     points = rng.uniform(-0.1, 0.1, (40, 3)) + np.array([0.5, 0.0, 0.0])
     start = np.eye(4)
     start[:3, 3] = [0.0, 0.0, 0.05]
-    T = single_axis_poses(start, rng.normal(size=3), points.mean(axis=0), np.linspace(-25, 25, 8))
-    doc, _ = simulate(rng, points, T, random_hand_eye(rng), seed000_affine_camera(rng), 0.5)
+    axis, centre = rng.normal(size=3), points.mean(axis=0)
+    T = synthetic.single_axis_poses(start, axis, centre, np.linspace(-25, 25, 8))
+    camera, hand_eye = synthetic.seed000_affine_camera(rng), synthetic.random_hand_eye(rng)
+    doc, _ = synthetic.simulate(rng, points, T, hand_eye, camera, 0.5)
     result = solve(parse_observations(doc), "affine")
     assert result["verdict"] == "degenerate_motion"
     spread = result["diagnostics"]["motions"]["max_axis_angle_deg"]
