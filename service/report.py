@@ -105,7 +105,8 @@ def _residuals(result: dict[str, Any]) -> dict[str, Any] | None:
 
 
 def motion_axes(tcp_poses: list[list[float]]) -> list[dict[str, Any]]:
-    """Rotation angle, axis (TCP frame) and translation of each motion ``B_1i``."""
+    """Rotation angle, axis (TCP frame) and translation of each motion ``B_1i``; ``view``
+    is the index of view ``i`` (the page shows views numbered from 1)."""
     if len(tcp_poses) < 2:
         return []
     T = np.stack([pose_to_matrix(p) for p in tcp_poses])
@@ -196,7 +197,7 @@ def plot_residuals(result: dict[str, Any], path: Path) -> Path | None:
     ax1.set_title(f"residuals of {int(inl.sum())} inlier observations")
     ax1.legend(fontsize=8)
     per_view = [np.nan if v is None else v for v in d["per_view_rms_px"]]
-    idx = np.arange(len(per_view))
+    idx = np.arange(1, len(per_view) + 1)  # views numbered from 1, as the operator sees them
     width = 0.4 if d.get("per_view_rms_px_right") else 0.8
     ax2.bar(idx, per_view, width, color="#4a7ab5", label="left" if width < 0.8 else None)
     if d.get("per_view_rms_px_right"):
@@ -298,7 +299,7 @@ def plot_scene(result: dict[str, Any], path: Path) -> Path | None:
                 for axis, color in zip(range(3), ("#c0392b", "#27ae60", "#2c3e50"), strict=True):
                     e = c + R[:, axis] * span * (0.25 if axis == 2 else 0.1)
                     ax.plot(*np.column_stack([c, e]), color=color, lw=1.5 if axis == 2 else 1)
-                ax.text(*c, str(i), fontsize=7)
+                ax.text(*c, str(i + 1), fontsize=7)
         mid = extent.mean(axis=0)
         for setter, m in zip((ax.set_xlim, ax.set_ylim, ax.set_zlim), mid, strict=True):
             setter(m - span * 0.6, m + span * 0.6)
@@ -326,12 +327,12 @@ def plot_motion_axes(result: dict[str, Any], path: Path) -> Path | None:
         v = np.array(m["axis_tcp"]) * m["angle_deg"] / top
         ax.plot([0, v[0]], [0, v[1]], [0, v[2]], lw=2)
         ax.plot([0, -v[0]], [0, -v[1]], [0, -v[2]], lw=0.6, color="0.7")
-        ax.text(*v, str(m["view"]), fontsize=7)
+        ax.text(*v, str(m["view"] + 1), fontsize=7)
     for setter in (ax.set_xlim, ax.set_ylim, ax.set_zlim):
         setter(-1, 1)
     ax.set_title(f"rotation axes of B_1i (TCP frame), length = angle / {top:.0f} deg")
     ax2 = fig.add_subplot(1, 2, 2)
-    views = [m["view"] for m in motions]
+    views = [m["view"] + 1 for m in motions]
     ax2.bar(np.array(views) - 0.2, [m["angle_deg"] for m in motions], 0.4, label="rotation (deg)")
     ax2.bar(
         np.array(views) + 0.2,
@@ -339,7 +340,7 @@ def plot_motion_axes(result: dict[str, Any], path: Path) -> Path | None:
         0.4,
         label="translation (cm)",
     )
-    ax2.set_xlabel("view i (motion from view 0)")
+    ax2.set_xlabel("view i (motion from view 1)")
     ax2.legend(fontsize=8)
     ax2.set_title("size of each motion")
     fig.tight_layout()
@@ -456,7 +457,7 @@ def _per_view_table(numbers: dict[str, Any]) -> str:
     rows = [head]
     for i, v in enumerate(pv):
         extra = f"<td class=num>{_fmt(right[i])}</td>" if right else ""
-        rows.append(f"<tr><td>{i}</td><td class=num>{_fmt(v)}</td>{extra}</tr>")
+        rows.append(f"<tr><td>{i + 1}</td><td class=num>{_fmt(v)}</td>{extra}</tr>")
     return "<table class=small>" + "\n".join(rows) + "</table>"
 
 
@@ -467,7 +468,7 @@ def _motion_table(motions: list[dict[str, Any]]) -> str:
     for m in motions:
         axis = ", ".join(f"{a:+.3f}" for a in m["axis_tcp"])
         rows.append(
-            f"<tr><td>0 &rarr; {m['view']}</td><td class=num>{_fmt(m['angle_deg'])}</td>"
+            f"<tr><td>1 &rarr; {m['view'] + 1}</td><td class=num>{_fmt(m['angle_deg'])}</td>"
             f"<td>{axis}</td><td class=num>{_fmt(m['translation_mm'])}</td></tr>"
         )
     return "<table class=small>" + "\n".join(rows) + "</table>"

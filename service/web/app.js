@@ -423,6 +423,10 @@ async function showResult(job) {
   }
   listItems("result-reasons", shown ? shown.reasons : result.reasons || []);
   listItems("result-warnings", shown ? shown.warnings.map((w) => `${w.code}: ${w.message}`) : result.warnings);
+  const nWarnings = shown ? shown.warnings.length : result.warnings.length;
+  const caveats = $("result-caveats"); // an ok with caveats is not a plain green ok
+  caveats.hidden = !nWarnings;
+  caveats.textContent = `${nWarnings} warning${nWarnings > 1 ? "s" : ""}: read them below`;
   $("result-params").innerHTML = shown ? sectionTables(shown.sections) : "";
   const ex = $("exports");
   ex.innerHTML = "export: ";

@@ -108,6 +108,10 @@ def test_the_numbers_shown_are_the_results(refined, tmp_path) -> None:
     assert numbers["residuals"]["rms_px"] == pytest.approx(d["reprojection_rms_px"], rel=1e-12)
     assert numbers["residuals"]["outliers"] == len(d["outliers"]) > 0
     assert numbers["points"] == len(refined["points_tcp"])
+    # views numbered from 1 on the page, as everywhere the operator sees them (issue 16)
+    n = len(d["per_view_rms_px"])
+    assert f"<tr><td>{n}</td>" in page and f"1 &rarr; {n}</td>" in page
+    assert "1 &rarr; 1</td>" not in page
 
 
 def test_motion_axes_are_those_of_the_robot_poses(refined) -> None:
