@@ -149,8 +149,10 @@ def _camera_section(key: str, title: str, cam: Camera, raw: dict[str, Any]) -> S
     section = Section(key, f"{title}: K and distortion (pixels of the {size}image)")
     if cam.motions_used is not None:  # seed 001's closed form, eq. (3)
         spread = raw.get("spread") or {}
-        note = f"1-sigma: the spread over the {cam.motions_used} motions (seed 001, eq. (3))"
-        section.note = note
+        section.note = (
+            f"seed 001, eq. (3): alpha={cam.fx:.2f} k={cam.fy / cam.fx:.4f} u0={cam.cx:.2f} "
+            f"v0={cam.cy:.2f} px; 1-sigma: the spread over the {cam.motions_used} motions"
+        )
         for name, value, unit in (
             ("alpha (fx)", cam.fx, "px"),
             ("k (fy/fx)", cam.fy / cam.fx, "-"),
