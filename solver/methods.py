@@ -51,12 +51,16 @@ def resolve_method(obs: Observations, method: str = "auto") -> str:
     return name
 
 
-def method_options(name: str, **options: Any) -> dict[str, Any]:
-    """Of ``options``, those the registered method ``name`` takes (``eq10`` is the
-    affine closed form's, which the refinement starts from; a mono rig's
-    refinement has no use for ``formula``)."""
-    accepted = inspect.signature(METHODS[name]).parameters
-    return {key: value for key, value in options.items() if key in accepted}
+def method_options(name: str, obs: Observations, **options: Any) -> dict[str, Any]:
+    """Of ``options``, those the registered method ``name`` takes for ``obs``: its own
+    keyword parameters (``eq10`` is the affine closed form's, which the refinement
+    starts from), and, for a method that passes the rest on to seed 001's closed form
+    (the refinement of a stereo rig), the closed form's (``formula``, ``F``). A mono
+    rig's refinement has no use for those."""
+    params = inspect.signature(METHODS[name]).parameters
+    passes_on = obs.rig == "stereo" and any(p.kind is p.VAR_KEYWORD for p in params.values())
+    closed_form = inspect.signature(solve_stereo).parameters if passes_on else {}
+    return {k: v for k, v in options.items() if k in params or k in closed_form}
 
 
 def solve(obs: Observations, method: str = "auto", **options: Any) -> dict[str, Any]:

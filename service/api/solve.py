@@ -48,7 +48,7 @@ def solve_document(body: bytes, method: str, eq10: str, max_points: int) -> dict
     if n > max_points:
         raise RequestTooLargeError(f"{n} image points in the request; the limit is {max_points}")
     name = resolve_method(obs, method)
-    return METHODS[name](obs, **method_options(name, eq10=eq10))
+    return METHODS[name](obs, **method_options(name, obs, eq10=eq10))
 
 
 @router.post(

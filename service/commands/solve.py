@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         if args.server:
             result = remote_solve(args.server, obs, args.method, args.eq10)
         else:
-            result = METHODS[name](obs, **method_options(name, **given))
+            result = METHODS[name](obs, **method_options(name, obs, **given))
     except (KeyError, ValueError, ServiceError) as exc:
         return fail(str(exc))
     if args.json:
