@@ -72,28 +72,66 @@ def stereo_designs(m: int) -> list[list[ViewDesign]]:
     centre's camera coordinates along the axis, so the distance alternates
     (:data:`~planner.margins.STEREO_DEPTH_STEP`) and the scene's image
     position differs from view to view (:data:`~planner.margins.STEREO_SHIFT_PX`).
+    Two views (a three-view plan) also get :func:`opposite_corner_designs`.
     """
     unit = np.radians(mg.MAX_TILT_DEG) / 2
     roll = np.radians(mg.STEREO_ROLL_DEG)
     shift = mg.STEREO_SHIFT_PX
-    designs = []
+    designs = opposite_corner_designs(unit, roll, shift) if m == 2 else []
     for first in (0, 2, 4, 6):
         for way in (1, -1):
             views = []
             for k in range(m):
                 i, j = _STEREO_RING[(first + way * k) % len(_STEREO_RING)]
                 sign = -1.0 if (k + k // len(_STEREO_RING)) % 2 == 0 else 1.0  # laps alternate
-                turn = 2 * np.pi * ((k * _GOLDEN) % 1.0)
                 views.append(
                     ViewDesign(
                         unit * math.hypot(i, j),
                         math.atan2(j, i),
                         sign * roll,
-                        shift_px=(shift * math.cos(turn), shift * math.sin(turn)),
+                        shift_px=_golden_shift(k, shift),
                         depth_factor=1 + sign * mg.STEREO_DEPTH_STEP,
                     )
                 )
             designs.append(views)
+    return designs
+
+
+def _golden_shift(k: int, shift: float) -> tuple[float, float]:
+    turn = 2 * np.pi * ((k * _GOLDEN) % 1.0)
+    return shift * math.cos(turn), shift * math.sin(turn)
+
+
+def opposite_corner_designs(unit: float, roll: float, shift: float) -> list[list[ViewDesign]]:
+    """Two views for a three-view stereo plan: a corner of :data:`_STEREO_RING` and the
+    opposite one, rolled the same way, one nearer and one farther than the start.
+
+    With three views, two of the three view pairs contain the start, so the motion from
+    the start to each view counts as much as the one between them. The ring's walk puts
+    the second view on an edge point, a tilt about the start image's x or y axis (its
+    axis in a camera plane), and the first view's depth step can cancel its image shift
+    along the axis (no screw pitch, planar): about 1 % of starts had a single good pair
+    of three. Opposite corners make every motion diagonal (start to each corner, corner to
+    corner); the common roll keeps the two motions from the start ~70 degrees apart
+    (seed 000's axis spread) and the depth steps of opposite sign give the
+    corner-to-corner motion its pitch.
+    """
+    designs = []
+    for first in (0, 2, 4, 6):
+        i, j = _STEREO_RING[first]
+        for roll_sign in (-1.0, 1.0):
+            designs.append(
+                [
+                    ViewDesign(
+                        unit * math.hypot(i, j),
+                        math.atan2(side * j, side * i),
+                        roll_sign * roll,
+                        shift_px=_golden_shift(k, shift),
+                        depth_factor=1 - side * mg.STEREO_DEPTH_STEP,
+                    )
+                    for k, side in enumerate((1, -1))
+                ]
+            )
     return designs
 
 

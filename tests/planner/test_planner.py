@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -113,7 +114,9 @@ def assert_plan_sound(request: PlanRequest, poses: list[list[float]]) -> None:
 
 
 @st.composite
-def requests(draw: st.DrawFn, method: str = "affine") -> PlanRequest:
+def requests(
+    draw: st.DrawFn, method: str = "affine", n_views: st.SearchStrategy[int] | None = None
+) -> PlanRequest:
     robot = draw(st.sampled_from(sorted(UR_MODELS)))
     reach = get_model(robot).reach
     rho = draw(st.floats(0.35, 0.6)) * reach
@@ -132,7 +135,7 @@ def requests(draw: st.DrawFn, method: str = "affine") -> PlanRequest:
         start_pose=[float(v) for v in start],
         robot=robot,
         scene_distance=draw(st.floats(0.35, 0.65)) * reach,
-        n_views=draw(st.integers(3, 7)),
+        n_views=draw(st.integers(3, 7) if n_views is None else n_views),
         method=method,
         seed=draw(st.integers(0, 100)),
     )
@@ -238,6 +241,16 @@ MANY_MOVES_AVOIDED = PlanRequest(
 """A stereo plan whose shortest orders pass singularities (several moves avoided)."""
 
 
+def _identity_mount_scene(request: PlanRequest) -> SceneModel:
+    """The planner's scene model of a request with the identity mount."""
+    return SceneModel(
+        _scene_centre(request),
+        request.scene_radius,
+        ViewCamera.from_fov(request.image_size, request.fov_deg),
+        np.eye(4),
+    )
+
+
 @settings(PROPERTY_SETTINGS, max_examples=3)
 @example(request=MANY_MOVES_AVOIDED)
 @given(request=requests(method="stereo"))
@@ -246,14 +259,60 @@ def test_every_stereo_plan_has_good_view_pairs(request: PlanRequest) -> None:
     assert result.verdict == "ok", result.reasons
     assert_plan_sound(request, result.poses)
     T = _matrices(result.poses)  # identity mount: the camera poses
-    scene = SceneModel(
-        _scene_centre(request),
-        request.scene_radius,
-        ViewCamera.from_fov(request.image_size, request.fov_deg),
-        np.eye(4),
-    )
-    pairs = stereo_pairs(T, scene)
+    pairs = stereo_pairs(T, _identity_mount_scene(request))
     assert pairs["good_pairs"] >= max(mg.MIN_STEREO_GOOD_MOTIONS, pairs["pairs"] // 3)
+
+
+THREE_VIEW_EDGE_AND_PLANAR = PlanRequest(
+    start_pose=[
+        -0.6877244785087596,
+        0.31716715900455555,
+        0.8262613139390884,
+        -1.2407456863698996,
+        2.7337597950420656,
+        0.16562318834856277,
+    ],
+    robot="ur10e",
+    scene_distance=0.6030909272100016,
+    n_views=3,
+    seed=72,
+)
+"""Found by a search over random starts (about 1 % of 3-view stereo plans failed where the
+mono plan succeeded): every ring design put its second view on an edge point (a tilt
+about the start image's y axis: axis in a camera plane from the start) and the first
+view's depth step cancelled its image shift along the axis (planar), one good pair of
+three. planner.design.opposite_corner_designs fixes it."""
+
+THREE_VIEW_UR3E = PlanRequest(
+    start_pose=[
+        0.27328578607694304,
+        -0.014288675325122666,
+        0.35213883366329435,
+        2.6353770768670306,
+        -1.2075570999763285,
+        0.01121379509261529,
+    ],
+    robot="ur3e",
+    scene_distance=0.3229021769068346,
+    n_views=3,
+    seed=9,
+)
+"""The same failure on a UR3e (found by the same search)."""
+
+
+@settings(PROPERTY_SETTINGS, max_examples=12)
+@example(request=THREE_VIEW_EDGE_AND_PLANAR)
+@example(request=THREE_VIEW_UR3E)
+@given(request=requests(method="affine", n_views=st.just(3)))
+def test_a_three_view_stereo_plan_exists_wherever_a_mono_plan_does(request: PlanRequest) -> None:
+    """Issue 15: the stereo design fails on 3 views from no start that reaches a mono plan."""
+    assume(plan(request).verdict == "ok")
+    stereo = replace(request, method="stereo")
+    result = plan(stereo)
+    assert result.verdict == "ok", result.reasons
+    assert_plan_sound(stereo, result.poses)
+    pairs = stereo_pairs(_matrices(result.poses), _identity_mount_scene(stereo))
+    assert pairs["good_pairs"] >= mg.MIN_STEREO_GOOD_MOTIONS
 
 
 def test_plan_for_the_simulated_cell_mount_and_lens() -> None:
