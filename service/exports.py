@@ -4,11 +4,18 @@
 - ``opencv``: OpenCV FileStorage YAML with ``camera_matrix`` and
   ``distortion_coefficients`` (a 1 x N row, as ``cv2.calibrateCamera`` returns
   it), written by ``cv2.FileStorage`` itself, so it is exactly what
-  ``cv::FileStorage`` writes and reads.
+  ``cv::FileStorage`` writes and reads. A stereo rig with ``T_right_left`` adds
+  the pair as OpenCV's ``stereo_calib`` sample names it: ``M1``, ``D1``, ``M2``,
+  ``D2``, ``R``, ``T`` (metres), ``E``, ``F`` and the rectification of
+  ``cv2.stereoRectify``: ``R1``, ``R2``, ``P1``, ``P2``, ``Q``
+  (:mod:`solver.stereo.rig`).
 - ``camera_info``: ROS ``sensor_msgs/CameraInfo`` YAML as
   ``camera_calibration_parsers`` writes it (``plumb_bob`` for up to 5
-  coefficients, ``rational_polynomial`` for 8); an unrectified monocular
-  camera, so ``R = I`` and ``P = [K | 0]``.
+  coefficients, ``rational_polynomial`` for 8). A mono camera (or a stereo rig
+  without ``T_right_left``) is unrectified, ``R = I`` and ``P = [K | 0]``; each
+  camera of a stereo rig with ``T_right_left`` gets the rectification ``R1``/``R2``
+  and the projection ``P1``/``P2`` of ``cv2.stereoRectify`` (the right one with
+  ``P[0, 3] = -f' * baseline``, ROS's ``Tx``).
 - ``urdf`` / ``xacro``: a fixed joint from the TCP link to the camera's optical
   frame. The joint's origin is the child's pose in the parent frame,
   ``T_tcp_camera = T_camera_tcp^-1``; its ``rpy`` (URDF: roll, pitch, yaw about
@@ -19,18 +26,33 @@
 - ``depthai``: a depthai EEPROM calibration JSON (version 7) that
   ``dai.CalibrationHandler`` loads: the camera's intrinsics at the observed
   image size and its distortion (14 coefficients, OpenCV's order, zero-padded).
-  A stereo result (of the closed form or the refinement) fills the OAK-D's
-  left (``CAM_B``) and right (``CAM_C``).
+  A stereo result fills the OAK-D's left (``CAM_B``) and right (``CAM_C``):
+  the left camera's extrinsics to the right one (``T_right_left``, depthai's
+  centimetres, so ``getCameraExtrinsics(CAM_B, CAM_C)`` and
+  ``getBaselineDistance`` give ours) and the stereo-rectification data
+  (``R1``, ``R2`` of ``cv2.stereoRectify``: depthai rectifies the left image by
+  ``K_right R1 K_left^-1``). A stereo result without ``T_right_left`` (seed
+  001's closed form) is refused unless a base calibration supplies the
+  extrinsics. Given ``base`` (the device's own calibration, its
+  ``eepromToJson()``, or a depthai JSON file), the export is that calibration
+  with our cameras written over it: its identity (board, product and device
+  names, batch, revisions, options), its other cameras, the IMU and housing
+  data, each camera's ``lensPosition`` and ``specHfovDeg`` and the design
+  (``specTranslation``) are kept, and so is its ``stereoUseSpecTranslation``
+  (depthai's depth uses the design baseline when it is set; without a base the
+  design translation is ours).
 
 Every format reads the result through :func:`solver.documents.result.decode_result`.
 
 Frames: OpenCV's camera frame (x right, y down, z forward) is ROS's optical
-frame. ``R_camera_tcp`` maps TCP-frame coordinates to camera-frame ones.
+frame. ``R_camera_tcp`` maps TCP-frame coordinates to camera-frame ones;
+``R_right_left``, ``t_right_left`` left-camera coordinates to right-camera ones.
 Pure functions: no file I/O.
 """
 
 from __future__ import annotations
 
+import copy
 import json
 import re
 from dataclasses import dataclass, replace
@@ -43,12 +65,15 @@ import yaml
 from scipy.spatial.transform import Rotation
 
 from solver.documents.result import Camera, Estimates, ResultError, decode_result
+from solver.stereo.rig import StereoPair
 
 FORMATS = ("json", "opencv", "camera_info", "urdf", "xacro", "depthai")
 CAMERAS = ("left", "right")
 DEPTHAI_SOCKETS = ("CAM_A", "CAM_B", "CAM_C", "CAM_D", "CAM_E", "CAM_F", "CAM_G", "CAM_H")
 DEPTHAI_VERSION = 7
 DEPTHAI_DISTORTION_COEFFICIENTS = 14
+DEPTHAI_STEREO_SOCKETS = {"left": "CAM_B", "right": "CAM_C"}  # the OAK-D's mono pair
+DEPTHAI_CM_PER_M = 100.0  # depthai's extrinsic translations are in centimetres
 FRAME_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 
 
@@ -100,6 +125,24 @@ def hand_eye(result: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | None]:
     return est.hand_eye.R, est.hand_eye.t
 
 
+def stereo_pair(result: dict[str, Any], image_size: tuple[int, int]) -> StereoPair | None:
+    """Both cameras and ``T_right_left`` of a stereo result; ``None`` for a mono result or
+    a stereo one that estimates no ``T_right_left`` (seed 001's closed form)."""
+    est = _estimates(result)
+    if not est.stereo or est.right_left is None or est.right_left.t is None:
+        return None
+    left, right = pinhole_camera(result, "left"), pinhole_camera(result, "right")
+    return StereoPair(
+        left.K,
+        left.dist,
+        right.K,
+        right.dist,
+        est.right_left.R,
+        est.right_left.t,
+        (int(image_size[0]), int(image_size[1])),
+    )
+
+
 # --------------------------------------------------------------------------- formats
 
 
@@ -122,9 +165,35 @@ def to_opencv_yaml(
         fs.write("R_camera_tcp", R)
         if t is not None:
             fs.write("t_camera_tcp", t.reshape(3, 1))
+    pair = stereo_pair(result, image_size)
+    if pair is not None:
+        _write_stereo(fs, pair)
+    elif _estimates(result).stereo:
+        fs.writeComment("the method estimates no T_right_left: no stereo extrinsics")
     fs.write("method", str(result.get("method")))
     fs.write("verdict", str(result.get("verdict")))
     return fs.releaseAndGetString()
+
+
+def _write_stereo(fs: cv2.FileStorage, pair: StereoPair) -> None:
+    """The pair as OpenCV's stereo_calib sample writes it (``T`` in metres)."""
+    rect = pair.rectification()
+    for name, value in (
+        ("M1", pair.K_left),
+        ("D1", pair.dist_left.reshape(1, -1)),
+        ("M2", pair.K_right),
+        ("D2", pair.dist_right.reshape(1, -1)),
+        ("R", pair.R_right_left),
+        ("T", pair.t_right_left.reshape(3, 1)),
+        ("E", pair.essential()),
+        ("F", pair.fundamental()),
+        ("R1", rect.R1),
+        ("R2", rect.R2),
+        ("P1", rect.P1),
+        ("P2", rect.P2),
+        ("Q", rect.Q),
+    ):
+        fs.write(name, np.ascontiguousarray(value, dtype=float))
 
 
 def _ros_matrix(M: np.ndarray) -> dict[str, Any]:
@@ -149,7 +218,12 @@ def to_camera_info_yaml(
         raise ExportError(
             f"camera_info has no distortion model for {dist.size} coefficients (5 or 8)"
         )
-    P = np.hstack([cam.K, np.zeros((3, 1))])
+    pair = stereo_pair(result, image_size)
+    if pair is None:
+        R, P = np.eye(3), np.hstack([cam.K, np.zeros((3, 1))])
+    else:
+        rect = pair.rectification()
+        R, P = (rect.R1, rect.P1) if camera == "left" else (rect.R2, rect.P2)
     doc = {
         "image_width": int(image_size[0]),
         "image_height": int(image_size[1]),
@@ -157,7 +231,7 @@ def to_camera_info_yaml(
         "camera_matrix": _ros_matrix(cam.K),
         "distortion_model": model,
         "distortion_coefficients": _ros_matrix(dist.reshape(1, -1)),
-        "rectification_matrix": _ros_matrix(np.eye(3)),
+        "rectification_matrix": _ros_matrix(R),
         "projection_matrix": _ros_matrix(P),
     }
     return yaml.safe_dump(doc, sort_keys=False, default_flow_style=None)
@@ -264,28 +338,12 @@ def to_xacro(
 def _depthai_extrinsics() -> dict[str, Any]:
     zero = {"x": 0.0, "y": 0.0, "z": 0.0}
     return {
-        "lengthUnit": 1,
+        "lengthUnit": 1,  # dai.LengthUnit.CENTIMETER
         "rotationMatrix": [],
         "specTranslation": dict(zero),
         "toCameraSocket": -1,
         "toDeviceId": "",
         "translation": dict(zero),
-    }
-
-
-def _depthai_camera(cam: Camera, image_size: tuple[int, int]) -> dict[str, Any]:
-    if cam.dist.size > DEPTHAI_DISTORTION_COEFFICIENTS:
-        raise ExportError(f"depthai holds at most {DEPTHAI_DISTORTION_COEFFICIENTS} coefficients")
-    dist = np.pad(cam.dist, (0, DEPTHAI_DISTORTION_COEFFICIENTS - cam.dist.size))
-    return {
-        "cameraType": 0,  # dai.CameraModel.Perspective
-        "distortionCoeff": dist.tolist(),
-        "extrinsics": _depthai_extrinsics(),
-        "height": int(image_size[1]),
-        "intrinsicMatrix": cam.K.tolist(),
-        "lensPosition": 0,
-        "specHfovDeg": float(np.degrees(2 * np.arctan2(image_size[0] / 2, cam.K[0, 0]))),
-        "width": int(image_size[0]),
     }
 
 
@@ -297,24 +355,10 @@ def _identity_imu() -> list[list[float]]:
     return [[1.0 if i == j else 0.0 for j in range(4)] for i in range(3)]
 
 
-def _check_socket(socket: str) -> None:
-    if socket not in DEPTHAI_SOCKETS:
-        raise ExportError(f"socket: expected one of {list(DEPTHAI_SOCKETS)}, got {socket!r}")
-
-
-def to_depthai_json(
-    result: dict[str, Any], image_size: tuple[int, int], socket: str = "CAM_A"
-) -> str:
-    """A depthai EEPROM calibration (version 7) for ``dai.CalibrationHandler``."""
-    _check_socket(socket)
-    if _estimates(result).stereo:
-        cameras = [
-            (DEPTHAI_SOCKETS.index("CAM_B"), pinhole_camera(result, "left")),
-            (DEPTHAI_SOCKETS.index("CAM_C"), pinhole_camera(result, "right")),
-        ]
-    else:
-        cameras = [(DEPTHAI_SOCKETS.index(socket), pinhole_camera(result, "left"))]
-    doc = {
+def depthai_blank() -> dict[str, Any]:
+    """An empty depthai EEPROM calibration (version 7): what ``dai.CalibrationHandler()``
+    serialises to, with no camera."""
+    return {
         "batchName": "",
         "batchTime": 0,
         "boardConf": "",
@@ -322,7 +366,7 @@ def to_depthai_json(
         "boardName": "",
         "boardOptions": 0,
         "boardRev": "",
-        "cameraData": [[i, _depthai_camera(cam, image_size)] for i, cam in cameras],
+        "cameraData": [],
         "deviceName": "",
         "hardwareConf": "",
         "housingExtrinsics": _depthai_extrinsics(),
@@ -345,6 +389,120 @@ def to_depthai_json(
         "version": DEPTHAI_VERSION,
         "verticalCameraSocket": -1,
     }
+
+
+def _check_socket(socket: str) -> None:
+    if socket not in DEPTHAI_SOCKETS:
+        raise ExportError(f"socket: expected one of {list(DEPTHAI_SOCKETS)}, got {socket!r}")
+
+
+def _find_entry(doc: dict[str, Any], socket: str) -> dict[str, Any] | None:
+    index = DEPTHAI_SOCKETS.index(socket)
+    return next((entry for key, entry in doc["cameraData"] if key == index), None)
+
+
+def _camera_entry(doc: dict[str, Any], socket: str) -> dict[str, Any]:
+    """The ``cameraData`` entry of ``socket`` (index into :data:`DEPTHAI_SOCKETS`),
+    created empty when the calibration has none."""
+    found = _find_entry(doc, socket)
+    if found is not None:
+        return found
+    entry = {"extrinsics": _depthai_extrinsics(), "lensPosition": 0, "specHfovDeg": 0.0}
+    doc["cameraData"].append([DEPTHAI_SOCKETS.index(socket), entry])
+    doc["cameraData"].sort(key=lambda item: item[0])
+    return entry
+
+
+def _write_camera(
+    entry: dict[str, Any], cam: Camera, image_size: tuple[int, int], lens_position: int | None
+) -> None:
+    """Our intrinsics over a ``cameraData`` entry; its design data (``specHfovDeg``,
+    ``lensPosition``) stay unless ours are given or it has none."""
+    if cam.dist.size > DEPTHAI_DISTORTION_COEFFICIENTS:
+        raise ExportError(f"depthai holds at most {DEPTHAI_DISTORTION_COEFFICIENTS} coefficients")
+    dist = np.pad(cam.dist, (0, DEPTHAI_DISTORTION_COEFFICIENTS - cam.dist.size))
+    entry["cameraType"] = 0  # dai.CameraModel.Perspective: OpenCV's rational model
+    entry["intrinsicMatrix"] = cam.K.tolist()
+    entry["distortionCoeff"] = dist.tolist()
+    entry["width"], entry["height"] = int(image_size[0]), int(image_size[1])
+    if lens_position is not None:
+        entry["lensPosition"] = int(lens_position)
+    entry.setdefault("lensPosition", 0)
+    if not entry.get("specHfovDeg"):
+        entry["specHfovDeg"] = float(np.degrees(2 * np.arctan2(image_size[0] / 2, cam.K[0, 0])))
+    entry.setdefault("extrinsics", _depthai_extrinsics())
+
+
+def _xyz(v: np.ndarray) -> dict[str, float]:
+    return {"x": float(v[0]), "y": float(v[1]), "z": float(v[2])}
+
+
+def _write_stereo_extrinsics(doc: dict[str, Any], pair: StereoPair) -> None:
+    """``T_right_left`` as the left camera's extrinsics to the right one (cm), and the
+    rectification rotations; the design translation is the base's when it has one."""
+    left = _camera_entry(doc, DEPTHAI_STEREO_SOCKETS["left"])
+    right_index = DEPTHAI_SOCKETS.index(DEPTHAI_STEREO_SOCKETS["right"])
+    ext = left["extrinsics"]
+    had_spec = ext.get("toCameraSocket") == right_index and any(
+        ext.get("specTranslation", {}).get(k) for k in "xyz"
+    )
+    t_cm = pair.t_right_left * DEPTHAI_CM_PER_M
+    ext.update(
+        lengthUnit=1,
+        rotationMatrix=pair.R_right_left.tolist(),
+        translation=_xyz(t_cm),
+        toCameraSocket=right_index,
+    )
+    if not had_spec:
+        ext["specTranslation"] = _xyz(t_cm)
+    rect = pair.rectification()
+    doc["stereoRectificationData"] = {
+        "leftCameraSocket": DEPTHAI_SOCKETS.index(DEPTHAI_STEREO_SOCKETS["left"]),
+        "rectifiedRotationLeft": rect.R1.tolist(),
+        "rectifiedRotationRight": rect.R2.tolist(),
+        "rightCameraSocket": right_index,
+    }
+
+
+def _has_stereo_extrinsics(doc: dict[str, Any]) -> bool:
+    left = _find_entry(doc, DEPTHAI_STEREO_SOCKETS["left"]) or {}
+    ext = left.get("extrinsics", {})
+    return ext.get("toCameraSocket") == DEPTHAI_SOCKETS.index(
+        DEPTHAI_STEREO_SOCKETS["right"]
+    ) and bool(ext.get("rotationMatrix"))
+
+
+def to_depthai_json(
+    result: dict[str, Any],
+    image_size: tuple[int, int],
+    socket: str = "CAM_A",
+    base: dict[str, Any] | None = None,
+    lens_position: int | None = None,
+) -> str:
+    """A depthai EEPROM calibration (version 7) for ``dai.CalibrationHandler``: ``base``
+    (a device's ``eepromToJson()``) with our cameras written over it, or a new one;
+    ``lens_position``: the lens position the frames were taken at (mono result), when
+    known from the device."""
+    _check_socket(socket)
+    doc = copy.deepcopy(base) if base is not None else depthai_blank()
+    if not isinstance(doc.get("cameraData"), list):
+        raise ExportError("base calibration: no cameraData list (not a depthai calibration)")
+    if _estimates(result).stereo:
+        pair = stereo_pair(result, image_size)
+        if pair is None and (base is None or not _has_stereo_extrinsics(doc)):
+            raise ExportError(
+                f"the {result.get('method')!r} method estimates no T_right_left, and depthai "
+                "needs the pair's extrinsics: solve with 'refine' (robot poses), or export "
+                "over the device's own calibration (--factory FILE) to keep its extrinsics"
+            )
+        for side in ("left", "right"):
+            entry = _camera_entry(doc, DEPTHAI_STEREO_SOCKETS[side])
+            _write_camera(entry, pinhole_camera(result, side), image_size, None)
+        if pair is not None:
+            _write_stereo_extrinsics(doc, pair)
+    else:
+        entry = _camera_entry(doc, socket)
+        _write_camera(entry, pinhole_camera(result, "left"), image_size, lens_position)
     return json.dumps(doc, indent=2) + "\n"
 
 
@@ -358,6 +516,8 @@ def export(
     child: str = "camera_optical_frame",
     socket: str = "CAM_A",
     stem: str = "calibration",
+    base: dict[str, Any] | None = None,
+    lens_position: int | None = None,
 ) -> Export:
     """``result`` in format ``fmt``; :class:`ExportError` says why it cannot be."""
     if fmt == "json":
@@ -385,5 +545,7 @@ def export(
             f"{stem}_camera_info.yaml",
         )
     return Export(
-        to_depthai_json(result, image_size, socket), "application/json", f"{stem}_depthai.json"
+        to_depthai_json(result, image_size, socket, base, lens_position),
+        "application/json",
+        f"{stem}_depthai.json",
     )

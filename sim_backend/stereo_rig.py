@@ -24,6 +24,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import depthai as dai
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -39,6 +40,22 @@ SEED001_POINTS = 40  # seed 001, section 6.1: "a scene of about 40 3-D points"
 SEED001_VIEWS = 5  # ... "generated for five different points of view"
 SCENE_DISTANCE_M = 1.0  # docs/seed_notes.md: an OAK-D-like rig at about 1 m
 SCENE_SIZE_M = (0.7, 0.45, 0.45)  # a box of points that fills most of the image at 1 m
+FACTORY_K_SIGMA_PX = 0.5  # the simulated factory calibration's error in K (1-sigma)
+FACTORY_BASELINE_SIGMA_M = 2e-4  # ... and in T_right_left's translation, per axis
+FACTORY_RGB_LENS_POSITION = 135  # the RGB camera's lens position at calibration (0..255)
+FACTORY_IDENTITY = {
+    "deviceName": "OAK-D-SIM",
+    "productName": "OAK-D",
+    "boardName": "DM9098",
+    "boardRev": "R3M1E3",
+    "boardConf": "IR-C00M00-00",
+    "hardwareConf": "F1-FV00-BC000",
+    "batchName": "",
+    "batchTime": 1700000000,
+    "boardOptions": 1,
+    "boardCustom": "",
+}
+"""The identity fields of the simulated OAK-D's EEPROM (depthai's ``setBoardInfo``)."""
 
 MotionKind = Literal["general", "planar"]
 
@@ -347,3 +364,36 @@ def seed001_scene(
         raise ValueError(f"motion: expected 'general' or 'planar', got {motion!r}")
     priors = aspect_ratio_priors(rig) if with_priors else None
     return simulate_stereo(rng, rig, points, poses, noise_px, priors=priors, **simulate_kwargs)
+
+
+def oak_factory_calibration(rig: StereoRig, rng: np.random.Generator) -> dai.CalibrationHandler:
+    """The simulated OAK-D's factory calibration as depthai holds it, made through
+    depthai's own setters: :data:`FACTORY_IDENTITY`, the mono pair on ``CAM_B`` (left) and
+    ``CAM_C`` (right) with the rig's ``K`` off by :data:`FACTORY_K_SIGMA_PX` and its
+    ``T_right_left`` by :data:`FACTORY_BASELINE_SIGMA_M` (no distortion), the design
+    baseline as ``specTranslation``, an RGB camera on ``CAM_A`` with its lens position and
+    the right-to-RGB extrinsics, and the IMU's extrinsics; translations in centimetres."""
+    handler = dai.CalibrationHandler()
+    handler.setBoardInfo(*FACTORY_IDENTITY.values())
+    w, h = rig.image_size
+    left, right, rgb = (dai.CameraBoardSocket.CAM_B, dai.CameraBoardSocket.CAM_C,
+                        dai.CameraBoardSocket.CAM_A)  # fmt: skip
+    for socket, camera in ((left, rig.left), (right, rig.right)):
+        K = camera.K + rng.normal(0.0, FACTORY_K_SIGMA_PX, (3, 3)) * np.array(
+            [[1, 0, 1], [0, 1, 1], [0, 0, 0]]
+        )
+        handler.setCameraIntrinsics(socket, K.tolist(), w, h)
+        handler.setDistortionCoefficients(socket, [0.0] * 14)
+        handler.setCameraType(socket, dai.CameraModel.Perspective)
+        handler.setFov(socket, float(np.degrees(2 * np.arctan2(w / 2, K[0, 0]))))
+    t_cm = 100 * (rig.T_right_left[:3, 3] + rng.normal(0.0, FACTORY_BASELINE_SIGMA_M, 3))
+    spec_cm = [-100 * OAKD_BASELINE_M, 0.0, 0.0]
+    R = rig.T_right_left[:3, :3].tolist()
+    handler.setCameraExtrinsics(left, right, R, t_cm.tolist(), spec_cm)
+    handler.setCameraIntrinsics(rgb, [[1500.0, 0, 960], [0, 1500.0, 540], [0, 0, 1]], 1920, 1080)
+    handler.setLensPosition(rgb, FACTORY_RGB_LENS_POSITION)
+    handler.setCameraExtrinsics(right, rgb, np.eye(3).tolist(), [3.75, 0, 0], [3.75, 0, 0])
+    handler.setImuExtrinsics(rgb, np.eye(3).tolist(), [0.0, -1.1, 0.0], [0.0, -1.1, 0.0])
+    handler.setStereoLeft(left, np.eye(3).tolist())
+    handler.setStereoRight(right, np.eye(3).tolist())
+    return handler

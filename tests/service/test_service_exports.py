@@ -188,7 +188,10 @@ def test_depthai_json_loads_in_dai_calibration_handler(tmp_path) -> None:
 def test_depthai_json_of_a_stereo_result_fills_left_and_right(tmp_path) -> None:
     dai = pytest.importorskip("depthai")
     result = stereo_result(np.random.default_rng(6))
-    handler = dai.CalibrationHandler.fromJson(json.loads(export("depthai", result, SIZE).content))
+    base = device_calibration()  # the closed form has no T_right_left: the device's stays
+    handler = dai.CalibrationHandler.fromJson(
+        json.loads(export("depthai", result, SIZE, base=base).content)
+    )
     for side, socket in (
         ("left", dai.CameraBoardSocket.CAM_B),
         ("right", dai.CameraBoardSocket.CAM_C),
@@ -200,6 +203,14 @@ def test_depthai_json_of_a_stereo_result_fills_left_and_right(tmp_path) -> None:
     np.testing.assert_array_equal(
         right.getNode("camera_matrix").mat(), result["intrinsics"]["right"]["K"]
     )
+
+
+def device_calibration() -> dict:
+    """A simulated OAK-D's own calibration (depthai's eepromToJson) to export over."""
+    from sim_backend.stereo_rig import make_rig, oak_factory_calibration
+
+    rng = np.random.default_rng(99)
+    return oak_factory_calibration(make_rig(rng), rng).eepromToJson()
 
 
 def refined_stereo_result(rng: np.random.Generator) -> dict:
@@ -215,8 +226,9 @@ def test_depthai_json_of_a_refined_stereo_result_fills_left_and_right() -> None:
     """Issue 15: the refinement's stereo shape used to export the left camera alone (CAM_A)."""
     dai = pytest.importorskip("depthai")
     result = refined_stereo_result(np.random.default_rng(7))
-    doc = json.loads(export("depthai", result, SIZE).content)
+    doc = json.loads(export("depthai", rig_result(np.random.default_rng(7)), SIZE).content)
     assert [socket for socket, _ in doc["cameraData"]] == [1, 2]  # CAM_B, CAM_C
+    doc = json.loads(export("depthai", result, SIZE, base=device_calibration()).content)
     handler = dai.CalibrationHandler.fromJson(doc)
     for K, socket in (
         (result["intrinsics"]["K"], dai.CameraBoardSocket.CAM_B),
@@ -267,3 +279,274 @@ def test_a_result_without_an_estimate_exports_nothing_but_json() -> None:
     broken["intrinsics"]["dist"] = [0.1, 0.2, 0.3]
     with pytest.raises(ExportError, match=r"intrinsics\.dist: expected"):
         export("opencv", broken, SIZE)
+
+
+# --------------------------------------------------------------------------- stereo rigs
+
+
+def rig_result(rng: np.random.Generator) -> dict:
+    """A refined stereo rig with ``T_right_left`` (an OAK-D's 7.5 cm pair, slightly
+    rotated), both cameras with distortion, as solver/refine/result.py documents it."""
+    result = refined_stereo_result(rng)
+    R = Rotation.from_rotvec(rng.normal(0, 0.01, 3)).as_matrix()
+    result["hand_eye"]["right_left"] = {
+        "R_right_left": R.tolist(),
+        "t_right_left": (-R @ [0.075, 0.0, 0.0] + rng.normal(0, 1e-3, 3)).tolist(),
+        "uncertainty": {"rotation_deg": 0.2, "translation_m": 1e-3},
+    }
+    return result
+
+
+def pair_of(result: dict) -> tuple[np.ndarray, ...]:
+    """``K_l, d_l, K_r, d_r, R, t`` of a stereo result, read from the document itself."""
+    intr, rl = result["intrinsics"], result["hand_eye"]["right_left"]
+    return tuple(
+        np.array(v, dtype=float)
+        for v in (
+            intr["K"],
+            intr["dist"],
+            intr["right"]["K"],
+            intr["right"]["dist"],
+            rl["R_right_left"],
+            rl["t_right_left"],
+        )
+    )
+
+
+def points_seen_by_both(result: dict, n: int = 50) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Points 0.5-2 m in front of the left camera, their left and right images (px),
+    projected with cv2.projectPoints (the consumer's model, not ours)."""
+    K_l, d_l, K_r, d_r, R, t = pair_of(result)
+    rng = np.random.default_rng(0)
+    x_left = np.column_stack([rng.uniform(-0.3, 0.3, (n, 2)), rng.uniform(0.5, 2.0, n)])
+    uv_l, _ = cv2.projectPoints(x_left, np.zeros(3), np.zeros(3), K_l, d_l)
+    uv_r, _ = cv2.projectPoints(x_left, cv2.Rodrigues(R)[0], t, K_r, d_r)
+    return x_left, uv_l.reshape(-1, 2), uv_r.reshape(-1, 2)
+
+
+CONVERGED = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 200, 1e-15)
+"""cv2.undistortPoints run to convergence (its default 5 iterations leave ~1e-5 px)."""
+
+
+def undistort(uv: np.ndarray, K, d, R, P) -> np.ndarray:
+    return cv2.undistortPoints(uv.reshape(-1, 1, 2), K, d, None, R, P, CONVERGED).reshape(-1, 2)
+
+
+def check_rectification(
+    K_l, d_l, R1, P1, K_r, d_r, R2, P2, Q, result: dict, tol_px: float = 1e-6
+) -> None:
+    """The consumer's rectification (cv2.undistortPoints with R, P) puts every point's two
+    images on one row, and Q turns the disparity back into the point's depth."""
+    x_left, uv_l, uv_r = points_seen_by_both(result)
+    rect_l = undistort(uv_l, K_l, d_l, R1, P1)
+    rect_r = undistort(uv_r, K_r, d_r, R2, P2)
+    np.testing.assert_allclose(rect_l[:, 1], rect_r[:, 1], atol=tol_px)
+    disparity = rect_l[:, 0] - rect_r[:, 0]
+    xyz = cv2.perspectiveTransform(
+        np.column_stack([rect_l, disparity]).reshape(-1, 1, 3), np.asarray(Q)
+    ).reshape(-1, 3)
+    np.testing.assert_allclose(xyz @ np.asarray(R1), x_left, rtol=1e-5)  # back to the left frame
+
+
+def test_opencv_yaml_of_a_stereo_rig_has_the_pair_and_its_rectification() -> None:
+    result = rig_result(np.random.default_rng(11))
+    fs = read_filestorage(export("opencv", result, SIZE).content)
+    K_l, d_l, K_r, d_r, R, t = pair_of(result)
+    for name, ours in (("M1", K_l), ("D1", d_l), ("M2", K_r), ("D2", d_r), ("R", R), ("T", t)):
+        np.testing.assert_allclose(fs.getNode(name).mat().reshape(ours.shape), ours, rtol=1e-9)
+    t_cross = np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]])
+    E, F = fs.getNode("E").mat(), fs.getNode("F").mat()
+    np.testing.assert_allclose(E, t_cross @ R, rtol=1e-9, atol=1e-15)
+    F_ours = np.linalg.inv(K_r).T @ t_cross @ R @ np.linalg.inv(K_l)
+    np.testing.assert_allclose(F, F_ours / F_ours[2, 2], rtol=1e-9, atol=1e-15)
+    x_left = points_seen_by_both(result)[0]
+    x_right = x_left @ R.T + t
+    ideal_l, ideal_r = x_left @ K_l.T, x_right @ K_r.T  # homogeneous pixels, no distortion
+    epipolar = np.sum(ideal_r @ F * ideal_l, axis=1) / (ideal_l[:, 2] * ideal_r[:, 2])
+    np.testing.assert_allclose(epipolar, 0, atol=1e-9)
+    rect = {n: fs.getNode(n).mat() for n in ("R1", "R2", "P1", "P2", "Q")}
+    check_rectification(K_l, d_l, rect["R1"], rect["P1"], K_r, d_r, rect["R2"], rect["P2"],
+                        rect["Q"], result)  # fmt: skip
+    baseline = -rect["P2"][0, 3] / rect["P2"][0, 0]
+    np.testing.assert_allclose(baseline, np.linalg.norm(t), rtol=1e-9)
+    # the selected camera's own block is still there
+    np.testing.assert_allclose(fs.getNode("camera_matrix").mat(), K_l, rtol=1e-9)
+
+
+def test_camera_info_of_a_stereo_rig_carries_its_rectification() -> None:
+    """Left and right camera_info, parsed as YAML the way camera_calibration_parsers reads
+    them: R and P of the one rectification, the right P with Tx = -f' * baseline."""
+    result = rig_result(np.random.default_rng(12))
+    K_l, d_l, K_r, d_r, _, t = pair_of(result)
+    info = {
+        side: yaml.safe_load(export("camera_info", result, SIZE, camera=side).content)
+        for side in ("left", "right")
+    }
+
+    def mat(side: str, key: str) -> np.ndarray:
+        m = info[side][key]
+        return np.reshape(m["data"], (m["rows"], m["cols"]))
+
+    for side, K, d in (("left", K_l, d_l), ("right", K_r, d_r)):
+        np.testing.assert_allclose(mat(side, "camera_matrix"), K, rtol=1e-9)
+        np.testing.assert_allclose(mat(side, "distortion_coefficients").ravel(), d, rtol=1e-9)
+        assert np.allclose(mat(side, "rectification_matrix") @ mat(side, "rectification_matrix").T,
+                           np.eye(3), atol=1e-9)  # fmt: skip
+    P1, P2 = mat("left", "projection_matrix"), mat("right", "projection_matrix")
+    assert P1[0, 3] == 0 and P2[1, 3] == 0
+    np.testing.assert_allclose(-P2[0, 3] / P2[0, 0], np.linalg.norm(t), rtol=1e-9)
+    fs = read_filestorage(export("opencv", result, SIZE).content)
+    for side, name in (("left", "R1"), ("right", "R2")):
+        np.testing.assert_allclose(mat(side, "rectification_matrix"), fs.getNode(name).mat(),
+                                   rtol=1e-9, atol=1e-15)  # fmt: skip
+    f = P1[0, 0]
+    Q = np.array(
+        [[1, 0, 0, -P1[0, 2]], [0, 1, 0, -P1[1, 2]], [0, 0, 0, f], [0, 0, -f / P2[0, 3], 0]]
+    )
+    check_rectification(K_l, d_l, mat("left", "rectification_matrix"), P1, K_r, d_r,
+                        mat("right", "rectification_matrix"), P2, Q, result)  # fmt: skip
+
+
+def float32(x) -> np.ndarray:
+    """What depthai holds of a number: it stores its calibration in float32."""
+    return np.asarray(x, dtype=np.float32).astype(float)
+
+
+def check_depthai_stereo(handler, doc: dict, result: dict) -> None:
+    """``handler`` (depthai's own) holds our cameras, T_right_left and rectification: to
+    1e-9 of our numbers as depthai's float32 holds them; the JSON itself has ours exactly."""
+    dai = pytest.importorskip("depthai")
+    K_l, d_l, K_r, d_r, R, t = pair_of(result)
+    B, C = dai.CameraBoardSocket.CAM_B, dai.CameraBoardSocket.CAM_C
+    for socket, K, d in ((B, K_l, d_l), (C, K_r, d_r)):
+        np.testing.assert_allclose(handler.getCameraIntrinsics(socket), float32(K), rtol=1e-9)
+        np.testing.assert_allclose(handler.getDistortionCoefficients(socket)[: d.size],
+                                   float32(d), rtol=1e-9)  # fmt: skip
+        assert handler.getDistortionModel(socket) == dai.CameraModel.Perspective
+        entry = dict(doc["cameraData"])[int(socket)]
+        assert (
+            entry["intrinsicMatrix"] == K.tolist()
+            and entry["distortionCoeff"][: d.size] == d.tolist()
+        )
+        assert (entry["width"], entry["height"]) == SIZE
+    T = np.array(handler.getCameraExtrinsics(B, C))  # T_right_left, centimetres
+    np.testing.assert_allclose(T[:3, :3], float32(R), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(T[:3, 3], float32(t * 100), rtol=1e-9)
+    baseline_cm = handler.getBaselineDistance(C, B, False)
+    np.testing.assert_allclose(baseline_cm, np.linalg.norm(float32(t * 100)), rtol=1e-7)
+    assert handler.getStereoLeftCameraId() == B and handler.getStereoRightCameraId() == C
+    fs = read_filestorage(export("opencv", result, SIZE).content)
+    for got, name in (
+        (handler.getStereoLeftRectificationRotation(), "R1"),
+        (handler.getStereoRightRectificationRotation(), "R2"),
+    ):
+        np.testing.assert_allclose(got, float32(fs.getNode(name).mat()), rtol=1e-9, atol=1e-12)
+
+
+def test_depthai_json_of_a_stereo_rig_loads_with_extrinsics_and_rectification(tmp_path) -> None:
+    dai = pytest.importorskip("depthai")
+    result = rig_result(np.random.default_rng(13))
+    text = export("depthai", result, SIZE).content
+    path = tmp_path / "calib.json"
+    path.write_text(text)
+    handler = dai.CalibrationHandler(str(path))
+    check_depthai_stereo(handler, json.loads(text), result)
+    # without a device's design values the design baseline is ours
+    t = pair_of(result)[5]
+    np.testing.assert_allclose(handler.getBaselineDistance(), np.linalg.norm(float32(t * 100)),
+                               rtol=1e-7)  # fmt: skip
+
+
+IDENTITY_FIELDS = ("batchName", "batchTime", "boardConf", "boardCustom", "boardName",
+                   "boardOptions", "boardRev", "deviceName", "hardwareConf", "productName",
+                   "version")  # fmt: skip
+FACTORY_DATA = ("housingExtrinsics", "imuCalibrationParams", "imuExtrinsics",
+                "miscellaneousData", "stereoEnableDistortionCorrection",
+                "stereoUseSpecTranslation", "verticalCameraSocket")  # fmt: skip
+
+
+def test_depthai_export_over_a_device_calibration_keeps_its_identity_and_factory_data() -> None:
+    """Issue 15's "done when": a depthai calibration built through depthai, ours exported
+    over it: its identity fields, other cameras, IMU, lens positions and design baseline
+    unchanged; our cameras, T_right_left and rectification in place."""
+    dai = pytest.importorskip("depthai")
+    from sim_backend.stereo_rig import FACTORY_IDENTITY, make_rig, oak_factory_calibration
+
+    rng = np.random.default_rng(14)
+    device = oak_factory_calibration(make_rig(rng), rng)
+    base = device.eepromToJson()
+    result = rig_result(rng)
+    doc = json.loads(export("depthai", result, SIZE, base=base).content)
+    handler = dai.CalibrationHandler.fromJson(doc)
+    check_depthai_stereo(handler, doc, result)
+    for key in IDENTITY_FIELDS + FACTORY_DATA:
+        assert doc[key] == base[key], key
+    again = handler.getEepromData()
+    assert (
+        again.productName == FACTORY_IDENTITY["productName"] == device.getEepromData().productName
+    )
+    assert again.boardName == FACTORY_IDENTITY["boardName"]
+    assert again.deviceName == FACTORY_IDENTITY["deviceName"]
+    before, after = dict(base["cameraData"]), dict(doc["cameraData"])
+    A, B, C = (dai.CameraBoardSocket.CAM_A, dai.CameraBoardSocket.CAM_B,
+               dai.CameraBoardSocket.CAM_C)  # fmt: skip
+    assert after[int(A)] == before[int(A)]  # the RGB camera, its lens position, to the IMU
+    assert after[int(C)]["extrinsics"] == before[int(C)]["extrinsics"]  # right -> RGB
+    for socket in (B, C):
+        for key in ("lensPosition", "specHfovDeg"):
+            assert after[int(socket)][key] == before[int(socket)][key]
+    assert (
+        after[int(B)]["extrinsics"]["specTranslation"]
+        == before[int(B)]["extrinsics"]["specTranslation"]
+    )
+    assert handler.getLensPosition(A) == device.getLensPosition(A)
+    np.testing.assert_allclose(
+        handler.getBaselineDistance(), device.getBaselineDistance()
+    )  # design
+    np.testing.assert_array_equal(
+        handler.getCameraExtrinsics(C, A), device.getCameraExtrinsics(C, A)
+    )
+    np.testing.assert_array_equal(
+        handler.getImuToCameraExtrinsics(A), device.getImuToCameraExtrinsics(A)
+    )
+
+
+def test_a_stereo_result_without_t_right_left_exports_to_depthai_only_over_a_device() -> None:
+    """Seed 001's closed form estimates both K but no T_right_left: alone it would make a
+    calibration without extrinsics (getCameraExtrinsics fails); over a device's own
+    calibration the device's extrinsics stay."""
+    dai = pytest.importorskip("depthai")
+    from sim_backend.stereo_rig import make_rig, oak_factory_calibration
+
+    result = stereo_result(np.random.default_rng(15))
+    with pytest.raises(ExportError, match="estimates no T_right_left"):
+        export("depthai", result, SIZE)
+    rng = np.random.default_rng(16)
+    device = oak_factory_calibration(make_rig(rng), rng)
+    doc = json.loads(export("depthai", result, SIZE, base=device.eepromToJson()).content)
+    handler = dai.CalibrationHandler.fromJson(doc)
+    B, C = dai.CameraBoardSocket.CAM_B, dai.CameraBoardSocket.CAM_C
+    np.testing.assert_array_equal(
+        handler.getCameraExtrinsics(B, C), device.getCameraExtrinsics(B, C)
+    )
+    K_right = float32(result["intrinsics"]["right"]["K"])
+    np.testing.assert_allclose(handler.getCameraIntrinsics(C), K_right, rtol=1e-9)
+
+
+def test_a_mono_export_on_the_rgb_socket_takes_the_lens_position() -> None:
+    dai = pytest.importorskip("depthai")
+    from sim_backend.stereo_rig import FACTORY_RGB_LENS_POSITION, make_rig, oak_factory_calibration
+
+    rng = np.random.default_rng(17)
+    base = oak_factory_calibration(make_rig(rng), rng).eepromToJson()
+    result = pinhole_result(rng)
+    A = dai.CameraBoardSocket.CAM_A
+    kept = dai.CalibrationHandler.fromJson(
+        json.loads(export("depthai", result, SIZE, base=base).content)
+    )
+    assert kept.getLensPosition(A) == FACTORY_RGB_LENS_POSITION  # the device's, when it has one
+    given = export("depthai", result, SIZE, base=base, lens_position=120).content
+    assert dai.CalibrationHandler.fromJson(json.loads(given)).getLensPosition(A) == 120
+    np.testing.assert_allclose(
+        kept.getCameraIntrinsics(A), float32(result["intrinsics"]["K"]), rtol=1e-9
+    )
