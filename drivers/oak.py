@@ -56,11 +56,13 @@ Hardware check (not run by the test suite): ``MOTIONCAL_HARDWARE=oak
 from __future__ import annotations
 
 import datetime
+import json
 import os
 import time
 from collections.abc import Mapping
 from dataclasses import dataclass, field
-from typing import Any
+from pathlib import Path
+from typing import Any, Protocol
 
 import cv2
 import depthai as dai
@@ -260,6 +262,68 @@ def calibration_from_handler(
     lens = handler.getLensPosition(SOCKETS["rgb"]) if "rgb" in sizes else None
     product = handler.getEepromData().productName
     return OakCalibration(streams, link("left", "right"), link("left", "rgb"), lens, product)
+
+
+class CalibrationDevice(Protocol):
+    """What reading and writing a calibration needs of a device. ``dai.Device`` has it;
+    without a device, tests give an object holding ``dai.CalibrationHandler`` objects.
+    ``flashCalibration`` writes the user area of the EEPROM; the factory area
+    (``flashFactoryCalibration``) is never written by motioncal."""
+
+    def readCalibration(self) -> dai.CalibrationHandler: ...
+
+    def readFactoryCalibration(self) -> dai.CalibrationHandler: ...
+
+    def flashCalibration(self, calibration: dai.CalibrationHandler) -> None: ...
+
+
+def calibration_document(handler: dai.CalibrationHandler) -> dict[str, Any]:
+    """``handler.eepromToJson()`` with ``cameraData`` in socket order (depthai lists it
+    in no fixed order), so two calibrations compare as documents."""
+    doc = handler.eepromToJson()
+    doc["cameraData"] = sorted(doc["cameraData"], key=lambda item: item[0])
+    return doc
+
+
+def read_factory_calibration(device: CalibrationDevice) -> dai.CalibrationHandler:
+    """The factory area's calibration; the current one when the device has no separate
+    factory area (depthai raises then)."""
+    try:
+        return device.readFactoryCalibration()
+    except RuntimeError:
+        return device.readCalibration()
+
+
+def save_current_calibration(device: CalibrationDevice, path: Path) -> dai.CalibrationHandler:
+    """Read the device's current calibration and save it to ``path`` (depthai JSON, what
+    ``dai.CalibrationHandler(path)`` loads) before anything is written."""
+    try:
+        current = device.readCalibration()
+    except RuntimeError as exc:
+        raise OakError(f"cannot read the device's calibration: {exc}") from exc
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(calibration_document(current), indent=2) + "\n", encoding="utf-8")
+    return current
+
+
+def flash_user_calibration(
+    device: CalibrationDevice, calibration: dai.CalibrationHandler
+) -> dai.CalibrationHandler:
+    """Write ``calibration`` to the user area (``flashCalibration``), read it back and
+    check the device holds exactly what was written; :class:`OakError` otherwise. The
+    caller saves the current calibration first (:func:`save_current_calibration`) and
+    decides whether the new one may be written at all."""
+    try:
+        device.flashCalibration(calibration)
+        written = device.readCalibration()
+    except RuntimeError as exc:
+        raise OakError(f"writing the calibration to the device failed: {exc}") from exc
+    if calibration_document(written) != calibration_document(calibration):
+        raise OakError(
+            "the device's calibration read back differs from the one written; restore the "
+            "saved one (dai.Device.flashCalibration(dai.CalibrationHandler(saved_path)))"
+        )
+    return written
 
 
 def frame_intrinsics(frame: dai.ImgFrame) -> np.ndarray | None:

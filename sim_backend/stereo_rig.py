@@ -397,3 +397,36 @@ def oak_factory_calibration(rig: StereoRig, rng: np.random.Generator) -> dai.Cal
     handler.setStereoLeft(left, np.eye(3).tolist())
     handler.setStereoRight(right, np.eye(3).tolist())
     return handler
+
+
+def _copy(handler: dai.CalibrationHandler) -> dai.CalibrationHandler:
+    return dai.CalibrationHandler.fromJson(handler.eepromToJson())
+
+
+class SimOakEeprom:
+    """A simulated OAK's calibration memory (:class:`drivers.oak.CalibrationDevice`): a
+    factory area and a user area of ``dai.CalibrationHandler`` objects, as a device keeps
+    them. ``readCalibration`` gives the user area (the factory one until something was
+    flashed), ``flashCalibration`` writes the user area; writing the factory area raises.
+    Every call is logged in ``calls``."""
+
+    def __init__(self, factory: dai.CalibrationHandler) -> None:
+        self.factory = _copy(factory)
+        self.user: dai.CalibrationHandler | None = None
+        self.calls: list[str] = []
+
+    def readCalibration(self) -> dai.CalibrationHandler:
+        self.calls.append("readCalibration")
+        return _copy(self.user if self.user is not None else self.factory)
+
+    def readFactoryCalibration(self) -> dai.CalibrationHandler:
+        self.calls.append("readFactoryCalibration")
+        return _copy(self.factory)
+
+    def flashCalibration(self, calibration: dai.CalibrationHandler) -> None:
+        self.calls.append("flashCalibration")
+        self.user = _copy(calibration)
+
+    def flashFactoryCalibration(self, calibration: dai.CalibrationHandler) -> None:
+        self.calls.append("flashFactoryCalibration")
+        raise RuntimeError("the factory area is write-protected")

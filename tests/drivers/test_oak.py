@@ -31,13 +31,19 @@ from drivers.oak import (
     OakCamera,
     OakError,
     OakSettings,
+    calibration_document,
     calibration_from_handler,
+    flash_user_calibration,
     frame_intrinsics,
     link_synced,
+    open_device,
     open_oak,
     parse_oak_url,
+    read_factory_calibration,
+    save_current_calibration,
 )
 from service.registry import DeviceUrlError, open_camera
+from sim_backend.stereo_rig import SimOakEeprom
 
 S = dai.CameraBoardSocket
 REPO = Path(__file__).resolve().parents[2]
@@ -421,6 +427,64 @@ def test_no_device_fails_fast_with_a_clear_message():
     elapsed, message = _result(by_id)
     assert "cannot find OAK device '1844301011F4C51200'" in message and "300 ms" in message
     assert elapsed < 4.0
+
+
+# --------------------------------------------------------------------------- writing
+
+
+def test_the_current_calibration_is_saved_before_anything_is_written(tmp_path):
+    device = SimOakEeprom(factory_handler())
+    saved = save_current_calibration(device, tmp_path / "job" / "before.json")
+    assert device.calls == ["readCalibration"]  # read, nothing written
+    again = dai.CalibrationHandler(str(tmp_path / "job" / "before.json"))
+    assert calibration_document(again) == calibration_document(saved)
+    assert calibration_document(saved) == calibration_document(factory_handler())
+
+
+def test_a_calibration_is_flashed_to_the_user_area_and_read_back():
+    device = SimOakEeprom(factory_handler())
+    new = factory_handler()
+    new.setCameraIntrinsics(S.CAM_B, [[812.0, 0, 640.0], [0, 813.0, 400.0], [0, 0, 1]], 1280, 800)
+    written = flash_user_calibration(device, new)
+    assert "flashFactoryCalibration" not in device.calls
+    assert calibration_document(written) == calibration_document(new)
+    assert device.readCalibration().getCameraIntrinsics(S.CAM_B)[0][0] == 812.0
+    factory = read_factory_calibration(device)
+    assert calibration_document(factory) == calibration_document(factory_handler())
+
+
+class ForgetfulEeprom(SimOakEeprom):
+    """A device whose user area does not keep what was flashed."""
+
+    def flashCalibration(self, calibration):
+        self.calls.append("flashCalibration")
+
+
+def test_a_write_the_device_does_not_keep_is_an_error():
+    device = ForgetfulEeprom(factory_handler())
+    new = factory_handler()
+    new.setLensPosition(S.CAM_A, 100)
+    with pytest.raises(OakError, match="read back differs"):
+        flash_user_calibration(device, new)
+
+
+@pytest.mark.skipif(
+    os.environ.get("MOTIONCAL_HARDWARE") != "oak",
+    reason="needs an OAK camera: MOTIONCAL_HARDWARE=oak [MOTIONCAL_OAK_URL=oak://MXID] "
+    "pytest tests/test_oak.py",
+)
+def test_hardware_factory_calibration_reads_without_writing(tmp_path):
+    """Reads only: the write path is tested on SimOakEeprom, never on a user's device."""
+    device_id, _ = parse_oak_url(os.environ.get("MOTIONCAL_OAK_URL", "oak://"))
+    device = open_device(device_id)
+    try:
+        current = save_current_calibration(device, tmp_path / "before.json")
+        factory = read_factory_calibration(device)
+        assert factory.getBaselineDistance(S.CAM_C, S.CAM_B, False) > 3.0  # cm
+        saved = dai.CalibrationHandler(str(tmp_path / "before.json"))
+        assert calibration_document(saved) == calibration_document(current)
+    finally:
+        device.close()
 
 
 @pytest.mark.skipif(
