@@ -39,6 +39,16 @@ centimetres to metres. The first frames' own transformations
 (``ImgFrame.getTransformation().getIntrinsicMatrix()``, which know the sensor
 crop actually used) are compared with these and win when they differ.
 
+Writing a calibration (:func:`save_current_calibration`,
+:func:`flash_user_calibration`): the device's current calibration is read and
+saved before anything is written; only the user area is written
+(``flashCalibration``), never the factory area (``flashFactoryCalibration`` is not
+called anywhere), and what the device holds afterwards is read back and compared
+with what was written. Whether a calibration may be written at all (its own
+checks) is decided by the caller, :mod:`service.oak_calibration`. Both functions
+take any :class:`CalibrationDevice` (a ``dai.Device``, or in tests
+:class:`sim_backend.stereo_rig.SimOakEeprom`).
+
 Device search: depthai waits ``DEPTHAI_SEARCH_TIMEOUT`` ms (default 10 s) for a
 device; the driver sets it to :data:`DEFAULT_SEARCH_TIMEOUT_MS` unless the
 environment already has a value, so a missing camera fails fast with a clear
@@ -50,7 +60,7 @@ Without a device (tests, replay) the same class runs on a host-only pipeline,
 on the host (:func:`link_synced` with ``run_on_host=True``).
 
 Hardware check (not run by the test suite): ``MOTIONCAL_HARDWARE=oak
-[MOTIONCAL_OAK_URL=oak://MXID] pytest tests/test_oak.py``.
+[MOTIONCAL_OAK_URL=oak://MXID] pytest tests/drivers/test_oak.py``.
 """
 
 from __future__ import annotations

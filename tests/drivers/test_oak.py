@@ -6,7 +6,7 @@ host-only pipeline (``dai.Pipeline(False)``); calibrations are
 device search with nothing plugged in must fail fast and clearly.
 
 Hardware check (skipped unless asked for):
-``MOTIONCAL_HARDWARE=oak [MOTIONCAL_OAK_URL=oak://MXID] pytest tests/test_oak.py``
+``MOTIONCAL_HARDWARE=oak [MOTIONCAL_OAK_URL=oak://MXID] pytest tests/drivers/test_oak.py``
 """
 
 from __future__ import annotations
@@ -471,7 +471,7 @@ def test_a_write_the_device_does_not_keep_is_an_error():
 @pytest.mark.skipif(
     os.environ.get("MOTIONCAL_HARDWARE") != "oak",
     reason="needs an OAK camera: MOTIONCAL_HARDWARE=oak [MOTIONCAL_OAK_URL=oak://MXID] "
-    "pytest tests/test_oak.py",
+    "pytest tests/drivers/test_oak.py",
 )
 def test_hardware_factory_calibration_reads_without_writing(tmp_path):
     """Reads only: the write path is tested on SimOakEeprom, never on a user's device."""
@@ -490,7 +490,7 @@ def test_hardware_factory_calibration_reads_without_writing(tmp_path):
 @pytest.mark.skipif(
     os.environ.get("MOTIONCAL_HARDWARE") != "oak",
     reason="needs an OAK camera: MOTIONCAL_HARDWARE=oak [MOTIONCAL_OAK_URL=oak://MXID] "
-    "pytest tests/test_oak.py",
+    "pytest tests/drivers/test_oak.py",
 )
 def test_hardware_synchronised_stereo_with_factory_calibration():
     cam = open_oak(os.environ.get("MOTIONCAL_OAK_URL", "oak://"))
