@@ -40,7 +40,8 @@
   data, each camera's ``lensPosition`` and ``specHfovDeg`` and the design
   (``specTranslation``) are kept, and so is its ``stereoUseSpecTranslation``
   (depthai's depth uses the design baseline when it is set; without a base the
-  design translation is ours).
+  design translation is ours, and ``stereoEnableDistortionCorrection`` is set when
+  our distortion is not zero, so the device rectifies with it).
 
 Every format reads the result through :func:`solver.documents.result.decode_result`.
 
@@ -500,6 +501,11 @@ def to_depthai_json(
             _write_camera(entry, pinhole_camera(result, side), image_size, None)
         if pair is not None:
             _write_stereo_extrinsics(doc, pair)
+        if base is None:  # ours is the only calibration: the device is to use our distortion
+            doc["stereoEnableDistortionCorrection"] = bool(
+                np.any(pinhole_camera(result, "left").dist)
+                or np.any(pinhole_camera(result, "right").dist)
+            )
     else:
         entry = _camera_entry(doc, socket)
         _write_camera(entry, pinhole_camera(result, "left"), image_size, lens_position)

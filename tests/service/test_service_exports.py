@@ -451,6 +451,7 @@ def test_depthai_json_of_a_stereo_rig_loads_with_extrinsics_and_rectification(tm
     path.write_text(text)
     handler = dai.CalibrationHandler(str(path))
     check_depthai_stereo(handler, json.loads(text), result)
+    assert json.loads(text)["stereoEnableDistortionCorrection"]  # our distortion is used
     # without a device's design values the design baseline is ours
     t = pair_of(result)[5]
     np.testing.assert_allclose(handler.getBaselineDistance(), np.linalg.norm(float32(t * 100)),
