@@ -118,7 +118,7 @@ def factory_rig(
         raise OakCalibrationError(f"socket {socket}: no factory camera to compare with")
     try:
         cal: OakCalibration = calibration_from_handler(handler, dict.fromkeys(streams, image_size))
-    except Exception as exc:  # OakError, or depthai's RuntimeError on a partial calibration
+    except RuntimeError as exc:  # OakError, or depthai's own on a partial calibration
         raise OakCalibrationError(f"factory calibration: {exc}") from None
     cameras = {
         ("left" if not stereo else name): FactoryCamera(sc.K, sc.dist)
