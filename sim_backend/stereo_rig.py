@@ -22,9 +22,8 @@ Projection goes through :class:`sim_backend.synthetic.PinholeCamera`
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal
 
-import depthai as dai
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -56,6 +55,9 @@ FACTORY_IDENTITY = {
     "boardCustom": "",
 }
 """The identity fields of the simulated OAK-D's EEPROM (depthai's ``setBoardInfo``)."""
+
+if TYPE_CHECKING:  # depthai is imported where an OAK calibration is made, not for a scene
+    import depthai as dai
 
 MotionKind = Literal["general", "planar"]
 
@@ -373,6 +375,8 @@ def oak_factory_calibration(rig: StereoRig, rng: np.random.Generator) -> dai.Cal
     ``T_right_left`` by :data:`FACTORY_BASELINE_SIGMA_M` (no distortion), the design
     baseline as ``specTranslation``, an RGB camera on ``CAM_A`` with its lens position and
     the right-to-RGB extrinsics, and the IMU's extrinsics; translations in centimetres."""
+    import depthai as dai
+
     handler = dai.CalibrationHandler()
     handler.setBoardInfo(*FACTORY_IDENTITY.values())
     w, h = rig.image_size
@@ -400,7 +404,7 @@ def oak_factory_calibration(rig: StereoRig, rng: np.random.Generator) -> dai.Cal
 
 
 def _copy(handler: dai.CalibrationHandler) -> dai.CalibrationHandler:
-    return dai.CalibrationHandler.fromJson(handler.eepromToJson())
+    return type(handler).fromJson(handler.eepromToJson())
 
 
 class SimOakEeprom:
