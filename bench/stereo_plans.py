@@ -15,15 +15,20 @@ from __future__ import annotations
 
 import argparse
 import math
+import sys
 from collections import Counter
 from dataclasses import replace
+from pathlib import Path
 
-import numpy as np
-from scipy.spatial.transform import Rotation
+# bench/planner.py is named like the package: import the package, not the script beside us.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
-from planner import PlanRequest, plan
-from planner.kinematics import UR_MODELS, get_model, inverse
-from solver.poses import pose_to_matrix
+import numpy as np  # noqa: E402
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from planner import PlanRequest, plan  # noqa: E402
+from planner.kinematics import UR_MODELS, get_model, inverse  # noqa: E402
+from solver.poses import pose_to_matrix  # noqa: E402
 
 
 def random_request(rng: np.random.Generator, n_views: int) -> PlanRequest | None:
