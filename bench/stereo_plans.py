@@ -5,8 +5,10 @@ Random starts as the planner's property tests draw them (every UR model, 35-60 %
 its reach out and 30-60 % up, a tool-down orientation at a random yaw leaning up to
 0.25 rad, the scene 35-65 % of the reach away, a start the arm can be at); for every
 start whose affine plan is ``ok`` the stereo plan of the same request is made, and
-the table gives the share refused, with the verdicts. Issue 15 measured about 1 % of
-3-view starts refused before ``planner.design.opposite_corner_designs``.
+the table gives the share refused, with the verdicts. Before
+``planner.design.opposite_corner_designs``: 13 of 300 3-view starts refused
+(seed 1, all ``degenerate_motion``: one good view pair of three); after: 0 of 300
+(seed 1) and 0 of 150 (seed 2); 4 views: 0 of 60.
 
     python bench/stereo_plans.py [--starts 300] [--views 3 4] [--seed 1]
 """

@@ -106,15 +106,15 @@ def opposite_corner_designs(unit: float, roll: float, shift: float) -> list[list
     """Two views for a three-view stereo plan: a corner of :data:`_STEREO_RING` and the
     opposite one, rolled the same way, one nearer and one farther than the start.
 
-    With three views, two of the three view pairs contain the start, so the motion from
-    the start to each view counts as much as the one between them. The ring's walk puts
-    the second view on an edge point, a tilt about the start image's x or y axis (its
-    axis in a camera plane), and the first view's depth step can cancel its image shift
-    along the axis (no screw pitch, planar): about 1 % of starts had a single good pair
-    of three. Opposite corners make every motion diagonal (start to each corner, corner to
-    corner); the common roll keeps the two motions from the start ~70 degrees apart
-    (seed 000's axis spread) and the depth steps of opposite sign give the
-    corner-to-corner motion its pitch.
+    With three views, two of the three view pairs contain the start, so the motion from the
+    start to each view counts as much as the one between them. The ring's walk puts the
+    second view on an edge point, a tilt about the start image's x or y axis (its axis in a
+    camera plane), and the first view's depth step can cancel its image shift along the axis
+    (no screw pitch, planar): 13 of 300 random starts with a mono plan
+    (bench/stereo_plans.py, seed 1) had a single good pair of three, none since. Opposite
+    corners make every motion diagonal (start to each corner, corner to corner); the common
+    roll keeps the two motions from the start ~70 degrees apart (seed 000's axis spread) and
+    the depth steps of opposite sign give the corner-to-corner motion its pitch.
     """
     designs = []
     for first in (0, 2, 4, 6):

@@ -277,11 +277,11 @@ THREE_VIEW_EDGE_AND_PLANAR = PlanRequest(
     n_views=3,
     seed=72,
 )
-"""Found by a search over random starts (about 1 % of 3-view stereo plans failed where the
-mono plan succeeded): every ring design put its second view on an edge point (a tilt
-about the start image's y axis: axis in a camera plane from the start) and the first
-view's depth step cancelled its image shift along the axis (planar), one good pair of
-three. planner.design.opposite_corner_designs fixes it."""
+"""Found by a search over random starts (13 of 300 3-view stereo plans failed where the
+mono plan succeeded, bench/stereo_plans.py): every ring design put its second view on an
+edge point (a tilt about the start image's y axis: axis in a camera plane from the
+start) and the first view's depth step cancelled its image shift along the axis
+(planar), one good pair of three. planner.design.opposite_corner_designs fixes it."""
 
 THREE_VIEW_UR3E = PlanRequest(
     start_pose=[
