@@ -19,7 +19,8 @@ def test_the_stereo_demo_prints_both_cameras_against_the_truth(
     out = capsys.readouterr().out
     assert status == 0, out
     assert "verdict  ok" in out and "against the simulator's ground truth" in out
-    assert "left K" in out and "right K" in out and "T_right_left baseline" in out
+    assert "left camera: K and distortion" in out and "right camera: K and distortion" in out
+    assert "T_right_left" in out and "baseline |t|" in out
     left = re.search(r"\n  focal length fx +([0-9.]+) px \(true ([0-9.]+)", out)
     right = re.search(r"right focal length fx +([0-9.]+) px \(true ([0-9.]+)", out)
     assert left and right, out
