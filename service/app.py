@@ -35,7 +35,7 @@ from service.jobs import (
     SolverBusyError,
     SolveTimeoutError,
 )
-from service.store import RobotBusyError, SqliteStore, Store
+from service.store import RobotBusyError, Store, StoreFaultError, claim_data_dir, open_store
 from solver.documents.observations import ObservationError, ObservationsDocument
 
 API_VERSION = "1"
@@ -124,6 +124,7 @@ ERROR_STATUS = (
     (ExportError, status.HTTP_409_CONFLICT),
     (SolveTimeoutError, status.HTTP_504_GATEWAY_TIMEOUT),
     (SolverBusyError, status.HTTP_503_SERVICE_UNAVAILABLE),
+    (StoreFaultError, status.HTTP_503_SERVICE_UNAVAILABLE),
 )
 """Domain errors answered with their message alone, and the status of each."""
 
@@ -143,15 +144,20 @@ def create_app(
     """The application for ``settings`` (with its token already resolved), which its
     routes are given as a dependency (:data:`service.api.deps.SettingsDep`).
 
-    ``store_factory`` replaces the SQLite store (a server database, say).
+    ``store_factory`` replaces the configured store (``service.store.open_store``).
     """
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        settings.jobs_dir.mkdir(parents=True, exist_ok=True)
-        store = (store_factory or (lambda s: SqliteStore(s.db_path)))(settings)
+        data_lock = claim_data_dir(settings.data_dir)  # 0700; one service per data directory
+        try:
+            settings.jobs_dir.mkdir(parents=True, exist_ok=True)
+            store = (store_factory or open_store)(settings)
+        except BaseException:
+            data_lock.release()
+            raise
         jobs = JobManager(store, settings)
-        jobs.recover()
+        jobs.recover()  # registers the cell; interrupts the jobs of dead services
         solver = SolvePool(
             settings.solve_workers, settings.solve_timeout_s,
             {**TASKS, "solve_document": solve.solve_document},
@@ -164,6 +170,7 @@ def create_app(
             jobs.shutdown()
             solver.close()
             store.close()
+            data_lock.release()
 
     app = FastAPI(
         title="motioncal",

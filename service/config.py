@@ -7,6 +7,10 @@ Layout of the file (every key optional)::
     port = 8321
     data_dir = "/var/lib/motioncal"
 
+    [store]
+    database_url = "postgresql://motioncal@db.plant/motioncal"  # unset: SQLite in data_dir
+    cell = "cell-3"             # this service's cell on a shared database (default: host name)
+
     [auth]
     token = "..."               # or env MOTIONCAL_TOKEN; generated on first start if none
     open_reads = false          # true: GET endpoints need no token
@@ -50,6 +54,7 @@ import dataclasses
 import math
 import os
 import secrets
+import socket
 import tomllib
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -58,6 +63,7 @@ from typing import Any, Literal
 
 from planner.kinematics import UR_MODELS
 from planner.limits import MotionLimits
+from service.store.postgres import redact_url
 
 ENV_PREFIX = "MOTIONCAL_"
 CONFIG_ENV = "MOTIONCAL_CONFIG"
@@ -128,6 +134,14 @@ class Settings:
     data_dir: Path = field(
         default_factory=default_data_dir,
         metadata=_declare("server", "where jobs and the database are kept", flag=True),
+    )
+    database_url: str | None = field(
+        default=None,
+        metadata=_declare("store", "PostgreSQL URL of a database cells share (unset: SQLite)"),
+    )
+    cell: str = field(
+        default_factory=socket.gethostname,
+        metadata=_declare("store", "this service's cell name on a shared database"),
     )
     token: str | None = field(
         default=None, metadata=_declare("auth", "the bearer token every write needs")
@@ -201,6 +215,10 @@ class Settings:
         return {
             "config_file": None if self.config_file is None else str(self.config_file),
             "server": {"host": self.host, "port": self.port, "data_dir": str(self.data_dir)},
+            "store": {
+                "database_url": self.database_url and redact_url(self.database_url),
+                "cell": self.cell,
+            },
             "auth": {
                 "token": None if self.token is None else REDACTED,
                 "token_source": self.token_source,

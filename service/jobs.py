@@ -11,17 +11,24 @@ of each job in its own thread: it opens the configured arm and camera through
 (``planner.check``), and stores every event the routine emits, the
 observations as they grow (the routine rewrites ``observations.json`` in the
 job directory after every view) and the outcome. One job per robot at a time
-is enforced by the store. On start-up :meth:`JobManager.recover` marks jobs
-left ``running`` by a dead process ``interrupted``, keeping their observations.
+is enforced by the store. On start-up :meth:`JobManager.recover` registers the
+cell and marks jobs left active by a dead service ``interrupted`` (never a live
+service's: ``service.store``), keeping their observations. Frames stay in the
+job's directory; the store keeps their location (``host:jobs_dir``, the frames
+under ``<id>/frames``). A store or frame write that fails fails the job, not the
+robot (:class:`JobManager`).
 
 Poses are UR's ``[x, y, z, rx, ry, rz]`` (``T_base_tcp``).
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import multiprocessing
+import os
 import queue
+import socket
 import threading
 import time
 from collections.abc import Callable, Mapping
@@ -32,7 +39,8 @@ from typing import Any
 from planner import Plan, check, plan
 from service.calibration import CalibrationHooks, CalibrationSpec, PlanningError, calibrate
 from service.config import Settings
-from service.store import Store
+from service.report import ReportError, report_numbers
+from service.store import Store, StoreFaultError
 from solver.documents.observations import Observations
 from solver.methods import solve
 
@@ -220,22 +228,69 @@ def read_observations_file(job_dir: Path) -> dict[str, Any] | None:
         return None
 
 
+STORE_RETRY_S = 2.0
+"""How often the final state of a job that the store refused (disk full, read-only) is
+written again until it takes: the robot is free as soon as it does, and ``/readyz``
+says not ready until then."""
+PROBE_BYTES = 4096
+"""The data directory's write probe: one filesystem block. A directory that cannot take
+it cannot take a frame either (a frame is 0.1-3 MB of PNG)."""
+PROBE_FILE = ".write-probe"
+
+
+def token_hash(token: str | None) -> str | None:
+    """What a shared database keeps of a cell's token (its SHA-256, hex)."""
+    return None if not token else hashlib.sha256(token.encode("utf-8")).hexdigest()
+
+
+def probe_directory(directory: Path) -> str | None:
+    """Write, sync and remove :data:`PROBE_BYTES` in ``directory``; the error, or ``None``."""
+    path = directory / PROBE_FILE
+    try:
+        fd = os.open(path, os.O_WRONLY | os.O_CREAT | os.O_TRUNC | os.O_NOFOLLOW, 0o600)
+        try:
+            os.write(fd, b"\0" * PROBE_BYTES)
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            path.unlink(missing_ok=True)
+    except OSError as exc:
+        return f"{directory}: {exc.strerror or exc}"
+    return None
+
+
 class JobManager:
-    """Starts, tracks and cancels calibration routines, one thread per job."""
+    """Starts, tracks and cancels calibration routines, one thread per job.
+
+    A store fault (:class:`StoreFaultError`) or a frame that cannot be written is the
+    job's failure, never the robot's: the routine stops and the arm is stopped and
+    released; if even the job's final state cannot be stored it is kept here and
+    written again every :data:`STORE_RETRY_S` until it takes, and :meth:`storage_checks`
+    (``/readyz``) is false meanwhile."""
 
     def __init__(self, store: Store, settings: Settings) -> None:
         self.store = store
         self.settings = settings
+        self.host = socket.gethostname()
         self._lock = threading.Lock()
         self._threads: dict[str, threading.Thread] = {}
         self._cancels: dict[str, threading.Event] = {}
+        self._unsaved: dict[str, dict[str, Any]] = {}  # job id -> final fields not yet stored
+        self._faulted: dict[str, str] = {}  # running job id -> the store error that stopped it
+        self._retrier: threading.Thread | None = None
         self._stopping = False
 
     def job_dir(self, job_id: str) -> Path:
         return self.settings.jobs_dir / job_id
 
     def recover(self) -> list[str]:
-        """Mark jobs a dead process left active ``interrupted``; keep their observations."""
+        """Register this service's cell; mark jobs that dead services left active
+        ``interrupted`` (never a live service's); keep their observations."""
+        s = self.settings
+        self.store.register_cell(
+            s.cell, ", ".join(d.name for d in s.robots), ", ".join(d.name for d in s.cameras),
+            self.host, token_hash(s.token),
+        )  # fmt: skip
         ids = self.store.mark_interrupted()
         for job_id in ids:
             doc = read_observations_file(self.job_dir(job_id))
@@ -245,9 +300,25 @@ class JobManager:
         return ids
 
     def start(self, spec: CalibrationSpec, request: dict[str, Any]) -> str:
-        """Create the job and start its thread; :class:`RobotBusyError` if the robot is busy."""
-        job = self.store.create_job(request, spec.robot.name, spec.camera.name, spec.dry_run)
-        self.job_dir(job.id).mkdir(parents=True, exist_ok=True)
+        """Create the job and start its thread; :class:`RobotBusyError` if the robot is busy,
+        :class:`StoreFaultError` (nothing left queued) if the store or the job's directory
+        cannot be written."""
+        self._save_unsaved()
+        if self._unsaved:
+            raise StoreFaultError(
+                "the store cannot write: the outcome of job(s) "
+                f"{', '.join(sorted(self._unsaved))} is not stored yet"
+            )
+        job = self.store.create_job(
+            request, spec.robot.name, spec.camera.name, spec.dry_run,
+            cell=self.settings.cell, frames_location=f"{self.host}:{self.settings.jobs_dir}",
+        )  # fmt: skip
+        try:
+            self.job_dir(job.id).mkdir(mode=0o700, parents=True, exist_ok=True)
+        except OSError as exc:
+            error = f"cannot create the job's directory: {exc}"
+            self._finish(job.id, state="failed", error=error, finished_at=time.time())
+            raise StoreFaultError(error) from exc
         cancel = threading.Event()
         thread = threading.Thread(
             target=self._run, args=(job.id, spec, cancel), name=f"job-{job.id[:8]}", daemon=True
@@ -289,10 +360,77 @@ class JobManager:
         deadline = time.monotonic() + timeout
         for _, thread in threads:
             thread.join(max(0.0, deadline - time.monotonic()))
+        self._save_unsaved()
+
+    # ----------------------------------------------------------------- storage faults
+
+    def storage_checks(self) -> dict[str, bool]:
+        """``/readyz``'s storage checks: the store takes a write, the jobs directory takes a
+        block, every finished job's outcome is stored."""
+        self._save_unsaved()
+        try:
+            self.store.check_writable()
+            store_ok = True
+        except StoreFaultError:
+            store_ok = False
+        jobs_dir = self.settings.jobs_dir
+        return {
+            "store_writable": store_ok,
+            "data_dir_writable": jobs_dir.is_dir() and probe_directory(jobs_dir) is None,
+            "outcomes_stored": not self._unsaved,
+        }
+
+    def _finish(self, job_id: str, **fields: Any) -> None:
+        """Store a job's final fields, or keep them to write again (the robot stays held in
+        the database until they are stored)."""
+        try:
+            self.store.update_job(job_id, **fields)
+        except StoreFaultError:
+            with self._lock:
+                self._unsaved[job_id] = fields
+                if self._retrier is None or not self._retrier.is_alive():
+                    self._retrier = threading.Thread(
+                        target=self._retry_unsaved, name="store-retry", daemon=True
+                    )
+                    self._retrier.start()
+
+    def _save_unsaved(self) -> None:
+        with self._lock:
+            pending = list(self._unsaved.items())
+        for job_id, fields in pending:
+            try:
+                self.store.update_job(job_id, **fields)
+            except StoreFaultError:
+                return
+            with self._lock:
+                self._unsaved.pop(job_id, None)
+
+    def _retry_unsaved(self) -> None:
+        while self._unsaved and not self._stopping:
+            time.sleep(STORE_RETRY_S)
+            self._save_unsaved()
+
+    def _store_quietly(self, job_id: str, write: Callable[[], Any]) -> None:
+        """A write after the job has failed: its own fault is kept, never raised."""
+        try:
+            write()
+        except StoreFaultError as exc:
+            self._faulted.setdefault(job_id, str(exc))
 
     # ----------------------------------------------------------------- the worker thread
 
     def _event(self, job_id: str, job_dir: Path, event: dict[str, Any]) -> None:
+        """Store an event; a store fault stops the routine (raised once: the events that
+        follow, the routine's own ``failed`` among them, are dropped)."""
+        if job_id in self._faulted:
+            return
+        try:
+            self._store_event(job_id, job_dir, event)
+        except StoreFaultError as exc:
+            self._faulted[job_id] = str(exc)
+            raise
+
+    def _store_event(self, job_id: str, job_dir: Path, event: dict[str, Any]) -> None:
         self.store.append_event(job_id, event)
         progress = {k: event[k] for k in ("index", "total", "stage") if k in event}
         if progress:
@@ -307,9 +445,9 @@ class JobManager:
     def _run(self, job_id: str, spec: CalibrationSpec, cancel: threading.Event) -> None:
         """The job's calibration (:func:`service.calibration.calibrate`), its outcome stored."""
         store, job_dir = self.store, self.job_dir(job_id)
-        store.update_job(job_id, state="running", started_at=time.time())
         state, error, verdict = "failed", None, None
         try:
+            store.update_job(job_id, state="running", started_at=time.time())
             # the routine refuses a plan whose verdict is not ok before anything moves
             outcome = calibrate(spec, _JobHooks(self, job_id, job_dir, cancel)).routine
             assert outcome is not None  # the job's hooks always run the routine
@@ -319,23 +457,37 @@ class JobManager:
             if outcome.result is not None:
                 store.put_result(job_id, outcome.result)
                 verdict = outcome.result.get("verdict")
+                self._store_report_numbers(job_id, outcome.result)
             if state == "cancelled" and self._stopping:
                 state, error = "interrupted", error or "the service was stopped"
-        except Exception as exc:  # the devices or the planner (calibrate stopped the arm)
+        except Exception as exc:  # the devices, the planner or the store (the arm is stopped)
             cause = exc.__cause__ if isinstance(exc, PlanningError) else exc
             state, error = "failed", f"{type(cause).__name__}: {exc}"
             doc = read_observations_file(job_dir)
             if doc is not None:
-                store.put_observations(job_id, doc)
-            store.append_event(job_id, {"type": "failed", "error": error})
+                self._store_quietly(job_id, lambda: store.put_observations(job_id, doc))
+            self._store_quietly(
+                job_id, lambda: store.append_event(job_id, {"type": "failed", "error": error})
+            )
         finally:
             if state not in _TERMINAL and state != "interrupted":
                 state = "failed"
-            store.update_job(
-                job_id, state=state, error=error, verdict=verdict, finished_at=time.time()
-            )
+            fault = self._faulted.pop(job_id, None)
+            if fault is not None and state != "failed":
+                state = "failed"
+            if fault is not None and fault not in (error or ""):
+                error = f"{error}; {fault}" if error else fault
+            self._finish(job_id, state=state, error=error, verdict=verdict, finished_at=time.time())
             with self._lock:
                 self._cancels.pop(job_id, None)
+
+    def _store_report_numbers(self, job_id: str, result: dict[str, Any]) -> None:
+        """The report's numbers (the fleet's parameter history), when the result has them."""
+        try:
+            numbers = report_numbers(result)
+        except (ReportError, ValueError, KeyError, TypeError):
+            return
+        self.store.put_report(job_id, numbers)
 
 
 class _JobHooks(CalibrationHooks):

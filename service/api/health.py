@@ -1,4 +1,6 @@
-"""``/healthz`` (the process answers) and ``/readyz`` (it can serve: the store answers)."""
+"""``/healthz`` (the process answers) and ``/readyz`` (it can serve: the store answers and
+takes writes, the data directory takes a block, every finished job's outcome is stored;
+``service.jobs.JobManager.storage_checks``)."""
 
 from __future__ import annotations
 
@@ -21,6 +23,7 @@ def readyz(services: ServicesDep) -> JSONResponse:
     checks = {
         "store": services.store.ping(),
         "data_dir": services.settings.jobs_dir.is_dir(),
+        **services.jobs.storage_checks(),
     }
     ready = Ready(status="ready" if all(checks.values()) else "not_ready", checks=checks)
     return JSONResponse(ready.model_dump(), status_code=200 if ready.status == "ready" else 503)
