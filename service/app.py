@@ -23,7 +23,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 
-from service.api import calibrations, devices, health, plans, solve, web
+from service.api import calibrations, cells, devices, health, plans, solve, web
 from service.api.deps import FiniteJSONResponse, Services
 from service.config import RefusedError, Settings
 from service.exports import ExportError
@@ -116,8 +116,10 @@ ROUTERS = (
     plans.router,
     calibrations.router,
     devices.router,
+    cells.router,
     web.media_router,
     web.page_router,
+    cells.page_router,
 )
 ERROR_STATUS = (
     (RobotBusyError, status.HTTP_409_CONFLICT),

@@ -365,19 +365,18 @@ class JobManager:
     # ----------------------------------------------------------------- storage faults
 
     def storage_checks(self) -> dict[str, bool]:
-        """``/readyz``'s storage checks: the store takes a write, the jobs directory takes a
-        block, every finished job's outcome is stored."""
+        """``/readyz``'s checks: ``store``, it answers, takes a write and holds every finished
+        job's outcome; ``data_dir``, the jobs directory exists and takes a block."""
         self._save_unsaved()
         try:
             self.store.check_writable()
-            store_ok = True
+            store_ok = not self._unsaved
         except StoreFaultError:
             store_ok = False
         jobs_dir = self.settings.jobs_dir
         return {
-            "store_writable": store_ok,
-            "data_dir_writable": jobs_dir.is_dir() and probe_directory(jobs_dir) is None,
-            "outcomes_stored": not self._unsaved,
+            "store": store_ok and self.store.ping(),
+            "data_dir": jobs_dir.is_dir() and probe_directory(jobs_dir) is None,
         }
 
     def _finish(self, job_id: str, **fields: Any) -> None:

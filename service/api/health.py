@@ -20,10 +20,6 @@ def healthz() -> Health:
 
 @router.get("/readyz", response_model=Ready, responses={503: {"model": Ready}})
 def readyz(services: ServicesDep) -> JSONResponse:
-    checks = {
-        "store": services.store.ping(),
-        "data_dir": services.settings.jobs_dir.is_dir(),
-        **services.jobs.storage_checks(),
-    }
+    checks = services.jobs.storage_checks()
     ready = Ready(status="ready" if all(checks.values()) else "not_ready", checks=checks)
     return JSONResponse(ready.model_dump(), status_code=200 if ready.status == "ready" else 503)

@@ -3,6 +3,12 @@
 Binds 127.0.0.1 unless told otherwise. With no token configured (file or
 ``MOTIONCAL_TOKEN``) one is generated on first start, saved in the data
 directory (mode 0600) and printed once.
+
+One service per data directory: a second ``serve`` on a directory a live service
+holds is refused (exit 2) with the holder's pid and host
+(:func:`service.store.claim_data_dir`; the app's lifespan holds the claim while
+it serves). The store is SQLite in the data directory unless ``database_url``
+(``MOTIONCAL_DATABASE_URL``) names a PostgreSQL server that many cells share.
 """
 
 from __future__ import annotations
@@ -46,10 +52,15 @@ def run(args: argparse.Namespace) -> int:
     import uvicorn
 
     from service.app import create_app
+    from service.store import StoreError, claim_data_dir
 
     try:
         settings, generated = ensure_token(load_settings(args.config, **flag_values(args)))
     except (ConfigError, OSError) as exc:
+        return fail(str(exc))
+    try:  # refuse a held data directory here, in one line, before uvicorn starts
+        claim_data_dir(settings.data_dir).release()
+    except (StoreError, OSError) as exc:
         return fail(str(exc))
     if generated:
         print(
