@@ -78,7 +78,11 @@ def job(client: TestClient, job_id: str) -> dict:
 
 
 def finished(client: TestClient, job_id: str) -> dict:
-    return wait_until(lambda: (j := job(client, job_id))["state"] not in ("queued", "running") and j)
+    def done() -> dict | None:
+        j = job(client, job_id)
+        return None if j["state"] in ("queued", "running") else j
+
+    return wait_until(done)
 
 
 def active_jobs(client: TestClient) -> list[dict]:
@@ -133,7 +137,8 @@ def test_a_disk_filling_up_mid_job_fails_it_with_the_cause_and_frees_the_robot(t
         assert r.status_code == 202, r.text
         job_id = r.json()["id"]
         store = client.app.state.services.store
-        wait_until(lambda: any(e.event["type"] == "frame_grabbed" for e in store.list_events(job_id)))
+        events = lambda: [e.event["type"] for e in store.list_events(job_id)]  # noqa: E731
+        wait_until(lambda: "frame_grabbed" in events())
         filler = fill(data)  # the disk is full while the arm is moving
 
         # the job ends; the store may not even take its final state, which is kept
