@@ -22,7 +22,7 @@ from pathlib import Path
 
 import httpx
 import pytest
-from test_service_server import ROOT, SLOW_ROBOT, Server, servers, wait_for  # noqa: F401
+from test_service_server import ROOT, SLOW_ROBOT, Server, wait_for
 
 CONFIG = (
     f'[robots.slow]\nurl = "{SLOW_ROBOT}"\nmodel = "ur5e"\n\n'
@@ -54,14 +54,16 @@ class FleetServer(Server):
         assert wait_for(lambda: (self.job(job_id).get("progress") or {}).get("index") is not None)
 
 
-@pytest.fixture
-def fleet(tmp_path, servers, postgres_url):
-    def make(cell: str) -> FleetServer:
-        server = FleetServer(tmp_path / cell, cell, postgres_url)
-        servers.append(server)
-        return server.start()
-
-    return make
+@pytest.fixture(scope="module")
+def pair(tmp_path_factory, postgres_server):
+    """Cells ``a`` and ``b``, one service each, on one database: started once for the
+    module (a start imports the solvers: seconds each); a test that kills one restarts it."""
+    url = postgres_server.create_database()
+    root = tmp_path_factory.mktemp("fleet")
+    started = [FleetServer(root / c, c, url).start() for c in ("cell-a", "cell-b")]
+    yield started
+    for s in started:
+        s.stop(signal.SIGKILL)
 
 
 def race(a: FleetServer, b: FleetServer, body: dict) -> list[tuple[FleetServer, httpx.Response]]:
@@ -80,21 +82,22 @@ def race(a: FleetServer, b: FleetServer, body: dict) -> list[tuple[FleetServer, 
     return answers
 
 
-def test_two_services_racing_for_one_robot_on_postgres_admit_exactly_one(fleet) -> None:
-    a, b = fleet("cell-a"), fleet("cell-b")
+def test_two_services_racing_for_one_robot_on_postgres_admit_exactly_one(pair) -> None:
+    a, b = pair
     for _ in range(RACE_ROUNDS):
         answers = race(a, b, SLOW_JOB)
         codes = sorted(r.status_code for _, r in answers)
         assert codes == [202, 409], [r.text for _, r in answers]
         winner, won = next((s, r) for s, r in answers if r.status_code == 202)
         loser = next(r for _, r in answers if r.status_code == 409)
-        assert f"busy with job {won.json()['id']}" in loser.json()["detail"]
-        assert winner.call("POST", f"/v1/calibrations/{won.json()['id']}/cancel").status_code == 202
-        assert wait_for(lambda w=winner, j=won.json()["id"]: w.job(j)["state"] == "cancelled")
+        job_id = won.json()["id"]
+        assert f"busy with job {job_id}" in loser.json()["detail"]
+        assert winner.call("POST", f"/v1/calibrations/{job_id}/cancel").status_code == 202
+        assert wait_for(lambda w=winner, j=job_id: w.job(j)["state"] == "cancelled")
 
 
-def test_a_service_killed_mid_job_leaves_it_interrupted_for_itself_or_another(fleet) -> None:
-    a, b = fleet("cell-a"), fleet("cell-b")
+def test_a_service_killed_mid_job_leaves_it_interrupted_for_itself_or_another(pair) -> None:
+    a, b = pair
     first = a.call("POST", "/v1/calibrations", json=SLOW_JOB).json()["id"]
     a.wait_running(first)
     assert b.call("POST", "/v1/calibrations", json=SLOW_JOB).status_code == 409  # a is alive
@@ -110,10 +113,12 @@ def test_a_service_killed_mid_job_leaves_it_interrupted_for_itself_or_another(fl
     assert taken.status_code == 202, taken.text
     assert b.job(second)["state"] == "interrupted"
     assert b.call("POST", f"/v1/calibrations/{taken.json()['id']}/cancel").status_code == 202
+    assert wait_for(lambda: b.job(taken.json()["id"])["state"] == "cancelled")
+    a.start()
 
 
-def test_the_fleet_view_from_any_service_read_only_for_another_cells_token(fleet) -> None:
-    a, b = fleet("cell-a"), fleet("cell-b")
+def test_the_fleet_view_from_any_service_read_only_for_another_cells_token(pair) -> None:
+    a, b = pair
     job_id = a.call("POST", "/v1/calibrations", json={"robot": "sim"}).json()["id"]
     assert wait_for(lambda: a.job(job_id)["state"] == "succeeded")
 
@@ -127,7 +132,7 @@ def test_the_fleet_view_from_any_service_read_only_for_another_cells_token(fleet
     assert cells["cell-b"]["last_calibration"] is None
     assert {c["drift_check"] for c in cells.values()} == {"no check"}
     fx = next(p for p in cells["cell-a"]["parameters"] if p["name"] == "fx")
-    assert [h["job_id"] for h in fx["history"]] == [job_id] and fx["history"][0]["value"] > 0
+    assert fx["history"][-1]["job_id"] == job_id and fx["history"][-1]["value"] > 0
 
     assert b.call("POST", "/v1/calibrations", token=a.token, json=SLOW_JOB).status_code == 401
     assert b.call("GET", "/v1/calibrations", token=a.token).status_code == 401
@@ -138,10 +143,16 @@ def test_the_fleet_view_from_any_service_read_only_for_another_cells_token(fleet
 
 
 def test_a_second_service_on_a_data_directory_is_refused_and_leaves_the_first_alone(
-    tmp_path, servers
+    tmp_path,
 ) -> None:
-    a = FleetServer(tmp_path / "data", "cell-a", None)
-    servers.append(a.start())
+    a = FleetServer(tmp_path / "data", "cell-a", None).start()
+    try:
+        _second_service_refused(tmp_path, a)
+    finally:
+        a.stop(signal.SIGKILL)
+
+
+def _second_service_refused(tmp_path: Path, a: FleetServer) -> None:
     assert stat.S_IMODE((tmp_path / "data").stat().st_mode) == 0o700
     assert stat.S_IMODE((tmp_path / "data" / "motioncal.db").stat().st_mode) == 0o600
     job_id = a.call("POST", "/v1/calibrations", json=SLOW_JOB).json()["id"]
