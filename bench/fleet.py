@@ -34,19 +34,12 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+sys.path.insert(0, str(ROOT / "tests" / "service"))  # the tests' server and job holder
+
+from test_service_server import SLOW_ROBOT, Server  # noqa: E402
+from test_service_store import KILLED_OWNER  # noqa: E402
 
 from service.store import PostgresStore, SqliteStore  # noqa: E402
-
-HOLDER = """
-import sys, time
-from service.store import PostgresStore, SqliteStore
-kind, target = sys.argv[1:3]
-store = SqliteStore(target) if kind == "sqlite" else PostgresStore(target)
-job = store.create_job({}, "arm", None, False)
-store.update_job(job.id, state="running")
-print(job.id, flush=True)
-time.sleep(600)
-"""
 
 
 def open_store(kind: str, target: str):
@@ -92,16 +85,17 @@ def race(kind: str, target: str, rounds: int) -> dict:
     }
 
 
+def _pythonpath() -> str:
+    return os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")])
+
+
 def kill9(kind: str, target: str, rounds: int) -> dict:
-    env = {
-        **os.environ,
-        "PYTHONPATH": os.pathsep.join([str(ROOT), os.environ.get("PYTHONPATH", "")]),
-    }
+    env = {**os.environ, "PYTHONPATH": _pythonpath()}
     survivor = open_store(kind, target)
     free_ms, interrupted = [], 0
     for _ in range(rounds):
         child = subprocess.Popen(
-            [sys.executable, "-c", HOLDER, kind, target], stdout=subprocess.PIPE, env=env
+            [sys.executable, "-c", KILLED_OWNER, kind, target], stdout=subprocess.PIPE, env=env
         )
         job_id = child.stdout.readline().decode().strip()
         child.send_signal(signal.SIGKILL)
@@ -127,9 +121,6 @@ def kill9(kind: str, target: str, rounds: int) -> dict:
 
 def service_kill9(kind: str, database_url: str | None, rounds: int) -> dict:
     """``motioncal serve`` killed mid-job and restarted (the tests' ``Server``)."""
-    sys.path.insert(0, str(ROOT / "tests" / "service"))
-    from test_service_server import SLOW_ROBOT, Server
-
     config = f'[robots.slow]\nurl = "{SLOW_ROBOT}"\nmodel = "ur5e"\n\n[cameras.sim]\nurl = "sim"\n'
     token = "bench-token"
     recover_s, interrupted = [], 0

@@ -18,6 +18,7 @@ lock, so services starting together migrate once; the version is the
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from typing import Any
 from urllib.parse import urlsplit, urlunsplit
@@ -107,7 +108,10 @@ class PostgresStore(SqlStore):
     def close(self) -> None:
         self._pool.close()
         with self._liveness_lock:
-            self._liveness.close()  # the server drops our liveness lock with the session
+            # released now, not when the server gets round to ending the session
+            with contextlib.suppress(Exception):
+                self._liveness.execute("SELECT pg_advisory_unlock_all()")
+            self._liveness.close()
 
 
 def redact_url(url: str) -> str:

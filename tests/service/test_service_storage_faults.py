@@ -14,7 +14,6 @@ from __future__ import annotations
 import errno
 import os
 import subprocess
-import time
 import uuid
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -22,6 +21,7 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
+from test_service_server import wait_for
 
 from service.app import create_app
 from service.config import Device, Settings
@@ -63,16 +63,6 @@ def service(data_dir: Path) -> Iterator[TestClient]:
         yield client
 
 
-def wait_until(predicate, timeout: float = JOB_TIMEOUT_S, poll: float = 0.05):
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        value = predicate()
-        if value:
-            return value
-        time.sleep(poll)
-    raise TimeoutError("condition not reached")
-
-
 def job(client: TestClient, job_id: str) -> dict:
     return client.get(f"/v1/calibrations/{job_id}", headers=AUTH).json()
 
@@ -82,7 +72,7 @@ def finished(client: TestClient, job_id: str) -> dict:
         j = job(client, job_id)
         return None if j["state"] in ("queued", "running") else j
 
-    return wait_until(done)
+    return wait_for(done)
 
 
 def active_jobs(client: TestClient) -> list[dict]:
@@ -138,12 +128,12 @@ def test_a_disk_filling_up_mid_job_fails_it_with_the_cause_and_frees_the_robot(t
         job_id = r.json()["id"]
         store = client.app.state.services.store
         events = lambda: [e.event["type"] for e in store.list_events(job_id)]  # noqa: E731
-        wait_until(lambda: "frame_grabbed" in events())
+        wait_for(lambda: "frame_grabbed" in events())
         filler = fill(data)  # the disk is full while the arm is moving
 
         # the job ends; the store may not even take its final state, which is kept
         jobs = client.app.state.services.jobs
-        wait_until(lambda: not jobs.running())
+        wait_for(lambda: not jobs.running())
         ready = client.get("/readyz")
         assert ready.status_code == 503, ready.json()
         assert ready.json()["checks"]["data_dir"] is False
@@ -151,7 +141,7 @@ def test_a_disk_filling_up_mid_job_fails_it_with_the_cause_and_frees_the_robot(t
         assert refused.status_code in (503, 409), refused.text
 
         filler.unlink()  # space again: the kept outcome is written, the robot is free
-        wait_until(lambda: client.get("/readyz").status_code == 200, timeout=4 * STORE_RETRY_S)
+        wait_for(lambda: client.get("/readyz").status_code == 200, timeout=4 * STORE_RETRY_S)
         done = finished(client, job_id)
         assert done["state"] == "failed"
         assert any(
@@ -177,7 +167,7 @@ def test_a_full_disk_refuses_a_start_with_the_cause_and_queues_nothing(tmp_path)
         else:
             assert r.status_code == 503 and r.json()["detail"], r.text
         filler.unlink()
-        wait_until(lambda: client.get("/readyz").status_code == 200, timeout=4 * STORE_RETRY_S)
+        wait_for(lambda: client.get("/readyz").status_code == 200, timeout=4 * STORE_RETRY_S)
         assert active_jobs(client) == []
         r = client.post("/v1/calibrations", json={"robot": "sim"}, headers=AUTH)
         assert r.status_code == 202, r.text

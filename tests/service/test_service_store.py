@@ -389,3 +389,18 @@ def test_services_starting_together_on_an_empty_postgres_migrate_once(postgres_u
     assert errors == [] and len(stores) == 4
     for s in stores:
         s.close()
+
+
+def test_the_configuration_picks_the_backend_and_hides_the_password(tmp_path, postgres_url) -> None:
+    from service.config import load_settings
+    from service.store import open_store
+
+    env = {"MOTIONCAL_DATA_DIR": str(tmp_path)}
+    default = open_store(load_settings(env=env))
+    assert isinstance(default, SqliteStore) and default.path == tmp_path / "motioncal.db"
+    default.close()
+    shared = open_store(load_settings(env={**env, "MOTIONCAL_DATABASE_URL": postgres_url}))
+    assert isinstance(shared, PostgresStore)
+    shared.close()
+    secret = load_settings(env={**env, "MOTIONCAL_DATABASE_URL": "postgresql://u:pw@db/x"})
+    assert secret.redacted()["store"]["database_url"] == "postgresql://u:***@db/x"
