@@ -37,6 +37,9 @@ async function loadCells() {
   fleet.cells = (await resp.json()).cells;
   el("fleet-state").textContent = `${fleet.cells.length} cell(s)`;
   renderCells();
+  if (!fleet.chosen && fleet.cells.length) {
+    fleet.chosen = (fleet.cells.find((c) => c.this_service) || fleet.cells[0]).name;
+  }
   if (fleet.chosen) renderHistory(fleet.cells.find((c) => c.name === fleet.chosen));
 }
 
