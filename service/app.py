@@ -23,7 +23,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 
-from service.api import calibrations, devices, health, plans, solve, web
+from service.api import calibrations, cells, devices, health, plans, solve, web
 from service.api.deps import FiniteJSONResponse, Services
 from service.config import RefusedError, Settings
 from service.exports import ExportError
@@ -35,7 +35,7 @@ from service.jobs import (
     SolverBusyError,
     SolveTimeoutError,
 )
-from service.store import RobotBusyError, SqliteStore, Store
+from service.store import RobotBusyError, Store, StoreFaultError, claim_data_dir, open_store
 from solver.documents.observations import ObservationError, ObservationsDocument
 
 API_VERSION = "1"
@@ -116,14 +116,17 @@ ROUTERS = (
     plans.router,
     calibrations.router,
     devices.router,
+    cells.router,
     web.media_router,
     web.page_router,
+    cells.page_router,
 )
 ERROR_STATUS = (
     (RobotBusyError, status.HTTP_409_CONFLICT),
     (ExportError, status.HTTP_409_CONFLICT),
     (SolveTimeoutError, status.HTTP_504_GATEWAY_TIMEOUT),
     (SolverBusyError, status.HTTP_503_SERVICE_UNAVAILABLE),
+    (StoreFaultError, status.HTTP_503_SERVICE_UNAVAILABLE),
 )
 """Domain errors answered with their message alone, and the status of each."""
 
@@ -143,15 +146,20 @@ def create_app(
     """The application for ``settings`` (with its token already resolved), which its
     routes are given as a dependency (:data:`service.api.deps.SettingsDep`).
 
-    ``store_factory`` replaces the SQLite store (a server database, say).
+    ``store_factory`` replaces the configured store (``service.store.open_store``).
     """
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
-        settings.jobs_dir.mkdir(parents=True, exist_ok=True)
-        store = (store_factory or (lambda s: SqliteStore(s.db_path)))(settings)
+        data_lock = claim_data_dir(settings.data_dir)  # 0700; one service per data directory
+        try:
+            settings.jobs_dir.mkdir(parents=True, exist_ok=True)
+            store = (store_factory or open_store)(settings)
+        except BaseException:
+            data_lock.release()
+            raise
         jobs = JobManager(store, settings)
-        jobs.recover()
+        jobs.recover()  # registers the cell; interrupts the jobs of dead services
         solver = SolvePool(
             settings.solve_workers, settings.solve_timeout_s,
             {**TASKS, "solve_document": solve.solve_document},
@@ -164,6 +172,7 @@ def create_app(
             jobs.shutdown()
             solver.close()
             store.close()
+            data_lock.release()
 
     app = FastAPI(
         title="motioncal",
