@@ -1,6 +1,18 @@
-"""Benchmark of the HTTP service: ``POST /v1/solve`` against a bare FastAPI echo.
+"""Benchmarks of the HTTP service: the solve load table, and ``POST /v1/solve`` against a
+bare FastAPI echo.
 
-Both servers run as their own uvicorn processes on loopback; this process is
+``--load`` (the default): ``POST /v1/solve?method=auto`` with 1, 8, 32 and 64
+concurrent clients, each sending solves back to back for ``--duration`` seconds
+(a 429 is waited out as its ``Retry-After`` says and retried, and counted):
+throughput, latency p50 / p99 of the solves that succeeded, errors by kind. The
+payload is seed 000's scene through a pinhole camera, 8 views x 60 points (an
+``auto`` solve of ~0.6 s on one core). During the 64-client level, the control
+paths: ``/healthz`` latency, and a calibration job on the emulated UR
+(``sim_backend.ur_emulator``) cancelled while the arm moves: the cancel's answer
+time and the time until the emulated arm is at rest. ``--tree DIR`` serves the
+code of another checkout (the "before" table of a change).
+
+``--echo``: both servers run as their own uvicorn processes on loopback; this process is
 the client (httpx). The payload is seed 000's 12 x 132 affine case
 (``sim_backend.synthetic.seed000_scene``) solved with ``method=affine``; the
 echo endpoint receives the same bytes and sends them back. Reported:
@@ -14,7 +26,8 @@ echo endpoint receives the same bytes and sends them back. Reported:
   a result, 30 events) and the server's resident memory growth per job after
   every job has been read back once over HTTP.
 
-    .venv/bin/python bench/service.py [--requests 300] [--clients 4] [--jobs 200]
+    .venv/bin/python bench/service.py [--load] [--duration 10] [--tree DIR]
+    .venv/bin/python bench/service.py --echo [--requests 300] [--clients 4] [--jobs 200]
 """
 
 from __future__ import annotations
@@ -154,19 +167,203 @@ def store_jobs(data_dir: Path, doc: dict, result: dict, n: int) -> list[str]:
     return ids
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--requests", type=int, default=300)
-    parser.add_argument("--clients", type=int, default=4)
-    parser.add_argument("--jobs", type=int, default=200)
-    parser.add_argument("--echo-server", type=int, metavar="PORT", help=argparse.SUPPRESS)
-    args = parser.parse_args()
-    if args.echo_server:
-        import uvicorn
+def start_service(tree: Path, data_dir: Path, port: int, config: str = "") -> subprocess.Popen:
+    """``motioncal serve`` from the checkout ``tree`` on loopback ``port``."""
+    (data_dir / "motioncal.toml").write_text(config)
+    env = {**os.environ, "MOTIONCAL_TOKEN": TOKEN, "PYTHONPATH": str(tree)}
+    return subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "serve", "--port", str(port),
+         "--data-dir", str(data_dir), "--config", str(data_dir / "motioncal.toml"),
+         "--log-level", "warning"],
+        env=env, cwd=tree,
+    )  # fmt: skip
 
-        uvicorn.run(echo_app(), host="127.0.0.1", port=args.echo_server, log_level="warning")
-        return
 
+def stop_processes(*procs: subprocess.Popen) -> None:
+    for proc in procs:
+        proc.terminate()
+    for proc in procs:
+        try:
+            proc.wait(timeout=15)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+
+
+# --------------------------------------------------------------------------- load table
+
+LOAD_CLIENTS = (1, 8, 32, 64)
+REQUEST_TIMEOUT_S = 180.0
+MAX_RETRY_AFTER_S = 5.0
+"""A client waits what ``Retry-After`` says, but at most this, before it retries a 429."""
+
+
+def solve_until(url: str, payload: bytes, stop_at: float, out: list[tuple[float, str]]) -> int:
+    """Solves back to back until ``stop_at``; each as (latency, outcome) in ``out``
+    (outcome "ok", an HTTP status or an exception's name); returns the 429s met."""
+    import httpx
+
+    refused = 0
+    with httpx.Client(headers=HEADERS, timeout=REQUEST_TIMEOUT_S) as client:
+        while time.monotonic() < stop_at:
+            t0 = time.perf_counter()
+            while True:
+                try:
+                    r = client.post(url, content=payload)
+                except httpx.HTTPError as exc:
+                    out.append((time.perf_counter() - t0, type(exc).__name__))
+                    break
+                if r.status_code != 429:
+                    out.append(
+                        (time.perf_counter() - t0, "ok" if r.is_success else str(r.status_code))
+                    )
+                    break
+                refused += 1
+                time.sleep(min(float(r.headers.get("retry-after", 1)), MAX_RETRY_AFTER_S))
+    return refused
+
+
+def load_level(url: str, payload: bytes, clients: int, duration_s: float) -> dict:
+    """``clients`` threads solving for ``duration_s`` (requests started before the end
+    finish); throughput of successes over the whole time, their p50 / p99."""
+    out: list[tuple[float, str]] = []
+    refused: list[int] = []
+    stop_at = time.monotonic() + duration_s
+    threads = [
+        threading.Thread(target=lambda: refused.append(solve_until(url, payload, stop_at, out)))
+        for _ in range(clients)
+    ]
+    t0 = time.perf_counter()
+    for t in threads:
+        t.start()
+    for t in threads:
+        t.join(timeout=duration_s + 2 * REQUEST_TIMEOUT_S)
+    elapsed = time.perf_counter() - t0
+    ok = np.array([lat for lat, outcome in out if outcome == "ok"])
+    errors: dict[str, int] = {}
+    for _, outcome in out:
+        if outcome != "ok":
+            errors[outcome] = errors.get(outcome, 0) + 1
+    return {
+        "clients": clients,
+        "solves": len(ok),
+        "throughput": len(ok) / elapsed,
+        "p50": float(np.percentile(ok, 50)) if len(ok) else float("nan"),
+        "p99": float(np.percentile(ok, 99)) if len(ok) else float("nan"),
+        "errors": errors,
+        "refused": sum(refused),
+    }
+
+
+def timed(call: Callable[[], object]) -> tuple[float, object]:
+    t0 = time.perf_counter()
+    value = call()
+    return time.perf_counter() - t0, value
+
+
+def control_probe(base: str, emulator: object, delay_s: float, report: dict) -> None:
+    """Under load (after ``delay_s``): /healthz latencies, then a calibration job on the
+    emulated UR cancelled while the arm moves: the cancel's answer time and the time
+    from the cancel to the arm at rest."""
+    import httpx
+
+    time.sleep(delay_s)
+    with httpx.Client(headers=HEADERS, timeout=REQUEST_TIMEOUT_S) as client:
+        health = []
+        for _ in range(10):
+            dt, r = timed(lambda: client.get(f"{base}/healthz"))
+            health.append(dt if r.status_code == 200 else float("inf"))
+            time.sleep(0.2)
+        report["healthz"] = health
+        dt, r = timed(lambda: client.post(f"{base}/v1/calibrations", json={"robot": "ur"}))
+        report["start_s"], report["start_status"] = dt, r.status_code
+        if r.status_code != 202:
+            report["cancel"] = f"start answered {r.status_code}: {r.text[:200]}"
+            return
+        job = r.json()["id"]
+        deadline = time.monotonic() + REQUEST_TIMEOUT_S
+        while not emulator.state()["moving"]:  # type: ignore[attr-defined]
+            if time.monotonic() > deadline:
+                report["cancel"] = "the arm never moved"
+                return
+            time.sleep(0.02)
+        time.sleep(0.3)  # well into the motion
+        t0 = time.perf_counter()
+        r = client.post(f"{base}/v1/calibrations/{job}/cancel")
+        report["cancel_s"], report["cancel_status"] = time.perf_counter() - t0, r.status_code
+        while emulator.state()["moving"]:  # type: ignore[attr-defined]
+            if time.perf_counter() - t0 > REQUEST_TIMEOUT_S:
+                break
+            time.sleep(0.005)
+        report["still_s"] = time.perf_counter() - t0
+
+
+def load_bench(args: argparse.Namespace) -> None:
+    from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
+    from sim_backend.ur_emulator import EmulatorProcess
+
+    doc, _ = seed000_scene(
+        np.random.default_rng(0), camera=seed000_pinhole_camera(), n_views=8, n_points=60,
+        noise_px=0.5,
+    )  # fmt: skip
+    payload = json.dumps(doc).encode()
+    tree = Path(args.tree).resolve() if args.tree else ROOT
+    tmp = Path(tempfile.mkdtemp(prefix="motioncal-bench-"))
+    port = free_port()
+    load0 = os.getloadavg()[0]
+    with EmulatorProcess(unlock_hold_s=0.2) as emu:
+        config = (
+            f"[motion]\nmax_speed = 0.25\nmax_acceleration = 1.0\n"
+            f'[robots.ur]\nurl = "ur://{emu.host}?lock_dir={tmp / "locks"}"\nmodel = "ur5e"\n'
+            f'[cameras.sim]\nurl = "sim"\n'
+        )
+        service = start_service(tree, tmp, port, config)
+        try:
+            base = f"http://127.0.0.1:{port}"
+            wait_ready(f"{base}/healthz")
+            url = f"{base}/v1/solve?method=auto"
+            rows, probe = [], {}
+            for clients in LOAD_CLIENTS:
+                prober = None
+                if clients == max(LOAD_CLIENTS):
+                    prober = threading.Thread(target=control_probe, args=(base, emu, 2.0, probe))
+                    prober.start()
+                rows.append(load_level(url, payload, clients, args.duration))
+                if prober is not None:
+                    prober.join(timeout=2 * REQUEST_TIMEOUT_S)
+        finally:
+            stop_processes(service)
+    print(
+        f"tree {tree}; POST /v1/solve?method=auto, {len(payload) / 1024:.1f} KiB "
+        f"(8 views x 60 points), {args.duration:g} s per level; "
+        f"{os.cpu_count()} CPUs, load average {load0:.1f} -> {os.getloadavg()[0]:.1f}"
+    )
+    print("| clients | solves | solves/s | p50 s | p99 s | 429s retried | errors |")
+    print("|---:|---:|---:|---:|---:|---:|---|")
+    for r in rows:
+        errors = ", ".join(f"{k} x{v}" for k, v in sorted(r["errors"].items())) or "0"
+        print(
+            f"| {r['clients']} | {r['solves']} | {r['throughput']:.2f} | {r['p50']:.2f} | "
+            f"{r['p99']:.2f} | {r['refused']} | {errors} |"
+        )
+    health = np.array(probe.get("healthz", [float("nan")]))
+    print(
+        f"under {max(LOAD_CLIENTS)} clients: /healthz median {1e3 * np.median(health):.0f} ms, "
+        f"max {1e3 * health.max():.0f} ms ({len(health)} calls)"
+    )
+    if "cancel_s" in probe:
+        print(
+            f"  calibration start {probe['start_s']:.2f} s; cancel of the moving UR job answered "
+            f"{probe['cancel_status']} in {1e3 * probe['cancel_s']:.0f} ms, "
+            f"arm at rest {1e3 * probe['still_s']:.0f} ms after the cancel was sent"
+        )
+    else:
+        print(f"  cancel probe: {probe.get('cancel')}")
+
+
+# --------------------------------------------------------------------------- echo comparison
+
+
+def echo_bench(args: argparse.Namespace) -> None:
     import httpx
 
     from sim_backend.synthetic import seed000_scene
@@ -188,12 +385,8 @@ def main() -> None:
 
     tmp = Path(tempfile.mkdtemp(prefix="motioncal-bench-"))
     ports = free_port(), free_port()
-    env = {**os.environ, "MOTIONCAL_TOKEN": TOKEN, "PYTHONPATH": str(ROOT)}
-    service = subprocess.Popen(
-        [sys.executable, "-m", "service.cli", "serve", "--port", str(ports[0]),
-         "--data-dir", str(tmp), "--log-level", "warning"],
-        env=env, cwd=ROOT,
-    )  # fmt: skip
+    service = start_service(ROOT, tmp, ports[0])
+    env = {**os.environ, "PYTHONPATH": str(ROOT)}
     echo = subprocess.Popen([sys.executable, __file__, "--echo-server", str(ports[1])], env=env)
     try:
         wait_ready(f"http://127.0.0.1:{ports[0]}/healthz")
@@ -236,13 +429,29 @@ def main() -> None:
         print(f"  server RSS growth per job read  {(rss1 - rss0) / args.jobs:8.1f} KiB "
               f"(RSS {rss0 / 1024:.0f} -> {rss1 / 1024:.0f} MiB)")  # fmt: skip
     finally:
-        for proc in (service, echo):
-            proc.terminate()
-        for proc in (service, echo):
-            try:
-                proc.wait(timeout=15)
-            except subprocess.TimeoutExpired:
-                proc.kill()
+        stop_processes(service, echo)
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--echo", action="store_true", help="the solve / echo comparison")
+    parser.add_argument("--load", action="store_true", help="the load table (the default)")
+    parser.add_argument("--duration", type=float, default=10.0, help="s per load level")
+    parser.add_argument("--tree", help="serve the code of this checkout (default: this one)")
+    parser.add_argument("--requests", type=int, default=300)
+    parser.add_argument("--clients", type=int, default=4)
+    parser.add_argument("--jobs", type=int, default=200)
+    parser.add_argument("--echo-server", type=int, metavar="PORT", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.echo_server:
+        import uvicorn
+
+        uvicorn.run(echo_app(), host="127.0.0.1", port=args.echo_server, log_level="warning")
+        return
+    if args.load or not args.echo:
+        load_bench(args)
+    if args.echo:
+        echo_bench(args)
 
 
 if __name__ == "__main__":

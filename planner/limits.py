@@ -19,6 +19,23 @@ import numpy as np
 from solver.documents.plan_request import PlanLimits
 
 
+# Bounds no request may leave (issue 12, finding 8). Defined here by the HTTP half of
+# the issue; the configuration's own bounds are to use the same constants.
+SPEED_FLOOR_M_S = 1e-3
+"""Slowest tool speed a request may ask for: 1 mm/s takes 80 s over a routine's usual
+80 mm step, about the longest any step may last; below it a job only looks stuck
+(``{"speed": 1e-300}`` sat in ``moving`` until cancelled)."""
+SPEED_CEILING_M_S = 1.0
+"""Fastest tool speed any request or configuration may set: UR's default safety limit
+for the tool is 1.5 m/s; a calibration has no use for more than 1 m/s."""
+ACCELERATION_FLOOR_M_S2 = 1e-2
+"""Smallest tool acceleration: 1 cm/s^2 reaches the speed floor in 0.1 s, and 0.1 m/s
+(the default cap) in 10 s; below it a move is all ramp."""
+ACCELERATION_CEILING_M_S2 = 5.0
+"""Largest tool acceleration: well under UR's own 15 m/s^2 tool limit, ten times the
+default cap."""
+
+
 @dataclass(frozen=True)
 class MotionLimits(PlanLimits):
     """Caps applied to every motion, checked before it is sent."""

@@ -5,14 +5,17 @@ job manager and the solver pool are built by the app's lifespan and injected
 into routes (:mod:`service.api.deps`). Domain errors become HTTP answers here,
 in one place: a malformed observation document is a 422 naming the field
 path, a request for what the configuration does not offer or allow a 422
-naming its field, a busy robot a 409, a solve over its timeout a 504, every solver
-worker busy a 503. OpenAPI at ``/openapi.json``, its
-pages at ``/docs``.
+naming its field, a busy robot a 409, a solve over its timeout a 504, a full
+solve queue a 429 with ``Retry-After``; anything else a JSON 500 (never a
+traceback, never a dropped connection). Before any of it, every request passes
+:class:`service.api.middleware.RequestGuard` (Host, token, body size and the
+pre-parse guard). OpenAPI at ``/openapi.json``, its pages at ``/docs``.
 """
 
 from __future__ import annotations
 
-import re
+import logging
+import math
 from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any
@@ -25,8 +28,10 @@ from fastapi.responses import JSONResponse
 
 from service.api import calibrations, devices, health, plans, solve, web
 from service.api.deps import FiniteJSONResponse, Services
+from service.api.middleware import RequestGuard
 from service.config import RefusedError, Settings
 from service.exports import ExportError
+from service.input_guard import DocumentRefusedError, field_loc, printable
 from service.jobs import (
     TASKS,
     JobManager,
@@ -39,27 +44,32 @@ from service.store import RobotBusyError, SqliteStore, Store
 from solver.documents.observations import ObservationError, ObservationsDocument
 
 API_VERSION = "1"
-_PATH_TOKEN = re.compile(r'\[(\d+)\]|\["([^"]*)"\]|([^.\[\]]+)')
 
 
-def field_loc(field_path: str) -> list[str | int]:
-    """``views[3].points["17"]`` -> ``["body", "views", 3, "points", "17"]``."""
-    if field_path.startswith("("):  # "(document)": the body as a whole
-        return ["body"]
-    loc: list[str | int] = ["body"]
-    for index, key, name in _PATH_TOKEN.findall(field_path):
-        loc.append(int(index) if index else key or name)
-    return loc
+def _error(code: int, detail: Any, headers: dict[str, str] | None = None) -> JSONResponse:
+    return JSONResponse({"detail": detail}, status_code=code, headers=headers)
 
 
-def _error(code: int, detail: Any) -> JSONResponse:
-    return JSONResponse({"detail": detail}, status_code=code)
+log = logging.getLogger("motioncal.service")
 
 
 async def _observation_error(request: Request, exc: Exception) -> JSONResponse:
-    assert isinstance(exc, ObservationError)
-    item = {"loc": field_loc(exc.field), "msg": exc.reason, "type": "observation_error"}
-    return _error(422, [{**item, "field": exc.field}])
+    assert isinstance(exc, ObservationError | DocumentRefusedError)
+    field, reason = printable(exc.field), printable(exc.reason)
+    item = {"loc": field_loc(field), "msg": reason, "type": "observation_error"}
+    return _error(422, [{**item, "field": field}])
+
+
+async def _busy(request: Request, exc: Exception) -> JSONResponse:
+    assert isinstance(exc, SolverBusyError)
+    retry = str(max(1, math.ceil(exc.retry_after_s)))
+    return _error(429, str(exc), {"Retry-After": retry})
+
+
+async def _unexpected(request: Request, exc: Exception) -> JSONResponse:
+    """Any other error: logged with its traceback, answered as JSON (the connection kept)."""
+    log.exception("%s %s failed", request.method, request.url.path)
+    return _error(500, f"internal error: {type(exc).__name__}")
 
 
 async def _refused(request: Request, exc: Exception) -> JSONResponse:
@@ -77,8 +87,9 @@ async def _request_invalid(request: Request, exc: Exception) -> JSONResponse:
 async def _solve_failed(request: Request, exc: Exception) -> JSONResponse:
     assert isinstance(exc, SolveFailedError)
     if exc.kind == "bad_input":
-        loc = ["body"] if exc.field is None else field_loc(exc.field)
-        item = {"loc": loc, "msg": str(exc), "type": "refused", "field": exc.field}
+        field = None if exc.field is None else printable(exc.field)
+        loc = ["body"] if field is None else field_loc(field)
+        item = {"loc": loc, "msg": printable(str(exc)), "type": "refused", "field": field}
         return _error(422, [item])
     return _error(500, f"the solver failed: {exc}")
 
@@ -123,7 +134,6 @@ ERROR_STATUS = (
     (RobotBusyError, status.HTTP_409_CONFLICT),
     (ExportError, status.HTTP_409_CONFLICT),
     (SolveTimeoutError, status.HTTP_504_GATEWAY_TIMEOUT),
-    (SolverBusyError, status.HTTP_503_SERVICE_UNAVAILABLE),
 )
 """Domain errors answered with their message alone, and the status of each."""
 
@@ -131,6 +141,9 @@ ERROR_STATUS = (
 def _add_error_handlers(app: FastAPI) -> None:
     app.add_exception_handler(RequestValidationError, _request_invalid)
     app.add_exception_handler(ObservationError, _observation_error)
+    app.add_exception_handler(DocumentRefusedError, _observation_error)
+    app.add_exception_handler(SolverBusyError, _busy)
+    app.add_exception_handler(Exception, _unexpected)
     app.add_exception_handler(RefusedError, _refused)
     app.add_exception_handler(SolveFailedError, _solve_failed)
     for exc_type, code in ERROR_STATUS:
@@ -171,10 +184,10 @@ def create_app(
         description="Calibrate a robot-mounted camera from known robot motions: solve "
         "observations, plan views, run and follow calibration routines, export results.",
         lifespan=lifespan,
-        max_body_size=settings.max_body_bytes,
     )
     for router in ROUTERS:
         app.include_router(router)
     _add_error_handlers(app)
     app.openapi = _openapi(app)  # type: ignore[method-assign]
+    app.add_middleware(RequestGuard, settings=settings)
     return app

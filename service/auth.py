@@ -6,6 +6,12 @@ moves hardware, writes or computes on the client's behalf (every POST) depends
 on :func:`require_token`; read-only endpoints depend on :func:`require_read`,
 which lets requests through without a token when ``open_reads`` is configured.
 ``/healthz`` and ``/readyz`` are open. Tokens are compared in constant time.
+
+The same rule is applied once more, and first, by :mod:`service.api.middleware`
+(:func:`needs_token`, :func:`bearer_matches`) on the raw request, before any body
+is read or parsed: an unauthenticated request learns nothing of the parser. The
+dependencies stay, so that the OpenAPI document says which operations need the
+token.
 """
 
 from __future__ import annotations
@@ -33,23 +39,50 @@ def _refuse(message: str) -> HTTPException:
     )
 
 
+TOKEN_REQUIRED = "a bearer token is required (Authorization: Bearer <token>)"
+TOKEN_INVALID = "invalid token"
+OPEN_PATHS = frozenset({"/", "/healthz", "/readyz", "/openapi.json", "/docs", "/redoc"})
+"""Paths answered without a token: the health checks, the static page, the API's docs."""
+OPEN_PREFIXES = ("/ui/", "/docs/")
+READ_METHODS = frozenset({"GET", "HEAD"})
+
+
+def needs_token(method: str, path: str, settings: Settings) -> bool:
+    """Whether a request needs the token: every write, and every read of ``/v1`` unless
+    reads are open; never the open paths."""
+    if path in OPEN_PATHS or path.startswith(OPEN_PREFIXES):
+        return method not in READ_METHODS
+    return method not in READ_METHODS or not settings.open_reads
+
+
+def token_matches(settings: Settings, token: str) -> bool:
+    expected = settings.token
+    return bool(expected) and hmac.compare_digest(token.encode("utf-8"), expected.encode("utf-8"))
+
+
+def bearer_refusal(settings: Settings, authorization: str | None) -> str | None:
+    """Why an ``Authorization`` header value does not carry the token, or ``None``."""
+    scheme, _, token = (authorization or "").partition(" ")
+    if scheme.lower() != "bearer" or not token.strip():
+        return TOKEN_REQUIRED
+    return None if token_matches(settings, token.strip()) else TOKEN_INVALID
+
+
 def check_token(settings: Settings, credentials: HTTPAuthorizationCredentials | None) -> None:
     """Raise 401 unless ``credentials`` carry the configured token."""
     if credentials is None:
-        raise _refuse("a bearer token is required (Authorization: Bearer <token>)")
-    expected = settings.token
-    if not expected or not hmac.compare_digest(
-        credentials.credentials.encode("utf-8"), expected.encode("utf-8")
-    ):
-        raise _refuse("invalid token")
+        raise _refuse(TOKEN_REQUIRED)
+    if not token_matches(settings, credentials.credentials):
+        raise _refuse(TOKEN_INVALID)
 
 
-def require_token(settings: SettingsDep, credentials: Credentials) -> None:
-    """Dependency of every endpoint that writes or moves hardware."""
+async def require_token(settings: SettingsDep, credentials: Credentials) -> None:
+    """Dependency of every endpoint that writes or moves hardware (on the event loop:
+    no thread of the pool, which other requests may fill, is needed to refuse)."""
     check_token(settings, credentials)
 
 
-def require_read(settings: SettingsDep, credentials: Credentials) -> None:
+async def require_read(settings: SettingsDep, credentials: Credentials) -> None:
     """Dependency of read-only endpoints: the token unless reads are open."""
     if not settings.open_reads:
         check_token(settings, credentials)

@@ -4,7 +4,10 @@
 cannot be reached, or answered 4xx/5xx) is a :class:`ServiceError` whose
 message a user can act on (a 422 names the field path). The token comes from
 ``MOTIONCAL_TOKEN``, else the configuration, else the token file in the data
-directory (:func:`client_token`).
+directory (:func:`client_token`). The token is never sent in the clear off this
+machine: a plain ``http://`` URL to a host other than loopback is refused
+(:func:`check_transport`) unless the caller says ``insecure_token`` (the CLI's
+``--insecure-token``).
 
 Hooks for the CLI commands' ``--server``: :func:`remote_solve`, :func:`remote_plan`,
 :func:`remote_check` (``planner.Plan`` in and out, as the local planner), and
@@ -16,10 +19,12 @@ decides its exit status in :mod:`service.commands.calibrate_remote`.
 from __future__ import annotations
 
 import dataclasses
+import ipaddress
 import json
 import os
 from collections.abc import Callable, Iterator
 from typing import Any
+from urllib.parse import urlsplit
 
 from service.config import ConfigError, load_settings, with_saved_token
 from solver.documents.observations import Observations, observations_to_document
@@ -51,6 +56,30 @@ def client_token() -> str | None:
         return os.environ.get("MOTIONCAL_TOKEN") or None
 
 
+def is_loopback(host: str) -> bool:
+    """``localhost`` or a loopback address (127.0.0.0/8, ::1)."""
+    if host.lower() in ("localhost", "localhost."):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def check_transport(base_url: str, insecure_token: bool) -> None:
+    """Refuse to send the token over plain http to another machine (anyone on the path
+    could read it, then move the robot), unless told to."""
+    parts = urlsplit(base_url)
+    if parts.scheme not in ("http", "https"):
+        raise ServiceError(f"{base_url}: expected an http:// or https:// URL")
+    host = parts.hostname or ""
+    if parts.scheme == "http" and not is_loopback(host) and not insecure_token:
+        raise ServiceError(
+            f"{base_url}: the token would cross the network in the clear (plain http to "
+            f"{host!r}); use https, a tunnel to localhost, or --insecure-token"
+        )
+
+
 def _describe(response: Any) -> str:
     try:
         detail = response.json().get("detail")
@@ -69,12 +98,18 @@ class ServiceClient:
     """The ``/v1`` API of a running service at ``base_url``."""
 
     def __init__(
-        self, base_url: str, token: str | None = None, timeout: float = DEFAULT_TIMEOUT_S
+        self,
+        base_url: str,
+        token: str | None = None,
+        timeout: float = DEFAULT_TIMEOUT_S,
+        insecure_token: bool = False,
     ) -> None:
         if httpx is None:
             raise ServiceError("--server needs the httpx package (pip install httpx)")
         self.base_url = base_url.rstrip("/")
         token = token if token is not None else client_token()
+        if token:
+            check_transport(self.base_url, insecure_token)
         headers = {"Authorization": f"Bearer {token}"} if token else {}
         self._http = httpx.Client(base_url=self.base_url, headers=headers, timeout=timeout)
 
@@ -164,10 +199,22 @@ def parse_sse(lines: Iterator[str]) -> Iterator[tuple[str, dict[str, Any]]]:
 # --------------------------------------------------------------------------- CLI hooks
 
 
-def remote_solve(server: str, obs: Observations, method: str, eq10: str) -> dict[str, Any]:
-    """``motioncal solve --server URL``: the service's result for ``obs``."""
-    with ServiceClient(server) as client:
-        return client.solve(observations_to_document(obs), method, eq10=eq10)
+def remote_solve(
+    server: str,
+    obs: Observations,
+    method: str,
+    eq10: str,
+    formula: str = "auto",
+    F: Any = None,
+    insecure_token: bool = False,
+) -> dict[str, Any]:
+    """``motioncal solve --server URL``: the service's result for ``obs`` (seed 001's
+    ``formula`` and a given ``F`` as the CLI takes them)."""
+    options = {"eq10": eq10, "formula": formula}
+    if F is not None:
+        options["F"] = json.dumps(F)
+    with ServiceClient(server, insecure_token=insecure_token) as client:
+        return client.solve(observations_to_document(obs), method, **options)
 
 
 def plan_request_body(request: Any) -> dict[str, Any]:
@@ -183,17 +230,19 @@ def _plan(doc: dict[str, Any]) -> Any:
     return Plan(doc["poses"], doc["verdict"], doc["reasons"], doc["predicted"])
 
 
-def remote_plan(server: str, request: Any) -> Any:
+def remote_plan(server: str, request: Any, insecure_token: bool = False) -> Any:
     """``motioncal plan --server URL``: the service's ``planner.Plan`` for ``request``."""
-    with ServiceClient(server) as client:
+    with ServiceClient(server, insecure_token=insecure_token) as client:
         return _plan(client.plan(plan_request_body(request)))
 
 
-def remote_check(server: str, poses: list[list[float]], request: Any) -> Any:
+def remote_check(
+    server: str, poses: list[list[float]], request: Any, insecure_token: bool = False
+) -> Any:
     """``motioncal plan --check --server URL``: the service's check of ``poses``."""
     options = plan_request_body(request)
     options.pop("start_pose")
-    with ServiceClient(server) as client:
+    with ServiceClient(server, insecure_token=insecure_token) as client:
         return _plan(client.check([list(p) for p in poses], options))
 
 
@@ -201,10 +250,11 @@ def remote_calibrate(
     server: str,
     body: dict[str, Any],
     on_event: Callable[[str, dict[str, Any]], None] | None = None,
+    insecure_token: bool = False,
 ) -> dict[str, Any]:
     """``motioncal calibrate --server URL``: start the job, follow its events, return the
     finished job (``GET /v1/calibrations/{id}``); Ctrl-C cancels the job."""
-    with ServiceClient(server) as client:
+    with ServiceClient(server, insecure_token=insecure_token) as client:
         job = client.start_calibration(body)
         try:
             for event, data in client.events(job["id"]):

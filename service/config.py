@@ -10,12 +10,14 @@ Layout of the file (every key optional)::
     [auth]
     token = "..."               # or env MOTIONCAL_TOKEN; generated on first start if none
     open_reads = false          # true: GET endpoints need no token
+    allowed_hosts = "localhost,127.0.0.1,::1"   # Host headers answered (and the bind address)
 
     [limits]
     max_body_bytes = 8388608    # request bodies larger than this: 413
     max_points = 500000         # image points per solve request: more is 413
     solve_timeout_s = 60.0      # a solve that takes longer: 504 (its worker is killed)
-    solve_workers = 1           # solver worker processes (0: solve in a thread, no kill)
+    solve_workers = 2           # solver worker processes (default: the usable CPUs, at most 8;
+                                # 0: solve in a thread, no kill)
     device_probe_timeout_s = 3.0
 
     [motion]                    # MotionLimits, applied to every routine
@@ -64,6 +66,19 @@ CONFIG_ENV = "MOTIONCAL_CONFIG"
 TOKEN_FILE = "token"
 REDACTED = "***redacted***"
 MAX_PORT = 65535
+
+
+DEFAULT_ALLOWED_HOSTS = "localhost,127.0.0.1,::1"
+"""Loopback names only: a page on another site that rebinds its DNS name to 127.0.0.1
+still sends its own name as the Host header, and is refused (service.api.middleware)."""
+MAX_DEFAULT_SOLVE_WORKERS = 8
+"""Cap of the default worker count: each worker holds its own numpy/scipy (~100 MB
+resident); past 8 the service's memory, not its CPUs, would be the limit."""
+
+
+def default_solve_workers() -> int:
+    """One solver process per CPU this process may run on, at most 8."""
+    return max(1, min(len(os.sched_getaffinity(0)), MAX_DEFAULT_SOLVE_WORKERS))
 
 
 class ConfigError(ValueError):
@@ -133,6 +148,10 @@ class Settings:
         default=None, metadata=_declare("auth", "the bearer token every write needs")
     )
     open_reads: bool = field(default=False, metadata=_declare("auth", "GET endpoints are open"))
+    allowed_hosts: str = field(
+        default=DEFAULT_ALLOWED_HOSTS,
+        metadata=_declare("auth", "Host headers answered, comma-separated; * for any"),
+    )
     max_body_bytes: int = field(
         default=8 * 1024 * 1024, metadata=_declare("limits", "request bodies over this: 413")
     )
@@ -143,7 +162,8 @@ class Settings:
         default=60.0, metadata=_declare("limits", "a solve that takes longer: 504")
     )
     solve_workers: int = field(
-        default=1, metadata=_declare("limits", "solver processes (0: a thread, no kill)")
+        default_factory=default_solve_workers,
+        metadata=_declare("limits", "solver processes (0: a thread, no kill)"),
     )
     device_probe_timeout_s: float = field(
         default=3.0, metadata=_declare("limits", "how long GET /v1/devices waits for one")
@@ -205,6 +225,7 @@ class Settings:
                 "token": None if self.token is None else REDACTED,
                 "token_source": self.token_source,
                 "open_reads": self.open_reads,
+                "allowed_hosts": self.allowed_hosts,
             },
             "limits": {k: getattr(self, k) for k in SECTIONS["limits"]},
             "motion": {

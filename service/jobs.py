@@ -3,7 +3,8 @@
 :class:`SolvePool` runs ``solver.methods.solve`` and the planner in worker
 processes so that a solve or plan that overruns its timeout is stopped for
 real (its process is killed and replaced) instead of burning a core after the
-client got its 504.
+client got its 504; it queues a bounded number of tasks and refuses the rest at
+once (a 429), and its callers wait on futures, not on threads.
 
 :class:`JobManager` runs the calibration routine (``service.routine.run_routine``)
 of each job in its own thread: it opens the configured arm and camera through
@@ -19,6 +20,8 @@ Poses are UR's ``[x, y, z, rx, ry, rz]`` (``T_base_tcp``).
 
 from __future__ import annotations
 
+import asyncio
+import concurrent.futures
 import json
 import multiprocessing
 import queue
@@ -32,6 +35,9 @@ from typing import Any
 from planner import Plan, check, plan
 from service.calibration import CalibrationHooks, CalibrationSpec, PlanningError, calibrate
 from service.config import Settings
+from service.media import build_job_report
+from service.report import ReportError
+from service.routine import RoutineOutcome
 from service.store import Store
 from solver.documents.observations import Observations
 from solver.methods import solve
@@ -51,7 +57,12 @@ class SolveTimeoutError(RuntimeError):
 
 
 class SolverBusyError(RuntimeError):
-    """Every worker stayed busy for a whole timeout."""
+    """The solve queue is full (or a worker did not start): a 429 whose ``Retry-After``
+    is ``retry_after_s``."""
+
+    def __init__(self, message: str, retry_after_s: float = 1.0) -> None:
+        super().__init__(message)
+        self.retry_after_s = retry_after_s
 
 
 class SolveFailedError(RuntimeError):
@@ -149,48 +160,149 @@ class _Worker:
         self.process = self.conn = None
 
 
+SOLVE_QUEUE_PER_WORKER = 4
+"""Tasks admitted to wait per worker, beyond those running; past them a 429. An ``auto``
+solve of a usual document takes ~0.6 s on one core (bench/service.py), so a task
+admitted last waits about 2.5 s; a client told to retry later loses less than one that
+waits in a long queue, and the service's memory stays bounded by the queue."""
+RETRY_AFTER_BOUNDS_S = (1.0, 60.0)
+"""The ``Retry-After`` given with a 429: the expected time for one slot to free, within these."""
+
+
+class PoolTask:
+    """One admitted task: what to run, and the future its caller waits on."""
+
+    def __init__(self, task: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> None:
+        self.task, self.args, self.kwargs = task, args, kwargs
+        self.future: concurrent.futures.Future[Any] = concurrent.futures.Future()
+
+
 class SolvePool:
     """``workers`` processes that run solves and plans (``tasks``, by name) with a timeout;
-    ``workers == 0`` runs them in the calling thread, where a timeout cannot be enforced."""
+    ``workers == 0`` runs them in one thread of this process, where a timeout cannot be
+    enforced.
+
+    A task is admitted (:meth:`submit`) while fewer than ``workers + queue_limit`` are
+    in flight, else refused at once (:class:`SolverBusyError`: a 429, never a wait that
+    holds a thread); one dispatcher thread per worker feeds it the queue. Callers wait
+    on a future (:meth:`run_async` on the event loop, :meth:`run` in a thread), so a
+    solve in flight holds no thread of the server's pool: cancel and health checks
+    always find one.
+    """
 
     def __init__(
-        self, workers: int, timeout_s: float, tasks: Mapping[str, Task] | None = None
+        self,
+        workers: int,
+        timeout_s: float,
+        tasks: Mapping[str, Task] | None = None,
+        queue_limit: int | None = None,
     ) -> None:
         self.timeout_s = timeout_s
         self.workers = workers
         self.tasks = dict(TASKS if tasks is None else tasks)
+        lanes = max(1, workers)
+        self.capacity = lanes + (
+            SOLVE_QUEUE_PER_WORKER * lanes if queue_limit is None else queue_limit
+        )
         self._ctx = multiprocessing.get_context("spawn")
-        self._idle: queue.Queue[_Worker] = queue.Queue()
         self._all = [_Worker(self._ctx, self.tasks) for _ in range(workers)]
-        for w in self._all:
-            self._idle.put(w)
+        self._queue: queue.Queue[PoolTask | None] = queue.Queue()
+        self._lock = threading.Lock()
+        self._in_flight = 0
+        self._mean_s = 1.0  # running mean of a task's duration, for Retry-After
+        self._threads: list[threading.Thread] = []
+        self._closed = False
 
     def start(self) -> None:
-        """Start the worker processes now (without waiting for them) rather than on the
-        first task."""
+        """Start the worker processes (without waiting for them) and the lanes now rather
+        than on the first task; once (a lane restarts its own worker after a kill)."""
+        with self._lock:
+            if self._threads or self._closed:
+                return
+            self._threads = [
+                threading.Thread(target=self._dispatch, args=(w,), daemon=True, name="solve-lane")
+                for w in (self._all or [None])
+            ]
         for w in self._all:
             w.launch()
+        for t in self._threads:
+            t.start()
+
+    @property
+    def in_flight(self) -> int:
+        return self._in_flight
+
+    def retry_after_s(self) -> float:
+        """How long until a slot is likely free: a task's mean duration over the lanes."""
+        lo, hi = RETRY_AFTER_BOUNDS_S
+        return min(hi, max(lo, self._mean_s / max(1, self.workers)))
+
+    def submit(self, task: str, *args: Any, **kwargs: Any) -> concurrent.futures.Future[Any]:
+        """Admit the task (:class:`SolverBusyError` if the queue is full); its future gives
+        the result, or :class:`SolveFailedError` / :class:`SolveTimeoutError`."""
+        if task not in self.tasks:
+            raise KeyError(f"no task {task!r}")
+        self.start()
+        with self._lock:
+            if self._closed:
+                raise SolverBusyError("the service is stopping", RETRY_AFTER_BOUNDS_S[0])
+            if self._in_flight >= self.capacity:
+                raise SolverBusyError(
+                    f"{self._in_flight} solves and plans in flight, the most this service "
+                    f"queues; retry later",
+                    self.retry_after_s(),
+                )
+            self._in_flight += 1
+        item = PoolTask(task, args, kwargs)
+        self._queue.put(item)
+        return item.future
 
     def run(self, task: str, *args: Any, **kwargs: Any) -> Any:
-        """The task's result; :class:`SolveFailedError`, :class:`SolveTimeoutError`,
-        :class:`SolverBusyError` otherwise."""
-        function = self.tasks[task]
-        if self.workers == 0:
-            kind, payload, field_path = run_task(function, args, kwargs)
-        else:
-            kind, payload, field_path = self._remote(task, args, kwargs)
-        if kind != "ok":
-            raise SolveFailedError(kind, payload, field_path)
-        return payload
+        """The task's result, waited for in this thread."""
+        return self.submit(task, *args, **kwargs).result()
+
+    async def run_async(self, task: str, *args: Any, **kwargs: Any) -> Any:
+        """The task's result, awaited on the event loop (no thread waits for it)."""
+        return await asyncio.wrap_future(self.submit(task, *args, **kwargs))
 
     def solve(self, obs: Observations, method: str, options: dict[str, Any]) -> dict[str, Any]:
         return self.run("solve", obs, method, **options)
 
-    def _remote(self, task: str, args: tuple[Any, ...], kwargs: dict[str, Any]) -> Reply:
-        try:
-            worker = self._idle.get(timeout=self.timeout_s)
-        except queue.Empty:
-            raise SolverBusyError("every solver worker is busy; retry later") from None
+    def _dispatch(self, worker: _Worker | None) -> None:
+        """A lane: take admitted tasks one by one and run them on ``worker`` (in this
+        thread when there is none)."""
+        while True:
+            item = self._queue.get()
+            if item is None:
+                return
+            if not item.future.set_running_or_notify_cancel():
+                self._finished(0.0)
+                continue
+            t0 = time.monotonic()
+            try:
+                if worker is None:
+                    reply = run_task(self.tasks[item.task], item.args, item.kwargs)
+                else:
+                    reply = self._remote(worker, item.task, item.args, item.kwargs)
+                kind, payload, field_path = reply
+                if kind == "ok":
+                    item.future.set_result(payload)
+                else:
+                    item.future.set_exception(SolveFailedError(kind, payload, field_path))
+            except BaseException as exc:  # SolveTimeoutError, SolverBusyError: the caller's
+                item.future.set_exception(exc)
+            finally:
+                self._finished(time.monotonic() - t0)
+
+    def _finished(self, duration_s: float) -> None:
+        with self._lock:
+            self._in_flight -= 1
+            if duration_s > 0:
+                self._mean_s += 0.2 * (duration_s - self._mean_s)
+
+    def _remote(
+        self, worker: _Worker, task: str, args: tuple[Any, ...], kwargs: dict[str, Any]
+    ) -> Reply:
         try:
             conn = worker.ensure()  # a worker's start-up does not count against the timeout
             conn.send((task, args, kwargs))
@@ -201,12 +313,24 @@ class SolvePool:
         except (EOFError, OSError):
             worker.kill()
             return "internal", f"the worker process died during the {task}", None
-        finally:
-            self._idle.put(worker)
 
     def close(self) -> None:
+        """Refuse new tasks, fail the queued ones, stop the lanes and the workers."""
+        with self._lock:
+            self._closed = True
+        while True:
+            try:
+                item = self._queue.get_nowait()
+            except queue.Empty:
+                break
+            if item is not None and item.future.set_running_or_notify_cancel():
+                item.future.set_exception(SolverBusyError("the service is stopping"))
+        for _ in self._threads:
+            self._queue.put(None)
         for w in self._all:
             w.kill()
+        for t in self._threads:
+            t.join(timeout=5)
 
 
 # --------------------------------------------------------------------------- routines
@@ -351,3 +475,13 @@ class _JobHooks(CalibrationHooks):
     def planned(self, the_plan: Plan) -> Path:
         self.jobs.store.update_job(self.job_id, plan=the_plan.to_document())
         return self.job_dir
+
+    def run(self, routine: Callable[[], RoutineOutcome]) -> RoutineOutcome:
+        """The routine, then its report (service.media: a GET only reads it)."""
+        outcome = routine()
+        if outcome.result is not None:
+            try:
+                build_job_report(self.job_dir, outcome.result, f"motioncal job {self.job_id}")
+            except (ReportError, OSError, ValueError) as exc:
+                self.on_event({"type": "report_skipped", "reason": f"{type(exc).__name__}: {exc}"})
+        return outcome

@@ -3,13 +3,16 @@ and its report.
 
 Frames are the PNGs the routine wrote (:func:`service.routine.frame_path`), scaled
 down on request for thumbnails. The report (:func:`service.report.build_report`) is
-made from the job's result on first request and kept in ``<job dir>/report``.
+made when the job finishes (:func:`build_job_report`, from the job's thread) and
+kept in ``<job dir>/report``; a GET only reads it (:func:`job_report`), so no
+request writes a file.
 Nothing here opens a path a client named: frames are found by index, report files
 by checking the name against the files the report wrote.
 """
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 from typing import Any
 
@@ -20,6 +23,7 @@ from service.routine import frame_path
 
 REPORT_DIR = "report"
 REPORT_MEDIA = {".png": "image/png", ".html": "text/html"}
+SKIPPED_FILE = "skipped.json"  # the plots the report left out, and why
 
 
 class MediaError(RuntimeError):
@@ -42,15 +46,25 @@ def frame_png(job_dir: Path, index: int, right: bool, max_width: int | None) -> 
     return png.tobytes()
 
 
-def job_report(
-    job_dir: Path, result: dict[str, Any], title: str
-) -> tuple[list[Path], dict[str, str]]:
-    """The report's plots and the plots it skipped (name -> why), making the report
-    first if the job has none yet (:class:`service.report.ReportError` if it cannot)."""
+def build_job_report(job_dir: Path, result: dict[str, Any], title: str) -> dict[str, str]:
+    """Make the job's report from its result (:class:`service.report.ReportError` if it
+    cannot); the plots it skipped (name -> why), also kept beside it."""
     out = job_dir / REPORT_DIR
-    skipped: dict[str, str] = {}
+    skipped = build_report(result, out, title=title).skipped
+    (out / SKIPPED_FILE).write_text(json.dumps(skipped), encoding="utf-8")
+    return skipped
+
+
+def job_report(job_dir: Path) -> tuple[list[Path], dict[str, str]] | None:
+    """The report's plots and the plots it skipped (name -> why); ``None`` when the job
+    has no report. Reads only."""
+    out = job_dir / REPORT_DIR
     if not (out / "index.html").is_file():
-        skipped = build_report(result, out, title=title).skipped
+        return None
+    try:
+        skipped = json.loads((out / SKIPPED_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        skipped = {}
     return sorted(out.glob("*.png")), skipped
 
 

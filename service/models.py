@@ -19,15 +19,23 @@ from typing import Annotated, Any, Literal
 
 from pydantic import BaseModel, ConfigDict, Field
 
+from planner.limits import (
+    ACCELERATION_CEILING_M_S2,
+    ACCELERATION_FLOOR_M_S2,
+    SPEED_CEILING_M_S,
+    SPEED_FLOOR_M_S,
+)
 from service.store import JOB_STATES, JobRecord
 from solver.documents.plan_request import PlanOptions, Pose
 from solver.documents.result import ResultDocument
 from solver.methods import METHODS
+from solver.stereo.method import FORMULAS
 
 DeviceName = Annotated[str, Field(pattern=r"^[A-Za-z0-9_.-]{1,64}$")]
 JobId = Annotated[str, Field(pattern=r"^[0-9a-f]{32}$")]
 MethodName = Literal[(*sorted(METHODS), "auto")]  # type: ignore[valid-type]
 Eq10Form = Literal["substituted", "paper"]
+FormulaName = Literal[FORMULAS]  # type: ignore[valid-type]
 MAX_POSES = 200
 
 
@@ -85,8 +93,18 @@ class CalibrationRequest(Strict):
     camera: DeviceName | None = Field(None, description="a configured camera; default the first")
     method: MethodName = "auto"  # type: ignore[valid-type]
     dry_run: bool = False
-    speed: float | None = Field(None, gt=0.0, description="m/s; at most the configured cap")
-    acceleration: float | None = Field(None, gt=0.0, description="m/s^2; at most the cap")
+    speed: float | None = Field(
+        None,
+        ge=SPEED_FLOOR_M_S,
+        le=SPEED_CEILING_M_S,
+        description="m/s; at most the configured cap",
+    )
+    acceleration: float | None = Field(
+        None,
+        ge=ACCELERATION_FLOOR_M_S2,
+        le=ACCELERATION_CEILING_M_S2,
+        description="m/s^2; at most the configured cap",
+    )
     start_pose: Pose | None = Field(None, description="default: where the arm is")
     poses: Annotated[list[Pose], Field(min_length=3, max_length=MAX_POSES)] | None = Field(
         None, description="the operator's own poses (checked); default: planned"
@@ -153,7 +171,10 @@ class DeviceStatus(BaseModel):
     kind: Literal["robot", "camera"]
     url: str
     model: str | None = None
-    answers: bool
+    answers: bool | None = Field(
+        description="answered the probe, or (without one) is open here without a fault; "
+        "null: not known (not probed, not open)"
+    )
     busy_with: str | None = Field(None, description="the job that holds the device")
     error: str | None = None
 

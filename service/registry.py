@@ -8,6 +8,9 @@ service layer's job because it is the only layer that knows both the real
 drivers (``drivers``) and the simulated devices (``sim_backend``); neither of
 those knows the other's openers.
 
+:func:`connected` says which devices this process has open (a running job's), so
+that their status is read without opening them again.
+
 A driver adds its scheme with one line in :data:`ARM_SCHEMES` or
 :data:`CAMERA_SCHEMES`; each opener reads its own URL options and raises
 ``ValueError`` naming the URL, which :func:`open_arm` / :func:`open_camera`
@@ -26,6 +29,8 @@ needs depthai or a serial port.
 
 from __future__ import annotations
 
+import threading
+import weakref
 from collections.abc import Callable
 from typing import Any
 
@@ -76,6 +81,41 @@ CAMERA_SCHEMES: dict[str, CameraOpener] = {
 }
 """Camera URL scheme -> opener ``(url, arm) -> Camera`` (``arm``: what it is mounted on)."""
 
+_open_devices: dict[str, list[weakref.ref[Any]]] = {}
+_open_lock = threading.Lock()
+
+
+def _remember(url: str, device: Any) -> Any:
+    """Keep a weak reference to ``device`` (opened at ``url``) until it is closed."""
+    close = device.close
+
+    def close_and_forget() -> None:
+        try:
+            close()
+        finally:
+            with _open_lock:
+                refs = _open_devices.get(url, [])
+                refs[:] = [r for r in refs if r() is not None and r() is not device]
+
+    try:
+        device.close = close_and_forget
+    except AttributeError:  # a device with __slots__: not tracked
+        return device
+    with _open_lock:
+        _open_devices.setdefault(url, []).append(weakref.ref(device))
+    return device
+
+
+def connected(url: str) -> Any | None:
+    """The device this process has open at ``url`` (opened through this module and not
+    closed), or ``None``: what ``GET /v1/devices`` reports without opening anything."""
+    with _open_lock:
+        for ref in _open_devices.get(url, []):
+            device = ref()
+            if device is not None:
+                return device
+    return None
+
 
 def _opener(kind: str, schemes: dict[str, Callable[..., Any]], url: str) -> Callable[..., Any]:
     scheme, _, _ = parse_device_url(url)
@@ -98,10 +138,10 @@ def _open(opener: Callable[..., Any], url: str, extra: Any) -> Any:
 def open_arm(url: str, limits: MotionLimits | None = None) -> Arm:
     """The arm at ``url`` (``sim``, ``sim:ur5e``, ``ur://HOST``, ...), its motions capped
     by ``limits`` (default: the driver's)."""
-    return _open(_opener("arm", ARM_SCHEMES, url), url, limits)
+    return _remember(url, _open(_opener("arm", ARM_SCHEMES, url), url, limits))
 
 
 def open_camera(url: str, arm: Arm | None = None) -> Camera:
     """The camera at ``url`` (``sim``, ``sim:stereo``, ``oak://[MXID]``, ``uvc://INDEX``,
     ...); ``arm`` is the arm it is mounted on (a simulated camera renders from it)."""
-    return _open(_opener("camera", CAMERA_SCHEMES, url), url, arm)
+    return _remember(url, _open(_opener("camera", CAMERA_SCHEMES, url), url, arm))

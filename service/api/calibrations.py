@@ -11,6 +11,7 @@ import asyncio
 from collections.abc import AsyncIterator
 from typing import Annotated, Any, Literal
 
+import anyio
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Response, status
 from fastapi.responses import JSONResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
@@ -34,6 +35,8 @@ router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
 read = [Depends(require_read)]
 write = [Depends(require_token)]
 SSE_POLL_S = 0.1
+MAX_EVENT_ID = 2**31
+"""Largest event id (a sequence number) a client may resume after."""
 FrameName = Annotated[str, Query(pattern=exports.FRAME_NAME.pattern)]
 
 
@@ -104,7 +107,28 @@ def get_calibration(job: JobDep, services: ServicesDep) -> JobDetail:
     return JobDetail.of(job, request=job.request, plan=job.plan, result=result)
 
 
-@router.get("/{job_id}/events", response_class=EventSourceResponse, dependencies=read)
+def resume_id(last_event_id: str | None) -> int:
+    """The ``Last-Event-ID`` header as an event id; a 422 naming it unless it is one."""
+    if last_event_id is None or not last_event_id.strip():
+        return 0
+    text = last_event_id.strip()
+    if not (text.isascii() and text.isdigit() and len(text) <= 10 and int(text) <= MAX_EVENT_ID):
+        item = {
+            "loc": ["header", "last-event-id"],
+            "msg": f"expected an event id from 0 to {MAX_EVENT_ID}",
+            "type": "refused",
+            "field": "Last-Event-ID",
+        }
+        raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=[item])
+    return int(text)
+
+
+@router.get(
+    "/{job_id}/events",
+    response_class=EventSourceResponse,
+    dependencies=read,
+    responses={422: {"description": "a Last-Event-ID that is not an event id"}},
+)
 async def calibration_events(
     job: JobDep,
     services: ServicesDep,
@@ -113,7 +137,7 @@ async def calibration_events(
 ) -> AsyncIterator[ServerSentEvent]:
     """The job's events as server-sent events (``id`` = sequence number, ``event`` = type);
     the stream ends with an ``end`` event once the job has finished."""
-    seq = max(after, int(last_event_id) if (last_event_id or "").isdigit() else 0)
+    seq = max(after, resume_id(last_event_id))
     store = services.store
     while True:
         current = store.get_job(job.id)
@@ -136,11 +160,23 @@ async def calibration_events(
     dependencies=write,
     responses={409: {"model": ErrorBody, "description": "the job is not running"}},
 )
-def cancel_calibration(job: JobDep, services: ServicesDep) -> JobSummary:
-    if not job.active or not services.jobs.cancel(job.id):
+async def cancel_calibration(job: JobDep, services: ServicesDep) -> JobSummary:
+    """Stop the job (its routine stops the arm): on the event loop and the control
+    paths' own threads (``Services.control_threads``), so no load of other requests
+    can delay it."""
+
+    def record_and_cancel() -> JobSummary | None:
+        if not job.active or job.id not in services.jobs.running():
+            return None
+        services.store.append_event(job.id, {"type": "cancel_requested"})  # before the stop
+        if not services.jobs.cancel(job.id):
+            return None
+        return JobSummary.of(services.store.get_job(job.id))
+
+    summary = await anyio.to_thread.run_sync(record_and_cancel, limiter=services.control_threads)
+    if summary is None:
         raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} is {job.state}")
-    services.store.append_event(job.id, {"type": "cancel_requested"})
-    return JobSummary.of(services.store.get_job(job.id))
+    return summary
 
 
 @router.get(

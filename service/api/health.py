@@ -1,4 +1,8 @@
-"""``/healthz`` (the process answers) and ``/readyz`` (it can serve: the store answers)."""
+"""``/healthz`` (the process answers) and ``/readyz`` (it can serve: the store answers).
+
+``/healthz`` is a coroutine on the event loop, with no dependency: no load of
+solves (they hold no thread, :class:`service.jobs.SolvePool`) can delay it.
+"""
 
 from __future__ import annotations
 
@@ -12,7 +16,7 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", response_model=Health)
-def healthz() -> Health:
+async def healthz() -> Health:
     return Health(status="ok")
 
 

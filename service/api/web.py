@@ -7,8 +7,8 @@ which the page keeps in the tab's memory only.
 
 ``GET /v1/calibrations/{id}/frames/{index}`` serves a grabbed frame as PNG
 (optionally scaled down for a thumbnail); ``GET /v1/calibrations/{id}/report``
-lists the report's plots, made from the job's result on first request and
-kept in the job's directory; ``GET /v1/calibrations/{id}/report/{name}``
+lists the report's plots, made from the job's result when the job finished
+and kept in the job's directory (the GET only reads); ``GET /v1/calibrations/{id}/report/{name}``
 serves one of its files. The files are found by :mod:`service.media`; no path
 comes from the client.
 """
@@ -26,7 +26,6 @@ from service.api.deps import JobDep, ServicesDep
 from service.auth import require_read
 from service.media import REPORT_MEDIA, MediaError, frame_png, job_report, report_file
 from service.models import ErrorBody
-from service.report import ReportError
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 ASSETS = {"style.css": "text/css", "app.js": "text/javascript"}
@@ -76,21 +75,18 @@ def get_frame(
 @media_router.get(
     "/{job_id}/report",
     dependencies=read,
-    responses={409: {"model": ErrorBody, "description": "the job has no result yet"}},
+    responses={409: {"model": ErrorBody, "description": "the job has no report"}},
 )
 def get_report(job: JobDep, services: ServicesDep) -> dict[str, Any]:
     """The report of the job's result (``motioncal report``): its page and its plots.
 
-    Made on the first request and kept in the job's directory."""
-    result = services.store.get_result(job.id)
-    if result is None:
-        raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} has no result")
-    try:
-        plots, skipped = job_report(
-            services.jobs.job_dir(job.id), result, title=f"motioncal job {job.id}"
+    Made when the job finished and kept in the job's directory."""
+    report = job_report(services.jobs.job_dir(job.id))
+    if report is None:
+        raise HTTPException(
+            status.HTTP_409_CONFLICT, detail=f"job {job.id} has no report ({job.state})"
         )
-    except ReportError as exc:
-        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    plots, skipped = report
     base = f"/v1/calibrations/{job.id}/report"
     return {
         "html": f"{base}/index.html",

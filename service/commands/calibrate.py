@@ -35,7 +35,7 @@ from service.calibration import (
     calibrate,
 )
 from service.commands.calibrate_remote import calibrate_remote
-from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
+from service.commands.common import EXIT_OK, EXIT_VERDICT, add_server_options, fail
 from service.commands.routine_args import add_routine_arguments, plan_fields
 from service.config import Device
 from service.registry import DeviceUrlError
@@ -55,9 +55,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--camera", default="sim", help="camera URL: sim, sim:stereo, oak://, ...")
     p.add_argument("--data-dir", help="job directory for frames and results (default: a new one)")
     p.add_argument("--dry-run", action="store_true", help="plan and check only, no motion")
-    p.add_argument(
-        "--server", metavar="URL", help="run on a service; --robot/--camera name its devices"
-    )
+    add_server_options(p, "run on a service; --robot/--camera name its devices")
     p.set_defaults(func=run)
 
 

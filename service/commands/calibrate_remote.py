@@ -39,7 +39,7 @@ def calibrate_remote(args: Any) -> int:
         print(f"\r{event:15s} {where:7s} {data.get('stage', '')}", end="", file=sys.stderr)
 
     try:
-        job = remote_calibrate(args.server, body, progress)
+        job = remote_calibrate(args.server, body, progress, args.insecure_token)
     except ServiceError as exc:
         return fail(str(exc))
     print(file=sys.stderr)

@@ -10,14 +10,20 @@ for a result file.
 from __future__ import annotations
 
 import argparse
-import json
 import re
 import sys
 from pathlib import Path
 from typing import Any
 
 from service.client import ServiceClient, ServiceError
-from service.commands.common import EXIT_OK, BadInputError, fail, read_observations
+from service.commands.common import (
+    EXIT_OK,
+    BadInputError,
+    add_server_options,
+    fail,
+    read_json_file,
+    read_observations,
+)
 from service.config import ConfigError, load_settings
 from service.exports import DEPTHAI_SOCKETS, FORMATS, ExportError, export
 from service.store import SqliteStore, StoreError
@@ -30,7 +36,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("source", metavar="RESULT_OR_JOB", help="a result JSON file or a job id")
     p.add_argument("--format", required=True, choices=FORMATS)
     p.add_argument("--out", help="write here instead of standard output")
-    p.add_argument("--server", metavar="URL", help="take the job from a running service")
+    add_server_options(p, "take the job from a running service")
     p.add_argument("--data-dir", help="the local service data directory (for a job id)")
     p.add_argument("--observations", help="observations file (image size) for a result file")
     p.add_argument("--image-size", metavar="WxH", help="image size for a result file")
@@ -56,10 +62,7 @@ def _local(args: argparse.Namespace) -> tuple[dict[str, Any], tuple[int, int] | 
     """The result, image size and file stem of a result file or a local job."""
     path = Path(args.source)
     if path.is_file():
-        try:
-            result = json.loads(path.read_text(encoding="utf-8"))
-        except (OSError, ValueError) as exc:
-            raise BadInputError(f"{path}: cannot read a result: {exc}") from None
+        result = read_json_file(str(path))
         return result, _image_size(args), path.stem
     if not JOB_ID.match(args.source):
         raise BadInputError(f"{args.source}: no such file, and not a job id")
@@ -87,7 +90,7 @@ def run(args: argparse.Namespace) -> int:
     options = {"camera": args.camera, "parent": args.parent, "child": args.child}
     try:
         if args.server:
-            with ServiceClient(args.server) as client:
+            with ServiceClient(args.server, insecure_token=args.insecure_token) as client:
                 content, _ = client.export(args.source, args.format, socket=args.socket, **options)
         else:
             result, size, stem = _local(args)

@@ -15,7 +15,6 @@ from __future__ import annotations
 import argparse
 import json
 import math
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -23,7 +22,14 @@ import numpy as np
 from planner import Plan, PlanError, check, plan
 from planner.kinematics import UR_MODELS
 from service.client import ServiceError, remote_check, remote_plan
-from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail
+from service.commands.common import (
+    EXIT_OK,
+    EXIT_VERDICT,
+    BadInputError,
+    add_server_options,
+    fail,
+    read_json_file,
+)
 from solver.documents.observations import FORMAT, ObservationError, parse_observations
 from solver.documents.plan_request import PlanLimits, PlanOptions, PlanRequest
 from solver.poses import pose_to_matrix
@@ -69,7 +75,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--seed", type=int, help=f"default {d.seed}")
     p.add_argument("--json", action="store_true", help="print the plan document as JSON")
-    p.add_argument("--server", metavar="URL", help="plan on a running motioncal service")
+    add_server_options(p, "plan on a running motioncal service")
     p.set_defaults(func=run)
 
 
@@ -89,12 +95,7 @@ def _numbers(text: str | None, count: int, option: str) -> list[float] | None:
 
 def _read_poses(path: str) -> tuple[list[list[float]], dict[str, Any]]:
     """Poses from a plan document or an observations file, and request fields it implies."""
-    try:
-        doc = json.loads(Path(path).read_bytes())
-    except OSError as exc:
-        raise BadInputError(f"{path}: cannot read: {exc.strerror}") from None
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        raise BadInputError(f"{path}: not valid JSON: {exc}") from None
+    doc = read_json_file(path)
     if isinstance(doc, dict) and doc.get("format") == FORMAT:
         try:
             obs = parse_observations(doc)
@@ -185,14 +186,20 @@ def run(args: argparse.Namespace) -> int:
             poses, implied = _read_poses(args.check)
             request = _request(args, [float(v) for v in poses[0]], implied)
             result = (
-                remote_check(args.server, poses, request) if args.server else check(poses, request)
+                remote_check(args.server, poses, request, args.insecure_token)
+                if args.server
+                else check(poses, request)
             )
         else:
             start = _numbers(args.start, 6, "--start")
             if start is None:
                 raise BadInputError("--start: required unless --check is given")
             request = _request(args, start, {})
-            result = remote_plan(args.server, request) if args.server else plan(request)
+            result = (
+                remote_plan(args.server, request, args.insecure_token)
+                if args.server
+                else plan(request)
+            )
     except (BadInputError, ServiceError) as exc:
         return fail(str(exc))
     except PlanError as exc:

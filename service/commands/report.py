@@ -3,10 +3,8 @@
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 
-from service.commands.common import EXIT_OK, fail
+from service.commands.common import EXIT_OK, BadInputError, fail, read_json_file
 from service.report import ReportError, build_report
 
 
@@ -20,11 +18,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 
 def run(args: argparse.Namespace) -> int:
     try:
-        result = json.loads(Path(args.result).read_text(encoding="utf-8"))
-    except OSError as exc:
-        return fail(f"{args.result}: cannot read: {exc.strerror}")
-    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
-        return fail(f"{args.result}: not valid JSON: {exc}")
+        result = read_json_file(args.result)
+    except BadInputError as exc:
+        return fail(str(exc))
     try:
         report = build_report(result, args.out, args.title)
     except ReportError as exc:

@@ -4,11 +4,18 @@ from __future__ import annotations
 
 import argparse
 import json
-from pathlib import Path
 from typing import Any
 
 from service.client import ServiceError, remote_solve
-from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail, read_observations
+from service.commands.common import (
+    EXIT_OK,
+    EXIT_VERDICT,
+    BadInputError,
+    add_server_options,
+    fail,
+    read_json_file,
+    read_observations,
+)
 from service.summary import summarise
 from solver.methods import METHODS, pick_auto_method, solve
 
@@ -36,7 +43,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="stereo method: a known fundamental matrix (JSON 3x3, x_right^T F x_left = 0)",
     )
     p.add_argument("--json", action="store_true", help="print the motioncal.result/1 JSON")
-    p.add_argument("--server", metavar="URL", help="solve on a running motioncal service")
+    add_server_options(p, "solve on a running motioncal service")
     p.set_defaults(func=run)
 
 
@@ -55,12 +62,15 @@ def run(args: argparse.Namespace) -> int:
         options["formula"] = args.formula
         if args.fundamental:
             try:
-                options["F"] = json.loads(Path(args.fundamental).read_text())
-            except (OSError, ValueError) as exc:
-                return fail(f"{args.fundamental}: cannot read a 3x3 JSON matrix: {exc}")
+                options["F"] = read_json_file(args.fundamental)
+            except BadInputError as exc:
+                return fail(f"cannot read a 3x3 JSON matrix: {exc}")
     try:
         if args.server:
-            result = remote_solve(args.server, obs, method, args.eq10)
+            result = remote_solve(
+                args.server, obs, method, args.eq10, args.formula, options.get("F"),
+                insecure_token=args.insecure_token,
+            )  # fmt: skip
         else:
             result = solve(obs, method, **options)
     except (KeyError, ValueError, ServiceError) as exc:

@@ -8,7 +8,7 @@ import cv2
 import numpy as np
 import pytest
 
-from service.media import REPORT_DIR, frame_png, job_report, report_file
+from service.media import REPORT_DIR, build_job_report, frame_png, job_report, report_file
 from service.report import ReportError
 from service.routine import frame_path
 from sim_backend.synthetic import seed000_scene
@@ -35,10 +35,14 @@ def test_a_frame_is_served_by_index_and_scaled_down_on_request(tmp_path) -> None
 def test_the_report_is_made_once_and_only_its_own_files_are_served(tmp_path) -> None:
     doc, _ = seed000_scene(np.random.default_rng(1), n_views=6)
     result = json.loads(json.dumps(solve(parse_observations(doc), "affine")))
-    plots, _ = job_report(tmp_path, result, title="job")
+    assert job_report(tmp_path) is None  # reading never makes one (finding 12)
+    assert not (tmp_path / REPORT_DIR).exists()
+    skipped = build_job_report(tmp_path, result, title="job")
+    plots, read_skipped = job_report(tmp_path)
+    assert read_skipped == skipped
     assert plots and all(p.parent == tmp_path / REPORT_DIR for p in plots)
     made = (tmp_path / REPORT_DIR / "index.html").stat().st_mtime_ns
-    assert job_report(tmp_path, result, title="job") == (plots, {})
+    assert job_report(tmp_path) == (plots, skipped)  # what it skipped is kept too
     assert (tmp_path / REPORT_DIR / "index.html").stat().st_mtime_ns == made
     assert report_file(tmp_path, "index.html") == tmp_path / REPORT_DIR / "index.html"
     assert report_file(tmp_path, plots[0].name) == plots[0]
@@ -50,4 +54,5 @@ def test_the_report_is_made_once_and_only_its_own_files_are_served(tmp_path) -> 
 
 def test_a_document_that_is_not_a_result_has_no_report(tmp_path) -> None:
     with pytest.raises(ReportError, match="format"):
-        job_report(tmp_path, {"format": "nonsense"}, title="job")
+        build_job_report(tmp_path, {"format": "nonsense"}, title="job")
+    assert job_report(tmp_path) is None

@@ -20,7 +20,8 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from service.app import create_app, field_loc
+from service.app import create_app
+from service.input_guard import field_loc
 from service.client import parse_sse
 from service.config import Settings
 from sim_backend.synthetic import seed000_scene
@@ -36,7 +37,7 @@ FAKE_ID = "0" * 32
 @contextmanager
 def service(data_dir: Path, **overrides: Any):
     settings = Settings(data_dir=data_dir, token=TOKEN, **overrides)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url="http://localhost") as client:
         yield client
 
 

@@ -43,7 +43,7 @@ ROBOTS = (
 @contextmanager
 def service(data_dir: Path):
     settings = Settings(data_dir=data_dir, token=TOKEN, robots=ROBOTS, device_probe_timeout_s=10.0)
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url="http://localhost") as client:
         yield client
 
 
@@ -161,7 +161,7 @@ def test_cancel_stops_a_running_routine_and_keeps_its_observations(client) -> No
 
 
 def test_devices_say_which_answer(client) -> None:
-    devices = client.get("/v1/devices", headers=AUTH).json()
+    devices = client.get("/v1/devices?probe=true", headers=AUTH).json()
     by_name = {d["name"]: d for d in devices["robots"]}
     assert by_name["sim"]["answers"] and by_name["sim"]["model"] == "ur5e"
     assert not by_name["ghost"]["answers"] and "nosuch" in by_name["ghost"]["error"]

@@ -162,7 +162,9 @@ def app_client(tmp_path_factory):
         device_probe_timeout_s=2.0,
         max_body_bytes=200_000,
     )
-    with TestClient(create_app(settings_), raise_server_exceptions=False) as client:
+    with TestClient(
+        create_app(settings_), base_url="http://localhost", raise_server_exceptions=False
+    ) as client:
         store = client.app.state.services.store
         job = store.create_job({}, None, None, False)
         store.put_observations(job.id, BASE_SCENE)

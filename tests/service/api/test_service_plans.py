@@ -22,7 +22,7 @@ START = [0.4, -0.1, 0.5, np.pi, 0.0, 0.0]
 @pytest.fixture(scope="module")
 def client(tmp_path_factory):
     settings = Settings(data_dir=tmp_path_factory.mktemp("plans"), token=TOKEN, solve_timeout_s=120)
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), base_url="http://localhost") as c:
         yield c
 
 
@@ -98,6 +98,6 @@ def test_malformed_plan_requests_are_a_422_naming_the_field(client, path, body, 
 
 def test_a_plan_over_its_timeout_is_a_504(tmp_path) -> None:
     settings = Settings(data_dir=tmp_path, token=TOKEN, solve_timeout_s=0.05)
-    with TestClient(create_app(settings)) as c:
+    with TestClient(create_app(settings), base_url="http://localhost") as c:
         r = c.post("/v1/plans", json={"start_pose": START, "n_views": 12}, headers=AUTH)
         assert r.status_code == 504 and "plan took longer" in r.json()["detail"]

@@ -127,7 +127,9 @@ def test_the_api_describes_results_with_this_schema(tmp_path) -> None:
 def test_the_api_serves_a_stored_result_unchanged(results, tmp_path) -> None:
     """The job detail validates its result against the schema and serves it as stored."""
     token = "t" * 20
-    with TestClient(create_app(Settings(data_dir=tmp_path, token=token))) as client:
+    with TestClient(
+        create_app(Settings(data_dir=tmp_path, token=token)), base_url="http://localhost"
+    ) as client:
         store = client.app.state.services.store
         for result in results.values():
             job = store.create_job({}, None, None, False)
