@@ -14,8 +14,8 @@ Layout of the file (every key optional)::
 
     [limits]
     max_body_bytes = 8388608    # request bodies larger than this: 413
-    max_points = 500000         # image points per solve request: more is 413
-    solve_timeout_s = 60.0      # a solve that takes longer: 504 (its worker is killed)
+    max_points = 20000          # image points per solve request: more is 413
+    solve_timeout_s = 30.0      # a solve that takes longer: 504 (its worker is killed)
     solve_workers = 2           # solver worker processes (default: the usable CPUs, at most 8;
                                 # 0: solve in a thread, no kill)
     device_probe_timeout_s = 3.0
@@ -71,6 +71,16 @@ MAX_PORT = 65535
 DEFAULT_ALLOWED_HOSTS = "localhost,127.0.0.1,::1"
 """Loopback names only: a page on another site that rebinds its DNS name to 127.0.0.1
 still sends its own name as the Host header, and is refused (service.api.middleware)."""
+DEFAULT_MAX_POINTS = 20_000
+"""Image points per solve request (issue 12, finding 10: a 1.3 MB document held the only
+worker for 60 s). An ``auto`` solve costs ~2-3 ms per point on one idle core (1,584
+points 3.7 s; 20,000 points 64 s on this 2-core machine shared eight ways), so 20,000
+points (a 0.9 MB document, 100 views of 200 points) is the most one request may ask;
+the 1.3 MB document is a 413 before any solving."""
+DEFAULT_SOLVE_TIMEOUT_S = 30.0
+"""Time budget of one solve or plan: the usual ``auto`` solve takes 0.6-4 s, the largest
+admitted document about 60 s only on a loaded machine; past 30 s the worker is killed
+(a 504) and the next task in the queue gets it."""
 MAX_DEFAULT_SOLVE_WORKERS = 8
 """Cap of the default worker count: each worker holds its own numpy/scipy (~100 MB
 resident); past 8 the service's memory, not its CPUs, would be the limit."""
@@ -156,10 +166,12 @@ class Settings:
         default=8 * 1024 * 1024, metadata=_declare("limits", "request bodies over this: 413")
     )
     max_points: int = field(
-        default=500_000, metadata=_declare("limits", "image points per solve over this: 413")
+        default=DEFAULT_MAX_POINTS,
+        metadata=_declare("limits", "image points per solve over this: 413"),
     )
     solve_timeout_s: float = field(
-        default=60.0, metadata=_declare("limits", "a solve that takes longer: 504")
+        default=DEFAULT_SOLVE_TIMEOUT_S,
+        metadata=_declare("limits", "a solve that takes longer: 504"),
     )
     solve_workers: int = field(
         default_factory=default_solve_workers,

@@ -107,8 +107,9 @@ def get_calibration(job: JobDep, services: ServicesDep) -> JobDetail:
     return JobDetail.of(job, request=job.request, plan=job.plan, result=result)
 
 
-def resume_id(last_event_id: str | None) -> int:
-    """The ``Last-Event-ID`` header as an event id; a 422 naming it unless it is one."""
+async def resume_id(last_event_id: Annotated[str | None, Header()] = None) -> int:
+    """The ``Last-Event-ID`` header as an event id; a 422 naming it unless it is one (a
+    dependency: the stream's generator starts only once it is known)."""
     if last_event_id is None or not last_event_id.strip():
         return 0
     text = last_event_id.strip()
@@ -133,11 +134,11 @@ async def calibration_events(
     job: JobDep,
     services: ServicesDep,
     after: Annotated[int, Query(ge=0, le=2**31, description="resume after this event id")] = 0,
-    last_event_id: Annotated[str | None, Header()] = None,
+    last_event_id: Annotated[int, Depends(resume_id)] = 0,
 ) -> AsyncIterator[ServerSentEvent]:
     """The job's events as server-sent events (``id`` = sequence number, ``event`` = type);
     the stream ends with an ``end`` event once the job has finished."""
-    seq = max(after, resume_id(last_event_id))
+    seq = max(after, last_event_id)
     store = services.store
     while True:
         current = store.get_job(job.id)

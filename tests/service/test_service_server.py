@@ -198,3 +198,97 @@ def test_the_service_across_a_kill_and_a_restart(tmp_path, servers, monkeypatch,
     monkeypatch.setenv("MOTIONCAL_TOKEN", "wrong")
     assert main(["solve", str(obs_file), "--server", server.url]) == 2
     assert "401" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- issue 12
+
+HEALTH_BOUND_S = 0.1
+CANCEL_BOUND_S = 0.3
+MARGIN = 5.0
+"""The done-when bounds (issue 12: /healthz within 100 ms, the arm at rest within 0.3 s
+of the cancel, under 64 concurrent solves) asserted with a margin for this shared
+machine; bench/service.py measures the real figures."""
+LOAD_CLIENTS = 64
+
+
+def _solve_until(url: str, payload: bytes, headers: dict, stop: threading.Event) -> None:
+    """Solves back to back, a 429 waited out as its Retry-After says."""
+    with httpx.Client(headers=headers, timeout=120) as client:
+        while not stop.is_set():
+            try:
+                r = client.post(url, content=payload)
+            except httpx.HTTPError:
+                continue
+            if r.status_code == 429:
+                stop.wait(min(float(r.headers.get("retry-after", 1)), 2.0))
+
+
+@pytest.mark.usefixtures("ur_watchdog")
+def test_cancel_and_health_answer_under_64_concurrent_solves(tmp_path, servers, emulator) -> None:
+    """Finding 1: with 64 clients solving, /healthz answers and a cancel of a job moving
+    the emulated UR stops the arm, both within their bounds (with a margin)."""
+    token = "load-token"
+    headers = {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}
+    emulator.reset()
+    config = (
+        "[limits]\nsolve_workers = 1\n[motion]\nmax_speed = 0.25\nmax_acceleration = 1.0\n"
+        f'[robots.ur]\nurl = "ur://{emulator.host}?lock_dir={tmp_path / "locks"}"\n'
+        'model = "ur5e"\n[cameras.sim]\nurl = "sim"\n'
+    )
+    server = Server(tmp_path / "data", token=token, config=config).start()
+    servers.append(server)
+    doc, _ = seed000_scene(np.random.default_rng(0), n_views=6, n_points=40, noise_px=0.5)
+    payload = json.dumps(doc).encode()
+    stop = threading.Event()
+    load = [
+        threading.Thread(
+            target=_solve_until,
+            args=(f"{server.url}/v1/solve?method=auto", payload, headers, stop),
+            daemon=True,
+        )
+        for _ in range(LOAD_CLIENTS)
+    ]
+    for t in load:
+        t.start()
+    try:
+        time.sleep(2.0)  # every client has sent its first solve
+        with httpx.Client(headers=headers, timeout=30) as client:
+            for _ in range(5):
+                t0 = time.perf_counter()
+                assert client.get(f"{server.url}/healthz").status_code == 200
+                assert time.perf_counter() - t0 < MARGIN * HEALTH_BOUND_S
+            job = client.post(f"{server.url}/v1/calibrations", json={"robot": "ur"})
+            assert job.status_code == 202, job.text
+            wait_for(lambda: emulator.state()["moving"], timeout=60, poll=0.01)
+            time.sleep(0.2)
+            t0 = time.perf_counter()
+            cancel = client.post(f"{server.url}/v1/calibrations/{job.json()['id']}/cancel")
+            answered = time.perf_counter() - t0
+            assert cancel.status_code == 202, cancel.text
+            emulator.wait_until_still(timeout=10)
+            still = time.perf_counter() - t0
+            assert answered < MARGIN * HEALTH_BOUND_S
+            assert still < MARGIN * CANCEL_BOUND_S
+    finally:
+        stop.set()
+        for t in load:
+            t.join(timeout=150)
+
+
+def test_a_lone_surrogate_keeps_the_keep_alive_connection(tmp_path, servers) -> None:
+    """Finding 7: the refusal is a JSON 422 and the same connection serves the next request."""
+    token = "surrogate-token"
+    server = Server(tmp_path / "data", token=token).start()
+    servers.append(server)
+    doc, _ = seed000_scene(np.random.default_rng(0), n_views=5, n_points=24)
+    points = doc["views"][0]["points"]
+    points["\ud800"] = points.pop(sorted(points)[0])
+    headers = {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}
+    ports = []
+    with httpx.Client(base_url=server.url, headers=headers, timeout=60) as client:
+        for _ in range(2):
+            r = client.post("/v1/solve", content=json.dumps(doc).encode())
+            assert r.status_code == 422 and r.json()["detail"][0]["field"].startswith("views[0]")
+            r = client.get("/healthz", extensions={"trace": lambda name, info: ports.append(name)})
+            assert r.status_code == 200
+        assert not any("connect_tcp" in name for name in ports)  # never reconnected

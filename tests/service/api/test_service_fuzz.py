@@ -271,3 +271,104 @@ def test_the_solvers_behind_the_service_never_answer_500_on_odd_data(app_client)
             assert r.json()["verdict"]
 
     run()
+
+
+# --------------------------------------------------------------------------- hostile inputs
+# Issue 12, finding 7: what Python's json parser and the code after it choke on, put
+# anywhere in a body (a RecursionError, a lone surrogate no encoder takes, an integer
+# that overflows float()): always a 4xx naming where it is, never a 5xx.
+
+HOSTILE_EXAMPLES = 25
+PLACEHOLDER = "__hostile__"
+HOSTILE_BODIES = {
+    "/v1/solve": BASE_SCENE,
+    "/v1/plans": {"start_pose": [0.4, -0.1, 0.35, 3.1, 0.02, -0.05], "n_views": 6},
+    "/v1/plans/check": {"poses": [[0.4, -0.1, 0.35, 3.1, 0.02, -0.05]] * 3, "options": {}},
+    "/v1/calibrations": {"dry_run": True, "plan": {"n_views": 6}},
+}
+hostile = st.one_of(
+    st.tuples(st.just("deep"), st.integers(65, 1500)),
+    st.tuples(st.just("huge"), st.integers(17, 500)),
+    st.tuples(st.just("surrogate"), st.sampled_from(["\ud800", "\udfff", "a\udc00b"])),
+    st.tuples(st.just("surrogate_key"), st.sampled_from(["\ud800", "x\udbff"])),
+)
+
+
+def _printable(text: str) -> str:
+    return text.encode("utf-8", "backslashreplace").decode()
+
+
+@st.composite
+def hostile_body(draw: st.DrawFn, base: Any) -> tuple[bytes, list[Any]]:
+    """``base`` with one hostile value put at a drawn place; its bytes and the ``loc`` a
+    refusal must name (``["body"]`` for a nesting too deep)."""
+    doc = json.loads(json.dumps(base))
+    node, loc = doc, ["body"]
+    for _ in range(draw(st.integers(0, 4))):
+        children = (
+            [(k, v) for k, v in node.items() if isinstance(v, dict | list) and v]
+            if isinstance(node, dict)
+            else [(i, v) for i, v in enumerate(node) if isinstance(v, dict | list) and v]
+        )
+        if not children:
+            break
+        key, node = draw(st.sampled_from(children))
+        loc.append(key)
+    kind, arg = draw(hostile)
+    if isinstance(node, dict):
+        slot = draw(st.sampled_from([*sorted(node), "extra"]))
+    else:
+        slot = draw(st.integers(0, len(node) - 1))
+    if kind == "surrogate_key" and isinstance(node, dict):
+        node[arg] = 1
+        loc.append(_printable(arg))
+    else:
+        node[slot] = arg if kind.startswith("surrogate") else PLACEHOLDER
+        loc.append(slot)
+    text = json.dumps(doc).encode()
+    if kind == "deep":
+        text = text.replace(f'"{PLACEHOLDER}"'.encode(), b"[" * arg + b"]" * arg)
+        loc = ["body"]
+    elif kind == "huge":
+        text = text.replace(f'"{PLACEHOLDER}"'.encode(), b"9" * arg)
+    return text, loc
+
+
+@pytest.mark.parametrize("path", sorted(HOSTILE_BODIES))
+def test_hostile_bodies_are_a_4xx_naming_where(app_client, path) -> None:
+    client, _ = app_client
+
+    @settings(
+        max_examples=HOSTILE_EXAMPLES,
+        deadline=None,
+        suppress_health_check=[HealthCheck.too_slow],
+        derandomize=True,
+        database=None,
+    )
+    @given(case=hostile_body(HOSTILE_BODIES[path]))
+    def run(case: tuple[bytes, list[Any]]) -> None:
+        body, loc = case
+        headers = {**AUTH, "Content-Type": "application/json"}
+        r = client.post(path, content=body, headers=headers)
+        assert r.status_code == 422, f"{path} {body[:300]!r} -> {r.status_code} {r.text[:500]}"
+        assert [e["loc"] for e in r.json()["detail"]] == [loc], r.text[:500]
+
+    run()
+
+
+def test_any_last_event_id_is_answered_without_a_5xx(app_client) -> None:
+    client, job_ids = app_client
+
+    @settings(max_examples=40, deadline=None, derandomize=True, database=None)
+    @given(
+        value=st.text(alphabet=st.characters(min_codepoint=32, max_codepoint=255), max_size=30)
+        | st.integers(-(10**30), 10**30).map(str)
+    )
+    def run(value: str) -> None:
+        r = client.get(
+            f"/v1/calibrations/{job_ids[0]}/events",
+            headers={**AUTH, "Last-Event-ID": value.encode("latin-1")},
+        )
+        assert r.status_code in (200, 422), (value, r.status_code, r.text[:300])
+
+    run()
