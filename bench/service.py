@@ -321,6 +321,7 @@ def load_bench(args: argparse.Namespace) -> None:
             base = f"http://127.0.0.1:{port}"
             wait_ready(f"{base}/healthz")
             url = f"{base}/v1/solve?method=auto"
+            load_level(url, payload, 2, 5.0)  # warm-up: the first solves of the workers
             rows, probe = [], {}
             for clients in LOAD_CLIENTS:
                 prober = None
@@ -328,6 +329,7 @@ def load_bench(args: argparse.Namespace) -> None:
                     prober = threading.Thread(target=control_probe, args=(base, emu, 2.0, probe))
                     prober.start()
                 rows.append(load_level(url, payload, clients, args.duration))
+                rows[-1]["load"] = os.getloadavg()[0]
                 if prober is not None:
                     prober.join(timeout=2 * REQUEST_TIMEOUT_S)
         finally:
@@ -337,13 +339,13 @@ def load_bench(args: argparse.Namespace) -> None:
         f"(8 views x 60 points), {args.duration:g} s per level; "
         f"{os.cpu_count()} CPUs, load average {load0:.1f} -> {os.getloadavg()[0]:.1f}"
     )
-    print("| clients | solves | solves/s | p50 s | p99 s | 429s retried | errors |")
-    print("|---:|---:|---:|---:|---:|---:|---|")
+    print("| clients | solves | solves/s | p50 s | p99 s | 429s retried | errors | load avg |")
+    print("|---:|---:|---:|---:|---:|---:|---|---:|")
     for r in rows:
         errors = ", ".join(f"{k} x{v}" for k, v in sorted(r["errors"].items())) or "0"
         print(
             f"| {r['clients']} | {r['solves']} | {r['throughput']:.2f} | {r['p50']:.2f} | "
-            f"{r['p99']:.2f} | {r['refused']} | {errors} |"
+            f"{r['p99']:.2f} | {r['refused']} | {errors} | {r['load']:.1f} |"
         )
     health = np.array(probe.get("healthz", [float("nan")]))
     print(

@@ -18,7 +18,6 @@ import numpy as np
 
 from solver.documents.plan_request import PlanLimits
 
-
 # Bounds no request may leave (issue 12, finding 8). Defined here by the HTTP half of
 # the issue; the configuration's own bounds are to use the same constants.
 SPEED_FLOOR_M_S = 1e-3

@@ -51,6 +51,8 @@ def _error(code: int, detail: Any, headers: dict[str, str] | None = None) -> JSO
 
 
 log = logging.getLogger("motioncal.service")
+QUERY_OPTIONS = ("F", "formula", "eq10", "method")
+"""The solve's query parameters: a solver's refusal that starts with one's name is its."""
 
 
 async def _observation_error(request: Request, exc: Exception) -> JSONResponse:
@@ -89,6 +91,9 @@ async def _solve_failed(request: Request, exc: Exception) -> JSONResponse:
     if exc.kind == "bad_input":
         field = None if exc.field is None else printable(exc.field)
         loc = ["body"] if field is None else field_loc(field)
+        option = str(exc).partition(":")[0]
+        if field is None and option in QUERY_OPTIONS:  # "F: rank below 2..." names its option
+            field, loc = option, ["query", option]
         item = {"loc": loc, "msg": printable(str(exc)), "type": "refused", "field": field}
         return _error(422, [item])
     return _error(500, f"the solver failed: {exc}")

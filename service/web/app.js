@@ -108,17 +108,21 @@ function badge(el, verdict) {
 
 // ----------------------------------------------------------------------------- devices
 
-async function loadDevices() {
+const answerClass = (answers) => (answers === null ? "warn" : answers ? "ok" : "bad");
+const answerText = (answers) => (answers === null ? "not probed" : answers ? "yes" : "no");
+
+// the plain list opens nothing; "refresh" asks for the probe (it opens each free device)
+async function loadDevices(probe = false) {
   const rows = $("device-rows");
   try {
-    const d = await api("GET", "/v1/devices");
+    const d = await api("GET", probe ? "/v1/devices?probe=true" : "/v1/devices");
     rows.innerHTML = "";
     for (const [kind, list, select] of [["robot", d.robots, $("robot")], ["camera", d.cameras, $("camera")]]) {
       select.innerHTML = "";
       for (const dev of list) {
         const tr = document.createElement("tr");
         tr.innerHTML = `<td>${kind}</td><td>${dev.name}</td><td>${dev.url}</td>` +
-          `<td><span class="badge ${dev.answers ? "ok" : "bad"}">${dev.answers ? "yes" : "no"}</span>` +
+          `<td><span class="badge ${answerClass(dev.answers)}">${answerText(dev.answers)}</span>` +
           `${dev.error ? ` <span class="muted">${dev.error}</span>` : ""}</td><td>${dev.busy_with || ""}</td>`;
         rows.appendChild(tr);
         const opt = document.createElement("option");
@@ -479,7 +483,7 @@ $("token-use").onclick = () => {
   loadDevices();
   loadHistory();
 };
-$("devices-refresh").onclick = loadDevices;
+$("devices-refresh").onclick = () => loadDevices(true);
 $("plan-button").onclick = planDryRun;
 $("start-button").onclick = startRun;
 $("cancel-button").onclick = cancelRun;

@@ -127,6 +127,8 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     page.fill("#token", TOKEN)
     page.click("#token-use")
     page.wait_for_selector("#device-rows td:has-text('sim')")
+    page.click("#devices-refresh")  # the probe: only on request (issue 12, finding 5)
+    page.wait_for_selector("#device-rows .badge.ok")
     assert page.locator("#device-rows .badge.ok").count() == 2  # robot and camera answer
 
     # plan: a dry run validates the plan; poses, axes, uniqueness check, prediction

@@ -21,9 +21,9 @@ import pytest
 from fastapi.testclient import TestClient
 
 from service.app import create_app
-from service.input_guard import field_loc
 from service.client import parse_sse
 from service.config import Settings
+from service.input_guard import field_loc
 from sim_backend.synthetic import seed000_scene
 from solver.documents.observations import parse_observations
 from solver.documents.result import make_result

@@ -245,6 +245,13 @@ def test_no_request_is_answered_500(app_client, method, path) -> None:
 
 
 SOLVER_EXAMPLES = 12
+FIXED_RUN: dict[str, Any] = {
+    "deadline": None,
+    "suppress_health_check": [HealthCheck.too_slow],
+    "derandomize": True,
+    "database": None,
+}
+"""The same examples every run, however long each takes."""
 
 
 def test_the_solvers_behind_the_service_never_answer_500_on_odd_data(app_client) -> None:
@@ -254,13 +261,7 @@ def test_the_solvers_behind_the_service_never_answer_500_on_odd_data(app_client)
     than a test can afford many of; it is fuzzed through the schema-driven run above."""
     client, _ = app_client
 
-    @settings(
-        max_examples=SOLVER_EXAMPLES,
-        deadline=None,
-        suppress_health_check=[HealthCheck.too_slow],
-        derandomize=True,
-        database=None,
-    )
+    @settings(max_examples=SOLVER_EXAMPLES, **FIXED_RUN)
     @given(doc=mutated_scene(), method=st.just("affine"))
     def run(doc: dict[str, Any], method: str) -> None:
         r = client.post("/v1/solve", params={"method": method}, json=doc, headers=AUTH)
@@ -338,13 +339,7 @@ def hostile_body(draw: st.DrawFn, base: Any) -> tuple[bytes, list[Any]]:
 def test_hostile_bodies_are_a_4xx_naming_where(app_client, path) -> None:
     client, _ = app_client
 
-    @settings(
-        max_examples=HOSTILE_EXAMPLES,
-        deadline=None,
-        suppress_health_check=[HealthCheck.too_slow],
-        derandomize=True,
-        database=None,
-    )
+    @settings(max_examples=HOSTILE_EXAMPLES, **FIXED_RUN)
     @given(case=hostile_body(HOSTILE_BODIES[path]))
     def run(case: tuple[bytes, list[Any]]) -> None:
         body, loc = case
@@ -359,7 +354,7 @@ def test_hostile_bodies_are_a_4xx_naming_where(app_client, path) -> None:
 def test_any_last_event_id_is_answered_without_a_5xx(app_client) -> None:
     client, job_ids = app_client
 
-    @settings(max_examples=40, deadline=None, derandomize=True, database=None)
+    @settings(max_examples=40, **FIXED_RUN)
     @given(
         value=st.text(alphabet=st.characters(min_codepoint=32, max_codepoint=255), max_size=30)
         | st.integers(-(10**30), 10**30).map(str)

@@ -337,5 +337,5 @@ def test_the_http_solve_takes_formula_and_F_like_the_cli(client, stereo_scene) -
     assert _refusal(bad)["loc"] == ["query", "F"]
     singular = json.dumps([[0, 0, 0], [0, 0, 0], [0, 0, 1e-3]])
     refused = client.post(f"{url}&F={singular}", json=stereo_scene, headers=AUTH)
-    assert refused.status_code == 422 and "F" in refused.text
+    assert _refusal(refused)["loc"] == ["query", "F"] and "rank" in refused.text
     assert client.post(f"{url}&formula=eq99", json=stereo_scene, headers=AUTH).status_code == 422
