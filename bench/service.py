@@ -193,7 +193,7 @@ def stop_processes(*procs: subprocess.Popen) -> None:
 
 LOAD_CLIENTS = (1, 8, 32, 64)
 REQUEST_TIMEOUT_S = 180.0
-MAX_RETRY_AFTER_S = 5.0
+MAX_RETRY_AFTER_S = 60.0
 """A client waits what ``Retry-After`` says, but at most this, before it retries a 429."""
 
 

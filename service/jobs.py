@@ -166,7 +166,7 @@ solve of a usual document takes ~0.6 s on one core (bench/service.py), so a task
 admitted last waits about 2.5 s; a client told to retry later loses less than one that
 waits in a long queue, and the service's memory stays bounded by the queue."""
 RETRY_AFTER_BOUNDS_S = (1.0, 60.0)
-"""The ``Retry-After`` given with a 429: the expected time for one slot to free, within these."""
+"""The ``Retry-After`` given with a 429 (:meth:`SolvePool.retry_after_s`) stays within these."""
 
 
 class PoolTask:
@@ -233,9 +233,11 @@ class SolvePool:
         return self._in_flight
 
     def retry_after_s(self) -> float:
-        """How long until a slot is likely free: a task's mean duration over the lanes."""
+        """How long the tasks in flight take to drain: a task's mean duration times their
+        number over the lanes. A client that waits this long finds the queue short again,
+        and refused clients retry spread out rather than all at once."""
         lo, hi = RETRY_AFTER_BOUNDS_S
-        return min(hi, max(lo, self._mean_s / max(1, self.workers)))
+        return min(hi, max(lo, self._mean_s * self._in_flight / max(1, self.workers)))
 
     def submit(self, task: str, *args: Any, **kwargs: Any) -> concurrent.futures.Future[Any]:
         """Admit the task (:class:`SolverBusyError` if the queue is full); its future gives

@@ -207,20 +207,31 @@ CANCEL_BOUND_S = 0.3
 MARGIN = 5.0
 """The done-when bounds (issue 12: /healthz within 100 ms, the arm at rest within 0.3 s
 of the cancel, under 64 concurrent solves) asserted with a margin for this shared
-machine; bench/service.py measures the real figures."""
+machine (on the landed main /healthz took 28 s and the cancel 63 s under this load);
+bench/service.py measures the real figures."""
 LOAD_CLIENTS = 64
-
-
-def _solve_until(url: str, payload: bytes, headers: dict, stop: threading.Event) -> None:
-    """Solves back to back, a 429 waited out as its Retry-After says."""
+LOAD_SCRIPT = """
+import sys, threading, httpx
+url, token, path, clients = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+payload = open(path, "rb").read()
+headers = {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}
+stop = threading.Event()
+def solve_until():
     with httpx.Client(headers=headers, timeout=120) as client:
-        while not stop.is_set():
+        while True:
             try:
                 r = client.post(url, content=payload)
             except httpx.HTTPError:
                 continue
             if r.status_code == 429:
-                stop.wait(min(float(r.headers.get("retry-after", 1)), 2.0))
+                stop.wait(float(r.headers.get("retry-after", 1)))
+for _ in range(clients):
+    threading.Thread(target=solve_until, daemon=True).start()
+print("started", flush=True)
+stop.wait()
+"""
+"""The load: its own process (its 64 client threads must not hold this process's GIL
+while it times /healthz), solves back to back, a 429 waited out as Retry-After says."""
 
 
 @pytest.mark.usefixtures("ur_watchdog")
@@ -238,25 +249,23 @@ def test_cancel_and_health_answer_under_64_concurrent_solves(tmp_path, servers, 
     server = Server(tmp_path / "data", token=token, config=config).start()
     servers.append(server)
     doc, _ = seed000_scene(np.random.default_rng(0), n_views=6, n_points=40, noise_px=0.5)
-    payload = json.dumps(doc).encode()
-    stop = threading.Event()
-    load = [
-        threading.Thread(
-            target=_solve_until,
-            args=(f"{server.url}/v1/solve?method=auto", payload, headers, stop),
-            daemon=True,
-        )
-        for _ in range(LOAD_CLIENTS)
-    ]
-    for t in load:
-        t.start()
+    (tmp_path / "obs.json").write_text(json.dumps(doc))
+    load = subprocess.Popen(
+        [sys.executable, "-c", LOAD_SCRIPT, f"{server.url}/v1/solve?method=auto", token,
+         str(tmp_path / "obs.json"), str(LOAD_CLIENTS)],
+        stdout=subprocess.PIPE, env=server.env,
+    )  # fmt: skip
     try:
-        time.sleep(2.0)  # every client has sent its first solve
+        assert load.stdout is not None and load.stdout.readline().strip() == b"started"
+        time.sleep(3.0)  # every client has sent its first solve
         with httpx.Client(headers=headers, timeout=30) as client:
+            client.get(f"{server.url}/healthz")  # the connection made, untimed
+            health = []
             for _ in range(5):
                 t0 = time.perf_counter()
                 assert client.get(f"{server.url}/healthz").status_code == 200
-                assert time.perf_counter() - t0 < MARGIN * HEALTH_BOUND_S
+                health.append(time.perf_counter() - t0)
+            assert max(health) < MARGIN * HEALTH_BOUND_S, health
             job = client.post(f"{server.url}/v1/calibrations", json={"robot": "ur"})
             assert job.status_code == 202, job.text
             wait_for(lambda: emulator.state()["moving"], timeout=60, poll=0.01)
@@ -270,9 +279,8 @@ def test_cancel_and_health_answer_under_64_concurrent_solves(tmp_path, servers, 
             assert answered < MARGIN * HEALTH_BOUND_S
             assert still < MARGIN * CANCEL_BOUND_S
     finally:
-        stop.set()
-        for t in load:
-            t.join(timeout=150)
+        load.kill()
+        load.wait(timeout=10)
 
 
 def test_a_lone_surrogate_keeps_the_keep_alive_connection(tmp_path, servers) -> None:

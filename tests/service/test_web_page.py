@@ -127,8 +127,9 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     page.fill("#token", TOKEN)
     page.click("#token-use")
     page.wait_for_selector("#device-rows td:has-text('sim')")
-    page.click("#devices-refresh")  # the probe: only on request (issue 12, finding 5)
-    page.wait_for_selector("#device-rows .badge.ok")
+    page.wait_for_selector("#device-rows .badge.warn")  # listed, not probed (finding 5)
+    page.click("#devices-refresh")  # the probe: only on request
+    page.wait_for_function("document.querySelectorAll('#device-rows .badge.ok').length >= 2")
     assert page.locator("#device-rows .badge.ok").count() == 2  # robot and camera answer
 
     # plan: a dry run validates the plan; poses, axes, uniqueness check, prediction
