@@ -26,6 +26,19 @@ echo endpoint receives the same bytes and sends them back. Reported:
   a result, 30 events) and the server's resident memory growth per job after
   every job has been read back once over HTTP.
 
+Measured for issue 12 (2 CPUs shared with seven other sessions, load average 12-15:
+throughput is what the machine had left; the control paths are the figure):
+
+    before (landed main: 1 worker, solves holding server threads)
+    | clients | solves/s | p50 s | p99 s | 429s | errors |   after (2 workers, bounded queue)
+    |       1 |     0.73 |  1.34 |  2.39 |    0 |      0 |   0.66   1.54   2.12     0   0
+    |       8 |     0.75 |  8.52 | 11.74 |    0 |      0 |   0.73   8.60  12.32     0   0
+    |      32 |     0.92 | 18.54 | 30.67 |    0 |      0 |   0.60  20.21  53.00    46   0
+    |      64 |     0.99 | 37.71 | 58.40 |    0 |      0 |   0.99  33.40  70.14   179   0
+    /healthz under 64 clients, median / max of 10: before 5 ms / 25,806 ms; after 4 / 222 ms.
+    cancel of the moving emulated UR job: answered 38 ms (before, once the health calls
+    had let the load drain) and 10 ms (after, under full load); arm at rest 304 / 241 ms.
+
     .venv/bin/python bench/service.py [--load] [--duration 10] [--tree DIR]
     .venv/bin/python bench/service.py --echo [--requests 300] [--clients 4] [--jobs 200]
 """
