@@ -14,12 +14,14 @@ Layout of the file (every key optional)::
     [auth]
     token = "..."               # or env MOTIONCAL_TOKEN; generated on first start if none
     open_reads = false          # true: GET endpoints need no token
+    allowed_hosts = "localhost,127.0.0.1,::1"   # Host headers answered (and the bind address)
 
     [limits]
     max_body_bytes = 8388608    # request bodies larger than this: 413
-    max_points = 500000         # image points per solve request: more is 413
-    solve_timeout_s = 60.0      # a solve that takes longer: 504 (its worker is killed)
-    solve_workers = 1           # solver worker processes (0: solve in a thread, no kill)
+    max_points = 20000          # image points per solve request: more is 413
+    solve_timeout_s = 30.0      # a solve that takes longer: 504 (its worker is killed)
+    solve_workers = 2           # solver worker processes (default: the usable CPUs, at most 8;
+                                # 0: solve in a thread, no kill)
     device_probe_timeout_s = 3.0
 
     [motion]                    # MotionLimits, applied to every routine
@@ -70,6 +72,29 @@ CONFIG_ENV = "MOTIONCAL_CONFIG"
 TOKEN_FILE = "token"
 REDACTED = "***redacted***"
 MAX_PORT = 65535
+
+
+DEFAULT_ALLOWED_HOSTS = "localhost,127.0.0.1,::1"
+"""Loopback names only: a page on another site that rebinds its DNS name to 127.0.0.1
+still sends its own name as the Host header, and is refused (service.api.middleware)."""
+DEFAULT_MAX_POINTS = 20_000
+"""Image points per solve request (issue 12, finding 10: a 1.3 MB document held the only
+worker for 60 s). An ``auto`` solve costs ~2-3 ms per point on one idle core (1,584
+points 3.7 s; 20,000 points 64 s on this 2-core machine shared eight ways), so 20,000
+points (a 0.9 MB document, 100 views of 200 points) is the most one request may ask;
+the 1.3 MB document is a 413 before any solving."""
+DEFAULT_SOLVE_TIMEOUT_S = 30.0
+"""Time budget of one solve or plan: the usual ``auto`` solve takes 0.6-4 s, the largest
+admitted document about 60 s only on a loaded machine; past 30 s the worker is killed
+(a 504) and the next task in the queue gets it."""
+MAX_DEFAULT_SOLVE_WORKERS = 8
+"""Cap of the default worker count: each worker holds its own numpy/scipy (~100 MB
+resident); past 8 the service's memory, not its CPUs, would be the limit."""
+
+
+def default_solve_workers() -> int:
+    """One solver process per CPU this process may run on, at most 8."""
+    return max(1, min(len(os.sched_getaffinity(0)), MAX_DEFAULT_SOLVE_WORKERS))
 
 
 class ConfigError(ValueError):
@@ -147,17 +172,24 @@ class Settings:
         default=None, metadata=_declare("auth", "the bearer token every write needs")
     )
     open_reads: bool = field(default=False, metadata=_declare("auth", "GET endpoints are open"))
+    allowed_hosts: str = field(
+        default=DEFAULT_ALLOWED_HOSTS,
+        metadata=_declare("auth", "Host headers answered, comma-separated; * for any"),
+    )
     max_body_bytes: int = field(
         default=8 * 1024 * 1024, metadata=_declare("limits", "request bodies over this: 413")
     )
     max_points: int = field(
-        default=500_000, metadata=_declare("limits", "image points per solve over this: 413")
+        default=DEFAULT_MAX_POINTS,
+        metadata=_declare("limits", "image points per solve over this: 413"),
     )
     solve_timeout_s: float = field(
-        default=60.0, metadata=_declare("limits", "a solve that takes longer: 504")
+        default=DEFAULT_SOLVE_TIMEOUT_S,
+        metadata=_declare("limits", "a solve that takes longer: 504"),
     )
     solve_workers: int = field(
-        default=1, metadata=_declare("limits", "solver processes (0: a thread, no kill)")
+        default_factory=default_solve_workers,
+        metadata=_declare("limits", "solver processes (0: a thread, no kill)"),
     )
     device_probe_timeout_s: float = field(
         default=3.0, metadata=_declare("limits", "how long GET /v1/devices waits for one")
@@ -223,6 +255,7 @@ class Settings:
                 "token": None if self.token is None else REDACTED,
                 "token_source": self.token_source,
                 "open_reads": self.open_reads,
+                "allowed_hosts": self.allowed_hosts,
             },
             "limits": {k: getattr(self, k) for k in SECTIONS["limits"]},
             "motion": {

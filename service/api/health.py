@@ -1,6 +1,10 @@
 """``/healthz`` (the process answers) and ``/readyz`` (it can serve: the store answers and
 takes writes, the data directory takes a block, every finished job's outcome is stored;
-``service.jobs.JobManager.storage_checks``)."""
+``service.jobs.JobManager.storage_checks``).
+
+``/healthz`` is a coroutine on the event loop, with no dependency: no load of
+solves (they hold no thread, :class:`service.jobs.SolvePool`) can delay it.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +18,7 @@ router = APIRouter(tags=["health"])
 
 
 @router.get("/healthz", response_model=Health)
-def healthz() -> Health:
+async def healthz() -> Health:
     return Health(status="ok")
 
 

@@ -198,3 +198,105 @@ def test_the_service_across_a_kill_and_a_restart(tmp_path, servers, monkeypatch,
     monkeypatch.setenv("MOTIONCAL_TOKEN", "wrong")
     assert main(["solve", str(obs_file), "--server", server.url]) == 2
     assert "401" in capsys.readouterr().err
+
+
+# --------------------------------------------------------------------------- issue 12
+
+HEALTH_BOUND_S = 0.1
+CANCEL_BOUND_S = 0.3
+MARGIN = 5.0
+"""The done-when bounds (issue 12: /healthz within 100 ms, the arm at rest within 0.3 s
+of the cancel, under 64 concurrent solves) asserted with a margin for this shared
+machine (on the landed main /healthz took 28 s and the cancel 63 s under this load);
+bench/service.py measures the real figures."""
+LOAD_CLIENTS = 64
+LOAD_SCRIPT = """
+import sys, threading, httpx
+url, token, path, clients = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+payload = open(path, "rb").read()
+headers = {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}
+stop = threading.Event()
+def solve_until():
+    with httpx.Client(headers=headers, timeout=120) as client:
+        while True:
+            try:
+                r = client.post(url, content=payload)
+            except httpx.HTTPError:
+                continue
+            if r.status_code == 429:
+                stop.wait(float(r.headers.get("retry-after", 1)))
+for _ in range(clients):
+    threading.Thread(target=solve_until, daemon=True).start()
+print("started", flush=True)
+stop.wait()
+"""
+"""The load: its own process (its 64 client threads must not hold this process's GIL
+while it times /healthz), solves back to back, a 429 waited out as Retry-After says."""
+
+
+@pytest.mark.usefixtures("ur_watchdog")
+def test_cancel_and_health_answer_under_64_concurrent_solves(tmp_path, servers, emulator) -> None:
+    """Finding 1: with 64 clients solving, /healthz answers and a cancel of a job moving
+    the emulated UR stops the arm, both within their bounds (with a margin)."""
+    token = "load-token"
+    headers = {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}
+    emulator.reset()
+    config = (
+        "[limits]\nsolve_workers = 1\n[motion]\nmax_speed = 0.25\nmax_acceleration = 1.0\n"
+        f'[robots.ur]\nurl = "ur://{emulator.host}?lock_dir={tmp_path / "locks"}"\n'
+        'model = "ur5e"\n[cameras.sim]\nurl = "sim"\n'
+    )
+    server = Server(tmp_path / "data", token=token, config=config).start()
+    servers.append(server)
+    doc, _ = seed000_scene(np.random.default_rng(0), n_views=6, n_points=40, noise_px=0.5)
+    (tmp_path / "obs.json").write_text(json.dumps(doc))
+    load = subprocess.Popen(
+        [sys.executable, "-c", LOAD_SCRIPT, f"{server.url}/v1/solve?method=auto", token,
+         str(tmp_path / "obs.json"), str(LOAD_CLIENTS)],
+        stdout=subprocess.PIPE, env=server.env,
+    )  # fmt: skip
+    try:
+        assert load.stdout is not None and load.stdout.readline().strip() == b"started"
+        time.sleep(3.0)  # every client has sent its first solve
+        with httpx.Client(headers=headers, timeout=30) as client:
+            client.get(f"{server.url}/healthz")  # the connection made, untimed
+            health = []
+            for _ in range(5):
+                t0 = time.perf_counter()
+                assert client.get(f"{server.url}/healthz").status_code == 200
+                health.append(time.perf_counter() - t0)
+            assert max(health) < MARGIN * HEALTH_BOUND_S, health
+            job = client.post(f"{server.url}/v1/calibrations", json={"robot": "ur"})
+            assert job.status_code == 202, job.text
+            wait_for(lambda: emulator.state()["moving"], timeout=60, poll=0.01)
+            time.sleep(0.2)
+            t0 = time.perf_counter()
+            cancel = client.post(f"{server.url}/v1/calibrations/{job.json()['id']}/cancel")
+            answered = time.perf_counter() - t0
+            assert cancel.status_code == 202, cancel.text
+            emulator.wait_until_still(timeout=10)
+            still = time.perf_counter() - t0
+            assert answered < MARGIN * HEALTH_BOUND_S
+            assert still < MARGIN * CANCEL_BOUND_S
+    finally:
+        load.kill()
+        load.wait(timeout=10)
+
+
+def test_a_lone_surrogate_keeps_the_keep_alive_connection(tmp_path, servers) -> None:
+    """Finding 7: the refusal is a JSON 422 and the same connection serves the next request."""
+    token = "surrogate-token"
+    server = Server(tmp_path / "data", token=token).start()
+    servers.append(server)
+    doc, _ = seed000_scene(np.random.default_rng(0), n_views=5, n_points=24)
+    points = doc["views"][0]["points"]
+    points["\ud800"] = points.pop(sorted(points)[0])
+    headers = {"Authorization": f"Bearer {token}", "Content-Type": "application/json"}
+    ports = []
+    with httpx.Client(base_url=server.url, headers=headers, timeout=60) as client:
+        for _ in range(2):
+            r = client.post("/v1/solve", content=json.dumps(doc).encode())
+            assert r.status_code == 422 and r.json()["detail"][0]["field"].startswith("views[0]")
+            r = client.get("/healthz", extensions={"trace": lambda name, info: ports.append(name)})
+            assert r.status_code == 200
+        assert not any("connect_tcp" in name for name in ports)  # never reconnected

@@ -59,7 +59,7 @@ def tmpfs(where: Path, size: str = FS_SIZE) -> Iterator[Path]:
 @contextmanager
 def service(data_dir: Path) -> Iterator[TestClient]:
     settings = Settings(data_dir=data_dir, token=TOKEN, robots=ROBOTS, cell="fault-cell")
-    with TestClient(create_app(settings)) as client:
+    with TestClient(create_app(settings), base_url="http://localhost") as client:
         yield client
 
 

@@ -141,6 +141,9 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
     page.fill("#token", TOKEN)
     page.click("#token-use")
     page.wait_for_selector("#device-rows td:has-text('sim')")
+    page.wait_for_selector("#device-rows .badge.warn")  # listed, not probed (finding 5)
+    page.click("#devices-refresh")  # the probe: only on request
+    page.wait_for_function("document.querySelectorAll('#device-rows .badge.ok').length >= 2")
     assert page.locator("#device-rows .badge.ok").count() == 2  # robot and camera answer
     # the stale 401 messages are gone once the token works
     page.wait_for_function("() => !document.querySelector('[data-auth]')")

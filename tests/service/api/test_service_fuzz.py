@@ -162,13 +162,20 @@ def app_client(tmp_path_factory):
         device_probe_timeout_s=2.0,
         max_body_bytes=200_000,
     )
-    with TestClient(create_app(settings_), raise_server_exceptions=False) as client:
-        store = client.app.state.services.store
-        job = store.create_job({}, None, None, False)
-        store.put_observations(job.id, BASE_SCENE)
-        store.put_result(job.id, solve(parse_observations(BASE_SCENE), "affine"))
-        store.update_job(job.id, state="succeeded")
-        yield client, [job.id]
+    with TestClient(
+        create_app(settings_), base_url="http://localhost", raise_server_exceptions=False
+    ) as client:
+        yield client, [finished_job(client)]
+
+
+def finished_job(client: TestClient) -> str:
+    """A succeeded job in the service's store (the fuzzed DELETE may remove earlier ones)."""
+    store = client.app.state.services.store
+    job = store.create_job({}, None, None, False)
+    store.put_observations(job.id, BASE_SCENE)
+    store.put_result(job.id, solve(parse_observations(BASE_SCENE), "affine"))
+    store.update_job(job.id, state="succeeded")
+    return job.id
 
 
 def _operations() -> list[tuple[str, str]]:
@@ -243,6 +250,13 @@ def test_no_request_is_answered_500(app_client, method, path) -> None:
 
 
 SOLVER_EXAMPLES = 12
+FIXED_RUN: dict[str, Any] = {
+    "deadline": None,
+    "suppress_health_check": [HealthCheck.too_slow],
+    "derandomize": True,
+    "database": None,
+}
+"""The same examples every run, however long each takes."""
 
 
 def test_the_solvers_behind_the_service_never_answer_500_on_odd_data(app_client) -> None:
@@ -252,13 +266,7 @@ def test_the_solvers_behind_the_service_never_answer_500_on_odd_data(app_client)
     than a test can afford many of; it is fuzzed through the schema-driven run above."""
     client, _ = app_client
 
-    @settings(
-        max_examples=SOLVER_EXAMPLES,
-        deadline=None,
-        suppress_health_check=[HealthCheck.too_slow],
-        derandomize=True,
-        database=None,
-    )
+    @settings(max_examples=SOLVER_EXAMPLES, **FIXED_RUN)
     @given(doc=mutated_scene(), method=st.just("affine"))
     def run(doc: dict[str, Any], method: str) -> None:
         r = client.post("/v1/solve", params={"method": method}, json=doc, headers=AUTH)
@@ -267,5 +275,101 @@ def test_the_solvers_behind_the_service_never_answer_500_on_odd_data(app_client)
         )
         if r.status_code == 200:
             assert r.json()["verdict"]
+
+    run()
+
+
+# --------------------------------------------------------------------------- hostile inputs
+# Issue 12, finding 7: what Python's json parser and the code after it choke on, put
+# anywhere in a body (a RecursionError, a lone surrogate no encoder takes, an integer
+# that overflows float()): always a 4xx naming where it is, never a 5xx.
+
+HOSTILE_EXAMPLES = 25
+PLACEHOLDER = "__hostile__"
+HOSTILE_BODIES = {
+    "/v1/solve": BASE_SCENE,
+    "/v1/plans": {"start_pose": [0.4, -0.1, 0.35, 3.1, 0.02, -0.05], "n_views": 6},
+    "/v1/plans/check": {"poses": [[0.4, -0.1, 0.35, 3.1, 0.02, -0.05]] * 3, "options": {}},
+    "/v1/calibrations": {"dry_run": True, "plan": {"n_views": 6}},
+}
+hostile = st.one_of(
+    st.tuples(st.just("deep"), st.integers(65, 1500)),
+    st.tuples(st.just("huge"), st.integers(17, 500)),
+    st.tuples(st.just("surrogate"), st.sampled_from(["\ud800", "\udfff", "a\udc00b"])),
+    st.tuples(st.just("surrogate_key"), st.sampled_from(["\ud800", "x\udbff"])),
+)
+
+
+def _printable(text: str) -> str:
+    return text.encode("utf-8", "backslashreplace").decode()
+
+
+@st.composite
+def hostile_body(draw: st.DrawFn, base: Any) -> tuple[bytes, list[Any]]:
+    """``base`` with one hostile value put at a drawn place; its bytes and the ``loc`` a
+    refusal must name (``["body"]`` for a nesting too deep)."""
+    doc = json.loads(json.dumps(base))
+    node, loc = doc, ["body"]
+    for _ in range(draw(st.integers(0, 4))):
+        children = (
+            [(k, v) for k, v in node.items() if isinstance(v, dict | list) and v]
+            if isinstance(node, dict)
+            else [(i, v) for i, v in enumerate(node) if isinstance(v, dict | list) and v]
+        )
+        if not children:
+            break
+        key, node = draw(st.sampled_from(children))
+        loc.append(key)
+    kind, arg = draw(hostile)
+    if isinstance(node, dict):
+        slot = draw(st.sampled_from([*sorted(node), "extra"]))
+    else:
+        slot = draw(st.integers(0, len(node) - 1))
+    if kind == "surrogate_key" and isinstance(node, dict):
+        node[arg] = 1
+        loc.append(_printable(arg))
+    else:
+        node[slot] = arg if kind.startswith("surrogate") else PLACEHOLDER
+        loc.append(slot)
+    text = json.dumps(doc).encode()
+    if kind == "deep":
+        text = text.replace(f'"{PLACEHOLDER}"'.encode(), b"[" * arg + b"]" * arg)
+        loc = ["body"]
+    elif kind == "huge":
+        text = text.replace(f'"{PLACEHOLDER}"'.encode(), b"9" * arg)
+    return text, loc
+
+
+@pytest.mark.parametrize("path", sorted(HOSTILE_BODIES))
+def test_hostile_bodies_are_a_4xx_naming_where(app_client, path) -> None:
+    client, _ = app_client
+
+    @settings(max_examples=HOSTILE_EXAMPLES, **FIXED_RUN)
+    @given(case=hostile_body(HOSTILE_BODIES[path]))
+    def run(case: tuple[bytes, list[Any]]) -> None:
+        body, loc = case
+        headers = {**AUTH, "Content-Type": "application/json"}
+        r = client.post(path, content=body, headers=headers)
+        assert r.status_code == 422, f"{path} {body[:300]!r} -> {r.status_code} {r.text[:500]}"
+        assert [e["loc"] for e in r.json()["detail"]] == [loc], r.text[:500]
+
+    run()
+
+
+def test_any_last_event_id_is_answered_without_a_5xx(app_client) -> None:
+    client, _ = app_client
+    job_id = finished_job(client)
+
+    @settings(max_examples=40, **FIXED_RUN)
+    @given(
+        value=st.text(alphabet=st.characters(min_codepoint=32, max_codepoint=255), max_size=30)
+        | st.integers(-(10**30), 10**30).map(str)
+    )
+    def run(value: str) -> None:
+        r = client.get(
+            f"/v1/calibrations/{job_id}/events",
+            headers={**AUTH, "Last-Event-ID": value.encode("latin-1")},
+        )
+        assert r.status_code in (200, 422), (value, r.status_code, r.text[:300])
 
     run()

@@ -27,7 +27,9 @@ AUTH = {"Authorization": f"Bearer {TOKEN}"}
 
 @pytest.fixture()
 def client(tmp_path):
-    with TestClient(create_app(Settings(data_dir=tmp_path, token=TOKEN))) as c:
+    with TestClient(
+        create_app(Settings(data_dir=tmp_path, token=TOKEN)), base_url="http://localhost"
+    ) as c:
         yield c
 
 
