@@ -5,8 +5,10 @@ limits or the unit's own is refused before anything is sent, and a whole
 plan can be validated before the first motion); one owner per unit (the
 serial port is locked); a cancel, a stop, a limit hit, a lost connection, a
 timeout or any exception during a move halts the unit (``H``) and raises
-:class:`PtuError`; a timeout around every reply; every command and its reply
-is logged. Details under "Safety" below.
+:class:`PtuError`; a stop is never lost (latched first, it is answered by the
+move it lands in, during its checks too, or else by the next one:
+:class:`~drivers.interfaces.StopLatch`); a timeout around every reply; every
+command and its reply is logged. Details under "Safety" below.
 
 The active head of seed 000's introduction as a second kind of controlled
 motion: :class:`PanTiltUnit` moves a camera head to pan/tilt angles in
@@ -63,7 +65,7 @@ from typing import Any
 import numpy as np
 import serial
 
-from drivers.interfaces import MotionError
+from drivers.interfaces import MotionError, StopLatch
 from drivers.url_options import UrlOptions, split_device_url
 from planner.limits import MotionLimits, PanTiltLimits
 from planner.pan_tilt import (
@@ -296,7 +298,7 @@ class PanTiltUnit:
     ) -> None:
         self.connection = connection
         self.geometry = geometry or head_geometry()
-        self._stop_requested = threading.Event()
+        self._stop = StopLatch()
         self._moving = threading.Event()
         try:
             self.info = self._initialise()
@@ -396,16 +398,18 @@ class PanTiltUnit:
         raises :class:`PtuError` on cancel, :meth:`stop`, a limit hit, a
         timeout or any other failure during the move.
         """
+        self._check_stop()
         why = self.violation(pan, tilt)
         if why is not None:
             raise MotionError(f"pan-tilt move refused: {why}")
         target = self.info.to_positions(pan, tilt)
-        self._stop_requested.clear()
         self._moving.set()
         try:
             start = self._raw_positions()
             c = self.connection
+            self._check_stop()  # a stop during the checks: nothing is sent
             c.transact(f"PP{target[0]}")
+            self._check_stop()
             c.transact(f"TP{target[1]}")
             duration = max(
                 abs(target[0] - start[0]) / self._speed_positions[0],
@@ -432,8 +436,7 @@ class PanTiltUnit:
         while True:
             if cancel is not None and cancel.is_set():
                 raise PtuError("pan-tilt move cancelled")
-            if self._stop_requested.is_set():
-                raise PtuError("pan-tilt move stopped")
+            self._check_stop()
             if c.limit_events:
                 axis = c.limit_events[-1]
                 raise PtuError(
@@ -456,9 +459,16 @@ class PanTiltUnit:
         except PtuError:
             return False
 
+    def _check_stop(self) -> None:
+        """Answer a latched stop (:class:`~drivers.interfaces.StopLatch`) with a
+        :class:`PtuError`; the move halts the unit on the way out."""
+        if self._stop.pending():
+            raise PtuError(str(self._stop.answer("pan-tilt move")))
+
     def stop(self) -> None:
-        """Stop any motion now (from any thread): a move in progress halts and fails."""
-        self._stop_requested.set()
+        """Stop any motion now (from any thread): the request is latched first; the move
+        in progress (during its checks too) or else the next one halts and fails."""
+        self._stop.request()
         if not self._moving.is_set():
             self.halt()
 
@@ -512,11 +522,9 @@ class PanTiltArm:
         return self.limits.contains(pose)
 
     def move_linear(self, pose: list[float], speed: float, acceleration: float) -> None:
-        if speed > self.limits.max_speed or acceleration > self.limits.max_acceleration:
-            raise MotionError(
-                f"speed {speed} m/s / acceleration {acceleration} m/s^2 above the caps "
-                f"{self.limits.max_speed} / {self.limits.max_acceleration}"
-            )
+        problem = self.limits.motion_problem(speed, acceleration)
+        if problem is not None:
+            raise MotionError(problem)
         if not self.limits.contains(pose):
             raise MotionError(f"pose {np.round(pose, 4).tolist()} outside the workspace box")
         self.unit.move_to(*self._solve(pose))

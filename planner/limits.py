@@ -6,22 +6,70 @@ plans within them. :class:`MotionLimits` are a plan request's limits
 written there once) with the workspace test; :class:`PanTiltLimits` bound a
 pan-tilt head's angles and speeds.
 
+Bounds no limits can leave, whoever states them (a plan request, the
+configuration's ``[motion]``, an HTTP request's speed): a tool speed in
+[:data:`MIN_SPEED`, :data:`MAX_SPEED`] m/s, an acceleration in
+[:data:`MIN_ACCELERATION`, :data:`MAX_ACCELERATION`] m/s^2, and a workspace box
+with ``workspace_min < workspace_max`` on every axis. They are checked in one
+place, :meth:`MotionLimits.checked` (the plan request's schema), and a move's
+own speed and acceleration by :meth:`MotionLimits.motion_problem` (between the
+floors and these limits' caps).
+
 Units: metres and m/s, m/s^2 for an arm's TCP (base frame); radians and rad/s
 for a head.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from solver.documents.plan_request import PlanLimits
+from solver.documents.plan_request import (
+    MAX_ACCELERATION,
+    MAX_SPEED,
+    MIN_ACCELERATION,
+    MIN_SPEED,
+    PlanLimits,
+    validate_limits,
+)
+
+__all__ = [
+    "MAX_ACCELERATION",
+    "MAX_SPEED",
+    "MIN_ACCELERATION",
+    "MIN_SPEED",
+    "MotionLimits",
+    "PanTiltLimits",
+]
 
 
 @dataclass(frozen=True)
 class MotionLimits(PlanLimits):
     """Caps applied to every motion, checked before it is sent."""
+
+    def checked(self, where: str = "") -> MotionLimits:
+        """These limits, refused with a :class:`~solver.documents.plan_request.PlanError`
+        naming the field (after ``where``) when one is outside the bounds of the module
+        docstring or the box is not a box."""
+        return MotionLimits.of(validate_limits(self, where))
+
+    def motion_problem(self, speed: float, acceleration: float) -> str | None:
+        """Why a linear move at ``speed`` (m/s) and ``acceleration`` (m/s^2) may not be
+        sent: one outside [:data:`MIN_SPEED`, ``max_speed``] or [:data:`MIN_ACCELERATION`,
+        ``max_acceleration``]; None when both are inside."""
+        for name, value, low, high, unit in (
+            ("speed", speed, MIN_SPEED, self.max_speed, "m/s"),
+            ("acceleration", acceleration, MIN_ACCELERATION, self.max_acceleration, "m/s^2"),
+        ):
+            if not math.isfinite(value):
+                return f"{name} {value} {unit} is not a finite number"
+            if value < low:
+                return f"{name} {value} {unit} is below the floor ({low} {unit})"
+            if value > high:
+                return f"{name} {value} {unit} is above the caps (max_{name} {high} {unit})"
+        return None
 
     @classmethod
     def of(cls, limits: PlanLimits) -> MotionLimits:

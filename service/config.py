@@ -18,7 +18,7 @@ Layout of the file (every key optional)::
     solve_workers = 1           # solver worker processes (0: solve in a thread, no kill)
     device_probe_timeout_s = 3.0
 
-    [motion]                    # MotionLimits, applied to every routine
+    [motion]                    # MotionLimits (bounds: planner.limits), for every routine
     max_speed = 0.1
     max_acceleration = 0.5
     workspace_min = [-0.9, -0.9, -0.2]
@@ -58,6 +58,7 @@ from typing import Any, Literal
 
 from planner.kinematics import UR_MODELS
 from planner.limits import MotionLimits
+from solver.documents.plan_request import PlanError
 
 ENV_PREFIX = "MOTIONCAL_"
 CONFIG_ENV = "MOTIONCAL_CONFIG"
@@ -157,6 +158,10 @@ class Settings:
     def __post_init__(self) -> None:
         for name, spec in SETTINGS.items():
             _check_bound(name, spec, getattr(self, name))
+        try:  # the bounds no configuration can leave, and a box that is a box
+            self.motion.checked()
+        except PlanError as exc:
+            raise ConfigError(f"[motion].{exc.field}: {exc.reason}") from None
 
     def robot(self, name: str) -> Device | None:
         return next((d for d in self.robots if d.name == name), None)
@@ -327,7 +332,8 @@ def _devices(raw: Any, section: str, robots: bool) -> tuple[Device, ...]:
 
 
 def _motion(raw: Any) -> MotionLimits:
-    """The ``[motion]`` table: MotionLimits' positive numbers and 3-vectors (base frame, m)."""
+    """The ``[motion]`` table: MotionLimits' numbers and 3-vectors (base frame, m), checked
+    by :class:`Settings`."""
     if not isinstance(raw, dict):
         raise ConfigError("[motion]: expected a table")
     defaults = MotionLimits()

@@ -31,7 +31,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from drivers.interfaces import MotionError
+from drivers.interfaces import MotionError, StopLatch
 from drivers.url_options import parse_device_url
 from planner.kinematics import (
     HOME_JOINTS,
@@ -110,7 +110,7 @@ class SimArm:
         self.log: list[dict[str, Any]] = []
         self._rng = np.random.default_rng(seed)
         self._lock = threading.Lock()
-        self._stop = threading.Event()
+        self._stop = StopLatch()
         self._closed = False
         start_pose = START_POSES[self.model.name] if start_pose is None else start_pose
         T_start = pose_to_matrix(_check_pose(start_pose))
@@ -159,8 +159,11 @@ class SimArm:
 
         Refused (``MotionError``, nothing moves) when a cap is exceeded, the
         target is outside the workspace box or out of reach, or the straight
-        path to it is not feasible. Interrupted by :meth:`stop`: the arm stays
-        where it was and ``MotionError`` says so.
+        path to it is not feasible. During the motion the arm is at the last
+        checked path point it has passed (updated every :data:`STOP_POLL_S` of
+        real time). A :meth:`stop` latched before the motion starts (during the
+        checks too) refuses it; one during the motion stops the arm where it is,
+        within one :data:`STOP_POLL_S`; ``MotionError`` says so.
         """
         entry: dict[str, Any] = {
             "command": "move_linear",
@@ -171,12 +174,13 @@ class SimArm:
         }
         self.log.append(entry)
         try:
+            self._check_open()
+            self._stop.check("move_linear")
             path_q, duration, distance = self._plan_move(pose, speed, acceleration)
+            self._run_move(entry, path_q, duration, distance, speed, acceleration)
         except MotionError as exc:
-            entry["outcome"] = f"refused: {exc}"
+            entry.setdefault("outcome", f"refused: {exc}")
             raise
-        self._stop.clear()
-        self._run_move(entry, path_q, duration, distance, speed, acceleration)
 
     def _plan_move(
         self, pose: list[float], speed: float, acceleration: float
@@ -184,12 +188,9 @@ class SimArm:
         """The joint path of a straight-line move (checked), its duration and length."""
         self._check_open()
         target = _check_pose(pose)
-        if not (math.isfinite(speed) and 0 < speed <= self.limits.max_speed):
-            raise MotionError(f"speed {speed} m/s outside (0, {self.limits.max_speed}] m/s")
-        if not (math.isfinite(acceleration) and 0 < acceleration <= self.limits.max_acceleration):
-            raise MotionError(
-                f"acceleration {acceleration} m/s^2 outside (0, {self.limits.max_acceleration}]"
-            )
+        problem = self.limits.motion_problem(speed, acceleration)
+        if problem is not None:
+            raise MotionError(problem)
         if not self.limits.contains(target):
             raise MotionError(
                 f"target position {np.round(target[:3], 4).tolist()} m is outside the workspace "
@@ -213,25 +214,34 @@ class SimArm:
         speed: float,
         acceleration: float,
     ) -> None:
+        """The motion along ``path_q`` in (scaled) real time; a stop latched before it starts
+        refuses it, one during it ends it at the last path point passed."""
         entry["duration"] = duration
+        what = f"move to {_fmt(entry['pose'])}"
         real_total = duration * self.time_scale
         t0 = time.monotonic()
         while real_total > 0:
             elapsed = time.monotonic() - t0
             if elapsed >= real_total:
                 break
-            if self._stop.wait(min(STOP_POLL_S, real_total - elapsed)):
-                t_sim = (time.monotonic() - t0) / self.time_scale
-                f = profile_fraction(t_sim, duration, distance, speed, acceleration)
-                k = min(len(path_q) - 1, int(f * len(path_q)))
-                with self._lock:
-                    # stopped between two checked path points: the last one passed
-                    self._q = path_q[k - 1] if k > 0 else self._q
-                    self._T_base_tcp = forward(self.model, self._q)
+            self._stop.wait(min(STOP_POLL_S, real_total - elapsed))
+            entry["ticks"] = entry.get("ticks", 0) + 1  # position updates so far
+            stopped = self._stop.pending()
+            t_sim = (time.monotonic() - t0) / self.time_scale
+            f = profile_fraction(t_sim, duration, distance, speed, acceleration)
+            k = min(len(path_q) - 1, int(f * len(path_q)))
+            with self._lock:
+                # between two checked path points: at the last one passed
+                self._q = path_q[k - 1] if k > 0 else self._q
+                self._T_base_tcp = forward(self.model, self._q)
+                if stopped:
                     self.clock += t_sim
+            if stopped:
                 entry["outcome"] = f"stopped after {t_sim:.2f} s of {duration:.2f} s"
-                raise MotionError(f"motion stopped before reaching {_fmt(entry['pose'])}")
+                raise self._stop.answer(what)
         with self._lock:
+            if real_total <= 0:  # an instantaneous move: a stop latched before it refuses it
+                self._stop.check(what)
             self._q = path_q[-1]
             self._T_base_tcp = forward(self.model, self._q)
             self.clock += duration
@@ -245,13 +255,15 @@ class SimArm:
             time.sleep(SETTLE_TIME_S * self.time_scale)
 
     def stop(self) -> None:
-        """Stop any motion now (safe from any thread)."""
+        """Stop any motion now (safe from any thread): the request is latched
+        (:class:`~drivers.interfaces.StopLatch`), the move in progress or else the
+        next one answers it."""
+        self._stop.request()
         self.log.append({"command": "stop", "clock": self.clock})
-        self._stop.set()
 
     def close(self) -> None:
+        self._stop.request()
         self.log.append({"command": "close", "clock": self.clock})
-        self._stop.set()
         self._closed = True
 
     def _check_open(self) -> None:

@@ -5,9 +5,10 @@ Safety contract (every module of this package keeps it):
 
 - Refuse, never clamp: every motion is checked before it is sent (finite
   pose inside the workspace box, speed and acceleration within
-  :class:`MotionLimits`, target reachable by the controller's IK; for
-  ``moveJ`` the whole joint path inside the box, by the model's kinematics
-  and the controller's TCP offset) and refused with a :class:`MotionError`
+  :class:`MotionLimits` (:meth:`~planner.limits.MotionLimits.motion_problem`),
+  target reachable by the controller's IK; for ``moveJ`` the whole joint
+  path inside the box, by the model's kinematics and the controller's TCP
+  offset) and refused with a :class:`MotionError`
   naming the cause (:mod:`drivers.ur.checks`); nothing moves.
 - Latch after a fault: during a motion a protective stop, an emergency stop,
   a lost connection, a frozen data stream, a stopped control program or a
@@ -15,6 +16,10 @@ Safety contract (every module of this package keeps it):
   the arm is *latched*: no further motion is ever sent by this object
   (:mod:`drivers.ur.arm`; what the controller's codes mean is
   :mod:`drivers.ur.codes`).
+- A stop is never lost: :meth:`URArm.stop` latches the request before it
+  does anything else; the move it lands in (during its checks, before the
+  ``moveL`` is sent, or during the motion) or else the next move answers it
+  and sends no motion (:class:`drivers.interfaces.StopLatch`).
 - One owner per robot: an OS-level lock (``flock``) on a file per host
   refuses a second ``URArm`` on the same robot, in any process or thread
   (:mod:`drivers.ur.lock`).

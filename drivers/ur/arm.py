@@ -6,9 +6,12 @@ the target must be reachable by the controller's IK); latch after a fault
 (a protective or emergency stop, a lost connection, a frozen data stream, a
 stopped control program or a timeout during a motion ends it with a
 :class:`MotionError` naming the cause, and no further motion is ever sent by
-this object); one owner per robot (:class:`~drivers.ur.lock.HostLock`, taken
-before connecting); a timeout around every blocking call (every command goes
-through :meth:`~drivers.ur.link.RTDELink.send`).
+this object); a stop is never lost (:meth:`URArm.stop` latches it before
+anything else, and the move it lands in, during its checks or its motion, or
+else the next one, answers it: :class:`~drivers.interfaces.StopLatch`); one
+owner per robot (:class:`~drivers.ur.lock.HostLock`, taken before
+connecting); a timeout around every blocking call (every command goes through
+:meth:`~drivers.ur.link.RTDELink.send`).
 
 After a move the arm waits until it is steady (actual TCP speed below
 :data:`SETTLE_LINEAR_SPEED` / :data:`SETTLE_ANGULAR_SPEED` for
@@ -31,7 +34,7 @@ from typing import Any
 
 import numpy as np
 
-from drivers.interfaces import MotionError
+from drivers.interfaces import MotionError, StopLatch
 from drivers.ur.checks import (
     check_caps,
     check_in_box,
@@ -118,7 +121,7 @@ class URArm:
         self.log_path = self._log.path
         self._fault: str | None = None
         self._closed = False
-        self._stop_requested = threading.Event()
+        self._stop = StopLatch()
         self._cmd_lock = threading.Lock()
         self._link = RTDELink(
             host,
@@ -262,14 +265,17 @@ class URArm:
         """Move the TCP in a straight line to ``pose`` (blocking, settled on return).
 
         Refused with :class:`MotionError` (nothing moves) when the pose is not
-        finite, outside the workspace box or unreachable, or the speed or
-        acceleration is outside ``(0, cap]``. A fault during the move stops it
-        and latches the arm.
+        finite, outside the workspace box or unreachable, the speed or
+        acceleration is outside the limits (:meth:`MotionLimits.motion_problem`),
+        or a stop is latched. A fault during the move stops it and latches the arm.
         """
-        target = check_vector(pose, "a pose [x, y, z, rx, ry, rz]")
-        check_caps(speed, acceleration, self.limits.max_speed, self.limits.max_acceleration, "m/s")
-        check_in_box(self.limits, target)
         self._check_can_move()
+        self._stop.check("moveL")
+        target = check_vector(pose, "a pose [x, y, z, rx, ry, rz]")
+        problem = self.limits.motion_problem(speed, acceleration)
+        if problem is not None:
+            raise MotionError(problem)
+        check_in_box(self.limits, target)
         if self.inverse_kinematics(target) is None:
             raise MotionError(
                 f"target {fmt(target)} is out of reach (the controller's IK has no solution)"
@@ -285,9 +291,10 @@ class URArm:
         The target's TCP pose (the controller's forward kinematics) must be
         inside the workspace box.
         """
+        self._check_can_move()
+        self._stop.check("moveJ")
         joints = check_vector(q, "joint positions")
         check_caps(speed, acceleration, self.max_joint_speed, self.max_joint_acceleration, "rad/s")
-        self._check_can_move()
         start = np.asarray(self.actual_joint_positions())
         check_joint_path(self.model, self.T_flange_tcp, self.limits, start, joints)
         pose = matrix_to_pose(forward(self.model, joints) @ self.T_flange_tcp)
@@ -310,10 +317,12 @@ class URArm:
         self._check_reached(command, target_pose)
 
     def _start_motion(self, command: str, target: list[float], args: list[Any]) -> int:
-        """Send the asynchronous move; the controller's operation id from before it."""
+        """Send the asynchronous move; the controller's operation id from before it. A stop
+        latched before this (during the checks) is answered here, under the command lock
+        :meth:`stop` takes too: nothing is sent."""
         c = self._link.control
-        self._stop_requested.clear()
         with self._cmd_lock:
+            self._stop.check(f"{command} to {fmt(target)}")
             op_before = c.getAsyncOperationProgressEx().operationId()
             accepted = self._link.send(command, getattr(c, command), *args)
         if not accepted:
@@ -332,9 +341,9 @@ class URArm:
         seen_running = False
         while True:
             time.sleep(POLL_S)
-            if self._stop_requested.is_set():
+            if self._stop.pending():
                 self._settle(ignore_problems=True)
-                raise MotionError(f"{command} to {fmt(target)} stopped on request")
+                raise self._stop.answer(f"{command} to {fmt(target)}")
             problem = self._link.problem()
             if problem is not None:
                 raise self._latch(f"{problem}, during {command} to {fmt(target)}")
@@ -407,11 +416,13 @@ class URArm:
     def stop(self) -> None:
         """Stop any motion now (safe from any thread; never raises).
 
-        ``stopL`` over RTDE when the link is healthy; otherwise (or if that
+        The request is latched first (:class:`~drivers.interfaces.StopLatch`: the
+        command in progress, or else the next one, answers it and sends no motion);
+        then ``stopL`` over RTDE when the link is healthy; otherwise (or if that
         fails) the dashboard's ``stop``, retried for
         :data:`~drivers.ur.link.STOP_TIMEOUT_S`.
         """
-        self._stop_requested.set()
+        self._stop.request()
         if self._closed:
             return
         link = self._link

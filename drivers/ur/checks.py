@@ -1,8 +1,10 @@
 """Refuse, never clamp: the UR driver's checks of a motion before it is sent.
 
 Each check raises :class:`MotionError` naming what is wrong (a pose that is
-not 6 finite numbers, a speed or acceleration outside ``(0, cap]``, a target
-or a ``moveJ`` path outside the workspace box of :class:`MotionLimits`);
+not 6 finite numbers, a ``moveJ`` joint speed or acceleration outside
+``(0, cap]``, a target or a ``moveJ`` path outside the workspace box of
+:class:`MotionLimits`; a ``moveL``'s speed and acceleration are
+:meth:`MotionLimits.motion_problem`'s);
 none changes the motion asked for. The controller's IK is asked by the arm
 itself (:meth:`drivers.ur.URArm.inverse_kinematics`).
 

@@ -57,6 +57,25 @@ test keeps the two lists equal)."""
 PLAN_METHODS = ("affine", "stereo")
 """What a plan is designed for: seed 000's affine method (mono) or seed 001's (stereo)."""
 
+MIN_SPEED = 0.005
+"""Slowest tool speed (m/s) any limit, configuration or request may set: 5 mm/s. A
+plan's displacements are 0.1-0.4 m, so at this speed one view takes up to 80 s and a
+6-view routine over 5 min; anything slower is a typo or a unit mistake (1e-300 was
+accepted and left a job ``moving`` until cancelled: issue 12, finding 8)."""
+
+MAX_SPEED = 3.0
+"""Fastest tool speed (m/s) any limit may set: ``ur_rtde``'s own bound on a
+``moveL`` speed (``UR_TOOL_VELOCITY_MAX``), which it would refuse anyway."""
+
+MIN_ACCELERATION = 0.05
+"""Smallest tool acceleration (m/s^2) any limit may set: reaching the default 0.1 m/s
+takes 2 s and 10 cm at it, so below it the ramps alone outlast a plan's displacement."""
+
+MAX_ACCELERATION = 20.0
+"""Largest tool acceleration (m/s^2) any limit may set: the plan request's bound since
+issue 11, well under ``ur_rtde``'s ``UR_TOOL_ACCELERATION_MAX`` (150 m/s^2) and 16
+times UR's own ``moveL`` default (1.2 m/s^2)."""
+
 
 class PlanError(ObservationError):
     """A malformed plan request: like an observation error, ``field`` names the
@@ -113,8 +132,12 @@ class PlanLimits:
 
     __pydantic_config__ = _STRICT
 
-    max_speed: Annotated[float, Field(gt=0.0, le=3.0, description="m/s, tool linear")] = 0.10
-    max_acceleration: Annotated[float, Field(gt=0.0, le=20.0, description="m/s^2")] = 0.5
+    max_speed: Annotated[
+        float, Field(ge=MIN_SPEED, le=MAX_SPEED, description="m/s, tool linear")
+    ] = 0.10
+    max_acceleration: Annotated[
+        float, Field(ge=MIN_ACCELERATION, le=MAX_ACCELERATION, description="m/s^2")
+    ] = 0.5
     workspace_min: Vector3 = (-0.9, -0.9, -0.2)  # base frame, m
     workspace_max: Annotated[Vector3, AfterValidator(_above_workspace_min)] = (0.9, 0.9, 1.2)
 
@@ -149,6 +172,7 @@ class PlanRequest:
 
 
 _REQUEST = TypeAdapter(PlanRequest)
+_LIMITS = TypeAdapter(PlanLimits)
 _POSE = TypeAdapter(Pose)
 
 
@@ -172,6 +196,15 @@ def validate_plan_request(request: PlanRequest) -> PlanRequest:
         return _REQUEST.validate_python(dataclasses.asdict(request))
     except ValidationError as exc:
         raise _error(exc) from None
+
+
+def validate_limits(limits: PlanLimits, where: str = "limits.") -> PlanLimits:
+    """``limits`` checked against every bound above (:class:`PlanError` names the field
+    after ``where``); the one check of motion limits, whoever states them."""
+    try:
+        return _LIMITS.validate_python(dataclasses.asdict(limits))
+    except ValidationError as exc:
+        raise _error(exc, where) from None
 
 
 def validate_pose(pose: Any, where: str) -> list[float]:

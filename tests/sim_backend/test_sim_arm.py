@@ -14,7 +14,7 @@ from drivers.interfaces import Arm, MotionError
 from planner.kinematics import forward, within_limits
 from planner.limits import MotionLimits
 from sim_backend.arm import DEFAULT_START_POSE, SETTLE_TIME_S, PoseNoise, SimArm, profile_fraction
-from solver.poses import pose_to_matrix
+from solver.poses import matrix_to_pose, pose_to_matrix
 
 NEAR = [0.45, -0.05, 0.45, 3.0, 0.3, 0.1]  # 8 cm and ~14 degrees from the start
 
@@ -148,3 +148,62 @@ def test_profile_fraction_is_a_monotone_symmetric_profile() -> None:
         assert f[0] == 0.0 and f[-1] == 1.0
         assert np.all(np.diff(f) >= -1e-12)
         np.testing.assert_allclose(f + f[::-1], 1.0, atol=1e-9)
+
+
+def test_a_stop_at_any_point_of_a_move_is_never_lost(stop_at_line) -> None:
+    """Issue 12, finding 2: the stop used to be cleared after the checks, so one that
+    arrived during them was forgotten and the arm made the whole move. A stop sent at
+    every line ``move_linear`` executes (its checks, the limits' check, the latch, the
+    motion loop, after the motion), on an instantaneous arm and on one moving in real
+    time, either refuses the move (the arm has not moved), or ends it at the next
+    control tick (the arm advances one tick at most, a poll of ``STOP_POLL_S``), or,
+    landing after the motion, refuses the next move; the move after that runs."""
+    import planner.limits
+    import sim_backend.arm
+    from drivers import interfaces
+
+    speed, acc = 0.1, 0.5
+    far = [0.40, -0.10 + 0.30, 0.50, math.pi, 0.0, 0.0]  # 30 cm along y
+    arm = SimArm()
+
+    def where() -> tuple[list[float], int]:
+        """The pose and the move's control ticks so far (without the lock the move holds)."""
+        return matrix_to_pose(arm._T_base_tcp), arm.moves()[-1].get("ticks", 0)
+
+    probe = stop_at_line(
+        [sim_backend.arm.__file__, interfaces.__file__, planner.limits.__file__],
+        arm.stop,
+        arm._stop.pending,
+        at_stop=where,
+    )
+    home = arm.true_tcp_pose()
+    outcomes = {"refused": 0, "stopped": 0, "after": 0}
+    for arm.time_scale in (0.0, 0.01):  # instantaneous; 30 ms of real time
+        n_lines = probe.count(lambda: arm.move_linear(far, speed, acc))
+        arm.move_linear(home, speed, acc)
+        for k in range(1, n_lines + 1):
+            error, at_stop = probe.run(lambda: arm.move_linear(far, speed, acc), k)
+            end = arm.true_tcp_pose()
+            if at_stop is None:  # this run's motion loop (real time) had fewer than k lines
+                assert error is None
+            elif error is None:  # the stop landed after the motion: the next move answers it
+                outcomes["after"] += 1
+                assert _pose_gap(end, far)[0] < 1e-9
+                with pytest.raises(MotionError, match="stopped on request"):
+                    arm.move_linear(home, speed, acc)
+                assert arm.true_tcp_pose() == end
+            else:
+                assert isinstance(error, MotionError) and "stopped" in str(error), (k, error)
+                pose_at_stop, ticks_at_stop = at_stop
+                move = arm.moves()[-1]
+                assert move.get("ticks", 0) <= ticks_at_stop + 1, k  # one tick after the stop
+                if _pose_gap(end, pose_at_stop)[0] > 1e-12:
+                    assert move.get("ticks", 0) >= 1, k  # it moved only inside the motion loop
+                if _pose_gap(home, end)[0] < 1e-12:
+                    outcomes["refused"] += 1
+                else:
+                    outcomes["stopped"] += 1
+                    assert _pose_gap(end, far)[0] > 1e-9, k  # short of the target
+            arm.move_linear(home, speed, acc)  # the stop was answered: the next move runs
+            assert _pose_gap(arm.true_tcp_pose(), home)[0] < 1e-9
+    assert min(outcomes.values()) > 0, outcomes  # every phase was hit
