@@ -226,3 +226,35 @@ def test_the_cli_registers_one_subcommand_per_command_module() -> None:
     parser = build_parser()
     names = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
     assert list(names) == [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
+
+
+@pytest.mark.parametrize(
+    ("motion", "key"),
+    [
+        ("max_speed = 50", r"\[motion\]\.max_speed"),
+        ("max_acceleration = 1000", r"\[motion\]\.max_acceleration"),
+        ("max_speed = 1e-300", r"\[motion\]\.max_speed"),
+        ("max_acceleration = 1e-300", r"\[motion\]\.max_acceleration"),
+        ("workspace_min = [0.5, -0.9, -0.2]\nworkspace_max = [0.4, 0.9, 1.2]", "workspace_max"),
+        ("workspace_min = [0, 0, 0]\nworkspace_max = [1, 1, 0]", "workspace_max"),
+    ],
+)
+def test_motion_limits_outside_the_bounds_are_refused(tmp_path, motion, key) -> None:
+    """Issue 12, finding 8: ``max_speed = 50``, ``max_acceleration = 1000`` and an
+    inverted box were accepted; the bounds of planner.limits apply to the configuration."""
+    path = tmp_path / "c.toml"
+    path.write_text(f"[motion]\n{motion}\n")
+    with pytest.raises(ConfigError, match=key):
+        load_settings(path, env={})
+
+
+def test_the_configuration_bounds_are_the_limits_bounds(tmp_path) -> None:
+    from planner.limits import MAX_ACCELERATION, MAX_SPEED, MIN_ACCELERATION, MIN_SPEED
+
+    path = tmp_path / "c.toml"
+    for speed, acc in ((MIN_SPEED, MIN_ACCELERATION), (MAX_SPEED, MAX_ACCELERATION)):
+        path.write_text(f"[motion]\nmax_speed = {speed}\nmax_acceleration = {acc}\n")
+        s = load_settings(path, env={})
+        assert (s.motion.max_speed, s.motion.max_acceleration) == (speed, acc)
+    with pytest.raises(ConfigError, match="max_speed"):
+        Settings(data_dir=tmp_path, motion=dataclasses.replace(s.motion, max_speed=MAX_SPEED * 2))

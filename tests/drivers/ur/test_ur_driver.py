@@ -141,7 +141,7 @@ class TestHealthyArm:
     ) -> None:
         start = arm.actual_tcp_pose()
         target = shifted(start, dy=0.3)
-        threading.Timer(1.2, arm.stop).start()  # mid-move even when the machine is loaded
+        threading.Timer(0.6, arm.stop).start()
         with pytest.raises(MotionError, match="stopped on request"):
             arm.move_linear(target, 0.1, 0.5)
         y = arm.actual_tcp_pose()[1]
@@ -150,6 +150,80 @@ class TestHealthyArm:
         assert arm.fault is None
         arm.move_linear(start, 0.1, 0.5)  # a requested stop does not latch
         assert np.allclose(arm.actual_tcp_pose(), start, atol=1e-9)
+
+
+def test_a_stop_at_any_point_of_a_move_is_never_lost(
+    emu: EmulatorProcess, fresh: URArm, stop_at_line
+) -> None:
+    """Issue 12, finding 2: ``move_linear`` cleared its stop flag after its checks, so a
+    stop 0-15 ms after it was entered was lost (26 of 32 trials made the whole move). A
+    stop sent at every line the driver executes before the ``moveL`` goes out, and at
+    lines spread over the motion, the settling and the check of the pose reached: before
+    the send nothing is sent and the arm stays put; during the motion the arm goes no
+    farther than one RTDE tick's travel (plus the ``stopL`` braking and the joints' lag)
+    after the stop reached the controller; after the motion the next move answers it;
+    the move after that runs."""
+    import drivers.ur.arm
+    import drivers.ur.checks
+    import planner.limits
+    from drivers import interfaces
+    from drivers.ur.arm import STOP_DECELERATION
+    from drivers.ur.checks import pose_distance
+    from drivers.ur.link import RTDE_FREQUENCY_HZ
+    from sim_backend.ur_emulator.controller import TRACKING_TAU_S
+
+    arm, speed, acc = fresh, 0.1, 0.5
+    braking_s = speed / STOP_DECELERATION
+    stop_took: list[float] = []
+
+    def stop() -> None:
+        t0 = time.monotonic()
+        arm.stop()
+        stop_took.append(time.monotonic() - t0)
+
+    probe = stop_at_line(
+        [drivers.ur.arm.__file__, drivers.ur.checks.__file__, interfaces.__file__,
+         planner.limits.__file__],
+        stop, arm._stop.pending, at_stop=emu.state,
+    )  # fmt: skip
+    home = arm.actual_tcp_pose()
+
+    def target() -> list[float]:  # 3 cm along y, back and forth around the start
+        now = arm.actual_tcp_pose()
+        return shifted(now, dy=0.03 if now[1] <= home[1] else -0.03)
+
+    n_lines = probe.count(lambda: arm.move_linear(target(), speed, acc))
+    outcomes = {"refused": 0, "stopped": 0, "after": 0}
+    k = 0
+    while k < n_lines:
+        k += 1 if outcomes["stopped"] == 0 else max(1, n_lines // 30)
+        motions, goal = n_motions(emu), target()
+        error, at_stop = probe.run(lambda: arm.move_linear(goal, speed, acc), k)  # noqa: B023
+        end = emu.wait_until_still()
+        if at_stop is None:  # this run had fewer than k lines
+            continue
+        if error is None:  # landed after the motion: the next move answers it, sends nothing
+            outcomes["after"] += 1
+            assert pose_distance(end["actual_tcp_pose"], goal)[0] < 1e-6
+            with pytest.raises(MotionError, match="stopped on request"):
+                arm.move_linear(target(), speed, acc)
+            assert n_motions(emu) == motions + 1
+            continue
+        assert "stopped on request" in str(error), (k, error)
+        assert arm.fault is None
+        if n_motions(emu) == motions:  # before the moveL: nothing sent, nothing moved
+            outcomes["refused"] += 1
+            assert pose_distance(end["actual_tcp_pose"], at_stop["actual_tcp_pose"])[0] < 1e-9
+            continue
+        outcomes["stopped"] += 1
+        latency = max(0.0, stop_took[-1] - braking_s)  # stopL returns once the arm is still
+        bound = speed**2 / (2 * STOP_DECELERATION) + speed * (
+            1 / RTDE_FREQUENCY_HZ + TRACKING_TAU_S + latency
+        )
+        travelled = pose_distance(at_stop["actual_tcp_pose"], end["actual_tcp_pose"])[0]
+        assert travelled <= bound + 1e-4, (k, travelled, bound)
+    assert min(outcomes.values()) > 0, outcomes
+    arm.move_linear(home, speed, acc)  # every stop was answered: the next move runs
 
 
 FAULTS = {
