@@ -21,8 +21,9 @@ Safety contract (every module of this package keeps it):
   ``moveL`` is sent, or during the motion) or else the next move answers it
   and sends no motion (:class:`drivers.interfaces.StopLatch`).
 - One owner per robot: an OS-level lock (``flock``) on a file per host
-  refuses a second ``URArm`` on the same robot, in any process or thread
-  (:mod:`drivers.ur.lock`).
+  refuses a second ``URArm`` on the same robot, in any process or thread; the
+  file is in a directory of the user's own (0700), opened without following
+  links (:mod:`drivers.ur.lock`).
 - A timeout around every blocking call: ``ur_rtde`` calls that wait on the
   controller run in a worker thread with a timeout (the library itself would
   wait up to 300 s on a dead link). Its constructors hold the GIL while they
