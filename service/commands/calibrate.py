@@ -10,7 +10,8 @@ the arm is stopped and what was gathered is kept in the data directory.
 
 Exit status: 0 a result with verdict ``ok``; 2 bad input (devices, plan
 request); 3 a verdict other than ``ok`` (the plan's or the solver's); 4 the
-routine failed or was cancelled.
+routine failed or was cancelled; 130 cancelled by Ctrl-C (SIGINT; the shell's
+convention, 128 + 2): the arm stopped, what was gathered kept and named.
 """
 
 from __future__ import annotations
@@ -43,6 +44,8 @@ from service.routine import RoutineOutcome
 from service.summary import summarise
 
 EXIT_ROUTINE = 4
+EXIT_INTERRUPTED = 130
+"""Ctrl-C (SIGINT) cancelled the routine: 128 + the signal's number, as a shell reports it."""
 BAR_WIDTH = 24
 
 
@@ -88,7 +91,7 @@ def run_local(
         return fail(str(exc))
     except PlanningError as exc:
         return fail(f"cannot plan: {exc}")
-    return report(done, hooks.job_dir, out)
+    return report(done, hooks.job_dir, out, interrupted=hooks.interrupted)
 
 
 class _TerminalHooks(CalibrationHooks):
@@ -100,6 +103,7 @@ class _TerminalHooks(CalibrationHooks):
         self.job_dir: Path | None = None
         self.on_event = progress_bar
         self.cancel = threading.Event()
+        self.interrupted = False  # Ctrl-C set the cancel
 
     def planned(self, the_plan: Plan) -> Path | None:
         print(describe_plan(the_plan), file=self.out)
@@ -112,22 +116,39 @@ class _TerminalHooks(CalibrationHooks):
         return self.job_dir
 
     def run(self, routine: Callable[[], RoutineOutcome]) -> RoutineOutcome:
-        """The routine in a worker thread; Ctrl-C in this one sets the cancel."""
-        box: dict[str, RoutineOutcome] = {}
-        worker = threading.Thread(target=lambda: box.update(outcome=routine()), daemon=True)
-        worker.start()
-        while worker.is_alive():
+        """The routine in a worker thread; Ctrl-C in this one sets the cancel. The worker
+        says it is done through an event it sets last: ``Thread.join`` interrupted by
+        Ctrl-C can report a live thread dead (issue 12, finding 11: ``KeyError: 'outcome'``)."""
+        box: dict[str, Any] = {}
+        done = threading.Event()
+
+        def work() -> None:
             try:
-                worker.join(0.2)
+                box["outcome"] = routine()
+            except BaseException as exc:  # handed to this thread, raised here
+                box["error"] = exc
+            finally:
+                done.set()
+
+        threading.Thread(target=work, daemon=True).start()
+        while not done.is_set():
+            try:
+                done.wait(0.2)
             except KeyboardInterrupt:
                 print("\ncancelling: stopping the arm...", file=sys.stderr)
+                self.interrupted = True
                 self.cancel.set()
         print(file=sys.stderr)
+        if "error" in box:
+            raise box["error"]
         return box["outcome"]
 
 
-def report(done: CalibrationOutcome, job_dir: Path | None, out: TextIO) -> int:
-    """The routine's outcome for the operator, and the exit status."""
+def report(
+    done: CalibrationOutcome, job_dir: Path | None, out: TextIO, interrupted: bool = False
+) -> int:
+    """The routine's outcome for the operator, and the exit status (``interrupted``:
+    Ctrl-C cancelled it)."""
     outcome = done.routine
     if outcome is None:  # the plan's verdict is not ok
         return EXIT_VERDICT
@@ -137,8 +158,11 @@ def report(done: CalibrationOutcome, job_dir: Path | None, out: TextIO) -> int:
     if outcome.state != "succeeded" or outcome.result is None:
         print(f"\nroutine {outcome.state}: {outcome.error}", file=out)
         if outcome.observations:
-            print(f"kept: {job_dir / 'observations.json'} and the frames", file=out)
-        return EXIT_ROUTINE
+            n = len(outcome.observations.get("views", []))
+            print(f"kept: {job_dir / 'observations.json'} and the frames of {n} views", file=out)
+        else:
+            print(f"kept: nothing was gathered ({job_dir} has the plan)", file=out)
+        return EXIT_INTERRUPTED if interrupted and outcome.state == "cancelled" else EXIT_ROUTINE
     print("\n" + summarise(outcome.result), file=out)
     if done.ground_truth is not None:
         print("\nagainst the simulator's ground truth", file=out)

@@ -56,3 +56,43 @@ def test_progress_bar_shows_view_and_stage() -> None:
         {"type": "tracked", "index": 5, "total": 6, "stage": "tracking", "tracks": 90}, stream
     )
     assert stream.getvalue().rstrip().endswith("6/6 tracking  90 tracks")
+
+
+@pytest.mark.usefixtures("ur_watchdog")
+def test_ctrl_c_on_a_ur_stops_the_arm_keeps_the_views_and_exits_130(emulator, tmp_path) -> None:
+    """Issue 12, finding 11: Ctrl-C during ``motioncal calibrate`` on a UR stopped the arm
+    but the CLI then crashed with ``KeyError: 'outcome'`` and exit 1. A real
+    ``motioncal calibrate --robot ur://<emulator>`` gets SIGINT during its second move."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from solver.documents.observations import parse_observations_json
+
+    emulator.reset()
+    job = tmp_path / "job"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "service.cli", "calibrate", "--views", "5", "--camera", "sim",
+         "--robot", f"ur://{emulator.host}?lock_dir={tmp_path}", "--data-dir", str(job)],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while emulator.state()["n_motions"] < 2:  # the first view gathered, moving to the next
+            assert proc.poll() is None and time.monotonic() < deadline, proc.stderr.read()
+            time.sleep(0.02)
+        time.sleep(0.3)
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=60)
+    finally:
+        proc.kill()
+    assert proc.returncode == 130, err
+    assert "Traceback" not in err and "KeyError" not in err
+    assert "routine cancelled" in out and "kept:" in out
+    state = emulator.wait_until_still()
+    assert state["n_motions"] == 2  # no motion after the Ctrl-C
+    names = [c["name"] for c in emulator.commands()]
+    assert "stopl" in names[names.index("movel") :]  # the second move was stopped
+    saved = parse_observations_json((job / "observations.json").read_text())
+    assert len(saved.views) == 1 and (job / "frames" / "view_000.png").exists()
