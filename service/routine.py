@@ -7,10 +7,11 @@ through ``service.registry``) through a :class:`~planner.Plan`:
 - before anything moves, the plan's verdict and every pose's reachability are
   checked; a dry run stops there;
 - each view: ``move_linear`` with the speed and acceleration caps, settle, read
-  the TCP pose the arm actually reached, grab, write the frame(s) to
-  ``job_dir/frames/view_NNN.png`` (``view_NNN_right.png`` for a stereo pair) and
-  ``job_dir/observations.json`` (poses so far, no points yet), so that a crash
-  loses nothing and memory does not grow with the views;
+  the TCP pose the arm actually reached, grab, write
+  ``job_dir/observations.json`` (poses so far, no points yet) and then the
+  frame(s) to ``job_dir/frames/view_NNN.png`` (``view_NNN_right.png`` for a
+  stereo pair), each file atomically, so that a crash loses nothing, a frame is
+  never on disk without its pose, and memory does not grow with the views;
 - then the frames are read back one at a time and tracked
   (:func:`tracking.track_views`, which returns the solver's
   :class:`~solver.documents.observations.Observations`), the observations rewritten with
@@ -141,8 +142,13 @@ def _read_image(path: Path) -> np.ndarray:
 
 
 def _write_image(path: Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
-        raise OSError(f"{path}: cannot write the frame")
+    """Write a PNG atomically (a kill never leaves half a frame under its name)."""
+    ok, png = cv2.imencode(".png", image)
+    if not ok:
+        raise OSError(f"{path}: cannot encode the frame")
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_bytes(png.tobytes())
+    os.replace(tmp, path)
 
 
 def _write_json(path: Path, doc: dict[str, Any]) -> None:
@@ -299,19 +305,23 @@ class _Run:
         self.emit("pose_reached", pose=actual, commanded=pose)
         self.state["stage"] = "grabbing"
         frame = camera.grab()
-        _write_image(self.job_dir / frame_path(i), frame.image)
-        self.meta["frames"].append(frame_path(i))
+        images = {frame_path(i): frame.image}
         fields: dict[str, Any] = {"frame": frame_path(i), "timestamp": frame.timestamp}
         if camera.stereo:
             if frame.image_right is None:
                 raise RuntimeError(f"view {i}: the stereo camera returned no right image")
-            _write_image(self.job_dir / frame_path(i, right=True), frame.image_right)
+            images[frame_path(i, right=True)] = frame.image_right
             self.meta["frames_right"].append(frame_path(i, right=True))
             fields["frame_right"] = frame_path(i, right=True)
         del frame
+        self.meta["frames"].append(frame_path(i))
         self.reached.append(actual)
         size = tuple(camera.image_size)
+        # the pose on disk before the frame: a kill at any moment leaves no frame without it
         self.write_observations(_gathered(self.reached, camera.stereo, size, dict(self.meta)))
+        for name, image in images.items():
+            _write_image(self.job_dir / name, image)
+        del images
         self.emit("frame_grabbed", **fields)
 
     def track(self, tracking: TrackingOptions | None) -> Observations:
