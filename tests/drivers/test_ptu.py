@@ -359,3 +359,57 @@ def test_hardware_small_move_and_back():
         unit.move_to(*start)
     finally:
         unit.close()
+
+
+def test_a_stop_at_any_point_of_a_move_is_never_lost(emulator, stop_at_line):
+    """Issue 12, finding 2 on the pan-tilt arm: ``move_to`` cleared its stop flag after
+    its checks. A stop sent at every line ``PanTiltArm.move_linear`` executes before the
+    head moves, and at lines spread over the move: before the ``PP``/``TP`` move commands
+    nothing moves; after them the head is halted (``H``) with at most one tick of
+    position polling after the stop; after the move the next one answers it."""
+    import re
+
+    import drivers.ptu
+    import planner.limits
+    from drivers import interfaces
+
+    geometry = head_geometry()
+    unit = _open(emulator, query="&speed=20", geometry=geometry)
+    arm = PanTiltArm(unit, MotionLimits())
+    poses = [matrix_to_pose(forward(geometry, np.deg2rad(a), 0.0)) for a in (0.0, 4.0)]
+    probe = stop_at_line(
+        [drivers.ptu.__file__, interfaces.__file__, planner.limits.__file__],
+        arm.stop, unit._stop.pending, at_stop=lambda: len(emulator.received),
+    )  # fmt: skip
+    move = re.compile(r"[PT]P-?\d+")
+    try:
+        arm.move_linear(poses[0], 0.05, 0.2)
+        n_lines = probe.count(lambda: arm.move_linear(poses[1], 0.05, 0.2))
+        outcomes = {"refused": 0, "stopped": 0, "after": 0}
+        k = 0
+        while k < n_lines:
+            k += 1 if outcomes["stopped"] == 0 else max(1, n_lines // 25)
+            arm.move_linear(poses[0], 0.05, 0.2)  # from one end (at once if it is there)
+            sent = len(emulator.received)
+            error, at_stop = probe.run(lambda: arm.move_linear(poses[1], 0.05, 0.2), k)
+            if at_stop is None:
+                continue
+            after_stop = emulator.received[at_stop:]
+            if error is None:  # after the motion: the next move answers it, sends nothing
+                outcomes["after"] += 1
+                before = len(emulator.received)
+                with pytest.raises(PtuError, match="stopped on request"):
+                    arm.move_linear(poses[0], 0.05, 0.2)
+                assert not any(move.fullmatch(c) for c in emulator.received[before:])
+                continue
+            assert isinstance(error, PtuError) and "stopped on request" in str(error), k
+            if not any(move.fullmatch(c) for c in emulator.received[sent:]):
+                outcomes["refused"] += 1  # nothing moved the head
+                continue
+            outcomes["stopped"] += 1
+            assert "H" in after_stop  # halted
+            polls = after_stop[: after_stop.index("H")]
+            assert sum(c in ("PP", "TP") for c in polls) <= 2, (k, polls)  # one tick at most
+        assert min(outcomes.values()) > 0, outcomes
+    finally:
+        arm.close()
