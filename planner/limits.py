@@ -6,38 +6,70 @@ plans within them. :class:`MotionLimits` are a plan request's limits
 written there once) with the workspace test; :class:`PanTiltLimits` bound a
 pan-tilt head's angles and speeds.
 
+Bounds no limits can leave, whoever states them (a plan request, the
+configuration's ``[motion]``, an HTTP request's speed): a tool speed in
+[:data:`MIN_SPEED`, :data:`MAX_SPEED`] m/s, an acceleration in
+[:data:`MIN_ACCELERATION`, :data:`MAX_ACCELERATION`] m/s^2, and a workspace box
+with ``workspace_min < workspace_max`` on every axis. They are checked in one
+place, :meth:`MotionLimits.checked` (the plan request's schema), and a move's
+own speed and acceleration by :meth:`MotionLimits.motion_problem` (between the
+floors and these limits' caps).
+
 Units: metres and m/s, m/s^2 for an arm's TCP (base frame); radians and rad/s
 for a head.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
 
-from solver.documents.plan_request import PlanLimits
+from solver.documents.plan_request import (
+    MAX_ACCELERATION,
+    MAX_SPEED,
+    MIN_ACCELERATION,
+    MIN_SPEED,
+    PlanLimits,
+    validate_limits,
+)
 
-# Bounds no request may leave (issue 12, finding 8). Defined here by the HTTP half of
-# the issue; the configuration's own bounds are to use the same constants.
-SPEED_FLOOR_M_S = 1e-3
-"""Slowest tool speed a request may ask for: 1 mm/s takes 80 s over a routine's usual
-80 mm step, about the longest any step may last; below it a job only looks stuck
-(``{"speed": 1e-300}`` sat in ``moving`` until cancelled)."""
-SPEED_CEILING_M_S = 1.0
-"""Fastest tool speed any request or configuration may set: UR's default safety limit
-for the tool is 1.5 m/s; a calibration has no use for more than 1 m/s."""
-ACCELERATION_FLOOR_M_S2 = 1e-2
-"""Smallest tool acceleration: 1 cm/s^2 reaches the speed floor in 0.1 s, and 0.1 m/s
-(the default cap) in 10 s; below it a move is all ramp."""
-ACCELERATION_CEILING_M_S2 = 5.0
-"""Largest tool acceleration: well under UR's own 15 m/s^2 tool limit, ten times the
-default cap."""
+__all__ = [
+    "MAX_ACCELERATION",
+    "MAX_SPEED",
+    "MIN_ACCELERATION",
+    "MIN_SPEED",
+    "MotionLimits",
+    "PanTiltLimits",
+]
 
 
 @dataclass(frozen=True)
 class MotionLimits(PlanLimits):
     """Caps applied to every motion, checked before it is sent."""
+
+    def checked(self, where: str = "") -> MotionLimits:
+        """These limits, refused with a :class:`~solver.documents.plan_request.PlanError`
+        naming the field (after ``where``) when one is outside the bounds of the module
+        docstring or the box is not a box."""
+        return MotionLimits.of(validate_limits(self, where))
+
+    def motion_problem(self, speed: float, acceleration: float) -> str | None:
+        """Why a linear move at ``speed`` (m/s) and ``acceleration`` (m/s^2) may not be
+        sent: one outside [:data:`MIN_SPEED`, ``max_speed``] or [:data:`MIN_ACCELERATION`,
+        ``max_acceleration``]; None when both are inside."""
+        for name, value, low, high, unit in (
+            ("speed", speed, MIN_SPEED, self.max_speed, "m/s"),
+            ("acceleration", acceleration, MIN_ACCELERATION, self.max_acceleration, "m/s^2"),
+        ):
+            if not math.isfinite(value):
+                return f"{name} {value} {unit} is not a finite number"
+            if value < low:
+                return f"{name} {value} {unit} is below the floor ({low} {unit})"
+            if value > high:
+                return f"{name} {value} {unit} is above the caps (max_{name} {high} {unit})"
+        return None
 
     @classmethod
     def of(cls, limits: PlanLimits) -> MotionLimits:

@@ -20,10 +20,10 @@ from typing import Annotated, Any, Literal
 from pydantic import BaseModel, ConfigDict, Field
 
 from planner.limits import (
-    ACCELERATION_CEILING_M_S2,
-    ACCELERATION_FLOOR_M_S2,
-    SPEED_CEILING_M_S,
-    SPEED_FLOOR_M_S,
+    MAX_ACCELERATION,
+    MAX_SPEED,
+    MIN_ACCELERATION,
+    MIN_SPEED,
 )
 from service.store import JOB_STATES, JobRecord
 from solver.documents.plan_request import PlanOptions, Pose
@@ -95,14 +95,14 @@ class CalibrationRequest(Strict):
     dry_run: bool = False
     speed: float | None = Field(
         None,
-        ge=SPEED_FLOOR_M_S,
-        le=SPEED_CEILING_M_S,
+        ge=MIN_SPEED,
+        le=MAX_SPEED,
         description="m/s; at most the configured cap",
     )
     acceleration: float | None = Field(
         None,
-        ge=ACCELERATION_FLOOR_M_S2,
-        le=ACCELERATION_CEILING_M_S2,
+        ge=MIN_ACCELERATION,
+        le=MAX_ACCELERATION,
         description="m/s^2; at most the configured cap",
     )
     start_pose: Pose | None = Field(None, description="default: where the arm is")

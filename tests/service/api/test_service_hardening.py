@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
-from planner.limits import SPEED_CEILING_M_S, SPEED_FLOOR_M_S
+from planner.limits import MAX_SPEED, MIN_SPEED
 from service import registry
 from service.app import create_app
 from service.cli import main
@@ -165,7 +165,7 @@ def test_speed_and_acceleration_have_a_floor_and_a_ceiling(client, body, field) 
 
 
 def test_speeds_within_the_bounds_are_accepted(tmp_path) -> None:
-    assert SPEED_FLOOR_M_S < 0.05 < SPEED_CEILING_M_S
+    assert MIN_SPEED < 0.05 < MAX_SPEED
     with service(tmp_path) as c:
         r = c.post("/v1/calibrations", json={"speed": 0.05, "dry_run": True}, headers=AUTH)
         assert r.status_code == 202, r.text
