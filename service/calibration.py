@@ -20,6 +20,14 @@ and the service's job manager (:class:`service.jobs.JobManager`) both run
 6. the devices are closed, whatever happened (and the arm stopped when an error
    escapes).
 
+The job directory keeps what a later command needs: ``job.json`` (the devices,
+the method and the motion caps, :func:`job_record`), ``plan.json``,
+``observations.json`` (with ``meta["devices"]``: the camera's name and socket,
+the arm's TCP offset, what the exports record) and the frames.
+:func:`resume` goes on with an interrupted job from the view where it stopped.
+A device that does not answer is a :class:`~service.registry.DeviceError`, also
+when it stops answering before the routine starts.
+
 The CLI and the HTTP path only translate their inputs into a
 :class:`CalibrationSpec`; neither applies defaults of its own. Poses are
 ``T_base_tcp`` in UR's ``[x, y, z, rx, ry, rz]``. The routine's contract is in
@@ -30,6 +38,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import json
 import threading
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -42,9 +51,22 @@ from drivers.interfaces import Arm, Camera
 from planner import Plan, PlanError, PlanRequest, check, plan
 from planner.limits import MotionLimits
 from service.config import Device
-from service.registry import open_arm, open_camera
-from service.routine import EventSink, RoutineOutcome, run_routine
+from service.registry import DEVICE_FAILURES, DeviceError, open_arm, open_camera
+from service.routine import (
+    EventSink,
+    RoutineOutcome,
+    read_job_observations,
+    read_job_plan,
+    run_routine,
+)
+from solver.documents.observations import ObservationError, Observations
 from solver.documents.plan_request import PLAN_METHODS
+from solver.poses import matrix_to_pose
+
+JOB_FILE = "job.json"
+"""The job's record in its directory (:func:`job_record`), what :func:`resume` reads."""
+
+JOB_FORMAT = "motioncal.job/1"
 
 REQUEST_ARGS = ("n_views", "scene_distance", "scene_radius", "noise_px", "seed")
 """Plan request fields the operator may set that :func:`plan_request_for` takes as
@@ -164,6 +186,11 @@ def plan_for(spec: CalibrationSpec, arm: Arm, camera: Camera) -> Plan:
     """Plan the views, or check the operator's poses; :class:`PlanningError` if refused."""
     try:
         request = plan_request(spec, arm, camera)
+    except DEVICE_FAILURES as exc:  # the arm's pose could not be read
+        raise DeviceError("arm", spec.robot.url, str(exc)) from exc
+    except (PlanError, KeyError, ValueError) as exc:
+        raise PlanningError(str(exc)) from exc
+    try:
         if spec.poses is not None:
             return check([list(p) for p in spec.poses], request)
         return plan(request)
@@ -185,13 +212,22 @@ def motion_caps(spec: CalibrationSpec, arm: Arm) -> tuple[float, float]:
 def calibrate(spec: CalibrationSpec, hooks: CalibrationHooks) -> CalibrationOutcome:
     """Open the devices, plan, let ``hooks`` see the plan, run the routine, close the
     devices (the module docstring's steps). Raises what opening the devices raises
-    (:class:`~service.registry.DeviceUrlError` for a bad URL) and
+    (:class:`~service.registry.DeviceUrlError` for a bad URL,
+    :class:`~service.registry.DeviceError` for a device that does not answer) and
     :class:`PlanningError`; the routine's own failures are in its outcome."""
+    return _with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks))
+
+
+def _with_devices(
+    spec: CalibrationSpec, body: Callable[[Arm, Camera], CalibrationOutcome]
+) -> CalibrationOutcome:
+    """``body(arm, camera)`` with the spec's devices open; the arm stopped when an error
+    escapes, both closed whatever happened."""
     arm = open_arm(spec.robot.url, spec.limits)
     camera: Camera | None = None
     try:
         camera = open_camera(spec.camera.url, arm)
-        return _plan_and_run(spec, arm, camera, hooks)
+        return body(arm, camera)
     except Exception:
         with contextlib.suppress(Exception):
             arm.stop()
@@ -204,21 +240,112 @@ def calibrate(spec: CalibrationSpec, hooks: CalibrationHooks) -> CalibrationOutc
 
 
 def _plan_and_run(
-    spec: CalibrationSpec, arm: Arm, camera: Camera, hooks: CalibrationHooks
+    spec: CalibrationSpec,
+    arm: Arm,
+    camera: Camera,
+    hooks: CalibrationHooks,
+    resumed: tuple[Plan, Observations] | None = None,
 ) -> CalibrationOutcome:
-    the_plan = plan_for(spec, arm, camera)
+    the_plan = plan_for(spec, arm, camera) if resumed is None else resumed[0]
     outcome = CalibrationOutcome(the_plan, ground_truth=getattr(camera, "ground_truth", None))
     job_dir = hooks.planned(the_plan)
     if job_dir is None:
         return outcome
     speed, acceleration = motion_caps(spec, arm)
+    Path(job_dir).mkdir(parents=True, exist_ok=True)
+    record = job_record(spec, speed, acceleration)
+    (Path(job_dir) / JOB_FILE).write_text(json.dumps(record, indent=1), encoding="utf-8")
 
     def routine() -> RoutineOutcome:
         return run_routine(
             arm, camera, the_plan, job_dir, method=spec.method, speed=speed,
             acceleration=acceleration, dry_run=spec.dry_run, on_event=hooks.on_event,
-            cancel=hooks.cancel,
+            cancel=hooks.cancel, gathered=None if resumed is None else resumed[1],
+            meta={"devices": device_record(spec, arm, camera)},
         )  # fmt: skip
 
     outcome.routine = hooks.run(routine)
     return outcome
+
+
+# --------------------------------------------------------------------------- the job's record
+
+
+def job_record(spec: CalibrationSpec, speed: float, acceleration: float) -> dict[str, Any]:
+    """What :func:`resume` needs to go on with a job: the devices (names, URLs, the
+    robot's model), the solver's method and the motion caps in force (m/s, m/s^2)."""
+    return {
+        "format": JOB_FORMAT,
+        "robot": dataclasses.asdict(spec.robot),
+        "camera": dataclasses.asdict(spec.camera),
+        "method": spec.method,
+        "speed_m_s": speed,
+        "acceleration_m_s2": acceleration,
+    }
+
+
+def device_record(spec: CalibrationSpec, arm: Arm, camera: Camera) -> dict[str, Any]:
+    """The devices as the observations' ``meta["devices"]`` records them, for the
+    exports: the camera's name (the configured device's, else its URL) and, for an
+    OAK, the socket of its mono stream; the arm's TCP offset in force
+    (``T_flange_tcp`` as a UR pose, m and rad) when the driver reads it."""
+    camera_doc: dict[str, Any] = {"name": spec.camera.name, "url": spec.camera.url}
+    socket = _camera_socket(camera)
+    if socket is not None:
+        camera_doc["socket"] = socket
+    arm_doc: dict[str, Any] = {"name": spec.robot.name, "url": spec.robot.url}
+    T_flange_tcp = getattr(arm, "T_flange_tcp", None)
+    if T_flange_tcp is not None:
+        arm_doc["tcp_offset"] = [float(v) for v in matrix_to_pose(np.asarray(T_flange_tcp))]
+    return {"camera": camera_doc, "robot": arm_doc}
+
+
+def _camera_socket(camera: Camera) -> str | None:
+    """The socket of a mono OAK's stream, from its factory calibration (``CAM_A``...)."""
+    describe = getattr(camera, "metadata", None)
+    if camera.stereo or not callable(describe):
+        return None
+    with contextlib.suppress(Exception):
+        meta = describe()
+        streams = (meta.get("factory_calibration") or {}).get("streams") or {}
+        stream = streams.get("rgb") if meta.get("mode") == "rgb" else None
+        if isinstance(stream, dict) and isinstance(stream.get("socket"), str):
+            return stream["socket"]
+    return None
+
+
+def read_job(job_dir: Path) -> tuple[CalibrationSpec, Plan, Observations]:
+    """An interrupted job's spec, plan and gathered views (those whose frames are saved);
+    :class:`~solver.documents.observations.ObservationError` names the file at fault."""
+    job_dir = Path(job_dir)
+    path = job_dir / JOB_FILE
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        spec = CalibrationSpec(
+            robot=Device(**doc["robot"]),
+            camera=Device(**doc["camera"]),
+            method=str(doc["method"]),
+            speed=float(doc["speed_m_s"]),
+            acceleration=float(doc["acceleration_m_s2"]),
+        )
+    except OSError as exc:
+        raise ObservationError(f"{path}: cannot read: {exc.strerror}") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ObservationError(f"{path}: not a {JOB_FORMAT} record: {exc}") from None
+    the_plan = read_job_plan(job_dir)
+    gathered = read_job_observations(job_dir)
+    frames = gathered.meta.get("frames") or []
+    saved = [f for f in frames if (job_dir / f).is_file()]
+    views = gathered.views[: len(saved)]
+    if not views:
+        raise ObservationError(f"{job_dir}: no view was gathered; start a new calibration")
+    return spec, the_plan, dataclasses.replace(gathered, views=views)
+
+
+def resume(job_dir: Path, hooks: CalibrationHooks) -> CalibrationOutcome:
+    """Go on with the interrupted job in ``job_dir`` from the view where it stopped: the
+    same devices, plan, method and motion caps (``job.json``); the views gathered
+    are kept, the next ones gathered, then every view tracked and solved."""
+    spec, the_plan, gathered = read_job(job_dir)
+    resumed = (the_plan, gathered)
+    return _with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks, resumed))

@@ -11,7 +11,10 @@ those knows the other's openers.
 A driver adds its scheme with one line in :data:`ARM_SCHEMES` or
 :data:`CAMERA_SCHEMES`; each opener reads its own URL options and raises
 ``ValueError`` naming the URL, which :func:`open_arm` / :func:`open_camera`
-report as a :class:`DeviceUrlError`. The OAK (depthai) and pan-tilt (pyserial)
+report as a :class:`DeviceUrlError`. A device that is named right but does not
+answer (nothing at the address, no camera plugged in, the driver's library
+missing) is a :class:`DeviceError`: one line naming the device and what to
+check (:data:`CHECKS`), never a traceback. The OAK (depthai) and pan-tilt (pyserial)
 drivers are imported inside their openers, so that opening the simulator never
 needs depthai or a serial port.
 
@@ -31,6 +34,7 @@ from typing import Any
 
 from drivers.interfaces import Arm, Camera
 from drivers.ur import open_ur_arm
+from drivers.ur.link import CallTimeoutError
 from drivers.url_options import parse_device_url
 from drivers.uvc import open_uvc
 from planner.limits import MotionLimits
@@ -40,6 +44,48 @@ from sim_backend.camera import open_sim_camera
 
 class DeviceUrlError(ValueError):
     """A device URL no driver serves, or with options its driver refuses."""
+
+
+class DeviceError(RuntimeError):
+    """A device that could not be opened or read: ``kind`` (``arm``/``camera``), its
+    ``url``, the driver's ``reason`` and what the operator should ``check``; ``str()``
+    is one line naming all four."""
+
+    def __init__(self, kind: str, url: str, reason: str, check: str | None = None) -> None:
+        self.kind, self.url = kind, url
+        self.reason = " ".join(str(reason).split())  # one line, whatever the driver wrote
+        self.check = check if check is not None else check_for(url)
+        text = f"{kind} {url}: {self.reason}"
+        super().__init__(f"{text}; check: {self.check}" if self.check else text)
+
+
+CHECKS: dict[str, str] = {
+    "ur": "the controller is on and in remote control, HOST is its address (ping HOST), "
+    "and RTDE (port 30004) and the dashboard (29999) are reachable from here",
+    "oak": "the OAK is plugged in and powered (lsusb lists 03e7:), depthai is installed, "
+    "and a container maps /dev/bus/usb",
+    "uvc": "the camera's index or path (v4l2-ctl --list-devices), and that no other "
+    "program holds it",
+    "ptu": "the serial port and baud rate (ls /dev/ttyUSB*), and that the unit is powered",
+}
+"""What to check when a device of each URL scheme does not answer."""
+
+DEVICE_FAILURES: tuple[type[BaseException], ...] = (
+    RuntimeError,  # MotionError, OakError, UvcError, the drivers' own failures
+    OSError,  # sockets, serial ports, device files (ConnectionError, TimeoutError)
+    ImportError,  # depthai or pyserial not installed
+    CallTimeoutError,  # a ur_rtde call that never returned
+)
+"""What a driver raises when its device does not answer (rather than a bad URL)."""
+
+
+def check_for(url: str) -> str:
+    """What to check for the device at ``url`` (empty when nothing is known)."""
+    try:
+        scheme = parse_device_url(url)[0]
+    except ValueError:
+        return ""
+    return CHECKS.get(scheme, "")
 
 
 ArmOpener = Callable[[str, MotionLimits | None], Arm]
@@ -85,23 +131,26 @@ def _opener(kind: str, schemes: dict[str, Callable[..., Any]], url: str) -> Call
     return opener
 
 
-def _open(opener: Callable[..., Any], url: str, extra: Any) -> Any:
-    """``opener(url, extra)``; a driver's ``ValueError`` (a bad option) as a URL error."""
+def _open(kind: str, opener: Callable[..., Any], url: str, extra: Any) -> Any:
+    """``opener(url, extra)``; a driver's ``ValueError`` (a bad option) as a URL error,
+    a device that does not answer as a :class:`DeviceError`."""
     try:
         return opener(url, extra)
     except DeviceUrlError:
         raise
     except ValueError as exc:
         raise DeviceUrlError(str(exc)) from None
+    except DEVICE_FAILURES as exc:
+        raise DeviceError(kind, url, str(exc) or type(exc).__name__) from exc
 
 
 def open_arm(url: str, limits: MotionLimits | None = None) -> Arm:
     """The arm at ``url`` (``sim``, ``sim:ur5e``, ``ur://HOST``, ...), its motions capped
     by ``limits`` (default: the driver's)."""
-    return _open(_opener("arm", ARM_SCHEMES, url), url, limits)
+    return _open("arm", _opener("arm", ARM_SCHEMES, url), url, limits)
 
 
 def open_camera(url: str, arm: Arm | None = None) -> Camera:
     """The camera at ``url`` (``sim``, ``sim:stereo``, ``oak://[MXID]``, ``uvc://INDEX``,
     ...); ``arm`` is the arm it is mounted on (a simulated camera renders from it)."""
-    return _open(_opener("camera", CAMERA_SCHEMES, url), url, arm)
+    return _open("camera", _opener("camera", CAMERA_SCHEMES, url), url, arm)

@@ -9,14 +9,26 @@ through ``service.registry``) through a :class:`~planner.Plan`:
 - each view: ``move_linear`` with the speed and acceleration caps, settle, read
   the TCP pose the arm actually reached, grab, write the frame(s) to
   ``job_dir/frames/view_NNN.png`` (``view_NNN_right.png`` for a stereo pair) and
-  ``job_dir/observations.json`` (poses so far, no points yet), so that a crash
-  loses nothing and memory does not grow with the views;
-- then the frames are read back one at a time and tracked
+  ``job_dir/observations.json`` (every pose so far), so that a crash loses
+  nothing and memory does not grow with the views;
+- after every view the saved frames so far are tracked again in the
+  background (:class:`_Tracking`, one tracking at a time, overlapping the next
+  move): ``observations.json`` carries the points of the views tracked so far,
+  so an interrupted run keeps usable observations; on cancel or failure the
+  routine finishes tracking what was gathered after the arm has stopped;
+- then the frames of every view are read back one at a time and tracked
   (:func:`tracking.track_views`, which returns the solver's
-  :class:`~solver.documents.observations.Observations`), the observations rewritten with
-  the points, and that same value solved through :func:`solver.methods.solve`
-  (nothing is parsed back); ``result.json``. Each write serialises the value
-  once (:func:`solver.documents.observations.observations_to_document`).
+  :class:`~solver.documents.observations.Observations`; the same call on the same
+  frames as the last background one, so its value is reused when it covered every
+  view), the observations rewritten with the points, and that same value solved
+  through :func:`solver.methods.solve` (nothing is parsed back); ``result.json``.
+  Each write serialises the value once
+  (:func:`solver.documents.observations.observations_to_document`).
+
+A run can be resumed (``gathered``: the observations of the views already
+gathered, as ``observations.json`` kept them, with their frames in
+``job_dir/frames``): the routine goes on from the next view of the plan.
+:func:`track_job` tracks the saved frames of a job directory again.
 
 Progress is reported through ``on_event`` as JSON-ready dicts (``type`` among
 ``plan``, ``progress``, ``pose_reached``, ``frame_grabbed``, ``tracked``,
@@ -32,6 +44,7 @@ UR's ``[x, y, z, rx, ry, rz]``.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import threading
@@ -51,10 +64,11 @@ from solver.documents.observations import (
     Observations,
     View,
     observations_to_document,
+    parse_observations_json,
 )
 from solver.documents.result import to_jsonable
 from solver.methods import solve
-from tracking import TrackingError, TrackingOptions, track_views
+from tracking import TrackingError, TrackingOptions, TrackingReport, track_views
 
 STATES = ("succeeded", "failed", "cancelled", "dry_run")
 
@@ -201,13 +215,21 @@ def run_routine(
     cancel: threading.Event | None = None,
     settle_s: float | None = None,
     tracking: TrackingOptions | None = None,
+    gathered: Observations | None = None,
+    meta: dict[str, Any] | None = None,
 ) -> RoutineOutcome:
     """Run ``plan`` on the devices; everything goes to ``job_dir`` (see the module
     docstring). ``settle_s`` overrides the wait after each move (default: the
     arm's own ``settle()`` when it has one, else :data:`DEFAULT_SETTLE_S`);
     ``tracking`` overrides the tracker's options (default: the plan's scene
-    region, :func:`scene_roi`)."""
+    region, :func:`scene_roi`). ``gathered``: the views of an interrupted run of
+    the same plan, the routine goes on from the next one; ``meta``: recorded in
+    the observations' ``meta`` (the devices)."""
     run = _Run(arm, camera, plan, Path(job_dir), on_event, cancel)
+    run.resume(gathered, meta)
+    run.tracking.options = tracking or TrackingOptions(
+        roi=scene_roi(plan, tuple(camera.image_size))
+    )
     (run.job_dir / "frames").mkdir(parents=True, exist_ok=True)
     _write_json(run.job_dir / "plan.json", plan.to_document())
     run.emit("plan", plan=plan.to_document())
@@ -223,18 +245,21 @@ def run_routine(
 
     watcher = _CancelWatcher(arm, cancel)
     try:
-        for i, pose in enumerate(run.poses):
-            run.gather(i, pose, speed, acceleration, settle_s)
+        for i in range(len(run.reached), run.total):
+            run.gather(i, run.poses[i], speed, acceleration, settle_s)
+            run.tracking.request(len(run.reached))
         watcher.close()
-        observations = run.track(tracking)
+        observations = run.track()
         run.solve(observations, method)
         outcome.state = "succeeded"
         return outcome
     except CancelledError:
         arm.stop()
+        run.tracking.finish()
         return run.cancelled()
     except Exception as exc:  # any failure: stop the arm, keep what was gathered
         arm.stop()
+        run.tracking.finish()
         if cancel is not None and cancel.is_set():
             return run.cancelled()
         outcome.error = _describe(exc, run.state, run.total)
@@ -270,6 +295,21 @@ class _Run:
         self.meta: dict[str, Any] = {"source": "service.routine", "frames": []}
         if camera.stereo:
             self.meta["frames_right"] = []
+        self.tracking = _Tracking(self)
+        self._write_lock = threading.Lock()
+
+    def resume(self, gathered: Observations | None, meta: dict[str, Any] | None) -> None:
+        """Start from the views an interrupted run gathered (their frames are on disk)."""
+        if meta:
+            self.meta.update(meta)
+        if gathered is None:
+            return
+        if len(gathered.views) > self.total:
+            raise ValueError(f"{len(gathered.views)} views gathered but the plan has {self.total}")
+        self.reached = [[float(v) for v in view.tcp_pose or ()] for view in gathered.views]
+        for key in ("frames", "frames_right"):
+            if key in self.meta:
+                self.meta[key] = list(gathered.meta.get(key) or [])[: len(self.reached)]
 
     def emit(self, kind: str, **fields: Any) -> None:
         if self.on_event is not None:
@@ -279,9 +319,19 @@ class _Run:
             self.on_event(to_jsonable(event))
 
     def write_observations(self, observations: Observations) -> None:
-        """The one serialisation of the observations: kept in the outcome, written to disk."""
-        self.outcome.observations = observations_to_document(observations)
-        _write_json(self.job_dir / "observations.json", self.outcome.observations)
+        """The one serialisation of the observations: kept in the outcome, written to disk;
+        the views tracked so far carry their points (:meth:`_Tracking.merged`)."""
+        with self._write_lock:
+            doc = observations_to_document(self.tracking.merged(observations))
+            self.outcome.observations = doc
+            _write_json(self.job_dir / "observations.json", doc)
+
+    def gathered_so_far(self) -> Observations:
+        """The observations of every view gathered so far (poses, no points)."""
+        size = tuple(self.camera.image_size)
+        reached = list(self.reached)
+        meta = _meta_of(self.meta, len(reached))
+        return _gathered(reached, self.camera.stereo, size, meta)  # type: ignore[arg-type]
 
     def gather(
         self, i: int, pose: list[float], speed: float, acceleration: float, settle_s: float | None
@@ -314,14 +364,12 @@ class _Run:
         self.write_observations(_gathered(self.reached, camera.stereo, size, dict(self.meta)))
         self.emit("frame_grabbed", **fields)
 
-    def track(self, tracking: TrackingOptions | None) -> Observations:
-        """The saved frames tracked (read back one at a time); the observations rewritten."""
-        camera = self.camera
+    def track(self) -> Observations:
+        """Every view's saved frames tracked (read back one at a time, or the background
+        tracking's value when it covered every view); the observations rewritten."""
         self.state.update(index=self.total - 1, stage="tracking")
         self.emit("progress")
-        options = tracking or TrackingOptions(roi=scene_roi(self.plan, tuple(camera.image_size)))
-        frames = SavedFrames(self.job_dir, self.total, camera.stereo)
-        observations, report = track_views(frames, self.reached, options, meta=dict(self.meta))
+        observations, report = self.tracking.all_views()
         self.write_observations(observations)
         self.emit(
             "tracked",
@@ -348,6 +396,145 @@ class _Run:
         )
         self.emit("cancelled", error=self.outcome.error)
         return self.outcome
+
+
+class _Tracking:
+    """The saved frames tracked again after every view, in a background thread, one
+    tracking at a time (a request made while one runs is served when it ends, with
+    every view gathered by then). ``latest`` is the newest value, of its first views."""
+
+    def __init__(self, run: _Run) -> None:
+        self.run = run
+        self.options = TrackingOptions()
+        self.latest: tuple[Observations, TrackingReport] | None = None
+        self._wanted = 0
+        self._thread: threading.Thread | None = None
+        self._lock = threading.Lock()
+
+    def _track(self, count: int) -> tuple[Observations, TrackingReport]:
+        run = self.run
+        frames = SavedFrames(run.job_dir, count, run.camera.stereo)
+        meta = _meta_of(run.meta, count)
+        return track_views(frames, run.reached[:count], self.options, meta=meta)
+
+    def request(self, count: int) -> None:
+        """Track the first ``count`` views (in the background)."""
+        with self._lock:
+            self._wanted = max(self._wanted, count)
+            if self._thread is None or not self._thread.is_alive():
+                self._thread = threading.Thread(target=self._serve, daemon=True)
+                self._thread.start()
+
+    def _serve(self) -> None:
+        while True:
+            with self._lock:
+                done = 0 if self.latest is None else len(self.latest[0].views)
+                count = self._wanted
+                if count <= done:
+                    return
+            try:
+                tracked = self._track(count)
+            except Exception:  # e.g. no corners yet: the final tracking reports it
+                with self._lock:
+                    if self._wanted <= count:
+                        return
+                continue
+            with self._lock:
+                self.latest = tracked
+            self.run.write_observations(self.run.gathered_so_far())
+
+    def wait(self) -> None:
+        thread = self._thread
+        if thread is not None:
+            thread.join()
+
+    def all_views(self) -> tuple[Observations, TrackingReport]:
+        """Every view tracked: the background value when it covers them all."""
+        self.wait()
+        count = len(self.run.reached)
+        if self.latest is None or len(self.latest[0].views) != count:
+            tracked = self._track(count)
+            with self._lock:
+                self.latest = tracked
+        return self.latest
+
+    def finish(self) -> None:
+        """After a cancel or a failure (the arm stopped): track what was gathered, so
+        the kept observations carry points; a tracking failure leaves them as they are."""
+        if not self.run.reached:
+            return
+        try:
+            self.all_views()
+        except Exception:  # the routine's own error is the one to report
+            return
+        self.run.write_observations(self.run.gathered_so_far())
+
+    def merged(self, gathered: Observations) -> Observations:
+        """``gathered`` with the points of the views tracked so far (the others: poses)."""
+        if self.latest is None:
+            return gathered
+        tracked = self.latest[0]
+        k = len(tracked.views)
+        if k >= len(gathered.views):
+            return tracked
+        meta = {**tracked.meta, **_frames_meta(gathered.meta), "tracked_views": k}
+        return dataclasses.replace(tracked, views=tracked.views + gathered.views[k:], meta=meta)
+
+
+def _frames_meta(meta: dict[str, Any]) -> dict[str, Any]:
+    return {k: meta[k] for k in ("frames", "frames_right") if k in meta}
+
+
+def _meta_of(meta: dict[str, Any], count: int) -> dict[str, Any]:
+    """``meta`` with the frame lists of the first ``count`` views."""
+    return {**meta, **{k: list(v[:count]) for k, v in _frames_meta(meta).items()}}
+
+
+def track_job(job_dir: Path, tracking: TrackingOptions | None = None) -> TrackingReport:
+    """Track the saved frames of a job directory (``plan.json``, ``observations.json``
+    and ``frames/``, as the routine wrote them) again; ``observations.json`` rewritten
+    with the points of every view. :class:`TrackingError` when there is nothing to track."""
+    job_dir = Path(job_dir)
+    obs = read_job_observations(job_dir)
+    plan = read_job_plan(job_dir)
+    frames = obs.meta.get("frames") or []
+    count = min(len(obs.views), len(frames))
+    if count == 0:
+        raise TrackingError(f"{job_dir}: no saved frames to track")
+    poses = [list(v.tcp_pose) if v.tcp_pose is not None else None for v in obs.views[:count]]
+    options = tracking or TrackingOptions(roi=scene_roi(plan, obs.image_size))
+    saved = SavedFrames(job_dir, count, obs.rig == "stereo")
+    tracked, report = track_views(saved, poses, options, meta=_meta_of(obs.meta, count))
+    _write_json(job_dir / "observations.json", observations_to_document(tracked))
+    return report
+
+
+def read_job_observations(job_dir: Path) -> Observations:
+    """The observations a job directory kept; :class:`ObservationError` names the file."""
+    path = Path(job_dir) / "observations.json"
+    try:
+        return parse_observations_json(path.read_bytes())
+    except OSError as exc:
+        raise ObservationError(f"{path}: cannot read: {exc.strerror}") from None
+    except ObservationError as exc:
+        raise ObservationError(f"{path}: {exc}") from None
+
+
+def read_job_plan(job_dir: Path) -> Plan:
+    """The plan a job directory kept (``plan.json``)."""
+    path = Path(job_dir) / "plan.json"
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        return Plan(
+            poses=[[float(v) for v in p] for p in doc["poses"]],
+            verdict=str(doc["verdict"]),
+            reasons=list(doc.get("reasons") or []),
+            predicted=dict(doc.get("predicted") or {}),
+        )
+    except OSError as exc:
+        raise ObservationError(f"{path}: cannot read: {exc.strerror}") from None
+    except (ValueError, KeyError, TypeError) as exc:
+        raise ObservationError(f"{path}: not a plan document: {exc}") from None
 
 
 def _check_before_moving(
