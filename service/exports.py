@@ -8,9 +8,13 @@
 - ``camera_info``: ROS ``sensor_msgs/CameraInfo`` YAML as
   ``camera_calibration_parsers`` writes it (``plumb_bob`` for up to 5
   coefficients, ``rational_polynomial`` for 8); an unrectified monocular
-  camera, so ``R = I`` and ``P = [K | 0]``.
-- ``urdf`` / ``xacro``: a fixed joint from the TCP link to the camera's optical
-  frame. The joint's origin is the child's pose in the parent frame,
+  camera, so ``R = I`` and ``P = [K | 0]``; ``camera_name`` is the camera
+  device's name (the job's ``meta["devices"]``), else ``camera``.
+- ``urdf`` / ``xacro``: a fixed joint from the TCP link (default ``tool0``,
+  UR's name for the tool frame, which is the TCP when the controller's TCP
+  offset is zero; the offset in force during the calibration is recorded in
+  the provenance comment) to the camera's optical frame. The joint's origin
+  is the child's pose in the parent frame,
   ``T_tcp_camera = T_camera_tcp^-1``; its ``rpy`` (URDF: roll, pitch, yaw about
   the fixed x, y, z axes, ``R = Rz(yaw) Ry(pitch) Rx(roll)``) is computed from
   the rotation matrix with ``scipy``'s extrinsic ``"xyz"`` Euler angles. A
@@ -20,7 +24,12 @@
   ``dai.CalibrationHandler`` loads: the camera's intrinsics at the observed
   image size and its distortion (14 coefficients, OpenCV's order, zero-padded).
   A stereo result (of the closed form or the refinement) fills the OAK-D's
-  left (``CAM_B``) and right (``CAM_C``).
+  left (``CAM_B``) and right (``CAM_C``); a mono one the socket of the camera
+  that took the frames (the job's ``meta["devices"]``), else ``CAM_A``.
+
+The image size the camera formats need is the caller's, else the result's own
+(``intrinsics.image_size``). ``devices`` is the observations' ``meta["devices"]``
+(:func:`service.calibration.device_record`).
 
 Every format reads the result through :func:`solver.documents.result.decode_result`.
 
@@ -50,6 +59,10 @@ DEPTHAI_SOCKETS = ("CAM_A", "CAM_B", "CAM_C", "CAM_D", "CAM_E", "CAM_F", "CAM_G"
 DEPTHAI_VERSION = 7
 DEPTHAI_DISTORTION_COEFFICIENTS = 14
 FRAME_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
+DEFAULT_PARENT = "tool0"
+"""UR's tool frame in ur_description (the TCP with a zero TCP offset)."""
+DEFAULT_CAMERA_NAME = "camera"
+DEFAULT_SOCKET = "CAM_A"
 
 
 class ExportError(ValueError):
@@ -198,7 +211,12 @@ def _joint_xml(parent: str, child: str, xyz: str, rpy: str, indent: str) -> str:
     )
 
 
-def _provenance(result: dict[str, Any], R: np.ndarray, t: np.ndarray | None) -> str:
+def _provenance(
+    result: dict[str, Any],
+    R: np.ndarray,
+    t: np.ndarray | None,
+    tcp_offset: list[float] | None = None,
+) -> str:
     lines = [
         f"motioncal hand-eye ({result.get('method')}, verdict {result.get('verdict')}).",
         "The origin is T_tcp_camera = inverse(T_camera_tcp); rpy computed from the matrix:",
@@ -208,11 +226,29 @@ def _provenance(result: dict[str, Any], R: np.ndarray, t: np.ndarray | None) -> 
         lines.append("t_camera_tcp (m) = " + json.dumps(np.round(t, 12).tolist()))
     else:
         lines.append("This method does not estimate the translation: give xyz yourself.")
+    lines.append(_tcp_offset_line(tcp_offset))
     return "  <!-- " + "\n       ".join(lines).replace("--", "- -") + " -->\n"
 
 
+def _tcp_offset_line(tcp_offset: list[float] | None) -> str:
+    """The TCP offset in force during the calibration, as the provenance states it."""
+    if tcp_offset is None:
+        return (
+            "The controller's TCP offset during the calibration was not recorded: the parent "
+            "is the TCP it used (tool0 only when that offset is zero)."
+        )
+    shown = json.dumps([round(float(v), 9) for v in tcp_offset])
+    zero = not np.any(np.abs(np.asarray(tcp_offset, float)) > 1e-9)
+    return f"TCP offset in force (T_flange_tcp, UR pose: m, rad) = {shown}: the parent is that " + (
+        "TCP, which is tool0." if zero else "TCP, not tool0; compose the offset for tool0."
+    )
+
+
 def to_urdf(
-    result: dict[str, Any], parent: str = "tcp", child: str = "camera_optical_frame"
+    result: dict[str, Any],
+    parent: str = DEFAULT_PARENT,
+    child: str = "camera_optical_frame",
+    tcp_offset: list[float] | None = None,
 ) -> str:
     """A URDF with the two links and the fixed hand-eye joint between them."""
     parent, child = _frame(parent, "parent"), _frame(child, "child")
@@ -227,7 +263,7 @@ def to_urdf(
     return (
         '<?xml version="1.0"?>\n'
         '<robot name="motioncal_hand_eye">\n'
-        + _provenance(result, R, t)
+        + _provenance(result, R, t, tcp_offset)
         + f'  <link name="{parent}"/>\n'
         + f'  <link name="{child}"/>\n'
         + _joint_xml(parent, child, _numbers(xyz), _numbers(rpy), "  ")
@@ -236,7 +272,10 @@ def to_urdf(
 
 
 def to_xacro(
-    result: dict[str, Any], parent: str = "tcp", child: str = "camera_optical_frame"
+    result: dict[str, Any],
+    parent: str = DEFAULT_PARENT,
+    child: str = "camera_optical_frame",
+    tcp_offset: list[float] | None = None,
 ) -> str:
     """A xacro macro ``motioncal_hand_eye`` that adds the camera link and its joint.
 
@@ -251,7 +290,7 @@ def to_xacro(
     return (
         '<?xml version="1.0"?>\n'
         '<robot xmlns:xacro="http://www.ros.org/wiki/xacro">\n'
-        + _provenance(result, R, t)
+        + _provenance(result, R, t, tcp_offset)
         + f'  <xacro:macro name="motioncal_hand_eye" params="parent:={parent} '
         f'child:={child} {xyz_param}">\n'
         + '    <link name="${child}"/>\n'
@@ -354,36 +393,55 @@ def export(
     image_size: tuple[int, int] | None,
     *,
     camera: str = "left",
-    parent: str = "tcp",
+    parent: str = DEFAULT_PARENT,
     child: str = "camera_optical_frame",
-    socket: str = "CAM_A",
+    socket: str | None = None,
     stem: str = "calibration",
+    devices: dict[str, Any] | None = None,
 ) -> Export:
-    """``result`` in format ``fmt``; :class:`ExportError` says why it cannot be."""
+    """``result`` in format ``fmt``; :class:`ExportError` says why it cannot be.
+    ``socket`` ``None``: the device's (``devices``), else :data:`DEFAULT_SOCKET`."""
+    camera_doc, robot_doc = _device(devices, "camera"), _device(devices, "robot")
+    if socket is None:
+        socket = str(camera_doc.get("socket") or DEFAULT_SOCKET)
     if fmt == "json":
         return Export(to_json(result), "application/json", f"{stem}.json")
     if fmt in ("urdf", "xacro"):
         writer = to_urdf if fmt == "urdf" else to_xacro
         ext = "urdf" if fmt == "urdf" else "urdf.xacro"
-        return Export(writer(result, parent, child), "application/xml", f"{stem}.{ext}")
+        offset = robot_doc.get("tcp_offset")
+        content = writer(result, parent, child, offset)
+        return Export(content, "application/xml", f"{stem}.{ext}")
     if fmt not in FORMATS:
         raise ExportError(f"format: expected one of {list(FORMATS)}, got {fmt!r}")
     if camera not in CAMERAS:
         raise ExportError(f"camera: expected one of {list(CAMERAS)}, got {camera!r}")
     _check_socket(socket)
-    pinhole_camera(result, camera)  # what the result lacks comes before what the caller does
+    # what the result lacks comes before what the caller does
+    image_size = image_size or pinhole_camera(result, camera).image_size
     if image_size is None:
-        raise ExportError(f"format {fmt!r} needs the image size (from the observations)")
+        raise ExportError(
+            f"format {fmt!r} needs the image size, which this result does not hold "
+            "(give the observations' image size)"
+        )
     if fmt == "opencv":
         return Export(
             to_opencv_yaml(result, image_size, camera), "application/x-yaml", f"{stem}.yml"
         )
     if fmt == "camera_info":
         return Export(
-            to_camera_info_yaml(result, image_size, camera),
+            to_camera_info_yaml(
+                result, image_size, camera, str(camera_doc.get("name") or DEFAULT_CAMERA_NAME)
+            ),
             "application/x-yaml",
             f"{stem}_camera_info.yaml",
         )
     return Export(
         to_depthai_json(result, image_size, socket), "application/json", f"{stem}_depthai.json"
     )
+
+
+def _device(devices: dict[str, Any] | None, kind: str) -> dict[str, Any]:
+    """The ``camera`` or ``robot`` record of ``meta["devices"]`` (empty if none)."""
+    doc = (devices or {}).get(kind) if isinstance(devices, dict) else None
+    return doc if isinstance(doc, dict) else {}

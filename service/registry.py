@@ -29,8 +29,11 @@ needs depthai or a serial port.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable
 from typing import Any
+
+import cv2.utils.logging as cv2_logging
 
 from drivers.interfaces import Arm, Camera
 from drivers.ur import open_ur_arm
@@ -99,13 +102,23 @@ def _open_ptu_arm(url: str, limits: MotionLimits | None) -> Arm:
 
 
 def _open_oak(url: str, arm: Arm | None) -> Camera:
+    # depthai's own log (its USB warnings) below errors unless the operator set it: a
+    # device that is not there is told in one line by DeviceError
+    os.environ.setdefault("DEPTHAI_LEVEL", "error")
     from drivers.oak import open_oak  # depthai: only when an OAK is asked for
 
     return open_oak(url)
 
 
 def _open_uvc(url: str, arm: Arm | None) -> Camera:
-    return open_uvc(url)
+    # OpenCV's V4L2 warnings (one per backend tried) kept off the operator's terminal
+    # while the camera is looked for: a camera that is not there is a DeviceError
+    level = cv2_logging.getLogLevel()
+    cv2_logging.setLogLevel(cv2_logging.LOG_LEVEL_ERROR)
+    try:
+        return open_uvc(url)
+    finally:
+        cv2_logging.setLogLevel(level)
 
 
 ARM_SCHEMES: dict[str, ArmOpener] = {

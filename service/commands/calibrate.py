@@ -1,24 +1,29 @@
-"""``motioncal calibrate --robot URL --camera URL``: plan, move, grab, track, solve.
+"""motioncal calibrate --robot URL --camera URL: plan, move, grab, track, solve.
 
 Runs the one calibration sequence (:func:`service.calibration.calibrate`:
 devices opened by URL, ``sim``, ``sim:stereo``, ``ur://HOST``, ``oak://``...;
 views planned from where the arm is; the routine) with the flags as the
 operator's part of its :class:`~service.calibration.CalibrationSpec`; prints
-the plan and its predicted accuracy, a progress bar, the result and, on the
-simulator, its error against the ground truth. Ctrl-C cancels:
-the arm is stopped and what was gathered is kept in the data directory.
+the plan and its predicted accuracy, the progress (a bar on a terminal, one
+plain line per step otherwise), the result and, on the simulator, its error
+against the ground truth. Ctrl-C cancels: the arm is stopped and what was
+gathered is kept, tracked, in the job directory (under the data directory's
+``jobs/`` unless ``--job-dir`` says where); ``--resume JOBDIR`` goes on from the
+view where it stopped (:func:`service.calibration.resume`).
 
-Exit status: 0 a result with verdict ``ok``; 2 bad input (devices, plan
+Exit status: 0 a result with verdict ``ok``; 2 bad input (device URLs, plan
 request); 3 a verdict other than ``ok`` (the plan's or the solver's); 4 the
-routine failed or was cancelled.
+routine failed or was cancelled; 5 a device did not answer (one line naming it
+and what to check).
 """
 
 from __future__ import annotations
 
 import argparse
+import secrets
 import sys
-import tempfile
 import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
@@ -33,32 +38,73 @@ from service.calibration import (
     CalibrationSpec,
     PlanningError,
     calibrate,
+    resume,
 )
 from service.commands.calibrate_remote import calibrate_remote
-from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
+from service.commands.common import (
+    EXIT_OK,
+    EXIT_ROUTINE,
+    EXIT_VERDICT,
+    POSE_UNITS,
+    device_failure,
+    fail,
+)
 from service.commands.routine_args import add_routine_arguments, plan_fields
-from service.config import Device
-from service.registry import DeviceUrlError
+from service.config import ConfigError, Device, load_settings
+from service.registry import DeviceError, DeviceUrlError
 from service.routine import RoutineOutcome
 from service.summary import summarise
+from solver.documents.observations import ObservationError
 
-EXIT_ROUTINE = 4
 BAR_WIDTH = 24
 
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser(
-        "calibrate", help="run the calibration routine: plan, move, grab, track, solve"
+        "calibrate",
+        help="run the calibration routine: plan, move, grab, track, solve",
+        description="Plan, move, grab, track and solve on a robot arm and its camera.",
     )
     add_routine_arguments(p)
     p.add_argument("--robot", default="sim", help="arm URL: sim, sim:ur10e, ur://HOST, ...")
     p.add_argument("--camera", default="sim", help="camera URL: sim, sim:stereo, oak://, ...")
-    p.add_argument("--data-dir", help="job directory for frames and results (default: a new one)")
+    add_job_arguments(p)
     p.add_argument("--dry-run", action="store_true", help="plan and check only, no motion")
     p.add_argument(
-        "--server", metavar="URL", help="run on a service; --robot/--camera name its devices"
+        "--resume",
+        metavar="JOBDIR",
+        help="go on with an interrupted job from the view where it stopped (its devices, "
+        "plan, method and motion caps; the other options are ignored)",
+    )
+    p.add_argument(
+        "--server",
+        metavar="URL",
+        help="run on a service; --robot/--camera name its devices (default: run here)",
     )
     p.set_defaults(func=run)
+
+
+def add_job_arguments(p: argparse.ArgumentParser) -> None:
+    """Where the job goes and how progress is shown (``calibrate``, ``demo``)."""
+    p.add_argument(
+        "--job-dir",
+        metavar="DIR",
+        help="the job directory for frames and results (default: a new one under the data "
+        "directory's jobs/)",
+    )
+    p.add_argument(
+        "--data-dir",
+        metavar="DIR",
+        help="the data directory (default: the configuration's, $XDG_DATA_HOME/motioncal "
+        "or ~/.local/share/motioncal)",
+    )
+    p.add_argument(
+        "--progress",
+        choices=["auto", "bar", "lines"],
+        default="auto",
+        help="a bar redrawn on a terminal, or one plain line per step (default auto: the "
+        "bar when stdout and stderr are terminals)",
+    )
 
 
 def run(args: argparse.Namespace) -> int:
@@ -81,33 +127,57 @@ def run_local(
 ) -> int:
     """Plan, print the plan, run the routine (or stop after the checks), print the outcome."""
     out = out or sys.stdout
-    hooks = _TerminalHooks(out, args.data_dir)
+    resumed = getattr(args, "resume", None)
     try:
-        done = calibrate(spec_of(args, robot_url, camera_url), hooks)
+        job_dir = Path(resumed) if resumed else new_job_dir(args)
+    except ConfigError as exc:
+        return fail(str(exc))
+    hooks = _TerminalHooks(out, job_dir, progress_sink(args.progress))
+    try:
+        if resumed:
+            print(f"resuming the job in {job_dir}", file=out)
+            done = resume(job_dir, hooks)
+        else:
+            done = calibrate(spec_of(args, robot_url, camera_url), hooks)
     except DeviceUrlError as exc:
         return fail(str(exc))
+    except DeviceError as exc:
+        return device_failure(exc)
     except PlanningError as exc:
         return fail(f"cannot plan: {exc}")
+    except ObservationError as exc:
+        return fail(f"cannot resume: {exc}")
     return report(done, hooks.job_dir, out)
 
 
-class _TerminalHooks(CalibrationHooks):
-    """The plan printed, the job directory made, the routine run with a progress bar
-    on stderr; Ctrl-C cancels."""
+def new_job_dir(args: argparse.Namespace) -> Path:
+    """``--job-dir``, else a new directory under the data directory's ``jobs/``
+    (named by the time it was made, UTC, and a random suffix)."""
+    if args.job_dir:
+        return Path(args.job_dir)
+    settings = load_settings(data_dir=args.data_dir)
+    stamp = time.strftime("%Y%m%d-%H%M%S", time.gmtime())
+    return settings.jobs_dir / f"cli-{stamp}-{secrets.token_hex(3)}"
 
-    def __init__(self, out: TextIO, data_dir: str | None) -> None:
-        self.out, self.data_dir = out, data_dir
+
+class _TerminalHooks(CalibrationHooks):
+    """The plan printed, the job directory made, the routine run with its progress on
+    stderr; Ctrl-C cancels."""
+
+    def __init__(
+        self, out: TextIO, job_dir: Path, on_event: Callable[[dict[str, Any]], None]
+    ) -> None:
+        self.out, self.planned_dir = out, job_dir
         self.job_dir: Path | None = None
-        self.on_event = progress_bar
+        self.on_event = on_event
         self.cancel = threading.Event()
 
     def planned(self, the_plan: Plan) -> Path | None:
         print(describe_plan(the_plan), file=self.out)
         if the_plan.verdict != "ok":
             return None
-        self.job_dir = (
-            Path(self.data_dir) if self.data_dir else Path(tempfile.mkdtemp(prefix="motioncal-"))
-        )
+        self.job_dir = self.planned_dir
+        self.job_dir.mkdir(parents=True, exist_ok=True)
         print(f"\njob directory  {self.job_dir}", file=self.out)
         return self.job_dir
 
@@ -136,8 +206,9 @@ def report(done: CalibrationOutcome, job_dir: Path | None, out: TextIO) -> int:
         return EXIT_OK
     if outcome.state != "succeeded" or outcome.result is None:
         print(f"\nroutine {outcome.state}: {outcome.error}", file=out)
-        if outcome.observations:
+        if outcome.observations and job_dir is not None:
             print(f"kept: {job_dir / 'observations.json'} and the frames", file=out)
+            print(f"go on from where it stopped: motioncal calibrate --resume {job_dir}", file=out)
         return EXIT_ROUTINE
     print("\n" + summarise(outcome.result), file=out)
     if done.ground_truth is not None:
@@ -163,6 +234,7 @@ def describe_plan(the_plan: Plan) -> str:
         value = pred.get(key)
         if isinstance(value, int | float):
             lines.append(f"  {label:38s} {value:.3g} {unit}")
+    lines.append(f"  poses: base<-TCP, {POSE_UNITS}; pose 1 is the start")
     for i, pose in enumerate(the_plan.poses):
         shown = ", ".join(f"{v:+.4f}" for v in pose)
         lines.append(f"  pose {i + 1:2d}  [{shown}]")
@@ -210,21 +282,57 @@ def _estimated_K(intrinsics: dict[str, Any], side: str) -> np.ndarray | None:
     return None if K is None else np.asarray(K, float)
 
 
-def progress_bar(event: dict[str, Any], stream: TextIO | None = None) -> None:
-    """One line on ``stream`` (stderr) redrawn at every event."""
-    stream = stream or sys.stderr
+def progress_sink(mode: str) -> Callable[[dict[str, Any]], None]:
+    """The progress display: ``bar``, ``lines``, or ``auto`` (the bar when stdout and
+    stderr are terminals, plain lines in a log or a pipe)."""
+    if mode == "auto":
+        mode = "bar" if sys.stdout.isatty() and sys.stderr.isatty() else "lines"
+    return progress_bar if mode == "bar" else progress_lines
+
+
+def _progress_text(event: dict[str, Any]) -> tuple[int, int, str]:
+    """Views done, views in all, and the step's words, of a routine event."""
     total = max(int(event.get("total") or 1), 1)
-    stage = event.get("stage", "")
     done = int(event.get("index", 0)) + (1 if event["type"] == "frame_grabbed" else 0)
-    if stage in ("tracking", "solving") or event["type"] in ("tracked", "solved"):
+    if event.get("stage") in ("tracking", "solving") or event["type"] in ("tracked", "solved"):
         done = total
-    filled = round(BAR_WIDTH * done / total)
-    text = f"[{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {done}/{total} {stage:9s}"
+    text = f"{event.get('stage', ''):9s}"
     if event["type"] == "tracked":
         text += f" {event.get('tracks', 0)} tracks"
     elif event["type"] == "solved":
         text += f" verdict {event.get('verdict')}"
     elif event["type"] in ("failed", "cancelled"):
         text += f" {event['type']}"
-    stream.write("\r" + text.ljust(60))
+    return done, total, text
+
+
+def progress_bar(event: dict[str, Any], stream: TextIO | None = None) -> None:
+    """One line on ``stream`` (stderr) redrawn at every event."""
+    stream = stream or sys.stderr
+    done, total, text = _progress_text(event)
+    filled = round(BAR_WIDTH * done / total)
+    stream.write(
+        "\r" + f"[{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {done}/{total} {text}".ljust(60)
+    )
     stream.flush()
+
+
+LINE_EVENTS = ("pose_reached", "frame_grabbed", "tracked", "solved", "failed", "cancelled")
+"""The events :func:`progress_lines` prints (a step done, or the end)."""
+
+
+def progress_lines(event: dict[str, Any], stream: TextIO | None = None) -> None:
+    """One plain line on ``stream`` (stderr) per step done, for logs and pipes: views
+    numbered from 1, as everywhere the operator sees them."""
+    if event["type"] not in LINE_EVENTS:
+        return
+    stream = stream or sys.stderr
+    total = max(int(event.get("total") or 1), 1)
+    view = int(event.get("index", 0)) + 1
+    words = {
+        "pose_reached": f"view {view}/{total}: pose reached",
+        "frame_grabbed": f"view {view}/{total}: frame saved",
+        "tracked": f"tracked {total} views: {event.get('tracks', 0)} complete tracks",
+        "solved": f"solved: method {event.get('method')}, verdict {event.get('verdict')}",
+    }.get(event["type"], f"{event['type']} at view {view}/{total}: {event.get('error', '')}")
+    print(f"motioncal: {words}", file=stream, flush=True)

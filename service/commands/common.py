@@ -1,7 +1,14 @@
-"""Helpers shared by the CLI commands: reading observation files, exit codes."""
+"""Helpers shared by the CLI commands: reading observation files, exit codes.
+
+Exit status of every command: 0 success, 2 bad input (the message names the
+flag or the field), 3 a verdict other than ``ok``, 4 a routine that failed or was
+cancelled, 5 a device that did not answer (the message names it and what to
+check). No traceback reaches the operator.
+"""
 
 from __future__ import annotations
 
+import re
 import sys
 from pathlib import Path
 
@@ -10,6 +17,11 @@ from solver.documents.observations import ObservationError, Observations, parse_
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 EXIT_VERDICT = 3
+EXIT_ROUTINE = 4
+EXIT_DEVICE = 5
+
+POSE_UNITS = "x, y, z in m, rx, ry, rz a rotation vector in rad"
+"""How every surface of the CLI states the units of a UR pose."""
 
 
 class BadInputError(Exception):
@@ -28,6 +40,27 @@ def read_observations(path: str) -> Observations:
         raise BadInputError(f"{path}: {exc}") from None
 
 
+IMAGE_SIZE = re.compile(r"(\d+)x(\d+)")
+IMAGE_SIZE_SYNTAX = "WxH"
+"""The one ``--image-size`` syntax of every command: width x height in px, 1280x800."""
+
+
+def parse_image_size(text: str, option: str = "--image-size") -> tuple[int, int]:
+    """``WxH`` (px) as ``(width, height)``; :class:`BadInputError` names the option."""
+    m = IMAGE_SIZE.fullmatch(text.strip().lower())
+    if not m or int(m[1]) <= 0 or int(m[2]) <= 0:
+        raise BadInputError(
+            f"{option}: expected {IMAGE_SIZE_SYNTAX} in px (e.g. 1280x800), got {text!r}"
+        )
+    return int(m[1]), int(m[2])
+
+
 def fail(message: str) -> int:
     print(f"motioncal: {message}", file=sys.stderr)
     return EXIT_BAD_INPUT
+
+
+def device_failure(error: Exception) -> int:
+    """A device that did not answer: one line on stderr, exit status :data:`EXIT_DEVICE`."""
+    print(f"motioncal: {error}", file=sys.stderr)
+    return EXIT_DEVICE

@@ -1,4 +1,4 @@
-"""``motioncal demo``: the main job end to end on the simulated cell, against the truth.
+"""motioncal demo: the main job end to end on the simulated cell, against the truth.
 
 A simulated UR5e with a camera on its flange looks at a textured frustum and
 two boxes on a table: the planner designs the views, the routine moves the
@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 
-from service.commands.calibrate import run_local
+from service.commands.calibrate import add_job_arguments, run_local
 from service.commands.routine_args import add_routine_arguments
 
 
@@ -21,7 +21,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("demo", help="calibrate the simulated cell end to end, against the truth")
     add_routine_arguments(p)
     p.add_argument("--stereo", action="store_true", help="an OAK-D-like stereo pair")
-    p.add_argument("--data-dir", help="job directory for frames and results (default: a new one)")
+    add_job_arguments(p)
     p.set_defaults(func=run, dry_run=False)
 
 

@@ -8,7 +8,11 @@ import argparse
 from typing import Any
 
 from solver.documents.plan_request import PlanLimits, PlanOptions
-from solver.methods import METHODS
+
+ROUTINE_METHODS = ("affine", "refine", "stereo")
+"""The solver methods a calibration run can use: those that need only the tracked
+scene. ``target`` needs a known board in view, which the routine neither asks for
+nor detects, so it is offered by ``motioncal solve`` only."""
 
 
 def add_routine_arguments(p: argparse.ArgumentParser) -> None:
@@ -17,7 +21,12 @@ def add_routine_arguments(p: argparse.ArgumentParser) -> None:
     or the motion limits' (:class:`~solver.documents.plan_request.PlanLimits`)."""
     d, lim = PlanOptions(), PlanLimits()
     p.add_argument("--views", type=int, help=f"positions including the start (default {d.n_views})")
-    p.add_argument("--method", default="auto", choices=[*sorted(METHODS), "auto"])
+    p.add_argument(
+        "--method",
+        default="auto",
+        choices=[*ROUTINE_METHODS, "auto"],
+        help="the solver's method (default auto: the rig's closed form, then refine)",
+    )
     p.add_argument(
         "--scene-distance",
         type=float,

@@ -145,7 +145,7 @@ def test_the_affine_method_gets_a_xacro_macro_with_xyz_required(affine_result) -
     root = ET.fromstring(text)
     macro = root.find("{http://www.ros.org/wiki/xacro}macro")
     params = macro.get("params").split()
-    assert "xyz" in params and "parent:=tcp" in params  # xyz has no default
+    assert "xyz" in params and "parent:=tool0" in params  # xyz has no default
     rpy = [float(v) for v in macro.find("joint/origin").get("rpy").split()]
     R = np.array(affine_result["hand_eye"]["R_camera_tcp"])
     np.testing.assert_allclose(rpy_matrix(rpy), R.T, atol=1e-12)

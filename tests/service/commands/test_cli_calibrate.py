@@ -18,7 +18,7 @@ def test_dry_run_prints_the_plan_and_moves_nothing(
 ) -> None:
     status = main(
         ["calibrate", "--robot", "sim", "--camera", "sim", "--views", "5", "--dry-run",
-         "--data-dir", str(tmp_path)]
+         "--job-dir", str(tmp_path)]
     )  # fmt: skip
     out = capsys.readouterr().out
     assert status == 0
@@ -32,7 +32,7 @@ def test_dry_run_prints_the_plan_and_moves_nothing(
 def test_demo_runs_the_routine_and_compares_with_the_truth(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    status = main(["demo", "--views", "5", "--data-dir", str(tmp_path)])
+    status = main(["demo", "--views", "5", "--job-dir", str(tmp_path)])
     out = capsys.readouterr().out
     assert status == 0, out
     assert "verdict  ok" in out and "against the simulator's ground truth" in out
