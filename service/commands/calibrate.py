@@ -66,8 +66,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Plan, move, grab, track and solve on a robot arm and its camera.",
     )
     add_routine_arguments(p)
-    p.add_argument("--robot", default="sim", help="arm URL: sim, sim:ur10e, ur://HOST, ...")
-    p.add_argument("--camera", default="sim", help="camera URL: sim, sim:stereo, oak://, ...")
+    p.add_argument(
+        "--robot", default="sim", help="arm URL: sim, sim:ur10e, ur://HOST, ... (default sim)"
+    )
+    p.add_argument(
+        "--camera",
+        default="sim",
+        help="camera URL: sim, sim:stereo, oak://, uvc://INDEX, ... (default sim)",
+    )
     add_job_arguments(p)
     p.add_argument("--dry-run", action="store_true", help="plan and check only, no motion")
     p.add_argument(

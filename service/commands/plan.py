@@ -1,4 +1,4 @@
-"""``motioncal plan``: plan calibration motions for a UR arm, or check given poses.
+"""motioncal plan: plan calibration motions for a UR arm, or check given poses.
 
     motioncal plan --robot ur5e --start X,Y,Z,RX,RY,RZ --scene-distance 0.5 [--views N] [--json]
     motioncal plan --check POSES.json [--robot ...] [--json]
@@ -6,7 +6,9 @@
 ``POSES.json`` is a plan document (``{"poses": [[x, y, z, rx, ry, rz], ...]}``,
 what ``--json`` prints) or a ``motioncal.observations/1`` file (its views'
 ``tcp_pose``; its image size and rig are used). Poses are ``T_base_tcp`` in
-UR's form (metres, rotation vector in radians), the first being the start.
+UR's form (metres, rotation vector in radians), the first being the start;
+views are numbered from 1 (view 1 is the start). ``--camera-mount`` is the
+camera's pose in the TCP frame (``T_tcp_camera``), as a UR pose means it.
 Exit status: 0 verdict ``ok``, 3 another verdict, 2 bad input (the field named).
 """
 
@@ -23,7 +25,14 @@ import numpy as np
 from planner import Plan, PlanError, check, plan
 from planner.kinematics import UR_MODELS
 from service.client import ServiceError, remote_check, remote_plan
-from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail
+from service.commands.common import (
+    EXIT_OK,
+    EXIT_VERDICT,
+    POSE_UNITS,
+    BadInputError,
+    fail,
+    parse_image_size,
+)
 from solver.documents.observations import FORMAT, ObservationError, parse_observations
 from solver.documents.plan_request import PlanLimits, PlanOptions, PlanRequest
 from solver.poses import pose_to_matrix
@@ -39,37 +48,73 @@ def register(sub: argparse._SubParsersAction) -> None:
     # (solver/documents/plan_request.py), shown in the help.
     d = PlanOptions()
     lim = PlanLimits()
-    p.add_argument("--robot", choices=sorted(UR_MODELS), help=f"default {d.robot}")
-    p.add_argument("--start", help="start TCP pose X,Y,Z,RX,RY,RZ (m, rad), base frame")
-    p.add_argument("--check", metavar="POSES.json", help="check these poses instead of planning")
+    p.add_argument("--robot", choices=sorted(UR_MODELS), help=f"the UR model (default {d.robot})")
+    p.add_argument(
+        "--start",
+        metavar="X,Y,Z,RX,RY,RZ",
+        help="start TCP pose T_base_tcp as a UR pose (m, rad); required unless --check",
+    )
+    p.add_argument(
+        "--check",
+        metavar="POSES.json",
+        help="check these poses instead of planning (default: plan)",
+    )
     p.add_argument("--views", type=int, help=f"positions including the start (default {d.n_views})")
-    p.add_argument("--method", choices=["affine", "stereo"], help=f"default {d.method}")
+    p.add_argument(
+        "--method",
+        choices=["affine", "stereo"],
+        help=f"the closed form the plan is designed for (default {d.method})",
+    )
     p.add_argument(
         "--scene-distance",
         type=float,
         help=f"m along the optical axis at the start (default {d.scene_distance})",
     )
-    p.add_argument("--scene-centre", help="scene centre X,Y,Z in the base frame (m)")
+    p.add_argument(
+        "--scene-centre",
+        metavar="X,Y,Z",
+        help="scene centre in the base frame, m (default: on the optical axis at --scene-distance)",
+    )
     p.add_argument("--scene-radius", type=float, help=f"m (default {d.scene_radius})")
     p.add_argument(
         "--camera-mount",
         metavar="X,Y,Z,RX,RY,RZ",
-        help="nominal T_camera_tcp as a UR pose (default: camera axes = TCP axes)",
+        help="the camera's nominal pose in the TCP frame, T_tcp_camera, as a UR pose (m, "
+        "rad: where the camera sits on the flange, as a bracket drawing gives it; default "
+        "camera axes = TCP axes)",
     )
-    p.add_argument("--image-size", help="W,H (px, default {},{})".format(*d.image_size))
+    p.add_argument(
+        "--image-size",
+        metavar="WxH",
+        help="px (default {}x{})".format(*d.image_size),
+    )
     p.add_argument(
         "--fov", help="horizontal,vertical field of view (deg, default {},{})".format(*d.fov_deg)
     )
     p.add_argument("--max-speed", type=float, help=f"m/s (default {lim.max_speed})")
     p.add_argument("--max-acceleration", type=float, help=f"m/s^2 (default {lim.max_acceleration})")
-    p.add_argument("--workspace-min", help="X,Y,Z of the workspace box (m, base frame)")
-    p.add_argument("--workspace-max", help="X,Y,Z of the workspace box (m, base frame)")
+    p.add_argument(
+        "--workspace-min",
+        metavar="X,Y,Z",
+        help="lower corner of the workspace box, m, base frame (default {})".format(
+            ",".join(f"{v:g}" for v in lim.workspace_min)
+        ),
+    )
+    p.add_argument(
+        "--workspace-max",
+        metavar="X,Y,Z",
+        help="upper corner of the workspace box, m, base frame (default {})".format(
+            ",".join(f"{v:g}" for v in lim.workspace_max)
+        ),
+    )
     p.add_argument(
         "--noise", type=float, help=f"pixel noise for the prediction (px, default {d.noise_px})"
     )
-    p.add_argument("--seed", type=int, help=f"default {d.seed}")
+    p.add_argument("--seed", type=int, help=f"the planner's random seed (default {d.seed})")
     p.add_argument("--json", action="store_true", help="print the plan document as JSON")
-    p.add_argument("--server", metavar="URL", help="plan on a running motioncal service")
+    p.add_argument(
+        "--server", metavar="URL", help="plan on a running motioncal service (default: here)"
+    )
     p.set_defaults(func=run)
 
 
@@ -131,12 +176,8 @@ def _request(args: argparse.Namespace, start: list[float], implied: dict[str, An
         "workspace_min": _numbers(args.workspace_min, 3, "--workspace-min"),
         "workspace_max": _numbers(args.workspace_max, 3, "--workspace-max"),
     }
-    mount = _numbers(args.camera_mount, 6, "--camera-mount")
-    size = _numbers(args.image_size, 2, "--image-size")
-    if size is not None and not all(v > 0 and v == int(v) for v in size):
-        raise BadInputError(
-            f"--image-size: expected two positive integers, got {args.image_size!r}"
-        )
+    mount = _numbers(args.camera_mount, 6, "--camera-mount")  # T_tcp_camera
+    size = None if args.image_size is None else parse_image_size(args.image_size)
     fov = _numbers(args.fov, 2, "--fov")
     fields = {
         "robot": args.robot,
@@ -145,8 +186,8 @@ def _request(args: argparse.Namespace, start: list[float], implied: dict[str, An
         "scene_centre_base": _numbers(args.scene_centre, 3, "--scene-centre"),
         "n_views": args.views,
         "method": implied.get("method") or args.method,
-        "T_camera_tcp_nominal": None if mount is None else pose_to_matrix(mount).tolist(),
-        "image_size": implied.get("image_size") or (size and (int(size[0]), int(size[1]))),
+        "T_camera_tcp_nominal": None if mount is None else _camera_tcp(mount).tolist(),
+        "image_size": implied.get("image_size") or size,
         "fov_deg": fov and (fov[0], fov[1]),
         "noise_px": args.noise,
         "seed": args.seed,
@@ -157,6 +198,12 @@ def _request(args: argparse.Namespace, start: list[float], implied: dict[str, An
     if given_limits:
         given["limits"] = PlanLimits(**given_limits)
     return PlanRequest(start_pose=start, **given)
+
+
+def _camera_tcp(T_tcp_camera_pose: list[float]) -> np.ndarray:
+    """The plan request's ``T_camera_tcp`` of ``--camera-mount`` (``T_tcp_camera``)."""
+    T_tcp_camera = pose_to_matrix(T_tcp_camera_pose)
+    return np.linalg.inv(T_tcp_camera)
 
 
 _OPTION = {
@@ -212,9 +259,9 @@ def summarise(result: Plan) -> str:
     pred = result.predicted
     lines = [f"verdict  {result.verdict}"]
     lines += [f"  - {r}" for r in result.reasons]
-    lines.append(f"poses    {len(result.poses)} (base<-TCP, m and rad; the first is the start)")
+    lines.append(f"poses    {len(result.poses)} (base<-TCP: {POSE_UNITS}; pose 1 is the start)")
     for i, pose in enumerate(result.poses):
-        lines.append(f"  {i:2d}  " + "  ".join(f"{v:+.4f}" for v in pose))
+        lines.append(f"  {i + 1:2d}  " + "  ".join(f"{v:+.4f}" for v in pose))
     err = pred.get("rotation_error_deg")
     if err is not None:
         lines.append(

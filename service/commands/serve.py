@@ -1,4 +1,4 @@
-"""``motioncal serve``: run the HTTP service (uvicorn) on the configured address.
+"""motioncal serve: run the HTTP service (uvicorn) on the configured address.
 
 Binds 127.0.0.1 unless told otherwise. With no token configured (file or
 ``MOTIONCAL_TOKEN``) one is generated on first start, saved in the data
@@ -28,7 +28,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="run the HTTP service")
     add_flags(p)  # --host, --port, --data-dir
     p.add_argument("--config", help="TOML configuration file (default $MOTIONCAL_CONFIG)")
-    p.add_argument("--log-level", default="info", choices=["debug", "info", "warning", "error"])
+    p.add_argument(
+        "--log-level",
+        default="info",
+        choices=["debug", "info", "warning", "error"],
+        help="the server's log level (default info)",
+    )
     p.set_defaults(func=run)
 
 

@@ -16,7 +16,12 @@ from solver.methods import METHODS, pick_auto_method, solve
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("solve", help="solve an observations file (motioncal.observations/1)")
     p.add_argument("observations", help="path to a motioncal.observations/1 JSON file")
-    p.add_argument("--method", default="auto", choices=[*sorted(METHODS), "auto"])
+    p.add_argument(
+        "--method",
+        default="auto",
+        choices=[*sorted(METHODS), "auto"],
+        help="the solver's method (default auto: the rig's closed form, then refine)",
+    )
     p.add_argument(
         "--eq10",
         default="substituted",
@@ -28,7 +33,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         default="auto",
         choices=["auto", "eq22", "eq25"],
         help="stereo method: seed 001's eq. (22) (general motions), eq. (25) (needs the "
-        "aspect_ratio prior), or auto (from the motions)",
+        "aspect_ratio prior), or auto (from the motions; the default)",
     )
     p.add_argument(
         "--fundamental",
