@@ -54,12 +54,13 @@ from service.config import Device
 from service.registry import DEVICE_FAILURES, DeviceError, open_arm, open_camera
 from service.routine import (
     EventSink,
+    JobDirError,
     RoutineOutcome,
     read_job_observations,
     read_job_plan,
     run_routine,
 )
-from solver.documents.observations import ObservationError, Observations
+from solver.documents.observations import Observations
 from solver.documents.plan_request import PLAN_METHODS
 from solver.poses import matrix_to_pose
 
@@ -316,7 +317,7 @@ def _camera_socket(camera: Camera) -> str | None:
 
 def read_job(job_dir: Path) -> tuple[CalibrationSpec, Plan, Observations]:
     """An interrupted job's spec, plan and gathered views (those whose frames are saved);
-    :class:`~solver.documents.observations.ObservationError` names the file at fault."""
+    :class:`~service.routine.JobDirError` names the file at fault."""
     job_dir = Path(job_dir)
     path = job_dir / JOB_FILE
     try:
@@ -329,16 +330,16 @@ def read_job(job_dir: Path) -> tuple[CalibrationSpec, Plan, Observations]:
             acceleration=float(doc["acceleration_m_s2"]),
         )
     except OSError as exc:
-        raise ObservationError(f"{path}: cannot read: {exc.strerror}") from None
+        raise JobDirError(f"{path}: cannot read: {exc.strerror}") from None
     except (ValueError, KeyError, TypeError) as exc:
-        raise ObservationError(f"{path}: not a {JOB_FORMAT} record: {exc}") from None
+        raise JobDirError(f"{path}: not a {JOB_FORMAT} record: {exc}") from None
     the_plan = read_job_plan(job_dir)
     gathered = read_job_observations(job_dir)
     frames = gathered.meta.get("frames") or []
     saved = [f for f in frames if (job_dir / f).is_file()]
     views = gathered.views[: len(saved)]
     if not views:
-        raise ObservationError(f"{job_dir}: no view was gathered; start a new calibration")
+        raise JobDirError(f"{job_dir}: no view was gathered; start a new calibration")
     return spec, the_plan, dataclasses.replace(gathered, views=views)
 
 

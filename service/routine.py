@@ -107,6 +107,11 @@ class CancelledError(Exception):
     """Raised inside the routine when ``cancel`` is set."""
 
 
+class JobDirError(ValueError):
+    """A job directory lacks what a command needs (resume, track); the message names
+    the file."""
+
+
 # --------------------------------------------------------------------------- helpers
 
 
@@ -493,14 +498,14 @@ def _meta_of(meta: dict[str, Any], count: int) -> dict[str, Any]:
 def track_job(job_dir: Path, tracking: TrackingOptions | None = None) -> TrackingReport:
     """Track the saved frames of a job directory (``plan.json``, ``observations.json``
     and ``frames/``, as the routine wrote them) again; ``observations.json`` rewritten
-    with the points of every view. :class:`TrackingError` when there is nothing to track."""
+    with the points of every view. :class:`JobDirError` when there is nothing to track."""
     job_dir = Path(job_dir)
     obs = read_job_observations(job_dir)
     plan = read_job_plan(job_dir)
     frames = obs.meta.get("frames") or []
     count = min(len(obs.views), len(frames))
     if count == 0:
-        raise TrackingError(f"{job_dir}: no saved frames to track")
+        raise JobDirError(f"{job_dir}: no saved frames to track")
     poses = [list(v.tcp_pose) if v.tcp_pose is not None else None for v in obs.views[:count]]
     options = tracking or TrackingOptions(roi=scene_roi(plan, obs.image_size))
     saved = SavedFrames(job_dir, count, obs.rig == "stereo")
@@ -510,14 +515,14 @@ def track_job(job_dir: Path, tracking: TrackingOptions | None = None) -> Trackin
 
 
 def read_job_observations(job_dir: Path) -> Observations:
-    """The observations a job directory kept; :class:`ObservationError` names the file."""
+    """The observations a job directory kept; :class:`JobDirError` names the file."""
     path = Path(job_dir) / "observations.json"
     try:
         return parse_observations_json(path.read_bytes())
     except OSError as exc:
-        raise ObservationError(f"{path}: cannot read: {exc.strerror}") from None
+        raise JobDirError(f"{path}: cannot read: {exc.strerror}") from None
     except ObservationError as exc:
-        raise ObservationError(f"{path}: {exc}") from None
+        raise JobDirError(f"{path}: {exc}") from None
 
 
 def read_job_plan(job_dir: Path) -> Plan:
@@ -532,9 +537,9 @@ def read_job_plan(job_dir: Path) -> Plan:
             predicted=dict(doc.get("predicted") or {}),
         )
     except OSError as exc:
-        raise ObservationError(f"{path}: cannot read: {exc.strerror}") from None
+        raise JobDirError(f"{path}: cannot read: {exc.strerror}") from None
     except (ValueError, KeyError, TypeError) as exc:
-        raise ObservationError(f"{path}: not a plan document: {exc}") from None
+        raise JobDirError(f"{path}: not a plan document: {exc}") from None
 
 
 def _check_before_moving(

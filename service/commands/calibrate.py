@@ -52,9 +52,8 @@ from service.commands.common import (
 from service.commands.routine_args import add_routine_arguments, plan_fields
 from service.config import ConfigError, Device, load_settings
 from service.registry import DeviceError, DeviceUrlError
-from service.routine import RoutineOutcome
+from service.routine import JobDirError, RoutineOutcome
 from service.summary import summarise
-from solver.documents.observations import ObservationError
 
 BAR_WIDTH = 24
 
@@ -151,7 +150,7 @@ def run_local(
         return device_failure(exc)
     except PlanningError as exc:
         return fail(f"cannot plan: {exc}")
-    except ObservationError as exc:
+    except JobDirError as exc:
         return fail(f"cannot resume: {exc}")
     return report(done, hooks.job_dir, out)
 

@@ -14,8 +14,7 @@ import argparse
 from pathlib import Path
 
 from service.commands.common import EXIT_OK, fail
-from service.routine import track_job
-from solver.documents.observations import ObservationError
+from service.routine import JobDirError, track_job
 from tracking import TrackingError
 
 
@@ -33,7 +32,7 @@ def run(args: argparse.Namespace) -> int:
     job_dir = Path(args.job_dir)
     try:
         report = track_job(job_dir)
-    except (ObservationError, TrackingError) as exc:
+    except (JobDirError, TrackingError) as exc:
         return fail(str(exc))
     print(report.summary())
     print(f"written: {job_dir / 'observations.json'}")

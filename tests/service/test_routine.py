@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from planner import Plan, plan
 from service.calibration import plan_request_for
-from service.routine import frame_path, run_routine
+from service.routine import frame_path, run_routine, track_job
 from sim_backend.arm import SimArm
 from sim_backend.camera import SimCamera
 from solver.documents.observations import (
@@ -209,3 +209,73 @@ def test_a_motion_failure_stops_the_arm_and_names_the_cause(
     assert "view 1 of 6" in out.error and "speed 0.5" in out.error
     assert arm.log[-1]["command"] == "stop"
     assert out.observations is None
+
+
+def _cancel_after_view(index: int) -> tuple[threading.Event, Any]:
+    """A cancel event set when view ``index`` (from 0) has been grabbed."""
+    cancel = threading.Event()
+
+    def on_event(event: dict[str, Any]) -> None:
+        if event["type"] == "frame_grabbed" and event["index"] == index:
+            cancel.set()
+
+    return cancel, on_event
+
+
+MIN_TRACKS_KEPT = 50
+"""Complete tracks an interrupted three-view run must keep: a full six-view run keeps
+~100 of ~200 detected (tracks are lost with each larger motion), three views more."""
+
+
+def test_an_interrupted_run_keeps_tracked_observations(mono_plan: Plan, tmp_path: Path) -> None:
+    """Issue 16: after a cancel the kept observations.json had zero points (tracking ran
+    only at the end). Now every view gathered carries its tracked points."""
+    arm = SimArm()
+    cancel, on_event = _cancel_after_view(2)
+    out = run_routine(arm, SimCamera(arm), mono_plan, tmp_path, on_event=on_event, cancel=cancel)
+    assert out.state == "cancelled"
+    saved = parse_observations_json((tmp_path / "observations.json").read_bytes())
+    assert len(saved.views) == 3 and all(v.tcp_pose is not None for v in saved.views)
+    ids, uv = complete_tracks(saved.views)
+    assert len(ids) >= MIN_TRACKS_KEPT and uv.shape == (3, len(ids), 2)
+    assert saved.meta["frames"] == [frame_path(i) for i in range(3)]
+    assert saved.meta["tracking"]["complete_tracks"] == len(ids)
+
+
+def test_a_resumed_run_goes_on_from_the_view_where_it_stopped(
+    mono_plan: Plan, tmp_path: Path
+) -> None:
+    arm = SimArm()
+    cancel, on_event = _cancel_after_view(2)
+    run_routine(arm, SimCamera(arm), mono_plan, tmp_path, on_event=on_event, cancel=cancel)
+    kept = parse_observations_json((tmp_path / "observations.json").read_bytes())
+    first_frames = [(tmp_path / frame_path(i)).read_bytes() for i in range(3)]
+
+    arm = SimArm()  # a new session: the same cell, the arm where the controller left it
+    events: list[dict[str, Any]] = []
+    out = run_routine(
+        arm, SimCamera(arm), mono_plan, tmp_path, method="affine", on_event=events.append,
+        gathered=kept,
+    )  # fmt: skip
+    assert out.state == "succeeded", out.error
+    assert out.result is not None and out.result["verdict"] == "ok"
+    grabbed = [e["index"] for e in events if e["type"] == "frame_grabbed"]
+    assert grabbed == [3, 4, 5] and len(arm.moves()) == 3  # only the views not gathered
+    assert [(tmp_path / frame_path(i)).read_bytes() for i in range(3)] == first_frames
+    saved = parse_observations_json((tmp_path / "observations.json").read_bytes())
+    assert [v.tcp_pose for v in saved.views[:3]] == [v.tcp_pose for v in kept.views]
+    assert len(saved.views) == 6 and saved.meta["frames"] == [frame_path(i) for i in range(6)]
+
+
+def test_track_job_tracks_the_saved_frames_again(mono_plan: Plan, tmp_path: Path) -> None:
+    arm = SimArm()
+    cancel, on_event = _cancel_after_view(1)
+    run_routine(arm, SimCamera(arm), mono_plan, tmp_path, on_event=on_event, cancel=cancel)
+    kept = json.loads((tmp_path / "observations.json").read_text())
+    for view in kept["views"]:
+        view["points"] = {}  # as a crash before any tracking would have left it
+    (tmp_path / "observations.json").write_text(json.dumps(kept))
+    report = track_job(tmp_path)
+    saved = parse_observations_json((tmp_path / "observations.json").read_bytes())
+    ids, _ = complete_tracks(saved.views)
+    assert len(saved.views) == 2 and report.complete_tracks == len(ids) >= MIN_TRACKS_KEPT

@@ -5,12 +5,17 @@ from __future__ import annotations
 import io
 import json
 import re
+import threading
 from pathlib import Path
+from typing import Any
 
 import pytest
 
+from service.calibration import CalibrationHooks, CalibrationSpec, calibrate
 from service.cli import main
-from service.commands.calibrate import progress_bar
+from service.commands.calibrate import progress_bar, progress_lines, progress_sink
+from service.commands.common import EXIT_DEVICE
+from service.config import Device
 
 
 def test_dry_run_prints_the_plan_and_moves_nothing(
@@ -56,3 +61,106 @@ def test_progress_bar_shows_view_and_stage() -> None:
         {"type": "tracked", "index": 5, "total": 6, "stage": "tracking", "tracks": 90}, stream
     )
     assert stream.getvalue().rstrip().endswith("6/6 tracking  90 tracks")
+
+
+DEVICE_FAILURES = [
+    (["--robot", "ur://127.0.0.61", "--camera", "sim"], "arm ur://127.0.0.61:", "RTDE"),
+    (["--camera", "oak://"], "camera oak://:", "plugged in"),
+    (["--camera", "uvc://7"], "camera uvc://7:", "v4l2-ctl"),
+]
+
+
+@pytest.mark.parametrize(("flags", "device", "check"), DEVICE_FAILURES)
+def test_a_device_that_does_not_answer_is_one_line_and_exit_5(
+    flags: list[str], device: str, check: str, capfd: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 16: each of these was a 20-line traceback and exit 1."""
+    assert main(["calibrate", *flags, "--dry-run", "--job-dir", "unused"]) == EXIT_DEVICE
+    err = capfd.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "Traceback" not in err, err
+    assert lines[0].startswith(f"motioncal: {device}") and "check:" in lines[0]
+    assert check in lines[0]
+    assert not Path("unused").exists()
+
+
+def test_job_directories_go_under_the_data_directory(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 16: job directories were left in /tmp."""
+    flags = ["--views", "5", "--dry-run", "--data-dir", str(tmp_path)]
+    assert main(["calibrate", *flags]) == 0
+    (job,) = (tmp_path / "jobs").iterdir()
+    assert f"job directory  {job}" in capsys.readouterr().out
+    assert (job / "plan.json").is_file() and (job / "job.json").is_file()
+
+
+def test_progress_lines_are_plain_lines_for_logs() -> None:
+    """Issue 16: a carriage-return progress bar made one long line in logs."""
+    stream = io.StringIO()
+    for event in (
+        {"type": "progress", "index": 0, "total": 6, "stage": "moving"},
+        {"type": "pose_reached", "index": 0, "total": 6, "stage": "moving"},
+        {"type": "frame_grabbed", "index": 0, "total": 6, "stage": "grabbing"},
+        {"type": "tracked", "index": 5, "total": 6, "stage": "tracking", "tracks": 90},
+        {"type": "solved", "index": 5, "total": 6, "stage": "solving", "verdict": "ok",
+         "method": "refine"},
+    ):  # fmt: skip
+        progress_lines(event, stream)
+    text = stream.getvalue()
+    assert "\r" not in text
+    assert text.splitlines() == [
+        "motioncal: view 1/6: pose reached",
+        "motioncal: view 1/6: frame saved",
+        "motioncal: tracked 6 views: 90 complete tracks",
+        "motioncal: solved: method refine, verdict ok",
+    ]
+    assert progress_sink("auto") is progress_lines  # pytest's output is not a terminal
+    assert progress_sink("bar") is progress_bar
+
+
+class _CancelAfter(CalibrationHooks):
+    """Hooks that cancel the routine once view ``index`` (from 0) is grabbed."""
+
+    def __init__(self, job_dir: Path, index: int) -> None:
+        self.job_dir, self.index = job_dir, index
+        self.cancel = threading.Event()
+
+    def planned(self, the_plan: Any) -> Path:
+        return self.job_dir
+
+    def on_event(self, event: dict[str, Any]) -> None:
+        if event["type"] == "frame_grabbed" and event["index"] == self.index:
+            self.cancel.set()
+
+
+def test_an_interrupted_job_is_tracked_and_resumed_from_the_command_line(
+    tmp_path: Path, capsys: pytest.CaptureFixture[str]
+) -> None:
+    """Issue 16: nothing tracked the saved frames of an interrupted run, and it could
+    not be finished. ``motioncal track JOBDIR``, ``motioncal calibrate --resume JOBDIR``."""
+    spec = CalibrationSpec(robot=Device("sim", "sim"), camera=Device("sim", "sim"),
+                           plan={"n_views": 5})  # fmt: skip
+    done = calibrate(spec, _CancelAfter(tmp_path, 2))
+    assert done.routine is not None and done.routine.state == "cancelled"
+
+    assert main(["track", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert f"motioncal solve {tmp_path / 'observations.json'}" in out
+    tracked = json.loads((tmp_path / "observations.json").read_text())
+    assert len(tracked["views"]) == 3 and all(v["points"] for v in tracked["views"])
+
+    assert main(["calibrate", "--resume", str(tmp_path), "--progress", "lines"]) == 0
+    captured = capsys.readouterr()
+    assert f"resuming the job in {tmp_path}" in captured.out and "verdict  ok" in captured.out
+    grabbed = re.findall(r"view (\d)/5: frame saved", captured.err)
+    assert grabbed == ["4", "5"]  # views 1-3 were kept, not grabbed again
+    assert json.loads((tmp_path / "result.json").read_text())["verdict"] == "ok"
+    assert len(json.loads((tmp_path / "observations.json").read_text())["views"]) == 5
+
+
+def test_resume_names_what_is_missing(tmp_path: Path, capsys) -> None:
+    assert main(["calibrate", "--resume", str(tmp_path)]) == 2
+    assert f"cannot resume: {tmp_path / 'job.json'}: cannot read" in capsys.readouterr().err
+    assert main(["track", str(tmp_path)]) == 2
+    assert f"{tmp_path / 'observations.json'}: cannot read" in capsys.readouterr().err
