@@ -132,3 +132,38 @@ def test_a_pose_out_of_reach_is_unreachable(
     status, out, _ = run(["--check", str(path)], capsys)
     assert status == 3
     assert "unreachable" in out
+
+
+def test_views_are_numbered_from_1_with_the_units_said(capsys) -> None:
+    """Issue 16: plan numbered its poses from 0, calibrate from 1."""
+    status, out, _ = run(["--start", START, "--views", "3"], capsys)
+    assert status == 0
+    assert "m, rx, ry, rz a rotation vector in rad; pose 1 is the start" in out
+    numbers = [line.split()[0] for line in out.splitlines() if line.startswith("   ")]
+    assert numbers[:3] == ["1", "2", "3"]
+
+
+def test_camera_mount_is_the_cameras_pose_in_the_tcp_frame() -> None:
+    """Issue 16: --camera-mount took T_camera_tcp, the opposite of what a UR pose means.
+    A camera 70 mm along the TCP's y and 35 mm along its z, turned 90 degrees about z."""
+    from service.cli import build_parser
+    from service.commands.plan import _request
+
+    mount = [0.0, 0.07, 0.035, 0.0, 0.0, math.pi / 2]
+    args = build_parser().parse_args(
+        ["plan", "--start", START, "--camera-mount", ",".join(map(str, mount))]
+    )
+    request = _request(args, [float(v) for v in START.split(",")], {})
+    T_camera_tcp = np.asarray(request.T_camera_tcp_nominal)
+    T_tcp_camera = np.linalg.inv(T_camera_tcp)
+    assert np.allclose(T_tcp_camera, pose_to_matrix(mount))
+    assert np.allclose(T_tcp_camera[:3, 3], [0.0, 0.07, 0.035])  # where it sits on the flange
+
+
+@pytest.mark.parametrize("size", ["640,480", "640 480", "0x480"])
+def test_image_size_has_one_syntax(size: str, capsys) -> None:
+    """Issue 16: --image-size was W,H here and WxH in export; now WxH everywhere."""
+    status, _, err = run(["--start", START, "--image-size", size], capsys)
+    assert status == 2 and "--image-size: expected WxH in px" in err
+    status, _, _ = run(["--start", START, "--views", "3", "--image-size", "640x480"], capsys)
+    assert status == 0
