@@ -343,10 +343,31 @@ def read_job(job_dir: Path) -> tuple[CalibrationSpec, Plan, Observations]:
     return spec, the_plan, dataclasses.replace(gathered, views=views)
 
 
+def _finished(job_dir: Path, the_plan: Plan, gathered: Observations) -> RoutineOutcome | None:
+    """A job with every view gathered and solved: its outcome as it was kept (nothing is
+    left to resume), else ``None``."""
+    path = job_dir / "result.json"
+    if len(gathered.views) < len(the_plan.poses) or not path.is_file():
+        return None
+    try:
+        result = json.loads(path.read_text(encoding="utf-8"))
+        observations = json.loads((job_dir / "observations.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None  # a result that cannot be read: solve again
+    if not isinstance(result, dict) or "verdict" not in result:
+        return None
+    return RoutineOutcome("succeeded", the_plan, observations, result, None)
+
+
 def resume(job_dir: Path, hooks: CalibrationHooks) -> CalibrationOutcome:
     """Go on with the interrupted job in ``job_dir`` from the view where it stopped: the
     same devices, plan, method and motion caps (``job.json``); the views gathered
-    are kept, the next ones gathered, then every view tracked and solved."""
+    are kept, the next ones gathered, then every view tracked and solved. A job that
+    finished (every view gathered, ``result.json`` written) is not run again: its
+    kept outcome is returned, no device opened."""
     spec, the_plan, gathered = read_job(job_dir)
+    finished = _finished(Path(job_dir), the_plan, gathered)
+    if finished is not None:
+        return CalibrationOutcome(the_plan, finished)
     resumed = (the_plan, gathered)
     return _with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks, resumed))

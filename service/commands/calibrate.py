@@ -142,6 +142,8 @@ def run_local(
         if resumed:
             print(f"resuming the job in {job_dir}", file=out)
             done = resume(job_dir, hooks)
+            if hooks.job_dir is None and done.routine is not None:
+                print("nothing to resume: every view was gathered and solved", file=out)
         else:
             done = calibrate(spec_of(args, robot_url, camera_url), hooks)
     except DeviceUrlError as exc:

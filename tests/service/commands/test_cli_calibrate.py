@@ -158,6 +158,10 @@ def test_an_interrupted_job_is_tracked_and_resumed_from_the_command_line(
     assert json.loads((tmp_path / "result.json").read_text())["verdict"] == "ok"
     assert len(json.loads((tmp_path / "observations.json").read_text())["views"]) == 5
 
+    assert main(["calibrate", "--resume", str(tmp_path)]) == 0  # a finished job: its result
+    out = capsys.readouterr().out
+    assert "nothing to resume" in out and "verdict  ok" in out
+
 
 def test_resume_names_what_is_missing(tmp_path: Path, capsys) -> None:
     assert main(["calibrate", "--resume", str(tmp_path)]) == 2
