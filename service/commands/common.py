@@ -8,6 +8,7 @@ check). No traceback reaches the operator.
 
 from __future__ import annotations
 
+import math
 import re
 import sys
 from pathlib import Path
@@ -53,6 +54,32 @@ def parse_image_size(text: str, option: str = "--image-size") -> tuple[int, int]
             f"{option}: expected {IMAGE_SIZE_SYNTAX} in px (e.g. 1280x800), got {text!r}"
         )
     return int(m[1]), int(m[2])
+
+
+MM_HINT_M = 2.0
+"""A TCP position farther than this from the base is no UR's (the largest reaches
+1.3 m, a UR20/UR30 1.75 m): the pose was given in millimetres."""
+
+DEG_HINT_RAD = 2 * math.pi
+"""A rotation vector longer than a full turn is no angle in radians: the pose's
+rotation was given in degrees."""
+
+
+def unit_hint(pose: list[float] | tuple[float, ...]) -> str | None:
+    """What looks like the common unit mistake in a UR pose (mm for m, deg for rad)."""
+    xyz, rvec = [abs(float(v)) for v in pose[:3]], [float(v) for v in pose[3:6]]
+    hints = []
+    if max(xyz) > MM_HINT_M:
+        hints.append(
+            f"a position {max(xyz):g} m from the base is beyond any UR's reach: x, y, z are "
+            "in metres (was it millimetres?)"
+        )
+    if len(rvec) == 3 and math.hypot(*rvec) > DEG_HINT_RAD:
+        hints.append(
+            f"a rotation of {math.hypot(*rvec):g} rad is more than a turn: rx, ry, rz are a "
+            "rotation vector in radians (was it degrees?)"
+        )
+    return "; ".join(hints) or None
 
 
 def fail(message: str) -> int:

@@ -32,6 +32,7 @@ from service.commands.common import (
     BadInputError,
     fail,
     parse_image_size,
+    unit_hint,
 )
 from solver.documents.observations import FORMAT, ObservationError, parse_observations
 from solver.documents.plan_request import PlanLimits, PlanOptions, PlanRequest
@@ -129,6 +130,9 @@ def _numbers(text: str | None, count: int, option: str) -> list[float] | None:
         ) from None
     if len(values) != count or not all(math.isfinite(v) for v in values):
         raise BadInputError(f"{option}: expected {count} comma-separated numbers, got {text!r}")
+    hint = unit_hint(values) if count == 6 else None
+    if hint is not None:
+        raise BadInputError(f"{option}: {hint}; got {text!r}")
     return values
 
 
@@ -165,6 +169,9 @@ def _read_poses(path: str) -> tuple[list[list[float]], dict[str, Any]]:
         ok = ok and all(isinstance(v, int | float) and not isinstance(v, bool) for v in pose)
         if not ok or not all(math.isfinite(v) for v in pose):
             raise BadInputError(f"{path}: poses[{i}]: expected 6 finite numbers, got {pose!r}")
+        hint = unit_hint(pose)
+        if hint is not None:
+            raise BadInputError(f"{path}: poses[{i}] (pose {i + 1}): {hint}")
     return poses, {}
 
 

@@ -167,3 +167,21 @@ def test_image_size_has_one_syntax(size: str, capsys) -> None:
     assert status == 2 and "--image-size: expected WxH in px" in err
     status, _, _ = run(["--start", START, "--views", "3", "--image-size", "640x480"], capsys)
     assert status == 0
+
+
+@pytest.mark.parametrize(
+    ("start", "words"),
+    [
+        ("400,-100,350,3.14,0,0", "was it millimetres?"),
+        ("0.4,-0.1,0.35,180,0,0", "was it degrees?"),
+    ],
+)
+def test_a_pose_in_mm_or_degrees_gets_a_hint(start: str, words: str, tmp_path, capsys) -> None:
+    """Issue 16: poses in mm or degrees got no hint."""
+    status, out, err = run(["--start", start], capsys)
+    assert status == 2 and out == "" and err.startswith("motioncal: --start: ") and words in err
+    path = tmp_path / "poses.json"
+    poses = [[0.4, -0.1, 0.35, 3.14, 0, 0], [float(v) for v in start.split(",")]]
+    path.write_text(json.dumps({"poses": poses}))
+    status, _, err = run(["--check", str(path)], capsys)
+    assert status == 2 and "poses[1] (pose 2)" in err and words in err
