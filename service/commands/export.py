@@ -29,6 +29,7 @@ from service.commands.common import (
 )
 from service.config import ConfigError, load_settings
 from service.exports import (
+    CAMERAS,
     DEFAULT_PARENT,
     DEPTHAI_SOCKETS,
     FORMATS,
@@ -70,12 +71,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--image-size", metavar="WxH", help="the image size in px (default: the result's own)"
     )
-    p.add_argument(
-        "--camera",
-        default="left",
-        choices=["left", "right"],
-        help="the camera of a stereo result (default left)",
-    )
+    stereo_camera = "the camera of a stereo result (default left)"
+    p.add_argument("--camera", default="left", choices=CAMERAS, help=stereo_camera)
     p.add_argument(
         "--parent",
         default=DEFAULT_PARENT,
