@@ -51,7 +51,7 @@ from drivers.interfaces import Arm, Camera
 from planner import Plan, PlanError, PlanRequest, check, plan
 from planner.limits import MotionLimits
 from service.config import Device
-from service.registry import DEVICE_FAILURES, DeviceError, open_arm, open_camera
+from service.registry import device_errors, open_arm, open_camera
 from service.routine import (
     EventSink,
     JobDirError,
@@ -186,9 +186,8 @@ def plan_request(spec: CalibrationSpec, arm: Arm, camera: Camera) -> PlanRequest
 def plan_for(spec: CalibrationSpec, arm: Arm, camera: Camera) -> Plan:
     """Plan the views, or check the operator's poses; :class:`PlanningError` if refused."""
     try:
-        request = plan_request(spec, arm, camera)
-    except DEVICE_FAILURES as exc:  # the arm's pose could not be read
-        raise DeviceError("arm", spec.robot.url, str(exc)) from exc
+        with device_errors("arm", spec.robot.url):  # the arm's pose could not be read
+            request = plan_request(spec, arm, camera)
     except (PlanError, KeyError, ValueError) as exc:
         raise PlanningError(str(exc)) from exc
     try:
@@ -224,10 +223,12 @@ def _with_devices(
 ) -> CalibrationOutcome:
     """``body(arm, camera)`` with the spec's devices open; the arm stopped when an error
     escapes, both closed whatever happened."""
-    arm = open_arm(spec.robot.url, spec.limits)
+    with device_errors("arm", spec.robot.url):
+        arm = open_arm(spec.robot.url, spec.limits)
     camera: Camera | None = None
     try:
-        camera = open_camera(spec.camera.url, arm)
+        with device_errors("camera", spec.camera.url):
+            camera = open_camera(spec.camera.url, arm)
         return body(arm, camera)
     except Exception:
         with contextlib.suppress(Exception):

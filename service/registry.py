@@ -13,8 +13,10 @@ A driver adds its scheme with one line in :data:`ARM_SCHEMES` or
 ``ValueError`` naming the URL, which :func:`open_arm` / :func:`open_camera`
 report as a :class:`DeviceUrlError`. A device that is named right but does not
 answer (nothing at the address, no camera plugged in, the driver's library
-missing) is a :class:`DeviceError`: one line naming the device and what to
-check (:data:`CHECKS`), never a traceback. The OAK (depthai) and pan-tilt (pyserial)
+missing) raises the driver's own error (``MotionError``, ``OakError``...);
+:func:`device_errors` turns it into a :class:`DeviceError` for the operator:
+one line naming the device and what to check (:data:`CHECKS`), never a
+traceback. The OAK (depthai) and pan-tilt (pyserial)
 drivers are imported inside their openers, so that opening the simulator never
 needs depthai or a serial port.
 
@@ -30,7 +32,8 @@ needs depthai or a serial port.
 from __future__ import annotations
 
 import os
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 import cv2.utils.logging as cv2_logging
@@ -144,15 +147,22 @@ def _opener(kind: str, schemes: dict[str, Callable[..., Any]], url: str) -> Call
     return opener
 
 
-def _open(kind: str, opener: Callable[..., Any], url: str, extra: Any) -> Any:
-    """``opener(url, extra)``; a driver's ``ValueError`` (a bad option) as a URL error,
-    a device that does not answer as a :class:`DeviceError`."""
+def _open(opener: Callable[..., Any], url: str, extra: Any) -> Any:
+    """``opener(url, extra)``; a driver's ``ValueError`` (a bad option) as a URL error."""
     try:
         return opener(url, extra)
     except DeviceUrlError:
         raise
     except ValueError as exc:
         raise DeviceUrlError(str(exc)) from None
+
+
+@contextmanager
+def device_errors(kind: str, url: str) -> Iterator[None]:
+    """Within: a driver's failure (:data:`DEVICE_FAILURES`) of the ``kind`` device at
+    ``url`` raised as a :class:`DeviceError`, the driver's exception chained."""
+    try:
+        yield
     except DEVICE_FAILURES as exc:
         raise DeviceError(kind, url, str(exc) or type(exc).__name__) from exc
 
@@ -160,10 +170,10 @@ def _open(kind: str, opener: Callable[..., Any], url: str, extra: Any) -> Any:
 def open_arm(url: str, limits: MotionLimits | None = None) -> Arm:
     """The arm at ``url`` (``sim``, ``sim:ur5e``, ``ur://HOST``, ...), its motions capped
     by ``limits`` (default: the driver's)."""
-    return _open("arm", _opener("arm", ARM_SCHEMES, url), url, limits)
+    return _open(_opener("arm", ARM_SCHEMES, url), url, limits)
 
 
 def open_camera(url: str, arm: Arm | None = None) -> Camera:
     """The camera at ``url`` (``sim``, ``sim:stereo``, ``oak://[MXID]``, ``uvc://INDEX``,
     ...); ``arm`` is the arm it is mounted on (a simulated camera renders from it)."""
-    return _open("camera", _opener("camera", CAMERA_SCHEMES, url), url, arm)
+    return _open(_opener("camera", CAMERA_SCHEMES, url), url, arm)
