@@ -14,7 +14,12 @@ that their status is read without opening them again.
 A driver adds its scheme with one line in :data:`ARM_SCHEMES` or
 :data:`CAMERA_SCHEMES`; each opener reads its own URL options and raises
 ``ValueError`` naming the URL, which :func:`open_arm` / :func:`open_camera`
-report as a :class:`DeviceUrlError`. The OAK (depthai) and pan-tilt (pyserial)
+report as a :class:`DeviceUrlError`. A device that is named right but does not
+answer (nothing at the address, no camera plugged in, the driver's library
+missing) raises the driver's own error (``MotionError``, ``OakError``...);
+:func:`device_errors` turns it into a :class:`DeviceError` for the operator:
+one line naming the device and what to check (:data:`CHECKS`), never a
+traceback. The OAK (depthai) and pan-tilt (pyserial)
 drivers are imported inside their openers, so that opening the simulator never
 needs depthai or a serial port.
 
@@ -29,13 +34,18 @@ needs depthai or a serial port.
 
 from __future__ import annotations
 
+import os
 import threading
 import weakref
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
+
+import cv2.utils.logging as cv2_logging
 
 from drivers.interfaces import Arm, Camera
 from drivers.ur import open_ur_arm
+from drivers.ur.link import CallTimeoutError
 from drivers.url_options import parse_device_url
 from drivers.uvc import open_uvc
 from planner.limits import MotionLimits
@@ -45,6 +55,48 @@ from sim_backend.camera import open_sim_camera
 
 class DeviceUrlError(ValueError):
     """A device URL no driver serves, or with options its driver refuses."""
+
+
+class DeviceError(RuntimeError):
+    """A device that could not be opened or read: ``kind`` (``arm``/``camera``), its
+    ``url``, the driver's ``reason`` and what the operator should ``check``; ``str()``
+    is one line naming all four."""
+
+    def __init__(self, kind: str, url: str, reason: str, check: str | None = None) -> None:
+        self.kind, self.url = kind, url
+        self.reason = " ".join(str(reason).split())  # one line, whatever the driver wrote
+        self.check = check if check is not None else check_for(url)
+        text = f"{kind} {url}: {self.reason}"
+        super().__init__(f"{text}; check: {self.check}" if self.check else text)
+
+
+CHECKS: dict[str, str] = {
+    "ur": "the controller is on and in remote control, HOST is its address (ping HOST), "
+    "and RTDE (port 30004) and the dashboard (29999) are reachable from here",
+    "oak": "the OAK is plugged in and powered (lsusb lists 03e7:), depthai is installed, "
+    "and a container maps /dev/bus/usb",
+    "uvc": "the camera's index or path (v4l2-ctl --list-devices), and that no other "
+    "program holds it",
+    "ptu": "the serial port and baud rate (ls /dev/ttyUSB*), and that the unit is powered",
+}
+"""What to check when a device of each URL scheme does not answer."""
+
+DEVICE_FAILURES: tuple[type[BaseException], ...] = (
+    RuntimeError,  # MotionError, OakError, UvcError, the drivers' own failures
+    OSError,  # sockets, serial ports, device files (ConnectionError, TimeoutError)
+    ImportError,  # depthai or pyserial not installed
+    CallTimeoutError,  # a ur_rtde call that never returned
+)
+"""What a driver raises when its device does not answer (rather than a bad URL)."""
+
+
+def check_for(url: str) -> str:
+    """What to check for the device at ``url`` (empty when nothing is known)."""
+    try:
+        scheme = parse_device_url(url)[0]
+    except ValueError:
+        return ""
+    return CHECKS.get(scheme, "")
 
 
 ArmOpener = Callable[[str, MotionLimits | None], Arm]
@@ -58,13 +110,23 @@ def _open_ptu_arm(url: str, limits: MotionLimits | None) -> Arm:
 
 
 def _open_oak(url: str, arm: Arm | None) -> Camera:
+    # depthai's own log (its USB warnings) below errors unless the operator set it: a
+    # device that is not there is told in one line by DeviceError
+    os.environ.setdefault("DEPTHAI_LEVEL", "error")
     from drivers.oak import open_oak  # depthai: only when an OAK is asked for
 
     return open_oak(url)
 
 
 def _open_uvc(url: str, arm: Arm | None) -> Camera:
-    return open_uvc(url)
+    # OpenCV's V4L2 warnings (one per backend tried) kept off the operator's terminal
+    # while the camera is looked for: a camera that is not there is a DeviceError
+    level = cv2_logging.getLogLevel()
+    cv2_logging.setLogLevel(cv2_logging.LOG_LEVEL_ERROR)
+    try:
+        return open_uvc(url)
+    finally:
+        cv2_logging.setLogLevel(level)
 
 
 ARM_SCHEMES: dict[str, ArmOpener] = {
@@ -133,6 +195,16 @@ def _open(opener: Callable[..., Any], url: str, extra: Any) -> Any:
         raise
     except ValueError as exc:
         raise DeviceUrlError(str(exc)) from None
+
+
+@contextmanager
+def device_errors(kind: str, url: str) -> Iterator[None]:
+    """Within: a driver's failure (:data:`DEVICE_FAILURES`) of the ``kind`` device at
+    ``url`` raised as a :class:`DeviceError`, the driver's exception chained."""
+    try:
+        yield
+    except DEVICE_FAILURES as exc:
+        raise DeviceError(kind, url, str(exc) or type(exc).__name__) from exc
 
 
 def open_arm(url: str, limits: MotionLimits | None = None) -> Arm:

@@ -1,10 +1,18 @@
 """Helpers shared by the CLI commands: reading JSON files (through the one pre-parse
 guard, :mod:`service.input_guard`, as the HTTP API reads its bodies), exit codes, the
-``--server`` options."""
+``--server`` options, the image size and the unit hints.
+
+Exit status of every command: 0 success, 2 bad input (the message names the
+flag or the field), 3 a verdict other than ``ok``, 4 a routine that failed or was
+cancelled, 5 a device that did not answer (the message names it and what to
+check). No traceback reaches the operator.
+"""
 
 from __future__ import annotations
 
 import argparse
+import math
+import re
 import sys
 from pathlib import Path
 from typing import Any
@@ -15,6 +23,11 @@ from solver.documents.observations import ObservationError, Observations, parse_
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
 EXIT_VERDICT = 3
+EXIT_ROUTINE = 4
+EXIT_DEVICE = 5
+
+POSE_UNITS = "x, y, z in m, rx, ry, rz a rotation vector in rad"
+"""How every surface of the CLI states the units of a UR pose."""
 
 
 class BadInputError(Exception):
@@ -59,6 +72,53 @@ def add_server_options(parser: argparse.ArgumentParser, help: str) -> None:
     )
 
 
+IMAGE_SIZE = re.compile(r"(\d+)x(\d+)")
+IMAGE_SIZE_SYNTAX = "WxH"
+"""The one ``--image-size`` syntax of every command: width x height in px, 1280x800."""
+
+
+def parse_image_size(text: str, option: str = "--image-size") -> tuple[int, int]:
+    """``WxH`` (px) as ``(width, height)``; :class:`BadInputError` names the option."""
+    m = IMAGE_SIZE.fullmatch(text.strip().lower())
+    if not m or int(m[1]) <= 0 or int(m[2]) <= 0:
+        raise BadInputError(
+            f"{option}: expected {IMAGE_SIZE_SYNTAX} in px (e.g. 1280x800), got {text!r}"
+        )
+    return int(m[1]), int(m[2])
+
+
+MM_HINT_M = 2.0
+"""A TCP position farther than this from the base is no UR's (the largest reaches
+1.3 m, a UR20/UR30 1.75 m): the pose was given in millimetres."""
+
+DEG_HINT_RAD = 2 * math.pi
+"""A rotation vector longer than a full turn is no angle in radians: the pose's
+rotation was given in degrees."""
+
+
+def unit_hint(pose: list[float] | tuple[float, ...]) -> str | None:
+    """What looks like the common unit mistake in a UR pose (mm for m, deg for rad)."""
+    xyz, rvec = [abs(float(v)) for v in pose[:3]], [float(v) for v in pose[3:6]]
+    hints = []
+    if max(xyz) > MM_HINT_M:
+        hints.append(
+            f"a position {max(xyz):g} m from the base is beyond any UR's reach: x, y, z are "
+            "in metres (was it millimetres?)"
+        )
+    if len(rvec) == 3 and math.hypot(*rvec) > DEG_HINT_RAD:
+        hints.append(
+            f"a rotation of {math.hypot(*rvec):g} rad is more than a turn: rx, ry, rz are a "
+            "rotation vector in radians (was it degrees?)"
+        )
+    return "; ".join(hints) or None
+
+
 def fail(message: str) -> int:
     print(f"motioncal: {message}", file=sys.stderr)
     return EXIT_BAD_INPUT
+
+
+def device_failure(error: Exception) -> int:
+    """A device that did not answer: one line on stderr, exit status :data:`EXIT_DEVICE`."""
+    print(f"motioncal: {error}", file=sys.stderr)
+    return EXIT_DEVICE

@@ -15,7 +15,7 @@ from service.cli import main
 def test_the_stereo_demo_prints_both_cameras_against_the_truth(
     tmp_path: Path, capsys: pytest.CaptureFixture[str]
 ) -> None:
-    status = main(["demo", "--stereo", "--views", "5", "--data-dir", str(tmp_path)])
+    status = main(["demo", "--stereo", "--views", "5", "--job-dir", str(tmp_path)])
     out = capsys.readouterr().out
     assert status == 0, out
     assert "verdict  ok" in out and "against the simulator's ground truth" in out
