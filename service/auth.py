@@ -41,17 +41,27 @@ def _refuse(message: str) -> HTTPException:
 
 TOKEN_REQUIRED = "a bearer token is required (Authorization: Bearer <token>)"
 TOKEN_INVALID = "invalid token"
-OPEN_PATHS = frozenset({"/", "/healthz", "/readyz", "/openapi.json", "/docs", "/redoc"})
-"""Paths answered without a token: the health checks, the static page, the API's docs."""
-OPEN_PREFIXES = ("/ui/", "/docs/")
+OPEN_PATHS = frozenset({"/", "/fleet", "/healthz", "/readyz", "/openapi.json", "/docs", "/redoc"})
+"""Paths answered without a token: the health checks, the static pages (operator, fleet), the API's docs."""
+OPEN_PREFIXES = ("/ui/", "/docs/", "/fleet/")
 READ_METHODS = frozenset({"GET", "HEAD"})
 
 
+FLEET_READ_PREFIX = "/v1/cells"
+"""Reads of the fleet view take a registered cell's token as well as this cell's own:
+their route checks it (:func:`service.api.cells.require_fleet_read`)."""
+
+
 def needs_token(method: str, path: str, settings: Settings) -> bool:
-    """Whether a request needs the token: every write, and every read of ``/v1`` unless
-    reads are open; never the open paths."""
+    """Whether a request needs this cell's token before it is parsed: every write, and
+    every read of ``/v1`` unless reads are open; never the open paths, and not a read of
+    the fleet view (its route takes any registered cell's token)."""
     if path in OPEN_PATHS or path.startswith(OPEN_PREFIXES):
         return method not in READ_METHODS
+    if method in READ_METHODS and (
+        path == FLEET_READ_PREFIX or path.startswith(FLEET_READ_PREFIX + "/")
+    ):
+        return False
     return method not in READ_METHODS or not settings.open_reads
 
 

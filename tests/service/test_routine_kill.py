@@ -72,7 +72,7 @@ def test_kill_9_at_random_moments_never_leaves_a_frame_without_its_pose(tmp_path
         job = tmp_path / f"job{round_}"
         proc = subprocess.Popen(
             [sys.executable, "-m", "service.cli", "calibrate", "--robot", "sim",
-             "--camera", "sim", "--views", "8", "--data-dir", str(job)],
+             "--camera", "sim", "--views", "8", "--job-dir", str(job)],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
         )  # fmt: skip
         try:
