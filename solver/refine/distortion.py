@@ -18,8 +18,10 @@ from solver.refine import thresholds as rth
 from solver.refine.jacobian import Objective, pixel_residuals
 from solver.refine.layout import make_reference, pack
 from solver.refine.model import BAData, BAModel, BAState
+from solver.refine.progress import Progress
 from solver.refine.optimiser import (
     BAOutcome,
+    Engine,
     JacobianKind,
     bundle_adjust,
     conform,
@@ -58,11 +60,14 @@ def fit_model(
     jacobian: JacobianKind = "analytic",
     lsmr_tol: float = rth.LSMR_TOL,
     max_nfev: int = rth.MAX_EVALUATIONS,
+    engine: Engine = "schur",
+    progress: Progress | None = None,
 ) -> tuple[BAOutcome, BAModel, dict[str, Any]]:
     """The bundle adjustment with the distortion model chosen (``distortion``: a
     key of :data:`DISTORTION_MODELS` or ``auto``; not used when the camera is known)."""
+    how = (engine, progress)
     if model.left.fixed_intrinsics:
-        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev)
+        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev, *how)
         return out, model, {"model": "given", "selected_by": "known camera"}
     if distortion != "auto":
         if distortion not in DISTORTION_MODELS:
@@ -70,7 +75,7 @@ def fit_model(
                 f"distortion: expected one of {[*DISTORTION_MODELS, 'auto']}, got {distortion!r}"
             )
         model = _with_dist(model, DISTORTION_MODELS[distortion])
-        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev)
+        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev, *how)
         return out, model, {"model": distortion, "selected_by": "option"}
     fits: list[tuple[str, BAOutcome, BAModel]] = []
     start = initial
@@ -81,7 +86,7 @@ def fit_model(
             score[name] = predicted_bic_gain(fits[-1][1], m)
             if score[name] <= rth.DISTORTION_BIC_MARGIN:
                 break  # the score test says the richer model would not be chosen
-        o = bundle_adjust(data, m, start, robust, jacobian, lsmr_tol, max_nfev)
+        o = bundle_adjust(data, m, start, robust, jacobian, lsmr_tol, max_nfev, *how)
         if not o.converged:
             if not fits:
                 return o, m, {"model": name, "selected_by": "auto: the first fit failed"}

@@ -9,6 +9,7 @@ same sparsity structure is the ``jac_sparsity`` of the finite-difference option.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -25,6 +26,17 @@ from solver.refine.layout import Layout, Reference, make_reference, pack, unpack
 from solver.refine.model import BAData, BAModel, BAState, CameraSpec, Observed
 
 
+@dataclass(frozen=True)
+class JacobianBlock:
+    """The Jacobian rows of one camera's observations, dense: ``values[l, a, c]`` is
+    the derivative of pixel coordinate ``a`` of observation ``l`` by unknown
+    ``columns[l, c]`` (the columns of :meth:`Objective._row_columns`)."""
+
+    observed: Observed
+    values: np.ndarray  # (m, 2, width)
+    columns: np.ndarray  # (m, width) int
+
+
 class Objective:
     """Residuals ``[left px, right px, robot-pose prior]`` and their sparse Jacobian.
 
@@ -36,8 +48,9 @@ class Objective:
         self.data, self.model, self.ref = data, model, ref
         self.layout = Layout(data, model)
         self._cache_x: np.ndarray | None = None
-        self._cache: tuple[np.ndarray, sp.csr_matrix | None] | None = None
+        self._cache: tuple[np.ndarray, list[JacobianBlock] | None, Any] | None = None
         self._structure = self._build_structure()
+        self._columns = [self._row_columns(obs, right) for obs, right in self._cameras()]
 
     # ---- structure
 
@@ -100,27 +113,46 @@ class Objective:
         return self._evaluate(x, with_jacobian=False)[0]
 
     def jacobian(self, x: np.ndarray) -> sp.csr_matrix:
-        J = self._evaluate(x, with_jacobian=True)[1]
-        assert J is not None
-        return J
+        """The Jacobian as a sparse matrix (rows as :meth:`residuals`)."""
+        self._evaluate(x, with_jacobian=True)
+        assert self._cache is not None
+        if self._cache[2] is None:
+            groups = self._cache[1]
+            assert groups is not None
+            indices, indptr, rows = self._structure
+            parts = [g.values.ravel() for g in groups]
+            if self.model.pose_sigma is not None:
+                parts.append(self.prior_weights())
+            J = sp.csr_matrix((np.concatenate(parts), indices, indptr), (rows, self.layout.size))
+            self._cache = (self._cache[0], groups, J)
+        return self._cache[2]
+
+    def blocks(self, x: np.ndarray) -> tuple[np.ndarray, list[JacobianBlock]]:
+        """The residuals and the Jacobian as dense per-observation blocks (one per
+        camera), the form the Schur-complement solver (:mod:`solver.refine.schur`)
+        reduces without a sparse matrix."""
+        r, groups = self._evaluate(x, with_jacobian=True)
+        assert groups is not None
+        return r, groups
 
     def _evaluate(
         self, x: np.ndarray, with_jacobian: bool
-    ) -> tuple[np.ndarray, sp.csr_matrix | None]:
+    ) -> tuple[np.ndarray, list[JacobianBlock] | None]:
+        """Residuals and (``with_jacobian``) the Jacobian blocks; the last evaluation cached."""
         if (
             self._cache_x is not None
             and self._cache is not None
             and np.array_equal(x, self._cache_x)
             and (self._cache[1] is not None or not with_jacobian)
         ):
-            return self._cache
-        out = self._compute(x, with_jacobian)
-        self._cache_x, self._cache = x.copy(), out
-        return out
+            return self._cache[0], self._cache[1]
+        r, groups = self._compute(x, with_jacobian)
+        self._cache_x, self._cache = x.copy(), (r, groups, None)
+        return r, groups
 
     def _compute(
         self, x: np.ndarray, with_jacobian: bool
-    ) -> tuple[np.ndarray, sp.csr_matrix | None]:
+    ) -> tuple[np.ndarray, list[JacobianBlock] | None]:
         data, model, ref, b = self.data, self.model, self.ref, self.layout.blocks
         state = unpack(x, self.layout, ref)
         n = data.n_views
@@ -138,8 +170,9 @@ class Objective:
         R_tb, t_tb = T_tcp_base[:, :3, :3], T_tcp_base[:, :3, 3]
         M = R_ct @ R_corr @ R_tb
 
-        residual_parts, value_parts = [], []
-        for obs, right in self._cameras():
+        residual_parts: list[np.ndarray] = []
+        groups: list[JacobianBlock] = []
+        for (obs, right), columns in zip(self._cameras(), self._columns, strict=True):
             v, j = obs.view, obs.point
             x_tcp = np.einsum("lab,lb->la", R_tb[v], X[j]) + t_tb[v]
             y = np.einsum("lab,lb->la", R_corr[v], x_tcp) + rho[v]
@@ -176,22 +209,16 @@ class Objective:
                 G = np.stack([rotation_derivatives(p) for p in state.corrections[:, :3]])
                 d_phi = np.einsum("ab,lkbc,lc->lak", R_ct, G[v], x_tcp)
                 cols.append(np.concatenate([Jx @ d_phi, Jx @ R_ct], axis=2))
-            value_parts.append(np.concatenate(cols, axis=2).ravel())
+            values = np.concatenate(cols, axis=2)
+            groups.append(JacobianBlock(obs, values, columns))
         if model.pose_sigma is not None:
             assert state.corrections is not None
-            w = self._prior_weights()
+            w = self.prior_weights()
             residual_parts.append(state.corrections.ravel() * w)
-            value_parts.append(w)
         r = np.concatenate(residual_parts)
-        if not with_jacobian:
-            return r, None
-        indices, indptr, rows = self._structure
-        J = sp.csr_matrix(
-            (np.concatenate(value_parts), indices, indptr), shape=(rows, self.layout.size)
-        )
-        return r, J
+        return r, groups if with_jacobian else None
 
-    def _prior_weights(self) -> np.ndarray:
+    def prior_weights(self) -> np.ndarray:
         assert self.model.pose_sigma is not None
         s_rot, s_trans = self.model.pose_sigma
         w = np.array([1 / s_rot] * 3 + [1 / s_trans] * 3) * self.model.prior_scale_px

@@ -20,7 +20,8 @@ from solver.refine import thresholds as rth
 from solver.refine.distortion import fit_model
 from solver.refine.initialise import collapsed_view
 from solver.refine.model import BAModel, CameraSpec, flatten_observations
-from solver.refine.optimiser import JacobianKind
+from solver.refine.optimiser import Engine, JacobianKind
+from solver.refine.progress import Progress, ProgressEvent
 from solver.refine.result import refinement_result
 from solver.refine.start import initial_state, initial_state_stereo
 
@@ -95,6 +96,8 @@ def solve_refine(
     eq10: Eq10Form = "substituted",
     method_name: str = "refine",
     max_nfev: int = rth.MAX_EVALUATIONS,
+    engine: Engine = "schur",
+    progress: Progress | None = None,
     **stereo_options: Any,
 ) -> dict[str, Any]:
     """Closed form, then the bundle adjustment; a ``motioncal.result/1`` document.
@@ -109,8 +112,11 @@ def solve_refine(
     ``eq10`` the form of seed 000's eq. (10) in the affine initialisation. A
     stereo rig (with robot poses) starts from seed 001's closed form,
     ``stereo_options`` (``formula``, ``F``) passed to it.
-    ``max_nfev``: evaluations per optimisation stage.
+    ``max_nfev``: evaluations per optimisation stage; ``engine``: the optimiser
+    (:data:`solver.refine.optimiser.Engine`); ``progress``: called with a
+    :class:`~solver.refine.progress.ProgressEvent` per stage and iteration.
     """
+    report = progress or (lambda event: None)
     if stereo_options and obs.rig != "stereo":
         raise ValueError(f"unknown option(s) for a mono rig: {sorted(stereo_options)}")
     missing = [i for i, v in enumerate(obs.views) if v.tcp_pose is None]
@@ -133,6 +139,7 @@ def solve_refine(
         return _refusal(method_name, "insufficient_views", diag, warnings)
     if data.n_points < rth.MIN_POINTS_REFINE:
         return _refusal(method_name, "insufficient_points", diag, warnings)
+    report(ProgressEvent("start"))
     if obs.rig == "stereo":
         state, verdict, idiag = initial_state_stereo(obs, problem, **stereo_options)
     else:
@@ -142,8 +149,10 @@ def solve_refine(
         return _refusal(method_name, verdict, diag, warnings)
     right = camera_spec(obs, right=True) if obs.rig == "stereo" else None
     model = BAModel(camera_spec(obs), right, pose_prior(robot_pose_sigma))
+    how = (engine, progress)
     outcome, model, ddiag = fit_model(
-        data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev
+        data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev, *how
     )
     diag["distortion_selection"] = ddiag
+    report(ProgressEvent("uncertainty"))
     return refinement_result(method_name, obs, problem, outcome, model, diag, warnings)

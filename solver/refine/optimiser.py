@@ -12,6 +12,7 @@ robust loss.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -25,8 +26,15 @@ from solver.refine import thresholds as rth
 from solver.refine.jacobian import Objective, pixel_residuals
 from solver.refine.layout import make_reference, pack, unpack
 from solver.refine.model import BAData, BAModel, BAState, CameraSpec, CameraState, Observed
+from solver.refine.progress import Progress, ProgressEvent, Stage
+from solver.refine.schur import damped_step, normal_equations
 
 JacobianKind = Literal["analytic", "2-point", "3-point"]
+Engine = Literal["schur", "scipy"]
+"""``schur``: Levenberg-Marquardt on the Schur-reduced normal equations
+(:mod:`solver.refine.schur`, the default); ``scipy``: scipy's ``least_squares``
+(trust-region reflective with ``lsmr``; MINPACK and IRLS for small problems),
+the solver before issue 14, for finite-difference Jacobians and comparisons."""
 
 
 @dataclass
@@ -58,7 +66,127 @@ class BAOutcome:
     points_all: np.ndarray | None  # every original point (dropped ones from the robust stage)
 
 
+def _loss(r: np.ndarray, loss: str, f_scale: float) -> tuple[float, np.ndarray | None]:
+    """The cost ``0.5 sum rho`` of residuals ``r`` and the row scale ``sqrt(rho'(z))``
+    (``None`` for the linear loss) of the robust loss, ``z = (r / f_scale)^2``.
+    Only scipy's ``soft_l1``: ``rho(z) = 2 f^2 (sqrt(1 + z) - 1)``."""
+    if loss == "linear":
+        return 0.5 * float(r @ r), None
+    if loss != "soft_l1":
+        raise ValueError(f"robust loss {loss!r}: only soft_l1 is implemented")
+    z = (r / f_scale) ** 2
+    return float(f_scale**2 * np.sum(np.sqrt(1.0 + z) - 1.0)), (1.0 + z) ** -0.25
+
+
+def _lm_stage(
+    objective: Objective,
+    x0: np.ndarray,
+    loss: str,
+    f_scale: float,
+    max_nfev: int,
+    on_iteration: Callable[[int, float], None] | None = None,
+) -> tuple[np.ndarray, StageReport]:
+    """Levenberg-Marquardt on the Schur-reduced normal equations (:mod:`solver.refine.schur`).
+
+    Marquardt's diagonal scaling, Nielsen's damping update; the robust loss by
+    re-weighting every iteration (``H = J^T rho' J``, ``g = J^T rho' r``: the
+    gradient of the robust cost is exact, so its fixed point is that cost's
+    minimum). Stops on a relative cost decrease below ``ftol``, a step below
+    ``xtol (xtol + |x|)`` (the tolerances of scipy's, ``STEP_TOL`` or
+    ``ROBUST_STEP_TOL``), a zero gradient, or after ``max_nfev`` evaluations
+    (status 0, not converged).
+    """
+    tol = rth.STEP_TOL if loss == "linear" else rth.ROBUST_STEP_TOL
+    x = x0.copy()
+    r, groups = objective.blocks(x)
+    cost, scale = _loss(r, loss, f_scale)
+    nfev, iteration, damping, nu = 1, 0, rth.LM_INITIAL_DAMPING, 2.0
+    status, message = 0, "the maximum number of function evaluations is exceeded"
+    while nfev < max_nfev and status == 0:
+        ne = normal_equations(objective, r, groups, scale)
+        g = ne.gradient()
+        if not np.all(np.isfinite(g)):
+            status, message = -1, "the gradient is not finite"
+            break
+        if cost == 0.0 or not np.any(g):
+            status, message = 1, "the gradient is zero"
+            break
+        while nfev < max_nfev:
+            dx = damped_step(ne, damping)
+            if np.all(np.isfinite(dx)) and np.linalg.norm(dx) <= tol * (tol + np.linalg.norm(x)):
+                status, message = 3, "`xtol` termination condition is satisfied"
+                break
+            x_new = x + dx
+            r_new, groups_new = objective.blocks(x_new)
+            nfev += 1
+            cost_new, scale_new = _loss(r_new, loss, f_scale)
+            d = np.clip(ne.diagonal(), rth.LM_MIN_DIAGONAL, None)
+            predicted = 0.5 * float(-g @ dx + damping * dx @ (d * dx))
+            if np.isfinite(cost_new) and cost_new < cost and predicted > 0:
+                ratio = (cost - cost_new) / predicted
+                small = cost - cost_new <= tol * cost
+                x, r, groups, scale, cost = x_new, r_new, groups_new, scale_new, cost_new
+                damping *= max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)
+                nu = 2.0
+                iteration += 1
+                if on_iteration is not None:
+                    on_iteration(iteration, cost)
+                if small:
+                    status, message = 2, "`ftol` termination condition is satisfied"
+                break
+            damping *= nu
+            nu *= 2.0
+    return x, _report(objective, x, loss, nfev, status, message, cost, f_scale)
+
+
+def _report(
+    objective: Objective,
+    x: np.ndarray,
+    loss: str,
+    nfev: int,
+    status: int,
+    message: str,
+    cost: float,
+    f_scale: float,
+) -> StageReport:
+    r = objective.residuals(x)[: objective.n_pixel_residuals]
+    rms = float(np.sqrt(2 * np.mean(r**2))) if len(r) else 0.0  # per point, like OpenCV's
+    return StageReport(
+        loss,
+        nfev,
+        status,
+        message,
+        cost,
+        rms,
+        f_scale if loss != "linear" else None,
+        objective.n_pixel_residuals // 2,
+    )
+
+
 def _solve_stage(
+    objective: Objective,
+    x0: np.ndarray,
+    loss: str,
+    f_scale: float,
+    opts: StageOptions,
+    stage: Stage = "selection",
+) -> tuple[np.ndarray, StageReport]:
+    """One optimisation stage by the engine of ``opts`` (finite-difference Jacobians
+    only by scipy's); progress reported per accepted iteration."""
+    if opts.engine == "scipy" or opts.jacobian != "analytic":
+        return _scipy_stage(objective, x0, loss, f_scale, opts.jacobian, opts.lsmr_tol, opts.max_nfev)
+    on_iteration = None
+    if opts.progress is not None:
+        progress = opts.progress
+        detail = {"distortion": list(objective.model.left.dist_terms), "loss": loss}
+
+        def on_iteration(i: int, cost: float) -> None:
+            progress(ProgressEvent(stage, i, cost, detail))
+
+    return _lm_stage(objective, x0, loss, f_scale, opts.max_nfev, on_iteration)
+
+
+def _scipy_stage(
     objective: Objective,
     x0: np.ndarray,
     loss: str,
@@ -67,6 +195,8 @@ def _solve_stage(
     lsmr_tol: float,
     max_nfev: int,
 ) -> tuple[np.ndarray, StageReport]:
+    """The stage by scipy's ``least_squares`` (the solver before issue 14, kept for the
+    finite-difference Jacobians and as the reference of the Schur solver's answers)."""
     tol = rth.STEP_TOL if loss == "linear" else rth.ROBUST_STEP_TOL
     jac: Any = objective.jacobian if jacobian == "analytic" else jacobian
     kwargs: dict[str, Any] = {}
@@ -205,8 +335,15 @@ def _outliers(r_px: np.ndarray, sigma: float) -> np.ndarray:
     return err > max(rth.OUTLIER_MIN_PX, rth.OUTLIER_SIGMAS * sigma)
 
 
-StageOptions = tuple[JacobianKind, float, int]
-"""``(jacobian, lsmr_tol, max_nfev)`` of every stage of one bundle adjustment."""
+@dataclass(frozen=True)
+class StageOptions:
+    """How every stage of one bundle adjustment is solved."""
+
+    jacobian: JacobianKind = "analytic"
+    lsmr_tol: float = rth.LSMR_TOL  # scipy's lsmr only
+    max_nfev: int = rth.MAX_EVALUATIONS
+    engine: Engine = "schur"
+    progress: Progress | None = None
 
 
 def _prior_scale(
@@ -223,7 +360,7 @@ def _prior_scale(
     exact_model = replace(model, pose_sigma=None)
     ref0 = make_reference(initial, exact_model)
     obj0 = Objective(data, exact_model, ref0)
-    x0, rep = _solve_stage(obj0, pack(initial, obj0.layout, ref0), "linear", 1.0, *opts)
+    x0, rep = _solve_stage(obj0, pack(initial, obj0.layout, ref0), "linear", 1.0, opts)
     stages.append(rep)
     sigma0 = robust_sigma(obj0.residuals(x0))
     scale = max(sigma0, rth.PRIOR_PIXEL_SIGMA_FLOOR)
@@ -252,9 +389,8 @@ def _refit_without_outliers(
     )
     ref2 = make_reference(state_in, model)
     objective2 = Objective(data_in, model, ref2)
-    x2, rep = _solve_stage(
-        objective2, pack(state_in, objective2.layout, ref2), "linear", 1.0, *opts
-    )
+    x0 = pack(state_in, objective2.layout, ref2)
+    x2, rep = _solve_stage(objective2, x0, "linear", 1.0, opts, "robust refit")
     stages.append(rep)
     sigma = robust_sigma(objective2.residuals(x2)[: objective2.n_pixel_residuals])
     out = _outcome(
@@ -276,6 +412,8 @@ def bundle_adjust(
     jacobian: JacobianKind = "analytic",
     lsmr_tol: float = rth.LSMR_TOL,
     max_nfev: int = rth.MAX_EVALUATIONS,
+    engine: Engine = "schur",
+    progress: Progress | None = None,
 ) -> BAOutcome:
     """Linear loss; if any observation is beyond the outlier limit, the robust
     (pseudo-Huber) loss from that minimum, then the linear loss again without the mismatches.
@@ -284,7 +422,7 @@ def bundle_adjust(
     first fit with the poses exact (or of the start, when it comes with
     corrections), so that the prior means what its sigmas say.
     """
-    opts: StageOptions = (jacobian, lsmr_tol, max_nfev)
+    opts = StageOptions(jacobian, lsmr_tol, max_nfev, engine, progress)
     stages: list[StageReport] = []
     initial = conform(initial, model)
     if model.pose_sigma is not None:
@@ -294,7 +432,7 @@ def bundle_adjust(
 
     ref = make_reference(initial, model)
     objective = Objective(data, model, ref)
-    x, rep = _solve_stage(objective, pack(initial, objective.layout, ref), "linear", 1.0, *opts)
+    x, rep = _solve_stage(objective, pack(initial, objective.layout, ref), "linear", 1.0, opts)
     stages.append(rep)
     converged = rep.status > 0
     n_left = len(data.left)
@@ -309,7 +447,7 @@ def bundle_adjust(
         return _outcome(objective, x, stages, data, inlier_left, sigma, converged, inlier_right)
 
     f_scale = max(rth.HUBER_MIN_SCALE_PX, rth.HUBER_SCALE_SIGMAS * sigma)
-    x, rep = _solve_stage(objective, x, rth.ROBUST_LOSS, f_scale, *opts)
+    x, rep = _solve_stage(objective, x, rth.ROBUST_LOSS, f_scale, opts, "robust refit")
     stages.append(rep)
     converged = rep.status > 0
     r_px = objective.residuals(x)[: objective.n_pixel_residuals]

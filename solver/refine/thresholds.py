@@ -25,6 +25,16 @@ evaluations (with the piecewise Huber loss) for a change in the cost of 1e-7 of
 itself (parameters moving by <1 % of their 1-sigma). The final linear fit on
 the inliers polishes to STEP_TOL anyway."""
 
+LM_INITIAL_DAMPING = 1.0e-4
+"""Levenberg-Marquardt's starting damping ``lambda``, relative to the diagonal
+of ``J^T J`` (Marquardt's scaling; :mod:`solver.refine.schur`): Ceres' default
+(an initial trust region of 1e4). From the closed forms the first steps are
+then nearly Gauss-Newton, and the damping adapts by Nielsen's rule."""
+
+LM_MIN_DIAGONAL = 1.0e-6
+"""Floor of a diagonal entry of ``J^T J`` in the damping (Ceres' ``min_lm_diagonal``),
+so that an unknown without information still gets a damped, finite step."""
+
 EXACT_SOLVER_MAX_PARAMS = 200
 """Up to this many unknowns (and EXACT_SOLVER_MAX_ENTRIES Jacobian entries) the
 linear-loss stages take exact steps (MINPACK's Levenberg-Marquardt, ``lm``)

@@ -183,9 +183,10 @@ def test_tightening_the_lsmr_tolerance_does_not_move_the_result() -> None:
     rng = np.random.default_rng(6)
     doc, _ = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.5)
     obs = parse_observations(doc)
-    a = solve_refine(obs, distortion="none")
-    b = solve_refine(obs, distortion="none", lsmr_tol=1e-15)
-    loose = solve_refine(obs, distortion="none", lsmr_tol=1e-6)
+    # lsmr is the sub-solver of scipy's engine (the default Schur solver has exact steps)
+    a = solve_refine(obs, distortion="none", engine="scipy")
+    b = solve_refine(obs, distortion="none", lsmr_tol=1e-15, engine="scipy")
+    loose = solve_refine(obs, distortion="none", lsmr_tol=1e-6, engine="scipy")
     sig_fx = a["intrinsics"]["uncertainty"]["fx"]
     assert abs(a["intrinsics"]["fx"] - b["intrinsics"]["fx"]) < 1e-3 * sig_fx
     Ra, Rb = (np.array(r["hand_eye"]["R_camera_tcp"]) for r in (a, b))
@@ -449,11 +450,14 @@ def test_a_collapsed_view_is_excluded_and_the_rest_solve_exactly() -> None:
         rot, tr, fx, pts = _errors(res, truth)
         assert rot < 1e-9 and tr < 1e-11 and abs(fx) < 1e-9 and pts < 1e-11
     # the fuzzer's own case: an affine camera (which no finite pinhole explains:
-    # not_converged with or without the collapse), no exception either way
+    # scipy's solver ran out of evaluations, not_converged; the Schur solver reaches
+    # a pinhole of near-infinite focal length whose focal length and depth the data
+    # cannot tell apart, degenerate_motion), the same with or without the collapse,
+    # no exception either way
     doc, _ = seed000_scene(np.random.default_rng(0), n_views=5, n_points=24)
     clean = solve(parse_observations(doc), "auto")
     res = solve(parse_observations(_collapse(doc, 0)), "auto")
-    assert res["verdict"] == clean["verdict"] == "not_converged"
+    assert res["verdict"] == clean["verdict"] == "degenerate_motion"
     assert res["diagnostics"]["excluded_views"][0]["view"] == 0
 
 
@@ -521,9 +525,14 @@ def test_a_wrong_robot_pose_gives_a_verdict_not_an_exception() -> None:
     Schur complement loses its positive diagonal, and np.linalg.eigh raised
     "Eigenvalues did not converge" (6 x 40) or the point blocks' inverse
     "Singular matrix" (5 x 24, in the distortion score test). Now: a named
-    verdict, null sigmas, a warning, a result that is valid JSON."""
-    for seed, view, n_views, n_points in ((0, 0, 6, 40), (0, 1, 5, 24)):
-        res = solve(parse_observations(_wrong_pose(seed, view, n_views, n_points)), "auto")
+    verdict, null sigmas, a warning, a result that is valid JSON. (The Schur
+    solver is not driven as far off on the 5 x 24 case: it runs out of
+    evaluations with a finite information matrix; scipy's still reaches the
+    diverged fit whose information this test is about.)"""
+    cases = ((0, 0, 6, 40, "schur"), (0, 1, 5, 24, "scipy"))
+    for seed, view, n_views, n_points, engine in cases:
+        obs = parse_observations(_wrong_pose(seed, view, n_views, n_points))
+        res = solve(obs, "auto", engine=engine)
         assert res["verdict"] == "not_converged" and res["hand_eye"] is None
         assert "uncertainty_unavailable" in res["warnings"]
         d = res["diagnostics"]

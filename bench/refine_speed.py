@@ -1,0 +1,196 @@
+"""Speed of the whole default ``refine`` against OpenCV's ``calibrateCamera`` (issue 14).
+
+Per problem, in one run and on the same detections: the whole default
+``solve_refine`` (start, distortion selection, robust refit, uncertainty,
+result) with the robot-pose model (``robot_pose_sigma="default"``) and with
+exact poses, and ``cv2.calibrateCamera`` (default flags, the board geometry
+given, which the target-free refinement does not have). Each figure is the
+best of N of the process CPU time (``time.process_time``, the machine is
+shared) with the wall time beside it. The problems:
+
+- ``12x132``: seed 000's scene (a 5x4x4 cm box at 50 cm, 1500 px pinhole,
+  0.5 px noise); no ``calibrateCamera`` (its points are not coplanar and
+  OpenCV needs a planar board or a given K for a 3-D one);
+- ``15x100 real``: the robot_cal_tools dot grid (tests/data), real detections
+  and real robot poses;
+- ``30x476``: a 28 x 17 checkerboard-like grid (15 mm pitch) seen from 30
+  views at 50 cm with distortion and 0.3 px noise;
+- ``50x2000``: a 50 x 40 grid (5 mm pitch) from 50 views, plus its peak
+  memory (tracemalloc of numpy and Python, and the process's peak RSS).
+
+``today`` is the solver this issue replaced (scipy ``least_squares``:
+trust-region reflective with ``lsmr``, MINPACK for small problems), measured
+from the commit given with ``--today REV`` (a ``git worktree`` of it in a
+temporary directory, run in a subprocess); without it the column is omitted.
+
+    python bench/refine_speed.py [--repeats 3] [--today main] [--quick]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import resource
+import subprocess
+import sys
+import tempfile
+import time
+import tracemalloc
+from pathlib import Path
+from typing import Any
+
+# bench/ holds scripts named like packages (planner.py, service.py): import the packages.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import cv2  # noqa: E402
+import numpy as np  # noqa: E402
+
+from sim_backend.synthetic import (  # noqa: E402
+    PinholeCamera,
+    random_hand_eye,
+    seed000_pinhole_camera,
+    seed000_scene,
+    simulate,
+    viewing_poses,
+)
+from solver.documents.observations import parse_observations  # noqa: E402
+from solver.refine import solve_refine  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+RCT = ROOT / "tests" / "data" / "robot_cal_tools_10x10"
+DIST = np.array([-0.12, 0.05, 0.0008, -0.0006, 0.0])
+"""A moderate barrel distortion, the one tests/solver/refine/test_refine.py simulates."""
+
+
+def grid_problem(seed: int, cols: int, rows: int, pitch_m: float, n_views: int, noise_px: float):
+    """A planar grid (a checkerboard's corners) seen from ``n_views`` views: the
+    observation document and the board-frame corners ``(k, 3)`` for OpenCV."""
+    rng = np.random.default_rng(seed)
+    c, r = np.meshgrid(np.arange(cols), np.arange(rows))
+    board = np.column_stack([c.ravel() * pitch_m, r.ravel() * pitch_m, np.zeros(c.size)])
+    board -= board.mean(axis=0) * np.array([1, 1, 0])
+    centre = np.array([0.6, 0.0, 0.0])
+    points_base = board + centre
+    T_base_camera = viewing_poses(rng, centre, n_views, direction=np.array([0.3, 0.2, -1.0]))
+    camera = PinholeCamera(seed000_pinhole_camera().K, DIST)
+    doc, _ = simulate(rng, points_base, T_base_camera, random_hand_eye(rng), camera, noise_px)
+    return doc, board
+
+
+def problems(quick: bool) -> dict[str, tuple[dict[str, Any], np.ndarray | None]]:
+    """Name -> (observation document, board geometry for calibrateCamera or None)."""
+    from sim_backend.rct_dataset import load_rct_dataset
+
+    doc12, _ = seed000_scene(np.random.default_rng(0), seed000_pinhole_camera(), noise_px=0.5)
+    rct = load_rct_dataset(RCT).observations
+    target = rct.get("target", {}).get("points")
+    board = None
+    if target is not None:
+        board = np.array([target[str(j)] for j in range(len(target))], dtype=float)
+    out = {
+        "12x132": (doc12, None),
+        "15x100 real": (rct, board),
+        "30x476": grid_problem(1, 28, 17, 0.015, 30, 0.3),
+    }
+    if not quick:
+        out["50x2000"] = grid_problem(2, 50, 40, 0.005, 50, 0.3)
+    return out
+
+
+def best_of(fn, repeats: int) -> tuple[float, float]:
+    """Best CPU and best wall seconds of ``repeats`` runs of ``fn``."""
+    cpu, wall = [], []
+    for _ in range(repeats):
+        c0, w0 = time.process_time(), time.perf_counter()
+        fn()
+        cpu.append(time.process_time() - c0)
+        wall.append(time.perf_counter() - w0)
+    return min(cpu), min(wall)
+
+
+def calibrate_camera(doc: dict[str, Any], board: np.ndarray) -> None:
+    obj, img = [], []
+    for view in doc["views"]:
+        ids = sorted(view["points"], key=int)
+        obj.append(board[[int(i) for i in ids]].astype(np.float32))
+        img.append(np.array([view["points"][i] for i in ids], dtype=np.float32))
+    size = tuple(int(v) for v in doc["image_size"])
+    cv2.calibrateCamera(obj, img, size, None, None)
+
+
+def measure(repeats: int, quick: bool) -> dict[str, dict[str, Any]]:
+    """Per problem: CPU and wall seconds of refine (pose model, exact poses) and calibrateCamera."""
+    rows: dict[str, dict[str, Any]] = {}
+    for name, (doc, board) in problems(quick).items():
+        obs = parse_observations(doc)
+        n = 1 if name.startswith("50x") else repeats
+        row: dict[str, Any] = {}
+        for sigma in ("default", "exact"):
+            row[sigma] = best_of(lambda s=sigma: solve_refine(obs, robot_pose_sigma=s), n)
+        if board is not None:
+            row["cv"] = best_of(lambda d=doc, b=board: calibrate_camera(d, b), max(repeats, 3))
+        if name.startswith("50x"):
+            tracemalloc.start()
+            solve_refine(obs)
+            row["peak_mb"] = tracemalloc.get_traced_memory()[1] / 2**20
+            tracemalloc.stop()
+            row["rss_mb"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+        rows[name] = row
+    return rows
+
+
+def measure_today(rev: str, repeats: int, quick: bool) -> dict[str, dict[str, Any]]:
+    """:func:`measure` run by the code of commit ``rev`` (this file's problems)."""
+    with tempfile.TemporaryDirectory() as tmp:
+        tree = Path(tmp) / "today"
+        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
+                       check=True, capture_output=True)
+        try:
+            env = {**os.environ, "PYTHONPATH": str(tree)}
+            cmd = [sys.executable, __file__, "--json", "--repeats", str(repeats)]
+            out = subprocess.run(cmd + (["--quick"] if quick else []), env=env, cwd=tree,
+                                 capture_output=True, text=True, check=True)
+        finally:
+            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
+                           check=True, capture_output=True)
+    return json.loads(out.stdout.strip().splitlines()[-1])
+
+
+def _ms(pair: tuple[float, float] | None) -> str:
+    return "-" if pair is None else f"{1000 * pair[0]:.0f} ({1000 * pair[1]:.0f})"
+
+
+def print_table(new: dict[str, dict[str, Any]], today: dict[str, dict[str, Any]] | None) -> None:
+    print("whole default refine vs cv2.calibrateCamera: best CPU ms (best wall ms)")
+    head = f"{'problem':12s} | {'poses':7s} | {'today':>13s} | {'new':>11s} | "
+    print(head + f"{'calibrateCamera':>15s} | {'new/cc':>6s} | {'today/new':>9s}")
+    for name, row in new.items():
+        for sigma in ("default", "exact"):
+            t = today.get(name, {}).get(sigma) if today else None
+            cv = row.get("cv")
+            ratio = f"{row[sigma][0] / cv[0]:6.1f}" if cv else f"{'-':>6s}"
+            speedup = f"{t[0] / row[sigma][0]:9.1f}" if t else f"{'-':>9s}"
+            cells = f"{_ms(t):>13s} | {_ms(row[sigma]):>11s} | {_ms(cv):>15s}"
+            print(f"{name:12s} | {sigma:7s} | {cells} | {ratio} | {speedup}")
+        if "peak_mb" in row:
+            print(f"{'':12s}   peak memory: {row['peak_mb']:.0f} MB traced, {row['rss_mb']:.0f} MB RSS")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3, help="best of N (default 3)")
+    parser.add_argument("--today", default="", help="git revision of the solver to compare with")
+    parser.add_argument("--quick", action="store_true", help="without the 50 x 2000 problem")
+    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    new = measure(args.repeats, args.quick)
+    if args.json:
+        print(json.dumps(new))
+        return
+    today = measure_today(args.today, args.repeats, args.quick) if args.today else None
+    print_table(new, today)
+
+
+if __name__ == "__main__":
+    main()

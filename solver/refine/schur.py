@@ -1,0 +1,273 @@
+"""The refinement's normal equations with the scene points eliminated (Schur complement).
+
+The way bundle-adjustment engines solve them (Triggs et al., "Bundle
+adjustment -- a modern synthesis", 2000, section 6.1; Ceres' and COLMAP's
+Schur solvers). The unknowns split into the reduced set ``c`` (intrinsics,
+distortion, hand-eye, right camera, target pose, robot-pose corrections) and
+the scene points ``p``; the damped normal equations
+
+    [H_cc + lambda D_c   H_cp             ] [dc]   [-g_c]
+    [H_pc                H_pp + lambda D_p] [dp] = [-g_p]
+
+(``H = J^T W J``, ``g = J^T W r``, ``D = diag(H)``: Marquardt's scaling) have a
+block-diagonal ``H_pp``, one 3x3 block per point, so the points are eliminated:
+
+    S = H_cc - H_cp H_pp^-1 H_pc,      S dc = -(g_c - H_cp H_pp^-1 g_p),
+    dp = -H_pp^-1 (g_p + H_pc dc).
+
+``S`` is small (15-30 camera and hand-eye unknowns, plus 6 per view with the
+robot-pose model) and is solved densely. ``H`` and ``g`` are accumulated
+view by view from the dense per-observation Jacobian blocks
+(:class:`solver.refine.jacobian.JacobianBlock`): the columns of one view's
+observations other than their point are the same for all of them, so each
+view adds one small dense product, and the point parts are sums per point.
+"""
+
+from __future__ import annotations
+
+import weakref
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+from solver.refine import thresholds as rth
+from solver.refine.jacobian import JacobianBlock, Objective
+
+
+@dataclass
+class NormalEquations:
+    """``J^T W J`` and ``J^T W r`` split into the reduced unknowns ``c`` and the points."""
+
+    H_cc: np.ndarray  # (nc, nc)
+    g_c: np.ndarray  # (nc,)
+    H_cp: np.ndarray | None  # (nc, k, 3); None without free scene points
+    H_pp: np.ndarray | None  # (k, 3, 3) the points' information blocks
+    g_p: np.ndarray | None  # (k, 3)
+    c_index: np.ndarray  # parameter-vector index of each reduced unknown
+    p_index: np.ndarray  # parameter-vector index of each point coordinate (3j + a order)
+
+    def gradient(self) -> np.ndarray:
+        """``J^T W r`` in parameter-vector order."""
+        g = np.empty(len(self.c_index) + len(self.p_index))
+        g[self.c_index] = self.g_c
+        if self.g_p is not None:
+            g[self.p_index] = self.g_p.ravel()
+        return g
+
+    def diagonal(self) -> np.ndarray:
+        """``diag(J^T W J)`` in parameter-vector order."""
+        d = np.empty(len(self.c_index) + len(self.p_index))
+        d[self.c_index] = np.diag(self.H_cc)
+        if self.H_pp is not None:
+            d[self.p_index] = np.einsum("kaa->ka", self.H_pp).ravel()
+        return d
+
+
+@dataclass(frozen=True)
+class _GroupPlan:
+    """Where one camera's Jacobian columns go, fixed for an objective: the positions
+    (within a row's columns) of the unknowns every row shares, of those that
+    depend on the view (robot-pose corrections) and of the point; and the rows
+    sorted by view and by point, with their segment starts (``np.add.reduceat``)."""
+
+    shared: np.ndarray  # positions
+    per_view: np.ndarray
+    point: np.ndarray
+    shared_c: np.ndarray  # reduced index of the shared unknowns
+    per_view_c: np.ndarray  # (m, w_v) reduced index of each row's per-view unknowns
+    by_view: np.ndarray  # row order
+    view_starts: np.ndarray
+    views: np.ndarray  # the view of each segment
+    by_point: np.ndarray
+    point_starts: np.ndarray
+    points: np.ndarray
+
+
+_PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
+
+
+def _segments(key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    order = np.argsort(key, kind="stable")
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(key[order])) + 1])
+    return order, starts, key[order][starts]
+
+
+def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) -> list[_GroupPlan]:
+    if objective in _PLANS:
+        return _PLANS[objective]
+    point_mask = objective.layout.is_point_column()
+    plans = []
+    for group in groups:
+        cols = group.columns
+        is_point = point_mask[cols[0]] if len(cols) else np.zeros(cols.shape[1], bool)
+        same = (cols == cols[:1]).all(axis=0) if len(cols) else np.ones(cols.shape[1], bool)
+        shared = np.flatnonzero(same & ~is_point)
+        per_view = np.flatnonzero(~same & ~is_point)
+        first = cols[0] if len(cols) else np.zeros(cols.shape[1], int)
+        plans.append(
+            _GroupPlan(
+                shared,
+                per_view,
+                np.flatnonzero(is_point),
+                to_c[first[shared]],
+                to_c[cols[:, per_view]],
+                *_segments(group.observed.view),
+                *_segments(group.observed.point),
+            )
+        )
+    _PLANS[objective] = plans
+    return plans
+
+
+def normal_equations(
+    objective: Objective,
+    r: np.ndarray,
+    groups: list[JacobianBlock],
+    row_scale: np.ndarray | None = None,
+) -> NormalEquations:
+    """``H`` and ``g`` of residuals ``r`` and Jacobian ``groups`` (:meth:`Objective.blocks`),
+    every residual row multiplied by ``row_scale`` (``sqrt(W)``) when given."""
+    layout = objective.layout
+    point_mask = layout.is_point_column()
+    c_index, p_index = np.flatnonzero(~point_mask), np.flatnonzero(point_mask)
+    to_c = np.full(layout.size, -1)
+    to_c[c_index] = np.arange(len(c_index))
+    nc, k = len(c_index), len(p_index) // 3
+    ne = NormalEquations(
+        np.zeros((nc, nc)),
+        np.zeros(nc),
+        np.zeros((nc, k, 3)) if k else None,
+        np.zeros((k, 3, 3)) if k else None,
+        np.zeros((k, 3)) if k else None,
+        c_index,
+        p_index,
+    )
+    offset = 0
+    for group, plan in zip(groups, _plans(objective, groups, to_c), strict=True):
+        m = len(group.observed)
+        V, r_g = group.values, r[offset : offset + 2 * m].reshape(m, 2)
+        if row_scale is not None:
+            s = row_scale[offset : offset + 2 * m].reshape(m, 2)
+            V, r_g = V * s[:, :, None], r_g * s
+        offset += 2 * m
+        if m:
+            _accumulate(ne, plan, V, r_g, group.observed.point)
+    if objective.model.pose_sigma is not None:
+        # the prior's rows: residual w * correction, Jacobian diag(w)
+        corr = to_c[np.arange(layout.size)[layout.blocks["corr"]]]
+        w, r_prior = objective.prior_weights(), r[offset:]
+        if row_scale is not None:
+            w, r_prior = w * row_scale[offset:], r_prior * row_scale[offset:]
+        ne.H_cc[corr, corr] += w**2
+        ne.g_c[corr] += w * r_prior
+    return ne
+
+
+def _accumulate(
+    ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray, point: np.ndarray
+) -> None:
+    """Add one camera's rows ``V`` ``(m, 2, width)``, residuals ``r`` ``(m, 2)``."""
+    A, B, P = V[:, :, plan.shared], V[:, :, plan.per_view], V[:, :, plan.point]
+    s, cv = plan.shared_c, plan.per_view_c
+    A2 = A.reshape(-1, len(s))
+    ne.H_cc[np.ix_(s, s)] += A2.T @ A2
+    ne.g_c[s] += A2.T @ r.ravel()
+    if len(plan.per_view):
+        # per view: the rows' per-view unknowns are one block (a view's corrections)
+        o, st = plan.by_view, plan.view_starts
+        cv_seg = cv[o[st]]  # (n_seg, w_v)
+        AB = np.add.reduceat(np.einsum("mai,maj->mij", A[o], B[o]), st)
+        BB = np.add.reduceat(np.einsum("mai,maj->mij", B[o], B[o]), st)
+        Br = np.add.reduceat(np.einsum("mai,ma->mi", B[o], r[o]), st)
+        ne.H_cc[s[None, :, None], cv_seg[:, None, :]] += AB
+        ne.H_cc[cv_seg[:, :, None], s[None, None, :]] += AB.transpose(0, 2, 1)
+        ne.H_cc[cv_seg[:, :, None], cv_seg[:, None, :]] += BB
+        ne.g_c[cv_seg] += Br
+    if ne.H_cp is None or ne.H_pp is None or ne.g_p is None:
+        return
+    o, st, pts = plan.by_point, plan.point_starts, plan.points
+    ne.H_cp[s[:, None], pts[None, :]] += np.add.reduceat(
+        np.einsum("mai,maj->mij", A[o], P[o]), st
+    ).transpose(1, 0, 2)
+    ne.H_pp[pts] += np.add.reduceat(np.einsum("mai,maj->mij", P[o], P[o]), st)
+    ne.g_p[pts] += np.add.reduceat(np.einsum("mai,ma->mi", P[o], r[o]), st)
+    if len(plan.per_view):
+        # (view, point) pairs are unique: the fancy-indexed add has no repeats
+        ne.H_cp[cv[:, :, None], point[:, None, None], np.arange(3)] += np.einsum(
+            "mai,maj->mij", B, P
+        )
+
+
+def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Inverses of the 3x3 point information blocks ``(k, 3, 3)``, and which
+    points they leave undetermined ``(k,)`` bool.
+
+    A block that is not finite, or whose condition exceeds
+    ``POINT_BLOCK_CONDITION_MAX`` (a point seen along one ray only, or driven
+    far away by a diverged fit), gets the pseudo-inverse (zero where not
+    finite): exact for a null direction, which carries no information on the
+    other parameters either (``J_p v = 0`` implies ``H_gp v = 0``).
+    """
+    finite = np.isfinite(blocks).all(axis=(1, 2))
+    safe = np.where(finite[:, None, None], blocks, 0.0)
+    sv = np.linalg.svd(safe, compute_uv=False)
+    good = finite & (sv[:, -1] > sv[:, 0] / rth.POINT_BLOCK_CONDITION_MAX)
+    C_inv = np.empty_like(safe)
+    C_inv[good] = np.linalg.inv(safe[good])
+    C_inv[~good] = np.linalg.pinv(safe[~good], hermitian=True)
+    return C_inv, ~good
+
+
+def _inverse(blocks: np.ndarray, damping: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`invert_point_blocks`, or, for damped blocks (positive definite), their
+    plain inverses when they are all finite and invertible."""
+    if damping and np.all(np.isfinite(blocks)):
+        try:
+            return np.linalg.inv(blocks), np.zeros(len(blocks), dtype=bool)
+        except np.linalg.LinAlgError:
+            pass
+    return invert_point_blocks(blocks)
+
+
+def reduced_system(
+    ne: NormalEquations, damping: float = 0.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, np.ndarray | None]:
+    """The Schur complement ``S`` (with Marquardt's damping ``lambda D``), its
+    right-hand side ``-(g_c - H_cp H_pp^-1 g_p)``, the inverted (damped) point
+    blocks and the mask of undetermined points (the last two ``None`` without points)."""
+    H = ne.H_cc
+    if damping:
+        d = np.clip(np.diag(H), rth.LM_MIN_DIAGONAL, None)
+        H = H + damping * np.diag(d)
+    if ne.H_cp is None or ne.H_pp is None or ne.g_p is None:
+        return H, -ne.g_c, None, None
+    blocks = ne.H_pp
+    if damping:
+        d_p = np.clip(np.einsum("kaa->ka", blocks), rth.LM_MIN_DIAGONAL, None)
+        blocks = blocks + damping * d_p[:, :, None] * np.eye(3)
+    C_inv, undetermined = _inverse(blocks, damping)
+    nc = len(ne.c_index)
+    with np.errstate(all="ignore"):
+        W = np.einsum("ika,kab->ikb", ne.H_cp, C_inv).reshape(nc, -1)  # H_cp H_pp^-1
+        S = H - W @ ne.H_cp.reshape(nc, -1).T
+        rhs = -(ne.g_c - W @ ne.g_p.ravel())
+    return S, rhs, C_inv, undetermined
+
+
+def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
+    """The Levenberg-Marquardt step ``dx`` (parameter-vector order) of the damped
+    normal equations; NaN when the reduced system cannot be solved."""
+    S, rhs, C_inv, _ = reduced_system(ne, damping)
+    if not (np.all(np.isfinite(S)) and np.all(np.isfinite(rhs))):
+        return np.full(len(ne.c_index) + len(ne.p_index), np.nan)
+    try:
+        dc = scipy.linalg.cho_solve(scipy.linalg.cho_factor(S, check_finite=False), rhs)
+    except np.linalg.LinAlgError:  # not positive definite (round-off): least squares
+        dc = np.linalg.lstsq(S, rhs, rcond=None)[0]
+    dx = np.empty(len(ne.c_index) + len(ne.p_index))
+    dx[ne.c_index] = dc
+    if C_inv is not None and ne.H_cp is not None and ne.g_p is not None:
+        b_p = ne.g_p + np.einsum("ika,i->ka", ne.H_cp, dc)
+        dx[ne.p_index] = -np.einsum("kab,kb->ka", C_inv, b_p).ravel()
+    return dx
