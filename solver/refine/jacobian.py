@@ -174,8 +174,8 @@ class Objective:
         groups: list[JacobianBlock] = []
         for (obs, right), columns in zip(self._cameras(), self._columns, strict=True):
             v, j = obs.view, obs.point
-            x_tcp = np.einsum("lab,lb->la", R_tb[v], X[j]) + t_tb[v]
-            y = np.einsum("lab,lb->la", R_corr[v], x_tcp) + rho[v]
+            x_tcp = _apply(R_tb[v], X[j]) + t_tb[v]
+            y = _apply(R_corr[v], x_tcp) + rho[v] if model.pose_sigma is not None else x_tcp
             x_cam = y @ R_ct.T + t_ct
             if right:
                 assert state.right is not None and state.R_right_left is not None
@@ -198,7 +198,7 @@ class Objective:
                 cols += self._intrinsic_columns(proj, spec)
                 assert ref.R_right_left is not None
                 dR_rl = rotation_derivatives(x[b["rl"]][:3]) @ ref.R_right_left
-                d_w = np.einsum("kab,lb->lak", dR_rl, x_cam)
+                d_w = _derivative_columns(dR_rl, x_cam)
                 cols.append(np.concatenate([proj.d_x @ d_w, proj.d_x], axis=2))
             else:
                 cols += self._intrinsic_columns(proj, spec)
@@ -207,7 +207,9 @@ class Objective:
             if model.pose_sigma is not None:
                 assert state.corrections is not None
                 G = np.stack([rotation_derivatives(p) for p in state.corrections[:, :3]])
-                d_phi = np.einsum("ab,lkbc,lc->lak", R_ct, G[v], x_tcp)
+                # d y / d phi_i = G_i x_tcp (k-th column: G_i[k] x_tcp), mapped by R_ct
+                GR = np.matmul(R_ct, G)  # (n, 3, 3, 3): R_ct G_i[k]
+                d_phi = np.matmul(GR[v], x_tcp[:, None, :, None])[..., 0].transpose(0, 2, 1)
                 cols.append(np.concatenate([Jx @ d_phi, Jx @ R_ct], axis=2))
             values = np.concatenate(cols, axis=2)
             groups.append(JacobianBlock(obs, values, columns))
@@ -242,7 +244,7 @@ class Objective:
     def _hand_eye_columns(self, Jx: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
         w = x[self.layout.blocks["he"]][:3]
         dR = rotation_derivatives(w) @ self.ref.R_camera_tcp  # (3, 3, 3), k first
-        d_w = np.einsum("kab,lb->lak", dR, y)  # (m, 3, 3)
+        d_w = _derivative_columns(dR, y)  # (m, 3, 3)
         return np.concatenate([Jx @ d_w, Jx], axis=2)
 
     def _scene_columns(self, Jx: np.ndarray, M: np.ndarray, obs: Observed, x: np.ndarray):
@@ -252,8 +254,19 @@ class Objective:
         assert self.ref.R_base_target is not None
         w = x[self.layout.blocks["scene"]][:3]
         dR = rotation_derivatives(w) @ self.ref.R_base_target
-        d_w = np.einsum("kab,lb->lak", dR, self.data.target_points[obs.point])
+        d_w = _derivative_columns(dR, self.data.target_points[obs.point])
         return np.concatenate([JM @ d_w, JM], axis=2)
+
+
+def _apply(R: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``R_l x_l`` for stacks ``(m, 3, 3)``, ``(m, 3)``."""
+    return R[:, :, 0] * x[:, :1] + R[:, :, 1] * x[:, 1:2] + R[:, :, 2] * x[:, 2:]
+
+
+def _derivative_columns(dR: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``d[l, a, k] = (dR[k] x_l)_a``: the derivatives ``(m, 3, 3)`` of ``R x`` by the
+    three rotation-vector components, ``dR`` ``(3, 3, 3)`` (k first)."""
+    return np.stack([x @ dR[k].T for k in range(3)], axis=2)
 
 
 def pixel_residuals(state: BAState, data: BAData, model: BAModel) -> np.ndarray:

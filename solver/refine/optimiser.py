@@ -126,7 +126,7 @@ def _lm_stage(
                 ratio = (cost - cost_new) / predicted
                 small = cost - cost_new <= tol * cost
                 x, r, groups, scale, cost = x_new, r_new, groups_new, scale_new, cost_new
-                damping *= max(1.0 / 3.0, 1.0 - (2.0 * ratio - 1.0) ** 3)
+                damping *= max(rth.LM_MIN_DAMPING_FACTOR, 1.0 - (2.0 * ratio - 1.0) ** 3)
                 nu = 2.0
                 iteration += 1
                 if on_iteration is not None:

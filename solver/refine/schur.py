@@ -30,6 +30,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse as sp
 
 from solver.refine import thresholds as rth
 from solver.refine.jacobian import JacobianBlock, Objective
@@ -82,6 +83,8 @@ class _GroupPlan:
     by_point: np.ndarray
     point_starts: np.ndarray
     points: np.ndarray
+    point_columns: np.ndarray  # CSR indices and indptr of the rows' point columns
+    point_indptr: np.ndarray
 
 
 _PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
@@ -114,6 +117,8 @@ def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) 
                 to_c[cols[:, per_view]],
                 *_segments(group.observed.view),
                 *_segments(group.observed.point),
+                np.repeat(3 * group.observed.point[:, None] + np.arange(3), 2, axis=0).ravel(),
+                np.arange(0, 6 * len(cols) + 1, 3),
             )
         )
     _PLANS[objective] = plans
@@ -164,6 +169,16 @@ def normal_equations(
     return ne
 
 
+def _outer(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
+    """``X_l^T Y_l`` of each observation's two rows, ``(m, 2, p), (m, 2, q) -> (m, p, q)``."""
+    return X[:, 0, :, None] * Y[:, 0, None, :] + X[:, 1, :, None] * Y[:, 1, None, :]
+
+
+def _times_r(X: np.ndarray, r: np.ndarray) -> np.ndarray:
+    """``X_l^T r_l``, ``(m, 2, p), (m, 2) -> (m, p)``."""
+    return X[:, 0, :] * r[:, 0, None] + X[:, 1, :] * r[:, 1, None]
+
+
 def _accumulate(
     ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray, point: np.ndarray
 ) -> None:
@@ -176,27 +191,28 @@ def _accumulate(
     if len(plan.per_view):
         # per view: the rows' per-view unknowns are one block (a view's corrections)
         o, st = plan.by_view, plan.view_starts
-        cv_seg = cv[o[st]]  # (n_seg, w_v)
-        AB = np.add.reduceat(np.einsum("mai,maj->mij", A[o], B[o]), st)
-        BB = np.add.reduceat(np.einsum("mai,maj->mij", B[o], B[o]), st)
-        Br = np.add.reduceat(np.einsum("mai,ma->mi", B[o], r[o]), st)
-        ne.H_cc[s[None, :, None], cv_seg[:, None, :]] += AB
-        ne.H_cc[cv_seg[:, :, None], s[None, None, :]] += AB.transpose(0, 2, 1)
-        ne.H_cc[cv_seg[:, :, None], cv_seg[:, None, :]] += BB
-        ne.g_c[cv_seg] += Br
+        As, Bs, rs = A[o], B[o], r[o]
+        for a, b in zip(st, [*st[1:], len(o)], strict=True):
+            c = cv[o[a]]
+            A_v, B_v = As[a:b].reshape(-1, len(s)), Bs[a:b].reshape(-1, len(c))
+            AB = A_v.T @ B_v
+            ne.H_cc[np.ix_(s, c)] += AB
+            ne.H_cc[np.ix_(c, s)] += AB.T
+            ne.H_cc[np.ix_(c, c)] += B_v.T @ B_v
+            ne.g_c[c] += B_v.T @ rs[a:b].ravel()
     if ne.H_cp is None or ne.H_pp is None or ne.g_p is None:
         return
     o, st, pts = plan.by_point, plan.point_starts, plan.points
-    ne.H_cp[s[:, None], pts[None, :]] += np.add.reduceat(
-        np.einsum("mai,maj->mij", A[o], P[o]), st
-    ).transpose(1, 0, 2)
-    ne.H_pp[pts] += np.add.reduceat(np.einsum("mai,maj->mij", P[o], P[o]), st)
-    ne.g_p[pts] += np.add.reduceat(np.einsum("mai,ma->mi", P[o], r[o]), st)
+    Po = P[o]
+    # H_cp's shared rows: A^T P with P as the sparse (2m, 3k) point Jacobian
+    k = ne.H_cp.shape[1]
+    P_sparse = sp.csr_matrix((P.ravel(), plan.point_columns, plan.point_indptr), (2 * len(P), 3 * k))
+    ne.H_cp[s] += (P_sparse.T @ A2).T.reshape(len(s), k, 3)
+    ne.H_pp[pts] += np.add.reduceat(_outer(Po, Po), st)
+    ne.g_p[pts] += np.add.reduceat(_times_r(Po, r[o]), st)
     if len(plan.per_view):
         # (view, point) pairs are unique: the fancy-indexed add has no repeats
-        ne.H_cp[cv[:, :, None], point[:, None, None], np.arange(3)] += np.einsum(
-            "mai,maj->mij", B, P
-        )
+        ne.H_cp[cv[:, :, None], point[:, None, None], np.arange(3)] += _outer(B, P)
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -249,7 +265,7 @@ def reduced_system(
     C_inv, undetermined = _inverse(blocks, damping)
     nc = len(ne.c_index)
     with np.errstate(all="ignore"):
-        W = np.einsum("ika,kab->ikb", ne.H_cp, C_inv).reshape(nc, -1)  # H_cp H_pp^-1
+        W = np.matmul(ne.H_cp.transpose(1, 0, 2), C_inv).transpose(1, 0, 2).reshape(nc, -1)
         S = H - W @ ne.H_cp.reshape(nc, -1).T
         rhs = -(ne.g_c - W @ ne.g_p.ravel())
     return S, rhs, C_inv, undetermined
@@ -268,6 +284,7 @@ def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
     dx = np.empty(len(ne.c_index) + len(ne.p_index))
     dx[ne.c_index] = dc
     if C_inv is not None and ne.H_cp is not None and ne.g_p is not None:
-        b_p = ne.g_p + np.einsum("ika,i->ka", ne.H_cp, dc)
-        dx[ne.p_index] = -np.einsum("kab,kb->ka", C_inv, b_p).ravel()
+        k = len(C_inv)
+        b_p = ne.g_p + (ne.H_cp.reshape(len(dc), -1).T @ dc).reshape(k, 3)
+        dx[ne.p_index] = -np.matmul(C_inv, b_p[:, :, None]).ravel()
     return dx

@@ -31,6 +31,7 @@ of ``J^T J`` (Marquardt's scaling; :mod:`solver.refine.schur`): Ceres' default
 (an initial trust region of 1e4). From the closed forms the first steps are
 then nearly Gauss-Newton, and the damping adapts by Nielsen's rule."""
 
+LM_MIN_DAMPING_FACTOR = 0.1
 LM_MIN_DIAGONAL = 1.0e-6
 """Floor of a diagonal entry of ``J^T J`` in the damping (Ceres' ``min_lm_diagonal``),
 so that an unknown without information still gets a damped, finite step."""
