@@ -89,6 +89,7 @@ def figures(doc: dict[str, Any], sigma: str, **options: Any) -> dict[str, Any]:
         "model": diag["model"],
         "stages": [st.loss for st in outcome.stages],
         "inliers": int(inlier_mask(outcome).sum()),
+        "kept_points": outcome.point_index.tolist(),  # the rest: the robust stage's estimate
         "parameters": params,
         "names": unc.names,
         "covariance": unc.covariance.tolist(),

@@ -32,6 +32,12 @@ minimum (the Schur solver at STEP_TOL = 1e-15 moves by 8e-7 sigma from its own
 answer, scipy's is 8e-6 sigma from that), and the robot-pose prior's scale (the
 median residual of the first fit) moves with it: the covariance agrees to 5.9e-6.
 Measured 2026-12-18; the parameters still agree to 1e-6."""
+CORRECTIONS_RELATIVE = 1e-5
+"""The robot-pose corrections: their prior's pixel scale is the median residual
+of the first (exact-pose) fit, first-order sensitive to how far that fit went,
+and scipy's stops ~1e-5 sigma short (above): measured 2.4e-6 (mismatches) and
+3.6e-6 (real set) of the largest correction or its sigma."""
+_CORRECTION_AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 STORED = json.loads(engine_reference.REFERENCE.read_text())["problems"]
 PROBLEMS = engine_reference.problems()
 
@@ -42,6 +48,7 @@ def test_the_schur_solver_gives_the_stored_answers(name: str) -> None:
     new, old = engine_reference.figures(doc, sigma), STORED[name]
     assert new["model"] == old["model"] and new["stages"] == old["stages"]
     assert new["inliers"] == old["inliers"] and new["names"] == old["names"]
+    assert new["kept_points"] == old["kept_points"]
     C_old, C_new = np.array(old["covariance"]), np.array(new["covariance"])
     sd = np.sqrt(np.diag(C_old))
     tol = COVARIANCE_RELATIVE.get(name, RELATIVE)
@@ -56,8 +63,17 @@ def test_the_schur_solver_gives_the_stored_answers(name: str) -> None:
     for key, values in old["parameters"].items():
         a, b = np.array(new["parameters"][key]), np.array(values)
         floor = np.array(floors.get(key, 0.0))
-        if key in ("points_base", "corrections"):
-            # per coordinate: the size of the block (metres, radians) as the scale
+        if key == "points_base":
+            # the points the robust stage dropped keep its estimate, converged to
+            # ROBUST_STEP_TOL by design: compared are the points of the final fit
+            kept = np.array(old["kept_points"], dtype=int)
+            a, b = a.reshape(-1, 3)[kept].ravel(), b.reshape(-1, 3)[kept].ravel()
+        if key == "points_base":
+            # per coordinate: the size of the scene (metres) as the scale
             floor = np.full(b.shape, np.abs(b).max() if b.size else 0.0)
+        if key == "corrections" and b.size:
+            names = [f"pose[{i}].{c}" for i in range(len(b) // 6) for c in _CORRECTION_AXES]
+            floor = np.maximum(np.array([sigma_of[n] for n in names]), np.abs(b).max())
         scale = np.maximum(np.abs(b), floor)
-        assert np.all(np.abs(a - b) <= RELATIVE * scale), (key, np.max(np.abs(a - b) / scale))
+        tol = CORRECTIONS_RELATIVE if key == "corrections" else RELATIVE
+        assert np.all(np.abs(a - b) <= tol * scale), (key, np.max(np.abs(a - b) / scale))
