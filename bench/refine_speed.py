@@ -127,7 +127,7 @@ def measure(repeats: int, quick: bool) -> dict[str, dict[str, Any]]:
         n = 1 if name.startswith("50x") else repeats
         row: dict[str, Any] = {}
         for sigma in ("default", "exact"):
-            row[sigma] = best_of(lambda s=sigma: solve_refine(obs, robot_pose_sigma=s), n)
+            row[sigma] = best_of(lambda o=obs, s=sigma: solve_refine(o, robot_pose_sigma=s), n)
         if board is not None:
             row["cv"] = best_of(lambda d=doc, b=board: calibrate_camera(d, b), max(repeats, 3))
         if name.startswith("50x"):
@@ -144,16 +144,28 @@ def measure_today(rev: str, repeats: int, quick: bool) -> dict[str, dict[str, An
     """:func:`measure` run by the code of commit ``rev`` (this file's problems)."""
     with tempfile.TemporaryDirectory() as tmp:
         tree = Path(tmp) / "today"
-        subprocess.run(["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
-                       check=True, capture_output=True)
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
+            check=True,
+            capture_output=True,
+        )
         try:
             env = {**os.environ, "PYTHONPATH": str(tree)}
             cmd = [sys.executable, __file__, "--json", "--repeats", str(repeats)]
-            out = subprocess.run(cmd + (["--quick"] if quick else []), env=env, cwd=tree,
-                                 capture_output=True, text=True, check=True)
+            out = subprocess.run(
+                cmd + (["--quick"] if quick else []),
+                env=env,
+                cwd=tree,
+                capture_output=True,
+                text=True,
+                check=True,
+            )
         finally:
-            subprocess.run(["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
-                           check=True, capture_output=True)
+            subprocess.run(
+                ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
+                check=True,
+                capture_output=True,
+            )
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
@@ -174,7 +186,8 @@ def print_table(new: dict[str, dict[str, Any]], today: dict[str, dict[str, Any]]
             cells = f"{_ms(t):>13s} | {_ms(row[sigma]):>11s} | {_ms(cv):>15s}"
             print(f"{name:12s} | {sigma:7s} | {cells} | {ratio} | {speedup}")
         if "peak_mb" in row:
-            print(f"{'':12s}   peak memory: {row['peak_mb']:.0f} MB traced, {row['rss_mb']:.0f} MB RSS")
+            mb = f"{row['peak_mb']:.0f} MB traced, {row['rss_mb']:.0f} MB RSS"
+            print(f"{'':12s}   peak memory: {mb}")
 
 
 def main() -> None:

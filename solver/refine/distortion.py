@@ -18,7 +18,6 @@ from solver.refine import thresholds as rth
 from solver.refine.jacobian import Objective, pixel_residuals
 from solver.refine.layout import make_reference, pack
 from solver.refine.model import BAData, BAModel, BAState
-from solver.refine.progress import Progress
 from solver.refine.optimiser import (
     BAOutcome,
     Engine,
@@ -28,7 +27,8 @@ from solver.refine.optimiser import (
     full_state,
     inlier_mask,
 )
-from solver.refine.uncertainty import information_problem, information_reduced
+from solver.refine.progress import Progress
+from solver.refine.uncertainty import information_of, information_problem
 
 DISTORTION_MODELS: dict[str, tuple[str, ...]] = {
     "none": (),
@@ -125,7 +125,7 @@ def predicted_bic_gain(previous: BAOutcome, richer: BAModel) -> float:
     x = pack(conform(state, richer), obj.layout, ref)
     J, r = obj.jacobian(x), obj.residuals(x)
     mask = obj.layout.is_point_column()
-    S, H_gp, C_inv, _ = information_reduced(J, mask)
+    S, H_gp, C_inv, _ = information_of(obj, x)
     if information_problem(S) is not None:
         return float("inf")  # cannot tell: fit it
     g = J.T @ r

@@ -11,8 +11,8 @@ robust loss.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
 from collections.abc import Callable
+from dataclasses import dataclass, replace
 from typing import Any, Literal
 
 import numpy as np
@@ -174,7 +174,9 @@ def _solve_stage(
     """One optimisation stage by the engine of ``opts`` (finite-difference Jacobians
     only by scipy's); progress reported per accepted iteration."""
     if opts.engine == "scipy" or opts.jacobian != "analytic":
-        return _scipy_stage(objective, x0, loss, f_scale, opts.jacobian, opts.lsmr_tol, opts.max_nfev)
+        return _scipy_stage(
+            objective, x0, loss, f_scale, opts.jacobian, opts.lsmr_tol, opts.max_nfev
+        )
     on_iteration = None
     if opts.progress is not None:
         progress = opts.progress

@@ -206,7 +206,9 @@ def _accumulate(
     Po = P[o]
     # H_cp's shared rows: A^T P with P as the sparse (2m, 3k) point Jacobian
     k = ne.H_cp.shape[1]
-    P_sparse = sp.csr_matrix((P.ravel(), plan.point_columns, plan.point_indptr), (2 * len(P), 3 * k))
+    P_sparse = sp.csr_matrix(
+        (P.ravel(), plan.point_columns, plan.point_indptr), (2 * len(P), 3 * k)
+    )
     ne.H_cp[s] += (P_sparse.T @ A2).T.reshape(len(s), k, 3)
     ne.H_pp[pts] += np.add.reduceat(_outer(Po, Po), st)
     ne.g_p[pts] += np.add.reduceat(_times_r(Po, r[o]), st)

@@ -11,10 +11,10 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
-from solver.refine import thresholds as rth
+from solver.refine.jacobian import Objective
 from solver.refine.optimiser import BAOutcome
+from solver.refine.schur import normal_equations, reduced_system
 
 
 @dataclass
@@ -41,54 +41,21 @@ class Uncertainty:
         return self.covariance[np.ix_(idx, idx)]
 
 
-def _invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Inverses of the 3x3 point information blocks ``(k, 3, 3)``, and which
-    points they leave undetermined ``(k,)`` bool.
-
-    A block that is not finite, or whose condition exceeds
-    ``POINT_BLOCK_CONDITION_MAX`` (a point seen along one ray only, or driven
-    far away by a diverged fit), gets the pseudo-inverse (zero where not
-    finite): exact for a null direction, which carries no information on the
-    other parameters either (``J_p v = 0`` implies ``H_gp v = 0``).
-    """
-    finite = np.isfinite(blocks).all(axis=(1, 2))
-    safe = np.where(finite[:, None, None], blocks, 0.0)
-    sv = np.linalg.svd(safe, compute_uv=False)
-    good = finite & (sv[:, -1] > sv[:, 0] / rth.POINT_BLOCK_CONDITION_MAX)
-    C_inv = np.empty_like(safe)
-    C_inv[good] = np.linalg.inv(safe[good])
-    C_inv[~good] = np.linalg.pinv(safe[~good], hermitian=True)
-    return C_inv, ~good
-
-
-def information_reduced(J: sp.csr_matrix, point_mask: np.ndarray):
-    """``J^T J`` with the scene points eliminated (Schur complement).
+def information_of(objective: Objective, x: np.ndarray):
+    """``J^T J`` of ``objective`` at ``x`` with the scene points eliminated (Schur
+    complement, :mod:`solver.refine.schur`, from the dense per-observation blocks).
 
     Returns the reduced information ``S`` of the non-point parameters, and what
     is needed for the points' marginals: ``H_gp`` (dense, g x 3k), the
     inverted 3x3 point blocks ``(k, 3, 3)`` and the mask of undetermined
     points ``(k,)`` (the last three ``None`` without points). Never raises on
-    a degenerate point block (:func:`_invert_point_blocks`); ``S`` may then
+    a degenerate point block (:func:`solver.refine.schur.invert_point_blocks`); ``S`` may then
     be ill-conditioned or, from a diverged fit, not finite.
     """
-    H = (J.T @ J).tocsr()
-    g_idx = np.flatnonzero(~point_mask)
-    p_idx = np.flatnonzero(point_mask)
-    H_gg = H[g_idx][:, g_idx].toarray()
-    if len(p_idx) == 0:
-        return H_gg, None, None, None
-    H_gp = H[g_idx][:, p_idx].toarray()
-    H_pp = H[p_idx][:, p_idx].tocsr()
-    k = len(p_idx) // 3
-    blocks = np.empty((k, 3, 3))
-    for a in range(3):
-        for c in range(3):
-            # entry (3j + a, 3j + c) sits at index 3j + min(a, c) of diagonal c - a
-            blocks[:, a, c] = H_pp.diagonal(c - a)[min(a, c) :: 3][:k]
-    C_inv, undetermined = _invert_point_blocks(blocks)
-    with np.errstate(all="ignore"):
-        HC = np.einsum("gkb,kbc->gkc", H_gp.reshape(len(g_idx), k, 3), C_inv)
-        S = H_gg - HC.reshape(len(g_idx), -1) @ H_gp.T
+    r, groups = objective.blocks(x)
+    ne = normal_equations(objective, r, groups)
+    S, _, C_inv, undetermined = reduced_system(ne)
+    H_gp = None if ne.H_cp is None else ne.H_cp.reshape(len(ne.c_index), -1)
     return S, H_gp, C_inv, undetermined
 
 
@@ -144,10 +111,9 @@ def estimate_uncertainty(outcome: BAOutcome, sigma_px: float | None = None) -> U
     why, and an infinite condition; undetermined points get an infinite sigma.
     """
     obj = outcome.objective
-    J = obj.jacobian(outcome.x)
     r = obj.residuals(outcome.x)
     mask = obj.layout.is_point_column()
-    S, H_gp, C_inv, undetermined = information_reduced(J, mask)
+    S, H_gp, C_inv, undetermined = information_of(obj, outcome.x)
     names = [n for n, m in zip(obj.layout.names, mask, strict=True) if not m]
     dof = max(len(r) - obj.layout.size, 1)
     sigma = float(np.sqrt(r @ r / dof)) if sigma_px is None else float(sigma_px)

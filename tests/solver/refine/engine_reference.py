@@ -15,7 +15,8 @@ Made by running this file with the old solver on the path, from a worktree of
 the commit before the change (the file records it)::
 
     git worktree add /tmp/before <commit>
-    PYTHONPATH=/tmp/before OPENBLAS_NUM_THREADS=1 python tests/solver/refine/engine_reference.py <commit>
+    PYTHONPATH=/tmp/before OPENBLAS_NUM_THREADS=1 \
+        python tests/solver/refine/engine_reference.py <commit>
 """
 
 from __future__ import annotations

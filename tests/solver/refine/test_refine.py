@@ -43,7 +43,8 @@ from solver.refine import (
     refinement_result,
     solve_refine,
 )
-from solver.refine.uncertainty import _invert_point_blocks, _weakest_direction
+from solver.refine.schur import invert_point_blocks
+from solver.refine.uncertainty import _weakest_direction
 
 DIST = np.array([-0.12, 0.05, 0.0008, -0.0006, 0.0])
 
@@ -553,7 +554,7 @@ def test_weakest_direction_and_point_blocks_survive_degenerate_information() -> 
     assert _weakest_direction(np.diag([1.0, 0.0, 2.0]), names)[1] == {"b": 1.0}
     assert abs(_weakest_direction(np.diag([1.0, 4.0, 2.0]), names)[0] - 1.0) < 1e-12
     blocks = np.stack([np.diag([2.0, 4.0, 8.0]), np.diag([1.0, 1.0, 0.0]), np.full((3, 3), np.nan)])
-    C_inv, undetermined = _invert_point_blocks(blocks)
+    C_inv, undetermined = invert_point_blocks(blocks)
     assert undetermined.tolist() == [False, True, True] and np.all(np.isfinite(C_inv))
     assert np.allclose(C_inv[0], np.diag([0.5, 0.25, 0.125]))
     assert np.allclose(C_inv[1], np.diag([1.0, 1.0, 0.0])) and not np.any(C_inv[2])

@@ -90,7 +90,8 @@ def test_normal_equations_and_step_match_the_sparse_jacobian(variant: str) -> No
         assert ne.H_cp is not None and ne.H_pp is not None
         H_cp = ne.H_cp.reshape(len(c), -1)
         assert np.allclose(H_cp, H[np.ix_(c, p)], rtol=1e-12, atol=1e-12 * scale)
-        blocks = np.stack([H[np.ix_(p[3 * j : 3 * j + 3], p[3 * j : 3 * j + 3])] for j in range(len(p) // 3)])
+        point_columns = p.reshape(-1, 3)
+        blocks = np.stack([H[np.ix_(q, q)] for q in point_columns])
         assert np.allclose(ne.H_pp, blocks, rtol=1e-12, atol=1e-12 * scale)
     damping = 1e-3
     dx = damped_step(ne, damping)
