@@ -26,9 +26,12 @@ test: $(STAMP)
 	OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) -m pytest -q -n 2 --dist loadfile
 
 BENCHES := affine_accuracy solve_speed stereo_accuracy planner routine service compare
+# the refinement's speed against calibrateCamera, and against the solver before issue 14
+REFINE_BEFORE ?= eba158f
 
 bench: $(STAMP)
 	for b in $(BENCHES); do echo "== bench/$$b.py"; $(PY) bench/$$b.py || exit 1; done
+	echo "== bench/refine_speed.py"; OPENBLAS_NUM_THREADS=1 $(PY) bench/refine_speed.py --today $(REFINE_BEFORE)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

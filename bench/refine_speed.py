@@ -21,7 +21,9 @@ shared) with the wall time beside it. The problems:
 ``today`` is the solver this issue replaced (scipy ``least_squares``:
 trust-region reflective with ``lsmr``, MINPACK for small problems), measured
 from the commit given with ``--today REV`` (a ``git worktree`` of it in a
-temporary directory, run in a subprocess); without it the column is omitted.
+temporary directory, run in a subprocess; without the 50 x 2000 problem, which
+the old solver did not finish in 10 CPU minutes); without it the column is
+omitted.
 
     python bench/refine_speed.py [--repeats 3] [--today main] [--quick]
 """
@@ -140,7 +142,7 @@ def measure(repeats: int, quick: bool) -> dict[str, dict[str, Any]]:
     return rows
 
 
-def measure_today(rev: str, repeats: int, quick: bool) -> dict[str, dict[str, Any]]:
+def measure_today(rev: str, repeats: int) -> dict[str, dict[str, Any]]:
     """:func:`measure` run by the code of commit ``rev`` (this file's problems)."""
     with tempfile.TemporaryDirectory() as tmp:
         tree = Path(tmp) / "today"
@@ -201,7 +203,7 @@ def main() -> None:
     if args.json:
         print(json.dumps(new))
         return
-    today = measure_today(args.today, args.repeats, args.quick) if args.today else None
+    today = measure_today(args.today, args.repeats) if args.today else None
     print_table(new, today)
 
 

@@ -72,9 +72,9 @@ class _GroupPlan:
     depend on the view (robot-pose corrections) and of the point; and the rows
     sorted by view and by point, with their segment starts (``np.add.reduceat``)."""
 
-    shared: np.ndarray  # positions
-    per_view: np.ndarray
-    point: np.ndarray
+    shared: np.ndarray | slice  # positions (a slice where contiguous: no copy)
+    per_view: np.ndarray | slice
+    point: np.ndarray | slice
     shared_c: np.ndarray  # reduced index of the shared unknowns
     per_view_c: np.ndarray  # (m, w_v) reduced index of each row's per-view unknowns
     by_view: np.ndarray  # row order
@@ -96,6 +96,13 @@ def _segments(key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return order, starts, key[order][starts]
 
 
+def _positions(mask: np.ndarray) -> np.ndarray | slice:
+    idx = np.flatnonzero(mask)
+    if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
+        return slice(int(idx[0]), int(idx[0]) + len(idx))
+    return idx
+
+
 def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) -> list[_GroupPlan]:
     if objective in _PLANS:
         return _PLANS[objective]
@@ -105,14 +112,13 @@ def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) 
         cols = group.columns
         is_point = point_mask[cols[0]] if len(cols) else np.zeros(cols.shape[1], bool)
         same = (cols == cols[:1]).all(axis=0) if len(cols) else np.ones(cols.shape[1], bool)
-        shared = np.flatnonzero(same & ~is_point)
-        per_view = np.flatnonzero(~same & ~is_point)
+        shared, per_view = same & ~is_point, ~same & ~is_point
         first = cols[0] if len(cols) else np.zeros(cols.shape[1], int)
         plans.append(
             _GroupPlan(
-                shared,
-                per_view,
-                np.flatnonzero(is_point),
+                _positions(shared),
+                _positions(per_view),
+                _positions(is_point),
                 to_c[first[shared]],
                 to_c[cols[:, per_view]],
                 *_segments(group.observed.view),
@@ -188,10 +194,11 @@ def _accumulate(
     A2 = A.reshape(-1, len(s))
     ne.H_cc[np.ix_(s, s)] += A2.T @ A2
     ne.g_c[s] += A2.T @ r.ravel()
-    if len(plan.per_view):
+    if B.shape[2]:
         # per view: the rows' per-view unknowns are one block (a view's corrections)
         o, st = plan.by_view, plan.view_starts
-        As, Bs, rs = A[o], B[o], r[o]
+        in_order = np.array_equal(o, np.arange(len(o)))
+        As, Bs, rs = (A, B, r) if in_order else (A[o], B[o], r[o])
         for a, b in zip(st, [*st[1:], len(o)], strict=True):
             c = cv[o[a]]
             A_v, B_v = As[a:b].reshape(-1, len(s)), Bs[a:b].reshape(-1, len(c))
@@ -212,7 +219,7 @@ def _accumulate(
     ne.H_cp[s] += (P_sparse.T @ A2).T.reshape(len(s), k, 3)
     ne.H_pp[pts] += np.add.reduceat(_outer(Po, Po), st)
     ne.g_p[pts] += np.add.reduceat(_times_r(Po, r[o]), st)
-    if len(plan.per_view):
+    if B.shape[2]:
         # (view, point) pairs are unique: the fancy-indexed add has no repeats
         ne.H_cp[cv[:, :, None], point[:, None, None], np.arange(3)] += _outer(B, P)
 
