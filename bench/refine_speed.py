@@ -153,9 +153,9 @@ def measure_today(rev: str, repeats: int) -> dict[str, dict[str, Any]]:
         )
         try:
             env = {**os.environ, "PYTHONPATH": str(tree)}
-            cmd = [sys.executable, __file__, "--json", "--repeats", str(repeats)]
+            cmd = [sys.executable, __file__, "--json", "--quick", "--repeats", str(repeats)]
             out = subprocess.run(
-                cmd + (["--quick"] if quick else []),
+                cmd,
                 env=env,
                 cwd=tree,
                 capture_output=True,
