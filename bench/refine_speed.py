@@ -48,14 +48,7 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
-from sim_backend.synthetic import (  # noqa: E402
-    PinholeCamera,
-    random_hand_eye,
-    seed000_pinhole_camera,
-    seed000_scene,
-    simulate,
-    viewing_poses,
-)
+from sim_backend import synthetic as syn  # noqa: E402
 from solver.documents.observations import parse_observations  # noqa: E402
 from solver.refine import solve_refine  # noqa: E402
 
@@ -74,9 +67,11 @@ def grid_problem(seed: int, cols: int, rows: int, pitch_m: float, n_views: int, 
     board -= board.mean(axis=0) * np.array([1, 1, 0])
     centre = np.array([0.6, 0.0, 0.0])
     points_base = board + centre
-    T_base_camera = viewing_poses(rng, centre, n_views, direction=np.array([0.3, 0.2, -1.0]))
-    camera = PinholeCamera(seed000_pinhole_camera().K, DIST)
-    doc, _ = simulate(rng, points_base, T_base_camera, random_hand_eye(rng), camera, noise_px)
+    T_base_camera = syn.viewing_poses(rng, centre, n_views, direction=np.array([0.3, 0.2, -1.0]))
+    camera = syn.PinholeCamera(syn.seed000_pinhole_camera().K, DIST)
+    doc, _ = syn.simulate(
+        rng, points_base, T_base_camera, syn.random_hand_eye(rng), camera, noise_px
+    )
     return doc, board
 
 
@@ -84,7 +79,9 @@ def problems(quick: bool) -> dict[str, tuple[dict[str, Any], np.ndarray | None]]
     """Name -> (observation document, board geometry for calibrateCamera or None)."""
     from sim_backend.rct_dataset import load_rct_dataset
 
-    doc12, _ = seed000_scene(np.random.default_rng(0), seed000_pinhole_camera(), noise_px=0.5)
+    doc12, _ = syn.seed000_scene(
+        np.random.default_rng(0), syn.seed000_pinhole_camera(), noise_px=0.5
+    )
     rct = load_rct_dataset(RCT).observations
     target = rct.get("target", {}).get("points")
     board = None
