@@ -29,7 +29,9 @@ The modules, in the order of the data flow:
 - :mod:`~solver.refine.model`: the data and the model (what is observed, what is estimated);
 - :mod:`~solver.refine.layout`: the parameter vector (rotations ``R = exp([w]_x) R_0``);
 - :mod:`~solver.refine.jacobian`: the objective, residuals and analytic sparse Jacobian;
-- :mod:`~solver.refine.optimiser`: ``least_squares`` stages, robust loss, outliers;
+- :mod:`~solver.refine.schur`: the normal equations with the points eliminated, the damped step;
+- :mod:`~solver.refine.optimiser`: Levenberg-Marquardt stages, robust loss, outliers;
+- :mod:`~solver.refine.progress`: the stages and iterations reported while it runs;
 - :mod:`~solver.refine.uncertainty`: ``sigma^2 (J^T J)^-1`` by a Schur complement;
 - :mod:`~solver.refine.distortion`: the distortion model by BIC and a score test;
 - :mod:`~solver.refine.initialise`, :mod:`~solver.refine.start`: initial values;
@@ -53,7 +55,8 @@ from solver.refine.model import (
     corrected_tcp_from_base,
     flatten_observations,
 )
-from solver.refine.optimiser import BAOutcome, JacobianKind, StageReport, bundle_adjust
+from solver.refine.optimiser import BAOutcome, Engine, JacobianKind, StageReport, bundle_adjust
+from solver.refine.progress import Progress, ProgressEvent
 from solver.refine.result import assess, refinement_result
 from solver.refine.start import initial_from_affine, initial_state, initial_state_stereo
 from solver.refine.uncertainty import Uncertainty, estimate_uncertainty
@@ -66,11 +69,14 @@ __all__ = [
     "BAState",
     "CameraSpec",
     "CameraState",
+    "Engine",
     "JacobianKind",
     "Layout",
     "Objective",
     "Observed",
     "Problem",
+    "Progress",
+    "ProgressEvent",
     "Reference",
     "StageReport",
     "Uncertainty",

@@ -1,12 +1,17 @@
 """The optimisation of the refinement: the stages and the outlier handling.
 
-``scipy.optimize.least_squares`` (trust-region reflective) with the analytic
-sparse Jacobian, ``lsmr`` with ``atol = btol = 1e-12`` (docs/seed_notes.md), the
-linear loss first and, when any residual is beyond the outlier limit, Huber's
-loss (in its smooth, pseudo-Huber form, see ``thresholds.ROBUST_LOSS``) from
-that minimum, then a final linear fit without the mismatches it found. Small
-problems (a known target) use MINPACK's Levenberg-Marquardt, and IRLS for the
-robust loss.
+Every stage is Levenberg-Marquardt on the normal equations with the scene
+points eliminated by the Schur complement (:mod:`solver.refine.schur`, the
+analytic Jacobian of :mod:`solver.refine.jacobian`): the linear loss first and,
+when any residual is beyond the outlier limit, Huber's loss (in its smooth,
+pseudo-Huber form, see ``thresholds.ROBUST_LOSS``) from that minimum, then a
+final linear fit without the mismatches it found.
+
+``engine="scipy"`` keeps the solver before issue 14: ``scipy.optimize.least_squares``
+(trust-region reflective with ``lsmr``, ``atol = btol = 1e-12``,
+docs/seed_notes.md; MINPACK's Levenberg-Marquardt and IRLS for small problems),
+the one that takes finite-difference Jacobians; it gives the same answers
+(tests/solver/refine/test_engine_reference.py) 10-60x slower.
 """
 
 from __future__ import annotations
