@@ -8,7 +8,8 @@ Each constant says how it was chosen.
 # ---- optimiser ---------------------------------------------------------------
 
 LSMR_TOL = 1.0e-12
-"""(``engine="scipy"`` only.) ``atol`` and ``btol`` of scipy's ``lsmr`` sub-solver. docs/seed_notes.md: the
+"""(``engine="scipy"`` only.) ``atol`` and ``btol`` of scipy's ``lsmr``
+sub-solver. docs/seed_notes.md: the
 default (1e-6) stops ~5 % of the error short of the minimum; 1e-12 does not
 move when tightened further (tests/test_refine.py checks it)."""
 
@@ -37,7 +38,8 @@ LM_MIN_DIAGONAL = 1.0e-6
 so that an unknown without information still gets a damped, finite step."""
 
 EXACT_SOLVER_MAX_PARAMS = 200
-"""(``engine="scipy"`` only: the Schur solver's steps are always exact.) Up to this many unknowns (and EXACT_SOLVER_MAX_ENTRIES Jacobian entries) the
+"""(``engine="scipy"`` only: the Schur solver's steps are always exact.)
+Up to this many unknowns (and EXACT_SOLVER_MAX_ENTRIES Jacobian entries) the
 linear-loss stages take exact steps (MINPACK's Levenberg-Marquardt, ``lm``)
 instead of lsmr's: a known target leaves 20-30 unknowns plus 6 per view for
 robot-pose corrections, and there lsmr's inexact steps crawl (the
@@ -63,7 +65,8 @@ then converges linearly: 110-140 evaluations on the robot_cal_tools set
 against 5 for ``soft_l1`` from the same linear-loss minimum."""
 
 IRLS_MAX_ROUNDS = 10
-"""(``engine="scipy"`` only.) Re-weighting rounds of the robust stage on small problems (known target):
+"""(``engine="scipy"`` only.)
+Re-weighting rounds of the robust stage on small problems (known target):
 the weights settle to IRLS_WEIGHT_TOL in 3-6 rounds on the robot_cal_tools set
 and on simulated mismatches."""
 
