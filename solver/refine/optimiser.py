@@ -11,7 +11,7 @@ final linear fit without the mismatches it found.
 (trust-region reflective with ``lsmr``, ``atol = btol = 1e-12``,
 docs/seed_notes.md; MINPACK's Levenberg-Marquardt and IRLS for small problems),
 the one that takes finite-difference Jacobians; it gives the same answers
-(tests/solver/refine/test_engine_reference.py) 10-60x slower.
+(tests/solver/refine/test_engine_reference.py) 2.6-10x slower (bench/refine_speed.py).
 """
 
 from __future__ import annotations
