@@ -8,7 +8,8 @@ Each constant says how it was chosen.
 # ---- optimiser ---------------------------------------------------------------
 
 LSMR_TOL = 1.0e-12
-"""``atol`` and ``btol`` of scipy's ``lsmr`` sub-solver. docs/seed_notes.md: the
+"""(``engine="scipy"`` only.) ``atol`` and ``btol`` of scipy's ``lsmr``
+sub-solver. docs/seed_notes.md: the
 default (1e-6) stops ~5 % of the error short of the minimum; 1e-12 does not
 move when tightened further (tests/test_refine.py checks it)."""
 
@@ -25,8 +26,20 @@ evaluations (with the piecewise Huber loss) for a change in the cost of 1e-7 of
 itself (parameters moving by <1 % of their 1-sigma). The final linear fit on
 the inliers polishes to STEP_TOL anyway."""
 
+LM_INITIAL_DAMPING = 1.0e-4
+"""Levenberg-Marquardt's starting damping ``lambda``, relative to the diagonal
+of ``J^T J`` (Marquardt's scaling; :mod:`solver.refine.schur`): Ceres' default
+(an initial trust region of 1e4). From the closed forms the first steps are
+then nearly Gauss-Newton, and the damping adapts by Nielsen's rule."""
+
+LM_MIN_DAMPING_FACTOR = 0.1
+LM_MIN_DIAGONAL = 1.0e-6
+"""Floor of a diagonal entry of ``J^T J`` in the damping (Ceres' ``min_lm_diagonal``),
+so that an unknown without information still gets a damped, finite step."""
+
 EXACT_SOLVER_MAX_PARAMS = 200
-"""Up to this many unknowns (and EXACT_SOLVER_MAX_ENTRIES Jacobian entries) the
+"""(``engine="scipy"`` only: the Schur solver's steps are always exact.)
+Up to this many unknowns (and EXACT_SOLVER_MAX_ENTRIES Jacobian entries) the
 linear-loss stages take exact steps (MINPACK's Levenberg-Marquardt, ``lm``)
 instead of lsmr's: a known target leaves 20-30 unknowns plus 6 per view for
 robot-pose corrections, and there lsmr's inexact steps crawl (the
@@ -52,7 +65,8 @@ then converges linearly: 110-140 evaluations on the robot_cal_tools set
 against 5 for ``soft_l1`` from the same linear-loss minimum."""
 
 IRLS_MAX_ROUNDS = 10
-"""Re-weighting rounds of the robust stage on small problems (known target):
+"""(``engine="scipy"`` only.)
+Re-weighting rounds of the robust stage on small problems (known target):
 the weights settle to IRLS_WEIGHT_TOL in 3-6 rounds on the robot_cal_tools set
 and on simulated mismatches."""
 

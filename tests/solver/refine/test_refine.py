@@ -43,7 +43,8 @@ from solver.refine import (
     refinement_result,
     solve_refine,
 )
-from solver.refine.uncertainty import _invert_point_blocks, _weakest_direction
+from solver.refine.schur import invert_point_blocks
+from solver.refine.uncertainty import _weakest_direction
 
 DIST = np.array([-0.12, 0.05, 0.0008, -0.0006, 0.0])
 
@@ -183,9 +184,10 @@ def test_tightening_the_lsmr_tolerance_does_not_move_the_result() -> None:
     rng = np.random.default_rng(6)
     doc, _ = seed000_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.5)
     obs = parse_observations(doc)
-    a = solve_refine(obs, distortion="none")
-    b = solve_refine(obs, distortion="none", lsmr_tol=1e-15)
-    loose = solve_refine(obs, distortion="none", lsmr_tol=1e-6)
+    # lsmr is the sub-solver of scipy's engine (the default Schur solver has exact steps)
+    a = solve_refine(obs, distortion="none", engine="scipy")
+    b = solve_refine(obs, distortion="none", lsmr_tol=1e-15, engine="scipy")
+    loose = solve_refine(obs, distortion="none", lsmr_tol=1e-6, engine="scipy")
     sig_fx = a["intrinsics"]["uncertainty"]["fx"]
     assert abs(a["intrinsics"]["fx"] - b["intrinsics"]["fx"]) < 1e-3 * sig_fx
     Ra, Rb = (np.array(r["hand_eye"]["R_camera_tcp"]) for r in (a, b))
@@ -449,11 +451,14 @@ def test_a_collapsed_view_is_excluded_and_the_rest_solve_exactly() -> None:
         rot, tr, fx, pts = _errors(res, truth)
         assert rot < 1e-9 and tr < 1e-11 and abs(fx) < 1e-9 and pts < 1e-11
     # the fuzzer's own case: an affine camera (which no finite pinhole explains:
-    # not_converged with or without the collapse), no exception either way
+    # scipy's solver ran out of evaluations, not_converged; the Schur solver reaches
+    # a pinhole of near-infinite focal length whose focal length and depth the data
+    # cannot tell apart, degenerate_motion), the same with or without the collapse,
+    # no exception either way
     doc, _ = seed000_scene(np.random.default_rng(0), n_views=5, n_points=24)
     clean = solve(parse_observations(doc), "auto")
     res = solve(parse_observations(_collapse(doc, 0)), "auto")
-    assert res["verdict"] == clean["verdict"] == "not_converged"
+    assert res["verdict"] == clean["verdict"] == "degenerate_motion"
     assert res["diagnostics"]["excluded_views"][0]["view"] == 0
 
 
@@ -521,9 +526,14 @@ def test_a_wrong_robot_pose_gives_a_verdict_not_an_exception() -> None:
     Schur complement loses its positive diagonal, and np.linalg.eigh raised
     "Eigenvalues did not converge" (6 x 40) or the point blocks' inverse
     "Singular matrix" (5 x 24, in the distortion score test). Now: a named
-    verdict, null sigmas, a warning, a result that is valid JSON."""
-    for seed, view, n_views, n_points in ((0, 0, 6, 40), (0, 1, 5, 24)):
-        res = solve(parse_observations(_wrong_pose(seed, view, n_views, n_points)), "auto")
+    verdict, null sigmas, a warning, a result that is valid JSON. (The Schur
+    solver is not driven as far off on the 5 x 24 case: it runs out of
+    evaluations with a finite information matrix; scipy's still reaches the
+    diverged fit whose information this test is about.)"""
+    cases = ((0, 0, 6, 40, "schur"), (0, 1, 5, 24, "scipy"))
+    for seed, view, n_views, n_points, engine in cases:
+        obs = parse_observations(_wrong_pose(seed, view, n_views, n_points))
+        res = solve(obs, "auto", engine=engine)
         assert res["verdict"] == "not_converged" and res["hand_eye"] is None
         assert "uncertainty_unavailable" in res["warnings"]
         d = res["diagnostics"]
@@ -544,7 +554,7 @@ def test_weakest_direction_and_point_blocks_survive_degenerate_information() -> 
     assert _weakest_direction(np.diag([1.0, 0.0, 2.0]), names)[1] == {"b": 1.0}
     assert abs(_weakest_direction(np.diag([1.0, 4.0, 2.0]), names)[0] - 1.0) < 1e-12
     blocks = np.stack([np.diag([2.0, 4.0, 8.0]), np.diag([1.0, 1.0, 0.0]), np.full((3, 3), np.nan)])
-    C_inv, undetermined = _invert_point_blocks(blocks)
+    C_inv, undetermined = invert_point_blocks(blocks)
     assert undetermined.tolist() == [False, True, True] and np.all(np.isfinite(C_inv))
     assert np.allclose(C_inv[0], np.diag([0.5, 0.25, 0.125]))
     assert np.allclose(C_inv[1], np.diag([1.0, 1.0, 0.0])) and not np.any(C_inv[2])
