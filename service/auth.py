@@ -42,7 +42,8 @@ def _refuse(message: str) -> HTTPException:
 TOKEN_REQUIRED = "a bearer token is required (Authorization: Bearer <token>)"
 TOKEN_INVALID = "invalid token"
 OPEN_PATHS = frozenset({"/", "/fleet", "/healthz", "/readyz", "/openapi.json", "/docs", "/redoc"})
-"""Paths answered without a token: the health checks, the static pages (operator, fleet), the API's docs."""
+"""Paths answered without a token: the health checks, the static pages (operator,
+fleet), the API's docs."""
 OPEN_PREFIXES = ("/ui/", "/docs/", "/fleet/")
 READ_METHODS = frozenset({"GET", "HEAD"})
 
