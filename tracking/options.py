@@ -29,6 +29,19 @@ AFFINE_MIN_NCC = 0.9
 is taken as lost (occluded, or matched to the wrong surface). Pixel noise of 2
 grey levels on these textures leaves correct matches at 0.97-0.99."""
 
+TRACK_MIN_NCC = 0.97
+"""A track whose normalised cross-correlation falls below this in any view where it
+was kept is removed from every view: its patch straddles two surfaces (a fold or an
+occluding edge of the relief), where one affine warp cannot map the whole patch and
+the aligned centre slides over the surface as the viewpoint changes -- an error
+that follows the track from view to view, which the bundle adjustment absorbs into
+the camera (fx 1-1.5 % low on the simulated cell). Measured on the simulated cell
+(seed 0, 8 views, 2 grey levels of noise; truth: the 3-D point under the first
+view's pixel): tracks whose 21 px patch lies on one facet err by 0.05 px RMS,
+those straddling a facet edge by 0.39 px; a minimum NCC of 0.95 keeps 16 of 103
+straddling tracks and 55 of 78 single-surface ones (kept RMS 0.07 px), 0.97 keeps
+6 of 103 but only 46 of 78 (bench/end_to_end.py, the tracking table)."""
+
 
 @dataclass(frozen=True)
 class TrackingOptions:
@@ -39,6 +52,7 @@ class TrackingOptions:
     min_distance_px: float = MIN_CORNER_DISTANCE_PX
     roi: tuple[float, float, float, float] | None = None  # (u0, v0, u1, v1) in the first view
     min_ncc: float = AFFINE_MIN_NCC
+    track_min_ncc: float = TRACK_MIN_NCC  # below it in any view: the track goes
     epipolar_max_px: float = EPIPOLAR_MAX_PX
     predict: bool = True  # ORB planes + dense flow (False: dense flow on the raw images)
     seed: int = 0  # OpenCV's RNG for RANSAC (deterministic results)

@@ -32,6 +32,7 @@ class TrackingReport:
     detected: int = 0
     views: list[ViewStats] = field(default_factory=list)
     outlier_tracks: int = 0  # removed from every view by the epipolar test
+    straddling_tracks: int = 0  # removed from every view: NCC below track_min_ncc somewhere
     complete_tracks: int = 0  # seen in every view (after outlier removal)
     stereo_complete_tracks: int | None = None  # seen in every view on both sides
     rig_fundamental_inliers: int | None = None

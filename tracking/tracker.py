@@ -76,6 +76,7 @@ class _Tracker:
         self.points: list[dict[int, np.ndarray]] = [{} for _ in range(n_views)]
         self.right_candidates: list[dict[int, np.ndarray]] = [{} for _ in range(n_views)]
         self.outliers: set[int] = set()
+        self.straddling: set[int] = set()  # tracks whose NCC fell below track_min_ncc
         self.first_pts = np.zeros((0, 2))
         self.templates: Templates | None = None
         self.warps: dict[int, np.ndarray] = {}  # per view, the affine warp of each alive track
@@ -155,6 +156,7 @@ class _Tracker:
         )
         good = ncc >= options.min_ncc
         stats.lost_affine = int((~good).sum())
+        self.straddling.update(ids[good & (ncc < options.track_min_ncc)].tolist())
         ids, pts, A = ids[good], pts[good], A[good]
         inl, _ = epipolar_inliers(self.first_pts[ids], pts, options.epipolar_max_px)
         self.warps[view] = A[inl]
@@ -169,7 +171,9 @@ class _Tracker:
         observations built."""
         report = self.report
         report.outlier_tracks = len(self.outliers)
-        points = [{j: p for j, p in v.items() if j not in self.outliers} for v in self.points]
+        report.straddling_tracks = len(self.straddling - self.outliers)
+        removed = self.outliers | self.straddling
+        points = [{j: p for j, p in v.items() if j not in removed} for v in self.points]
         right_points = (
             stereo_filter(points, self.right_candidates, self.options, report)
             if self.stereo

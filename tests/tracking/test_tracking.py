@@ -124,7 +124,7 @@ def test_track_ids_are_stable_and_the_report_adds_up(
     views = obs.views
     first = set(views[0].points)
     assert all(set(v.points) <= first for v in views)
-    assert report.detected == len(first) + report.outlier_tracks
+    assert report.detected == len(first) + report.outlier_tracks + report.straddling_tracks
     for stats in report.views[1:]:
         assert stats.entering == report.views[stats.parent].alive
         lost = stats.lost_affine + stats.rejected_epipolar
@@ -259,3 +259,41 @@ def test_the_observations_are_what_the_parser_reads_from_their_document(
     obs, _ = small_tracked
     doc = json.loads(json.dumps(observations_to_document(obs)))
     assert parse_observations(doc) == obs
+
+
+def _track_offsets(seq: Sequence, obs: Observations) -> np.ndarray:
+    """Per track seen after the first view, its mean signed error (px, ``(k, 2)``)
+    against the truth's projections of the scene point its first-view pixel sees:
+    the part of the error that follows the track from view to view."""
+    truth = seq.camera.ground_truth
+    first = obs.views[0].points
+    ids = sorted(first)
+    X = truth.scene_points(np.array([first[i] for i in ids]).reshape(-1, 2), seq.poses[0])
+    offsets = []
+    for j, tid in enumerate(ids):
+        errs = [
+            np.asarray(view.points[tid]) - truth.project(X[j : j + 1], pose)[0]
+            for view, pose in zip(obs.views[1:], seq.poses[1:], strict=True)
+            if tid in view.points
+        ]
+        if errs and np.isfinite(X[j]).all():
+            offsets.append(np.mean(errs, axis=0))
+    return np.array(offsets)
+
+
+def test_tracks_straddling_two_surfaces_are_removed(
+    small: Sequence, small_tracked: tuple[Observations, TrackingReport]
+) -> None:
+    """A patch across a fold or an occluding edge slides as the view turns (an error
+    that follows the track); the minimum-NCC test removes such tracks from every view."""
+    obs, report = small_tracked
+    kept = _track_offsets(small, obs)
+    assert report.straddling_tracks > 0
+    everything, _ = track_views(
+        small.frames, small.poses, TrackingOptions(roi=ROI, track_min_ncc=0)
+    )
+    slid = _track_offsets(small, everything)
+    kept_rms = float(np.sqrt(np.mean(np.sum(kept**2, axis=1))))
+    all_rms = float(np.sqrt(np.mean(np.sum(slid**2, axis=1))))
+    assert kept_rms < 0.1
+    assert all_rms > 2 * kept_rms
