@@ -31,13 +31,18 @@ METHODS: dict[str, SolveFunction] = {
 
 
 def pick_auto_method(obs: Observations) -> str:
-    """``auto``: the closed form that fits the rig, then the perspective refinement.
+    """``auto``: the method that uses what the observations carry.
 
+    A known board (``target``) in the observations: the target method (its
+    geometry is metric information the target-free path would throw away).
+    Otherwise the closed form that fits the rig, then the perspective refinement:
     ``refine`` starts from the closed form of the rig: seed 000's for a mono
     rig (or :mod:`solver.refine.initialise` where it refuses), seed 001's ``K``, ``K'``
     for a stereo rig. A stereo rig without robot poses (they are optional for
     it) cannot be refined with known motions: it gets seed 001's closed form.
     """
+    if obs.target is not None:
+        return "target"
     if obs.rig == "stereo" and any(view.tcp_pose is None for view in obs.views):
         return "stereo"
     return "refine"

@@ -54,3 +54,16 @@ def test_unknown_method_names_the_choices() -> None:
     with pytest.raises(KeyError, match="known"):
         solve(parse_observations(doc), "bogus")
     assert {"affine", "stereo", "refine", "target"} <= set(METHODS)
+
+
+def test_auto_uses_a_known_target_when_the_observations_carry_one() -> None:
+    doc, truth = seed000_scene(np.random.default_rng(3), camera=seed000_pinhole_camera())
+    assert pick_auto_method(parse_observations(doc)) == "refine"
+    doc["target"] = {
+        "name": "box",
+        "points": {t: p.tolist() for t, p in zip(truth.track_ids, truth.points_base, strict=True)},
+    }
+    obs = parse_observations(doc)
+    assert pick_auto_method(obs) == "target"
+    result = solve(obs)
+    assert result["method"] == "target" and result["verdict"] == "ok"
