@@ -21,6 +21,7 @@ from solver.refine.distortion import fit_model
 from solver.refine.initialise import collapsed_view
 from solver.refine.model import BAModel, CameraSpec, flatten_observations
 from solver.refine.optimiser import JacobianKind
+from solver.refine.pose_prior import estimate_pose_prior
 from solver.refine.result import refinement_result
 from solver.refine.start import initial_state, initial_state_stereo
 
@@ -102,8 +103,9 @@ def solve_refine(
     ``init``: ``auto`` (seed 000's closed form, :mod:`solver.refine.initialise` where it
     refuses), ``affine`` or ``initialise``. ``distortion``: a key of
     :data:`DISTORTION_MODELS` or ``auto``. ``robot_pose_sigma``: ``"default"``
-    (per-view pose corrections with a Gaussian prior of the UR-level sigmas of
-    :mod:`solver.refine.thresholds`), ``(deg, mm)`` for other sigmas, or
+    (per-view pose corrections with a Gaussian prior whose width is estimated from
+    the data, :mod:`solver.refine.pose_prior`, starting from the UR-level sigmas of
+    :mod:`solver.refine.thresholds`), ``(deg, mm)`` for a fixed width, or
     ``None`` / ``"exact"`` to take the reported poses as exact. ``depth_m``: the
     assumed scene depth that turns the affine magnification into a focal length;
     ``eq10`` the form of seed 000's eq. (10) in the affine initialisation. A
@@ -146,4 +148,8 @@ def solve_refine(
         data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev
     )
     diag["distortion_selection"] = ddiag
+    if robot_pose_sigma == "default" and outcome.converged:
+        outcome, model, diag["robot_pose_prior"] = estimate_pose_prior(
+            data, model, outcome, robust, jacobian, lsmr_tol, max_nfev
+        )
     return refinement_result(method_name, obs, problem, outcome, model, diag, warnings)

@@ -135,6 +135,25 @@ ROBOT_POSE_SIGMA_MM = 0.5
 """Default prior on each view's robot position error (1 sigma, mm), the
 same reasoning: absolute accuracy of an uncalibrated UR arm is ~0.5-1 mm."""
 
+POSE_PRIOR_ITERATIONS = 6
+POSE_PRIOR_TOLERANCE = 0.1
+"""Variance-component estimation of the robot-pose prior's width
+(solver.refine.pose_prior): at most this many re-fits, stopping when neither width
+changes by more than 10 % (well inside the estimate's own scatter: a group of
+6 x 3 pseudo-observations estimates its width to about 1 / sqrt(2 r) ~ 17 %)."""
+
+POSE_PRIOR_RESOLVED_FRACTION = 0.1
+"""A correction group's share of its redundancy (``r_k / n_k``) below which the data
+do not resolve pose errors of the estimated width: for a width ``s`` and the data's
+information ``d`` about a correction ``r_k / n_k = d s^2 / (1 + d s^2)``, so 0.1 is
+a width of a third of the data's own 1-sigma of the corrections. Below it in both
+groups the poses are as good as exact for these data and the fit takes them so (on
+exact poses the estimator otherwise creeps towards zero without reaching it, and a
+width near the data's resolution still costs ~10 % in accuracy). Measured on seed
+000's synthetic scenes (12 views, 132 points, 0.5 px): with exact poses the share
+falls 0.5 -> 0.2 -> 0.03 over three iterations; with UR-level errors (0.05 deg,
+0.5 mm) it stays at 0.2-0.5 and the width at the true one."""
+
 PRIOR_PIXEL_SIGMA_FLOOR = 0.05
 """Floor (px) of the pixel noise that weighs the pose prior against the image
 residuals. On exact data the measured noise is ~0 and the prior would vanish,
