@@ -152,4 +152,6 @@ def solve_refine(
         outcome, model, diag["robot_pose_prior"] = estimate_pose_prior(
             data, model, outcome, robust, jacobian, lsmr_tol, max_nfev
         )
+        if diag["robot_pose_prior"].get("above_prior"):
+            warnings = [*warnings, "robot_pose_error_above_prior"]
     return refinement_result(method_name, obs, problem, outcome, model, diag, warnings)

@@ -27,6 +27,16 @@ weight in the objective and ``Q_cc`` the corrections' block of ``Q`` (the scene
 points eliminated). The pixel group's weight is the fit's own robust noise
 (:func:`solver.refine.optimiser.bundle_adjust`), re-estimated at every fit.
 
+The data only narrow the prior: the width stays at most the starting one (the
+arm's specification, :data:`~solver.refine.thresholds.ROBOT_POSE_SIGMA_DEG` and
+``_MM``). An estimate above it says the reported poses are worse than the arm
+should deliver (``above_prior``, the ``robot_pose_error_above_prior`` warning);
+the fit then keeps the specification's width, since per-view corrections wider
+than it trade the hand-eye transform against pose errors the arm should not
+make (on the robot_cal_tools set, poses off by 0.35 deg by this estimate, the
+estimated width moves the hand-eye rotation 1.6 deg from the board-based answer,
+the specification's 0.6 deg).
+
 On exact poses the corrections shrink at every iteration and the width falls
 to where the data no longer resolve pose errors of that size
 (:data:`~solver.refine.thresholds.POSE_PRIOR_RESOLVED_FRACTION`): the poses are as good
@@ -100,16 +110,18 @@ def variance_components(outcome: BAOutcome) -> PriorUpdate | None:
     return PriorUpdate(widths[0], widths[1], fractions[0], fractions[1])
 
 
-def _next_widths(update: PriorUpdate, old: tuple[float, float]) -> tuple[float, float]:
+def _next_widths(
+    update: PriorUpdate, old: tuple[float, float], cap: tuple[float, float]
+) -> tuple[float, float]:
     """The widths of the next fit: the estimates, a shrinking step doubled (in the
     logarithm: towards a zero component the iteration only shrinks geometrically,
-    and an overshoot is undone by the next estimate)."""
+    and an overshoot is undone by the next estimate), at most ``cap``."""
     out = []
-    for estimate, previous in zip((update.sigma_rad, update.sigma_m), old, strict=True):
+    for estimate, previous, most in zip((update.sigma_rad, update.sigma_m), old, cap, strict=True):
         step = np.log(max(estimate, 1e-300) / previous)
         if step < -np.log(2.0):
             step *= 2.0
-        out.append(float(previous * np.exp(step)))
+        out.append(min(float(previous * np.exp(step)), most))
     return out[0], out[1]
 
 
@@ -132,12 +144,13 @@ def estimate_pose_prior(
     assert model.pose_sigma is not None
     history: list[dict[str, float]] = []
     converged = exact = False
-    widths = model.pose_sigma
+    widths = cap = model.pose_sigma
+    update = None
     for _ in range(rth.POSE_PRIOR_ITERATIONS):
         update = variance_components(outcome)
         if update is None:
             break
-        widths = _next_widths(update, model.pose_sigma)
+        widths = _next_widths(update, model.pose_sigma, cap)
         history.append(
             {
                 "sigma_deg": float(np.degrees(update.sigma_rad)),
@@ -146,10 +159,11 @@ def estimate_pose_prior(
                 "resolved_trans": update.resolved_trans,
             }
         )
-        exact = not update.resolved
+        exact = not update.resolved or min(update.sigma_rad, update.sigma_m) <= 0
         old = model.pose_sigma
-        change = max(abs(np.log(widths[0] / old[0])), abs(np.log(widths[1] / old[1])))
-        if not exact and change < np.log1p(rth.POSE_PRIOR_TOLERANCE):
+        if not exact and max(
+            abs(np.log(widths[0] / old[0])), abs(np.log(widths[1] / old[1]))
+        ) < np.log1p(rth.POSE_PRIOR_TOLERANCE):
             converged = True
             break
         trial_model = replace(model, pose_sigma=None if exact else widths)
@@ -173,8 +187,12 @@ def estimate_pose_prior(
         # below the data's resolution: the estimate is an upper bound
         diag["estimated_sigma_deg_below"] = float(np.degrees(widths[0]))
         diag["estimated_sigma_mm_below"] = 1000.0 * widths[1]
-    else:
-        assert model.pose_sigma is not None
-        diag["estimated_sigma_deg"] = float(np.degrees(model.pose_sigma[0]))
-        diag["estimated_sigma_mm"] = 1000.0 * model.pose_sigma[1]
+    elif update is not None:
+        diag["estimated_sigma_deg"] = float(np.degrees(update.sigma_rad))
+        diag["estimated_sigma_mm"] = 1000.0 * update.sigma_m
+        # wider than the arm's specification: the fit keeps the specification
+        diag["above_prior"] = bool(
+            update.sigma_rad > cap[0] * rth.POSE_PRIOR_ABOVE_FACTOR
+            or update.sigma_m > cap[1] * rth.POSE_PRIOR_ABOVE_FACTOR
+        )
     return outcome, model, diag

@@ -154,6 +154,12 @@ width near the data's resolution still costs ~10 % in accuracy). Measured on see
 falls 0.5 -> 0.2 -> 0.03 over three iterations; with UR-level errors (0.05 deg,
 0.5 mm) it stays at 0.2-0.5 and the width at the true one."""
 
+POSE_PRIOR_ABOVE_FACTOR = 1.5
+"""A width estimated this many times over the arm's specification (the default
+prior) gives the ``robot_pose_error_above_prior`` warning: the estimate scatters by
+~20 % on a 12-view set (0.04-0.06 deg for UR-level errors of 0.05 deg on seed 000's
+scenes), so 1.5 is beyond its scatter; the robot_cal_tools set's poses give 4x."""
+
 PRIOR_PIXEL_SIGMA_FLOOR = 0.05
 """Floor (px) of the pixel noise that weighs the pose prior against the image
 residuals. On exact data the measured noise is ~0 and the prior would vanish,
