@@ -51,6 +51,31 @@ def pose_prior(robot_pose_sigma: tuple[float, float] | str | None) -> tuple[floa
     return float(np.radians(deg)), float(mm) / 1000.0
 
 
+def distortion_coverage(uv: np.ndarray, image_size: tuple[int, int]) -> float:
+    """How far out the observed points reach: their largest distance from the image
+    centre over the half-diagonal (lens distortion grows with the cube of it)."""
+    w, h = image_size
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    return float(np.max(np.linalg.norm(uv - centre, axis=1)) / np.hypot(w / 2.0, h / 2.0))
+
+
+def _distortion_observability(
+    ddiag: dict[str, Any], uv: np.ndarray, image_size: tuple[int, int]
+) -> list[str]:
+    """``distortion_unobservable`` when the model has no distortion and the points
+    stay within a central disc where a lens's distortion cannot be told apart from
+    the focal length: the distortion is then fixed at zero, not measured."""
+    coverage = distortion_coverage(uv, image_size)
+    ddiag["coverage"] = coverage
+    if ddiag.get("model") != "none" or coverage >= rth.DISTORTION_OBSERVABLE_COVERAGE:
+        return []
+    ddiag["fixed"] = (
+        f"zero: the points reach {coverage:.0%} of the image's half-diagonal, where "
+        "distortion is not observable (views that spread them over the image measure it)"
+    )
+    return ["distortion_unobservable"]
+
+
 def _refusal(
     method: str, verdict: str, diag: dict[str, Any], warnings: list[str] | None = None
 ) -> dict[str, Any]:
@@ -148,6 +173,7 @@ def solve_refine(
         data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev
     )
     diag["distortion_selection"] = ddiag
+    warnings = [*warnings, *_distortion_observability(ddiag, data.left.uv, obs.image_size)]
     if robot_pose_sigma == "default" and outcome.converged:
         outcome, model, diag["robot_pose_prior"] = estimate_pose_prior(
             data, model, outcome, robust, jacobian, lsmr_tol, max_nfev

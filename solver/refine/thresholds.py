@@ -135,6 +135,15 @@ ROBOT_POSE_SIGMA_MM = 0.5
 """Default prior on each view's robot position error (1 sigma, mm), the
 same reasoning: absolute accuracy of an uncalibrated UR arm is ~0.5-1 mm."""
 
+DISTORTION_OBSERVABLE_COVERAGE = 0.5
+"""Below this reach of the points (largest distance from the image centre over the
+half-diagonal), no distortion in the model is reported as not observable
+(``distortion_unobservable``) rather than measured: radial distortion grows with the
+cube of the radius, so a lens with 4 px at the corners (the simulated OAK's) moves
+points at half the half-diagonal by 0.5 px, of the order of the trackers' noise,
+and by 0.02 px at the simulated cell's 0.18 (issue 13: ``auto`` chose ``none`` on
+every routine and ``full`` gave k2 = 1.4)."""
+
 POSE_PRIOR_ITERATIONS = 6
 POSE_PRIOR_TOLERANCE = 0.1
 """Variance-component estimation of the robot-pose prior's width

@@ -53,3 +53,15 @@ def test_ur_level_pose_errors_are_estimated_and_corrected() -> None:
     assert POSE_ERROR[1] / 1.5 < prior["estimated_sigma_mm"] < POSE_ERROR[1] * 1.5
     exact = solve_refine(obs, robot_pose_sigma="exact")
     assert _fx_error(default, truth) < _fx_error(exact, truth) / 2
+
+
+def test_poses_worse_than_the_arm_should_deliver_are_a_warning() -> None:
+    obs, _ = _scene(103, (4 * POSE_ERROR[0], 4 * POSE_ERROR[1]))
+    result = solve_refine(obs)
+    prior = result["diagnostics"]["robot_pose_prior"]
+    assert prior["above_prior"] and "robot_pose_error_above_prior" in result["warnings"]
+    assert prior["estimated_sigma_deg"] > 1.5 * POSE_ERROR[0]
+    # poses as good as the specification give no warning
+    assert (
+        "robot_pose_error_above_prior" not in solve_refine(_scene(102, POSE_ERROR)[0])["warnings"]
+    )
