@@ -176,7 +176,7 @@ def solve_refine(
     warnings = [*warnings, *_distortion_observability(ddiag, data.left.uv, obs.image_size)]
     if robot_pose_sigma == "default" and outcome.converged:
         outcome, model, diag["robot_pose_prior"] = estimate_pose_prior(
-            data, model, outcome, robust, jacobian, lsmr_tol, max_nfev
+            data, model, outcome, robust, (jacobian, lsmr_tol, max_nfev)
         )
         if diag["robot_pose_prior"].get("above_prior"):
             warnings = [*warnings, "robot_pose_error_above_prior"]

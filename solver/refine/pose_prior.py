@@ -56,7 +56,7 @@ import numpy as np
 
 from solver.refine import thresholds as rth
 from solver.refine.model import BAData, BAModel
-from solver.refine.optimiser import BAOutcome, JacobianKind, bundle_adjust, full_state
+from solver.refine.optimiser import BAOutcome, StageOptions, bundle_adjust, full_state
 from solver.refine.uncertainty import estimate_uncertainty
 
 _AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
@@ -126,20 +126,15 @@ def _next_widths(
 
 
 def estimate_pose_prior(
-    data: BAData,
-    model: BAModel,
-    outcome: BAOutcome,
-    robust: bool = True,
-    jacobian: JacobianKind = "analytic",
-    lsmr_tol: float = rth.LSMR_TOL,
-    max_nfev: int = rth.MAX_EVALUATIONS,
+    data: BAData, model: BAModel, outcome: BAOutcome, robust: bool, opts: StageOptions
 ) -> tuple[BAOutcome, BAModel, dict[str, Any]]:
     """Re-fit with the prior widths of :func:`variance_components` until they
     change by less than ``POSE_PRIOR_TOLERANCE`` (at most
     ``POSE_PRIOR_ITERATIONS`` fits). When the widths fall below what the data
     resolve (:attr:`PriorUpdate.resolved`), the poses are as good as exact for
     these data: the last fit takes them as exact. ``outcome`` is the fit with
-    ``model``'s starting widths. Returns the last fit, its model, and what the
+    ``model``'s starting widths; ``robust`` and ``opts`` (jacobian, lsmr_tol,
+    max_nfev) are passed to every re-fit. Returns the last fit, its model, and what the
     estimation did (the estimated robot-pose error, per iteration)."""
     assert model.pose_sigma is not None
     history: list[dict[str, float]] = []
@@ -167,9 +162,7 @@ def estimate_pose_prior(
             converged = True
             break
         trial_model = replace(model, pose_sigma=None if exact else widths)
-        trial = bundle_adjust(
-            data, trial_model, full_state(outcome), robust, jacobian, lsmr_tol, max_nfev
-        )
+        trial = bundle_adjust(data, trial_model, full_state(outcome), robust, *opts)
         if not trial.converged:
             exact = False
             break
