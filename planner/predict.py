@@ -15,7 +15,12 @@ view at the start's distance (seed 000, section 2), and
   rotation error (median and 90th percentile, degrees) and how often the
   solver would refuse or flip;
 - one noise-free solve through a pinhole camera of the same field of view
-  gives the affine model's perspective bias (docs/seed_notes.md).
+  gives the affine model's perspective bias (docs/seed_notes.md);
+- the Fisher information of the refinement itself (:func:`refinement_bound`:
+  the bundle adjustment's Jacobian at the nominal scene through the pinhole
+  camera, the poses exact, the scene points eliminated) gives the Cramér-Rao
+  bound of the answer a user gets: 1-sigma of the hand-eye rotation, of the
+  camera centre in the TCP frame and of fx.
 
 Frames: ``T_base_tcp`` ``(n, 4, 4)``; ``T_camera_tcp`` maps TCP-frame
 coordinates to camera-frame ones; motions ``B_1i = T_i^-1 T_1``.
@@ -44,6 +49,10 @@ from solver.affine import (
 )
 from solver.camera_model import AffineCamera, project
 from solver.poses import motion_tcp1_to_tcpi
+from solver.refine.jacobian import Objective
+from solver.refine.layout import make_reference, pack
+from solver.refine.model import BAData, BAModel, BAState, CameraState, Observed
+from solver.refine.uncertainty import information_reduced
 
 
 @dataclass(frozen=True)
@@ -212,6 +221,54 @@ def monte_carlo(
     }
 
 
+def refinement_bound(
+    T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int
+) -> dict[str, float] | None:
+    """The refinement's Cramér-Rao bound on the planned poses: ``noise^2 S^-1`` with
+    ``S`` the bundle adjustment's information (``J^T J``, the scene points eliminated
+    by the Schur complement) at the nominal scene, camera and mount, the robot poses
+    exact, fx, fy, cx, cy and the full hand-eye estimated, no distortion. 1-sigma of
+    the rotation (deg, the root of the trace of its block), of the camera centre in
+    the TCP frame (mm, ``c = -R^T t``) and of fx (%); ``None`` when the views do not
+    all see the scene or the information is singular."""
+    points = scene.points(np.random.default_rng(seed))
+    T_camera_base = np.linalg.inv(scene.camera_poses(T_base_tcp))
+    x_cam = (
+        np.einsum("vij,kj->vki", T_camera_base[:, :3, :3], points) + T_camera_base[:, None, :3, 3]
+    )
+    if not np.all(x_cam[..., 2] > 0):
+        return None
+    uv = observe(scene.camera_poses(T_base_tcp), points, scene.pinhole_camera())
+    n, k = uv.shape[:2]
+    observed = Observed(uv.reshape(-1, 2), np.repeat(np.arange(n), k), np.tile(np.arange(k), n))
+    data = BAData(observed, np.asarray(T_base_tcp, float), k)
+    R, t = scene.T_camera_tcp[:3, :3], scene.T_camera_tcp[:3, 3]
+    state = BAState(CameraState(scene.camera.K.copy(), np.zeros(5)), R, t, points)
+    model = BAModel()
+    ref = make_reference(state, model)
+    objective = Objective(data, model, ref)
+    J = objective.jacobian(pack(state, objective.layout, ref))
+    mask = objective.layout.is_point_column()
+    S = information_reduced(J, mask)[0]
+    names = [name for name, m in zip(objective.layout.names, mask, strict=True) if not m]
+    try:
+        cov = noise_px**2 * np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        return None
+    he = [names.index(f"hand_eye.{a}") for a in ("wx", "wy", "wz", "tx", "ty", "tz")]
+    C = cov[np.ix_(he, he)]
+    skew_t = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    J_c = np.hstack([-R.T @ skew_t, -R.T])  # c = -R^T t under R <- exp([w]x) R
+    fx = names.index("fx")
+    if not (np.all(np.isfinite(C)) and np.all(np.diag(C) >= 0)):
+        return None
+    return {
+        "rotation_deg": float(np.degrees(np.sqrt(np.trace(C[:3, :3])))),
+        "camera_centre_mm": float(1000 * np.sqrt(np.trace(J_c @ C @ J_c.T))),
+        "fx_pct": float(100 * np.sqrt(cov[fx, fx]) / scene.camera.K[0, 0]),
+    }
+
+
 def predict(
     T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int
 ) -> dict[str, Any]:
@@ -235,6 +292,7 @@ def predict(
         "noise_px": noise_px,
         "perspective_bias_deg": None,
         "perspective_solver_verdict": None,
+        "refinement_bound": None,
         "model": {
             "camera": "affine, equivalent to the stated field of view at the start's distance",
             "scene": "points on three faces of the cube inscribed in the scene ball",
@@ -249,4 +307,5 @@ def predict(
     out["perspective_bias_deg"], out["perspective_solver_verdict"] = perspective_bias(
         T_base_tcp, scene
     )
+    out["refinement_bound"] = refinement_bound(T_base_tcp, scene, noise_px, seed)
     return out
