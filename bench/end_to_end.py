@@ -145,45 +145,58 @@ def _fmt(v: Any, spec: str = ".3f") -> str:
     return format(v, spec)
 
 
-def routine_table(rows: list[dict[str, Any]], title: str) -> None:
-    print(f"\n## {title}\n")
-    print(
-        "| seed | pred rot ° | rot ° (σ) | centre mm (σ) | fx % (σ) | |rot/σ| | |c/σ| | fx/σ "
-        "| track RMS px | track offset px | spread px | distortion |"
+ROUTINE_HEADER = (
+    "| seed | pred rot ° | rot ° (σ) | centre mm (σ) | fx % (σ) | |rot/σ| | |c/σ| | fx/σ "
+    "| track RMS px | track offset px | spread px | distortion |\n" + "|---" * 12 + "|"
+)
+
+
+def routine_row(r: dict[str, Any]) -> str:
+    if r.get("verdict") != "ok":
+        return f"| {r['seed']} | verdict {r.get('verdict')} ({r['state']}) |" + " |" * 10
+    return (
+        f"| {r['seed']} | {_fmt(r['predicted_rot_deg'])} "
+        f"| {r['rot_deg']:.3f} ({r['rot_sigma_deg']:.3f}) "
+        f"| {r['centre_mm']:.2f} ({r['centre_sigma_mm']:.2f}) "
+        f"| {r['fx_pct']:+.3f} ({r['fx_sigma_pct']:.3f}) "
+        f"| {np.sqrt(np.mean(r['rot_norm'] ** 2)):.2f} "
+        f"| {np.sqrt(np.mean(r['centre_norm'] ** 2)):.2f} | {r['fx_norm']:+.2f} "
+        f"| {r['rms_px']:.3f} | {r['track_offset_rms_px']:.3f} | {r['spread_rms_px']:.0f} "
+        f"| {r['distortion']} |"
     )
-    print("|---" * 12 + "|")
+
+
+def pooled_line(rows: list[dict[str, Any]]) -> str:
     ok = [r for r in rows if r.get("verdict") == "ok"]
-    for r in rows:
-        if r.get("verdict") != "ok":
-            print(f"| {r['seed']} | verdict {r.get('verdict')} ({r['state']}) |" + " |" * 10)
-            continue
-        print(
-            f"| {r['seed']} | {_fmt(r['predicted_rot_deg'])} "
-            f"| {r['rot_deg']:.3f} ({r['rot_sigma_deg']:.3f}) "
-            f"| {r['centre_mm']:.2f} ({r['centre_sigma_mm']:.2f}) "
-            f"| {r['fx_pct']:+.3f} ({r['fx_sigma_pct']:.3f}) "
-            f"| {np.sqrt(np.mean(r['rot_norm'] ** 2)):.2f} "
-            f"| {np.sqrt(np.mean(r['centre_norm'] ** 2)):.2f} | {r['fx_norm']:+.2f} "
-            f"| {r['rms_px']:.3f} | {r['track_offset_rms_px']:.3f} | {r['spread_rms_px']:.0f} "
-            f"| {r['distortion']} |"
-        )
     if not ok:
-        return
+        return f"no seed of {len(rows)} solved"
     rot_n = np.concatenate([r["rot_norm"] for r in ok])
     c_n = np.concatenate([r["centre_norm"] for r in ok])
     fx_n = np.array([r["fx_norm"] for r in ok])
-    print(
-        f"\npooled over {len(ok)} of {len(rows)} seeds: normalised RMS rotation "
+
+    def rms(key: str) -> float:
+        return float(np.sqrt(np.mean([r[key] ** 2 for r in ok])))
+
+    predicted = [r["predicted_rot_deg"] for r in ok if r["predicted_rot_deg"] is not None]
+    return (
+        f"pooled over {len(ok)} of {len(rows)} seeds: normalised RMS rotation "
         f"{np.sqrt(np.nanmean(rot_n**2)):.2f}, camera centre {np.sqrt(np.nanmean(c_n**2)):.2f}, "
         f"fx {np.sqrt(np.nanmean(fx_n**2)):.2f}; mean fx error {np.nanmean(fx_n):+.2f} sigma; "
-        f"RMS rotation {np.sqrt(np.mean([r['rot_deg'] ** 2 for r in ok])):.3f}° "
-        f"(reported {np.sqrt(np.mean([r['rot_sigma_deg'] ** 2 for r in ok])):.3f}°, predicted "
-        f"{_fmt(np.median([r['predicted_rot_deg'] for r in ok if r['predicted_rot_deg']]))}°), "
-        f"centre {np.sqrt(np.mean([r['centre_mm'] ** 2 for r in ok])):.2f} mm "
-        f"(reported {np.sqrt(np.mean([r['centre_sigma_mm'] ** 2 for r in ok])):.2f}), "
-        f"fx {np.sqrt(np.mean([r['fx_pct'] ** 2 for r in ok])):.3f} % "
-        f"(reported {np.sqrt(np.mean([r['fx_sigma_pct'] ** 2 for r in ok])):.3f})"
+        f"RMS rotation {rms('rot_deg'):.3f}° (reported {rms('rot_sigma_deg'):.3f}°, predicted "
+        f"{_fmt(float(np.median(predicted)) if predicted else None)}°), centre "
+        f"{rms('centre_mm'):.2f} mm (reported {rms('centre_sigma_mm'):.2f}), fx "
+        f"{rms('fx_pct'):.3f} % (reported {rms('fx_sigma_pct'):.3f})"
     )
+
+
+def routine_table(seeds: int, stereo: bool, n_views: int) -> None:
+    print(f"\n## The routine, {'stereo' if stereo else 'mono'}, {n_views} views\n")
+    print(ROUTINE_HEADER, flush=True)
+    rows = []
+    for s in range(seeds):
+        rows.append(routine_seed(s, stereo, n_views))
+        print(routine_row(rows[-1]), flush=True)
+    print("\n" + pooled_line(rows), flush=True)
 
 
 def perturbed(doc: dict[str, Any], rng: np.random.Generator, error: tuple[float, float]) -> None:
@@ -248,7 +261,8 @@ def synthetic_table(n_scenes: int) -> None:
                     )
             print(
                 f"| {label} | {name} | {rms[0]:.4f} | {rms[1]:.3f} | {fx:.4f} "
-                f"| {norm[0]:.2f} / {norm[1]:.2f} / {norm[2]:.2f} | {est} |"
+                f"| {norm[0]:.2f} / {norm[1]:.2f} / {norm[2]:.2f} | {est} |",
+                flush=True,
             )
 
 
@@ -258,6 +272,7 @@ def main() -> None:
     ap.add_argument("--scenes", type=int, default=20)
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--skip-stereo", action="store_true")
+    ap.add_argument("--only-stereo", action="store_true")
     ap.add_argument("--skip-routine", action="store_true")
     ap.add_argument("--skip-synthetic", action="store_true")
     args = ap.parse_args()
