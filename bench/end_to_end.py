@@ -277,11 +277,9 @@ def main() -> None:
     ap.add_argument("--skip-synthetic", action="store_true")
     args = ap.parse_args()
     if not args.skip_routine:
-        for stereo in (False, True) if not args.skip_stereo else (False,):
-            rows = [routine_seed(s, stereo, args.views) for s in range(args.seeds)]
-            routine_table(
-                rows, f"The routine, {'stereo' if stereo else 'mono'}, {args.views} views"
-            )
+        kinds = [True] if args.only_stereo else [False] if args.skip_stereo else [False, True]
+        for stereo in kinds:
+            routine_table(args.seeds, stereo, args.views)
     if not args.skip_synthetic:
         synthetic_table(args.scenes)
 
