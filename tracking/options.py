@@ -40,7 +40,9 @@ the camera (fx 1-1.5 % low on the simulated cell). Measured on the simulated cel
 view's pixel): tracks whose 21 px patch lies on one facet err by 0.05 px RMS,
 those straddling a facet edge by 0.39 px; a minimum NCC of 0.95 keeps 16 of 103
 straddling tracks and 55 of 78 single-surface ones (kept RMS 0.07 px), 0.97 keeps
-6 of 103 but only 46 of 78 (bench/end_to_end.py, the tracking table)."""
+6 of 103 but only 46 of 78. 0.97 is chosen: on 4 seeds of the routine (no lens
+distortion) fx is then 0.06-0.10 % low, at 0.95 0.07-0.64 %, at the former 0.9
+(none removed) 0.9-1.5 % (bench/end_to_end.py prints the tracker's error per seed)."""
 
 
 @dataclass(frozen=True)
