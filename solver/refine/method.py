@@ -21,6 +21,7 @@ from solver.refine.distortion import fit_model
 from solver.refine.initialise import collapsed_view
 from solver.refine.model import BAModel, CameraSpec, flatten_observations
 from solver.refine.optimiser import Engine, JacobianKind
+from solver.refine.pose_prior import estimate_pose_prior
 from solver.refine.progress import Progress, ProgressEvent
 from solver.refine.result import refinement_result
 from solver.refine.start import initial_state, initial_state_stereo
@@ -49,6 +50,31 @@ def pose_prior(robot_pose_sigma: tuple[float, float] | str | None) -> tuple[floa
     if not (deg > 0 and mm > 0):
         raise ValueError(f"robot_pose_sigma: expected two positive numbers, got {robot_pose_sigma}")
     return float(np.radians(deg)), float(mm) / 1000.0
+
+
+def distortion_coverage(uv: np.ndarray, image_size: tuple[int, int]) -> float:
+    """How far out the observed points reach: their largest distance from the image
+    centre over the half-diagonal (lens distortion grows with the cube of it)."""
+    w, h = image_size
+    centre = np.array([(w - 1) / 2.0, (h - 1) / 2.0])
+    return float(np.max(np.linalg.norm(uv - centre, axis=1)) / np.hypot(w / 2.0, h / 2.0))
+
+
+def _distortion_observability(
+    ddiag: dict[str, Any], uv: np.ndarray, image_size: tuple[int, int]
+) -> list[str]:
+    """``distortion_unobservable`` when the model has no distortion and the points
+    stay within a central disc where a lens's distortion cannot be told apart from
+    the focal length: the distortion is then fixed at zero, not measured."""
+    coverage = distortion_coverage(uv, image_size)
+    ddiag["coverage"] = coverage
+    if ddiag.get("model") != "none" or coverage >= rth.DISTORTION_OBSERVABLE_COVERAGE:
+        return []
+    ddiag["fixed"] = (
+        f"zero: the points reach {coverage:.0%} of the image's half-diagonal, where "
+        "distortion is not observable (views that spread them over the image measure it)"
+    )
+    return ["distortion_unobservable"]
 
 
 def _refusal(
@@ -109,8 +135,9 @@ def solve_refine(
     ``init``: ``auto`` (seed 000's closed form, :mod:`solver.refine.initialise` where it
     refuses), ``affine`` or ``initialise``. ``distortion``: a key of
     :data:`DISTORTION_MODELS` or ``auto``. ``robot_pose_sigma``: ``"default"``
-    (per-view pose corrections with a Gaussian prior of the UR-level sigmas of
-    :mod:`solver.refine.thresholds`), ``(deg, mm)`` for other sigmas, or
+    (per-view pose corrections with a Gaussian prior whose width is estimated from
+    the data, :mod:`solver.refine.pose_prior`, starting from the UR-level sigmas of
+    :mod:`solver.refine.thresholds`), ``(deg, mm)`` for a fixed width, or
     ``None`` / ``"exact"`` to take the reported poses as exact. ``depth_m``: the
     assumed scene depth that turns the affine magnification into a focal length;
     ``eq10`` the form of seed 000's eq. (10) in the affine initialisation. A
@@ -159,5 +186,12 @@ def solve_refine(
         data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev, *how
     )
     diag["distortion_selection"] = ddiag
+    warnings = [*warnings, *_distortion_observability(ddiag, data.left.uv, obs.image_size)]
+    if robot_pose_sigma == "default" and outcome.converged:
+        outcome, model, diag["robot_pose_prior"] = estimate_pose_prior(
+            data, model, outcome, robust, (jacobian, lsmr_tol, max_nfev, engine)
+        )
+        if diag["robot_pose_prior"].get("above_prior"):
+            warnings = [*warnings, "robot_pose_error_above_prior"]
     report(ProgressEvent("uncertainty"))
     return refinement_result(method_name, obs, problem, outcome, model, diag, warnings)

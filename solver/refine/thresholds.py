@@ -149,6 +149,40 @@ ROBOT_POSE_SIGMA_MM = 0.5
 """Default prior on each view's robot position error (1 sigma, mm), the
 same reasoning: absolute accuracy of an uncalibrated UR arm is ~0.5-1 mm."""
 
+DISTORTION_OBSERVABLE_COVERAGE = 0.5
+"""Below this reach of the points (largest distance from the image centre over the
+half-diagonal), no distortion in the model is reported as not observable
+(``distortion_unobservable``) rather than measured: radial distortion grows with the
+cube of the radius, so a lens with 4 px at the corners (the simulated OAK's) moves
+points at half the half-diagonal by 0.5 px, of the order of the trackers' noise,
+and by 0.02 px at the simulated cell's 0.18 (issue 13: ``auto`` chose ``none`` on
+every routine and ``full`` gave k2 = 1.4)."""
+
+POSE_PRIOR_ITERATIONS = 6
+POSE_PRIOR_TOLERANCE = 0.1
+"""Variance-component estimation of the robot-pose prior's width
+(solver.refine.pose_prior): at most this many re-fits, stopping when neither width
+changes by more than 10 % (well inside the estimate's own scatter: a group of
+6 x 3 pseudo-observations estimates its width to about 1 / sqrt(2 r) ~ 17 %)."""
+
+POSE_PRIOR_RESOLVED_FRACTION = 0.1
+"""A correction group's share of its redundancy (``r_k / n_k``) below which the data
+do not resolve pose errors of the estimated width: for a width ``s`` and the data's
+information ``d`` about a correction ``r_k / n_k = d s^2 / (1 + d s^2)``, so 0.1 is
+a width of a third of the data's own 1-sigma of the corrections. Below it in both
+groups the poses are as good as exact for these data and the fit takes them so (on
+exact poses the estimator otherwise creeps towards zero without reaching it, and a
+width near the data's resolution still costs ~10 % in accuracy). Measured on seed
+000's synthetic scenes (12 views, 132 points, 0.5 px): with exact poses the share
+falls 0.5 -> 0.2 -> 0.03 over three iterations; with UR-level errors (0.05 deg,
+0.5 mm) it stays at 0.2-0.5 and the width at the true one."""
+
+POSE_PRIOR_ABOVE_FACTOR = 1.5
+"""A width estimated this many times over the arm's specification (the default
+prior) gives the ``robot_pose_error_above_prior`` warning: the estimate scatters by
+~20 % on a 12-view set (0.04-0.06 deg for UR-level errors of 0.05 deg on seed 000's
+scenes), so 1.5 is beyond its scatter; the robot_cal_tools set's poses give 4x."""
+
 PRIOR_PIXEL_SIGMA_FLOOR = 0.05
 """Floor (px) of the pixel noise that weighs the pose prior against the image
 residuals. On exact data the measured noise is ~0 and the prior would vanish,

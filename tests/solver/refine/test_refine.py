@@ -177,7 +177,13 @@ def test_zero_noise_with_exact_poses_and_a_pose_prior_stays_exact() -> None:
     rot, tr, fx, _ = _errors(result, truth)
     assert result["verdict"] == "ok"
     assert rot < 1e-8 and tr < 1e-10 and abs(fx) < 1e-10
-    assert result["diagnostics"]["robot_pose"]["correction_rms_deg"] < 1e-8
+    pose, prior = result["diagnostics"]["robot_pose"], result["diagnostics"]["robot_pose_prior"]
+    # at zero noise the variance components may find the poses exact (pose_prior.py):
+    # then no correction is modelled at all; otherwise every correction is ~0
+    if pose["modelled"]:
+        assert pose["correction_rms_deg"] < 1e-8
+    else:
+        assert prior["poses_exact"] and prior["estimated_sigma_deg_below"] < 1e-8
 
 
 def test_tightening_the_lsmr_tolerance_does_not_move_the_result() -> None:
