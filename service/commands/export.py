@@ -32,6 +32,7 @@ from service.commands.common import (
     EXIT_OK,
     BadInputError,
     add_server_options,
+    device_failure,
     fail,
     parse_image_size,
     read_json_file,
@@ -47,6 +48,7 @@ from service.exports import (
     export,
     pinhole_camera,
 )
+from service.registry import DeviceError, device_errors
 from service.store import SqliteStore, StoreError
 from solver.documents.observations import ObservationError, Observations, parse_observations
 
@@ -261,7 +263,11 @@ def _factory(
     )
 
     try:
-        handler = read_factory(args.factory)
+        if args.factory.startswith("oak://"):
+            with device_errors("camera", args.factory):
+                handler = read_factory(args.factory)
+        else:
+            handler = read_factory(args.factory)
         if size is not None:
             rows = factory_comparison(source.result, handler, size, args.socket or "CAM_A")
             sys.stderr.write(comparison_text(rows))
@@ -281,7 +287,8 @@ def _flash(args: argparse.Namespace, source: Source) -> None:
                             "give --observations, a job id or a job directory")  # fmt: skip
     try:
         device_id, _ = parse_oak_url(args.flash)
-        device = open_device(device_id)
+        with device_errors("camera", args.flash):
+            device = open_device(device_id)
         try:
             out = write_to_oak(device, source.result, observations, source.job_dir)
         finally:
@@ -309,6 +316,8 @@ def run(args: argparse.Namespace) -> int:
                 content, _ = client.export(args.source, args.format, **remote)
         else:
             content = _local_export(args, options)
+    except DeviceError as exc:
+        return device_failure(exc)
     except (BadInputError, ExportError, ServiceError) as exc:
         return fail(str(exc))
     if args.out:
