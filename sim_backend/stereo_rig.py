@@ -294,11 +294,8 @@ def simulate_stereo(
         seen_l = (x_left[:, 2] > 0) & _inside(uv_l, w, h)
         seen_l &= rng.uniform(size=k) >= missing_fraction
         seen_r = seen_l & (x_right[:, 2] > 0) & _inside(uv_r, w, h)
-        for j in np.flatnonzero(seen_r):
-            if rng.uniform() < stereo_mismatch_fraction:
-                angle = rng.uniform(0, 2 * np.pi)
-                uv_r[j] += rng.uniform(*mismatch_px) * np.array([np.cos(angle), np.sin(angle)])
-                stereo_bad.append((i, ids[j]))
+        for j in _mismatch_right(rng, uv_r, seen_r, stereo_mismatch_fraction, mismatch_px):
+            stereo_bad.append((i, ids[j]))
         view: dict[str, Any] = {
             "tcp_pose": matrix_to_pose(T_bl @ T_left_tcp),
             "points": {
@@ -328,6 +325,24 @@ def simulate_stereo(
         [ids[j] for j in sorted(swap)],
     )
     return doc, truth
+
+
+def _mismatch_right(
+    rng: np.random.Generator,
+    uv_right: np.ndarray,
+    seen_right: np.ndarray,
+    fraction: float,
+    mismatch_px: tuple[float, float],
+) -> list[int]:
+    """Displace ``fraction`` of the seen right points by ``mismatch_px`` in a random
+    direction (wrong left/right matches), in place; their indices."""
+    bad = []
+    for j in np.flatnonzero(seen_right):
+        if rng.uniform() < fraction:
+            angle = rng.uniform(0, 2 * np.pi)
+            uv_right[j] += rng.uniform(*mismatch_px) * np.array([np.cos(angle), np.sin(angle)])
+            bad.append(int(j))
+    return bad
 
 
 def _inside(uv: np.ndarray, w: int, h: int) -> np.ndarray:

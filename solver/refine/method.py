@@ -114,6 +114,11 @@ def exclude_collapsed_views(obs: Observations) -> tuple[Observations, list[dict[
     return replace(obs, views=tuple(views)), excluded
 
 
+def _pose_prior_warnings(estimate: dict[str, Any]) -> list[str]:
+    """The warning of a robot-pose error the data put above the arm's specification."""
+    return ["robot_pose_error_above_prior"] if estimate.get("above_prior") else []
+
+
 def solve_refine(
     obs: Observations,
     init: str = "auto",
@@ -164,8 +169,7 @@ def solve_refine(
         "excluded_views": excluded,
         "tcp_poses": [list(v.tcp_pose) for v in obs.views if v.tcp_pose is not None],
     }
-    seen = len(np.unique(data.left.view))
-    diag["views_with_points"] = seen
+    diag["views_with_points"] = seen = len(np.unique(data.left.view))
     if seen < rth.MIN_VIEWS_REFINE:
         return _refusal(method_name, "insufficient_views", diag, warnings)
     if data.n_points < rth.MIN_POINTS_REFINE:
@@ -191,7 +195,6 @@ def solve_refine(
         outcome, model, diag["robot_pose_prior"] = estimate_pose_prior(
             data, model, outcome, robust, (jacobian, lsmr_tol, max_nfev, engine)
         )
-        if diag["robot_pose_prior"].get("above_prior"):
-            warnings = [*warnings, "robot_pose_error_above_prior"]
+        warnings = [*warnings, *_pose_prior_warnings(diag["robot_pose_prior"])]
     report(ProgressEvent("uncertainty"))
     return refinement_result(method_name, obs, problem, outcome, model, diag, warnings)
