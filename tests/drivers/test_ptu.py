@@ -1,7 +1,8 @@
 """The pan-tilt driver through real pyserial against the pty emulator.
 
 Hardware check (skipped unless asked for):
-``MOTIONCAL_HARDWARE=ptu MOTIONCAL_PTU_URL=ptu:///dev/ttyUSB0?baud=9600 pytest tests/test_ptu.py``
+``MOTIONCAL_HARDWARE=ptu MOTIONCAL_PTU_URL=ptu:///dev/ttyUSB0?baud=9600``
+``pytest tests/drivers/test_ptu.py``
 """
 
 from __future__ import annotations
@@ -348,7 +349,7 @@ def test_bad_urls_are_named():
 @pytest.mark.skipif(
     os.environ.get("MOTIONCAL_HARDWARE") != "ptu",
     reason="needs a pan-tilt unit: MOTIONCAL_HARDWARE=ptu "
-    "MOTIONCAL_PTU_URL=ptu:///dev/ttyUSB0?baud=9600 pytest tests/test_ptu.py",
+    "MOTIONCAL_PTU_URL=ptu:///dev/ttyUSB0?baud=9600 pytest tests/drivers/test_ptu.py",
 )
 def test_hardware_small_move_and_back():
     unit = open_ptu(os.environ.get("MOTIONCAL_PTU_URL", "ptu:///dev/ttyUSB0?baud=9600"))

@@ -1,7 +1,7 @@
 """The UVC driver on streams generated in the test, read through cv2.VideoCapture.
 
 Hardware check (skipped unless asked for):
-``MOTIONCAL_HARDWARE=uvc MOTIONCAL_UVC_URL=uvc://0 pytest tests/test_uvc.py``
+``MOTIONCAL_HARDWARE=uvc MOTIONCAL_UVC_URL=uvc://0 pytest tests/drivers/test_uvc.py``
 """
 
 from __future__ import annotations
@@ -146,7 +146,7 @@ def test_missing_cameras_and_bad_urls_are_named():
 @pytest.mark.skipif(
     os.environ.get("MOTIONCAL_HARDWARE") != "uvc",
     reason="needs a UVC camera: MOTIONCAL_HARDWARE=uvc MOTIONCAL_UVC_URL=uvc://0 "
-    "pytest tests/test_uvc.py",
+    "pytest tests/drivers/test_uvc.py",
 )
 def test_hardware_camera_grabs_at_the_requested_size():
     cam = open_uvc(os.environ.get("MOTIONCAL_UVC_URL", "uvc://0"))
