@@ -71,12 +71,12 @@ def test_a_lock_directory_that_is_a_link_or_open_to_others_is_refused(tmp_path: 
     (tmp_path / "link").symlink_to(real, target_is_directory=True)
     with pytest.raises(LockFileError, match="not a directory"):
         HostLock("robot", tmp_path / "link").acquire()
-    shared = tmp_path / "shared"
-    shared.mkdir()
-    shared.chmod(0o1777)  # what /tmp/motioncal-locks was
+    open_dir = tmp_path / "world_writable"
+    open_dir.mkdir()
+    open_dir.chmod(0o1777)  # what /tmp/motioncal-locks was
     with pytest.raises(LockFileError, match="open to others"):
-        HostLock("robot", shared).acquire()
-    assert not (shared / "ur-robot.lock").exists()
+        HostLock("robot", open_dir).acquire()
+    assert not (open_dir / "ur-robot.lock").exists()
 
 
 def test_the_default_directory_is_the_users_own(tmp_path: Path) -> None:
