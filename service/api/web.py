@@ -6,9 +6,10 @@ it shows comes from the ``/v1`` API with the token the operator types in,
 which the page keeps for the browser tab's session (``sessionStorage``).
 
 ``GET /docs`` serves the API's documentation with no request leaving the
-machine (a robot cell's network is usually offline): Swagger UI from the
-``swagger-ui-bundle`` package's files when it is installed, else the page's own
-reader of ``/openapi.json`` (``service/web/docs.html``).
+machine (a robot cell's network is usually offline): the page's own reader of
+``/openapi.json`` (``service/web/docs.html``; Swagger UI is not used: its CDN is
+unreachable offline, and the copy PyPI's ``swagger-ui-bundle`` ships, 4.x, cannot
+read FastAPI's OpenAPI 3.1).
 
 ``GET /v1/calibrations/{id}/presentation`` gives the job's result as
 :mod:`service.presentation` shows it (every estimate with its frame, unit,
@@ -30,7 +31,6 @@ from typing import Annotated, Any, Literal
 
 from fastapi import APIRouter, Depends, HTTPException, Query, status
 from fastapi import Path as PathParam
-from fastapi.openapi.docs import get_swagger_ui_html
 from fastapi.responses import FileResponse, HTMLResponse, Response
 
 from service.api.deps import JobDep, ServicesDep
@@ -42,12 +42,6 @@ from solver.documents.result import ResultError
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 ASSETS = {"style.css": "text/css", "app.js": "text/javascript", "docs.js": "text/javascript"}
-SWAGGER_ASSETS = {
-    "swagger-ui-bundle.js": "text/javascript",
-    "swagger-ui.css": "text/css",
-    "favicon-32x32.png": "image/png",
-}
-"""The files of Swagger UI that ``/docs`` loads, from the ``swagger-ui-bundle`` package."""
 
 page_router = APIRouter(include_in_schema=False)
 media_router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
@@ -66,39 +60,10 @@ def page_asset(name: str) -> FileResponse:
     return FileResponse(WEB_DIR / name, media_type=ASSETS[name])
 
 
-def swagger_ui_dir() -> Path | None:
-    """Where the ``swagger-ui-bundle`` package keeps Swagger UI, if it is installed."""
-    try:
-        import swagger_ui_bundle  # type: ignore[import-not-found]
-    except ImportError:
-        return None
-    where = getattr(swagger_ui_bundle, "swagger_ui_path", None)
-    if where is None:
-        return None
-    path = Path(where)
-    return path if (path / "swagger-ui-bundle.js").is_file() else None
-
-
 @page_router.get("/docs", response_class=HTMLResponse)
 def api_docs() -> HTMLResponse:
     """The API documentation, every file served from here (no CDN)."""
-    if swagger_ui_dir() is None:
-        return HTMLResponse((WEB_DIR / "docs.html").read_text(encoding="utf-8"))
-    return get_swagger_ui_html(
-        openapi_url="/openapi.json",
-        title="motioncal API",
-        swagger_js_url="/docs/assets/swagger-ui-bundle.js",
-        swagger_css_url="/docs/assets/swagger-ui.css",
-        swagger_favicon_url="/docs/assets/favicon-32x32.png",
-    )
-
-
-@page_router.get("/docs/assets/{name}")
-def docs_asset(name: str) -> FileResponse:
-    bundle = swagger_ui_dir()
-    if bundle is None or name not in SWAGGER_ASSETS or not (bundle / name).is_file():
-        raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"no docs asset {name!r}")
-    return FileResponse(bundle / name, media_type=SWAGGER_ASSETS[name])
+    return HTMLResponse((WEB_DIR / "docs.html").read_text(encoding="utf-8"))
 
 
 @media_router.get(

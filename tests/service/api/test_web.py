@@ -5,15 +5,12 @@ from __future__ import annotations
 
 import json
 import re
-import sys
-import types
 
 import numpy as np
 import pytest
 from fastapi.testclient import TestClient
 
 from planner import plan as make_plan
-from service.api import web
 from service.app import create_app
 from service.config import Settings
 from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
@@ -82,7 +79,7 @@ def test_the_plan_is_presented_in_operator_terms(client, tmp_path) -> None:
     assert rows["closest to a joint limit"]["unit"] == "deg"
 
 
-def test_the_api_docs_load_nothing_from_the_internet(client, tmp_path, monkeypatch) -> None:
+def test_the_api_docs_load_nothing_from_the_internet(client) -> None:
     """Before: /docs was blank without internet (its scripts came from a CDN)."""
     page = client.get("/docs")
     assert page.status_code == 200
@@ -91,20 +88,6 @@ def test_the_api_docs_load_nothing_from_the_internet(client, tmp_path, monkeypat
     for url in urls:
         assert client.get(url).status_code == 200, url
     assert client.get("/redoc").status_code == 404  # redoc loads from a CDN: not offered
-    # with the swagger-ui-bundle package installed, Swagger UI from its files
-    bundle = tmp_path / "bundle"
-    bundle.mkdir()
-    for name in web.SWAGGER_ASSETS:
-        (bundle / name).write_text("/* asset */")
-    fake = types.ModuleType("swagger_ui_bundle")
-    fake.swagger_ui_path = str(bundle)
-    monkeypatch.setitem(sys.modules, "swagger_ui_bundle", fake)
-    page = client.get("/docs")
-    urls = re.findall(r"""(?:src|href)=["']([^"']+)["']""", page.text)
-    assert "/docs/assets/swagger-ui-bundle.js" in urls
-    assert all(u.startswith("/") for u in urls), urls
-    assert client.get("/docs/assets/swagger-ui.css").text == "/* asset */"
-    assert client.get("/docs/assets/..%2Fsecret").status_code == 404
 
 
 def test_a_finished_job_can_be_deleted_from_the_history(client) -> None:
