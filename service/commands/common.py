@@ -19,6 +19,7 @@ from typing import Any
 
 from service.input_guard import DocumentRefusedError, load_document
 from solver.documents.observations import ObservationError, Observations, parse_observations
+from solver.documents.reasons import UNIT_HINT_POSITION_M
 
 EXIT_OK = 0
 EXIT_BAD_INPUT = 2
@@ -87,20 +88,18 @@ def parse_image_size(text: str, option: str = "--image-size") -> tuple[int, int]
     return int(m[1]), int(m[2])
 
 
-MM_HINT_M = 2.0
-"""A TCP position farther than this from the base is no UR's (the largest reaches
-1.3 m, a UR20/UR30 1.75 m): the pose was given in millimetres."""
-
 DEG_HINT_RAD = 2 * math.pi
 """A rotation vector longer than a full turn is no angle in radians: the pose's
-rotation was given in degrees."""
+rotation was given in degrees. (A refusal, so a full turn rather than the pi of a
+result's hint, :data:`solver.documents.reasons.UNIT_HINT_ROTATION_RAD`: a pose typed
+the long way round is still a pose.)"""
 
 
 def unit_hint(pose: list[float] | tuple[float, ...]) -> str | None:
     """What looks like the common unit mistake in a UR pose (mm for m, deg for rad)."""
     xyz, rvec = [abs(float(v)) for v in pose[:3]], [float(v) for v in pose[3:6]]
     hints = []
-    if max(xyz) > MM_HINT_M:
+    if max(xyz) > UNIT_HINT_POSITION_M:
         hints.append(
             f"a position {max(xyz):g} m from the base is beyond any UR's reach: x, y, z are "
             "in metres (was it millimetres?)"
