@@ -14,7 +14,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from solver.documents.observations import Observations
-from solver.documents.result import make_result, to_jsonable
+from solver.documents.result import make_result
 from solver.poses import matrix_to_pose
 from solver.refine import thresholds as rth
 from solver.refine.jacobian import pixel_residuals
@@ -319,8 +319,8 @@ def refinement_result(
         verdict,
         list(warnings or []) + _fit_warnings(diag, unc),
         diag,
-        intrinsics=to_jsonable(intrinsics),
-        hand_eye=to_jsonable(hand_eye),
+        intrinsics=intrinsics,
+        hand_eye=hand_eye,
         points_tcp=_points_tcp1(state, data, point_ids),
         **extra,
     )
