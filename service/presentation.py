@@ -164,13 +164,17 @@ def _camera_section(key: str, title: str, cam: Camera, raw: dict[str, Any]) -> S
         return section
     for name in ("fx", "fy", "cx", "cy", "skew"):
         sigma = cam.sigma.get(name)
-        status = _intrinsic_status(name, estimated, sigma)
+        status = (
+            "prior" if name in raw.get("prior", ()) else _intrinsic_status(name, estimated, sigma)
+        )
         section.rows.append(Row(name, getattr(cam, name), "px", sigma, status))
     if cam.dist is None:
         section.rows.append(Row("distortion", "none", "-", None, "fixed", "not modelled"))
         return section
     for name, value in cam.dist_terms():
-        status = _intrinsic_status(name, estimated, None)
+        status = (
+            "prior" if name in raw.get("prior", ()) else _intrinsic_status(name, estimated, None)
+        )
         note = "not estimated" if status == "fixed" else ""
         section.rows.append(Row(name, value, "-", cam.dist_sigma.get(name), status, note))
     return section

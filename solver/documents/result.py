@@ -108,6 +108,9 @@ class PinholeCamera(TypedDict):
     skew: NotRequired[float]
     aspect_ratio: NotRequired[float]
     estimated: NotRequired[list[str]]
+    prior: NotRequired[
+        list[str]
+    ]  # held by a prior (a factory calibration), solver/refine/factory.py
     uncertainty: NotRequired[CameraUncertainty]
 
 

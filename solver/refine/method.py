@@ -16,15 +16,17 @@ import numpy as np
 from solver.affine import Eq10Form
 from solver.documents.observations import Observations
 from solver.documents.result import make_result
+from solver.factory_prior import FactoryRig
 from solver.refine import thresholds as rth
 from solver.refine.distortion import fit_model
+from solver.refine.factory import held_model, mark_prior, prior_state
 from solver.refine.initialise import collapsed_view
 from solver.refine.model import BAModel, CameraSpec, flatten_observations
 from solver.refine.optimiser import Engine, JacobianKind
 from solver.refine.pose_prior import estimate_pose_prior
 from solver.refine.progress import Progress, ProgressEvent
 from solver.refine.result import refinement_result
-from solver.refine.start import initial_state, initial_state_stereo
+from solver.refine.start import initial_state, initial_state_factory, initial_state_stereo
 
 
 def camera_spec(obs: Observations, right: bool = False) -> CameraSpec:
@@ -133,6 +135,7 @@ def solve_refine(
     max_nfev: int = rth.MAX_EVALUATIONS,
     engine: Engine = "schur",
     progress: Progress | None = None,
+    factory: FactoryRig | None = None,
     **stereo_options: Any,
 ) -> dict[str, Any]:
     """Closed form, then the bundle adjustment; a ``motioncal.result/1`` document.
@@ -151,6 +154,9 @@ def solve_refine(
     ``max_nfev``: evaluations per optimisation stage; ``engine``: the optimiser
     (:data:`solver.refine.optimiser.Engine`); ``progress``: called with a
     :class:`~solver.refine.progress.ProgressEvent` per stage and iteration.
+    ``factory``: a known camera (an OAK's factory calibration at our image size) the
+    refinement starts from instead of the closed form, and, for the parameters its
+    ``sigma`` names, a prior (:mod:`solver.refine.factory`).
     """
     report = progress or (lambda event: None)
     if stereo_options and obs.rig != "stereo":
@@ -175,7 +181,9 @@ def solve_refine(
     if data.n_points < rth.MIN_POINTS_REFINE:
         return _refusal(method_name, "insufficient_points", diag, warnings)
     report(ProgressEvent("start"))
-    if obs.rig == "stereo":
+    if factory is not None:
+        state, verdict, idiag = initial_state_factory(obs, problem, factory)
+    elif obs.rig == "stereo":
         state, verdict, idiag = initial_state_stereo(obs, problem, **stereo_options)
     else:
         state, verdict, idiag = initial_state(obs, problem, init, depth_m, eq10)
@@ -196,5 +204,16 @@ def solve_refine(
             data, model, outcome, robust, (jacobian, lsmr_tol, max_nfev, engine)
         )
         warnings = [*warnings, *_pose_prior_warnings(diag["robot_pose_prior"])]
+    if factory is not None and factory.sigma and outcome.converged:
+        state, sigmas = prior_state(outcome, factory)
+        free_model, model = model, held_model(model)
+        outcome, model, _ = fit_model(
+            data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev, *how
+        )
     report(ProgressEvent("uncertainty"))
-    return refinement_result(method_name, obs, problem, outcome, model, diag, warnings)
+    result = refinement_result(method_name, obs, problem, outcome, model, diag, warnings)
+    if factory is not None:
+        result["start"] = "factory"
+        if factory.sigma:
+            mark_prior(result, free_model, sigmas)
+    return result

@@ -4,6 +4,8 @@ A mono rig: seed 000's affine closed form (:mod:`solver.affine`), or
 :mod:`solver.refine.initialise` where it refuses (planar scenes). A stereo rig
 on a robot: seed 001's ``K`` and ``K'`` (:mod:`solver.stereo`), then each
 camera's hand-eye transform by :func:`solver.refine.initialise.initialise`.
+A known camera (an OAK's factory calibration, :class:`solver.factory_prior.FactoryRig`)
+replaces the closed form's ``K`` (and ``T_right_left``): :func:`initial_state_factory`.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ import numpy as np
 from solver.affine import AffineSolution, Eq10Form, solve_affine_arrays
 from solver.camera_model import camera_matrix
 from solver.documents.observations import Observations, complete_tracks
+from solver.factory_prior import FactoryRig
 from solver.refine.initialise import (
     TrackedPoints,
     camera_poses,
@@ -155,3 +158,51 @@ def initial_state_stereo(
         t_right_left=t_rl,
     )
     return state, "ok", diag
+
+
+def initial_state_factory(
+    obs: Observations, problem: Problem, rig: FactoryRig
+) -> tuple[BAState | None, str, dict[str, Any]]:
+    """Initial values from a known camera (``rig``: the factory calibration at our image
+    size): its ``K`` and distortion for each camera, each hand-eye by
+    :func:`solver.refine.initialise.initialise` with that ``K``; a stereo rig's
+    ``T_right_left`` the factory's and the right hand-eye ``T_right_left T_left_tcp``."""
+    data = problem.data
+    diag: dict[str, Any] = {"method": "factory"}
+    left = rig.cameras["left"]
+    ini = initialise(
+        tracked_points(data.left, data.n_points), data.T_base_tcp, obs.image_size, K=left.K
+    )
+    diag["left"] = {k: v for k, v in ini.diagnostics.items() if k != "candidates"}
+    if ini.verdict != "ok":
+        return None, ini.verdict, diag
+    assert ini.R_camera_tcp is not None and ini.t_camera_tcp is not None
+    assert ini.points_base is not None
+    X = ini.points_base.copy()
+    bad = ~np.isfinite(X).all(axis=1)
+    X[bad] = np.mean(X[~bad], axis=0)
+    camera = CameraState(np.array(left.K, dtype=float), _dist5(left.dist))
+    if data.right is None:
+        return BAState(camera, ini.R_camera_tcp, ini.t_camera_tcp, X), "ok", diag
+    if "right" not in rig.cameras or rig.T_right_left is None:
+        return None, "missing_prior", {**diag, "missing": "the factory's right camera"}
+    right = rig.cameras["right"]
+    T_rl = rig.T_right_left
+    state = BAState(
+        camera,
+        ini.R_camera_tcp,
+        ini.t_camera_tcp,
+        X,
+        right=CameraState(np.array(right.K, dtype=float), _dist5(right.dist)),
+        R_right_left=T_rl[:3, :3].copy(),
+        t_right_left=T_rl[:3, 3].copy(),
+    )
+    return state, "ok", diag
+
+
+def _dist5(dist: np.ndarray) -> np.ndarray:
+    """OpenCV's first five coefficients ``k1, k2, p1, p2, k3`` (zeros where absent)."""
+    out = np.zeros(5)
+    d = np.asarray(dist, dtype=float).ravel()[:5]
+    out[: d.size] = d
+    return out
