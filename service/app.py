@@ -51,7 +51,7 @@ def _error(code: int, detail: Any, headers: dict[str, str] | None = None) -> JSO
 
 
 log = logging.getLogger("motioncal.service")
-QUERY_OPTIONS = ("F", "formula", "eq10", "method")
+QUERY_OPTIONS = ("F", "formula", "eq10", "method", "factory", "factory_prior")
 """The solve's query parameters: a solver's refusal that starts with one's name is its."""
 
 

@@ -207,14 +207,24 @@ def remote_solve(
     formula: str = "auto",
     F: Any = None,
     insecure_token: bool = False,
+    factory: str | dict[str, Any] | None = None,
+    factory_prior: str | None = None,
 ) -> dict[str, Any]:
     """``motioncal solve --server URL``: the service's result for ``obs`` (seed 001's
-    ``formula`` and a given ``F`` as the CLI takes them)."""
+    ``formula`` and a given ``F`` as the CLI takes them; ``factory`` the server's
+    ``oak://`` device or a depthai document sent in the body, with ``factory_prior``)."""
     options = {"eq10": eq10, "formula": formula}
     if F is not None:
         options["F"] = json.dumps(F)
+    if isinstance(factory, str):
+        options["factory"] = factory
+    if factory_prior:
+        options["factory_prior"] = factory_prior
+    doc = observations_to_document(obs)
+    if isinstance(factory, dict):
+        doc = {"observations": doc, "factory": factory}
     with ServiceClient(server, insecure_token=insecure_token) as client:
-        return client.solve(observations_to_document(obs), method, **options)
+        return client.solve(doc, method, **options)
 
 
 def plan_request_body(request: Any) -> dict[str, Any]:

@@ -7,6 +7,10 @@ factory area); any other name is a depthai JSON file (``eepromToJson`` /
 ``eepromToJsonFile``, what ``dai.CalibrationHandler(path)`` loads). The factory
 ``K`` is taken at our image size (:func:`drivers.oak.calibration_from_handler`).
 
+Starting from it: :func:`factory_start` gives the refinement its factory values
+(:class:`solver.factory_prior.FactoryRig`) and, for the parameters
+:func:`parse_prior` names, their prior 1-sigma (:mod:`solver.refine.factory`).
+
 Comparing: :func:`factory_comparison` lists each parameter with its difference and
 significance (:mod:`solver.factory_prior`); :func:`comparison_text` prints it.
 
@@ -127,6 +131,70 @@ def factory_rig(
     return FactoryRig(cameras, cal.T_right_left)
 
 
+PRIOR_NAMES = ("fx", "fy", "cx", "cy", "k1", "k2", "p1", "p2", "k3")
+"""The intrinsics a factory prior may hold (solver/refine/factory.py)."""
+
+
+def parse_prior(text: str | None, stereo: bool) -> dict[str, float]:
+    """``fx=0.5,cx=2,right.k1=0.01`` as 1-sigma by ``side.name`` (px; distortion terms
+    unitless; 0 holds the parameter at the factory value). A name without a side is
+    for every camera; ``all=S`` is ``S`` for each of ``fx, fy, cx, cy``."""
+    sides = ("left", "right") if stereo else ("left",)
+    out: dict[str, float] = {}
+    for item in filter(None, (part.strip() for part in (text or "").split(","))):
+        name, _, value = item.partition("=")
+        try:
+            sigma = float(value)
+        except ValueError:
+            raise OakCalibrationError(f"prior {item!r}: expected NAME=SIGMA") from None
+        if not (sigma >= 0 and np.isfinite(sigma)):
+            raise OakCalibrationError(f"prior {item!r}: the 1-sigma must be >= 0")
+        side, _, term = name.rpartition(".")
+        names = ("fx", "fy", "cx", "cy") if term == "all" else (term,)
+        if (term != "all" and term not in PRIOR_NAMES) or side not in ("", *sides):
+            raise OakCalibrationError(
+                f"prior {item!r}: expected [left.|right.]NAME with NAME one of "
+                f"{', '.join(PRIOR_NAMES)} or all"
+            )
+        for s in (side,) if side else sides:
+            out.update({f"{s}.{n}": sigma for n in names})
+    return out
+
+
+def factory_start(
+    handler: dai.CalibrationHandler,
+    image_size: tuple[int, int],
+    stereo: bool,
+    socket: str = "CAM_A",
+    prior: dict[str, float] | None = None,
+) -> FactoryRig:
+    """The refinement's start (and ``prior``: 1-sigma by ``side.name``) from a device's
+    calibration at our image size: both mono cameras and ``T_right_left`` of a stereo
+    rig, or the camera of ``socket``."""
+    rig = factory_rig(handler, image_size, stereo, socket)
+    return FactoryRig(rig.cameras, rig.T_right_left, dict(prior or {}))
+
+
+def observations_socket(obs: Observations) -> str:
+    """The OAK socket the observations' camera was (``meta.devices.camera.socket``), else
+    ``CAM_A``."""
+    camera = ((obs.meta.get("devices") or {}) if isinstance(obs.meta, dict) else {}).get("camera")
+    socket = camera.get("socket") if isinstance(camera, dict) else None
+    return socket if isinstance(socket, str) else "CAM_A"
+
+
+def factory_for(
+    handler: dai.CalibrationHandler, obs: Observations, prior_text: str | None = None
+) -> FactoryRig:
+    """:func:`factory_start` for the rig, image size and camera socket of ``obs``."""
+    stereo = obs.rig == "stereo"
+    try:
+        prior = parse_prior(prior_text, stereo)
+    except OakCalibrationError as exc:
+        raise OakCalibrationError(f"factory_prior: {exc}") from None
+    return factory_start(handler, obs.image_size, stereo, observations_socket(obs), prior)
+
+
 # --------------------------------------------------------------------------- comparing
 
 
@@ -234,3 +302,34 @@ def write_to_oak(
         "written": str(job_dir / WRITTEN_FILE),
         "sockets": [SOCKETS["left"].name, SOCKETS["right"].name],
     }
+
+
+def open_calibration_device(url: str) -> CalibrationDevice:
+    """The OAK of ``oak://[MXID or IP]``, connected (the caller closes it)."""
+    if not url.startswith("oak:"):
+        raise OakCalibrationError(f"{url}: not an OAK (oak://[MXID])")
+    device_id, _ = parse_oak_url(url)
+    return open_device(device_id)
+
+
+def flash_device(
+    device: CalibrationDevice, result: dict[str, Any], observations: Observations, job_dir: Path
+) -> dict[str, Any]:
+    """:func:`write_to_oak` on an opened device (:func:`open_calibration_device`), which
+    is closed after."""
+    try:
+        return write_to_oak(device, result, observations, job_dir)
+    finally:
+        close = getattr(device, "close", None)
+        if close is not None:
+            close()
+
+
+def flash_text(out: dict[str, Any]) -> str:
+    """What :func:`write_to_oak` did, in one line."""
+    m = out["measured"]
+    return (
+        f"written to the OAK's user area (epipolar RMS {m['epipolar_rms_px']:.3f} px, baseline "
+        f"{m['baseline_mm']:.2f} mm, factory {m['factory_baseline_mm']:.2f} mm); the previous "
+        f"calibration is saved in {out['before']}"
+    )

@@ -10,9 +10,13 @@ implausible document is a 422 naming the field path), the service's point limit
 (:mod:`solver.methods`), the solve. Method options are query parameters, as the
 CLI's options are: ``eq10`` (seed 000), ``formula`` and a given fundamental
 matrix ``F`` (seed 001, a JSON 3x3 array; for a stereo rig's ``stereo`` and
-``refine``). A verdict other than ``ok`` is a 200 (the request was fine, the
-data are degenerate). The route awaits the pool's future on the event loop: a
-solve in flight holds no thread, and a full queue is a 429 at once.
+``refine``). An OAK's factory calibration the refinement starts from (and holds
+by a prior, ``factory_prior``): a body ``{"observations": ..., "factory": depthai
+JSON}``, or ``factory=oak://[MXID]`` when the server has the device
+(:func:`service.factory_request.factory_request`). A verdict other than ``ok`` is a
+200 (the request was fine, the data are degenerate). The route awaits the pool's
+future on the event loop: a solve in flight holds no thread, and a full queue is a
+429 at once.
 """
 
 from __future__ import annotations
@@ -23,6 +27,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 
 from service.api.deps import FiniteJSONResponse, ServicesDep
 from service.auth import require_token
+from service.factory_request import factory_request, split_factory_body
 from service.input_guard import DocumentRefusedError, load_document
 from service.jobs import RequestTooLargeError, SolveFailedError
 from service.models import (
@@ -82,19 +87,23 @@ def solve_document(
     max_points: int,
     formula: str = "auto",
     F: list[list[float]] | None = None,
+    factory: str | None = None,
+    factory_prior: str | None = None,
 ) -> dict[str, Any]:
     """The whole request, run in a solver worker: the values guard, then parse and
     check the observation document (:class:`ObservationError` names the field),
     enforce the point limit (:class:`RequestTooLargeError`), solve with the options
     the method takes (seed 001's ``formula`` and ``F`` where the CLI passes them:
     the stereo method, and the refinement of a stereo rig)."""
-    obs = parse_observations(load_document(body))
+    doc, factory_doc = split_factory_body(load_document(body))
+    obs = parse_observations(doc)
     n = count_points(obs)
     if n > max_points:
         raise RequestTooLargeError(f"{n} image points in the request; the limit is {max_points}")
     name = resolve_method(obs, method)
     given = {"eq10": eq10, "formula": formula, **({} if F is None else {"F": F})}
-    return METHODS[name](obs, **method_options(name, obs, **given))
+    known = factory_request(obs, name, factory_doc, factory, factory_prior)
+    return METHODS[name](obs, **method_options(name, obs, **given), **known)
 
 
 @router.post(
@@ -125,6 +134,13 @@ async def solve_observations(
             description="stereo: a known fundamental matrix, JSON 3x3 (x_right^T F x_left = 0)",
         ),
     ] = None,
+    factory: Annotated[
+        str | None, Query(max_length=200, description="refine: start from oak://[MXID]")
+    ] = None,
+    factory_prior: Annotated[
+        str | None,
+        Query(max_length=500, description="refine: prior 1-sigma, e.g. fx=0.5,cx=2 (0 fixes)"),
+    ] = None,
 ) -> FiniteJSONResponse:
     body, limit = await request.body(), services.settings.max_points
     try:
@@ -134,7 +150,15 @@ async def solve_observations(
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=[item]) from None
     try:  # parsing too runs in the worker: the event loop only moves bytes
         result = await services.solver.run_async(
-            "solve_document", body, method, eq10, limit, formula, fundamental
+            "solve_document",
+            body,
+            method,
+            eq10,
+            limit,
+            formula,
+            fundamental,
+            factory,
+            factory_prior,
         )
     except SolveFailedError as exc:
         if exc.kind != "too_large":

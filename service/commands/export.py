@@ -278,29 +278,25 @@ def _factory(
 
 def _flash(args: argparse.Namespace, source: Source) -> None:
     """Write the result to the OAK of ``--flash`` (service.oak_calibration.write_to_oak)."""
-    from drivers.oak import OakError, open_device, parse_oak_url
-    from service.oak_calibration import OakCalibrationError, write_to_oak
+    from drivers.oak import OakError
+    from service.oak_calibration import (
+        OakCalibrationError,
+        flash_device,
+        flash_text,
+        open_calibration_device,
+    )
 
     observations = source.parsed_observations()
     if observations is None:
         raise BadInputError("--flash checks the calibration on the job's stereo matches: "
                             "give --observations, a job id or a job directory")  # fmt: skip
     try:
-        device_id, _ = parse_oak_url(args.flash)
         with device_errors("camera", args.flash):
-            device = open_device(device_id)
-        try:
-            out = write_to_oak(device, source.result, observations, source.job_dir)
-        finally:
-            device.close()
+            device = open_calibration_device(args.flash)
+        out = flash_device(device, source.result, observations, source.job_dir)
     except (OakCalibrationError, OakError, ValueError) as exc:
         raise BadInputError(f"--flash {args.flash}: {exc}") from None
-    m = out["measured"]
-    sys.stderr.write(
-        f"written to the OAK's user area (epipolar RMS {m['epipolar_rms_px']:.3f} px, baseline "
-        f"{m['baseline_mm']:.2f} mm, factory {m['factory_baseline_mm']:.2f} mm); the previous "
-        f"calibration is saved in {out['before']}\n"
-    )
+    sys.stderr.write(flash_text(out) + "\n")
 
 
 def run(args: argparse.Namespace) -> int:

@@ -16,6 +16,11 @@ from service.commands.common import (
     read_json_file,
     read_observations,
 )
+from service.commands.factory_args import (
+    add_factory_options,
+    factory_options,
+    remote_factory_option,
+)
 from service.summary import summarise
 from solver.methods import METHODS, method_options, resolve_method
 
@@ -47,6 +52,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         metavar="F.json",
         help="stereo method: a known fundamental matrix (JSON 3x3, x_right^T F x_left = 0)",
     )
+    add_factory_options(p)
     p.add_argument("--json", action="store_true", help="print the motioncal.result/1 JSON")
     add_server_options(p, "solve on a running motioncal service")
     p.set_defaults(func=run)
@@ -68,13 +74,19 @@ def run(args: argparse.Namespace) -> int:
         except BadInputError as exc:
             return fail(f"cannot read a 3x3 JSON matrix: {exc}")
     try:
+        factory = {} if args.server else factory_options(args, obs, name)
+        remote_factory = remote_factory_option(args) if args.server else None
+    except BadInputError as exc:
+        return fail(str(exc))
+    try:
         if args.server:
             result = remote_solve(
                 args.server, obs, args.method, args.eq10, args.formula, given.get("F"),
-                insecure_token=args.insecure_token,
+                insecure_token=args.insecure_token, factory=remote_factory,
+                factory_prior=args.factory_prior,
             )  # fmt: skip
         else:
-            result = METHODS[name](obs, **method_options(name, obs, **given))
+            result = METHODS[name](obs, **method_options(name, obs, **given), **factory)
     except (KeyError, ValueError, ServiceError) as exc:
         return fail(str(exc))
     if args.json:
