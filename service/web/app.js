@@ -441,6 +441,7 @@ async function showResult(job) {
     b.onclick = () => download(job.id, format);
     ex.appendChild(b);
   }
+  if (typeof showOakCard === "function") showOakCard(job); // service/web/oak.js
   loadReport(job.id);
 }
 

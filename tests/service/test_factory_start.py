@@ -5,7 +5,6 @@ document), service/factory_request.py and service/oak_calibration.py's factory_s
 from __future__ import annotations
 
 import json
-from pathlib import Path
 
 import depthai as dai
 import numpy as np
@@ -50,7 +49,7 @@ def test_parse_prior_names_each_camera() -> None:
 
 
 def test_solve_starts_from_the_factory_file_and_holds_fx_by_its_prior(oak_case, capsys) -> None:
-    tmp, _, truth, factory = oak_case
+    tmp, _, _, factory = oak_case
     obs, fac = str(tmp / "obs.json"), str(tmp / "factory.json")
     args = ["solve", obs, "--factory", fac, "--factory-prior", "fx=0.01", "--json"]
     assert main(args) == 0

@@ -17,6 +17,7 @@ its significance; the API docs with every request kept on the machine.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import socket
@@ -298,4 +299,74 @@ def test_the_api_docs_need_no_internet(server: str, browser) -> None:
     page.wait_for_selector(".op[data-path='/v1/solve']", timeout=30_000)
     assert "/v1/calibrations" in page.inner_text("body")
     assert outside == [] and errors == []
+    context.close()
+
+
+def _api(server: str, method: str, path: str, body: object = None) -> dict:
+    data = None if body is None else json.dumps(body).encode()
+    req = urllib.request.Request(server + path, data=data, method=method)
+    req.add_header("Authorization", f"Bearer {TOKEN}")
+    req.add_header("Content-Type", "application/json")
+    with urllib.request.urlopen(req, timeout=30) as resp:
+        return json.loads(resp.read())
+
+
+def test_the_oak_card_exports_over_a_factory_file_and_confirms_a_write(
+    server: str, browser, tmp_path: Path
+) -> None:
+    """service/web/oak.js: the depthai export over the factory calibration the operator
+    picks, and "write to OAK" behind a confirmation, its refusal shown next to it."""
+    import depthai as dai
+    import numpy as np
+
+    from sim_backend.stereo_rig import FACTORY_IDENTITY, make_rig, oak_factory_calibration
+
+    job = _api(server, "POST", "/v1/calibrations", {"plan": {"n_views": 6}})["id"]
+    deadline = time.monotonic() + 240
+    while _api(server, "GET", f"/v1/calibrations/{job}")["state"] in ("queued", "running"):
+        assert time.monotonic() < deadline, "the simulated run did not finish"
+        time.sleep(1)
+    rng = np.random.default_rng(0)
+    factory = oak_factory_calibration(make_rig(rng), rng)
+    factory_file = tmp_path / "factory.json"
+    factory_file.write_text(json.dumps(factory.eepromToJson()))
+
+    context = browser.new_context(accept_downloads=True)
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    dialogs: list[str] = []
+
+    def on_dialog(dialog) -> None:
+        dialogs.append(dialog.message)
+        dialog.dismiss() if len(dialogs) == 1 else dialog.accept()
+
+    page.on("dialog", on_dialog)
+    page.goto(server + "/")
+    page.fill("#token", TOKEN)
+    page.click("#token-use")
+    page.wait_for_selector(f"#history-rows button.open[data-id='{job}']")
+    page.click(f"#history-rows button.open[data-id='{job}']")
+    page.wait_for_selector("#oak-card:not([hidden])")
+    # no file picked: said next to the export
+    page.click("#oak-export")
+    page.wait_for_selector("#oak-export-error:has-text('pick the OAK')")
+    page.set_input_files("#oak-factory-file", str(factory_file))
+    with page.expect_download() as download:
+        page.click("#oak-export")
+    saved = tmp_path / "exported.json"
+    download.value.save_as(saved)
+    exported = dai.CalibrationHandler(str(saved))
+    assert exported.getEepromData().productName == FACTORY_IDENTITY["productName"]
+    assert page.inner_text("#oak-export-error") == ""
+    assert "3 σ" in page.inner_text("#oak-export-out")
+    # write to OAK: dismissed, nothing sent; confirmed, the service refuses (a sim camera)
+    page.click("#oak-flash")
+    page.wait_for_function("() => true")
+    assert dialogs and "Write this calibration to the OAK" in dialogs[0]
+    assert page.inner_text("#oak-flash-error") == ""
+    page.click("#oak-flash")
+    page.wait_for_selector("#oak-flash-error:has-text('not an OAK')")
+    assert len(dialogs) == 2 and page.inner_text("#export-error") == ""
+    assert errors == []
     context.close()
