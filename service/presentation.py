@@ -45,6 +45,7 @@ from scipy.spatial.transform import Rotation
 
 from planner.kinematics import get_model
 from service.exports import joint_origin
+from solver.board_check import DISAGREEMENT_WARNING, disagreement_text
 from solver.documents.result import Camera, Estimates, Rigid, decode_result
 
 COVERAGE_MIN_AREA_FRACTION = 0.25
@@ -584,9 +585,12 @@ def present(result: dict[str, Any], observations: Any = None) -> Presentation:
     if est.target_pose is not None:
         sections.append(_target_section(est.target_pose))
     sections.append(_fit_section(result, epipolar_rms(est, result, observations)))
+    check = (result.get("diagnostics") or {}).get("board_check") or {}
     warnings = [
-        WarningLine(w, WARNING_TEXT.get(w, w.replace("_", " "))) for w in result["warnings"]
-    ]
+        WarningLine(w, disagreement_text(check) if w == DISAGREEMENT_WARNING else
+                    WARNING_TEXT.get(w, w.replace("_", " ")))
+        for w in result["warnings"]
+    ]  # fmt: skip
     if result["verdict"] == "ok":
         size = _image_size(observations)
         warnings += _coverage_warnings(est, image_points(result, observations), size)

@@ -29,6 +29,7 @@ import numpy as np
 import scipy.linalg
 from scipy.spatial.transform import Rotation
 
+from solver.board_check import board_check
 from solver.camera_model import full_dist, project
 from solver.documents.observations import Observations
 from solver.documents.result import make_result, to_jsonable
@@ -45,6 +46,7 @@ from solver.refine import (
     initial_state,
     pose_prior,
     refinement_result,
+    solve_refine,
 )
 from solver.refine import thresholds as rth
 
@@ -422,6 +424,7 @@ def solve_target(
     robust: bool = True,
     K: np.ndarray | list | None = None,
     dist: np.ndarray | list | None = None,
+    compare_target_free: bool = True,
 ) -> dict[str, Any]:
     """``--method target``: OpenCV's baseline, then the joint refinement from it.
 
@@ -436,6 +439,9 @@ def solve_target(
     :func:`implied_corrections`, floored at the UR-level defaults), starting
     from those corrections; ``None`` treats the poses as exact; ``"default"`` or
     ``(deg, mm)`` as in :func:`solver.refine.solve_refine`.
+    ``compare_target_free``: also solve the same views target-free and compare
+    (:mod:`solver.board_check`: ``diagnostics.board_check``, a warning where they
+    disagree by more than two combined sigma).
     """
     if obs.target is None:
         return make_result(
@@ -477,4 +483,8 @@ def solve_target(
     diag["tracks_not_on_target"] = len(untracked)
     result = refinement_result("target", obs, problem, outcome, model, diag)
     result["baseline"] = to_jsonable(baseline)
+    if compare_target_free and result["verdict"] == "ok":
+        check, warnings = board_check(result, solve_refine(obs, distortion=distortion))
+        result["diagnostics"]["board_check"] = check
+        result["warnings"] = [*result["warnings"], *warnings]
     return result
