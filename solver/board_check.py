@@ -41,13 +41,21 @@ def _combined(a: float | None, b: float | None) -> float | None:
     return math.hypot(a, b)
 
 
-def _row(name: str, unit: str, board: float, free: float, sigma: float | None) -> dict[str, Any]:
+def _row(
+    name: str, unit: str, board: float, free: float, s_board: Any, s_free: Any, scale: float = 1.0
+) -> dict[str, Any]:
+    """One compared parameter; ``s_board``, ``s_free`` its two 1-sigma (times ``scale``)."""
+    s_b = None if s_board is None else scale * float(s_board)
+    s_f = None if s_free is None else scale * float(s_free)
+    sigma = _combined(s_b, s_f)
     sigmas = None if sigma is None or sigma <= 0 else (board - free) / sigma
     return {
         "name": name,
         "unit": unit,
         "board": board,
         "target_free": free,
+        "sigma_board": s_b,
+        "sigma_target_free": s_f,
         "difference": board - free,
         "sigma": sigma,
         "sigmas": sigmas,
@@ -65,22 +73,20 @@ def compare_results(board: dict[str, Any], free: dict[str, Any]) -> list[dict[st
     ax_b = u_b.get("rotation_axes_deg") or [None] * 3
     ax_f = u_f.get("rotation_axes_deg") or [None] * 3
     for k, axis in enumerate("xyz"):
-        sigma = _combined(ax_b[k], ax_f[k])
-        rows.append(_row(f"rotation about camera {axis}", "deg", float(w[k]), 0.0, sigma))
+        rows.append(
+            _row(f"rotation about camera {axis}", "deg", float(w[k]), 0.0, ax_b[k], ax_f[k])
+        )
     t_b, t_f = np.array(he_b["t_camera_tcp"]), np.array(he_f["t_camera_tcp"])
     s_b = u_b.get("t_camera_tcp_m") or [None] * 3
     s_f = u_f.get("t_camera_tcp_m") or [None] * 3
     for k, axis in enumerate("xyz"):
-        sigma = _combined(s_b[k], s_f[k])
-        rows.append(
-            _row(f"t_camera_tcp {axis}", "mm", 1e3 * t_b[k], 1e3 * t_f[k],
-                 None if sigma is None else 1e3 * sigma)
-        )  # fmt: skip
+        name = f"t_camera_tcp {axis}"
+        rows.append(_row(name, "mm", 1e3 * t_b[k], 1e3 * t_f[k], s_b[k], s_f[k], 1e3))
     i_b, i_f = board["intrinsics"], free["intrinsics"]
     iu_b, iu_f = i_b.get("uncertainty") or {}, i_f.get("uncertainty") or {}
     for name in ("fx", "fy", "cx", "cy"):
-        sigma = _combined(iu_b.get(name), iu_f.get(name))
-        rows.append(_row(name, "px", float(i_b[name]), float(i_f[name]), sigma))
+        board, free = float(i_b[name]), float(i_f[name])
+        rows.append(_row(name, "px", board, free, iu_b.get(name), iu_f.get(name)))
     return rows
 
 
