@@ -18,6 +18,7 @@ from service.commands import (
     config,
     demo,
     export,
+    import_,
     plan,
     report,
     serve,
@@ -28,7 +29,7 @@ from service.commands import (
 from service.commands.common import device_failure
 from service.registry import DeviceError
 
-COMMANDS = (solve, demo, calibrate, track, serve, export, config, plan, sim, report)
+COMMANDS = (solve, demo, calibrate, track, serve, export, config, plan, sim, report, import_)
 """The subcommand modules, in the order ``motioncal --help`` lists them."""
 
 EXIT_INTERRUPTED = 130
