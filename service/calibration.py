@@ -51,6 +51,7 @@ from drivers.interfaces import Arm, Camera
 from planner import Plan, PlanError, PlanRequest, check, plan
 from planner.limits import MotionLimits
 from service.config import Device
+from service.factory_request import FACTORY_FILE, routine_solve_options
 from service.registry import device_errors, open_arm, open_camera
 from service.routine import (
     EventSink,
@@ -90,6 +91,8 @@ class CalibrationSpec:
     start_pose: list[float] | None = None  # None: where the arm is
     poses: list[list[float]] | None = None  # the operator's own poses, checked; None: planned
     plan: dict[str, Any] = field(default_factory=dict)  # PlanRequest fields the operator set
+    factory: dict[str, Any] | None = None  # a depthai calibration the refinement starts from
+    factory_prior: str | None = None  # its prior 1-sigma (service.oak_calibration.parse_prior)
 
 
 class PlanningError(ValueError):
@@ -257,13 +260,16 @@ def _plan_and_run(
     Path(job_dir).mkdir(parents=True, exist_ok=True)
     record = job_record(spec, speed, acceleration)
     (Path(job_dir) / JOB_FILE).write_text(json.dumps(record, indent=1), encoding="utf-8")
+    if spec.factory is not None:
+        (Path(job_dir) / FACTORY_FILE).write_text(json.dumps(spec.factory), encoding="utf-8")
+    solve_options = routine_solve_options(spec.method, spec.factory, spec.factory_prior)
 
     def routine() -> RoutineOutcome:
         return run_routine(
             arm, camera, the_plan, job_dir, method=spec.method, speed=speed,
             acceleration=acceleration, dry_run=spec.dry_run, on_event=hooks.on_event,
             cancel=hooks.cancel, gathered=None if resumed is None else resumed[1],
-            meta={"devices": device_record(spec, arm, camera)},
+            meta={"devices": device_record(spec, arm, camera)}, solve_options=solve_options,
         )  # fmt: skip
 
     outcome.routine = hooks.run(routine)
@@ -283,6 +289,7 @@ def job_record(spec: CalibrationSpec, speed: float, acceleration: float) -> dict
         "method": spec.method,
         "speed_m_s": speed,
         "acceleration_m_s2": acceleration,
+        **({"factory": FACTORY_FILE, "factory_prior": spec.factory_prior} if spec.factory else {}),
     }
 
 
@@ -316,6 +323,13 @@ def _camera_socket(camera: Camera) -> str | None:
     return None
 
 
+def _read_factory(job_dir: Path, record: dict[str, Any]) -> dict[str, Any] | None:
+    """The factory calibration a job starts its refinement from (``FACTORY_FILE``)."""
+    if not record.get("factory"):
+        return None
+    return json.loads((job_dir / FACTORY_FILE).read_text(encoding="utf-8"))
+
+
 def read_job(job_dir: Path) -> tuple[CalibrationSpec, Plan, Observations]:
     """An interrupted job's spec, plan and gathered views (those whose frames are saved);
     :class:`~service.routine.JobDirError` names the file at fault."""
@@ -329,6 +343,8 @@ def read_job(job_dir: Path) -> tuple[CalibrationSpec, Plan, Observations]:
             method=str(doc["method"]),
             speed=float(doc["speed_m_s"]),
             acceleration=float(doc["acceleration_m_s2"]),
+            factory=_read_factory(job_dir, doc),
+            factory_prior=doc.get("factory_prior"),
         )
     except OSError as exc:
         raise JobDirError(f"{path}: cannot read: {exc.strerror}") from None

@@ -5,9 +5,14 @@ imported (through :mod:`service.oak_calibration`) only when a solve carries one.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 from solver.documents.observations import Observations
+from solver.methods import resolve_method
+
+FACTORY_FILE = "factory_calibration.json"
+"""A job's factory calibration (depthai JSON) the refinement starts from (job directory)."""
 
 
 class FactoryRequestError(ValueError):
@@ -59,3 +64,39 @@ def factory_request(
         raise FactoryRequestError(why if why.startswith("factory") else f"factory: {why}") from None
     except RuntimeError as exc:  # OakError: the device did not answer
         raise FactoryRequestError(f"factory: {exc}") from None
+
+
+def routine_solve_options(
+    method: str, document: dict[str, Any] | None, prior: str | None
+) -> Callable[[Observations], dict[str, Any]] | None:
+    """The routine's solver options (:func:`service.routine.run_routine`'s
+    ``solve_options``) for a calibration that starts from a factory calibration
+    ``document`` (depthai JSON), ``None`` without one."""
+    if document is None:
+        return None
+
+    def options(obs: Observations) -> dict[str, Any]:
+        return factory_request(obs, resolve_method(obs, method), document, None, prior)
+
+    return options
+
+
+def check_factory_document(
+    method: str, document: dict[str, Any] | None, prior: str | None
+) -> dict[str, Any] | None:
+    """A calibration request's factory document, checked before the routine moves:
+    depthai loads it, the method starts from it, the prior parses."""
+    if document is None:
+        if prior:
+            raise FactoryRequestError("factory_prior: needs a factory calibration")
+        return None
+    if method not in ("auto", "refine"):
+        raise FactoryRequestError(f"factory: only the refine method starts from it, not {method!r}")
+    from service.oak_calibration import OakCalibrationError, handler_from_json, parse_prior
+
+    try:
+        handler_from_json(document, "factory")
+        parse_prior(prior, stereo=True)
+    except OakCalibrationError as exc:
+        raise FactoryRequestError(str(exc)) from None
+    return document

@@ -110,6 +110,12 @@ class CalibrationRequest(Strict):
         None, description="the operator's own poses (checked); default: planned"
     )
     plan: PlanOptions = Field(default_factory=PlanOptions)
+    factory: dict[str, Any] | None = Field(
+        None, description="refine: an OAK's calibration (depthai JSON) to start from"
+    )
+    factory_prior: str | None = Field(
+        None, max_length=500, description="with factory: prior 1-sigma, e.g. fx=0.5,cx=2"
+    )
 
 
 JobState = Literal[JOB_STATES]  # type: ignore[valid-type]

@@ -228,6 +228,7 @@ def run_routine(
     tracking: TrackingOptions | None = None,
     gathered: Observations | None = None,
     meta: dict[str, Any] | None = None,
+    solve_options: Callable[[Observations], dict[str, Any]] | None = None,
 ) -> RoutineOutcome:
     """Run ``plan`` on the devices; everything goes to ``job_dir`` (see the module
     docstring). ``settle_s`` overrides the wait after each move (default: the
@@ -235,8 +236,10 @@ def run_routine(
     ``tracking`` overrides the tracker's options (default: the plan's scene
     region, :func:`scene_roi`). ``gathered``: the views of an interrupted run of
     the same plan, the routine goes on from the next one; ``meta``: recorded in
-    the observations' ``meta`` (the devices)."""
+    the observations' ``meta`` (the devices); ``solve_options``: the solver's options
+    for the tracked observations (a factory calibration to start from)."""
     run = _Run(arm, camera, plan, Path(job_dir), on_event, cancel)
+    run.solve_options = solve_options
     run.resume(gathered, meta)
     run.tracking.options = tracking or TrackingOptions(
         roi=scene_roi(plan, tuple(camera.image_size))
@@ -308,6 +311,7 @@ class _Run:
             self.meta["frames_right"] = []
         self.tracking = _Tracking(self)
         self._write_lock = threading.Lock()
+        self.solve_options: Callable[[Observations], dict[str, Any]] | None = None
 
     def resume(self, gathered: Observations | None, meta: dict[str, Any] | None) -> None:
         """Start from the views an interrupted run gathered (their frames are on disk)."""
@@ -398,7 +402,8 @@ class _Run:
         """The tracked observations solved; ``result.json``."""
         self.state["stage"] = "solving"
         self.emit("progress")
-        result = solve(observations, method)
+        options = self.solve_options(observations) if self.solve_options else {}
+        result = solve(observations, method, **options)
         self.outcome.result = result
         _write_json(self.job_dir / "result.json", result)
         self.emit("solved", verdict=result["verdict"], method=result.get("method"))

@@ -41,6 +41,17 @@ MAX_EVENT_ID = 2**31
 FrameName = Annotated[str, Query(pattern=exports.FRAME_NAME.pattern)]
 
 
+def checked_factory(body: CalibrationRequest) -> dict[str, Any] | None:
+    """The request's factory calibration, refused (422) before any motion when depthai
+    cannot load it or the method does not start from it."""
+    from service.factory_request import check_factory_document
+
+    try:
+        return check_factory_document(body.method, body.factory, body.factory_prior)
+    except ValueError as exc:
+        raise RefusedError(("factory",), str(exc)) from None
+
+
 def routine_spec(body: CalibrationRequest, settings: Settings) -> CalibrationSpec:
     """The job to run: devices and motion caps from the configuration
     (:class:`RefusedError`, a 422, names what it does not allow)."""
@@ -65,6 +76,8 @@ def routine_spec(body: CalibrationRequest, settings: Settings) -> CalibrationSpe
         start_pose=body.start_pose,
         poses=body.poses,
         plan=body.plan.plan_request_fields(only_set=True),
+        factory=checked_factory(body),
+        factory_prior=body.factory_prior,
     )
 
 

@@ -47,10 +47,12 @@ from service.commands.common import (
     EXIT_ROUTINE,
     EXIT_VERDICT,
     POSE_UNITS,
+    BadInputError,
     add_server_options,
     device_failure,
     fail,
 )
+from service.commands.factory_args import add_factory_options, factory_document
 from service.commands.routine_args import add_routine_arguments, plan_fields
 from service.config import ConfigError, Device, load_settings
 from service.registry import DeviceError, DeviceUrlError
@@ -78,6 +80,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="camera URL: sim, sim:stereo, oak://, uvc://INDEX, ... (default sim)",
     )
     add_job_arguments(p)
+    add_factory_options(p)
     p.add_argument("--dry-run", action="store_true", help="plan and check only, no motion")
     p.add_argument(
         "--resume",
@@ -124,6 +127,7 @@ def spec_of(args: argparse.Namespace, robot_url: str, camera_url: str) -> Calibr
         robot=Device(robot_url, robot_url), camera=Device(camera_url, camera_url),
         method=args.method, dry_run=args.dry_run, speed=args.speed,
         acceleration=args.acceleration, plan=plan_fields(args),
+        factory=factory_document(args), factory_prior=args.factory_prior,
     )  # fmt: skip
 
 
@@ -154,6 +158,8 @@ def run_local(
         return fail(f"cannot plan: {exc}")
     except JobDirError as exc:
         return fail(f"cannot resume: {exc}")
+    except BadInputError as exc:
+        return fail(str(exc))
     return report(done, hooks.job_dir, out, interrupted=hooks.interrupted)
 
 

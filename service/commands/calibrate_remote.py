@@ -12,7 +12,8 @@ import sys
 from typing import Any
 
 from service.client import ServiceError, remote_calibrate
-from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
+from service.commands.common import EXIT_OK, EXIT_VERDICT, BadInputError, fail
+from service.commands.factory_args import remote_factory_option
 from service.commands.routine_args import plan_fields
 from service.summary import summarise
 
@@ -29,6 +30,14 @@ def calibrate_remote(args: Any) -> int:
         "plan": plan_fields(args),
     }
     body.update({k: v for k in ("speed", "acceleration") if (v := getattr(args, k)) is not None})
+    if getattr(args, "factory", None):
+        try:
+            body["factory"] = remote_factory_option(args)
+        except BadInputError as exc:
+            return fail(str(exc))
+        if isinstance(body["factory"], str):
+            return fail("--factory with --server takes a depthai JSON file, not a device")
+        body["factory_prior"] = args.factory_prior
 
     def progress(event: str, data: dict[str, Any]) -> None:
         if event == "end":

@@ -85,3 +85,41 @@ def test_the_http_solve_takes_the_factory_calibration_in_its_body(oak_case, tmp_
         wrong = {"observations": doc, "factory": {"cameraData": "no"}}
         r = client.post("/v1/solve", json=wrong, headers=AUTH)
         assert r.status_code == 422 and r.json()["detail"][0]["field"] == "factory"
+
+
+def test_calibrate_starts_from_the_factory_file_and_a_resume_keeps_it(tmp_path, capsys) -> None:
+    """``calibrate --factory FILE --factory-prior fx=0``: the job keeps the factory
+    calibration (job directory), and its refinement holds fx at the factory's."""
+    from service.calibration import read_job
+    from sim_backend.camera import DIST_LEFT, IMAGE_SIZE, K_LEFT
+
+    handler = dai.CalibrationHandler()
+    handler.setCameraIntrinsics(S.CAM_A, K_LEFT.tolist(), *IMAGE_SIZE)
+    handler.setDistortionCoefficients(S.CAM_A, [*DIST_LEFT.tolist(), *[0.0] * 9])
+    (tmp_path / "factory.json").write_text(json.dumps(handler.eepromToJson()))
+    job = tmp_path / "job"
+    args = ["calibrate", "--views", "6", "--job-dir", str(job), "--progress", "lines",
+            "--factory", str(tmp_path / "factory.json"), "--factory-prior", "fx=0"]  # fmt: skip
+    assert main(args) in (0, 3)
+    res = json.loads((job / "result.json").read_text())
+    assert res["start"] == "factory" and res["method"] == "refine"
+    assert res["intrinsics"]["fx"] == pytest.approx(K_LEFT[0, 0], abs=1e-6)
+    assert res["intrinsics"]["fixed_at_prior"] == ["fx"]
+    spec, _, _ = read_job(job)
+    assert spec.factory == json.loads((tmp_path / "factory.json").read_text())
+    assert spec.factory_prior == "fx=0"
+    assert main(["calibrate", "--method", "affine", "--factory", "x.json"]) == 2
+    assert "only refine" in capsys.readouterr().err
+
+
+def test_the_http_calibration_request_refuses_a_factory_depthai_cannot_load(tmp_path) -> None:
+    settings = Settings(data_dir=tmp_path, token=TOKEN, solve_workers=1)
+    with TestClient(create_app(settings), base_url="http://localhost") as client:
+        for body in (
+            {"factory": {"cameraData": "no"}},
+            {"factory_prior": "fx=1"},
+            {"method": "affine", "factory": {"cameraData": []}},
+        ):
+            r = client.post("/v1/calibrations", json={"dry_run": True, **body}, headers=AUTH)
+            assert r.status_code == 422, (body, r.text)
+            assert "factory" in r.text
