@@ -156,14 +156,25 @@ class ServiceClient:
     def cancel(self, job_id: str) -> dict[str, Any]:
         return self.request("POST", f"/v1/calibrations/{job_id}/cancel").json()
 
+    def flash(self, job_id: str) -> dict[str, Any]:
+        """Write the job's calibration to its OAK's user area (confirmed: the caller asked)."""
+        body = {"confirm": True}
+        return self.request("POST", f"/v1/calibrations/{job_id}/flash", json=body).json()
+
     def observations(self, job_id: str) -> dict[str, Any]:
         return self.request("GET", f"/v1/calibrations/{job_id}/observations").json()
 
-    def export(self, job_id: str, fmt: str, **params: str) -> tuple[str, str]:
-        """The export's text and the file name the service suggests."""
-        response = self.request(
-            "GET", f"/v1/calibrations/{job_id}/export", params={"format": fmt, **params}
-        )
+    def export(self, job_id: str, fmt: str, factory: Any = None, **params: str) -> tuple[str, str]:
+        """The export's text and the file name the service suggests; ``factory`` a
+        depthai document to export over (``POST``), or ``"device"`` (the job's OAK)."""
+        path = f"/v1/calibrations/{job_id}/export"
+        if factory is None:
+            response = self.request("GET", path, params={"format": fmt, **params})
+        elif isinstance(factory, str):
+            params = {"format": fmt, "factory": factory, **params}
+            response = self.request("POST", path, params=params)
+        else:
+            response = self.request("POST", path, params={"format": fmt, **params}, json=factory)
         disposition = response.headers.get("content-disposition", "")
         name = disposition.partition('filename="')[2].rstrip('"') or f"{job_id}.{fmt}"
         return response.text, name

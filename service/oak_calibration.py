@@ -323,13 +323,3 @@ def flash_device(
         close = getattr(device, "close", None)
         if close is not None:
             close()
-
-
-def flash_text(out: dict[str, Any]) -> str:
-    """What :func:`write_to_oak` did, in one line."""
-    m = out["measured"]
-    return (
-        f"written to the OAK's user area (epipolar RMS {m['epipolar_rms_px']:.3f} px, baseline "
-        f"{m['baseline_mm']:.2f} mm, factory {m['factory_baseline_mm']:.2f} mm); the previous "
-        f"calibration is saved in {out['before']}"
-    )

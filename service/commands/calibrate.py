@@ -127,7 +127,7 @@ def spec_of(args: argparse.Namespace, robot_url: str, camera_url: str) -> Calibr
         robot=Device(robot_url, robot_url), camera=Device(camera_url, camera_url),
         method=args.method, dry_run=args.dry_run, speed=args.speed,
         acceleration=args.acceleration, plan=plan_fields(args),
-        factory=factory_document(args), factory_prior=args.factory_prior,
+        factory=factory_document(args), factory_prior=getattr(args, "factory_prior", None),
     )  # fmt: skip
 
 

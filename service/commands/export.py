@@ -106,7 +106,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--factory",
         metavar="FILE|oak://[MXID]",
-        help="the OAK's own calibration: compare with it, and export depthai over it",
+        help="the OAK's own calibration: compare with it, and export depthai over it "
+        "(with --server: a file, or 'device' for the job's OAK on the server)",
     )
     p.add_argument(
         "--lens-position", type=int, help="depthai: the mono camera's lens position (default: none)"
@@ -114,7 +115,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument(
         "--flash",
         metavar="oak://[MXID]",
-        help="write the result to the OAK's user area (default: nothing is written)",
+        help="write the result to the OAK's user area (default: nothing is written; with "
+        "--server: 'device', the job's OAK on the server)",
     )
     p.set_defaults(func=run)
 
@@ -276,13 +278,22 @@ def _factory(
     return calibration_document(handler)
 
 
+def flash_text(out: dict[str, Any]) -> str:
+    """What the write to the OAK did (service.oak_calibration.write_to_oak), in one line."""
+    m = out["measured"]
+    return (
+        f"written to the OAK's user area (epipolar RMS {m['epipolar_rms_px']:.3f} px, baseline "
+        f"{m['baseline_mm']:.2f} mm, factory {m['factory_baseline_mm']:.2f} mm); the previous "
+        f"calibration is saved in {out['before']}"
+    )
+
+
 def _flash(args: argparse.Namespace, source: Source) -> None:
     """Write the result to the OAK of ``--flash`` (service.oak_calibration.write_to_oak)."""
     from drivers.oak import OakError
     from service.oak_calibration import (
         OakCalibrationError,
         flash_device,
-        flash_text,
         open_calibration_device,
     )
 
@@ -299,19 +310,36 @@ def _flash(args: argparse.Namespace, source: Source) -> None:
     sys.stderr.write(flash_text(out) + "\n")
 
 
+def _remote_export(args: argparse.Namespace, options: dict[str, Any]) -> str:
+    """The export from a running service; ``--factory FILE`` sent as the base (``device``:
+    the job's OAK on the server), ``--flash device`` written by the server."""
+    remote = {**options, **({"socket": args.socket} if args.socket else {})}
+    factory = None
+    if args.factory:
+        if args.format != "depthai":
+            raise BadInputError("--factory with --server: the base of a --format depthai export")
+        factory = (
+            args.factory
+            if args.factory == "device"
+            else _read_json(Path(args.factory), "a depthai calibration")
+        )
+        remote = {k: v for k, v in remote.items() if k == "socket"}
+    with ServiceClient(args.server, insecure_token=args.insecure_token) as client:
+        content, _ = client.export(args.source, args.format, factory, **remote)
+        if args.flash:
+            sys.stderr.write(flash_text(client.flash(args.source)) + "\n")
+    return content
+
+
 def run(args: argparse.Namespace) -> int:
     options = {"camera": args.camera, "parent": args.parent, "child": args.child}
-    if args.server and (args.factory or args.flash):
-        return fail("--factory and --flash work on a local result or job, not with --server")
+    if args.server and args.flash and args.flash != "device":
+        return fail("--flash with --server writes the job's own OAK on the server: --flash device")
     if args.flash and args.format != "depthai":
         return fail("--flash writes a depthai calibration: use --format depthai")
     try:
-        if args.server:
-            remote = {**options, **({"socket": args.socket} if args.socket else {})}
-            with ServiceClient(args.server, insecure_token=args.insecure_token) as client:
-                content, _ = client.export(args.source, args.format, **remote)
-        else:
-            content = _local_export(args, options)
+        export_of = _remote_export if args.server else _local_export
+        content = export_of(args, options)
     except DeviceError as exc:
         return device_failure(exc)
     except (BadInputError, ExportError, ServiceError) as exc:

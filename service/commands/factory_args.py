@@ -79,14 +79,16 @@ def remote_factory_option(args: argparse.Namespace) -> str | dict[str, Any] | No
 
 def factory_document(args: argparse.Namespace) -> dict[str, Any] | None:
     """``calibrate --factory``: the depthai document the job's refinement starts from
-    (read now: an ``oak://`` device is read before the routine opens it)."""
-    if args.factory_prior and not args.factory:
+    (read now: an ``oak://`` device is read before the routine opens it); ``None``
+    without one (``demo`` has no such option)."""
+    factory, prior = getattr(args, "factory", None), getattr(args, "factory_prior", None)
+    if prior and not factory:
         raise BadInputError("--factory-prior needs --factory FILE|oak://")
-    if not args.factory:
+    if not factory:
         return None
     if args.method not in ("auto", *FACTORY_METHODS):
         raise BadInputError(f"--factory: only {', '.join(FACTORY_METHODS)} starts from it, "
                             f"not {args.method!r}")  # fmt: skip
     from drivers.oak import calibration_document
 
-    return calibration_document(read_factory_handler(args.factory))
+    return calibration_document(read_factory_handler(factory))

@@ -18,13 +18,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
+from service import importers
 from service.commands.common import EXIT_OK, BadInputError, fail, parse_image_size
-from service.importers import (
-    ImporterError,
-    camera_info_K,
-    easy_handeye_observations,
-    folder_observations,
-)
 from solver.camera_model import camera_matrix
 from solver.documents.observations import ObservationError, observations_to_document
 
@@ -69,7 +64,7 @@ def _yaml(path: str) -> object:
 
 def _camera(args: argparse.Namespace) -> tuple[np.ndarray, tuple[int, int]]:
     if args.camera_info:
-        return camera_info_K(_yaml(args.camera_info), args.camera_info)
+        return importers.camera_info_K(_yaml(args.camera_info), args.camera_info)
     if not (args.K and args.image_size):
         raise BadInputError("give the camera: --camera-info CAMERA.yaml, or --K and --image-size")
     try:
@@ -84,10 +79,10 @@ def run(args: argparse.Namespace) -> int:
         if args.kind == "easy-handeye":
             K, size = _camera(args)
             doc = _yaml(args.samples)
-            obs = easy_handeye_observations(doc, K, size, args.marker_size, args.samples)
+            obs = importers.easy_handeye_observations(doc, K, size, args.marker_size, args.samples)
         else:
-            obs = folder_observations(Path(args.folder), Path(args.poses), args.board)
-    except (BadInputError, ImporterError, ObservationError) as exc:
+            obs = importers.folder_observations(Path(args.folder), Path(args.poses), args.board)
+    except (BadInputError, importers.ImporterError, ObservationError) as exc:
         return fail(str(exc))
     text = json.dumps(observations_to_document(obs), indent=2) + "\n"
     if args.out:

@@ -9,7 +9,6 @@ import copy
 
 import numpy as np
 import pytest
-from scipy.spatial.transform import Rotation
 
 from service.presentation import present
 from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
@@ -20,11 +19,11 @@ from solver.board_check import (
     disagreement_text,
 )
 from solver.documents.observations import parse_observations
+from solver.poses import pose_to_matrix
 from solver.target import solve_target
 
-T_BASE_TARGET = np.eye(4)
-T_BASE_TARGET[:3, :3] = Rotation.from_rotvec([0.1, 0.2, -0.3]).as_matrix()
-T_BASE_TARGET[:3, 3] = [0.6, 0.0, 0.01]
+T_BASE_BOARD = pose_to_matrix([0.55, 0.05, 0.02, 0.2, -0.1, 0.3])
+"""The board frame in the robot base (any rigid frame: the board's own coordinates)."""
 
 
 def _board_scene(scale: float = 1.0) -> dict:
@@ -33,7 +32,7 @@ def _board_scene(scale: float = 1.0) -> dict:
     doc, truth = seed000_scene(
         np.random.default_rng(0), camera=seed000_pinhole_camera(), noise_px=0.3
     )
-    local = (truth.points_base - T_BASE_TARGET[:3, 3]) @ T_BASE_TARGET[:3, :3]
+    local = (truth.points_base - T_BASE_BOARD[:3, 3]) @ T_BASE_BOARD[:3, :3]
     doc = copy.deepcopy(doc)
     points = {t: (scale * p).tolist() for t, p in zip(truth.track_ids, local, strict=True)}
     doc["target"] = {"name": "box", "points": points}

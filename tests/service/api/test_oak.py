@@ -115,3 +115,41 @@ def test_a_flash_that_fails_its_checks_is_refused_with_the_reasons(service) -> N
     assert any("5 %" in why for why in r.json()["detail"]["reasons"])
     assert "flashCalibration" not in device.calls and device.user is None
     assert (job_dir / BEFORE_FILE).exists()
+
+
+def test_the_cli_exports_over_a_factory_file_and_flashes_through_the_service(
+    service, rig, tmp_path, monkeypatch, capsys
+) -> None:
+    """``motioncal export JOB --format depthai --factory FILE --flash device --server URL``."""
+    import service.commands.export as export_command
+    from service.cli import main
+    from service.client import ServiceClient
+
+    client, job_id, device, _ = service
+    _, factory, _ = rig
+
+    class ThroughTestClient(ServiceClient):
+        """The CLI's client, its requests sent to the test's app (kept open after)."""
+
+        def __init__(self, base_url: str, insecure_token: bool = False) -> None:
+            super().__init__(base_url, token=TOKEN, insecure_token=True)
+            self._http.close()
+            client.headers.update(AUTH)
+            self._http = client
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setattr(export_command, "ServiceClient", ThroughTestClient)
+    (tmp_path / "factory.json").write_text(json.dumps(factory.eepromToJson()))
+    out = tmp_path / "over.json"
+    args = ["export", job_id, "--format", "depthai", "--server", "http://localhost",
+            "--factory", str(tmp_path / "factory.json"), "--out", str(out)]  # fmt: skip
+    assert main(args) == 0
+    exported = dai.CalibrationHandler(str(out))
+    assert exported.getEepromData().boardName == FACTORY_IDENTITY["boardName"]
+    assert device.user is None  # nothing written without --flash
+    assert main([*args, "--flash", "device"]) == 0
+    assert "written to the OAK's user area" in capsys.readouterr().err
+    assert device.user is not None and "flashFactoryCalibration" not in device.calls
+    assert main([*args, "--flash", "oak://X"]) == 2
