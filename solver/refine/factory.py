@@ -15,7 +15,9 @@ with every intrinsic held at its posterior value: for a prior on the intrinsics 
 that is the joint maximum a posteriori to first order (the prior does not depend on
 them, so their optimum given ``K`` is the likelihood's). Their 1-sigma are those of
 that fit, conditional on ``K``; the intrinsics carry the posterior 1-sigma, their
-status ``prior`` (or ``fixed``) in the result's ``prior`` list.
+status ``prior`` (or ``fixed``) in the result's ``prior`` list. Every result that
+started from a factory calibration also carries its comparison with it
+(:func:`factory_comparison`, ``diagnostics.factory_comparison``).
 """
 
 from __future__ import annotations
@@ -26,7 +28,8 @@ from typing import Any
 import numpy as np
 
 from solver.camera_model import DIST_TERMS
-from solver.factory_prior import FactoryRig
+from solver.documents.result import ResultError, decode_result
+from solver.factory_prior import FactoryRig, rig_differences
 from solver.refine.model import BAModel, BAState, CameraSpec, CameraState
 from solver.refine.optimiser import BAOutcome, full_state
 from solver.refine.uncertainty import estimate_uncertainty
@@ -133,3 +136,16 @@ def mark_prior(
                 unc[name] = value
             elif name in DIST_TERMS:
                 dist_unc[name] = value
+
+
+def factory_comparison(result: dict[str, Any], rig: FactoryRig) -> list[dict[str, Any]] | None:
+    """Each parameter of an ``ok`` result against the factory values it started from
+    (:func:`solver.factory_prior.rig_differences`: difference and significance; a
+    parameter held by the prior is not an independent check of it)."""
+    try:
+        est = decode_result(result)
+    except ResultError:
+        return None
+    if est.verdict != "ok":
+        return None
+    return [row.to_document() for row in rig_differences(est, rig)]

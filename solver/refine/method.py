@@ -19,7 +19,7 @@ from solver.documents.result import make_result
 from solver.factory_prior import FactoryRig
 from solver.refine import thresholds as rth
 from solver.refine.distortion import fit_model
-from solver.refine.factory import held_model, mark_prior, prior_state
+from solver.refine.factory import factory_comparison, held_model, mark_prior, prior_state
 from solver.refine.initialise import collapsed_view
 from solver.refine.model import BAModel, CameraSpec, flatten_observations
 from solver.refine.optimiser import Engine, JacobianKind
@@ -214,6 +214,7 @@ def solve_refine(
     result = refinement_result(method_name, obs, problem, outcome, model, diag, warnings)
     if factory is not None:
         result["start"] = "factory"
+        result["diagnostics"]["factory_comparison"] = factory_comparison(result, factory)
         if factory.sigma:
             mark_prior(result, free_model, sigmas)
     return result

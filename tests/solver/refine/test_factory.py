@@ -38,6 +38,8 @@ def test_an_exact_factory_start_recovers_the_truth() -> None:
     assert np.max(np.abs(np.array(res["intrinsics"]["K"]) - truth.camera.K)) < 1e-9
     assert np.max(np.abs(np.array(res["intrinsics"]["dist"]) - DIST)) < 1e-9
     assert "prior" not in res["intrinsics"]  # a start only: every intrinsic estimated
+    rows = {r["name"]: r for r in res["diagnostics"]["factory_comparison"]}
+    assert abs(rows["left.fx"]["difference"]) < 1e-9 and rows["left.fx"]["factory"] == 1500.0
 
 
 def test_an_exact_factory_start_of_a_stereo_rig_recovers_the_truth() -> None:
