@@ -22,6 +22,8 @@ def summarise(result: dict[str, Any], observations: Any = None) -> str:
     """The summary of a result document (``observations``: its coverage warnings)."""
     p = present(result, observations)
     lines = [f"method   {p.method}", f"verdict  {p.verdict}"]
+    if result.get("start") == "factory":  # solver/refine/factory.py
+        lines.append("start    the factory calibration (not the closed form)")
     for i, reason in enumerate(p.reasons):
         lines.append(("why      " if i == 0 else "         ") + reason)
     for w in p.warnings:

@@ -62,6 +62,8 @@ def test_solve_starts_from_the_factory_file_and_holds_fx_by_its_prior(oak_case, 
     assert abs(res["intrinsics"]["fx"] - K_left[0, 0]) < 0.05  # held by its 0.01 px prior
     assert abs(res["intrinsics"]["right"]["fx"] - K_right[0, 0]) < 0.05
     assert res["intrinsics"]["prior"] == ["fx"] and res["intrinsics"]["right"]["prior"] == ["fx"]
+    assert main(["solve", obs, "--factory", fac]) == 0
+    assert "start    the factory calibration" in capsys.readouterr().out
     assert main(["solve", obs, "--factory", fac, "--method", "stereo"]) == 2
     assert "only refine" in capsys.readouterr().err
     assert main(["solve", obs, "--factory-prior", "fx=1"]) == 2
