@@ -225,7 +225,8 @@ def test_requests_are_resolved_against_the_configured_devices_and_caps() -> None
 def test_the_cli_registers_one_subcommand_per_command_module() -> None:
     parser = build_parser()
     names = next(a for a in parser._actions if isinstance(a, argparse._SubParsersAction)).choices
-    assert list(names) == [m.__name__.rsplit(".", 1)[1] for m in COMMANDS]
+    # a module named for a Python keyword carries PEP 8's trailing underscore (import_)
+    assert list(names) == [m.__name__.rsplit(".", 1)[1].removesuffix("_") for m in COMMANDS]
 
 
 @pytest.mark.parametrize(
