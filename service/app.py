@@ -26,7 +26,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 
-from service.api import calibrations, cells, devices, health, plans, solve, web
+from service.api import calibrations, cells, devices, health, oak, plans, solve, web
 from service.api.deps import FiniteJSONResponse, Services
 from service.api.middleware import RequestGuard
 from service.config import RefusedError, Settings
@@ -51,7 +51,7 @@ def _error(code: int, detail: Any, headers: dict[str, str] | None = None) -> JSO
 
 
 log = logging.getLogger("motioncal.service")
-QUERY_OPTIONS = ("F", "formula", "eq10", "method")
+QUERY_OPTIONS = ("F", "formula", "eq10", "method", "factory", "factory_prior")
 """The solve's query parameters: a solver's refusal that starts with one's name is its."""
 
 
@@ -131,6 +131,7 @@ ROUTERS = (
     solve.router,
     plans.router,
     calibrations.router,
+    oak.router,
     devices.router,
     cells.router,
     web.media_router,

@@ -156,14 +156,25 @@ class ServiceClient:
     def cancel(self, job_id: str) -> dict[str, Any]:
         return self.request("POST", f"/v1/calibrations/{job_id}/cancel").json()
 
+    def flash(self, job_id: str) -> dict[str, Any]:
+        """Write the job's calibration to its OAK's user area (confirmed: the caller asked)."""
+        body = {"confirm": True}
+        return self.request("POST", f"/v1/calibrations/{job_id}/flash", json=body).json()
+
     def observations(self, job_id: str) -> dict[str, Any]:
         return self.request("GET", f"/v1/calibrations/{job_id}/observations").json()
 
-    def export(self, job_id: str, fmt: str, **params: str) -> tuple[str, str]:
-        """The export's text and the file name the service suggests."""
-        response = self.request(
-            "GET", f"/v1/calibrations/{job_id}/export", params={"format": fmt, **params}
-        )
+    def export(self, job_id: str, fmt: str, factory: Any = None, **params: str) -> tuple[str, str]:
+        """The export's text and the file name the service suggests; ``factory`` a
+        depthai document to export over (``POST``), or ``"device"`` (the job's OAK)."""
+        path = f"/v1/calibrations/{job_id}/export"
+        if factory is None:
+            response = self.request("GET", path, params={"format": fmt, **params})
+        elif isinstance(factory, str):
+            params = {"format": fmt, "factory": factory, **params}
+            response = self.request("POST", path, params=params)
+        else:
+            response = self.request("POST", path, params={"format": fmt, **params}, json=factory)
         disposition = response.headers.get("content-disposition", "")
         name = disposition.partition('filename="')[2].rstrip('"') or f"{job_id}.{fmt}"
         return response.text, name
@@ -207,14 +218,24 @@ def remote_solve(
     formula: str = "auto",
     F: Any = None,
     insecure_token: bool = False,
+    factory: str | dict[str, Any] | None = None,
+    factory_prior: str | None = None,
 ) -> dict[str, Any]:
     """``motioncal solve --server URL``: the service's result for ``obs`` (seed 001's
-    ``formula`` and a given ``F`` as the CLI takes them)."""
+    ``formula`` and a given ``F`` as the CLI takes them; ``factory`` the server's
+    ``oak://`` device or a depthai document sent in the body, with ``factory_prior``)."""
     options = {"eq10": eq10, "formula": formula}
     if F is not None:
         options["F"] = json.dumps(F)
+    if isinstance(factory, str):
+        options["factory"] = factory
+    if factory_prior:
+        options["factory_prior"] = factory_prior
+    doc = observations_to_document(obs)
+    if isinstance(factory, dict):
+        doc = {"observations": doc, "factory": factory}
     with ServiceClient(server, insecure_token=insecure_token) as client:
-        return client.solve(observations_to_document(obs), method, **options)
+        return client.solve(doc, method, **options)
 
 
 def plan_request_body(request: Any) -> dict[str, Any]:
