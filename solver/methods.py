@@ -16,6 +16,7 @@ from typing import Any
 
 from solver.affine import solve_affine
 from solver.documents.observations import Observations
+from solver.eye_to_hand import FIXED, solve_fixed
 from solver.refine import solve_refine
 from solver.stereo import solve_stereo
 from solver.target import solve_target
@@ -68,6 +69,14 @@ def method_options(name: str, obs: Observations, **options: Any) -> dict[str, An
     return {k: v for k, v in options.items() if k in params or k in closed_form}
 
 
+def run_method(name: str, obs: Observations, **options: Any) -> dict[str, Any]:
+    """Run the registered method ``name`` on ``obs``; a fixed camera's observations
+    (``mount: "fixed"``) through the eye-to-hand adapter (:mod:`solver.eye_to_hand`)."""
+    if obs.mount == FIXED:
+        return solve_fixed(METHODS[name], obs, **options)
+    return METHODS[name](obs, **options)
+
+
 def solve(obs: Observations, method: str = "auto", **options: Any) -> dict[str, Any]:
     """Run ``method`` (or the one ``auto`` picks) on ``obs``."""
-    return METHODS[resolve_method(obs, method)](obs, **options)
+    return run_method(resolve_method(obs, method), obs, **options)

@@ -34,7 +34,7 @@ from service.models import (
     ValidationErrorBody,
 )
 from solver.documents.observations import Observations, parse_observations
-from solver.methods import METHODS, method_options, resolve_method
+from solver.methods import method_options, resolve_method, run_method
 
 router = APIRouter(prefix="/v1", tags=["solve"])
 
@@ -94,7 +94,7 @@ def solve_document(
         raise RequestTooLargeError(f"{n} image points in the request; the limit is {max_points}")
     name = resolve_method(obs, method)
     given = {"eq10": eq10, "formula": formula, **({} if F is None else {"F": F})}
-    return METHODS[name](obs, **method_options(name, obs, **given))
+    return run_method(name, obs, **method_options(name, obs, **given))
 
 
 @router.post(

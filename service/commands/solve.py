@@ -17,7 +17,7 @@ from service.commands.common import (
     read_observations,
 )
 from service.summary import summarise
-from solver.methods import METHODS, method_options, resolve_method
+from solver.methods import METHODS, method_options, resolve_method, run_method
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -74,7 +74,7 @@ def run(args: argparse.Namespace) -> int:
                 insecure_token=args.insecure_token,
             )  # fmt: skip
         else:
-            result = METHODS[name](obs, **method_options(name, obs, **given))
+            result = run_method(name, obs, **method_options(name, obs, **given))
     except (KeyError, ValueError, ServiceError) as exc:
         return fail(str(exc))
     if args.json:

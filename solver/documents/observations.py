@@ -16,6 +16,9 @@ Frames and conventions:
 - Pixels: origin at the centre of the top-left pixel, ``u`` right, ``v`` down.
 - The seeds' motion between views 1 and *i* is ``B_1i = T_i^-1 T_1``
   (:func:`solver.poses.motion_tcp1_to_tcpi`).
+- ``mount`` (``hand``, the default, or ``fixed``) says where the camera is; with
+  ``fixed`` the camera is still and the scene moves with the TCP
+  (:mod:`solver.eye_to_hand`).
 
 No file I/O here: callers read the JSON text and hand it to
 :func:`parse_observations_json` or :func:`parse_observations`.
@@ -36,6 +39,9 @@ from solver.poses import POSITION_LIMIT_M, ROTATION_LIMIT_RAD, pose_problem, pos
 
 FORMAT = "motioncal.observations/1"
 RIGS = ("mono", "stereo")
+MOUNTS = ("hand", "fixed")
+"""Where the camera is: ``hand`` on the robot's tool (eye-in-hand), ``fixed`` in the
+cell, watching a scene the TCP carries (eye-to-hand, docs/eye_to_hand.md)."""
 KNOWN_PRIORS = ("aspect_ratio", "aspect_ratio_right", "zero_skew")
 
 IMAGE_MARGIN = 1.0
@@ -100,6 +106,7 @@ class Observations:
     priors: Priors = field(default_factory=Priors)
     target: Target | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    mount: str = "hand"  # one of MOUNTS
 
     @property
     def track_ids(self) -> list[str]:
@@ -188,6 +195,11 @@ class ObservationsDocument(BaseModel):
         "points_right allowed"
     )
     image_size: Annotated[tuple[Side, ...], Field(min_length=2, max_length=2)]
+    mount: Literal["hand", "fixed"] = Field(
+        "hand",
+        description="hand: the camera is on the tool and the scene is still; fixed: the "
+        "camera is still in the cell and the scene is carried by the TCP (eye-to-hand)",
+    )
     views: Annotated[list[ObservationView], Field(min_length=1)]
     priors: PriorsDocument | None = None
     target: TargetDocument | None = None
@@ -207,7 +219,15 @@ class ObservationsDocument(BaseModel):
             Priors() if p is None else Priors(p.aspect_ratio, p.aspect_ratio_right, p.zero_skew)
         )
         target = None if t is None else Target(t.name, t.points)  # type: ignore[arg-type]
-        return Observations(self.rig, self.image_size, views, priors, target, self.meta)  # type: ignore[arg-type]
+        return Observations(
+            self.rig,
+            self.image_size,  # type: ignore[arg-type]
+            views,
+            priors,
+            target,
+            self.meta,
+            self.mount,
+        )
 
 
 def _check_rig(doc: ObservationsDocument) -> None:
@@ -369,6 +389,8 @@ def _observation_error(exc: ValidationError, doc: Any) -> ObservationError:
         return ObservationError("format", f"expected {FORMAT!r}, got {doc.get(head)!r}")
     if head == "rig":
         return ObservationError("rig", f"expected one of {list(RIGS)}, got {doc.get(head)!r}")
+    if head == "mount":
+        return ObservationError("mount", f"expected one of {list(MOUNTS)}, got {doc.get(head)!r}")
     if head == "image_size":
         return ObservationError(
             "image_size", f"expected [width, height] as 2 positive integers, got {doc.get(head)!r}"
@@ -430,6 +452,8 @@ def observations_to_document(obs: Observations) -> dict[str, Any]:
         "image_size": list(obs.image_size),
         "views": views,
     }
+    if obs.mount != "hand":
+        doc["mount"] = obs.mount
     p = obs.priors
     if p != Priors():
         doc["priors"] = {

@@ -32,7 +32,10 @@ The shapes of ``intrinsics``:
 Frames: ``R_camera_tcp``, ``t_camera_tcp`` map TCP-frame coordinates to the
 (left) camera's frame; ``R_right_left``, ``t_right_left`` left-camera
 coordinates to the right camera's; ``R_base_target``, ``t_base_target``
-target coordinates to the robot base's. Translations in metres, ``K`` in
+target coordinates to the robot base's. With ``mount: "fixed"`` (a camera fixed in
+the cell, docs/eye_to_hand.md) ``hand_eye`` is null and ``camera_base`` /
+``base_camera`` hold ``T_camera_base`` and its inverse, ``points_tcp`` the scene
+in the TCP frame that carries it, ``tcp_target`` a carried board. Translations in metres, ``K`` in
 pixels, distortion in OpenCV's order (``k1, k2, p1, p2[, k3[, k4, k5, k6]]``).
 """
 
@@ -200,6 +203,37 @@ class TargetPose(TypedDict):
 
 
 @Open
+class CameraBase(TypedDict):
+    """``T_camera_base`` of a fixed camera (``mount: "fixed"``, docs/eye_to_hand.md)."""
+
+    R_camera_base: Matrix3
+    t_camera_base: NotRequired[Vector3]
+    rotvec: NotRequired[Vector3]
+    uncertainty: NotRequired[RigidUncertainty]
+    right_left: NotRequired[RightLeft]
+
+
+@Open
+class BaseCamera(TypedDict):
+    """``T_base_camera``: the fixed camera's pose in the base frame (``T_camera_base^-1``)."""
+
+    R_base_camera: Matrix3
+    t_base_camera: NotRequired[Vector3]
+    rotvec: NotRequired[Vector3]
+    uncertainty: NotRequired[RigidUncertainty]
+
+
+@Open
+class TcpTarget(TypedDict):
+    """``T_tcp_target``: a known board carried by the TCP (``mount: "fixed"``)."""
+
+    R_tcp_target: Matrix3
+    t_tcp_target: Vector3
+    rotvec: NotRequired[Vector3]
+    uncertainty: NotRequired[RigidUncertainty]
+
+
+@Open
 class ResultDocument(TypedDict):
     """``motioncal.result/1``: estimates are null unless ``verdict == "ok"``."""
 
@@ -214,6 +248,10 @@ class ResultDocument(TypedDict):
     diagnostics: dict[str, Any]
     target_pose: NotRequired[TargetPose]
     baseline: NotRequired[dict[str, Any]]
+    mount: NotRequired[Literal["hand", "fixed"]]  # absent: "hand"
+    camera_base: NotRequired[CameraBase | None]  # mount "fixed"
+    base_camera: NotRequired[BaseCamera | None]  # mount "fixed"
+    tcp_target: NotRequired[TcpTarget]  # mount "fixed", the target method
 
 
 RESULT_SCHEMA = TypeAdapter(ResultDocument)
@@ -354,6 +392,10 @@ class Estimates:
     hand_eye: Rigid | None  # T_camera_tcp of the (left) camera
     right_left: Rigid | None  # T_right_left of a stereo rig
     target_pose: Rigid | None  # T_base_target of the target method
+    mount: str = "hand"  # "fixed": an eye-to-hand result (docs/eye_to_hand.md)
+    camera_base: Rigid | None = None  # T_camera_base of a fixed camera
+    base_camera: Rigid | None = None  # T_base_camera of a fixed camera
+    tcp_target: Rigid | None = None  # T_tcp_target: a known board on the tool
 
     @property
     def stereo(self) -> bool:
@@ -367,6 +409,9 @@ def decode_result(doc: Any) -> Estimates:
     intr = doc["intrinsics"] or {}
     he = doc["hand_eye"] or {}
     right_left, target = he.get("right_left"), doc.get("target_pose")
+    cb, bc, tt = doc.get("camera_base"), doc.get("base_camera"), doc.get("tcp_target")
+    if cb is not None and cb.get("right_left"):
+        right_left = cb["right_left"]
     return Estimates(
         method=doc["method"],
         verdict=doc["verdict"],
@@ -376,6 +421,10 @@ def decode_result(doc: Any) -> Estimates:
         hand_eye=_rigid(he, "camera_tcp", "hand_eye") if he else None,
         right_left=_rigid(right_left, "right_left", "hand_eye.right_left") if right_left else None,
         target_pose=_rigid(target, "base_target", "target_pose") if target else None,
+        mount=doc.get("mount", "hand"),
+        camera_base=_rigid(cb, "camera_base", "camera_base") if cb else None,
+        base_camera=_rigid(bc, "base_camera", "base_camera") if bc else None,
+        tcp_target=_rigid(tt, "tcp_target", "tcp_target") if tt else None,
     )
 
 

@@ -105,6 +105,7 @@ def _rigid_description(
             "rotation_frame": "perturbation exp([w]x) R, w in the frame R maps into",
             t_name + "_m": np.sqrt(np.clip(np.diag(tr), 0, None)).tolist(),
             "translation_m": float(np.sqrt(max(np.trace(tr), 0.0))),
+            "covariance_w_t": unc.block([f"{prefix}.{v}{a}" for v in "wt" for a in "xyz"]).tolist(),
         },
     }
 
