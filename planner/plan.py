@@ -28,6 +28,7 @@ import numpy as np
 from planner import margins as mg
 from planner.checks import VERDICT_ORDER, Findings, Plan, check_reach, evaluate, stereo_pairs
 from planner.design import camera_poses, candidate_designs, choose_shift, realise, tcp_poses
+from planner.eye_to_hand import check_fixed, plan_fixed
 from planner.kinematics import HOME_JOINTS, inverse
 from planner.ordering import order_views, shortest_open_path, travel_costs
 from planner.predict import design_score
@@ -54,6 +55,8 @@ def plan(request: PlanRequest) -> Plan:
     Raises :class:`PlanError` naming a malformed field of ``request``.
     """
     t0 = time.perf_counter()
+    if request.mount == "fixed":  # a camera fixed in the cell (planner.eye_to_hand)
+        return _with_timing(plan_fixed(request), t0, {})
     setup = setup_for(request)
     q_start = inverse(setup.model, setup.T_base_tcp_start, HOME_JOINTS)
     scene = setup.scene
@@ -194,4 +197,6 @@ def check(poses: list[list[float]], request: PlanRequest | None = None) -> Plan:
     request = (
         PlanRequest(start_pose=start) if request is None else replace(request, start_pose=start)
     )
+    if request.mount == "fixed":
+        return check_fixed(checked, request)
     return evaluate(T, setup_for(request))

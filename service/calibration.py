@@ -143,7 +143,9 @@ def plan_request_for(
     The robot model, the workspace limits, the nominal camera mount and the
     field of view are taken from the devices when they say them (``model``,
     ``limits``, ``nominal_T_camera_tcp``, ``fov_deg`` attributes), else the
-    planner's defaults. ``method="auto"`` plans for the rig: stereo for a pair.
+    planner's defaults; a camera fixed in the cell says so (``mount``), its nominal
+    pose (``nominal_T_base_camera``) and where the tool presents the scene to it
+    (``start_pose``, else where the arm is). ``method="auto"`` plans for the rig: stereo for a pair.
     """
     model = getattr(arm, "model", None)
     robot = robot or getattr(model, "name", None)
@@ -152,17 +154,32 @@ def plan_request_for(
     fov = getattr(camera, "fov_deg", None)
     plan_method = ("stereo" if camera.stereo else "affine") if method == "auto" else method
     from_devices: dict[str, Any] = {"robot": robot, "limits": limits}
+    from_devices.update(fixed_camera_fields(camera))
     if fov is not None:
         from_devices["fov_deg"] = tuple(float(v) for v in fov)
     given = {k: v for k, v in from_devices.items() if v is not None}
+    start = getattr(camera, "start_pose", None) or arm.actual_tcp_pose()
     return PlanRequest(
-        start_pose=[float(v) for v in arm.actual_tcp_pose()],
+        start_pose=[float(v) for v in start],
         method=plan_method,
         T_camera_tcp_nominal=None if nominal is None else np.asarray(nominal).tolist(),
         image_size=tuple(camera.image_size),
         **given,
         **fields,
     )
+
+
+def fixed_camera_fields(camera: Camera) -> dict[str, Any]:
+    """What a camera fixed in the cell says of itself (``mount == "fixed"``): the mount
+    and its nominal pose in the base frame (``nominal_T_base_camera``), for the
+    eye-to-hand planner (:mod:`planner.eye_to_hand`); nothing for a camera on the hand."""
+    if getattr(camera, "mount", "hand") != "fixed":
+        return {}
+    nominal = getattr(camera, "nominal_T_base_camera", None)
+    fields: dict[str, Any] = {"mount": "fixed"}
+    if nominal is not None:
+        fields["T_base_camera_nominal"] = np.asarray(nominal, dtype=float).tolist()
+    return fields
 
 
 def plan_request(spec: CalibrationSpec, arm: Arm, camera: Camera) -> PlanRequest:
@@ -180,7 +197,11 @@ def plan_request(spec: CalibrationSpec, arm: Arm, camera: Camera) -> PlanRequest
         overrides["start_pose"] = list(spec.poses[0])
     elif spec.start_pose is not None:
         overrides["start_pose"] = list(spec.start_pose)
-    return dataclasses.replace(request, **overrides)
+    request = dataclasses.replace(request, **overrides)
+    device_mount = getattr(camera, "mount", None)
+    if device_mount is not None and device_mount != request.mount:
+        raise PlanError("mount", f"{request.mount!r}, but the camera is {device_mount!r}")
+    return request
 
 
 def plan_for(spec: CalibrationSpec, arm: Arm, camera: Camera) -> Plan:

@@ -27,6 +27,8 @@ needs depthai or a serial port.
   simulated UR arm (:func:`sim_backend.arm.open_sim_arm`);
 - ``sim[:mono|:stereo][?noise=GREY&distortion=0&seed=N]``: a simulated camera
   mounted on the ``arm`` it is given (:func:`sim_backend.camera.open_sim_camera`);
+  ``sim?mount=fixed``: one fixed in the cell watching a plate on the arm's tool
+  (:func:`sim_backend.fixed_cell.open_sim_cell_camera`);
 - ``ur://HOST``, ``ptu:///dev/ttyUSB0``, ``oak://[MXID]``, ``uvc://INDEX``: the
   real drivers (:func:`drivers.ur.open_ur_arm`, :func:`drivers.ptu.open_ptu_arm`,
   :func:`drivers.oak.open_oak`, :func:`drivers.uvc.open_uvc`).
@@ -50,7 +52,7 @@ from drivers.url_options import parse_device_url
 from drivers.uvc import open_uvc
 from planner.limits import MotionLimits
 from sim_backend.arm import open_sim_arm
-from sim_backend.camera import open_sim_camera
+from sim_backend.fixed_cell import open_sim_cell_camera
 
 
 class DeviceUrlError(ValueError):
@@ -137,7 +139,7 @@ ARM_SCHEMES: dict[str, ArmOpener] = {
 """Arm URL scheme -> opener ``(url, limits) -> Arm``."""
 
 CAMERA_SCHEMES: dict[str, CameraOpener] = {
-    "sim": open_sim_camera,
+    "sim": open_sim_cell_camera,
     "oak": _open_oak,
     "uvc": _open_uvc,
 }

@@ -116,6 +116,12 @@ class JobDirError(ValueError):
 # --------------------------------------------------------------------------- helpers
 
 
+def plan_mount(plan: Plan) -> str:
+    """Where the plan's camera is: ``fixed`` for an eye-to-hand plan, else ``hand``."""
+    predicted = plan.predicted if isinstance(plan.predicted, dict) else {}
+    return "fixed" if predicted.get("mount") == "fixed" else "hand"
+
+
 def scene_roi(plan: Plan, image_size: tuple[int, int]) -> tuple[float, float, float, float]:
     """The region of the first view to track: the plan's predicted scene circle
     enlarged by :data:`ROI_MARGIN` (``(u0, v0, u1, v1)``, pixels)."""
@@ -308,6 +314,7 @@ class _Run:
             self.meta["frames_right"] = []
         self.tracking = _Tracking(self)
         self._write_lock = threading.Lock()
+        self.mount = plan_mount(plan)  # "fixed": an eye-to-hand plan (planner.eye_to_hand)
 
     def resume(self, gathered: Observations | None, meta: dict[str, Any] | None) -> None:
         """Start from the views an interrupted run gathered (their frames are on disk)."""
@@ -333,7 +340,8 @@ class _Run:
         """The one serialisation of the observations: kept in the outcome, written to disk;
         the views tracked so far carry their points (:meth:`_Tracking.merged`)."""
         with self._write_lock:
-            doc = observations_to_document(self.tracking.merged(observations))
+            merged = dataclasses.replace(self.tracking.merged(observations), mount=self.mount)
+            doc = observations_to_document(merged)
             self.outcome.observations = doc
             _write_json(self.job_dir / "observations.json", doc)
 
@@ -398,7 +406,7 @@ class _Run:
         """The tracked observations solved; ``result.json``."""
         self.state["stage"] = "solving"
         self.emit("progress")
-        result = solve(observations, method)
+        result = solve(dataclasses.replace(observations, mount=self.mount), method)
         self.outcome.result = result
         _write_json(self.job_dir / "result.json", result)
         self.emit("solved", verdict=result["verdict"], method=result.get("method"))
@@ -520,6 +528,7 @@ def track_job(job_dir: Path, tracking: TrackingOptions | None = None) -> Trackin
     options = tracking or TrackingOptions(roi=scene_roi(plan, obs.image_size))
     saved = SavedFrames(job_dir, count, obs.rig == "stereo")
     tracked, report = track_views(saved, poses, options, meta=_meta_of(obs.meta, count))
+    tracked = dataclasses.replace(tracked, mount=obs.mount)
     _write_json(job_dir / "observations.json", observations_to_document(tracked))
     return report
 

@@ -155,6 +155,8 @@ class CameraTruth:
 class SimCamera:
     """A rendered mono camera or stereo pair on an arm (see the module docstring)."""
 
+    mount = "hand"  # on the tool (a camera fixed in the cell: sim_backend.fixed_cell)
+
     def __init__(
         self,
         arm: Arm,

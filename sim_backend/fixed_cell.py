@@ -11,6 +11,12 @@ tests check the swap against an independent model). The cell's nominal layout
 beside a UR5e, looking at the region in front of the arm where the tool holds
 the object about half a metre away.
 
+Two forms: :func:`fixed_scene` gives observations of points directly (seed 000's
+box on the tool, exact projections, for the solver's tests), and
+:class:`FixedSimCamera` is a camera device (``sim?mount=fixed``) rendering a
+textured plate with relief carried by the arm's tool, through the same renderer as
+the camera on the hand (:mod:`sim_backend.render`), for the routine.
+
 Frames: ``T_base_camera`` (the fixed camera's pose in the robot base frame),
 ``T_base_tcp`` (reported TCP pose), ``T_tcp_scene`` (the object's frame on the
 tool), points in the TCP frame.
@@ -18,16 +24,30 @@ tool), points in the TCP frame.
 
 from __future__ import annotations
 
+import math
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from drivers.interfaces import Arm, Frame
+from drivers.url_options import parse_device_url
 from planner.scene import SEED000_BOX_M, SEED000_POINTS, box_faces_scene
+from sim_backend.camera import (
+    DIST_LEFT,
+    IMAGE_SIZE,
+    K_LEFT,
+    NOISE_GREY,
+    NOMINAL_FOV_DEG,
+    open_sim_camera,
+)
+from sim_backend.render import Canvas, make_canvas, render
+from sim_backend.scene3d import Scene, blocks_on_table
 from sim_backend.synthetic import Camera, look_at, seed000_affine_camera, viewing_poses
 from solver.documents.observations import FORMAT
-from solver.poses import matrix_to_pose
+from solver.poses import matrix_to_pose, pose_to_matrix
 
 CAMERA_POSITION_M = np.array([0.45, -0.75, 0.55])
 """The fixed camera on its stand, in the base frame: in front of and beside a UR5e
@@ -140,3 +160,154 @@ def fixed_scene(
     T_base_tcp = fixed_viewing_tcp_poses(rng, T_base_camera, centre, n_views)
     camera = seed000_affine_camera(rng) if camera is None else camera
     return observe_fixed(rng, points_tcp, T_base_tcp, T_base_camera, camera, noise_px)
+
+
+# --------------------------------------------------------------------------- the rendered cell
+
+FIXED_START_POSE = (0.45, -0.35, 0.40, math.pi / 2, 0.0, 0.0)
+"""Where the tool presents the carried plate at the start: 0.45 m out, its ``z`` axis
+horizontal towards ``-y`` (the plate faces the camera stand), inside a UR5e's
+comfortable reach."""
+
+PLATE_OFFSET_M = 0.04
+"""The textured plate's surface 4 cm out along the tool's ``z`` axis."""
+
+PLATE_SIZE_M = 0.2
+"""Side of the carried plate: a blocks-on-a-table scene (sim_backend.scene3d) small
+enough for a UR5e's 5 kg payload, its relief within the planner's 5 cm scene ball."""
+
+CAMERA_DISTANCE_M = 0.5
+"""From the fixed camera to the plate at the start, along the camera's optical axis."""
+
+STAND_ERROR_ROTVEC = (0.02, -0.03, 0.015)
+STAND_ERROR_M = (0.012, -0.018, 0.009)
+"""What the cell drawing does not say: the camera stand placed 2.4 cm and 2.1 degrees
+off its nominal pose (the ground truth is the nominal moved by these, in the camera's
+own frame)."""
+
+
+def _plate_frame() -> np.ndarray:
+    """``T_tcp_scene`` of the plate: its surface :data:`PLATE_OFFSET_M` along the tool
+    ``z`` axis, the scene's ``z`` (out of the plate) along the tool's."""
+    T = np.eye(4)
+    T[2, 3] = PLATE_OFFSET_M
+    return T
+
+
+def nominal_fixed_camera(start_pose: tuple[float, ...] = FIXED_START_POSE) -> np.ndarray:
+    """``T_base_camera`` as drawn: facing the plate at the start pose from
+    :data:`CAMERA_DISTANCE_M` along its normal (sim_backend.scene3d.scene_frame_in_front
+    turned round)."""
+    T_base_scene = pose_to_matrix(start_pose) @ _plate_frame()
+    flip = np.diag([1.0, -1.0, -1.0, 1.0])
+    flip[2, 3] = CAMERA_DISTANCE_M
+    return T_base_scene @ np.linalg.inv(flip)
+
+
+def true_fixed_camera(nominal: np.ndarray) -> np.ndarray:
+    """The stand as placed: the nominal pose moved by :data:`STAND_ERROR_ROTVEC` and
+    :data:`STAND_ERROR_M` in the camera's frame."""
+    error = np.eye(4)
+    error[:3, :3] = Rotation.from_rotvec(STAND_ERROR_ROTVEC).as_matrix()
+    error[:3, 3] = STAND_ERROR_M
+    return nominal @ error
+
+
+@dataclass(frozen=True)
+class FixedCameraTruth:
+    """What the simulated eye-to-hand cell really is (tests and the demo only)."""
+
+    K: np.ndarray
+    dist: np.ndarray
+    T_base_camera: np.ndarray
+    scene: Scene  # facets in the TCP frame: the plate rides on the tool
+    T_tcp_scene: np.ndarray
+    image_size: tuple[int, int]
+
+    @property
+    def T_camera_base(self) -> np.ndarray:
+        return np.linalg.inv(self.T_base_camera)
+
+    def T_camera_tcp(self, tcp_pose: list[float] | np.ndarray) -> np.ndarray:
+        """TCP-to-camera transform with the tool at ``tcp_pose``."""
+        return self.T_camera_base @ pose_to_matrix(tcp_pose)
+
+
+class FixedSimCamera:
+    """A rendered mono camera fixed in the cell, watching a textured plate on the arm's
+    tool (:class:`drivers.interfaces.Camera`; ``mount`` is ``"fixed"``)."""
+
+    mount = "fixed"
+    stereo = False
+
+    def __init__(
+        self,
+        arm: Arm,
+        *,
+        K: np.ndarray | None = None,
+        dist: np.ndarray | None = None,
+        image_size: tuple[int, int] = IMAGE_SIZE,
+        noise_grey: float = NOISE_GREY,
+        start_pose: tuple[float, ...] = FIXED_START_POSE,
+        seed: int = 0,
+    ) -> None:
+        self.arm = arm
+        self.image_size = (int(image_size[0]), int(image_size[1]))
+        self.fov_deg = NOMINAL_FOV_DEG  # datasheet values, for the planner
+        self.start_pose = [float(v) for v in start_pose]  # where the plate faces the camera
+        self.nominal_T_base_camera = nominal_fixed_camera(start_pose)
+        self.noise_grey = float(noise_grey)
+        self.render_seconds = 0.0
+        self._rng = np.random.default_rng(seed)
+        K = K_LEFT.copy() if K is None else np.asarray(K, float)
+        dist = DIST_LEFT.copy() if dist is None else np.asarray(dist, float)
+        T_tcp_scene = _plate_frame()
+        scene = blocks_on_table(
+            np.random.default_rng(seed + 1), T_tcp_scene, table_size=PLATE_SIZE_M
+        )
+        T_base_camera = true_fixed_camera(self.nominal_T_base_camera)
+        self._truth = FixedCameraTruth(K, dist, T_base_camera, scene, T_tcp_scene, self.image_size)
+        self._canvas: Canvas = make_canvas(K, dist, self.image_size)
+
+    @property
+    def ground_truth(self) -> FixedCameraTruth:
+        return self._truth
+
+    def grab(self) -> Frame:
+        """Render the plate where the arm holds it now."""
+        t0 = time.perf_counter()
+        true_pose = getattr(self.arm, "true_tcp_pose", None)
+        pose = true_pose() if callable(true_pose) else self.arm.actual_tcp_pose()
+        truth = self._truth
+        image = render(
+            truth.scene, truth.T_camera_tcp(pose), self._canvas, self._rng, self.noise_grey
+        )
+        self.render_seconds += time.perf_counter() - t0
+        clock = getattr(self.arm, "clock", None)
+        stamp = float(clock) if isinstance(clock, int | float) else time.monotonic()
+        return Frame(image, stamp, None)
+
+    def close(self) -> None:
+        """Nothing to release."""
+
+
+def open_sim_cell_camera(url: str, arm: Arm | None) -> Camera:
+    """The device registry's simulated camera: ``sim?mount=fixed[&noise=GREY&distortion=0
+    &seed=N]`` is a :class:`FixedSimCamera` watching the plate on ``arm``'s tool; any
+    other ``sim`` URL is a camera on the hand (:func:`sim_backend.camera.open_sim_camera`)."""
+    _, kind, options = parse_device_url(url)
+    if "mount" not in options:
+        return open_sim_camera(url, arm)
+    if options.pop_str("mount") != "fixed":
+        raise ValueError(f"{url!r}: mount=fixed or no mount (a camera on the hand: 'sim')")
+    if kind not in ("", "mono"):
+        raise ValueError(f"{url!r}: a fixed simulated camera is mono ('sim?mount=fixed')")
+    if arm is None:
+        raise ValueError(f"{url!r}: a fixed simulated camera watches an arm; none was given")
+    noise = options.pop_float("noise") if "noise" in options else NOISE_GREY
+    seed = options.pop_int("seed") if "seed" in options else 0
+    distortion = options.pop_bool("distortion") if "distortion" in options else True
+    options.finish()
+    return FixedSimCamera(
+        arm, noise_grey=noise, seed=seed, dist=None if distortion else np.zeros(5)
+    )

@@ -280,8 +280,9 @@ def truth_lines(result: dict[str, Any], truth: Any) -> list[str]:
     if "t_camera_tcp" in hand_eye:
         dt = np.asarray(hand_eye["t_camera_tcp"]) - truth.T_camera_tcp[:3, 3]
         lines.append(f"hand-eye translation error {1000 * np.linalg.norm(dt):.2f} mm")
+    lines += fixed_truth_lines(result, truth)
     intr = result.get("intrinsics") or {}
-    for name, K_true in (("", truth.K), ("right ", truth.K_right)):
+    for name, K_true in (("", truth.K), ("right ", getattr(truth, "K_right", None))):
         K = _estimated_K(intr, name.strip())
         if K is None or K_true is None:
             continue
@@ -296,6 +297,21 @@ def truth_lines(result: dict[str, Any], truth: Any) -> list[str]:
         lines.append(
             f"aspect ratio fy/fx         {intr['aspect_ratio']:.4f} (true {true_ratio:.4f})"
         )
+    return lines
+
+
+def fixed_truth_lines(result: dict[str, Any], truth: Any) -> list[str]:
+    """A fixed camera's pose errors (``T_base_camera``) against a simulated cell's truth."""
+    base_camera = result.get("base_camera") or {}
+    if "R_base_camera" not in base_camera:
+        return []
+    R_true = truth.T_base_camera[:3, :3]
+    R = np.asarray(base_camera["R_base_camera"])
+    err = np.degrees(Rotation.from_matrix(R @ R_true.T).magnitude())
+    lines = [f"camera-in-base rotation error    {err:.3f} deg"]
+    if "t_base_camera" in base_camera:
+        dt = np.asarray(base_camera["t_base_camera"]) - truth.T_base_camera[:3, 3]
+        lines.append(f"camera-in-base translation error {1000 * np.linalg.norm(dt):.2f} mm")
     return lines
 
 

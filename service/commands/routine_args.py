@@ -8,6 +8,7 @@ import argparse
 from typing import Any
 
 from solver.documents.plan_request import PlanLimits, PlanOptions
+from solver.poses import pose_to_matrix
 
 ROUTINE_METHODS = ("affine", "refine", "stereo")
 """The solver methods a calibration run can use: those that need only the tracked
@@ -40,6 +41,27 @@ def add_routine_arguments(p: argparse.ArgumentParser) -> None:
         help=f"tool acceleration cap, m/s^2 (default {lim.max_acceleration})",
     )
     p.add_argument("--seed", type=int, help=f"planner seed (default {d.seed})")
+    p.add_argument(
+        "--mount",
+        choices=["hand", "fixed"],
+        help="where the camera is: on the tool (default), or fixed in the cell watching a "
+        "scene the tool carries (eye-to-hand, docs/eye_to_hand.md; a simulated one is "
+        "--camera 'sim?mount=fixed')",
+    )
+    p.add_argument(
+        "--camera-pose",
+        type=_pose,
+        metavar="X,Y,Z,RX,RY,RZ",
+        help="--mount fixed: the camera's nominal pose in the base frame (T_base_camera as "
+        "a UR pose, m and rad; a simulated fixed camera says its own)",
+    )
+
+
+def _pose(text: str) -> list[float]:
+    values = [float(v) for v in text.split(",")]
+    if len(values) != 6:
+        raise argparse.ArgumentTypeError(f"expected X,Y,Z,RX,RY,RZ, got {text!r}")
+    return values
 
 
 def plan_fields(args: argparse.Namespace) -> dict[str, Any]:
@@ -49,5 +71,9 @@ def plan_fields(args: argparse.Namespace) -> dict[str, Any]:
         "scene_distance": args.scene_distance,
         "scene_radius": args.scene_radius,
         "seed": args.seed,
+        "mount": getattr(args, "mount", None),
     }
+    pose = getattr(args, "camera_pose", None)
+    if pose is not None:
+        given["T_base_camera_nominal"] = pose_to_matrix(pose).tolist()
     return {k: v for k, v in given.items() if v is not None}

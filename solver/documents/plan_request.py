@@ -12,7 +12,11 @@ raises and :func:`dataclasses.replace` works on them.
 Frames: ``start_pose`` is ``T_base_tcp`` of the start in UR's ``[x, y, z, rx,
 ry, rz]`` (metres, rotation vector in radians); ``T_camera_tcp_nominal`` maps
 TCP-frame coordinates to camera-frame ones; ``scene_centre_base`` and the
-workspace box are in the robot base frame.
+workspace box are in the robot base frame. With ``mount: "fixed"`` (a camera fixed
+in the cell watching a scene the TCP carries, docs/eye_to_hand.md)
+``T_base_camera_nominal`` is the camera's pose in the base frame, the scene is
+``scene_distance`` along its optical axis at the start, and ``T_camera_tcp_nominal``
+is not used.
 """
 
 from __future__ import annotations
@@ -165,6 +169,10 @@ class PlanRequest:
         Transform | None, Field(description="None: camera axes = TCP axes")
     ] = None
     image_size: tuple[Pixels, Pixels] = (1280, 960)  # width, height
+    mount: Literal["hand", "fixed"] = "hand"  # fixed: eye-to-hand (planner.eye_to_hand)
+    T_base_camera_nominal: Annotated[
+        Transform | None, Field(description="mount fixed: the camera's pose in the base frame")
+    ] = None
     fov_deg: tuple[Angle, Angle] = (60.0, 47.0)  # horizontal, vertical
     limits: PlanLimits = field(default_factory=PlanLimits)
     noise_px: Annotated[float, Field(ge=0.0, lt=100.0, description="for the prediction")] = 0.5

@@ -1,0 +1,172 @@
+"""Eye-to-hand motions: the TCP presents a carried scene to a camera fixed in the cell.
+
+The solver treats a fixed camera as the eye-in-hand problem with every robot
+pose inverted (docs/eye_to_hand.md): the "TCP poses" it sees are
+``P_i = T_tcp_base_i``, its "hand-eye" is ``T_camera_base`` and its "scene" is
+fixed in the TCP frame. The planner's own checks apply to that swapped problem
+unchanged, except reach: seed 000's uniqueness condition (two rotation axes at a
+clear angle, axes not all through one point) on the motions
+``B_1i = P_i^-1 P_1``, the predicted errors, and the carried scene in view and in
+depth range of the fixed camera (the camera's poses in the TCP frame,
+``T_tcp_camera_i = P_i T_base_camera``, see the scene ball where it sits on the
+tool). Reach, joint limits, straight moves and the workspace box are checked on
+the real poses ``T_base_tcp_i`` (:func:`evaluate_fixed`).
+
+Design (:func:`plan_fixed`): each view turns the carried scene, as the camera
+sees it, by a tilt of :data:`TILT_DEG` about an axis across the line of sight
+(azimuths spread round it) and a roll about the line of sight, about a pivot
+offset from the scene centre by up to :data:`PIVOT_OFFSET_M` (so that the axes
+do not meet in one point and the scene's image shifts), and moves it along the
+line of sight by up to :data:`DEPTH_STEP_M`. Random designs are drawn from the
+request's seed until one passes every check.
+
+Frames: ``T_base_tcp`` (UR poses, base <- TCP), ``T_base_camera`` (the fixed
+camera's nominal pose, ``PlanRequest.T_base_camera_nominal``), the scene centre
+``scene_distance`` along its optical axis at the start (or
+``scene_centre_base``), carried by the tool from there.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from planner.checks import VERDICT_ORDER, Findings, Plan, check_reach, evaluate
+from planner.predict import SceneModel
+from planner.request import Setup, setup_for
+from planner.views import ViewCamera
+from solver.documents.plan_request import PlanError, PlanRequest
+from solver.poses import matrix_to_pose, pose_to_matrix
+
+TILT_DEG = (12.0, 28.0)
+"""Tilts of the carried scene between views: above seed 000's 5-degree axis spread
+with room to spare (planner.margins.MIN_AXIS_ANGLE_DEG), below the angle at which a
+textured face seen at 0.5 m loses most of its features to foreshortening (the
+eye-in-hand designs tilt 15-30 degrees about the scene, planner.design)."""
+
+ROLL_DEG = 35.0
+"""Largest roll of the carried scene about the line of sight."""
+
+PIVOT_OFFSET_M = 0.03
+"""Largest offset of a view's rotation pivot from the scene centre (each axis): axes
+that miss each other by centimetres make the scale observable (eq. (10)) while the
+scene stays near the image centre."""
+
+DEPTH_STEP_M = 0.04
+"""Largest move of the scene along the line of sight: 8 % of 0.5 m, inside any
+lens's depth of field at that distance."""
+
+MAX_DESIGNS = 40
+"""Random designs tried before the best failed one is returned (one takes 10-30 ms;
+on the simulated cell the first or second passes)."""
+
+
+@dataclass(frozen=True)
+class FixedSetup:
+    """A fixed-camera request in the planner's terms: the real robot (reach) and the
+    swapped problem (motions, views)."""
+
+    real: Setup  # the real poses: model, limits, start
+    swapped: Setup  # the swapped problem's start P_1 = T_tcp_base_1 and scene
+    T_base_camera: np.ndarray
+    centre_base: np.ndarray  # the carried scene's centre at the start
+
+
+def fixed_setup(request: PlanRequest) -> FixedSetup:
+    """Validate ``request`` (``mount: "fixed"``) and build both problems;
+    :class:`PlanError` names a missing or bad field."""
+    if request.T_base_camera_nominal is None:
+        raise PlanError("T_base_camera_nominal", "required for mount 'fixed', missing")
+    real = setup_for(replace(request, T_camera_tcp_nominal=None))
+    T_base_camera = np.asarray(request.T_base_camera_nominal, dtype=float)
+    if request.scene_centre_base is not None:
+        centre = np.asarray(request.scene_centre_base, dtype=float)
+    else:
+        centre = T_base_camera[:3, 3] + request.scene_distance * T_base_camera[:3, 2]
+    T_tcp_base = np.linalg.inv(real.T_base_tcp_start)
+    centre_tcp = T_tcp_base[:3, :3] @ centre + T_tcp_base[:3, 3]
+    camera = ViewCamera.from_fov(request.image_size, request.fov_deg)
+    scene = SceneModel(centre_tcp, request.scene_radius, camera, np.linalg.inv(T_base_camera))
+    swapped = Setup(request, real.model, real.limits, T_tcp_base, scene)
+    return FixedSetup(real, swapped, T_base_camera, centre)
+
+
+def evaluate_fixed(T_base_tcp: np.ndarray, setup: FixedSetup) -> Plan:
+    """All checks and the prediction for real poses ``(n, 4, 4)``: the swapped problem's
+    (:func:`planner.checks.evaluate` on ``T_tcp_base_i``) but for reach and travel,
+    which are the real poses' (:func:`planner.checks.check_reach`)."""
+    swapped = evaluate(np.linalg.inv(T_base_tcp), setup.swapped)
+    reach = Findings()
+    joints, times = check_reach(T_base_tcp, setup.real, reach)
+    swapped_only = ("unreachable:", "slow:")
+    reasons = [r for r in swapped.reasons if not r.startswith(swapped_only)]
+    reasons = reach.failed.get("unreachable", []) + reasons
+    failed = {r.split(":", 1)[0] for r in reasons}
+    pred = dict(swapped.predicted)
+    pred["motion_time_s"] = float(sum(times))
+    pred["move_times_s"] = times
+    pred["travel_m"] = float(np.sum(np.linalg.norm(np.diff(T_base_tcp[:, :3, 3], axis=0), axis=1)))
+    pred["joint_positions"] = joints
+    pred["mount"] = "fixed"
+    poses = [matrix_to_pose(T) for T in T_base_tcp]
+    verdict = next((v for v in VERDICT_ORDER if v in failed), "ok")
+    return Plan(poses, verdict, reasons, pred)
+
+
+def _screw(axis: np.ndarray, angle: float, pivot: np.ndarray, shift: np.ndarray) -> np.ndarray:
+    """The base-frame motion turning by ``angle`` about ``axis`` through ``pivot``, then
+    moving by ``shift``."""
+    M = np.eye(4)
+    M[:3, :3] = Rotation.from_rotvec(axis * angle).as_matrix()
+    M[:3, 3] = pivot - M[:3, :3] @ pivot + shift
+    return M
+
+
+def design_fixed(rng: np.random.Generator, setup: FixedSetup, n_views: int) -> np.ndarray:
+    """One random design: the start, then ``n_views - 1`` poses (module docstring)."""
+    T0, c = setup.real.T_base_tcp_start, setup.centre_base
+    sight = c - setup.T_base_camera[:3, 3]
+    sight /= np.linalg.norm(sight)
+    across = np.cross(sight, setup.T_base_camera[:3, 1])
+    across /= np.linalg.norm(across)
+    poses = [T0]
+    azimuths = rng.permutation(np.linspace(0, 2 * np.pi, n_views - 1, endpoint=False))
+    for az in azimuths + rng.uniform(-0.3, 0.3, n_views - 1):
+        axis = Rotation.from_rotvec(sight * az).apply(across)
+        tilt = _screw(axis, np.radians(rng.uniform(*TILT_DEG)), c, np.zeros(3))
+        roll = np.radians(rng.uniform(-ROLL_DEG, ROLL_DEG))
+        pivot = c + rng.uniform(-PIVOT_OFFSET_M, PIVOT_OFFSET_M, 3)
+        step = sight * rng.uniform(-DEPTH_STEP_M, DEPTH_STEP_M)
+        poses.append(_screw(sight, roll, pivot, step) @ tilt @ T0)
+    return np.stack(poses)
+
+
+def plan_fixed(request: PlanRequest) -> Plan:
+    """Plan ``request.n_views`` eye-to-hand positions (the start first): random designs
+    (:func:`design_fixed`) from ``request.seed`` until one passes every check, else
+    the one with the fewest failed checks."""
+    setup = fixed_setup(request)
+    rng = np.random.default_rng(request.seed)
+    start = evaluate_fixed(setup.real.T_base_tcp_start[None], setup)
+    blocking = [r for r in start.reasons if r.startswith(("unreachable:", "out_of_view:"))]
+    if blocking:  # the start itself: no design can mend it
+        return replace(start, verdict=blocking[0].split(":", 1)[0], reasons=blocking)
+    best: Plan | None = None
+    for attempt in range(MAX_DESIGNS):
+        candidate = evaluate_fixed(design_fixed(rng, setup, request.n_views), setup)
+        candidate.predicted["designs_tried"] = attempt + 1
+        if candidate.verdict == "ok":
+            return candidate
+        failures = sum(r.split(":", 1)[0] in VERDICT_ORDER for r in candidate.reasons)
+        if best is None or failures < best.predicted["failures"]:
+            best = candidate
+            best.predicted["failures"] = failures
+    assert best is not None
+    return best
+
+
+def check_fixed(poses: list[list[float]], request: PlanRequest) -> Plan:
+    """The checks of :func:`evaluate_fixed` on the operator's poses."""
+    return evaluate_fixed(pose_to_matrix(np.asarray(poses, dtype=float)), fixed_setup(request))
