@@ -79,7 +79,7 @@ from scipy.spatial.transform import Rotation
 from solver.documents.result import Camera, Estimates, ResultError, decode_result
 from solver.stereo.rig import StereoPair
 
-FORMATS = ("json", "opencv", "camera_info", "urdf", "xacro", "depthai")
+FORMATS = ("json", "opencv", "camera_info", "urdf", "xacro", "depthai", "easy_handeye")
 CAMERAS = ("left", "right")
 DEPTHAI_SOCKETS = ("CAM_A", "CAM_B", "CAM_C", "CAM_D", "CAM_E", "CAM_F", "CAM_G", "CAM_H")
 DEPTHAI_VERSION = 7
@@ -88,6 +88,10 @@ DEPTHAI_STEREO_SOCKETS = {"left": "CAM_B", "right": "CAM_C"}  # the OAK-D's mono
 DEPTHAI_CM_PER_M = 100.0  # depthai's extrinsic translations are in centimetres
 FRAME_NAME = re.compile(r"^[A-Za-z_][A-Za-z0-9_]{0,63}$")
 DEFAULT_PARENT = "tool0"
+FIXED_PARENT = "base_link"
+"""The joint parent of a camera fixed in the cell (``mount: "fixed"``): ROS's robot base
+link. The hand's default parents (``tool0``, the HTTP API's ``tcp``) become it."""
+HAND_PARENTS = (DEFAULT_PARENT, "tcp")
 """UR's tool frame in ur_description (the TCP with a zero TCP offset)."""
 DEFAULT_CAMERA_NAME = "camera"
 DEFAULT_SOCKET = "CAM_A"
@@ -139,6 +143,18 @@ def hand_eye(result: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | None]:
     if est.hand_eye is None:
         raise ExportError("the result has no hand-eye rotation")
     return est.hand_eye.R, est.hand_eye.t
+
+
+def camera_transform(result: dict[str, Any]) -> tuple[np.ndarray, np.ndarray | None, bool]:
+    """The camera's transform from the frame it is fixed to: ``R_camera_tcp``,
+    ``t_camera_tcp`` on the hand, ``R_camera_base``, ``t_camera_base`` for a camera fixed
+    in the cell; and whether it is fixed (docs/eye_to_hand.md)."""
+    est = _estimates(result)
+    if est.mount != "fixed":
+        return (*hand_eye(result), False)
+    if est.camera_base is None:
+        raise ExportError("the result has no pose of the fixed camera")
+    return est.camera_base.R, est.camera_base.t, True
 
 
 def stereo_pair(result: dict[str, Any], image_size: tuple[int, int]) -> StereoPair | None:
@@ -293,17 +309,22 @@ def _provenance(
     R: np.ndarray,
     t: np.ndarray | None,
     tcp_offset: list[float] | None = None,
+    fixed: bool = False,
 ) -> str:
+    frame = "base" if fixed else "tcp"
+    what = "fixed camera" if fixed else "hand-eye"
     lines = [
-        f"motioncal hand-eye ({result.get('method')}, verdict {result.get('verdict')}).",
-        "The origin is T_tcp_camera = inverse(T_camera_tcp); rpy computed from the matrix:",
-        "R_camera_tcp = " + json.dumps(np.round(R, 12).tolist()),
+        f"motioncal {what} ({result.get('method')}, verdict {result.get('verdict')}).",
+        f"The origin is T_{frame}_camera = inverse(T_camera_{frame}); rpy computed from the "
+        "matrix:",
+        f"R_camera_{frame} = " + json.dumps(np.round(R, 12).tolist()),
     ]
     if t is not None:
-        lines.append("t_camera_tcp (m) = " + json.dumps(np.round(t, 12).tolist()))
+        lines.append(f"t_camera_{frame} (m) = " + json.dumps(np.round(t, 12).tolist()))
     else:
         lines.append("This method does not estimate the translation: give xyz yourself.")
-    lines.append(_tcp_offset_line(tcp_offset))
+    if not fixed:  # the base frame does not depend on the TCP offset
+        lines.append(_tcp_offset_line(tcp_offset))
     return "  <!-- " + "\n       ".join(lines).replace("--", "- -") + " -->\n"
 
 
@@ -327,9 +348,10 @@ def to_urdf(
     child: str = "camera_optical_frame",
     tcp_offset: list[float] | None = None,
 ) -> str:
-    """A URDF with the two links and the fixed hand-eye joint between them."""
+    """A URDF with the two links and the fixed hand-eye joint between them (``base_link ->
+    camera`` for a camera fixed in the cell)."""
     parent, child = _frame(parent, "parent"), _frame(child, "child")
-    R, t = hand_eye(result)
+    R, t, fixed = camera_transform(result)
     if t is None:
         raise ExportError(
             f"the {result.get('method')!r} method estimates no translation; a URDF joint "
@@ -340,7 +362,7 @@ def to_urdf(
     return (
         '<?xml version="1.0"?>\n'
         '<robot name="motioncal_hand_eye">\n'
-        + _provenance(result, R, t, tcp_offset)
+        + _provenance(result, R, t, tcp_offset, fixed)
         + f'  <link name="{parent}"/>\n'
         + f'  <link name="{child}"/>\n'
         + _joint_xml(parent, child, _numbers(xyz), _numbers(rpy), "  ")
@@ -361,13 +383,13 @@ def to_xacro(
     method estimated none.
     """
     parent, child = _frame(parent, "parent"), _frame(child, "child")
-    R, t = hand_eye(result)
+    R, t, fixed = camera_transform(result)
     xyz, rpy = joint_origin(R, t)
     xyz_param = "xyz" if xyz is None else f"xyz:='{_numbers(xyz)}'"
     return (
         '<?xml version="1.0"?>\n'
         '<robot xmlns:xacro="http://www.ros.org/wiki/xacro">\n'
-        + _provenance(result, R, t, tcp_offset)
+        + _provenance(result, R, t, tcp_offset, fixed)
         + f'  <xacro:macro name="motioncal_hand_eye" params="parent:={parent} '
         f'child:={child} {xyz_param}">\n'
         + '    <link name="${child}"/>\n'
@@ -375,6 +397,46 @@ def to_xacro(
         + "  </xacro:macro>\n"
         + "</robot>\n"
     )
+
+
+def to_easy_handeye_yaml(
+    result: dict[str, Any], parent: str = DEFAULT_PARENT, child: str = "camera_optical_frame"
+) -> str:
+    """easy_handeye's calibration YAML (``~/.ros/easy_handeye/NAME.yaml``, what its
+    ``publish.launch`` reads): ``parameters`` (``eye_on_hand``, the robot's frame, the
+    camera's as ``tracking_base_frame``) and ``transformation`` ``x y z qx qy qz qw``, the
+    camera's pose in the robot frame: ``T_tcp_camera`` on the hand (parent the effector
+    frame), ``T_base_camera`` for a camera fixed in the cell (parent the base frame)."""
+    parent, child = _frame(parent, "parent"), _frame(child, "child")
+    R, t, fixed = camera_transform(result)
+    if t is None:
+        raise ExportError(
+            f"the {result.get('method')!r} method estimates no translation; easy_handeye's "
+            "transformation needs one: solve with 'refine'"
+        )
+    R_parent_camera, t_parent_camera = R.T, -R.T @ t
+    q = Rotation.from_matrix(R_parent_camera).as_quat()  # x, y, z, w
+    parameters = {
+        "eye_on_hand": "false" if fixed else "true",
+        "freehand_robot_movement": "false",
+        "move_group": "manipulator",
+        "move_group_namespace": "/",
+        "namespace": "/motioncal_eye_on_" + ("base" if fixed else "hand") + "/",
+        "robot_base_frame": parent if fixed else FIXED_PARENT,
+        "robot_effector_frame": DEFAULT_PARENT if fixed else parent,
+        "tracking_base_frame": child,
+        "tracking_marker_frame": "motioncal_scene",
+    }
+    values = dict(zip(("x", "y", "z"), t_parent_camera, strict=True))
+    values.update(zip(("qx", "qy", "qz", "qw"), q, strict=True))
+    lines = [
+        f"# motioncal {result.get('method')}, verdict {result.get('verdict')}: "
+        f"T_{'base' if fixed else 'tcp'}_camera",
+        "parameters:",
+    ]
+    lines += [f"  {k}: {v}" for k, v in parameters.items()]
+    lines += ["transformation:"] + [f"  {k}: {float(v)!r}" for k, v in sorted(values.items())]
+    return "\n".join(lines) + "\n"
 
 
 def _depthai_extrinsics() -> dict[str, Any]:
@@ -574,6 +636,14 @@ def export(
         socket = str(camera_doc.get("socket") or DEFAULT_SOCKET)
     if fmt == "json":
         return Export(to_json(result), "application/json", f"{stem}.json")
+    if parent in HAND_PARENTS and fmt in ("urdf", "xacro", "easy_handeye"):
+        parent = FIXED_PARENT if result.get("mount") == "fixed" else DEFAULT_PARENT
+    if fmt == "easy_handeye":
+        return Export(
+            to_easy_handeye_yaml(result, parent, child),
+            "application/x-yaml",
+            f"{stem}_eye_on_{'base' if result.get('mount') == 'fixed' else 'hand'}.yaml",
+        )
     if fmt in ("urdf", "xacro"):
         writer = to_urdf if fmt == "urdf" else to_xacro
         ext = "urdf" if fmt == "urdf" else "urdf.xacro"

@@ -315,6 +315,29 @@ def _hand_eye_sections(est: Estimates) -> list[Section]:
     return [forward, _camera_in_tcp_section(est.hand_eye)]
 
 
+def _fixed_camera_sections(est: Estimates) -> list[Section]:
+    """A camera fixed in the cell (``mount: "fixed"``, docs/eye_to_hand.md): where it is
+    in the base frame, and the result's forward form; each with its own 1-sigma (the
+    result propagates it through the inverse with the correlations)."""
+    if est.base_camera is None or est.camera_base is None:
+        return []
+    where = _forward_section(
+        "base_camera",
+        "camera in base frame (T_base_camera: the fixed camera's pose, maps camera-frame "
+        "coordinates to base-frame ones; what a URDF joint base_link -> camera gives)",
+        est.base_camera,
+        "affine",
+    )
+    forward = _forward_section(
+        "camera_base",
+        "base in camera frame (T_camera_base = T_base_camera^-1: maps base-frame "
+        "coordinates to camera-frame ones)",
+        est.camera_base,
+        "affine",
+    )
+    return [where, forward]
+
+
 def _target_section(rigid: Rigid) -> Section:
     return _forward_section(
         "base_target",
@@ -575,6 +598,7 @@ def present(result: dict[str, Any], observations: Any = None) -> Presentation:
     if est.affine is not None:
         sections.append(_affine_section(est))
     sections += _hand_eye_sections(est)
+    sections += _fixed_camera_sections(est)
     if est.right_left is not None:
         sections.append(_right_left_section(est.right_left))
     if est.target_pose is not None:
