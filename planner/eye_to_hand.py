@@ -58,6 +58,15 @@ DEPTH_STEP_M = 0.04
 """Largest move of the scene along the line of sight: 8 % of 0.5 m, inside any
 lens's depth of field at that distance."""
 
+MAX_FACING_DEG = 50.0
+"""Largest angle between the carried scene's side that faces the camera at the start
+and its line of sight to the camera in a view. The planner's scene is a ball, which
+looks the same from every side; a carried scene does not: turned further than this,
+its texture is foreshortened below cos(50 deg) = 0.64 of its width, where tracked
+patches deform past what the tracker follows, and beyond 90 degrees it shows its
+back. Eye-in-hand designs never need it (a camera turned away loses the scene
+itself); the eye-to-hand designs stay within 28 + 15 degrees (:data:`TILT_DEG`)."""
+
 MAX_DESIGNS = 40
 """Random designs tried before the best failed one is returned (one takes 10-30 ms;
 on the simulated cell the first or second passes)."""
@@ -102,7 +111,7 @@ def evaluate_fixed(T_base_tcp: np.ndarray, setup: FixedSetup) -> Plan:
     joints, times = check_reach(T_base_tcp, setup.real, reach)
     swapped_only = ("unreachable:", "slow:")
     reasons = [r for r in swapped.reasons if not r.startswith(swapped_only)]
-    reasons = reach.failed.get("unreachable", []) + reasons
+    reasons = reach.failed.get("unreachable", []) + reasons + facing_problems(T_base_tcp, setup)
     failed = {r.split(":", 1)[0] for r in reasons}
     pred = dict(swapped.predicted)
     pred["motion_time_s"] = float(sum(times))
@@ -113,6 +122,22 @@ def evaluate_fixed(T_base_tcp: np.ndarray, setup: FixedSetup) -> Plan:
     poses = [matrix_to_pose(T) for T in T_base_tcp]
     verdict = next((v for v in VERDICT_ORDER if v in failed), "ok")
     return Plan(poses, verdict, reasons, pred)
+
+
+def facing_problems(T_base_tcp: np.ndarray, setup: FixedSetup) -> list[str]:
+    """``out_of_view`` for each view that turns the carried scene more than
+    :data:`MAX_FACING_DEG` away from the camera (the sight lines in the TCP frame)."""
+    centre_tcp = setup.swapped.scene.centre_base
+    T_tcp_camera = setup.swapped.scene.camera_poses(np.linalg.inv(T_base_tcp))
+    sight = T_tcp_camera[:, :3, 3] - centre_tcp
+    sight /= np.linalg.norm(sight, axis=1, keepdims=True)
+    angles = np.degrees(np.arccos(np.clip(sight @ sight[0], -1.0, 1.0)))
+    return [
+        f"out_of_view: pose {i}: the carried scene is turned {a:.0f} deg away from the camera "
+        f"(more than {MAX_FACING_DEG:g} deg from the side it shows at the start)"
+        for i, a in enumerate(angles)
+        if a > MAX_FACING_DEG
+    ]
 
 
 def _screw(axis: np.ndarray, angle: float, pivot: np.ndarray, shift: np.ndarray) -> np.ndarray:

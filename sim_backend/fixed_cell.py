@@ -311,3 +311,26 @@ def open_sim_cell_camera(url: str, arm: Arm | None) -> Camera:
     return FixedSimCamera(
         arm, noise_grey=noise, seed=seed, dist=None if distortion else np.zeros(5)
     )
+
+
+def fixed_errors(result: dict[str, Any], T_base_camera: np.ndarray) -> dict[str, Any]:
+    """A fixed-camera result (``base_camera``) against the true ``T_base_camera``: the
+    rotation error (deg; its vector in the base frame, the frame of the result's
+    per-axis 1-sigma) and the camera centre's error (mm, base frame), each with the
+    reported 1-sigma (RMS over the axes, ``sqrt`` of the covariance's trace) and the
+    per-axis errors over their 1-sigma."""
+    bc = result["base_camera"]
+    unc = bc["uncertainty"]
+    R = np.asarray(bc["R_base_camera"], dtype=float)
+    w = Rotation.from_matrix(R @ T_base_camera[:3, :3].T).as_rotvec()  # exp([w]x) R_true = R
+    dt = np.asarray(bc["t_base_camera"], dtype=float) - T_base_camera[:3, 3]
+    rot_axes = np.radians(np.asarray(unc["rotation_axes_deg"], dtype=float))
+    t_axes = np.asarray(unc["t_base_camera_m"], dtype=float)
+    return {
+        "rot_deg": float(np.degrees(np.linalg.norm(w))),
+        "rot_sigma_deg": float(unc["rotation_deg"]),
+        "centre_mm": float(1000 * np.linalg.norm(dt)),
+        "centre_sigma_mm": float(1000 * unc["translation_m"]),
+        "rot_norm": w / rot_axes,
+        "centre_norm": dt / t_axes,
+    }
