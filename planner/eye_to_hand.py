@@ -16,8 +16,9 @@ Design (:func:`plan_fixed`): each view turns the carried scene, as the camera
 sees it, by a tilt of :data:`TILT_DEG` about an axis across the line of sight
 (azimuths spread round it) and a roll about the line of sight, about a pivot
 offset from the scene centre by up to :data:`PIVOT_OFFSET_M` (so that the axes
-do not meet in one point and the scene's image shifts), and moves it along the
-line of sight by up to :data:`DEPTH_STEP_M`. Random designs are drawn from the
+do not meet in one point), moves it along the line of sight by up to
+:data:`DEPTH_STEP_M`, and carries it across the image (:data:`IMAGE_SPREAD`:
+the points then cover the image, which makes the lens distortion observable). Random designs are drawn from the
 request's seed until one passes every check.
 
 Frames: ``T_base_tcp`` (UR poses, base <- TCP), ``T_base_camera`` (the fixed
@@ -57,6 +58,17 @@ scene stays near the image centre."""
 DEPTH_STEP_M = 0.04
 """Largest move of the scene along the line of sight: 8 % of 0.5 m, inside any
 lens's depth of field at that distance."""
+
+IMAGE_SPREAD = 0.5
+"""Each view carries the scene across the fixed camera's image, to this fraction of the
+half field of view (at the scene's depth) from the image centre, at azimuths spread
+round it. A camera on the hand keeps the scene near the image centre; a fixed camera
+can watch it anywhere, and it must: distortion is only observable where points reach
+the image's outer half (solver.refine.thresholds.DISTORTION_OBSERVABLE_COVERAGE). On
+the simulated cell the features of centred views reach 6 % of the image and the
+unmodelled 4 px lens distortion biased the camera's rotation by 2-4 of its own sigmas
+(bench/eye_to_hand.py); at 0.5 the scene's disc still keeps a 5 % margin inside the
+image with the 72 x 49 degree lens at 0.5 m (planner.margins.IMAGE_MARGIN_FRACTION)."""
 
 MAX_FACING_DEG = 50.0
 """Largest angle between the carried scene's side that faces the camera at the start
@@ -158,14 +170,27 @@ def design_fixed(rng: np.random.Generator, setup: FixedSetup, n_views: int) -> n
     across /= np.linalg.norm(across)
     poses = [T0]
     azimuths = rng.permutation(np.linspace(0, 2 * np.pi, n_views - 1, endpoint=False))
-    for az in azimuths + rng.uniform(-0.3, 0.3, n_views - 1):
+    places = rng.permutation(np.linspace(0, 2 * np.pi, n_views - 1, endpoint=False))
+    for az, place in zip(azimuths + rng.uniform(-0.3, 0.3, n_views - 1), places, strict=True):
         axis = Rotation.from_rotvec(sight * az).apply(across)
         tilt = _screw(axis, np.radians(rng.uniform(*TILT_DEG)), c, np.zeros(3))
         roll = np.radians(rng.uniform(-ROLL_DEG, ROLL_DEG))
         pivot = c + rng.uniform(-PIVOT_OFFSET_M, PIVOT_OFFSET_M, 3)
         step = sight * rng.uniform(-DEPTH_STEP_M, DEPTH_STEP_M)
+        step += _across_image(setup, place)
         poses.append(_screw(sight, roll, pivot, step) @ tilt @ T0)
     return np.stack(poses)
+
+
+def _across_image(setup: FixedSetup, place: float) -> np.ndarray:
+    """The move (base frame) that carries the scene centre :data:`IMAGE_SPREAD` of the
+    half field of view from the image centre, towards ``place`` (radians, from the
+    image's ``x`` towards its ``y``), at the scene's depth."""
+    T = setup.T_base_camera
+    depth = float(np.dot(setup.centre_base - T[:3, 3], T[:3, 2]))
+    half = np.tan(np.radians(np.asarray(setup.real.request.fov_deg, dtype=float)) / 2)
+    du, dv = IMAGE_SPREAD * depth * half * np.array([np.cos(place), np.sin(place)])
+    return du * T[:3, 0] + dv * T[:3, 1]
 
 
 def plan_fixed(request: PlanRequest) -> Plan:
