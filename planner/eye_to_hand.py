@@ -18,8 +18,8 @@ sees it, by a tilt of :data:`TILT_DEG` about an axis across the line of sight
 offset from the scene centre by up to :data:`PIVOT_OFFSET_M` (so that the axes
 do not meet in one point), moves it along the line of sight by up to
 :data:`DEPTH_STEP_M`, and carries it across the image (:data:`IMAGE_SPREAD`:
-the points then cover the image, which makes the lens distortion observable). Random designs are drawn from the
-request's seed until one passes every check.
+the points then cover the image, which makes the lens distortion observable).
+Random designs are drawn from the request's seed until one passes every check.
 
 Frames: ``T_base_tcp`` (UR poses, base <- TCP), ``T_base_camera`` (the fixed
 camera's nominal pose, ``PlanRequest.T_base_camera_nominal``), the scene centre

@@ -26,14 +26,17 @@ def _request(**fields) -> PlanRequest:
 
 def test_plan_passes_every_check_on_the_real_poses() -> None:
     p = plan(_request(n_views=8))
-    assert p.verdict == "ok" and p.reasons == [] and len(p.poses) == 8
+    assert p.verdict == "ok" and len(p.poses) == 8
+    # only marginal notes: the scene is off the image centre on purpose (IMAGE_SPREAD)
+    assert {r.split(":")[0] for r in p.reasons} <= {"off_centre", "perspective_bias"}
     assert p.poses[0] == pytest.approx(list(FIXED_START_POSE))
     assert p.predicted["mount"] == "fixed"
     # the joints are of the real poses: every one is reachable and reported
     assert len(p.predicted["joint_positions"]) == 8
-    # the carried scene stays in the fixed camera's view, near the start's pixel
+    # the carried scene stays in the fixed camera's view, carried across the image
     centres = np.array([v["scene_centre_px"] for v in p.predicted["views"]])
     assert np.all(centres > 100) and np.all(centres < [1180, 700])
+    assert np.all(np.ptp(centres, axis=0) > [400, 250])
     # seed 000's condition holds in the swapped roles: distinct axes, scale observable
     assert p.predicted["motions"]["max_axis_angle_deg"] > 10
     assert p.predicted["eq10_condition"] < 1e4
