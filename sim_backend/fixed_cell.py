@@ -164,10 +164,21 @@ def fixed_scene(
 
 # --------------------------------------------------------------------------- the rendered cell
 
-FIXED_START_POSE = (0.45, -0.35, 0.40, math.pi / 2, 0.0, 0.0)
+FIXED_START_POSE = (
+    0.45,
+    -0.35,
+    0.40,
+    *(Rotation.from_rotvec([math.pi / 2, 0, 0]) * Rotation.from_rotvec([0, 0, 0.75 * math.pi]))
+    .as_rotvec()
+    .tolist(),
+)
 """Where the tool presents the carried plate at the start: 0.45 m out, its ``z`` axis
 horizontal towards ``-y`` (the plate faces the camera stand), inside a UR5e's
-comfortable reach."""
+comfortable reach, rolled 135 degrees about that axis. The roll matters: the routine
+moves there in a straight line from the simulated arm's default start, and the
+planner checks the plan's moves on the IK branch it finds from the home joints;
+rolls of 90-180 degrees arrive on that branch, 0 degrees on the other wrist
+configuration (and a planned move then met a singularity the plan had not seen)."""
 
 PLATE_OFFSET_M = 0.04
 """The textured plate's surface 4 cm out along the tool's ``z`` axis."""

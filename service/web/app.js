@@ -441,6 +441,7 @@ async function showResult(job) {
     b.onclick = () => download(job.id, format);
     ex.appendChild(b);
   }
+  if (window.showMount) window.showMount(job); // eye_to_hand.js: a fixed camera's card, easy_handeye
   loadReport(job.id);
 }
 

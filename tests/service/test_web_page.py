@@ -52,11 +52,34 @@ def _free_port(host: str) -> int:
 
 @pytest.fixture(scope="module")
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    yield from _serve(tmp_path_factory.mktemp("service-data"))
+
+
+FIXED_CELL_CONFIG = """
+[robots.sim]
+url = "sim"
+model = "ur5e"
+
+[cameras.stand]
+url = "sim?mount=fixed"
+"""
+
+
+@pytest.fixture(scope="module")
+def fixed_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
+    """The service with the simulated eye-to-hand cell: a camera on a stand."""
+    data = tmp_path_factory.mktemp("fixed-data")
+    (data / "motioncal.toml").write_text(FIXED_CELL_CONFIG)
+    yield from _serve(data, data / "motioncal.toml")
+
+
+def _serve(data: Path, config: Path | None = None) -> Iterator[str]:
     host = "127.0.0.1"
     port = _free_port(host)
-    data = tmp_path_factory.mktemp("service-data")
     env = {**os.environ, "MOTIONCAL_TOKEN": TOKEN}
     env.pop("MOTIONCAL_CONFIG", None)
+    if config is not None:
+        env["MOTIONCAL_CONFIG"] = str(config)
     log = open(data / "server.log", "w")  # noqa: SIM115 - closed below
     proc = subprocess.Popen(
         [
@@ -299,3 +322,32 @@ def test_the_api_docs_need_no_internet(server: str, browser) -> None:
     assert "/v1/calibrations" in page.inner_text("body")
     assert outside == [] and errors == []
     context.close()
+
+
+def test_a_fixed_camera_s_result_says_where_the_camera_is(fixed_server: str, browser) -> None:
+    """Eye-to-hand (docs/eye_to_hand.md): a run on the camera fixed in the cell shows the
+    camera's pose in the base frame, with units and 1-sigma, and offers easy_handeye."""
+    page = browser.new_page(viewport={"width": 1400, "height": 1800})
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(fixed_server + "/")
+    page.fill("#token", TOKEN)
+    page.click("#token-use")
+    page.wait_for_selector("#camera option[value=stand]", state="attached")
+    page.select_option("#camera", "stand")
+    page.fill("#views", "5")
+    page.click("#start-button")
+    page.wait_for_selector("#result-out:not([hidden])", timeout=180_000)
+    assert page.inner_text("#result-verdict") == "ok"
+    page.wait_for_selector("#mount-out:not([hidden])")
+    mount = page.inner_text("#mount-out")
+    assert "fixed in the cell" in mount and "base_link -> camera" in mount and " mm" in mount
+    page.wait_for_selector("#result-params table[data-key=base_camera]")
+    params = page.inner_text("#result-params")
+    assert "camera in base frame (T_base_camera" in params
+    assert "T_camera_tcp" not in params
+    rows = page.locator("#result-params table[data-key=base_camera] tbody tr:has-text(' mm')")
+    assert rows.count() == 3 and "±" in rows.first.inner_text()
+    assert page.locator("#exports button[data-format=easy_handeye]").count() == 1
+    assert errors == []
+    page.close()

@@ -5,10 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from planner.kinematics import HOME_JOINTS, get_model, inverse, linear_path
 from service.registry import open_camera
-from sim_backend.arm import SimArm
+from sim_backend.arm import DEFAULT_START_POSE, SimArm
 from sim_backend.camera import SimCamera
 from sim_backend.fixed_cell import FIXED_START_POSE, FixedSimCamera, nominal_fixed_camera
+from solver.poses import pose_to_matrix
 
 
 def test_the_registry_opens_a_fixed_camera_by_url() -> None:
@@ -49,3 +51,16 @@ def test_the_rendered_plate_moves_with_the_tool_and_its_points_project_where_see
     arm.move_linear(pose, 0.1, 0.5)
     second = camera.grab().image
     assert np.abs(second.astype(float) - first).mean() > 5
+
+
+def test_the_arm_reaches_the_start_on_the_branch_the_planner_checks() -> None:
+    """The routine moves in a straight line from the simulated arm's default start to
+    the fixed cell's start; the planner checks the plan from the home joints' branch."""
+    model = get_model("ur5e")
+    T0 = pose_to_matrix(list(DEFAULT_START_POSE))
+    path = linear_path(
+        model, T0, inverse(model, T0, HOME_JOINTS), pose_to_matrix(list(FIXED_START_POSE))
+    )
+    assert path.feasible
+    planned = inverse(model, pose_to_matrix(list(FIXED_START_POSE)), HOME_JOINTS)
+    assert np.allclose(path.joints[-1], planned, atol=1e-6)

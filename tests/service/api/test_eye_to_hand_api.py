@@ -14,7 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from service.app import create_app
 from service.config import Device, Settings
-from sim_backend.fixed_cell import fixed_scene
+from sim_backend.fixed_cell import fixed_scene, nominal_fixed_camera, true_fixed_camera
 from sim_backend.synthetic import seed000_pinhole_camera
 
 TOKEN = "fixed-token"
@@ -63,10 +63,13 @@ def test_a_job_on_the_fixed_camera_solves_its_pose_in_the_base_frame(
     assert fixed_job["plan"]["predicted"]["mount"] == "fixed"
     obs = client.get(f"/v1/calibrations/{fixed_job['id']}/observations", headers=AUTH).json()
     assert obs["mount"] == "fixed"
-    # the simulated stand: 0.89 m from the base along -y, looking along +y
+    # the simulated stand (sim_backend.fixed_cell): 0.89 m from the base along -y, looking
+    # along +y; to a millimetre and a tenth of a degree (the routine's tests are tighter)
+    truth = true_fixed_camera(nominal_fixed_camera())
     t = np.array(result["base_camera"]["t_base_camera"])
-    assert np.linalg.norm(t - [0.462, -0.881, 0.418]) < 0.01
+    assert np.linalg.norm(t - truth[:3, 3]) < 1e-3
     R = np.array(result["base_camera"]["R_base_camera"])
+    assert np.degrees(Rotation.from_matrix(R @ truth[:3, :3].T).magnitude()) < 0.1
     assert R[:, 2] @ [0.0, 1.0, 0.0] > 0.99
 
 
