@@ -342,6 +342,18 @@ def _tcp_offset_line(tcp_offset: list[float] | None) -> str:
     )
 
 
+def _translation(
+    result: dict[str, Any], t: np.ndarray | None, what: str, instead: str = ""
+) -> np.ndarray:
+    """``t``, or :class:`ExportError`: ``what`` needs the translation the method lacks."""
+    if t is None:
+        raise ExportError(
+            f"the {result.get('method')!r} method estimates no translation; {what} needs "
+            f"one: {instead}solve with 'refine'"
+        )
+    return t
+
+
 def to_urdf(
     result: dict[str, Any],
     parent: str = DEFAULT_PARENT,
@@ -352,11 +364,7 @@ def to_urdf(
     camera`` for a camera fixed in the cell)."""
     parent, child = _frame(parent, "parent"), _frame(child, "child")
     R, t, fixed = camera_transform(result)
-    if t is None:
-        raise ExportError(
-            f"the {result.get('method')!r} method estimates no translation; a URDF joint "
-            "needs one: export format 'xacro' (xyz as a parameter) or solve with 'refine'"
-        )
+    t = _translation(result, t, "a URDF joint", "export format 'xacro' (xyz as a parameter) or ")
     xyz, rpy = joint_origin(R, t)
     assert xyz is not None
     return (
@@ -409,11 +417,7 @@ def to_easy_handeye_yaml(
     frame), ``T_base_camera`` for a camera fixed in the cell (parent the base frame)."""
     parent, child = _frame(parent, "parent"), _frame(child, "child")
     R, t, fixed = camera_transform(result)
-    if t is None:
-        raise ExportError(
-            f"the {result.get('method')!r} method estimates no translation; easy_handeye's "
-            "transformation needs one: solve with 'refine'"
-        )
+    t = _translation(result, t, "easy_handeye's transformation")
     R_parent_camera, t_parent_camera = R.T, -R.T @ t
     q = Rotation.from_matrix(R_parent_camera).as_quat()  # x, y, z, w
     parameters = {

@@ -28,7 +28,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from drivers.interfaces import Arm, Frame
-from drivers.url_options import parse_device_url
+from drivers.url_options import UrlOptions, parse_device_url
 from sim_backend.render import Canvas, make_canvas, render
 from sim_backend.scene3d import Scene, blocks_on_table, scene_frame_in_front
 from solver.poses import pose_to_matrix
@@ -152,6 +152,19 @@ class CameraTruth:
         return points
 
 
+def rendered_pose(arm: Arm) -> list[float]:
+    """Where a simulated camera renders from: the arm's true TCP pose when it offers one
+    (``true_tcp_pose``), the reported one otherwise."""
+    true_pose = getattr(arm, "true_tcp_pose", None)
+    return true_pose() if callable(true_pose) else arm.actual_tcp_pose()
+
+
+def frame_stamp(arm: Arm) -> float:
+    """A frame's time stamp: the simulated arm's clock, else the monotonic clock."""
+    clock = getattr(arm, "clock", None)
+    return float(clock) if isinstance(clock, int | float) else time.monotonic()
+
+
 class SimCamera:
     """A rendered mono camera or stereo pair on an arm (see the module docstring)."""
 
@@ -215,8 +228,7 @@ class SimCamera:
         return self._truth
 
     def _tcp_pose(self) -> list[float]:
-        true_pose = getattr(self.arm, "true_tcp_pose", None)
-        return true_pose() if callable(true_pose) else self.arm.actual_tcp_pose()
+        return rendered_pose(self.arm)
 
     def grab(self) -> Frame:
         """Render the view(s) from where the arm is now."""
@@ -233,12 +245,20 @@ class SimCamera:
                 self._rng, self.noise_grey,
             )  # fmt: skip
         self.render_seconds += time.perf_counter() - t0
-        clock = getattr(self.arm, "clock", None)
-        stamp = float(clock) if isinstance(clock, int | float) else time.monotonic()
-        return Frame(left, stamp, right)
+        return Frame(left, frame_stamp(self.arm), right)
 
     def close(self) -> None:
         """Nothing to release."""
+
+
+def render_options(options: UrlOptions) -> tuple[float, int, np.ndarray | None]:
+    """A simulated camera URL's ``noise`` (grey levels), ``seed`` and ``distortion=0``
+    (zero distortion; ``None``: the default lens); any other option is refused."""
+    noise = options.pop_float("noise") if "noise" in options else NOISE_GREY
+    seed = options.pop_int("seed") if "seed" in options else 0
+    distortion = options.pop_bool("distortion") if "distortion" in options else True
+    options.finish()
+    return noise, seed, None if distortion else np.zeros(5)
 
 
 def open_sim_camera(url: str, arm: Arm | None) -> SimCamera:
@@ -250,11 +270,7 @@ def open_sim_camera(url: str, arm: Arm | None) -> SimCamera:
         raise ValueError(f"{url!r}: a simulated camera is 'sim', 'sim:mono' or 'sim:stereo'")
     if arm is None:
         raise ValueError(f"{url!r}: a simulated camera renders from an arm; none was given")
-    noise = options.pop_float("noise") if "noise" in options else NOISE_GREY
-    seed = options.pop_int("seed") if "seed" in options else 0
-    distortion = options.pop_bool("distortion") if "distortion" in options else True
-    options.finish()
-    zero = None if distortion else np.zeros(5)
+    noise, seed, zero = render_options(options)
     return SimCamera(
         arm, stereo=kind == "stereo", noise_grey=noise, seed=seed, dist=zero, dist_right=zero
     )

@@ -41,7 +41,10 @@ from sim_backend.camera import (
     K_LEFT,
     NOISE_GREY,
     NOMINAL_FOV_DEG,
+    frame_stamp,
     open_sim_camera,
+    render_options,
+    rendered_pose,
 )
 from sim_backend.render import Canvas, make_canvas, render
 from sim_backend.scene3d import Scene, blocks_on_table
@@ -287,16 +290,10 @@ class FixedSimCamera:
     def grab(self) -> Frame:
         """Render the plate where the arm holds it now."""
         t0 = time.perf_counter()
-        true_pose = getattr(self.arm, "true_tcp_pose", None)
-        pose = true_pose() if callable(true_pose) else self.arm.actual_tcp_pose()
-        truth = self._truth
-        image = render(
-            truth.scene, truth.T_camera_tcp(pose), self._canvas, self._rng, self.noise_grey
-        )
+        T_camera_tcp = self._truth.T_camera_tcp(rendered_pose(self.arm))
+        image = render(self._truth.scene, T_camera_tcp, self._canvas, self._rng, self.noise_grey)
         self.render_seconds += time.perf_counter() - t0
-        clock = getattr(self.arm, "clock", None)
-        stamp = float(clock) if isinstance(clock, int | float) else time.monotonic()
-        return Frame(image, stamp, None)
+        return Frame(image, frame_stamp(self.arm), None)
 
     def close(self) -> None:
         """Nothing to release."""
@@ -315,13 +312,8 @@ def open_sim_cell_camera(url: str, arm: Arm | None) -> Camera:
         raise ValueError(f"{url!r}: a fixed simulated camera is mono ('sim?mount=fixed')")
     if arm is None:
         raise ValueError(f"{url!r}: a fixed simulated camera watches an arm; none was given")
-    noise = options.pop_float("noise") if "noise" in options else NOISE_GREY
-    seed = options.pop_int("seed") if "seed" in options else 0
-    distortion = options.pop_bool("distortion") if "distortion" in options else True
-    options.finish()
-    return FixedSimCamera(
-        arm, noise_grey=noise, seed=seed, dist=None if distortion else np.zeros(5)
-    )
+    noise, seed, dist = render_options(options)
+    return FixedSimCamera(arm, noise_grey=noise, seed=seed, dist=dist)
 
 
 def fixed_errors(result: dict[str, Any], T_base_camera: np.ndarray) -> dict[str, Any]:

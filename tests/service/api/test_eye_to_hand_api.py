@@ -3,7 +3,6 @@ its result and exports, and ``POST /v1/solve`` of ``mount: "fixed"`` observation
 
 from __future__ import annotations
 
-import time
 import xml.etree.ElementTree as ET
 
 import numpy as np
@@ -35,13 +34,10 @@ def client(tmp_path_factory: pytest.TempPathFactory):
 
 
 def _finished(client: TestClient, job_id: str) -> dict:
-    deadline = time.monotonic() + JOB_TIMEOUT_S
-    while time.monotonic() < deadline:
-        job = client.get(f"/v1/calibrations/{job_id}", headers=AUTH).json()
-        if job["state"] not in ("queued", "running"):
-            return job
-        time.sleep(0.1)
-    raise TimeoutError(job_id)
+    """The job once it has finished: its event stream ends with it (``end``)."""
+    r = client.get(f"/v1/calibrations/{job_id}/events", headers=AUTH, timeout=JOB_TIMEOUT_S)
+    assert "event: end" in r.text
+    return client.get(f"/v1/calibrations/{job_id}", headers=AUTH).json()
 
 
 @pytest.fixture(scope="module")
