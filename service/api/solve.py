@@ -39,7 +39,7 @@ from service.models import (
     ValidationErrorBody,
 )
 from solver.documents.observations import Observations, parse_observations
-from solver.methods import METHODS, method_options, resolve_method
+from solver.methods import method_options, resolve_method, run_method
 
 router = APIRouter(prefix="/v1", tags=["solve"])
 
@@ -103,7 +103,7 @@ def solve_document(
     name = resolve_method(obs, method)
     given = {"eq10": eq10, "formula": formula, **({} if F is None else {"F": F})}
     known = factory_request(obs, name, factory_doc, factory, factory_prior)
-    return METHODS[name](obs, **method_options(name, obs, **given), **known)
+    return run_method(name, obs, **method_options(name, obs, **given), **known)
 
 
 @router.post(

@@ -46,6 +46,7 @@ ASSETS = {
     "app.js": "text/javascript",
     "docs.js": "text/javascript",
     "oak.js": "text/javascript",
+    "eye_to_hand.js": "text/javascript",  # a fixed camera's result (docs/eye_to_hand.md)
 }
 
 page_router = APIRouter(include_in_schema=False)

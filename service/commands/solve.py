@@ -22,7 +22,7 @@ from service.commands.factory_args import (
     remote_factory_option,
 )
 from service.summary import summarise
-from solver.methods import METHODS, method_options, resolve_method
+from solver.methods import METHODS, method_options, resolve_method, run_method
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -86,7 +86,7 @@ def run(args: argparse.Namespace) -> int:
                 factory_prior=args.factory_prior,
             )  # fmt: skip
         else:
-            result = METHODS[name](obs, **method_options(name, obs, **given), **factory)
+            result = run_method(name, obs, **method_options(name, obs, **given), **factory)
     except (KeyError, ValueError, ServiceError) as exc:
         return fail(str(exc))
     if args.json:

@@ -442,6 +442,7 @@ async function showResult(job) {
     ex.appendChild(b);
   }
   if (typeof showOakCard === "function") showOakCard(job); // service/web/oak.js
+  if (window.showMount) window.showMount(job); // eye_to_hand.js: a fixed camera's card, easy_handeye
   loadReport(job.id);
 }
 
