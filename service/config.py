@@ -159,7 +159,12 @@ class Settings:
     )
     data_dir: Path = field(
         default_factory=default_data_dir,
-        metadata=_declare("server", "where jobs and the database are kept", flag=True),
+        metadata=_declare(
+            "server",
+            "where jobs and the database are kept (default $XDG_DATA_HOME/motioncal, "
+            "else ~/.local/share/motioncal)",
+            flag=True,
+        ),
     )
     database_url: str | None = field(
         default=None,

@@ -364,7 +364,7 @@ class _Run:
         fields: dict[str, Any] = {"frame": frame_path(i), "timestamp": frame.timestamp}
         if camera.stereo:
             if frame.image_right is None:
-                raise RuntimeError(f"view {i}: the stereo camera returned no right image")
+                raise RuntimeError(f"view {i + 1}: the stereo camera returned no right image")
             images[frame_path(i, right=True)] = frame.image_right
             self.meta["frames_right"].append(frame_path(i, right=True))
             fields["frame_right"] = frame_path(i, right=True)

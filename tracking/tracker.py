@@ -96,9 +96,10 @@ class _Tracker:
         left, right = item if isinstance(item, tuple) else (item, None)
         left = grey(left)
         if left.shape != self.first_shape:
-            raise TrackingError(f"view {i}: image size {left.shape[::-1]} differs from view 0's")
+            size = left.shape[::-1]
+            raise TrackingError(f"view {i + 1}: image size {size} differs from view 1's")
         if (right is not None) != self.stereo:
-            raise TrackingError(f"view {i}: a stereo sequence needs a right image in every view")
+            raise TrackingError(f"view {i + 1}: a stereo sequence needs a right image in each view")
         if len(self.cache) >= CACHED_IMAGES:
             self.cache.pop(next(iter(self.cache)))
         self.cache[i] = left
