@@ -360,13 +360,17 @@ def _finished(job_dir: Path, the_plan: Plan, gathered: Observations) -> RoutineO
     return RoutineOutcome("succeeded", the_plan, observations, result, None)
 
 
-def resume(job_dir: Path, hooks: CalibrationHooks) -> CalibrationOutcome:
+def resume(
+    job_dir: Path, hooks: CalibrationHooks, limits: MotionLimits | None = None
+) -> CalibrationOutcome:
     """Go on with the interrupted job in ``job_dir`` from the view where it stopped: the
     same devices, plan, method and motion caps (``job.json``); the views gathered
     are kept, the next ones gathered, then every view tracked and solved. A job that
     finished (every view gathered, ``result.json`` written) is not run again: its
-    kept outcome is returned, no device opened."""
+    kept outcome is returned, no device opened. ``limits``: the configured motion
+    limits (the service's; default the driver's)."""
     spec, the_plan, gathered = read_job(job_dir)
+    spec = dataclasses.replace(spec, limits=limits)
     finished = _finished(Path(job_dir), the_plan, gathered)
     if finished is not None:
         return CalibrationOutcome(the_plan, finished)

@@ -19,6 +19,13 @@ job's directory; the store keeps their location (``host:jobs_dir``, the frames
 under ``<id>/frames``). A store or frame write that fails fails the job, not the
 robot (:class:`JobManager`).
 
+A job that stopped (interrupted, cancelled, failed) can be resumed
+(:meth:`JobManager.resume`: a new job, in a new directory that holds the old one's
+plan, observations and frames, goes on from the first view not gathered through
+:func:`service.calibration.resume`; the old job is left as it was) and its saved
+frames tracked again (:meth:`JobManager.track`: :func:`service.routine.track_job`
+in the job's directory, its events on the job's stream).
+
 Poses are UR's ``[x, y, z, rx, ry, rz]`` (``T_base_tcp``).
 """
 
@@ -26,11 +33,14 @@ from __future__ import annotations
 
 import asyncio
 import concurrent.futures
+import contextlib
+import dataclasses
 import hashlib
 import json
 import multiprocessing
 import os
 import queue
+import shutil
 import socket
 import threading
 import time
@@ -40,14 +50,24 @@ from pathlib import Path
 from typing import Any
 
 from planner import Plan, check, plan
-from service.calibration import CalibrationHooks, CalibrationSpec, PlanningError, calibrate
+from service.calibration import (
+    JOB_FILE,
+    CalibrationHooks,
+    CalibrationOutcome,
+    CalibrationSpec,
+    PlanningError,
+    calibrate,
+    read_job,
+    resume,
+)
 from service.config import Settings
 from service.media import build_job_report
 from service.report import ReportError, report_numbers
-from service.routine import RoutineOutcome
+from service.routine import JobDirError, RoutineOutcome, track_job
 from service.store import Store, StoreFaultError
 from solver.documents.observations import Observations
 from solver.methods import solve
+from tracking import TrackingError
 
 OBSERVATIONS_FILE = "observations.json"
 RESULT_FILE = "result.json"
@@ -399,6 +419,7 @@ class JobManager:
         self.host = socket.gethostname()
         self._lock = threading.Lock()
         self._threads: dict[str, threading.Thread] = {}
+        self._tasks: dict[str, threading.Thread] = {}  # job id -> a tracking of its frames
         self._cancels: dict[str, threading.Event] = {}
         self._unsaved: dict[str, dict[str, Any]] = {}  # job id -> final fields not yet stored
         self._faulted: dict[str, str] = {}  # running job id -> the store error that stopped it
@@ -428,6 +449,40 @@ class JobManager:
         """Create the job and start its thread; :class:`RobotBusyError` if the robot is busy,
         :class:`StoreFaultError` (nothing left queued) if the store or the job's directory
         cannot be written."""
+        return self._launch(spec, request, lambda job_dir, hooks: calibrate(spec, hooks))
+
+    def resume(self, job_id: str) -> str:
+        """A new job that goes on with the stopped job ``job_id`` from its first view not
+        gathered: the same devices (as configured now), plan, method and motion caps, the
+        views gathered kept (their frames linked into the new job's directory), the old
+        job left as it was. :class:`JobDirError` when there is nothing to resume (the
+        message names the file), :class:`RobotBusyError` when another job holds the
+        robot, :class:`RefusedError` when its devices are no longer configured."""
+        old_dir = self.job_dir(job_id)
+        spec, _, _ = read_job(old_dir)
+        spec = dataclasses.replace(
+            spec,
+            robot=self.settings.device("robot", spec.robot.name),
+            camera=self.settings.device("camera", spec.camera.name),
+            limits=self.settings.motion,
+        )
+        old = self.store.get_job(job_id)
+        request = {**((old.request if old is not None else None) or {}), "resume_of": job_id}
+
+        def go_on(job_dir: Path, hooks: CalibrationHooks) -> CalibrationOutcome:
+            copy_gathered(old_dir, job_dir)
+            return resume(job_dir, hooks, limits=spec.limits)
+
+        return self._launch(spec, request, go_on)
+
+    def _launch(
+        self,
+        spec: CalibrationSpec,
+        request: dict[str, Any],
+        body: Callable[[Path, CalibrationHooks], CalibrationOutcome],
+    ) -> str:
+        """Create the job (the robot claimed), its directory and its thread, which runs
+        ``body(job_dir, hooks)``."""
         self._save_unsaved()
         if self._unsaved:
             raise StoreFaultError(
@@ -446,13 +501,60 @@ class JobManager:
             raise StoreFaultError(error) from exc
         cancel = threading.Event()
         thread = threading.Thread(
-            target=self._run, args=(job.id, spec, cancel), name=f"job-{job.id[:8]}", daemon=True
+            target=self._run, args=(job.id, body, cancel), name=f"job-{job.id[:8]}", daemon=True
         )
         with self._lock:
             self._cancels[job.id] = cancel
             self._threads[job.id] = thread
         thread.start()
         return job.id
+
+    def track(self, job_id: str) -> int:
+        """Track the saved frames of the stopped job ``job_id`` again, in a thread
+        (:func:`service.routine.track_job`; ``observations.json`` rewritten and stored).
+        Its events (``track_started``, then ``tracked`` or ``track_failed``) go to the
+        job's stream; the id of the event after which they follow is returned."""
+        with self._lock:
+            if self._busy(job_id):
+                raise JobBusyError(f"job {job_id} is being tracked already")
+            seq = self.store.append_event(job_id, {"type": "track_started", "stage": "tracking"})
+            thread = threading.Thread(
+                target=self._track, args=(job_id,), name=f"track-{job_id[:8]}", daemon=True
+            )
+            self._tasks[job_id] = thread
+        thread.start()
+        return seq - 1
+
+    def busy(self, job_id: str) -> bool:
+        """Whether a tracking of the job's frames is running (:meth:`track`)."""
+        with self._lock:
+            return self._busy(job_id)
+
+    def _busy(self, job_id: str) -> bool:
+        task = self._tasks.get(job_id)
+        return task is not None and task.is_alive()
+
+    def _track(self, job_id: str) -> None:
+        job_dir = self.job_dir(job_id)
+        try:
+            report = track_job(job_dir)
+            doc = read_observations_file(job_dir)
+            if doc is not None:
+                self.store.put_observations(job_id, doc)
+            event = {
+                "type": "tracked", "stage": "tracking", "tracks": report.complete_tracks,
+                "summary": report.summary(), "report": report.to_dict(),
+            }  # fmt: skip
+        except (JobDirError, TrackingError, OSError) as exc:
+            event = {"type": "track_failed", "stage": "tracking", "error": str(exc)}
+        except Exception as exc:  # reported on the job's stream, never a dead thread only
+            event = {
+                "type": "track_failed",
+                "stage": "tracking",
+                "error": f"{type(exc).__name__}: {exc}",
+            }
+        with contextlib.suppress(StoreFaultError):
+            self.store.append_event(job_id, event)
 
     def cancel(self, job_id: str) -> bool:
         """Ask a running job to stop (the routine stops the arm); false if not running here."""
@@ -566,14 +668,20 @@ class JobManager:
             if doc is not None:
                 self.store.put_observations(job_id, doc)
 
-    def _run(self, job_id: str, spec: CalibrationSpec, cancel: threading.Event) -> None:
-        """The job's calibration (:func:`service.calibration.calibrate`), its outcome stored."""
+    def _run(
+        self,
+        job_id: str,
+        body: Callable[[Path, CalibrationHooks], CalibrationOutcome],
+        cancel: threading.Event,
+    ) -> None:
+        """The job's calibration (``body``: :func:`service.calibration.calibrate` or
+        :func:`~service.calibration.resume`), its outcome stored."""
         store, job_dir = self.store, self.job_dir(job_id)
         state, error, verdict = "failed", None, None
         try:
             store.update_job(job_id, state="running", started_at=time.time())
             # the routine refuses a plan whose verdict is not ok before anything moves
-            outcome = calibrate(spec, _JobHooks(self, job_id, job_dir, cancel)).routine
+            outcome = body(job_dir, _JobHooks(self, job_id, job_dir, cancel)).routine
             assert outcome is not None  # the job's hooks always run the routine
             state, error = outcome.state, outcome.error
             if outcome.observations is not None:
@@ -612,6 +720,30 @@ class JobManager:
         except (ReportError, ValueError, KeyError, TypeError):
             return
         self.store.put_report(job_id, numbers)
+
+
+class JobBusyError(RuntimeError):
+    """The job is busy with another task (a tracking of its frames): a 409."""
+
+
+GATHERED_FILES = (JOB_FILE, "plan.json", "observations.json")
+"""What a resumed job takes from the job it goes on with, besides the frames."""
+
+
+def copy_gathered(old_dir: Path, new_dir: Path) -> None:
+    """The record, plan, observations and frames of ``old_dir`` into ``new_dir``: the
+    small files copied, the frames hard-linked (copied across file systems); the old
+    directory is only read."""
+    for name in GATHERED_FILES:
+        shutil.copy2(old_dir / name, new_dir / name)
+    frames = old_dir / "frames"
+    (new_dir / "frames").mkdir(exist_ok=True)
+    for frame in sorted(frames.glob("*.png")) if frames.is_dir() else ():
+        target = new_dir / "frames" / frame.name
+        try:
+            os.link(frame, target)
+        except OSError:
+            shutil.copy2(frame, target)
 
 
 class _JobHooks(CalibrationHooks):

@@ -3,6 +3,11 @@
 Clients name configured devices (``Settings.device``); motion limits come
 from the configuration only (``Settings.capped_motion``). A second routine on a busy robot is
 a 409 (the store's unique index decides, atomically).
+
+A job that stopped can be resumed (``POST /{id}/resume``: a new job goes on from the
+first view not gathered, :meth:`service.jobs.JobManager.resume`; a 409 names the job
+holding the robot) and its saved frames tracked again (``POST /{id}/track``: a new
+``observations.json`` in the job, its progress on the job's event stream).
 """
 
 from __future__ import annotations
@@ -16,12 +21,14 @@ import anyio
 from fastapi import APIRouter, Depends, Header, HTTPException, Query, Response, status
 from fastapi.responses import JSONResponse
 from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import BaseModel, Field
 
 from service import exports
-from service.api.deps import JobDep, ServicesDep
+from service.api.deps import JobDep, Services, ServicesDep
 from service.auth import require_read, require_token
 from service.calibration import CalibrationSpec
 from service.config import RefusedError, Settings
+from service.jobs import OBSERVATIONS_FILE, JobBusyError
 from service.models import (
     CalibrationRequest,
     ErrorBody,
@@ -30,6 +37,8 @@ from service.models import (
     JobState,
     JobSummary,
 )
+from service.routine import JobDirError
+from service.store import JobRecord
 from solver.documents.observations import ObservationsDocument
 
 router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
@@ -143,12 +152,13 @@ async def calibration_events(
     store = services.store
     while True:
         current = store.get_job(job.id)
+        tracking = services.jobs.busy(job.id)  # before the events: its last one is not missed
         for record in store.list_events(job.id, seq):
             seq = record.seq
             yield ServerSentEvent(
                 data=record.event, event=str(record.event.get("type", "message")), id=str(seq)
             )
-        if current is None or not current.active:
+        if current is None or not (current.active or tracking):
             state = None if current is None else current.state
             yield ServerSentEvent(data={"state": state}, event="end", id=str(seq))
             return
@@ -189,7 +199,7 @@ async def cancel_calibration(job: JobDep, services: ServicesDep) -> JobSummary:
 )
 def delete_calibration(job: JobDep, services: ServicesDep) -> Response:
     """Forget a finished job: its record, events, documents and its directory."""
-    if job.active:
+    if job.active or services.jobs.busy(job.id):
         raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} is {job.state}")
     services.store.delete_job(job.id)
     shutil.rmtree(services.jobs.job_dir(job.id), ignore_errors=True)
@@ -244,3 +254,76 @@ def export_calibration(
     return Response(
         out.content, media_type=out.media_type, headers={"Content-Disposition": disposition}
     )
+
+
+class TrackAccepted(BaseModel):
+    """A tracking of a job's saved frames, started."""
+
+    id: str = Field(description="the job")
+    events_after: int = Field(
+        description="its events follow this event id (GET /v1/calibrations/{id}/events?after=)"
+    )
+
+
+def _refuse(job_id: str, why: str) -> HTTPException:
+    return HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job_id} {why}")
+
+
+def _check_stopped(job: JobRecord, services: Services) -> None:
+    """A 409 unless the job has stopped, holds no other task and its frames are here."""
+    if job.active:
+        raise _refuse(job.id, f"is {job.state}")
+    if services.jobs.busy(job.id):
+        raise _refuse(job.id, "is being tracked")
+    here = f"{services.jobs.host}:{services.settings.jobs_dir}"
+    if job.frames_location not in (None, here):
+        raise _refuse(job.id, f"keeps its frames on {job.frames_location}, not here ({here})")
+
+
+@router.post(
+    "/{job_id}/track",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=TrackAccepted,
+    dependencies=write,
+    responses={409: {"model": ErrorBody, "description": "the job is active or has no frames"}},
+)
+def track_calibration(job: JobDep, services: ServicesDep) -> TrackAccepted:
+    """Track the job's saved frames again (an interrupted job, or to try the tracker
+    again): a new ``observations.json`` in the job; ``track_started``, then ``tracked``
+    or ``track_failed`` on the job's event stream."""
+    _check_stopped(job, services)
+    if not (services.jobs.job_dir(job.id) / OBSERVATIONS_FILE).is_file():
+        raise _refuse(job.id, "has no saved frames to track")
+    try:
+        after = services.jobs.track(job.id)
+    except JobBusyError as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    return TrackAccepted(id=job.id, events_after=after)
+
+
+@router.post(
+    "/{job_id}/resume",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=JobSummary,
+    dependencies=write,
+    responses={
+        409: {
+            "model": ErrorBody,
+            "description": "the robot is busy (the holder named), or nothing to resume",
+        }
+    },
+)
+def resume_calibration(job: JobDep, services: ServicesDep, response: Response) -> JobSummary:
+    """Go on with a stopped job from its first view not gathered, as ``motioncal
+    calibrate --resume JOBDIR`` does: a new job (``request.resume_of`` names this one)
+    with the same devices, plan, method and motion caps and the views gathered; this
+    job is left as it was."""
+    _check_stopped(job, services)
+    if job.state in ("succeeded", "dry_run"):
+        raise _refuse(job.id, f"is {job.state}: nothing to resume")
+    try:
+        new_id = services.jobs.resume(job.id)
+    except JobDirError as exc:
+        raise _refuse(job.id, f"cannot be resumed: {exc}") from None
+    response.headers["Location"] = f"/v1/calibrations/{new_id}"
+    return JobSummary.of(services.store.get_job(new_id))
