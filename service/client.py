@@ -10,8 +10,9 @@ machine: a plain ``http://`` URL to a host other than loopback is refused
 ``--insecure-token``).
 
 Hooks for the CLI commands' ``--server``: :func:`remote_solve`, :func:`remote_plan`,
-:func:`remote_check` (``planner.Plan`` in and out, as the local planner), and
-:func:`remote_calibrate` (a whole calibration job, its events followed). The
+:func:`remote_check` (``planner.Plan`` in and out, as the local planner),
+:func:`remote_calibrate` (a whole calibration job, or the resume of a stopped one,
+its events followed) and :func:`remote_track` (a job's saved frames tracked again). The
 client knows nothing of the CLI: ``motioncal calibrate --server`` prints and
 decides its exit status in :mod:`service.commands.calibrate_remote`.
 """
@@ -156,6 +157,14 @@ class ServiceClient:
     def cancel(self, job_id: str) -> dict[str, Any]:
         return self.request("POST", f"/v1/calibrations/{job_id}/cancel").json()
 
+    def resume(self, job_id: str) -> dict[str, Any]:
+        """A new job that goes on with the stopped job ``job_id`` (its summary)."""
+        return self.request("POST", f"/v1/calibrations/{job_id}/resume").json()
+
+    def track(self, job_id: str) -> int:
+        """Track the job's saved frames again; the event id its events follow."""
+        return int(self.request("POST", f"/v1/calibrations/{job_id}/track").json()["events_after"])
+
     def observations(self, job_id: str) -> dict[str, Any]:
         return self.request("GET", f"/v1/calibrations/{job_id}/observations").json()
 
@@ -248,14 +257,19 @@ def remote_check(
 
 def remote_calibrate(
     server: str,
-    body: dict[str, Any],
+    body: dict[str, Any] | None,
     on_event: Callable[[str, dict[str, Any]], None] | None = None,
     insecure_token: bool = False,
+    resume_of: str | None = None,
 ) -> dict[str, Any]:
-    """``motioncal calibrate --server URL``: start the job, follow its events, return the
+    """``motioncal calibrate --server URL``: start the job (``resume_of``: a new job that
+    goes on with that stopped one, ``body`` unused), follow its events, return the
     finished job (``GET /v1/calibrations/{id}``); Ctrl-C cancels the job."""
     with ServiceClient(server, insecure_token=insecure_token) as client:
-        job = client.start_calibration(body)
+        if resume_of is not None:
+            job = client.resume(resume_of)
+        else:
+            job = client.start_calibration(body or {})
         try:
             for event, data in client.events(job["id"]):
                 if on_event is not None:
@@ -264,3 +278,27 @@ def remote_calibrate(
             client.cancel(job["id"])  # Ctrl-C stops the robot, as it does locally
             raise
         return client.calibration(job["id"])
+
+
+TRACK_END_EVENTS = ("tracked", "track_failed")
+
+
+def remote_track(
+    server: str,
+    job_id: str,
+    on_event: Callable[[str, dict[str, Any]], None] | None = None,
+    insecure_token: bool = False,
+) -> dict[str, Any]:
+    """``motioncal track --server URL ID``: track the job's saved frames again on the
+    service; the ``tracked`` event (its report), or :class:`ServiceError` with the
+    ``track_failed`` event's reason."""
+    with ServiceClient(server, insecure_token=insecure_token) as client:
+        after = client.track(job_id)
+        for event, data in client.events(job_id, after=after):
+            if on_event is not None:
+                on_event(event, data)
+            if event == "track_failed":
+                raise ServiceError(f"job {job_id}: tracking failed: {data.get('error')}")
+            if event == "tracked":
+                return data
+    raise ServiceError(f"job {job_id}: the event stream ended before the tracking did")

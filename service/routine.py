@@ -22,7 +22,9 @@ through ``service.registry``) through a :class:`~planner.Plan`:
   :class:`~solver.documents.observations.Observations`; the same call on the same
   frames as the last background one, so its value is reused when it covered every
   view), the observations rewritten with the points, and that same value solved
-  through :func:`solver.methods.solve` (nothing is parsed back); ``result.json``.
+  through :func:`service.solve_progress.solve_reporting` (nothing is parsed back;
+  the refinement's stages and iterations reported as ``solve_progress`` events,
+  rate-limited); ``result.json``.
   Each write serialises the value once
   (:func:`solver.documents.observations.observations_to_document`).
 
@@ -33,7 +35,8 @@ gathered, as ``observations.json`` kept them, with their frames in
 
 Progress is reported through ``on_event`` as JSON-ready dicts (``type`` among
 ``plan``, ``progress``, ``pose_reached``, ``frame_grabbed``, ``tracked``,
-``solved``, ``failed``, ``cancelled``, with ``index``, ``total``, ``stage``).
+``solve_progress``, ``solved``, ``failed``, ``cancelled``, with ``index``,
+``total``, ``stage``).
 Setting ``cancel`` stops the arm at once (from a watcher thread, also during a
 move); on cancel or any error ``arm.stop()`` is called, no further motion is
 sent, and the observations gathered so far are kept.
@@ -60,6 +63,7 @@ import numpy as np
 
 from drivers.interfaces import Arm, Camera, MotionError
 from planner import Plan
+from service.solve_progress import solve_reporting
 from solver.documents.observations import (
     ObservationError,
     Observations,
@@ -68,7 +72,6 @@ from solver.documents.observations import (
     parse_observations_json,
 )
 from solver.documents.result import to_jsonable
-from solver.methods import solve
 from tracking import TrackingError, TrackingOptions, TrackingReport, track_views
 
 STATES = ("succeeded", "failed", "cancelled", "dry_run")
@@ -398,7 +401,9 @@ class _Run:
         """The tracked observations solved; ``result.json``."""
         self.state["stage"] = "solving"
         self.emit("progress")
-        result = solve(observations, method)
+        result = solve_reporting(
+            observations, method, lambda event: self.emit(event.pop("type"), **event)
+        )
         self.outcome.result = result
         _write_json(self.job_dir / "result.json", result)
         self.emit("solved", verdict=result["verdict"], method=result.get("method"))

@@ -51,6 +51,7 @@ from service.commands.common import (
     device_failure,
     fail,
 )
+from service.commands.progress import progress_sink
 from service.commands.routine_args import add_routine_arguments, plan_fields
 from service.config import ConfigError, Device, load_settings
 from service.registry import DeviceError, DeviceUrlError
@@ -59,7 +60,6 @@ from service.summary import summarise
 
 EXIT_INTERRUPTED = 130
 """Ctrl-C (SIGINT) cancelled the routine: 128 + the signal's number, as a shell reports it."""
-BAR_WIDTH = 24
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -83,7 +83,8 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--resume",
         metavar="JOBDIR",
         help="go on with an interrupted job from the view where it stopped (its devices, "
-        "plan, method and motion caps; the other options are ignored)",
+        "plan, method and motion caps; the other options are ignored); with --server, "
+        "JOBDIR is the service's job id",
     )
     add_server_options(p, "run on a service; --robot/--camera name its devices")
     p.set_defaults(func=run)
@@ -308,59 +309,3 @@ def _estimated_K(intrinsics: dict[str, Any], side: str) -> np.ndarray | None:
         left = intrinsics.get("left")
         K = left.get("K") if isinstance(left, dict) else intrinsics.get("K")
     return None if K is None else np.asarray(K, float)
-
-
-def progress_sink(mode: str) -> Callable[[dict[str, Any]], None]:
-    """The progress display: ``bar``, ``lines``, or ``auto`` (the bar when stdout and
-    stderr are terminals, plain lines in a log or a pipe)."""
-    if mode == "auto":
-        mode = "bar" if sys.stdout.isatty() and sys.stderr.isatty() else "lines"
-    return progress_bar if mode == "bar" else progress_lines
-
-
-def _progress_text(event: dict[str, Any]) -> tuple[int, int, str]:
-    """Views done, views in all, and the step's words, of a routine event."""
-    total = max(int(event.get("total") or 1), 1)
-    done = int(event.get("index", 0)) + (1 if event["type"] == "frame_grabbed" else 0)
-    if event.get("stage") in ("tracking", "solving") or event["type"] in ("tracked", "solved"):
-        done = total
-    text = f"{event.get('stage', ''):9s}"
-    if event["type"] == "tracked":
-        text += f" {event.get('tracks', 0)} tracks"
-    elif event["type"] == "solved":
-        text += f" verdict {event.get('verdict')}"
-    elif event["type"] in ("failed", "cancelled"):
-        text += f" {event['type']}"
-    return done, total, text
-
-
-def progress_bar(event: dict[str, Any], stream: TextIO | None = None) -> None:
-    """One line on ``stream`` (stderr) redrawn at every event."""
-    stream = stream or sys.stderr
-    done, total, text = _progress_text(event)
-    filled = round(BAR_WIDTH * done / total)
-    stream.write(
-        "\r" + f"[{'#' * filled}{'.' * (BAR_WIDTH - filled)}] {done}/{total} {text}".ljust(60)
-    )
-    stream.flush()
-
-
-LINE_EVENTS = ("pose_reached", "frame_grabbed", "tracked", "solved", "failed", "cancelled")
-"""The events :func:`progress_lines` prints (a step done, or the end)."""
-
-
-def progress_lines(event: dict[str, Any], stream: TextIO | None = None) -> None:
-    """One plain line on ``stream`` (stderr) per step done, for logs and pipes: views
-    numbered from 1, as everywhere the operator sees them."""
-    if event["type"] not in LINE_EVENTS:
-        return
-    stream = stream or sys.stderr
-    total = max(int(event.get("total") or 1), 1)
-    view = int(event.get("index", 0)) + 1
-    words = {
-        "pose_reached": f"view {view}/{total}: pose reached",
-        "frame_grabbed": f"view {view}/{total}: frame saved",
-        "tracked": f"tracked {total} views: {event.get('tracks', 0)} complete tracks",
-        "solved": f"solved: method {event.get('method')}, verdict {event.get('verdict')}",
-    }.get(event["type"], f"{event['type']} at view {view}/{total}: {event.get('error', '')}")
-    print(f"motioncal: {words}", file=stream, flush=True)

@@ -1,9 +1,12 @@
 """``motioncal calibrate --server URL``: the calibration routine as a job of a running service.
 
-``--robot`` and ``--camera`` name devices the service has configured. The job's
-events are followed on stderr (:func:`service.client.remote_calibrate`; Ctrl-C
-cancels the job, which stops the arm), the result is printed as ``motioncal
-calibrate`` prints it (:func:`service.summary.summarise`).
+``--robot`` and ``--camera`` name devices the service has configured;
+``--resume ID`` goes on with the service's stopped job ``ID`` (a new job, from its
+first view not gathered). The job's events are followed on stderr as ``motioncal
+calibrate`` shows its own (``--progress``: a bar on a terminal, plain lines in a log
+or a pipe; :func:`service.client.remote_calibrate`; Ctrl-C cancels the job, which
+stops the arm), the result is printed as ``motioncal calibrate`` prints it
+(:func:`service.summary.summarise`).
 """
 
 from __future__ import annotations
@@ -13,6 +16,7 @@ from typing import Any
 
 from service.client import ServiceError, remote_calibrate
 from service.commands.common import EXIT_OK, EXIT_VERDICT, fail
+from service.commands.progress import progress_bar, progress_sink
 from service.commands.routine_args import plan_fields
 from service.summary import summarise
 
@@ -30,19 +34,23 @@ def calibrate_remote(args: Any) -> int:
     }
     body.update({k: v for k in ("speed", "acceleration") if (v := getattr(args, k)) is not None})
 
-    def progress(event: str, data: dict[str, Any]) -> None:
-        if event == "end":
-            return
-        where = (
-            f"{int(data.get('index', 0)) + 1}/{data.get('total', '?')}" if "total" in data else ""
-        )
-        print(f"\r{event:15s} {where:7s} {data.get('stage', '')}", end="", file=sys.stderr)
+    shown = progress_sink(args.progress)
 
+    def progress(event: str, data: dict[str, Any]) -> None:
+        if event != "end":
+            shown({"type": event, **data})
+
+    resume_of = getattr(args, "resume", None)
     try:
-        job = remote_calibrate(args.server, body, progress, args.insecure_token)
+        job = remote_calibrate(
+            args.server, None if resume_of else body, progress, args.insecure_token, resume_of
+        )
     except ServiceError as exc:
         return fail(str(exc))
-    print(file=sys.stderr)
+    if shown is progress_bar:
+        print(file=sys.stderr)  # the redrawn line ends
+    if resume_of:
+        print(f"resumed  job {resume_of} as a new job")
     print(f"job      {job['id']} on {args.server}: {job['state']}")
     if job["state"] == "dry_run":
         return EXIT_OK

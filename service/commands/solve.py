@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from service.client import ServiceError, remote_solve
@@ -16,8 +17,10 @@ from service.commands.common import (
     read_json_file,
     read_observations,
 )
+from service.commands.progress import progress_bar, progress_sink
+from service.solve_progress import solve_reporting
 from service.summary import summarise
-from solver.methods import METHODS, method_options, resolve_method
+from solver.methods import METHODS, resolve_method
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -48,6 +51,14 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="stereo method: a known fundamental matrix (JSON 3x3, x_right^T F x_left = 0)",
     )
     p.add_argument("--json", action="store_true", help="print the motioncal.result/1 JSON")
+    p.add_argument(
+        "--progress",
+        choices=["auto", "bar", "lines"],
+        default="auto",
+        help="the refinement's stage and iteration on stderr: a line redrawn on a terminal, "
+        "or one plain line per report (default auto: redrawn when stdout and stderr are "
+        "terminals)",
+    )
     add_server_options(p, "solve on a running motioncal service")
     p.set_defaults(func=run)
 
@@ -74,7 +85,10 @@ def run(args: argparse.Namespace) -> int:
                 insecure_token=args.insecure_token,
             )  # fmt: skip
         else:
-            result = METHODS[name](obs, **method_options(name, obs, **given))
+            shown = progress_sink(args.progress)
+            result = solve_reporting(obs, name, shown, **given)
+            if shown is progress_bar:
+                print(file=sys.stderr)  # the redrawn line ends
     except (KeyError, ValueError, ServiceError) as exc:
         return fail(str(exc))
     if args.json:

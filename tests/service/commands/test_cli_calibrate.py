@@ -13,8 +13,8 @@ import pytest
 
 from service.calibration import CalibrationHooks, CalibrationSpec, calibrate
 from service.cli import main
-from service.commands.calibrate import progress_bar, progress_lines, progress_sink
 from service.commands.common import EXIT_DEVICE
+from service.commands.progress import progress_bar, progress_lines, progress_sink
 from service.config import Device
 
 

@@ -1,0 +1,150 @@
+"""``calibrate --server`` as ``calibrate`` shows progress (issue 16: "a plain-line
+progress mode when the output is not a terminal"; it drew a ``\\r`` line), the
+refinement's stage in it (issue 14: "the service's event stream and the CLI show where
+a long solve is"), and the client side of resume and track: ``calibrate --server URL
+--resume ID`` and ``track --server URL ID``, against uvicorn serving the app on loopback
+with the simulated cell."""
+
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import threading
+import time
+
+import numpy as np
+import pytest
+import uvicorn
+
+from service.app import create_app
+from service.cli import main
+from service.client import ServiceClient
+from service.config import Device, Settings
+from service.solve_progress import SolveProgress
+from sim_backend.synthetic import seed000_scene
+from solver.documents.observations import parse_observations
+from solver.refine import ProgressEvent, solve_refine
+
+TOKEN = "remote-routine-token"
+JOB_TIMEOUT_S = 180.0
+ROBOTS = (Device("sim", "sim", "ur5e"), Device("slow", "sim?time_scale=1", "ur5e"))
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="module")
+def served(tmp_path_factory):
+    """uvicorn serving the app (the simulated cell) in a thread: its URL and the app."""
+    settings = Settings(data_dir=tmp_path_factory.mktemp("remote"), token=TOKEN, robots=ROBOTS)
+    app = create_app(settings)
+    server = uvicorn.Server(
+        uvicorn.Config(app, host="127.0.0.1", port=free_port(), log_level="warning")
+    )
+    thread = threading.Thread(target=server.run, daemon=True)
+    thread.start()
+    deadline = time.monotonic() + 30
+    while not server.started and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert server.started
+    port = server.servers[0].sockets[0].getsockname()[1]
+    yield f"http://127.0.0.1:{port}", app
+    server.should_exit = True
+    thread.join(timeout=20)
+
+
+@pytest.fixture
+def token_env(monkeypatch):
+    monkeypatch.setenv("MOTIONCAL_TOKEN", TOKEN)
+
+
+def wait_for(app, job_id: str, kind: str) -> None:
+    store = app.state.services.store
+    deadline = time.monotonic() + JOB_TIMEOUT_S
+    while time.monotonic() < deadline:
+        if any(e.event.get("type") == kind for e in store.list_events(job_id)):
+            return
+        time.sleep(0.02)
+    raise TimeoutError(f"no {kind} event")
+
+
+def test_calibrate_over_a_server_into_a_pipe_prints_plain_lines(served) -> None:
+    url, _ = served
+    env = {**os.environ, "MOTIONCAL_TOKEN": TOKEN}
+    run = subprocess.run(
+        [sys.executable, "-m", "service.cli", "calibrate", "--server", url, "--views", "4"],
+        capture_output=True, text=True, env=env, timeout=JOB_TIMEOUT_S,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stdout + run.stderr
+    assert "\r" not in run.stderr and "\r" not in run.stdout
+    lines = run.stderr.splitlines()
+    assert "motioncal: view 1/4: pose reached" in lines
+    assert "motioncal: view 4/4: frame saved" in lines
+    solving = [line for line in lines if line.startswith("motioncal: solving: ")]
+    assert any("start" in line for line in solving), lines
+    assert any("uncertainty" in line for line in solving), lines
+    assert any(line.startswith("motioncal: solved: ") for line in lines)
+    assert "succeeded" in run.stdout
+
+
+def test_the_job_stream_carries_the_refinement_stages_rate_limited(served) -> None:
+    _, app = served
+    store = app.state.services.store
+    jobs, _ = store.list_jobs(limit=50, state="succeeded")
+    assert jobs, "the calibration above left a job"
+    events = [e.event for e in store.list_events(jobs[0].id)]
+    reports = [e for e in events if e["type"] == "solve_progress"]
+    stages = [e["refine_stage"] for e in reports]
+    assert stages[0] == "start" and stages[-1] == "uncertainty"
+    assert "selection" in stages
+    assert all(e["stage"] == "solving" for e in reports)
+    assert len(reports) < 40  # a few per stage, not one per iteration
+
+
+def test_solve_progress_passes_stage_changes_and_a_few_iterations() -> None:
+    doc, _ = seed000_scene(np.random.default_rng(3), noise_px=0.5)
+    obs = parse_observations(doc)
+    seen: list[dict] = []
+    progress = SolveProgress(seen.append)
+    solve_refine(obs, progress=progress)  # its verdict is the refinement tests' concern
+    assert progress.dropped > progress.passed  # the iterations were thinned out
+    assert seen[0]["refine_stage"] == "start"
+    assert "uncertainty" in {e["refine_stage"] for e in seen}
+
+    now = [0.0]
+    thinned: list[dict] = []
+    fake = SolveProgress(thinned.append, interval_s=0.5, clock=lambda: now[0])
+    for i in range(1000):  # 1000 iterations, one per millisecond, of one stage
+        now[0] = i * 0.001
+        fake(ProgressEvent("selection", i, 1.0))
+    fake(ProgressEvent("uncertainty"))
+    assert [e.get("iteration") for e in thinned] == [0, 500, None]
+
+
+def test_resume_and_track_a_cancelled_job_over_a_server(served, token_env, capsys) -> None:
+    url, app = served
+    with ServiceClient(url) as client:
+        job = client.start_calibration({"robot": "slow", "plan": {"n_views": 4}})
+        wait_for(app, job["id"], "frame_grabbed")
+        client.cancel(job["id"])
+        app.state.services.jobs.wait(job["id"], JOB_TIMEOUT_S)
+        assert client.calibration(job["id"])["state"] == "cancelled"
+
+    assert main(["track", job["id"], "--server", url]) == 0
+    out = capsys.readouterr().out
+    assert "tracks" in out and f"job {job['id']}'s observations" in out
+
+    assert main(["calibrate", "--server", url, "--resume", job["id"]]) == 0
+    captured = capsys.readouterr()
+    assert f"resumed  job {job['id']}" in captured.out and "succeeded" in captured.out
+    assert "\r" not in captured.err
+    assert "motioncal: view 4/4: frame saved" in captured.err
+    assert "motioncal: view 1/4: pose reached" not in captured.err  # view 1 was kept
+
+    assert main(["track", "0" * 32, "--server", url]) == 2
+    assert "404" in capsys.readouterr().err
