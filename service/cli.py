@@ -20,6 +20,7 @@ from service.commands import (
     export,
     plan,
     report,
+    review,
     serve,
     sim,
     solve,
@@ -28,7 +29,7 @@ from service.commands import (
 from service.commands.common import device_failure
 from service.registry import DeviceError
 
-COMMANDS = (solve, demo, calibrate, track, serve, export, config, plan, sim, report)
+COMMANDS = (solve, demo, calibrate, track, review, serve, export, config, plan, sim, report)
 """The subcommand modules, in the order ``motioncal --help`` lists them."""
 
 EXIT_INTERRUPTED = 130

@@ -165,6 +165,10 @@ class ServiceClient:
         """Track the job's saved frames again; the event id its events follow."""
         return int(self.request("POST", f"/v1/calibrations/{job_id}/track").json()["events_after"])
 
+    def views(self, job_id: str) -> list[dict[str, Any]]:
+        """The job's views as reviewed (``GET /v1/calibrations/{id}/views``)."""
+        return self.request("GET", f"/v1/calibrations/{job_id}/views").json()["views"]
+
     def observations(self, job_id: str) -> dict[str, Any]:
         return self.request("GET", f"/v1/calibrations/{job_id}/observations").json()
 

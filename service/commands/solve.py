@@ -18,6 +18,7 @@ from service.commands.common import (
     read_observations,
 )
 from service.commands.progress import progress_bar, progress_sink
+from service.review import ExclusionError, exclude, parse_ids, parse_numbers
 from service.solve_progress import solve_reporting
 from service.summary import summarise
 from solver.methods import METHODS, resolve_method
@@ -52,6 +53,17 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     p.add_argument("--json", action="store_true", help="print the motioncal.result/1 JSON")
     p.add_argument(
+        "--exclude-views",
+        metavar="K,K",
+        help="leave these views out (numbered from 1, as motioncal review shows them; "
+        "default none)",
+    )
+    p.add_argument(
+        "--exclude-tracks",
+        metavar="ID,ID",
+        help="leave these tracks out (their ids in the observations; default none)",
+    )
+    p.add_argument(
         "--progress",
         choices=["auto", "bar", "lines"],
         default="auto",
@@ -66,7 +78,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         obs = read_observations(args.observations)
-    except BadInputError as exc:
+        views = parse_numbers(args.exclude_views, "--exclude-views")
+        obs = exclude(obs, views, parse_ids(args.exclude_tracks))
+    except (BadInputError, ExclusionError) as exc:
         return fail(str(exc))
     try:
         name = resolve_method(obs, args.method)  # `auto` resolved once, as on the HTTP path
