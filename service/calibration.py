@@ -215,10 +215,10 @@ def calibrate(spec: CalibrationSpec, hooks: CalibrationHooks) -> CalibrationOutc
     (:class:`~service.registry.DeviceUrlError` for a bad URL,
     :class:`~service.registry.DeviceError` for a device that does not answer) and
     :class:`PlanningError`; the routine's own failures are in its outcome."""
-    return _with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks))
+    return with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks))
 
 
-def _with_devices(
+def with_devices(
     spec: CalibrationSpec, body: Callable[[Arm, Camera], CalibrationOutcome]
 ) -> CalibrationOutcome:
     """``body(arm, camera)`` with the spec's devices open; the arm stopped when an error
@@ -375,4 +375,4 @@ def resume(
     if finished is not None:
         return CalibrationOutcome(the_plan, finished)
     resumed = (the_plan, gathered)
-    return _with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks, resumed))
+    return with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks, resumed))

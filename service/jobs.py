@@ -57,13 +57,22 @@ from service.calibration import (
     CalibrationSpec,
     PlanningError,
     calibrate,
+    motion_caps,
     read_job,
     resume,
+    with_devices,
 )
 from service.config import Settings
 from service.media import build_job_report
 from service.report import ReportError, report_numbers
-from service.routine import JobDirError, RoutineOutcome, track_job
+from service.routine import (
+    CancelledError,
+    JobDirError,
+    RoutineOutcome,
+    read_job_plan,
+    redo_view,
+    track_job,
+)
 from service.store import Store, StoreFaultError
 from solver.documents.observations import Observations
 from solver.methods import solve
@@ -459,13 +468,7 @@ class JobManager:
         message names the file), :class:`RobotBusyError` when another job holds the
         robot, :class:`RefusedError` when its devices are no longer configured."""
         old_dir = self.job_dir(job_id)
-        spec, _, _ = read_job(old_dir)
-        spec = dataclasses.replace(
-            spec,
-            robot=self.settings.device("robot", spec.robot.name),
-            camera=self.settings.device("camera", spec.camera.name),
-            limits=self.settings.motion,
-        )
+        spec = self._configured_spec(old_dir)
         old = self.store.get_job(job_id)
         request = {**((old.request if old is not None else None) or {}), "resume_of": job_id}
 
@@ -474,6 +477,64 @@ class JobManager:
             return resume(job_dir, hooks, limits=spec.limits)
 
         return self._launch(spec, request, go_on)
+
+    def _configured_spec(self, job_dir: Path) -> CalibrationSpec:
+        """The spec a job directory recorded, its devices as configured now and the
+        configured motion limits (:class:`RefusedError` for a device no longer there)."""
+        spec, _, _ = read_job(job_dir)
+        return dataclasses.replace(
+            spec,
+            robot=self.settings.device("robot", spec.robot.name),
+            camera=self.settings.device("camera", spec.camera.name),
+            limits=self.settings.motion,
+        )
+
+    def redo(self, job_id: str, view: int) -> str:
+        """Gather view ``view`` (from 1) of the stopped job ``job_id`` again
+        (:func:`service.routine.redo_view`: its old frame kept, every view tracked
+        again, the job's observations stored), as a job of its own that holds the robot
+        meanwhile (``request.redo_of``, ``request.view``); its id. Raises as
+        :meth:`resume` does."""
+        job_dir = self.job_dir(job_id)
+        spec = self._configured_spec(job_dir)
+        request = {"redo_of": job_id, "view": view, "robot": spec.robot.name}
+
+        def again(_: Path, hooks: CalibrationHooks) -> CalibrationOutcome:
+            the_plan = read_job_plan(job_dir)
+
+            def on_devices(arm: Any, camera: Any) -> CalibrationOutcome:
+                speed, acceleration = motion_caps(spec, arm)
+                outcome = RoutineOutcome("failed", the_plan, None, None, None)
+                try:
+                    report = redo_view(
+                        arm, camera, job_dir, view, speed=speed, acceleration=acceleration,
+                        on_event=hooks.on_event, cancel=hooks.cancel,
+                    )  # fmt: skip
+                except CancelledError:
+                    outcome.state, outcome.error = (
+                        "cancelled",
+                        f"cancelled: view {view} of {job_id}",
+                    )
+                    return CalibrationOutcome(the_plan, outcome)
+                outcome.state = "succeeded"
+                outcome.observations = read_observations_file(job_dir)
+                if outcome.observations is not None:
+                    self.store.put_observations(job_id, outcome.observations)
+                summary = {"tracks": report.complete_tracks, "summary": report.summary()}
+                hooks.on_event(
+                    {"type": "tracked", "index": view - 1, "stage": "tracking", **summary}
+                )
+                return CalibrationOutcome(the_plan, outcome)
+
+            return with_devices(spec, on_devices)
+
+        with self._lock:
+            if self._busy(job_id):
+                raise JobBusyError(f"job {job_id} is busy with another task")
+        new_id = self._launch(spec, request, again)
+        with self._lock:
+            self._tasks[job_id] = self._threads[new_id]  # the job is busy while its view is redone
+        return new_id
 
     def _launch(
         self,

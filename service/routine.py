@@ -31,7 +31,9 @@ through ``service.registry``) through a :class:`~planner.Plan`:
 A run can be resumed (``gathered``: the observations of the views already
 gathered, as ``observations.json`` kept them, with their frames in
 ``job_dir/frames``): the routine goes on from the next view of the plan.
-:func:`track_job` tracks the saved frames of a job directory again.
+:func:`track_job` tracks the saved frames of a job directory again;
+:func:`redo_view` gathers one view of a job again (its old frame kept) and
+tracks them all.
 
 Progress is reported through ``on_event`` as JSON-ready dicts (``type`` among
 ``plan``, ``progress``, ``pose_reached``, ``frame_grabbed``, ``tracked``,
@@ -527,6 +529,84 @@ def track_job(job_dir: Path, tracking: TrackingOptions | None = None) -> Trackin
     tracked, report = track_views(saved, poses, options, meta=_meta_of(obs.meta, count))
     _write_json(job_dir / "observations.json", observations_to_document(tracked))
     return report
+
+
+def kept_frame_path(name: str, redo: int) -> str:
+    """Where a frame replaced by the ``redo``-th redo of its view is kept."""
+    stem, _, suffix = name.rpartition(".")
+    return f"{stem}.before-redo-{redo}.{suffix}"
+
+
+def redo_view(
+    arm: Arm,
+    camera: Camera,
+    job_dir: Path,
+    view: int,
+    *,
+    speed: float,
+    acceleration: float,
+    on_event: EventSink | None = None,
+    cancel: threading.Event | None = None,
+    settle_s: float | None = None,
+) -> TrackingReport:
+    """View ``view`` (numbered from 1) of the job in ``job_dir`` again: the routine's
+    checks of its planned pose (:func:`_check_before_moving`: the plan's verdict, 6
+    finite numbers, reachable), a move there (the driver's own checks of the straight
+    move), settle, grab; the old frame kept (:func:`kept_frame_path`), the new one in
+    its place, the view's pose the one reached, then every view tracked again
+    (:func:`track_job`; the tracks run through the views). :class:`JobDirError` names
+    what the job lacks, :class:`~drivers.interfaces.MotionError` what the checks refused,
+    :class:`CancelledError` a cancel (the arm stopped)."""
+    job_dir = Path(job_dir)
+    the_plan = read_job_plan(job_dir)
+    doc = json.loads((job_dir / "observations.json").read_text(encoding="utf-8"))
+    views, meta = doc["views"], doc.setdefault("meta", {})
+    frames = [meta.get("frames") or []] + (
+        [meta.get("frames_right") or []] if camera.stereo else []
+    )
+    if not 1 <= view <= min(len(views), len(the_plan.poses), *(len(f) for f in frames)):
+        raise JobDirError(f"{job_dir}: no view {view} with a saved frame to redo")
+    i, pose = view - 1, [float(v) for v in the_plan.poses[view - 1]]
+    problem = _check_before_moving(arm, camera, the_plan, [pose], "auto")
+    if problem is not None:
+        raise MotionError(f"view {view}: {problem}")
+
+    def emit(kind: str, stage: str, **fields: Any) -> None:
+        if on_event is not None:
+            event = {"type": kind, "index": i, "total": len(views), "stage": stage}
+            on_event(to_jsonable({**event, **fields}))
+
+    watcher = _CancelWatcher(arm, cancel)
+    try:
+        _check_cancel(cancel)
+        emit("progress", "moving")
+        arm.move_linear(pose, speed, acceleration)
+        _check_cancel(cancel)
+        _settle(arm, settle_s)
+        actual = [float(v) for v in arm.actual_tcp_pose()]
+        emit("pose_reached", "moving", pose=actual, commanded=pose)
+        frame = camera.grab()
+    except BaseException:
+        arm.stop()
+        raise
+    finally:
+        watcher.close()
+    images = [frame.image] + ([frame.image_right] if camera.stereo else [])
+    if any(image is None for image in images):
+        raise RuntimeError(f"view {view}: the stereo camera returned no right image")
+    redo = 1 + sum(1 for r in meta.get("redone") or [] if r.get("view") == view)
+    kept = []
+    for names, image in zip(frames, images, strict=True):
+        name = names[i]
+        os.replace(job_dir / name, job_dir / kept_frame_path(name, redo))
+        _write_image(job_dir / name, image)
+        kept.append(kept_frame_path(name, redo))
+    views[i]["tcp_pose"] = actual
+    meta.setdefault("redone", []).append({"view": view, "kept": kept, "time": time.time()})
+    _write_json(job_dir / "observations.json", doc)
+    emit("frame_grabbed", "grabbing", frame=frames[0][i], kept=kept)
+    emit("progress", "tracking")
+    return track_job(job_dir)
 
 
 def read_job_observations(job_dir: Path) -> Observations:

@@ -8,7 +8,10 @@ views or tracks and solve again (issue 17, item 4; :mod:`service.review`).
 - ``POST /{id}/resolve`` ``{"exclude_views": [3, 5], "exclude_tracks": ["17"]}``: the
   job's observations without them, solved in the solver pool; the result kept in the
   job's ``resolved/`` beside its own result, which is never overwritten;
-- ``GET /{id}/resolved/{name}``: a kept re-solve.
+- ``GET /{id}/resolved/{name}``: a kept re-solve;
+- ``POST /{id}/views/{k}/redo``: view ``k`` gathered again (its planned pose through
+  the routine's checks, grab, every view tracked again; the old frame kept) as a job
+  of its own that holds the robot (a 409 names the job holding it).
 """
 
 from __future__ import annotations
@@ -21,7 +24,8 @@ from pydantic import BaseModel, Field
 
 from service.api.deps import FiniteJSONResponse, JobDep, Services, ServicesDep
 from service.auth import require_read, require_token
-from service.models import ErrorBody
+from service.jobs import JobBusyError
+from service.models import ErrorBody, JobSummary
 from service.review import (
     ExclusionError,
     exclude,
@@ -31,6 +35,7 @@ from service.review import (
     review_views,
     save_resolved,
 )
+from service.routine import JobDirError
 from service.store import JobRecord
 from solver.documents.observations import parse_observations
 
@@ -153,3 +158,30 @@ def get_resolved(job: JobDep, services: ServicesDep, name: str) -> FiniteJSONRes
         if kept["name"] == name:
             return FiniteJSONResponse(kept)
     raise HTTPException(status.HTTP_404_NOT_FOUND, detail=f"job {job.id} has no re-solve {name}")
+
+
+@router.post(
+    "/{job_id}/views/{view}/redo",
+    status_code=status.HTTP_202_ACCEPTED,
+    response_model=JobSummary,
+    dependencies=write,
+    responses={409: {"model": ErrorBody, "description": "the job or the robot is busy"}},
+)
+def redo_view(job: JobDep, services: ServicesDep, view: int, response: Response) -> JobSummary:
+    """Gather view ``view`` (from 1) again: a job of its own (``request.redo_of``) moves
+    to the view's planned pose through the routine's checks, grabs, keeps the old frame
+    and tracks every view again; the job's observations are replaced, its result is
+    not (re-solve with ``POST /resolve``)."""
+    if job.active:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} is {job.state}")
+    views = _observations(job, services).get("views") or []
+    if not 1 <= view <= len(views):
+        raise HTTPException(
+            status.HTTP_404_NOT_FOUND, detail=f"no view {view}: the views are 1 to {len(views)}"
+        )
+    try:
+        new_id = services.jobs.redo(job.id, view)
+    except (JobDirError, JobBusyError) as exc:
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=str(exc)) from None
+    response.headers["Location"] = f"/v1/calibrations/{new_id}"
+    return JobSummary.of(services.store.get_job(new_id))

@@ -122,3 +122,32 @@ def test_review_and_solve_with_exclusions_on_the_command_line(served, capsys) ->
     assert main(["solve", obs_file, "--exclude-views", "9"]) == 2
     assert "no view 9: the views are numbered 1 to 5" in capsys.readouterr().err
     assert main(["review", str(Path(job_dir) / "nowhere")]) == 2
+
+
+def test_redo_a_view_grabs_it_again_and_keeps_the_old_frame(served) -> None:
+    client, job, job_dir = served
+    old_frame = (job_dir / "frames" / "view_002.png").read_bytes()
+    result_before = (job_dir / "result.json").read_bytes()
+    r = client.post(f"/v1/calibrations/{job['id']}/views/3/redo", headers=AUTH)
+    assert r.status_code == 202, r.text
+    redo_id = r.json()["id"]
+    deadline = time.monotonic() + JOB_TIMEOUT_S
+    while time.monotonic() < deadline:
+        redo = client.get(f"/v1/calibrations/{redo_id}", headers=AUTH).json()
+        if redo["state"] not in ("queued", "running"):
+            break
+        time.sleep(0.1)
+    assert redo["state"] == "succeeded", redo["error"]
+    assert redo["request"] == {"redo_of": job["id"], "view": 3, "robot": "sim"}
+    stream = client.get(f"/v1/calibrations/{redo_id}/events", headers=AUTH).text
+    assert "event: pose_reached" in stream and "event: tracked" in stream
+    assert (job_dir / "frames" / "view_002.before-redo-1.png").read_bytes() == old_frame
+    assert (job_dir / "frames" / "view_002.png").read_bytes() != old_frame  # a new grab
+    obs = client.get(f"/v1/calibrations/{job['id']}/observations", headers=AUTH).json()
+    assert obs["meta"]["redone"][0]["view"] == 3
+    assert all(v["points"] for v in obs["views"])  # every view tracked again
+    plan = json.loads((job_dir / "plan.json").read_text())
+    assert obs["views"][2]["tcp_pose"] == pytest.approx(plan["poses"][2], abs=1e-3)
+    assert (job_dir / "result.json").read_bytes() == result_before
+    missing = client.post(f"/v1/calibrations/{job['id']}/views/{N_VIEWS + 1}/redo", headers=AUTH)
+    assert missing.status_code == 404
