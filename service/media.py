@@ -18,6 +18,7 @@ from typing import Any
 
 import cv2
 
+from service.png import encode_png
 from service.report import build_report
 from service.routine import frame_path
 
@@ -37,13 +38,10 @@ def frame_png(job_dir: Path, index: int, right: bool, max_width: int | None) -> 
     image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
     if image is None:
         return None
-    if max_width is not None and image.shape[1] > max_width:
-        height = max(1, round(image.shape[0] * max_width / image.shape[1]))
-        image = cv2.resize(image, (max_width, height), interpolation=cv2.INTER_AREA)
-    ok, png = cv2.imencode(".png", image)
-    if not ok:
-        raise MediaError("could not encode the frame")
-    return png.tobytes()
+    try:
+        return encode_png(image, max_width)
+    except ValueError as exc:
+        raise MediaError(str(exc)) from None
 
 
 def build_job_report(job_dir: Path, result: dict[str, Any], title: str) -> dict[str, str]:

@@ -31,6 +31,7 @@ from typing import Any
 import cv2
 import numpy as np
 
+from service.png import encode_png
 from solver.documents.observations import Observations
 from solver.documents.result import to_jsonable
 
@@ -218,10 +219,4 @@ def overlay_png(
         centre = (round(float(uv[0])), round(float(uv[1])))
         colour = OUTLIER_BGR if track in outliers else INLIER_BGR
         cv2.circle(canvas, centre, POINT_RADIUS_PX, colour, 1, cv2.LINE_AA)
-    if width is not None and 0 < width < canvas.shape[1]:
-        height = max(1, round(canvas.shape[0] * width / canvas.shape[1]))
-        canvas = cv2.resize(canvas, (width, height), interpolation=cv2.INTER_AREA)
-    ok, png = cv2.imencode(".png", canvas)
-    if not ok:
-        raise ValueError("cannot encode the overlay")
-    return png.tobytes()
+    return encode_png(canvas, width)

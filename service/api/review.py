@@ -35,7 +35,7 @@ from service.review import (
     review_views,
     save_resolved,
 )
-from service.routine import JobDirError
+from service.routine import JobDirError, frame_path
 from service.store import JobRecord
 from solver.documents.observations import parse_observations
 
@@ -96,14 +96,8 @@ def get_overlay(
         raise HTTPException(
             status.HTTP_404_NOT_FOUND, detail=f"no view {view}: the views are 1 to {len(views)}"
         )
-    key = "frames" if camera == "left" else "frames_right"
-    frames = (doc.get("meta") or {}).get(key) or []
-    name = frames[view - 1] if view - 1 < len(frames) else None
-    job_dir = services.jobs.job_dir(job.id).resolve()
-    path = None if name is None else (job_dir / str(name)).resolve()
-    image = None
-    if path is not None and path.is_relative_to(job_dir):
-        image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    path = services.jobs.job_dir(job.id) / frame_path(view - 1, right=camera == "right")
+    image = cv2.imread(str(path), cv2.IMREAD_UNCHANGED) if path.is_file() else None
     if image is None:
         raise HTTPException(
             status.HTTP_404_NOT_FOUND, detail=f"view {view} has no {camera} frame on this service"

@@ -11,7 +11,6 @@ frames writes a new ``observations.json`` with points, reported on the job's eve
 
 from __future__ import annotations
 
-import time
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -38,23 +37,17 @@ def service(data_dir: Path, robot: Device):
 
 
 def wait_for(client: TestClient, job_id: str, kind: str) -> None:
-    store = client.app.state.services.store
-    deadline = time.monotonic() + JOB_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if any(e.event.get("type") == kind for e in store.list_events(job_id)):
-            return
-        time.sleep(0.02)
-    raise TimeoutError(f"no {kind} event")
+    """Follow the job's event stream until an event of ``kind``."""
+    with client.stream("GET", f"/v1/calibrations/{job_id}/events", headers=AUTH) as stream:
+        for line in stream.iter_lines():
+            if line == f"event: {kind}":
+                return
+    raise AssertionError(f"the job ended without a {kind} event")
 
 
 def finished(client: TestClient, job_id: str) -> dict:
-    deadline = time.monotonic() + JOB_TIMEOUT_S
-    while time.monotonic() < deadline:
-        job = client.get(f"/v1/calibrations/{job_id}", headers=AUTH).json()
-        if job["state"] not in ("queued", "running"):
-            return job
-        time.sleep(0.1)
-    raise TimeoutError(f"job {job_id} did not finish")
+    assert client.app.state.services.jobs.wait(job_id, JOB_TIMEOUT_S)
+    return client.get(f"/v1/calibrations/{job_id}", headers=AUTH).json()
 
 
 def tracked_views(obs: dict) -> int:

@@ -6,7 +6,6 @@ Views numbered from 1 on every surface."""
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import cv2
@@ -24,6 +23,11 @@ N_VIEWS = 5
 JOB_TIMEOUT_S = 180.0
 
 
+def finished(client: TestClient, job_id: str) -> dict:
+    assert client.app.state.services.jobs.wait(job_id, JOB_TIMEOUT_S)
+    return client.get(f"/v1/calibrations/{job_id}", headers=AUTH).json()
+
+
 @pytest.fixture(scope="module")
 def served(tmp_path_factory):
     """A service on the simulated cell with a finished calibration of N_VIEWS views."""
@@ -32,12 +36,7 @@ def served(tmp_path_factory):
         r = client.post("/v1/calibrations", json={"plan": {"n_views": N_VIEWS}}, headers=AUTH)
         assert r.status_code == 202, r.text
         job_id = r.json()["id"]
-        deadline = time.monotonic() + JOB_TIMEOUT_S
-        while time.monotonic() < deadline:
-            job = client.get(f"/v1/calibrations/{job_id}", headers=AUTH).json()
-            if job["state"] not in ("queued", "running"):
-                break
-            time.sleep(0.1)
+        job = finished(client, job_id)
         assert job["state"] == "succeeded", job["error"]
         yield client, job, settings.jobs_dir / job_id
 
@@ -131,12 +130,7 @@ def test_redo_a_view_grabs_it_again_and_keeps_the_old_frame(served) -> None:
     r = client.post(f"/v1/calibrations/{job['id']}/views/3/redo", headers=AUTH)
     assert r.status_code == 202, r.text
     redo_id = r.json()["id"]
-    deadline = time.monotonic() + JOB_TIMEOUT_S
-    while time.monotonic() < deadline:
-        redo = client.get(f"/v1/calibrations/{redo_id}", headers=AUTH).json()
-        if redo["state"] not in ("queued", "running"):
-            break
-        time.sleep(0.1)
+    redo = finished(client, redo_id)
     assert redo["state"] == "succeeded", redo["error"]
     assert redo["request"] == {"redo_of": job["id"], "view": 3, "robot": "sim"}
     stream = client.get(f"/v1/calibrations/{redo_id}/events", headers=AUTH).text

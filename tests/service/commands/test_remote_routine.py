@@ -63,16 +63,6 @@ def token_env(monkeypatch):
     monkeypatch.setenv("MOTIONCAL_TOKEN", TOKEN)
 
 
-def wait_for(app, job_id: str, kind: str) -> None:
-    store = app.state.services.store
-    deadline = time.monotonic() + JOB_TIMEOUT_S
-    while time.monotonic() < deadline:
-        if any(e.event.get("type") == kind for e in store.list_events(job_id)):
-            return
-        time.sleep(0.02)
-    raise TimeoutError(f"no {kind} event")
-
-
 def test_calibrate_over_a_server_into_a_pipe_prints_plain_lines(served) -> None:
     url, _ = served
     env = {**os.environ, "MOTIONCAL_TOKEN": TOKEN}
@@ -130,7 +120,7 @@ def test_resume_and_track_a_cancelled_job_over_a_server(served, token_env, capsy
     url, app = served
     with ServiceClient(url) as client:
         job = client.start_calibration({"robot": "slow", "plan": {"n_views": 4}})
-        wait_for(app, job["id"], "frame_grabbed")
+        next(e for e, _ in client.events(job["id"]) if e in ("frame_grabbed", "end"))
         client.cancel(job["id"])
         app.state.services.jobs.wait(job["id"], JOB_TIMEOUT_S)
         assert client.calibration(job["id"])["state"] == "cancelled"
