@@ -211,12 +211,19 @@ def overlay_png(
     width: int | None = None,
 ) -> bytes:
     """``image`` (grey or BGR) with ``points`` (track id -> ``[u, v]`` px) drawn, the
-    ``outliers`` red, as a PNG; ``width`` scales it down (a thumbnail)."""
+    ``outliers`` red, as a PNG; ``width`` scales the frame down first (a thumbnail, its
+    points drawn at the thumbnail's scale so that they stay visible)."""
     canvas = cv2.cvtColor(image, cv2.COLOR_GRAY2BGR) if image.ndim == 2 else image.copy()
     if canvas.dtype != np.uint8:
         canvas = cv2.convertScaleAbs(canvas, alpha=255.0 / max(float(canvas.max()), 1.0))
+    scale = 1.0
+    if width is not None and 0 < width < canvas.shape[1]:
+        scale = width / canvas.shape[1]
+        size = (width, max(1, round(canvas.shape[0] * scale)))
+        canvas = cv2.resize(canvas, size, interpolation=cv2.INTER_AREA)
+    radius = max(2, round(POINT_RADIUS_PX * min(1.0, 2 * scale)))
     for track, uv in points.items():
-        centre = (round(float(uv[0])), round(float(uv[1])))
+        centre = (round(float(uv[0]) * scale), round(float(uv[1]) * scale))
         colour = OUTLIER_BGR if track in outliers else INLIER_BGR
-        cv2.circle(canvas, centre, POINT_RADIUS_PX, colour, 1, cv2.LINE_AA)
-    return encode_png(canvas, width)
+        cv2.circle(canvas, centre, radius, colour, 1, cv2.LINE_AA)
+    return encode_png(canvas)

@@ -41,7 +41,10 @@ from service.presentation import present, present_plan
 from solver.documents.result import ResultError
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
-ASSETS = {"style.css": "text/css", "app.js": "text/javascript", "docs.js": "text/javascript"}
+ASSETS = {
+    "style.css": "text/css", "app.js": "text/javascript", "docs.js": "text/javascript",
+    "review.js": "text/javascript",
+}  # fmt: skip
 
 page_router = APIRouter(include_in_schema=False)
 media_router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])

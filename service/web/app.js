@@ -442,6 +442,7 @@ async function showResult(job) {
     ex.appendChild(b);
   }
   loadReport(job.id);
+  if (typeof reviewJob === "function") reviewJob(job.id); // the Views card (review.js)
 }
 
 async function download(jobId, format) {

@@ -17,6 +17,7 @@ its significance; the API docs with every request kept on the machine.
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import socket
@@ -298,4 +299,49 @@ def test_the_api_docs_need_no_internet(server: str, browser) -> None:
     page.wait_for_selector(".op[data-path='/v1/solve']", timeout=30_000)
     assert "/v1/calibrations" in page.inner_text("body")
     assert outside == [] and errors == []
+    context.close()
+
+
+def test_the_views_card_reviews_a_job_and_resolves_without_a_view(
+    server: str, browser, tmp_path: Path
+) -> None:
+    """Issue 17, item 4: each view with its RMS, a thumbnail of its frame with the tracked
+    points, exclusion by checkbox and a re-solve kept beside the job's own result."""
+    auth = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
+    body = b'{"plan": {"n_views": 4}}'
+    request = urllib.request.Request(f"{server}/v1/calibrations", body, auth, method="POST")
+    with urllib.request.urlopen(request, timeout=30) as resp:
+        job_id = json.loads(resp.read())["id"]
+    events = urllib.request.Request(f"{server}/v1/calibrations/{job_id}/events", headers=auth)
+    with urllib.request.urlopen(events, timeout=300) as resp:
+        assert b"event: solved" in resp.read()  # the stream ends with the job
+
+    context = browser.new_context(viewport={"width": 1400, "height": 1800})
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(server + "/")
+    page.fill("#token", TOKEN)
+    page.click("#token-use")
+    page.click("#history-refresh")
+    page.click(f"#history-rows tr[data-id='{job_id}'] button.open")
+    page.wait_for_selector("#review-out:not([hidden])")
+    assert page.locator("#review-rows tr").count() == 4
+    assert page.locator("#review-rows tr td:nth-child(2)").all_inner_texts() == ["1", "2", "3", "4"]
+    rms = [float(t) for t in page.locator("#review-rows td.rms").all_inner_texts()]
+    assert all(0 < r < 1 for r in rms)
+    assert " mm, " in page.inner_text("#review-rows tr:first-child") and "deg" in page.inner_text(
+        "#review-rows tr:first-child"
+    )
+    page.wait_for_function(
+        "[...document.querySelectorAll('#review-rows img.view-thumb')]"
+        ".every(i => i.complete && i.naturalWidth === 160)"
+    )
+    page.check("#review-rows tr[data-view='2'] input.exclude-view")
+    page.click("#review-resolve")
+    page.wait_for_selector("#review-resolved li:has-text('views left out 2')", timeout=120_000)
+    assert page.inner_text("#review-resolved li .badge") == "ok"
+    page.locator("section#review").screenshot(path=str(tmp_path / "views_card.png"))
+    assert (tmp_path / "views_card.png").stat().st_size > 10_000
+    assert errors == [] and page.inner_text("#review-error") == ""
     context.close()
