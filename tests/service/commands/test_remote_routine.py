@@ -7,6 +7,7 @@ with the simulated cell."""
 
 from __future__ import annotations
 
+import json
 import os
 import socket
 import subprocess
@@ -138,3 +139,15 @@ def test_resume_and_track_a_cancelled_job_over_a_server(served, token_env, capsy
 
     assert main(["track", "0" * 32, "--server", url]) == 2
     assert "404" in capsys.readouterr().err
+
+
+def test_review_a_job_over_a_server(served, token_env, capsys) -> None:
+    url, app = served
+    jobs, _ = app.state.services.store.list_jobs(limit=50, state="succeeded")
+    job = jobs[-1]  # the calibration of the first test
+    assert main(["review", job.id, "--server", url, "--json"]) == 0
+    rows = json.loads(capsys.readouterr().out)
+    rms = app.state.services.store.get_result(job.id)["diagnostics"]["per_view_rms_px"]
+    assert [r["view"] for r in rows] == [1, 2, 3, 4] and [r["rms_px"] for r in rows] == rms
+    assert main(["review", job.id, "--server", url]) == 0
+    assert "RMS px" in capsys.readouterr().out
