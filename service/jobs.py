@@ -49,6 +49,7 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+from drivers.interfaces import Arm, Camera
 from planner import Plan, check, plan
 from service.calibration import (
     JOB_FILE,
@@ -502,7 +503,7 @@ class JobManager:
         def again(_: Path, hooks: CalibrationHooks) -> CalibrationOutcome:
             the_plan = read_job_plan(job_dir)
 
-            def on_devices(arm: Any, camera: Any) -> CalibrationOutcome:
+            def on_devices(arm: Arm, camera: Camera) -> CalibrationOutcome:
                 speed, acceleration = motion_caps(spec, arm)
                 outcome = RoutineOutcome("failed", the_plan, None, None, None)
                 try:
@@ -511,10 +512,8 @@ class JobManager:
                         on_event=hooks.on_event, cancel=hooks.cancel,
                     )  # fmt: skip
                 except CancelledError:
-                    outcome.state, outcome.error = (
-                        "cancelled",
-                        f"cancelled: view {view} of {job_id}",
-                    )
+                    outcome.state = "cancelled"
+                    outcome.error = f"the redo of view {view} of job {job_id} was cancelled"
                     return CalibrationOutcome(the_plan, outcome)
                 outcome.state = "succeeded"
                 outcome.observations = read_observations_file(job_dir)
