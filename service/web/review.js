@@ -4,7 +4,9 @@
 // vector in degrees) and a thumbnail of its frame with the tracked points drawn.
 // Ticked views and the track ids typed are left out by "re-solve"
 // (POST /v1/calibrations/{id}/resolve); the new result is listed beside the job's own,
-// which is kept. Uses app.js's api(), headers(), showError(), esc() and fmt().
+// which is kept. "redo" gathers a view again (POST .../views/{k}/redo: the robot moves
+// to the view's planned pose, grabs, and every view is tracked again; the old frame is
+// kept). Uses app.js's api(), headers(), showError(), esc(), fmt() and waitForJob().
 const review = { job: null, urls: [] };
 const THUMB_WIDTH = 160;
 
@@ -50,7 +52,11 @@ async function reviewJob(jobId) {
     `<tr data-view="${v.view}"><td><input type="checkbox" class="exclude-view" value="${v.view}"></td>` +
     `<td class="num">${v.view}</td><td><img class="view-thumb" alt="view ${v.view}" width="${THUMB_WIDTH}"></td>` +
     `<td class="num">${v.points}</td><td class="num rms">${fmt(v.rms_px, 3)}</td>` +
-    `<td class="num">${v.outliers}</td><td>${esc(fmtPose(v.tcp_pose))}</td></tr>`).join("");
+    `<td class="num">${v.outliers}</td><td>${esc(fmtPose(v.tcp_pose))}</td>` +
+    `<td><button class="redo-view" data-view="${v.view}">redo (moves the robot)</button></td></tr>`).join("");
+  for (const b of document.querySelectorAll("#review-rows button.redo-view")) {
+    b.onclick = () => redoView(jobId, Number(b.dataset.view));
+  }
   showResolved(body.resolved);
   for (const v of body.views) {
     const url = await overlayUrl(jobId, v.view);
@@ -71,6 +77,20 @@ async function resolveJob() {
     showError("review-error", err);
   } finally {
     $("review-resolve").disabled = false;
+  }
+}
+
+async function redoView(jobId, view) {
+  if (!window.confirm(`move the robot to view ${view}'s pose again and grab a new frame?`)) return;
+  showError("review-error", null);
+  try {
+    const redo = await api("POST", `/v1/calibrations/${jobId}/views/${view}/redo`);
+    $("review-job").textContent = `job ${jobId.slice(0, 8)}: redoing view ${view}…`;
+    const done = await waitForJob(redo.id);
+    if (done.state !== "succeeded") throw new Error(`the redo of view ${view} ${done.state}: ${done.error}`);
+    await reviewJob(jobId);
+  } catch (err) {
+    showError("review-error", err);
   }
 }
 

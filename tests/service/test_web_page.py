@@ -341,6 +341,17 @@ def test_the_views_card_reviews_a_job_and_resolves_without_a_view(
     page.click("#review-resolve")
     page.wait_for_selector("#review-resolved li:has-text('views left out 2')", timeout=120_000)
     assert page.inner_text("#review-resolved li .badge") == "ok"
+    # redo view 3: the robot moves there again, the card comes back with every view tracked
+    page.on("dialog", lambda dialog: dialog.accept())  # "move the robot ...?"
+    old_thumb = page.get_attribute("#review-rows tr[data-view='3'] img", "src")
+    page.click("#review-rows tr[data-view='3'] button.redo-view")
+    page.wait_for_function(
+        f"() => {{ const i = document.querySelector(\"#review-rows tr[data-view='3'] img\");"
+        f" return i && i.src && i.src !== {json.dumps(old_thumb)} && i.complete"
+        f" && i.naturalWidth === 160; }}",
+        timeout=120_000,
+    )
+    assert page.locator("#review-rows tr").count() == 4
     page.locator("section#review").screenshot(path=str(tmp_path / "views_card.png"))
     assert (tmp_path / "views_card.png").stat().st_size > 10_000
     assert errors == [] and page.inner_text("#review-error") == ""
