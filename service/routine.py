@@ -463,7 +463,10 @@ class _Tracking:
                 continue
             with self._lock:
                 self.latest = tracked
-            self.run.write_observations(self.run.gathered_so_far())
+            try:
+                self.run.write_observations(self.run.gathered_so_far())
+            except OSError:  # a full or read-only disk: the routine's own next write says so
+                return
 
     def wait(self) -> None:
         thread = self._thread
