@@ -239,10 +239,10 @@ def calibrate(spec: CalibrationSpec, hooks: CalibrationHooks) -> CalibrationOutc
     (:class:`~service.registry.DeviceUrlError` for a bad URL,
     :class:`~service.registry.DeviceError` for a device that does not answer) and
     :class:`PlanningError`; the routine's own failures are in its outcome."""
-    return _with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks))
+    return with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks))
 
 
-def _with_devices(
+def with_devices(
     spec: CalibrationSpec, body: Callable[[Arm, Camera], CalibrationOutcome]
 ) -> CalibrationOutcome:
     """``body(arm, camera)`` with the spec's devices open; the arm stopped when an error
@@ -397,15 +397,19 @@ def _finished(job_dir: Path, the_plan: Plan, gathered: Observations) -> RoutineO
     return RoutineOutcome("succeeded", the_plan, observations, result, None)
 
 
-def resume(job_dir: Path, hooks: CalibrationHooks) -> CalibrationOutcome:
+def resume(
+    job_dir: Path, hooks: CalibrationHooks, limits: MotionLimits | None = None
+) -> CalibrationOutcome:
     """Go on with the interrupted job in ``job_dir`` from the view where it stopped: the
     same devices, plan, method and motion caps (``job.json``); the views gathered
     are kept, the next ones gathered, then every view tracked and solved. A job that
     finished (every view gathered, ``result.json`` written) is not run again: its
-    kept outcome is returned, no device opened."""
+    kept outcome is returned, no device opened. ``limits``: the configured motion
+    limits (the service's; default the driver's)."""
     spec, the_plan, gathered = read_job(job_dir)
+    spec = dataclasses.replace(spec, limits=limits)
     finished = _finished(Path(job_dir), the_plan, gathered)
     if finished is not None:
         return CalibrationOutcome(the_plan, finished)
     resumed = (the_plan, gathered)
-    return _with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks, resumed))
+    return with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks, resumed))

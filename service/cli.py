@@ -21,6 +21,7 @@ from service.commands import (
     import_,
     plan,
     report,
+    review,
     serve,
     sim,
     solve,
@@ -29,7 +30,20 @@ from service.commands import (
 from service.commands.common import device_failure
 from service.registry import DeviceError
 
-COMMANDS = (solve, demo, calibrate, track, serve, export, config, plan, sim, report, import_)
+COMMANDS = (
+    solve,
+    demo,
+    calibrate,
+    track,
+    review,
+    serve,
+    export,
+    config,
+    plan,
+    sim,
+    report,
+    import_,
+)
 """The subcommand modules, in the order ``motioncal --help`` lists them."""
 
 EXIT_INTERRUPTED = 130

@@ -47,6 +47,7 @@ ASSETS = {
     "docs.js": "text/javascript",
     "oak.js": "text/javascript",
     "eye_to_hand.js": "text/javascript",  # a fixed camera's result (docs/eye_to_hand.md)
+    "review.js": "text/javascript",
 }
 
 page_router = APIRouter(include_in_schema=False)

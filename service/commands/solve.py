@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 from typing import Any
 
 from service.client import ServiceError, remote_solve
@@ -21,8 +22,11 @@ from service.commands.factory_args import (
     factory_options,
     remote_factory_option,
 )
+from service.commands.progress import progress_bar, progress_sink
+from service.review import ExclusionError, exclude, parse_ids, parse_numbers
+from service.solve_progress import solve_reporting
 from service.summary import summarise
-from solver.methods import METHODS, method_options, resolve_method, run_method
+from solver.methods import METHODS, resolve_method
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -54,6 +58,25 @@ def register(sub: argparse._SubParsersAction) -> None:
     )
     add_factory_options(p)
     p.add_argument("--json", action="store_true", help="print the motioncal.result/1 JSON")
+    p.add_argument(
+        "--exclude-views",
+        metavar="K,K",
+        help="leave these views out (numbered from 1, as motioncal review shows them; "
+        "default none)",
+    )
+    p.add_argument(
+        "--exclude-tracks",
+        metavar="ID,ID",
+        help="leave these tracks out (their ids in the observations; default none)",
+    )
+    p.add_argument(
+        "--progress",
+        choices=["auto", "bar", "lines"],
+        default="auto",
+        help="the refinement's stage and iteration on stderr: a line redrawn on a terminal, "
+        "or one plain line per report (default auto: redrawn when stdout and stderr are "
+        "terminals)",
+    )
     add_server_options(p, "solve on a running motioncal service")
     p.set_defaults(func=run)
 
@@ -61,7 +84,9 @@ def register(sub: argparse._SubParsersAction) -> None:
 def run(args: argparse.Namespace) -> int:
     try:
         obs = read_observations(args.observations)
-    except BadInputError as exc:
+        views = parse_numbers(args.exclude_views, "--exclude-views")
+        obs = exclude(obs, views, parse_ids(args.exclude_tracks))
+    except (BadInputError, ExclusionError) as exc:
         return fail(str(exc))
     try:
         name = resolve_method(obs, args.method)  # `auto` resolved once, as on the HTTP path
@@ -86,7 +111,10 @@ def run(args: argparse.Namespace) -> int:
                 factory_prior=args.factory_prior,
             )  # fmt: skip
         else:
-            result = run_method(name, obs, **method_options(name, obs, **given), **factory)
+            shown = progress_sink(args.progress)
+            result = solve_reporting(obs, name, shown, factory, **given)
+            if shown is progress_bar:
+                print(file=sys.stderr)  # the redrawn line ends
     except (KeyError, ValueError, ServiceError) as exc:
         return fail(str(exc))
     if args.json:

@@ -444,6 +444,7 @@ async function showResult(job) {
   if (typeof showOakCard === "function") showOakCard(job); // service/web/oak.js
   if (window.showMount) window.showMount(job); // eye_to_hand.js: a fixed camera's card, easy_handeye
   loadReport(job.id);
+  if (typeof reviewJob === "function") reviewJob(job.id); // the Views card (review.js)
 }
 
 async function download(jobId, format) {
