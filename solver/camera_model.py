@@ -149,8 +149,31 @@ def rotation_derivatives(rotvec: np.ndarray) -> np.ndarray:
 
 
 def rotation_derivatives_batch(rotvecs: np.ndarray) -> np.ndarray:
-    """:func:`rotation_derivatives` for a stack ``(n, 3)``: shape ``(n, 3, 3, 3)``."""
-    return np.stack([rotation_derivatives(v) for v in np.asarray(rotvecs).reshape(-1, 3)])
+    """:func:`rotation_derivatives` for a stack ``(n, 3)``: shape ``(n, 3, 3, 3)``
+    (the same formula, vectorised over the stack)."""
+    v = np.asarray(rotvecs, dtype=float).reshape(-1, 3)
+    n = len(v)
+    theta2 = np.einsum("na,na->n", v, v)
+    small = theta2 < 1e-24
+    out = np.broadcast_to(_skew_stack(np.eye(3)), (n, 3, 3, 3)).copy()  # [e_k]_x
+    if small.all():
+        return out
+    vb, t2 = v[~small], theta2[~small]
+    R = Rotation.from_rotvec(vb).as_matrix()  # (b, 3, 3)
+    I_minus_R = np.eye(3) - R
+    u = np.cross(vb[:, None, :], I_minus_R.transpose(0, 2, 1))  # (b, k, 3): v x ((I - R) e_k)
+    vx = _skew_stack(vb)  # (b, 3, 3)
+    M = vb[:, :, None, None] * vx[:, None] + _skew_stack(u.reshape(-1, 3)).reshape(-1, 3, 3, 3)
+    out[~small] = np.matmul(M, R[:, None]) / t2[:, None, None, None]
+    return out
+
+
+def _skew_stack(v: np.ndarray) -> np.ndarray:
+    """:func:`_skew` of each row of ``v`` ``(n, 3)``: ``(n, 3, 3)``."""
+    out = np.zeros((len(v), 3, 3))
+    out[:, 0, 1], out[:, 0, 2], out[:, 1, 2] = -v[:, 2], v[:, 1], -v[:, 0]
+    out[:, 1, 0], out[:, 2, 0], out[:, 2, 1] = v[:, 2], -v[:, 1], v[:, 0]
+    return out
 
 
 def _skew(v: np.ndarray) -> np.ndarray:

@@ -21,6 +21,7 @@ from solver.camera_model import (
     project,
     project_with_jacobians,
     rotation_derivatives,
+    rotation_derivatives_batch,
 )
 from solver.refine.layout import Layout, Reference, make_reference, pack, unpack
 from solver.refine.model import BAData, BAModel, BAState, CameraSpec, Observed
@@ -206,7 +207,7 @@ class Objective:
             cols.append(self._scene_columns(Jx, M, obs, x))
             if model.pose_sigma is not None:
                 assert state.corrections is not None
-                G = np.stack([rotation_derivatives(p) for p in state.corrections[:, :3]])
+                G = rotation_derivatives_batch(state.corrections[:, :3])
                 # d y / d phi_i = G_i x_tcp (k-th column: G_i[k] x_tcp), mapped by R_ct
                 GR = np.matmul(R_ct, G)  # (n, 3, 3, 3): R_ct G_i[k]
                 d_phi = np.matmul(GR[v], x_tcp[:, None, :, None])[..., 0].transpose(0, 2, 1)

@@ -57,7 +57,7 @@ import numpy as np
 from solver.refine import thresholds as rth
 from solver.refine.model import BAData, BAModel
 from solver.refine.optimiser import BAOutcome, StageOptions, bundle_adjust, full_state
-from solver.refine.uncertainty import estimate_uncertainty
+from solver.refine.uncertainty import information_of, information_problem
 
 _AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 """The names of one view's correction parameters (solver.refine.layout)."""
@@ -88,16 +88,9 @@ def variance_components(outcome: BAOutcome) -> PriorUpdate | None:
     corr = outcome.state.corrections
     if model.pose_sigma is None or corr is None:
         return None
-    unc = estimate_uncertainty(outcome, sigma_px=1.0)  # Q = (J^T J)^-1, unscaled
-    if unc.unavailable is not None:
+    q_cc = _corrections_variance(outcome)
+    if q_cc is None:
         return None
-    index = {name: i for i, name in enumerate(unc.names)}
-    q_cc = np.array(
-        [
-            [unc.covariance[index[f"pose[{i}].{a}"], index[f"pose[{i}].{a}"]] for a in _AXES]
-            for i in range(len(corr))
-        ]
-    )  # (views, 6) diagonal of Q over the corrections
     scale = model.prior_scale_px
     widths, fractions = [], []
     for cols, sigma in ((slice(0, 3), model.pose_sigma[0]), (slice(3, 6), model.pose_sigma[1])):
@@ -108,6 +101,24 @@ def variance_components(outcome: BAOutcome) -> PriorUpdate | None:
         widths.append(float(np.sqrt(np.sum(corr[:, cols] ** 2) / r)))
         fractions.append(r / n)
     return PriorUpdate(widths[0], widths[1], fractions[0], fractions[1])
+
+
+def _corrections_variance(outcome: BAOutcome) -> np.ndarray | None:
+    """The diagonal of ``Q = (J^T J)^-1`` over the corrections, ``(views, 6)`` (the
+    scene points eliminated); ``None`` where the information gives no covariance
+    (:func:`solver.refine.uncertainty.information_problem`)."""
+    obj = outcome.objective
+    S = information_of(obj, outcome.x)[0]
+    if information_problem(S) is not None:
+        return None
+    try:
+        Q = np.linalg.inv(S)
+    except np.linalg.LinAlgError:
+        return None
+    point = obj.layout.is_point_column()
+    reduced = np.cumsum(~point) - 1  # each non-point column's index in S
+    corr = reduced[obj.layout.blocks["corr"]]
+    return np.diag(Q)[corr].reshape(-1, len(_AXES))
 
 
 def _next_widths(

@@ -128,10 +128,11 @@ def estimate_uncertainty(outcome: BAOutcome, sigma_px: float | None = None) -> U
     cov = sigma**2 * S_inv
     point_sigma = None
     if H_gp is not None and C_inv is not None and undetermined is not None:
-        k = len(C_inv)
+        k, g = len(C_inv), len(names)
         with np.errstate(all="ignore"):
-            B = np.einsum("kab,gkb->kag", C_inv, H_gp.reshape(len(names), k, 3))  # C^-1 H_pg
-            extra = np.einsum("kag,gh,kbh->kab", B, S_inv, B)
+            B = np.matmul(C_inv, H_gp.reshape(g, k, 3).transpose(1, 2, 0))  # C^-1 H_pg, (k, 3, g)
+            BS = (B.reshape(3 * k, g) @ S_inv).reshape(k, 3, g)  # one BLAS product
+            extra = np.matmul(BS, B.transpose(0, 2, 1))  # C^-1 H_pg S^-1 H_gp C^-1
             point_cov = sigma**2 * (C_inv + extra)
             point_sigma = np.sqrt(np.clip(np.trace(point_cov, axis1=1, axis2=2), 0, None))
         point_sigma[undetermined] = np.inf
