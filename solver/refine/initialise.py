@@ -31,6 +31,7 @@ two-view estimators).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -306,20 +307,26 @@ def _choose_rotations(
     have equal angles), solve the hand-eye rotation, re-pick each pair's
     candidate nearest to ``R_camera_tcp R_B R_camera_tcp^T``, and repeat.
     """
-    angle_B = [Rotation.from_matrix(R).magnitude() for R in R_tcp]
-    chosen = [
-        min(c, key=lambda R, a=a: abs(Rotation.from_matrix(R).magnitude() - a))
-        for c, a in zip(candidates, angle_B, strict=True)
-    ]
-    R_ct = hand_eye_rotation(np.stack(chosen), np.stack(R_tcp))
+    flat = np.concatenate([np.asarray(c) for c in candidates])  # every candidate, (N, 3, 3)
+    starts = np.cumsum([0] + [len(c) for c in candidates])
+    owner = np.repeat(np.arange(len(candidates)), np.diff(starts))
+    RB = np.stack(R_tcp)
+    angle_B = Rotation.from_matrix(RB).magnitude()
+    pick = _first_minimum(np.abs(Rotation.from_matrix(flat).magnitude() - angle_B[owner]), starts)
+    R_ct = hand_eye_rotation(flat[pick], RB)
     for _ in range(3):
-        predicted = [R_ct @ RB @ R_ct.T for RB in R_tcp]
-        chosen = [
-            min(c, key=lambda R, P=P: Rotation.from_matrix(R @ P.T).magnitude())
-            for c, P in zip(candidates, predicted, strict=True)
-        ]
-        R_ct = hand_eye_rotation(np.stack(chosen), np.stack(R_tcp))
+        predicted = R_ct @ RB @ R_ct.T
+        off = Rotation.from_matrix(flat @ predicted[owner].transpose(0, 2, 1)).magnitude()
+        pick = _first_minimum(off, starts)
+        R_ct = hand_eye_rotation(flat[pick], RB)
+    chosen = list(flat[pick])
     return R_ct, chosen
+
+
+def _first_minimum(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Per segment ``starts[i]:starts[i + 1]`` of ``values``, the index of its first
+    smallest entry (the choice of Python's ``min``)."""
+    return np.array([a + int(np.argmin(values[a:b])) for a, b in itertools.pairwise(starts)])
 
 
 # --------------------------------------------------------------------------- the initialisation
@@ -373,10 +380,10 @@ def initialise_with_K(
     if spread < th.MIN_AXIS_ANGLE_DEG:
         return Initialisation("degenerate_motion", diagnostics=diag)
     R_ct, chosen = _choose_rotations(cands, R_tcp)
-    resid = [
-        np.degrees(Rotation.from_matrix(RA @ (R_ct @ RB @ R_ct.T).T).magnitude())
-        for RA, RB in zip(chosen, R_tcp, strict=True)
-    ]
+    RA, RB = np.stack(chosen), np.stack(R_tcp)
+    resid = np.degrees(
+        Rotation.from_matrix(RA @ (R_ct @ RB @ R_ct.T).transpose(0, 2, 1)).magnitude()
+    )
     diag["rotation_residual_deg_median"] = float(np.median(resid))
     t, X, cond = translation_and_points(tracked, K, R_ct, T_base_tcp)
     diag["translation_condition"] = cond
