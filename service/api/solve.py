@@ -23,7 +23,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
 
 from service.api.deps import FiniteJSONResponse, ServicesDep
 from service.auth import require_token
-from service.input_guard import DocumentRefusedError, load_document
+from service.input_guard import MAX_SAFE_INTEGER, DocumentRefusedError, load_document
 from service.jobs import RequestTooLargeError, SolveFailedError
 from service.models import (
     Eq10Form,
@@ -33,7 +33,12 @@ from service.models import (
     ResultDocument,
     ValidationErrorBody,
 )
-from solver.documents.observations import Observations, parse_observations
+from solver.documents.observations import (
+    ObservationError,
+    Observations,
+    parse_observations,
+    parse_observations_json,
+)
 from solver.methods import METHODS, method_options, resolve_method
 
 router = APIRouter(prefix="/v1", tags=["solve"])
@@ -75,6 +80,44 @@ def parse_fundamental(text: str | None) -> list[list[float]] | None:
     return F
 
 
+_INTEGER_DIGITS = len(str(MAX_SAFE_INTEGER))
+"""An integer literal of fewer digits is within the guard's range (2**53 has 16)."""
+_CLASSES = b"".join(
+    b"d" if 48 <= c <= 57 else b"s" if c in b"[,: \t\n\r" else b"-" if c == 45 else b"x"
+    for c in range(256)
+)
+"""Bytes -> their class for :func:`may_hold_huge_integer`: digits ``d``, the bytes
+that may precede a JSON number (separators, whitespace) ``s``, ``-`` itself, the
+rest ``x``."""
+
+
+def may_hold_huge_integer(body: bytes) -> bool:
+    """Whether ``body`` may hold an integer literal of :data:`_INTEGER_DIGITS` digits or
+    more (a separator, an optional minus, the digits): never false for one, true also
+    for such digits inside a string. Fractions and exponents follow ``.`` or ``e``."""
+    run = b"d" * _INTEGER_DIGITS
+    classes = (b" " + body).translate(_CLASSES)
+    return b"s" + run in classes or b"s-" + run in classes
+
+
+def parse_body(body: bytes) -> Observations:
+    """The observation document of a request body, parsed and validated once.
+
+    pydantic's own JSON parser validates straight from the bytes (no intermediate
+    Python document; its JSON parser refuses lone surrogates as invalid JSON). Where
+    it refuses, or where the body may hold an integer beyond 2**53 (which it would
+    take), the guarded path decides (:func:`service.input_guard.load_document`, then
+    :func:`parse_observations`): each refusal names its field as it always has. The
+    size and depth were checked on the bytes before the route
+    (:mod:`service.api.middleware`)."""
+    if not may_hold_huge_integer(body):
+        try:
+            return parse_observations_json(body)
+        except ObservationError:
+            pass
+    return parse_observations(load_document(body))
+
+
 def solve_document(
     body: bytes,
     method: str,
@@ -88,7 +131,7 @@ def solve_document(
     enforce the point limit (:class:`RequestTooLargeError`), solve with the options
     the method takes (seed 001's ``formula`` and ``F`` where the CLI passes them:
     the stereo method, and the refinement of a stereo rig)."""
-    obs = parse_observations(load_document(body))
+    obs = parse_body(body)
     n = count_points(obs)
     if n > max_points:
         raise RequestTooLargeError(f"{n} image points in the request; the limit is {max_points}")
