@@ -9,6 +9,7 @@ same sparsity structure is the ``jac_sparsity`` of the finite-difference option.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -52,6 +53,7 @@ class Objective:
         self._cache: tuple[np.ndarray, list[JacobianBlock] | None, Any] | None = None
         self._structure = self._build_structure()
         self._columns = [self._row_columns(obs, right) for obs, right in self._cameras()]
+        self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
 
     # ---- structure
 
@@ -173,10 +175,13 @@ class Objective:
 
         residual_parts: list[np.ndarray] = []
         groups: list[JacobianBlock] = []
-        for (obs, right), columns in zip(self._cameras(), self._columns, strict=True):
+        cameras = zip(self._cameras(), self._columns, self._by_view, strict=True)
+        for (obs, right), columns, by_view in cameras:
             v, j = obs.view, obs.point
-            x_tcp = _apply(R_tb[v], X[j]) + t_tb[v]
-            y = _apply(R_corr[v], x_tcp) + rho[v] if model.pose_sigma is not None else x_tcp
+            x_tcp = by_view.rows(X[j], R_tb.transpose(0, 2, 1)) + t_tb[v]
+            y = x_tcp
+            if model.pose_sigma is not None:
+                y = by_view.rows(x_tcp, R_corr.transpose(0, 2, 1)) + rho[v]
             x_cam = y @ R_ct.T + t_ct
             if right:
                 assert state.right is not None and state.R_right_left is not None
@@ -204,14 +209,18 @@ class Objective:
             else:
                 cols += self._intrinsic_columns(proj, spec)
                 cols.append(self._hand_eye_columns(Jx, y, x))
-            cols.append(self._scene_columns(Jx, M, obs, x))
+            cols.append(self._scene_columns(by_view.pairs(Jx, M), obs, x))
             if model.pose_sigma is not None:
                 assert state.corrections is not None
                 G = rotation_derivatives_batch(state.corrections[:, :3])
                 # d y / d phi_i = G_i x_tcp (k-th column: G_i[k] x_tcp), mapped by R_ct
                 GR = np.matmul(R_ct, G)  # (n, 3, 3, 3): R_ct G_i[k]
-                d_phi = np.matmul(GR[v], x_tcp[:, None, :, None])[..., 0].transpose(0, 2, 1)
-                cols.append(np.concatenate([Jx @ d_phi, Jx @ R_ct], axis=2))
+                # per view one product: x_tcp^T [GR_i[0]^T GR_i[1]^T GR_i[2]^T], (m, k, a)
+                GR_rows = GR.transpose(0, 3, 1, 2).reshape(n, 3, 9)
+                d_phi = by_view.rows(x_tcp, GR_rows).reshape(-1, 3, 3).transpose(0, 2, 1)
+                m = len(Jx)
+                J_rho = (Jx.reshape(2 * m, 3) @ R_ct).reshape(m, 2, 3)
+                cols.append(np.concatenate([Jx @ d_phi, J_rho], axis=2))
             values = np.concatenate(cols, axis=2)
             groups.append(JacobianBlock(obs, values, columns))
         if model.pose_sigma is not None:
@@ -248,8 +257,8 @@ class Objective:
         d_w = _derivative_columns(dR, y)  # (m, 3, 3)
         return np.concatenate([Jx @ d_w, Jx], axis=2)
 
-    def _scene_columns(self, Jx: np.ndarray, M: np.ndarray, obs: Observed, x: np.ndarray):
-        JM = Jx @ M[obs.view]  # d px / d X_base, (m, 2, 3)
+    def _scene_columns(self, JM: np.ndarray, obs: Observed, x: np.ndarray):
+        """``JM``: d px / d X_base, ``(m, 2, 3)``."""
         if self.data.target_points is None:
             return JM
         assert self.ref.R_base_target is not None
@@ -259,9 +268,40 @@ class Objective:
         return np.concatenate([JM @ d_w, JM], axis=2)
 
 
-def _apply(R: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``R_l x_l`` for stacks ``(m, 3, 3)``, ``(m, 3)``."""
-    return R[:, :, 0] * x[:, :1] + R[:, :, 1] * x[:, 1:2] + R[:, :, 2] * x[:, 2:]
+class _ByView:
+    """Products of per-observation rows with per-view matrices: one BLAS product per
+    view where the observations are in view order (as
+    :func:`solver.refine.model.flatten_observations` makes them), a gathered batched
+    product otherwise."""
+
+    def __init__(self, view: np.ndarray, n_views: int) -> None:
+        self.view = view
+        self.segments: list[tuple[int, slice]] | None = None
+        if len(view) and np.all(np.diff(view) >= 0):
+            bounds = np.searchsorted(view, np.arange(n_views + 1)).tolist()
+            self.segments = [
+                (i, slice(a, b)) for i, (a, b) in enumerate(itertools.pairwise(bounds)) if b > a
+            ]
+
+    def rows(self, X: np.ndarray, mats: np.ndarray) -> np.ndarray:
+        """``X_l mats[view_l]`` for rows ``X`` ``(m, p)``, matrices ``(n, p, q)``: ``(m, q)``."""
+        if self.segments is None:
+            return np.matmul(X[:, None, :], mats[self.view])[:, 0, :]
+        out = np.empty((len(X), mats.shape[2]))
+        for i, sl in self.segments:
+            np.matmul(X[sl], mats[i], out=out[sl])
+        return out
+
+    def pairs(self, J: np.ndarray, mats: np.ndarray) -> np.ndarray:
+        """``J_l mats[view_l]`` for row pairs ``J`` ``(m, 2, p)``: ``(m, 2, q)``."""
+        m, _, p = J.shape
+        if self.segments is None:
+            return J @ mats[self.view]
+        J2 = np.ascontiguousarray(J).reshape(2 * m, p)
+        out = np.empty((2 * m, mats.shape[2]))
+        for i, sl in self.segments:
+            np.matmul(J2[2 * sl.start : 2 * sl.stop], mats[i], out=out[2 * sl.start : 2 * sl.stop])
+        return out.reshape(m, 2, -1)
 
 
 def _derivative_columns(dR: np.ndarray, x: np.ndarray) -> np.ndarray:

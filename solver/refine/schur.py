@@ -25,6 +25,7 @@ view adds one small dense product, and the point parts are sums per point.
 
 from __future__ import annotations
 
+import itertools
 import weakref
 from dataclasses import dataclass
 
@@ -69,64 +70,81 @@ class NormalEquations:
 class _GroupPlan:
     """Where one camera's Jacobian columns go, fixed for an objective: the positions
     (within a row's columns) of the unknowns every row shares, of those that
-    depend on the view (robot-pose corrections) and of the point; and the rows
-    sorted by view and by point, with their segment starts (``np.add.reduceat``)."""
+    depend on the view (robot-pose corrections) and of the point; the rows of
+    each view (contiguous when the rows are in view order, else gathered once);
+    the point incidence (``(k, m)``, sums per point as one sparse product); the
+    rows' point columns (a CSR structure whose values are refilled every
+    evaluation); and where each row's per-view-by-point products go in ``H_cp``."""
 
     shared: np.ndarray | slice  # positions (a slice where contiguous: no copy)
     per_view: np.ndarray | slice
     point: np.ndarray | slice
-    shared_c: np.ndarray  # reduced index of the shared unknowns
-    per_view_c: np.ndarray  # (m, w_v) reduced index of each row's per-view unknowns
-    by_view: np.ndarray  # row order
-    view_starts: np.ndarray
-    views: np.ndarray  # the view of each segment
-    by_point: np.ndarray
-    point_starts: np.ndarray
-    points: np.ndarray
-    point_columns: np.ndarray  # CSR indices and indptr of the rows' point columns
-    point_indptr: np.ndarray
+    shared_c: np.ndarray | slice  # reduced index of the shared unknowns
+    view_rows: list[tuple[slice, np.ndarray | slice]]  # (rows in view order, reduced index)
+    by_view: np.ndarray | None  # row order by view; None when already in it
+    incidence: sp.csr_matrix | None  # (k, m) 0/1, None without free points
+    point_jacobian: sp.csr_matrix | None  # (2m, 3k) structure of the point columns
+    cross_index: np.ndarray | None  # (m * w_v * 3,) flat index into H_cp of B^T P
 
 
 _PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
 
 
-def _segments(key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    order = np.argsort(key, kind="stable")
-    starts = np.concatenate([[0], np.flatnonzero(np.diff(key[order])) + 1])
-    return order, starts, key[order][starts]
-
-
-def _positions(mask: np.ndarray) -> np.ndarray | slice:
-    idx = np.flatnonzero(mask)
+def _positions(idx: np.ndarray) -> np.ndarray | slice:
+    """``idx`` as a slice where it is a contiguous ascending range (a view, no copy)."""
+    idx = np.asarray(idx)
     if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
         return slice(int(idx[0]), int(idx[0]) + len(idx))
     return idx
+
+
+def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int):
+    cols, m = group.columns, len(group.columns)
+    is_point = point_mask[cols[0]] if m else np.zeros(cols.shape[1], bool)
+    same = (cols == cols[:1]).all(axis=0) if m else np.ones(cols.shape[1], bool)
+    shared, per_view = same & ~is_point, ~same & ~is_point
+    first = cols[0] if m else np.zeros(cols.shape[1], int)
+    per_view_c = to_c[cols[:, per_view]]  # (m, w_v)
+    view = group.observed.view
+    order = np.argsort(view, kind="stable")
+    in_order = np.array_equal(order, np.arange(m))
+    sorted_view = view[order]
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(sorted_view)) + 1, [m]]).astype(int)
+    view_rows = []
+    if per_view.any():
+        for a, b in itertools.pairwise(starts.tolist()):
+            if b > a:
+                view_rows.append((slice(a, b), _positions(per_view_c[order[a]])))
+    incidence = point_jacobian = cross_index = None
+    if k:
+        point = group.observed.point
+        ones = np.ones(m)
+        incidence = sp.csr_matrix((ones, (point, np.arange(m))), shape=(k, m))
+        columns = np.repeat(3 * point[:, None] + np.arange(3), 2, axis=0).ravel()
+        indptr = np.arange(0, 6 * m + 1, 3)
+        point_jacobian = sp.csr_matrix((np.zeros(6 * m), columns, indptr), (2 * m, 3 * k))
+        if per_view.any():
+            flat = (per_view_c[:, :, None] * k + point[:, None, None]) * 3 + np.arange(3)
+            cross_index = flat.ravel()
+    return _GroupPlan(
+        _positions(np.flatnonzero(shared)),
+        _positions(np.flatnonzero(per_view)),
+        _positions(np.flatnonzero(is_point)),
+        _positions(to_c[first[shared]]),
+        view_rows,
+        None if in_order else order,
+        incidence,
+        point_jacobian,
+        cross_index,
+    )
 
 
 def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) -> list[_GroupPlan]:
     if objective in _PLANS:
         return _PLANS[objective]
     point_mask = objective.layout.is_point_column()
-    plans = []
-    for group in groups:
-        cols = group.columns
-        is_point = point_mask[cols[0]] if len(cols) else np.zeros(cols.shape[1], bool)
-        same = (cols == cols[:1]).all(axis=0) if len(cols) else np.ones(cols.shape[1], bool)
-        shared, per_view = same & ~is_point, ~same & ~is_point
-        first = cols[0] if len(cols) else np.zeros(cols.shape[1], int)
-        plans.append(
-            _GroupPlan(
-                _positions(shared),
-                _positions(per_view),
-                _positions(is_point),
-                to_c[first[shared]],
-                to_c[cols[:, per_view]],
-                *_segments(group.observed.view),
-                *_segments(group.observed.point),
-                np.repeat(3 * group.observed.point[:, None] + np.arange(3), 2, axis=0).ravel(),
-                np.arange(0, 6 * len(cols) + 1, 3),
-            )
-        )
+    k = int(point_mask.sum()) // 3
+    plans = [_group_plan(group, point_mask, to_c, k) for group in groups]
     _PLANS[objective] = plans
     return plans
 
@@ -163,7 +181,7 @@ def normal_equations(
             V, r_g = V * s[:, :, None], r_g * s
         offset += 2 * m
         if m:
-            _accumulate(ne, plan, V, r_g, group.observed.point)
+            _accumulate(ne, plan, V, r_g)
     if objective.model.pose_sigma is not None:
         # the prior's rows: residual w * correction, Jacobian diag(w)
         corr = to_c[np.arange(layout.size)[layout.blocks["corr"]]]
@@ -185,43 +203,43 @@ def _times_r(X: np.ndarray, r: np.ndarray) -> np.ndarray:
     return X[:, 0, :] * r[:, 0, None] + X[:, 1, :] * r[:, 1, None]
 
 
-def _accumulate(
-    ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray, point: np.ndarray
-) -> None:
-    """Add one camera's rows ``V`` ``(m, 2, width)``, residuals ``r`` ``(m, 2)``."""
-    A, B, P = V[:, :, plan.shared], V[:, :, plan.per_view], V[:, :, plan.point]
-    s, cv = plan.shared_c, plan.per_view_c
-    A2 = A.reshape(-1, len(s))
-    ne.H_cc[np.ix_(s, s)] += A2.T @ A2
+def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray) -> None:
+    """Add one camera's rows ``V`` ``(m, 2, width)``, residuals ``r`` ``(m, 2)``: every
+    block by BLAS products of row blocks or sparse sums per point, no scatter per view."""
+    A, P = V[:, :, plan.shared], V[:, :, plan.point]
+    s, m = plan.shared_c, len(V)
+    A2 = A.reshape(2 * m, -1)
+    ne.H_cc[s, s] += A2.T @ A2
     ne.g_c[s] += A2.T @ r.ravel()
-    if B.shape[2]:
+    if plan.view_rows:
         # per view: the rows' per-view unknowns are one block (a view's corrections)
-        o, st = plan.by_view, plan.view_starts
-        in_order = np.array_equal(o, np.arange(len(o)))
-        As, Bs, rs = (A, B, r) if in_order else (A[o], B[o], r[o])
-        for a, b in zip(st, [*st[1:], len(o)], strict=True):
-            c = cv[o[a]]
-            A_v, B_v = As[a:b].reshape(-1, len(s)), Bs[a:b].reshape(-1, len(c))
+        B = V[:, :, plan.per_view]
+        o = plan.by_view
+        As, Bs, rs = (A2, B, r) if o is None else (A[o].reshape(2 * m, -1), B[o], r[o])
+        Bs2, rs2 = Bs.reshape(2 * m, -1), rs.ravel()
+        for rows, c in plan.view_rows:
+            lo, hi = 2 * rows.start, 2 * rows.stop
+            A_v, B_v = As[lo:hi], Bs2[lo:hi]
             AB = A_v.T @ B_v
-            ne.H_cc[np.ix_(s, c)] += AB
-            ne.H_cc[np.ix_(c, s)] += AB.T
-            ne.H_cc[np.ix_(c, c)] += B_v.T @ B_v
-            ne.g_c[c] += B_v.T @ rs[a:b].ravel()
+            ne.H_cc[s, c] += AB
+            ne.H_cc[c, s] += AB.T
+            ne.H_cc[c, c] += B_v.T @ B_v
+            ne.g_c[c] += B_v.T @ rs2[lo:hi]
     if ne.H_cp is None or ne.H_pp is None or ne.g_p is None:
         return
-    o, st, pts = plan.by_point, plan.point_starts, plan.points
-    Po = P[o]
-    # H_cp's shared rows: A^T P with P as the sparse (2m, 3k) point Jacobian
+    assert plan.incidence is not None and plan.point_jacobian is not None
     k = ne.H_cp.shape[1]
-    P_sparse = sp.csr_matrix(
-        (P.ravel(), plan.point_columns, plan.point_indptr), (2 * len(P), 3 * k)
-    )
-    ne.H_cp[s] += (P_sparse.T @ A2).T.reshape(len(s), k, 3)
-    ne.H_pp[pts] += np.add.reduceat(_outer(Po, Po), st)
-    ne.g_p[pts] += np.add.reduceat(_times_r(Po, r[o]), st)
-    if B.shape[2]:
-        # (view, point) pairs are unique: the fancy-indexed add has no repeats
-        ne.H_cp[cv[:, :, None], point[:, None, None], np.arange(3)] += _outer(B, P)
+    # H_cp's shared rows: A^T P with P as the sparse (2m, 3k) point Jacobian
+    P_sparse = plan.point_jacobian
+    P_sparse.data = P.ravel()
+    ne.H_cp[s] += (P_sparse.T @ A2).T.reshape(-1, k, 3)
+    ne.H_pp += (plan.incidence @ _outer(P, P).reshape(m, 9)).reshape(k, 3, 3)
+    ne.g_p += plan.incidence @ _times_r(P, r)
+    if plan.cross_index is not None:
+        # (view, point) pairs are unique within a camera: the indices do not repeat
+        H_flat = ne.H_cp.reshape(-1)
+        B = V[:, :, plan.per_view]
+        H_flat[plan.cross_index] += np.matmul(B.transpose(0, 2, 1), P).ravel()
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
