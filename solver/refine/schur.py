@@ -43,11 +43,16 @@ class NormalEquations:
 
     H_cc: np.ndarray  # (nc, nc)
     g_c: np.ndarray  # (nc,)
-    H_cp: np.ndarray | None  # (nc, k, 3); None without free scene points
+    H_pc: np.ndarray | None  # (k, 3, nc), point-major; None without free scene points
     H_pp: np.ndarray | None  # (k, 3, 3) the points' information blocks
     g_p: np.ndarray | None  # (k, 3)
     c_index: np.ndarray  # parameter-vector index of each reduced unknown
     p_index: np.ndarray  # parameter-vector index of each point coordinate (3j + a order)
+
+    @property
+    def H_cp(self) -> np.ndarray | None:
+        """``H_cp`` as ``(nc, k, 3)`` (a view of :attr:`H_pc`)."""
+        return None if self.H_pc is None else self.H_pc.transpose(2, 0, 1)
 
     def gradient(self) -> np.ndarray:
         """``J^T W r`` in parameter-vector order."""
@@ -74,7 +79,7 @@ class _GroupPlan:
     each view (contiguous when the rows are in view order, else gathered once);
     the point incidence (``(k, m)``, sums per point as one sparse product); the
     rows' point columns (a CSR structure whose values are refilled every
-    evaluation); and where each row's per-view-by-point products go in ``H_cp``."""
+    evaluation); and where each row's per-view-by-point products go in ``H_pc``."""
 
     shared: np.ndarray | slice  # positions (a slice where contiguous: no copy)
     per_view: np.ndarray | slice
@@ -84,7 +89,7 @@ class _GroupPlan:
     by_view: np.ndarray | None  # row order by view; None when already in it
     incidence: sp.csr_matrix | None  # (k, m) 0/1, None without free points
     point_jacobian: sp.csr_matrix | None  # (2m, 3k) structure of the point columns
-    cross_index: np.ndarray | None  # (m * w_v * 3,) flat index into H_cp of B^T P
+    cross_index: np.ndarray | None  # (m * 3 * w_v,) flat index into H_pc of P^T B
 
 
 _PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
@@ -99,6 +104,7 @@ def _positions(idx: np.ndarray) -> np.ndarray | slice:
 
 
 def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int):
+    n_c = int((~point_mask).sum())
     cols, m = group.columns, len(group.columns)
     is_point = point_mask[cols[0]] if m else np.zeros(cols.shape[1], bool)
     same = (cols == cols[:1]).all(axis=0) if m else np.ones(cols.shape[1], bool)
@@ -124,7 +130,8 @@ def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, 
         indptr = np.arange(0, 6 * m + 1, 3)
         point_jacobian = sp.csr_matrix((np.zeros(6 * m), columns, indptr), (2 * m, 3 * k))
         if per_view.any():
-            flat = (per_view_c[:, :, None] * k + point[:, None, None]) * 3 + np.arange(3)
+            # into H_pc (k, 3, nc): (point, coordinate, unknown), ordered as B^T P's (l, c, b)
+            flat = (3 * point[:, None, None] + np.arange(3)[:, None]) * n_c + per_view_c[:, None]
             cross_index = flat.ravel()
     return _GroupPlan(
         _positions(np.flatnonzero(shared)),
@@ -166,7 +173,7 @@ def normal_equations(
     ne = NormalEquations(
         np.zeros((nc, nc)),
         np.zeros(nc),
-        np.zeros((nc, k, 3)) if k else None,
+        np.zeros((k, 3, nc)) if k else None,
         np.zeros((k, 3, 3)) if k else None,
         np.zeros((k, 3)) if k else None,
         c_index,
@@ -225,21 +232,21 @@ def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndar
             ne.H_cc[c, s] += AB.T
             ne.H_cc[c, c] += B_v.T @ B_v
             ne.g_c[c] += B_v.T @ rs2[lo:hi]
-    if ne.H_cp is None or ne.H_pp is None or ne.g_p is None:
+    if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
         return
     assert plan.incidence is not None and plan.point_jacobian is not None
-    k = ne.H_cp.shape[1]
-    # H_cp's shared rows: A^T P with P as the sparse (2m, 3k) point Jacobian
+    k = ne.H_pc.shape[0]
+    # H_pc's shared columns: P^T A with P as the sparse (2m, 3k) point Jacobian
     P_sparse = plan.point_jacobian
     P_sparse.data = P.ravel()
-    ne.H_cp[s] += (P_sparse.T @ A2).T.reshape(-1, k, 3)
+    ne.H_pc[:, :, s] += (P_sparse.T @ A2).reshape(k, 3, -1)
     ne.H_pp += (plan.incidence @ _outer(P, P).reshape(m, 9)).reshape(k, 3, 3)
     ne.g_p += plan.incidence @ _times_r(P, r)
     if plan.cross_index is not None:
         # (view, point) pairs are unique within a camera: the indices do not repeat
-        H_flat = ne.H_cp.reshape(-1)
+        H_flat = ne.H_pc.reshape(-1)
         B = V[:, :, plan.per_view]
-        H_flat[plan.cross_index] += np.matmul(B.transpose(0, 2, 1), P).ravel()
+        H_flat[plan.cross_index] += np.matmul(P.transpose(0, 2, 1), B).ravel()
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -283,19 +290,42 @@ def reduced_system(
     if damping:
         d = np.clip(np.diag(H), rth.LM_MIN_DIAGONAL, None)
         H = H + damping * np.diag(d)
-    if ne.H_cp is None or ne.H_pp is None or ne.g_p is None:
+    if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
         return H, -ne.g_c, None, None
     blocks = ne.H_pp
     if damping:
         d_p = np.clip(np.einsum("kaa->ka", blocks), rth.LM_MIN_DIAGONAL, None)
         blocks = blocks + damping * d_p[:, :, None] * np.eye(3)
-    C_inv, undetermined = _inverse(blocks, damping)
     nc = len(ne.c_index)
+    if damping and np.all(np.isfinite(blocks)):
+        try:
+            return _reduced_by_cholesky(ne, H, blocks)
+        except np.linalg.LinAlgError:
+            pass
+    C_inv, undetermined = _inverse(blocks, damping)
     with np.errstate(all="ignore"):
-        W = np.matmul(ne.H_cp.transpose(1, 0, 2), C_inv).transpose(1, 0, 2).reshape(nc, -1)
-        S = H - W @ ne.H_cp.reshape(nc, -1).T
-        rhs = -(ne.g_c - W @ ne.g_p.ravel())
+        H_pc = ne.H_pc.reshape(-1, nc)
+        W = np.matmul(C_inv, ne.H_pc).reshape(-1, nc)  # H_pp^-1 H_pc, (3k, nc)
+        S = H - H_pc.T @ W
+        rhs = -(ne.g_c - W.T @ ne.g_p.ravel())
     return S, rhs, C_inv, undetermined
+
+
+def _reduced_by_cholesky(
+    ne: NormalEquations, H: np.ndarray, blocks: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`reduced_system` for positive definite (damped) point blocks ``C_j = L_j L_j^T``:
+    ``U_j = L_j^-1 H_jc`` (one batched product over the point-major ``H_pc``), then
+    ``S = H - U^T U`` as one BLAS product. Raises ``LinAlgError`` where a block is not
+    positive definite."""
+    assert ne.H_pc is not None and ne.g_p is not None
+    k, _, nc = ne.H_pc.shape
+    L_inv = np.linalg.inv(np.linalg.cholesky(blocks))  # (k, 3, 3) lower triangular
+    U = np.matmul(L_inv, ne.H_pc).reshape(3 * k, nc)
+    S = H - U.T @ U
+    rhs = -(ne.g_c - U.T @ np.matmul(L_inv, ne.g_p[:, :, None]).ravel())
+    C_inv = np.matmul(L_inv.transpose(0, 2, 1), L_inv)
+    return S, rhs, C_inv, np.zeros(k, dtype=bool)
 
 
 def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
@@ -310,8 +340,8 @@ def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
         dc = np.linalg.lstsq(S, rhs, rcond=None)[0]
     dx = np.empty(len(ne.c_index) + len(ne.p_index))
     dx[ne.c_index] = dc
-    if C_inv is not None and ne.H_cp is not None and ne.g_p is not None:
+    if C_inv is not None and ne.H_pc is not None and ne.g_p is not None:
         k = len(C_inv)
-        b_p = ne.g_p + (ne.H_cp.reshape(len(dc), -1).T @ dc).reshape(k, 3)
+        b_p = ne.g_p + (ne.H_pc.reshape(3 * k, -1) @ dc).reshape(k, 3)
         dx[ne.p_index] = -np.matmul(C_inv, b_p[:, :, None]).ravel()
     return dx

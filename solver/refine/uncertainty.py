@@ -55,7 +55,7 @@ def information_of(objective: Objective, x: np.ndarray):
     r, groups = objective.blocks(x)
     ne = normal_equations(objective, r, groups)
     S, _, C_inv, undetermined = reduced_system(ne)
-    H_gp = None if ne.H_cp is None else ne.H_cp.reshape(len(ne.c_index), -1)
+    H_gp = None if ne.H_pc is None else ne.H_pc.reshape(-1, len(ne.c_index)).T
     return S, H_gp, C_inv, undetermined
 
 
@@ -130,7 +130,7 @@ def estimate_uncertainty(outcome: BAOutcome, sigma_px: float | None = None) -> U
     if H_gp is not None and C_inv is not None and undetermined is not None:
         k, g = len(C_inv), len(names)
         with np.errstate(all="ignore"):
-            B = np.matmul(C_inv, H_gp.reshape(g, k, 3).transpose(1, 2, 0))  # C^-1 H_pg, (k, 3, g)
+            B = np.matmul(C_inv, H_gp.T.reshape(k, 3, g))  # C^-1 H_pg, (k, 3, g)
             BS = (B.reshape(3 * k, g) @ S_inv).reshape(k, 3, g)  # one BLAS product
             extra = np.matmul(BS, B.transpose(0, 2, 1))  # C^-1 H_pg S^-1 H_gp C^-1
             point_cov = sigma**2 * (C_inv + extra)
