@@ -122,7 +122,8 @@ def _lm_stage(
                 status, message = 3, "`xtol` termination condition is satisfied"
                 break
             x_new = x + dx
-            r_new, groups_new = objective.blocks(x_new)
+            # the residuals first: the Jacobian only where the step is taken and the fit goes on
+            r_new = objective.residuals(x_new)
             nfev += 1
             cost_new, scale_new = _loss(r_new, loss, f_scale)
             d = np.clip(ne.diagonal(), rth.LM_MIN_DIAGONAL, None)
@@ -130,7 +131,7 @@ def _lm_stage(
             if np.isfinite(cost_new) and cost_new < cost and predicted > 0:
                 ratio = (cost - cost_new) / predicted
                 small = cost - cost_new <= tol * cost
-                x, r, groups, scale, cost = x_new, r_new, groups_new, scale_new, cost_new
+                x, r, scale, cost = x_new, r_new, scale_new, cost_new
                 damping *= max(rth.LM_MIN_DAMPING_FACTOR, 1.0 - (2.0 * ratio - 1.0) ** 3)
                 nu = 2.0
                 iteration += 1
@@ -138,6 +139,8 @@ def _lm_stage(
                     on_iteration(iteration, cost)
                 if small:
                     status, message = 2, "`ftol` termination condition is satisfied"
+                else:
+                    r, groups = objective.blocks(x)
                 break
             damping *= nu
             nu *= 2.0
