@@ -77,7 +77,7 @@ class _GroupPlan:
     (within a row's columns) of the unknowns every row shares, of those that
     depend on the view (robot-pose corrections) and of the point; the rows of
     each view (contiguous when the rows are in view order, else gathered once);
-    the point incidence (``(k, m)``, sums per point as one sparse product); the
+    the point incidence (``(k, 2m)``, sums per point as one sparse product); the
     rows' point columns (a CSR structure whose values are refilled every
     evaluation); and where each row's per-view-by-point products go in ``H_pc``."""
 
@@ -87,7 +87,7 @@ class _GroupPlan:
     shared_c: np.ndarray | slice  # reduced index of the shared unknowns
     view_rows: list[tuple[slice, np.ndarray | slice]]  # (rows in view order, reduced index)
     by_view: np.ndarray | None  # row order by view; None when already in it
-    incidence: sp.csr_matrix | None  # (k, m) 0/1, None without free points
+    incidence: sp.csr_matrix | None  # (k, 2m) 0/1 over the residual rows; None without points
     point_jacobian: sp.csr_matrix | None  # (2m, 3k) structure of the point columns
     cross_index: np.ndarray | None  # (m * 3 * w_v,) flat index into H_pc of P^T B
 
@@ -124,8 +124,8 @@ def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, 
     incidence = point_jacobian = cross_index = None
     if k:
         point = group.observed.point
-        ones = np.ones(m)
-        incidence = sp.csr_matrix((ones, (point, np.arange(m))), shape=(k, m))
+        rows = np.repeat(point, 2)  # each observation's two residual rows
+        incidence = sp.csr_matrix((np.ones(2 * m), (rows, np.arange(2 * m))), shape=(k, 2 * m))
         columns = np.repeat(3 * point[:, None] + np.arange(3), 2, axis=0).ravel()
         indptr = np.arange(0, 6 * m + 1, 3)
         point_jacobian = sp.csr_matrix((np.zeros(6 * m), columns, indptr), (2 * m, 3 * k))
@@ -200,14 +200,8 @@ def normal_equations(
     return ne
 
 
-def _outer(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """``X_l^T Y_l`` of each observation's two rows, ``(m, 2, p), (m, 2, q) -> (m, p, q)``."""
-    return X[:, 0, :, None] * Y[:, 0, None, :] + X[:, 1, :, None] * Y[:, 1, None, :]
-
-
-def _times_r(X: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """``X_l^T r_l``, ``(m, 2, p), (m, 2) -> (m, p)``."""
-    return X[:, 0, :] * r[:, 0, None] + X[:, 1, :] * r[:, 1, None]
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+"""The upper triangle of a 3x3 block, as (row, column)."""
 
 
 def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray) -> None:
@@ -240,8 +234,19 @@ def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndar
     P_sparse = plan.point_jacobian
     P_sparse.data = P.ravel()
     ne.H_pc[:, :, s] += (P_sparse.T @ A2).reshape(k, 3, -1)
-    ne.H_pp += (plan.incidence @ _outer(P, P).reshape(m, 9)).reshape(k, 3, 3)
-    ne.g_p += plan.incidence @ _times_r(P, r)
+    # per point: the six products of the point columns (contiguous per coordinate), summed
+    Pc = np.ascontiguousarray(P.transpose(2, 0, 1)).reshape(3, 2 * m)
+    r2 = r.ravel()
+    terms = np.empty((2 * m, 9))
+    for i, (a, b) in enumerate(_UPPER):
+        np.multiply(Pc[a], Pc[b], out=terms[:, i])
+    terms[:, 6:] = (Pc * r2).T
+    sums = plan.incidence @ terms  # (k, 9): the upper triangle of H_pp, then g_p
+    for i, (a, b) in enumerate(_UPPER):
+        ne.H_pp[:, a, b] += sums[:, i]
+        if a != b:
+            ne.H_pp[:, b, a] += sums[:, i]
+    ne.g_p += sums[:, 6:]
     if plan.cross_index is not None:
         # (view, point) pairs are unique within a camera: the indices do not repeat
         H_flat = ne.H_pc.reshape(-1)
