@@ -198,18 +198,18 @@ class Objective:
             residual_parts.append((proj.uv - obs.uv).ravel())
             # d pixels / d x_camera (through the right-from-left transform for the right camera)
             Jx = proj.d_x @ state.R_right_left if right else proj.d_x  # (m, 2, 3)
-            cols = []
+            cols = _Columns(len(Jx), columns.shape[1])
             if right:
-                cols.append(self._hand_eye_columns(Jx, y, x))
-                cols += self._intrinsic_columns(proj, spec)
+                self._hand_eye_columns(cols, Jx, y, x)
+                self._intrinsic_columns(cols, proj, spec)
                 assert ref.R_right_left is not None
                 dR_rl = rotation_derivatives(x[b["rl"]][:3]) @ ref.R_right_left
-                d_w = _derivative_columns(dR_rl, x_cam)
-                cols.append(np.concatenate([proj.d_x @ d_w, proj.d_x], axis=2))
+                np.matmul(proj.d_x, _derivative_columns(dR_rl, x_cam), out=cols.slot(3))
+                cols.put(proj.d_x)
             else:
-                cols += self._intrinsic_columns(proj, spec)
-                cols.append(self._hand_eye_columns(Jx, y, x))
-            cols.append(self._scene_columns(by_view.pairs(Jx, M), obs, x))
+                self._intrinsic_columns(cols, proj, spec)
+                self._hand_eye_columns(cols, Jx, y, x)
+            self._scene_columns(cols, by_view.pairs(Jx, M), obs, x)
             if model.pose_sigma is not None:
                 assert state.corrections is not None
                 G = rotation_derivatives_batch(state.corrections[:, :3])
@@ -218,10 +218,10 @@ class Objective:
                 # per view one product: x_tcp^T [GR_i[0]^T GR_i[1]^T GR_i[2]^T], (m, k, a)
                 GR_rows = GR.transpose(0, 3, 1, 2).reshape(n, 3, 9)
                 d_phi = by_view.rows(x_tcp, GR_rows).reshape(-1, 3, 3).transpose(0, 2, 1)
+                np.matmul(Jx, d_phi, out=cols.slot(3))
                 m = len(Jx)
-                J_rho = (Jx.reshape(2 * m, 3) @ R_ct).reshape(m, 2, 3)
-                cols.append(np.concatenate([Jx @ d_phi, J_rho], axis=2))
-            values = np.concatenate(cols, axis=2)
+                cols.put((Jx.reshape(2 * m, 3) @ R_ct).reshape(m, 2, 3))
+            values = cols.done()
             groups.append(JacobianBlock(obs, values, columns))
         if model.pose_sigma is not None:
             assert state.corrections is not None
@@ -236,36 +236,57 @@ class Objective:
         w = np.array([1 / s_rot] * 3 + [1 / s_trans] * 3) * self.model.prior_scale_px
         return np.tile(w, self.data.n_views)
 
-    def _intrinsic_columns(self, proj: Any, spec: CameraSpec) -> list[np.ndarray]:
+    def _intrinsic_columns(self, cols: _Columns, proj: Any, spec: CameraSpec) -> None:
         d = proj.d_intrinsics
         if spec.fixed_intrinsics:
-            return [d[:, :, :0]]
-        cols = [d[:, :, 0] + (spec.aspect_ratio * d[:, :, 1] if spec.aspect_ratio else 0.0)]
+            return
+        fx = d[:, :, 0] + (spec.aspect_ratio * d[:, :, 1] if spec.aspect_ratio else 0.0)
+        cols.slot(1)[:, :, 0] = fx
         if spec.aspect_ratio is None:
-            cols.append(d[:, :, 1])
-        cols += [d[:, :, 2], d[:, :, 3]]
+            cols.slot(1)[:, :, 0] = d[:, :, 1]
+        cols.put(d[:, :, 2:4])
         if spec.estimate_skew:
-            cols.append(d[:, :, 4])
-        out = [np.stack(cols, axis=2)]
+            cols.slot(1)[:, :, 0] = d[:, :, 4]
         idx = [DIST_TERMS.index(t) for t in spec.dist_terms]
-        out.append(proj.d_dist[:, :, idx])
-        return out
+        cols.put(proj.d_dist[:, :, idx])
 
-    def _hand_eye_columns(self, Jx: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    def _hand_eye_columns(self, cols: _Columns, Jx: np.ndarray, y: np.ndarray, x: np.ndarray):
         w = x[self.layout.blocks["he"]][:3]
         dR = rotation_derivatives(w) @ self.ref.R_camera_tcp  # (3, 3, 3), k first
-        d_w = _derivative_columns(dR, y)  # (m, 3, 3)
-        return np.concatenate([Jx @ d_w, Jx], axis=2)
+        np.matmul(Jx, _derivative_columns(dR, y), out=cols.slot(3))  # d_w: (m, 3, 3)
+        cols.put(Jx)
 
-    def _scene_columns(self, JM: np.ndarray, obs: Observed, x: np.ndarray):
+    def _scene_columns(self, cols: _Columns, JM: np.ndarray, obs: Observed, x: np.ndarray):
         """``JM``: d px / d X_base, ``(m, 2, 3)``."""
-        if self.data.target_points is None:
-            return JM
-        assert self.ref.R_base_target is not None
-        w = x[self.layout.blocks["scene"]][:3]
-        dR = rotation_derivatives(w) @ self.ref.R_base_target
-        d_w = _derivative_columns(dR, self.data.target_points[obs.point])
-        return np.concatenate([JM @ d_w, JM], axis=2)
+        if self.data.target_points is not None:
+            assert self.ref.R_base_target is not None
+            w = x[self.layout.blocks["scene"]][:3]
+            dR = rotation_derivatives(w) @ self.ref.R_base_target
+            d_w = _derivative_columns(dR, self.data.target_points[obs.point])
+            np.matmul(JM, d_w, out=cols.slot(3))
+        cols.put(JM)
+
+
+class _Columns:
+    """One camera's Jacobian values ``(m, 2, width)``, filled block by block left to
+    right in the order of :meth:`Objective._row_columns`, each block written in place."""
+
+    def __init__(self, m: int, width: int) -> None:
+        self.values = np.empty((m, 2, width))
+        self.at = 0
+
+    def slot(self, width: int) -> np.ndarray:
+        """The next ``width`` columns, to be written."""
+        out = self.values[:, :, self.at : self.at + width]
+        self.at += width
+        return out
+
+    def put(self, block: np.ndarray) -> None:
+        self.slot(block.shape[2])[...] = block
+
+    def done(self) -> np.ndarray:
+        assert self.at == self.values.shape[2], (self.at, self.values.shape)
+        return self.values
 
 
 class _ByView:
