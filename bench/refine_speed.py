@@ -168,6 +168,26 @@ def measure_today(rev: str, repeats: int) -> dict[str, dict[str, Any]]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+TARGETS: dict[tuple[str, str], tuple[str, Any]] = {
+    ("12x132", "default"): ("< 60 ms", lambda row: row["default"][0] < 0.060),
+    ("12x132", "exact"): ("< 30 ms", lambda row: row["exact"][0] < 0.030),
+    ("30x476", "default"): ("<= 10x cc", lambda row: row["default"][0] <= 10 * row["cv"][0]),
+    ("50x2000", "default"): (
+        "< 3 s, 500 MB",
+        lambda row: row["default"][0] < 3.0 and row.get("peak_mb", 0.0) < 500,
+    ),
+}
+"""Issue 14's figures, per (problem, poses): what it asks, and whether a row meets it
+(CPU seconds; the 50 x 2000 memory as traced)."""
+
+
+def _target(name: str, sigma: str, row: dict[str, Any]) -> str:
+    if (name, sigma) not in TARGETS:
+        return ""
+    what, met = TARGETS[(name, sigma)]
+    return f" | {what} {'met' if met(row) else 'NOT met'}"
+
+
 def _ms(pair: tuple[float, float] | None) -> str:
     return "-" if pair is None else f"{1000 * pair[0]:.0f} ({1000 * pair[1]:.0f})"
 
@@ -175,7 +195,7 @@ def _ms(pair: tuple[float, float] | None) -> str:
 def print_table(new: dict[str, dict[str, Any]], today: dict[str, dict[str, Any]] | None) -> None:
     print("whole default refine vs cv2.calibrateCamera: best CPU ms (best wall ms)")
     head = f"{'problem':12s} | {'poses':7s} | {'today':>13s} | {'new':>11s} | "
-    print(head + f"{'calibrateCamera':>15s} | {'new/cc':>6s} | {'today/new':>9s}")
+    print(head + f"{'calibrateCamera':>15s} | {'new/cc':>6s} | {'today/new':>9s} | target")
     for name, row in new.items():
         for sigma in ("default", "exact"):
             t = today.get(name, {}).get(sigma) if today else None
@@ -183,7 +203,8 @@ def print_table(new: dict[str, dict[str, Any]], today: dict[str, dict[str, Any]]
             ratio = f"{row[sigma][0] / cv[0]:6.1f}" if cv else f"{'-':>6s}"
             speedup = f"{t[0] / row[sigma][0]:9.1f}" if t else f"{'-':>9s}"
             cells = f"{_ms(t):>13s} | {_ms(row[sigma]):>11s} | {_ms(cv):>15s}"
-            print(f"{name:12s} | {sigma:7s} | {cells} | {ratio} | {speedup}")
+            target = _target(name, sigma, row)
+            print(f"{name:12s} | {sigma:7s} | {cells} | {ratio} | {speedup}{target}")
         if "peak_mb" in row:
             mb = f"{row['peak_mb']:.0f} MB traced, {row['rss_mb']:.0f} MB RSS"
             print(f"{'':12s}   peak memory: {mb}")
