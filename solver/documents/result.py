@@ -283,6 +283,12 @@ def to_jsonable(value: Any) -> Any:
     if isinstance(value, list | tuple):
         return [to_jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
+        if value.dtype.kind == "f":  # one pass in C: Python floats, None where not finite
+            out = value.astype(object)
+            out[~np.isfinite(value)] = None
+            return out.tolist()
+        if value.dtype.kind in "biu":
+            return value.tolist()
         return to_jsonable(value.tolist())
     if isinstance(value, np.bool_ | bool):
         return bool(value)

@@ -142,9 +142,10 @@ def _residual_diagnostics(
                     "camera": name,
                     "view": i,
                     "tracks": [problem.track_ids[j] for j in obs.point[idx]],
-                    "uv": obs.uv[idx].tolist(),
-                    "residual": rc[idx].tolist(),
-                    "inlier": ic[idx].tolist(),
+                    # arrays: make_result converts them in one pass each
+                    "uv": obs.uv[idx],
+                    "residual": rc[idx],
+                    "inlier": ic[idx],
                 }
             )
         for o in np.flatnonzero(~ic):
