@@ -381,6 +381,8 @@ def load_bench(args: argparse.Namespace) -> None:
 def echo_bench(args: argparse.Namespace) -> None:
     import httpx
 
+    from service.api.solve import parse_body
+    from service.input_guard import load_document
     from sim_backend.synthetic import seed000_scene
     from solver.affine import solve_affine
     from solver.documents.observations import parse_observations, parse_observations_json
@@ -392,6 +394,10 @@ def echo_bench(args: argparse.Namespace) -> None:
     steps = {
         "parse_observations_json (with the plausibility limits)": lambda: parse_observations_json(
             payload
+        ),
+        "the route's parse (parse_body)": lambda: parse_body(payload),
+        "the guarded parse (load_document + parse_observations)": lambda: parse_observations(
+            load_document(payload)
         ),
         "solve_affine": lambda: solve_affine(obs),
     }

@@ -96,7 +96,8 @@ def _lm_stage(
     Marquardt's diagonal scaling, Nielsen's damping update; the robust loss by
     re-weighting every iteration (``H = J^T rho' J``, ``g = J^T rho' r``: the
     gradient of the robust cost is exact, so its fixed point is that cost's
-    minimum). Stops on a relative cost decrease below ``ftol``, a step below
+    minimum). Stops on a relative cost decrease below ``ftol`` (or, on a rejected
+    step, actual and predicted changes both below it: MINPACK's test), a step below
     ``xtol (xtol + |x|)`` (the tolerances of scipy's, ``STEP_TOL`` or
     ``ROBUST_STEP_TOL``), a zero gradient, or after ``max_nfev`` evaluations
     (status 0, not converged).
@@ -141,6 +142,11 @@ def _lm_stage(
                     status, message = 2, "`ftol` termination condition is satisfied"
                 else:
                     r, groups = objective.blocks(x)
+                break
+            if np.isfinite(cost_new) and max(abs(cost - cost_new), predicted) <= tol * cost:
+                # MINPACK's ftol test on a rejected step: neither the actual nor the predicted
+                # change is above round-off, so no damping will find a decrease
+                status, message = 2, "`ftol` termination condition is satisfied"
                 break
             damping *= nu
             nu *= 2.0
