@@ -37,6 +37,7 @@ from typing import Any
 
 import cv2
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial.transform import Rotation
 
 from solver.affine import thresholds as th
@@ -156,20 +157,24 @@ def translation_and_points(
     c = T_tcp_base[:, :3, 3] @ R_camera_tcp.T  # (n, 3)
     A = a @ M[tracked.view]  # coefficient of X
     Bt = a  # coefficient of t
-    beta = -np.einsum("lab,lb->la", a, c[tracked.view])
+    beta = -np.matmul(a, c[tracked.view][:, :, None])[..., 0]
     k = tracked.n_points
     # only points seen in two views or more carry information on t
     use = np.bincount(tracked.point, minlength=k)[tracked.point] >= 2
     p = tracked.point[use]
     A, Bt, beta = A[use], Bt[use], beta[use]
-    N_pp = np.zeros((k, 3, 3))
-    N_pt = np.zeros((k, 3, 3))
-    b_p = np.zeros((k, 3))
-    np.add.at(N_pp, p, np.einsum("lai,laj->lij", A, A))
-    np.add.at(N_pt, p, np.einsum("lai,laj->lij", A, Bt))
-    np.add.at(b_p, p, np.einsum("lai,la->li", A, beta))
-    N_tt = np.einsum("lai,laj->ij", Bt, Bt)
-    b_t = np.einsum("lai,la->i", Bt, beta)
+    At = A.transpose(0, 2, 1)
+    # per observation A^T A, A^T B, A^T beta; summed per point by one sparse product
+    terms = np.concatenate(
+        [(At @ A).reshape(-1, 9), (At @ Bt).reshape(-1, 9), (At @ beta[:, :, None])[..., 0]],
+        axis=1,
+    )
+    m = len(p)
+    sums = sp.csr_matrix((np.ones(m), (p, np.arange(m))), shape=(k, m)) @ terms
+    N_pp, N_pt, b_p = sums[:, :9].reshape(k, 3, 3), sums[:, 9:18].reshape(k, 3, 3), sums[:, 18:]
+    B2 = Bt.reshape(-1, 3)
+    N_tt = B2.T @ B2
+    b_t = B2.T @ beta.ravel()
     ok = np.abs(np.linalg.det(N_pp)) > 1e-30
     N_pp_inv = np.zeros_like(N_pp)
     N_pp_inv[ok] = np.linalg.inv(N_pp[ok])
@@ -181,7 +186,7 @@ def translation_and_points(
         t = np.linalg.solve(S, rhs)
     except np.linalg.LinAlgError:  # no view pair constrains the translation
         return np.full(3, np.nan), np.full((k, 3), np.nan), float("inf")
-    X = np.einsum("kab,kb->ka", N_pp_inv, b_p - N_pt @ t)
+    X = np.matmul(N_pp_inv, (b_p - N_pt @ t)[:, :, None])[..., 0]
     X[~ok] = np.nan
     return t, X, float(np.linalg.cond(S))
 
@@ -342,7 +347,7 @@ def reprojection_errors(
     """Reprojection error (px) of every observation; ``inf`` behind the camera."""
     R = T_camera_base[tracked.view, :3, :3]
     t = T_camera_base[tracked.view, :3, 3]
-    x_cam = np.einsum("lab,lb->la", R, points_base[tracked.point]) + t
+    x_cam = np.matmul(R, points_base[tracked.point][:, :, None])[..., 0] + t
     err = np.full(len(x_cam), np.inf)
     front = x_cam[:, 2] > 0
     if front.any():
