@@ -28,7 +28,8 @@ from solver.refine.optimiser import (
     inlier_mask,
 )
 from solver.refine.progress import Progress
-from solver.refine.uncertainty import information_of, information_problem
+from solver.refine.schur import normal_equations, reduced_system
+from solver.refine.uncertainty import information_problem
 
 DISTORTION_MODELS: dict[str, tuple[str, ...]] = {
     "none": (),
@@ -123,17 +124,12 @@ def predicted_bic_gain(previous: BAOutcome, richer: BAModel) -> float:
     ref = make_reference(state, richer)
     obj = Objective(data, richer, ref)
     x = pack(conform(state, richer), obj.layout, ref)
-    J, r = obj.jacobian(x), obj.residuals(x)
-    mask = obj.layout.is_point_column()
-    S, H_gp, C_inv, _ = information_of(obj, x)
+    r, groups = obj.blocks(x)
+    # g_g - H_gp H_pp^-1 g_p is minus the undamped reduced system's right-hand side
+    S, rhs, _, _ = reduced_system(normal_equations(obj, r, groups))
     if information_problem(S) is not None:
         return float("inf")  # cannot tell: fit it
-    g = J.T @ r
-    g_g = g[~mask]
-    if H_gp is not None and C_inv is not None:
-        k = len(C_inv)
-        g_p = np.einsum("kab,kb->ka", C_inv, g[mask].reshape(k, 3)).ravel()
-        g_g = g_g - H_gp @ g_p
+    g_g = -rhs
     try:
         drop = float(g_g @ np.linalg.solve(S, g_g))
     except np.linalg.LinAlgError:
