@@ -9,6 +9,7 @@ same sparsity structure is the ``jac_sparsity`` of the finite-difference option.
 
 from __future__ import annotations
 
+import functools
 import itertools
 from dataclasses import dataclass
 from typing import Any
@@ -51,7 +52,6 @@ class Objective:
         self.layout = Layout(data, model)
         self._cache_x: np.ndarray | None = None
         self._cache: tuple[np.ndarray, list[JacobianBlock] | None, Any] | None = None
-        self._structure = self._build_structure()
         self._columns = [self._row_columns(obs, right) for obs, right in self._cameras()]
         self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
 
@@ -78,8 +78,10 @@ class Objective:
             parts.append(b["corr"].start + 6 * obs.view[:, None] + np.arange(6))
         return np.concatenate(parts, axis=1)
 
-    def _build_structure(self) -> tuple[np.ndarray, np.ndarray, int]:
-        """CSR ``indices`` and ``indptr`` of the Jacobian, and the number of rows."""
+    @functools.cached_property
+    def _structure(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """CSR ``indices`` and ``indptr`` of the Jacobian, and the number of rows (built
+        when first asked for: only the sparse Jacobian and scipy's engine use it)."""
         idx, counts = [], []
         for obs, right in self._cameras():
             cols = self._row_columns(obs, right)
