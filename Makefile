@@ -31,7 +31,8 @@ REFINE_BEFORE ?= eba158f
 
 bench: $(STAMP)
 	for b in $(BENCHES); do echo "== bench/$$b.py"; $(PY) bench/$$b.py || exit 1; done
-	echo "== bench/refine_speed.py"; OPENBLAS_NUM_THREADS=1 $(PY) bench/refine_speed.py --today $(REFINE_BEFORE)
+	echo "== bench/service.py --echo"; $(PY) bench/service.py --echo
+	echo "== bench/refine_speed.py"; OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 $(PY) bench/refine_speed.py --today $(REFINE_BEFORE)
 
 lint: $(STAMP)
 	$(VENV)/bin/ruff check .

@@ -54,6 +54,7 @@ class Objective:
         self._cache: tuple[np.ndarray, list[JacobianBlock] | None, Any] | None = None
         self._columns = [self._row_columns(obs, right) for obs, right in self._cameras()]
         self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
+        self._T_tcp_base = np.linalg.inv(data.T_base_tcp)
 
     # ---- structure
 
@@ -161,7 +162,7 @@ class Objective:
         data, model, ref, b = self.data, self.model, self.ref, self.layout.blocks
         state = unpack(x, self.layout, ref)
         n = data.n_views
-        T_tcp_base = np.linalg.inv(data.T_base_tcp)
+        T_tcp_base = self._T_tcp_base
         if model.pose_sigma is not None:
             assert state.corrections is not None
             phi = state.corrections[:, :3]
