@@ -25,6 +25,22 @@ temporary directory, run in a subprocess; without the 50 x 2000 problem, which
 the old solver did not finish in 10 CPU minutes); without it the column is
 omitted.
 
+Measured 2026-12-18 (issue 14, second stop; ``--today`` the landed main, 594abe7,
+whose default includes issue 13's variance-component refits; 2 CPUs shared with six
+other sessions, load average 12-25: every figure is inflated, the ratios in one run
+are the figure). Best CPU ms:
+
+    | problem | poses   | main  | new    | calibrateCamera | new/cc | main/new |
+    | 12x132  | default |   477 |    242 |               - |      - |      2.0 |
+    | 12x132  | exact   |    76 |     45 |               - |      - |      1.7 |
+    | 15x100  | default |  1318 |    616 |              26 |     24 |      2.1 |
+    | 15x100  | exact   |   324 |    167 |              26 |    6.5 |      1.9 |
+    | 30x476  | default |  4890 |   1947 |             108 |     18 |      2.5 |
+    | 30x476  | exact   |  1248 |    680 |             108 |    6.3 |      1.8 |
+    | 50x2000 | default |     - |  15620 |             723 |     22 |        - |
+    | 50x2000 | exact   |     - |   4617 |             723 |    6.4 |        - |
+    50 x 2000 peak memory: 333 MB traced (396 MB on the landed main), 567 MB RSS.
+
     python bench/refine_speed.py [--repeats 3] [--today main] [--quick]
 """
 

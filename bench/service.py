@@ -39,6 +39,13 @@ throughput is what the machine had left; the control paths are the figure):
     cancel of the moving emulated UR job: answered 38 ms (before, once the health calls
     had let the load drain) and 10 ms (after, under full load); arm at rest 304 / 241 ms.
 
+Measured for issue 14 (the solve route's parse, in-process medians at load average 5):
+the guarded parse (``load_document`` + ``parse_observations``: the bytes checked a second
+time, ``json`` then pydantic on the dict) 2.12 ms; the route's one pass (``parse_body``:
+pydantic's JSON parser from the bytes, the huge-integer scan) 0.81 ms; the solve itself
+(``solve_affine``) 2.3-2.6 ms, already over a 0.9-1.1 ms echo. p50: solve 9.03 -> 8.31 ms,
+echo 0.91-1.09 ms, ratio 9.9 -> 7.6 (the 2x of the issue needs the solve under an echo).
+
     .venv/bin/python bench/service.py [--load] [--duration 10] [--tree DIR]
     .venv/bin/python bench/service.py --echo [--requests 300] [--clients 4] [--jobs 200]
 """
