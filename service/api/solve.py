@@ -100,22 +100,23 @@ def may_hold_huge_integer(body: bytes) -> bool:
     return b"s" + run in classes or b"s-" + run in classes
 
 
-def parse_body(body: bytes) -> Observations:
-    """The observation document of a request body, parsed and validated once.
+def parse_body(body: bytes) -> Observations | None:
+    """The observation document of a request body parsed and validated in one pass, or
+    ``None`` where the guarded path must decide.
 
     pydantic's own JSON parser validates straight from the bytes (no intermediate
-    Python document; its JSON parser refuses lone surrogates as invalid JSON). Where
-    it refuses, or where the body may hold an integer beyond 2**53 (which it would
-    take), the guarded path decides (:func:`service.input_guard.load_document`, then
-    :func:`parse_observations`): each refusal names its field as it always has. The
+    Python document; it refuses lone surrogates as invalid JSON). ``None`` where it
+    refuses, or where the body may hold an integer beyond 2**53 (which it would
+    take): the guarded path (:func:`service.input_guard.load_document`, then
+    :func:`parse_observations`) then names each refusal's field as it always has. The
     size and depth were checked on the bytes before the route
     (:mod:`service.api.middleware`)."""
-    if not may_hold_huge_integer(body):
-        try:
-            return parse_observations_json(body)
-        except ObservationError:
-            pass
-    return parse_observations(load_document(body))
+    if may_hold_huge_integer(body):
+        return None
+    try:
+        return parse_observations_json(body)
+    except ObservationError:
+        return None
 
 
 def solve_document(
@@ -132,6 +133,8 @@ def solve_document(
     the method takes (seed 001's ``formula`` and ``F`` where the CLI passes them:
     the stereo method, and the refinement of a stereo rig)."""
     obs = parse_body(body)
+    if obs is None:  # the guarded path: the values guard, then the document's refusals
+        obs = parse_observations(load_document(body))
     n = count_points(obs)
     if n > max_points:
         raise RequestTooLargeError(f"{n} image points in the request; the limit is {max_points}")

@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from service.api.solve import may_hold_huge_integer, parse_body
+from service.api.solve import may_hold_huge_integer, parse_body, solve_document
 from service.input_guard import DocumentRefusedError, load_document
 from sim_backend.synthetic import seed000_scene
 from solver.documents.observations import ObservationError, parse_observations
@@ -50,13 +50,14 @@ def test_fractions_exponents_and_short_integers_are_not(text: bytes) -> None:
 
 def test_the_one_pass_parse_gives_the_guarded_parse() -> None:
     fast, guarded = parse_body(BODY), parse_observations(load_document(BODY))
-    assert fast == guarded
+    assert fast is not None and fast == guarded
 
 
 def test_a_huge_integer_takes_the_guarded_path_and_its_refusal() -> None:
-    doc = {**SCENE, "image_size": [int("9" * 30), 960]}
+    body = json.dumps({**SCENE, "image_size": [int("9" * 30), 960]}).encode()
+    assert parse_body(body) is None
     with pytest.raises(DocumentRefusedError) as refused:
-        parse_body(json.dumps(doc).encode())
+        solve_document(body, "affine", "substituted", 10**6)
     assert refused.value.field == "image_size[0]" and "30 digits" in refused.value.reason
 
 
@@ -64,8 +65,9 @@ def test_a_malformed_document_is_refused_as_the_guarded_path_refuses_it() -> Non
     doc = json.loads(BODY)
     doc["views"][0]["points"]["0"] = [1.0]
     body = json.dumps(doc).encode()
-    with pytest.raises(ObservationError) as fast:
-        parse_body(body)
+    assert parse_body(body) is None
+    with pytest.raises(ObservationError) as route:
+        solve_document(body, "affine", "substituted", 10**6)
     with pytest.raises(ObservationError) as guarded:
         parse_observations(load_document(body))
-    assert str(fast.value) == str(guarded.value)
+    assert str(route.value) == str(guarded.value)
