@@ -25,6 +25,22 @@ temporary directory, run in a subprocess; without the 50 x 2000 problem, which
 the old solver did not finish in 10 CPU minutes); without it the column is
 omitted.
 
+Measured 2026-12-18 (issue 14, second stop; ``--today`` the landed main, 594abe7,
+whose default includes issue 13's variance-component refits; 2 CPUs shared with six
+other sessions, load average 12-25: every figure is inflated, the ratios in one run
+are the figure). Best CPU ms:
+
+    | problem | poses   | main  | new    | calibrateCamera | new/cc | main/new |
+    | 12x132  | default |   477 |    242 |               - |      - |      2.0 |
+    | 12x132  | exact   |    76 |     45 |               - |      - |      1.7 |
+    | 15x100  | default |  1318 |    616 |              26 |     24 |      2.1 |
+    | 15x100  | exact   |   324 |    167 |              26 |    6.5 |      1.9 |
+    | 30x476  | default |  4890 |   1947 |             108 |     18 |      2.5 |
+    | 30x476  | exact   |  1248 |    680 |             108 |    6.3 |      1.8 |
+    | 50x2000 | default |     - |  15620 |             723 |     22 |        - |
+    | 50x2000 | exact   |     - |   4617 |             723 |    6.4 |        - |
+    50 x 2000 peak memory: 333 MB traced (396 MB on the landed main), 567 MB RSS.
+
     python bench/refine_speed.py [--repeats 3] [--today main] [--quick]
 """
 
@@ -168,6 +184,26 @@ def measure_today(rev: str, repeats: int) -> dict[str, dict[str, Any]]:
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+TARGETS: dict[tuple[str, str], tuple[str, Any]] = {
+    ("12x132", "default"): ("< 60 ms", lambda row: row["default"][0] < 0.060),
+    ("12x132", "exact"): ("< 30 ms", lambda row: row["exact"][0] < 0.030),
+    ("30x476", "default"): ("<= 10x cc", lambda row: row["default"][0] <= 10 * row["cv"][0]),
+    ("50x2000", "default"): (
+        "< 3 s, 500 MB",
+        lambda row: row["default"][0] < 3.0 and row.get("peak_mb", 0.0) < 500,
+    ),
+}
+"""Issue 14's figures, per (problem, poses): what it asks, and whether a row meets it
+(CPU seconds; the 50 x 2000 memory as traced)."""
+
+
+def _target(name: str, sigma: str, row: dict[str, Any]) -> str:
+    if (name, sigma) not in TARGETS:
+        return ""
+    what, met = TARGETS[(name, sigma)]
+    return f" | {what} {'met' if met(row) else 'NOT met'}"
+
+
 def _ms(pair: tuple[float, float] | None) -> str:
     return "-" if pair is None else f"{1000 * pair[0]:.0f} ({1000 * pair[1]:.0f})"
 
@@ -175,7 +211,7 @@ def _ms(pair: tuple[float, float] | None) -> str:
 def print_table(new: dict[str, dict[str, Any]], today: dict[str, dict[str, Any]] | None) -> None:
     print("whole default refine vs cv2.calibrateCamera: best CPU ms (best wall ms)")
     head = f"{'problem':12s} | {'poses':7s} | {'today':>13s} | {'new':>11s} | "
-    print(head + f"{'calibrateCamera':>15s} | {'new/cc':>6s} | {'today/new':>9s}")
+    print(head + f"{'calibrateCamera':>15s} | {'new/cc':>6s} | {'today/new':>9s} | target")
     for name, row in new.items():
         for sigma in ("default", "exact"):
             t = today.get(name, {}).get(sigma) if today else None
@@ -183,7 +219,8 @@ def print_table(new: dict[str, dict[str, Any]], today: dict[str, dict[str, Any]]
             ratio = f"{row[sigma][0] / cv[0]:6.1f}" if cv else f"{'-':>6s}"
             speedup = f"{t[0] / row[sigma][0]:9.1f}" if t else f"{'-':>9s}"
             cells = f"{_ms(t):>13s} | {_ms(row[sigma]):>11s} | {_ms(cv):>15s}"
-            print(f"{name:12s} | {sigma:7s} | {cells} | {ratio} | {speedup}")
+            target = _target(name, sigma, row)
+            print(f"{name:12s} | {sigma:7s} | {cells} | {ratio} | {speedup}{target}")
         if "peak_mb" in row:
             mb = f"{row['peak_mb']:.0f} MB traced, {row['rss_mb']:.0f} MB RSS"
             print(f"{'':12s}   peak memory: {mb}")

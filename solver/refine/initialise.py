@@ -31,11 +31,13 @@ two-view estimators).
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Any
 
 import cv2
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial.transform import Rotation
 
 from solver.affine import thresholds as th
@@ -155,20 +157,24 @@ def translation_and_points(
     c = T_tcp_base[:, :3, 3] @ R_camera_tcp.T  # (n, 3)
     A = a @ M[tracked.view]  # coefficient of X
     Bt = a  # coefficient of t
-    beta = -np.einsum("lab,lb->la", a, c[tracked.view])
+    beta = -np.matmul(a, c[tracked.view][:, :, None])[..., 0]
     k = tracked.n_points
     # only points seen in two views or more carry information on t
     use = np.bincount(tracked.point, minlength=k)[tracked.point] >= 2
     p = tracked.point[use]
     A, Bt, beta = A[use], Bt[use], beta[use]
-    N_pp = np.zeros((k, 3, 3))
-    N_pt = np.zeros((k, 3, 3))
-    b_p = np.zeros((k, 3))
-    np.add.at(N_pp, p, np.einsum("lai,laj->lij", A, A))
-    np.add.at(N_pt, p, np.einsum("lai,laj->lij", A, Bt))
-    np.add.at(b_p, p, np.einsum("lai,la->li", A, beta))
-    N_tt = np.einsum("lai,laj->ij", Bt, Bt)
-    b_t = np.einsum("lai,la->i", Bt, beta)
+    At = A.transpose(0, 2, 1)
+    # per observation A^T A, A^T B, A^T beta; summed per point by one sparse product
+    terms = np.concatenate(
+        [(At @ A).reshape(-1, 9), (At @ Bt).reshape(-1, 9), (At @ beta[:, :, None])[..., 0]],
+        axis=1,
+    )
+    m = len(p)
+    sums = sp.csr_matrix((np.ones(m), (p, np.arange(m))), shape=(k, m)) @ terms
+    N_pp, N_pt, b_p = sums[:, :9].reshape(k, 3, 3), sums[:, 9:18].reshape(k, 3, 3), sums[:, 18:]
+    B2 = Bt.reshape(-1, 3)
+    N_tt = B2.T @ B2
+    b_t = B2.T @ beta.ravel()
     ok = np.abs(np.linalg.det(N_pp)) > 1e-30
     N_pp_inv = np.zeros_like(N_pp)
     N_pp_inv[ok] = np.linalg.inv(N_pp[ok])
@@ -180,7 +186,7 @@ def translation_and_points(
         t = np.linalg.solve(S, rhs)
     except np.linalg.LinAlgError:  # no view pair constrains the translation
         return np.full(3, np.nan), np.full((k, 3), np.nan), float("inf")
-    X = np.einsum("kab,kb->ka", N_pp_inv, b_p - N_pt @ t)
+    X = np.matmul(N_pp_inv, (b_p - N_pt @ t)[:, :, None])[..., 0]
     X[~ok] = np.nan
     return t, X, float(np.linalg.cond(S))
 
@@ -306,20 +312,26 @@ def _choose_rotations(
     have equal angles), solve the hand-eye rotation, re-pick each pair's
     candidate nearest to ``R_camera_tcp R_B R_camera_tcp^T``, and repeat.
     """
-    angle_B = [Rotation.from_matrix(R).magnitude() for R in R_tcp]
-    chosen = [
-        min(c, key=lambda R, a=a: abs(Rotation.from_matrix(R).magnitude() - a))
-        for c, a in zip(candidates, angle_B, strict=True)
-    ]
-    R_ct = hand_eye_rotation(np.stack(chosen), np.stack(R_tcp))
+    flat = np.concatenate([np.asarray(c) for c in candidates])  # every candidate, (N, 3, 3)
+    starts = np.cumsum([0] + [len(c) for c in candidates])
+    owner = np.repeat(np.arange(len(candidates)), np.diff(starts))
+    RB = np.stack(R_tcp)
+    angle_B = Rotation.from_matrix(RB).magnitude()
+    pick = _first_minimum(np.abs(Rotation.from_matrix(flat).magnitude() - angle_B[owner]), starts)
+    R_ct = hand_eye_rotation(flat[pick], RB)
     for _ in range(3):
-        predicted = [R_ct @ RB @ R_ct.T for RB in R_tcp]
-        chosen = [
-            min(c, key=lambda R, P=P: Rotation.from_matrix(R @ P.T).magnitude())
-            for c, P in zip(candidates, predicted, strict=True)
-        ]
-        R_ct = hand_eye_rotation(np.stack(chosen), np.stack(R_tcp))
+        predicted = R_ct @ RB @ R_ct.T
+        off = Rotation.from_matrix(flat @ predicted[owner].transpose(0, 2, 1)).magnitude()
+        pick = _first_minimum(off, starts)
+        R_ct = hand_eye_rotation(flat[pick], RB)
+    chosen = list(flat[pick])
     return R_ct, chosen
+
+
+def _first_minimum(values: np.ndarray, starts: np.ndarray) -> np.ndarray:
+    """Per segment ``starts[i]:starts[i + 1]`` of ``values``, the index of its first
+    smallest entry (the choice of Python's ``min``)."""
+    return np.array([a + int(np.argmin(values[a:b])) for a, b in itertools.pairwise(starts)])
 
 
 # --------------------------------------------------------------------------- the initialisation
@@ -335,7 +347,7 @@ def reprojection_errors(
     """Reprojection error (px) of every observation; ``inf`` behind the camera."""
     R = T_camera_base[tracked.view, :3, :3]
     t = T_camera_base[tracked.view, :3, 3]
-    x_cam = np.einsum("lab,lb->la", R, points_base[tracked.point]) + t
+    x_cam = np.matmul(R, points_base[tracked.point][:, :, None])[..., 0] + t
     err = np.full(len(x_cam), np.inf)
     front = x_cam[:, 2] > 0
     if front.any():
@@ -373,10 +385,10 @@ def initialise_with_K(
     if spread < th.MIN_AXIS_ANGLE_DEG:
         return Initialisation("degenerate_motion", diagnostics=diag)
     R_ct, chosen = _choose_rotations(cands, R_tcp)
-    resid = [
-        np.degrees(Rotation.from_matrix(RA @ (R_ct @ RB @ R_ct.T).T).magnitude())
-        for RA, RB in zip(chosen, R_tcp, strict=True)
-    ]
+    RA, RB = np.stack(chosen), np.stack(R_tcp)
+    resid = np.degrees(
+        Rotation.from_matrix(RA @ (R_ct @ RB @ R_ct.T).transpose(0, 2, 1)).magnitude()
+    )
     diag["rotation_residual_deg_median"] = float(np.median(resid))
     t, X, cond = translation_and_points(tracked, K, R_ct, T_base_tcp)
     diag["translation_condition"] = cond

@@ -9,6 +9,8 @@ same sparsity structure is the ``jac_sparsity`` of the finite-difference option.
 
 from __future__ import annotations
 
+import functools
+import itertools
 from dataclasses import dataclass
 from typing import Any
 
@@ -21,6 +23,7 @@ from solver.camera_model import (
     project,
     project_with_jacobians,
     rotation_derivatives,
+    rotation_derivatives_batch,
 )
 from solver.refine.layout import Layout, Reference, make_reference, pack, unpack
 from solver.refine.model import BAData, BAModel, BAState, CameraSpec, Observed
@@ -49,8 +52,9 @@ class Objective:
         self.layout = Layout(data, model)
         self._cache_x: np.ndarray | None = None
         self._cache: tuple[np.ndarray, list[JacobianBlock] | None, Any] | None = None
-        self._structure = self._build_structure()
         self._columns = [self._row_columns(obs, right) for obs, right in self._cameras()]
+        self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
+        self._T_tcp_base = np.linalg.inv(data.T_base_tcp)
 
     # ---- structure
 
@@ -75,8 +79,10 @@ class Objective:
             parts.append(b["corr"].start + 6 * obs.view[:, None] + np.arange(6))
         return np.concatenate(parts, axis=1)
 
-    def _build_structure(self) -> tuple[np.ndarray, np.ndarray, int]:
-        """CSR ``indices`` and ``indptr`` of the Jacobian, and the number of rows."""
+    @functools.cached_property
+    def _structure(self) -> tuple[np.ndarray, np.ndarray, int]:
+        """CSR ``indices`` and ``indptr`` of the Jacobian, and the number of rows (built
+        when first asked for: only the sparse Jacobian and scipy's engine use it)."""
         idx, counts = [], []
         for obs, right in self._cameras():
             cols = self._row_columns(obs, right)
@@ -156,7 +162,7 @@ class Objective:
         data, model, ref, b = self.data, self.model, self.ref, self.layout.blocks
         state = unpack(x, self.layout, ref)
         n = data.n_views
-        T_tcp_base = np.linalg.inv(data.T_base_tcp)
+        T_tcp_base = self._T_tcp_base
         if model.pose_sigma is not None:
             assert state.corrections is not None
             phi = state.corrections[:, :3]
@@ -172,10 +178,13 @@ class Objective:
 
         residual_parts: list[np.ndarray] = []
         groups: list[JacobianBlock] = []
-        for (obs, right), columns in zip(self._cameras(), self._columns, strict=True):
+        cameras = zip(self._cameras(), self._columns, self._by_view, strict=True)
+        for (obs, right), columns, by_view in cameras:
             v, j = obs.view, obs.point
-            x_tcp = _apply(R_tb[v], X[j]) + t_tb[v]
-            y = _apply(R_corr[v], x_tcp) + rho[v] if model.pose_sigma is not None else x_tcp
+            x_tcp = by_view.rows(X[j], R_tb.transpose(0, 2, 1)) + t_tb[v]
+            y = x_tcp
+            if model.pose_sigma is not None:
+                y = by_view.rows(x_tcp, R_corr.transpose(0, 2, 1)) + rho[v]
             x_cam = y @ R_ct.T + t_ct
             if right:
                 assert state.right is not None and state.R_right_left is not None
@@ -192,26 +201,30 @@ class Objective:
             residual_parts.append((proj.uv - obs.uv).ravel())
             # d pixels / d x_camera (through the right-from-left transform for the right camera)
             Jx = proj.d_x @ state.R_right_left if right else proj.d_x  # (m, 2, 3)
-            cols = []
+            cols = _Columns(len(Jx), columns.shape[1])
             if right:
-                cols.append(self._hand_eye_columns(Jx, y, x))
-                cols += self._intrinsic_columns(proj, spec)
+                self._hand_eye_columns(cols, Jx, y, x)
+                self._intrinsic_columns(cols, proj, spec)
                 assert ref.R_right_left is not None
                 dR_rl = rotation_derivatives(x[b["rl"]][:3]) @ ref.R_right_left
-                d_w = _derivative_columns(dR_rl, x_cam)
-                cols.append(np.concatenate([proj.d_x @ d_w, proj.d_x], axis=2))
+                np.matmul(proj.d_x, _derivative_columns(dR_rl, x_cam), out=cols.slot(3))
+                cols.put(proj.d_x)
             else:
-                cols += self._intrinsic_columns(proj, spec)
-                cols.append(self._hand_eye_columns(Jx, y, x))
-            cols.append(self._scene_columns(Jx, M, obs, x))
+                self._intrinsic_columns(cols, proj, spec)
+                self._hand_eye_columns(cols, Jx, y, x)
+            self._scene_columns(cols, by_view.pairs(Jx, M), obs, x)
             if model.pose_sigma is not None:
                 assert state.corrections is not None
-                G = np.stack([rotation_derivatives(p) for p in state.corrections[:, :3]])
+                G = rotation_derivatives_batch(state.corrections[:, :3])
                 # d y / d phi_i = G_i x_tcp (k-th column: G_i[k] x_tcp), mapped by R_ct
                 GR = np.matmul(R_ct, G)  # (n, 3, 3, 3): R_ct G_i[k]
-                d_phi = np.matmul(GR[v], x_tcp[:, None, :, None])[..., 0].transpose(0, 2, 1)
-                cols.append(np.concatenate([Jx @ d_phi, Jx @ R_ct], axis=2))
-            values = np.concatenate(cols, axis=2)
+                # per view one product: x_tcp^T [GR_i[0]^T GR_i[1]^T GR_i[2]^T], (m, k, a)
+                GR_rows = GR.transpose(0, 3, 1, 2).reshape(n, 3, 9)
+                d_phi = by_view.rows(x_tcp, GR_rows).reshape(-1, 3, 3).transpose(0, 2, 1)
+                np.matmul(Jx, d_phi, out=cols.slot(3))
+                m = len(Jx)
+                cols.put((Jx.reshape(2 * m, 3) @ R_ct).reshape(m, 2, 3))
+            values = cols.done()
             groups.append(JacobianBlock(obs, values, columns))
         if model.pose_sigma is not None:
             assert state.corrections is not None
@@ -226,41 +239,93 @@ class Objective:
         w = np.array([1 / s_rot] * 3 + [1 / s_trans] * 3) * self.model.prior_scale_px
         return np.tile(w, self.data.n_views)
 
-    def _intrinsic_columns(self, proj: Any, spec: CameraSpec) -> list[np.ndarray]:
+    def _intrinsic_columns(self, cols: _Columns, proj: Any, spec: CameraSpec) -> None:
         d = proj.d_intrinsics
         if spec.fixed_intrinsics:
-            return [d[:, :, :0]]
-        cols = [d[:, :, 0] + (spec.aspect_ratio * d[:, :, 1] if spec.aspect_ratio else 0.0)]
+            return
+        fx = d[:, :, 0] + (spec.aspect_ratio * d[:, :, 1] if spec.aspect_ratio else 0.0)
+        cols.slot(1)[:, :, 0] = fx
         if spec.aspect_ratio is None:
-            cols.append(d[:, :, 1])
-        cols += [d[:, :, 2], d[:, :, 3]]
+            cols.slot(1)[:, :, 0] = d[:, :, 1]
+        cols.put(d[:, :, 2:4])
         if spec.estimate_skew:
-            cols.append(d[:, :, 4])
-        out = [np.stack(cols, axis=2)]
+            cols.slot(1)[:, :, 0] = d[:, :, 4]
         idx = [DIST_TERMS.index(t) for t in spec.dist_terms]
-        out.append(proj.d_dist[:, :, idx])
-        return out
+        cols.put(proj.d_dist[:, :, idx])
 
-    def _hand_eye_columns(self, Jx: np.ndarray, y: np.ndarray, x: np.ndarray) -> np.ndarray:
+    def _hand_eye_columns(self, cols: _Columns, Jx: np.ndarray, y: np.ndarray, x: np.ndarray):
         w = x[self.layout.blocks["he"]][:3]
         dR = rotation_derivatives(w) @ self.ref.R_camera_tcp  # (3, 3, 3), k first
-        d_w = _derivative_columns(dR, y)  # (m, 3, 3)
-        return np.concatenate([Jx @ d_w, Jx], axis=2)
+        np.matmul(Jx, _derivative_columns(dR, y), out=cols.slot(3))  # d_w: (m, 3, 3)
+        cols.put(Jx)
 
-    def _scene_columns(self, Jx: np.ndarray, M: np.ndarray, obs: Observed, x: np.ndarray):
-        JM = Jx @ M[obs.view]  # d px / d X_base, (m, 2, 3)
-        if self.data.target_points is None:
-            return JM
-        assert self.ref.R_base_target is not None
-        w = x[self.layout.blocks["scene"]][:3]
-        dR = rotation_derivatives(w) @ self.ref.R_base_target
-        d_w = _derivative_columns(dR, self.data.target_points[obs.point])
-        return np.concatenate([JM @ d_w, JM], axis=2)
+    def _scene_columns(self, cols: _Columns, JM: np.ndarray, obs: Observed, x: np.ndarray):
+        """``JM``: d px / d X_base, ``(m, 2, 3)``."""
+        if self.data.target_points is not None:
+            assert self.ref.R_base_target is not None
+            w = x[self.layout.blocks["scene"]][:3]
+            dR = rotation_derivatives(w) @ self.ref.R_base_target
+            d_w = _derivative_columns(dR, self.data.target_points[obs.point])
+            np.matmul(JM, d_w, out=cols.slot(3))
+        cols.put(JM)
 
 
-def _apply(R: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``R_l x_l`` for stacks ``(m, 3, 3)``, ``(m, 3)``."""
-    return R[:, :, 0] * x[:, :1] + R[:, :, 1] * x[:, 1:2] + R[:, :, 2] * x[:, 2:]
+class _Columns:
+    """One camera's Jacobian values ``(m, 2, width)``, filled block by block left to
+    right in the order of :meth:`Objective._row_columns`, each block written in place."""
+
+    def __init__(self, m: int, width: int) -> None:
+        self.values = np.empty((m, 2, width))
+        self.at = 0
+
+    def slot(self, width: int) -> np.ndarray:
+        """The next ``width`` columns, to be written."""
+        out = self.values[:, :, self.at : self.at + width]
+        self.at += width
+        return out
+
+    def put(self, block: np.ndarray) -> None:
+        self.slot(block.shape[2])[...] = block
+
+    def done(self) -> np.ndarray:
+        assert self.at == self.values.shape[2], (self.at, self.values.shape)
+        return self.values
+
+
+class _ByView:
+    """Products of per-observation rows with per-view matrices: one BLAS product per
+    view where the observations are in view order (as
+    :func:`solver.refine.model.flatten_observations` makes them), a gathered batched
+    product otherwise."""
+
+    def __init__(self, view: np.ndarray, n_views: int) -> None:
+        self.view = view
+        self.segments: list[tuple[int, slice]] | None = None
+        if len(view) and np.all(np.diff(view) >= 0):
+            bounds = np.searchsorted(view, np.arange(n_views + 1)).tolist()
+            self.segments = [
+                (i, slice(a, b)) for i, (a, b) in enumerate(itertools.pairwise(bounds)) if b > a
+            ]
+
+    def rows(self, X: np.ndarray, mats: np.ndarray) -> np.ndarray:
+        """``X_l mats[view_l]`` for rows ``X`` ``(m, p)``, matrices ``(n, p, q)``: ``(m, q)``."""
+        if self.segments is None:
+            return np.matmul(X[:, None, :], mats[self.view])[:, 0, :]
+        out = np.empty((len(X), mats.shape[2]))
+        for i, sl in self.segments:
+            np.matmul(X[sl], mats[i], out=out[sl])
+        return out
+
+    def pairs(self, J: np.ndarray, mats: np.ndarray) -> np.ndarray:
+        """``J_l mats[view_l]`` for row pairs ``J`` ``(m, 2, p)``: ``(m, 2, q)``."""
+        m, _, p = J.shape
+        if self.segments is None:
+            return J @ mats[self.view]
+        J2 = np.ascontiguousarray(J).reshape(2 * m, p)
+        out = np.empty((2 * m, mats.shape[2]))
+        for i, sl in self.segments:
+            np.matmul(J2[2 * sl.start : 2 * sl.stop], mats[i], out=out[2 * sl.start : 2 * sl.stop])
+        return out.reshape(m, 2, -1)
 
 
 def _derivative_columns(dR: np.ndarray, x: np.ndarray) -> np.ndarray:

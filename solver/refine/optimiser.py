@@ -96,7 +96,8 @@ def _lm_stage(
     Marquardt's diagonal scaling, Nielsen's damping update; the robust loss by
     re-weighting every iteration (``H = J^T rho' J``, ``g = J^T rho' r``: the
     gradient of the robust cost is exact, so its fixed point is that cost's
-    minimum). Stops on a relative cost decrease below ``ftol``, a step below
+    minimum). Stops on a relative cost decrease below ``ftol`` (or, on a rejected
+    step, actual and predicted changes both below it: MINPACK's test), a step below
     ``xtol (xtol + |x|)`` (the tolerances of scipy's, ``STEP_TOL`` or
     ``ROBUST_STEP_TOL``), a zero gradient, or after ``max_nfev`` evaluations
     (status 0, not converged).
@@ -122,7 +123,8 @@ def _lm_stage(
                 status, message = 3, "`xtol` termination condition is satisfied"
                 break
             x_new = x + dx
-            r_new, groups_new = objective.blocks(x_new)
+            # the residuals first: the Jacobian only where the step is taken and the fit goes on
+            r_new = objective.residuals(x_new)
             nfev += 1
             cost_new, scale_new = _loss(r_new, loss, f_scale)
             d = np.clip(ne.diagonal(), rth.LM_MIN_DIAGONAL, None)
@@ -130,7 +132,7 @@ def _lm_stage(
             if np.isfinite(cost_new) and cost_new < cost and predicted > 0:
                 ratio = (cost - cost_new) / predicted
                 small = cost - cost_new <= tol * cost
-                x, r, groups, scale, cost = x_new, r_new, groups_new, scale_new, cost_new
+                x, r, scale, cost = x_new, r_new, scale_new, cost_new
                 damping *= max(rth.LM_MIN_DAMPING_FACTOR, 1.0 - (2.0 * ratio - 1.0) ** 3)
                 nu = 2.0
                 iteration += 1
@@ -138,6 +140,13 @@ def _lm_stage(
                     on_iteration(iteration, cost)
                 if small:
                     status, message = 2, "`ftol` termination condition is satisfied"
+                else:
+                    r, groups = objective.blocks(x)
+                break
+            if np.isfinite(cost_new) and max(abs(cost - cost_new), predicted) <= tol * cost:
+                # MINPACK's ftol test on a rejected step: neither the actual nor the predicted
+                # change is above round-off, so no damping will find a decrease
+                status, message = 2, "`ftol` termination condition is satisfied"
                 break
             damping *= nu
             nu *= 2.0

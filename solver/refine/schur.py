@@ -25,6 +25,7 @@ view adds one small dense product, and the point parts are sums per point.
 
 from __future__ import annotations
 
+import itertools
 import weakref
 from dataclasses import dataclass
 
@@ -42,11 +43,16 @@ class NormalEquations:
 
     H_cc: np.ndarray  # (nc, nc)
     g_c: np.ndarray  # (nc,)
-    H_cp: np.ndarray | None  # (nc, k, 3); None without free scene points
+    H_pc: np.ndarray | None  # (k, 3, nc), point-major; None without free scene points
     H_pp: np.ndarray | None  # (k, 3, 3) the points' information blocks
     g_p: np.ndarray | None  # (k, 3)
     c_index: np.ndarray  # parameter-vector index of each reduced unknown
     p_index: np.ndarray  # parameter-vector index of each point coordinate (3j + a order)
+
+    @property
+    def H_cp(self) -> np.ndarray | None:
+        """``H_cp`` as ``(nc, k, 3)`` (a view of :attr:`H_pc`)."""
+        return None if self.H_pc is None else self.H_pc.transpose(2, 0, 1)
 
     def gradient(self) -> np.ndarray:
         """``J^T W r`` in parameter-vector order."""
@@ -69,64 +75,83 @@ class NormalEquations:
 class _GroupPlan:
     """Where one camera's Jacobian columns go, fixed for an objective: the positions
     (within a row's columns) of the unknowns every row shares, of those that
-    depend on the view (robot-pose corrections) and of the point; and the rows
-    sorted by view and by point, with their segment starts (``np.add.reduceat``)."""
+    depend on the view (robot-pose corrections) and of the point; the rows of
+    each view (contiguous when the rows are in view order, else gathered once);
+    the point incidence (``(k, 2m)``, sums per point as one sparse product); the
+    rows' point columns (a CSR structure whose values are refilled every
+    evaluation); and where each row's per-view-by-point products go in ``H_pc``."""
 
     shared: np.ndarray | slice  # positions (a slice where contiguous: no copy)
     per_view: np.ndarray | slice
     point: np.ndarray | slice
-    shared_c: np.ndarray  # reduced index of the shared unknowns
-    per_view_c: np.ndarray  # (m, w_v) reduced index of each row's per-view unknowns
-    by_view: np.ndarray  # row order
-    view_starts: np.ndarray
-    views: np.ndarray  # the view of each segment
-    by_point: np.ndarray
-    point_starts: np.ndarray
-    points: np.ndarray
-    point_columns: np.ndarray  # CSR indices and indptr of the rows' point columns
-    point_indptr: np.ndarray
+    shared_c: np.ndarray | slice  # reduced index of the shared unknowns
+    view_rows: list[tuple[slice, np.ndarray | slice]]  # (rows in view order, reduced index)
+    by_view: np.ndarray | None  # row order by view; None when already in it
+    incidence: sp.csr_matrix | None  # (k, 2m) 0/1 over the residual rows; None without points
+    point_jacobian: sp.csr_matrix | None  # (2m, 3k) structure of the point columns
+    cross_index: np.ndarray | None  # (m * 3 * w_v,) flat index into H_pc of P^T B
 
 
 _PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
 
 
-def _segments(key: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    order = np.argsort(key, kind="stable")
-    starts = np.concatenate([[0], np.flatnonzero(np.diff(key[order])) + 1])
-    return order, starts, key[order][starts]
-
-
-def _positions(mask: np.ndarray) -> np.ndarray | slice:
-    idx = np.flatnonzero(mask)
+def _positions(idx: np.ndarray) -> np.ndarray | slice:
+    """``idx`` as a slice where it is a contiguous ascending range (a view, no copy)."""
+    idx = np.asarray(idx)
     if len(idx) and np.array_equal(idx, np.arange(idx[0], idx[0] + len(idx))):
         return slice(int(idx[0]), int(idx[0]) + len(idx))
     return idx
+
+
+def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int):
+    n_c = int((~point_mask).sum())
+    cols, m = group.columns, len(group.columns)
+    is_point = point_mask[cols[0]] if m else np.zeros(cols.shape[1], bool)
+    same = (cols == cols[:1]).all(axis=0) if m else np.ones(cols.shape[1], bool)
+    shared, per_view = same & ~is_point, ~same & ~is_point
+    first = cols[0] if m else np.zeros(cols.shape[1], int)
+    per_view_c = to_c[cols[:, per_view]]  # (m, w_v)
+    view = group.observed.view
+    order = np.argsort(view, kind="stable")
+    in_order = np.array_equal(order, np.arange(m))
+    sorted_view = view[order]
+    starts = np.concatenate([[0], np.flatnonzero(np.diff(sorted_view)) + 1, [m]]).astype(int)
+    view_rows = []
+    if per_view.any():
+        for a, b in itertools.pairwise(starts.tolist()):
+            if b > a:
+                view_rows.append((slice(a, b), _positions(per_view_c[order[a]])))
+    incidence = point_jacobian = cross_index = None
+    if k:
+        point = group.observed.point
+        rows = np.repeat(point, 2)  # each observation's two residual rows
+        incidence = sp.csr_matrix((np.ones(2 * m), (rows, np.arange(2 * m))), shape=(k, 2 * m))
+        columns = np.repeat(3 * point[:, None] + np.arange(3), 2, axis=0).ravel()
+        indptr = np.arange(0, 6 * m + 1, 3)
+        point_jacobian = sp.csr_matrix((np.zeros(6 * m), columns, indptr), (2 * m, 3 * k))
+        if per_view.any():
+            # into H_pc (k, 3, nc): (point, coordinate, unknown), ordered as B^T P's (l, c, b)
+            flat = (3 * point[:, None, None] + np.arange(3)[:, None]) * n_c + per_view_c[:, None]
+            cross_index = flat.ravel()
+    return _GroupPlan(
+        _positions(np.flatnonzero(shared)),
+        _positions(np.flatnonzero(per_view)),
+        _positions(np.flatnonzero(is_point)),
+        _positions(to_c[first[shared]]),
+        view_rows,
+        None if in_order else order,
+        incidence,
+        point_jacobian,
+        cross_index,
+    )
 
 
 def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) -> list[_GroupPlan]:
     if objective in _PLANS:
         return _PLANS[objective]
     point_mask = objective.layout.is_point_column()
-    plans = []
-    for group in groups:
-        cols = group.columns
-        is_point = point_mask[cols[0]] if len(cols) else np.zeros(cols.shape[1], bool)
-        same = (cols == cols[:1]).all(axis=0) if len(cols) else np.ones(cols.shape[1], bool)
-        shared, per_view = same & ~is_point, ~same & ~is_point
-        first = cols[0] if len(cols) else np.zeros(cols.shape[1], int)
-        plans.append(
-            _GroupPlan(
-                _positions(shared),
-                _positions(per_view),
-                _positions(is_point),
-                to_c[first[shared]],
-                to_c[cols[:, per_view]],
-                *_segments(group.observed.view),
-                *_segments(group.observed.point),
-                np.repeat(3 * group.observed.point[:, None] + np.arange(3), 2, axis=0).ravel(),
-                np.arange(0, 6 * len(cols) + 1, 3),
-            )
-        )
+    k = int(point_mask.sum()) // 3
+    plans = [_group_plan(group, point_mask, to_c, k) for group in groups]
     _PLANS[objective] = plans
     return plans
 
@@ -148,7 +173,7 @@ def normal_equations(
     ne = NormalEquations(
         np.zeros((nc, nc)),
         np.zeros(nc),
-        np.zeros((nc, k, 3)) if k else None,
+        np.zeros((k, 3, nc)) if k else None,
         np.zeros((k, 3, 3)) if k else None,
         np.zeros((k, 3)) if k else None,
         c_index,
@@ -163,7 +188,7 @@ def normal_equations(
             V, r_g = V * s[:, :, None], r_g * s
         offset += 2 * m
         if m:
-            _accumulate(ne, plan, V, r_g, group.observed.point)
+            _accumulate(ne, plan, V, r_g)
     if objective.model.pose_sigma is not None:
         # the prior's rows: residual w * correction, Jacobian diag(w)
         corr = to_c[np.arange(layout.size)[layout.blocks["corr"]]]
@@ -175,53 +200,58 @@ def normal_equations(
     return ne
 
 
-def _outer(X: np.ndarray, Y: np.ndarray) -> np.ndarray:
-    """``X_l^T Y_l`` of each observation's two rows, ``(m, 2, p), (m, 2, q) -> (m, p, q)``."""
-    return X[:, 0, :, None] * Y[:, 0, None, :] + X[:, 1, :, None] * Y[:, 1, None, :]
+_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
+"""The upper triangle of a 3x3 block, as (row, column)."""
 
 
-def _times_r(X: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """``X_l^T r_l``, ``(m, 2, p), (m, 2) -> (m, p)``."""
-    return X[:, 0, :] * r[:, 0, None] + X[:, 1, :] * r[:, 1, None]
-
-
-def _accumulate(
-    ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray, point: np.ndarray
-) -> None:
-    """Add one camera's rows ``V`` ``(m, 2, width)``, residuals ``r`` ``(m, 2)``."""
-    A, B, P = V[:, :, plan.shared], V[:, :, plan.per_view], V[:, :, plan.point]
-    s, cv = plan.shared_c, plan.per_view_c
-    A2 = A.reshape(-1, len(s))
-    ne.H_cc[np.ix_(s, s)] += A2.T @ A2
+def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray) -> None:
+    """Add one camera's rows ``V`` ``(m, 2, width)``, residuals ``r`` ``(m, 2)``: every
+    block by BLAS products of row blocks or sparse sums per point, no scatter per view."""
+    A, P = V[:, :, plan.shared], V[:, :, plan.point]
+    s, m = plan.shared_c, len(V)
+    A2 = A.reshape(2 * m, -1)
+    ne.H_cc[s, s] += A2.T @ A2
     ne.g_c[s] += A2.T @ r.ravel()
-    if B.shape[2]:
+    if plan.view_rows:
         # per view: the rows' per-view unknowns are one block (a view's corrections)
-        o, st = plan.by_view, plan.view_starts
-        in_order = np.array_equal(o, np.arange(len(o)))
-        As, Bs, rs = (A, B, r) if in_order else (A[o], B[o], r[o])
-        for a, b in zip(st, [*st[1:], len(o)], strict=True):
-            c = cv[o[a]]
-            A_v, B_v = As[a:b].reshape(-1, len(s)), Bs[a:b].reshape(-1, len(c))
+        B = V[:, :, plan.per_view]
+        o = plan.by_view
+        As, Bs, rs = (A2, B, r) if o is None else (A[o].reshape(2 * m, -1), B[o], r[o])
+        Bs2, rs2 = Bs.reshape(2 * m, -1), rs.ravel()
+        for rows, c in plan.view_rows:
+            lo, hi = 2 * rows.start, 2 * rows.stop
+            A_v, B_v = As[lo:hi], Bs2[lo:hi]
             AB = A_v.T @ B_v
-            ne.H_cc[np.ix_(s, c)] += AB
-            ne.H_cc[np.ix_(c, s)] += AB.T
-            ne.H_cc[np.ix_(c, c)] += B_v.T @ B_v
-            ne.g_c[c] += B_v.T @ rs[a:b].ravel()
-    if ne.H_cp is None or ne.H_pp is None or ne.g_p is None:
+            ne.H_cc[s, c] += AB
+            ne.H_cc[c, s] += AB.T
+            ne.H_cc[c, c] += B_v.T @ B_v
+            ne.g_c[c] += B_v.T @ rs2[lo:hi]
+    if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
         return
-    o, st, pts = plan.by_point, plan.point_starts, plan.points
-    Po = P[o]
-    # H_cp's shared rows: A^T P with P as the sparse (2m, 3k) point Jacobian
-    k = ne.H_cp.shape[1]
-    P_sparse = sp.csr_matrix(
-        (P.ravel(), plan.point_columns, plan.point_indptr), (2 * len(P), 3 * k)
-    )
-    ne.H_cp[s] += (P_sparse.T @ A2).T.reshape(len(s), k, 3)
-    ne.H_pp[pts] += np.add.reduceat(_outer(Po, Po), st)
-    ne.g_p[pts] += np.add.reduceat(_times_r(Po, r[o]), st)
-    if B.shape[2]:
-        # (view, point) pairs are unique: the fancy-indexed add has no repeats
-        ne.H_cp[cv[:, :, None], point[:, None, None], np.arange(3)] += _outer(B, P)
+    assert plan.incidence is not None and plan.point_jacobian is not None
+    k = ne.H_pc.shape[0]
+    # H_pc's shared columns: P^T A with P as the sparse (2m, 3k) point Jacobian
+    P_sparse = plan.point_jacobian
+    P_sparse.data = P.ravel()
+    ne.H_pc[:, :, s] += (P_sparse.T @ A2).reshape(k, 3, -1)
+    # per point: the six products of the point columns (contiguous per coordinate), summed
+    Pc = np.ascontiguousarray(P.transpose(2, 0, 1)).reshape(3, 2 * m)
+    r2 = r.ravel()
+    terms = np.empty((2 * m, 9))
+    for i, (a, b) in enumerate(_UPPER):
+        np.multiply(Pc[a], Pc[b], out=terms[:, i])
+    terms[:, 6:] = (Pc * r2).T
+    sums = plan.incidence @ terms  # (k, 9): the upper triangle of H_pp, then g_p
+    for i, (a, b) in enumerate(_UPPER):
+        ne.H_pp[:, a, b] += sums[:, i]
+        if a != b:
+            ne.H_pp[:, b, a] += sums[:, i]
+    ne.g_p += sums[:, 6:]
+    if plan.cross_index is not None:
+        # (view, point) pairs are unique within a camera: the indices do not repeat
+        H_flat = ne.H_pc.reshape(-1)
+        B = V[:, :, plan.per_view]
+        H_flat[plan.cross_index] += np.matmul(P.transpose(0, 2, 1), B).ravel()
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -265,19 +295,42 @@ def reduced_system(
     if damping:
         d = np.clip(np.diag(H), rth.LM_MIN_DIAGONAL, None)
         H = H + damping * np.diag(d)
-    if ne.H_cp is None or ne.H_pp is None or ne.g_p is None:
+    if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
         return H, -ne.g_c, None, None
     blocks = ne.H_pp
     if damping:
         d_p = np.clip(np.einsum("kaa->ka", blocks), rth.LM_MIN_DIAGONAL, None)
         blocks = blocks + damping * d_p[:, :, None] * np.eye(3)
-    C_inv, undetermined = _inverse(blocks, damping)
     nc = len(ne.c_index)
+    if damping and np.all(np.isfinite(blocks)):
+        try:
+            return _reduced_by_cholesky(ne, H, blocks)
+        except np.linalg.LinAlgError:
+            pass
+    C_inv, undetermined = _inverse(blocks, damping)
     with np.errstate(all="ignore"):
-        W = np.matmul(ne.H_cp.transpose(1, 0, 2), C_inv).transpose(1, 0, 2).reshape(nc, -1)
-        S = H - W @ ne.H_cp.reshape(nc, -1).T
-        rhs = -(ne.g_c - W @ ne.g_p.ravel())
+        H_pc = ne.H_pc.reshape(-1, nc)
+        W = np.matmul(C_inv, ne.H_pc).reshape(-1, nc)  # H_pp^-1 H_pc, (3k, nc)
+        S = H - H_pc.T @ W
+        rhs = -(ne.g_c - W.T @ ne.g_p.ravel())
     return S, rhs, C_inv, undetermined
+
+
+def _reduced_by_cholesky(
+    ne: NormalEquations, H: np.ndarray, blocks: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`reduced_system` for positive definite (damped) point blocks ``C_j = L_j L_j^T``:
+    ``U_j = L_j^-1 H_jc`` (one batched product over the point-major ``H_pc``), then
+    ``S = H - U^T U`` as one BLAS product. Raises ``LinAlgError`` where a block is not
+    positive definite."""
+    assert ne.H_pc is not None and ne.g_p is not None
+    k, _, nc = ne.H_pc.shape
+    L_inv = np.linalg.inv(np.linalg.cholesky(blocks))  # (k, 3, 3) lower triangular
+    U = np.matmul(L_inv, ne.H_pc).reshape(3 * k, nc)
+    S = H - U.T @ U
+    rhs = -(ne.g_c - U.T @ np.matmul(L_inv, ne.g_p[:, :, None]).ravel())
+    C_inv = np.matmul(L_inv.transpose(0, 2, 1), L_inv)
+    return S, rhs, C_inv, np.zeros(k, dtype=bool)
 
 
 def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
@@ -292,8 +345,8 @@ def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
         dc = np.linalg.lstsq(S, rhs, rcond=None)[0]
     dx = np.empty(len(ne.c_index) + len(ne.p_index))
     dx[ne.c_index] = dc
-    if C_inv is not None and ne.H_cp is not None and ne.g_p is not None:
+    if C_inv is not None and ne.H_pc is not None and ne.g_p is not None:
         k = len(C_inv)
-        b_p = ne.g_p + (ne.H_cp.reshape(len(dc), -1).T @ dc).reshape(k, 3)
+        b_p = ne.g_p + (ne.H_pc.reshape(3 * k, -1) @ dc).reshape(k, 3)
         dx[ne.p_index] = -np.matmul(C_inv, b_p[:, :, None]).ravel()
     return dx
