@@ -76,9 +76,12 @@ VERDICT_ORDER = (
     "unreachable",
     "out_of_view",
     "depth_out_of_range",
+    "accuracy_unreachable",
 )
 """The verdict is the first failed condition in this order (the motions' own
-defects first: they do not go away by moving the cell)."""
+defects first: they do not go away by moving the cell); ``accuracy_unreachable``
+is the fewest-views search's (planner/accuracy.py), given when every other check
+passes."""
 
 
 @dataclass

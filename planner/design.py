@@ -26,6 +26,7 @@ from typing import Any
 import numpy as np
 
 from planner import margins as mg
+from planner.bound import design_score
 from planner.kinematics import start_branch_joints
 from planner.predict import conditioning, perspective_bias, start_depth
 from planner.request import Setup
@@ -35,20 +36,24 @@ from planner.views import ViewDesign, designed_camera_pose, visibility
 def affine_designs(m: int) -> list[list[ViewDesign]]:
     """Views of full tilt and roll for the affine method: azimuths spread round the
     circle (axes spread over the image plane, views all round the scene) in two
-    interleavings, turned by four phases; rolls alternating in sign, both ways."""
+    interleavings, turned by four phases; rolls alternating in sign, both ways; the
+    scene distance kept, or alternating by :data:`~planner.margins.AFFINE_DEPTH_STEP`."""
     tilt, roll = np.radians(mg.MAX_TILT_DEG), np.radians(mg.MAX_ROLL_DEG)
     i = np.arange(m)
     signs = np.where(i % 2 == 0, -1.0, 1.0)
     designs = []
-    for azimuths in (2 * np.pi * i / m, np.pi * i / m + np.pi * (i % 2)):
-        for phase in np.arange(4) * (2 * np.pi / m) / 4:
-            for roll_signs in (signs, -signs):
-                designs.append(
-                    [
-                        ViewDesign(tilt, float(a + phase), float(s * roll))
-                        for a, s in zip(azimuths, roll_signs, strict=True)
-                    ]
-                )
+    for step in (0.0, mg.AFFINE_DEPTH_STEP):
+        for azimuths in (2 * np.pi * i / m, np.pi * i / m + np.pi * (i % 2)):
+            for phase in np.arange(4) * (2 * np.pi / m) / 4:
+                for roll_signs in (signs, -signs):
+                    designs.append(
+                        [
+                            ViewDesign(
+                                tilt, float(a + phase), float(s * roll), depth_factor=1 + s * step
+                            )
+                            for a, s in zip(azimuths, roll_signs, strict=True)
+                        ]
+                    )
     return designs
 
 
@@ -209,8 +214,11 @@ def scale_ok(T_base_tcp: np.ndarray, setup: Setup) -> bool:
 def choose_shift(
     designs: list[ViewDesign], setup: Setup, q_start: np.ndarray
 ) -> tuple[list[ViewDesign], np.ndarray, dict[str, Any]] | None:
-    """The image shift that makes the scale observable at the least perspective bias."""
-    best: tuple[float, list[ViewDesign], np.ndarray, dict[str, Any]] | None = None
+    """The image shift that makes the scale observable: in each direction the smallest
+    that clears the margins, of the directions the one the refinement's bound scores
+    best (:func:`planner.bound.design_score`), preferring a perspective bias under
+    :data:`~planner.margins.MARGINAL_BIAS_DEG`."""
+    best: tuple[tuple[bool, float], list[ViewDesign], np.ndarray, dict[str, Any]] | None = None
     for k in range(mg.SHIFT_DIRECTIONS):
         angle = 2 * np.pi * k / mg.SHIFT_DIRECTIONS
         direction = np.array([math.cos(angle), math.sin(angle)])
@@ -224,7 +232,8 @@ def choose_shift(
             if not all(view_ok(T, setup, q_start) for T in T_cam):
                 break  # a larger shift in this direction will not come back into view
             bias, _ = perspective_bias(T_tcp, setup.scene)
-            score = math.inf if bias is None else bias
+            accuracy, bound = design_score(T_tcp, setup.scene, setup.request)
+            score = (bias is None or bias > mg.MARGINAL_BIAS_DEG, accuracy)
             if best is None or score < best[0]:
                 best = (
                     score,
@@ -234,6 +243,8 @@ def choose_shift(
                         "shift_px": step,
                         "shift_direction_deg": math.degrees(angle),
                         "perspective_bias_deg": bias,
+                        "design_score": accuracy,
+                        "design_bound": bound,
                     },
                 )
             break

@@ -111,7 +111,16 @@ cone)."""
 MAX_ROLL_DEG = 30.0
 """Roll about the line of sight added to the tilt: it tilts the rotation axes
 out of the image plane (rotation error 0.108 -> 0.082 deg at 30 degrees of tilt,
-simulation), and rotation-invariant descriptors do not mind it."""
+simulation), and rotation-invariant descriptors do not mind it. More would help the
+refinement's rotation (its bound falls from 0.047 to 0.035 deg at 45 degrees on the
+simulated cell, planner/bound.py), but the tracker is not measured beyond this."""
+
+AFFINE_DEPTH_STEP = 0.1
+"""Half the affine designs alternate the scene distance by this fraction up and down:
+on the simulated cell (8 views, the bound at the tracker's noise) it brings the camera
+centre's 1-sigma from 0.35 to 0.12 mm and fx's from 0.068 to 0.047 % for 0.27 deg of
+affine bias (0.21 without), inside :data:`MAX_DEPTH_VARIATION`; the planner keeps
+whichever half scores better (planner/bound.py)."""
 
 TILT_FALLBACKS = (1.0, 0.75, 0.5, 0.35)
 """Fractions of the tilt tried, in turn, for a view out of reach or out of view."""
@@ -137,8 +146,14 @@ camera: in simulation (one shift for all views) the bias about doubled from
 margins is taken (20-30 px for 30-degree designs)."""
 
 SHIFT_DIRECTIONS = 8
-"""Image directions of the shift tried (equally spaced); the one with the
-least predicted perspective bias is kept (it varied 4x with direction)."""
+"""Image directions of the shift tried (equally spaced); the one whose plan the
+refinement's bound scores best is kept, of those with a predicted perspective bias
+under :data:`MARGINAL_BIAS_DEG` if any (the bias varied 4x with direction)."""
+
+SCORE_SHIFT_PX = 25.0
+"""The provisional image shift (along the start image's x) with which candidate affine
+designs are scored before their own shift is chosen: the shift the planner's 30-degree
+designs usually take (:data:`SHIFT_STEPS_PX`)."""
 
 # ---- visibility and the affine model ---------------------------------------------
 
@@ -204,6 +219,46 @@ PREDICTION_TRIALS = 40
 """Monte Carlo trials of the predicted accuracy: the median of 40 trials is within
 ~15 % of the true median (its relative standard error ~1.25/sqrt(40))."""
 
-DESIGN_TRIALS = 12
-"""Trials per candidate design when the planner compares designs (common
-random numbers, so differences are not noise)."""
+# ---- the refinement's bound (planner/bound.py) ----------------------------------------
+# The tracked scene the bound assumes, measured on the simulated cell (the routine on
+# sim_backend's UR5e and camera, 8 planned views, seeds 0-19, bench/end_to_end.py): the
+# tracks the tracker keeps, where they lie against the scene ball, and how much of the
+# plan each is seen in.
+
+BOUND_TRACKS = 63
+"""Tracks seen in every view that carry the information of the tracks kept: 85 tracks
+(mean of the 20 seeds, 74-91), each seen in 74 % of the views on average."""
+
+TRACKED_RMS_RADIUS = 1.1
+"""RMS distance of the tracked points from the scene centre across the line of sight, in
+scene radii: 5.5 cm for the simulated cell's 5 cm ball. The routine tracks the square
+round the ball's image enlarged by 10 % (service/routine.py, ``ROI_MARGIN``) and the
+features crowd to its corners, where the table's texture is (a third of the tracks lie
+beyond 6 cm)."""
+
+TRACKED_RELIEF = 0.66
+"""Depth extent of the tracked points, in scene radii, towards the camera: 3.3 cm on the
+simulated cell (the pyramid and the blocks on its table)."""
+
+DEFAULT_ACCURACY = (0.1, 1.0, 0.2)
+"""What a plan is designed for when the request states no accuracy: rotation (deg),
+camera centre (mm) and fx (%), the worst of the bound's figures over these made small.
+Issue 13's example request (0.1 deg, 1 mm, 0.2 %); at the simulated cell's tracker noise
+an 8-view plan reaches about half of each, so no figure is given up for another."""
+
+ACCURACY_TIE_WEIGHT = 0.1
+"""Designs are ranked by the worst of the bound's figures over the goal plus this times
+their mean: of designs equal in the worst figure (the rotation, on the simulated cell,
+whatever the distances) the one better in the others wins."""
+
+ACCURACY_VIEWS_EXPONENT = 2.5
+"""The fewest-views search estimates the count that reaches a goal as ``n r^2.5`` from a
+plan of ``n`` views whose worst figure is ``r`` times its goal: the planner's bound
+falls as ``n^-0.4`` (simulated cell: 8 views 1.61x a goal, 21 views 1.07x, 25 views
+1.00x), a little slower than the ``n^-0.5`` of more observations of one geometry, the
+views of a larger plan being less spread (fallbacks, azimuths closer)."""
+
+MAX_ACCURACY_PLANS = 8
+"""Plans tried (view counts) in the search for the fewest views that reach an accuracy:
+the estimate of :data:`ACCURACY_VIEWS_EXPONENT` lands within a view or two of the
+answer, so the bracket and bisection end in 3-5 plans (a 60-view plan takes 3-4 s)."""

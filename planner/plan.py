@@ -4,9 +4,11 @@ conditioned, and the same checks on any list of poses.
 :func:`plan` composes the planner's parts. It validates the request
 (:mod:`planner.request`), designs candidate sets of views turned about the
 scene centre and makes each feasible (:mod:`planner.design`: distinct rotation
-axes and an image shift, seed 000 section 4), keeps the design with the
-smallest predicted error (:mod:`planner.predict`), orders its views for short
-travel with every straight-line move feasible (:mod:`planner.ordering`), and
+axes and an image shift, seed 000 section 4), keeps the design whose refinement
+is predicted the most accurate against the request's goal (:mod:`planner.bound`:
+the worst of the rotation, camera centre and fx 1-sigma over the accuracy asked
+for), orders its views for short travel with every straight-line move feasible
+(:mod:`planner.ordering`), and
 runs the checks with the prediction on the result (:mod:`planner.checks`):
 uniqueness, reachability, the workspace box, visibility. :func:`check` runs the
 same checks on any poses.
@@ -26,11 +28,12 @@ from typing import Any
 import numpy as np
 
 from planner import margins as mg
+from planner.accuracy import fewest_views
+from planner.bound import design_score
 from planner.checks import VERDICT_ORDER, Findings, Plan, check_reach, evaluate, stereo_pairs
 from planner.design import camera_poses, candidate_designs, choose_shift, realise, tcp_poses
 from planner.kinematics import HOME_JOINTS, inverse
 from planner.ordering import order_views, shortest_open_path, travel_costs
-from planner.predict import design_score
 from planner.request import Setup, setup_for
 from planner.views import ViewDesign, visibility
 from solver.documents.plan_request import PlanError, PlanRequest, validate_pose
@@ -49,10 +52,23 @@ UNORDERABLE_DESIGNS = (
 
 
 def plan(request: PlanRequest) -> Plan:
-    """Plan ``request.n_views`` positions (the start first); see the module docstring.
+    """Plan ``request.n_views`` positions (the start first), or with ``request.accuracy``
+    the fewest that reach it (:func:`planner.accuracy.fewest_views`); see the module
+    docstring.
 
     Raises :class:`PlanError` naming a malformed field of ``request``.
     """
+    request = setup_for(request).request  # validated: the accuracy text parsed
+    if request.accuracy is None:
+        return plan_views(request)
+    t0 = time.perf_counter()
+    result = fewest_views(request, plan_views)
+    result.predicted["planning_time_s"] = time.perf_counter() - t0
+    return result
+
+
+def plan_views(request: PlanRequest) -> Plan:
+    """Plan ``request.n_views`` positions (the start first); see the module docstring."""
     t0 = time.perf_counter()
     setup = setup_for(request)
     q_start = inverse(setup.model, setup.T_base_tcp_start, HOME_JOINTS)
@@ -89,16 +105,22 @@ def _views_and_method(setup: Setup) -> tuple[int, str]:
 
 
 def _ranked_designs(setup: Setup, q_start: np.ndarray) -> list[tuple[float, list[ViewDesign]]]:
-    """The feasible designs, the one with the least predicted eq. (9) error first (for the
-    stereo method the share of poor view pairs outweighs accuracy)."""
+    """The feasible designs, the best by the refinement's bound first
+    (:func:`planner.bound.design_score`; for the stereo method the share of poor view
+    pairs is added). An affine design is scored with the provisional image shift
+    :data:`~planner.margins.SCORE_SHIFT_PX` (without one, look-at views leave the scale,
+    hence the bound, undetermined); :func:`choose_shift` then picks the shift itself."""
     scored = []
     for designs in candidate_designs(*_views_and_method(setup)):
         realised = realise(designs, setup, q_start)
         if realised is None:
             continue
         done, T_cam = realised
+        if setup.request.method == "affine":
+            shifted = [replace(d, shift_px=(mg.SCORE_SHIFT_PX, 0.0)) for d in done]
+            T_cam = camera_poses(setup, shifted)
         T_tcp = tcp_poses(setup, T_cam)
-        score = design_score(T_tcp, setup.scene, setup.request.noise_px, setup.request.seed)
+        score, _ = design_score(T_tcp, setup.scene, setup.request)
         if setup.request.method == "stereo":
             pairs = stereo_pairs(setup.scene.camera_poses(T_tcp), setup.scene)
             score += 1.0 - pairs["good_pairs"] / pairs["pairs"]

@@ -16,11 +16,12 @@ view at the start's distance (seed 000, section 2), and
   solver would refuse or flip;
 - one noise-free solve through a pinhole camera of the same field of view
   gives the affine model's perspective bias (docs/seed_notes.md);
-- the Fisher information of the refinement itself (:func:`refinement_bound`:
-  the bundle adjustment's Jacobian at the nominal scene through the pinhole
-  camera, the poses exact, the scene points eliminated) gives the Cramér-Rao
-  bound of the answer a user gets: 1-sigma of the hand-eye rotation, of the
-  camera centre in the TCP frame and of fx.
+- the Fisher information of the refinement itself
+  (:func:`planner.bound.refinement_bound`: the bundle adjustment's Jacobian at
+  the nominal tracked scene through the pinhole camera, the poses exact, the
+  scene points eliminated) gives the Cramér-Rao bound of the answer a user gets:
+  1-sigma of the hand-eye rotation, of the camera centre in the TCP frame and of
+  fx.
 
 Frames: ``T_base_tcp`` ``(n, 4, 4)``; ``T_camera_tcp`` maps TCP-frame
 coordinates to camera-frame ones; motions ``B_1i = T_i^-1 T_1``.
@@ -37,22 +38,18 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from planner import margins as mg
+from planner.bound import refinement_bound
 from planner.scene import box_faces_scene
 from planner.views import ViewCamera, scene_in_camera
 from solver.affine import (
     affine_factorization,
     analyse_motions,
-    lq_decomposition,
     solve_affine_arrays,
     solve_eq9,
     solve_eq10,
 )
 from solver.camera_model import AffineCamera, project
 from solver.poses import motion_tcp1_to_tcpi
-from solver.refine.jacobian import Objective
-from solver.refine.layout import make_reference, pack
-from solver.refine.model import BAData, BAModel, BAState, CameraState, Observed
-from solver.refine.uncertainty import information_of
 
 
 @dataclass(frozen=True)
@@ -138,44 +135,6 @@ def conditioning(T_base_tcp: np.ndarray, scene: SceneModel, depth: float) -> dic
     return out
 
 
-def eq9_rotation_error_deg(
-    uv: np.ndarray, R_motions: np.ndarray, R_camera_tcp: np.ndarray
-) -> float:
-    """Hand-eye rotation error from eq. (9) alone, the sign of ``mu`` taken as right.
-
-    Compares view designs before the image shift that fixes the sign is chosen:
-    ``R_camera_tcp`` is the rotation of the LQ decomposition (eq. (5)) of
-    ``N_1 X_1`` for the better of the two signs of the null vector ``X_1``.
-    """
-    fact = affine_factorization(uv)
-    X1, _ = solve_eq9(fact.N, R_motions)
-    _, R = lq_decomposition(fact.N[0] @ X1)
-    # -X1: the LQ with a positive diagonal is unique, so its rotation's first two rows
-    # change sign and their cross product, the third, does not
-    R_both = np.stack([R, _FLIP_XY @ R])
-    errors = Rotation.from_matrix(R_both @ R_camera_tcp.T).magnitude()
-    return float(np.degrees(errors.min()))
-
-
-_FLIP_XY = np.diag([-1.0, -1.0, 1.0])
-
-
-def design_score(T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int) -> float:
-    """Median eq. (9) rotation error (deg) over :data:`~planner.margins.DESIGN_TRIALS`
-    noisy trials with common random numbers (same ``seed`` for every design)."""
-    depth = start_depth(scene, T_base_tcp)
-    R = motion_tcp1_to_tcpi(T_base_tcp)[:, :3, :3]
-    T_base_camera = scene.camera_poses(T_base_tcp)
-    camera = scene.affine_camera(depth)
-    rng = np.random.default_rng(seed)
-    errors = []
-    for _ in range(mg.DESIGN_TRIALS):
-        uv = observe(T_base_camera, scene.points(rng), camera)
-        uv = uv + rng.normal(0.0, max(noise_px, 1e-3), uv.shape)
-        errors.append(eq9_rotation_error_deg(uv, R, scene.T_camera_tcp[:3, :3]))
-    return float(np.median(errors))
-
-
 def perspective_bias(T_base_tcp: np.ndarray, scene: SceneModel) -> tuple[float | None, str]:
     """Noise-free hand-eye rotation error of the affine method through a pinhole camera
     of the stated field of view, and the solver's verdict there."""
@@ -218,53 +177,6 @@ def monte_carlo(
         "trials": trials,
         "tracks": mg.PREDICTION_TRACKS,
         "noise_px": noise_px,
-    }
-
-
-def refinement_bound(
-    T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int
-) -> dict[str, float] | None:
-    """The refinement's Cramér-Rao bound on the planned poses: ``noise^2 S^-1`` with
-    ``S`` the bundle adjustment's information (``J^T J``, the scene points eliminated
-    by the Schur complement) at the nominal scene, camera and mount, the robot poses
-    exact, fx, fy, cx, cy and the full hand-eye estimated, no distortion. 1-sigma of
-    the rotation (deg, the root of the trace of its block), of the camera centre in
-    the TCP frame (mm, ``c = -R^T t``) and of fx (%); ``None`` when the views do not
-    all see the scene or the information is singular."""
-    points = scene.points(np.random.default_rng(seed))
-    T_camera_base = np.linalg.inv(scene.camera_poses(T_base_tcp))
-    x_cam = (
-        np.einsum("vij,kj->vki", T_camera_base[:, :3, :3], points) + T_camera_base[:, None, :3, 3]
-    )
-    if not np.all(x_cam[..., 2] > 0):
-        return None
-    uv = observe(scene.camera_poses(T_base_tcp), points, scene.pinhole_camera())
-    n, k = uv.shape[:2]
-    observed = Observed(uv.reshape(-1, 2), np.repeat(np.arange(n), k), np.tile(np.arange(k), n))
-    data = BAData(observed, np.asarray(T_base_tcp, float), k)
-    R, t = scene.T_camera_tcp[:3, :3], scene.T_camera_tcp[:3, 3]
-    state = BAState(CameraState(scene.camera.K.copy(), np.zeros(5)), R, t, points)
-    model = BAModel()
-    ref = make_reference(state, model)
-    objective = Objective(data, model, ref)
-    S = information_of(objective, pack(state, objective.layout, ref))[0]
-    mask = objective.layout.is_point_column()
-    names = [name for name, m in zip(objective.layout.names, mask, strict=True) if not m]
-    try:
-        cov = noise_px**2 * np.linalg.inv(S)
-    except np.linalg.LinAlgError:
-        return None
-    he = [names.index(f"hand_eye.{a}") for a in ("wx", "wy", "wz", "tx", "ty", "tz")]
-    C = cov[np.ix_(he, he)]
-    skew_t = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
-    J_c = np.hstack([-R.T @ skew_t, -R.T])  # c = -R^T t under R <- exp([w]x) R
-    fx = names.index("fx")
-    if not (np.all(np.isfinite(C)) and np.all(np.diag(C) >= 0)):
-        return None
-    return {
-        "rotation_deg": float(np.degrees(np.sqrt(np.trace(C[:3, :3])))),
-        "camera_centre_mm": float(1000 * np.sqrt(np.trace(J_c @ C @ J_c.T))),
-        "fx_pct": float(100 * np.sqrt(cov[fx, fx]) / scene.camera.K[0, 0]),
     }
 
 

@@ -35,3 +35,26 @@ def box_faces_scene(
     local[face == 1, 1] = -0.5  # the -y face
     local[face == 2, 2] = +0.5  # the top face
     return centre + local * size_arr
+
+
+def tracked_scene(
+    rng: np.random.Generator,
+    n_points: int,
+    radius: float,
+    centre: np.ndarray,
+    T_base_camera_start: np.ndarray,
+    rms_radius: float,
+    relief: float,
+) -> np.ndarray:
+    """What the tracker tracks of a scene ball, ``(k, 3)`` base frame: points uniform over
+    the square facing the start camera (its sides along the start image's ``x`` and
+    ``y``, the routine tracks such a square round the ball's image) with an RMS distance
+    of ``rms_radius`` scene radii from the centre, each raised towards the start camera by
+    up to ``relief`` scene radii (objects standing on a table).
+    """
+    R = np.asarray(T_base_camera_start, float)[:3, :3]
+    half = rms_radius * radius / np.sqrt(2.0 / 3.0)  # a square of half-side a: RMS a*sqrt(2/3)
+    across = rng.uniform(-half, half, (n_points, 2))
+    height = rng.uniform(0.0, relief * radius, n_points)
+    # camera x, y span the square; -z (towards the camera) is up
+    return np.asarray(centre, float) + across @ R[:, :2].T - np.outer(height, R[:, 2])

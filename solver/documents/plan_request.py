@@ -26,6 +26,7 @@ import numpy as np
 from pydantic import (
     AfterValidator,
     BaseModel,
+    BeforeValidator,
     ConfigDict,
     Field,
     TypeAdapter,
@@ -77,6 +78,21 @@ issue 11, well under ``ur_rtde``'s ``UR_TOOL_ACCELERATION_MAX`` (150 m/s^2) and 
 times UR's own ``moveL`` default (1.2 m/s^2)."""
 
 
+TRACKER_NOISE_PX = 0.05
+"""Pixel noise (per image coordinate, 1-sigma) the plan's prediction assumes: the
+tracker's error against the true projections on the simulated cell, 0.071 px RMS in
+the image plane (0.05 per coordinate) over the 20 seeds of bench/end_to_end.py (8
+views, mono) after the tracks straddling a facet edge were dropped (issue 13). The
+request's ``noise_px`` overrides it (a camera with more noise, a scene with less
+texture)."""
+
+ACCURACY_UNITS = {"deg": "rotation_deg", "mm": "camera_centre_mm", "%": "fx_pct"}
+"""The units of an accuracy written as text (``0.1deg,1mm,0.2%``) and the figure each
+names; ``°`` is ``deg``, ``cm`` and ``m`` are converted to mm."""
+
+_LENGTH_TO_MM = {"mm": 1.0, "cm": 10.0, "m": 1000.0}
+
+
 class PlanError(ObservationError):
     """A malformed plan request: like an observation error, ``field`` names the
     offending field (``start_pose``, ``limits.max_speed``, ``poses[3]``) and
@@ -123,6 +139,73 @@ Transform = Annotated[list[Row4], Field(min_length=4, max_length=4), AfterValida
 Pixels = Annotated[int, Field(gt=0, le=20000)]
 Angle = Annotated[float, Field(gt=0.0, lt=180.0)]
 _STRICT = ConfigDict(extra="forbid")
+Tolerance = Annotated[float, Field(gt=0.0, lt=1e6)]
+
+
+def parse_accuracy_text(text: Any) -> Any:
+    """``"0.1deg,1mm,0.2%"`` (any of the three, any order; ``°``, ``cm``, ``m`` too) as
+    :class:`PlanAccuracy`'s fields; anything but a string is left to the schema."""
+    if not isinstance(text, str):
+        return text
+    fields: dict[str, float] = {}
+    for part in text.replace(" ", "").split(","):
+        unit = next((u for u in ("deg", "°", "mm", "cm", "m", "%") if part.endswith(u)), None)
+        if unit is None or not part[: -len(unit)]:
+            raise ValueError(
+                f"expected numbers with units deg, mm (or cm, m) and %, like "
+                f"0.1deg,1mm,0.2%; {part!r} has none"
+            )
+        try:
+            value = float(part[: -len(unit)])
+        except ValueError:
+            raise ValueError(f"expected a number before {unit!r} in {part!r}") from None
+        if unit in _LENGTH_TO_MM:
+            name, value = "camera_centre_mm", value * _LENGTH_TO_MM[unit]
+        else:
+            name = ACCURACY_UNITS["deg" if unit == "°" else unit]
+        if name in fields:
+            raise ValueError(f"{name} given twice")
+        fields[name] = value
+    return fields
+
+
+def _some_figure(accuracy: PlanAccuracy) -> PlanAccuracy:
+    if all(getattr(accuracy, k) is None for k in ACCURACY_UNITS.values()):
+        raise ValueError("expected at least one of rotation_deg, camera_centre_mm, fx_pct")
+    return accuracy
+
+
+@dataclass(frozen=True)
+class PlanAccuracy:
+    """The accuracy a plan must reach, as 1-sigma of the refinement's answer (its
+    Cramér-Rao bound on the planned poses, planner/bound.py); a figure left out is not
+    asked for. As text: ``"0.1deg,1mm,0.2%"``."""
+
+    __pydantic_config__ = _STRICT
+
+    rotation_deg: Annotated[Tolerance | None, Field(description="hand-eye rotation, deg")] = None
+    camera_centre_mm: Annotated[
+        Tolerance | None, Field(description="camera centre in the TCP frame, mm")
+    ] = None
+    fx_pct: Annotated[Tolerance | None, Field(description="focal length fx, %")] = None
+
+    def text(self) -> str:
+        """The accuracy as ``0.1 deg, 1 mm, 0.2 %`` (the figures asked for)."""
+        units = {"rotation_deg": "deg", "camera_centre_mm": "mm", "fx_pct": "%"}
+        return ", ".join(
+            f"{getattr(self, k):g} {u}" for k, u in units.items() if getattr(self, k) is not None
+        )
+
+
+Accuracy = Annotated[
+    PlanAccuracy | None,
+    BeforeValidator(parse_accuracy_text),
+    AfterValidator(lambda a: a if a is None else _some_figure(a)),
+    Field(
+        description="the fewest views whose predicted 1-sigma reach this (n_views is then "
+        'ignored); also as text, "0.1deg,1mm,0.2%"'
+    ),
+]
 
 
 @dataclass(frozen=True)
@@ -167,8 +250,11 @@ class PlanRequest:
     image_size: tuple[Pixels, Pixels] = (1280, 960)  # width, height
     fov_deg: tuple[Angle, Angle] = (60.0, 47.0)  # horizontal, vertical
     limits: PlanLimits = field(default_factory=PlanLimits)
-    noise_px: Annotated[float, Field(ge=0.0, lt=100.0, description="for the prediction")] = 0.5
+    noise_px: Annotated[
+        float, Field(ge=0.0, lt=100.0, description="px per coordinate, for the prediction")
+    ] = TRACKER_NOISE_PX
     seed: Annotated[int, Field(ge=0, le=2**32 - 1)] = 0
+    accuracy: Accuracy = None
 
 
 _REQUEST = TypeAdapter(PlanRequest)

@@ -1,4 +1,4 @@
-"""The plan's prediction of the refinement's own accuracy (planner/predict.py,
+"""The plan's prediction of the refinement's own accuracy (planner/bound.py,
 refinement_bound): the Cramér-Rao bound of the bundle adjustment on the planned
 poses, against the refinement's errors on the same nominal scene."""
 
@@ -7,7 +7,8 @@ from __future__ import annotations
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from planner.predict import SceneModel, observe, refinement_bound
+from planner.bound import nominal_tracks, refinement_bound
+from planner.predict import SceneModel, observe
 from planner.views import ViewCamera
 from sim_backend.camera import default_nominal
 from sim_backend.synthetic import viewing_poses
@@ -37,7 +38,7 @@ def test_the_bound_predicts_the_refinements_errors() -> None:
     T_base_tcp = T_base_camera @ T_camera_tcp
     bound = refinement_bound(T_base_tcp, scene, NOISE_PX, seed=3)
     assert bound is not None
-    points = scene.points(np.random.default_rng(3))
+    points = nominal_tracks(scene, T_base_tcp, seed=3)
     uv = observe(T_base_camera, points, scene.pinhole_camera())
     errors = []
     for _ in range(TRIALS):
