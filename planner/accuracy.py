@@ -32,6 +32,7 @@ ACCURACY_UNREACHABLE = VERDICT_ORDER[-1]
 """The verdict of an accuracy no plan within the workspace reaches."""
 
 _UNITS = {"rotation_deg": "deg", "camera_centre_mm": "mm", "fx_pct": "%"}
+_NAMES = {"rotation_deg": "the rotation", "camera_centre_mm": "the camera centre", "fx_pct": "fx"}
 
 
 def figures_text(figures: dict[str, float]) -> str:
@@ -90,7 +91,7 @@ def _unreachable(request: PlanRequest, goal: dict[str, float], tried: dict[int, 
         0,
         f"{ACCURACY_UNREACHABLE}: no plan within the workspace reaches {figures_text(goal)} "
         f"at {request.noise_px:g} px; the best, {n_best} views (of {sorted(tried)} tried), "
-        f"is predicted to reach {figures_text(bound)} ({worst} the furthest, "
+        f"is predicted to reach {figures_text(bound)} ({_NAMES[worst]} the furthest, "
         f"{bound[worst] / goal[worst]:.2g}x its goal): ask for less, or for a larger or "
         "closer scene, or a wider workspace",
     )

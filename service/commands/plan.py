@@ -1,6 +1,7 @@
 """motioncal plan: plan calibration motions for a UR arm, or check given poses.
 
     motioncal plan --robot ur5e --start X,Y,Z,RX,RY,RZ --scene-distance 0.5 [--views N] [--json]
+    motioncal plan --start X,Y,Z,RX,RY,RZ --accuracy 0.1deg,1mm,0.2%   # the fewest views
     motioncal plan --check POSES.json [--robot ...] [--json]
 
 ``POSES.json`` is a plan document (``{"poses": [[x, y, z, rx, ry, rz], ...]}``,
@@ -9,6 +10,9 @@ what ``--json`` prints) or a ``motioncal.observations/1`` file (its views'
 UR's form (metres, rotation vector in radians), the first being the start;
 views are numbered from 1 (view 1 is the start). ``--camera-mount`` is the
 camera's pose in the TCP frame (``T_tcp_camera``), as a UR pose means it.
+``--accuracy`` asks for the fewest views whose predicted 1-sigma (the refinement's
+Cramér-Rao bound) of the hand-eye rotation, the camera centre and fx reach it, or
+the verdict ``accuracy_unreachable`` with what the best plan reaches.
 Exit status: 0 verdict ``ok``, 3 another verdict, 2 bad input (the field named).
 """
 
@@ -23,6 +27,7 @@ import numpy as np
 
 from planner import Plan, PlanError, check, plan
 from planner.kinematics import UR_MODELS
+from planner.margins import DEFAULT_ACCURACY
 from service.client import ServiceError, remote_check, remote_plan
 from service.commands.common import (
     EXIT_OK,
@@ -38,6 +43,12 @@ from service.commands.common import (
 from solver.documents.observations import FORMAT, ObservationError, parse_observations
 from solver.documents.plan_request import PlanLimits, PlanOptions, PlanRequest
 from solver.poses import pose_to_matrix
+
+_FIGURES = (
+    ("rotation_deg", "deg rotation"),
+    ("camera_centre_mm", "mm camera centre"),
+    ("fx_pct", "% fx"),
+)
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -113,6 +124,13 @@ def register(sub: argparse._SubParsersAction) -> None:
         "--noise", type=float, help=f"pixel noise for the prediction (px, default {d.noise_px})"
     )
     p.add_argument("--seed", type=int, help=f"the planner's random seed (default {d.seed})")
+    p.add_argument(
+        "--accuracy",
+        metavar="ROT,CENTRE,FX",
+        help="plan the fewest views whose predicted 1-sigma reach this, e.g. 0.1deg,1mm,0.2%% "
+        "(any of the three; --views is then where the search starts; default: --views views "
+        "designed for {:g}deg,{:g}mm,{:g}%%)".format(*DEFAULT_ACCURACY),
+    )
     p.add_argument("--json", action="store_true", help="print the plan document as JSON")
     add_server_options(p, "plan on a running motioncal service")
     p.set_defaults(func=run)
@@ -192,6 +210,7 @@ def _request(args: argparse.Namespace, start: list[float], implied: dict[str, An
         "fov_deg": fov and (fov[0], fov[1]),
         "noise_px": args.noise,
         "seed": args.seed,
+        "accuracy": getattr(args, "accuracy", None),
     }
     given = {k: v for k, v in fields.items() if v is not None}
     given_limits = {k: tuple(v) if isinstance(v, list) else v for k, v in limits.items()}
@@ -224,6 +243,7 @@ _OPTION = {
     "limits.workspace_max": "--workspace-max",
     "noise_px": "--noise",
     "seed": "--seed",
+    "accuracy": "--accuracy",
 }
 
 
@@ -250,7 +270,8 @@ def run(args: argparse.Namespace) -> int:
     except (BadInputError, ServiceError) as exc:
         return fail(str(exc))
     except PlanError as exc:
-        where = _OPTION.get(exc.field, exc.field)
+        field = "accuracy" if exc.field.startswith("accuracy.") else exc.field
+        where = _OPTION.get(field, exc.field)
         if exc.field.startswith("poses"):
             where = f"{args.check}: {exc.field}"
         return fail(f"{where}: {exc.reason}")
@@ -293,6 +314,7 @@ def summarise(result: Plan) -> str:
             f"residual {motions['fixed_point_residual']:.3f}, screw fraction "
             f"{motions['max_screw_fraction']:.2f}"
         )
+    lines += _bound_lines(pred)
     if "motion_time_s" in pred:
         lines.append(
             f"travel   {pred['travel_m']:.2f} m, "
@@ -301,3 +323,25 @@ def summarise(result: Plan) -> str:
     if "planning_time_s" in pred:
         lines.append(f"planned in {pred['planning_time_s']:.2f} s")
     return "\n".join(lines)
+
+
+def _bound_lines(pred: dict[str, Any]) -> list[str]:
+    """The refinement's predicted 1-sigma, and the fewest-views search's outcome."""
+    bound = pred.get("refinement_bound")
+    lines = []
+    if bound:
+        figures = ", ".join(f"{bound[k]:.3g} {name}" for k, name in _FIGURES)
+        lines.append(
+            f"predicted 1-sigma of the refinement {figures} at {pred['noise_px']:g} px "
+            "(its Cramer-Rao bound on these poses)"
+        )
+    acc = pred.get("accuracy")
+    if acc:
+        goal = ", ".join(f"{acc['goal'][k]:g} {name}" for k, name in _FIGURES if k in acc["goal"])
+        tried = ", ".join(
+            f"{n}: {'-' if r is None else f'{r:.2f}x'}"
+            for n, r in acc["worst_ratio_by_views"].items()
+        )
+        outcome = f"reached with {acc['views']} views" if acc["reached"] else "not reached"
+        lines.append(f"accuracy {goal}: {outcome} (views tried, worst 1-sigma / goal: {tried})")
+    return lines

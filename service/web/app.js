@@ -169,7 +169,7 @@ function calibrationRequest(dryRun) {
     camera: $("camera").value || null,
     method: $("method").value,
     dry_run: dryRun,
-    plan: { n_views: Number($("views").value), scene_distance: Number($("scene-distance").value) },
+    plan: { n_views: Number($("views").value), scene_distance: Number($("scene-distance").value), ...planAccuracyFields() },
   };
 }
 
@@ -234,6 +234,7 @@ async function showPlan(plan, job, jobId) {
   }
   drawPlan($("plot-top"), plan.poses, 0, 1);
   drawPlan($("plot-side"), plan.poses, 0, 2);
+  showPlanAccuracy(plan); // plan_accuracy.js
 }
 
 function drawPlan(canvas, poses, a, b) {

@@ -272,7 +272,8 @@ def _error(exc: ValidationError, prefix: str = "") -> PlanError:
             break
         names.append(str(part))
     where = prefix + ".".join(names) if names else prefix or "(request)"
-    return PlanError(where, f"{err['msg']}, got {err.get('input')!r}")
+    message = err["msg"].removeprefix("Value error, ")  # a validator's own ValueError
+    return PlanError(where, f"{message}, got {err.get('input')!r}")
 
 
 def validate_plan_request(request: PlanRequest) -> PlanRequest:

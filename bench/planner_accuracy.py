@@ -1,0 +1,160 @@
+"""Predicted against measured: the plan's bound and the routine's errors (issue 13, item 5).
+
+For each view count, the simulated routine (``service.routine.run_routine`` on the
+simulated UR5e and camera, mono unless ``--stereo``) runs ``--seeds`` seeds on the
+planner's plan. The table gives, per parameter (hand-eye rotation, camera centre in
+the TCP frame, fx), the plan's prediction (the refinement's Cramér-Rao bound,
+planner/bound.py, at the request's noise: the RMS over seeds), the RMS of the actual
+errors against the simulator's truth, their ratio (within 1/1.5..1.5 is the issue's
+figure) and the RMS of the result's own 1-sigma. A second table re-measures what
+the bound's constants were taken from (planner/margins.py, "the refinement's bound";
+solver/documents/plan_request.py, ``TRACKER_NOISE_PX``): tracks kept, the share of
+views each is seen in, the tracker's error per image coordinate against the truth,
+and where the tracked points lie (RMS distance from the scene centre across the line
+of sight, depth extent, in scene radii).
+
+    python bench/planner_accuracy.py [--seeds 20] [--views 5,8,12] [--stereo]
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+# bench/planner.py would shadow the planner package: import the package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+from planner import plan  # noqa: E402
+from planner.request import setup_for  # noqa: E402
+from service.calibration import plan_request_for  # noqa: E402
+from service.routine import run_routine  # noqa: E402
+from sim_backend.arm import SimArm  # noqa: E402
+from sim_backend.camera import CameraTruth, SimCamera  # noqa: E402
+from solver.poses import pose_to_matrix  # noqa: E402
+
+_E2E = Path(__file__).with_name("end_to_end.py")
+_spec = importlib.util.spec_from_file_location("end_to_end", _E2E)
+assert _spec is not None and _spec.loader is not None
+end_to_end = importlib.util.module_from_spec(_spec)
+_spec.loader.exec_module(end_to_end)  # its hand-eye and tracking error measures
+
+KEYS = (
+    ("rotation_deg", "rot_deg", "rot_sigma_deg"),
+    ("camera_centre_mm", "centre_mm", "centre_sigma_mm"),
+    ("fx_pct", "fx_pct", "fx_sigma_pct"),
+)
+"""The bound's figure, the actual error's and the reported 1-sigma's (end_to_end.py)."""
+
+ACCURACY_HEADER = (
+    "| views | solved | parameter | predicted 1-sigma (RMS) | measured RMS error "
+    "| measured / predicted | reported 1-sigma (RMS) |"
+)
+PROVENANCE_HEADER = (
+    "| views | tracks | seen in (share of views) | effective full tracks "
+    "| tracker error px per coordinate | RMS radius (scene radii) | relief (scene radii) |"
+)
+
+
+def tracked_geometry(obs: dict[str, Any], truth: CameraTruth, request) -> dict[str, float]:
+    """Where the tracked points lie (scene radii) and how much of the plan each is seen in."""
+    setup = setup_for(request)
+    views = obs["views"]
+    first: dict[str, np.ndarray] = {}
+    for v in views:
+        for tid, uv in v["points"].items():
+            if tid not in first:
+                first[tid] = truth.scene_points(np.array([uv]), v["tcp_pose"])[0]
+    P = np.array([p for p in first.values() if np.isfinite(p).all()])
+    T_base_camera = setup.scene.camera_poses(pose_to_matrix(views[0]["tcp_pose"])[None])[0]
+    x = (P - setup.scene.centre_base) @ T_base_camera[:3, :3]  # start-camera axes
+    seen = np.mean([sum(tid in v["points"] for v in views) / len(views) for tid in first])
+    r = setup.scene.radius
+    return {
+        "seen_fraction": float(seen),
+        "rms_radius": float(np.sqrt(np.mean(np.sum(x[:, :2] ** 2, axis=1)))) / r,
+        "relief": float(np.ptp(x[:, 2])) / r,
+    }
+
+
+def run_seed(seed: int, n_views: int, stereo: bool) -> dict[str, Any]:
+    arm = SimArm()
+    camera = SimCamera(arm, stereo=stereo, seed=seed)
+    request = plan_request_for(arm, camera, n_views=n_views, seed=seed)
+    the_plan = plan(request)
+    row: dict[str, Any] = {"seed": seed, "bound": the_plan.predicted.get("refinement_bound")}
+    with tempfile.TemporaryDirectory() as job_dir:
+        out = run_routine(arm, camera, the_plan, Path(job_dir))
+    res = out.result
+    if res is None or res.get("verdict") != "ok" or out.observations is None:
+        return row
+    truth = camera.ground_truth
+    row["errors"] = end_to_end.hand_eye_errors(res, truth.T_camera_tcp, truth.K[0, 0])
+    row["tracking"] = end_to_end.tracking_errors(out.observations, truth)
+    row["geometry"] = tracked_geometry(out.observations, truth, request)
+    return row
+
+
+def rms(values: list[float]) -> float:
+    return float(np.sqrt(np.mean(np.square(values)))) if values else float("nan")
+
+
+def accuracy_rows(n_views: int, rows: list[dict[str, Any]]) -> list[str]:
+    ok = [r for r in rows if "errors" in r and r["bound"]]
+    lines = []
+    for bound_key, err_key, sigma_key in KEYS:
+        predicted = rms([r["bound"][bound_key] for r in ok])
+        measured = rms([abs(r["errors"][err_key]) for r in ok])
+        reported = rms([r["errors"][sigma_key] for r in ok])
+        lines.append(
+            f"| {n_views} | {len(ok)}/{len(rows)} | {bound_key} | {predicted:.4g} | {measured:.4g} "
+            f"| {measured / predicted:.2f} | {reported:.4g} |"
+        )
+    return lines
+
+
+def provenance_row(n_views: int, rows: list[dict[str, Any]]) -> str:
+    ok = [r for r in rows if "errors" in r]
+    tracks = np.mean([r["tracking"]["tracks"] for r in ok])
+    per_coordinate = rms([r["tracking"]["rms_px"] for r in ok]) / np.sqrt(2)
+    g = {k: np.mean([r["geometry"][k] for r in ok]) for k in ok[0]["geometry"]}
+    seen = g["seen_fraction"]
+    return (
+        f"| {n_views} | {tracks:.1f} | {seen:.2f} | {tracks * seen:.0f} "
+        f"| {per_coordinate:.3f} | {g['rms_radius']:.2f} | {g['relief']:.2f} |"
+    )
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--views", default="5,8,12")
+    ap.add_argument("--stereo", action="store_true")
+    args = ap.parse_args()
+    counts = [int(v) for v in args.views.split(",")]
+    results = {}
+    for n in counts:
+        results[n] = []
+        for s in range(args.seeds):
+            results[n].append(run_seed(s, n, args.stereo))
+            print(f"views {n} seed {s} done", file=sys.stderr, flush=True)
+    rig = "stereo" if args.stereo else "mono"
+    print(f"\n## Predicted (bound) against measured, the simulated routine ({rig})\n")
+    print(ACCURACY_HEADER)
+    print("|---" * 7 + "|")
+    for n in counts:
+        print("\n".join(accuracy_rows(n, results[n])))
+    print("\n## What the bound's constants were taken from\n")
+    print(PROVENANCE_HEADER)
+    print("|---" * 7 + "|")
+    for n in counts:
+        print(provenance_row(n, results[n]))
+
+
+if __name__ == "__main__":
+    main()
