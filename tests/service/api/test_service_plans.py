@@ -81,6 +81,8 @@ def test_a_look_at_orbit_is_refused_with_the_planners_reason(client) -> None:
             },
             ["body", "limits", "workspace_max"],
         ),
+        ("", {"start_pose": START, "accuracy": "0.1"}, ["body", "accuracy"]),
+        ("", {"start_pose": START, "accuracy": {"fx_pct": 0}}, ["body", "accuracy"]),
         ("/check", {"poses": []}, ["body", "poses"]),
         ("/check", {"poses": [[0, 0, 0, 0, 0]]}, ["body", "poses", 0]),
         (
@@ -101,3 +103,21 @@ def test_a_plan_over_its_timeout_is_a_504(tmp_path) -> None:
     with TestClient(create_app(settings), base_url="http://localhost") as c:
         r = c.post("/v1/plans", json={"start_pose": START, "n_views": 12}, headers=AUTH)
         assert r.status_code == 504 and "plan took longer" in r.json()["detail"]
+
+
+@pytest.mark.parametrize("accuracy", ["0.1deg,1mm,0.2%", {"rotation_deg": 0.1, "fx_pct": 0.2}])
+def test_a_plan_for_an_accuracy_over_http(client, accuracy) -> None:
+    r = client.post("/v1/plans", json={"start_pose": START, "accuracy": accuracy}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    doc = r.json()
+    assert doc["verdict"] == "ok" and doc["predicted"]["accuracy"]["reached"]
+    goal = doc["predicted"]["accuracy"]["goal"]
+    assert all(doc["predicted"]["refinement_bound"][k] <= v for k, v in goal.items())
+    assert doc["predicted"]["accuracy"]["views"] == len(doc["poses"])
+
+
+def test_an_accuracy_out_of_reach_over_http_is_the_verdict(client) -> None:
+    r = client.post("/v1/plans", json={"start_pose": START, "accuracy": "0.002deg"}, headers=AUTH)
+    assert r.status_code == 200, r.text
+    assert r.json()["verdict"] == "accuracy_unreachable"
+    assert r.json()["reasons"][0].startswith("accuracy_unreachable: no plan within the workspace")

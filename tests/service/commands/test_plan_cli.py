@@ -87,6 +87,8 @@ def test_too_few_views_is_bad_input_and_too_few_poses_a_verdict(
         (["--start", START, "--fov", "60"], "--fov"),
         (["--start", START, "--views", "0"], "--views"),
         (["--start", START, "--max-speed", "0"], "--max-speed"),
+        (["--start", START, "--accuracy", "0.1"], "--accuracy: expected numbers with units"),
+        (["--start", START, "--accuracy", "0deg"], "--accuracy: Input should be greater than 0"),
         (
             ["--start", START, "--workspace-min", "1,1,1", "--workspace-max", "0,0,0"],
             "--workspace-max",
@@ -185,3 +187,23 @@ def test_a_pose_in_mm_or_degrees_gets_a_hint(start: str, words: str, tmp_path, c
     path.write_text(json.dumps({"poses": poses}))
     status, _, err = run(["--check", str(path)], capsys)
     assert status == 2 and "poses[1] (pose 2)" in err and words in err
+
+
+def test_plan_for_an_accuracy(capsys: pytest.CaptureFixture[str]) -> None:
+    status, out, _ = run(["--start", START, "--accuracy", "0.1deg,1mm,0.2%", "--json"], capsys)
+    assert status == 0
+    doc = json.loads(out)
+    search = doc["predicted"]["accuracy"]
+    assert search["reached"] and search["views"] == len(doc["poses"])
+    assert search["goal"] == {"rotation_deg": 0.1, "camera_centre_mm": 1.0, "fx_pct": 0.2}
+    status, out, _ = run(["--start", START, "--accuracy", "0.1deg,1mm,0.2%"], capsys)
+    assert status == 0
+    assert f"reached with {len(doc['poses'])} views" in out
+    assert "predicted 1-sigma of the refinement" in out
+
+
+def test_an_accuracy_out_of_reach_is_a_verdict(capsys: pytest.CaptureFixture[str]) -> None:
+    status, out, _ = run(["--start", START, "--accuracy", "0.002deg"], capsys)
+    assert status == 3
+    assert out.startswith("verdict  accuracy_unreachable")
+    assert "no plan within the workspace reaches 0.002 deg" in out and "not reached" in out
