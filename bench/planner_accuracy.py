@@ -13,7 +13,7 @@ views each is seen in, the tracker's error per image coordinate against the trut
 and where the tracked points lie (RMS distance from the scene centre across the line
 of sight, depth extent, in scene radii).
 
-    python bench/planner_accuracy.py [--seeds 20] [--views 5,8,12] [--stereo]
+    python bench/planner_accuracy.py [--seeds 20] [--views 5,8,12] [--stereo] [--no-distortion]
 """
 
 from __future__ import annotations
@@ -61,6 +61,10 @@ PROVENANCE_HEADER = (
 )
 
 
+NO_DISTORTION = {"dist": np.zeros(5), "dist_right": np.zeros(5)}
+"""``--no-distortion``: the simulated lens without its barrel distortion."""
+
+
 def tracked_geometry(obs: dict[str, Any], truth: CameraTruth, request) -> dict[str, float]:
     """Where the tracked points lie (scene radii) and how much of the plan each is seen in."""
     setup = setup_for(request)
@@ -82,9 +86,9 @@ def tracked_geometry(obs: dict[str, Any], truth: CameraTruth, request) -> dict[s
     }
 
 
-def run_seed(seed: int, n_views: int, stereo: bool) -> dict[str, Any]:
+def run_seed(seed: int, n_views: int, stereo: bool, distortion: bool = True) -> dict[str, Any]:
     arm = SimArm()
-    camera = SimCamera(arm, stereo=stereo, seed=seed)
+    camera = SimCamera(arm, stereo=stereo, seed=seed, **({} if distortion else NO_DISTORTION))
     request = plan_request_for(arm, camera, n_views=n_views, seed=seed)
     the_plan = plan(request)
     row: dict[str, Any] = {"seed": seed, "bound": the_plan.predicted.get("refinement_bound")}
@@ -135,15 +139,16 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--views", default="5,8,12")
     ap.add_argument("--stereo", action="store_true")
+    ap.add_argument("--no-distortion", action="store_true", help="a lens without distortion")
     args = ap.parse_args()
     counts = [int(v) for v in args.views.split(",")]
     results = {}
     for n in counts:
         results[n] = []
         for s in range(args.seeds):
-            results[n].append(run_seed(s, n, args.stereo))
+            results[n].append(run_seed(s, n, args.stereo, not args.no_distortion))
             print(f"views {n} seed {s} done", file=sys.stderr, flush=True)
-    rig = "stereo" if args.stereo else "mono"
+    rig = ("stereo" if args.stereo else "mono") + (", no distortion" if args.no_distortion else "")
     print(f"\n## Predicted (bound) against measured, the simulated routine ({rig})\n")
     print(ACCURACY_HEADER)
     print("|---" * 7 + "|")

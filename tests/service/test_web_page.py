@@ -299,3 +299,36 @@ def test_the_api_docs_need_no_internet(server: str, browser) -> None:
     assert "/v1/calibrations" in page.inner_text("body")
     assert outside == [] and errors == []
     context.close()
+
+
+def test_plan_for_an_accuracy_on_the_plan_panel(server: str, browser) -> None:
+    """Issue 13: the plan panel's accuracy field asks for the fewest views that reach it;
+    the panel shows the predicted 1-sigma against the goal, and a bad field is named."""
+    page = browser.new_page(viewport={"width": 1400, "height": 1400})
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(server + "/")
+    page.fill("#token", TOKEN)
+    page.click("#token-use")
+    page.wait_for_selector("#device-rows td:has-text('sim')")
+    page.fill("#plan-accuracy", "0.1deg")
+    page.click("#plan-button")
+    page.wait_for_selector("#plan-accuracy-out:not([hidden])", timeout=120_000)
+    rows = page.inner_text("#plan-accuracy-rows")
+    for name in ("hand-eye rotation", "camera centre (TCP frame)", "fx"):
+        assert name in rows, name
+    assert "goal 0.1 deg: reached" in rows
+    note = page.inner_text("#plan-accuracy-note")
+    assert "the fewest views that reach the goal" in note
+    assert page.inner_text("#plan-verdict") == "ok"
+    # without an accuracy the panel still shows the prediction, for the views asked
+    page.fill("#plan-accuracy", "")
+    page.fill("#views", "5")
+    page.click("#plan-button")
+    page.wait_for_selector("#plan-accuracy-note:has-text('for the 5 views asked')", timeout=120_000)
+    # a malformed accuracy is refused by the service, which names the field
+    page.fill("#plan-accuracy", "0.1")
+    page.click("#plan-button")
+    page.wait_for_selector("#plan-error:has-text('accuracy')", timeout=60_000)
+    assert errors == []
+    page.close()
