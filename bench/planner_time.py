@@ -42,7 +42,7 @@ def main() -> None:
     arm = SimArm()
     request = plan_request_for(arm, SimCamera(arm, seed=0), n_views=8, seed=0)
     print("\n## Planning time, the simulated cell\n")
-    print("| views | verdict | best of {0} s | median of {0} s |".format(args.repeats))
+    print(f"| views | verdict | best of {args.repeats} s | median of {args.repeats} s |")
     print("|---|---|---|---|")
     for n in (int(v) for v in args.views.split(",")):
         runs = [timed(replace(request, n_views=n)) for _ in range(args.repeats)]
