@@ -36,25 +36,30 @@ from planner.views import ViewDesign, designed_camera_pose, visibility
 def affine_designs(m: int) -> list[list[ViewDesign]]:
     """Views of full tilt and roll for the affine method: azimuths spread round the
     circle (axes spread over the image plane, views all round the scene) in two
-    interleavings, turned by four phases; rolls alternating in sign, both ways; the
-    scene distance kept, or alternating by :data:`~planner.margins.AFFINE_DEPTH_STEP`."""
+    interleavings, turned by four phases; rolls alternating in sign, both ways."""
     tilt, roll = np.radians(mg.MAX_TILT_DEG), np.radians(mg.MAX_ROLL_DEG)
     i = np.arange(m)
     signs = np.where(i % 2 == 0, -1.0, 1.0)
     designs = []
-    for step in (0.0, mg.AFFINE_DEPTH_STEP):
-        for azimuths in (2 * np.pi * i / m, np.pi * i / m + np.pi * (i % 2)):
-            for phase in np.arange(4) * (2 * np.pi / m) / 4:
-                for roll_signs in (signs, -signs):
-                    designs.append(
-                        [
-                            ViewDesign(
-                                tilt, float(a + phase), float(s * roll), depth_factor=1 + s * step
-                            )
-                            for a, s in zip(azimuths, roll_signs, strict=True)
-                        ]
-                    )
+    for azimuths in (2 * np.pi * i / m, np.pi * i / m + np.pi * (i % 2)):
+        for phase in np.arange(4) * (2 * np.pi / m) / 4:
+            for roll_signs in (signs, -signs):
+                designs.append(
+                    [
+                        ViewDesign(tilt, float(a + phase), float(s * roll))
+                        for a, s in zip(azimuths, roll_signs, strict=True)
+                    ]
+                )
     return designs
+
+
+def depth_variant(designs: list[ViewDesign]) -> list[ViewDesign]:
+    """The same views with the scene distance alternating by
+    :data:`~planner.margins.AFFINE_DEPTH_STEP` up and down (with the roll's sign)."""
+    return [
+        replace(d, depth_factor=1 + (mg.AFFINE_DEPTH_STEP if k % 2 else -mg.AFFINE_DEPTH_STEP))
+        for k, d in enumerate(designs)
+    ]
 
 
 _GOLDEN = (math.sqrt(5.0) - 1) / 2

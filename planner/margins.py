@@ -116,11 +116,17 @@ refinement's rotation (its bound falls from 0.047 to 0.035 deg at 45 degrees on 
 simulated cell, planner/bound.py), but the tracker is not measured beyond this."""
 
 AFFINE_DEPTH_STEP = 0.1
-"""Half the affine designs alternate the scene distance by this fraction up and down:
-on the simulated cell (8 views, the bound at the tracker's noise) it brings the camera
-centre's 1-sigma from 0.35 to 0.12 mm and fx's from 0.068 to 0.047 % for 0.27 deg of
-affine bias (0.21 without), inside :data:`MAX_DEPTH_VARIATION`; the planner keeps
-whichever half scores better (planner/bound.py)."""
+"""The best affine designs are also tried with the scene distance alternating by this
+fraction up and down: on the simulated cell (8 views, the bound at the tracker's noise)
+it brings the camera centre's 1-sigma from 0.35 to 0.12 mm and fx's from 0.068 to
+0.047 % for 0.27 deg of affine bias (0.21 without), inside :data:`MAX_DEPTH_VARIATION`;
+the planner keeps whichever scores better (planner/bound.py)."""
+
+DEPTH_VARIANTS_TRIED = 4
+"""How many of the best affine designs are tried with :data:`AFFINE_DEPTH_STEP` too:
+each costs a design's feasibility walk (the planner's main cost, ~30 ms for 8 views);
+the designs' scores differ by a few per cent, the depth steps' by up to 3x in the
+camera centre."""
 
 TILT_FALLBACKS = (1.0, 0.75, 0.5, 0.35)
 """Fractions of the tilt tried, in turn, for a view out of reach or out of view."""

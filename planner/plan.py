@@ -31,7 +31,14 @@ from planner import margins as mg
 from planner.accuracy import fewest_views
 from planner.bound import design_score
 from planner.checks import VERDICT_ORDER, Findings, Plan, check_reach, evaluate, stereo_pairs
-from planner.design import camera_poses, candidate_designs, choose_shift, realise, tcp_poses
+from planner.design import (
+    camera_poses,
+    candidate_designs,
+    choose_shift,
+    depth_variant,
+    realise,
+    tcp_poses,
+)
 from planner.kinematics import HOME_JOINTS, inverse
 from planner.ordering import order_views, shortest_open_path, travel_costs
 from planner.request import Setup, setup_for
@@ -107,26 +114,38 @@ def _views_and_method(setup: Setup) -> tuple[int, str]:
 def _ranked_designs(setup: Setup, q_start: np.ndarray) -> list[tuple[float, list[ViewDesign]]]:
     """The feasible designs, the best by the refinement's bound first
     (:func:`planner.bound.design_score`; for the stereo method the share of poor view
-    pairs is added). An affine design is scored with the provisional image shift
-    :data:`~planner.margins.SCORE_SHIFT_PX` (without one, look-at views leave the scale,
-    hence the bound, undetermined); :func:`choose_shift` then picks the shift itself."""
-    scored = []
-    for designs in candidate_designs(*_views_and_method(setup)):
-        realised = realise(designs, setup, q_start)
-        if realised is None:
-            continue
-        done, T_cam = realised
-        if setup.request.method == "affine":
-            shifted = [replace(d, shift_px=(mg.SCORE_SHIFT_PX, 0.0)) for d in done]
-            T_cam = camera_poses(setup, shifted)
-        T_tcp = tcp_poses(setup, T_cam)
-        score, _ = design_score(T_tcp, setup.scene, setup.request)
-        if setup.request.method == "stereo":
-            pairs = stereo_pairs(setup.scene.camera_poses(T_tcp), setup.scene)
-            score += 1.0 - pairs["good_pairs"] / pairs["pairs"]
-        scored.append((score, done))
-    scored.sort(key=lambda s: s[0])
+    pairs is added). For the affine method the best
+    :data:`~planner.margins.DEPTH_VARIANTS_TRIED` designs are also tried with the scene
+    distance alternating (:func:`~planner.design.depth_variant`)."""
+    scored = [_scored(d, setup, q_start) for d in candidate_designs(*_views_and_method(setup))]
+    scored = sorted((s for s in scored if s is not None), key=lambda s: s[0])
+    if setup.request.method == "affine":
+        best = scored[: mg.DEPTH_VARIANTS_TRIED]
+        variants = [_scored(depth_variant(d), setup, q_start) for _, d in best]
+        scored = sorted(scored + [s for s in variants if s is not None], key=lambda s: s[0])
     return scored
+
+
+def _scored(
+    designs: list[ViewDesign], setup: Setup, q_start: np.ndarray
+) -> tuple[float, list[ViewDesign]] | None:
+    """One design made feasible and its score; ``None`` if some view cannot be. An affine
+    design is scored with the provisional image shift :data:`~planner.margins.SCORE_SHIFT_PX`
+    (without one, look-at views leave the scale, hence the bound, undetermined);
+    :func:`choose_shift` picks the shift itself."""
+    realised = realise(designs, setup, q_start)
+    if realised is None:
+        return None
+    done, T_cam = realised
+    if setup.request.method == "affine":
+        shifted = [replace(d, shift_px=(mg.SCORE_SHIFT_PX, 0.0)) for d in done]
+        T_cam = camera_poses(setup, shifted)
+    T_tcp = tcp_poses(setup, T_cam)
+    score, _ = design_score(T_tcp, setup.scene, setup.request)
+    if setup.request.method == "stereo":
+        pairs = stereo_pairs(setup.scene.camera_poses(T_tcp), setup.scene)
+        score += 1.0 - pairs["good_pairs"] / pairs["pairs"]
+    return score, done
 
 
 def _shift_and_order(
