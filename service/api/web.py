@@ -48,6 +48,7 @@ ASSETS = {
     "oak.js": "text/javascript",
     "eye_to_hand.js": "text/javascript",  # a fixed camera's result (docs/eye_to_hand.md)
     "review.js": "text/javascript",
+    "plan_accuracy.js": "text/javascript",
 }
 
 page_router = APIRouter(include_in_schema=False)
