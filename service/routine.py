@@ -12,16 +12,16 @@ through ``service.registry``) through a :class:`~planner.Plan`:
   ``job_dir/frames/view_NNN.png`` (``view_NNN_right.png`` for a stereo pair),
   each file atomically, so that a crash loses nothing, a frame is never on disk
   without its pose, and memory does not grow with the views;
-- after every view the saved frames so far are tracked again in the
-  background (:class:`_Tracking`, one tracking at a time, overlapping the next
+- after every view its saved frame is tracked in the background
+  (:class:`_Tracking`, a :class:`tracking.IncrementalTracker` that keeps the
+  tracks between views, so each view is tracked once, overlapping the next
   move): ``observations.json`` carries the points of the views tracked so far,
   so an interrupted run keeps usable observations; on cancel or failure the
   routine finishes tracking what was gathered after the arm has stopped;
-- then the frames of every view are read back one at a time and tracked
-  (:func:`tracking.track_views`, which returns the solver's
-  :class:`~solver.documents.observations.Observations`; the same call on the same
-  frames as the last background one, so its value is reused when it covered every
-  view), the observations rewritten with the points, and that same value solved
+- then the views not tracked yet are tracked (the same incremental tracker,
+  which returns the solver's
+  :class:`~solver.documents.observations.Observations`), the observations
+  rewritten with the points, and that same value solved
   through :func:`solver.methods.solve` (nothing is parsed back); ``result.json``.
   Each write serialises the value once
   (:func:`solver.documents.observations.observations_to_document`).
@@ -69,7 +69,13 @@ from solver.documents.observations import (
 )
 from solver.documents.result import to_jsonable
 from solver.methods import solve
-from tracking import TrackingError, TrackingOptions, TrackingReport, track_views
+from tracking import (
+    IncrementalTracker,
+    TrackingError,
+    TrackingOptions,
+    TrackingReport,
+    track_views,
+)
 
 STATES = ("succeeded", "failed", "cancelled", "dry_run")
 
@@ -414,14 +420,17 @@ class _Run:
 
 
 class _Tracking:
-    """The saved frames tracked again after every view, in a background thread, one
-    tracking at a time (a request made while one runs is served when it ends, with
+    """Each view's saved frames tracked after it, in a background thread, one
+    tracking at a time (an :class:`~tracking.IncrementalTracker`: only the views new
+    since the last one are tracked) (a request made while one runs is served when it ends, with
     every view gathered by then). ``latest`` is the newest value, of its first views."""
 
     def __init__(self, run: _Run) -> None:
         self.run = run
         self.options = TrackingOptions()
         self.latest: tuple[Observations, TrackingReport] | None = None
+        self._tracker: IncrementalTracker | None = None  # the tracks so far, grown per view
+        self._track_lock = threading.Lock()
         self._wanted = 0
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -430,7 +439,11 @@ class _Tracking:
         run = self.run
         frames = SavedFrames(run.job_dir, count, run.camera.stereo)
         meta = _meta_of(run.meta, count)
-        return track_views(frames, run.reached[:count], self.options, meta=meta)
+        with self._track_lock:  # only the new views are tracked (one at a time)
+            if self._tracker is None or self._tracker.options != self.options:
+                self._tracker = IncrementalTracker(self.options)
+            self._tracker.extend(frames, run.reached[:count])
+            return self._tracker.observations(meta)
 
     def request(self, count: int) -> None:
         """Track the first ``count`` views (in the background)."""

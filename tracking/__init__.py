@@ -30,7 +30,8 @@ Modules, one stage each: :mod:`tracking.features` (1), :mod:`tracking.order`
 (2), :mod:`tracking.prediction` (3), :mod:`tracking.lucas_kanade` (4),
 :mod:`tracking.epipolar` (5), :mod:`tracking.stereo` (6), :mod:`tracking.build`
 (the :class:`~solver.documents.observations.Observations` value), :mod:`tracking.tracker`
-(:func:`track_views`, composing them); :mod:`tracking.options` and
+(:func:`track_views`, composing them, and :class:`IncrementalTracker`, the same
+for views that arrive one at a time, each tracked once); :mod:`tracking.options` and
 :mod:`tracking.report` (the knobs and the counts); :mod:`tracking.boards`
 (known calibration boards found in images, for the target method). Imports
 only :mod:`solver` (and numpy, scipy, OpenCV).
@@ -48,13 +49,14 @@ from tracking.boards import Board, board_observations, detect
 from tracking.epipolar import epipolar_distance, epipolar_inliers
 from tracking.lucas_kanade import affine_refine, make_templates, refine_tracks
 from tracking.options import TrackingError, TrackingOptions
-from tracking.order import tracking_order
+from tracking.order import nearest_tracked, tracking_order
 from tracking.prediction import predict_motion
 from tracking.report import TrackingReport, ViewStats
-from tracking.tracker import track_views
+from tracking.tracker import IncrementalTracker, track_views
 
 __all__ = [
     "Board",
+    "IncrementalTracker",
     "TrackingError",
     "TrackingOptions",
     "TrackingReport",
@@ -65,6 +67,7 @@ __all__ = [
     "epipolar_distance",
     "epipolar_inliers",
     "make_templates",
+    "nearest_tracked",
     "predict_motion",
     "refine_tracks",
     "track_views",

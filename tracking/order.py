@@ -32,11 +32,7 @@ def tracking_order(tcp_poses: Sequence[list[float] | None]) -> list[tuple[int, i
     if any(p is None for p in tcp_poses):
         return [(i, i - 1) for i in range(n)]
     T = np.stack([pose_to_matrix(p) for p in tcp_poses])  # type: ignore[arg-type]
-    rot = Rotation.from_matrix(T[:, :3, :3])
-    cost = np.zeros((n, n))
-    for i in range(n):
-        cost[i] = (rot[i].inv() * rot).magnitude()
-        cost[i] += np.linalg.norm(T[:, :3, 3] - T[i, :3, 3], axis=1) / ORDER_DEPTH_M
+    cost = np.stack([_step_cost(T, i) for i in range(n)])
     order = [(0, -1)]
     in_tree = np.zeros(n, bool)
     in_tree[0] = True
@@ -48,3 +44,24 @@ def tracking_order(tcp_poses: Sequence[list[float] | None]) -> list[tuple[int, i
         closer = cost[j] < best
         best[closer], parent[closer] = cost[j][closer], j
     return order
+
+
+def nearest_tracked(tcp_poses: Sequence[list[float] | None], view: int) -> int:
+    """The parent of ``view`` when the views arrive one at a time: the view before it
+    (``0..view-1``) whose pose is nearest by the :func:`tracking_order`'s step cost
+    (-1 for the first view; the previous view when a pose is missing)."""
+    if view == 0:
+        return -1
+    poses = tcp_poses[: view + 1]
+    if any(p is None for p in poses):
+        return view - 1
+    T = np.stack([pose_to_matrix(p) for p in poses])  # type: ignore[arg-type]
+    return int(np.argmin(_step_cost(T, view)[:view]))
+
+
+def _step_cost(T: np.ndarray, i: int) -> np.ndarray:
+    """How far pose ``i`` is from each of the poses ``T`` ``(n, 4, 4)``: rotation angle
+    (rad) plus translation over :data:`ORDER_DEPTH_M`."""
+    rot = Rotation.from_matrix(T[:, :3, :3])
+    cost = (rot[i].inv() * rot).magnitude()
+    return cost + np.linalg.norm(T[:, :3, 3] - T[i, :3, 3], axis=1) / ORDER_DEPTH_M

@@ -5,12 +5,18 @@ rejects the tracks off the epipolar geometry (:mod:`tracking.epipolar`), matches
 right images of a stereo pair (:mod:`tracking.stereo`) and returns the solver's
 :class:`~solver.documents.observations.Observations` (:mod:`tracking.build`).
 
+:class:`IncrementalTracker` does the same for views that arrive one at a time (the
+routine, tracking while the arm moves on): each new view is tracked once, from the
+nearest view tracked before it (:func:`~tracking.order.nearest_tracked`), so the
+k-th view costs one view's tracking instead of tracking all k again.
+
 Poses are passed through unchanged as ``views[i].tcp_pose`` (``T_base_tcp``, UR
 ``[x, y, z, rx, ry, rz]``).
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Sequence
 from typing import Any
 
@@ -23,7 +29,7 @@ from tracking.epipolar import epipolar_inliers
 from tracking.features import detect_corners, grey
 from tracking.lucas_kanade import Templates, make_templates, refine_tracks
 from tracking.options import TrackingError, TrackingOptions
-from tracking.order import tracking_order
+from tracking.order import nearest_tracked, tracking_order
 from tracking.prediction import OrbFeatures, orb_features, predict_motion
 from tracking.report import TrackingReport, ViewStats
 from tracking.stereo import stereo_candidates, stereo_filter
@@ -50,37 +56,95 @@ def track_views(
     :class:`TrackingReport` (also stored under ``meta["tracking"]``).
     """
     options = options or TrackingOptions()
-    if len(frames) == 0:
-        raise TrackingError("no frames to track")
-    if len(tcp_poses) != len(frames):
-        raise TrackingError(f"{len(frames)} frames but {len(tcp_poses)} poses")
-    cv2.setRNGSeed(options.seed)
+    _check_inputs(frames, tcp_poses)
     tracker = _Tracker(frames, options)
     for view, parent in tracking_order(tcp_poses):
         tracker.track(view, parent)
     return tracker.finish(tcp_poses, meta)
 
 
+def _check_inputs(frames: Sequence[Frame], tcp_poses: Sequence[list[float] | None]) -> None:
+    if len(frames) == 0:
+        raise TrackingError("no frames to track")
+    if len(tcp_poses) != len(frames):
+        raise TrackingError(f"{len(frames)} frames but {len(tcp_poses)} poses")
+
+
+class IncrementalTracker:
+    """Tracks kept between calls as the views arrive: :meth:`extend` tracks only the
+    views added since the last call, :meth:`observations` builds the value of the
+    views so far (outlier and straddling tracks removed, the stereo matches
+    filtered over all of them: the cheap steps, redone each time).
+
+    The views are tracked in arrival order, each from the nearest earlier view
+    (:func:`~tracking.order.nearest_tracked`), where :func:`track_views` uses the
+    spanning tree of all the poses; the two agree when the views are visited in
+    short steps, as a plan orders them.
+    """
+
+    def __init__(self, options: TrackingOptions | None = None) -> None:
+        self.options = options or TrackingOptions()
+        self._tracker: _Tracker | None = None
+        self._poses: list[list[float] | None] = []
+
+    @property
+    def tracked(self) -> int:
+        """How many views are tracked."""
+        return len(self._poses)
+
+    def extend(self, frames: Sequence[Frame], tcp_poses: Sequence[list[float] | None]) -> None:
+        """Track views ``tracked..len(frames)-1``: ``frames`` and ``tcp_poses`` are every
+        view so far (the earlier ones as before; a lazy sequence reads only the new
+        frames and the parents it needs). A view that fails raises
+        :class:`TrackingError` and is tried again by the next call."""
+        _check_inputs(frames, tcp_poses)
+        if len(frames) < self.tracked:
+            raise TrackingError(f"{len(frames)} frames but {self.tracked} already tracked")
+        if self._tracker is None:
+            self._tracker = _Tracker(frames, self.options)
+        self._tracker.grow(frames)
+        for view in range(self.tracked, len(frames)):
+            self._tracker.track(view, nearest_tracked(tcp_poses, view))
+            self._poses.append(None if tcp_poses[view] is None else list(tcp_poses[view]))  # type: ignore[arg-type]
+
+    def observations(
+        self, meta: dict[str, Any] | None = None
+    ) -> tuple[Observations, TrackingReport]:
+        """The observations and report of the views tracked so far (as :func:`track_views`)."""
+        if self._tracker is None or not self._poses:
+            raise TrackingError("no frames to track")
+        n = self.tracked
+        return self._tracker.finish(self._poses, meta, n)
+
+
 class _Tracker:
     """The tracks as they grow, one view at a time."""
 
     def __init__(self, frames: Sequence[Frame], options: TrackingOptions) -> None:
-        n_views = len(frames)
-        self.frames, self.options = frames, options
+        self.options = options
         first = frames[0]
         self.stereo = isinstance(first, tuple) and first[1] is not None
         self.first_shape = grey(first[0] if isinstance(first, tuple) else first).shape
-        self.report = TrackingReport(views=[ViewStats(view=i) for i in range(n_views)])
+        self.report = TrackingReport()
         self.cache: dict[int, np.ndarray] = {}
         self.features: dict[int, OrbFeatures] = {}
-        self.points: list[dict[int, np.ndarray]] = [{} for _ in range(n_views)]
-        self.right_candidates: list[dict[int, np.ndarray]] = [{} for _ in range(n_views)]
+        self.points: list[dict[int, np.ndarray]] = []
+        self.right_candidates: list[dict[int, np.ndarray]] = []
         self.outliers: set[int] = set()
         self.straddling: set[int] = set()  # tracks whose NCC fell below track_min_ncc
         self.first_pts = np.zeros((0, 2))
         self.templates: Templates | None = None
         self.warps: dict[int, np.ndarray] = {}  # per view, the affine warp of each alive track
         self.warp_ids: dict[int, np.ndarray] = {}  # ... and the tracks' indices (sorted)
+        self.grow(frames)
+
+    def grow(self, frames: Sequence[Frame]) -> None:
+        """Room for every view of ``frames`` (the earlier views' state kept)."""
+        self.frames = frames
+        for i in range(len(self.points), len(frames)):
+            self.report.views.append(ViewStats(view=i))
+            self.points.append({})
+            self.right_candidates.append({})
 
     def orb(self, i: int, image: np.ndarray) -> OrbFeatures | None:
         """View ``i``'s ORB features (computed once), when the options predict motion."""
@@ -106,6 +170,7 @@ class _Tracker:
 
     def track(self, view: int, parent: int) -> None:
         """Detect (the first view) or follow the tracks from ``parent`` into ``view``."""
+        cv2.setRNGSeed(self.options.seed + view)  # RANSAC: the same answer in any thread
         stats = self.report.views[view]
         image, right = self.load(view)
         if parent < 0:
@@ -165,17 +230,23 @@ class _Tracker:
         return ids[inl], pts[inl]
 
     def finish(
-        self, tcp_poses: Sequence[list[float] | None], meta: dict[str, Any] | None
+        self,
+        tcp_poses: Sequence[list[float] | None],
+        meta: dict[str, Any] | None,
+        n_views: int | None = None,
     ) -> tuple[Observations, TrackingReport]:
         """Outlier tracks removed from every view, the stereo matches filtered, the
-        observations built."""
-        report = self.report
+        observations of the first ``n_views`` (default all) built; the tracks' state is
+        left as it was (a copy of the report is completed)."""
+        n = len(self.points) if n_views is None else n_views
+        report = copy.deepcopy(self.report)
+        report.views = report.views[:n]
         report.outlier_tracks = len(self.outliers)
         report.straddling_tracks = len(self.straddling - self.outliers)
         removed = self.outliers | self.straddling
-        points = [{j: p for j, p in v.items() if j not in removed} for v in self.points]
+        points = [{j: p for j, p in v.items() if j not in removed} for v in self.points[:n]]
         right_points = (
-            stereo_filter(points, self.right_candidates, self.options, report)
+            stereo_filter(points, self.right_candidates[:n], self.options, report)
             if self.stereo
             else None
         )

@@ -15,12 +15,14 @@ from sim_backend.camera import SimCamera
 from solver.documents.observations import Observations, observations_to_document, parse_observations
 from solver.poses import matrix_to_pose, pose_to_matrix
 from tracking import (
+    IncrementalTracker,
     TrackingError,
     TrackingOptions,
     TrackingReport,
     affine_refine,
     epipolar_inliers,
     make_templates,
+    nearest_tracked,
     track_views,
     tracking_order,
 )
@@ -297,3 +299,52 @@ def test_tracks_straddling_two_surfaces_are_removed(
     all_rms = float(np.sqrt(np.mean(np.sum(slid**2, axis=1))))
     assert kept_rms < 0.1
     assert all_rms > 2 * kept_rms
+
+
+class _CountingFrames:
+    """The first ``count`` frames, counting how often each is read (in ``reads``)."""
+
+    def __init__(self, frames: list, count: int, reads: dict[int, int]) -> None:
+        self.frames, self.count, self.reads = frames, count, reads
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __getitem__(self, i: int):
+        self.reads[i] = self.reads.get(i, 0) + 1
+        return self.frames[i]
+
+
+def test_the_incremental_tracker_tracks_each_view_once_and_agrees_with_track_views(
+    small: Sequence, small_tracked: tuple[Observations, TrackingReport]
+) -> None:
+    tracker = IncrementalTracker(TrackingOptions(roi=ROI))
+    reads: dict[int, int] = {}
+    for k in range(1, len(small.frames) + 1):
+        tracker.extend(_CountingFrames(small.frames, k, reads), small.poses[:k])
+        obs, report = tracker.observations({"k": k})
+        assert len(obs.views) == k and len(report.views) == k and obs.meta["k"] == k
+    # each view read when tracked, and again at most as a parent no longer cached (view 0
+    # also for its image size): linear in the views, where tracking all again after
+    # every view reads k(k+1)/2
+    n = len(small.frames)
+    assert sorted(reads) == list(range(n)) and sum(reads.values()) <= 2 * n + 1, reads
+    batch, _ = small_tracked
+    assert [v.tcp_pose for v in obs.views] == [v.tcp_pose for v in batch.views]
+    for view, ref in zip(obs.views, batch.views, strict=True):
+        common = set(view.points) & set(ref.points)
+        assert len(common) >= 0.9 * len(ref.points)
+        d = [np.subtract(view.points[j], ref.points[j]) for j in common]
+        assert np.max(np.abs(d)) < 0.05  # the same first-view patch aligned: same answer
+    with pytest.raises(TrackingError):
+        tracker.extend(small.frames[:2], small.poses[:2])
+
+
+def test_nearest_tracked_is_the_closest_earlier_pose() -> None:
+    start = [0.4, 0.0, 0.5, np.pi, 0.0, 0.0]
+    centre = np.array([0.4, 0.0, 0.0])
+    far = _turned(start, centre, [0.3, 0.0, 0.0], [0.0, 0.0, 0.0])
+    near_far = _turned(far, centre, [0.02, 0.0, 0.0], [0.0, 0.0, 0.0])
+    poses = [start, far, near_far]
+    assert [nearest_tracked(poses, i) for i in range(3)] == [-1, 0, 1]
+    assert nearest_tracked([start, None, far], 2) == 1  # no pose: the previous view
