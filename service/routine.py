@@ -84,14 +84,31 @@ DEFAULT_SETTLE_S = 0.3
 a UR's tool vibration after a moveL at calibration speeds dies down in ~0.2 s."""
 
 ROI_MARGIN = 1.1
-"""The tracked region of the first view: the planner's predicted scene circle
-(``predicted["views"][0]``), its radius enlarged by 10 % for the uncertainty of
-the nominal camera mount. Tracks beyond the scene ball add perspective bias to
-the affine method (docs/seed_notes.md) and background planes that flatten it."""
+"""The plan's predicted scene circle in the first view (``predicted["views"][0]``),
+its radius enlarged by 10 % for the uncertainty of the nominal camera mount: always
+inside the tracked region (:func:`scene_roi`)."""
+
+CLOSED_FORM_METHODS = ("affine", "stereo")
+"""Methods that track the plan's scene circle only: seed 000's affine camera models a
+small central scene (tracks beyond it add perspective bias, docs/seed_notes.md), and
+seed 001's stereo closed form has no lens distortion, which grows towards the corners
+(tests/service/test_routine.py: its focal lengths off by more than 3 % on the whole
+image). The refinement models both and gains from the whole image."""
 
 DEFAULT_ROI_FRACTION = 0.15
 """Without a predicted scene circle: a circle of this fraction of the image width
 around the image centre (the planner keeps the scene there)."""
+
+SCENE_ROI_FRACTION = 0.9
+"""The tracked region of the first view: the central 90 % of the image's width and
+height (a 5 % border left to the detector's own border and to points that leave the
+image in the next views). A user's scene fills the image, and features over all of it
+are what make fx and the lens distortion observable. Measured on the simulated cell
+(bench/end_to_end.py, 20 seeds, 8 views, mono): tracking only the planner's 5 cm
+scene circle (features within ~90 px RMS of the principal point) gave RMS errors of
+0.10 deg / 0.16 mm / 0.079 % fx and distortion ``auto`` chose ``none``; the central
+90 % (~390 px RMS) gives 0.003 deg / 0.07 mm / 0.004 %, and ``auto`` picks ``full``
+(the simulated lens's k1 = -0.035 recovered to 1 %)."""
 
 CANCEL_POLL_S = 0.02
 """How often the cancel watcher looks at the cancel event."""
@@ -122,9 +139,14 @@ class JobDirError(ValueError):
 # --------------------------------------------------------------------------- helpers
 
 
-def scene_roi(plan: Plan, image_size: tuple[int, int]) -> tuple[float, float, float, float]:
-    """The region of the first view to track: the plan's predicted scene circle
-    enlarged by :data:`ROI_MARGIN` (``(u0, v0, u1, v1)``, pixels)."""
+def scene_roi(
+    plan: Plan, image_size: tuple[int, int], method: str = "auto"
+) -> tuple[float, float, float, float]:
+    """The region of the first view to track (``(u0, v0, u1, v1)``, pixels): the central
+    :data:`SCENE_ROI_FRACTION` of the image, grown to hold the plan's predicted scene
+    circle enlarged by :data:`ROI_MARGIN` where that reaches further (clipped to the
+    image). For the closed forms (:data:`CLOSED_FORM_METHODS`) the scene circle only
+    (without one, a circle of :data:`DEFAULT_ROI_FRACTION` of the width about the centre)."""
     w, h = image_size
     views = plan.predicted.get("views") if isinstance(plan.predicted, dict) else None
     first = views[0] if views else None
@@ -133,7 +155,12 @@ def scene_roi(plan: Plan, image_size: tuple[int, int]) -> tuple[float, float, fl
         r = float(first["scene_radius_px"]) * ROI_MARGIN
     else:
         cu, cv, r = (w - 1) / 2, (h - 1) / 2, DEFAULT_ROI_FRACTION * w
-    return (max(cu - r, 0.0), max(cv - r, 0.0), min(cu + r, w - 1.0), min(cv + r, h - 1.0))
+    u0, v0, u1, v1 = cu - r, cv - r, cu + r, cv + r
+    if method not in CLOSED_FORM_METHODS:
+        b = (1.0 - SCENE_ROI_FRACTION) / 2
+        u0, v0 = min(u0, b * (w - 1)), min(v0, b * (h - 1))
+        u1, v1 = max(u1, (1 - b) * (w - 1)), max(v1, (1 - b) * (h - 1))
+    return (max(u0, 0.0), max(v0, 0.0), min(u1, w - 1.0), min(v1, h - 1.0))
 
 
 class SavedFrames:
@@ -238,14 +265,14 @@ def run_routine(
     """Run ``plan`` on the devices; everything goes to ``job_dir`` (see the module
     docstring). ``settle_s`` overrides the wait after each move (default: the
     arm's own ``settle()`` when it has one, else :data:`DEFAULT_SETTLE_S`);
-    ``tracking`` overrides the tracker's options (default: the plan's scene
-    region, :func:`scene_roi`). ``gathered``: the views of an interrupted run of
-    the same plan, the routine goes on from the next one; ``meta``: recorded in
-    the observations' ``meta`` (the devices)."""
+    ``tracking`` overrides the tracker's options (default: most of the image, or the
+    plan's scene circle for a closed-form method, :func:`scene_roi`). ``gathered``: the
+    views of an interrupted run of the same plan, the routine goes on from the next
+    one; ``meta``: recorded in the observations' ``meta`` (the devices)."""
     run = _Run(arm, camera, plan, Path(job_dir), on_event, cancel)
     run.resume(gathered, meta)
     run.tracking.options = tracking or TrackingOptions(
-        roi=scene_roi(plan, tuple(camera.image_size))
+        roi=scene_roi(plan, tuple(camera.image_size), method)
     )
     (run.job_dir / "frames").mkdir(parents=True, exist_ok=True)
     _write_json(run.job_dir / "plan.json", plan.to_document())

@@ -24,6 +24,30 @@ from solver.refine.initialise import (
 from solver.refine.model import BAState, CameraState, Observed, Problem
 from solver.stereo import solve_stereo
 
+AFFINE_START_RADIUS_FRACTION = 0.2
+AFFINE_START_MIN_TRACKS = 20
+"""The affine closed form's start is taken from the complete tracks whose first-view
+point lies within this fraction of the image width of its centre (when at least
+:data:`AFFINE_START_MIN_TRACKS` do; else from all): the affine camera is a model of a
+small central scene (docs/seed_notes.md), and the tracks over a whole image's scene
+(the routine tracks the central 90 %, service.routine.SCENE_ROI_FRACTION) gave it a
+start the refinement could not converge from (simulated cell, seed 11: 30 px RMS
+after 200 evaluations; from the central tracks it converges)."""
+
+
+def _central_tracks(
+    ids: list[str], uv: np.ndarray, image_size: tuple[int, int]
+) -> tuple[list[str], np.ndarray]:
+    """The tracks ``uv`` ``(views, n, 2)`` the affine start uses (see above)."""
+    w, h = image_size
+    if uv.size == 0:
+        return ids, uv
+    r = np.linalg.norm(uv[0] - [(w - 1) / 2, (h - 1) / 2], axis=1)
+    central = r <= AFFINE_START_RADIUS_FRACTION * w
+    if central.sum() < AFFINE_START_MIN_TRACKS:
+        return ids, uv
+    return [t for t, c in zip(ids, central, strict=True) if c], uv[:, central]
+
 
 def tracked_points(obs: Observed, n_points: int) -> TrackedPoints:
     return TrackedPoints(obs.uv, obs.view, obs.point, n_points)
@@ -87,6 +111,7 @@ def initial_state(
         # the closed form on the views that have points (excluded views have none)
         used = [i for i, v in enumerate(obs.views) if v.points]
         ids, uv = complete_tracks([obs.views[i] for i in used])
+        ids, uv = _central_tracks(ids, uv, obs.image_size)
         sol = solve_affine_arrays(uv, data.T_base_tcp[used], eq10)
         diag["affine"] = {"verdict": sol.verdict}
         if sol.verdict == "ok":
