@@ -205,6 +205,7 @@ def _fit_diagnostics(
     diag["refinement"] = [s.__dict__ for s in outcome.stages]
     diag["uncertainty_unavailable"] = unc.unavailable
     diag["residual_sigma_px"] = unc.sigma_px
+    diag["track_correlation_inflation"] = unc.track_inflation
     diag["robust_sigma_px"] = outcome.robust_sigma_px
     diag["degrees_of_freedom"] = unc.dof
     diag.update(_residual_diagnostics(outcome, problem, problem.data, model))
@@ -305,7 +306,7 @@ def refinement_result(
     warnings: list[str] | None = None,
 ) -> dict[str, Any]:
     """The ``motioncal.result/1`` document of a refinement, verdict included."""
-    unc = estimate_uncertainty(outcome)
+    unc = estimate_uncertainty(outcome, clustered=True)  # track-correlated errors
     verdict, vdiag = assess(outcome, unc)
     state, data = outcome.state, outcome.data
     diag = dict(diagnostics)

@@ -4,6 +4,15 @@
 Schur complement (their 3x3 blocks inverted one by one) so that the Jacobian
 is never densified. The robot motions leave no gauge freedom: the Fisher
 information is full rank (docs/seed_notes.md, "Refinement").
+
+Errors correlated along a track (a tracked point that slides over the surface
+from view to view, the same in every view) are not independent pixel noise:
+``sigma^2 (J^T J)^-1`` then under-states the spread. :func:`track_clustered_covariance`
+is the cluster-robust ("sandwich") covariance with the tracks as clusters
+(Liang & Zeger 1986; Cameron & Miller 2015, "A practitioner's guide to
+cluster-robust inference", eq. 11 and its ``G/(G-1)`` correction): any
+correlation within a track is taken from the residuals themselves, and with
+independent noise it agrees with ``sigma^2 (J^T J)^-1`` on average.
 """
 
 from __future__ import annotations
@@ -29,6 +38,7 @@ class Uncertainty:
     weakest_direction: dict[str, float]  # largest components, normalised parameters
     point_sigma_m: np.ndarray | None  # (k,) RMS 1-sigma position of each point
     unavailable: str | None = None  # why there is no covariance (then all NaN)
+    track_inflation: float | None = None  # clustered / independent, RMS over the 1-sigmas
 
     def std(self, name: str) -> float:
         """1-sigma of one parameter; NaN (``null`` in JSON) when unavailable."""
@@ -100,11 +110,59 @@ def _weakest_direction(S: np.ndarray, names: list[str]) -> tuple[float, dict[str
     return cond, {names[i]: float(v[i]) for i in order if abs(v[i]) > 0.1}
 
 
-def estimate_uncertainty(outcome: BAOutcome, sigma_px: float | None = None) -> Uncertainty:
+def track_clustered_covariance(
+    objective: Objective, x: np.ndarray, S_inv: np.ndarray, dof: int
+) -> np.ndarray:
+    """The cluster-robust covariance ``S^-1 (sum_i u_i u_i^T) S^-1`` of the non-point
+    parameters (module text): ``u_i`` is track ``i``'s share of the gradient
+    ``J_c^T r`` (its observations in either camera; with the points at their optimum
+    this is also its share of the points-eliminated score), each view's robot-pose
+    prior rows a cluster of their own. Scaled by ``rows / dof`` (what the points and
+    the parameters absorb of the residuals, as ``sigma^2`` is) and ``G / (G - 1)``."""
+    layout = objective.layout
+    point_mask = layout.is_point_column()
+    to_c = np.full(layout.size, -1)
+    to_c[np.flatnonzero(~point_mask)] = np.arange(int((~point_mask).sum()))
+    r, groups = objective.blocks(x)
+    nc = len(S_inv)
+    k = int(point_mask.sum()) // 3
+    U = np.zeros((max(k, 1), nc))
+    offset = 0
+    for group in groups:
+        m = len(group.observed)
+        r_g = r[offset : offset + 2 * m].reshape(m, 2)
+        offset += 2 * m
+        if not m:
+            continue
+        share = np.einsum("laj,la->lj", group.values, r_g)  # (m, width)
+        c = to_c[group.columns]
+        rows = np.broadcast_to(group.observed.point[:, None], c.shape)
+        keep = c >= 0
+        np.add.at(U, (rows[keep], c[keep]), share[keep])
+    clusters = [U]
+    if objective.model.pose_sigma is not None:
+        corr = to_c[np.arange(layout.size)[layout.blocks["corr"]]]
+        prior = np.zeros((len(corr) // 6, nc))
+        g = objective.prior_weights() * r[offset:]
+        prior[np.repeat(np.arange(len(corr) // 6), 6), corr] = g
+        clusters.append(prior)
+    U = np.concatenate(clusters)
+    U = U[np.any(U != 0, axis=1)]
+    n_clusters = len(U)
+    meat = U.T @ U * (len(r) / max(dof, 1)) * n_clusters / max(n_clusters - 1, 1)
+    return S_inv @ meat @ S_inv
+
+
+def estimate_uncertainty(
+    outcome: BAOutcome, sigma_px: float | None = None, clustered: bool = False
+) -> Uncertainty:
     """Covariance ``sigma^2 (J^T J)^-1`` at the solution.
 
     ``sigma^2`` is the residual variance (RSS over the degrees of freedom)
     unless ``sigma_px`` is given (the Cramer-Rao bound at a known noise).
+    ``clustered`` (a posteriori only): the covariance is the larger, parameter by
+    parameter, of that and the track-clustered one (:func:`track_clustered_covariance`,
+    the correlations scaled to match), and ``track_inflation`` says by how much.
     Never raises: an information matrix that is not finite or not positive on
     its diagonal (:func:`information_problem`), or singular, gives a NaN
     covariance (``null`` sigmas in the result) with ``unavailable`` saying
@@ -126,6 +184,13 @@ def estimate_uncertainty(outcome: BAOutcome, sigma_px: float | None = None) -> U
         except np.linalg.LinAlgError:
             unavailable = "information matrix singular"
     cov = sigma**2 * S_inv
+    inflation = None
+    if clustered and sigma_px is None and unavailable is None:
+        robust = track_clustered_covariance(obj, outcome.x, S_inv, dof)
+        d = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+        ratio = np.maximum(np.sqrt(np.clip(np.diag(robust), 0, None)) / d, 1.0)
+        inflation = float(np.sqrt(np.mean(ratio**2)))
+        cov = cov * np.outer(ratio, ratio)
     point_sigma = None
     if H_gp is not None and C_inv is not None and undetermined is not None:
         k = len(C_inv)
@@ -135,4 +200,4 @@ def estimate_uncertainty(outcome: BAOutcome, sigma_px: float | None = None) -> U
             point_cov = sigma**2 * (C_inv + extra)
             point_sigma = np.sqrt(np.clip(np.trace(point_cov, axis1=1, axis2=2), 0, None))
         point_sigma[undetermined] = np.inf
-    return Uncertainty(names, cov, sigma, dof, cond, weakest, point_sigma, unavailable)
+    return Uncertainty(names, cov, sigma, dof, cond, weakest, point_sigma, unavailable, inflation)
