@@ -125,8 +125,9 @@ def track_clustered_covariance(
     to_c[np.flatnonzero(~point_mask)] = np.arange(int((~point_mask).sum()))
     r, groups = objective.blocks(x)
     nc = len(S_inv)
-    k = int(point_mask.sum()) // 3
-    U = np.zeros((max(k, 1), nc))
+    # the tracks (or a known target's points) seen, by index
+    k = 1 + max((int(g.observed.point.max()) for g in groups if len(g.observed)), default=0)
+    U = np.zeros((k, nc))
     offset = 0
     for group in groups:
         m = len(group.observed)
