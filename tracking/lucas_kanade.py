@@ -31,6 +31,19 @@ GROW_NEIGHBOURS = 6
 whose positions define the local affine map (6 points over-determine its 6
 parameters; a neighbour on another surface is outvoted or the NCC refuses)."""
 
+PROJECTIVE_FROM_PLANES = True
+"""A patch's warp keeps the projective part of the predicted planes' homographies
+(composed along the track, :func:`refine_tracks`), held fixed while the affine part
+and the position are aligned. That part, about sin(view change) / f (~4e-4 /px for
+20 degrees at f = 880 px), bends a 21 px patch by a few hundredths of a pixel at its
+corners, and an affine fit over the symmetric window moves the centre by about that
+much, outwards at the image's edges: simulated cell, seed 0, no lens distortion,
+tracked points +0.023 px radially beyond 450 px from the principal point and -0.010
+px within 150 px, fx 2 sigma low. Estimating it in the alignment (8 parameters)
+removed that (+0.004 px beyond 450 px) but let interpolation error into the
+position of an exactly affine warp (0.036 px, tests/tracking); taken from the planes,
+where hundreds of ORB matches fix it, it costs the alignment nothing."""
+
 AFFINE_MIN_TEXTURE_STD = 2.0
 """A first-view patch with less grey-level spread than this cannot be aligned."""
 
@@ -66,12 +79,20 @@ def _patch_grid(pad: int = 0) -> tuple[np.ndarray, np.ndarray]:
     return gx, gy
 
 
-def _sample_patches(image: np.ndarray, A: np.ndarray, c: np.ndarray, pad: int = 0) -> np.ndarray:
-    """Patches ``(k, P, P)`` of ``image`` at ``x' = A x + c`` over the patch grid."""
+def _sample_patches(
+    image: np.ndarray, A: np.ndarray, c: np.ndarray, pad: int = 0, q: np.ndarray | None = None
+) -> np.ndarray:
+    """Patches ``(k, P, P)`` of ``image`` at ``x' = c + A x / (1 + q . x)`` over the patch
+    grid (``q`` ``(k, 2)``: the warp's projective part, default none: affine)."""
     gx, gy = _patch_grid(pad)
     Af, cf = A.astype(np.float32), c.astype(np.float32)
-    xs = Af[:, 0, 0, None, None] * gx + Af[:, 0, 1, None, None] * gy + cf[:, 0, None, None]
-    ys = Af[:, 1, 0, None, None] * gx + Af[:, 1, 1, None, None] * gy + cf[:, 1, None, None]
+    xs = Af[:, 0, 0, None, None] * gx + Af[:, 0, 1, None, None] * gy
+    ys = Af[:, 1, 0, None, None] * gx + Af[:, 1, 1, None, None] * gy
+    if q is not None:
+        qf = q.astype(np.float32)
+        w = 1.0 + qf[:, 0, None, None] * gx + qf[:, 1, None, None] * gy
+        xs, ys = xs / w, ys / w
+    xs, ys = xs + cf[:, 0, None, None], ys + cf[:, 1, None, None]
     k, P = len(c), gx.shape[0]
     out = cv2.remap(
         image, xs.reshape(k * P, P), ys.reshape(k * P, P), cv2.INTER_LINEAR,
@@ -119,9 +140,12 @@ def affine_refine(
     image: np.ndarray,
     A0: np.ndarray,
     c0: np.ndarray,
+    q: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Inverse compositional affine Lucas-Kanade of the first view's patches ``index``
-    into ``image``, coarse to fine, from the warps ``x' = A0 x + c0``.
+    into ``image``, coarse to fine, from the warps ``x' = A0 x + c0``; with ``q``
+    ``(k, 2)``, the warps ``x' = c + A x / (1 + q . x)`` with that projective part held
+    fixed (:data:`PROJECTIVE_FROM_PLANES`).
 
     The affine model follows the patch's foreshortening however far the view
     has turned, and matching against the first view (not the previous one)
@@ -146,7 +170,8 @@ def affine_refine(
         cl = c / scale
         active = np.arange(k)
         for _ in range(AFFINE_ITERATIONS):
-            warped = _sample_patches(pyr[level], A[active], cl[active])
+            q_level = None if q is None else q[active] * scale  # q per template pixel
+            warped = _sample_patches(pyr[level], A[active], cl[active], q=q_level)
             inside = warped.min(axis=(1, 2)) >= 0
             norm, _ = _normalise(warped)
             err = (norm - T[active]).reshape(len(active), -1, 1)
@@ -169,7 +194,7 @@ def affine_refine(
         c = cl * scale
     det = np.linalg.det(A)
     alive &= (det > AFFINE_MIN_SCALE**2) & (det < AFFINE_MAX_SCALE**2)
-    final = _sample_patches(pyr[0], A, c)
+    final = _sample_patches(pyr[0], A, c, q=q)
     alive &= final.min(axis=(1, 2)) >= 0
     norm, _ = _normalise(final)
     ncc = np.mean(norm * templates.patches[0][index], axis=(1, 2))
@@ -184,35 +209,47 @@ def refine_tracks(
     A_from: np.ndarray,
     prediction: MotionPrediction,
     min_ncc: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, int]:
+    q_from: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, int, int]:
     """:func:`affine_refine` of every point from its first guess, the failures from
     their next guesses (other planes), then grown from the tracks that succeeded: a
     point still failing is tried from the local affine map of its nearest
     successful neighbours (in the image it comes from), which follows the
     parallax of its own surface where the planes missed it.
 
-    ``A_from`` is each track's warp (first view to ``pts_from``'s image).
-    Returns positions, warps, NCC (as :func:`affine_refine`), and how many
+    ``A_from`` is each track's warp (first view to ``pts_from``'s image), ``q_from``
+    its projective part (default none). Returns positions, warps, their projective
+    parts (that of ``q_from`` composed with the plane's, :data:`PROJECTIVE_FROM_PLANES`;
+    a grown track keeps ``q_from``), NCC (as :func:`affine_refine`), and how many
     tracks the other planes and the growing recovered.
     """
     n = len(index)
     c = np.zeros((n, 2))
     A = np.tile(np.eye(2), (n, 1, 1))
+    q_from = np.zeros((n, 2)) if q_from is None else np.asarray(q_from, float)
+    q = q_from.copy()
     ncc = np.full(n, -1.0)
     retried = 0
     for attempt in range(len(prediction.guesses)):
         todo = np.flatnonzero(ncc < min_ncc)
         if len(todo) == 0:
             break
+        # u' = J u_p / (1 + l . u_p) after u_p = A u / (1 + q . u): q' = q + A^T l
+        q_t = q_from[todo]
+        if PROJECTIVE_FROM_PLANES:
+            l_t = prediction.projective[attempt][todo]
+            q_t = q_t + np.einsum("kji,kj->ki", A_from[todo], l_t)
         c_t, A_t, ncc_t = affine_refine(
             templates, index[todo], image,
             prediction.jacobians[attempt][todo] @ A_from[todo], prediction.guesses[attempt][todo],
+            q_t if PROJECTIVE_FROM_PLANES else None,
         )  # fmt: skip
         better = ncc_t > ncc[todo]
         if attempt:
             retried += int((better & (ncc_t >= min_ncc)).sum())
         take = todo[better]
         c[take], A[take], ncc[take] = c_t[better], A_t[better], ncc_t[better]
+        q[take] = q_t[better]
     good = ncc >= min_ncc
     grown = 0
     for _ in range(GROW_ROUNDS):
@@ -224,16 +261,18 @@ def refine_tracks(
         M = _local_affine(src[nearest], dst[nearest])  # (f, 2, 3)
         guess = np.einsum("fij,fj->fi", M[:, :, :2], pts_from[failed]) + M[:, :, 2]
         c_f, A_f, ncc_f = affine_refine(
-            templates, index[failed], image, M[:, :, :2] @ A_from[failed], guess
-        )
+            templates, index[failed], image, M[:, :, :2] @ A_from[failed], guess,
+            q_from[failed] if PROJECTIVE_FROM_PLANES else None,
+        )  # fmt: skip
         new = ncc_f >= min_ncc
         if not new.any():
             break
         grown += int(new.sum())
         take = failed[new]
         c[take], A[take], ncc[take] = c_f[new], A_f[new], ncc_f[new]
+        q[take] = q_from[take]
         good[take] = True
-    return c, A, ncc, retried, grown
+    return c, A, q, ncc, retried, grown
 
 
 def _local_affine(src: np.ndarray, dst: np.ndarray) -> np.ndarray:

@@ -144,6 +144,7 @@ class MotionPrediction:
 
     guesses: np.ndarray  # (attempts, k, 2)
     jacobians: np.ndarray  # (attempts, k, 2, 2)
+    projective: np.ndarray  # (attempts, k, 2): l of u' = J u / (1 + l . u) about the point
     inliers: int  # ORB matches the planes explain (0: no plane found)
 
 
@@ -153,6 +154,14 @@ def _homography_jacobian(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
     w = q[:, 2]
     J = H[None, :2, :2] * w[:, None, None] - q[:, :2, None] * H[None, 2:3, :2]
     return J / (w**2)[:, None, None]
+
+
+def _homography_projective(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
+    """``(k, 2)`` projective part ``l`` of the homography about each point: with ``x = p + u``
+    and ``x' = p' + u'``, ``u' = J u / (1 + l . u)`` where ``l = H[2, :2] / (H[2] . [p, 1])``
+    (``J``: :func:`_homography_jacobian`)."""
+    w = np.column_stack([pts, np.ones(len(pts))]) @ H[2]
+    return H[None, 2, :2] / w[:, None]
 
 
 def predict_motion(
@@ -185,20 +194,24 @@ def predict_motion(
         )
     if not planes:
         guess = pts_from + _sample(dense_flow(image_from, image_to), pts_from)
-        return MotionPrediction(guess[None], np.tile(np.eye(2), (1, n, 1, 1)), 0)
+        return MotionPrediction(
+            guess[None], np.tile(np.eye(2), (1, n, 1, 1)), np.zeros((1, n, 2)), 0
+        )
     h, w = image_to.shape
     background = cv2.warpPerspective(image_from, planes[0].H, (w, h), flags=cv2.INTER_LINEAR)
     parallax = dense_flow(background, image_to)
-    guesses, jacobians = [], []
+    guesses, jacobians, projective = [], [], []
     for k, plane in enumerate(planes):
         q = _apply_h(plane.H, pts_from)
         guesses.append(q + _sample(parallax, q) if k == 0 else q)
         jacobians.append(_homography_jacobian(plane.H, pts_from))
+        projective.append(_homography_projective(plane.H, pts_from))
     order = _plane_preference(planes, pts_from)[:, :PLANE_ATTEMPTS]  # (n, attempts)
     rows = np.arange(n)
-    g, J = np.stack(guesses), np.stack(jacobians)
+    g, J, L = np.stack(guesses), np.stack(jacobians), np.stack(projective)
     return MotionPrediction(
         np.stack([g[order[:, a], rows] for a in range(order.shape[1])]),
         np.stack([J[order[:, a], rows] for a in range(order.shape[1])]),
+        np.stack([L[order[:, a], rows] for a in range(order.shape[1])]),
         sum(len(p.support) for p in planes),
     )

@@ -31,7 +31,7 @@ def stereo_candidates(
     templates = make_templates(left, pts)
     idx = np.arange(len(pts))
     eye = np.tile(np.eye(2), (len(pts), 1, 1))
-    matched, _, ncc, _, _ = refine_tracks(templates, idx, right, pts, eye, pred, options.min_ncc)
+    matched, _, _, ncc, _, _ = refine_tracks(templates, idx, right, pts, eye, pred, options.min_ncc)
     good = (ncc >= options.min_ncc) & templates.valid
     stats.stereo_lost_affine = int((~good).sum())
     return {int(j): p for j, p, k in zip(ids, matched, good, strict=True) if k}

@@ -136,6 +136,7 @@ class _Tracker:
         self.templates: Templates | None = None
         self.warps: dict[int, np.ndarray] = {}  # per view, the affine warp of each alive track
         self.warp_ids: dict[int, np.ndarray] = {}  # ... and the tracks' indices (sorted)
+        self.projective: dict[int, np.ndarray] = {}  # per view, the warps' projective parts
         self.grow(frames)
 
     def grow(self, frames: Sequence[Frame]) -> None:
@@ -197,6 +198,7 @@ class _Tracker:
         self.report.detected = len(first_pts)
         ids = np.arange(len(first_pts))
         self.warps[view] = np.tile(np.eye(2), (len(ids), 1, 1))
+        self.projective[view] = np.zeros((len(ids), 2))
         return ids, first_pts
 
     def _follow(
@@ -215,16 +217,17 @@ class _Tracker:
             prev, image, prev_pts, options, self.orb(parent, prev), self.orb(view, image)
         )
         stats.prediction_inliers = pred.inliers
-        A_parent = self.warps[parent][np.searchsorted(self.warp_ids[parent], ids)]
-        pts, A, ncc, stats.retried, stats.recovered = refine_tracks(
-            self.templates, ids, image, prev_pts, A_parent, pred, options.min_ncc
+        at = np.searchsorted(self.warp_ids[parent], ids)
+        A_parent, q_parent = self.warps[parent][at], self.projective[parent][at]
+        pts, A, q, ncc, stats.retried, stats.recovered = refine_tracks(
+            self.templates, ids, image, prev_pts, A_parent, pred, options.min_ncc, q_parent
         )
         good = ncc >= options.min_ncc
         stats.lost_affine = int((~good).sum())
         self.straddling.update(ids[good & (ncc < options.track_min_ncc)].tolist())
-        ids, pts, A = ids[good], pts[good], A[good]
+        ids, pts, A, q = ids[good], pts[good], A[good], q[good]
         inl, _ = epipolar_inliers(self.first_pts[ids], pts, options.epipolar_max_px)
-        self.warps[view] = A[inl]
+        self.warps[view], self.projective[view] = A[inl], q[inl]
         stats.rejected_epipolar = int((~inl).sum())
         self.outliers.update(ids[~inl].tolist())
         return ids[inl], pts[inl]
