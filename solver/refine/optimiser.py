@@ -374,7 +374,10 @@ def _prior_scale(
     model = replace(model, prior_scale_px=scale)
     initial = replace(unpack(x0, obj0.layout, ref0), corrections=np.zeros((data.n_views, 6)))
     if rep.status <= 0:
-        failed = _outcome(obj0, x0, stages, data, np.ones(len(data.left), bool), sigma0, False)
+        right = None if data.right is None else np.ones(len(data.right), bool)
+        failed = _outcome(
+            obj0, x0, stages, data, np.ones(len(data.left), bool), sigma0, False, right
+        )
         return model, initial, failed
     return model, initial, None
 

@@ -8,13 +8,14 @@ camera's hand-eye transform by :func:`solver.refine.initialise.initialise`.
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 
 from solver.affine import AffineSolution, Eq10Form, solve_affine_arrays
 from solver.camera_model import camera_matrix
-from solver.documents.observations import Observations, complete_tracks
+from solver.documents.observations import Observations, View, complete_tracks
 from solver.refine.initialise import (
     TrackedPoints,
     camera_poses,
@@ -24,29 +25,55 @@ from solver.refine.initialise import (
 from solver.refine.model import BAState, CameraState, Observed, Problem
 from solver.stereo import solve_stereo
 
-AFFINE_START_RADIUS_FRACTION = 0.2
-AFFINE_START_MIN_TRACKS = 20
-"""The affine closed form's start is taken from the complete tracks whose first-view
-point lies within this fraction of the image width of its centre (when at least
-:data:`AFFINE_START_MIN_TRACKS` do; else from all): the affine camera is a model of a
-small central scene (docs/seed_notes.md), and the tracks over a whole image's scene
-(the routine tracks the central 90 %, service.routine.SCENE_ROI_FRACTION) gave it a
-start the refinement could not converge from (simulated cell, seed 11: 30 px RMS
-after 200 evaluations; from the central tracks it converges)."""
+CLOSED_FORM_RADIUS_FRACTION = 0.2
+CLOSED_FORM_MIN_TRACKS = 20
+"""The closed forms the refinement starts from (seed 000's affine camera, seed 001's
+stereo one) get the tracks whose first point lies within this fraction of the image
+width of its centre (when at least :data:`CLOSED_FORM_MIN_TRACKS` do; else all): the
+affine camera models a small central scene (docs/seed_notes.md), and neither models
+lens distortion, which grows towards the corners. The routine tracks the central
+90 % of the image (service.routine.SCENE_ROI_FRACTION); from all its tracks the
+affine start left the refinement at 30 px RMS after 200 evaluations (simulated cell,
+seed 11), and the stereo closed form found focal lengths of 540 and 420 px for 880
+(stereo cell, seed 15, the table's plane dominating); from the central ones both
+converge."""
+
+
+def _central_ids(views: list[View] | tuple[View, ...], image_size: tuple[int, int]) -> set[str]:
+    """The tracks whose first point (left camera) is central (see above); all when too few."""
+    w, h = image_size
+    first: dict[str, tuple[float, float]] = {}
+    for view in views:
+        for tid, uv in view.points.items():
+            first.setdefault(tid, uv)
+    centre = np.array([(w - 1) / 2, (h - 1) / 2])
+    central = {
+        t for t, uv in first.items()
+        if np.hypot(*(np.asarray(uv) - centre)) <= CLOSED_FORM_RADIUS_FRACTION * w
+    }  # fmt: skip
+    return central if len(central) >= CLOSED_FORM_MIN_TRACKS else set(first)
 
 
 def _central_tracks(
-    ids: list[str], uv: np.ndarray, image_size: tuple[int, int]
+    ids: list[str], uv: np.ndarray, views: list[View], image_size: tuple[int, int]
 ) -> tuple[list[str], np.ndarray]:
-    """The tracks ``uv`` ``(views, n, 2)`` the affine start uses (see above)."""
-    w, h = image_size
-    if uv.size == 0:
+    """Of the complete tracks ``ids``, ``uv`` ``(views, n, 2)``, the central ones."""
+    central = _central_ids(views, image_size)
+    keep = np.array([t in central for t in ids], bool)
+    if not keep.any():
         return ids, uv
-    r = np.linalg.norm(uv[0] - [(w - 1) / 2, (h - 1) / 2], axis=1)
-    central = r <= AFFINE_START_RADIUS_FRACTION * w
-    if central.sum() < AFFINE_START_MIN_TRACKS:
-        return ids, uv
-    return [t for t, c in zip(ids, central, strict=True) if c], uv[:, central]
+    return [t for t, k in zip(ids, keep, strict=True) if k], uv[:, keep]
+
+
+def _central_observations(obs: Observations) -> Observations:
+    """``obs`` with the central tracks only (both cameras)."""
+    central = _central_ids(obs.views, obs.image_size)
+
+    def keep(points: dict[str, tuple[float, float]] | None):
+        return None if points is None else {t: p for t, p in points.items() if t in central}
+
+    views = tuple(View(v.tcp_pose, keep(v.points) or {}, keep(v.points_right)) for v in obs.views)
+    return dataclasses.replace(obs, views=views)
 
 
 def tracked_points(obs: Observed, n_points: int) -> TrackedPoints:
@@ -111,7 +138,7 @@ def initial_state(
         # the closed form on the views that have points (excluded views have none)
         used = [i for i, v in enumerate(obs.views) if v.points]
         ids, uv = complete_tracks([obs.views[i] for i in used])
-        ids, uv = _central_tracks(ids, uv, obs.image_size)
+        ids, uv = _central_tracks(ids, uv, [obs.views[i] for i in used], obs.image_size)
         sol = solve_affine_arrays(uv, data.T_base_tcp[used], eq10)
         diag["affine"] = {"verdict": sol.verdict}
         if sol.verdict == "ok":
@@ -145,7 +172,7 @@ def initial_state_stereo(
     ``T_right_left = T_right_tcp T_left_tcp^-1``; the points from the left camera."""
     data = problem.data
     assert data.right is not None
-    closed = solve_stereo(obs, **stereo_options)
+    closed = solve_stereo(_central_observations(obs), **stereo_options)
     diag: dict[str, Any] = {"method": "stereo+initialise", "stereo": {"verdict": closed["verdict"]}}
     Ks: dict[str, np.ndarray | None] = {"left": None, "right": None}
     if closed["verdict"] == "ok":
