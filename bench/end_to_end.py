@@ -125,6 +125,7 @@ def routine_seed(seed: int, stereo: bool, n_views: int) -> dict[str, Any]:
     row: dict[str, Any] = {"seed": seed, "state": out.state}
     predicted = the_plan.predicted if isinstance(the_plan.predicted, dict) else {}
     row["predicted_rot_deg"] = predicted.get("rotation_error_deg")
+    row["bound"] = predicted.get("refinement_bound") or {}
     res = out.result
     if res is None or res.get("verdict") != "ok":
         row["verdict"] = None if res is None else res.get("verdict")
@@ -134,6 +135,7 @@ def routine_seed(seed: int, stereo: bool, n_views: int) -> dict[str, Any]:
     prior = res["diagnostics"].get("robot_pose_prior") or {}
     row["pose_exact"] = prior.get("poses_exact")
     row["distortion"] = res["diagnostics"].get("distortion_selection", {}).get("model")
+    row["inflation"] = res["diagnostics"].get("track_correlation_inflation")
     assert out.observations is not None
     row.update(tracking_errors(out.observations, truth))
     return row
@@ -146,21 +148,32 @@ def _fmt(v: Any, spec: str = ".3f") -> str:
 
 
 ROUTINE_HEADER = (
-    "| seed | pred rot ° | rot ° (σ) | centre mm (σ) | fx % (σ) | |rot/σ| | |c/σ| | fx/σ "
-    "| track RMS px | track offset px | spread px | distortion |\n" + "|---" * 12 + "|"
+    "| seed | predicted rot ° (bound rot ° / centre mm / fx %) | rot ° (σ) | centre mm (σ) "
+    "| fx % (σ) | |rot/σ| | |c/σ| | fx/σ | σ inflation | track RMS px | track offset px "
+    "| spread px | distortion |\n" + "|---" * 13 + "|"
 )
+
+
+def _predicted(r: dict[str, Any]) -> str:
+    """The plan's eq. (9) rotation error and the refinement's bound (rot, centre, fx)."""
+    b = r.get("bound") or {}
+    return (
+        f"{_fmt(r['predicted_rot_deg'])} ({_fmt(b.get('rotation_deg'))} / "
+        f"{_fmt(b.get('camera_centre_mm'), '.2f')} / {_fmt(b.get('fx_pct'))})"
+    )
 
 
 def routine_row(r: dict[str, Any]) -> str:
     if r.get("verdict") != "ok":
-        return f"| {r['seed']} | verdict {r.get('verdict')} ({r['state']}) |" + " |" * 10
+        return f"| {r['seed']} | verdict {r.get('verdict')} ({r['state']}) |" + " |" * 11
     return (
-        f"| {r['seed']} | {_fmt(r['predicted_rot_deg'])} "
+        f"| {r['seed']} | {_predicted(r)} "
         f"| {r['rot_deg']:.3f} ({r['rot_sigma_deg']:.3f}) "
         f"| {r['centre_mm']:.2f} ({r['centre_sigma_mm']:.2f}) "
         f"| {r['fx_pct']:+.3f} ({r['fx_sigma_pct']:.3f}) "
         f"| {np.sqrt(np.mean(r['rot_norm'] ** 2)):.2f} "
         f"| {np.sqrt(np.mean(r['centre_norm'] ** 2)):.2f} | {r['fx_norm']:+.2f} "
+        f"| {_fmt(r.get('inflation'), '.2f')} "
         f"| {r['rms_px']:.3f} | {r['track_offset_rms_px']:.3f} | {r['spread_rms_px']:.0f} "
         f"| {r['distortion']} |"
     )
@@ -178,6 +191,12 @@ def pooled_line(rows: list[dict[str, Any]]) -> str:
         return float(np.sqrt(np.mean([r[key] ** 2 for r in ok])))
 
     predicted = [r["predicted_rot_deg"] for r in ok if r["predicted_rot_deg"] is not None]
+    bound = {
+        k: _fmt(
+            float(np.median(v)) if (v := [r["bound"][k] for r in ok if k in r["bound"]]) else None
+        )
+        for k in ("rotation_deg", "camera_centre_mm", "fx_pct")
+    }
     return (
         f"pooled over {len(ok)} of {len(rows)} seeds: normalised RMS rotation "
         f"{np.sqrt(np.nanmean(rot_n**2)):.2f}, camera centre {np.sqrt(np.nanmean(c_n**2)):.2f}, "
@@ -185,7 +204,9 @@ def pooled_line(rows: list[dict[str, Any]]) -> str:
         f"RMS rotation {rms('rot_deg'):.3f}° (reported {rms('rot_sigma_deg'):.3f}°, predicted "
         f"{_fmt(float(np.median(predicted)) if predicted else None)}°), centre "
         f"{rms('centre_mm'):.2f} mm (reported {rms('centre_sigma_mm'):.2f}), fx "
-        f"{rms('fx_pct'):.3f} % (reported {rms('fx_sigma_pct'):.3f})"
+        f"{rms('fx_pct'):.3f} % (reported {rms('fx_sigma_pct'):.3f}); the plan's refinement "
+        f"bound (median) {bound['rotation_deg']}° / {bound['camera_centre_mm']} mm / "
+        f"{bound['fx_pct']} %"
     )
 
 
