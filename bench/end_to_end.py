@@ -61,10 +61,8 @@ def hand_eye_errors(result: dict[str, Any], T_camera_tcp: np.ndarray, fx_true: f
     centre_true = -T_camera_tcp[:3, :3].T @ T_camera_tcp[:3, 3]
     unc = he.get("uncertainty") or {}
     sig_w = np.radians(np.asarray(unc.get("rotation_axes_deg") or [np.nan] * 3, float))
-    # the centre's 1-sigma: t's, rotated into the TCP frame (the rotation's share,
-    # R^T [w]x t, is below a tenth of a millimetre for these mounts)
-    sig_t = np.asarray(unc.get("t_camera_tcp_m") or [np.nan] * 3, float)
-    sig_c = np.sqrt((R.T**2) @ sig_t**2)
+    # the centre's 1-sigma, from the joint covariance of rotation and translation
+    sig_c = np.asarray(unc.get("centre_m") or [np.nan] * 3, float)
     fx = float(intr["K"][0][0])
     sig_fx = (intr.get("uncertainty") or {}).get("fx")
     return {

@@ -166,6 +166,7 @@ class RigidUncertainty(TypedDict, total=False):
     rotation_axes_deg: list[Sigma]
     rotation_frame: str
     translation_m: Sigma
+    centre_m: list[Sigma]  # of -R^T t (the camera centre in the TCP frame), per axis
 
 
 @Open

@@ -105,8 +105,21 @@ def _rigid_description(
             "rotation_frame": "perturbation exp([w]x) R, w in the frame R maps into",
             t_name + "_m": np.sqrt(np.clip(np.diag(tr), 0, None)).tolist(),
             "translation_m": float(np.sqrt(max(np.trace(tr), 0.0))),
+            "centre_m": _centre_sigma(R, t, unc, prefix),
         },
     }
+
+
+def _centre_sigma(R: np.ndarray, t: np.ndarray, unc: Uncertainty, prefix: str) -> list[float]:
+    """Per-axis 1-sigma of ``c = -R^T t`` (the origin of the frame ``R`` maps into, in the
+    frame it maps from: the camera centre in the TCP frame for ``T_camera_tcp``), from
+    the joint covariance of ``(w, t)``: with ``R' = exp([w]x) R``,
+    ``dc = -R^T [t]x w - R^T dt``. ``t``'s own 1-sigma carries the rotation's share
+    ``|c| sigma_w``, which the centre does not."""
+    names = [f"{prefix}.w{a}" for a in "xyz"] + [f"{prefix}.t{a}" for a in "xyz"]
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    J = np.hstack([-R.T @ tx, -R.T])
+    return np.sqrt(np.clip(np.diag(J @ unc.block(names) @ J.T), 0, None)).tolist()
 
 
 def _residual_diagnostics(
