@@ -29,7 +29,7 @@ from scipy.spatial.transform import Rotation
 
 from planner import Plan, plan
 from service.calibration import plan_request_for
-from service.routine import frame_path, run_routine, track_job
+from service.routine import SCENE_ROI_FRACTION, frame_path, run_routine, scene_roi, track_job
 from sim_backend.arm import SimArm
 from sim_backend.camera import SimCamera
 from solver.documents.observations import (
@@ -279,3 +279,20 @@ def test_track_job_tracks_the_saved_frames_again(mono_plan: Plan, tmp_path: Path
     saved = parse_observations_json((tmp_path / "observations.json").read_bytes())
     ids, _ = complete_tracks(saved.views)
     assert len(saved.views) == 2 and report.complete_tracks == len(ids) >= MIN_TRACKS_KEPT
+
+
+def test_the_tracked_region_is_most_of_the_image_except_for_the_closed_forms() -> None:
+    circle = {"views": [{"scene_centre_px": [640.0, 400.0], "scene_radius_px": 100.0}]}
+    the_plan = Plan([], "ok", [], circle)
+    size = (1280, 800)
+    u0, v0, u1, v1 = scene_roi(the_plan, size, "auto")
+    assert (u1 - u0) >= SCENE_ROI_FRACTION * 1279 - 1e-9
+    assert (v1 - v0) >= SCENE_ROI_FRACTION * 799 - 1e-9
+    assert scene_roi(the_plan, size, "refine") == (u0, v0, u1, v1)
+    for closed_form in ("affine", "stereo"):  # the plan's circle enlarged by 10 %
+        assert scene_roi(the_plan, size, closed_form) == pytest.approx((530, 290, 750, 510))
+    # a circle reaching beyond the central region grows it (clipped to the image)
+    wide = Plan(
+        [], "ok", [], {"views": [{"scene_centre_px": [100.0, 400.0], "scene_radius_px": 150.0}]}
+    )
+    assert scene_roi(wide, size, "auto")[0] == 0.0

@@ -26,6 +26,7 @@ from tracking import (
     track_views,
     tracking_order,
 )
+from tracking.prediction import _homography_jacobian, _homography_projective
 
 
 @dataclass
@@ -348,3 +349,27 @@ def test_nearest_tracked_is_the_closest_earlier_pose() -> None:
     poses = [start, far, near_far]
     assert [nearest_tracked(poses, i) for i in range(3)] == [-1, 0, 1]
     assert nearest_tracked([start, None, far], 2) == 1  # no pose: the previous view
+
+
+def test_the_projective_part_of_a_warp_removes_the_affine_fits_bias() -> None:
+    """Zero noise: a texture under a homography. An affine warp cannot follow the
+    patch's projective bending and its centre slides; with the homography's local
+    projective part held fixed (as the tracker takes it from the predicted planes) the
+    positions are back at interpolation accuracy."""
+    rng = np.random.default_rng(2)
+    tex = cv2.GaussianBlur(rng.normal(128, 60, (400, 400)).astype(np.float32), (0, 0), 2.0)
+    H = np.array([[1.0, 0.04, 6.0], [-0.03, 1.02, -4.0], [2.5e-3, -1.5e-3, 1.0]])
+    warped = cv2.warpPerspective(tex, H, (400, 400), flags=cv2.INTER_CUBIC)
+    pts = rng.uniform(120, 260, (40, 2))
+    templates = make_templates(tex, pts)
+    truth = cv2.perspectiveTransform(pts.reshape(-1, 1, 2), H).reshape(-1, 2)
+    J = _homography_jacobian(H, pts)
+    q = _homography_projective(H, pts)
+    guess = truth + rng.uniform(-1, 1, (40, 2))
+    errors = {}
+    for name, q_given in (("affine", None), ("projective", q)):
+        found, _, ncc = affine_refine(templates, np.arange(40), warped, J, guess, q_given)
+        assert np.all(ncc > 0.98)
+        errors[name] = np.linalg.norm(found - truth, axis=1)
+    assert np.max(errors["projective"]) < 0.03  # the same floor as an affine warp's
+    assert np.sqrt(np.mean(errors["affine"] ** 2)) > 3 * np.sqrt(np.mean(errors["projective"] ** 2))
