@@ -104,11 +104,12 @@ SCENE_ROI_FRACTION = 0.9
 height (a 5 % border left to the detector's own border and to points that leave the
 image in the next views). A user's scene fills the image, and features over all of it
 are what make fx and the lens distortion observable. Measured on the simulated cell
-(bench/end_to_end.py, 20 seeds, 8 views, mono): tracking only the planner's 5 cm
-scene circle (features within ~90 px RMS of the principal point) gave RMS errors of
-0.10 deg / 0.16 mm / 0.079 % fx and distortion ``auto`` chose ``none``; the central
-90 % (~390 px RMS) gives 0.003 deg / 0.07 mm / 0.004 %, and ``auto`` picks ``full``
-(the simulated lens's k1 = -0.035 recovered to 1 %)."""
+(bench/end_to_end.py, 8 views, mono): tracking only the planner's 5 cm scene circle
+(features within ~90 px RMS of the principal point) gave RMS errors of 0.099 deg /
+0.16 mm / 0.079 % fx (seeds 0-1) and distortion ``auto`` chose ``none``; the central
+90 % (~390 px RMS) gives 0.003 deg / 0.02 mm / 0.002 % over 20 seeds, and ``auto``
+picks ``full`` (19 seeds) or ``full_k3`` (1); seed 0 recovers the simulated lens's
+k1 = -0.035 to 1 %."""
 
 CANCEL_POLL_S = 0.02
 """How often the cancel watcher looks at the cancel event."""
