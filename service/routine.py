@@ -12,16 +12,16 @@ through ``service.registry``) through a :class:`~planner.Plan`:
   ``job_dir/frames/view_NNN.png`` (``view_NNN_right.png`` for a stereo pair),
   each file atomically, so that a crash loses nothing, a frame is never on disk
   without its pose, and memory does not grow with the views;
-- after every view the saved frames so far are tracked again in the
-  background (:class:`_Tracking`, one tracking at a time, overlapping the next
+- after every view its saved frame is tracked in the background
+  (:class:`_Tracking`, a :class:`tracking.IncrementalTracker` that keeps the
+  tracks between views, so each view is tracked once, overlapping the next
   move): ``observations.json`` carries the points of the views tracked so far,
   so an interrupted run keeps usable observations; on cancel or failure the
   routine finishes tracking what was gathered after the arm has stopped;
-- then the frames of every view are read back one at a time and tracked
-  (:func:`tracking.track_views`, which returns the solver's
-  :class:`~solver.documents.observations.Observations`; the same call on the same
-  frames as the last background one, so its value is reused when it covered every
-  view), the observations rewritten with the points, and that same value solved
+- then the views not tracked yet are tracked (the same incremental tracker,
+  which returns the solver's
+  :class:`~solver.documents.observations.Observations`), the observations
+  rewritten with the points, and that same value solved
   through :func:`service.solve_progress.solve_reporting` (nothing is parsed back;
   the refinement's stages and iterations reported as ``solve_progress`` events,
   rate-limited); ``result.json``.
@@ -74,7 +74,13 @@ from solver.documents.observations import (
     parse_observations_json,
 )
 from solver.documents.result import to_jsonable
-from tracking import TrackingError, TrackingOptions, TrackingReport, track_views
+from tracking import (
+    IncrementalTracker,
+    TrackingError,
+    TrackingOptions,
+    TrackingReport,
+    track_views,
+)
 
 STATES = ("succeeded", "failed", "cancelled", "dry_run")
 
@@ -83,14 +89,32 @@ DEFAULT_SETTLE_S = 0.3
 a UR's tool vibration after a moveL at calibration speeds dies down in ~0.2 s."""
 
 ROI_MARGIN = 1.1
-"""The tracked region of the first view: the planner's predicted scene circle
-(``predicted["views"][0]``), its radius enlarged by 10 % for the uncertainty of
-the nominal camera mount. Tracks beyond the scene ball add perspective bias to
-the affine method (docs/seed_notes.md) and background planes that flatten it."""
+"""The plan's predicted scene circle in the first view (``predicted["views"][0]``),
+its radius enlarged by 10 % for the uncertainty of the nominal camera mount: always
+inside the tracked region (:func:`scene_roi`)."""
+
+CLOSED_FORM_METHODS = ("affine", "stereo")
+"""Methods that track the plan's scene circle only: seed 000's affine camera models a
+small central scene (tracks beyond it add perspective bias, docs/seed_notes.md), and
+seed 001's stereo closed form has no lens distortion, which grows towards the corners
+(tests/service/test_routine.py: its focal lengths off by more than 3 % on the whole
+image). The refinement models both and gains from the whole image."""
 
 DEFAULT_ROI_FRACTION = 0.15
 """Without a predicted scene circle: a circle of this fraction of the image width
 around the image centre (the planner keeps the scene there)."""
+
+SCENE_ROI_FRACTION = 0.9
+"""The tracked region of the first view: the central 90 % of the image's width and
+height (a 5 % border left to the detector's own border and to points that leave the
+image in the next views). A user's scene fills the image, and features over all of it
+are what make fx and the lens distortion observable. Measured on the simulated cell
+(bench/end_to_end.py, 8 views, mono): tracking only the planner's 5 cm scene circle
+(features within ~90 px RMS of the principal point) gave RMS errors of 0.099 deg /
+0.16 mm / 0.079 % fx (seeds 0-1) and distortion ``auto`` chose ``none``; the central
+90 % (~390 px RMS) gives 0.003 deg / 0.02 mm / 0.002 % over 20 seeds, and ``auto``
+picks ``full`` (19 seeds) or ``full_k3`` (1); seed 0 recovers the simulated lens's
+k1 = -0.035 to 1 %."""
 
 CANCEL_POLL_S = 0.02
 """How often the cancel watcher looks at the cancel event."""
@@ -127,9 +151,16 @@ def plan_mount(plan: Plan) -> str:
     return "fixed" if predicted.get("mount") == "fixed" else "hand"
 
 
-def scene_roi(plan: Plan, image_size: tuple[int, int]) -> tuple[float, float, float, float]:
-    """The region of the first view to track: the plan's predicted scene circle
-    enlarged by :data:`ROI_MARGIN` (``(u0, v0, u1, v1)``, pixels)."""
+def scene_roi(
+    plan: Plan, image_size: tuple[int, int], method: str = "auto"
+) -> tuple[float, float, float, float]:
+    """The region of the first view to track (``(u0, v0, u1, v1)``, pixels): the central
+    :data:`SCENE_ROI_FRACTION` of the image, grown to hold the plan's predicted scene
+    circle enlarged by :data:`ROI_MARGIN` where that reaches further (clipped to the
+    image). For the closed forms (:data:`CLOSED_FORM_METHODS`), and for a camera fixed
+    in the cell (whose background does not move with the carried scene), the scene
+    circle only (without one, a circle of :data:`DEFAULT_ROI_FRACTION` of the width
+    about the centre)."""
     w, h = image_size
     views = plan.predicted.get("views") if isinstance(plan.predicted, dict) else None
     first = views[0] if views else None
@@ -138,7 +169,12 @@ def scene_roi(plan: Plan, image_size: tuple[int, int]) -> tuple[float, float, fl
         r = float(first["scene_radius_px"]) * ROI_MARGIN
     else:
         cu, cv, r = (w - 1) / 2, (h - 1) / 2, DEFAULT_ROI_FRACTION * w
-    return (max(cu - r, 0.0), max(cv - r, 0.0), min(cu + r, w - 1.0), min(cv + r, h - 1.0))
+    u0, v0, u1, v1 = cu - r, cv - r, cu + r, cv + r
+    if method not in CLOSED_FORM_METHODS and plan_mount(plan) != "fixed":
+        b = (1.0 - SCENE_ROI_FRACTION) / 2
+        u0, v0 = min(u0, b * (w - 1)), min(v0, b * (h - 1))
+        u1, v1 = max(u1, (1 - b) * (w - 1)), max(v1, (1 - b) * (h - 1))
+    return (max(u0, 0.0), max(v0, 0.0), min(u1, w - 1.0), min(v1, h - 1.0))
 
 
 class SavedFrames:
@@ -244,16 +280,17 @@ def run_routine(
     """Run ``plan`` on the devices; everything goes to ``job_dir`` (see the module
     docstring). ``settle_s`` overrides the wait after each move (default: the
     arm's own ``settle()`` when it has one, else :data:`DEFAULT_SETTLE_S`);
-    ``tracking`` overrides the tracker's options (default: the plan's scene
-    region, :func:`scene_roi`). ``gathered``: the views of an interrupted run of
-    the same plan, the routine goes on from the next one; ``meta``: recorded in
-    the observations' ``meta`` (the devices); ``solve_options``: the solver's options
-    for the tracked observations (a factory calibration to start from)."""
+    ``tracking`` overrides the tracker's options (default: most of the image, or the
+    plan's scene circle for a closed-form method or a fixed camera, :func:`scene_roi`).
+    ``gathered``: the views of an interrupted run of the same plan, the routine goes on
+    from the next one; ``meta``: recorded in the observations' ``meta`` (the devices);
+    ``solve_options``: the solver's options for the tracked observations (a factory
+    calibration to start from)."""
     run = _Run(arm, camera, plan, Path(job_dir), on_event, cancel)
     run.solve_options = solve_options
     run.resume(gathered, meta)
     run.tracking.options = tracking or TrackingOptions(
-        roi=scene_roi(plan, tuple(camera.image_size))
+        roi=scene_roi(plan, tuple(camera.image_size), method)
     )
     (run.job_dir / "frames").mkdir(parents=True, exist_ok=True)
     _write_json(run.job_dir / "plan.json", plan.to_document())
@@ -437,14 +474,17 @@ class _Run:
 
 
 class _Tracking:
-    """The saved frames tracked again after every view, in a background thread, one
-    tracking at a time (a request made while one runs is served when it ends, with
+    """Each view's saved frames tracked after it, in a background thread, one
+    tracking at a time (an :class:`~tracking.IncrementalTracker`: only the views new
+    since the last one are tracked) (a request made while one runs is served when it ends, with
     every view gathered by then). ``latest`` is the newest value, of its first views."""
 
     def __init__(self, run: _Run) -> None:
         self.run = run
         self.options = TrackingOptions()
         self.latest: tuple[Observations, TrackingReport] | None = None
+        self._tracker: IncrementalTracker | None = None  # the tracks so far, grown per view
+        self._track_lock = threading.Lock()
         self._wanted = 0
         self._thread: threading.Thread | None = None
         self._lock = threading.Lock()
@@ -453,7 +493,11 @@ class _Tracking:
         run = self.run
         frames = SavedFrames(run.job_dir, count, run.camera.stereo)
         meta = _meta_of(run.meta, count)
-        return track_views(frames, run.reached[:count], self.options, meta=meta)
+        with self._track_lock:  # only the new views are tracked (one at a time)
+            if self._tracker is None or self._tracker.options != self.options:
+                self._tracker = IncrementalTracker(self.options)
+            self._tracker.extend(frames, run.reached[:count])
+            return self._tracker.observations(meta)
 
     def request(self, count: int) -> None:
         """Track the first ``count`` views (in the background)."""

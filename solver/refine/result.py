@@ -106,8 +106,21 @@ def _rigid_description(
             t_name + "_m": np.sqrt(np.clip(np.diag(tr), 0, None)).tolist(),
             "translation_m": float(np.sqrt(max(np.trace(tr), 0.0))),
             "covariance_w_t": unc.block([f"{prefix}.{v}{a}" for v in "wt" for a in "xyz"]).tolist(),
+            "centre_m": _centre_sigma(R, t, unc, prefix),
         },
     }
+
+
+def _centre_sigma(R: np.ndarray, t: np.ndarray, unc: Uncertainty, prefix: str) -> list[float]:
+    """Per-axis 1-sigma of ``c = -R^T t`` (the origin of the frame ``R`` maps into, in the
+    frame it maps from: the camera centre in the TCP frame for ``T_camera_tcp``), from
+    the joint covariance of ``(w, t)``: with ``R' = exp([w]x) R``,
+    ``dc = -R^T [t]x w - R^T dt``. ``t``'s own 1-sigma carries the rotation's share
+    ``|c| sigma_w``, which the centre does not."""
+    names = [f"{prefix}.w{a}" for a in "xyz"] + [f"{prefix}.t{a}" for a in "xyz"]
+    tx = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
+    J = np.hstack([-R.T @ tx, -R.T])
+    return np.sqrt(np.clip(np.diag(J @ unc.block(names) @ J.T), 0, None)).tolist()
 
 
 def _residual_diagnostics(
@@ -207,6 +220,7 @@ def _fit_diagnostics(
     diag["refinement"] = [s.__dict__ for s in outcome.stages]
     diag["uncertainty_unavailable"] = unc.unavailable
     diag["residual_sigma_px"] = unc.sigma_px
+    diag["track_correlation_inflation"] = unc.track_inflation
     diag["robust_sigma_px"] = outcome.robust_sigma_px
     diag["degrees_of_freedom"] = unc.dof
     diag.update(_residual_diagnostics(outcome, problem, problem.data, model))
@@ -307,7 +321,7 @@ def refinement_result(
     warnings: list[str] | None = None,
 ) -> dict[str, Any]:
     """The ``motioncal.result/1`` document of a refinement, verdict included."""
-    unc = estimate_uncertainty(outcome)
+    unc = estimate_uncertainty(outcome, clustered=True)  # track-correlated errors
     verdict, vdiag = assess(outcome, unc)
     state, data = outcome.state, outcome.data
     diag = dict(diagnostics)

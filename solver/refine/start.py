@@ -10,13 +10,14 @@ replaces the closed form's ``K`` (and ``T_right_left``): :func:`initial_state_fa
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 import numpy as np
 
 from solver.affine import AffineSolution, Eq10Form, solve_affine_arrays
 from solver.camera_model import camera_matrix
-from solver.documents.observations import Observations, complete_tracks
+from solver.documents.observations import Observations, View, complete_tracks
 from solver.factory_prior import FactoryRig
 from solver.refine.initialise import (
     TrackedPoints,
@@ -26,6 +27,56 @@ from solver.refine.initialise import (
 )
 from solver.refine.model import BAState, CameraState, Observed, Problem
 from solver.stereo import solve_stereo
+
+CLOSED_FORM_RADIUS_FRACTION = 0.2
+CLOSED_FORM_MIN_TRACKS = 20
+"""The closed forms the refinement starts from (seed 000's affine camera, seed 001's
+stereo one) get the tracks whose first point lies within this fraction of the image
+width of its centre (when at least :data:`CLOSED_FORM_MIN_TRACKS` do; else all): the
+affine camera models a small central scene (docs/seed_notes.md), and neither models
+lens distortion, which grows towards the corners. The routine tracks the central
+90 % of the image (service.routine.SCENE_ROI_FRACTION); from all its tracks the
+affine start left the refinement at 30 px RMS after 200 evaluations (simulated cell,
+seed 11), and the stereo closed form found focal lengths of 540 and 420 px for 880
+(stereo cell, seed 15, the table's plane dominating); from the central ones both
+converge."""
+
+
+def _central_ids(views: list[View] | tuple[View, ...], image_size: tuple[int, int]) -> set[str]:
+    """The tracks whose first point (left camera) is central (see above); all when too few."""
+    w, h = image_size
+    first: dict[str, tuple[float, float]] = {}
+    for view in views:
+        for tid, uv in view.points.items():
+            first.setdefault(tid, uv)
+    centre = np.array([(w - 1) / 2, (h - 1) / 2])
+    central = {
+        t for t, uv in first.items()
+        if np.hypot(*(np.asarray(uv) - centre)) <= CLOSED_FORM_RADIUS_FRACTION * w
+    }  # fmt: skip
+    return central if len(central) >= CLOSED_FORM_MIN_TRACKS else set(first)
+
+
+def _central_tracks(
+    ids: list[str], uv: np.ndarray, views: list[View], image_size: tuple[int, int]
+) -> tuple[list[str], np.ndarray]:
+    """Of the complete tracks ``ids``, ``uv`` ``(views, n, 2)``, the central ones."""
+    central = _central_ids(views, image_size)
+    keep = np.array([t in central for t in ids], bool)
+    if not keep.any():
+        return ids, uv
+    return [t for t, k in zip(ids, keep, strict=True) if k], uv[:, keep]
+
+
+def _central_observations(obs: Observations) -> Observations:
+    """``obs`` with the central tracks only (both cameras)."""
+    central = _central_ids(obs.views, obs.image_size)
+
+    def keep(points: dict[str, tuple[float, float]] | None):
+        return None if points is None else {t: p for t, p in points.items() if t in central}
+
+    views = tuple(View(v.tcp_pose, keep(v.points) or {}, keep(v.points_right)) for v in obs.views)
+    return dataclasses.replace(obs, views=views)
 
 
 def tracked_points(obs: Observed, n_points: int) -> TrackedPoints:
@@ -90,6 +141,7 @@ def initial_state(
         # the closed form on the views that have points (excluded views have none)
         used = [i for i, v in enumerate(obs.views) if v.points]
         ids, uv = complete_tracks([obs.views[i] for i in used])
+        ids, uv = _central_tracks(ids, uv, [obs.views[i] for i in used], obs.image_size)
         sol = solve_affine_arrays(uv, data.T_base_tcp[used], eq10)
         diag["affine"] = {"verdict": sol.verdict}
         if sol.verdict == "ok":
@@ -123,7 +175,7 @@ def initial_state_stereo(
     ``T_right_left = T_right_tcp T_left_tcp^-1``; the points from the left camera."""
     data = problem.data
     assert data.right is not None
-    closed = solve_stereo(obs, **stereo_options)
+    closed = solve_stereo(_central_observations(obs), **stereo_options)
     diag: dict[str, Any] = {"method": "stereo+initialise", "stereo": {"verdict": closed["verdict"]}}
     Ks: dict[str, np.ndarray | None] = {"left": None, "right": None}
     if closed["verdict"] == "ok":
