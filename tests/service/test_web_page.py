@@ -217,9 +217,15 @@ def test_plan_run_judge_export_compare_and_cancel(server: str, browser, tmp_path
         assert rows.count() >= 3, (key, unit)
         assert "±" in rows.first.inner_text(), (key, unit)
     assert "fixed" in page.inner_text("#result-params table[data-key=camera]")  # skew, distortion
-    # the simulated features cover a small disc of the image: said next to the green ok
-    assert "poor_image_coverage" in page.inner_text("#result-warnings")
-    assert "warning" in page.inner_text("#result-caveats")
+    # the result's own warnings, each next to the verdict, and an ok with caveats says so
+    # (the routine now tracks most of the image: the demo's result may carry none)
+    job_id = page.inner_text("#run-job").split()[1].rstrip(":")
+    warnings = _api(server, "GET", f"/v1/calibrations/{job_id}/presentation")["result"]["warnings"]
+    shown = page.inner_text("#result-warnings")
+    assert all(w["code"] in shown for w in warnings), (warnings, shown)
+    assert page.is_visible("#result-caveats") == bool(warnings)
+    if warnings:
+        assert f"{len(warnings)} warning" in page.inner_text("#result-caveats")
     page.locator("#result").screenshot(path=str(tmp_path / "result_card.png"))
     assert (tmp_path / "result_card.png").stat().st_size > 10_000
     page.wait_for_function(
