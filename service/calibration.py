@@ -62,7 +62,7 @@ from service.routine import (
 )
 from solver.documents.observations import Observations
 from solver.documents.plan_request import PLAN_METHODS
-from solver.poses import matrix_to_pose
+from solver.poses import matrix_to_pose, pose_to_matrix
 
 JOB_FILE = "job.json"
 """The job's record in its directory (:func:`job_record`), what :func:`resume` reads."""
@@ -90,6 +90,7 @@ class CalibrationSpec:
     start_pose: list[float] | None = None  # None: where the arm is
     poses: list[list[float]] | None = None  # the operator's own poses, checked; None: planned
     plan: dict[str, Any] = field(default_factory=dict)  # PlanRequest fields the operator set
+    solve: bool = True  # False: gather and track only (a re-check, service.verify)
 
 
 class PlanningError(ValueError):
@@ -246,7 +247,7 @@ def _plan_and_run(
     arm: Arm,
     camera: Camera,
     hooks: CalibrationHooks,
-    resumed: tuple[Plan, Observations] | None = None,
+    resumed: tuple[Plan, Observations | None] | None = None,
 ) -> CalibrationOutcome:
     the_plan = plan_for(spec, arm, camera) if resumed is None else resumed[0]
     outcome = CalibrationOutcome(the_plan, ground_truth=getattr(camera, "ground_truth", None))
@@ -263,7 +264,7 @@ def _plan_and_run(
             arm, camera, the_plan, job_dir, method=spec.method, speed=speed,
             acceleration=acceleration, dry_run=spec.dry_run, on_event=hooks.on_event,
             cancel=hooks.cancel, gathered=None if resumed is None else resumed[1],
-            meta={"devices": device_record(spec, arm, camera)},
+            meta={"devices": device_record(spec, arm, camera)}, solve_views=spec.solve,
         )  # fmt: skip
 
     outcome.routine = hooks.run(routine)
@@ -372,3 +373,61 @@ def resume(job_dir: Path, hooks: CalibrationHooks) -> CalibrationOutcome:
         return CalibrationOutcome(the_plan, finished)
     resumed = (the_plan, gathered)
     return _with_devices(spec, lambda arm, camera: _plan_and_run(spec, arm, camera, hooks, resumed))
+
+
+# --------------------------------------------------------------------------- a re-check
+
+NEW_POSE_MM = 5.0
+"""A re-check pose closer than 5 mm (and :data:`NEW_POSE_DEG`) to one the calibration
+used is not new: the tracker's and the robot's errors there are the calibration's."""
+
+NEW_POSE_DEG = 2.0
+
+RECHECK_SEEDS = 16
+"""Planner seeds tried for a re-check design whose poses are all new."""
+
+
+def is_new_pose(pose: list[float], used: list[list[float]]) -> bool:
+    """``pose`` is at least :data:`NEW_POSE_MM` or :data:`NEW_POSE_DEG` from every ``used``."""
+    T = pose_to_matrix(pose)
+    for other in used:
+        D = np.linalg.inv(pose_to_matrix(other)) @ T
+        angle = np.degrees(np.arccos(np.clip((np.trace(D[:3, :3]) - 1) / 2, -1.0, 1.0)))
+        if np.linalg.norm(D[:3, 3]) * 1e3 < NEW_POSE_MM and angle < NEW_POSE_DEG:
+            return False
+    return True
+
+
+def recheck_plan(
+    spec: CalibrationSpec, arm: Arm, camera: Camera, used: list[list[float]], n_views: int
+) -> Plan:
+    """The planner's design of ``n_views`` views after the start (where the arm is), with
+    the first seed (of :data:`RECHECK_SEEDS`) whose poses are all new (:func:`is_new_pose`),
+    else the one with the most new poses; checked like any plan."""
+    best: Plan | None = None
+    best_new = -1
+    for seed in range(1, RECHECK_SEEDS + 1):
+        fields = {**spec.plan, "n_views": n_views + 1, "seed": seed}
+        candidate = plan_for(dataclasses.replace(spec, plan=fields), arm, camera)
+        new = sum(is_new_pose(p, used) for p in candidate.poses[1:])
+        if new > best_new:
+            best, best_new = candidate, new
+        if new == n_views:
+            break
+    assert best is not None
+    return best
+
+
+def recheck(
+    spec: CalibrationSpec, hooks: CalibrationHooks, used: list[list[float]], n_views: int
+) -> CalibrationOutcome:
+    """Gather and track ``n_views`` views at poses the calibration did not use
+    (:func:`recheck_plan`), through the routine and its motion checks (a dry run stops
+    after them); nothing is solved. :func:`calibrate`'s errors."""
+    spec = dataclasses.replace(spec, solve=False)
+
+    def body(arm: Arm, camera: Camera) -> CalibrationOutcome:
+        the_plan = recheck_plan(spec, arm, camera, used, n_views)
+        return _plan_and_run(spec, arm, camera, hooks, (the_plan, None))
+
+    return _with_devices(spec, body)

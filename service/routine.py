@@ -228,6 +228,7 @@ def run_routine(
     tracking: TrackingOptions | None = None,
     gathered: Observations | None = None,
     meta: dict[str, Any] | None = None,
+    solve_views: bool = True,
 ) -> RoutineOutcome:
     """Run ``plan`` on the devices; everything goes to ``job_dir`` (see the module
     docstring). ``settle_s`` overrides the wait after each move (default: the
@@ -235,7 +236,7 @@ def run_routine(
     ``tracking`` overrides the tracker's options (default: the plan's scene
     region, :func:`scene_roi`). ``gathered``: the views of an interrupted run of
     the same plan, the routine goes on from the next one; ``meta``: recorded in
-    the observations' ``meta`` (the devices)."""
+    the observations' ``meta`` (the devices); ``solve_views=False``: no solve."""
     run = _Run(arm, camera, plan, Path(job_dir), on_event, cancel)
     run.resume(gathered, meta)
     run.tracking.options = tracking or TrackingOptions(
@@ -261,7 +262,8 @@ def run_routine(
             run.tracking.request(len(run.reached))
         watcher.close()
         observations = run.track()
-        run.solve(observations, method)
+        if solve_views:  # a re-check gathers and tracks only (service.verify, service.drift)
+            run.solve(observations, method)
         outcome.state = "succeeded"
         return outcome
     except CancelledError:

@@ -1,0 +1,162 @@
+"""Checking a finished calibration at new poses: ``motioncal verify JOB --views 3``.
+
+1. The job's devices, plan, observations and result are read (``job.json``,
+   ``plan.json``, ``observations.json``, ``result.json``).
+2. A re-check run (:func:`service.calibration.recheck`): the planner designs
+   ``--views`` views after the start with poses the calibration did not use;
+   the routine checks them (reach, workspace) before anything moves, moves,
+   grabs and saves the frames under ``JOB/verify/NNN/`` (a dry run stops after
+   the checks). Nothing is solved.
+3. The calibration's frames and the new ones are tracked together
+   (:func:`tracking.track_views`): the first view is the same, so the track ids
+   are the calibration's and its scene points are found in the new views.
+4. :func:`solver.verification.verify_views` predicts where those points must
+   appear from the calibration (K, distortion, hand-eye, scene points, the
+   robot poses reached) and tests the error against the calibration's own
+   uncertainty propagated with the tracking noise (a stated false-alarm rate);
+   ``verification.json`` in the run's directory.
+
+:mod:`service.drift` runs steps 1-3 the same way (:func:`gather_and_track`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from service.calibration import (
+    CalibrationHooks,
+    CalibrationOutcome,
+    is_new_pose,
+    read_job,
+    recheck,
+)
+from service.routine import EventSink, JobDirError, SavedFrames, scene_roi
+from solver.documents.result import to_jsonable
+from solver.verification import calibrated_model, perturbed_result, verify_views
+from tracking import TrackingOptions, track_views
+
+VERIFY_DIR = "verify"
+VERIFICATION_FILE = "verification.json"
+
+NewViews = list[tuple[list[float], dict[str, tuple[float, float]]]]
+
+
+class _IntoDir(CalibrationHooks):
+    """The re-check's hooks: its own directory, the caller's events."""
+
+    def __init__(self, directory: Path, on_event: EventSink | None) -> None:
+        self.directory, self.on_event = directory, on_event
+
+    def planned(self, the_plan: Any) -> Path:
+        return self.directory
+
+
+class _Joined(Sequence):
+    """The calibration's saved frames then the re-check's, read when indexed."""
+
+    def __init__(self, first: SavedFrames, second: SavedFrames) -> None:
+        self.first, self.second = first, second
+
+    def __len__(self) -> int:
+        return len(self.first) + len(self.second)
+
+    def __getitem__(self, i: int):  # type: ignore[override]
+        n = len(self.first)
+        return self.first[i] if i < n else self.second[i - n]
+
+
+def read_result(job_dir: Path) -> dict[str, Any]:
+    """The job's ``result.json``; :class:`JobDirError` names the file."""
+    path = Path(job_dir) / "result.json"
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except OSError as exc:
+        raise JobDirError(f"{path}: cannot read: {exc.strerror}; solve the job first") from None
+    except ValueError as exc:
+        raise JobDirError(f"{path}: not JSON: {exc}") from None
+
+
+def next_run_dir(job_dir: Path, kind: str) -> Path:
+    """``JOB/<kind>/NNN``, the next free number."""
+    base = Path(job_dir) / kind
+    base.mkdir(parents=True, exist_ok=True)
+    taken = [int(p.name) for p in base.iterdir() if p.name.isdigit()]
+    return base / f"{max(taken, default=0) + 1:03d}"
+
+
+def gather_and_track(
+    job_dir: Path,
+    kind: str,
+    n_views: int,
+    *,
+    dry_run: bool = False,
+    camera_url: str | None = None,
+    on_event: EventSink | None = None,
+) -> tuple[CalibrationOutcome, Path, NewViews]:
+    """Steps 1-3 of the module docstring: the re-check's outcome, its directory and the
+    new views (pose reached, the calibration's tracks found there); no views on a dry
+    run or a failed routine. ``camera_url`` replaces the job's camera (the simulated
+    cell's perturbations, ``sim?mount_shift=...``)."""
+    job_dir = Path(job_dir)
+    spec, cal_plan, cal_obs = read_job(job_dir)
+    if camera_url is not None:
+        spec = dataclasses.replace(spec, camera=dataclasses.replace(spec.camera, url=camera_url))
+    spec = dataclasses.replace(spec, dry_run=dry_run)
+    used = [list(v.tcp_pose) for v in cal_obs.views if v.tcp_pose is not None]
+    run_dir = next_run_dir(job_dir, kind)
+    outcome = recheck(spec, _IntoDir(run_dir, on_event), used, n_views)
+    routine = outcome.routine
+    if routine is None or routine.state != "succeeded" or routine.observations is None:
+        return outcome, run_dir, []
+    new_poses = [list(v["tcp_pose"]) for v in routine.observations["views"]]
+    stereo = cal_obs.rig == "stereo"
+    frames = _Joined(
+        SavedFrames(job_dir, len(cal_obs.views), stereo),
+        SavedFrames(run_dir, len(new_poses), stereo),
+    )
+    options = TrackingOptions(roi=scene_roi(cal_plan, cal_obs.image_size))
+    tracked, _ = track_views(frames, [*used, *new_poses], options)
+    views = [
+        (list(v.tcp_pose), dict(v.points))
+        for v in tracked.views[len(used) :]
+        if v.tcp_pose is not None and is_new_pose(list(v.tcp_pose), used)
+    ]
+    return outcome, run_dir, views
+
+
+def verify_job(
+    job_dir: Path,
+    n_views: int = 3,
+    *,
+    dry_run: bool = False,
+    camera_url: str | None = None,
+    on_event: EventSink | None = None,
+    perturb: tuple[Any, Any] | None = None,
+) -> dict[str, Any]:
+    """Verify the job's calibration at ``n_views`` new poses (module docstring); the
+    report (also ``verification.json``). ``perturb``: ``(w rad, dt m)`` applied to the
+    calibration's hand-eye first (camera frame; for the benchmark and the tests)."""
+    result = read_result(job_dir)
+    if perturb is not None:
+        result = perturbed_result(result, *perturb)
+    model = calibrated_model(result)  # refuses a result that cannot be checked, before moving
+    outcome, run_dir, views = gather_and_track(
+        job_dir, VERIFY_DIR, n_views, dry_run=dry_run, camera_url=camera_url, on_event=on_event
+    )
+    report: dict[str, Any] = {"format": "motioncal.verification/1", "directory": str(run_dir)}
+    report["plan"] = {"poses": outcome.plan.poses, "verdict": outcome.plan.verdict}
+    routine = outcome.routine
+    report["state"] = routine.state if routine is not None else "not_run"
+    if routine is not None and routine.error:
+        report["error"] = routine.error
+    if views:
+        report.update(verify_views(model, views))
+    elif report["state"] == "succeeded":
+        report["error"] = "no view at a new pose: nothing to verify"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / VERIFICATION_FILE).write_text(json.dumps(to_jsonable(report), indent=1))
+    return report

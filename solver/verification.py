@@ -1,0 +1,524 @@
+"""Checking a calibration at poses it did not use: prediction, its covariance, two tests.
+
+A calibration (a ``motioncal.result/1`` of the perspective refinement) says
+where every scene point it reconstructed must appear from any TCP pose: a
+point ``X`` (``points_tcp``, the TCP frame of the calibration's first view,
+``T_base_tcp1``) seen from the TCP pose ``T_base_tcpk`` is at
+
+    y = T_tcpk_tcp1 X,  T_tcpk_tcp1 = T_base_tcpk^-1 T_base_tcp1,
+    x = R_camera_tcp y + t_camera_tcp,  uv = pi(K, dist, x)
+
+(``pi``: :mod:`solver.camera_model`, OpenCV's model). Everything here is the
+linearisation of that prediction.
+
+**The calibration's covariance.** The result keeps marginal 1-sigma values
+only; the test needs the joint covariance of what the prediction depends on
+(the estimated intrinsics, the hand-eye and the scene points are strongly
+correlated: the points were reconstructed through the hand-eye). It is rebuilt
+at the calibration's estimate from the observations it fitted (its inliers):
+``Sigma = (J^T J / sigma^2 + P)^-1`` over the estimated intrinsics, the hand-eye
+perturbation (``R = exp([w]x) R0``, ``t = t0 + dt``, ``w`` and ``dt`` in the
+camera frame, the result's own convention), the points and a 6-dof correction
+of every calibration view's TCP pose with the result's robot-pose prior ``P``
+(Gauss-Newton, as :mod:`solver.refine.uncertainty`; ``sigma`` the result's
+residual standard deviation). :func:`calibrated_model` returns it with the
+marginal 1-sigma values, which agree with the result's own.
+
+**Verification** (:func:`verify_views`). At new poses the tracked points
+``uv`` are compared with the prediction: ``r = uv - uv_pred`` has, if the
+calibration is right, covariance
+
+    S = J Sigma J^T + sigma^2 I + J_pose Sigma_pose J_pose^T
+
+(the calibration's uncertainty propagated, the tracking noise, the robot's
+repeatability at the new poses). Two tests, each at half of the stated false
+alarm rate :data:`FALSE_ALARM_RATE` (Bonferroni: the pair at most that rate):
+
+- the whole residual, ``r^T S^-1 r ~ chi2(n)``;
+- the pose through the scene: the 6-dof correction of the camera pose (in the
+  camera frame) that best explains ``r`` in generalised least squares,
+  ``d = (A^T S^-1 A)^-1 A^T S^-1 r``, ``d^T (A^T S^-1 A) d ~ chi2(6)`` (the
+  focused test of a wrong hand-eye or a moved camera; it is also reported in mm
+  and degrees).
+
+**Drift** (:func:`drift_estimate`). With the scene points held at the stored
+calibration's, the change ``d`` of every estimated camera parameter (intrinsics
+and hand-eye) is the generalised least-squares fit of the new views' residuals,
+and its covariance is propagated exactly: ``d - delta = -(e_p + H J_X e_X) + H n``
+(``e``: the stored calibration's error, covariance ``Sigma``; ``n`` the new
+views' noise; ``H`` the estimator), so that the stored calibration's own
+uncertainty is part of the 1-sigma of the change. Significance per block
+(intrinsics, hand-eye rotation, hand-eye translation) as ``chi2`` at
+:data:`FALSE_ALARM_RATE` split over the blocks.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+from scipy.stats import chi2
+
+from solver.camera_model import DIST_TERMS, INTRINSIC_TERMS, camera_matrix, project_with_jacobians
+from solver.poses import pose_to_matrix
+
+FALSE_ALARM_RATE = 0.01
+"""Probability that a right calibration (or one that has not drifted) is flagged:
+1 %, split equally between a check's tests (Bonferroni, so the check as a whole
+stays at or below it). 20 checks of right calibrations then flag none with
+probability 0.82 and at most one with 0.98."""
+
+OUTLIER_Z = 6.0
+"""A verification coordinate whose residual exceeds 6 of its predicted standard
+deviations is a tracking mismatch (probability 2e-9 per coordinate for a right
+calibration), set aside and counted rather than tested."""
+
+MAX_OUTLIER_FRACTION = 0.1
+"""More than 10 % of the coordinates set aside is not mismatches: the check fails."""
+
+HAND_EYE_TERMS = ("wx", "wy", "wz", "tx", "ty", "tz")
+"""The hand-eye perturbation: rotation ``w`` (rad) and translation ``dt`` (m),
+both in the camera frame (``R = exp([w]x) R0``, ``t = t0 + dt``)."""
+
+
+class VerificationError(ValueError):
+    """The result cannot be checked (not a refined calibration, no points, ...)."""
+
+
+@dataclass
+class CalibratedModel:
+    """A calibration as the linear model of its predictions (see the module docstring)."""
+
+    K: np.ndarray
+    dist: np.ndarray
+    R_camera_tcp: np.ndarray
+    t_camera_tcp: np.ndarray
+    T_base_tcp1: np.ndarray
+    point_ids: list[str]
+    points: np.ndarray  # (k, 3) in the TCP frame of view 1
+    sigma_px: float
+    intrinsic_terms: list[str]  # the estimated ones, among INTRINSIC_TERMS + DIST_TERMS
+    covariance: np.ndarray  # (p, p) over intrinsics, hand-eye, points (pose corrections out)
+    pose_sigma: tuple[float, float]  # robot repeatability: metres, radians (0: exact)
+
+    @property
+    def names(self) -> list[str]:
+        pts = [f"X{i}.{a}" for i in self.point_ids for a in "xyz"]
+        return [*self.intrinsic_terms, *(f"hand_eye.{t}" for t in HAND_EYE_TERMS), *pts]
+
+    @property
+    def n_camera(self) -> int:
+        """Intrinsics and hand-eye: the parameters a drift check estimates."""
+        return len(self.intrinsic_terms) + 6
+
+    def sigma(self) -> dict[str, float]:
+        """Marginal 1-sigma of the intrinsics and the hand-eye (rad, m)."""
+        names = self.names[: self.n_camera]
+        return {n: float(np.sqrt(self.covariance[i, i])) for i, n in enumerate(names)}
+
+
+@dataclass
+class ViewPrediction:
+    """One view's prediction of some points and its derivatives (``m`` points)."""
+
+    uv: np.ndarray  # (m, 2)
+    depth: np.ndarray  # (m,) camera-frame z, metres
+    d_camera: np.ndarray  # (2m, n_camera): intrinsics then hand-eye
+    d_points: np.ndarray  # (2m, 3m): block diagonal in the points, dense here
+    d_pose: np.ndarray  # (2m, 6): the TCP pose correction (translation m, rotation rad)
+
+
+def _skew(v: np.ndarray) -> np.ndarray:
+    """``[v]x`` for a stack ``(m, 3)`` -> ``(m, 3, 3)``."""
+    z = np.zeros(len(v))
+    return np.stack(
+        [
+            np.stack([z, -v[:, 2], v[:, 1]], axis=1),
+            np.stack([v[:, 2], z, -v[:, 0]], axis=1),
+            np.stack([-v[:, 1], v[:, 0], z], axis=1),
+        ],
+        axis=1,
+    )
+
+
+def predict_view(model: CalibratedModel, tcp_pose: Any, idx: np.ndarray) -> ViewPrediction:
+    """The prediction of points ``idx`` (indices into ``model.points``) seen from
+    ``tcp_pose`` (UR pose of ``T_base_tcpk``) and its Jacobians."""
+    T_k1 = np.linalg.inv(pose_to_matrix(tcp_pose)) @ model.T_base_tcp1
+    X = model.points[idx]
+    y = X @ T_k1[:3, :3].T + T_k1[:3, 3]
+    R = model.R_camera_tcp
+    x = y @ R.T + model.t_camera_tcp
+    proj = project_with_jacobians(x, model.K, model.dist)
+    m = len(idx)
+    cols = []
+    for term in model.intrinsic_terms:
+        if term in INTRINSIC_TERMS:
+            cols.append(proj.d_intrinsics[:, :, INTRINSIC_TERMS.index(term)])
+        else:
+            cols.append(proj.d_dist[:, :, DIST_TERMS.index(term)])
+    d_w = proj.d_x @ -_skew(x - model.t_camera_tcp)  # (m, 2, 3)
+    d_camera = np.concatenate(
+        [np.stack(cols, axis=2) if cols else np.zeros((m, 2, 0)), d_w, proj.d_x], axis=2
+    )
+    d_X = proj.d_x @ (R @ T_k1[:3, :3])  # (m, 2, 3)
+    d_points = np.zeros((2 * m, 3 * m))
+    for j in range(m):
+        d_points[2 * j : 2 * j + 2, 3 * j : 3 * j + 3] = d_X[j]
+    # T_base_tcpk exp(xi): y' = exp(-[phi]x)(y - rho)
+    d_y = np.concatenate([-np.broadcast_to(np.eye(3), (m, 3, 3)), _skew(y)], axis=2)
+    d_pose = proj.d_x @ R @ d_y
+    return ViewPrediction(
+        proj.uv, x[:, 2], d_camera.reshape(2 * m, -1), d_points, d_pose.reshape(2 * m, 6)
+    )
+
+
+# --------------------------------------------------------------------------- the calibration
+
+
+def _intrinsic_terms(result: dict[str, Any]) -> list[str]:
+    estimated = (result.get("intrinsics") or {}).get("estimated") or []
+    return [t for t in (*INTRINSIC_TERMS, *DIST_TERMS) if t in estimated]
+
+
+def _fitted_views(
+    result: dict[str, Any],
+) -> list[tuple[list[float], dict[str, tuple[float, float]]]]:
+    """The calibration's inlier observations by view: (TCP pose, points by track)."""
+    diag = result.get("diagnostics") or {}
+    residuals = diag.get("residuals") or {}
+    poses = diag.get("tcp_poses") or []
+    if residuals.get("stride", 1) != 1 or not residuals.get("views"):
+        raise VerificationError("the result does not keep every residual (stride != 1)")
+    views = []
+    for rv in residuals["views"]:
+        if rv.get("camera", "left") != "left":
+            continue
+        pts = {
+            str(t): (float(uv[0]), float(uv[1]))
+            for t, uv, inl in zip(rv["tracks"], rv["uv"], rv["inlier"], strict=True)
+            if inl
+        }
+        views.append((list(poses[int(rv["view"])]), pts))
+    return views
+
+
+def calibrated_model(result: dict[str, Any]) -> CalibratedModel:
+    """The calibration in ``result`` as the linear model of its predictions, its joint
+    covariance rebuilt from the observations it fitted (module docstring)."""
+    if result.get("verdict") != "ok" or result.get("method") not in ("refine", "target"):
+        raise VerificationError(
+            f"a calibration to check must be a refined one with verdict 'ok' "
+            f"(this is {result.get('method')!r}, {result.get('verdict')!r})"
+        )
+    intr, he = result["intrinsics"], result["hand_eye"]
+    pts = result.get("points_tcp") or {}
+    if not pts:
+        raise VerificationError("the result has no reconstructed scene points")
+    diag = result["diagnostics"]
+    pose = diag.get("robot_pose") or {}
+    pose_sigma = (
+        float(pose.get("prior_sigma_mm") or 0.0) * 1e-3,
+        np.radians(float(pose.get("prior_sigma_deg") or 0.0)),
+    )
+    ids = list(pts)
+    model = CalibratedModel(
+        K=camera_matrix(intr["fx"], intr["fy"], intr["cx"], intr["cy"], intr.get("skew") or 0.0),
+        dist=np.asarray(intr.get("dist") or np.zeros(5), float),
+        R_camera_tcp=np.asarray(he["R_camera_tcp"], float),
+        t_camera_tcp=np.asarray(he["t_camera_tcp"], float),
+        T_base_tcp1=pose_to_matrix(diag["tcp_poses"][0]),
+        point_ids=ids,
+        points=np.array([pts[i] for i in ids], float),
+        sigma_px=float(diag["residual_sigma_px"]),
+        intrinsic_terms=_intrinsic_terms(result),
+        covariance=np.zeros((0, 0)),
+        pose_sigma=pose_sigma,
+    )
+    model.covariance = _covariance(model, _fitted_views(result))
+    return model
+
+
+def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
+    """``(J^T J / sigma^2 + P)^-1`` over camera, points and view poses, marginalised to
+    camera and points."""
+    index = {t: i for i, t in enumerate(model.point_ids)}
+    nc, k, n = model.n_camera, len(model.point_ids), len(views)
+    p = nc + 3 * k + 6 * n
+    info = np.zeros((p, p))
+    for v, (pose, points) in enumerate(views):
+        idx = np.array([index[t] for t in points if t in index], dtype=int)
+        if len(idx) == 0:
+            continue
+        pred = predict_view(model, pose, idx)
+        cols = np.concatenate(
+            [
+                np.arange(nc),
+                nc + (3 * idx[:, None] + np.arange(3)).ravel(),
+                nc + 3 * k + 6 * v + np.arange(6),
+            ]
+        )
+        J = np.hstack([pred.d_camera, pred.d_points, pred.d_pose]) / model.sigma_px
+        info[np.ix_(cols, cols)] += J.T @ J
+    rho, phi = model.pose_sigma
+    pose_prior = np.tile([rho] * 3 + [phi] * 3, n)
+    poses = slice(nc + 3 * k, p)
+    if rho > 0 and phi > 0:
+        info[poses, poses] += np.diag(1.0 / pose_prior**2)
+        cov = np.linalg.inv(info)
+    else:  # exact poses: no corrections
+        keep = nc + 3 * k
+        cov = np.linalg.inv(info[:keep, :keep])
+    keep = nc + 3 * k
+    return cov[:keep, :keep]
+
+
+# --------------------------------------------------------------------------- new views
+
+
+@dataclass
+class _Stacked:
+    """The new views' residuals and their derivatives, stacked."""
+
+    r: np.ndarray  # (N,)
+    J: np.ndarray  # (N, p): camera and points
+    noise: np.ndarray  # (N, N): tracking noise and robot repeatability
+    views: list[tuple[int, slice, np.ndarray]]  # (view, rows, depth)
+    count: int  # points
+
+
+def _stack(model: CalibratedModel, views: list) -> _Stacked:
+    index = {t: i for i, t in enumerate(model.point_ids)}
+    nc, k = model.n_camera, len(model.point_ids)
+    rs, Js, noise_blocks, rows, start = [], [], [], [], 0
+    rho, phi = model.pose_sigma
+    pose_cov = np.diag([rho**2] * 3 + [phi**2] * 3)
+    for v, (pose, points) in enumerate(views):
+        ids = [t for t in points if t in index]
+        if not ids:
+            continue
+        idx = np.array([index[t] for t in ids])
+        pred = predict_view(model, pose, idx)
+        uv = np.array([points[t] for t in ids], float)
+        J = np.zeros((2 * len(idx), nc + 3 * k))
+        J[:, :nc] = pred.d_camera
+        J[:, nc + (3 * idx[:, None] + np.arange(3)).ravel()] = pred.d_points
+        rs.append((uv - pred.uv).ravel())
+        Js.append(J)
+        noise_blocks.append(
+            model.sigma_px**2 * np.eye(2 * len(idx)) + pred.d_pose @ pose_cov @ pred.d_pose.T
+        )
+        rows.append((v, slice(start, start + 2 * len(idx)), pred.depth))
+        start += 2 * len(idx)
+    if not rs:
+        raise VerificationError(
+            "none of the calibration's scene points was tracked in the new views"
+        )
+    N = start
+    noise = np.zeros((N, N))
+    for (_, sl, _), block in zip(rows, noise_blocks, strict=True):
+        noise[sl, sl] = block
+    return _Stacked(np.concatenate(rs), np.vstack(Js), noise, rows, N // 2)
+
+
+def _gls(A: np.ndarray, S: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Generalised least squares ``r ~ A d`` with covariance ``S``: ``d`` and ``cov(d)``."""
+    L = np.linalg.cholesky(S)
+    Aw = np.linalg.solve(L, A)
+    rw = np.linalg.solve(L, r)
+    cov = np.linalg.inv(Aw.T @ Aw)
+    return cov @ (Aw.T @ rw), cov
+
+
+def _pose_report(d: np.ndarray, cov: np.ndarray) -> dict[str, Any]:
+    """A camera-pose correction (w rad, dt m) in degrees and millimetres."""
+    sd = np.sqrt(np.diag(cov))
+    return {
+        "rotation_deg": float(np.degrees(np.linalg.norm(d[:3]))),
+        "translation_mm": float(1e3 * np.linalg.norm(d[3:])),
+        "rotation_deg_xyz": np.degrees(d[:3]).tolist(),
+        "translation_mm_xyz": (1e3 * d[3:]).tolist(),
+        "sigma_rotation_deg_xyz": np.degrees(sd[:3]).tolist(),
+        "sigma_translation_mm_xyz": (1e3 * sd[3:]).tolist(),
+    }
+
+
+def verify_views(
+    model: CalibratedModel, views: list, alpha: float = FALSE_ALARM_RATE
+) -> dict[str, Any]:
+    """Check ``model`` against ``views`` (``(tcp_pose, {track: (u, v)})`` at poses it did
+    not use): errors in px, mm at the scene and degrees, the two tests, ``passed``."""
+    st = _stack(model, views)
+    nc = model.n_camera
+    S = st.J @ model.covariance @ st.J.T + st.noise
+    z = st.r / np.sqrt(np.diag(S))
+    keep = np.abs(z) <= OUTLIER_Z
+    outlier_fraction = float(1.0 - keep.mean())
+    if outlier_fraction > MAX_OUTLIER_FRACTION:  # not mismatches: every coordinate tested
+        keep = np.ones_like(keep)
+    Sk, rk = S[np.ix_(keep, keep)], st.r[keep]
+    L = np.linalg.cholesky(Sk)
+    w = np.linalg.solve(L, rk)
+    t2, dof = float(w @ w), int(keep.sum())
+    A = st.J[keep][:, nc - 6 : nc]
+    d, cov_d = _gls(A, Sk, rk)
+    q = float(d @ np.linalg.solve(cov_d, d))
+    p_all, p_pose = float(chi2.sf(t2, dof)), float(chi2.sf(q, 6))
+    f = 0.5 * (model.K[0, 0] + model.K[1, 1])
+    per_view = []
+    for v, sl, depth in st.views:
+        e = st.r[sl].reshape(-1, 2)
+        norm = np.linalg.norm(e, axis=1)
+        per_view.append(
+            {
+                "view": v,
+                "points": len(e),
+                "rms_px": float(np.sqrt(np.mean(norm**2))),
+                "max_px": float(norm.max()),
+                "rms_mm": float(1e3 * np.sqrt(np.mean((norm * depth / f) ** 2))),
+            }
+        )
+    e = st.r.reshape(-1, 2)
+    depth = np.concatenate([dep for _, _, dep in st.views])
+    passed = p_all > alpha / 2 and p_pose > alpha / 2 and outlier_fraction <= MAX_OUTLIER_FRACTION
+    return {
+        "passed": bool(passed),
+        "verdict": "pass" if passed else "fail",
+        "false_alarm_rate": alpha,
+        "views": len(st.views),
+        "points": st.count,
+        "rms_px": float(np.sqrt(np.mean(np.sum(e**2, axis=1)))),
+        "max_px": float(np.linalg.norm(e, axis=1).max()),
+        "rms_mm": float(1e3 * np.sqrt(np.mean(np.sum(e**2, axis=1) * (depth / f) ** 2))),
+        "predicted_sigma_px": float(np.sqrt(np.mean(np.diag(S)))),
+        "tracking_sigma_px": model.sigma_px,
+        "outliers": int(round(outlier_fraction * len(z))),
+        "outlier_fraction": outlier_fraction,
+        "tests": {
+            "residual": {
+                "chi2": t2,
+                "dof": dof,
+                "p_value": p_all,
+                "threshold": float(chi2.isf(alpha / 2, dof)),
+            },
+            "pose": {
+                "chi2": q,
+                "dof": 6,
+                "p_value": p_pose,
+                "threshold": float(chi2.isf(alpha / 2, 6)),
+            },
+        },
+        "camera_pose_error": _pose_report(d, cov_d),
+        "per_view": per_view,
+    }
+
+
+# --------------------------------------------------------------------------- drift
+
+
+DRIFT_BLOCKS = ("intrinsics", "hand_eye_rotation", "hand_eye_translation")
+
+
+def _blocks(model: CalibratedModel) -> dict[str, np.ndarray]:
+    ni = len(model.intrinsic_terms)
+    blocks = {
+        "hand_eye_rotation": np.arange(ni, ni + 3),
+        "hand_eye_translation": np.arange(ni + 3, ni + 6),
+    }
+    if ni:
+        blocks = {"intrinsics": np.arange(ni), **blocks}
+    return blocks
+
+
+def drift_estimate(
+    model: CalibratedModel, views: list, alpha: float = FALSE_ALARM_RATE
+) -> dict[str, Any]:
+    """The change of every estimated camera parameter since ``model``'s calibration,
+    from ``views`` (re-check views, the scene points held), its 1-sigma (the stored
+    calibration's uncertainty included), significance and a verdict (module docstring)."""
+    st = _stack(model, views)
+    nc, p = model.n_camera, len(model.names)
+    Jc, JX = st.J[:, :nc], st.J[:, nc:]
+    Sigma = model.covariance
+    W_inv = JX @ Sigma[nc:, nc:] @ JX.T + st.noise
+    L = np.linalg.cholesky(W_inv)
+    Aw = np.linalg.solve(L, Jc)
+    info = Aw.T @ Aw
+    H = np.linalg.solve(info, np.linalg.solve(L.T, Aw).T)  # (nc, N) = info^-1 Jc^T W
+    d = H @ st.r
+    G = np.zeros((nc, p))
+    G[:, :nc] = np.eye(nc)
+    G[:, nc:] = H @ JX
+    cov = G @ Sigma @ G.T + H @ st.noise @ H.T
+    sd = np.sqrt(np.diag(cov))
+    names = model.names[:nc]
+    values = _camera_values(model)
+    parameters = [
+        {
+            "name": n,
+            "stored": float(values[i]),
+            "recheck": float(values[i] + d[i]),
+            "change": float(d[i]),
+            "sigma": float(sd[i]),
+            "z": float(d[i] / sd[i]),
+        }
+        for i, n in enumerate(names)
+    ]
+    blocks = _blocks(model)
+    level = alpha / len(blocks)
+    tests = {}
+    for name, idx in blocks.items():
+        q = float(d[idx] @ np.linalg.solve(cov[np.ix_(idx, idx)], d[idx]))
+        tests[name] = {
+            "chi2": q,
+            "dof": len(idx),
+            "p_value": float(chi2.sf(q, len(idx))),
+            "threshold": float(chi2.isf(level, len(idx))),
+            "significant": bool(chi2.sf(q, len(idx)) < level),
+        }
+    drift = any(t["significant"] for t in tests.values())
+    position = _mount_position_change(model, d[nc - 6 :], cov[nc - 6 :, nc - 6 :])
+    return {
+        "verdict": "drift" if drift else "no_drift",
+        "false_alarm_rate": alpha,
+        "views": len(st.views),
+        "points": st.count,
+        "parameters": parameters,
+        "tests": tests,
+        "mount_position_change_mm": position,
+    }
+
+
+def _camera_values(model: CalibratedModel) -> np.ndarray:
+    """The stored values of the camera parameters (the hand-eye perturbation is 0)."""
+    K, dist = model.K, model.dist
+    table = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "skew": K[0, 1]}
+    table.update(dict(zip(DIST_TERMS, dist, strict=False)))
+    return np.array([table[t] for t in model.intrinsic_terms] + [0.0] * 6)
+
+
+def _mount_position_change(
+    model: CalibratedModel, d: np.ndarray, cov: np.ndarray
+) -> dict[str, Any]:
+    """The camera's position on the tool (``-R^T t``, TCP frame) change, mm, with 1-sigma:
+    ``dc = -R0^T ([t0]x w + dt)``."""
+    R0, t0 = model.R_camera_tcp, model.t_camera_tcp
+    M = -R0.T @ np.hstack([_skew(t0[None, :])[0], np.eye(3)])
+    c = M @ d
+    s = np.sqrt(np.diag(M @ cov @ M.T))
+    return {"xyz": (1e3 * c).tolist(), "sigma_xyz": (1e3 * s).tolist()}
+
+
+def perturbed_result(result: dict[str, Any], w: np.ndarray, dt: np.ndarray) -> dict[str, Any]:
+    """``result`` with its hand-eye perturbed (``R = exp([w]x) R0``, ``t = t0 + dt``,
+    camera frame), everything else as it was: a calibration whose hand-eye is wrong."""
+    out = dict(result)
+    he = dict(result["hand_eye"])
+    R = Rotation.from_rotvec(w).as_matrix() @ np.asarray(he["R_camera_tcp"], float)
+    he["R_camera_tcp"] = R.tolist()
+    he["t_camera_tcp"] = (np.asarray(he["t_camera_tcp"], float) + dt).tolist()
+    he["rotvec"] = Rotation.from_matrix(R).as_rotvec().tolist()
+    out["hand_eye"] = he
+    return out
