@@ -394,7 +394,7 @@ def verify_views(
         "rms_mm": float(1e3 * np.sqrt(np.mean(np.sum(e**2, axis=1) * (depth / f) ** 2))),
         "predicted_sigma_px": float(np.sqrt(np.mean(np.diag(S)))),
         "tracking_sigma_px": model.sigma_px,
-        "outliers": int(round(outlier_fraction * len(z))),
+        "outliers": round(outlier_fraction * len(z)),
         "outlier_fraction": outlier_fraction,
         "tests": {
             "residual": {
