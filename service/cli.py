@@ -17,6 +17,7 @@ from service.commands import (
     calibrate,
     config,
     demo,
+    drift,
     export,
     plan,
     report,
@@ -24,11 +25,12 @@ from service.commands import (
     sim,
     solve,
     track,
+    verify,
 )
 from service.commands.common import device_failure
 from service.registry import DeviceError
 
-COMMANDS = (solve, demo, calibrate, track, serve, export, config, plan, sim, report)
+COMMANDS = (solve, demo, calibrate, track, serve, export, config, plan, sim, report, verify, drift)
 """The subcommand modules, in the order ``motioncal --help`` lists them."""
 
 EXIT_INTERRUPTED = 130

@@ -173,6 +173,7 @@ class SimCamera:
         fov_deg: tuple[float, float] = NOMINAL_FOV_DEG,
         nominal_T_camera_tcp: np.ndarray | None = None,
         seed: int = 0,
+        mount_change: tuple[np.ndarray, np.ndarray] | None = None,
     ) -> None:
         self.arm = arm
         self.stereo = bool(stereo)
@@ -192,6 +193,8 @@ class SimCamera:
             T_base_camera = pose_to_matrix(self._tcp_pose()) @ np.linalg.inv(T_camera_tcp)
             T_base_scene = scene_frame_in_front(T_base_camera, scene_distance)
             scene = blocks_on_table(np.random.default_rng(seed + 1), T_base_scene)
+        if mount_change is not None:  # after the scene is laid out: the camera moved, not it
+            T_camera_tcp = moved_mount(T_camera_tcp, *mount_change)
         if self.stereo:
             K_right = K_RIGHT.copy() if K_right is None else np.asarray(K_right, float)
             dist_right = DIST_RIGHT.copy() if dist_right is None else np.asarray(dist_right, float)
@@ -239,8 +242,20 @@ class SimCamera:
         """Nothing to release."""
 
 
+def moved_mount(T_camera_tcp: np.ndarray, shift_m: np.ndarray, turn_rad: np.ndarray) -> np.ndarray:
+    """``T_camera_tcp`` of a camera whose mount moved: its optical centre shifted by
+    ``shift_m`` and turned about itself by the rotation vector ``turn_rad``, both in the
+    TCP frame (a knock on the bracket between a calibration and a re-check)."""
+    T_tcp_camera = np.linalg.inv(np.asarray(T_camera_tcp, float))
+    T_tcp_camera[:3, :3] = Rotation.from_rotvec(turn_rad).as_matrix() @ T_tcp_camera[:3, :3]
+    T_tcp_camera[:3, 3] += np.asarray(shift_m, float)
+    return np.linalg.inv(T_tcp_camera)
+
+
 def open_sim_camera(url: str, arm: Arm | None) -> SimCamera:
-    """The device registry's entry: ``sim[:mono|:stereo][?noise=GREY&distortion=0&seed=N]``,
+    """The device registry's entry: ``sim[:mono|:stereo][?noise=GREY&distortion=0&seed=N]``
+    (and ``&mount_shift=X,Y,Z`` in mm, ``&mount_turn=RX,RY,RZ`` in degrees: the mount
+    moved after the scene was laid out, :func:`moved_mount`, for a drift check),
     a :class:`SimCamera` mounted on ``arm`` (any arm: the simulated one or an emulated
     UR), rendering its scene. A bad option, or no arm, is a ``ValueError`` naming the URL."""
     _, kind, options = parse_device_url(url)
@@ -251,8 +266,14 @@ def open_sim_camera(url: str, arm: Arm | None) -> SimCamera:
     noise = options.pop_float("noise") if "noise" in options else NOISE_GREY
     seed = options.pop_int("seed") if "seed" in options else 0
     distortion = options.pop_bool("distortion") if "distortion" in options else True
+    shift = options.pop_floats("mount_shift", 3) if "mount_shift" in options else [0.0] * 3
+    turn = options.pop_floats("mount_turn", 3) if "mount_turn" in options else [0.0] * 3
     options.finish()
     zero = None if distortion else np.zeros(5)
+    change = None
+    if any(shift) or any(turn):
+        change = (np.asarray(shift) * 1e-3, np.radians(turn))
     return SimCamera(
-        arm, stereo=kind == "stereo", noise_grey=noise, seed=seed, dist=zero, dist_right=zero
-    )
+        arm, stereo=kind == "stereo", noise_grey=noise, seed=seed, dist=zero, dist_right=zero,
+        mount_change=change, nominal_T_camera_tcp=default_nominal(),
+    )  # fmt: skip

@@ -1,0 +1,84 @@
+"""motioncal drift JOBDIR --views 4: has the camera moved since its calibration?
+
+A short re-check run (``--views`` new poses, planned and checked like any
+routine; ``--dry-run`` stops after the checks) against the job's stored
+calibration (:mod:`service.drift`): every estimated parameter's change with
+its 1-sigma and z, the significance per block and the verdict, ``drift`` or
+``no_drift``. Exit status: 0 no drift (or a dry run), 2 bad input, 3 drift,
+4 the routine failed, 5 a device did not answer.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+from typing import Any
+
+from service.commands.common import EXIT_OK, EXIT_ROUTINE, EXIT_VERDICT, device_failure, fail
+from service.drift import drift_job
+from service.registry import DeviceError
+from service.routine import JobDirError
+from solver.documents.result import to_jsonable
+from solver.verification import VerificationError
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser(
+        "drift",
+        help="re-check a stored calibration at a few new poses: change of every parameter",
+        description="A short re-check run against a job's calibration: the change of every "
+        "parameter with its 1-sigma, its significance and a verdict (drift / no_drift).",
+    )
+    p.add_argument("job_dir", metavar="JOBDIR", help="a job directory of motioncal calibrate")
+    p.add_argument("--views", type=int, default=4, help="re-check poses (default 4)")
+    p.add_argument("--dry-run", action="store_true", help="plan and check the poses only")
+    p.add_argument("--camera", default=None, help="another camera URL than the job's")
+    p.add_argument("--json", action="store_true", help="the report as JSON on stdout")
+    p.set_defaults(func=run)
+
+
+def table(report: dict[str, Any]) -> str:
+    """The verdict and one line per parameter."""
+    lines = [f"drift check: {report.get('verdict', report['state'])}  ({report['directory']})"]
+    if "error" in report:
+        lines.append(f"  {report['error']}")
+    if "parameters" not in report:
+        return "\n".join(lines)
+    lines.append(f"  {'parameter':16s} {'stored':>12s} {'re-check':>12s} {'change':>11s} "
+                 f"{'1-sigma':>10s} {'z':>6s}")  # fmt: skip
+    for p in report["parameters"]:
+        lines.append(
+            f"  {p['name']:16s} {p['stored']:12.6g} {p['recheck']:12.6g} {p['change']:11.3e} "
+            f"{p['sigma']:10.3e} {p['z']:6.2f}"
+        )
+    for name, t in report["tests"].items():
+        mark = "significant" if t["significant"] else "not significant"
+        lines.append(
+            f"  {name:21s} chi2 {t['chi2']:7.2f} / {t['dof']}, p = {t['p_value']:.3g}: {mark}"
+        )
+    shift = report["mount_position_change_mm"]
+    xyz = ", ".join(f"{v:+.3f}" for v in shift["xyz"])
+    sd = ", ".join(f"{v:.3f}" for v in shift["sigma_xyz"])
+    lines.append(f"  camera position on the tool moved [{xyz}] mm (1-sigma [{sd}] mm, TCP frame)")
+    lines.append(f"  false-alarm rate {report['false_alarm_rate']:.0%}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    if not 1 <= args.views <= 20:
+        return fail("--views: between 1 and 20")
+    try:
+        report = drift_job(
+            Path(args.job_dir), args.views, dry_run=args.dry_run, camera_url=args.camera
+        )
+    except (JobDirError, VerificationError) as exc:
+        return fail(str(exc))
+    except DeviceError as exc:
+        return device_failure(exc)
+    print(json.dumps(to_jsonable(report), indent=1) if args.json else table(report))
+    if report["state"] == "dry_run":
+        return EXIT_OK
+    if report["state"] != "succeeded" or "verdict" not in report:
+        return EXIT_ROUTINE
+    return EXIT_OK if report["verdict"] == "no_drift" else EXIT_VERDICT
