@@ -45,8 +45,9 @@ VERIFICATION_FILE = "verification.json"
 NewViews = list[tuple[list[float], dict[str, tuple[float, float]]]]
 
 
-class _IntoDir(CalibrationHooks):
-    """The re-check's hooks: its own directory, the caller's events."""
+class DirectoryHooks(CalibrationHooks):
+    """Hooks that run the routine in ``directory`` (a re-check's, a benchmark's job), with
+    the caller's events."""
 
     def __init__(self, directory: Path, on_event: EventSink | None) -> None:
         self.directory, self.on_event = directory, on_event
@@ -108,7 +109,7 @@ def gather_and_track(
     spec = dataclasses.replace(spec, dry_run=dry_run)
     used = [list(v.tcp_pose) for v in cal_obs.views if v.tcp_pose is not None]
     run_dir = next_run_dir(job_dir, kind)
-    outcome = recheck(spec, _IntoDir(run_dir, on_event), used, n_views)
+    outcome = recheck(spec, DirectoryHooks(run_dir, on_event), used, n_views)
     routine = outcome.routine
     if routine is None or routine.state != "succeeded" or routine.observations is None:
         return outcome, run_dir, []

@@ -1,0 +1,133 @@
+"""Verification on the simulated cell: right calibrations pass, wrong hand-eyes are flagged.
+
+For each seed: a calibration of the simulated cell (``sim?seed=N``: its own
+scene and noise; 8 views, method ``auto``), then one re-check run of
+``--views`` new poses (:func:`service.verify.gather_and_track`), against which
+three calibrations are tested (:func:`solver.verification.verify_views`):
+
+- the calibration as solved (a flag is a false alarm);
+- its hand-eye perturbed by 3 times its own 1-sigma in every component
+  (rotation about each camera axis, translation along each; random signs), the
+  scene points kept: a calibration whose hand-eye is wrong;
+- the same along one random direction, 3 sigma in the hand-eye's joint
+  covariance (Mahalanobis norm 3: each component only ~1.2 sigma), the harder case.
+
+Prints one row per seed and the counts. The issue's bound: at most one false
+alarm in 20 seeds, every perturbed calibration flagged.
+
+    python bench/verify.py [--seeds 20] [--views 3] [--cal-views 8]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+from typing import Any
+
+# bench/planner.py would shadow the planner package: import the package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+from service.calibration import CalibrationSpec, calibrate  # noqa: E402
+from service.config import Device  # noqa: E402
+from service.verify import DirectoryHooks, gather_and_track, read_result  # noqa: E402
+from solver.verification import (  # noqa: E402
+    HAND_EYE_TERMS,
+    calibrated_model,
+    perturbed_result,
+    verify_views,
+)
+
+PERTURBATION_SIGMAS = 3.0
+
+
+def calibrated_sim_job(seed: int, job_dir: Path, n_views: int = 8) -> dict[str, Any]:
+    """Calibrate the simulated cell of ``seed`` into ``job_dir``; its result."""
+    spec = CalibrationSpec(
+        robot=Device("sim", f"sim?seed={seed}"),
+        camera=Device("sim", f"sim?seed={seed}"),
+        plan={"n_views": n_views},
+    )
+    calibrate(spec, DirectoryHooks(job_dir, None))
+    return read_result(job_dir)
+
+
+def hand_eye_sigma(result: dict[str, Any]) -> np.ndarray:
+    """The result's own 1-sigma of the hand-eye perturbation (rad, m)."""
+    sigma = result["diagnostics"]["parameter_sigma"]
+    return np.array([sigma[f"hand_eye.{t}"] for t in HAND_EYE_TERMS])
+
+
+def one_seed(seed: int, views: int, cal_views: int, root: Path) -> dict[str, Any]:
+    rng = np.random.default_rng(1000 + seed)
+    job = root / f"seed{seed:02d}"
+    t0 = time.perf_counter()
+    result = calibrated_sim_job(seed, job, cal_views)
+    t_cal = time.perf_counter() - t0
+    if result.get("verdict") != "ok":
+        return {"seed": seed, "verdict": result.get("verdict")}
+    t0 = time.perf_counter()
+    _, _, new_views = gather_and_track(job, "verify", views)
+    t_check = time.perf_counter() - t0
+    model = calibrated_model(result)
+    row: dict[str, Any] = {"seed": seed, "verdict": "ok", "t_cal": t_cal, "t_check": t_check}
+    row["right"] = verify_views(model, new_views)
+    sigma = hand_eye_sigma(result)
+    each = PERTURBATION_SIGMAS * sigma * rng.choice([-1.0, 1.0], 6)
+    row["each"] = verify_views(
+        calibrated_model(perturbed_result(result, each[:3], each[3:])), new_views
+    )
+    block = model.covariance[len(model.intrinsic_terms) : model.n_camera][
+        :, len(model.intrinsic_terms) : model.n_camera
+    ]
+    u = rng.normal(size=6)
+    direction = np.linalg.cholesky(block) @ (u / np.linalg.norm(u)) * PERTURBATION_SIGMAS
+    row["joint"] = verify_views(
+        calibrated_model(perturbed_result(result, direction[:3], direction[3:])), new_views
+    )
+    return row
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--views", type=int, default=3)
+    ap.add_argument("--cal-views", type=int, default=8)
+    args = ap.parse_args()
+    print(f"verify {args.views} new views; calibration {args.cal_views} views; "
+          f"perturbation {PERTURBATION_SIGMAS:g} sigma; false-alarm rate 1%")  # fmt: skip
+    print("seed | right: rms px  chi2/dof   pose chi2  pass | 3s each: rms px  pass | "
+          "3s joint: rms px  pose chi2  pass | s cal  s check")  # fmt: skip
+    counts = {"right": 0, "each": 0, "joint": 0, "n": 0}
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(args.seeds):
+            row = one_seed(seed, args.views, args.cal_views, Path(tmp))
+            if row["verdict"] != "ok":
+                print(f"{seed:4d} | calibration verdict {row['verdict']}: skipped")
+                continue
+            r, e, j = row["right"], row["each"], row["joint"]
+            counts["n"] += 1
+            counts["right"] += not r["passed"]
+            counts["each"] += not e["passed"]
+            counts["joint"] += not j["passed"]
+            rt, jt = r["tests"], j["tests"]
+            print(
+                f"{seed:4d} | {r['rms_px']:6.3f}  {rt['residual']['chi2']:6.0f}/{rt['residual']['dof']:<4d}"
+                f" {rt['pose']['chi2']:7.2f}  {'yes' if r['passed'] else 'NO '} |"
+                f" {e['rms_px']:6.3f}  {'yes' if e['passed'] else 'no '} |"
+                f" {j['rms_px']:6.3f}  {jt['pose']['chi2']:9.1f}  {'yes' if j['passed'] else 'no '} |"
+                f" {row['t_cal']:5.1f}  {row['t_check']:5.1f}",
+                flush=True,
+            )
+    n = counts["n"]
+    print(f"false alarms (right calibration flagged): {counts['right']} of {n}")
+    print(f"3 sigma in every component flagged: {counts['each']} of {n}")
+    print(f"3 sigma joint (one direction) flagged: {counts['joint']} of {n}")
+
+
+if __name__ == "__main__":
+    main()
