@@ -92,6 +92,21 @@ def one_seed(seed: int, views: int, cal_views: int, root: Path) -> dict[str, Any
     return row
 
 
+def _ok(report: dict[str, Any]) -> str:
+    return "yes" if report["passed"] else "no "
+
+
+def _row(row: dict[str, Any]) -> str:
+    r, e, j = row["right"], row["each"], row["joint"]
+    rt, jt = r["tests"], j["tests"]
+    right = f"{rt['residual']['chi2']:6.0f}/{rt['residual']['dof']:<4d} {rt['pose']['chi2']:7.2f}"
+    return (
+        f"{r['rms_px']:6.3f}  {right}  {_ok(r)} | {e['rms_px']:6.3f}  {_ok(e)} |"
+        f" {j['rms_px']:6.3f}  {jt['pose']['chi2']:9.1f}  {_ok(j)} |"
+        f" {row['t_cal']:5.1f}  {row['t_check']:5.1f}"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
@@ -109,20 +124,10 @@ def main() -> None:
             if row["verdict"] != "ok":
                 print(f"{seed:4d} | calibration verdict {row['verdict']}: skipped")
                 continue
-            r, e, j = row["right"], row["each"], row["joint"]
             counts["n"] += 1
-            counts["right"] += not r["passed"]
-            counts["each"] += not e["passed"]
-            counts["joint"] += not j["passed"]
-            rt, jt = r["tests"], j["tests"]
-            print(
-                f"{seed:4d} | {r['rms_px']:6.3f}  {rt['residual']['chi2']:6.0f}/{rt['residual']['dof']:<4d}"
-                f" {rt['pose']['chi2']:7.2f}  {'yes' if r['passed'] else 'NO '} |"
-                f" {e['rms_px']:6.3f}  {'yes' if e['passed'] else 'no '} |"
-                f" {j['rms_px']:6.3f}  {jt['pose']['chi2']:9.1f}  {'yes' if j['passed'] else 'no '} |"
-                f" {row['t_cal']:5.1f}  {row['t_check']:5.1f}",
-                flush=True,
-            )
+            for key in ("right", "each", "joint"):
+                counts[key] += not row[key]["passed"]
+            print(f"{seed:4d} | {_row(row)}", flush=True)
     n = counts["n"]
     print(f"false alarms (right calibration flagged): {counts['right']} of {n}")
     print(f"3 sigma in every component flagged: {counts['each']} of {n}")

@@ -1,0 +1,87 @@
+"""The drift check on the simulated cell: a moved camera mount is found, a still one is not.
+
+For each seed: a calibration of the simulated cell (``sim?seed=N``, 8 views),
+then two re-check runs of ``--views`` new poses (:func:`service.drift.drift_job`):
+
+- the same cell (a ``drift`` verdict is a false alarm);
+- the camera's mount moved after the calibration (``sim?...&mount_shift=X,Y,Z``,
+  the optical centre shifted in the TCP frame) by 3 times the re-check's own
+  1-sigma of the camera's position on the tool in each axis (from the first
+  re-check; random signs): the verdict must be ``drift``.
+
+Prints one row per seed (the estimated shift against the true one) and the counts.
+
+    python bench/drift.py [--seeds 20] [--views 4]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+# bench/planner.py would shadow the planner package: import the package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
+
+import numpy as np  # noqa: E402
+
+from bench.verify import calibrated_sim_job  # noqa: E402
+from service.drift import drift_job  # noqa: E402
+
+SHIFT_SIGMAS = 3.0
+
+
+def one_seed(seed: int, views: int, root: Path) -> dict[str, Any]:
+    rng = np.random.default_rng(2000 + seed)
+    job = root / f"seed{seed:02d}"
+    result = calibrated_sim_job(seed, job)
+    if result.get("verdict") != "ok":
+        return {"seed": seed, "verdict": result.get("verdict")}
+    still = drift_job(job, views, camera_url=f"sim?seed={seed}")
+    sigma = np.array(still["mount_position_change_mm"]["sigma_xyz"])
+    shift = SHIFT_SIGMAS * sigma * rng.choice([-1.0, 1.0], 3)
+    url = f"sim?seed={seed}&mount_shift=" + ",".join(f"{v:.6f}" for v in shift)
+    moved = drift_job(job, views, camera_url=url)
+    return {"seed": seed, "verdict": "ok", "still": still, "moved": moved, "shift": shift}
+
+
+def _p(report: dict[str, Any]) -> str:
+    return " ".join(f"{t['p_value']:8.2g}" for t in report["tests"].values())
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--views", type=int, default=4)
+    args = ap.parse_args()
+    print(f"re-check {args.views} new views; shift {SHIFT_SIGMAS:g} x the re-check's 1-sigma "
+          "per axis; false-alarm rate 1%; p: intrinsics, rotation, translation")  # fmt: skip
+    print("seed | still: verdict   p (3 blocks)                | moved: true shift mm"
+          "            estimated mm              verdict")  # fmt: skip
+    false_alarms = found = n = 0
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(args.seeds):
+            row = one_seed(seed, args.views, Path(tmp))
+            if row["verdict"] != "ok":
+                print(f"{seed:4d} | calibration verdict {row['verdict']}: skipped")
+                continue
+            still, moved = row["still"], row["moved"]
+            n += 1
+            false_alarms += still["verdict"] == "drift"
+            found += moved["verdict"] == "drift"
+            true = ", ".join(f"{v:+.3f}" for v in row["shift"])
+            est = ", ".join(f"{v:+.3f}" for v in moved["mount_position_change_mm"]["xyz"])
+            print(
+                f"{seed:4d} | {still['verdict']:9s} {_p(still)} | [{true}] [{est}] "
+                f"{moved['verdict']}",
+                flush=True,
+            )
+    print(f"false alarms (no shift, 'drift'): {false_alarms} of {n}")
+    print(f"shift of 3 x the re-check's 1-sigma found: {found} of {n}")
+
+
+if __name__ == "__main__":
+    main()
