@@ -41,13 +41,15 @@ alarm rate :data:`FALSE_ALARM_RATE` (Bonferroni: the pair at most that rate):
   focused test of a wrong hand-eye or a moved camera; it is also reported in mm
   and degrees).
 
-**Drift** (:func:`drift_estimate`). With the scene points held at the stored
-calibration's, the change ``d`` of every estimated camera parameter (intrinsics
-and hand-eye) is the generalised least-squares fit of the new views' residuals,
-and its covariance is propagated exactly: ``d - delta = -(e_p + H J_X e_X) + H n``
-(``e``: the stored calibration's error, covariance ``Sigma``; ``n`` the new
-views' noise; ``H`` the estimator), so that the stored calibration's own
-uncertainty is part of the 1-sigma of the change. Significance per block
+**Drift** (:func:`drift_estimate`). The new views' residuals are
+``r = J_c delta - J e + n``: ``delta`` the change of the camera parameters
+(intrinsics, hand-eye) since the calibration, ``e`` the stored calibration's
+error (covariance ``Sigma``, the scene points held at the stored ones), ``n``
+the new views' noise. The best linear unbiased estimate of the change is the
+generalised least-squares fit ``d = (J_c^T V^-1 J_c)^-1 J_c^T V^-1 r`` with
+``V = J Sigma J^T + N`` (the verification's ``S``), and ``(J_c^T V^-1 J_c)^-1``
+its covariance: the stored calibration's own uncertainty is part of the
+1-sigma of the change, which is never smaller than the stored 1-sigma. Significance per block
 (intrinsics, hand-eye rotation, hand-eye translation) as ``chi2`` at
 :data:`FALSE_ALARM_RATE` split over the blocks.
 """
@@ -439,19 +441,9 @@ def drift_estimate(
     from ``views`` (re-check views, the scene points held), its 1-sigma (the stored
     calibration's uncertainty included), significance and a verdict (module docstring)."""
     st = _stack(model, views)
-    nc, p = model.n_camera, len(model.names)
-    Jc, JX = st.J[:, :nc], st.J[:, nc:]
-    Sigma = model.covariance
-    W_inv = JX @ Sigma[nc:, nc:] @ JX.T + st.noise
-    L = np.linalg.cholesky(W_inv)
-    Aw = np.linalg.solve(L, Jc)
-    info = Aw.T @ Aw
-    H = np.linalg.solve(info, np.linalg.solve(L.T, Aw).T)  # (nc, N) = info^-1 Jc^T W
-    d = H @ st.r
-    G = np.zeros((nc, p))
-    G[:, :nc] = np.eye(nc)
-    G[:, nc:] = H @ JX
-    cov = G @ Sigma @ G.T + H @ st.noise @ H.T
+    nc = model.n_camera
+    V = st.J @ model.covariance @ st.J.T + st.noise
+    d, cov = _gls(st.J[:, :nc], V, st.r)
     sd = np.sqrt(np.diag(cov))
     names = model.names[:nc]
     values = _camera_values(model)
