@@ -1,0 +1,185 @@
+"""solver.verification on a synthetic calibration (no rendering): the prediction and its
+derivatives, the rebuilt covariance, the false-alarm rate and the power of both checks."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.stats import chi2
+
+from sim_backend.camera import default_T_camera_tcp
+from solver.camera_model import camera_matrix, project
+from solver.poses import pose_to_matrix
+from solver.verification import (
+    FALSE_ALARM_RATE,
+    CalibratedModel,
+    _covariance,
+    drift_estimate,
+    predict_view,
+    verify_views,
+)
+
+SIGMA_PX = 0.05
+START = [0.4, -0.1, 0.5, np.pi, 0.0, 0.0]
+
+
+def _poses(rng: np.random.Generator, n: int) -> list[list[float]]:
+    """Views around the start: a few degrees of rotation about every axis, a few cm."""
+    out = [list(START)]
+    for _ in range(n - 1):
+        T = pose_to_matrix(START)
+        from scipy.spatial.transform import Rotation
+
+        T[:3, :3] = T[:3, :3] @ Rotation.from_rotvec(rng.normal(0, 0.25, 3)).as_matrix()
+        T[:3, 3] += rng.normal(0, 0.04, 3)
+        rotvec = Rotation.from_matrix(T[:3, :3]).as_rotvec()
+        out.append([*T[:3, 3], *rotvec])
+    return out
+
+
+@pytest.fixture(scope="module")
+def cell() -> dict:
+    return make_cell()
+
+
+def make_cell() -> dict:
+    """A true calibration, its calibration views (exact projections) and the model of
+    an estimate whose covariance is rebuilt from those views."""
+    rng = np.random.default_rng(7)
+    T_ct = default_T_camera_tcp()
+    K = camera_matrix(880.0, 882.0, 640.0, 400.0)
+    dist = np.array([-0.03, 0.01, 0.0, 0.0, 0.0])
+    # points 0.45-0.55 m in front of the camera at the start, in the TCP frame of view 1
+    x_cam = np.column_stack([rng.uniform(-0.12, 0.12, (40, 2)), rng.uniform(0.45, 0.55, 40)])
+    T_tc = np.linalg.inv(T_ct)
+    X = x_cam @ T_tc[:3, :3].T + T_tc[:3, 3]
+    ids = [str(i) for i in range(len(X))]
+    model = CalibratedModel(
+        K=K, dist=dist, R_camera_tcp=T_ct[:3, :3], t_camera_tcp=T_ct[:3, 3],
+        T_base_tcp1=pose_to_matrix(START), point_ids=ids, points=X, sigma_px=SIGMA_PX,
+        intrinsic_terms=["fx", "fy", "cx", "cy"], covariance=np.zeros((0, 0)),
+        pose_sigma=(0.0, 0.0),
+    )  # fmt: skip
+    views = []
+    for pose in _poses(rng, 8):
+        pred = predict_view(model, pose, np.arange(len(ids)))
+        views.append((pose, {t: tuple(uv) for t, uv in zip(ids, pred.uv, strict=True)}))
+    model.covariance = _covariance(model, views)
+    return {"model": model, "views": views, "rng": rng}
+
+
+def _observe(model: CalibratedModel, poses, rng, noise: float, truth=None):
+    """The views a (possibly different) true cell gives at ``poses``, with pixel noise."""
+    truth = truth or model
+    out = []
+    for pose in poses:
+        pred = predict_view(truth, pose, np.arange(len(truth.point_ids)))
+        uv = pred.uv + rng.normal(0, noise, pred.uv.shape)
+        out.append((pose, {t: tuple(p) for t, p in zip(truth.point_ids, uv, strict=True)}))
+    return out
+
+
+def _estimate(model: CalibratedModel, rng) -> CalibratedModel:
+    """A calibration drawn from the model's own uncertainty: what a solver would return."""
+    nc = model.n_camera
+    e = np.linalg.cholesky(model.covariance) @ rng.normal(size=len(model.covariance))
+    K = model.K.copy()
+    K[0, 0] += e[0]
+    K[1, 1] += e[1]
+    K[0, 2] += e[2]
+    K[1, 2] += e[3]
+    from scipy.spatial.transform import Rotation
+
+    R = Rotation.from_rotvec(e[4:7]).as_matrix() @ model.R_camera_tcp
+    return dataclasses.replace(
+        model, K=K, R_camera_tcp=R, t_camera_tcp=model.t_camera_tcp + e[7:10],
+        points=model.points + e[nc:].reshape(-1, 3),
+    )  # fmt: skip
+
+
+def test_prediction_is_opencv_projection_and_its_jacobian_is_right(cell) -> None:
+    model = cell["model"]
+    pose = cell["views"][3][0]
+    idx = np.arange(5)
+    pred = predict_view(model, pose, idx)
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = model.R_camera_tcp, model.t_camera_tcp
+    T_cam_tcp1 = T @ np.linalg.inv(pose_to_matrix(pose)) @ model.T_base_tcp1
+    x = model.points[idx] @ T_cam_tcp1[:3, :3].T + T_cam_tcp1[:3, 3]
+    np.testing.assert_allclose(pred.uv, project(x, model.K, model.dist), atol=1e-9)
+    # hand-eye columns against central differences
+    from scipy.spatial.transform import Rotation
+
+    h = 1e-6
+    for j in range(6):
+        step = np.zeros(6)
+        step[j] = h
+        uv = []
+        for s in (1, -1):
+            R = Rotation.from_rotvec(s * step[:3]).as_matrix() @ model.R_camera_tcp
+            moved = dataclasses.replace(
+                model, R_camera_tcp=R, t_camera_tcp=model.t_camera_tcp + s * step[3:]
+            )
+            uv.append(predict_view(moved, pose, idx).uv.ravel())
+        numeric = (uv[0] - uv[1]) / (2 * h)
+        np.testing.assert_allclose(pred.d_camera[:, 4 + j], numeric, rtol=1e-4, atol=1e-4)
+
+
+def test_right_calibrations_pass_at_the_stated_rate_and_the_statistic_is_chi2(cell) -> None:
+    model, rng = cell["model"], np.random.default_rng(11)
+    new_poses = _poses(np.random.default_rng(3), 4)[1:]
+    flagged, stats, dofs = 0, [], []
+    trials = 60
+    for _ in range(trials):
+        estimate = _estimate(model, rng)
+        estimate.covariance = model.covariance
+        report = verify_views(estimate, _observe(model, new_poses, rng, SIGMA_PX, truth=model))
+        flagged += not report["passed"]
+        stats.append(report["tests"]["residual"]["chi2"])
+        dofs.append(report["tests"]["residual"]["dof"])
+    # mean of a chi2(n) is n: the propagated covariance is the right one (to 5 %)
+    assert np.mean(stats) == pytest.approx(np.mean(dofs), rel=0.05)
+    # at 1 % per check, 60 checks flag more than 3 with probability 0.3 %
+    assert flagged <= 3
+    assert FALSE_ALARM_RATE == 0.01
+
+
+def test_a_hand_eye_three_sigma_off_is_flagged(cell) -> None:
+    model, rng = cell["model"], np.random.default_rng(5)
+    new_poses = _poses(np.random.default_rng(3), 4)[1:]
+    views = _observe(model, new_poses, rng, SIGMA_PX)
+    sigma = np.sqrt(np.diag(model.covariance))[4:10]
+    from scipy.spatial.transform import Rotation
+
+    for signs in ([1] * 6, [-1, 1, -1, 1, -1, 1], [1, 1, -1, -1, 1, -1]):
+        step = 3 * sigma * np.array(signs)  # 3 sigma in every component
+        wrong = dataclasses.replace(
+            model,
+            R_camera_tcp=Rotation.from_rotvec(step[:3]).as_matrix() @ model.R_camera_tcp,
+            t_camera_tcp=model.t_camera_tcp + step[3:],
+        )
+        report = verify_views(wrong, views)
+        assert not report["passed"], signs
+        assert report["tests"]["pose"]["p_value"] < FALSE_ALARM_RATE / 2
+
+
+def test_drift_estimate_finds_a_moved_camera_and_its_sigma_covers_the_stored_one(cell) -> None:
+    model, rng = cell["model"], np.random.default_rng(9)
+    new_poses = _poses(np.random.default_rng(4), 5)[1:]
+    still = drift_estimate(model, _observe(model, new_poses, rng, SIGMA_PX))
+    assert still["verdict"] == "no_drift"
+    stored_sigma = np.sqrt(np.diag(model.covariance))[: model.n_camera]
+    recheck_sigma = np.array([p["sigma"] for p in still["parameters"]])
+    assert np.all(recheck_sigma >= stored_sigma * (1 - 1e-9))
+    # the true translation moved by 4 x the re-check's 1-sigma along x (camera frame)
+    shift = np.zeros(3)
+    shift[0] = 4 * recheck_sigma[7]
+    moved_truth = dataclasses.replace(model, t_camera_tcp=model.t_camera_tcp + shift)
+    moved = drift_estimate(model, _observe(model, new_poses, rng, SIGMA_PX, truth=moved_truth))
+    assert moved["verdict"] == "drift"
+    assert moved["tests"]["hand_eye_translation"]["significant"]
+    tx = next(p for p in moved["parameters"] if p["name"] == "hand_eye.tx")
+    assert abs(tx["change"] - shift[0]) < 3 * tx["sigma"]
+    assert chi2.sf(moved["tests"]["hand_eye_translation"]["chi2"], 3) < FALSE_ALARM_RATE / 3
