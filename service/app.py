@@ -26,7 +26,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 
-from service.api import calibrations, cells, devices, health, plans, solve, web
+from service.api import calibrations, cells, devices, health, plans, solve, verify, web
 from service.api.deps import FiniteJSONResponse, Services
 from service.api.middleware import RequestGuard
 from service.config import RefusedError, Settings
@@ -131,6 +131,7 @@ ROUTERS = (
     solve.router,
     plans.router,
     calibrations.router,
+    verify.router,
     devices.router,
     cells.router,
     web.media_router,
