@@ -42,6 +42,7 @@ from solver.documents.result import ResultError
 
 WEB_DIR = Path(__file__).resolve().parent.parent / "web"
 ASSETS = {"style.css": "text/css", "app.js": "text/javascript", "docs.js": "text/javascript"}
+ASSETS.update({"verify.js": "text/javascript", "drift.js": "text/javascript"})
 
 page_router = APIRouter(include_in_schema=False)
 media_router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])

@@ -442,6 +442,7 @@ async function showResult(job) {
     ex.appendChild(b);
   }
   loadReport(job.id);
+  if (window.onResultShown) window.onResultShown(job); // verify.js
 }
 
 async function download(jobId, format) {

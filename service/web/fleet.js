@@ -87,6 +87,7 @@ function renderHistory(cell) {
     }
     body.append(tr);
   }
+  if (window.drawParameterPlots) window.drawParameterPlots(cell); // drift.js
 }
 
 el("fleet-token-use").onclick = () => {

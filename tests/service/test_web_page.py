@@ -299,3 +299,82 @@ def test_the_api_docs_need_no_internet(server: str, browser) -> None:
     assert "/v1/calibrations" in page.inner_text("body")
     assert outside == [] and errors == []
     context.close()
+
+
+_CALIBRATED: dict[str, str] = {}
+
+
+def _calibrated_job(server: str) -> str:
+    """A finished simulated calibration (through the API), shared by the check tests."""
+    if "id" in _CALIBRATED:
+        return _CALIBRATED["id"]
+    import json
+
+    auth = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
+    body = json.dumps({"robot": "sim", "camera": "sim", "plan": {"n_views": 8}}).encode()
+    request = urllib.request.Request(f"{server}/v1/calibrations", body, auth, method="POST")
+    with urllib.request.urlopen(request, timeout=30) as resp:
+        job_id = json.loads(resp.read())["id"]
+    deadline = time.monotonic() + 180
+    while time.monotonic() < deadline:
+        get = urllib.request.Request(f"{server}/v1/calibrations/{job_id}", headers=auth)
+        with urllib.request.urlopen(get, timeout=30) as resp:
+            job = json.loads(resp.read())
+        if job["state"] not in ("queued", "running"):
+            break
+        time.sleep(0.5)
+    assert job["state"] == "succeeded" and job["result"]["verdict"] == "ok", job.get("error")
+    _CALIBRATED["id"] = job_id
+    return job_id
+
+
+def test_verify_and_drift_check_buttons(server: str, browser) -> None:
+    """Issue 17: the shown calibration verified at new poses and drift-checked, from the page."""
+    job_id = _calibrated_job(server)
+    context = browser.new_context()
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(server + "/")
+    page.fill("#token", TOKEN)
+    page.click("#token-use")
+    page.click(f"#history-rows tr[data-id='{job_id}'] button.open", timeout=30_000)
+    page.wait_for_selector("#verify-button:not([disabled])", timeout=30_000)
+    assert job_id[:8] in page.inner_text("#check-job")
+    page.click("#verify-button")
+    page.wait_for_selector("#verify-verdict", timeout=240_000)
+    assert page.inner_text("#verify-verdict") == "pass"
+    table = page.inner_text("#verify-errors")
+    assert " px" in table and " mm" in table and " deg" in table
+    page.fill("#drift-views", "3")
+    page.click("#drift-button")
+    page.wait_for_selector("#drift-verdict", timeout=240_000)
+    assert page.inner_text("#drift-verdict") == "no_drift"
+    assert page.locator("#drift-params tbody tr").count() == 10  # fx fy cx cy + 6 hand-eye
+    assert page.inner_text("#check-error") == ""
+    assert errors == []
+    context.close()
+
+
+def test_fleet_page_plots_each_parameter_with_its_sigma_band(server: str, browser) -> None:
+    """Issue 17: the cell's history as one SVG plot per parameter, its 1-sigma band shaded."""
+    _calibrated_job(server)
+    context = browser.new_context()
+    page = context.new_page()
+    errors: list[str] = []
+    page.on("pageerror", lambda exc: errors.append(str(exc)))
+    page.goto(server + "/fleet")
+    page.fill("#fleet-token", TOKEN)
+    page.click("#fleet-token-use")
+    page.wait_for_selector("#param-plots svg.param-plot", timeout=30_000)
+    plots = page.locator("#param-plots svg.param-plot")
+    assert plots.count() >= 4
+    bands = page.eval_on_selector_all(
+        "#param-plots svg.param-plot polygon.sigma-band",
+        "ps => ps.map(p => p.getAttribute('points').trim().split(/\\s+/).length)",
+    )
+    assert len(bands) >= 4 and all(n >= 4 for n in bands)
+    assert page.locator("#param-plots circle.value-dot").count() >= plots.count()
+    assert "1-sigma" in page.inner_text("#plots-hint")
+    assert errors == []
+    context.close()

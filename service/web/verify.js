@@ -1,0 +1,76 @@
+// motioncal operator page: check the shown calibration at new poses (verify) or against
+// a short re-check run (drift). Plain JavaScript; uses app.js's api(), esc() and badge().
+// app.js calls window.onResultShown(job) when a result is shown (its one hook).
+"use strict";
+
+const check = { job: null };
+
+window.onResultShown = (job) => {
+  check.job = job && job.result && job.result.verdict === "ok" ? job.id : null;
+  $("check-job").textContent = check.job ? `job ${check.job.slice(0, 8)}` : "no checkable calibration shown";
+  $("verify-button").disabled = $("drift-button").disabled = !check.job;
+  $("check-out").replaceChildren();
+  showError("check-error", null);
+};
+
+function fixed(v, digits) {
+  return v === null || v === undefined ? "—" : Number(v).toFixed(digits);
+}
+
+function rowsHtml(rows) {
+  return rows.map((r) => `<tr>${r.map((c) => `<td>${esc(String(c))}</td>`).join("")}</tr>`).join("");
+}
+
+function showVerification(r) {
+  if (!r.tests) return `<p>${esc(r.state)}${r.error ? `: ${esc(r.error)}` : ""}</p>`;
+  const pose = r.camera_pose_error;
+  const tests = Object.entries(r.tests).map(([name, t]) =>
+    [name, `${fixed(t.chi2, 1)} / ${t.dof}`, Number(t.p_value).toPrecision(3), fixed(t.threshold, 1)]);
+  return `<p>verification <span class="badge ${r.passed ? "ok" : "bad"}" id="verify-verdict">${esc(r.verdict)}</span>
+    <span class="muted">${r.views} new views, ${r.points} points, false-alarm rate ${(100 * r.false_alarm_rate).toFixed(0)} %</span></p>
+    <table class="rows" id="verify-errors"><tbody>${rowsHtml([
+      ["prediction error (RMS)", `${fixed(r.rms_px, 3)} px`, `max ${fixed(r.max_px, 3)} px`],
+      ["at the scene (RMS)", `${fixed(r.rms_mm, 3)} mm`, ""],
+      ["camera pose error", `${fixed(pose.rotation_deg, 4)} deg`, `${fixed(pose.translation_mm, 3)} mm`],
+      ["predicted 1-sigma", `${fixed(r.predicted_sigma_px, 3)} px`, `tracking ${fixed(r.tracking_sigma_px, 3)} px`],
+    ])}</tbody></table>
+    <table><thead><tr><th>test</th><th>chi2 / dof</th><th>p</th><th>fails above</th></tr></thead>
+    <tbody>${rowsHtml(tests)}</tbody></table>`;
+}
+
+function showDrift(r) {
+  if (!r.parameters) return `<p>${esc(r.state)}${r.error ? `: ${esc(r.error)}` : ""}</p>`;
+  const params = r.parameters.map((p) =>
+    [p.name, Number(p.stored).toPrecision(7), Number(p.change).toExponential(2), Number(p.sigma).toExponential(2), fixed(p.z, 2)]);
+  const tests = Object.entries(r.tests).map(([name, t]) =>
+    [name, `${fixed(t.chi2, 2)} / ${t.dof}`, Number(t.p_value).toPrecision(3), t.significant ? "significant" : "—"]);
+  const shift = r.mount_position_change_mm;
+  return `<p>drift check <span class="badge ${r.verdict === "no_drift" ? "ok" : "bad"}" id="drift-verdict">${esc(r.verdict)}</span>
+    <span class="muted">${r.views} re-check views; camera moved on the tool
+    [${shift.xyz.map((v) => fixed(v, 3)).join(", ")}] ± [${shift.sigma_xyz.map((v) => fixed(v, 3)).join(", ")}] mm</span></p>
+    <table id="drift-params"><thead><tr><th>parameter</th><th>stored</th><th>change</th><th>1-sigma</th><th>z</th></tr></thead>
+    <tbody>${rowsHtml(params)}</tbody></table>
+    <table><thead><tr><th>block</th><th>chi2 / dof</th><th>p</th><th></th></tr></thead><tbody>${rowsHtml(tests)}</tbody></table>`;
+}
+
+async function runCheck(kind) {
+  if (!check.job) return;
+  const views = Number($(kind === "verify" ? "verify-views" : "drift-views").value);
+  const buttons = [$("verify-button"), $("drift-button")];
+  for (const b of buttons) b.disabled = true;
+  showError("check-error", null);
+  $("check-state").textContent = `${kind}: moving to ${views} new poses…`;
+  try {
+    const r = await api("POST", `/v1/calibrations/${check.job}/${kind}`, { views });
+    $("check-out").innerHTML = kind === "verify" ? showVerification(r) : showDrift(r);
+    $("check-state").textContent = "";
+  } catch (err) {
+    $("check-state").textContent = "";
+    showError("check-error", err);
+  } finally {
+    for (const b of buttons) b.disabled = !check.job;
+  }
+}
+
+$("verify-button").onclick = () => runCheck("verify");
+$("drift-button").onclick = () => runCheck("drift");
