@@ -10,7 +10,12 @@ three calibrations are tested (:func:`solver.verification.verify_views`):
   (rotation about each camera axis, translation along each; random signs), the
   scene points kept: a calibration whose hand-eye is wrong;
 - the same along one random direction, 3 sigma in the hand-eye's joint
-  covariance (Mahalanobis norm 3: each component only ~1.2 sigma), the harder case.
+  covariance (Mahalanobis norm 3: each component only ~1.2 sigma), the harder case;
+- that joint 3-sigma hand-eye with the rest of the calibration (intrinsics,
+  scene points) moved with it to where its own covariance says it goes (the
+  conditional mean): a wrong calibration that still fits its own images, the
+  hardest case, detectable only as far as the new views say more than the
+  calibration did (reported, no bound asked).
 
 Prints one row per seed and the counts. The issue's bound: at most one false
 alarm in 20 seeds, every perturbed calibration flagged.
@@ -39,6 +44,7 @@ from solver.verification import (  # noqa: E402
     HAND_EYE_TERMS,
     calibrated_model,
     perturbed_result,
+    shifted,
     verify_views,
 )
 
@@ -89,6 +95,10 @@ def one_seed(seed: int, views: int, cal_views: int, root: Path) -> dict[str, Any
     row["joint"] = verify_views(
         calibrated_model(perturbed_result(result, direction[:3], direction[3:])), new_views
     )
+    ni, nc = len(model.intrinsic_terms), model.n_camera
+    cov = model.covariance
+    step = cov[:, ni:nc] @ np.linalg.solve(cov[ni:nc, ni:nc], direction)
+    row["consistent"] = verify_views(shifted(model, step), new_views)
     return row
 
 
@@ -97,12 +107,13 @@ def _ok(report: dict[str, Any]) -> str:
 
 
 def _row(row: dict[str, Any]) -> str:
-    r, e, j = row["right"], row["each"], row["joint"]
+    r, e, j, c = row["right"], row["each"], row["joint"], row["consistent"]
     rt, jt = r["tests"], j["tests"]
     right = f"{rt['residual']['chi2']:6.0f}/{rt['residual']['dof']:<4d} {rt['pose']['chi2']:7.2f}"
     return (
         f"{r['rms_px']:6.3f}  {right}  {_ok(r)} | {e['rms_px']:6.3f}  {_ok(e)} |"
         f" {j['rms_px']:6.3f}  {jt['pose']['chi2']:9.1f}  {_ok(j)} |"
+        f" {c['rms_px']:6.3f}  {c['tests']['pose']['chi2']:7.2f}  {_ok(c)} |"
         f" {row['t_cal']:5.1f}  {row['t_check']:5.1f}"
     )
 
@@ -116,8 +127,9 @@ def main() -> None:
     print(f"verify {args.views} new views; calibration {args.cal_views} views; "
           f"perturbation {PERTURBATION_SIGMAS:g} sigma; false-alarm rate 1%")  # fmt: skip
     print("seed | right: rms px  chi2/dof   pose chi2  pass | 3s each: rms px  pass | "
-          "3s joint: rms px  pose chi2  pass | s cal  s check")  # fmt: skip
-    counts = {"right": 0, "each": 0, "joint": 0, "n": 0}
+          "3s joint: rms px  pose chi2  pass | consistent: rms px  pose chi2  pass | "
+          "s cal  s check")  # fmt: skip
+    counts = {"right": 0, "each": 0, "joint": 0, "consistent": 0, "n": 0}
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(args.seeds):
             row = one_seed(seed, args.views, args.cal_views, Path(tmp))
@@ -125,13 +137,14 @@ def main() -> None:
                 print(f"{seed:4d} | calibration verdict {row['verdict']}: skipped")
                 continue
             counts["n"] += 1
-            for key in ("right", "each", "joint"):
+            for key in ("right", "each", "joint", "consistent"):
                 counts[key] += not row[key]["passed"]
             print(f"{seed:4d} | {_row(row)}", flush=True)
     n = counts["n"]
     print(f"false alarms (right calibration flagged): {counts['right']} of {n}")
     print(f"3 sigma in every component flagged: {counts['each']} of {n}")
     print(f"3 sigma joint (one direction) flagged: {counts['joint']} of {n}")
+    print(f"3 sigma joint, the rest consistent with it, flagged: {counts['consistent']} of {n}")
 
 
 if __name__ == "__main__":

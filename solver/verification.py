@@ -56,6 +56,7 @@ its covariance: the stored calibration's own uncertainty is part of the
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import Any
 
@@ -501,6 +502,24 @@ def _mount_position_change(
     c = M @ d
     s = np.sqrt(np.diag(M @ cov @ M.T))
     return {"xyz": (1e3 * c).tolist(), "sigma_xyz": (1e3 * s).tolist()}
+
+
+def shifted(model: CalibratedModel, step: np.ndarray) -> CalibratedModel:
+    """``model`` moved by ``step`` in its own parameters (:attr:`CalibratedModel.names`:
+    intrinsics, the hand-eye perturbation, the points); the covariance is kept."""
+    ni, nc = len(model.intrinsic_terms), model.n_camera
+    K, dist = model.K.copy(), model.dist.copy()
+    where = {"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2), "skew": (0, 1)}
+    for term, value in zip(model.intrinsic_terms, step[:ni], strict=True):
+        if term in where:
+            K[where[term]] += value
+        else:
+            dist[DIST_TERMS.index(term)] += value
+    R = Rotation.from_rotvec(step[ni : ni + 3]).as_matrix() @ model.R_camera_tcp
+    return dataclasses.replace(
+        model, K=K, dist=dist, R_camera_tcp=R, t_camera_tcp=model.t_camera_tcp + step[ni + 3 : nc],
+        points=model.points + step[nc:].reshape(-1, 3),
+    )  # fmt: skip
 
 
 def perturbed_result(result: dict[str, Any], w: np.ndarray, dt: np.ndarray) -> dict[str, Any]:
