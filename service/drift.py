@@ -16,17 +16,15 @@ verdict, ``drift`` or ``no_drift``; ``drift.json`` in the run's directory.
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 from typing import Any
 
 from service.routine import EventSink
-from service.verify import gather_and_track, read_result
-from solver.documents.result import to_jsonable
-from solver.verification import calibrated_model, drift_estimate
+from service.verify import CHECKS, run_check
+from solver.verification import drift_estimate
 
 DRIFT_DIR = "drift"
-DRIFT_FILE = "drift.json"
+DRIFT_FILE = CHECKS[DRIFT_DIR][1]
 
 
 def drift_job(
@@ -40,24 +38,10 @@ def drift_job(
     """Re-check the job's calibration at ``n_views`` new poses (module docstring); the
     report (also ``drift.json``). ``camera_url`` replaces the job's camera (the
     simulated cell's ``sim?mount_shift=X,Y,Z`` moves its mount)."""
-    model = calibrated_model(read_result(job_dir))  # refused before anything moves
-    outcome, run_dir, views = gather_and_track(
-        job_dir, DRIFT_DIR, n_views, dry_run=dry_run, camera_url=camera_url, on_event=on_event
-    )
-    report: dict[str, Any] = {"format": "motioncal.drift/1", "directory": str(run_dir)}
-    report["checked_at"] = time.time()
-    report["plan"] = {"poses": outcome.plan.poses, "verdict": outcome.plan.verdict}
-    routine = outcome.routine
-    report["state"] = routine.state if routine is not None else "not_run"
-    if routine is not None and routine.error:
-        report["error"] = routine.error
-    if views:
-        report.update(drift_estimate(model, views))
-    elif report["state"] == "succeeded":
-        report["error"] = "no view at a new pose: nothing to compare"
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / DRIFT_FILE).write_text(json.dumps(to_jsonable(report), indent=1))
-    return report
+    return run_check(
+        job_dir, DRIFT_DIR, n_views, drift_estimate, dry_run=dry_run, camera_url=camera_url,
+        on_event=on_event,
+    )  # fmt: skip
 
 
 def drift_history(job_dir: Path) -> list[dict[str, Any]]:

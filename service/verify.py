@@ -23,7 +23,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
-from collections.abc import Sequence
+import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -36,11 +37,21 @@ from service.calibration import (
 )
 from service.routine import EventSink, JobDirError, SavedFrames, scene_roi
 from solver.documents.result import to_jsonable
-from solver.verification import calibrated_model, perturbed_result, verify_views
+from solver.verification import (
+    CalibratedModel,
+    calibrated_model,
+    perturbed_result,
+    verify_views,
+)
 from tracking import TrackingOptions, track_views
 
 VERIFY_DIR = "verify"
 VERIFICATION_FILE = "verification.json"
+CHECKS = {
+    "verify": ("motioncal.verification/1", VERIFICATION_FILE),
+    "drift": ("motioncal.drift/1", "drift.json"),
+}
+"""Each check's report format and file, by the directory it runs in."""
 
 NewViews = list[tuple[list[float], dict[str, tuple[float, float]]]]
 
@@ -129,6 +140,40 @@ def gather_and_track(
     return outcome, run_dir, views
 
 
+def run_check(
+    job_dir: Path,
+    kind: str,
+    n_views: int,
+    estimate: Callable[[CalibratedModel, NewViews], dict[str, Any]],
+    *,
+    result: dict[str, Any] | None = None,
+    dry_run: bool = False,
+    camera_url: str | None = None,
+    on_event: EventSink | None = None,
+) -> dict[str, Any]:
+    """A check of the job's calibration (``result``: the job's own when ``None``): the
+    re-check run (:func:`gather_and_track`), then ``estimate(model, views)``; the report,
+    also written to ``JOB/<kind>/NNN/<kind>.json`` (:data:`CHECKS`)."""
+    model = calibrated_model(read_result(job_dir) if result is None else result)
+    outcome, run_dir, views = gather_and_track(
+        job_dir, kind, n_views, dry_run=dry_run, camera_url=camera_url, on_event=on_event
+    )
+    report: dict[str, Any] = {"format": CHECKS[kind][0], "directory": str(run_dir)}
+    report["checked_at"] = time.time()
+    report["plan"] = {"poses": outcome.plan.poses, "verdict": outcome.plan.verdict}
+    routine = outcome.routine
+    report["state"] = routine.state if routine is not None else "not_run"
+    if routine is not None and routine.error:
+        report["error"] = routine.error
+    if views:
+        report.update(estimate(model, views))
+    elif report["state"] == "succeeded":
+        report["error"] = "no view at a new pose: nothing to check against"
+    run_dir.mkdir(parents=True, exist_ok=True)
+    (run_dir / CHECKS[kind][1]).write_text(json.dumps(to_jsonable(report), indent=1))
+    return report
+
+
 def verify_job(
     job_dir: Path,
     n_views: int = 3,
@@ -144,20 +189,7 @@ def verify_job(
     result = read_result(job_dir)
     if perturb is not None:
         result = perturbed_result(result, *perturb)
-    model = calibrated_model(result)  # refuses a result that cannot be checked, before moving
-    outcome, run_dir, views = gather_and_track(
-        job_dir, VERIFY_DIR, n_views, dry_run=dry_run, camera_url=camera_url, on_event=on_event
-    )
-    report: dict[str, Any] = {"format": "motioncal.verification/1", "directory": str(run_dir)}
-    report["plan"] = {"poses": outcome.plan.poses, "verdict": outcome.plan.verdict}
-    routine = outcome.routine
-    report["state"] = routine.state if routine is not None else "not_run"
-    if routine is not None and routine.error:
-        report["error"] = routine.error
-    if views:
-        report.update(verify_views(model, views))
-    elif report["state"] == "succeeded":
-        report["error"] = "no view at a new pose: nothing to verify"
-    run_dir.mkdir(parents=True, exist_ok=True)
-    (run_dir / VERIFICATION_FILE).write_text(json.dumps(to_jsonable(report), indent=1))
-    return report
+    return run_check(
+        job_dir, VERIFY_DIR, n_views, verify_views, result=result, dry_run=dry_run,
+        camera_url=camera_url, on_event=on_event,
+    )  # fmt: skip

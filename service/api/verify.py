@@ -61,22 +61,22 @@ def _run_check(services: Any, job_id: str, check: Callable[..., dict], body: Che
     return to_jsonable(report)
 
 
-@router.post("/{job_id}/verify", dependencies=[Depends(require_token)])
-async def verify_calibration(
-    job: JobDep, services: ServicesDep, body: CheckRequest | None = None
-) -> dict[str, Any]:
-    """Verify the calibration at new poses (``motioncal.verification/1``)."""
-    request = body or CheckRequest()
-    return await anyio.to_thread.run_sync(_run_check, services, job.id, verify_job, request)
+def _check_route(kind: str, check: Callable[..., dict], model: type[CheckRequest]) -> None:
+    """``POST /v1/calibrations/{id}/<kind>``: ``check`` on the job, the report returned."""
+
+    async def route(job, services, body=None) -> dict:  # typed below
+        request = body or model()
+        return await anyio.to_thread.run_sync(_run_check, services, job.id, check, request)
+
+    # the body's model is this route's own: annotations as objects, not as strings
+    route.__annotations__ = {"job": JobDep, "services": ServicesDep, "body": model | None}
+    route.__name__ = f"{kind}_calibration"
+    route.__doc__ = f"{kind.capitalize()} the calibration at new poses (the module docstring)."
+    router.post(f"/{{job_id}}/{kind}", dependencies=[Depends(require_token)])(route)
 
 
-@router.post("/{job_id}/drift", dependencies=[Depends(require_token)])
-async def drift_check(
-    job: JobDep, services: ServicesDep, body: DriftRequest | None = None
-) -> dict[str, Any]:
-    """A drift check against the calibration (``motioncal.drift/1``); 4 views by default."""
-    request = body or DriftRequest()
-    return await anyio.to_thread.run_sync(_run_check, services, job.id, drift_job, request)
+_check_route("verify", verify_job, CheckRequest)
+_check_route("drift", drift_job, DriftRequest)
 
 
 @router.get("/{job_id}/drift", dependencies=[Depends(require_read)])

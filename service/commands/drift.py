@@ -11,16 +11,10 @@ its 1-sigma and z, the significance per block and the verdict, ``drift`` or
 from __future__ import annotations
 
 import argparse
-import json
-from pathlib import Path
 from typing import Any
 
-from service.commands.common import EXIT_OK, EXIT_ROUTINE, EXIT_VERDICT, device_failure, fail
+from service.commands.verify import add_check_arguments, run_check_command
 from service.drift import drift_job
-from service.registry import DeviceError
-from service.routine import JobDirError
-from solver.documents.result import to_jsonable
-from solver.verification import VerificationError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -30,11 +24,7 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="A short re-check run against a job's calibration: the change of every "
         "parameter with its 1-sigma, its significance and a verdict (drift / no_drift).",
     )
-    p.add_argument("job_dir", metavar="JOBDIR", help="a job directory of motioncal calibrate")
-    p.add_argument("--views", type=int, default=4, help="re-check poses (default 4)")
-    p.add_argument("--dry-run", action="store_true", help="plan and check the poses only")
-    p.add_argument("--camera", default=None, help="another camera URL than the job's")
-    p.add_argument("--json", action="store_true", help="the report as JSON on stdout")
+    add_check_arguments(p, 4, "re-check poses")
     p.set_defaults(func=run)
 
 
@@ -65,20 +55,9 @@ def table(report: dict[str, Any]) -> str:
     return "\n".join(lines)
 
 
+def _no_drift(report: dict[str, Any]) -> bool | None:
+    return None if "verdict" not in report else report["verdict"] == "no_drift"
+
+
 def run(args: argparse.Namespace) -> int:
-    if not 1 <= args.views <= 20:
-        return fail("--views: between 1 and 20")
-    try:
-        report = drift_job(
-            Path(args.job_dir), args.views, dry_run=args.dry_run, camera_url=args.camera
-        )
-    except (JobDirError, VerificationError) as exc:
-        return fail(str(exc))
-    except DeviceError as exc:
-        return device_failure(exc)
-    print(json.dumps(to_jsonable(report), indent=1) if args.json else table(report))
-    if report["state"] == "dry_run":
-        return EXIT_OK
-    if report["state"] != "succeeded" or "verdict" not in report:
-        return EXIT_ROUTINE
-    return EXIT_OK if report["verdict"] == "no_drift" else EXIT_VERDICT
+    return run_check_command(args, drift_job, table, _no_drift)

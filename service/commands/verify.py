@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -32,12 +33,42 @@ def register(sub: argparse._SubParsersAction) -> None:
         description="Move to new poses, track the calibration's scene points there and test "
         "the prediction error against the calibration's own uncertainty.",
     )
+    add_check_arguments(p, 3, "new poses to check at")
+    p.set_defaults(func=run)
+
+
+def add_check_arguments(p: argparse.ArgumentParser, views: int, views_help: str) -> None:
+    """The options of a check of a job's calibration (``verify``, ``drift``)."""
     p.add_argument("job_dir", metavar="JOBDIR", help="a job directory of motioncal calibrate")
-    p.add_argument("--views", type=int, default=3, help="new poses to check at (default 3)")
+    p.add_argument("--views", type=int, default=views, help=f"{views_help} (default {views})")
     p.add_argument("--dry-run", action="store_true", help="plan and check the poses only")
     p.add_argument("--camera", default=None, help="another camera URL than the job's")
     p.add_argument("--json", action="store_true", help="the report as JSON on stdout")
-    p.set_defaults(func=run)
+
+
+def run_check_command(
+    args: argparse.Namespace,
+    check: Callable[..., dict[str, Any]],
+    render: Callable[[dict[str, Any]], str],
+    good: Callable[[dict[str, Any]], bool | None],
+) -> int:
+    """Run ``check`` on the job, print the report; the exit status (module docstrings):
+    ``good(report)`` true, false, or ``None`` when the check estimated nothing."""
+    if not 1 <= args.views <= 20:
+        return fail("--views: between 1 and 20")
+    try:
+        report = check(Path(args.job_dir), args.views, dry_run=args.dry_run, camera_url=args.camera)
+    except (JobDirError, VerificationError) as exc:
+        return fail(str(exc))
+    except DeviceError as exc:
+        return device_failure(exc)
+    print(json.dumps(to_jsonable(report), indent=1) if args.json else render(report))
+    if report["state"] == "dry_run":
+        return EXIT_OK
+    verdict = good(report) if report["state"] == "succeeded" else None
+    if verdict is None:
+        return EXIT_ROUTINE
+    return EXIT_OK if verdict else EXIT_VERDICT
 
 
 def summary(report: dict[str, Any]) -> str:
@@ -64,19 +95,4 @@ def summary(report: dict[str, Any]) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    if not 1 <= args.views <= 20:
-        return fail("--views: between 1 and 20")
-    try:
-        report = verify_job(
-            Path(args.job_dir), args.views, dry_run=args.dry_run, camera_url=args.camera
-        )
-    except (JobDirError, VerificationError) as exc:
-        return fail(str(exc))
-    except DeviceError as exc:
-        return device_failure(exc)
-    print(json.dumps(to_jsonable(report), indent=1) if args.json else summary(report))
-    if report["state"] == "dry_run":
-        return EXIT_OK
-    if report["state"] != "succeeded" or "passed" not in report:
-        return EXIT_ROUTINE
-    return EXIT_OK if report["passed"] else EXIT_VERDICT
+    return run_check_command(args, verify_job, summary, lambda r: r.get("passed"))

@@ -328,14 +328,20 @@ def _calibrated_job(server: str) -> str:
     return job_id
 
 
-def test_verify_and_drift_check_buttons(server: str, browser) -> None:
-    """Issue 17: the shown calibration verified at new poses and drift-checked, from the page."""
-    job_id = _calibrated_job(server)
+def _new_page(browser, url: str):
+    """A fresh context's page at ``url``, and the list its script errors go to."""
     context = browser.new_context()
     page = context.new_page()
     errors: list[str] = []
     page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.goto(server + "/")
+    page.goto(url)
+    return context, page, errors
+
+
+def test_verify_and_drift_check_buttons(server: str, browser) -> None:
+    """Issue 17: the shown calibration verified at new poses and drift-checked, from the page."""
+    job_id = _calibrated_job(server)
+    context, page, errors = _new_page(browser, server + "/")
     page.fill("#token", TOKEN)
     page.click("#token-use")
     page.click(f"#history-rows tr[data-id='{job_id}'] button.open", timeout=30_000)
@@ -359,11 +365,7 @@ def test_verify_and_drift_check_buttons(server: str, browser) -> None:
 def test_fleet_page_plots_each_parameter_with_its_sigma_band(server: str, browser) -> None:
     """Issue 17: the cell's history as one SVG plot per parameter, its 1-sigma band shaded."""
     _calibrated_job(server)
-    context = browser.new_context()
-    page = context.new_page()
-    errors: list[str] = []
-    page.on("pageerror", lambda exc: errors.append(str(exc)))
-    page.goto(server + "/fleet")
+    context, page, errors = _new_page(browser, server + "/fleet")
     page.fill("#fleet-token", TOKEN)
     page.click("#fleet-token-use")
     page.wait_for_selector("#param-plots svg.param-plot", timeout=30_000)

@@ -18,6 +18,7 @@ from solver.verification import (
     _covariance,
     drift_estimate,
     predict_view,
+    shifted,
     verify_views,
 )
 
@@ -83,20 +84,9 @@ def _observe(model: CalibratedModel, poses, rng, noise: float, truth=None):
 
 def _estimate(model: CalibratedModel, rng) -> CalibratedModel:
     """A calibration drawn from the model's own uncertainty: what a solver would return."""
-    nc = model.n_camera
-    e = np.linalg.cholesky(model.covariance) @ rng.normal(size=len(model.covariance))
-    K = model.K.copy()
-    K[0, 0] += e[0]
-    K[1, 1] += e[1]
-    K[0, 2] += e[2]
-    K[1, 2] += e[3]
-    from scipy.spatial.transform import Rotation
-
-    R = Rotation.from_rotvec(e[4:7]).as_matrix() @ model.R_camera_tcp
-    return dataclasses.replace(
-        model, K=K, R_camera_tcp=R, t_camera_tcp=model.t_camera_tcp + e[7:10],
-        points=model.points + e[nc:].reshape(-1, 3),
-    )  # fmt: skip
+    return shifted(
+        model, np.linalg.cholesky(model.covariance) @ rng.normal(size=len(model.covariance))
+    )
 
 
 def test_prediction_is_opencv_projection_and_its_jacobian_is_right(cell) -> None:
@@ -134,7 +124,6 @@ def test_right_calibrations_pass_at_the_stated_rate_and_the_statistic_is_chi2(ce
     trials = 60
     for _ in range(trials):
         estimate = _estimate(model, rng)
-        estimate.covariance = model.covariance
         report = verify_views(estimate, _observe(model, new_poses, rng, SIGMA_PX, truth=model))
         flagged += not report["passed"]
         stats.append(report["tests"]["residual"]["chi2"])
