@@ -216,6 +216,10 @@ def calibrated_model(result: dict[str, Any]) -> CalibratedModel:
             f"a calibration to check must be a refined one with verdict 'ok' "
             f"(this is {result.get('method')!r}, {result.get('verdict')!r})"
         )
+    if result.get("mount", "hand") != "hand" or not result.get("hand_eye"):
+        raise VerificationError(
+            "only a camera on the arm (mount 'hand', with a hand-eye) can be checked yet"
+        )
     intr, he = result["intrinsics"], result["hand_eye"]
     pts = result.get("points_tcp") or {}
     if not pts:

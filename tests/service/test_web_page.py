@@ -338,7 +338,7 @@ def _new_page(browser, url: str):
     return context, page, errors
 
 
-def test_verify_and_drift_check_buttons(server: str, browser) -> None:
+def test_verify_and_drift_check_buttons(server: str, browser, tmp_path: Path) -> None:
     """Issue 17: the shown calibration verified at new poses and drift-checked, from the page."""
     job_id = _calibrated_job(server)
     context, page, errors = _new_page(browser, server + "/")
@@ -358,11 +358,14 @@ def test_verify_and_drift_check_buttons(server: str, browser) -> None:
     assert page.inner_text("#drift-verdict") == "no_drift"
     assert page.locator("#drift-params tbody tr").count() == 10  # fx fy cx cy + 6 hand-eye
     assert page.inner_text("#check-error") == ""
+    page.locator("#check").screenshot(path=str(tmp_path / "check_card.png"))
     assert errors == []
     context.close()
 
 
-def test_fleet_page_plots_each_parameter_with_its_sigma_band(server: str, browser) -> None:
+def test_fleet_page_plots_each_parameter_with_its_sigma_band(
+    server: str, browser, tmp_path: Path
+) -> None:
     """Issue 17: the cell's history as one SVG plot per parameter, its 1-sigma band shaded."""
     _calibrated_job(server)
     context, page, errors = _new_page(browser, server + "/fleet")
@@ -378,5 +381,6 @@ def test_fleet_page_plots_each_parameter_with_its_sigma_band(server: str, browse
     assert len(bands) >= 4 and all(n >= 4 for n in bands)
     assert page.locator("#param-plots circle.value-dot").count() >= plots.count()
     assert "1-sigma" in page.inner_text("#plots-hint")
+    page.locator("#plots").screenshot(path=str(tmp_path / "parameter_plots.png"))
     assert errors == []
     context.close()

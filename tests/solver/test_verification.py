@@ -15,7 +15,9 @@ from solver.poses import pose_to_matrix
 from solver.verification import (
     FALSE_ALARM_RATE,
     CalibratedModel,
+    VerificationError,
     _covariance,
+    calibrated_model,
     drift_estimate,
     predict_view,
     shifted,
@@ -172,3 +174,12 @@ def test_drift_estimate_finds_a_moved_camera_and_its_sigma_covers_the_stored_one
     tx = next(p for p in moved["parameters"] if p["name"] == "hand_eye.tx")
     assert abs(tx["change"] - shift[0]) < 3 * tx["sigma"]
     assert chi2.sf(moved["tests"]["hand_eye_translation"]["chi2"], 3) < FALSE_ALARM_RATE / 3
+
+
+def test_only_a_refined_eye_in_hand_calibration_is_checked() -> None:
+    with pytest.raises(VerificationError, match="refined one"):
+        calibrated_model({"verdict": "ok", "method": "affine"})
+    with pytest.raises(VerificationError, match="refined one"):
+        calibrated_model({"verdict": "degenerate_motion", "method": "refine"})
+    with pytest.raises(VerificationError, match="mount 'hand'"):
+        calibrated_model({"verdict": "ok", "method": "refine", "mount": "fixed", "hand_eye": {}})
