@@ -11,10 +11,17 @@ its 1-sigma and z, the significance per block and the verdict, ``drift`` or
 from __future__ import annotations
 
 import argparse
+import dataclasses
+from pathlib import Path
 from typing import Any
 
+from service.calibration import CalibrationSpec
+from service.commands.common import fail
 from service.commands.verify import add_check_arguments, run_check_command
-from service.drift import drift_job
+from service.config import Device
+from service.drift import drift_job, factory_drift
+from solver.factory_prior import SIGNIFICANT_SIGMAS
+from solver.verification import VerificationError
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -25,7 +32,17 @@ def register(sub: argparse._SubParsersAction) -> None:
         "parameter with its 1-sigma, its significance and a verdict (drift / no_drift).",
     )
     add_check_arguments(p, 4, "re-check poses")
+    p.add_argument("--factory", metavar="SOURCE", default=None,
+                   help="against a factory calibration instead (oak://[MXID] or a depthai JSON "
+                   "file): a short calibration of --robot and --camera into JOBDIR, a new "
+                   "directory")  # fmt: skip
+    p.add_argument("--robot", default="sim", help="with --factory: the arm's URL")
+    p.add_argument("--socket", default="CAM_A", help="with --factory: the mono camera's socket")
     p.set_defaults(func=run)
+
+
+def _number(v: float | None, spec: str) -> str:
+    return "n/a" if v is None else format(v, spec)
 
 
 def table(report: dict[str, Any]) -> str:
@@ -35,18 +52,25 @@ def table(report: dict[str, Any]) -> str:
         lines.append(f"  {report['error']}")
     if "parameters" not in report:
         return "\n".join(lines)
-    lines.append(f"  {'parameter':16s} {'stored':>12s} {'re-check':>12s} {'change':>11s} "
+    stored = "factory" if "against" in report else "stored"
+    lines.append(f"  {'parameter':16s} {stored:>12s} {'re-check':>12s} {'change':>11s} "
                  f"{'1-sigma':>10s} {'z':>6s}")  # fmt: skip
     for p in report["parameters"]:
         lines.append(
             f"  {p['name']:16s} {p['stored']:12.6g} {p['recheck']:12.6g} {p['change']:11.3e} "
-            f"{p['sigma']:10.3e} {p['z']:6.2f}"
+            f"{_number(p['sigma'], '10.3e'):>10s} {_number(p['z'], '6.2f'):>6s}"
         )
-    for name, t in report["tests"].items():
+    for name, t in report.get("tests", {}).items():
         mark = "significant" if t["significant"] else "not significant"
         lines.append(
             f"  {name:21s} chi2 {t['chi2']:7.2f} / {t['dof']}, p = {t['p_value']:.3g}: {mark}"
         )
+    if "against" in report:
+        lines.append(
+            f"  against {report['against']}: significant beyond {SIGNIFICANT_SIGMAS:g} sigma "
+            "(ours alone: the factory keeps no 1-sigma)"
+        )
+        return "\n".join(lines)
     shift = report["mount_position_change_mm"]
     xyz = ", ".join(f"{v:+.3f}" for v in shift["xyz"])
     sd = ", ".join(f"{v:.3f}" for v in shift["sigma_xyz"])
@@ -60,4 +84,22 @@ def _no_drift(report: dict[str, Any]) -> bool | None:
 
 
 def run(args: argparse.Namespace) -> int:
-    return run_check_command(args, drift_job, table, _no_drift)
+    if args.factory is None:
+        return run_check_command(args, drift_job, table, _no_drift)
+    if Path(args.job_dir).exists():
+        return fail(f"{args.job_dir}: with --factory, JOBDIR is the new job's directory")
+    camera = args.camera or "sim"
+    spec = CalibrationSpec(Device(args.robot, args.robot), Device(camera, camera))
+
+    def check(job_dir: Path, views: int, dry_run: bool, camera_url: str | None) -> dict:
+        from service.oak_calibration import OakCalibrationError  # depthai: only here
+
+        try:
+            return factory_drift(
+                dataclasses.replace(spec, dry_run=dry_run), args.factory, views, job_dir,
+                socket=args.socket,
+            )  # fmt: skip
+        except OakCalibrationError as exc:
+            raise VerificationError(str(exc)) from None
+
+    return run_check_command(args, check, table, _no_drift)

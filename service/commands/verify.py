@@ -18,8 +18,9 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from service.calibration import PlanningError
 from service.commands.common import EXIT_OK, EXIT_ROUTINE, EXIT_VERDICT, device_failure, fail
-from service.registry import DeviceError
+from service.registry import DeviceError, DeviceUrlError
 from service.routine import JobDirError
 from service.verify import verify_job
 from solver.documents.result import to_jsonable
@@ -58,7 +59,7 @@ def run_check_command(
         return fail("--views: between 1 and 20")
     try:
         report = check(Path(args.job_dir), args.views, dry_run=args.dry_run, camera_url=args.camera)
-    except (JobDirError, VerificationError) as exc:
+    except (JobDirError, VerificationError, PlanningError, DeviceUrlError) as exc:
         return fail(str(exc))
     except DeviceError as exc:
         return device_failure(exc)

@@ -79,3 +79,34 @@ def test_drift_finds_a_moved_mount_and_no_drift_without_one(job: Path) -> None:
     assert np.all(np.abs(estimated - shift) < 3 * sigma)
     history = drift_history(job)
     assert [h["verdict"] for h in history] == ["no_drift", "drift"]
+
+
+def test_drift_against_a_factory_calibration_finds_a_focal_length_off(
+    tmp_path: Path, capsys
+) -> None:
+    """An OAK-style factory calibration (a depthai JSON file) whose fx is 6 px off the
+    simulated camera's: a short calibration of 4 views after the start finds it."""
+    import depthai as dai
+
+    from sim_backend.camera import IMAGE_SIZE, K_LEFT
+
+    K = K_LEFT.copy()
+    K[0, 0] += 6.0
+    handler = dai.CalibrationHandler()
+    socket = dai.CameraBoardSocket.CAM_A
+    handler.setCameraIntrinsics(socket, K.tolist(), *IMAGE_SIZE)
+    handler.setDistortionCoefficients(socket, [0.0] * 14)
+    handler.setCameraType(socket, dai.CameraModel.Perspective)
+    factory = tmp_path / "factory.json"
+    factory.write_text(json.dumps(handler.eepromToJson()))
+    job_dir = tmp_path / "recheck"
+    argv = ["drift", str(job_dir), "--factory", str(factory), "--camera", "sim?seed=3", "--json"]
+    assert main(argv) == 3
+    report = json.loads(capsys.readouterr().out)
+    assert report["verdict"] == "drift" and report["against"] == str(factory)
+    significant = {p["name"] for p in report["parameters"] if p["significant"]}
+    assert significant == {"left.fx"}
+    fx = next(p for p in report["parameters"] if p["name"] == "left.fx")
+    assert abs(fx["change"] + 6.0) < 3 * fx["sigma"]
+    assert (job_dir / "drift.json").is_file()
+    assert main(argv) == 2  # the directory exists now: refused, nothing moved
