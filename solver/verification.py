@@ -352,6 +352,23 @@ def _pose_report(d: np.ndarray, cov: np.ndarray) -> dict[str, Any]:
     }
 
 
+def _per_view(st: _Stacked, f: float) -> list[dict[str, Any]]:
+    """Each view's error: RMS and largest in px, RMS in mm at the scene (px * depth / f)."""
+    out = []
+    for v, sl, depth in st.views:
+        norm = np.linalg.norm(st.r[sl].reshape(-1, 2), axis=1)
+        out.append(
+            {
+                "view": v,
+                "points": len(norm),
+                "rms_px": float(np.sqrt(np.mean(norm**2))),
+                "max_px": float(norm.max()),
+                "rms_mm": float(1e3 * np.sqrt(np.mean((norm * depth / f) ** 2))),
+            }
+        )
+    return out
+
+
 def verify_views(
     model: CalibratedModel, views: list, alpha: float = FALSE_ALARM_RATE
 ) -> dict[str, Any]:
@@ -374,19 +391,7 @@ def verify_views(
     q = float(d @ np.linalg.solve(cov_d, d))
     p_all, p_pose = float(chi2.sf(t2, dof)), float(chi2.sf(q, 6))
     f = 0.5 * (model.K[0, 0] + model.K[1, 1])
-    per_view = []
-    for v, sl, depth in st.views:
-        e = st.r[sl].reshape(-1, 2)
-        norm = np.linalg.norm(e, axis=1)
-        per_view.append(
-            {
-                "view": v,
-                "points": len(e),
-                "rms_px": float(np.sqrt(np.mean(norm**2))),
-                "max_px": float(norm.max()),
-                "rms_mm": float(1e3 * np.sqrt(np.mean((norm * depth / f) ** 2))),
-            }
-        )
+    per_view = _per_view(st, f)
     e = st.r.reshape(-1, 2)
     depth = np.concatenate([dep for _, _, dep in st.views])
     passed = p_all > alpha / 2 and p_pose > alpha / 2 and outlier_fraction <= MAX_OUTLIER_FRACTION
