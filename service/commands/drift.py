@@ -36,8 +36,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="against a factory calibration instead (oak://[MXID] or a depthai JSON "
                    "file): a short calibration of --robot and --camera into JOBDIR, a new "
                    "directory")  # fmt: skip
-    p.add_argument("--robot", default="sim", help="with --factory: the arm's URL")
-    p.add_argument("--socket", default="CAM_A", help="with --factory: the mono camera's socket")
+    p.add_argument("--robot", default="sim", help="with --factory: the arm's URL (default sim)")
+    p.add_argument(
+        "--socket", default="CAM_A", help="with --factory: the mono camera's socket (default CAM_A)"
+    )
     p.set_defaults(func=run)
 
 
