@@ -9,7 +9,8 @@ window.onResultShown = (job) => {
   check.job = job && job.result && job.result.verdict === "ok" ? job.id : null;
   $("check-job").textContent = check.job ? `job ${check.job.slice(0, 8)}` : "no checkable calibration shown";
   $("verify-button").disabled = $("drift-button").disabled = !check.job;
-  $("check-out").replaceChildren();
+  $("verify-out").replaceChildren();
+  $("drift-out").replaceChildren();
   showError("check-error", null);
 };
 
@@ -62,7 +63,8 @@ async function runCheck(kind) {
   $("check-state").textContent = `${kind}: moving to ${views} new poses…`;
   try {
     const r = await api("POST", `/v1/calibrations/${check.job}/${kind}`, { views });
-    $("check-out").innerHTML = kind === "verify" ? showVerification(r) : showDrift(r);
+    if (kind === "verify") $("verify-out").innerHTML = showVerification(r);
+    else $("drift-out").innerHTML = showDrift(r);
     $("check-state").textContent = "";
   } catch (err) {
     $("check-state").textContent = "";
