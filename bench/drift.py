@@ -3,7 +3,8 @@
 For each seed: a calibration of the simulated cell (``sim?seed=N``, 8 views),
 then two re-check runs of ``--views`` new poses (:func:`service.drift.drift_job`):
 
-- the same cell (a ``drift`` verdict is a false alarm);
+- the same cell (a ``drift`` verdict is a false alarm); its p-values also with the
+  distortion the calibration fixed at zero taken as exact (no prior), on the same views;
 - the camera's mount moved after the calibration (``sim?...&mount_shift=X,Y,Z``,
   the optical centre shifted in the TCP frame) by 3 times the re-check's own
   1-sigma of the camera's position on the tool in each axis (from the first
@@ -30,6 +31,8 @@ import numpy as np  # noqa: E402
 
 from bench.verify import calibrated_sim_job  # noqa: E402
 from service.drift import drift_job  # noqa: E402
+from service.verify import gather_and_track  # noqa: E402
+from solver.verification import calibrated_model, drift_estimate  # noqa: E402
 
 SHIFT_SIGMAS = 3.0
 
@@ -40,12 +43,15 @@ def one_seed(seed: int, views: int, root: Path) -> dict[str, Any]:
     result = calibrated_sim_job(seed, job)
     if result.get("verdict") != "ok":
         return {"seed": seed, "verdict": result.get("verdict")}
-    still = drift_job(job, views, camera_url=f"sim?seed={seed}")
+    _, _, new_views = gather_and_track(job, "drift", views, camera_url=f"sim?seed={seed}")
+    still = drift_estimate(calibrated_model(result), new_views)
+    exact = drift_estimate(calibrated_model(result, distortion_prior=False), new_views)
     sigma = np.array(still["mount_position_change_mm"]["sigma_xyz"])
     shift = SHIFT_SIGMAS * sigma * rng.choice([-1.0, 1.0], 3)
     url = f"sim?seed={seed}&mount_shift=" + ",".join(f"{v:.6f}" for v in shift)
     moved = drift_job(job, views, camera_url=url)
-    return {"seed": seed, "verdict": "ok", "still": still, "moved": moved, "shift": shift}
+    return {"seed": seed, "verdict": "ok", "still": still, "moved": moved, "shift": shift,
+            "exact": exact}  # fmt: skip
 
 
 def _p(report: dict[str, Any]) -> str:
@@ -59,9 +65,9 @@ def main() -> None:
     args = ap.parse_args()
     print(f"re-check {args.views} new views; shift {SHIFT_SIGMAS:g} x the re-check's 1-sigma "
           "per axis; false-alarm rate 1%; p: intrinsics, rotation, translation")  # fmt: skip
-    print("seed | still: verdict   p (3 blocks)                | moved: true shift mm"
-          "            estimated mm              verdict")  # fmt: skip
-    false_alarms = found = n = 0
+    print("seed | still: verdict   p (3 blocks)          | p, distortion exact       |"
+          " moved: true shift mm       estimated mm              verdict")  # fmt: skip
+    false_alarms = exact_alarms = found = n = 0
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(args.seeds):
             row = one_seed(seed, args.views, Path(tmp))
@@ -71,15 +77,17 @@ def main() -> None:
             still, moved = row["still"], row["moved"]
             n += 1
             false_alarms += still["verdict"] == "drift"
+            exact_alarms += row["exact"]["verdict"] == "drift"
             found += moved["verdict"] == "drift"
             true = ", ".join(f"{v:+.3f}" for v in row["shift"])
             est = ", ".join(f"{v:+.3f}" for v in moved["mount_position_change_mm"]["xyz"])
             print(
-                f"{seed:4d} | {still['verdict']:9s} {_p(still)} | [{true}] [{est}] "
-                f"{moved['verdict']}",
+                f"{seed:4d} | {still['verdict']:9s} {_p(still)} | {_p(row['exact'])} |"
+                f" [{true}] [{est}] {moved['verdict']}",
                 flush=True,
             )
     print(f"false alarms (no shift, 'drift'): {false_alarms} of {n}")
+    print(f"... with the fixed distortion taken as exact (no prior): {exact_alarms} of {n}")
     print(f"shift of 3 x the re-check's 1-sigma found: {found} of {n}")
 
 

@@ -21,7 +21,10 @@ perturbation (``R = exp([w]x) R0``, ``t = t0 + dt``, ``w`` and ``dt`` in the
 camera frame, the result's own convention), the points and a 6-dof correction
 of every calibration view's TCP pose with the result's robot-pose prior ``P``
 (Gauss-Newton, as :mod:`solver.refine.uncertainty`; ``sigma`` the result's
-residual standard deviation). :func:`calibrated_model` returns it with the
+residual standard deviation), and the distortion coefficients the calibration
+fixed at zero as nuisance parameters with the prior :data:`DISTORTION_PRIOR_SIGMA`
+(the new views' points fall elsewhere in the image, where a distortion the
+calibration could not see would otherwise be an unaccounted bias). :func:`calibrated_model` returns it with the
 marginal 1-sigma values, which agree with the result's own.
 
 **Verification** (:func:`verify_views`). At new poses the tracked points
@@ -57,14 +60,20 @@ its covariance: the stored calibration's own uncertainty is part of the
 from __future__ import annotations
 
 import dataclasses
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
 
-from solver.camera_model import DIST_TERMS, INTRINSIC_TERMS, camera_matrix, project_with_jacobians
+from solver.camera_model import (
+    DIST_TERMS,
+    INTRINSIC_TERMS,
+    camera_matrix,
+    full_dist,
+    project_with_jacobians,
+)
 from solver.poses import pose_to_matrix
 
 FALSE_ALARM_RATE = 0.01
@@ -80,6 +89,14 @@ calibration), set aside and counted rather than tested."""
 
 MAX_OUTLIER_FRACTION = 0.1
 """More than 10 % of the coordinates set aside is not mismatches: the check fails."""
+
+DISTORTION_PRIOR_SIGMA = {"k1": 0.05, "k2": 0.05, "p1": 0.001, "p2": 0.001, "k3": 0.05}
+"""1-sigma of a distortion coefficient the calibration did not estimate (fixed at zero,
+e.g. ``distortion_unobservable``: the points cover the image centre only): what a
+machine-vision lens has (the simulated OAK's k1 = -0.035, k2 = 0.012, tangential
+terms under 0.001: about 4 px at the corners). Without it the new views' points,
+elsewhere in the image, carry the unmodelled distortion as a bias the covariance
+knows nothing of (bench/drift.py: the intrinsics test's p-values were skewed low)."""
 
 HAND_EYE_TERMS = ("wx", "wy", "wz", "tx", "ty", "tz")
 """The hand-eye perturbation: rotation ``w`` (rad) and translation ``dt`` (m),
@@ -105,11 +122,14 @@ class CalibratedModel:
     intrinsic_terms: list[str]  # the estimated ones, among INTRINSIC_TERMS + DIST_TERMS
     covariance: np.ndarray  # (p, p) over intrinsics, hand-eye, points (pose corrections out)
     pose_sigma: tuple[float, float]  # robot repeatability: metres, radians (0: exact)
+    nuisance_terms: list[str] = field(default_factory=list)  # fixed distortion, with a prior
 
     @property
     def names(self) -> list[str]:
+        """The parameters: camera (intrinsics, hand-eye), points, fixed distortion terms."""
         pts = [f"X{i}.{a}" for i in self.point_ids for a in "xyz"]
-        return [*self.intrinsic_terms, *(f"hand_eye.{t}" for t in HAND_EYE_TERMS), *pts]
+        nuisance = [f"dist.{t}" for t in self.nuisance_terms]
+        return [*self.intrinsic_terms, *(f"hand_eye.{t}" for t in HAND_EYE_TERMS), *pts, *nuisance]
 
     @property
     def n_camera(self) -> int:
@@ -131,6 +151,7 @@ class ViewPrediction:
     d_camera: np.ndarray  # (2m, n_camera): intrinsics then hand-eye
     d_points: np.ndarray  # (2m, 3m): block diagonal in the points, dense here
     d_pose: np.ndarray  # (2m, 6): the TCP pose correction (translation m, rotation rad)
+    d_nuisance: np.ndarray  # (2m, len(nuisance_terms)): the fixed distortion terms
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -173,9 +194,11 @@ def predict_view(model: CalibratedModel, tcp_pose: Any, idx: np.ndarray) -> View
     # T_base_tcpk exp(xi): y' = exp(-[phi]x)(y - rho)
     d_y = np.concatenate([-np.broadcast_to(np.eye(3), (m, 3, 3)), _skew(y)], axis=2)
     d_pose = proj.d_x @ R @ d_y
+    d_nuisance = proj.d_dist[:, :, [DIST_TERMS.index(t) for t in model.nuisance_terms]]
     return ViewPrediction(
-        proj.uv, x[:, 2], d_camera.reshape(2 * m, -1), d_points, d_pose.reshape(2 * m, 6)
-    )
+        proj.uv, x[:, 2], d_camera.reshape(2 * m, -1), d_points, d_pose.reshape(2 * m, 6),
+        d_nuisance.reshape(2 * m, -1),
+    )  # fmt: skip
 
 
 # --------------------------------------------------------------------------- the calibration
@@ -208,9 +231,10 @@ def _fitted_views(
     return views
 
 
-def calibrated_model(result: dict[str, Any]) -> CalibratedModel:
+def calibrated_model(result: dict[str, Any], distortion_prior: bool = True) -> CalibratedModel:
     """The calibration in ``result`` as the linear model of its predictions, its joint
-    covariance rebuilt from the observations it fitted (module docstring)."""
+    covariance rebuilt from the observations it fitted (module docstring);
+    ``distortion_prior=False`` takes the fixed distortion as exact (for comparison)."""
     if result.get("verdict") != "ok" or result.get("method") not in ("refine", "target"):
         raise VerificationError(
             f"a calibration to check must be a refined one with verdict 'ok' "
@@ -233,7 +257,7 @@ def calibrated_model(result: dict[str, Any]) -> CalibratedModel:
     ids = list(pts)
     model = CalibratedModel(
         K=camera_matrix(intr["fx"], intr["fy"], intr["cx"], intr["cy"], intr.get("skew") or 0.0),
-        dist=np.asarray(intr.get("dist") or np.zeros(5), float),
+        dist=full_dist(intr.get("dist")),
         R_camera_tcp=np.asarray(he["R_camera_tcp"], float),
         t_camera_tcp=np.asarray(he["t_camera_tcp"], float),
         T_base_tcp1=pose_to_matrix(diag["tcp_poses"][0]),
@@ -241,6 +265,9 @@ def calibrated_model(result: dict[str, Any]) -> CalibratedModel:
         points=np.array([pts[i] for i in ids], float),
         sigma_px=float(diag["residual_sigma_px"]),
         intrinsic_terms=_intrinsic_terms(result),
+        nuisance_terms=[t for t in DIST_TERMS if t not in _intrinsic_terms(result)]
+        if distortion_prior
+        else [],
         covariance=np.zeros((0, 0)),
         pose_sigma=pose_sigma,
     )
@@ -249,11 +276,13 @@ def calibrated_model(result: dict[str, Any]) -> CalibratedModel:
 
 
 def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
-    """``(J^T J / sigma^2 + P)^-1`` over camera, points and view poses, marginalised to
-    camera and points."""
+    """``(J^T J / sigma^2 + P)^-1`` over camera, points, the fixed distortion terms (their
+    prior :data:`DISTORTION_PRIOR_SIGMA`) and the view poses (the robot-pose prior),
+    marginalised to camera, points and distortion terms."""
     index = {t: i for i, t in enumerate(model.point_ids)}
     nc, k, n = model.n_camera, len(model.point_ids), len(views)
-    p = nc + 3 * k + 6 * n
+    keep = nc + 3 * k + len(model.nuisance_terms)
+    p = keep + 6 * n
     info = np.zeros((p, p))
     for v, (pose, points) in enumerate(views):
         idx = np.array([index[t] for t in points if t in index], dtype=int)
@@ -264,22 +293,20 @@ def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
             [
                 np.arange(nc),
                 nc + (3 * idx[:, None] + np.arange(3)).ravel(),
-                nc + 3 * k + 6 * v + np.arange(6),
+                np.arange(nc + 3 * k, keep),
+                keep + 6 * v + np.arange(6),
             ]
         )
-        J = np.hstack([pred.d_camera, pred.d_points, pred.d_pose]) / model.sigma_px
+        J = np.hstack([pred.d_camera, pred.d_points, pred.d_nuisance, pred.d_pose])
+        J = J / model.sigma_px
         info[np.ix_(cols, cols)] += J.T @ J
+    prior = [DISTORTION_PRIOR_SIGMA[t] for t in model.nuisance_terms]
+    info[nc + 3 * k : keep, nc + 3 * k : keep] += np.diag(1.0 / np.square(prior))
     rho, phi = model.pose_sigma
-    pose_prior = np.tile([rho] * 3 + [phi] * 3, n)
-    poses = slice(nc + 3 * k, p)
     if rho > 0 and phi > 0:
-        info[poses, poses] += np.diag(1.0 / pose_prior**2)
-        cov = np.linalg.inv(info)
-    else:  # exact poses: no corrections
-        keep = nc + 3 * k
-        cov = np.linalg.inv(info[:keep, :keep])
-    keep = nc + 3 * k
-    return cov[:keep, :keep]
+        info[keep:, keep:] += np.diag(1.0 / np.tile([rho] * 3 + [phi] * 3, n) ** 2)
+        return np.linalg.inv(info)[:keep, :keep]
+    return np.linalg.inv(info[:keep, :keep])  # exact poses: no corrections
 
 
 # --------------------------------------------------------------------------- new views
@@ -309,9 +336,10 @@ def _stack(model: CalibratedModel, views: list) -> _Stacked:
         idx = np.array([index[t] for t in ids])
         pred = predict_view(model, pose, idx)
         uv = np.array([points[t] for t in ids], float)
-        J = np.zeros((2 * len(idx), nc + 3 * k))
+        J = np.zeros((2 * len(idx), len(model.covariance)))
         J[:, :nc] = pred.d_camera
         J[:, nc + (3 * idx[:, None] + np.arange(3)).ravel()] = pred.d_points
+        J[:, nc + 3 * k :] = pred.d_nuisance
         rs.append((uv - pred.uv).ravel())
         Js.append(J)
         noise_blocks.append(
@@ -515,7 +543,8 @@ def _mount_position_change(
 
 def shifted(model: CalibratedModel, step: np.ndarray) -> CalibratedModel:
     """``model`` moved by ``step`` in its own parameters (:attr:`CalibratedModel.names`:
-    intrinsics, the hand-eye perturbation, the points); the covariance is kept."""
+    intrinsics, the hand-eye perturbation, the points, the fixed distortion terms); the
+    covariance is kept."""
     ni, nc = len(model.intrinsic_terms), model.n_camera
     K, dist = model.K.copy(), model.dist.copy()
     where = {"fx": (0, 0), "fy": (1, 1), "cx": (0, 2), "cy": (1, 2), "skew": (0, 1)}
@@ -524,10 +553,13 @@ def shifted(model: CalibratedModel, step: np.ndarray) -> CalibratedModel:
             K[where[term]] += value
         else:
             dist[DIST_TERMS.index(term)] += value
+    fixed = step[nc + 3 * len(model.points) :]
+    for term, value in zip(model.nuisance_terms, fixed, strict=True):
+        dist[DIST_TERMS.index(term)] += value
     R = Rotation.from_rotvec(step[ni : ni + 3]).as_matrix() @ model.R_camera_tcp
     return dataclasses.replace(
         model, K=K, dist=dist, R_camera_tcp=R, t_camera_tcp=model.t_camera_tcp + step[ni + 3 : nc],
-        points=model.points + step[nc:].reshape(-1, 3),
+        points=model.points + step[nc : nc + 3 * len(model.points)].reshape(-1, 3),
     )  # fmt: skip
 
 
