@@ -24,8 +24,9 @@ of every calibration view's TCP pose with the result's robot-pose prior ``P``
 residual standard deviation), and the distortion coefficients the calibration
 fixed at zero as nuisance parameters with the prior :data:`DISTORTION_PRIOR_SIGMA`
 (the new views' points fall elsewhere in the image, where a distortion the
-calibration could not see would otherwise be an unaccounted bias). :func:`calibrated_model` returns it with the
-marginal 1-sigma values, which agree with the result's own.
+calibration could not see would otherwise be an unaccounted bias).
+:func:`calibrated_model` returns it with the marginal 1-sigma values, which
+agree with the result's own.
 
 **Verification** (:func:`verify_views`). At new poses the tracked points
 ``uv`` are compared with the prediction: ``r = uv - uv_pred`` has, if the
