@@ -461,6 +461,31 @@ def verify_views(
 
 DRIFT_BLOCKS = ("intrinsics", "hand_eye_rotation", "hand_eye_translation")
 
+ROBUST_ITERATIONS = 5
+"""Refits of the drift estimate without the points it leaves beyond :data:`OUTLIER_Z`
+(a tracking mismatch, hundreds of sigma off, otherwise drags every parameter: one
+such track made a 1 mm shift read as 20-sigma rotations on the simulated cell)."""
+
+
+def _robust_gls(
+    A: np.ndarray, V: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`_gls` refitted without the points whose residual after the fit is beyond
+    :data:`OUTLIER_Z` of its predicted 1-sigma (both coordinates of a point go; at most
+    :data:`MAX_OUTLIER_FRACTION` of them); ``d``, ``cov(d)`` and the coordinates kept.
+    A real drift moves every point, and the fit follows it: only mismatches stay off."""
+    sigma = np.sqrt(np.diag(V))
+    keep = np.ones(len(r), bool)
+    for _ in range(ROBUST_ITERATIONS):
+        d, cov = _gls(A[keep], V[np.ix_(keep, keep)], r[keep])
+        off = (np.abs(r - A @ d) > OUTLIER_Z * sigma).reshape(-1, 2).any(axis=1)
+        new = ~np.repeat(off, 2)
+        if np.array_equal(new, keep) or new.mean() < 1.0 - MAX_OUTLIER_FRACTION:
+            break
+        keep = new
+    d, cov = _gls(A[keep], V[np.ix_(keep, keep)], r[keep])
+    return d, cov, keep
+
 
 def _blocks(model: CalibratedModel) -> dict[str, np.ndarray]:
     ni = len(model.intrinsic_terms)
@@ -482,7 +507,7 @@ def drift_estimate(
     st = _stack(model, views)
     nc = model.n_camera
     V = st.J @ model.covariance @ st.J.T + st.noise
-    d, cov = _gls(st.J[:, :nc], V, st.r)
+    d, cov, keep = _robust_gls(st.J[:, :nc], V, st.r)
     sd = np.sqrt(np.diag(cov))
     names = model.names[:nc]
     values = _camera_values(model)
@@ -519,6 +544,7 @@ def drift_estimate(
         "parameters": parameters,
         "tests": tests,
         "mount_position_change_mm": position,
+        "outliers": int((~keep).sum() // 2),
     }
 
 
