@@ -461,28 +461,27 @@ def verify_views(
 
 DRIFT_BLOCKS = ("intrinsics", "hand_eye_rotation", "hand_eye_translation")
 
-ROBUST_ITERATIONS = 5
-"""Refits of the drift estimate without the points it leaves beyond :data:`OUTLIER_Z`
-(a tracking mismatch, hundreds of sigma off, otherwise drags every parameter: one
-such track made a 1 mm shift read as 20-sigma rotations on the simulated cell)."""
-
 
 def _robust_gls(
     A: np.ndarray, V: np.ndarray, r: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_gls` refitted without the points whose residual after the fit is beyond
-    :data:`OUTLIER_Z` of its predicted 1-sigma (both coordinates of a point go; at most
-    :data:`MAX_OUTLIER_FRACTION` of them); ``d``, ``cov(d)`` and the coordinates kept.
-    A real drift moves every point, and the fit follows it: only mismatches stay off."""
+    """:func:`_gls` with tracking mismatches set aside one at a time (Baarda's data
+    snooping): while the point worst fitted is beyond :data:`OUTLIER_Z` of its predicted
+    1-sigma after the fit, it goes (both coordinates) and the fit is redone, for at most
+    :data:`MAX_OUTLIER_FRACTION` of the points; ``d``, ``cov(d)`` and the coordinates
+    kept. A real drift moves every point and the fit follows it: only mismatches stay
+    off (one, hundreds of sigma off, made a 1 mm shift of the simulated mount read as
+    20-sigma rotations)."""
     sigma = np.sqrt(np.diag(V))
     keep = np.ones(len(r), bool)
-    for _ in range(ROBUST_ITERATIONS):
+    for _ in range(int(MAX_OUTLIER_FRACTION * len(r) / 2)):
         d, cov = _gls(A[keep], V[np.ix_(keep, keep)], r[keep])
-        off = (np.abs(r - A @ d) > OUTLIER_Z * sigma).reshape(-1, 2).any(axis=1)
-        new = ~np.repeat(off, 2)
-        if np.array_equal(new, keep) or new.mean() < 1.0 - MAX_OUTLIER_FRACTION:
-            break
-        keep = new
+        off = (np.abs(r - A @ d) / sigma).reshape(-1, 2).max(axis=1)
+        off[~keep[::2]] = 0.0
+        worst = int(np.argmax(off))
+        if off[worst] <= OUTLIER_Z:
+            return d, cov, keep
+        keep[2 * worst : 2 * worst + 2] = False
     d, cov = _gls(A[keep], V[np.ix_(keep, keep)], r[keep])
     return d, cov, keep
 

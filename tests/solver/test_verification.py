@@ -183,3 +183,18 @@ def test_only_a_refined_eye_in_hand_calibration_is_checked() -> None:
         calibrated_model({"verdict": "degenerate_motion", "method": "refine"})
     with pytest.raises(VerificationError, match="mount 'hand'"):
         calibrated_model({"verdict": "ok", "method": "refine", "mount": "fixed", "hand_eye": {}})
+
+
+def test_a_mismatched_track_does_not_drag_the_drift_estimate(cell) -> None:
+    model, rng = cell["model"], np.random.default_rng(21)
+    new_poses = _poses(np.random.default_rng(4), 5)[1:]
+    views = _observe(model, new_poses, rng, SIGMA_PX)
+    clean = drift_estimate(model, views)
+    pose, points = views[1]
+    u, v = points["7"]
+    views[1] = (pose, {**points, "7": (u + 25.0, v - 10.0)})  # a mismatch, ~500 sigma off
+    robust = drift_estimate(model, views)
+    assert robust["outliers"] == 1 and clean["outliers"] == 0
+    assert robust["verdict"] == "no_drift"
+    for a, b in zip(clean["parameters"], robust["parameters"], strict=True):
+        assert abs(a["change"] - b["change"]) < 0.2 * a["sigma"], a["name"]
