@@ -26,7 +26,7 @@ from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.utils import get_openapi
 from fastapi.responses import JSONResponse
 
-from service.api import calibrations, cells, devices, health, oak, plans, review, solve, web
+from service.api import calibrations, cells, devices, health, oak, plans, review, solve, verify, web
 from service.api.deps import FiniteJSONResponse, Services
 from service.api.middleware import RequestGuard
 from service.config import RefusedError, Settings
@@ -133,6 +133,7 @@ ROUTERS = (
     calibrations.router,
     oak.router,
     review.router,
+    verify.router,
     devices.router,
     cells.router,
     web.media_router,

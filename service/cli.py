@@ -17,6 +17,7 @@ from service.commands import (
     calibrate,
     config,
     demo,
+    drift,
     export,
     import_,
     plan,
@@ -26,6 +27,7 @@ from service.commands import (
     sim,
     solve,
     track,
+    verify,
 )
 from service.commands.common import device_failure
 from service.registry import DeviceError
@@ -43,6 +45,8 @@ COMMANDS = (
     sim,
     report,
     import_,
+    verify,
+    drift,
 )
 """The subcommand modules, in the order ``motioncal --help`` lists them."""
 

@@ -276,6 +276,7 @@ def run_routine(
     gathered: Observations | None = None,
     meta: dict[str, Any] | None = None,
     solve_options: Callable[[Observations], dict[str, Any]] | None = None,
+    solve_views: bool = True,
 ) -> RoutineOutcome:
     """Run ``plan`` on the devices; everything goes to ``job_dir`` (see the module
     docstring). ``settle_s`` overrides the wait after each move (default: the
@@ -285,7 +286,7 @@ def run_routine(
     ``gathered``: the views of an interrupted run of the same plan, the routine goes on
     from the next one; ``meta``: recorded in the observations' ``meta`` (the devices);
     ``solve_options``: the solver's options for the tracked observations (a factory
-    calibration to start from)."""
+    calibration to start from); ``solve_views=False``: no solve."""
     run = _Run(arm, camera, plan, Path(job_dir), on_event, cancel)
     run.solve_options = solve_options
     run.resume(gathered, meta)
@@ -312,7 +313,8 @@ def run_routine(
             run.tracking.request(len(run.reached))
         watcher.close()
         observations = run.track()
-        run.solve(observations, method)
+        if solve_views:  # a re-check gathers and tracks only (service.verify, service.drift)
+            run.solve(observations, method)
         outcome.state = "succeeded"
         return outcome
     except CancelledError:

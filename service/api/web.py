@@ -49,6 +49,8 @@ ASSETS = {
     "eye_to_hand.js": "text/javascript",  # a fixed camera's result (docs/eye_to_hand.md)
     "review.js": "text/javascript",
     "plan_accuracy.js": "text/javascript",
+    "verify.js": "text/javascript",
+    "drift.js": "text/javascript",
 }
 
 page_router = APIRouter(include_in_schema=False)

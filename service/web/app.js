@@ -446,6 +446,7 @@ async function showResult(job) {
   if (window.showMount) window.showMount(job); // eye_to_hand.js: a fixed camera's card, easy_handeye
   loadReport(job.id);
   if (typeof reviewJob === "function") reviewJob(job.id); // the Views card (review.js)
+  if (window.onResultShown) window.onResultShown(job); // verify.js
 }
 
 async function download(jobId, format) {
