@@ -83,7 +83,7 @@ def _loss(r: np.ndarray, loss: str, f_scale: float) -> tuple[float, np.ndarray |
     return float(f_scale**2 * np.sum(np.sqrt(1.0 + z) - 1.0)), (1.0 + z) ** -0.25
 
 
-def _lm_stage(
+def lm_stage(
     objective: Objective,
     x0: np.ndarray,
     loss: str,
@@ -199,7 +199,7 @@ def _solve_stage(
         def on_iteration(i: int, cost: float) -> None:
             progress(ProgressEvent(stage, i, cost, detail))
 
-    return _lm_stage(objective, x0, loss, f_scale, opts.max_nfev, on_iteration)
+    return lm_stage(objective, x0, loss, f_scale, opts.max_nfev, on_iteration)
 
 
 def _scipy_stage(

@@ -55,8 +55,16 @@ from typing import Any
 import numpy as np
 
 from solver.refine import thresholds as rth
+from solver.refine.jacobian import Objective
+from solver.refine.layout import unpack
 from solver.refine.model import BAData, BAModel
-from solver.refine.optimiser import BAOutcome, StageOptions, bundle_adjust, full_state
+from solver.refine.optimiser import (
+    BAOutcome,
+    StageOptions,
+    bundle_adjust,
+    full_state,
+    lm_stage,
+)
 from solver.refine.uncertainty import information_of, information_problem
 
 _AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
@@ -136,24 +144,53 @@ def _next_widths(
     return out[0], out[1]
 
 
+def _update_fit(outcome: BAOutcome, widths: tuple[float, float]) -> BAOutcome:
+    """The fit of ``outcome`` moved towards the minimum with the prior ``widths``: at
+    most ``POSE_PRIOR_UPDATE_EVALUATIONS`` Levenberg-Marquardt evaluations of the
+    linear loss from ``outcome.x`` on its inlier data, its prior pixel scale kept
+    (the widths change the prior rows' weights only, so the layout and the
+    reference are the outcome's). Enough for the next variance components; the
+    converged fit at the final widths is :func:`bundle_adjust`'s."""
+    obj = outcome.objective
+    model = replace(obj.model, pose_sigma=widths)
+    objective = Objective(obj.data, model, obj.ref)
+    x, report = lm_stage(objective, outcome.x, "linear", 1.0, rth.POSE_PRIOR_UPDATE_EVALUATIONS)
+    state = unpack(x, objective.layout, objective.ref)
+    points_all = outcome.points_all
+    if points_all is not None and state.points_base is not None:
+        points_all = points_all.copy()
+        points_all[outcome.point_index] = state.points_base
+    return replace(
+        outcome,
+        state=state,
+        x=x,
+        objective=objective,
+        stages=[*outcome.stages, report],
+        points_all=points_all,
+    )
+
+
 def estimate_pose_prior(
     data: BAData, model: BAModel, outcome: BAOutcome, robust: bool, opts: StageOptions
 ) -> tuple[BAOutcome, BAModel, dict[str, Any]]:
-    """Re-fit with the prior widths of :func:`variance_components` until they
-    change by less than ``POSE_PRIOR_TOLERANCE`` (at most
-    ``POSE_PRIOR_ITERATIONS`` fits). When the widths fall below what the data
+    """Iterate the widths of :func:`variance_components` until they change by less
+    than ``POSE_PRIOR_TOLERANCE`` (at most ``POSE_PRIOR_ITERATIONS`` estimates), the
+    fit between two estimates only updated (:func:`_update_fit`, a few
+    evaluations: the widths and the fit converge jointly), then re-fit to
+    convergence at the final widths. When the widths fall below what the data
     resolve (:attr:`PriorUpdate.resolved`), the poses are as good as exact for
     these data: the last fit takes them as exact. ``outcome`` is the fit with
     ``model``'s starting widths; ``robust`` and ``opts`` (jacobian, lsmr_tol,
-    max_nfev) are passed to every re-fit. Returns the last fit, its model, and what the
-    estimation did (the estimated robot-pose error, per iteration)."""
+    max_nfev) are passed to the final fit. Returns the last fit, its model, and
+    what the estimation did (the estimated robot-pose error, per iteration)."""
     assert model.pose_sigma is not None
     history: list[dict[str, float]] = []
     converged = exact = False
     widths = cap = model.pose_sigma
+    fitted, current = outcome, outcome  # the last converged fit; the last update
     update = None
     for _ in range(rth.POSE_PRIOR_ITERATIONS):
-        update = variance_components(outcome)
+        update = variance_components(current)
         if update is None:
             break
         widths = _next_widths(update, model.pose_sigma, cap)
@@ -167,20 +204,20 @@ def estimate_pose_prior(
         )
         exact = not update.resolved or min(update.sigma_rad, update.sigma_m) <= 0
         old = model.pose_sigma
-        if not exact and max(
+        if exact or max(
             abs(np.log(widths[0] / old[0])), abs(np.log(widths[1] / old[1]))
         ) < np.log1p(rth.POSE_PRIOR_TOLERANCE):
             converged = True
             break
-        trial_model = replace(model, pose_sigma=None if exact else widths)
-        trial = bundle_adjust(data, trial_model, full_state(outcome), robust, *opts)
-        if not trial.converged:
-            exact = False
-            break
-        outcome, model = trial, trial_model
-        if exact:
-            converged = True
-            break
+        current, model = _update_fit(current, widths), replace(model, pose_sigma=widths)
+    if exact or current is not fitted:
+        trial_model = replace(model, pose_sigma=None) if exact else model
+        trial = bundle_adjust(data, trial_model, full_state(current), robust, *opts)
+        if trial.converged:
+            fitted, model = trial, trial_model
+        else:
+            converged = exact = False
+            model = replace(model, pose_sigma=outcome.objective.model.pose_sigma)
     diag: dict[str, Any] = {
         "selected_by": "variance components (Förstner 1979; Koch 1999, 3.6.4)",
         "poses_exact": exact,
@@ -199,4 +236,4 @@ def estimate_pose_prior(
             update.sigma_rad > cap[0] * rth.POSE_PRIOR_ABOVE_FACTOR
             or update.sigma_m > cap[1] * rth.POSE_PRIOR_ABOVE_FACTOR
         )
-    return outcome, model, diag
+    return fitted, model, diag

@@ -165,6 +165,15 @@ POSE_PRIOR_TOLERANCE = 0.1
 changes by more than 10 % (well inside the estimate's own scatter: a group of
 6 x 3 pseudo-observations estimates its width to about 1 / sqrt(2 r) ~ 17 %)."""
 
+POSE_PRIOR_UPDATE_EVALUATIONS = 3
+"""Evaluations of the fit's update between two variance-component estimates
+(solver.refine.pose_prior): the start and two Levenberg-Marquardt steps. From the
+previous widths' minimum a change of the prior's weights moves the minimum by a
+Gauss-Newton step or two (the problem is nearly linear there); the widths and the
+fit then converge together, and one converged fit at the final widths follows
+(bench/refine_speed.py: the estimation's evaluations 39 -> 12 at 30x476, 54 -> 24 at
+12x132)."""
+
 POSE_PRIOR_RESOLVED_FRACTION = 0.1
 """A correction group's share of its redundancy (``r_k / n_k``) below which the data
 do not resolve pose errors of the estimated width: for a width ``s`` and the data's
