@@ -78,8 +78,10 @@ class _GroupPlan:
     depend on the view (robot-pose corrections) and of the point; the rows of
     each view (contiguous when the rows are in view order, else gathered once);
     the point incidence (``(k, 2m)``, sums per point as one sparse product); the
-    rows' point columns (a CSR structure whose values are refilled every
-    evaluation); and where each row's per-view-by-point products go in ``H_pc``."""
+    rows' point columns, transposed (``P^T``: a CSC structure, the CSR one of ``P``
+    read by columns, whose values are refilled every evaluation, so that no
+    evaluation transposes a sparse matrix); and where each row's per-view-by-point
+    products go in ``H_pc``."""
 
     shared: np.ndarray | slice  # positions (a slice where contiguous: no copy)
     per_view: np.ndarray | slice
@@ -88,7 +90,7 @@ class _GroupPlan:
     view_rows: list[tuple[slice, np.ndarray | slice]]  # (rows in view order, reduced index)
     by_view: np.ndarray | None  # row order by view; None when already in it
     incidence: sp.csr_matrix | None  # (k, 2m) 0/1 over the residual rows; None without points
-    point_jacobian: sp.csr_matrix | None  # (2m, 3k) structure of the point columns
+    point_jacobian_t: sp.csc_matrix | None  # (3k, 2m) structure of the point columns, transposed
     cross_index: np.ndarray | None  # (m * 3 * w_v,) flat index into H_pc of P^T B
 
 
@@ -121,14 +123,14 @@ def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, 
         for a, b in itertools.pairwise(starts.tolist()):
             if b > a:
                 view_rows.append((slice(a, b), _positions(per_view_c[order[a]])))
-    incidence = point_jacobian = cross_index = None
+    incidence = point_jacobian_t = cross_index = None
     if k:
         point = group.observed.point
         rows = np.repeat(point, 2)  # each observation's two residual rows
         incidence = sp.csr_matrix((np.ones(2 * m), (rows, np.arange(2 * m))), shape=(k, 2 * m))
         columns = np.repeat(3 * point[:, None] + np.arange(3), 2, axis=0).ravel()
         indptr = np.arange(0, 6 * m + 1, 3)
-        point_jacobian = sp.csr_matrix((np.zeros(6 * m), columns, indptr), (2 * m, 3 * k))
+        point_jacobian_t = sp.csc_matrix((np.zeros(6 * m), columns, indptr), (3 * k, 2 * m))
         if per_view.any():
             # into H_pc (k, 3, nc): (point, coordinate, unknown), ordered as B^T P's (l, c, b)
             flat = (3 * point[:, None, None] + np.arange(3)[:, None]) * n_c + per_view_c[:, None]
@@ -141,7 +143,7 @@ def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, 
         view_rows,
         None if in_order else order,
         incidence,
-        point_jacobian,
+        point_jacobian_t,
         cross_index,
     )
 
@@ -228,12 +230,12 @@ def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndar
             ne.g_c[c] += B_v.T @ rs2[lo:hi]
     if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
         return
-    assert plan.incidence is not None and plan.point_jacobian is not None
+    assert plan.incidence is not None and plan.point_jacobian_t is not None
     k = ne.H_pc.shape[0]
     # H_pc's shared columns: P^T A with P as the sparse (2m, 3k) point Jacobian
-    P_sparse = plan.point_jacobian
-    P_sparse.data = P.ravel()
-    ne.H_pc[:, :, s] += (P_sparse.T @ A2).reshape(k, 3, -1)
+    P_t = plan.point_jacobian_t
+    P_t.data = P.ravel()
+    ne.H_pc[:, :, s] += (P_t @ A2).reshape(k, 3, -1)
     # per point: the six products of the point columns (contiguous per coordinate), summed
     Pc = np.ascontiguousarray(P.transpose(2, 0, 1)).reshape(3, 2 * m)
     r2 = r.ravel()
