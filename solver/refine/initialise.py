@@ -230,22 +230,22 @@ def view_pairs(
     least ``MIN_PAIR_ROTATION_DEG``; each view paired with its nearest
     ``max_pairs_per_view`` neighbours in view order."""
     n = len(T_base_tcp)
-    by_view: list[dict[int, np.ndarray]] = [{} for _ in range(n)]
-    for uv, v, j in zip(tracked.uv, tracked.view, tracked.point, strict=True):
-        by_view[v][int(j)] = uv
+    # row of each (view, point) observation, -1 where the view does not see the point
+    row = np.full((n, tracked.n_points), -1)
+    row[tracked.view, tracked.point] = np.arange(len(tracked.view))
     diag = float(np.hypot(*image_size))
     pairs = []
     for i in range(n):
         for j in range(i + 1, min(n, i + 1 + max_pairs_per_view)):
-            common = sorted(set(by_view[i]) & set(by_view[j]))
+            common = np.flatnonzero((row[i] >= 0) & (row[j] >= 0))  # in point order
             if len(common) < 8:
                 continue
             B = np.linalg.inv(T_base_tcp[j]) @ T_base_tcp[i]
             angle = np.degrees(Rotation.from_matrix(B[:3, :3]).magnitude())
             if angle < rth.MIN_PAIR_ROTATION_DEG:
                 continue
-            uv_i = np.array([by_view[i][c] for c in common])
-            uv_j = np.array([by_view[j][c] for c in common])
+            uv_i = tracked.uv[row[i, common]]
+            uv_j = tracked.uv[row[j, common]]
             H = _homography(uv_i, uv_j)
             rms = float("inf")
             if H is not None:
