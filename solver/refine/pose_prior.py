@@ -25,7 +25,12 @@ the factors are 1. For the prior group the design rows are the identity on the
 corrections, so ``r_k = n_k - w_k^2 tr(Q_cc)`` with ``w_k`` the prior rows'
 weight in the objective and ``Q_cc`` the corrections' block of ``Q`` (the scene
 points eliminated). The pixel group's weight is the fit's own robust noise
-(:func:`solver.refine.optimiser.bundle_adjust`), re-estimated at every fit.
+(:func:`solver.refine.optimiser.bundle_adjust`), re-estimated by the final fit.
+
+The widths and the fit converge together (issue 14): between two estimates the
+fit is only updated by a few Levenberg-Marquardt steps from the previous one
+(``POSE_PRIOR_UPDATE_EVALUATIONS``), and one fit to convergence at the final
+widths follows, instead of a converged re-fit per estimate.
 
 The data only narrow the prior: the width stays at most the starting one (the
 arm's specification, :data:`~solver.refine.thresholds.ROBOT_POSE_SIGMA_DEG` and

@@ -161,7 +161,7 @@ every routine and ``full`` gave k2 = 1.4)."""
 POSE_PRIOR_ITERATIONS = 6
 POSE_PRIOR_TOLERANCE = 0.1
 """Variance-component estimation of the robot-pose prior's width
-(solver.refine.pose_prior): at most this many re-fits, stopping when neither width
+(solver.refine.pose_prior): at most this many estimates, stopping when neither width
 changes by more than 10 % (well inside the estimate's own scatter: a group of
 6 x 3 pseudo-observations estimates its width to about 1 / sqrt(2 r) ~ 17 %)."""
 
