@@ -25,21 +25,28 @@ temporary directory, run in a subprocess; without the 50 x 2000 problem, which
 the old solver did not finish in 10 CPU minutes); without it the column is
 omitted.
 
-Measured 2026-12-18 (issue 14, second stop; ``--today`` the landed main, 594abe7,
-whose default includes issue 13's variance-component refits; 2 CPUs shared with six
-other sessions, load average 12-25: every figure is inflated, the ratios in one run
-are the figure). Best CPU ms:
+Measured 2026-12-18 (issue 14, third stop, h14b; ``--today`` the landed main, 63071ea;
+``--repeats 5``; 2 CPUs shared with six other sessions, load average 8-14: every
+figure is inflated, the ratios in one run are the figure). Best CPU ms:
 
     | problem | poses   | main  | new    | calibrateCamera | new/cc | main/new |
-    | 12x132  | default |   477 |    242 |               - |      - |      2.0 |
-    | 12x132  | exact   |    76 |     45 |               - |      - |      1.7 |
-    | 15x100  | default |  1318 |    616 |              26 |     24 |      2.1 |
-    | 15x100  | exact   |   324 |    167 |              26 |    6.5 |      1.9 |
-    | 30x476  | default |  4890 |   1947 |             108 |     18 |      2.5 |
-    | 30x476  | exact   |  1248 |    680 |             108 |    6.3 |      1.8 |
-    | 50x2000 | default |     - |  15620 |             723 |     22 |        - |
-    | 50x2000 | exact   |     - |   4617 |             723 |    6.4 |        - |
-    50 x 2000 peak memory: 333 MB traced (396 MB on the landed main), 567 MB RSS.
+    | 12x132  | default |   275 |    181 |               - |      - |      1.5 |
+    | 12x132  | exact   |    55 |     49 |               - |      - |      1.1 |
+    | 15x100  | default |   652 |    613 |              27 |     23 |      1.1 |
+    | 15x100  | exact   |   184 |    172 |              27 |    6.4 |      1.1 |
+    | 30x476  | default |  2066 |   1422 |             108 |     13 |      1.5 |
+    | 30x476  | exact   |   639 |    641 |             108 |    6.0 |      1.0 |
+    | 50x2000 | default |     - |  12277 |             685 |     18 |        - |
+    | 50x2000 | exact   |     - |   4432 |             685 |    6.5 |        - |
+    50 x 2000 peak memory: 333 MB traced, 538 MB RSS. Main's 50 x 2000, one run
+    each outside the table: default 16.5 s, exact 5.6 s (this code 11.9 s, 4.0 s).
+
+Evaluations of the whole default refine (main -> new): 12x132 73 -> 54, 15x100
+163 -> 163 (its prior estimate converges at once), 30x476 68 -> 50, 50x2000 64 ->
+54: the robot-pose prior's widths and fit now converge together
+(solver/refine/pose_prior.py). On 30x476 and 50x2000 (exact poses simulated) the
+estimation now ends at ``poses_exact``, where main's stopped at 2.5e-4 deg after six
+estimates.
 
     python bench/refine_speed.py [--repeats 3] [--today main] [--quick]
 """
