@@ -25,9 +25,10 @@ temporary directory, run in a subprocess; without the 50 x 2000 problem, which
 the old solver did not finish in 10 CPU minutes); without it the column is
 omitted.
 
-Measured 2026-12-18 (issue 14, third stop, h14b; ``--today`` the landed main, 63071ea;
-``--repeats 5``; 2 CPUs shared with six other sessions, load average 8-14: every
-figure is inflated, the ratios in one run are the figure). Best CPU ms:
+Measured 2026-12-18 (issue 14, third stop, h14b; ``--today`` the landed main,
+509b348, whose solver/refine is 63071ea's; ``--repeats 5``; 2 CPUs shared with six
+other sessions, load average 8-14: every figure is inflated, the ratios in one run
+are the figure). Best CPU ms:
 
     | problem | poses   | main  | new    | calibrateCamera | new/cc | main/new |
     | 12x132  | default |   275 |    181 |               - |      - |      1.5 |
