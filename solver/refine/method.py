@@ -161,6 +161,51 @@ def solve_refine(
     report = progress or (lambda event: None)
     if stereo_options and obs.rig != "stereo":
         raise ValueError(f"unknown option(s) for a mono rig: {sorted(stereo_options)}")
+    checked = _checked_problem(obs, method_name)
+    if isinstance(checked, dict):
+        return checked  # a refusal: the views or points cannot carry a refinement
+    obs, problem, diag, warnings = checked
+    data = problem.data
+    report(ProgressEvent("start"))
+    start = (init, depth_m, eq10, factory)
+    state, verdict, diag["initialisation"] = _start(obs, problem, *start, **stereo_options)
+    if state is None:
+        why = [f"the closed form the refinement starts from refused: {verdict}"]
+        return _refusal(method_name, verdict, diag, warnings, why)
+    right = camera_spec(obs, right=True) if obs.rig == "stereo" else None
+    model = BAModel(camera_spec(obs), right, pose_prior(robot_pose_sigma))
+    how = (engine, progress)
+    outcome, model, ddiag = fit_model(
+        data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev, *how
+    )
+    diag["distortion_selection"] = ddiag
+    warnings = [*warnings, *_distortion_observability(ddiag, data.left.uv, obs.image_size)]
+    if robot_pose_sigma == "default" and outcome.converged:
+        outcome, model, diag["robot_pose_prior"] = estimate_pose_prior(
+            data, model, outcome, robust, (jacobian, lsmr_tol, max_nfev, engine)
+        )
+        warnings = [*warnings, *_pose_prior_warnings(diag["robot_pose_prior"])]
+    free_model, sigmas = model, None
+    if factory is not None and factory.sigma and outcome.converged:
+        state, sigmas = prior_state(outcome, factory)
+        model = held_model(model)
+        outcome, model, _ = fit_model(
+            data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev, *how
+        )
+    report(ProgressEvent("uncertainty"))
+    result = refinement_result(method_name, obs, problem, outcome, model, diag, warnings)
+    if factory is not None:
+        _mark_factory(result, factory, free_model, sigmas)
+    return result
+
+
+def _checked_problem(
+    obs: Observations, method_name: str
+) -> dict[str, Any] | tuple[Observations, Any, dict[str, Any], list[str]]:
+    """The refinement's problem (collapsed views left out) with its diagnostics and
+    warnings, or the refusal of observations without robot poses or with too few
+    views or points (:data:`~solver.refine.thresholds.MIN_VIEWS_REFINE`,
+    :data:`~solver.refine.thresholds.MIN_POINTS_REFINE`)."""
     missing = [i for i, v in enumerate(obs.views) if v.tcp_pose is None]
     if missing:
         diag0 = {"missing": f"views{missing[:5]}.tcp_pose (the refinement needs the robot poses)"}
@@ -180,41 +225,34 @@ def solve_refine(
         return _refusal(method_name, "insufficient_views", diag, warnings)
     if data.n_points < rth.MIN_POINTS_REFINE:
         return _refusal(method_name, "insufficient_points", diag, warnings)
-    report(ProgressEvent("start"))
+    return obs, problem, diag, warnings
+
+
+def _start(
+    obs: Observations,
+    problem: Any,
+    init: str,
+    depth_m: float,
+    eq10: Eq10Form,
+    factory: FactoryRig | None,
+    **stereo_options: Any,
+) -> tuple[Any, str, dict[str, Any]]:
+    """The refinement's starting state, its verdict and diagnostics: from a factory
+    calibration when one is given, else seed 001's closed form for a stereo rig, else
+    seed 000's (:mod:`solver.refine.start`)."""
     if factory is not None:
-        state, verdict, idiag = initial_state_factory(obs, problem, factory)
-    elif obs.rig == "stereo":
-        state, verdict, idiag = initial_state_stereo(obs, problem, **stereo_options)
-    else:
-        state, verdict, idiag = initial_state(obs, problem, init, depth_m, eq10)
-    diag["initialisation"] = idiag
-    if state is None:
-        why = [f"the closed form the refinement starts from refused: {verdict}"]
-        return _refusal(method_name, verdict, diag, warnings, why)
-    right = camera_spec(obs, right=True) if obs.rig == "stereo" else None
-    model = BAModel(camera_spec(obs), right, pose_prior(robot_pose_sigma))
-    how = (engine, progress)
-    outcome, model, ddiag = fit_model(
-        data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev, *how
-    )
-    diag["distortion_selection"] = ddiag
-    warnings = [*warnings, *_distortion_observability(ddiag, data.left.uv, obs.image_size)]
-    if robot_pose_sigma == "default" and outcome.converged:
-        outcome, model, diag["robot_pose_prior"] = estimate_pose_prior(
-            data, model, outcome, robust, (jacobian, lsmr_tol, max_nfev, engine)
-        )
-        warnings = [*warnings, *_pose_prior_warnings(diag["robot_pose_prior"])]
-    if factory is not None and factory.sigma and outcome.converged:
-        state, sigmas = prior_state(outcome, factory)
-        free_model, model = model, held_model(model)
-        outcome, model, _ = fit_model(
-            data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev, *how
-        )
-    report(ProgressEvent("uncertainty"))
-    result = refinement_result(method_name, obs, problem, outcome, model, diag, warnings)
-    if factory is not None:
-        result["start"] = "factory"
-        result["diagnostics"]["factory_comparison"] = factory_comparison(result, factory)
-        if factory.sigma:
-            mark_prior(result, free_model, sigmas)
-    return result
+        return initial_state_factory(obs, problem, factory)
+    if obs.rig == "stereo":
+        return initial_state_stereo(obs, problem, **stereo_options)
+    return initial_state(obs, problem, init, depth_m, eq10)
+
+
+def _mark_factory(
+    result: dict[str, Any], factory: FactoryRig, free_model: Any, sigmas: Any
+) -> None:
+    """A factory start said in ``result``: ``start``, the comparison with the factory
+    values and, where a prior was given, which parameters it set."""
+    result["start"] = "factory"
+    result["diagnostics"]["factory_comparison"] = factory_comparison(result, factory)
+    if factory.sigma:
+        mark_prior(result, free_model, sigmas)
