@@ -431,6 +431,7 @@ class JobManager:
         self._threads: dict[str, threading.Thread] = {}
         self._tasks: dict[str, threading.Thread] = {}  # job id -> a tracking of its frames
         self._cancels: dict[str, threading.Event] = {}
+        self._sealed: set[str] = set()  # job ids whose outcome is decided: no cancel taken
         self._unsaved: dict[str, dict[str, Any]] = {}  # job id -> final fields not yet stored
         self._faulted: dict[str, str] = {}  # running job id -> the store error that stopped it
         self._retrier: threading.Thread | None = None
@@ -616,14 +617,41 @@ class JobManager:
         with contextlib.suppress(StoreFaultError):
             self.store.append_event(job_id, event)
 
-    def cancel(self, job_id: str) -> bool:
-        """Ask a running job to stop (the routine stops the arm); false if not running here."""
+    def cancel(self, job_id: str, before: Callable[[], Any] | None = None) -> bool:
+        """Ask a running job to stop (the routine stops the arm); false if not running here
+        or past the point where its outcome is decided (:meth:`_seal`). A cancel that
+        returns true ends the job ``cancelled`` whatever stage it was in (moving,
+        tracking, solving). ``before`` (the request's event) runs just before the cancel,
+        only when the cancel is accepted."""
         with self._lock:
             event = self._cancels.get(job_id)
-        if event is None:
-            return False
-        event.set()
+            if event is None or job_id in self._sealed:
+                return False
+            if before is not None:
+                before()
+            event.set()
         return True
+
+    def _seal(self, job_id: str) -> bool:
+        """From now on a cancel of the job is refused (:meth:`cancel` answers false); whether
+        one was accepted before. Called once the routine has returned (the outcome then
+        decided) and again when the job thread ends."""
+        with self._lock:
+            self._sealed.add(job_id)
+            event = self._cancels.get(job_id)
+        return event is not None and event.is_set()
+
+    def _cancelled_late(self, job_id: str, outcome: RoutineOutcome) -> None:
+        """A cancel accepted after the routine's last look at it (the routine returned
+        ``succeeded`` or ``failed`` meanwhile): the job ends ``cancelled`` all the same,
+        as the cancel's answer said; a result is not kept (``result.json`` removed)."""
+        why = f" ({outcome.error})" if outcome.state == "failed" else " after it finished"
+        outcome.state, outcome.error = "cancelled", f"cancelled{why}; no result kept"
+        outcome.result = None
+        with contextlib.suppress(OSError):
+            (self.job_dir(job_id) / RESULT_FILE).unlink(missing_ok=True)
+        event = {"type": "cancelled", "error": outcome.error}
+        self._store_quietly(job_id, lambda: self.store.append_event(job_id, event))
 
     def running(self) -> list[str]:
         with self._lock:
@@ -743,6 +771,8 @@ class JobManager:
             # the routine refuses a plan whose verdict is not ok before anything moves
             outcome = body(job_dir, _JobHooks(self, job_id, job_dir, cancel)).routine
             assert outcome is not None  # the job's hooks always run the routine
+            if self._seal(job_id) and outcome.state != "cancelled":
+                self._cancelled_late(job_id, outcome)
             state, error = outcome.state, outcome.error
             if outcome.observations is not None:
                 store.put_observations(job_id, outcome.observations)
@@ -750,18 +780,21 @@ class JobManager:
                 store.put_result(job_id, outcome.result)
                 verdict = outcome.result.get("verdict")
                 self._store_report_numbers(job_id, outcome.result)
-            if state == "cancelled" and self._stopping:
-                state, error = "interrupted", error or "the service was stopped"
         except Exception as exc:  # the devices, the planner or the store (the arm is stopped)
             cause = exc.__cause__ if isinstance(exc, PlanningError) else exc
             state, error = "failed", f"{type(cause).__name__}: {exc}"
+            if self._seal(job_id):  # a cancel was accepted: it wins over the failure
+                state, error = "cancelled", f"cancelled ({error})"
             doc = read_observations_file(job_dir)
             if doc is not None:
                 self._store_quietly(job_id, lambda: store.put_observations(job_id, doc))
+            kind = "cancelled" if state == "cancelled" else "failed"
             self._store_quietly(
-                job_id, lambda: store.append_event(job_id, {"type": "failed", "error": error})
+                job_id, lambda: store.append_event(job_id, {"type": kind, "error": error})
             )
         finally:
+            if state == "cancelled" and self._stopping:
+                state, error = "interrupted", error or "the service was stopped"
             if state not in _TERMINAL and state != "interrupted":
                 state = "failed"
             fault = self._faulted.pop(job_id, None)
@@ -772,6 +805,7 @@ class JobManager:
             self._finish(job_id, state=state, error=error, verdict=verdict, finished_at=time.time())
             with self._lock:
                 self._cancels.pop(job_id, None)
+                self._sealed.discard(job_id)
 
     def _store_report_numbers(self, job_id: str, result: dict[str, Any]) -> None:
         """The report's numbers (the fleet's parameter history), when the result has them."""
@@ -821,8 +855,12 @@ class _JobHooks(CalibrationHooks):
         return self.job_dir
 
     def run(self, routine: Callable[[], RoutineOutcome]) -> RoutineOutcome:
-        """The routine, then its report (service.media: a GET only reads it)."""
+        """The routine, its outcome sealed (a cancel accepted until it returned ends the
+        job ``cancelled``: :meth:`JobManager._seal`), then its report (service.media: a
+        GET only reads it)."""
         outcome = routine()
+        if self.jobs._seal(self.job_id) and outcome.state != "cancelled":
+            self.jobs._cancelled_late(self.job_id, outcome)
         if outcome.result is not None:
             try:
                 build_job_report(self.job_dir, outcome.result, f"motioncal job {self.job_id}")

@@ -41,7 +41,10 @@ Progress is reported through ``on_event`` as JSON-ready dicts (``type`` among
 ``total``, ``stage``).
 Setting ``cancel`` stops the arm at once (from a watcher thread, also during a
 move); on cancel or any error ``arm.stop()`` is called, no further motion is
-sent, and the observations gathered so far are kept.
+sent, and the observations gathered so far are kept. A cancel after the last view
+still ends the run ``cancelled``: during tracking, the views are tracked (the points
+kept) and nothing is solved; during solving, the solve is abandoned at its next
+progress report, or dropped when it returns (no ``result.json``).
 
 The plan request for a pair of devices is built by :mod:`service.calibration`.
 The contract is in docs/contracts.md (ROUTINE). Poses are ``T_base_tcp`` in
@@ -446,26 +449,33 @@ class _Run:
             summary=report.summary(),
             report=report.to_dict(),
         )
+        _check_cancel(self.cancel)  # a cancel during tracking: the points kept, no solve
         return observations
 
     def solve(self, observations: Observations, method: str) -> None:
-        """The tracked observations solved; ``result.json``."""
+        """The tracked observations solved; ``result.json``. A cancel abandons the solve
+        at its next progress report (the refinement's stages and iterations) and, in any
+        case, once it returns: no ``result.json``."""
         self.state["stage"] = "solving"
+        _check_cancel(self.cancel)
         self.emit("progress")
         options = self.solve_options(observations) if self.solve_options else {}
+
+        def report(event: dict[str, Any]) -> None:
+            _check_cancel(self.cancel)
+            self.emit(event.pop("type"), **event)
+
         result = solve_reporting(
-            dataclasses.replace(observations, mount=self.mount),
-            method,
-            lambda event: self.emit(event.pop("type"), **event),
-            options,
+            dataclasses.replace(observations, mount=self.mount), method, report, options
         )
+        _check_cancel(self.cancel)
         self.outcome.result = result
         _write_json(self.job_dir / "result.json", result)
         self.emit("solved", verdict=result["verdict"], method=result.get("method"))
 
     def cancelled(self) -> RoutineOutcome:
         state = self.state
-        self.outcome.state = "cancelled"
+        self.outcome.state, self.outcome.result = "cancelled", None
         self.outcome.error = (
             f"cancelled at view {state['index'] + 1} of {self.total} ({state['stage']})"
         )

@@ -193,14 +193,16 @@ async def cancel_calibration(job: JobDep, services: ServicesDep) -> JobSummary:
     def record_and_cancel() -> JobSummary | None:
         if not job.active or job.id not in services.jobs.running():
             return None
-        services.store.append_event(job.id, {"type": "cancel_requested"})  # before the stop
-        if not services.jobs.cancel(job.id):
+        requested = {"type": "cancel_requested"}  # before the stop, only when it is taken
+        if not services.jobs.cancel(job.id, lambda: services.store.append_event(job.id, requested)):
             return None
         return JobSummary.of(services.store.get_job(job.id))
 
     summary = await anyio.to_thread.run_sync(record_and_cancel, limiter=services.control_threads)
     if summary is None:
-        raise HTTPException(status.HTTP_409_CONFLICT, detail=f"job {job.id} is {job.state}")
+        late = job.id in services.jobs.running()  # past its last look at a cancel
+        detail = f"job {job.id} is {job.state}" + (" (finishing)" if late else "")
+        raise HTTPException(status.HTTP_409_CONFLICT, detail=detail)
     return summary
 
 
