@@ -24,11 +24,18 @@ import httpx
 import pytest
 from test_service_server import ROOT, SLOW_ROBOT, Server, wait_for
 
+SLOWER_ROBOT = "sim?time_scale=4"
+"""The simulated arm at a quarter of real time: its 6 views take over a minute, so
+a job on it is still moving when a second service has started (and been refused), seconds
+to a minute under load. On the real-time arm the job could be done by then, or be
+tracking: a cancel then let it succeed (fixed; tests/service/api/test_calibration_cancel.py)."""
 CONFIG = (
     f'[robots.slow]\nurl = "{SLOW_ROBOT}"\nmodel = "ur5e"\n\n'
+    f'[robots.slower]\nurl = "{SLOWER_ROBOT}"\nmodel = "ur5e"\n\n'
     '[robots.sim]\nurl = "sim"\nmodel = "ur5e"\n\n[cameras.sim]\nurl = "sim"\n'
 )
 SLOW_JOB = {"robot": "slow", "plan": {"n_views": 6}}
+SLOWER_JOB = {"robot": "slower", "plan": {"n_views": 6}}
 RACE_ROUNDS = 3
 
 
@@ -155,7 +162,7 @@ def test_a_second_service_on_a_data_directory_is_refused_and_leaves_the_first_al
 def _second_service_refused(tmp_path: Path, a: FleetServer) -> None:
     assert stat.S_IMODE((tmp_path / "data").stat().st_mode) == 0o700
     assert stat.S_IMODE((tmp_path / "data" / "motioncal.db").stat().st_mode) == 0o600
-    job_id = a.call("POST", "/v1/calibrations", json=SLOW_JOB).json()["id"]
+    job_id = a.call("POST", "/v1/calibrations", json=SLOWER_JOB).json()["id"]
     a.wait_running(job_id)
     second = subprocess.run(
         [sys.executable, "-m", "service.cli", "serve", "--port", "1", "--data-dir",
