@@ -7,7 +7,7 @@ order, with these substitutions only (what a test cannot have):
 - the placeholders name what the commands before made: ``JOBDIR`` the job
   directory the first ``calibrate`` printed, ``OBS.json`` / ``RESULT.json`` its
   observations and result, ``POSES.json`` the plan ``plan --json`` printed,
-  ``DIR`` a new directory;
+  ``DIR`` a new directory, ``IMPORTED.json`` a new file;
 - an address nobody serves here (the README's ``ur://192.168.1.10``) is a UR
   controller emulator on a free loopback address, and the emulator's own
   ``--host`` a free loopback address (other test runs may hold the README's);
@@ -91,7 +91,10 @@ class Cell:
 
     def __init__(self, tmp: Path, ur_host: str, capfd: pytest.CaptureFixture[str]) -> None:
         self.tmp, self.ur_host, self.capfd = tmp, ur_host, capfd
-        self.names: dict[str, str] = {"DIR": str(tmp / "report")}
+        self.names: dict[str, str] = {
+            "DIR": str(tmp / "report"),
+            "IMPORTED.json": str(tmp / "imported.json"),
+        }
         self.timings: list[tuple[float, str]] = []
 
     def argv(self, line: str) -> list[str]:
@@ -187,7 +190,11 @@ def test_every_readme_command_runs_as_written(
     monkeypatch.setenv("MOTIONCAL_PORT", str(free_port()))
     monkeypatch.setenv("MOTIONCAL_TOKEN", "readme-test-token-0123456789")
     commands = readme_commands()
-    assert any("export RESULT.json --format opencv" in c for c in commands)
+    for shown in (  # issues 16 and 17: each in one command
+        "export RESULT.json --format opencv", "--mount fixed", "review JOBDIR",
+        "solve OBS.json --exclude-views", "import easy-handeye", "import folder",
+    ):  # fmt: skip
+        assert any(shown in c for c in commands), shown
     with EmulatorProcess() as emulator:
         cell = Cell(tmp_path, emulator.host, capfd)
         for line in commands:
