@@ -107,7 +107,8 @@ def get_frame(
     side: Literal["left", "right"] = "left",
     max_width: Annotated[int | None, Query(ge=16, le=8192)] = None,
 ) -> Response:
-    """A grabbed frame as PNG, scaled to at most ``max_width`` pixels across."""
+    """A grabbed frame as PNG, scaled to at most ``max_width`` pixels across. ``index``
+    counts from 0, as the events' ``index`` does: frame 0 is view 1 (docs/contracts.md)."""
     try:
         png = frame_png(services.jobs.job_dir(job.id), index, side == "right", max_width)
     except MediaError as exc:
