@@ -17,7 +17,10 @@ cell and marks jobs left active by a dead service ``interrupted`` (never a live
 service's: ``service.store``), keeping their observations. Frames stay in the
 job's directory; the store keeps their location (``host:jobs_dir``, the frames
 under ``<id>/frames``). A store or frame write that fails fails the job, not the
-robot (:class:`JobManager`).
+robot (:class:`JobManager`). A cancel (:meth:`JobManager.cancel`) that is taken ends
+the job ``cancelled`` in whatever stage it came (moving, tracking, solving); once the
+routine has returned, the job's outcome is sealed and a cancel is refused
+(:meth:`JobManager._seal`), so that the cancel's answer is the job's final state.
 
 A job that stopped (interrupted, cancelled, failed) can be resumed
 (:meth:`JobManager.resume`: a new job, in a new directory that holds the old one's

@@ -58,33 +58,23 @@ def _kept_points(job_dir: Path) -> list[int]:
     return [len(v.get("points") or {}) for v in saved["views"]]
 
 
-def test_a_cancel_while_tracking_ends_the_run_cancelled_with_the_points_kept(
-    the_plan: Plan, tmp_path: Path
+@pytest.mark.parametrize("stage", ["tracking", "solving"])
+def test_a_cancel_after_the_last_view_ends_the_run_cancelled_with_the_points_kept(
+    the_plan: Plan, tmp_path: Path, stage: str
 ) -> None:
+    """Cancelled as the stage begins: tracking finishes (the points kept) and nothing is
+    solved; the solve is abandoned at its first progress report."""
     out, arm, events = _run_cancelled_on(
-        the_plan, tmp_path, lambda e: e["type"] == "progress" and e["stage"] == "tracking"
+        the_plan, tmp_path, lambda e: e["type"] == "progress" and e["stage"] == stage
     )
     assert out.state == "cancelled", out.error
-    assert out.error == f"cancelled at view {N_VIEWS} of {N_VIEWS} (tracking)"
+    assert out.error == f"cancelled at view {N_VIEWS} of {N_VIEWS} ({stage})"
     assert out.result is None and not (tmp_path / "result.json").exists()
     kinds = [e["type"] for e in events]
     assert kinds[-1] == "cancelled" and "solved" not in kinds and "solve_progress" not in kinds
     assert len(arm.moves()) == N_VIEWS  # every view gathered, no motion after
     points = _kept_points(tmp_path)
     assert len(points) == N_VIEWS and min(points) > 0
-
-
-def test_a_cancel_while_solving_abandons_the_solve(the_plan: Plan, tmp_path: Path) -> None:
-    out, _, events = _run_cancelled_on(
-        the_plan, tmp_path, lambda e: e["type"] == "progress" and e["stage"] == "solving"
-    )
-    assert out.state == "cancelled", out.error
-    assert out.error == f"cancelled at view {N_VIEWS} of {N_VIEWS} (solving)"
-    assert out.result is None and not (tmp_path / "result.json").exists()
-    kinds = [e["type"] for e in events]
-    assert kinds[-1] == "cancelled" and "solved" not in kinds
-    assert "solve_progress" not in kinds  # abandoned at its first progress report
-    assert min(_kept_points(tmp_path)) > 0
 
 
 def test_a_cancel_during_the_refinement_stops_it_at_its_next_report(
