@@ -300,7 +300,11 @@ def remote_calibrate(
                 if on_event is not None:
                     on_event(event, data)
         except KeyboardInterrupt:
-            client.cancel(job["id"])  # Ctrl-C stops the robot, as it does locally
+            try:
+                client.cancel(job["id"])  # Ctrl-C stops the robot, as it does locally
+            except ServiceError as exc:
+                if exc.status != 409:  # 409: finished or finishing, the arm already still
+                    raise
             raise
         return client.calibration(job["id"])
 

@@ -151,3 +151,23 @@ def test_review_a_job_over_a_server(served, token_env, capsys) -> None:
     assert [r["view"] for r in rows] == [1, 2, 3, 4] and [r["rms_px"] for r in rows] == rms
     assert main(["review", job.id, "--server", url]) == 0
     assert "RMS px" in capsys.readouterr().out
+
+
+def test_ctrl_c_once_the_job_has_finished_is_a_plain_interrupt(served, token_env) -> None:
+    """A Ctrl-C that lands after the job finished (or while it finishes): the service
+    answers the cancel with a 409, which is no error of the operator's: the interrupt
+    stops the command, as it would have without a job."""
+    from service.client import remote_calibrate
+
+    url, app = served
+
+    def interrupt_at_the_end(event: str, data: dict) -> None:
+        if event == "end":  # the job has ended: its cancel is refused
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        remote_calibrate(url, {"plan": {"n_views": 3}}, interrupt_at_the_end)
+    with ServiceClient(url) as client:
+        jobs = client.request("GET", "/v1/calibrations").json()["jobs"]
+    newest = max(jobs, key=lambda j: j["created_at"])
+    assert newest["state"] == "succeeded"
