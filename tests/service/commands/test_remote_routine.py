@@ -159,7 +159,7 @@ def test_ctrl_c_once_the_job_has_finished_is_a_plain_interrupt(served, token_env
     stops the command, as it would have without a job."""
     from service.client import remote_calibrate
 
-    url, app = served
+    url, _ = served
 
     def interrupt_at_the_end(event: str, data: dict) -> None:
         if event == "end":  # the job has ended: its cancel is refused
