@@ -59,7 +59,7 @@ DEPTH_STEP_M = 0.04
 """Largest move of the scene along the line of sight: 8 % of 0.5 m, inside any
 lens's depth of field at that distance."""
 
-IMAGE_SPREAD = 0.5
+IMAGE_SPREAD = 0.7
 """Each view carries the scene across the fixed camera's image, to this fraction of the
 half field of view (at the scene's depth) from the image centre, at azimuths spread
 round it. A camera on the hand keeps the scene near the image centre; a fixed camera
@@ -67,8 +67,16 @@ can watch it anywhere, and it must: distortion is only observable where points r
 the image's outer half (solver.refine.thresholds.DISTORTION_OBSERVABLE_COVERAGE). On
 the simulated cell the features of centred views reach 6 % of the image and the
 unmodelled 4 px lens distortion biased the camera's rotation by 2-4 of its own sigmas
-(bench/eye_to_hand.py); at 0.5 the scene's disc still keeps a 5 % margin inside the
-image with the 72 x 49 degree lens at 0.5 m (planner.margins.IMAGE_MARGIN_FRACTION)."""
+(bench/eye_to_hand.py). At 0.5 the points reached 0.64 of the half-diagonal: the
+distortion was estimated but its ``k2`` and tangential terms traded against the
+principal point, and a principal point 1 px off turned the camera by the same angle
+(seed 6: cx -0.96 px, 3.6 of its sigmas, rotation 0.067 deg against 0.020 reported;
+0.003 deg and cx -0.01 px at 0.7); over 20 seeds the RMS rotation error halved
+(0.025 to 0.013 deg), the normalised RMS fell from 1.53 to 1.39, near the 1.33 of the
+same cell without lens distortion (docs/eye_to_hand.md, "Measured"). 0.6 left one
+seed of 20 unconverged; at 0.8 one of two seeds tried gave no result. The planner's
+checks keep the scene's disc the 5 % margin inside the 72 x 49 degree lens's image
+at 0.5 m (planner.margins.IMAGE_MARGIN_FRACTION), drawing designs until one passes."""
 
 MAX_FACING_DEG = 50.0
 """Largest angle between the carried scene's side that faces the camera at the start
