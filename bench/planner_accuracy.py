@@ -36,7 +36,6 @@ from service.calibration import plan_request_for  # noqa: E402
 from service.routine import run_routine  # noqa: E402
 from sim_backend.arm import SimArm  # noqa: E402
 from sim_backend.camera import CameraTruth, SimCamera  # noqa: E402
-from solver.poses import pose_to_matrix  # noqa: E402
 
 _E2E = Path(__file__).with_name("end_to_end.py")
 _spec = importlib.util.spec_from_file_location("end_to_end", _E2E)
@@ -57,7 +56,8 @@ ACCURACY_HEADER = (
 )
 PROVENANCE_HEADER = (
     "| views | tracks | seen in (share of views) | effective full tracks "
-    "| tracker error px per coordinate | RMS radius (scene radii) | relief (scene radii) |"
+    "| tracker error px per coordinate | per-track offset px per coordinate "
+    "| image fraction (uniform) | relief (uniform, scene radii) | highest (scene radii) |"
 )
 
 
@@ -65,24 +65,34 @@ NO_DISTORTION = {"dist": np.zeros(5), "dist_right": np.zeros(5)}
 """``--no-distortion``: the simulated lens without its barrel distortion."""
 
 
+def uniform_width(x: np.ndarray) -> float:
+    """The width of the uniform distribution with the spread of ``x`` (``sqrt(12)`` sigma)."""
+    return float(np.sqrt(12.0) * np.std(x))
+
+
 def tracked_geometry(obs: dict[str, Any], truth: CameraTruth, request) -> dict[str, float]:
-    """Where the tracked points lie (scene radii) and how much of the plan each is seen in."""
-    setup = setup_for(request)
+    """Where the tracked points lie, in the terms of planner.scene.image_scene: the share
+    of the start image's width and height they cover (as uniform widths), their height
+    above the simulated table (its uniform width, and the highest, in scene radii), and
+    how much of the plan each track is seen in."""
     views = obs["views"]
+    w, h = obs["image_size"]
     first: dict[str, np.ndarray] = {}
     for v in views:
         for tid, uv in v["points"].items():
             if tid not in first:
                 first[tid] = truth.scene_points(np.array([uv]), v["tcp_pose"])[0]
     P = np.array([p for p in first.values() if np.isfinite(p).all()])
-    T_base_camera = setup.scene.camera_poses(pose_to_matrix(views[0]["tcp_pose"])[None])[0]
-    x = (P - setup.scene.centre_base) @ T_base_camera[:3, :3]  # start-camera axes
+    T_base_scene = truth.scene.T_base_scene
+    height = (P - T_base_scene[:3, 3]) @ T_base_scene[:3, 2]  # above the table
+    uv0 = np.array(list(views[0]["points"].values()), float)
     seen = np.mean([sum(tid in v["points"] for v in views) / len(views) for tid in first])
-    r = setup.scene.radius
+    r = setup_for(request).scene.radius
     return {
         "seen_fraction": float(seen),
-        "rms_radius": float(np.sqrt(np.mean(np.sum(x[:, :2] ** 2, axis=1)))) / r,
-        "relief": float(np.ptp(x[:, 2])) / r,
+        "image_fraction": 0.5 * (uniform_width(uv0[:, 0]) / w + uniform_width(uv0[:, 1]) / h),
+        "relief": uniform_width(height) / r,
+        "highest": float(np.max(height)) / r,
     }
 
 
@@ -126,11 +136,13 @@ def provenance_row(n_views: int, rows: list[dict[str, Any]]) -> str:
     ok = [r for r in rows if "errors" in r]
     tracks = np.mean([r["tracking"]["tracks"] for r in ok])
     per_coordinate = rms([r["tracking"]["rms_px"] for r in ok]) / np.sqrt(2)
+    offset = rms([r["tracking"]["track_offset_rms_px"] for r in ok]) / np.sqrt(2)
     g = {k: np.mean([r["geometry"][k] for r in ok]) for k in ok[0]["geometry"]}
     seen = g["seen_fraction"]
     return (
         f"| {n_views} | {tracks:.1f} | {seen:.2f} | {tracks * seen:.0f} "
-        f"| {per_coordinate:.3f} | {g['rms_radius']:.2f} | {g['relief']:.2f} |"
+        f"| {per_coordinate:.3f} | {offset:.3f} | {g['image_fraction']:.2f} "
+        f"| {g['relief']:.2f} | {g['highest']:.2f} |"
     )
 
 
@@ -156,7 +168,7 @@ def main() -> None:
         print("\n".join(accuracy_rows(n, results[n])))
     print("\n## What the bound's constants were taken from\n")
     print(PROVENANCE_HEADER)
-    print("|---" * 7 + "|")
+    print("|---" * 9 + "|")
     for n in counts:
         print(provenance_row(n, results[n]))
 

@@ -3,17 +3,23 @@
 The answer a user gets is the bundle adjustment's (:mod:`solver.refine`), so a plan
 is judged by that estimator's Fisher information on the planned poses: ``J^T J`` of
 the reprojection residuals at the nominal scene, camera and mount (the robot poses
-exact; fx, fy, cx, cy and the full hand-eye estimated; no distortion), the scene
-points eliminated by the Schur complement (:func:`solver.refine.uncertainty.information_of`).
-Its inverse times the pixel variance is the Cramér-Rao bound, reported as the
-1-sigma of the hand-eye rotation (deg, the root of the trace of its block), of the
-camera centre in the TCP frame (mm, ``c = -R^T t``) and of fx (%).
+exact; fx, fy, cx, cy, the lens distortion the routine fits
+(:data:`~planner.margins.BOUND_DISTORTION`, at zero) and the full hand-eye estimated),
+the scene points eliminated by the Schur complement
+(:func:`solver.refine.uncertainty.information_of`). Its inverse times the pixel
+variance is the Cramér-Rao bound, reported as the 1-sigma of the hand-eye rotation
+(deg, the root of the trace of its block), of the camera centre in the TCP frame (mm,
+``c = -R^T t``) and of fx (%).
 
-The scene is what the routine's tracker tracks of the stated scene ball
-(:func:`planner.scene.tracked_scene`), sized by the measurements on the simulated cell
-(:mod:`planner.margins`, "prediction"). A plan's *accuracy score* is the worst of the
-three 1-sigma over the accuracy asked for (:class:`~solver.documents.plan_request.PlanAccuracy`,
-or :data:`~planner.margins.DEFAULT_ACCURACY` when none is): below 1 the plan reaches it.
+The scene is what the routine's tracker tracks (:func:`planner.scene.image_scene`):
+points over the start image on a table at the stated scene's distance, with relief,
+sized by the measurements on the simulated cell (:mod:`planner.margins`, "the
+refinement's bound"). The affine closed form's prediction keeps its own small scene
+(:meth:`planner.predict.SceneModel.points`, seed 000's relief limit).
+
+A plan's *accuracy score* is the worst of the three 1-sigma over the accuracy asked
+for (:class:`~solver.documents.plan_request.PlanAccuracy`, or
+:data:`~planner.margins.DEFAULT_ACCURACY` when none is): below 1 the plan reaches it.
 
 Frames: ``T_base_tcp`` ``(n, 4, 4)``, the first the start; ``T_camera_tcp`` maps
 TCP-frame coordinates to camera-frame ones.
@@ -27,11 +33,12 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from planner import margins as mg
-from planner.scene import tracked_scene
+from planner.scene import image_scene
 from solver.documents.plan_request import PlanAccuracy, PlanRequest
+from solver.refine.distortion import DISTORTION_MODELS
 from solver.refine.jacobian import Objective
 from solver.refine.layout import make_reference, pack
-from solver.refine.model import BAData, BAModel, BAState, CameraState, Observed
+from solver.refine.model import BAData, BAModel, BAState, CameraSpec, CameraState, Observed
 from solver.refine.uncertainty import information_of
 
 if TYPE_CHECKING:  # predict.py reports the bound: no import cycle at run time
@@ -49,8 +56,8 @@ def fisher_bound(
     noise_px: float,
 ) -> dict[str, float] | None:
     """The bound (module docstring) for points ``(k, 3)`` seen in every view through the
-    pinhole ``K``; ``None`` when a point is behind a camera or the information is
-    singular."""
+    camera ``K`` (its distortion, zero, estimated); ``None`` when a point is behind a
+    camera or the information is singular."""
     T_camera_base = np.linalg.inv(np.asarray(T_base_tcp, float) @ np.linalg.inv(T_camera_tcp))
     x_camera = (
         np.einsum("vij,kj->vki", T_camera_base[:, :3, :3], points_base)
@@ -64,7 +71,7 @@ def fisher_bound(
     data = BAData(observed, np.asarray(T_base_tcp, float), k)
     R, t = T_camera_tcp[:3, :3], T_camera_tcp[:3, 3]
     state = BAState(CameraState(np.asarray(K, float).copy(), np.zeros(5)), R, t, points_base)
-    model = BAModel()
+    model = BAModel(CameraSpec(dist_terms=DISTORTION_MODELS[mg.BOUND_DISTORTION]))
     ref = make_reference(state, model)
     objective = Objective(data, model, ref)
     S = information_of(objective, pack(state, objective.layout, ref))[0]
@@ -73,9 +80,17 @@ def fisher_bound(
     if not np.all(np.isfinite(S)):
         return None
     try:
-        cov = noise_px**2 * np.linalg.inv(S)
+        S_inv = np.linalg.inv(S)
     except np.linalg.LinAlgError:
         return None
+    return _figures(noise_px**2 * S_inv, names, T_camera_tcp, K[0, 0])
+
+
+def _figures(
+    cov: np.ndarray, names: list[str], T_camera_tcp: np.ndarray, fx_px: float
+) -> dict[str, float] | None:
+    """The rotation (deg), camera-centre (mm) and fx (%) 1-sigma of a covariance."""
+    R, t = T_camera_tcp[:3, :3], T_camera_tcp[:3, 3]
     he = [names.index(f"hand_eye.{a}") for a in ("wx", "wy", "wz", "tx", "ty", "tz")]
     C = cov[np.ix_(he, he)]
     skew_t = np.array([[0.0, -t[2], t[1]], [t[2], 0.0, -t[0]], [-t[1], t[0], 0.0]])
@@ -86,20 +101,24 @@ def fisher_bound(
     return {
         "rotation_deg": float(np.degrees(np.sqrt(np.trace(C[:3, :3])))),
         "camera_centre_mm": float(1000 * np.sqrt(max(np.trace(J_c @ C @ J_c.T), 0.0))),
-        "fx_pct": float(100 * np.sqrt(cov[fx, fx]) / K[0, 0]),
+        "fx_pct": float(100 * np.sqrt(cov[fx, fx]) / fx_px),
     }
 
 
 def nominal_tracks(scene: SceneModel, T_base_tcp: np.ndarray, seed: int) -> np.ndarray:
-    """The tracked points the bound assumes (base frame), facing the start camera."""
-    return tracked_scene(
+    """The tracked points the bound assumes (base frame): over the start image, on a
+    table at the scene centre's depth, with relief."""
+    T_base_camera = scene.camera_poses(np.asarray(T_base_tcp)[:1])[0]
+    distance = float((scene.centre_base - T_base_camera[:3, 3]) @ T_base_camera[:3, 2])
+    return image_scene(
         np.random.default_rng(seed),
         mg.BOUND_TRACKS,
-        scene.radius,
-        scene.centre_base,
-        scene.camera_poses(np.asarray(T_base_tcp)[:1])[0],
-        mg.TRACKED_RMS_RADIUS,
-        mg.TRACKED_RELIEF,
+        scene.camera.K,
+        scene.camera.image_size,
+        T_base_camera,
+        distance,
+        mg.TRACKED_IMAGE_FRACTION,
+        mg.TRACKED_RELIEF * scene.radius,
     )
 
 

@@ -226,31 +226,40 @@ PREDICTION_TRIALS = 40
 ~15 % of the true median (its relative standard error ~1.25/sqrt(40))."""
 
 # ---- the refinement's bound (planner/bound.py) ----------------------------------------
-# The tracked scene the bound assumes, measured on the simulated cell (the routine on
-# sim_backend's UR5e and camera, 8 planned views, seeds 0-19, bench/end_to_end.py): the
-# tracks the tracker keeps, where they lie against the scene ball, and how much of the
-# plan each is seen in.
+# The tracked scene the bound assumes (planner.scene.image_scene), measured on the
+# simulated cell with the routine's tracker as it is since issue 13 (the central 90 % of
+# the image tracked, service/routine.py ``SCENE_ROI_FRACTION``): sim_backend's UR5e and
+# camera, 8 planned views, seeds 0-19, bench/planner_accuracy.py's second table.
 
-BOUND_TRACKS = 63
-"""Tracks seen in every view that carry the information of the tracks kept: 85 tracks
-(mean of the 20 seeds, 74-91), each seen in 74 % of the views on average."""
+BOUND_TRACKS = 227
+"""Tracks seen in every view that carry the information of the tracks kept: 291 tracks
+(mean of the 20 seeds), each seen in 78 % of the views on average (5 views: 296 in 83 %,
+246; 12 views: 301 in 69 %, 207). Before the routine tracked the whole image: 63."""
 
-TRACKED_RMS_RADIUS = 1.1
-"""RMS distance of the tracked points from the scene centre across the line of sight, in
-scene radii: 5.5 cm for the simulated cell's 5 cm ball. The routine tracks the square
-round the ball's image enlarged by 10 % (service/routine.py, ``ROI_MARGIN``) and the
-features crowd to its corners, where the table's texture is (a third of the tracks lie
-beyond 6 cm)."""
+TRACKED_IMAGE_FRACTION = 0.89
+"""Share of the start image's width and height the tracked points cover, as the width of
+the uniform distribution of the same spread (``sqrt(12)`` times the standard deviation
+of their first-view pixels over the image's width and height, averaged): 0.89 (0.88-0.89
+at 5, 8, 12 views) of the 0.9 tracked; the features spread evenly over the region."""
 
-TRACKED_RELIEF = 0.66
-"""Depth extent of the tracked points, in scene radii, towards the camera: 3.3 cm on the
-simulated cell (the pyramid and the blocks on its table)."""
+TRACKED_RELIEF = 0.30
+"""Height of the tracked points above the simulated table, in scene radii, as the width
+of the uniform distribution of the same spread: 1.5 cm for the 5 cm ball (0.32 at 5
+views, 0.37 at 12); the highest tracked point stands 0.56 radii (2.8 cm) above it. Most
+tracks lie on the table, a few on the blocks and the pyramid."""
+
+BOUND_DISTORTION = "full"
+"""The lens distortion the bound estimates with the rest (solver.refine's
+``DISTORTION_MODELS``: k1, k2, p1, p2): what the routine's distortion ``auto`` picks on
+the simulated cell over the whole image (``full`` on 19 of 20 seeds, ``full_k3`` on
+one; service/routine.py, ``SCENE_ROI_FRACTION``)."""
 
 DEFAULT_ACCURACY = (0.1, 1.0, 0.2)
 """What a plan is designed for when the request states no accuracy: rotation (deg),
 camera centre (mm) and fx (%), the worst of the bound's figures over these made small.
 Issue 13's example request (0.1 deg, 1 mm, 0.2 %); at the simulated cell's tracker noise
-an 8-view plan reaches about half of each, so no figure is given up for another."""
+an 8-view plan reaches 1/30 to 1/100 of each (the rotation the furthest, at 0.003 deg), and
+3 views, the fewest a plan may have, reach it."""
 
 ACCURACY_TIE_WEIGHT = 0.1
 """Designs are ranked by the worst of the bound's figures over the goal plus this times

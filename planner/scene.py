@@ -1,11 +1,13 @@
-"""The nominal scene the planner predicts with: points on three faces of a box.
+"""The nominal scenes the planner predicts with: a box's faces, and the tracked image.
 
 Seed 000's experiment (section 6) tracked 132 points on three faces of a
 5 x 4 x 4 cm parallelepiped about 50 cm from the camera; the planner's
 prediction (:mod:`planner.predict`) puts the same kind of scene, a cube
 inscribed in the stated scene ball, where the request says the scene is, and
 the simulator (:mod:`sim_backend.synthetic`) builds its test scenes from it.
-Points are in the robot base frame (metres).
+The refinement's bound (:mod:`planner.bound`) assumes instead what the routine's
+tracker tracks: points over the start image on a table at the scene's distance, with
+relief (:func:`image_scene`). Points are in the robot base frame (metres).
 """
 
 from __future__ import annotations
@@ -37,24 +39,28 @@ def box_faces_scene(
     return centre + local * size_arr
 
 
-def tracked_scene(
+def image_scene(
     rng: np.random.Generator,
     n_points: int,
-    radius: float,
-    centre: np.ndarray,
+    K: np.ndarray,
+    image_size: tuple[int, int],
     T_base_camera_start: np.ndarray,
-    rms_radius: float,
+    distance: float,
+    fraction: float,
     relief: float,
 ) -> np.ndarray:
-    """What the tracker tracks of a scene ball, ``(k, 3)`` base frame: points uniform over
-    the square facing the start camera (its sides along the start image's ``x`` and
-    ``y``, the routine tracks such a square round the ball's image) with an RMS distance
-    of ``rms_radius`` scene radii from the centre, each raised towards the start camera by
-    up to ``relief`` scene radii (objects standing on a table).
+    """What the routine's tracker tracks over the start image, ``(k, 3)`` base frame: the
+    points seen through pixels uniform over the central ``fraction`` of the image's width
+    and height, on the plane facing the start camera at ``distance`` (metres, along its
+    optical axis: a table under the scene), each raised towards the camera by up to
+    ``relief`` (metres: objects standing on the table).
     """
-    R = np.asarray(T_base_camera_start, float)[:3, :3]
-    half = rms_radius * radius / np.sqrt(2.0 / 3.0)  # a square of half-side a: RMS a*sqrt(2/3)
-    across = rng.uniform(-half, half, (n_points, 2))
-    height = rng.uniform(0.0, relief * radius, n_points)
-    # camera x, y span the square; -z (towards the camera) is up
-    return np.asarray(centre, float) + across @ R[:, :2].T - np.outer(height, R[:, 2])
+    w, h = image_size
+    half = 0.5 * fraction * np.array([w, h], float)
+    centre_px = np.array([(w - 1) / 2, (h - 1) / 2])
+    uv = centre_px + rng.uniform(-1.0, 1.0, (n_points, 2)) * half
+    rays = np.column_stack([uv, np.ones(n_points)]) @ np.linalg.inv(np.asarray(K, float)).T
+    depth = distance - rng.uniform(0.0, relief, n_points)  # raised towards the camera
+    x_camera = rays * depth[:, None]  # rays have z = 1: depth along the optical axis
+    T = np.asarray(T_base_camera_start, float)
+    return x_camera @ T[:3, :3].T + T[:3, 3]

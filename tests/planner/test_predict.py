@@ -1,6 +1,7 @@
 """The plan's prediction of the refinement's own accuracy (planner/bound.py,
 refinement_bound): the Cramér-Rao bound of the bundle adjustment on the planned
-poses, against the refinement's errors on the same nominal scene."""
+poses, against the refinement's errors on the same nominal scene (with the lens
+distortion the bound estimates)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from planner.bound import nominal_tracks, refinement_bound
+from planner.margins import BOUND_DISTORTION
 from planner.predict import SceneModel, observe
 from planner.views import ViewCamera
 from sim_backend.camera import default_nominal
@@ -55,7 +57,9 @@ def test_the_bound_predicts_the_refinements_errors() -> None:
                 for T, v in zip(T_base_tcp, noisy, strict=True)
             ],
         }
-        res = solve_refine(parse_observations(doc), robot_pose_sigma="exact", distortion="none")
+        res = solve_refine(
+            parse_observations(doc), robot_pose_sigma="exact", distortion=BOUND_DISTORTION
+        )
         assert res["verdict"] == "ok"
         errors.append(_errors(res, T_camera_tcp, camera.K[0, 0]))
     rms = np.sqrt(np.mean(np.square(errors), axis=0))
