@@ -19,7 +19,7 @@ START = [0.4, -0.1, 0.5, math.pi, 0.0, 0.0]
 
 
 def test_the_fewest_views_that_reach_the_accuracy() -> None:
-    goal = PlanAccuracy(rotation_deg=0.05, camera_centre_mm=1.0, fx_pct=0.1)
+    goal = PlanAccuracy(rotation_deg=0.003, camera_centre_mm=0.02, fx_pct=0.002)
     request = PlanRequest(start_pose=START, accuracy=goal)
     result = plan(request)
     assert result.verdict == "ok", result.reasons
@@ -34,13 +34,13 @@ def test_the_fewest_views_that_reach_the_accuracy() -> None:
 
 
 def test_an_accuracy_out_of_reach_says_what_the_best_plan_reaches() -> None:
-    result = plan(PlanRequest(start_pose=START, accuracy="0.002deg"))
+    result = plan(PlanRequest(start_pose=START, accuracy="0.0002deg"))
     assert result.verdict == ACCURACY_UNREACHABLE
     reason = result.reasons[0]
     assert reason.startswith(f"{ACCURACY_UNREACHABLE}: no plan within the workspace reaches")
     bound = result.predicted["refinement_bound"]
     assert f"{bound['rotation_deg']:.3g} deg" in reason and f"{len(result.poses)} views" in reason
-    assert bound["rotation_deg"] > 0.002
+    assert bound["rotation_deg"] > 0.0002
     assert not result.predicted["accuracy"]["reached"]
     assert len(result.poses) == MAX_VIEWS  # the most views a request may ask for
     assert result.to_document()["verdict"] == ACCURACY_UNREACHABLE

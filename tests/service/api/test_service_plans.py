@@ -117,7 +117,7 @@ def test_a_plan_for_an_accuracy_over_http(client, accuracy) -> None:
 
 
 def test_an_accuracy_out_of_reach_over_http_is_the_verdict(client) -> None:
-    r = client.post("/v1/plans", json={"start_pose": START, "accuracy": "0.002deg"}, headers=AUTH)
+    r = client.post("/v1/plans", json={"start_pose": START, "accuracy": "0.0002deg"}, headers=AUTH)
     assert r.status_code == 200, r.text
     assert r.json()["verdict"] == "accuracy_unreachable"
     assert r.json()["reasons"][0].startswith("accuracy_unreachable: no plan within the workspace")

@@ -203,7 +203,7 @@ def test_plan_for_an_accuracy(capsys: pytest.CaptureFixture[str]) -> None:
 
 
 def test_an_accuracy_out_of_reach_is_a_verdict(capsys: pytest.CaptureFixture[str]) -> None:
-    status, out, _ = run(["--start", START, "--accuracy", "0.002deg"], capsys)
+    status, out, _ = run(["--start", START, "--accuracy", "0.0002deg"], capsys)
     assert status == 3
     assert out.startswith("verdict  accuracy_unreachable")
-    assert "no plan within the workspace reaches 0.002 deg" in out and "not reached" in out
+    assert "no plan within the workspace reaches 0.0002 deg" in out and "not reached" in out
