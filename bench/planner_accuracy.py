@@ -6,12 +6,13 @@ planner's plan. The table gives, per parameter (hand-eye rotation, camera centre
 the TCP frame, fx), the plan's prediction (the refinement's Cramér-Rao bound,
 planner/bound.py, at the request's noise: the RMS over seeds), the RMS of the actual
 errors against the simulator's truth, their ratio (within 1/1.5..1.5 is the issue's
-figure) and the RMS of the result's own 1-sigma. A second table re-measures what
-the bound's constants were taken from (planner/margins.py, "the refinement's bound";
+figure) and the RMS of the result's own 1-sigma. A second table re-measures what the
+bound's nominal scene was taken from (planner/margins.py, "the refinement's bound";
 solver/documents/plan_request.py, ``TRACKER_NOISE_PX``): tracks kept, the share of
-views each is seen in, the tracker's error per image coordinate against the truth,
-and where the tracked points lie (RMS distance from the scene centre across the line
-of sight, depth extent, in scene radii).
+views each is seen in, the tracker's error per image coordinate against the truth and
+the RMS of each track's mean error, the share of the start image the tracked points
+cover and their height above the simulated table (both as uniform widths,
+planner.scene.image_scene's terms; the height in scene radii).
 
     python bench/planner_accuracy.py [--seeds 20] [--views 5,8,12] [--stereo] [--no-distortion]
 """

@@ -13,7 +13,9 @@ variance is the Cramér-Rao bound, reported as the 1-sigma of the hand-eye rotat
 
 The scene is what the routine's tracker tracks (:func:`planner.scene.image_scene`):
 points over the start image on a table at the stated scene's distance, with relief,
-sized by the measurements on the simulated cell (:mod:`planner.margins`, "the
+each observed in the views where it stays inside the image (the tracks are those of
+the first view, :mod:`tracking`: a point that leaves the image is lost), sized by the
+measurements on the simulated cell (:mod:`planner.margins`, "the
 refinement's bound"). The affine closed form's prediction keeps its own small scene
 (:meth:`planner.predict.SceneModel.points`, seed 000's relief limit).
 
@@ -54,10 +56,12 @@ def fisher_bound(
     K: np.ndarray,
     T_camera_tcp: np.ndarray,
     noise_px: float,
+    image_size: tuple[int, int] | None = None,
 ) -> dict[str, float] | None:
-    """The bound (module docstring) for points ``(k, 3)`` seen in every view through the
-    camera ``K`` (its distortion, zero, estimated); ``None`` when a point is behind a
-    camera or the information is singular."""
+    """The bound (module docstring) for points ``(k, 3)`` through the camera ``K`` (its
+    distortion, zero, estimated), each seen in every view where it falls inside the
+    image (``image_size``, ``(width, height)``; without it, in every view); ``None``
+    when a point is behind a camera or the information is singular."""
     T_camera_base = np.linalg.inv(np.asarray(T_base_tcp, float) @ np.linalg.inv(T_camera_tcp))
     x_camera = (
         np.einsum("vij,kj->vki", T_camera_base[:, :3, :3], points_base)
@@ -68,6 +72,10 @@ def fisher_bound(
     uv = (x_camera[..., :2] / x_camera[..., 2:]) @ K[:2, :2].T + K[:2, 2]
     n, k = uv.shape[:2]
     observed = Observed(uv.reshape(-1, 2), np.repeat(np.arange(n), k), np.tile(np.arange(k), n))
+    if image_size is not None:  # a point that leaves the image is not tracked there
+        inside = np.all((uv >= 0) & (uv <= np.asarray(image_size, float) - 1), axis=-1)
+        inside &= inside.sum(axis=0) >= 2  # a point seen once is not located
+        observed = observed.subset(inside.ravel())
     data = BAData(observed, np.asarray(T_base_tcp, float), k)
     R, t = T_camera_tcp[:3, :3], T_camera_tcp[:3, 3]
     state = BAState(CameraState(np.asarray(K, float).copy(), np.zeros(5)), R, t, points_base)
@@ -129,7 +137,10 @@ def refinement_bound(
     scene (:func:`nominal_tracks`), camera and mount; ``None`` when the views do not all
     see the scene or the information is singular."""
     points = nominal_tracks(scene, T_base_tcp, seed)
-    return fisher_bound(T_base_tcp, points, scene.camera.K, scene.T_camera_tcp, noise_px)
+    camera = scene.camera
+    return fisher_bound(
+        T_base_tcp, points, camera.K, scene.T_camera_tcp, noise_px, camera.image_size
+    )
 
 
 def goal_of(accuracy: PlanAccuracy | None) -> dict[str, float]:

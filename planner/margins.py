@@ -231,10 +231,12 @@ PREDICTION_TRIALS = 40
 # the image tracked, service/routine.py ``SCENE_ROI_FRACTION``): sim_backend's UR5e and
 # camera, 8 planned views, seeds 0-19, bench/planner_accuracy.py's second table.
 
-BOUND_TRACKS = 227
-"""Tracks seen in every view that carry the information of the tracks kept: 291 tracks
-(mean of the 20 seeds), each seen in 78 % of the views on average (5 views: 296 in 83 %,
-246; 12 views: 301 in 69 %, 207). Before the routine tracked the whole image: 63."""
+BOUND_TRACKS = 291
+"""Tracks the tracker keeps of the start image: 291 (mean of the 20 seeds; 296 at 5 views,
+301 at 12). The bound observes each where it stays inside the image (89 % of the views
+of an 8-view plan); the tracker keeps each in 78 % of them (it also loses tracks to
+the relief's occlusions and facet edges, which the bound does not model). Before the
+routine tracked the whole image: 63 full tracks."""
 
 TRACKED_IMAGE_FRACTION = 0.89
 """Share of the start image's width and height the tracked points cover, as the width of

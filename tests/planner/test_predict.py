@@ -43,6 +43,11 @@ def test_the_bound_predicts_the_refinements_errors() -> None:
     points = nominal_tracks(scene, T_base_tcp, seed=3)
     uv = observe(T_base_camera, points, scene.pinhole_camera())
     errors = []
+    w, h = camera.image_size
+
+    def inside(p: np.ndarray) -> bool:  # as the bound: a point outside the image is not seen
+        return bool(0 <= p[0] <= w - 1 and 0 <= p[1] <= h - 1)
+
     for _ in range(TRIALS):
         noisy = uv + rng.normal(0.0, NOISE_PX, uv.shape)
         doc = {
@@ -52,7 +57,7 @@ def test_the_bound_predicts_the_refinements_errors() -> None:
             "views": [
                 {
                     "tcp_pose": matrix_to_pose(T),
-                    "points": {str(j): p.tolist() for j, p in enumerate(v)},
+                    "points": {str(j): p.tolist() for j, p in enumerate(v) if inside(p)},
                 }
                 for T, v in zip(T_base_tcp, noisy, strict=True)
             ],
