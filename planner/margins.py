@@ -260,8 +260,9 @@ DEFAULT_ACCURACY = (0.1, 1.0, 0.2)
 """What a plan is designed for when the request states no accuracy: rotation (deg),
 camera centre (mm) and fx (%), the worst of the bound's figures over these made small.
 Issue 13's example request (0.1 deg, 1 mm, 0.2 %); at the simulated cell's tracker noise
-an 8-view plan reaches 1/30 to 1/100 of each (the rotation the furthest, at 0.003 deg), and
+an 8-view plan reaches 1/30 to 1/100 of each (the rotation the furthest, at 0.004 deg), and
 3 views, the fewest a plan may have, reach it."""
+
 
 ACCURACY_TIE_WEIGHT = 0.1
 """Designs are ranked by the worst of the bound's figures over the goal plus this times

@@ -86,7 +86,7 @@ TRACKER_NOISE_PX = 0.028
 """Pixel noise (per image coordinate, 1-sigma) the plan's prediction assumes: the
 tracker's error against the true projections on the simulated cell over the central
 90 % of the image it tracks (issue 13), 0.028 px per coordinate over the 20 seeds of
-bench/planner_accuracy.py (8 views, mono; 0.038 at 5 views, 0.029 at 12). Tracking
+bench/planner_accuracy.py (8 views, mono; 0.03-0.04 at 5 views, 0.028 at 12). Tracking
 the 5 cm scene circle only, it was 0.05. The request's ``noise_px`` overrides it (a
 camera with more noise, a scene with less texture)."""
 

@@ -78,9 +78,9 @@ def test_the_default_goal_weighs_the_three_figures() -> None:
     assert accuracy_score(None, goal_of(None)) == math.inf
 
 
-ROUTINE_SEEDS = (0, 1, 2, 3)
+ROUTINE_SEEDS = (0, 1, 2, 3, 4, 5)
 """Seeds of the simulated routine the prediction is checked against (8 views, mono):
-about 10 s each; bench/planner_accuracy.py measures 20 seeds and 5, 8, 12 views."""
+about 7 s each; bench/planner_accuracy.py measures 20 seeds and 5, 8, 12 views."""
 
 
 def _routine_errors(seed: int) -> tuple[dict[str, float], np.ndarray]:
