@@ -25,7 +25,15 @@ from service.calibration import plan_request_for  # noqa: E402
 from sim_backend.arm import SimArm  # noqa: E402
 from sim_backend.camera import SimCamera  # noqa: E402
 
-ACCURACIES = ("0.1deg,1mm,0.2%", "0.05deg,0.5mm,0.1%", "0.03deg,0.1mm,0.03%", "0.005deg")
+ACCURACIES = (
+    "0.1deg,1mm,0.2%",
+    "0.03deg,0.1mm,0.03%",
+    "0.004deg,0.02mm,0.002%",
+    "0.002deg",
+    "0.0005deg",
+)
+"""The issue's example, and goals that take more views at the bound since issue 13 (the
+whole image tracked: 0.004 deg, 0.02 mm, 0.002 % take about 10 views), or none."""
 
 
 def timed(request) -> tuple[float, object]:
