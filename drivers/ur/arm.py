@@ -370,6 +370,9 @@ class URArm:
         dp, angle = pose_distance(reached, target_pose)
         entry = self._log.record(f"{command} reached", pose=reached, error_m=dp, error_rad=angle)
         if dp > REACHED_POSITION_TOLERANCE_M or angle > REACHED_ROTATION_TOLERANCE_RAD:
+            # a stop latched after the watch's last look is what ended the move short:
+            # that stop, answered here, not a controller that fell short of the target
+            self._stop.check(f"{command} to {fmt(target_pose)}")
             self._log.outcome(entry, "short of target")
             raise self._latch(
                 f"{command} ended at {fmt(reached)}, {1000 * dp:.1f} mm and "

@@ -436,7 +436,7 @@ def test_the_views_card_reviews_a_job_and_resolves_without_a_view(
     """Issue 17, item 4: each view with its RMS, a thumbnail of its frame with the tracked
     points, exclusion by checkbox and a re-solve kept beside the job's own result."""
     auth = {"Authorization": f"Bearer {TOKEN}", "Content-Type": "application/json"}
-    body = b'{"plan": {"n_views": 4}}'
+    body = b'{"plan": {"n_views": 5}}'  # 4 left once view 2 is left out
     request = urllib.request.Request(f"{server}/v1/calibrations", body, auth, method="POST")
     with urllib.request.urlopen(request, timeout=30) as resp:
         job_id = json.loads(resp.read())["id"]
@@ -454,8 +454,14 @@ def test_the_views_card_reviews_a_job_and_resolves_without_a_view(
     page.click("#history-refresh")
     page.click(f"#history-rows tr[data-id='{job_id}'] button.open")
     page.wait_for_selector("#review-out:not([hidden])")
-    assert page.locator("#review-rows tr").count() == 4
-    assert page.locator("#review-rows tr td:nth-child(2)").all_inner_texts() == ["1", "2", "3", "4"]
+    assert page.locator("#review-rows tr").count() == 5
+    assert page.locator("#review-rows tr td:nth-child(2)").all_inner_texts() == [
+        "1",
+        "2",
+        "3",
+        "4",
+        "5",
+    ]
     rms = [float(t) for t in page.locator("#review-rows td.rms").all_inner_texts()]
     assert all(0 < r < 1 for r in rms)
     assert " mm, " in page.inner_text("#review-rows tr:first-child") and "deg" in page.inner_text(
@@ -479,7 +485,7 @@ def test_the_views_card_reviews_a_job_and_resolves_without_a_view(
         f" && i.naturalWidth === 160; }}",
         timeout=120_000,
     )
-    assert page.locator("#review-rows tr").count() == 4
+    assert page.locator("#review-rows tr").count() == 5
     page.locator("section#review").screenshot(path=str(tmp_path / "views_card.png"))
     assert (tmp_path / "views_card.png").stat().st_size > 10_000
     assert errors == [] and page.inner_text("#review-error") == ""
