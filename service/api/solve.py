@@ -38,13 +38,14 @@ from service.models import (
     ResultDocument,
     ValidationErrorBody,
 )
+from service.solve_progress import solve_reporting
 from solver.documents.observations import (
     ObservationError,
     Observations,
     parse_observations,
     parse_observations_json,
 )
-from solver.methods import method_options, resolve_method, run_method
+from solver.methods import resolve_method
 
 router = APIRouter(prefix="/v1", tags=["solve"])
 
@@ -149,7 +150,7 @@ def solve_document(
     name = resolve_method(obs, method)
     given = {"eq10": eq10, "formula": formula, **({} if F is None else {"F": F})}
     known = factory_request(obs, name, factory_doc, factory, factory_prior)
-    return run_method(name, obs, **method_options(name, obs, **given), **known)
+    return solve_reporting(obs, name, None, known, **given)
 
 
 @router.post(
