@@ -78,6 +78,16 @@ seed of 20 unconverged; at 0.8 one of two seeds tried gave no result. The planne
 checks keep the scene's disc the 5 % margin inside the 72 x 49 degree lens's image
 at 0.5 m (planner.margins.IMAGE_MARGIN_FRACTION), drawing designs until one passes."""
 
+SPREAD_SCENE_RADIUS_M = 0.05
+"""The scene radius :data:`IMAGE_SPREAD` is for: the plan request's default 5 cm ball.
+A larger carried scene (its radius in the request) has its centre carried less far, by
+the difference of the radii, so that its disc reaches as far out as the default's and
+stays in view (an 8 cm scene was ``out_of_view`` on the simulated cell before); a
+smaller one is carried as far as the default. The routine tracks a fixed camera's scene
+inside the plan's scene circle only (service.routine.scene_roi), so the radius given is
+also how much of the carried object is tracked (bench/eye_to_hand.py
+``--scene-radius``; docs/eye_to_hand.md, "Measured")."""
+
 MAX_FACING_DEG = 50.0
 """Largest angle between the carried scene's side that faces the camera at the start
 and its line of sight to the camera in a view. The planner's scene is a ball, which
@@ -197,7 +207,9 @@ def _across_image(setup: FixedSetup, place: float) -> np.ndarray:
     T = setup.T_base_camera
     depth = float(np.dot(setup.centre_base - T[:3, 3], T[:3, 2]))
     half = np.tan(np.radians(np.asarray(setup.real.request.fov_deg, dtype=float)) / 2)
-    du, dv = IMAGE_SPREAD * depth * half * np.array([np.cos(place), np.sin(place)])
+    larger = max(setup.real.request.scene_radius - SPREAD_SCENE_RADIUS_M, 0.0)
+    reach = np.clip(IMAGE_SPREAD * depth * half - larger, 0.0, None)
+    du, dv = reach * np.array([np.cos(place), np.sin(place)])
     return du * T[:3, 0] + dv * T[:3, 1]
 
 

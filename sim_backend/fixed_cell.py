@@ -190,6 +190,14 @@ PLATE_SIZE_M = 0.2
 """Side of the carried plate: a blocks-on-a-table scene (sim_backend.scene3d) small
 enough for a UR5e's 5 kg payload, its relief within the planner's 5 cm scene ball."""
 
+PLATE_SCENE_RADIUS_M = 0.085
+"""The largest scene radius a plan may declare for the carried plate: the routine tracks a
+fixed camera's scene inside the plan's scene circle enlarged by 10 %
+(service.routine.ROI_MARGIN), 9.4 cm, which keeps every tracked patch about 6 mm (a
+tracker patch at 0.5 m) inside the plate's 10 cm half-side at the start. The plan
+request's default is a 5 cm ball, which on this plate holds the blocks and little of
+the flat plate around them (bench/eye_to_hand.py ``--scene-radius``)."""
+
 CAMERA_DISTANCE_M = 0.5
 """From the fixed camera to the plate at the start, along the camera's optical axis."""
 

@@ -76,3 +76,28 @@ def test_reach_is_checked_on_the_real_poses() -> None:
 def test_the_nominal_camera_is_required() -> None:
     with pytest.raises(PlanError, match="T_base_camera_nominal"):
         plan(replace(_request(), T_base_camera_nominal=None))
+
+
+def test_a_larger_carried_scene_stays_in_view_and_reaches_as_far_out() -> None:
+    """A scene larger than the default ball (the simulated cell's 20 cm plate, tracked
+    over 8.5 cm) has its centre carried less far, by the difference of the radii, so its
+    disc stays in view and its edge reaches as far out as the default scene's."""
+    default, large = plan(_request(n_views=8)), plan(_request(n_views=8, scene_radius=0.085))
+    assert default.verdict == "ok" and large.verdict == "ok"
+
+    def reach(p):
+        views = p.predicted["views"]
+        centres = np.array([v["scene_centre_px"] for v in views]) - [639.5, 399.5]
+        radii = np.array([v["scene_radius_px"] for v in views])
+        return np.linalg.norm(centres, axis=1), radii
+
+    d_centre, d_radius = reach(default)
+    l_centre, l_radius = reach(large)
+    assert np.all(l_radius > 1.5 * d_radius)
+    assert np.median(l_centre) < np.median(d_centre)  # carried less far
+    # the disc's edge reaches about as far out as the default's (within 15 %)
+    assert np.median(l_centre + l_radius) == pytest.approx(np.median(d_centre + d_radius), rel=0.15)
+    # and every disc stays inside the image with the planner's margin
+    for v in large.predicted["views"]:
+        (u, w), r = v["scene_centre_px"], v["scene_radius_px"]
+        assert r < u < 1280 - r and r < w < 800 - r
