@@ -97,3 +97,10 @@ async def require_read(settings: SettingsDep, credentials: Credentials) -> None:
     """Dependency of read-only endpoints: the token unless reads are open."""
     if not settings.open_reads:
         check_token(settings, credentials)
+
+
+READ = [Depends(require_read)]
+"""A read-only route's dependencies (``dependencies=READ``): one definition for every
+router (here, not in :mod:`service.api.deps`, which this module imports)."""
+WRITE = [Depends(require_token)]
+"""A route's dependencies when it writes, computes or moves hardware."""

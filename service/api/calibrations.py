@@ -25,7 +25,7 @@ from pydantic import BaseModel, Field
 
 from service import exports
 from service.api.deps import JobDep, Services, ServicesDep
-from service.auth import require_read, require_token
+from service.auth import READ, WRITE
 from service.calibration import CalibrationSpec
 from service.config import RefusedError, Settings
 from service.jobs import OBSERVATIONS_FILE, JobBusyError
@@ -42,8 +42,6 @@ from service.store import JobRecord
 from solver.documents.observations import ObservationsDocument
 
 router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
-read = [Depends(require_read)]
-write = [Depends(require_token)]
 SSE_POLL_S = 0.1
 MAX_EVENT_ID = 2**31
 """Largest event id (a sequence number) a client may resume after."""
@@ -100,7 +98,7 @@ def _image_size(observations: dict[str, Any] | None) -> tuple[int, int] | None:
     "",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=JobSummary,
-    dependencies=write,
+    dependencies=WRITE,
     responses={409: {"model": ErrorBody, "description": "the robot is busy with another job"}},
 )
 def start_calibration(
@@ -113,7 +111,7 @@ def start_calibration(
     return JobSummary.of(services.store.get_job(job_id))
 
 
-@router.get("", response_model=JobList, dependencies=read)
+@router.get("", response_model=JobList, dependencies=READ)
 def list_calibrations(
     services: ServicesDep,
     limit: Annotated[int, Query(ge=1, le=500)] = 50,
@@ -124,7 +122,7 @@ def list_calibrations(
     return JobList(jobs=[JobSummary.of(j) for j in jobs], total=total, limit=limit, offset=offset)
 
 
-@router.get("/{job_id}", response_model=JobDetail, dependencies=read)
+@router.get("/{job_id}", response_model=JobDetail, dependencies=READ)
 def get_calibration(job: JobDep, services: ServicesDep) -> JobDetail:
     result = services.store.get_result(job.id)
     return JobDetail.of(job, request=job.request, plan=job.plan, result=result)
@@ -150,7 +148,7 @@ async def resume_id(last_event_id: Annotated[str | None, Header()] = None) -> in
 @router.get(
     "/{job_id}/events",
     response_class=EventSourceResponse,
-    dependencies=read,
+    dependencies=READ,
     responses={422: {"description": "a Last-Event-ID that is not an event id"}},
 )
 async def calibration_events(
@@ -182,7 +180,7 @@ async def calibration_events(
     "/{job_id}/cancel",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=JobSummary,
-    dependencies=write,
+    dependencies=WRITE,
     responses={409: {"model": ErrorBody, "description": "the job is not running"}},
 )
 async def cancel_calibration(job: JobDep, services: ServicesDep) -> JobSummary:
@@ -209,7 +207,7 @@ async def cancel_calibration(job: JobDep, services: ServicesDep) -> JobSummary:
 @router.delete(
     "/{job_id}",
     status_code=status.HTTP_204_NO_CONTENT,
-    dependencies=write,
+    dependencies=WRITE,
     responses={409: {"model": ErrorBody, "description": "the job is still active"}},
 )
 def delete_calibration(job: JobDep, services: ServicesDep) -> Response:
@@ -224,7 +222,7 @@ def delete_calibration(job: JobDep, services: ServicesDep) -> Response:
 @router.get(
     "/{job_id}/observations",
     response_model=ObservationsDocument,
-    dependencies=read,
+    dependencies=READ,
     responses={404: {"model": ErrorBody}},
 )
 def get_observations(job: JobDep, services: ServicesDep) -> JSONResponse:
@@ -236,7 +234,7 @@ def get_observations(job: JobDep, services: ServicesDep) -> JSONResponse:
 
 @router.get(
     "/{job_id}/export",
-    dependencies=read,
+    dependencies=READ,
     response_class=Response,
     responses={
         200: {"content": {"application/json": {}, "application/x-yaml": {}, "application/xml": {}}},
@@ -299,7 +297,7 @@ def _check_stopped(job: JobRecord, services: Services) -> None:
     "/{job_id}/track",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=TrackAccepted,
-    dependencies=write,
+    dependencies=WRITE,
     responses={409: {"model": ErrorBody, "description": "the job is active or has no frames"}},
 )
 def track_calibration(job: JobDep, services: ServicesDep) -> TrackAccepted:
@@ -320,7 +318,7 @@ def track_calibration(job: JobDep, services: ServicesDep) -> TrackAccepted:
     "/{job_id}/resume",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=JobSummary,
-    dependencies=write,
+    dependencies=WRITE,
     responses={
         409: {
             "model": ErrorBody,

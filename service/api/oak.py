@@ -27,14 +27,13 @@ from pydantic import BaseModel, ConfigDict, Field
 
 from service import exports
 from service.api.deps import JobDep, Services, ServicesDep
-from service.auth import require_token
+from service.auth import WRITE
 from service.input_guard import DocumentRefusedError, load_document
 from service.models import ErrorBody
 from service.registry import DeviceError, device_errors
 from service.store import JobRecord
 
 router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
-write = [Depends(require_token)]
 
 FACTORY_FROM_DEVICE = "device"
 """``factory=device``: the job's camera's calibration is the export's base."""
@@ -83,7 +82,7 @@ def _device_unavailable(exc: DeviceError) -> HTTPException:
 
 @router.post(
     "/{job_id}/export",
-    dependencies=write,
+    dependencies=WRITE,
     response_class=Response,
     openapi_extra={
         "requestBody": {
@@ -150,7 +149,7 @@ def export_over_factory(
 
 @router.post(
     "/{job_id}/flash",
-    dependencies=write,
+    dependencies=WRITE,
     responses={
         409: {"model": ErrorBody, "description": "refused: the checks failed, or no result"},
         422: {"model": ErrorBody, "description": "not confirmed"},

@@ -19,11 +19,11 @@ from __future__ import annotations
 from typing import Annotated, Any, Literal
 
 import cv2
-from fastapi import APIRouter, Depends, HTTPException, Query, Response, status
+from fastapi import APIRouter, HTTPException, Query, Response, status
 from pydantic import BaseModel, Field
 
 from service.api.deps import FiniteJSONResponse, JobDep, Services, ServicesDep
-from service.auth import require_read, require_token
+from service.auth import READ, WRITE
 from service.jobs import JobBusyError
 from service.models import ErrorBody, JobSummary
 from service.review import (
@@ -40,8 +40,6 @@ from service.store import JobRecord
 from solver.documents.observations import parse_observations
 
 router = APIRouter(prefix="/v1/calibrations", tags=["review"])
-read = [Depends(require_read)]
-write = [Depends(require_token)]
 MAX_OVERLAY_WIDTH = 4096
 RESOLVE_METHODS = Literal["auto", "affine", "refine", "stereo", "target"]
 
@@ -63,7 +61,7 @@ def _observations(job: JobRecord, services: Services) -> dict[str, Any]:
     return doc
 
 
-@router.get("/{job_id}/views", dependencies=read)
+@router.get("/{job_id}/views", dependencies=READ)
 def get_views(job: JobDep, services: ServicesDep) -> FiniteJSONResponse:
     """Each view of the job (numbered from 1) and the re-solves kept so far."""
     doc = _observations(job, services)
@@ -78,7 +76,7 @@ def get_views(job: JobDep, services: ServicesDep) -> FiniteJSONResponse:
 
 @router.get(
     "/{job_id}/views/{view}/overlay.png",
-    dependencies=read,
+    dependencies=READ,
     response_class=Response,
     responses={200: {"content": {"image/png": {}}}, 404: {"model": ErrorBody}},
 )
@@ -110,7 +108,7 @@ def get_overlay(
 @router.post(
     "/{job_id}/resolve",
     status_code=status.HTTP_201_CREATED,
-    dependencies=write,
+    dependencies=WRITE,
     responses={
         409: {"model": ErrorBody, "description": "the job is active or has no observations"}
     },
@@ -145,7 +143,7 @@ async def resolve_calibration(
     )
 
 
-@router.get("/{job_id}/resolved/{name}", dependencies=read, responses={404: {"model": ErrorBody}})
+@router.get("/{job_id}/resolved/{name}", dependencies=READ, responses={404: {"model": ErrorBody}})
 def get_resolved(job: JobDep, services: ServicesDep, name: str) -> FiniteJSONResponse:
     """A kept re-solve of the job (its name from ``POST /resolve`` or ``GET /views``)."""
     for kept in list_resolved(services.jobs.job_dir(job.id)):
@@ -158,7 +156,7 @@ def get_resolved(job: JobDep, services: ServicesDep, name: str) -> FiniteJSONRes
     "/{job_id}/views/{view}/redo",
     status_code=status.HTTP_202_ACCEPTED,
     response_model=JobSummary,
-    dependencies=write,
+    dependencies=WRITE,
     responses={409: {"model": ErrorBody, "description": "the job or the robot is busy"}},
 )
 def redo_view(job: JobDep, services: ServicesDep, view: int, response: Response) -> JobSummary:

@@ -20,11 +20,11 @@ from collections.abc import Callable
 from typing import Any
 
 import anyio
-from fastapi import APIRouter, Depends, HTTPException, status
+from fastapi import APIRouter, HTTPException, status
 from pydantic import BaseModel, Field
 
 from service.api.deps import JobDep, ServicesDep
-from service.auth import require_read, require_token
+from service.auth import READ, WRITE
 from service.drift import drift_history, drift_job
 from service.registry import DeviceError
 from service.routine import JobDirError
@@ -72,14 +72,14 @@ def _check_route(kind: str, check: Callable[..., dict], model: type[CheckRequest
     route.__annotations__ = {"job": JobDep, "services": ServicesDep, "body": model | None}
     route.__name__ = f"{kind}_calibration"
     route.__doc__ = f"{kind.capitalize()} the calibration at new poses (the module docstring)."
-    router.post(f"/{{job_id}}/{kind}", dependencies=[Depends(require_token)])(route)
+    router.post(f"/{{job_id}}/{kind}", dependencies=WRITE)(route)
 
 
 _check_route("verify", verify_job, CheckRequest)
 _check_route("drift", drift_job, DriftRequest)
 
 
-@router.get("/{job_id}/drift", dependencies=[Depends(require_read)])
+@router.get("/{job_id}/drift", dependencies=READ)
 def list_drift_checks(job: JobDep, services: ServicesDep) -> dict[str, Any]:
     """The job's drift checks, oldest first."""
     return to_jsonable({"checks": drift_history(services.jobs.job_dir(job.id))})

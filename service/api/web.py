@@ -29,12 +29,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Annotated, Any, Literal
 
-from fastapi import APIRouter, Depends, HTTPException, Query, status
+from fastapi import APIRouter, HTTPException, Query, status
 from fastapi import Path as PathParam
 from fastapi.responses import FileResponse, HTMLResponse, Response
 
 from service.api.deps import JobDep, ServicesDep
-from service.auth import require_read
+from service.auth import READ
 from service.media import REPORT_MEDIA, MediaError, frame_png, job_report, report_file
 from service.models import ErrorBody
 from service.presentation import present, present_plan
@@ -55,7 +55,6 @@ ASSETS = {
 
 page_router = APIRouter(include_in_schema=False)
 media_router = APIRouter(prefix="/v1/calibrations", tags=["calibrations"])
-read = [Depends(require_read)]
 
 
 @page_router.get("/", response_class=HTMLResponse)
@@ -78,7 +77,7 @@ def api_docs() -> HTMLResponse:
 
 @media_router.get(
     "/{job_id}/presentation",
-    dependencies=read,
+    dependencies=READ,
     responses={409: {"model": ErrorBody, "description": "the stored result is malformed"}},
 )
 def get_presentation(job: JobDep, services: ServicesDep) -> dict[str, Any]:
@@ -98,7 +97,7 @@ def get_presentation(job: JobDep, services: ServicesDep) -> dict[str, Any]:
 
 @media_router.get(
     "/{job_id}/frames/{index}",
-    dependencies=read,
+    dependencies=READ,
     response_class=Response,
     responses={200: {"content": {"image/png": {}}}, 404: {"model": ErrorBody}},
 )
@@ -124,7 +123,7 @@ def get_frame(
 
 @media_router.get(
     "/{job_id}/report",
-    dependencies=read,
+    dependencies=READ,
     responses={409: {"model": ErrorBody, "description": "the job has no report"}},
 )
 def get_report(job: JobDep, services: ServicesDep) -> dict[str, Any]:
@@ -150,7 +149,7 @@ def get_report(job: JobDep, services: ServicesDep) -> dict[str, Any]:
 
 @media_router.get(
     "/{job_id}/report/{name}",
-    dependencies=read,
+    dependencies=READ,
     response_class=FileResponse,
     responses={200: {"content": {"image/png": {}, "text/html": {}}}, 404: {"model": ErrorBody}},
 )
