@@ -3,6 +3,7 @@
     motioncal plan --robot ur5e --start X,Y,Z,RX,RY,RZ --scene-distance 0.5 [--views N] [--json]
     motioncal plan --start X,Y,Z,RX,RY,RZ --accuracy 0.1deg,1mm,0.2%   # the fewest views
     motioncal plan --check POSES.json [--robot ...] [--json]
+    motioncal plan --mount fixed --camera-pose X,Y,Z,RX,RY,RZ --start ...   # eye-to-hand
 
 ``POSES.json`` is a plan document (``{"poses": [[x, y, z, rx, ry, rz], ...]}``,
 what ``--json`` prints) or a ``motioncal.observations/1`` file (its views'
@@ -10,9 +11,13 @@ what ``--json`` prints) or a ``motioncal.observations/1`` file (its views'
 UR's form (metres, rotation vector in radians), the first being the start;
 views are numbered from 1 (view 1 is the start). ``--camera-mount`` is the
 camera's pose in the TCP frame (``T_tcp_camera``), as a UR pose means it.
-``--accuracy`` asks for the fewest views whose predicted 1-sigma (the refinement's
-Cramér-Rao bound) of the hand-eye rotation, the camera centre and fx reach it, or
-the verdict ``accuracy_unreachable`` with what the best plan reaches.
+``--mount fixed`` plans for a camera fixed in the cell watching a scene the tool
+carries (eye-to-hand, :mod:`planner.eye_to_hand`): ``--camera-pose`` is then the
+camera's nominal pose in the base frame (``T_base_camera``, a UR pose), required,
+and ``--camera-mount`` does not apply. ``--accuracy`` asks for the fewest views whose
+predicted 1-sigma (the refinement's Cramér-Rao bound) of the hand-eye rotation, the
+camera centre and fx reach it, or the verdict ``accuracy_unreachable`` with what the
+best plan reaches.
 Exit status: 0 verdict ``ok``, 3 another verdict, 2 bad input (the field named).
 """
 
@@ -95,6 +100,18 @@ def register(sub: argparse._SubParsersAction) -> None:
         help="the camera's nominal pose in the TCP frame, T_tcp_camera, as a UR pose (m, "
         "rad: where the camera sits on the flange, as a bracket drawing gives it; default "
         "camera axes = TCP axes)",
+    )
+    p.add_argument(
+        "--mount",
+        choices=["hand", "fixed"],
+        help=f"the camera on the tool, or fixed in the cell watching a scene the tool carries "
+        f"(eye-to-hand; default {d.mount})",
+    )
+    p.add_argument(
+        "--camera-pose",
+        metavar="X,Y,Z,RX,RY,RZ",
+        help="--mount fixed: the camera's nominal pose in the base frame, T_base_camera, as a "
+        "UR pose (m, rad); required with it",
     )
     p.add_argument(
         "--image-size",
@@ -196,6 +213,7 @@ def _request(args: argparse.Namespace, start: list[float], implied: dict[str, An
         "workspace_max": _numbers(args.workspace_max, 3, "--workspace-max"),
     }
     mount = _numbers(args.camera_mount, 6, "--camera-mount")  # T_tcp_camera
+    T_base_camera = _fixed_camera(args)
     size = None if args.image_size is None else parse_image_size(args.image_size)
     fov = _numbers(args.fov, 2, "--fov")
     fields = {
@@ -206,6 +224,8 @@ def _request(args: argparse.Namespace, start: list[float], implied: dict[str, An
         "n_views": args.views,
         "method": implied.get("method") or args.method,
         "T_camera_tcp_nominal": None if mount is None else _camera_tcp(mount).tolist(),
+        "mount": getattr(args, "mount", None),
+        "T_base_camera_nominal": T_base_camera,
         "image_size": implied.get("image_size") or size,
         "fov_deg": fov and (fov[0], fov[1]),
         "noise_px": args.noise,
@@ -218,6 +238,21 @@ def _request(args: argparse.Namespace, start: list[float], implied: dict[str, An
     if given_limits:
         given["limits"] = PlanLimits(**given_limits)
     return PlanRequest(start_pose=start, **given)
+
+
+def _fixed_camera(args: argparse.Namespace) -> list[list[float]] | None:
+    """``T_base_camera_nominal`` of ``--camera-pose``; the two options checked together."""
+    pose = _numbers(getattr(args, "camera_pose", None), 6, "--camera-pose")
+    fixed = getattr(args, "mount", None) == "fixed"
+    if fixed and pose is None:
+        raise BadInputError("--camera-pose: required with --mount fixed (T_base_camera)")
+    if pose is not None and not fixed:
+        raise BadInputError(
+            "--camera-pose: only with --mount fixed (a camera on the tool: --camera-mount)"
+        )
+    if fixed and args.camera_mount is not None:
+        raise BadInputError("--camera-mount: a camera fixed in the cell is not on the tool")
+    return None if pose is None else pose_to_matrix(pose).tolist()
 
 
 def _camera_tcp(T_tcp_camera_pose: list[float]) -> np.ndarray:
@@ -235,6 +270,8 @@ _OPTION = {
     "n_views": "--views",
     "method": "--method",
     "T_camera_tcp_nominal": "--camera-mount",
+    "mount": "--mount",
+    "T_base_camera_nominal": "--camera-pose",
     "image_size": "--image-size",
     "fov_deg": "--fov",
     "limits.max_speed": "--max-speed",

@@ -1,9 +1,9 @@
 """``calibrate --server`` as ``calibrate`` shows progress (issue 16: "a plain-line
 progress mode when the output is not a terminal"; it drew a ``\\r`` line), the
 refinement's stage in it (issue 14: "the service's event stream and the CLI show where
-a long solve is"), and the client side of resume and track: ``calibrate --server URL
---resume ID`` and ``track --server URL ID``, against uvicorn serving the app on loopback
-with the simulated cell."""
+a long solve is"), and the client side of resume, track and redo: ``calibrate --server
+URL --resume ID``, ``track --server URL ID`` and ``redo --server URL ID --view K``,
+against uvicorn serving the app on loopback with the simulated cell."""
 
 from __future__ import annotations
 
@@ -151,6 +151,23 @@ def test_review_a_job_over_a_server(served, token_env, capsys) -> None:
     assert [r["view"] for r in rows] == [1, 2, 3, 4] and [r["rms_px"] for r in rows] == rms
     assert main(["review", job.id, "--server", url]) == 0
     assert "RMS px" in capsys.readouterr().out
+
+
+def test_redo_a_view_of_a_job_over_a_server(served, token_env, capsys) -> None:
+    url, app = served
+    jobs, _ = app.state.services.store.list_jobs(limit=50, state="succeeded")
+    job = jobs[-1]  # the calibration of the first test
+    frames = app.state.services.jobs.job_dir(job.id) / "frames"
+    old = (frames / "view_001.png").read_bytes()
+    assert main(["redo", job.id, "--view", "2", "--server", url]) == 0
+    captured = capsys.readouterr()
+    assert "view 2 gathered again" in captured.out
+    assert "motioncal: view 2: pose reached" in captured.err
+    assert (frames / "view_001.before-redo-1.png").read_bytes() == old
+    obs = app.state.services.store.get_observations(job.id)
+    assert obs["meta"]["redone"][0]["view"] == 2
+    assert main(["redo", job.id, "--view", "9", "--server", url]) == 2
+    assert "no view 9" in capsys.readouterr().err
 
 
 def test_ctrl_c_once_the_job_has_finished_is_a_plain_interrupt(served, token_env) -> None:
