@@ -11,6 +11,19 @@ point ``X`` (``points_tcp``, the TCP frame of the calibration's first view,
 (``pi``: :mod:`solver.camera_model`, OpenCV's model). Everything here is the
 linearisation of that prediction.
 
+**A camera fixed in the cell** (``mount: "fixed"``, :mod:`solver.eye_to_hand`):
+a point ``X_tcp`` on the carried scene is at ``x = T_camera_base T_base_tcpk X_tcp``,
+which is the prediction above with every robot pose inverted, as the eye-to-hand
+solvers see it (``P_k = T_tcp_base_k`` in place of ``T_base_tcpk``,
+``T_camera_base`` in place of the hand-eye, the points ``X = T_base_tcp1 X_tcp``
+in the inverted first view's frame). :func:`calibrated_model` builds that model
+from ``camera_base``, ``points_tcp`` and the poses reached, and everything below
+runs on it unchanged: the hand-eye perturbation is then ``T_camera_base``'s
+(camera frame), the pose test's correction the camera's, the robot-pose prior the
+refinement's on the inverted poses. A drift check reports the change of the
+camera's pose in the base frame (``T_base_camera``: ``w' = -R^T w``,
+``dt' = -R^T ([t]x w + dt)``, :func:`solver.eye_to_hand.inverse_covariance`).
+
 **The calibration's covariance.** The result keeps marginal 1-sigma values
 only; the test needs the joint covariance of what the prediction depends on
 (the estimated intrinsics, the hand-eye and the scene points are strongly
@@ -75,6 +88,7 @@ from solver.camera_model import (
     full_dist,
     project_with_jacobians,
 )
+from solver.eye_to_hand import FIXED, camera_sections
 from solver.poses import pose_to_matrix
 
 FALSE_ALARM_RATE = 0.01
@@ -101,7 +115,14 @@ knows nothing of (bench/drift.py: the intrinsics test's p-values were skewed low
 
 HAND_EYE_TERMS = ("wx", "wy", "wz", "tx", "ty", "tz")
 """The hand-eye perturbation: rotation ``w`` (rad) and translation ``dt`` (m),
-both in the camera frame (``R = exp([w]x) R0``, ``t = t0 + dt``)."""
+both in the camera frame (``R = exp([w]x) R0``, ``t = t0 + dt``); for a fixed camera
+the perturbation of ``T_camera_base``, the same way."""
+
+CAMERA_PARAMETERS = {"hand": "hand_eye", FIXED: "camera_base"}
+"""The name of the camera's pose among the model's parameters, by mount: the hand-eye
+(``T_camera_tcp``'s perturbation) on the arm, ``T_camera_base``'s fixed in the cell
+(a drift check reports the latter as ``base_camera``, the camera's pose in the base
+frame: :data:`DRIFT_POSE_NAMES`)."""
 
 
 class VerificationError(ValueError):
@@ -114,9 +135,9 @@ class CalibratedModel:
 
     K: np.ndarray
     dist: np.ndarray
-    R_camera_tcp: np.ndarray
-    t_camera_tcp: np.ndarray
-    T_base_tcp1: np.ndarray
+    R_camera_tcp: np.ndarray  # mount fixed: R_camera_base (module docstring)
+    t_camera_tcp: np.ndarray  # mount fixed: t_camera_base
+    T_base_tcp1: np.ndarray  # mount fixed: T_tcp_base of view 1 (the poses inverted)
     point_ids: list[str]
     points: np.ndarray  # (k, 3) in the TCP frame of view 1
     sigma_px: float
@@ -124,13 +145,21 @@ class CalibratedModel:
     covariance: np.ndarray  # (p, p) over intrinsics, hand-eye, points (pose corrections out)
     pose_sigma: tuple[float, float]  # robot repeatability: metres, radians (0: exact)
     nuisance_terms: list[str] = field(default_factory=list)  # fixed distortion, with a prior
+    mount: str = "hand"  # "fixed": a camera fixed in the cell (module docstring)
+
+    def robot_pose(self, tcp_pose: Any) -> np.ndarray:
+        """The pose of a view as the model sees it: ``T_base_tcpk``, or for a fixed
+        camera its inverse ``T_tcp_base_k`` (the eye-to-hand solvers' swap)."""
+        T = pose_to_matrix(tcp_pose)
+        return np.linalg.inv(T) if self.mount == FIXED else T
 
     @property
     def names(self) -> list[str]:
         """The parameters: camera (intrinsics, hand-eye), points, fixed distortion terms."""
         pts = [f"X{i}.{a}" for i in self.point_ids for a in "xyz"]
         nuisance = [f"dist.{t}" for t in self.nuisance_terms]
-        return [*self.intrinsic_terms, *(f"hand_eye.{t}" for t in HAND_EYE_TERMS), *pts, *nuisance]
+        pose = CAMERA_PARAMETERS[self.mount]
+        return [*self.intrinsic_terms, *(f"{pose}.{t}" for t in HAND_EYE_TERMS), *pts, *nuisance]
 
     @property
     def n_camera(self) -> int:
@@ -171,7 +200,7 @@ def _skew(v: np.ndarray) -> np.ndarray:
 def predict_view(model: CalibratedModel, tcp_pose: Any, idx: np.ndarray) -> ViewPrediction:
     """The prediction of points ``idx`` (indices into ``model.points``) seen from
     ``tcp_pose`` (UR pose of ``T_base_tcpk``) and its Jacobians."""
-    T_k1 = np.linalg.inv(pose_to_matrix(tcp_pose)) @ model.T_base_tcp1
+    T_k1 = np.linalg.inv(model.robot_pose(tcp_pose)) @ model.T_base_tcp1
     X = model.points[idx]
     y = X @ T_k1[:3, :3].T + T_k1[:3, 3]
     R = model.R_camera_tcp
@@ -241,11 +270,9 @@ def calibrated_model(result: dict[str, Any], distortion_prior: bool = True) -> C
             f"a calibration to check must be a refined one with verdict 'ok' "
             f"(this is {result.get('method')!r}, {result.get('verdict')!r})"
         )
-    if result.get("mount", "hand") != "hand" or not result.get("hand_eye"):
-        raise VerificationError(
-            "only a camera on the arm (mount 'hand', with a hand-eye) can be checked yet"
-        )
-    intr, he = result["intrinsics"], result["hand_eye"]
+    mount = result.get("mount", "hand")
+    R_camera, t_camera = _camera_pose(result, mount)
+    intr = result["intrinsics"]
     pts = result.get("points_tcp") or {}
     if not pts:
         raise VerificationError("the result has no reconstructed scene points")
@@ -256,14 +283,19 @@ def calibrated_model(result: dict[str, Any], distortion_prior: bool = True) -> C
         np.radians(float(pose.get("prior_sigma_deg") or 0.0)),
     )
     ids = list(pts)
+    points = np.array([pts[i] for i in ids], float)
+    T_first = pose_to_matrix(diag["tcp_poses"][0])
+    if mount == FIXED:  # the swap of solver.eye_to_hand: X = T_base_tcp1 X_tcp, P_1 = T_tcp1_base
+        points = points @ T_first[:3, :3].T + T_first[:3, 3]
+        T_first = np.linalg.inv(T_first)
     model = CalibratedModel(
         K=camera_matrix(intr["fx"], intr["fy"], intr["cx"], intr["cy"], intr.get("skew") or 0.0),
         dist=full_dist(intr.get("dist")),
-        R_camera_tcp=np.asarray(he["R_camera_tcp"], float),
-        t_camera_tcp=np.asarray(he["t_camera_tcp"], float),
-        T_base_tcp1=pose_to_matrix(diag["tcp_poses"][0]),
+        R_camera_tcp=R_camera,
+        t_camera_tcp=t_camera,
+        T_base_tcp1=T_first,
         point_ids=ids,
-        points=np.array([pts[i] for i in ids], float),
+        points=points,
         sigma_px=float(diag["residual_sigma_px"]),
         intrinsic_terms=_intrinsic_terms(result),
         nuisance_terms=[t for t in DIST_TERMS if t not in _intrinsic_terms(result)]
@@ -271,9 +303,25 @@ def calibrated_model(result: dict[str, Any], distortion_prior: bool = True) -> C
         else [],
         covariance=np.zeros((0, 0)),
         pose_sigma=pose_sigma,
+        mount=mount,
     )
     model.covariance = _covariance(model, _fitted_views(result))
     return model
+
+
+def _camera_pose(result: dict[str, Any], mount: str) -> tuple[np.ndarray, np.ndarray]:
+    """The calibrated camera pose the prediction uses: ``T_camera_tcp`` (the hand-eye) on
+    the arm, ``T_camera_base`` fixed in the cell."""
+    if mount == FIXED and (result.get("camera_base") or {}).get("t_camera_base") is not None:
+        cb = result["camera_base"]
+        return np.asarray(cb["R_camera_base"], float), np.asarray(cb["t_camera_base"], float)
+    he = result.get("hand_eye") or {}
+    if mount == "hand" and he.get("t_camera_tcp") is not None:
+        return np.asarray(he["R_camera_tcp"], float), np.asarray(he["t_camera_tcp"], float)
+    raise VerificationError(
+        f"the result has no camera pose to predict with (mount {mount!r}: "
+        f"{'camera_base' if mount == FIXED else 'hand_eye'} with a translation)"
+    )
 
 
 def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
@@ -507,8 +555,9 @@ def drift_estimate(
     nc = model.n_camera
     V = st.J @ model.covariance @ st.J.T + st.noise
     d, cov, keep = _robust_gls(st.J[:, :nc], V, st.r)
+    position = _mount_position_change(model, d[nc - 6 :], cov[nc - 6 :, nc - 6 :])
+    d, cov, names = _reported(model, d, cov)
     sd = np.sqrt(np.diag(cov))
-    names = model.names[:nc]
     values = _camera_values(model)
     parameters = [
         {
@@ -534,7 +583,6 @@ def drift_estimate(
             "significant": bool(chi2.sf(q, len(idx)) < level),
         }
     drift = any(t["significant"] for t in tests.values())
-    position = _mount_position_change(model, d[nc - 6 :], cov[nc - 6 :, nc - 6 :])
     return {
         "verdict": "drift" if drift else "no_drift",
         "false_alarm_rate": alpha,
@@ -545,6 +593,39 @@ def drift_estimate(
         "mount_position_change_mm": position,
         "outliers": int((~keep).sum() // 2),
     }
+
+
+DRIFT_POSE_NAMES = {"hand": "hand_eye", FIXED: "base_camera"}
+"""The camera pose's parameters a drift check reports, by mount: the hand-eye's
+perturbation on the arm, the change of the camera's pose in the base frame
+(``T_base_camera``: its rotation in the base frame, its position) fixed in the cell."""
+
+
+def _pose_jacobian(model: CalibratedModel) -> np.ndarray:
+    """``d(w', dt') / d(w, dt)``: the perturbation of ``T^-1`` from ``T``'s (module
+    docstring; rows 3-5 are the change of the camera centre ``-R^T t``)."""
+    R0, t0 = model.R_camera_tcp, model.t_camera_tcp
+    J = np.zeros((6, 6))
+    J[:3, :3] = -R0.T
+    J[3:] = -R0.T @ np.hstack([_skew(t0[None, :])[0], np.eye(3)])
+    return J
+
+
+def _reported(
+    model: CalibratedModel, d: np.ndarray, cov: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The change ``d`` and its covariance in the parameters a drift check reports
+    (:data:`DRIFT_POSE_NAMES`), and their names."""
+    nc, ni = model.n_camera, len(model.intrinsic_terms)
+    names = [
+        *model.intrinsic_terms,
+        *(f"{DRIFT_POSE_NAMES[model.mount]}.{t}" for t in HAND_EYE_TERMS),
+    ]
+    if model.mount != FIXED:
+        return d, cov, names
+    A = np.eye(nc)
+    A[ni:, ni:] = _pose_jacobian(model)
+    return A @ d, A @ cov @ A.T, names
 
 
 def _camera_values(model: CalibratedModel) -> np.ndarray:
@@ -558,13 +639,17 @@ def _camera_values(model: CalibratedModel) -> np.ndarray:
 def _mount_position_change(
     model: CalibratedModel, d: np.ndarray, cov: np.ndarray
 ) -> dict[str, Any]:
-    """The camera's position on the tool (``-R^T t``, TCP frame) change, mm, with 1-sigma:
-    ``dc = -R0^T ([t0]x w + dt)``."""
-    R0, t0 = model.R_camera_tcp, model.t_camera_tcp
-    M = -R0.T @ np.hstack([_skew(t0[None, :])[0], np.eye(3)])
-    c = M @ d
-    s = np.sqrt(np.diag(M @ cov @ M.T))
-    return {"xyz": (1e3 * c).tolist(), "sigma_xyz": (1e3 * s).tolist()}
+    """The camera's position on the tool (``-R^T t``, TCP frame; fixed in the cell: in
+    the base frame) change, mm, with 1-sigma and covariance: ``dc = -R0^T ([t0]x w + dt)``
+    (the axes are correlated: the depth along the optical axis is the least certain)."""
+    M = _pose_jacobian(model)[3:]
+    c, C = M @ d, M @ cov @ M.T
+    return {
+        "xyz": (1e3 * c).tolist(),
+        "sigma_xyz": (1e3 * np.sqrt(np.diag(C))).tolist(),
+        "covariance_mm2": (1e6 * C).tolist(),
+        "frame": "base" if model.mount == FIXED else "tcp",
+    }
 
 
 def shifted(model: CalibratedModel, step: np.ndarray) -> CalibratedModel:
@@ -590,13 +675,22 @@ def shifted(model: CalibratedModel, step: np.ndarray) -> CalibratedModel:
 
 
 def perturbed_result(result: dict[str, Any], w: np.ndarray, dt: np.ndarray) -> dict[str, Any]:
-    """``result`` with its hand-eye perturbed (``R = exp([w]x) R0``, ``t = t0 + dt``,
-    camera frame), everything else as it was: a calibration whose hand-eye is wrong."""
+    """``result`` with its camera pose perturbed (``R = exp([w]x) R0``, ``t = t0 + dt``,
+    camera frame: the hand-eye, or ``T_camera_base`` for a fixed camera, ``base_camera``
+    its inverse), everything else as it was: a calibration whose camera pose is wrong."""
     out = dict(result)
-    he = dict(result["hand_eye"])
-    R = Rotation.from_rotvec(w).as_matrix() @ np.asarray(he["R_camera_tcp"], float)
-    he["R_camera_tcp"] = R.tolist()
-    he["t_camera_tcp"] = (np.asarray(he["t_camera_tcp"], float) + dt).tolist()
+    fixed = result.get("mount") == FIXED
+    frames = "camera_base" if fixed else "camera_tcp"
+    he = dict(result["camera_base"] if fixed else result["hand_eye"])
+    R = Rotation.from_rotvec(w).as_matrix() @ np.asarray(he[f"R_{frames}"], float)
+    he[f"R_{frames}"] = R.tolist()
+    he[f"t_{frames}"] = (np.asarray(he[f"t_{frames}"], float) + dt).tolist()
     he["rotvec"] = Rotation.from_matrix(R).as_rotvec().tolist()
-    out["hand_eye"] = he
+    if not fixed:
+        out["hand_eye"] = he
+        return out
+    as_hand_eye = {"R_camera_tcp": he["R_camera_base"], "t_camera_tcp": he["t_camera_base"]}
+    _, out["base_camera"] = camera_sections(as_hand_eye)
+    out["base_camera"]["uncertainty"] = result["base_camera"].get("uncertainty")
+    out["camera_base"] = he
     return out

@@ -1,5 +1,6 @@
 """solver.verification on a synthetic calibration (no rendering): the prediction and its
-derivatives, the rebuilt covariance, the false-alarm rate and the power of both checks."""
+derivatives, the rebuilt covariance, the false-alarm rate and the power of both checks;
+a camera fixed in the cell (eye-to-hand) predicted, verified and drift-checked."""
 
 from __future__ import annotations
 
@@ -10,15 +11,21 @@ import pytest
 from scipy.stats import chi2
 
 from sim_backend.camera import default_T_camera_tcp
+from sim_backend.fixed_cell import fixed_scene, fixed_viewing_tcp_poses, observe_fixed
+from sim_backend.synthetic import seed000_pinhole_camera
 from solver.camera_model import camera_matrix, project
+from solver.documents.observations import parse_observations
+from solver.methods import solve
 from solver.poses import pose_to_matrix
 from solver.verification import (
     FALSE_ALARM_RATE,
+    HAND_EYE_TERMS,
     CalibratedModel,
     VerificationError,
     _covariance,
     calibrated_model,
     drift_estimate,
+    perturbed_result,
     predict_view,
     shifted,
     verify_views,
@@ -176,13 +183,89 @@ def test_drift_estimate_finds_a_moved_camera_and_its_sigma_covers_the_stored_one
     assert chi2.sf(moved["tests"]["hand_eye_translation"]["chi2"], 3) < FALSE_ALARM_RATE / 3
 
 
-def test_only_a_refined_eye_in_hand_calibration_is_checked() -> None:
+def test_only_a_refined_calibration_with_a_camera_pose_is_checked() -> None:
     with pytest.raises(VerificationError, match="refined one"):
         calibrated_model({"verdict": "ok", "method": "affine"})
     with pytest.raises(VerificationError, match="refined one"):
         calibrated_model({"verdict": "degenerate_motion", "method": "refine"})
-    with pytest.raises(VerificationError, match="mount 'hand'"):
+    with pytest.raises(VerificationError, match="mount 'fixed': camera_base"):
         calibrated_model({"verdict": "ok", "method": "refine", "mount": "fixed", "hand_eye": {}})
+    with pytest.raises(VerificationError, match="mount 'hand': hand_eye"):
+        calibrated_model({"verdict": "ok", "method": "refine", "hand_eye": {"R_camera_tcp": 1}})
+
+
+# --------------------------------------------------------------------------- a fixed camera
+
+
+def _fixed_views(rng, truth, n: int, noise: float) -> list:
+    """``n`` new views of the fixed cell's truth: the carried scene at new poses."""
+    centre = truth.points_tcp.mean(axis=0)
+    poses = fixed_viewing_tcp_poses(rng, truth.T_base_camera, centre, n)
+    doc, _ = observe_fixed(rng, truth.points_tcp, poses, truth.T_base_camera, truth.camera, noise)
+    return [(v["tcp_pose"], {t: tuple(uv) for t, uv in v["points"].items()}) for v in doc["views"]]
+
+
+@pytest.fixture(scope="module")
+def fixed_cell() -> dict:
+    """An eye-to-hand calibration (refined, 12 views at 0.2 px) and its truth."""
+    rng = np.random.default_rng(11)
+    doc, truth = fixed_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.2)
+    result = solve(parse_observations(doc), "refine")
+    assert result["verdict"] == "ok" and result["mount"] == "fixed"
+    return {"result": result, "truth": truth, "rng": rng}
+
+
+def test_a_fixed_camera_is_predicted_through_t_camera_base(fixed_cell) -> None:
+    """At zero noise the model of an exact eye-to-hand result predicts the new views'
+    points exactly: ``x = T_camera_base T_base_tcpk X_tcp``."""
+    doc, truth = fixed_scene(np.random.default_rng(3), camera=seed000_pinhole_camera())
+    model = calibrated_model(solve(parse_observations(doc), "refine"))
+    assert model.mount == "fixed" and model.names[4].startswith("camera_base.")
+    for pose, points in _fixed_views(np.random.default_rng(5), truth, 3, 0.0):
+        ids = [t for t in points if t in model.point_ids]
+        pred = predict_view(model, pose, np.array([model.point_ids.index(t) for t in ids]))
+        np.testing.assert_allclose(pred.uv, [points[t] for t in ids], atol=1e-6)
+
+
+def test_a_fixed_camera_passes_right_and_fails_three_sigma_off(fixed_cell) -> None:
+    result, truth, rng = fixed_cell["result"], fixed_cell["truth"], fixed_cell["rng"]
+    sigma = result["diagnostics"]["parameter_sigma"]  # the swapped solvers': T_camera_base's
+    step = 3 * np.array([sigma[f"hand_eye.{t}"] for t in HAND_EYE_TERMS]) * [1, -1, 1, -1, 1, -1]
+    wrong = perturbed_result(result, step[:3], step[3:])
+    R = np.array(wrong["camera_base"]["R_camera_base"])
+    assert np.allclose(np.array(wrong["base_camera"]["R_base_camera"]), R.T)
+    passed = flagged = 0
+    for _ in range(4):
+        views = _fixed_views(rng, truth, 3, 0.2)
+        passed += verify_views(calibrated_model(result), views)["passed"]
+        flagged += not verify_views(calibrated_model(wrong), views)["passed"]
+    assert passed == 4 and flagged == 4
+
+
+def test_a_fixed_cameras_drift_is_its_pose_in_the_base_frame(fixed_cell) -> None:
+    """A camera moved in the cell (the stored ``T_camera_base`` 3 sigma off, the scene on
+    the tool as it was) is drift, reported as the change of ``T_base_camera``; the
+    right one is not."""
+    result, truth, rng = fixed_cell["result"], fixed_cell["truth"], fixed_cell["rng"]
+    views = _fixed_views(rng, truth, 4, 0.2)
+    still = drift_estimate(calibrated_model(result), views)
+    assert still["verdict"] == "no_drift", still["tests"]
+    names = [p["name"] for p in still["parameters"]]
+    assert names[-6:] == [f"base_camera.{t}" for t in HAND_EYE_TERMS]
+    position = still["mount_position_change_mm"]
+    assert position["frame"] == "base"
+    # the stored camera centre 3 sigma off along every axis of the change's uncertainty
+    # ellipsoid (the base axes are correlated through the depth): dc = -R^T dt (w = 0)
+    variances, axes = np.linalg.eigh(np.array(position["covariance_mm2"]) * 1e-6)
+    dc = axes @ (3 * np.sqrt(variances) * [1, -1, 1])
+    R = np.array(result["camera_base"]["R_camera_base"])
+    moved = drift_estimate(calibrated_model(perturbed_result(result, np.zeros(3), -R @ dc)), views)
+    assert moved["verdict"] == "drift", moved["tests"]
+    change = {p["name"]: p for p in moved["parameters"]}
+    for axis, t in enumerate("xyz"):
+        p = change[f"base_camera.t{t}"]
+        assert abs(p["change"] + dc[axis]) < 3 * p["sigma"]  # stored + change = the camera
+        assert abs(moved["mount_position_change_mm"]["xyz"][axis] * 1e-3 - p["change"]) < 1e-9
 
 
 def test_a_mismatched_track_does_not_drag_the_drift_estimate(cell) -> None:
