@@ -10,9 +10,17 @@ then two re-check runs of ``--views`` new poses (:func:`service.drift.drift_job`
   1-sigma of the camera's position on the tool in each axis (from the first
   re-check; random signs): the verdict must be ``drift``.
 
+``--mount fixed``: the eye-to-hand cell (``sim?mount=fixed``). Its simulated camera
+has no ``mount_shift``; a camera moved in the cell is the stored calibration's
+``T_camera_base`` moved the other way, the scene on the tool as it was (the scene
+points are in the TCP frame, independent of the camera: the same residuals as a
+camera moved by the shift), on the same re-check views; the shift is of the camera's
+position in the base frame, 3 x its 1-sigma along each axis of the change's own
+uncertainty ellipsoid (the base axes are correlated through the depth).
+
 Prints one row per seed (the estimated shift against the true one) and the counts.
 
-    python bench/drift.py [--seeds 20] [--views 4]
+    python bench/drift.py [--seeds 20] [--views 4] [--mount fixed]
 """
 
 from __future__ import annotations
@@ -32,24 +40,38 @@ import numpy as np  # noqa: E402
 from bench.verify import calibrated_sim_job  # noqa: E402
 from service.drift import drift_job  # noqa: E402
 from service.verify import gather_and_track  # noqa: E402
-from solver.verification import calibrated_model, drift_estimate  # noqa: E402
+from solver.verification import (  # noqa: E402
+    calibrated_model,
+    drift_estimate,
+    perturbed_result,
+)
 
 SHIFT_SIGMAS = 3.0
 
 
-def one_seed(seed: int, views: int, root: Path) -> dict[str, Any]:
+def one_seed(seed: int, views: int, root: Path, mount: str = "hand") -> dict[str, Any]:
     rng = np.random.default_rng(2000 + seed)
     job = root / f"seed{seed:02d}"
-    result = calibrated_sim_job(seed, job)
+    result = calibrated_sim_job(seed, job, mount=mount)
     if result.get("verdict") != "ok":
         return {"seed": seed, "verdict": result.get("verdict")}
-    _, _, new_views = gather_and_track(job, "drift", views, camera_url=f"sim?seed={seed}")
+    camera = f"sim?mount=fixed&seed={seed}" if mount == "fixed" else f"sim?seed={seed}"
+    _, _, new_views = gather_and_track(job, "drift", views, camera_url=camera)
     still = drift_estimate(calibrated_model(result), new_views)
     exact = drift_estimate(calibrated_model(result, distortion_prior=False), new_views)
-    sigma = np.array(still["mount_position_change_mm"]["sigma_xyz"])
-    shift = SHIFT_SIGMAS * sigma * rng.choice([-1.0, 1.0], 3)
-    url = f"sim?seed={seed}&mount_shift=" + ",".join(f"{v:.6f}" for v in shift)
-    moved = drift_job(job, views, camera_url=url)
+    signs = rng.choice([-1.0, 1.0], 3)
+    if mount == "fixed":
+        change = still["mount_position_change_mm"]
+        variances, axes = np.linalg.eigh(np.array(change["covariance_mm2"]))
+        shift = axes @ (SHIFT_SIGMAS * np.sqrt(variances) * signs)  # mm, base frame
+        R = np.array(result["camera_base"]["R_camera_base"])
+        stored = perturbed_result(result, np.zeros(3), R @ shift * 1e-3)  # centre -shift
+        moved = drift_estimate(calibrated_model(stored), new_views)
+    else:
+        sigma = np.array(still["mount_position_change_mm"]["sigma_xyz"])
+        shift = SHIFT_SIGMAS * sigma * signs
+        url = f"sim?seed={seed}&mount_shift=" + ",".join(f"{v:.6f}" for v in shift)
+        moved = drift_job(job, views, camera_url=url)
     return {"seed": seed, "verdict": "ok", "still": still, "moved": moved, "shift": shift,
             "exact": exact}  # fmt: skip
 
@@ -62,15 +84,17 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--views", type=int, default=4)
+    ap.add_argument("--mount", choices=["hand", "fixed"], default="hand")
     args = ap.parse_args()
-    print(f"re-check {args.views} new views; shift {SHIFT_SIGMAS:g} x the re-check's 1-sigma "
-          "per axis; false-alarm rate 1%; p: intrinsics, rotation, translation")  # fmt: skip
+    print(f"mount {args.mount}; re-check {args.views} new views; shift {SHIFT_SIGMAS:g} x "
+          "the re-check's 1-sigma per axis; false-alarm rate 1%; "
+          "p: intrinsics, rotation, translation")  # fmt: skip
     print("seed | still: verdict   p (3 blocks)          | p, distortion exact       |"
           " moved: true shift mm       estimated mm              verdict")  # fmt: skip
     false_alarms = exact_alarms = found = n = 0
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(args.seeds):
-            row = one_seed(seed, args.views, Path(tmp))
+            row = one_seed(seed, args.views, Path(tmp), args.mount)
             if row["verdict"] != "ok":
                 print(f"{seed:4d} | calibration verdict {row['verdict']}: skipped")
                 continue

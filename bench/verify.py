@@ -18,9 +18,11 @@ three calibrations are tested (:func:`solver.verification.verify_views`):
   calibration did (reported, no bound asked).
 
 Prints one row per seed and the counts. The issue's bound: at most one false
-alarm in 20 seeds, every perturbed calibration flagged.
+alarm in 20 seeds, every perturbed calibration flagged. ``--mount fixed`` runs the
+same on the eye-to-hand cell (``sim?mount=fixed``): the perturbed pose is then
+``T_camera_base`` (the result's 1-sigma of it, the swapped solvers' ``hand_eye.*``).
 
-    python bench/verify.py [--seeds 20] [--views 3] [--cal-views 8]
+    python bench/verify.py [--seeds 20] [--views 3] [--cal-views 8] [--mount fixed]
 """
 
 from __future__ import annotations
@@ -51,11 +53,15 @@ from solver.verification import (  # noqa: E402
 PERTURBATION_SIGMAS = 3.0
 
 
-def calibrated_sim_job(seed: int, job_dir: Path, n_views: int = 8) -> dict[str, Any]:
-    """Calibrate the simulated cell of ``seed`` into ``job_dir``; its result."""
+def calibrated_sim_job(
+    seed: int, job_dir: Path, n_views: int = 8, mount: str = "hand"
+) -> dict[str, Any]:
+    """Calibrate the simulated cell of ``seed`` (``mount`` fixed: the eye-to-hand cell)
+    into ``job_dir``; its result."""
+    camera = f"sim?mount=fixed&seed={seed}" if mount == "fixed" else f"sim?seed={seed}"
     spec = CalibrationSpec(
         robot=Device("sim", f"sim?seed={seed}"),
-        camera=Device("sim", f"sim?seed={seed}"),
+        camera=Device("sim", camera),
         plan={"n_views": n_views},
     )
     calibrate(spec, DirectoryHooks(job_dir, None))
@@ -63,16 +69,19 @@ def calibrated_sim_job(seed: int, job_dir: Path, n_views: int = 8) -> dict[str, 
 
 
 def hand_eye_sigma(result: dict[str, Any]) -> np.ndarray:
-    """The result's own 1-sigma of the hand-eye perturbation (rad, m)."""
+    """The result's own 1-sigma of the hand-eye perturbation (rad, m; a fixed camera's
+    ``T_camera_base``, which the swapped solvers name the hand-eye)."""
     sigma = result["diagnostics"]["parameter_sigma"]
     return np.array([sigma[f"hand_eye.{t}"] for t in HAND_EYE_TERMS])
 
 
-def one_seed(seed: int, views: int, cal_views: int, root: Path) -> dict[str, Any]:
+def one_seed(
+    seed: int, views: int, cal_views: int, root: Path, mount: str = "hand"
+) -> dict[str, Any]:
     rng = np.random.default_rng(1000 + seed)
     job = root / f"seed{seed:02d}"
     t0 = time.perf_counter()
-    result = calibrated_sim_job(seed, job, cal_views)
+    result = calibrated_sim_job(seed, job, cal_views, mount)
     t_cal = time.perf_counter() - t0
     if result.get("verdict") != "ok":
         return {"seed": seed, "verdict": result.get("verdict")}
@@ -123,8 +132,9 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--views", type=int, default=3)
     ap.add_argument("--cal-views", type=int, default=8)
+    ap.add_argument("--mount", choices=["hand", "fixed"], default="hand")
     args = ap.parse_args()
-    print(f"verify {args.views} new views; calibration {args.cal_views} views; "
+    print(f"mount {args.mount}; verify {args.views} new views; calibration {args.cal_views} views; "
           f"perturbation {PERTURBATION_SIGMAS:g} sigma; false-alarm rate 1%")  # fmt: skip
     print("seed | right: rms px  chi2/dof   pose chi2  pass | 3s each: rms px  pass | "
           "3s joint: rms px  pose chi2  pass | consistent: rms px  pose chi2  pass | "
@@ -132,7 +142,7 @@ def main() -> None:
     counts = {"right": 0, "each": 0, "joint": 0, "consistent": 0, "n": 0}
     with tempfile.TemporaryDirectory() as tmp:
         for seed in range(args.seeds):
-            row = one_seed(seed, args.views, args.cal_views, Path(tmp))
+            row = one_seed(seed, args.views, args.cal_views, Path(tmp), args.mount)
             if row["verdict"] != "ok":
                 print(f"{seed:4d} | calibration verdict {row['verdict']}: skipped")
                 continue
