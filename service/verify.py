@@ -12,7 +12,8 @@
    are the calibration's and its scene points are found in the new views.
 4. :func:`solver.verification.verify_views` predicts where those points must
    appear from the calibration (K, distortion, hand-eye, scene points, the
-   robot poses reached) and tests the error against the calibration's own
+   robot poses reached; a stereo rig's right camera through ``T_right_left``, both
+   cameras tested together) and tests the error against the calibration's own
    uncertainty propagated with the tracking noise (a stated false-alarm rate);
    ``verification.json`` in the run's directory.
 
@@ -53,7 +54,9 @@ CHECKS = {
 }
 """Each check's report format and file, by the directory it runs in."""
 
-NewViews = list[tuple[list[float], dict[str, tuple[float, float]]]]
+NewViews = list[tuple[list[float], dict[str, tuple[float, float]], Any]]
+"""The new views: (pose reached, the left camera's points by track, a stereo rig's right
+camera's points by track or ``None``)."""
 
 
 class DirectoryHooks(CalibrationHooks):
@@ -133,7 +136,7 @@ def gather_and_track(
     options = TrackingOptions(roi=scene_roi(cal_plan, cal_obs.image_size))
     tracked, _ = track_views(frames, [*used, *new_poses], options)
     views = [
-        (list(v.tcp_pose), dict(v.points))
+        (list(v.tcp_pose), dict(v.points), dict(v.points_right or {}) if stereo else None)
         for v in tracked.views[len(used) :]
         if v.tcp_pose is not None and is_new_pose(list(v.tcp_pose), used)
     ]

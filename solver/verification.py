@@ -11,6 +11,13 @@ point ``X`` (``points_tcp``, the TCP frame of the calibration's first view,
 (``pi``: :mod:`solver.camera_model`, OpenCV's model). Everything here is the
 linearisation of that prediction.
 
+**A stereo rig** (the refinement's ``intrinsics.right`` and ``right_left``): the right
+camera sees ``x_right = R_right_left x + t_right_left``; its estimated intrinsics and
+``T_right_left`` are parameters of the model (after the points and the fixed
+distortion terms), the covariance is rebuilt from both cameras' observations (one
+robot-pose correction per view for both) and the checks test both cameras' points
+together.
+
 **A camera fixed in the cell** (``mount: "fixed"``, :mod:`solver.eye_to_hand`):
 a point ``X_tcp`` on the carried scene is at ``x = T_camera_base T_base_tcpk X_tcp``,
 which is the prediction above with every robot pose inverted, as the eye-to-hand
@@ -130,6 +137,24 @@ class VerificationError(ValueError):
 
 
 @dataclass
+class RightCamera:
+    """A stereo rig's right camera: ``x_right = R_right_left x + t_right_left`` (``x`` in
+    the left camera's frame), its intrinsics; the estimated ones are parameters of the
+    model, as is ``T_right_left`` (perturbed as the hand-eye: ``exp([w]x) R``, ``t + dt``,
+    in the right camera's frame)."""
+
+    K: np.ndarray
+    dist: np.ndarray
+    R_right_left: np.ndarray
+    t_right_left: np.ndarray
+    intrinsic_terms: list[str]
+
+    @property
+    def n_parameters(self) -> int:
+        return len(self.intrinsic_terms) + 6
+
+
+@dataclass
 class CalibratedModel:
     """A calibration as the linear model of its predictions (see the module docstring)."""
 
@@ -146,6 +171,7 @@ class CalibratedModel:
     pose_sigma: tuple[float, float]  # robot repeatability: metres, radians (0: exact)
     nuisance_terms: list[str] = field(default_factory=list)  # fixed distortion, with a prior
     mount: str = "hand"  # "fixed": a camera fixed in the cell (module docstring)
+    right: RightCamera | None = None  # a stereo rig's right camera (module docstring)
 
     def robot_pose(self, tcp_pose: Any) -> np.ndarray:
         """The pose of a view as the model sees it: ``T_base_tcpk``, or for a fixed
@@ -159,7 +185,14 @@ class CalibratedModel:
         pts = [f"X{i}.{a}" for i in self.point_ids for a in "xyz"]
         nuisance = [f"dist.{t}" for t in self.nuisance_terms]
         pose = CAMERA_PARAMETERS[self.mount]
-        return [*self.intrinsic_terms, *(f"{pose}.{t}" for t in HAND_EYE_TERMS), *pts, *nuisance]
+        right = []
+        if self.right is not None:
+            right = [f"right.{t}" for t in self.right.intrinsic_terms]
+            right += [f"right_left.{t}" for t in HAND_EYE_TERMS]
+        return [
+            *self.intrinsic_terms, *(f"{pose}.{t}" for t in HAND_EYE_TERMS), *pts, *nuisance,
+            *right,
+        ]  # fmt: skip
 
     @property
     def n_camera(self) -> int:
@@ -182,6 +215,7 @@ class ViewPrediction:
     d_points: np.ndarray  # (2m, 3m): block diagonal in the points, dense here
     d_pose: np.ndarray  # (2m, 6): the TCP pose correction (translation m, rotation rad)
     d_nuisance: np.ndarray  # (2m, len(nuisance_terms)): the fixed distortion terms
+    d_right: np.ndarray  # (2m, right.n_parameters): a stereo rig's right camera
 
 
 def _skew(v: np.ndarray) -> np.ndarray:
@@ -197,37 +231,62 @@ def _skew(v: np.ndarray) -> np.ndarray:
     )
 
 
-def predict_view(model: CalibratedModel, tcp_pose: Any, idx: np.ndarray) -> ViewPrediction:
+def _intrinsic_columns(proj: Any, terms: list[str]) -> list[np.ndarray]:
+    return [
+        proj.d_intrinsics[:, :, INTRINSIC_TERMS.index(t)]
+        if t in INTRINSIC_TERMS
+        else proj.d_dist[:, :, DIST_TERMS.index(t)]
+        for t in terms
+    ]
+
+
+def _stacked(cols: list[np.ndarray], m: int) -> np.ndarray:
+    return np.stack(cols, axis=2) if cols else np.zeros((m, 2, 0))
+
+
+def predict_view(
+    model: CalibratedModel, tcp_pose: Any, idx: np.ndarray, camera: str = "left"
+) -> ViewPrediction:
     """The prediction of points ``idx`` (indices into ``model.points``) seen from
-    ``tcp_pose`` (UR pose of ``T_base_tcpk``) and its Jacobians."""
+    ``tcp_pose`` (UR pose of ``T_base_tcpk``) by ``camera`` (``right``: a stereo rig's
+    right camera, through ``T_right_left``) and its Jacobians (``d_right``: the right
+    camera's parameters, empty for the left one)."""
     T_k1 = np.linalg.inv(model.robot_pose(tcp_pose)) @ model.T_base_tcp1
     X = model.points[idx]
     y = X @ T_k1[:3, :3].T + T_k1[:3, 3]
     R = model.R_camera_tcp
     x = y @ R.T + model.t_camera_tcp
-    proj = project_with_jacobians(x, model.K, model.dist)
-    m = len(idx)
-    cols = []
-    for term in model.intrinsic_terms:
-        if term in INTRINSIC_TERMS:
-            cols.append(proj.d_intrinsics[:, :, INTRINSIC_TERMS.index(term)])
-        else:
-            cols.append(proj.d_dist[:, :, DIST_TERMS.index(term)])
-    d_w = proj.d_x @ -_skew(x - model.t_camera_tcp)  # (m, 2, 3)
-    d_camera = np.concatenate(
-        [np.stack(cols, axis=2) if cols else np.zeros((m, 2, 0)), d_w, proj.d_x], axis=2
-    )
-    d_X = proj.d_x @ (R @ T_k1[:3, :3])  # (m, 2, 3)
+    m, rig = len(idx), model.right
+    if camera == "right":
+        if rig is None:
+            raise VerificationError("a right-camera view of a calibration with no right camera")
+        x_seen = x @ rig.R_right_left.T + rig.t_right_left
+        proj = project_with_jacobians(x_seen, rig.K, rig.dist)
+        d_x = proj.d_x @ rig.R_right_left  # d uv / d x (left camera frame)
+        d_intr = np.zeros((m, 2, len(model.intrinsic_terms)))
+        d_rl = np.concatenate([proj.d_x @ -_skew(x_seen - rig.t_right_left), proj.d_x], axis=2)
+        d_right = np.concatenate([_stacked(_intrinsic_columns(proj, rig.intrinsic_terms), m),
+                                  d_rl], axis=2)  # fmt: skip
+        d_nuisance = np.zeros((m, 2, len(model.nuisance_terms)))
+    else:
+        x_seen = x
+        proj = project_with_jacobians(x, model.K, model.dist)
+        d_x = proj.d_x
+        d_intr = _stacked(_intrinsic_columns(proj, model.intrinsic_terms), m)
+        d_right = np.zeros((m, 2, 0 if rig is None else rig.n_parameters))
+        d_nuisance = proj.d_dist[:, :, [DIST_TERMS.index(t) for t in model.nuisance_terms]]
+    d_w = d_x @ -_skew(x - model.t_camera_tcp)  # (m, 2, 3)
+    d_camera = np.concatenate([d_intr, d_w, d_x], axis=2)
+    d_X = d_x @ (R @ T_k1[:3, :3])  # (m, 2, 3)
     d_points = np.zeros((2 * m, 3 * m))
     for j in range(m):
         d_points[2 * j : 2 * j + 2, 3 * j : 3 * j + 3] = d_X[j]
     # T_base_tcpk exp(xi): y' = exp(-[phi]x)(y - rho)
     d_y = np.concatenate([-np.broadcast_to(np.eye(3), (m, 3, 3)), _skew(y)], axis=2)
-    d_pose = proj.d_x @ R @ d_y
-    d_nuisance = proj.d_dist[:, :, [DIST_TERMS.index(t) for t in model.nuisance_terms]]
+    d_pose = d_x @ R @ d_y
     return ViewPrediction(
-        proj.uv, x[:, 2], d_camera.reshape(2 * m, -1), d_points, d_pose.reshape(2 * m, 6),
-        d_nuisance.reshape(2 * m, -1),
+        proj.uv, x_seen[:, 2], d_camera.reshape(2 * m, -1), d_points, d_pose.reshape(2 * m, 6),
+        d_nuisance.reshape(2 * m, -1), d_right.reshape(2 * m, -1),
     )  # fmt: skip
 
 
@@ -239,26 +298,45 @@ def _intrinsic_terms(result: dict[str, Any]) -> list[str]:
     return [t for t in (*INTRINSIC_TERMS, *DIST_TERMS) if t in estimated]
 
 
-def _fitted_views(
-    result: dict[str, Any],
-) -> list[tuple[list[float], dict[str, tuple[float, float]]]]:
-    """The calibration's inlier observations by view: (TCP pose, points by track)."""
+def _fitted_views(result: dict[str, Any]) -> list[tuple[list[float], dict, dict | None]]:
+    """The calibration's inlier observations by view: (TCP pose, points by track, the
+    right camera's points by track or ``None``)."""
     diag = result.get("diagnostics") or {}
     residuals = diag.get("residuals") or {}
     poses = diag.get("tcp_poses") or []
     if residuals.get("stride", 1) != 1 or not residuals.get("views"):
         raise VerificationError("the result does not keep every residual (stride != 1)")
-    views = []
+    by_view: dict[int, dict[str, dict]] = {}
     for rv in residuals["views"]:
-        if rv.get("camera", "left") != "left":
-            continue
         pts = {
             str(t): (float(uv[0]), float(uv[1]))
             for t, uv, inl in zip(rv["tracks"], rv["uv"], rv["inlier"], strict=True)
             if inl
         }
-        views.append((list(poses[int(rv["view"])]), pts))
-    return views
+        by_view.setdefault(int(rv["view"]), {})[rv.get("camera", "left")] = pts
+    return [
+        (list(poses[v]), cams.get("left") or {}, cams.get("right"))
+        for v, cams in sorted(by_view.items())
+    ]
+
+
+def _right_camera(result: dict[str, Any], mount: str) -> RightCamera | None:
+    """A stereo result's right camera and ``T_right_left`` (``None`` for a mono one)."""
+    right = (result.get("intrinsics") or {}).get("right")
+    pose = (result.get("camera_base" if mount == FIXED else "hand_eye") or {}).get("right_left")
+    if not right or not pose:
+        return None
+    return RightCamera(
+        K=camera_matrix(
+            right["fx"], right["fy"], right["cx"], right["cy"], right.get("skew") or 0.0
+        ),
+        dist=full_dist(right.get("dist")),
+        R_right_left=np.asarray(pose["R_right_left"], float),
+        t_right_left=np.asarray(pose["t_right_left"], float),
+        intrinsic_terms=[
+            t for t in (*INTRINSIC_TERMS, *DIST_TERMS) if t in (right.get("estimated") or [])
+        ],
+    )
 
 
 def calibrated_model(result: dict[str, Any], distortion_prior: bool = True) -> CalibratedModel:
@@ -304,6 +382,7 @@ def calibrated_model(result: dict[str, Any], distortion_prior: bool = True) -> C
         covariance=np.zeros((0, 0)),
         pose_sigma=pose_sigma,
         mount=mount,
+        right=_right_camera(result, mount),
     )
     model.covariance = _covariance(model, _fitted_views(result))
     return model
@@ -324,33 +403,60 @@ def _camera_pose(result: dict[str, Any], mount: str) -> tuple[np.ndarray, np.nda
     )
 
 
+def _observed(view: tuple) -> list[tuple[str, dict]]:
+    """A view's points by camera: ``(pose, points)`` or ``(pose, points, points_right)``."""
+    right = view[2] if len(view) > 2 else None
+    return [("left", view[1])] + ([("right", right)] if right else [])
+
+
+def _view_rows(model: CalibratedModel, view: tuple) -> tuple[np.ndarray, list, np.ndarray]:
+    """One view's rows over every camera that saw it: the observed ``uv`` stacked, the
+    predictions (camera, point indices, :class:`ViewPrediction`), the Jacobian over the
+    kept parameters (camera, points, fixed distortion, right camera; module docstring)."""
+    index = {t: i for i, t in enumerate(model.point_ids)}
+    nc, k, nn = model.n_camera, len(model.point_ids), len(model.nuisance_terms)
+    width = len(model.names)
+    uvs, preds, Js = [], [], []
+    for camera, points in _observed(view):
+        ids = [t for t in points if t in index and (model.right is not None or camera == "left")]
+        if not ids:
+            continue
+        idx = np.array([index[t] for t in ids], dtype=int)
+        pred = predict_view(model, view[0], idx, camera)
+        J = np.zeros((2 * len(idx), width))
+        J[:, :nc] = pred.d_camera
+        J[:, nc + (3 * idx[:, None] + np.arange(3)).ravel()] = pred.d_points
+        J[:, nc + 3 * k : nc + 3 * k + nn] = pred.d_nuisance
+        J[:, nc + 3 * k + nn :] = pred.d_right
+        uvs.append(np.array([points[t] for t in ids], float).ravel())
+        preds.append((camera, idx, pred))
+        Js.append(J)
+    if not Js:
+        return np.zeros(0), [], np.zeros((0, width))
+    return np.concatenate(uvs), preds, np.vstack(Js)
+
+
 def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
     """``(J^T J / sigma^2 + P)^-1`` over camera, points, the fixed distortion terms (their
-    prior :data:`DISTORTION_PRIOR_SIGMA`) and the view poses (the robot-pose prior),
-    marginalised to camera, points and distortion terms."""
-    index = {t: i for i, t in enumerate(model.point_ids)}
+    prior :data:`DISTORTION_PRIOR_SIGMA`), a stereo rig's right camera and the view poses
+    (the robot-pose prior, one correction per pose for both cameras), marginalised to
+    all but the poses."""
     nc, k, n = model.n_camera, len(model.point_ids), len(views)
-    keep = nc + 3 * k + len(model.nuisance_terms)
-    p = keep + 6 * n
-    info = np.zeros((p, p))
-    for v, (pose, points) in enumerate(views):
-        idx = np.array([index[t] for t in points if t in index], dtype=int)
-        if len(idx) == 0:
+    keep = len(model.names)
+    info = np.zeros((keep + 6 * n, keep + 6 * n))
+    for v, view in enumerate(views):
+        _, preds, J = _view_rows(model, view)
+        if not preds:
             continue
-        pred = predict_view(model, pose, idx)
-        cols = np.concatenate(
-            [
-                np.arange(nc),
-                nc + (3 * idx[:, None] + np.arange(3)).ravel(),
-                np.arange(nc + 3 * k, keep),
-                keep + 6 * v + np.arange(6),
-            ]
-        )
-        J = np.hstack([pred.d_camera, pred.d_points, pred.d_nuisance, pred.d_pose])
-        J = J / model.sigma_px
+        d_pose = np.vstack([pred.d_pose for _, _, pred in preds])
+        J = np.hstack([J, d_pose]) / model.sigma_px
+        cols = np.concatenate([np.arange(keep), keep + 6 * v + np.arange(6)])
         info[np.ix_(cols, cols)] += J.T @ J
+    nn = len(model.nuisance_terms)
     prior = [DISTORTION_PRIOR_SIGMA[t] for t in model.nuisance_terms]
-    info[nc + 3 * k : keep, nc + 3 * k : keep] += np.diag(1.0 / np.square(prior))
+    info[nc + 3 * k : nc + 3 * k + nn, nc + 3 * k : nc + 3 * k + nn] += np.diag(
+        1.0 / np.square(prior)
+    )
     rho, phi = model.pose_sigma
     if rho > 0 and phi > 0:
         info[keep:, keep:] += np.diag(1.0 / np.tile([rho] * 3 + [phi] * 3, n) ** 2)
@@ -370,32 +476,25 @@ class _Stacked:
     noise: np.ndarray  # (N, N): tracking noise and robot repeatability
     views: list[tuple[int, slice, np.ndarray]]  # (view, rows, depth)
     count: int  # points
+    cameras: list[str] = field(default_factory=list)  # the cameras whose points are in r
 
 
 def _stack(model: CalibratedModel, views: list) -> _Stacked:
-    index = {t: i for i, t in enumerate(model.point_ids)}
-    nc, k = model.n_camera, len(model.point_ids)
-    rs, Js, noise_blocks, rows, start = [], [], [], [], 0
+    rs, Js, noise_blocks, rows, start, cameras = [], [], [], [], 0, set()
     rho, phi = model.pose_sigma
     pose_cov = np.diag([rho**2] * 3 + [phi**2] * 3)
-    for v, (pose, points) in enumerate(views):
-        ids = [t for t in points if t in index]
-        if not ids:
+    for v, view in enumerate(views):
+        uv, preds, J = _view_rows(model, view)
+        if not preds:
             continue
-        idx = np.array([index[t] for t in ids])
-        pred = predict_view(model, pose, idx)
-        uv = np.array([points[t] for t in ids], float)
-        J = np.zeros((2 * len(idx), len(model.covariance)))
-        J[:, :nc] = pred.d_camera
-        J[:, nc + (3 * idx[:, None] + np.arange(3)).ravel()] = pred.d_points
-        J[:, nc + 3 * k :] = pred.d_nuisance
-        rs.append((uv - pred.uv).ravel())
+        d_pose = np.vstack([pred.d_pose for _, _, pred in preds])
+        rs.append(uv - np.concatenate([pred.uv.ravel() for _, _, pred in preds]))
         Js.append(J)
-        noise_blocks.append(
-            model.sigma_px**2 * np.eye(2 * len(idx)) + pred.d_pose @ pose_cov @ pred.d_pose.T
-        )
-        rows.append((v, slice(start, start + 2 * len(idx)), pred.depth))
-        start += 2 * len(idx)
+        noise_blocks.append(model.sigma_px**2 * np.eye(len(uv)) + d_pose @ pose_cov @ d_pose.T)
+        depth = np.concatenate([pred.depth for _, _, pred in preds])
+        cameras.update(camera for camera, _, _ in preds)
+        rows.append((v, slice(start, start + len(uv)), depth))
+        start += len(uv)
     if not rs:
         raise VerificationError(
             "none of the calibration's scene points was tracked in the new views"
@@ -404,7 +503,7 @@ def _stack(model: CalibratedModel, views: list) -> _Stacked:
     noise = np.zeros((N, N))
     for (_, sl, _), block in zip(rows, noise_blocks, strict=True):
         noise[sl, sl] = block
-    return _Stacked(np.concatenate(rs), np.vstack(Js), noise, rows, N // 2)
+    return _Stacked(np.concatenate(rs), np.vstack(Js), noise, rows, N // 2, sorted(cameras))
 
 
 def _gls(A: np.ndarray, S: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -478,6 +577,7 @@ def verify_views(
         "false_alarm_rate": alpha,
         "views": len(st.views),
         "points": st.count,
+        "cameras": st.cameras,
         "rms_px": float(np.sqrt(np.mean(np.sum(e**2, axis=1)))),
         "max_px": float(np.linalg.norm(e, axis=1).max()),
         "rms_mm": float(1e3 * np.sqrt(np.mean(np.sum(e**2, axis=1) * (depth / f) ** 2))),
@@ -588,6 +688,7 @@ def drift_estimate(
         "false_alarm_rate": alpha,
         "views": len(st.views),
         "points": st.count,
+        "cameras": st.cameras,
         "parameters": parameters,
         "tests": tests,
         "mount_position_change_mm": position,
@@ -664,7 +765,8 @@ def shifted(model: CalibratedModel, step: np.ndarray) -> CalibratedModel:
             K[where[term]] += value
         else:
             dist[DIST_TERMS.index(term)] += value
-    fixed = step[nc + 3 * len(model.points) :]
+    nn = len(model.nuisance_terms)
+    fixed = step[nc + 3 * len(model.points) : nc + 3 * len(model.points) + nn]
     for term, value in zip(model.nuisance_terms, fixed, strict=True):
         dist[DIST_TERMS.index(term)] += value
     R = Rotation.from_rotvec(step[ni : ni + 3]).as_matrix() @ model.R_camera_tcp

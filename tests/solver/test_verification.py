@@ -21,6 +21,7 @@ from solver.verification import (
     FALSE_ALARM_RATE,
     HAND_EYE_TERMS,
     CalibratedModel,
+    RightCamera,
     VerificationError,
     _covariance,
     calibrated_model,
@@ -281,3 +282,93 @@ def test_a_mismatched_track_does_not_drag_the_drift_estimate(cell) -> None:
     assert robust["verdict"] == "no_drift"
     for a, b in zip(clean["parameters"], robust["parameters"], strict=True):
         assert abs(a["change"] - b["change"]) < 0.2 * a["sigma"], a["name"]
+
+
+# --------------------------------------------------------------------------- a stereo rig
+
+
+def _stereo(model: CalibratedModel) -> CalibratedModel:
+    """``model`` with a right camera 7.5 cm to the left camera's right, slightly turned."""
+    from scipy.spatial.transform import Rotation
+
+    right = RightCamera(
+        K=camera_matrix(875.0, 876.0, 650.0, 395.0), dist=np.array([-0.02, 0.01, 0, 0, 0]),
+        R_right_left=Rotation.from_rotvec([0.002, -0.01, 0.001]).as_matrix(),
+        t_right_left=np.array([-0.075, 0.0005, 0.001]), intrinsic_terms=["fx", "fy", "cx", "cy"],
+    )  # fmt: skip
+    return dataclasses.replace(model, right=right, covariance=np.zeros((0, 0)))
+
+
+def test_the_right_camera_is_predicted_through_t_right_left(cell) -> None:
+    from scipy.spatial.transform import Rotation
+
+    model = _stereo(cell["model"])
+    pose, idx = cell["views"][2][0], np.arange(6)
+    pred = predict_view(model, pose, idx, "right")
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = model.R_camera_tcp, model.t_camera_tcp
+    x = (
+        model.points[idx] @ (T @ np.linalg.inv(pose_to_matrix(pose)) @ model.T_base_tcp1)[:3, :3].T
+        + (T @ np.linalg.inv(pose_to_matrix(pose)) @ model.T_base_tcp1)[:3, 3]
+    )
+    rig = model.right
+    x_right = x @ rig.R_right_left.T + rig.t_right_left
+    np.testing.assert_allclose(pred.uv, project(x_right, rig.K, rig.dist), atol=1e-9)
+    assert np.all(pred.d_camera[:, :4] == 0)  # the left intrinsics do not move it
+    h = 1e-6
+    for j in range(6):  # hand-eye columns and T_right_left columns, central differences
+        step = np.zeros(6)
+        step[j] = h
+        for which in ("hand_eye", "right_left"):
+            uv = []
+            for s in (1, -1):
+                dR = Rotation.from_rotvec(s * step[:3]).as_matrix()
+                if which == "hand_eye":
+                    moved = dataclasses.replace(
+                        model, R_camera_tcp=dR @ model.R_camera_tcp,
+                        t_camera_tcp=model.t_camera_tcp + s * step[3:],
+                    )  # fmt: skip
+                else:
+                    moved = dataclasses.replace(model, right=dataclasses.replace(
+                        rig, R_right_left=dR @ rig.R_right_left,
+                        t_right_left=rig.t_right_left + s * step[3:],
+                    ))  # fmt: skip
+                uv.append(predict_view(moved, pose, idx, "right").uv.ravel())
+            numeric = (uv[0] - uv[1]) / (2 * h)
+            column = pred.d_camera[:, 4 + j] if which == "hand_eye" else pred.d_right[:, 4 + j]
+            np.testing.assert_allclose(column, numeric, rtol=1e-4, atol=1e-4)
+
+
+def test_a_stereo_rig_is_checked_on_both_cameras(cell) -> None:
+    """The covariance rebuilt from both cameras, the new views' points of both tested:
+    a right calibration passes, a ``T_right_left`` 1 mm off (the left camera and the
+    hand-eye right) is flagged, which a left-camera-only check cannot see."""
+    model, rng = _stereo(cell["model"]), np.random.default_rng(31)
+
+    def both(truth: CalibratedModel, poses, noise: float) -> list:
+        out = []
+        for pose in poses:
+            ids = np.arange(len(truth.point_ids))
+            cams = [predict_view(truth, pose, ids, c).uv for c in ("left", "right")]
+            pts = [
+                {t: tuple(p) for t, p in zip(truth.point_ids, uv + rng.normal(0, noise, uv.shape),
+                                             strict=True)}
+                for uv in cams
+            ]  # fmt: skip
+            out.append((pose, pts[0], pts[1]))
+        return out
+
+    calibration = both(model, [v[0] for v in cell["views"]], 0.0)
+    model.covariance = _covariance(model, calibration)
+    assert len(model.covariance) == len(model.names) == len(cell["model"].names) + 10
+    new_poses = _poses(np.random.default_rng(8), 4)[1:]
+    right = verify_views(model, both(model, new_poses, SIGMA_PX))
+    assert right["passed"] and right["cameras"] == ["left", "right"], right["tests"]
+    moved_rig = dataclasses.replace(
+        model.right, t_right_left=model.right.t_right_left + np.array([0.001, 0.0, 0.0])
+    )
+    truth = dataclasses.replace(model, right=moved_rig)
+    wrong = verify_views(model, both(truth, new_poses, SIGMA_PX))
+    assert not wrong["passed"]
+    left_only = verify_views(model, [(p, left) for p, left, _ in both(truth, new_poses, SIGMA_PX)])
+    assert left_only["passed"] and left_only["cameras"] == ["left"]
