@@ -78,6 +78,7 @@ from service.routine import (
     track_job,
 )
 from service.store import Store, StoreFaultError
+from service.verify import check_as_job
 from solver.documents.observations import Observations
 from solver.methods import solve
 from tracking import TrackingError
@@ -538,6 +539,21 @@ class JobManager:
         with self._lock:
             self._tasks[job_id] = self._threads[new_id]  # the job is busy while its view is redone
         return new_id
+
+    def check(self, job_id: str, kind: str, n_views: int, dry_run: bool = False) -> str:
+        """Check the calibration of the finished job ``job_id`` at ``n_views`` new poses
+        (``kind`` ``verify`` or ``drift``: :func:`service.verify.check_as_job`) as a job of
+        its own that holds the robot meanwhile (``request.check_of``); its id. Raises as
+        :meth:`resume` does."""
+        job_dir = self.job_dir(job_id)
+        spec = dataclasses.replace(self._configured_spec(job_dir), dry_run=dry_run)
+        request = {"check_of": job_id, "check": kind, "views": n_views, "dry_run": dry_run,
+                   "robot": spec.robot.name}  # fmt: skip
+
+        def body(check_dir: Path, hooks: CalibrationHooks) -> CalibrationOutcome:
+            return check_as_job(job_dir, kind, n_views, check_dir, hooks, spec)
+
+        return self._launch(spec, request, body)
 
     def _launch(
         self,

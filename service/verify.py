@@ -17,7 +17,11 @@
    uncertainty propagated with the tracking noise (a stated false-alarm rate);
    ``verification.json`` in the run's directory.
 
-:mod:`service.drift` runs steps 1-3 the same way (:func:`gather_and_track`).
+:mod:`service.drift` runs steps 1-3 the same way (:func:`gather_and_track`). On a
+service a check is a job of its own (:func:`check_as_job`, run by
+:meth:`service.jobs.JobManager.check`): the robot held through the store's lock, its
+events on its stream, its report in a ``checked`` event and in the check job's
+``check.json``, cancelled like any job until the routine has returned.
 """
 
 from __future__ import annotations
@@ -32,6 +36,7 @@ from typing import Any
 from service.calibration import (
     CalibrationHooks,
     CalibrationOutcome,
+    CalibrationSpec,
     is_new_pose,
     read_job,
     recheck,
@@ -41,6 +46,7 @@ from solver.documents.result import to_jsonable
 from solver.verification import (
     CalibratedModel,
     calibrated_model,
+    drift_estimate,
     perturbed_result,
     verify_views,
 )
@@ -53,6 +59,13 @@ CHECKS = {
     "drift": ("motioncal.drift/1", "drift.json"),
 }
 """Each check's report format and file, by the directory it runs in."""
+CHECK_FILE = "check.json"
+"""A check job's report, in the check job's own directory (:func:`check_as_job`)."""
+ESTIMATES: dict[str, Callable[[CalibratedModel, Any], dict[str, Any]]] = {
+    "verify": verify_views,
+    "drift": drift_estimate,
+}
+"""What each check estimates from the new views."""
 
 NewViews = list[tuple[list[float], dict[str, tuple[float, float]], Any]]
 """The new views: (pose reached, the left camera's points by track, a stereo rig's right
@@ -68,6 +81,22 @@ class DirectoryHooks(CalibrationHooks):
 
     def planned(self, the_plan: Any) -> Path:
         return self.directory
+
+
+class _RunHooks(CalibrationHooks):
+    """A caller's hooks (a job's: its events, cancel, plan stored) with the routine run
+    in the check's directory ``JOB/<kind>/NNN``."""
+
+    def __init__(self, hooks: CalibrationHooks, directory: Path) -> None:
+        self.hooks, self.directory = hooks, directory
+        self.on_event, self.cancel = hooks.on_event, hooks.cancel
+
+    def planned(self, the_plan: Any) -> Path:
+        self.hooks.planned(the_plan)
+        return self.directory
+
+    def run(self, routine: Callable[[], Any]) -> Any:
+        return self.hooks.run(routine)
 
 
 class _Joined(Sequence):
@@ -111,19 +140,24 @@ def gather_and_track(
     dry_run: bool = False,
     camera_url: str | None = None,
     on_event: EventSink | None = None,
+    hooks: CalibrationHooks | None = None,
+    spec: CalibrationSpec | None = None,
 ) -> tuple[CalibrationOutcome, Path, NewViews]:
     """Steps 1-3 of the module docstring: the re-check's outcome, its directory and the
     new views (pose reached, the calibration's tracks found there); no views on a dry
     run or a failed routine. ``camera_url`` replaces the job's camera (the simulated
-    cell's perturbations, ``sim?mount_shift=...``)."""
+    cell's perturbations, ``sim?mount_shift=...``); ``hooks`` (a job's) replace
+    ``on_event``, ``spec`` the job's recorded devices (a service's configured ones)."""
     job_dir = Path(job_dir)
-    spec, cal_plan, cal_obs = read_job(job_dir)
+    recorded, cal_plan, cal_obs = read_job(job_dir)
+    spec = recorded if spec is None else spec
     if camera_url is not None:
         spec = dataclasses.replace(spec, camera=dataclasses.replace(spec.camera, url=camera_url))
     spec = dataclasses.replace(spec, dry_run=dry_run)
     used = [list(v.tcp_pose) for v in cal_obs.views if v.tcp_pose is not None]
     run_dir = next_run_dir(job_dir, kind)
-    outcome = recheck(spec, DirectoryHooks(run_dir, on_event), used, n_views)
+    run_hooks = DirectoryHooks(run_dir, on_event) if hooks is None else _RunHooks(hooks, run_dir)
+    outcome = recheck(spec, run_hooks, used, n_views)
     routine = outcome.routine
     if routine is None or routine.state != "succeeded" or routine.observations is None:
         return outcome, run_dir, []
@@ -153,14 +187,29 @@ def run_check(
     dry_run: bool = False,
     camera_url: str | None = None,
     on_event: EventSink | None = None,
+    hooks: CalibrationHooks | None = None,
+    spec: CalibrationSpec | None = None,
 ) -> dict[str, Any]:
     """A check of the job's calibration (``result``: the job's own when ``None``): the
     re-check run (:func:`gather_and_track`), then ``estimate(model, views)``; the report,
     also written to ``JOB/<kind>/NNN/<kind>.json`` (:data:`CHECKS`)."""
+    return _check(
+        job_dir, kind, n_views, estimate, result=result, dry_run=dry_run,
+        camera_url=camera_url, on_event=on_event, hooks=hooks, spec=spec,
+    )[1]  # fmt: skip
+
+
+def _check(
+    job_dir: Path,
+    kind: str,
+    n_views: int,
+    estimate: Callable[[CalibratedModel, NewViews], dict[str, Any]],
+    *,
+    result: dict[str, Any] | None,
+    **gather: Any,
+) -> tuple[CalibrationOutcome, dict[str, Any]]:
     model = calibrated_model(read_result(job_dir) if result is None else result)
-    outcome, run_dir, views = gather_and_track(
-        job_dir, kind, n_views, dry_run=dry_run, camera_url=camera_url, on_event=on_event
-    )
+    outcome, run_dir, views = gather_and_track(job_dir, kind, n_views, **gather)
     report: dict[str, Any] = {"format": CHECKS[kind][0], "directory": str(run_dir)}
     report["checked_at"] = time.time()
     report["plan"] = {"poses": outcome.plan.poses, "verdict": outcome.plan.verdict}
@@ -174,7 +223,39 @@ def run_check(
         report["error"] = "no view at a new pose: nothing to check against"
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / CHECKS[kind][1]).write_text(json.dumps(to_jsonable(report), indent=1))
-    return report
+    return outcome, report
+
+
+def check_as_job(
+    job_dir: Path,
+    kind: str,
+    n_views: int,
+    check_dir: Path,
+    hooks: CalibrationHooks,
+    spec: CalibrationSpec,
+) -> CalibrationOutcome:
+    """The body of a check job (:meth:`service.jobs.JobManager.check`): the check of the
+    calibration in ``job_dir`` run with the job's ``hooks`` and ``spec`` (its devices as
+    configured, ``dry_run``), the report in a ``checked`` event and in
+    ``check_dir/check.json``; the re-check's outcome (the job's state)."""
+    outcome, report = _check(
+        job_dir, kind, n_views, ESTIMATES[kind], result=None, hooks=hooks, spec=spec,
+        dry_run=spec.dry_run,
+    )  # fmt: skip
+    report = to_jsonable(report)
+    Path(check_dir).mkdir(parents=True, exist_ok=True)
+    (Path(check_dir) / CHECK_FILE).write_text(json.dumps(report, indent=1))
+    if hooks.on_event is not None:
+        hooks.on_event({"type": "checked", "check": kind, "report": report})
+    return outcome
+
+
+def read_check_report(check_dir: Path) -> dict[str, Any] | None:
+    """A check job's report (:data:`CHECK_FILE`), or ``None`` when it wrote none."""
+    try:
+        return json.loads((Path(check_dir) / CHECK_FILE).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
 
 
 def verify_job(

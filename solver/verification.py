@@ -384,8 +384,26 @@ def calibrated_model(result: dict[str, Any], distortion_prior: bool = True) -> C
         mount=mount,
         right=_right_camera(result, mount),
     )
-    model.covariance = _covariance(model, _fitted_views(result))
+    model.covariance = _as_reported(model, _covariance(model, _fitted_views(result)), result)
     return model
+
+
+def _as_reported(model: CalibratedModel, cov: np.ndarray, result: dict[str, Any]) -> np.ndarray:
+    """The rebuilt covariance with each camera parameter's 1-sigma raised to the one the
+    result reports where that is larger (rows and columns scaled: the correlations kept).
+    The refinement reports, per parameter, the larger of ``sigma^2 (J^T J)^-1`` and the
+    track-clustered (sandwich) covariance (``diagnostics.track_correlation_inflation``):
+    errors shared along a track, which the rebuild from independent residuals does not
+    see (on the eye-to-hand cell the rebuilt camera-pose 1-sigma were 0.6-0.8 of the
+    reported ones, and 3 of 5 right calibrations failed the pose test)."""
+    reported = (result.get("diagnostics") or {}).get("parameter_sigma") or {}
+    names = [n.replace(f"{CAMERA_PARAMETERS[model.mount]}.", "hand_eye.") for n in model.names]
+    scale = np.ones(len(names))
+    for i, name in enumerate(names[: model.n_camera]):
+        stated = reported.get(name)
+        if stated is not None and np.isfinite(stated) and cov[i, i] > 0:
+            scale[i] = max(1.0, float(stated) / np.sqrt(cov[i, i]))
+    return cov * np.outer(scale, scale)
 
 
 def _camera_pose(result: dict[str, Any], mount: str) -> tuple[np.ndarray, np.ndarray]:
