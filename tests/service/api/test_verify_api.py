@@ -69,3 +69,51 @@ def test_verify_route_needs_the_token_and_a_job(calibrated) -> None:
     assert r.status_code in (404, 422)
     r = client.post(f"/v1/calibrations/{job_id}/verify", json={"views": 0}, headers=AUTH)
     assert r.status_code == 422
+
+
+def _events(client: TestClient, job_id: str) -> list[dict]:
+    return [e.event for e in client.app.state.services.store.list_events(job_id)]
+
+
+def test_a_check_is_a_job_holding_the_robot_with_events_and_a_cancel(calibrated) -> None:
+    """Issue 17: the HTTP check is a job like the others: ``wait: false`` answers 202 with
+    the check job, which holds the robot (another check is a 409 naming it), streams the
+    re-check's events and then a ``checked`` event with the report, and is cancelled like
+    any job."""
+    client, job_id = calibrated
+    jobs = client.app.state.services.jobs
+    r = client.post(
+        f"/v1/calibrations/{job_id}/verify", json={"views": 3, "wait": False}, headers=AUTH
+    )
+    assert r.status_code == 202, r.text
+    check_id = r.json()["id"]
+    assert r.headers["location"] == f"/v1/calibrations/{check_id}"
+    busy = client.post(f"/v1/calibrations/{job_id}/drift", json={"wait": False}, headers=AUTH)
+    assert busy.status_code == 409 and check_id in busy.text  # the holder named
+    assert jobs.wait(check_id, JOB_TIMEOUT_S)
+    done = client.get(f"/v1/calibrations/{check_id}", headers=AUTH).json()
+    assert done["state"] == "succeeded", done["error"]
+    assert done["request"]["check_of"] == job_id and done["request"]["check"] == "verify"
+    kinds = [e["type"] for e in _events(client, check_id)]
+    assert "pose_reached" in kinds and "frame_grabbed" in kinds and kinds[-1] == "checked"
+    checked = next(e for e in _events(client, check_id) if e["type"] == "checked")
+    report = client.get(f"/v1/calibrations/{check_id}/check", headers=AUTH).json()
+    assert report["passed"] is True and report["job_id"] == check_id
+    assert checked["report"]["tests"] == report["tests"]
+    nothing = client.get(f"/v1/calibrations/{job_id}/check", headers=AUTH)
+    assert nothing.status_code == 404  # the calibration itself is no check
+
+    r = client.post(
+        f"/v1/calibrations/{job_id}/drift", json={"views": 4, "wait": False}, headers=AUTH
+    )
+    assert r.status_code == 202, r.text
+    cancel_id = r.json()["id"]
+    deadline = time.monotonic() + JOB_TIMEOUT_S
+    while "pose_reached" not in [e["type"] for e in _events(client, cancel_id)]:
+        assert time.monotonic() < deadline, "the drift check did not move"
+        time.sleep(0.05)
+    assert client.post(f"/v1/calibrations/{cancel_id}/cancel", headers=AUTH).status_code == 202
+    assert jobs.wait(cancel_id, JOB_TIMEOUT_S)
+    assert client.get(f"/v1/calibrations/{cancel_id}", headers=AUTH).json()["state"] == "cancelled"
+    history = client.get(f"/v1/calibrations/{job_id}/drift", headers=AUTH).json()["checks"]
+    assert all(c["state"] == "succeeded" for c in history)  # the cancelled one estimated nothing
