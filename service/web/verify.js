@@ -3,7 +3,7 @@
 // app.js calls window.onResultShown(job) when a result is shown (its one hook).
 "use strict";
 
-const check = { job: null };
+const check = { job: null, running: null };
 
 window.onResultShown = (job) => {
   check.job = job && job.result && job.result.verdict === "ok" ? job.id : null;
@@ -54,6 +54,18 @@ function showDrift(r) {
     <table><thead><tr><th>block</th><th>chi2 / dof</th><th>p</th><th></th></tr></thead><tbody>${rowsHtml(tests)}</tbody></table>`;
 }
 
+// A check is a job of its own (POST .../verify or .../drift with wait: false): its
+// re-check's events are followed on the check job's stream, the report read at its end
+// (GET /v1/calibrations/{check}/check); the cancel button cancels the check job.
+function checkProgress(kind, type, ev) {
+  if (type === "pose_reached" || type === "frame_grabbed") {
+    const what = type === "pose_reached" ? "pose reached" : "frame grabbed";
+    $("check-state").textContent = `${kind}: view ${ev.index + 1} of ${ev.total}, ${what}`;
+  } else if (type === "checked") {
+    $("check-state").textContent = `${kind}: estimating…`;
+  }
+}
+
 async function runCheck(kind) {
   if (!check.job) return;
   const views = Number($(kind === "verify" ? "verify-views" : "drift-views").value);
@@ -62,7 +74,15 @@ async function runCheck(kind) {
   showError("check-error", null);
   $("check-state").textContent = `${kind}: moving to ${views} new poses…`;
   try {
-    const r = await api("POST", `/v1/calibrations/${check.job}/${kind}`, { views });
+    const job = await api("POST", `/v1/calibrations/${check.job}/${kind}`, { views, wait: false });
+    check.running = job.id;
+    $("check-cancel").hidden = false;
+    await streamEvents(job.id, (type, ev) => checkProgress(kind, type, ev));
+    const done = await api("GET", `/v1/calibrations/${job.id}`);
+    if (done.state !== "succeeded" && done.state !== "dry_run") {
+      throw new Error(`check job ${job.id.slice(0, 8)} ${done.state}${done.error ? `: ${done.error}` : ""}`);
+    }
+    const r = await api("GET", `/v1/calibrations/${job.id}/check`);
     if (kind === "verify") $("verify-out").innerHTML = showVerification(r);
     else $("drift-out").innerHTML = showDrift(r);
     $("check-state").textContent = "";
@@ -70,9 +90,19 @@ async function runCheck(kind) {
     $("check-state").textContent = "";
     showError("check-error", err);
   } finally {
+    check.running = null;
+    $("check-cancel").hidden = true;
     for (const b of buttons) b.disabled = !check.job;
   }
 }
 
 $("verify-button").onclick = () => runCheck("verify");
 $("drift-button").onclick = () => runCheck("drift");
+$("check-cancel").onclick = async () => {
+  if (!check.running) return;
+  try {
+    await api("POST", `/v1/calibrations/${check.running}/cancel`);
+  } catch (err) {
+    showError("check-error", err);
+  }
+};

@@ -572,8 +572,10 @@ def test_verify_and_drift_check_buttons(server: str, browser, tmp_path: Path) ->
     page.wait_for_selector("#verify-button:not([disabled])", timeout=30_000)
     assert job_id[:8] in page.inner_text("#check-job")
     page.click("#verify-button")
+    page.wait_for_selector("#check-cancel:not([hidden])", timeout=30_000)  # a check job runs
     page.wait_for_selector("#verify-verdict", timeout=240_000)
     assert page.inner_text("#verify-verdict") == "pass"
+    assert page.locator("#check-cancel").is_hidden()
     table = page.inner_text("#verify-errors")
     assert " px" in table and " mm" in table and " deg" in table
     page.fill("#drift-views", "3")
