@@ -54,6 +54,16 @@ STREAM_TIMEOUT_S = 1.0
 healthy controller sends one every 8 ms at 125 Hz; ``ur_rtde`` itself only
 gives up after 2.5 s)."""
 
+STALE_BEFORE_CLOSE_S = 0.1
+"""A stream that closed after we last saw it connected but already this long without a
+new timestamp had frozen first (the controller hung, then ``ur_rtde`` gave up on it):
+the fault is the freeze, not a lost connection. A healthy stream sends a timestamp
+every 8 ms, so a dropped connection seen right after a look that found none new is
+under this (12 periods); a freeze is seen as one whenever a look fell in the 2.5 s
+between the freeze and ``ur_rtde``'s close (the flaky
+test_ur_routine.py[freeze_stream]: under load the freeze's 1 s detector missed that
+window and the close was reported)."""
+
 STOP_TIMEOUT_S = 3.0
 """How long :meth:`RTDELink.dashboard_stop` keeps trying the dashboard when RTDE cannot
 be used."""
@@ -179,6 +189,7 @@ class RTDELink:
         self.dashboard: Any = None
         self._last_ts = -1.0
         self._last_ts_wall = time.monotonic()
+        self._last_connected_wall = self._last_ts_wall  # the last look that saw it connected
         self._worker = Worker(f"ur_rtde {host}")
 
     # ------------------------------------------------------------ connecting
@@ -220,6 +231,7 @@ class RTDELink:
                 ) from None
             raise MotionError(f"RTDE control connection to {self.host} failed: {text}") from None
         self._last_ts, self._last_ts_wall = self.receive.getTimestamp(), time.monotonic()
+        self._last_connected_wall = self._last_ts_wall
         self.log.record("control_script_uploaded")
 
     # ------------------------------------------------------------ commands
@@ -250,11 +262,20 @@ class RTDELink:
     # ------------------------------------------------------------ health
 
     def stream_problem(self) -> str | None:
-        """Why the RTDE data stream cannot be trusted (closed, frozen), or None."""
-        r = self.receive
+        """Why the RTDE data stream cannot be trusted (closed, frozen), or None. A stream
+        that stopped before it closed is reported frozen (:data:`STALE_BEFORE_CLOSE_S`)."""
+        r, now = self.receive, time.monotonic()
         if r is None or not r.isConnected():
+            stale = self._last_connected_wall - self._last_ts_wall
+            if r is not None and stale > STALE_BEFORE_CLOSE_S:
+                return (
+                    f"the RTDE data stream from {self.host} is frozen: no new robot state "
+                    f"for {now - self._last_ts_wall:.1f} s (it stopped {stale:.1f} s before "
+                    "the stream closed)"
+                )
             return f"lost connection to the robot at {self.host} (the RTDE stream closed)"
-        ts, now = r.getTimestamp(), time.monotonic()
+        ts = r.getTimestamp()
+        self._last_connected_wall = now
         if ts != self._last_ts:
             self._last_ts, self._last_ts_wall = ts, now
         elif now - self._last_ts_wall > self.stream_timeout:
