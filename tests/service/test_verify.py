@@ -111,3 +111,24 @@ def test_drift_against_a_factory_calibration_finds_a_focal_length_off(
     assert abs(fx["change"] + 6.0) < 3 * fx["sigma"]
     assert (job_dir / "drift.json").is_file()
     assert main(argv) == 2  # the directory exists now: refused, nothing moved
+
+
+def test_a_stereo_job_is_verified_on_both_cameras(tmp_path: Path) -> None:
+    """Issue 17: a stereo rig's check covers the right camera too (through T_right_left):
+    the stereo simulated cell's calibration passes, both cameras' points tested; its
+    right camera's intrinsics and T_right_left are among the model's parameters."""
+    job_dir = tmp_path / "stereo"
+    spec = CalibrationSpec(
+        Device("sim", "sim?seed=4"), Device("sim", "sim:stereo?seed=4"), plan={"n_views": 6}
+    )
+    calibrate(spec, DirectoryHooks(job_dir, None))
+    result = read_result(job_dir)
+    assert result["verdict"] == "ok" and "right" in result["intrinsics"]
+    report = verify_job(job_dir, 3)
+    assert report["state"] == "succeeded" and report["cameras"] == ["left", "right"]
+    assert report["passed"], report["tests"]
+    assert report["views"] == 3
+    from solver.verification import calibrated_model
+
+    names = calibrated_model(result).names
+    assert "right.fx" in names and "right_left.tx" in names
