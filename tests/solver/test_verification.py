@@ -1,5 +1,6 @@
 """solver.verification on a synthetic calibration (no rendering): the prediction and its
-derivatives, the rebuilt covariance, the false-alarm rate and the power of both checks."""
+derivatives, the rebuilt covariance, the false-alarm rate and the power of both checks;
+a camera fixed in the cell (eye-to-hand) predicted, verified and drift-checked."""
 
 from __future__ import annotations
 
@@ -10,15 +11,22 @@ import pytest
 from scipy.stats import chi2
 
 from sim_backend.camera import default_T_camera_tcp
+from sim_backend.fixed_cell import fixed_scene, fixed_viewing_tcp_poses, observe_fixed
+from sim_backend.synthetic import seed000_pinhole_camera
 from solver.camera_model import camera_matrix, project
+from solver.documents.observations import parse_observations
+from solver.methods import solve
 from solver.poses import pose_to_matrix
 from solver.verification import (
     FALSE_ALARM_RATE,
+    HAND_EYE_TERMS,
     CalibratedModel,
+    RightCamera,
     VerificationError,
     _covariance,
     calibrated_model,
     drift_estimate,
+    perturbed_result,
     predict_view,
     shifted,
     verify_views,
@@ -176,13 +184,89 @@ def test_drift_estimate_finds_a_moved_camera_and_its_sigma_covers_the_stored_one
     assert chi2.sf(moved["tests"]["hand_eye_translation"]["chi2"], 3) < FALSE_ALARM_RATE / 3
 
 
-def test_only_a_refined_eye_in_hand_calibration_is_checked() -> None:
+def test_only_a_refined_calibration_with_a_camera_pose_is_checked() -> None:
     with pytest.raises(VerificationError, match="refined one"):
         calibrated_model({"verdict": "ok", "method": "affine"})
     with pytest.raises(VerificationError, match="refined one"):
         calibrated_model({"verdict": "degenerate_motion", "method": "refine"})
-    with pytest.raises(VerificationError, match="mount 'hand'"):
+    with pytest.raises(VerificationError, match="mount 'fixed': camera_base"):
         calibrated_model({"verdict": "ok", "method": "refine", "mount": "fixed", "hand_eye": {}})
+    with pytest.raises(VerificationError, match="mount 'hand': hand_eye"):
+        calibrated_model({"verdict": "ok", "method": "refine", "hand_eye": {"R_camera_tcp": 1}})
+
+
+# --------------------------------------------------------------------------- a fixed camera
+
+
+def _fixed_views(rng, truth, n: int, noise: float) -> list:
+    """``n`` new views of the fixed cell's truth: the carried scene at new poses."""
+    centre = truth.points_tcp.mean(axis=0)
+    poses = fixed_viewing_tcp_poses(rng, truth.T_base_camera, centre, n)
+    doc, _ = observe_fixed(rng, truth.points_tcp, poses, truth.T_base_camera, truth.camera, noise)
+    return [(v["tcp_pose"], {t: tuple(uv) for t, uv in v["points"].items()}) for v in doc["views"]]
+
+
+@pytest.fixture(scope="module")
+def fixed_cell() -> dict:
+    """An eye-to-hand calibration (refined, 12 views at 0.2 px) and its truth."""
+    rng = np.random.default_rng(11)
+    doc, truth = fixed_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.2)
+    result = solve(parse_observations(doc), "refine")
+    assert result["verdict"] == "ok" and result["mount"] == "fixed"
+    return {"result": result, "truth": truth, "rng": rng}
+
+
+def test_a_fixed_camera_is_predicted_through_t_camera_base(fixed_cell) -> None:
+    """At zero noise the model of an exact eye-to-hand result predicts the new views'
+    points exactly: ``x = T_camera_base T_base_tcpk X_tcp``."""
+    doc, truth = fixed_scene(np.random.default_rng(3), camera=seed000_pinhole_camera())
+    model = calibrated_model(solve(parse_observations(doc), "refine"))
+    assert model.mount == "fixed" and model.names[4].startswith("camera_base.")
+    for pose, points in _fixed_views(np.random.default_rng(5), truth, 3, 0.0):
+        ids = [t for t in points if t in model.point_ids]
+        pred = predict_view(model, pose, np.array([model.point_ids.index(t) for t in ids]))
+        np.testing.assert_allclose(pred.uv, [points[t] for t in ids], atol=1e-6)
+
+
+def test_a_fixed_camera_passes_right_and_fails_three_sigma_off(fixed_cell) -> None:
+    result, truth, rng = fixed_cell["result"], fixed_cell["truth"], fixed_cell["rng"]
+    sigma = result["diagnostics"]["parameter_sigma"]  # the swapped solvers': T_camera_base's
+    step = 3 * np.array([sigma[f"hand_eye.{t}"] for t in HAND_EYE_TERMS]) * [1, -1, 1, -1, 1, -1]
+    wrong = perturbed_result(result, step[:3], step[3:])
+    R = np.array(wrong["camera_base"]["R_camera_base"])
+    assert np.allclose(np.array(wrong["base_camera"]["R_base_camera"]), R.T)
+    passed = flagged = 0
+    for _ in range(4):
+        views = _fixed_views(rng, truth, 3, 0.2)
+        passed += verify_views(calibrated_model(result), views)["passed"]
+        flagged += not verify_views(calibrated_model(wrong), views)["passed"]
+    assert passed == 4 and flagged == 4
+
+
+def test_a_fixed_cameras_drift_is_its_pose_in_the_base_frame(fixed_cell) -> None:
+    """A camera moved in the cell (the stored ``T_camera_base`` 3 sigma off, the scene on
+    the tool as it was) is drift, reported as the change of ``T_base_camera``; the
+    right one is not."""
+    result, truth, rng = fixed_cell["result"], fixed_cell["truth"], fixed_cell["rng"]
+    views = _fixed_views(rng, truth, 4, 0.2)
+    still = drift_estimate(calibrated_model(result), views)
+    assert still["verdict"] == "no_drift", still["tests"]
+    names = [p["name"] for p in still["parameters"]]
+    assert names[-6:] == [f"base_camera.{t}" for t in HAND_EYE_TERMS]
+    position = still["mount_position_change_mm"]
+    assert position["frame"] == "base"
+    # the stored camera centre 3 sigma off along every axis of the change's uncertainty
+    # ellipsoid (the base axes are correlated through the depth): dc = -R^T dt (w = 0)
+    variances, axes = np.linalg.eigh(np.array(position["covariance_mm2"]) * 1e-6)
+    dc = axes @ (3 * np.sqrt(variances) * [1, -1, 1])
+    R = np.array(result["camera_base"]["R_camera_base"])
+    moved = drift_estimate(calibrated_model(perturbed_result(result, np.zeros(3), -R @ dc)), views)
+    assert moved["verdict"] == "drift", moved["tests"]
+    change = {p["name"]: p for p in moved["parameters"]}
+    for axis, t in enumerate("xyz"):
+        p = change[f"base_camera.t{t}"]
+        assert abs(p["change"] + dc[axis]) < 3 * p["sigma"]  # stored + change = the camera
+        assert abs(moved["mount_position_change_mm"]["xyz"][axis] * 1e-3 - p["change"]) < 1e-9
 
 
 def test_a_mismatched_track_does_not_drag_the_drift_estimate(cell) -> None:
@@ -198,3 +282,93 @@ def test_a_mismatched_track_does_not_drag_the_drift_estimate(cell) -> None:
     assert robust["verdict"] == "no_drift"
     for a, b in zip(clean["parameters"], robust["parameters"], strict=True):
         assert abs(a["change"] - b["change"]) < 0.2 * a["sigma"], a["name"]
+
+
+# --------------------------------------------------------------------------- a stereo rig
+
+
+def _stereo(model: CalibratedModel) -> CalibratedModel:
+    """``model`` with a right camera 7.5 cm to the left camera's right, slightly turned."""
+    from scipy.spatial.transform import Rotation
+
+    right = RightCamera(
+        K=camera_matrix(875.0, 876.0, 650.0, 395.0), dist=np.array([-0.02, 0.01, 0, 0, 0]),
+        R_right_left=Rotation.from_rotvec([0.002, -0.01, 0.001]).as_matrix(),
+        t_right_left=np.array([-0.075, 0.0005, 0.001]), intrinsic_terms=["fx", "fy", "cx", "cy"],
+    )  # fmt: skip
+    return dataclasses.replace(model, right=right, covariance=np.zeros((0, 0)))
+
+
+def test_the_right_camera_is_predicted_through_t_right_left(cell) -> None:
+    from scipy.spatial.transform import Rotation
+
+    model = _stereo(cell["model"])
+    pose, idx = cell["views"][2][0], np.arange(6)
+    pred = predict_view(model, pose, idx, "right")
+    T = np.eye(4)
+    T[:3, :3], T[:3, 3] = model.R_camera_tcp, model.t_camera_tcp
+    x = (
+        model.points[idx] @ (T @ np.linalg.inv(pose_to_matrix(pose)) @ model.T_base_tcp1)[:3, :3].T
+        + (T @ np.linalg.inv(pose_to_matrix(pose)) @ model.T_base_tcp1)[:3, 3]
+    )
+    rig = model.right
+    x_right = x @ rig.R_right_left.T + rig.t_right_left
+    np.testing.assert_allclose(pred.uv, project(x_right, rig.K, rig.dist), atol=1e-9)
+    assert np.all(pred.d_camera[:, :4] == 0)  # the left intrinsics do not move it
+    h = 1e-6
+    for j in range(6):  # hand-eye columns and T_right_left columns, central differences
+        step = np.zeros(6)
+        step[j] = h
+        for which in ("hand_eye", "right_left"):
+            uv = []
+            for s in (1, -1):
+                dR = Rotation.from_rotvec(s * step[:3]).as_matrix()
+                if which == "hand_eye":
+                    moved = dataclasses.replace(
+                        model, R_camera_tcp=dR @ model.R_camera_tcp,
+                        t_camera_tcp=model.t_camera_tcp + s * step[3:],
+                    )  # fmt: skip
+                else:
+                    moved = dataclasses.replace(model, right=dataclasses.replace(
+                        rig, R_right_left=dR @ rig.R_right_left,
+                        t_right_left=rig.t_right_left + s * step[3:],
+                    ))  # fmt: skip
+                uv.append(predict_view(moved, pose, idx, "right").uv.ravel())
+            numeric = (uv[0] - uv[1]) / (2 * h)
+            column = pred.d_camera[:, 4 + j] if which == "hand_eye" else pred.d_right[:, 4 + j]
+            np.testing.assert_allclose(column, numeric, rtol=1e-4, atol=1e-4)
+
+
+def test_a_stereo_rig_is_checked_on_both_cameras(cell) -> None:
+    """The covariance rebuilt from both cameras, the new views' points of both tested:
+    a right calibration passes, a ``T_right_left`` 1 mm off (the left camera and the
+    hand-eye right) is flagged, which a left-camera-only check cannot see."""
+    model, rng = _stereo(cell["model"]), np.random.default_rng(31)
+
+    def both(truth: CalibratedModel, poses, noise: float) -> list:
+        out = []
+        for pose in poses:
+            ids = np.arange(len(truth.point_ids))
+            cams = [predict_view(truth, pose, ids, c).uv for c in ("left", "right")]
+            pts = [
+                {t: tuple(p) for t, p in zip(truth.point_ids, uv + rng.normal(0, noise, uv.shape),
+                                             strict=True)}
+                for uv in cams
+            ]  # fmt: skip
+            out.append((pose, pts[0], pts[1]))
+        return out
+
+    calibration = both(model, [v[0] for v in cell["views"]], 0.0)
+    model.covariance = _covariance(model, calibration)
+    assert len(model.covariance) == len(model.names) == len(cell["model"].names) + 10
+    new_poses = _poses(np.random.default_rng(8), 4)[1:]
+    right = verify_views(model, both(model, new_poses, SIGMA_PX))
+    assert right["passed"] and right["cameras"] == ["left", "right"], right["tests"]
+    moved_rig = dataclasses.replace(
+        model.right, t_right_left=model.right.t_right_left + np.array([0.001, 0.0, 0.0])
+    )
+    truth = dataclasses.replace(model, right=moved_rig)
+    wrong = verify_views(model, both(truth, new_poses, SIGMA_PX))
+    assert not wrong["passed"]
+    left_only = verify_views(model, [(p, left) for p, left, _ in both(truth, new_poses, SIGMA_PX)])
+    assert left_only["passed"] and left_only["cameras"] == ["left"]
