@@ -23,7 +23,7 @@ from solver.refine.factory import factory_comparison, held_model, mark_prior, pr
 from solver.refine.initialise import collapsed_view
 from solver.refine.model import BAModel, CameraSpec, flatten_observations
 from solver.refine.optimiser import Engine, JacobianKind
-from solver.refine.pose_prior import estimate_pose_prior
+from solver.refine.pose_prior import fit_pose_prior
 from solver.refine.progress import Progress, ProgressEvent
 from solver.refine.result import refinement_result
 from solver.refine.start import initial_state, initial_state_factory, initial_state_stereo
@@ -175,16 +175,17 @@ def solve_refine(
     right = camera_spec(obs, right=True) if obs.rig == "stereo" else None
     model = BAModel(camera_spec(obs), right, pose_prior(robot_pose_sigma))
     how = (engine, progress)
-    outcome, model, ddiag = fit_model(
-        data, model, state, distortion, robust, jacobian, lsmr_tol, max_nfev, *how
-    )
+    fit = (jacobian, lsmr_tol, max_nfev, *how)
+    prior = None
+    if robot_pose_sigma == "default":
+        outcome, model, ddiag, prior = fit_pose_prior(data, model, state, distortion, robust, *fit)
+    else:
+        outcome, model, ddiag = fit_model(data, model, state, distortion, robust, *fit)
     diag["distortion_selection"] = ddiag
     warnings = [*warnings, *_distortion_observability(ddiag, data.left.uv, obs.image_size)]
-    if robot_pose_sigma == "default" and outcome.converged:
-        outcome, model, diag["robot_pose_prior"] = estimate_pose_prior(
-            data, model, outcome, robust, (jacobian, lsmr_tol, max_nfev, engine)
-        )
-        warnings = [*warnings, *_pose_prior_warnings(diag["robot_pose_prior"])]
+    if prior is not None:
+        diag["robot_pose_prior"] = prior
+        warnings = [*warnings, *_pose_prior_warnings(prior)]
     free_model, sigmas = model, None
     if factory is not None and factory.sigma and outcome.converged:
         state, sigmas = prior_state(outcome, factory)

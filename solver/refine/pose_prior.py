@@ -32,6 +32,25 @@ fit is only updated by a few Levenberg-Marquardt steps from the previous one
 (``POSE_PRIOR_UPDATE_EVALUATIONS``), and one fit to convergence at the final
 widths follows, instead of a converged re-fit per estimate.
 
+Most sets are first asked whether the poses are exact at all
+(:func:`exact_pose_test`): the exact-poses fit is made first, and at its minimum
+the score test of a zero variance component (restricted maximum likelihood,
+Patterson & Thompson 1971, "Recovery of inter-block information when block sizes
+are unequal", Biometrika 58; one Fisher-scoring step from zero, i.e. MINQUE(0),
+Rao 1971) estimates one scale ``t`` of the prior's shape ``Sigma = diag(s_rot^2,
+s_trans^2)`` per view, with the pixel noise ``sigma^2`` as a second component:
+
+    u_t = (g^T Sigma g / sigma^4 - tr(Sigma D) / sigma^2) / 2,
+    u_0 = (r^T r / sigma^4 - (n - p) / sigma^2) / 2,
+    I_tt = tr(Sigma D Sigma D) / (2 sigma^4),  I_0t = tr(Sigma D) / (2 sigma^4),
+    I_00 = (n - p) / (2 sigma^4),              (t_hat, .) = I^-1 (u_t, u_0)
+
+with ``g = B^T r`` the corrections' gradient and ``D = B^T (1 - H) B`` their
+information, both with every other unknown eliminated (Schur complements of the
+reduced system), ``n - p`` the exact fit's redundancy. Where ``t_hat`` is below
+its own standard error (``POSE_EXACT_SCORE_Z``) the poses are taken as exact with
+that one fit; otherwise the estimation below runs from the prior's width.
+
 The data only narrow the prior: the width stays at most the starting one (the
 arm's specification, :data:`~solver.refine.thresholds.ROBOT_POSE_SIGMA_DEG` and
 ``_MM``). An estimate above it says the reported poses are worse than the arm
@@ -60,20 +79,128 @@ from typing import Any
 import numpy as np
 
 from solver.refine import thresholds as rth
+from solver.refine.distortion import fit_model
 from solver.refine.jacobian import Objective
-from solver.refine.layout import unpack
-from solver.refine.model import BAData, BAModel
+from solver.refine.layout import make_reference, pack, unpack
+from solver.refine.model import BAData, BAModel, BAState
 from solver.refine.optimiser import (
     BAOutcome,
+    Engine,
+    JacobianKind,
     StageOptions,
     bundle_adjust,
     full_state,
     lm_stage,
 )
+from solver.refine.progress import Progress
+from solver.refine.schur import normal_equations, reduced_system
 from solver.refine.uncertainty import information_of, information_problem
 
 _AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 """The names of one view's correction parameters (solver.refine.layout)."""
+
+POSE_EXACT_SCORE_Z = 1.0
+"""The score test of the poses being exact (:func:`exact_pose_test`) takes them as
+exact when the estimated scale of the pose-error component is below this many of
+its own standard errors (issue 14: below its own uncertainty). On seed 000's
+synthetic scenes (12 views, 132 points, 0.5 px) the statistic is -0.6 to 1.2 with
+exact poses (12 seeds; about one set in six goes on to the iterated estimate,
+which then decides as before) and 16-240 with UR-level pose errors (0.05 deg,
+0.5 mm; 8 seeds) or a third of them (4 seeds): it has the power to spare."""
+
+
+@dataclass(frozen=True)
+class ExactPoseTest:
+    """The score test at the exact-poses fit: the estimated scale ``t`` of the prior's
+    shape (``t = 1``: errors as wide as the arm's specification), its standard error,
+    the widths its upper bound ``t + sigma_t`` gives (``(rad, m)``), and each
+    correction group's share of its redundancy at the estimate (``r_k / n_k`` of
+    :class:`PriorUpdate`, rotation and translation)."""
+
+    scale: float
+    scale_sigma: float
+    widths_below: tuple[float, float]
+    resolved: tuple[float, float]
+
+    @property
+    def z(self) -> float:
+        return self.scale / self.scale_sigma
+
+    @property
+    def exact(self) -> bool:
+        """The estimate below its own uncertainty, or pose errors of its width too small
+        for the data to resolve (the iterated estimate's own stopping rule,
+        :data:`~solver.refine.thresholds.POSE_PRIOR_RESOLVED_FRACTION`)."""
+        unresolved = max(self.resolved) < rth.POSE_PRIOR_RESOLVED_FRACTION
+        return self.z < POSE_EXACT_SCORE_Z or unresolved
+
+
+def _corrections_score(
+    outcome: BAOutcome, shape: tuple[float, float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
+    """At the exact-poses ``outcome``: the corrections' whitened gradient
+    ``Sigma^1/2 B^T r`` and information ``Sigma^1/2 D Sigma^1/2`` (pixels; every other
+    unknown eliminated), the pixel residuals and the fit's parameter count; ``None``
+    where the reduced system cannot be solved."""
+    exact = outcome.objective
+    data = exact.data
+    state = replace(outcome.state, corrections=np.zeros((data.n_views, len(_AXES))))
+    model = replace(exact.model, pose_sigma=shape, prior_scale_px=1.0)
+    ref = make_reference(state, model)
+    obj = Objective(data, model, ref)
+    r, groups = obj.blocks(pack(state, obj.layout, ref))
+    S, rhs, _, _ = reduced_system(normal_equations(obj, r, groups))
+    if information_problem(S) is not None:
+        return None
+    reduced = np.cumsum(~obj.layout.is_point_column()) - 1
+    c = reduced[obj.layout.blocks["corr"]]
+    o = np.setdiff1d(np.arange(len(S)), c)
+    w = obj.prior_weights()  # the prior's rows: 1 / width, taken out of S (a random effect)
+    S_cc = S[np.ix_(c, c)] - np.diag(w**2)
+    try:
+        X = np.linalg.solve(S[np.ix_(o, o)], np.column_stack([S[np.ix_(o, c)], rhs[o]]))
+    except np.linalg.LinAlgError:
+        return None
+    D = S_cc - S[np.ix_(c, o)] @ X[:, :-1]
+    g = rhs[c] - S[np.ix_(c, o)] @ X[:, -1]
+    return g / w, D / np.outer(w, w), r[: obj.n_pixel_residuals], exact.layout.size
+
+
+def exact_pose_test(outcome: BAOutcome, shape: tuple[float, float]) -> ExactPoseTest | None:
+    """The score test of a zero pose-error component at the exact-poses fit
+    ``outcome`` (the module docstring), for errors of the prior's ``shape`` (``(rad,
+    m)``); ``None`` where it cannot be computed (then the iterated estimate decides)."""
+    score = _corrections_score(outcome, shape)
+    if score is None:
+        return None
+    g, D, r, p = score
+    redundancy = len(r) - p
+    if redundancy <= 0:
+        return None
+    s2 = max(float(r @ r) / redundancy, rth.PRIOR_PIXEL_SIGMA_FLOOR**2)
+    tr = float(np.trace(D))
+    u = 0.5 * np.array([float(g @ g) / s2**2 - tr / s2, float(r @ r) / s2**2 - redundancy / s2])
+    info = 0.5 * np.array([[float(np.sum(D * D)), tr], [tr, redundancy]]) / s2**2
+    try:
+        Q = np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return None
+    scale, sigma = float((Q @ u)[0]), float(np.sqrt(Q[0, 0])) if Q[0, 0] > 0 else 0.0
+    if not (np.isfinite(scale) and sigma > 0):
+        return None
+    bound = np.sqrt(max(scale, 0.0) + sigma)
+    resolved = _resolved_shares(D, max(scale, 0.0))
+    return ExactPoseTest(scale, sigma, (shape[0] * bound, shape[1] * bound), resolved)
+
+
+def _resolved_shares(D: np.ndarray, scale: float) -> tuple[float, float]:
+    """The rotation and translation groups' shares of their redundancy with the prior
+    at ``scale`` times its shape: ``1 - mean diag((1 + t D)^-1)`` over each group
+    (``D`` whitened by the shape, :func:`_corrections_score`)."""
+    lam, V = np.linalg.eigh(D)
+    kept = (V**2) @ (1.0 / (1.0 + scale * np.clip(lam, 0.0, None)))
+    rot = np.arange(len(D)) % len(_AXES) < 3
+    return float(1.0 - kept[rot].mean()), float(1.0 - kept[~rot].mean())
 
 
 @dataclass(frozen=True)
@@ -242,3 +369,64 @@ def estimate_pose_prior(
             or update.sigma_m > cap[1] * rth.POSE_PRIOR_ABOVE_FACTOR
         )
     return fitted, model, diag
+
+
+def fit_pose_prior(
+    data: BAData,
+    model: BAModel,
+    initial: BAState,
+    distortion: str = "auto",
+    robust: bool = True,
+    jacobian: JacobianKind = "analytic",
+    lsmr_tol: float = rth.LSMR_TOL,
+    max_nfev: int = rth.MAX_EVALUATIONS,
+    engine: Engine = "schur",
+    progress: Progress | None = None,
+) -> tuple[BAOutcome, BAModel, dict[str, Any], dict[str, Any] | None]:
+    """The default refinement's fit (:func:`solver.refine.distortion.fit_model`'s
+    arguments, ``model`` with the prior's starting widths): the exact-poses fit
+    first and :func:`exact_pose_test` at its minimum; where it does not find the
+    poses exact, the fit with the prior from ``initial`` and
+    :func:`estimate_pose_prior`. Returns the fit, its model, the distortion
+    selection's and the pose prior's diagnostics (``None`` when no estimate was
+    made: the fit with the prior failed)."""
+    assert model.pose_sigma is not None
+    how = (robust, jacobian, lsmr_tol, max_nfev, engine, progress)
+    exact_model = replace(model, pose_sigma=None)
+    outcome, fitted, ddiag = fit_model(data, exact_model, initial, distortion, *how)
+    test = exact_pose_test(outcome, model.pose_sigma) if outcome.converged else None
+    if test is not None and test.exact:
+        return outcome, fitted, ddiag, _exact_by_test(test)
+    outcome, fitted, ddiag = fit_model(data, model, initial, distortion, *how)
+    if not outcome.converged:
+        return outcome, fitted, ddiag, None
+    opts = (jacobian, lsmr_tol, max_nfev, engine)
+    outcome, fitted, pdiag = estimate_pose_prior(data, fitted, outcome, robust, opts)
+    if test is not None:
+        pdiag["score_test"] = _test_diag(test)
+    return outcome, fitted, ddiag, pdiag
+
+
+def _test_diag(test: ExactPoseTest) -> dict[str, float]:
+    return {
+        "scale": test.scale,
+        "scale_sigma": test.scale_sigma,
+        "z": test.z,
+        "resolved_rot": test.resolved[0],
+        "resolved_trans": test.resolved[1],
+    }
+
+
+def _exact_by_test(test: ExactPoseTest) -> dict[str, Any]:
+    """The diagnostics of poses the score test found exact (the upper bound of its
+    estimate as the widths the error is below)."""
+    return {
+        "selected_by": "score test of the variance component at the exact-poses fit "
+        "(Patterson & Thompson 1971; Rao 1971)",
+        "poses_exact": True,
+        "converged": True,
+        "iterations": [],
+        "score_test": _test_diag(test),
+        "estimated_sigma_deg_below": float(np.degrees(test.widths_below[0])),
+        "estimated_sigma_mm_below": 1000.0 * test.widths_below[1],
+    }
