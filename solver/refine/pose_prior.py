@@ -79,7 +79,7 @@ from typing import Any
 import numpy as np
 
 from solver.refine import thresholds as rth
-from solver.refine.distortion import fit_model
+from solver.refine.distortion import DISTORTION_MODELS, _with_dist, fit_model
 from solver.refine.jacobian import Objective
 from solver.refine.layout import make_reference, pack, unpack
 from solver.refine.model import BAData, BAModel, BAState
@@ -136,16 +136,23 @@ class ExactPoseTest:
 
 
 def _corrections_score(
-    outcome: BAOutcome, shape: tuple[float, float]
-) -> tuple[np.ndarray, np.ndarray, np.ndarray, int] | None:
+    outcome: BAOutcome, shape: tuple[float, float], dist_terms: tuple[str, ...] | None
+) -> tuple[np.ndarray, np.ndarray, float, int, int] | None:
     """At the exact-poses ``outcome``: the corrections' whitened gradient
     ``Sigma^1/2 B^T r`` and information ``Sigma^1/2 D Sigma^1/2`` (pixels; every other
-    unknown eliminated), the pixel residuals and the fit's parameter count; ``None``
-    where the reduced system cannot be solved."""
+    unknown eliminated), the residual sum of squares, the pixel residuals' and the
+    exact model's unknowns' counts; ``None`` where the reduced system cannot be
+    solved. With ``dist_terms`` the model's distortion is those terms (the fit's own
+    at zero where it had none): their gradient is eliminated with the other
+    unknowns and their predicted drop taken from the sum of squares, the score test
+    at a fit that is not the minimum over them (Neyman's C(alpha) test: to first
+    order the test at the richer model's minimum)."""
     exact = outcome.objective
     data = exact.data
     state = replace(outcome.state, corrections=np.zeros((data.n_views, len(_AXES))))
     model = replace(exact.model, pose_sigma=shape, prior_scale_px=1.0)
+    if dist_terms is not None:
+        model = _with_dist(model, dist_terms)
     ref = make_reference(state, model)
     obj = Objective(data, model, ref)
     r, groups = obj.blocks(pack(state, obj.layout, ref))
@@ -163,23 +170,28 @@ def _corrections_score(
         return None
     D = S_cc - S[np.ix_(c, o)] @ X[:, :-1]
     g = rhs[c] - S[np.ix_(c, o)] @ X[:, -1]
-    return g / w, D / np.outer(w, w), r[: obj.n_pixel_residuals], exact.layout.size
+    r_px = r[: obj.n_pixel_residuals]
+    rss = float(r_px @ r_px) - float(rhs[o] @ X[:, -1])  # the other unknowns' step taken
+    return g / w, D / np.outer(w, w), rss, len(r_px), obj.layout.size - len(c)
 
 
-def exact_pose_test(outcome: BAOutcome, shape: tuple[float, float]) -> ExactPoseTest | None:
+def exact_pose_test(
+    outcome: BAOutcome, shape: tuple[float, float], dist_terms: tuple[str, ...] | None = None
+) -> ExactPoseTest | None:
     """The score test of a zero pose-error component at the exact-poses fit
     ``outcome`` (the module docstring), for errors of the prior's ``shape`` (``(rad,
-    m)``); ``None`` where it cannot be computed (then the iterated estimate decides)."""
-    score = _corrections_score(outcome, shape)
+    m)``), with the distortion ``dist_terms`` when given (:func:`_corrections_score`);
+    ``None`` where it cannot be computed (then the iterated estimate decides)."""
+    score = _corrections_score(outcome, shape, dist_terms)
     if score is None:
         return None
-    g, D, r, p = score
-    redundancy = len(r) - p
-    if redundancy <= 0:
+    g, D, rss, n, p = score
+    redundancy = n - p
+    if redundancy <= 0 or not rss > 0:
         return None
-    s2 = max(float(r @ r) / redundancy, rth.PRIOR_PIXEL_SIGMA_FLOOR**2)
+    s2 = rss / redundancy  # the pixel noise's own component, unbiased with exact poses
     tr = float(np.trace(D))
-    u = 0.5 * np.array([float(g @ g) / s2**2 - tr / s2, float(r @ r) / s2**2 - redundancy / s2])
+    u = 0.5 * np.array([float(g @ g) / s2**2 - tr / s2, rss / s2**2 - redundancy / s2])
     info = 0.5 * np.array([[float(np.sum(D * D)), tr], [tr, redundancy]]) / s2**2
     try:
         Q = np.linalg.inv(info)
@@ -384,27 +396,88 @@ def fit_pose_prior(
     progress: Progress | None = None,
 ) -> tuple[BAOutcome, BAModel, dict[str, Any], dict[str, Any] | None]:
     """The default refinement's fit (:func:`solver.refine.distortion.fit_model`'s
-    arguments, ``model`` with the prior's starting widths): the exact-poses fit
-    first and :func:`exact_pose_test` at its minimum; where it does not find the
-    poses exact, the fit with the prior from ``initial`` and
-    :func:`estimate_pose_prior`. Returns the fit, its model, the distortion
-    selection's and the pose prior's diagnostics (``None`` when no estimate was
-    made: the fit with the prior failed)."""
+    arguments, ``model`` with the prior's starting widths).
+
+    The fit with the prior starts with a fit of the first distortion model with the
+    poses exact (:func:`solver.refine.optimiser.bundle_adjust`'s prior scale); made
+    here, it screens the poses (:func:`exact_pose_test` with the richest distortion
+    model's terms). Where the screen finds them exact, the exact-poses fit goes on
+    from it, and the test at its minimum decides; where either does not, the fit
+    with the prior and :func:`estimate_pose_prior` as before (from that first fit,
+    which it would make itself, or from ``initial`` after an exact-poses fit).
+    Returns the fit, its model, the distortion selection's and the pose prior's
+    diagnostics (``None`` when no estimate was made: the fit with the prior failed)."""
     assert model.pose_sigma is not None
     how = (robust, jacobian, lsmr_tol, max_nfev, engine, progress)
+    first, richest = _first_and_richest(model, distortion)
+    if first is None or initial.corrections is not None:
+        # an unknown model (fit_model refuses it), or a start that brings corrections
+        # (the prior's fit then makes no exact-poses fit): no screen
+        outcome, fitted, ddiag = fit_model(data, model, initial, distortion, *how)
+        return _estimated(data, outcome, fitted, ddiag, None, robust, how[1:5])
     exact_model = replace(model, pose_sigma=None)
-    outcome, fitted, ddiag = fit_model(data, exact_model, initial, distortion, *how)
-    test = exact_pose_test(outcome, model.pose_sigma) if outcome.converged else None
-    if test is not None and test.exact:
-        return outcome, fitted, ddiag, _exact_by_test(test)
-    outcome, fitted, ddiag = fit_model(data, model, initial, distortion, *how)
+    screen_fit = bundle_adjust(data, replace(first, pose_sigma=None), initial, False, *how[1:])
+    screen = (
+        exact_pose_test(screen_fit, model.pose_sigma, richest) if screen_fit.converged else None
+    )
+    start, test = initial, None
+    if screen is not None and screen.exact:
+        outcome, fitted, ddiag = fit_model(
+            data, exact_model, full_state(screen_fit), distortion, *how
+        )
+        test = exact_pose_test(outcome, model.pose_sigma) if outcome.converged else None
+        if test is not None and test.exact:
+            _began_with(outcome, fitted, first, screen_fit)
+            return outcome, fitted, ddiag, _exact_by_test(test)
+    elif screen_fit.converged:
+        # the prior's fit would start with this very fit: start it from there
+        start = replace(screen_fit.state, corrections=np.zeros((data.n_views, len(_AXES))))
+    outcome, fitted, ddiag = fit_model(data, model, start, distortion, *how)
+    if start is not initial:
+        _began_with(outcome, fitted, first, screen_fit)
+    return _estimated(data, outcome, fitted, ddiag, test or screen, robust, how[1:5])
+
+
+def _began_with(outcome: BAOutcome, fitted: BAModel, first: BAModel, screen: BAOutcome) -> None:
+    """The screen's fit listed first in the stages of ``outcome`` when that fit went on
+    from it (its distortion model is the first one)."""
+    if fitted.left.dist_terms == first.left.dist_terms:
+        outcome.stages.insert(0, screen.stages[0])
+
+
+def _estimated(
+    data: BAData,
+    outcome: BAOutcome,
+    model: BAModel,
+    ddiag: dict[str, Any],
+    test: ExactPoseTest | None,
+    robust: bool,
+    opts: tuple[Any, ...],
+) -> tuple[BAOutcome, BAModel, dict[str, Any], dict[str, Any] | None]:
+    """The fit with the prior ``outcome`` followed by :func:`estimate_pose_prior` (none
+    when it failed), the score ``test`` that sent it there in the diagnostics."""
     if not outcome.converged:
-        return outcome, fitted, ddiag, None
-    opts = (jacobian, lsmr_tol, max_nfev, engine)
-    outcome, fitted, pdiag = estimate_pose_prior(data, fitted, outcome, robust, opts)
+        return outcome, model, ddiag, None
+    outcome, model, pdiag = estimate_pose_prior(data, model, outcome, robust, opts)
     if test is not None:
         pdiag["score_test"] = _test_diag(test)
-    return outcome, fitted, ddiag, pdiag
+    return outcome, model, ddiag, pdiag
+
+
+def _first_and_richest(
+    model: BAModel, distortion: str
+) -> tuple[BAModel | None, tuple[str, ...] | None]:
+    """The model :func:`~solver.refine.distortion.fit_model` fits first for
+    ``distortion`` (``None`` for a name it refuses), and the distortion terms of the
+    richest it may choose (``None``: the first is the only one)."""
+    if model.left.fixed_intrinsics:
+        return model, None  # a known camera
+    if distortion not in (*DISTORTION_MODELS, "auto"):
+        return None, None
+    if distortion != "auto":
+        return _with_dist(model, DISTORTION_MODELS[distortion]), None
+    names = rth.DISTORTION_AUTO_CANDIDATES
+    return _with_dist(model, DISTORTION_MODELS[names[0]]), DISTORTION_MODELS[names[-1]]
 
 
 def _test_diag(test: ExactPoseTest) -> dict[str, float]:

@@ -14,15 +14,17 @@ from solver.refine import solve_refine
 from solver.refine.progress import ProgressEvent
 
 
-def _events(doc: dict) -> tuple[dict, list[ProgressEvent]]:
+def _events(doc: dict, **options) -> tuple[dict, list[ProgressEvent]]:
     events: list[ProgressEvent] = []
-    result = solve_refine(parse_observations(doc), progress=events.append)
+    result = solve_refine(parse_observations(doc), progress=events.append, **options)
     return result, events
 
 
 def test_the_stages_are_reported_in_order_with_their_iterations() -> None:
     doc, _ = seed000_scene(np.random.default_rng(2), seed000_pinhole_camera(), noise_px=0.5)
-    result, events = _events(doc)
+    # a fixed prior width: the exact-poses fit, then the fit with the prior (the default
+    # finds these exact poses exact and goes on with one fit, solver/refine/pose_prior.py)
+    result, events = _events(doc, robot_pose_sigma=(0.05, 0.5))
     assert result["verdict"] == "ok"
     stages = [stage for stage, _ in itertools.groupby(e.stage for e in events)]
     assert stages == ["start", "selection", "uncertainty"]
