@@ -23,7 +23,8 @@ from __future__ import annotations
 
 from typing import Annotated, Any
 
-from fastapi import APIRouter, Depends, HTTPException, Query, Request, status
+import pydantic_core
+from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response, status
 
 from service.api.deps import FiniteJSONResponse, ServicesDep
 from service.auth import require_token
@@ -125,6 +126,17 @@ def parse_body(body: bytes) -> Observations | None:
         return None
 
 
+def result_json(result: dict[str, Any]) -> bytes:
+    """The response body of a result: its JSON, non-finite floats as ``null``
+    (:class:`~service.api.deps.FiniteJSONResponse`'s rule), rendered by pydantic's
+    serialiser in the worker (the event loop only moves the bytes); a value it does
+    not know goes the way the route's response always went."""
+    try:
+        return pydantic_core.to_json(result, inf_nan_mode="null")
+    except pydantic_core.PydanticSerializationError:
+        return bytes(FiniteJSONResponse(result).body)
+
+
 def solve_document(
     body: bytes,
     method: str,
@@ -134,12 +146,13 @@ def solve_document(
     F: list[list[float]] | None = None,
     factory: str | None = None,
     factory_prior: str | None = None,
-) -> dict[str, Any]:
+) -> bytes:
     """The whole request, run in a solver worker: the values guard, then parse and
     check the observation document (:class:`ObservationError` names the field),
     enforce the point limit (:class:`RequestTooLargeError`), solve with the options
     the method takes (seed 001's ``formula`` and ``F`` where the CLI passes them:
-    the stereo method, and the refinement of a stereo rig)."""
+    the stereo method, and the refinement of a stereo rig). Returns the result's JSON
+    (:func:`result_json`)."""
     obs, factory_doc = parse_body(body), None
     if obs is None:  # the guarded path: the values guard, then the document's refusals
         doc, factory_doc = split_factory_body(load_document(body))
@@ -150,7 +163,7 @@ def solve_document(
     name = resolve_method(obs, method)
     given = {"eq10": eq10, "formula": formula, **({} if F is None else {"F": F})}
     known = factory_request(obs, name, factory_doc, factory, factory_prior)
-    return solve_reporting(obs, name, None, known, **given)
+    return result_json(solve_reporting(obs, name, None, known, **given))
 
 
 @router.post(
@@ -188,7 +201,7 @@ async def solve_observations(
         str | None,
         Query(max_length=500, description="refine: prior 1-sigma, e.g. fx=0.5,cx=2 (0 fixes)"),
     ] = None,
-) -> FiniteJSONResponse:
+) -> Response:
     body, limit = await request.body(), services.settings.max_points
     try:
         fundamental = parse_fundamental(F)
@@ -211,4 +224,4 @@ async def solve_observations(
         if exc.kind != "too_large":
             raise
         raise HTTPException(status.HTTP_413_CONTENT_TOO_LARGE, detail=str(exc)) from None
-    return FiniteJSONResponse(result)
+    return Response(result, media_type="application/json")

@@ -117,8 +117,14 @@ class Observations:
         return sorted(ids, key=_track_sort_key)
 
     def T_base_tcp_all(self) -> np.ndarray:
-        """Stack of the views' ``T_base_tcp``, shape ``(n, 4, 4)``."""
-        return np.stack([view.T_base_tcp for view in self.views])
+        """Stack of the views' ``T_base_tcp``, shape ``(n, 4, 4)`` (one conversion of
+        every pose at once)."""
+        poses = [view.tcp_pose for view in self.views]
+        if any(pose is None for pose in poses):
+            raise ValueError("this view has no tcp_pose")
+        if not poses:
+            return np.zeros((0, 4, 4))
+        return pose_to_matrix(np.array(poses, dtype=float))
 
 
 def _track_sort_key(track_id: str) -> tuple[int, int | str]:
@@ -136,8 +142,9 @@ def complete_tracks(
     for m in maps[1:]:
         common &= set(m)
     ids = sorted(common, key=_track_sort_key)
-    pts = np.array([[m[t] for t in ids] for m in maps], dtype=float).reshape(len(maps), len(ids), 2)
-    return ids, pts
+    flat = chain.from_iterable(m[t] for m in maps for t in ids)  # x, y of each
+    pts = np.fromiter(flat, dtype=float, count=2 * len(maps) * len(ids))
+    return ids, pts.reshape(len(maps), len(ids), 2)
 
 
 # --------------------------------------------------------------------------- the schema

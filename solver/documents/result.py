@@ -41,6 +41,7 @@ pixels, distortion in OpenCV's order (``k1, k2, p1, p2[, k3[, k4, k5, k6]]``).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from typing import Annotated, Any, Literal, NotRequired
 
@@ -323,6 +324,8 @@ def to_jsonable(value: Any) -> Any:
     if isinstance(value, dict):
         return {str(k): to_jsonable(v) for k, v in value.items()}
     if isinstance(value, list | tuple):
+        if value and all(type(v) is float for v in value) and math.isfinite(sum(value)):
+            return list(value)  # finite Python floats (a point, a matrix row): as they are
         return [to_jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
         if value.dtype.kind == "f":  # one pass in C: Python floats, None where not finite
