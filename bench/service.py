@@ -125,21 +125,6 @@ def median_ms(step: Callable[[], object], n: int) -> float:
     return 1e3 * float(np.median(times))
 
 
-def latencies(url: str, payload: bytes, n: int) -> np.ndarray:
-    import httpx
-
-    out = np.empty(n)
-    with httpx.Client(headers=HEADERS, timeout=30.0) as client:
-        for _ in range(20):  # warm-up
-            client.post(url, content=payload).raise_for_status()
-        for i in range(n):
-            t0 = time.perf_counter()
-            r = client.post(url, content=payload)
-            out[i] = time.perf_counter() - t0
-            r.raise_for_status()
-    return out
-
-
 def throughput(url: str, payload: bytes, clients: int, per_client: int) -> float:
     import httpx
 
@@ -388,7 +373,7 @@ def load_bench(args: argparse.Namespace) -> None:
 def echo_bench(args: argparse.Namespace) -> None:
     import httpx
 
-    from service.api.solve import parse_body
+    from service.api.solve import parse_body, result_json, solve_document
     from service.input_guard import load_document
     from sim_backend.synthetic import seed000_scene
     from solver.affine import solve_affine
@@ -407,34 +392,53 @@ def echo_bench(args: argparse.Namespace) -> None:
             load_document(payload)
         ),
         "solve_affine": lambda: solve_affine(obs),
+        "the response's JSON (result_json)": lambda: result_json(result),
+        "the worker's whole task (solve_document)": lambda: solve_document(
+            payload, "affine", "substituted", 10**6
+        ),
     }
     in_process = {name: median_ms(step, 50) for name, step in steps.items()}
     load0 = os.getloadavg()[0]
 
     tmp = Path(tempfile.mkdtemp(prefix="motioncal-bench-"))
-    ports = free_port(), free_port()
-    service = start_service(ROOT, tmp, ports[0])
+    trees = [("POST /v1/solve (affine)", ROOT)]
+    if args.tree:
+        trees.append((f"  the same, {Path(args.tree).name}", Path(args.tree)))
+    ports = [free_port() for _ in range(len(trees) + 1)]
+    services = []
+    for k, (_, tree) in enumerate(trees):
+        (tmp / str(k)).mkdir()
+        services.append(start_service(tree, tmp / str(k), ports[k]))
+    service = services[0]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    echo = subprocess.Popen([sys.executable, __file__, "--echo-server", str(ports[1])], env=env)
+    echo = subprocess.Popen([sys.executable, __file__, "--echo-server", str(ports[-1])], env=env)
     try:
-        wait_ready(f"http://127.0.0.1:{ports[0]}/healthz")
-        wait_ready(f"http://127.0.0.1:{ports[1]}/healthz")
-        solve_url = f"http://127.0.0.1:{ports[0]}/v1/solve?method=affine"
-        echo_url = f"http://127.0.0.1:{ports[1]}/echo"
-        rows = []
-        for name, url in (("POST /v1/solve (affine)", solve_url), ("bare FastAPI echo", echo_url)):
-            lat = latencies(url, payload, args.requests)
-            tput = throughput(url, payload, args.clients, max(1, args.requests // args.clients))
-            rows.append((name, np.percentile(lat, 50), np.percentile(lat, 99), tput))
+        for port in ports:
+            wait_ready(f"http://127.0.0.1:{port}/healthz")
+        endpoints = [
+            (name, f"http://127.0.0.1:{port}/v1/solve?method=affine", proc.pid)
+            for (name, _), port, proc in zip(trees, ports, services, strict=False)
+        ]
+        endpoints.append(("bare FastAPI echo", f"http://127.0.0.1:{ports[-1]}/echo", echo.pid))
+        rows = interleaved(endpoints, payload, args.requests)
+        for k, (_, url, _) in enumerate(endpoints):
+            rows[k]["tput"] = throughput(
+                url, payload, args.clients, max(1, args.requests // args.clients)
+            )
         print(
             f"payload {len(payload) / 1024:.1f} KiB: 12 views x 132 points; "
-            f"{args.requests} sequential requests, {args.clients} concurrent clients"
+            f"{args.requests} sequential requests each, interleaved in rounds; "
+            f"{args.clients} concurrent clients"
         )
-        print(f"{'endpoint':26s} {'p50 ms':>8s} {'p99 ms':>8s} {'req/s':>8s}")
-        for name, p50, p99, tput in rows:
-            print(f"{name:26s} {1e3 * p50:8.2f} {1e3 * p99:8.2f} {tput:8.1f}")
-        (_, s50, s99, st), (_, e50, e99, et) = rows
-        print(f"{'ratio solve / echo':26s} {s50 / e50:8.2f} {s99 / e99:8.2f} {st / et:8.2f}")
+        head = f"{'endpoint':26s} {'p50 ms':>8s} {'p99 ms':>8s} {'req/s':>8s}"
+        print(head + f" {'CPU ms/req':>10s}")
+        for (name, _, _), row in zip(endpoints, rows, strict=True):
+            cells = f"{1e3 * row['p50']:8.2f} {1e3 * row['p99']:8.2f} {row['tput']:8.1f}"
+            print(f"{name:26s} {cells} {1e3 * row['cpu']:10.2f}")
+        s, e = rows[0], rows[-1]
+        ratios = f"{s['p50'] / e['p50']:8.2f} {s['p99'] / e['p99']:8.2f}"
+        ratios += f" {s['tput'] / e['tput']:8.2f} {s['cpu'] / e['cpu']:10.2f}"
+        print(f"{'ratio solve / echo':26s} {ratios}")
         print("in-process medians: " + ", ".join(f"{k} {v:.2f} ms" for k, v in in_process.items()))
         print(f"load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
 
@@ -457,7 +461,52 @@ def echo_bench(args: argparse.Namespace) -> None:
         print(f"  server RSS growth per job read  {(rss1 - rss0) / args.jobs:8.1f} KiB "
               f"(RSS {rss0 / 1024:.0f} -> {rss1 / 1024:.0f} MiB)")  # fmt: skip
     finally:
-        stop_processes(service, echo)
+        stop_processes(*services, echo)
+
+
+def process_cpu_s(pid: int) -> float:
+    """CPU seconds of process ``pid`` and its children (a service's solver workers)."""
+    total = 0
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            fields = (entry / "stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if entry.name == str(pid) or fields[1] == str(pid):
+            total += int(fields[11]) + int(fields[12])  # utime, stime
+    return total / os.sysconf("SC_CLK_TCK")
+
+
+def interleaved(
+    endpoints: list[tuple[str, str, int]], payload: bytes, n: int, rounds: int = 10
+) -> list[dict[str, float]]:
+    """Sequential requests to every endpoint, in rounds that take turns (the machine's
+    load then weighs on each alike): p50, p99, and the server's CPU per request
+    (its processes' CPU time, workers included: what the load moves least)."""
+    import httpx
+
+    lat: list[list[float]] = [[] for _ in endpoints]
+    cpu = [0.0 for _ in endpoints]
+    per_round = max(1, n // rounds)
+    with httpx.Client(headers=HEADERS, timeout=180.0) as client:
+        for _, url, _ in endpoints:
+            for _ in range(20):  # warm-up (the first solve waits for its worker's start)
+                client.post(url, content=payload).raise_for_status()
+        for _ in range(rounds):
+            for k, (_, url, pid) in enumerate(endpoints):
+                c0 = process_cpu_s(pid)
+                for _ in range(per_round):
+                    t0 = time.perf_counter()
+                    client.post(url, content=payload).raise_for_status()
+                    lat[k].append(time.perf_counter() - t0)
+                cpu[k] += process_cpu_s(pid) - c0
+    return [
+        {"p50": float(np.percentile(t, 50)), "p99": float(np.percentile(t, 99)),
+         "cpu": c / len(t)}
+        for t, c in zip(lat, cpu, strict=True)
+    ]  # fmt: skip
 
 
 def main() -> None:
@@ -465,7 +514,11 @@ def main() -> None:
     parser.add_argument("--echo", action="store_true", help="the solve / echo comparison")
     parser.add_argument("--load", action="store_true", help="the load table (the default)")
     parser.add_argument("--duration", type=float, default=10.0, help="s per load level")
-    parser.add_argument("--tree", help="serve the code of this checkout (default: this one)")
+    parser.add_argument(
+        "--tree",
+        help="--load: serve the code of this checkout (default: this one); "
+        "--echo: a second solve server from it, beside this checkout's",
+    )
     parser.add_argument("--requests", type=int, default=300)
     parser.add_argument("--clients", type=int, default=4)
     parser.add_argument("--jobs", type=int, default=200)
