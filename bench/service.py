@@ -442,9 +442,9 @@ def echo_bench(args: argparse.Namespace) -> None:
         print("in-process medians: " + ", ".join(f"{k} {v:.2f} ms" for k, v in in_process.items()))
         print(f"load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
 
-        size0 = db_bytes(tmp)
+        size0 = db_bytes(tmp / "0")
         rss0 = rss_kib(service.pid)
-        ids = store_jobs(tmp, doc, result, args.jobs)
+        ids = store_jobs(tmp / "0", doc, result, args.jobs)
         with httpx.Client(headers=HEADERS, timeout=30.0) as client:
             base = f"http://127.0.0.1:{ports[0]}/v1/calibrations"
             for job_id in ids:
@@ -452,7 +452,7 @@ def echo_bench(args: argparse.Namespace) -> None:
                 client.get(f"{base}/{job_id}/observations").raise_for_status()
             listed = client.get(base, params={"limit": 500}).json()["total"]
         rss1 = rss_kib(service.pid)
-        size1 = db_bytes(tmp)
+        size1 = db_bytes(tmp / "0")
         print(
             f"\n{args.jobs} jobs stored ({listed} listed): 12x132 observations, result, 30 events"
         )
