@@ -178,7 +178,7 @@ def solve_refine(
     fit = (jacobian, lsmr_tol, max_nfev, *how)
     prior = None
     if robot_pose_sigma == "default":
-        outcome, model, ddiag, prior = fit_pose_prior(data, model, state, distortion, robust, *fit)
+        outcome, model, ddiag, prior = fit_pose_prior(data, model, state, distortion, robust, fit)
     else:
         outcome, model, ddiag = fit_model(data, model, state, distortion, robust, *fit)
     diag["distortion_selection"] = ddiag

@@ -387,16 +387,13 @@ def fit_pose_prior(
     data: BAData,
     model: BAModel,
     initial: BAState,
-    distortion: str = "auto",
-    robust: bool = True,
-    jacobian: JacobianKind = "analytic",
-    lsmr_tol: float = rth.LSMR_TOL,
-    max_nfev: int = rth.MAX_EVALUATIONS,
-    engine: Engine = "schur",
-    progress: Progress | None = None,
+    distortion: str,
+    robust: bool,
+    fit: tuple[JacobianKind, float, int, Engine, Progress | None],
 ) -> tuple[BAOutcome, BAModel, dict[str, Any], dict[str, Any] | None]:
     """The default refinement's fit (:func:`solver.refine.distortion.fit_model`'s
-    arguments, ``model`` with the prior's starting widths).
+    arguments, ``fit`` its jacobian, lsmr_tol, max_nfev, engine and progress;
+    ``model`` with the prior's starting widths).
 
     The fit with the prior starts with a fit of the first distortion model with the
     poses exact (:func:`solver.refine.optimiser.bundle_adjust`'s prior scale); made
@@ -408,7 +405,7 @@ def fit_pose_prior(
     Returns the fit, its model, the distortion selection's and the pose prior's
     diagnostics (``None`` when no estimate was made: the fit with the prior failed)."""
     assert model.pose_sigma is not None
-    how = (robust, jacobian, lsmr_tol, max_nfev, engine, progress)
+    how = (robust, *fit)
     first, richest = _first_and_richest(model, distortion)
     if first is None or initial.corrections is not None:
         # an unknown model (fit_model refuses it), or a start that brings corrections
