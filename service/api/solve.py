@@ -7,8 +7,10 @@ body reached the route, :mod:`service.api.middleware`), then validation against
 the format's one schema (:mod:`solver.documents.observations`: a malformed or
 implausible document is a 422 naming the field path), the service's point limit
 (413), ``auto`` resolved once and the options the method takes
-(:mod:`solver.methods`), the solve. Method options are query parameters, as the
-CLI's options are: ``eq10`` (seed 000), ``formula`` and a given fundamental
+(:mod:`solver.methods`), the solve, and the result's JSON (:func:`result_json`:
+the bytes cross the pipe, the event loop only sends them). Method options are
+query parameters, as the CLI's options are: ``eq10`` (seed 000), ``formula`` and
+a given fundamental
 matrix ``F`` (seed 001, a JSON 3x3 array; for a stereo rig's ``stereo`` and
 ``refine``). An OAK's factory calibration the refinement starts from (and holds
 by a prior, ``factory_prior``): a body ``{"observations": ..., "factory": depthai

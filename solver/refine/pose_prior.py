@@ -48,8 +48,19 @@ s_trans^2)`` per view, with the pixel noise ``sigma^2`` as a second component:
 with ``g = B^T r`` the corrections' gradient and ``D = B^T (1 - H) B`` their
 information, both with every other unknown eliminated (Schur complements of the
 reduced system), ``n - p`` the exact fit's redundancy. Where ``t_hat`` is below
-its own standard error (``POSE_EXACT_SCORE_Z``) the poses are taken as exact with
-that one fit; otherwise the estimation below runs from the prior's width.
+its own standard error (``POSE_EXACT_SCORE_Z``), or errors of its width are below
+what the data resolve, the poses are taken as exact with that one fit; otherwise
+the estimation below runs from the prior's width (:func:`fit_pose_prior`). The
+test is first made as a screen at the exact-poses fit of the first distortion
+model (which the fit with the prior makes anyway), with the richest model's
+distortion terms eliminated as nuisance unknowns (Neyman's C(alpha) form: the
+score at a point that is not their minimum, their gradient projected out), then
+at the selected exact-poses fit itself. Measured (issue 14, seed 000's scenes and
+bench/refine_speed.py's problems): exact poses are found exact on 14 of 14 seeds
+and on the 12 x 132 and 30 x 476 benches, and pose errors of 0.005-0.2 deg are
+never (z 30-500); the Jacobian evaluations of the default refine fall 57 -> 21
+(12 x 132) and 51 -> 31 (30 x 476, exact 18 and 28), and with pose errors the
+path and its answers are the iterated estimate's as before (one evaluation more).
 
 The data only narrow the prior: the width stays at most the starting one (the
 arm's specification, :data:`~solver.refine.thresholds.ROBOT_POSE_SIGMA_DEG` and
