@@ -46,6 +46,24 @@ pydantic's JSON parser from the bytes, the huge-integer scan) 0.81 ms; the solve
 (``solve_affine``) 2.3-2.6 ms, already over a 0.9-1.1 ms echo. p50: solve 9.03 -> 8.31 ms,
 echo 0.91-1.09 ms, ratio 9.9 -> 7.6 (the 2x of the issue needs the solve under an echo).
 
+Measured for issue 14, second pass (h14d; ``--echo --tree`` the landed main, interleaved
+rounds, load average 17 with a test suite running: the CPU column moves least). The
+result's JSON is rendered in the worker (pydantic's serialiser) and crosses the pipe as
+bytes; the views' poses are converted in one batch, complete tracks gathered by one
+``fromiter``, finite float lists pass ``to_jsonable`` as they are:
+
+    | endpoint            | p50 ms | CPU ms/req (server + workers) |
+    | POST /v1/solve, new |   7.99 |  7.47                         |
+    | POST /v1/solve, main|   9.96 |  9.40                         |
+    | bare FastAPI echo   |   1.56 |  0.80                         |
+
+    In-process CPU (best of 7 x 30, load 10): the worker's task 3.9 -> 3.2 ms, solve_affine
+    2.6 -> 2.0 ms, the route's parse 0.8-1.0 ms. The 2x of the issue stays out of reach:
+    the task alone (parse + solve_affine + result) is 2-3 echoes of CPU, and the service
+    adds the middleware's depth check of the body (0.3-0.9 ms, service/input_guard.py),
+    the hop to the worker and back (0.3-0.4 ms CPU against an in-thread pool), FastAPI's
+    routing and the token check.
+
     .venv/bin/python bench/service.py [--load] [--duration 10] [--tree DIR]
     .venv/bin/python bench/service.py --echo [--requests 300] [--clients 4] [--jobs 200]
 """
@@ -414,7 +432,7 @@ def echo_bench(args: argparse.Namespace) -> None:
     echo = subprocess.Popen([sys.executable, __file__, "--echo-server", str(ports[-1])], env=env)
     try:
         for port in ports:
-            wait_ready(f"http://127.0.0.1:{port}/healthz")
+            wait_ready(f"http://127.0.0.1:{port}/healthz", timeout=300.0)
         endpoints = [
             (name, f"http://127.0.0.1:{port}/v1/solve?method=affine", proc.pid)
             for (name, _), port, proc in zip(trees, ports, services, strict=False)
