@@ -32,6 +32,36 @@ fit is only updated by a few Levenberg-Marquardt steps from the previous one
 (``POSE_PRIOR_UPDATE_EVALUATIONS``), and one fit to convergence at the final
 widths follows, instead of a converged re-fit per estimate.
 
+Most sets are first asked whether the poses are exact at all
+(:func:`exact_pose_test`): the exact-poses fit is made first, and at its minimum
+the score test of a zero variance component (restricted maximum likelihood,
+Patterson & Thompson 1971, "Recovery of inter-block information when block sizes
+are unequal", Biometrika 58; one Fisher-scoring step from zero, i.e. MINQUE(0),
+Rao 1971) estimates one scale ``t`` of the prior's shape ``Sigma = diag(s_rot^2,
+s_trans^2)`` per view, with the pixel noise ``sigma^2`` as a second component:
+
+    u_t = (g^T Sigma g / sigma^4 - tr(Sigma D) / sigma^2) / 2,
+    u_0 = (r^T r / sigma^4 - (n - p) / sigma^2) / 2,
+    I_tt = tr(Sigma D Sigma D) / (2 sigma^4),  I_0t = tr(Sigma D) / (2 sigma^4),
+    I_00 = (n - p) / (2 sigma^4),              (t_hat, .) = I^-1 (u_t, u_0)
+
+with ``g = B^T r`` the corrections' gradient and ``D = B^T (1 - H) B`` their
+information, both with every other unknown eliminated (Schur complements of the
+reduced system), ``n - p`` the exact fit's redundancy. Where ``t_hat`` is below
+its own standard error (``POSE_EXACT_SCORE_Z``), or errors of its width are below
+what the data resolve, the poses are taken as exact with that one fit; otherwise
+the estimation below runs from the prior's width (:func:`fit_pose_prior`). The
+test is first made as a screen at the exact-poses fit of the first distortion
+model (which the fit with the prior makes anyway), with the richest model's
+distortion terms eliminated as nuisance unknowns (Neyman's C(alpha) form: the
+score at a point that is not their minimum, their gradient projected out), then
+at the selected exact-poses fit itself. Measured (issue 14, seed 000's scenes and
+bench/refine_speed.py's problems): exact poses are found exact on 14 of 14 seeds
+and on the 12 x 132 and 30 x 476 benches, and pose errors of 0.005-0.2 deg are
+never (z 30-500); the Jacobian evaluations of the default refine fall 57 -> 21
+(12 x 132) and 51 -> 31 (30 x 476, exact 18 and 28), and with pose errors the
+path and its answers are the iterated estimate's as before (one evaluation more).
+
 The data only narrow the prior: the width stays at most the starting one (the
 arm's specification, :data:`~solver.refine.thresholds.ROBOT_POSE_SIGMA_DEG` and
 ``_MM``). An estimate above it says the reported poses are worse than the arm
@@ -60,20 +90,140 @@ from typing import Any
 import numpy as np
 
 from solver.refine import thresholds as rth
+from solver.refine.distortion import DISTORTION_MODELS, _with_dist, fit_model
 from solver.refine.jacobian import Objective
-from solver.refine.layout import unpack
-from solver.refine.model import BAData, BAModel
+from solver.refine.layout import make_reference, pack, unpack
+from solver.refine.model import BAData, BAModel, BAState
 from solver.refine.optimiser import (
     BAOutcome,
+    Engine,
+    JacobianKind,
     StageOptions,
     bundle_adjust,
     full_state,
     lm_stage,
 )
+from solver.refine.progress import Progress
+from solver.refine.schur import normal_equations, reduced_system
 from solver.refine.uncertainty import information_of, information_problem
 
 _AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
 """The names of one view's correction parameters (solver.refine.layout)."""
+
+POSE_EXACT_SCORE_Z = 1.0
+"""The score test of the poses being exact (:func:`exact_pose_test`) takes them as
+exact when the estimated scale of the pose-error component is below this many of
+its own standard errors (issue 14: below its own uncertainty). On seed 000's
+synthetic scenes (12 views, 132 points, 0.5 px) the statistic is -0.6 to 1.2 with
+exact poses (12 seeds; about one set in six goes on to the iterated estimate,
+which then decides as before) and 16-240 with UR-level pose errors (0.05 deg,
+0.5 mm; 8 seeds) or a third of them (4 seeds): it has the power to spare."""
+
+
+@dataclass(frozen=True)
+class ExactPoseTest:
+    """The score test at the exact-poses fit: the estimated scale ``t`` of the prior's
+    shape (``t = 1``: errors as wide as the arm's specification), its standard error,
+    the widths its upper bound ``t + sigma_t`` gives (``(rad, m)``), and each
+    correction group's share of its redundancy at the estimate (``r_k / n_k`` of
+    :class:`PriorUpdate`, rotation and translation)."""
+
+    scale: float
+    scale_sigma: float
+    widths_below: tuple[float, float]
+    resolved: tuple[float, float]
+
+    @property
+    def z(self) -> float:
+        return self.scale / self.scale_sigma
+
+    @property
+    def exact(self) -> bool:
+        """The estimate below its own uncertainty, or pose errors of its width too small
+        for the data to resolve (the iterated estimate's own stopping rule,
+        :data:`~solver.refine.thresholds.POSE_PRIOR_RESOLVED_FRACTION`)."""
+        unresolved = max(self.resolved) < rth.POSE_PRIOR_RESOLVED_FRACTION
+        return self.z < POSE_EXACT_SCORE_Z or unresolved
+
+
+def _corrections_score(
+    outcome: BAOutcome, shape: tuple[float, float], dist_terms: tuple[str, ...] | None
+) -> tuple[np.ndarray, np.ndarray, float, int, int] | None:
+    """At the exact-poses ``outcome``: the corrections' whitened gradient
+    ``Sigma^1/2 B^T r`` and information ``Sigma^1/2 D Sigma^1/2`` (pixels; every other
+    unknown eliminated), the residual sum of squares, the pixel residuals' and the
+    exact model's unknowns' counts; ``None`` where the reduced system cannot be
+    solved. With ``dist_terms`` the model's distortion is those terms (the fit's own
+    at zero where it had none): their gradient is eliminated with the other
+    unknowns and their predicted drop taken from the sum of squares, the score test
+    at a fit that is not the minimum over them (Neyman's C(alpha) test: to first
+    order the test at the richer model's minimum)."""
+    exact = outcome.objective
+    data = exact.data
+    state = replace(outcome.state, corrections=np.zeros((data.n_views, len(_AXES))))
+    model = replace(exact.model, pose_sigma=shape, prior_scale_px=1.0)
+    if dist_terms is not None:
+        model = _with_dist(model, dist_terms)
+    ref = make_reference(state, model)
+    obj = Objective(data, model, ref)
+    r, groups = obj.blocks(pack(state, obj.layout, ref))
+    S, rhs, _, _ = reduced_system(normal_equations(obj, r, groups))
+    if information_problem(S) is not None:
+        return None
+    reduced = np.cumsum(~obj.layout.is_point_column()) - 1
+    c = reduced[obj.layout.blocks["corr"]]
+    o = np.setdiff1d(np.arange(len(S)), c)
+    w = obj.prior_weights()  # the prior's rows: 1 / width, taken out of S (a random effect)
+    S_cc = S[np.ix_(c, c)] - np.diag(w**2)
+    try:
+        X = np.linalg.solve(S[np.ix_(o, o)], np.column_stack([S[np.ix_(o, c)], rhs[o]]))
+    except np.linalg.LinAlgError:
+        return None
+    D = S_cc - S[np.ix_(c, o)] @ X[:, :-1]
+    g = rhs[c] - S[np.ix_(c, o)] @ X[:, -1]
+    r_px = r[: obj.n_pixel_residuals]
+    rss = float(r_px @ r_px) - float(rhs[o] @ X[:, -1])  # the other unknowns' step taken
+    return g / w, D / np.outer(w, w), rss, len(r_px), obj.layout.size - len(c)
+
+
+def exact_pose_test(
+    outcome: BAOutcome, shape: tuple[float, float], dist_terms: tuple[str, ...] | None = None
+) -> ExactPoseTest | None:
+    """The score test of a zero pose-error component at the exact-poses fit
+    ``outcome`` (the module docstring), for errors of the prior's ``shape`` (``(rad,
+    m)``), with the distortion ``dist_terms`` when given (:func:`_corrections_score`);
+    ``None`` where it cannot be computed (then the iterated estimate decides)."""
+    score = _corrections_score(outcome, shape, dist_terms)
+    if score is None:
+        return None
+    g, D, rss, n, p = score
+    redundancy = n - p
+    if redundancy <= 0 or not rss > 0:
+        return None
+    s2 = rss / redundancy  # the pixel noise's own component, unbiased with exact poses
+    tr = float(np.trace(D))
+    u = 0.5 * np.array([float(g @ g) / s2**2 - tr / s2, rss / s2**2 - redundancy / s2])
+    info = 0.5 * np.array([[float(np.sum(D * D)), tr], [tr, redundancy]]) / s2**2
+    try:
+        Q = np.linalg.inv(info)
+    except np.linalg.LinAlgError:
+        return None
+    scale, sigma = float((Q @ u)[0]), float(np.sqrt(Q[0, 0])) if Q[0, 0] > 0 else 0.0
+    if not (np.isfinite(scale) and sigma > 0):
+        return None
+    bound = np.sqrt(max(scale, 0.0) + sigma)
+    resolved = _resolved_shares(D, max(scale, 0.0))
+    return ExactPoseTest(scale, sigma, (shape[0] * bound, shape[1] * bound), resolved)
+
+
+def _resolved_shares(D: np.ndarray, scale: float) -> tuple[float, float]:
+    """The rotation and translation groups' shares of their redundancy with the prior
+    at ``scale`` times its shape: ``1 - mean diag((1 + t D)^-1)`` over each group
+    (``D`` whitened by the shape, :func:`_corrections_score`)."""
+    lam, V = np.linalg.eigh(D)
+    kept = (V**2) @ (1.0 / (1.0 + scale * np.clip(lam, 0.0, None)))
+    rot = np.arange(len(D)) % len(_AXES) < 3
+    return float(1.0 - kept[rot].mean()), float(1.0 - kept[~rot].mean())
 
 
 @dataclass(frozen=True)
@@ -242,3 +392,122 @@ def estimate_pose_prior(
             or update.sigma_m > cap[1] * rth.POSE_PRIOR_ABOVE_FACTOR
         )
     return fitted, model, diag
+
+
+def fit_pose_prior(
+    data: BAData,
+    model: BAModel,
+    initial: BAState,
+    distortion: str,
+    robust: bool,
+    fit: tuple[JacobianKind, float, int, Engine, Progress | None],
+) -> tuple[BAOutcome, BAModel, dict[str, Any], dict[str, Any] | None]:
+    """The default refinement's fit (:func:`solver.refine.distortion.fit_model`'s
+    arguments, ``fit`` its jacobian, lsmr_tol, max_nfev, engine and progress;
+    ``model`` with the prior's starting widths).
+
+    The fit with the prior starts with a fit of the first distortion model with the
+    poses exact (:func:`solver.refine.optimiser.bundle_adjust`'s prior scale); made
+    here, it screens the poses (:func:`exact_pose_test` with the richest distortion
+    model's terms). Where the screen finds them exact, the exact-poses fit goes on
+    from it, and the test at its minimum decides; where either does not, the fit
+    with the prior and :func:`estimate_pose_prior` as before (from that first fit,
+    which it would make itself, or from ``initial`` after an exact-poses fit).
+    Returns the fit, its model, the distortion selection's and the pose prior's
+    diagnostics (``None`` when no estimate was made: the fit with the prior failed)."""
+    assert model.pose_sigma is not None
+    how = (robust, *fit)
+    first, richest = _first_and_richest(model, distortion)
+    if first is None or initial.corrections is not None:
+        # an unknown model (fit_model refuses it), or a start that brings corrections
+        # (the prior's fit then makes no exact-poses fit): no screen
+        outcome, fitted, ddiag = fit_model(data, model, initial, distortion, *how)
+        return _estimated(data, outcome, fitted, ddiag, None, robust, how[1:5])
+    exact_model = replace(model, pose_sigma=None)
+    screen_fit = bundle_adjust(data, replace(first, pose_sigma=None), initial, False, *how[1:])
+    screen = (
+        exact_pose_test(screen_fit, model.pose_sigma, richest) if screen_fit.converged else None
+    )
+    start, test = initial, None
+    if screen is not None and screen.exact:
+        outcome, fitted, ddiag = fit_model(
+            data, exact_model, full_state(screen_fit), distortion, *how
+        )
+        test = exact_pose_test(outcome, model.pose_sigma) if outcome.converged else None
+        if test is not None and test.exact:
+            _began_with(outcome, fitted, first, screen_fit)
+            return outcome, fitted, ddiag, _exact_by_test(test)
+    elif screen_fit.converged:
+        # the prior's fit would start with this very fit: start it from there
+        start = replace(screen_fit.state, corrections=np.zeros((data.n_views, len(_AXES))))
+    outcome, fitted, ddiag = fit_model(data, model, start, distortion, *how)
+    if start is not initial:
+        _began_with(outcome, fitted, first, screen_fit)
+    return _estimated(data, outcome, fitted, ddiag, test or screen, robust, how[1:5])
+
+
+def _began_with(outcome: BAOutcome, fitted: BAModel, first: BAModel, screen: BAOutcome) -> None:
+    """The screen's fit listed first in the stages of ``outcome`` when that fit went on
+    from it (its distortion model is the first one)."""
+    if fitted.left.dist_terms == first.left.dist_terms:
+        outcome.stages.insert(0, screen.stages[0])
+
+
+def _estimated(
+    data: BAData,
+    outcome: BAOutcome,
+    model: BAModel,
+    ddiag: dict[str, Any],
+    test: ExactPoseTest | None,
+    robust: bool,
+    opts: tuple[Any, ...],
+) -> tuple[BAOutcome, BAModel, dict[str, Any], dict[str, Any] | None]:
+    """The fit with the prior ``outcome`` followed by :func:`estimate_pose_prior` (none
+    when it failed), the score ``test`` that sent it there in the diagnostics."""
+    if not outcome.converged:
+        return outcome, model, ddiag, None
+    outcome, model, pdiag = estimate_pose_prior(data, model, outcome, robust, opts)
+    if test is not None:
+        pdiag["score_test"] = _test_diag(test)
+    return outcome, model, ddiag, pdiag
+
+
+def _first_and_richest(
+    model: BAModel, distortion: str
+) -> tuple[BAModel | None, tuple[str, ...] | None]:
+    """The model :func:`~solver.refine.distortion.fit_model` fits first for
+    ``distortion`` (``None`` for a name it refuses), and the distortion terms of the
+    richest it may choose (``None``: the first is the only one)."""
+    if model.left.fixed_intrinsics:
+        return model, None  # a known camera
+    if distortion not in (*DISTORTION_MODELS, "auto"):
+        return None, None
+    if distortion != "auto":
+        return _with_dist(model, DISTORTION_MODELS[distortion]), None
+    names = rth.DISTORTION_AUTO_CANDIDATES
+    return _with_dist(model, DISTORTION_MODELS[names[0]]), DISTORTION_MODELS[names[-1]]
+
+
+def _test_diag(test: ExactPoseTest) -> dict[str, float]:
+    return {
+        "scale": test.scale,
+        "scale_sigma": test.scale_sigma,
+        "z": test.z,
+        "resolved_rot": test.resolved[0],
+        "resolved_trans": test.resolved[1],
+    }
+
+
+def _exact_by_test(test: ExactPoseTest) -> dict[str, Any]:
+    """The diagnostics of poses the score test found exact (the upper bound of its
+    estimate as the widths the error is below)."""
+    return {
+        "selected_by": "score test of the variance component at the exact-poses fit "
+        "(Patterson & Thompson 1971; Rao 1971)",
+        "poses_exact": True,
+        "converged": True,
+        "iterations": [],
+        "score_test": _test_diag(test),
+        "estimated_sigma_deg_below": float(np.degrees(test.widths_below[0])),
+        "estimated_sigma_mm_below": 1000.0 * test.widths_below[1],
+    }
