@@ -57,29 +57,42 @@ def fisher_bound(
     T_camera_tcp: np.ndarray,
     noise_px: float,
     image_size: tuple[int, int] | None = None,
+    T_right_left: np.ndarray | None = None,
 ) -> dict[str, float] | None:
     """The bound (module docstring) for points ``(k, 3)`` through the camera ``K`` (its
     distortion, zero, estimated), each seen in every view where it falls inside the
     image (``image_size``, ``(width, height)``; without it, in every view); ``None``
-    when a point is behind a camera or the information is singular."""
-    T_camera_base = np.linalg.inv(np.asarray(T_base_tcp, float) @ np.linalg.inv(T_camera_tcp))
-    x_camera = (
-        np.einsum("vij,kj->vki", T_camera_base[:, :3, :3], points_base)
-        + T_camera_base[:, None, :3, 3]
-    )
-    if not np.all(x_camera[..., 2] > 0):
+    when a point is behind a camera or the information is singular.
+
+    With ``T_right_left`` (left-camera to right-camera coordinates) the rig is a stereo
+    pair, as the stereo refinement fits it: a right camera of the same nominal ``K``,
+    its own intrinsics and distortion estimated, and ``T_right_left`` estimated; the
+    right camera sees a point in a view where the left one tracks it and it falls inside
+    the right image (the right tracks are the left ones matched, :mod:`tracking.stereo`)."""
+    T_base_tcp = np.asarray(T_base_tcp, float)
+    T_camera_base = np.linalg.inv(T_base_tcp @ np.linalg.inv(T_camera_tcp))
+    uv = _projections(T_camera_base, points_base, K)
+    if uv is None:
         return None
-    uv = (x_camera[..., :2] / x_camera[..., 2:]) @ K[:2, :2].T + K[:2, 2]
-    n, k = uv.shape[:2]
-    observed = Observed(uv.reshape(-1, 2), np.repeat(np.arange(n), k), np.tile(np.arange(k), n))
-    if image_size is not None:  # a point that leaves the image is not tracked there
-        inside = np.all((uv >= 0) & (uv <= np.asarray(image_size, float) - 1), axis=-1)
-        inside &= inside.sum(axis=0) >= 2  # a point seen once is not located
-        observed = observed.subset(inside.ravel())
-    data = BAData(observed, np.asarray(T_base_tcp, float), k)
+    seen = _tracked(uv, image_size)
+    right = None
+    if T_right_left is not None:
+        uv_right = _projections(T_right_left @ T_camera_base, points_base, K)
+        if uv_right is None:
+            return None
+        right = _observed(uv_right, seen & _tracked(uv_right, image_size, min_views=1))
+    data = BAData(_observed(uv, seen), T_base_tcp, len(points_base), right)
     R, t = T_camera_tcp[:3, :3], T_camera_tcp[:3, 3]
-    state = BAState(CameraState(np.asarray(K, float).copy(), np.zeros(5)), R, t, points_base)
-    model = BAModel(CameraSpec(dist_terms=DISTORTION_MODELS[mg.BOUND_DISTORTION]))
+    spec = CameraSpec(dist_terms=DISTORTION_MODELS[mg.BOUND_DISTORTION])
+    camera = CameraState(np.asarray(K, float).copy(), np.zeros(5))
+    if T_right_left is None:
+        state, model = BAState(camera, R, t, points_base), BAModel(spec)
+    else:
+        R_rl, t_rl = T_right_left[:3, :3], T_right_left[:3, 3]
+        state = BAState(
+            camera, R, t, points_base, right=camera, R_right_left=R_rl, t_right_left=t_rl
+        )
+        model = BAModel(spec, right=spec)
     ref = make_reference(state, model)
     objective = Objective(data, model, ref)
     S = information_of(objective, pack(state, objective.layout, ref))[0]
@@ -92,6 +105,35 @@ def fisher_bound(
     except np.linalg.LinAlgError:
         return None
     return _figures(noise_px**2 * S_inv, names, T_camera_tcp, K[0, 0])
+
+
+def _projections(T_camera_base: np.ndarray, points_base: np.ndarray, K: np.ndarray):
+    """The pixels ``(n, k, 2)`` of the points in every view, ``None`` when a point is
+    behind a camera."""
+    x_camera = (
+        np.einsum("vij,kj->vki", T_camera_base[:, :3, :3], points_base)
+        + T_camera_base[:, None, :3, 3]
+    )
+    if not np.all(x_camera[..., 2] > 0):
+        return None
+    return (x_camera[..., :2] / x_camera[..., 2:]) @ K[:2, :2].T + K[:2, 2]
+
+
+def _tracked(uv: np.ndarray, image_size: tuple[int, int] | None, min_views: int = 2) -> np.ndarray:
+    """Which of the pixels ``(n, k, 2)`` are observed, ``(n, k)``: those inside the image
+    (a point that leaves it is not tracked there) of points seen in ``min_views`` views at
+    least (a point seen once is not located); all of them without an image size."""
+    if image_size is None:
+        return np.ones(uv.shape[:2], bool)
+    inside = np.all((uv >= 0) & (uv <= np.asarray(image_size, float) - 1), axis=-1)
+    return inside & (inside.sum(axis=0) >= min_views)
+
+
+def _observed(uv: np.ndarray, seen: np.ndarray) -> Observed:
+    """The observations of ``uv`` ``(n, k, 2)`` where ``seen`` ``(n, k)``."""
+    n, k = uv.shape[:2]
+    observed = Observed(uv.reshape(-1, 2), np.repeat(np.arange(n), k), np.tile(np.arange(k), n))
+    return observed.subset(seen.ravel())
 
 
 def _figures(
@@ -130,16 +172,27 @@ def nominal_tracks(scene: SceneModel, T_base_tcp: np.ndarray, seed: int) -> np.n
     )
 
 
+def nominal_T_right_left() -> np.ndarray:
+    """The stereo pair the bound assumes: the right camera
+    :data:`~planner.margins.BOUND_STEREO_BASELINE_M` along the left one's x axis, parallel
+    to it (left-camera to right-camera coordinates)."""
+    T = np.eye(4)
+    T[0, 3] = -mg.BOUND_STEREO_BASELINE_M
+    return T
+
+
 def refinement_bound(
-    T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int
+    T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int, stereo: bool = False
 ) -> dict[str, float] | None:
     """The refinement's Cramér-Rao bound on the planned poses at the nominal tracked
-    scene (:func:`nominal_tracks`), camera and mount; ``None`` when the views do not all
+    scene (:func:`nominal_tracks`), camera and mount, for a stereo pair
+    (:func:`nominal_T_right_left`) when ``stereo``; ``None`` when the views do not all
     see the scene or the information is singular."""
     points = nominal_tracks(scene, T_base_tcp, seed)
     camera = scene.camera
+    T_right_left = nominal_T_right_left() if stereo else None
     return fisher_bound(
-        T_base_tcp, points, camera.K, scene.T_camera_tcp, noise_px, camera.image_size
+        T_base_tcp, points, camera.K, scene.T_camera_tcp, noise_px, camera.image_size, T_right_left
     )
 
 
@@ -172,9 +225,10 @@ def design_score(
     of the bound's figures over the request's goal (:func:`goal_of`) plus
     :data:`~planner.margins.ACCURACY_TIE_WEIGHT` times their mean. The ranking does
     not depend on the noise (the bound is proportional to it); without noise it is
-    taken at 1 px."""
+    taken at 1 px. A stereo request is scored with the stereo pair's bound."""
     noise = request.noise_px if request.noise_px > 0 else 1.0
-    bound = refinement_bound(T_base_tcp, scene, noise, request.seed)
+    stereo = request.method == "stereo"
+    bound = refinement_bound(T_base_tcp, scene, noise, request.seed, stereo)
     goal = goal_of(request.accuracy)
     if bound is None:
         return math.inf, None

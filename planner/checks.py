@@ -368,7 +368,7 @@ def evaluate(T_base_tcp: np.ndarray, setup: Setup) -> Plan:
             f"{n} position(s); the method needs {th.MIN_VIEWS_AFFINE} "
             "(two motions, seed 000 section 3)",
         )
-    pred = predict(T_base_tcp, setup.scene, req.noise_px, req.seed)
+    pred = predict(T_base_tcp, setup.scene, req.noise_px, req.seed, req.method == "stereo")
     if pred["motions"] is not None:
         centres = [v.centre_px for v in vis if v.centre_px is not None]
         shift = (

@@ -256,6 +256,12 @@ BOUND_DISTORTION = "full"
 the simulated cell over the whole image (``full`` on 19 of 20 seeds, ``full_k3`` on
 one; service/routine.py, ``SCENE_ROI_FRACTION``)."""
 
+BOUND_STEREO_BASELINE_M = 0.075
+"""The stereo pair's baseline the bound assumes for a stereo plan (the right camera this
+far along the left one's x axis, of the same nominal camera): an OAK-D's 7.5 cm, the
+simulated stereo camera's (sim_backend/camera.py, ``BASELINE_M``); a plan request
+states no baseline."""
+
 DEFAULT_ACCURACY = (0.1, 1.0, 0.2)
 """What a plan is designed for when the request states no accuracy: rotation (deg),
 camera centre (mm) and fx (%), the worst of the bound's figures over these made small.

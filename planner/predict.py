@@ -181,7 +181,7 @@ def monte_carlo(
 
 
 def predict(
-    T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int
+    T_base_tcp: np.ndarray, scene: SceneModel, noise_px: float, seed: int, stereo: bool = False
 ) -> dict[str, Any]:
     """Everything above for one plan (see the module docstring); JSON-ready values, the
     same keys always (``None`` where nothing can be predicted: fewer than two poses, or
@@ -218,5 +218,5 @@ def predict(
     out["perspective_bias_deg"], out["perspective_solver_verdict"] = perspective_bias(
         T_base_tcp, scene
     )
-    out["refinement_bound"] = refinement_bound(T_base_tcp, scene, noise_px, seed)
+    out["refinement_bound"] = refinement_bound(T_base_tcp, scene, noise_px, seed, stereo)
     return out
