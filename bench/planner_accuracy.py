@@ -12,7 +12,12 @@ solver/documents/plan_request.py, ``TRACKER_NOISE_PX``): tracks kept, the share 
 views each is seen in, the tracker's error per image coordinate against the truth and
 the RMS of each track's mean error, the share of the start image the tracked points
 cover and their height above the simulated table (both as uniform widths,
-planner.scene.image_scene's terms; the height in scene radii).
+planner.scene.image_scene's terms; the height in scene radii). A third splits the camera
+centre's error (TCP frame) into its mean over seeds (a bias: it does not fall with more
+views) and the spread about it, beside the bound and the bound on the tracker's own
+observations (planner.bound.fisher_bound at the true points of the tracks, in the views
+the tracker kept them, at its measured error), and the share of the in-image
+observations the tracker keeps.
 
     python bench/planner_accuracy.py [--seeds 20] [--views 5,8,12] [--stereo] [--no-distortion]
 """
@@ -32,11 +37,13 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 import numpy as np  # noqa: E402
 
 from planner import plan  # noqa: E402
+from planner.bound import fisher_bound  # noqa: E402
 from planner.request import setup_for  # noqa: E402
 from service.calibration import plan_request_for  # noqa: E402
 from service.routine import run_routine  # noqa: E402
 from sim_backend.arm import SimArm  # noqa: E402
 from sim_backend.camera import CameraTruth, SimCamera  # noqa: E402
+from solver.poses import pose_to_matrix  # noqa: E402
 
 _E2E = Path(__file__).with_name("end_to_end.py")
 _spec = importlib.util.spec_from_file_location("end_to_end", _E2E)
@@ -54,6 +61,11 @@ KEYS = (
 ACCURACY_HEADER = (
     "| views | solved | parameter | predicted 1-sigma (RMS) | measured RMS error "
     "| measured / predicted | reported 1-sigma (RMS) |"
+)
+CENTRE_HEADER = (
+    "| views | mean error x / y / z mm (TCP) | standard error of the mean z | spread about the "
+    "mean mm | predicted 1-sigma | bound on the tracker's observations | observations kept "
+    "/ in image |"
 )
 PROVENANCE_HEADER = (
     "| views | tracks | seen in (share of views) | effective full tracks "
@@ -97,6 +109,39 @@ def tracked_geometry(obs: dict[str, Any], truth: CameraTruth, request) -> dict[s
     }
 
 
+def tracked_bound(obs: dict[str, Any], truth: CameraTruth, noise_px: float) -> dict[str, Any]:
+    """The bound on what the tracker observed: at the true points of its tracks (those seen
+    in two views), in the views it kept each, at ``noise_px``, with the true camera, mount
+    and stereo pair; and the share of the in-image observations it kept."""
+    views = obs["views"]
+    first: dict[str, np.ndarray] = {}
+    for v in views:
+        for tid, uv in v["points"].items():
+            if tid not in first:
+                first[tid] = truth.scene_points(np.array([uv]), v["tcp_pose"])[0]
+    ids = [t for t, p in first.items() if np.isfinite(p).all()]
+    seen = np.array([[t in v["points"] for t in ids] for v in views])
+    ids = [t for t, k in zip(ids, seen.sum(axis=0) >= 2, strict=True) if k]
+    seen = seen[:, seen.sum(axis=0) >= 2]
+    P = np.array([first[t] for t in ids])
+    T_base_tcp = np.array([pose_to_matrix(v["tcp_pose"]) for v in views])
+    T_camera_base = np.linalg.inv(T_base_tcp @ np.linalg.inv(truth.T_camera_tcp))
+    x = np.einsum("vij,kj->vki", T_camera_base[:, :3, :3], P) + T_camera_base[:, None, :3, 3]
+    uv = (x[..., :2] / x[..., 2:]) @ truth.K[:2, :2].T + truth.K[:2, 2]
+    inside = np.all((uv >= 0) & (uv <= np.asarray(truth.image_size, float) - 1), axis=-1)
+    args = (T_base_tcp, P, truth.K, truth.T_camera_tcp, noise_px, truth.image_size)
+    bound = fisher_bound(*args, truth.T_right_left, seen)
+    return {"bound": bound, "kept": float(seen.sum() / inside.sum())}
+
+
+def centre_error_mm(result: dict[str, Any], truth: CameraTruth) -> np.ndarray:
+    """The camera centre's error in the TCP frame (mm), signed."""
+    R = np.asarray(result["hand_eye"]["R_camera_tcp"])
+    t = np.asarray(result["hand_eye"]["t_camera_tcp"])
+    R_true, t_true = truth.T_camera_tcp[:3, :3], truth.T_camera_tcp[:3, 3]
+    return 1000 * (-R.T @ t + R_true.T @ t_true)
+
+
 def run_seed(seed: int, n_views: int, stereo: bool, distortion: bool = True) -> dict[str, Any]:
     arm = SimArm()
     camera = SimCamera(arm, stereo=stereo, seed=seed, **({} if distortion else NO_DISTORTION))
@@ -112,6 +157,9 @@ def run_seed(seed: int, n_views: int, stereo: bool, distortion: bool = True) -> 
     row["errors"] = end_to_end.hand_eye_errors(res, truth.T_camera_tcp, truth.K[0, 0])
     row["tracking"] = end_to_end.tracking_errors(out.observations, truth)
     row["geometry"] = tracked_geometry(out.observations, truth, request)
+    row["centre"] = centre_error_mm(res, truth)
+    noise = row["tracking"]["rms_px"] / np.sqrt(2)  # per coordinate
+    row["observed"] = tracked_bound(out.observations, truth, noise)
     return row
 
 
@@ -147,6 +195,21 @@ def provenance_row(n_views: int, rows: list[dict[str, Any]]) -> str:
     )
 
 
+def centre_row(n_views: int, rows: list[dict[str, Any]]) -> str:
+    ok = [r for r in rows if "errors" in r and r["bound"] and r["observed"]["bound"]]
+    c = np.array([r["centre"] for r in ok])
+    mean = c.mean(axis=0)
+    sem_z = c[:, 2].std(ddof=1) / np.sqrt(len(c)) if len(c) > 1 else float("nan")
+    spread = float(np.sqrt(np.mean(np.sum((c - mean) ** 2, axis=1))))
+    predicted = rms([r["bound"]["camera_centre_mm"] for r in ok])
+    observed = rms([r["observed"]["bound"]["camera_centre_mm"] for r in ok])
+    kept = np.mean([r["observed"]["kept"] for r in ok])
+    return (
+        f"| {n_views} | {mean[0]:+.4f} / {mean[1]:+.4f} / {mean[2]:+.4f} | {sem_z:.4f} "
+        f"| {spread:.4f} | {predicted:.4f} | {observed:.4f} | {kept:.2f} |"
+    )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=20)
@@ -167,6 +230,11 @@ def main() -> None:
     print("|---" * 7 + "|")
     for n in counts:
         print("\n".join(accuracy_rows(n, results[n])))
+    print("\n## The camera centre's error: bias and spread\n")
+    print(CENTRE_HEADER)
+    print("|---" * 7 + "|")
+    for n in counts:
+        print(centre_row(n, results[n]))
     print("\n## What the bound's constants were taken from\n")
     print(PROVENANCE_HEADER)
     print("|---" * 9 + "|")

@@ -58,6 +58,7 @@ def fisher_bound(
     noise_px: float,
     image_size: tuple[int, int] | None = None,
     T_right_left: np.ndarray | None = None,
+    seen: np.ndarray | None = None,
 ) -> dict[str, float] | None:
     """The bound (module docstring) for points ``(k, 3)`` through the camera ``K`` (its
     distortion, zero, estimated), each seen in every view where it falls inside the
@@ -68,13 +69,16 @@ def fisher_bound(
     pair, as the stereo refinement fits it: a right camera of the same nominal ``K``,
     its own intrinsics and distortion estimated, and ``T_right_left`` estimated; the
     right camera sees a point in a view where the left one tracks it and it falls inside
-    the right image (the right tracks are the left ones matched, :mod:`tracking.stereo`)."""
+    the right image (the right tracks are the left ones matched, :mod:`tracking.stereo`).
+
+    ``seen`` ``(n, k)``, when given, says which observations are made instead (the bound
+    on a tracker's actual observations, bench/planner_accuracy.py)."""
     T_base_tcp = np.asarray(T_base_tcp, float)
     T_camera_base = np.linalg.inv(T_base_tcp @ np.linalg.inv(T_camera_tcp))
     uv = _projections(T_camera_base, points_base, K)
     if uv is None:
         return None
-    seen = _tracked(uv, image_size)
+    seen = _tracked(uv, image_size) if seen is None else np.asarray(seen, bool)
     right = None
     if T_right_left is not None:
         uv_right = _projections(T_right_left @ T_camera_base, points_base, K)
