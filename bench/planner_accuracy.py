@@ -4,7 +4,8 @@ For each view count, the simulated routine (``service.routine.run_routine`` on t
 simulated UR5e and camera, mono unless ``--stereo``) runs ``--seeds`` seeds on the
 planner's plan. The table gives, per parameter (hand-eye rotation, camera centre in
 the TCP frame, fx), the plan's prediction (the refinement's Cramér-Rao bound,
-planner/bound.py, at the request's noise: the RMS over seeds), the RMS of the actual
+planner/bound.py, at the request's noise: the RMS over seeds; for ``--stereo`` the stereo
+pair's bound, which scores stereo plans), the RMS of the actual
 errors against the simulator's truth, their ratio (within 1/1.5..1.5 is the issue's
 figure) and the RMS of the result's own 1-sigma. A second table re-measures what the
 bound's nominal scene was taken from (planner/margins.py, "the refinement's bound";

@@ -9,7 +9,10 @@ the scene points eliminated by the Schur complement
 (:func:`solver.refine.uncertainty.information_of`). Its inverse times the pixel
 variance is the Cramér-Rao bound, reported as the 1-sigma of the hand-eye rotation
 (deg, the root of the trace of its block), of the camera centre in the TCP frame (mm,
-``c = -R^T t``) and of fx (%).
+``c = -R^T t``) and of fx (%). A stereo plan is scored and predicted with the stereo
+refinement's bound: a second camera at the nominal pair's pose
+(:func:`nominal_T_right_left`), its intrinsics, distortion and ``T_right_left``
+estimated with the rest, seeing the left camera's tracks where they fall in its image.
 
 The scene is what the routine's tracker tracks (:func:`planner.scene.image_scene`):
 points over the start image on a table at the stated scene's distance, with relief,
