@@ -20,6 +20,20 @@ observations (planner.bound.fisher_bound at the true points of the tracks, in th
 the tracker kept them, at its measured error), and the share of the in-image
 observations the tracker keeps.
 
+Measured (issue 13 item 5, mono, 20 seeds at 8 and 12 views, 10 at 5): the camera centre's
+error has a mean over seeds along the TCP z axis (the optical axis) of -0.024 (5 views,
+standard error 0.008), -0.011 (8, 0.003) and -0.020 mm (12, 0.003), 18 of 20 seeds
+negative at 12 views, while the spread about it, 0.0144 mm at 8 and 12 views, is the
+bound's (0.0182, 0.0145): at 12 views the bias is what leaves the error 1.7x the bound.
+The tracked points' errors propagated through the linearised refinement reproduce each
+seed's error; the ring 150-250 px from the principal point carries -0.016 of its -0.018 mm
+(radial error -0.003 px in the nearer views, +0.005 px in the farther ones: the
+tracker under-follows the zoom there); the same observations with their true pixels
+refit to 1e-9 mm, and with independent noise at the tracker's 0.026 px to the bound.
+Stereo plans (the stereo pair's bound): 5 views 4 seeds 1.15 / 0.89 / 1.07 (rotation /
+centre / fx, measured over predicted), 8 views 16 seeds 1.16 / 1.31 / 1.07, 12 views 8 seeds
+1.00 / 1.12 / 1.17; their centre shows no such bias (mean z -0.001 mm at 8 views).
+
     python bench/planner_accuracy.py [--seeds 20] [--views 5,8,12] [--stereo] [--no-distortion]
 """
 
