@@ -31,13 +31,20 @@ from solver.refine.model import BAData, BAModel, BAState, CameraSpec, Observed
 
 @dataclass(frozen=True)
 class JacobianBlock:
-    """The Jacobian rows of one camera's observations, dense: ``values[l, a, c]`` is
-    the derivative of pixel coordinate ``a`` of observation ``l`` by unknown
-    ``columns[l, c]`` (the columns of :meth:`Objective._row_columns`)."""
+    """The Jacobian rows of one camera's observations, dense and column-major:
+    ``by_column[c, l, a]`` is the derivative of pixel coordinate ``a`` of observation
+    ``l`` by unknown ``columns[l, c]`` (the columns of :meth:`Objective._row_columns`),
+    so that each column's ``2m`` values are contiguous (the normal equations are
+    products of whole columns, :mod:`solver.refine.schur`)."""
 
     observed: Observed
-    values: np.ndarray  # (m, 2, width)
+    by_column: np.ndarray  # (width, m, 2)
     columns: np.ndarray  # (m, width) int
+
+    @property
+    def values(self) -> np.ndarray:
+        """The same values row-major, ``values[l, a, c]`` ``(m, 2, width)`` (a view)."""
+        return self.by_column.transpose(1, 2, 0)
 
 
 class Objective:
@@ -199,33 +206,30 @@ class Objective:
                 continue
             proj = project_with_jacobians(x_eval, cam.K, cam.dist)
             residual_parts.append((proj.uv - obs.uv).ravel())
-            # d pixels / d x_camera (through the right-from-left transform for the right camera)
-            Jx = proj.d_x @ state.R_right_left if right else proj.d_x  # (m, 2, 3)
-            cols = _Columns(len(Jx), columns.shape[1])
+            # every block of columns below is column-major, (columns, m, 2)
+            d_x = np.ascontiguousarray(proj.d_x.transpose(2, 0, 1))  # d px / d x_eval
+            # d px / d x_camera (through the right-from-left transform for the right camera)
+            Jx = _chain(state.R_right_left, d_x) if right else d_x
+            cols = _Columns(len(obs), columns.shape[1])
             if right:
                 self._hand_eye_columns(cols, Jx, y, x)
                 self._intrinsic_columns(cols, proj, spec)
                 assert ref.R_right_left is not None
                 dR_rl = rotation_derivatives(x[b["rl"]][:3]) @ ref.R_right_left
-                np.matmul(proj.d_x, _derivative_columns(dR_rl, x_cam), out=cols.slot(3))
-                cols.put(proj.d_x)
+                _combine(d_x, _directions(dR_rl, x_cam), cols.slot(3))
+                cols.put(d_x)
             else:
                 self._intrinsic_columns(cols, proj, spec)
                 self._hand_eye_columns(cols, Jx, y, x)
-            self._scene_columns(cols, by_view.pairs(Jx, M), obs, x)
+            self._scene_columns(cols, by_view, Jx, M, obs, x)
             if model.pose_sigma is not None:
                 assert state.corrections is not None
                 G = rotation_derivatives_batch(state.corrections[:, :3])
-                # d y / d phi_i = G_i x_tcp (k-th column: G_i[k] x_tcp), mapped by R_ct
-                GR = np.matmul(R_ct, G)  # (n, 3, 3, 3): R_ct G_i[k]
-                # per view one product: x_tcp^T [GR_i[0]^T GR_i[1]^T GR_i[2]^T], (m, k, a)
-                GR_rows = GR.transpose(0, 3, 1, 2).reshape(n, 3, 9)
-                d_phi = by_view.rows(x_tcp, GR_rows).reshape(-1, 3, 3).transpose(0, 2, 1)
-                np.matmul(Jx, d_phi, out=cols.slot(3))
-                m = len(Jx)
-                cols.put((Jx.reshape(2 * m, 3) @ R_ct).reshape(m, 2, 3))
-            values = cols.done()
-            groups.append(JacobianBlock(obs, values, columns))
+                # d x_camera / d phi_ik = R_ct G_i[k] x_tcp (a product per view); d / d rho_i = R_ct
+                GR = np.matmul(R_ct, G).reshape(n, 9, 3)  # rows (k, a) of R_ct G_i[k]
+                _combine(Jx, by_view.columns(GR, x_tcp).reshape(3, 3, -1), cols.slot(3))
+                _chain(R_ct, Jx, out=cols.slot(3))
+            groups.append(JacobianBlock(obs, cols.done(), columns))
         if model.pose_sigma is not None:
             assert state.corrections is not None
             w = self.prior_weights()
@@ -240,55 +244,69 @@ class Objective:
         return np.tile(w, self.data.n_views)
 
     def _intrinsic_columns(self, cols: _Columns, proj: Any, spec: CameraSpec) -> None:
-        d = proj.d_intrinsics
+        d = proj.d_intrinsics  # (m, 2, 5), row-major
         if spec.fixed_intrinsics:
             return
-        fx = d[:, :, 0] + (spec.aspect_ratio * d[:, :, 1] if spec.aspect_ratio else 0.0)
-        cols.slot(1)[:, :, 0] = fx
+        fx = cols.slot(1)[0]
+        fx[...] = d[:, :, 0]
+        if spec.aspect_ratio:
+            fx += spec.aspect_ratio * d[:, :, 1]
         if spec.aspect_ratio is None:
-            cols.slot(1)[:, :, 0] = d[:, :, 1]
-        cols.put(d[:, :, 2:4])
+            cols.slot(1)[0] = d[:, :, 1]
+        cols.put(d[:, :, 2:4].transpose(2, 0, 1))
         if spec.estimate_skew:
-            cols.slot(1)[:, :, 0] = d[:, :, 4]
+            cols.slot(1)[0] = d[:, :, 4]
         idx = [DIST_TERMS.index(t) for t in spec.dist_terms]
-        cols.put(proj.d_dist[:, :, idx])
+        cols.put(proj.d_dist[:, :, idx].transpose(2, 0, 1))
 
     def _hand_eye_columns(self, cols: _Columns, Jx: np.ndarray, y: np.ndarray, x: np.ndarray):
         w = x[self.layout.blocks["he"]][:3]
         dR = rotation_derivatives(w) @ self.ref.R_camera_tcp  # (3, 3, 3), k first
-        np.matmul(Jx, _derivative_columns(dR, y), out=cols.slot(3))  # d_w: (m, 3, 3)
+        _combine(Jx, _directions(dR, y), cols.slot(3))  # d / d w
         cols.put(Jx)
 
-    def _scene_columns(self, cols: _Columns, JM: np.ndarray, obs: Observed, x: np.ndarray):
-        """``JM``: d px / d X_base, ``(m, 2, 3)``."""
+    def _scene_columns(
+        self,
+        cols: _Columns,
+        by_view: _ByView,
+        Jx: np.ndarray,
+        M: np.ndarray,
+        obs: Observed,
+        x: np.ndarray,
+    ) -> None:
+        """``Jx``: d px / d x_camera (columns); ``M``: d x_camera / d X_base per view."""
         if self.data.target_points is not None:
             assert self.ref.R_base_target is not None
+            d_w, d_t = cols.slot(3), cols.slot(3)
+            by_view.chain(M, Jx, out=d_t)  # d px / d X_base
             w = x[self.layout.blocks["scene"]][:3]
             dR = rotation_derivatives(w) @ self.ref.R_base_target
-            d_w = _derivative_columns(dR, self.data.target_points[obs.point])
-            np.matmul(JM, d_w, out=cols.slot(3))
-        cols.put(JM)
+            _combine(d_t, _directions(dR, self.data.target_points[obs.point]), d_w)
+        else:
+            by_view.chain(M, Jx, out=cols.slot(3))
 
 
 class _Columns:
-    """One camera's Jacobian values ``(m, 2, width)``, filled block by block left to
-    right in the order of :meth:`Objective._row_columns`, each block written in place."""
+    """One camera's Jacobian values, column-major ``(width, m, 2)``, filled block by
+    block in the order of :meth:`Objective._row_columns`, each block written in place
+    (every column's rows contiguous)."""
 
     def __init__(self, m: int, width: int) -> None:
-        self.values = np.empty((m, 2, width))
+        self.values = np.empty((width, m, 2))
         self.at = 0
 
     def slot(self, width: int) -> np.ndarray:
-        """The next ``width`` columns, to be written."""
-        out = self.values[:, :, self.at : self.at + width]
+        """The next ``width`` columns ``(width, m, 2)`` (contiguous), to be written."""
+        out = self.values[self.at : self.at + width]
         self.at += width
         return out
 
     def put(self, block: np.ndarray) -> None:
-        self.slot(block.shape[2])[...] = block
+        """Write the columns ``block`` ``(w, m, 2)`` into the next ``w``."""
+        self.slot(len(block))[...] = block
 
     def done(self) -> np.ndarray:
-        assert self.at == self.values.shape[2], (self.at, self.values.shape)
+        assert self.at == len(self.values), (self.at, self.values.shape)
         return self.values
 
 
@@ -316,22 +334,50 @@ class _ByView:
             np.matmul(X[sl], mats[i], out=out[sl])
         return out
 
-    def pairs(self, J: np.ndarray, mats: np.ndarray) -> np.ndarray:
-        """``J_l mats[view_l]`` for row pairs ``J`` ``(m, 2, p)``: ``(m, 2, q)``."""
-        m, _, p = J.shape
+    def columns(self, mats: np.ndarray, X: np.ndarray) -> np.ndarray:
+        """``mats[view_l] X_l`` for rows ``X`` ``(m, q)``, matrices ``(n, p, q)``, as
+        columns ``(p, m)``."""
         if self.segments is None:
-            return J @ mats[self.view]
-        J2 = np.ascontiguousarray(J).reshape(2 * m, p)
-        out = np.empty((2 * m, mats.shape[2]))
+            return np.einsum("lpq,lq->pl", mats[self.view], X)
+        out = np.empty((mats.shape[1], len(X)))
         for i, sl in self.segments:
-            np.matmul(J2[2 * sl.start : 2 * sl.stop], mats[i], out=out[2 * sl.start : 2 * sl.stop])
-        return out.reshape(m, 2, -1)
+            np.matmul(mats[i], X[sl].T, out=out[:, sl])
+        return out
+
+    def chain(self, mats: np.ndarray, J: np.ndarray, out: np.ndarray) -> None:
+        """:func:`_chain` by each observation's view's matrix of ``mats`` ``(n, 3, q)``:
+        ``out`` ``(q, m, 2)`` the columns of ``J`` ``(3, m, 2)`` times ``mats[view]``."""
+        if self.segments is None:
+            out[...] = np.einsum("lab,alr->blr", mats[self.view], J)
+            return
+        for i, sl in self.segments:
+            # a view's rows of every column: contiguous within each column
+            out[:, sl] = np.matmul(mats[i].T, J[:, sl].reshape(3, -1)).reshape(
+                -1, sl.stop - sl.start, 2
+            )
 
 
-def _derivative_columns(dR: np.ndarray, x: np.ndarray) -> np.ndarray:
-    """``d[l, a, k] = (dR[k] x_l)_a``: the derivatives ``(m, 3, 3)`` of ``R x`` by the
-    three rotation-vector components, ``dR`` ``(3, 3, 3)`` (k first)."""
-    return np.stack([x @ dR[k].T for k in range(3)], axis=2)
+def _chain(R: np.ndarray, J: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+    """The columns ``(q, m, 2)`` of ``d px / d u`` where ``x = R u`` (``R`` ``(3, q)``),
+    from those of ``d px / d x``, ``J`` ``(3, m, 2)``: ``J R`` row by row, one BLAS product."""
+    flat = None if out is None else out.reshape(len(out), -1)
+    res = np.matmul(R.T, J.reshape(3, -1), out=flat)
+    return res.reshape(-1, *J.shape[1:])
+
+
+def _directions(dR: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """``E[k, a, l] = (dR[k] x_l)_a``: the derivatives ``(3, 3, m)`` of ``R x`` by the
+    three rotation-vector components, ``dR`` ``(3, 3, 3)`` (k first), ``x`` ``(m, 3)``."""
+    return (dR.reshape(9, 3) @ x.T).reshape(3, 3, -1)
+
+
+def _combine(J: np.ndarray, E: np.ndarray, out: np.ndarray) -> None:
+    """``out[q] = sum_a J[a] E[q, a]``: the columns ``(q, m, 2)`` of d px / d u_q from
+    those of d px / d x, ``J`` ``(3, m, 2)``, and each observation's d x / d u_q,
+    ``E`` ``(q, 3, m)``."""
+    np.multiply(J[0], E[:, 0, :, None], out=out)
+    out += J[1] * E[:, 1, :, None]
+    out += J[2] * E[:, 2, :, None]
 
 
 def pixel_residuals(state: BAState, data: BAData, model: BAModel) -> np.ndarray:

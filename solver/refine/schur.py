@@ -75,23 +75,35 @@ class NormalEquations:
 class _GroupPlan:
     """Where one camera's Jacobian columns go, fixed for an objective: the positions
     (within a row's columns) of the unknowns every row shares, of those that
-    depend on the view (robot-pose corrections) and of the point; the rows of
-    each view (contiguous when the rows are in view order, else gathered once);
-    the point incidence (``(k, 2m)``, sums per point as one sparse product); the
+    depend on the view (robot-pose corrections) and of the point; the observations
+    of each view (contiguous when they are in view order, else gathered once); the
     rows' point columns, transposed (``P^T``: a CSC structure, the CSR one of ``P``
     read by columns, whose values are refilled every evaluation, so that no
-    evaluation transposes a sparse matrix); and where each row's per-view-by-point
-    products go in ``H_pc``."""
+    evaluation transposes a sparse matrix); and where each observation's
+    per-view-by-point products go in ``H_pc``."""
 
     shared: np.ndarray | slice  # positions (a slice where contiguous: no copy)
     per_view: np.ndarray | slice
     point: np.ndarray | slice
     shared_c: np.ndarray | slice  # reduced index of the shared unknowns
-    view_rows: list[tuple[slice, np.ndarray | slice]]  # (rows in view order, reduced index)
-    by_view: np.ndarray | None  # row order by view; None when already in it
-    incidence: sp.csr_matrix | None  # (k, 2m) 0/1 over the residual rows; None without points
+    view_rows: list[tuple[slice, np.ndarray | slice]]  # (observations in view order, reduced index)
+    by_view: np.ndarray | None  # residual-row order by view (2m,); None when already in it
     point_jacobian_t: sp.csc_matrix | None  # (3k, 2m) structure of the point columns, transposed
-    cross_index: np.ndarray | None  # (m * 3 * w_v,) flat index into H_pc of P^T B
+    cross: _CrossPlan | None  # the per-view-by-point blocks of H_pc; None without them
+
+
+@dataclass(frozen=True)
+class _CrossPlan:
+    """Where each observation's ``3 x 6`` block of ``H_pc`` (its point by its view's
+    corrections) goes: row ``point * n + view`` of a buffer ``(k * n, 18)`` kept with
+    the plan (rows never observed stay zero), added to ``H_pc``'s correction columns
+    (``c0 + 6 view + c``, in view order) as one strided sum. A row copy per
+    observation: a scatter of single elements into ``H_pc`` costs 2-3x more."""
+
+    rows: np.ndarray  # (m,) point * n + view
+    c0: int  # reduced index of view 0's first correction
+    n_views: int
+    buffer: np.ndarray  # (k * n, 18)
 
 
 _PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
@@ -105,8 +117,9 @@ def _positions(idx: np.ndarray) -> np.ndarray | slice:
     return idx
 
 
-def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int):
-    n_c = int((~point_mask).sum())
+def _group_plan(
+    group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int, n_views: int
+) -> _GroupPlan:
     cols, m = group.columns, len(group.columns)
     is_point = point_mask[cols[0]] if m else np.zeros(cols.shape[1], bool)
     same = (cols == cols[:1]).all(axis=0) if m else np.ones(cols.shape[1], bool)
@@ -123,28 +136,28 @@ def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, 
         for a, b in itertools.pairwise(starts.tolist()):
             if b > a:
                 view_rows.append((slice(a, b), _positions(per_view_c[order[a]])))
-    incidence = point_jacobian_t = cross_index = None
+    point_jacobian_t = cross = None
     if k:
         point = group.observed.point
-        rows = np.repeat(point, 2)  # each observation's two residual rows
-        incidence = sp.csr_matrix((np.ones(2 * m), (rows, np.arange(2 * m))), shape=(k, 2 * m))
         columns = np.repeat(3 * point[:, None] + np.arange(3), 2, axis=0).ravel()
         indptr = np.arange(0, 6 * m + 1, 3)
         point_jacobian_t = sp.csc_matrix((np.zeros(6 * m), columns, indptr), (3 * k, 2 * m))
         if per_view.any():
-            # into H_pc (k, 3, nc): (point, coordinate, unknown), ordered as B^T P's (l, c, b)
-            flat = (3 * point[:, None, None] + np.arange(3)[:, None]) * n_c + per_view_c[:, None]
-            cross_index = flat.ravel()
+            n = n_views
+            c0 = int(per_view_c[0, 0] - 6 * view[0])
+            # the per-view unknowns are the corrections, 6 per view in view order
+            assert np.array_equal(per_view_c, c0 + 6 * view[:, None] + np.arange(6))
+            cross = _CrossPlan(point * n + view, c0, n, np.zeros((k * n, 18)))
+    rows_by_view = (2 * order[:, None] + np.arange(2)).ravel()
     return _GroupPlan(
         _positions(np.flatnonzero(shared)),
         _positions(np.flatnonzero(per_view)),
         _positions(np.flatnonzero(is_point)),
         _positions(to_c[first[shared]]),
         view_rows,
-        None if in_order else order,
-        incidence,
+        None if in_order else rows_by_view,
         point_jacobian_t,
-        cross_index,
+        cross,
     )
 
 
@@ -153,7 +166,8 @@ def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) 
         return _PLANS[objective]
     point_mask = objective.layout.is_point_column()
     k = int(point_mask.sum()) // 3
-    plans = [_group_plan(group, point_mask, to_c, k) for group in groups]
+    n = objective.data.n_views
+    plans = [_group_plan(group, point_mask, to_c, k, n) for group in groups]
     _PLANS[objective] = plans
     return plans
 
@@ -184,10 +198,11 @@ def normal_equations(
     offset = 0
     for group, plan in zip(groups, _plans(objective, groups, to_c), strict=True):
         m = len(group.observed)
-        V, r_g = group.values, r[offset : offset + 2 * m].reshape(m, 2)
+        V = group.by_column.reshape(len(group.by_column), 2 * m)  # (width, 2m), a view
+        r_g = r[offset : offset + 2 * m]
         if row_scale is not None:
-            s = row_scale[offset : offset + 2 * m].reshape(m, 2)
-            V, r_g = V * s[:, :, None], r_g * s
+            s = row_scale[offset : offset + 2 * m]
+            V, r_g = V * s, r_g * s
         offset += 2 * m
         if m:
             _accumulate(ne, plan, V, r_g)
@@ -202,58 +217,53 @@ def normal_equations(
     return ne
 
 
-_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-"""The upper triangle of a 3x3 block, as (row, column)."""
-
-
 def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray) -> None:
-    """Add one camera's rows ``V`` ``(m, 2, width)``, residuals ``r`` ``(m, 2)``: every
-    block by BLAS products of row blocks or sparse sums per point, no scatter per view."""
-    A, P = V[:, :, plan.shared], V[:, :, plan.point]
-    s, m = plan.shared_c, len(V)
-    A2 = A.reshape(2 * m, -1)
-    ne.H_cc[s, s] += A2.T @ A2
-    ne.g_c[s] += A2.T @ r.ravel()
+    """Add one camera's Jacobian columns ``V`` ``(width, 2m)`` (column-major: each
+    column's rows contiguous) and residuals ``r`` ``(2m,)``: every block by BLAS
+    products of whole columns or one sparse product per point, no scatter per view."""
+    A = V[plan.shared]  # (n_s, 2m)
+    s = plan.shared_c
+    ne.H_cc[s, s] += A @ A.T
+    ne.g_c[s] += A @ r
+    B = V[plan.per_view]  # (w_v, 2m)
     if plan.view_rows:
         # per view: the rows' per-view unknowns are one block (a view's corrections)
-        B = V[:, :, plan.per_view]
         o = plan.by_view
-        As, Bs, rs = (A2, B, r) if o is None else (A[o].reshape(2 * m, -1), B[o], r[o])
-        Bs2, rs2 = Bs.reshape(2 * m, -1), rs.ravel()
+        As, Bs, rs = (A, B, r) if o is None else (A[:, o], B[:, o], r[o])
         for rows, c in plan.view_rows:
             lo, hi = 2 * rows.start, 2 * rows.stop
-            A_v, B_v = As[lo:hi], Bs2[lo:hi]
-            AB = A_v.T @ B_v
+            A_v, B_v = As[:, lo:hi], Bs[:, lo:hi]
+            AB = A_v @ B_v.T
             ne.H_cc[s, c] += AB
             ne.H_cc[c, s] += AB.T
-            ne.H_cc[c, c] += B_v.T @ B_v
-            ne.g_c[c] += B_v.T @ rs2[lo:hi]
+            ne.H_cc[c, c] += B_v @ B_v.T
+            ne.g_c[c] += B_v @ rs[lo:hi]
     if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
         return
-    assert plan.incidence is not None and plan.point_jacobian_t is not None
-    k = ne.H_pc.shape[0]
-    # H_pc's shared columns: P^T A with P as the sparse (2m, 3k) point Jacobian
+    assert plan.point_jacobian_t is not None
+    k, n_s = ne.H_pc.shape[0], A.shape[0]
+    P = V[plan.point]  # (3, 2m)
+    # one sparse product P^T [A | P | r] (P: the (2m, 3k) point Jacobian): per point its
+    # H_pc over the shared unknowns, its 3x3 block of H_pp and g_p
     P_t = plan.point_jacobian_t
-    P_t.data = P.ravel()
-    ne.H_pc[:, :, s] += (P_t @ A2).reshape(k, 3, -1)
-    # per point: the six products of the point columns (contiguous per coordinate), summed
-    Pc = np.ascontiguousarray(P.transpose(2, 0, 1)).reshape(3, 2 * m)
-    r2 = r.ravel()
-    terms = np.empty((2 * m, 9))
-    for i, (a, b) in enumerate(_UPPER):
-        np.multiply(Pc[a], Pc[b], out=terms[:, i])
-    terms[:, 6:] = (Pc * r2).T
-    sums = plan.incidence @ terms  # (k, 9): the upper triangle of H_pp, then g_p
-    for i, (a, b) in enumerate(_UPPER):
-        ne.H_pp[:, a, b] += sums[:, i]
-        if a != b:
-            ne.H_pp[:, b, a] += sums[:, i]
-    ne.g_p += sums[:, 6:]
-    if plan.cross_index is not None:
-        # (view, point) pairs are unique within a camera: the indices do not repeat
-        H_flat = ne.H_pc.reshape(-1)
-        B = V[:, :, plan.per_view]
-        H_flat[plan.cross_index] += np.matmul(P.transpose(0, 2, 1), B).ravel()
+    P_t.data = P.T.ravel()
+    D = np.empty((P.shape[1], n_s + 4))
+    D[:, :n_s], D[:, n_s : n_s + 3], D[:, -1] = A.T, P.T, r
+    sums = (P_t @ D).reshape(k, 3, n_s + 4)
+    ne.H_pc[:, :, s] += sums[:, :, :n_s]
+    ne.H_pp += sums[:, :, n_s : n_s + 3]
+    ne.g_p += sums[:, :, -1]
+    if plan.cross is not None:
+        # per observation, the sum over its two rows of P[a] B[c]; (view, point) pairs
+        # are unique within a camera, so no buffer row is written twice
+        cross = plan.cross
+        P3, B3 = P.reshape(3, -1, 2), B.reshape(len(B), -1, 2)
+        PB = P3[:, None, :, 0] * B3[None, :, :, 0]  # (3, 6, m)
+        PB += P3[:, None, :, 1] * B3[None, :, :, 1]
+        cross.buffer[cross.rows] = PB.transpose(2, 0, 1).reshape(-1, 18)
+        n = cross.n_views
+        H_corr = ne.H_pc[:, :, cross.c0 : cross.c0 + 6 * n].reshape(k, 3, n, 6)
+        H_corr += cross.buffer.reshape(k, n, 3, 6).transpose(0, 2, 1, 3)
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
