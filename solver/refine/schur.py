@@ -43,16 +43,22 @@ class NormalEquations:
 
     H_cc: np.ndarray  # (nc, nc)
     g_c: np.ndarray  # (nc,)
-    H_pc: np.ndarray | None  # (k, 3, nc), point-major; None without free scene points
+    H_point: np.ndarray | None  # (k, nc, 3): H_pc[j, a, c] at [j, c, a]; None without points
     H_pp: np.ndarray | None  # (k, 3, 3) the points' information blocks
     g_p: np.ndarray | None  # (k, 3)
     c_index: np.ndarray  # parameter-vector index of each reduced unknown
     p_index: np.ndarray  # parameter-vector index of each point coordinate (3j + a order)
 
     @property
+    def H_pc(self) -> np.ndarray | None:
+        """``H_pc`` as ``(k, 3, nc)``, point-major (a view of :attr:`H_point`, which keeps
+        each observation's block of a view's corrections contiguous)."""
+        return None if self.H_point is None else self.H_point.transpose(0, 2, 1)
+
+    @property
     def H_cp(self) -> np.ndarray | None:
-        """``H_cp`` as ``(nc, k, 3)`` (a view of :attr:`H_pc`)."""
-        return None if self.H_pc is None else self.H_pc.transpose(2, 0, 1)
+        """``H_cp`` as ``(nc, k, 3)`` (a view of :attr:`H_point`)."""
+        return None if self.H_point is None else self.H_point.transpose(1, 0, 2)
 
     def gradient(self) -> np.ndarray:
         """``J^T W r`` in parameter-vector order."""
@@ -94,16 +100,15 @@ class _GroupPlan:
 
 @dataclass(frozen=True)
 class _CrossPlan:
-    """Where each observation's ``3 x 6`` block of ``H_pc`` (its point by its view's
-    corrections) goes: row ``point * n + view`` of a buffer ``(k * n, 18)`` kept with
-    the plan (rows never observed stay zero), added to ``H_pc``'s correction columns
-    (``c0 + 6 view + c``, in view order) as one strided sum. A row copy per
-    observation: a scatter of single elements into ``H_pc`` costs 2-3x more."""
+    """Where each observation's block of ``H_pc`` by its view's corrections goes: the
+    ``6 x 3`` at ``H_point[point, c0 + 6 view : c0 + 6 view + 6]`` (the corrections in
+    view order), contiguous, so one row copy per observation (a scatter of single
+    elements costs about twice as much)."""
 
-    rows: np.ndarray  # (m,) point * n + view
+    point: np.ndarray  # (m,)
+    view: np.ndarray  # (m,)
     c0: int  # reduced index of view 0's first correction
     n_views: int
-    buffer: np.ndarray  # (k * n, 18)
 
 
 _PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
@@ -147,7 +152,7 @@ def _group_plan(
             c0 = int(per_view_c[0, 0] - 6 * view[0])
             # the per-view unknowns are the corrections, 6 per view in view order
             assert np.array_equal(per_view_c, c0 + 6 * view[:, None] + np.arange(6))
-            cross = _CrossPlan(point * n + view, c0, n, np.zeros((k * n, 18)))
+            cross = _CrossPlan(point, view, c0, n)
     rows_by_view = (2 * order[:, None] + np.arange(2)).ravel()
     return _GroupPlan(
         _positions(np.flatnonzero(shared)),
@@ -189,13 +194,13 @@ def normal_equations(
     ne = NormalEquations(
         np.zeros((nc, nc)),
         np.zeros(nc),
-        np.zeros((k, 3, nc)) if k else None,
+        np.zeros((k, nc, 3)) if k else None,
         np.zeros((k, 3, 3)) if k else None,
         np.zeros((k, 3)) if k else None,
         c_index,
         p_index,
     )
-    offset = 0
+    offset, crossed = 0, False
     for group, plan in zip(groups, _plans(objective, groups, to_c), strict=True):
         m = len(group.observed)
         V = group.by_column.reshape(len(group.by_column), 2 * m)  # (width, 2m), a view
@@ -205,7 +210,8 @@ def normal_equations(
             V, r_g = V * s, r_g * s
         offset += 2 * m
         if m:
-            _accumulate(ne, plan, V, r_g)
+            _accumulate(ne, plan, V, r_g, crossed)
+            crossed |= plan.cross is not None
     if objective.model.pose_sigma is not None:
         # the prior's rows: residual w * correction, Jacobian diag(w)
         corr = to_c[np.arange(layout.size)[layout.blocks["corr"]]]
@@ -217,10 +223,13 @@ def normal_equations(
     return ne
 
 
-def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray) -> None:
+def _accumulate(
+    ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray, crossed: bool
+) -> None:
     """Add one camera's Jacobian columns ``V`` ``(width, 2m)`` (column-major: each
     column's rows contiguous) and residuals ``r`` ``(2m,)``: every block by BLAS
-    products of whole columns or one sparse product per point, no scatter per view."""
+    products of whole columns or one sparse product per point, no scatter per view.
+    ``crossed``: an earlier camera wrote the per-view cross blocks (else they are zero)."""
     A = V[plan.shared]  # (n_s, 2m)
     s = plan.shared_c
     ne.H_cc[s, s] += A @ A.T
@@ -238,10 +247,10 @@ def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndar
             ne.H_cc[c, s] += AB.T
             ne.H_cc[c, c] += B_v @ B_v.T
             ne.g_c[c] += B_v @ rs[lo:hi]
-    if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
+    if ne.H_point is None or ne.H_pp is None or ne.g_p is None:
         return
     assert plan.point_jacobian_t is not None
-    k, n_s = ne.H_pc.shape[0], A.shape[0]
+    k, n_s = ne.H_point.shape[0], A.shape[0]
     P = V[plan.point]  # (3, 2m)
     # one sparse product P^T [A | P | r] (P: the (2m, 3k) point Jacobian): per point its
     # H_pc over the shared unknowns, its 3x3 block of H_pp and g_p
@@ -250,20 +259,21 @@ def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndar
     D = np.empty((P.shape[1], n_s + 4))
     D[:, :n_s], D[:, n_s : n_s + 3], D[:, -1] = A.T, P.T, r
     sums = (P_t @ D).reshape(k, 3, n_s + 4)
-    ne.H_pc[:, :, s] += sums[:, :, :n_s]
+    ne.H_point[:, s, :] += sums[:, :, :n_s].transpose(0, 2, 1)
     ne.H_pp += sums[:, :, n_s : n_s + 3]
     ne.g_p += sums[:, :, -1]
     if plan.cross is not None:
-        # per observation, the sum over its two rows of P[a] B[c]; (view, point) pairs
-        # are unique within a camera, so no buffer row is written twice
-        cross = plan.cross
-        P3, B3 = P.reshape(3, -1, 2), B.reshape(len(B), -1, 2)
-        PB = P3[:, None, :, 0] * B3[None, :, :, 0]  # (3, 6, m)
-        PB += P3[:, None, :, 1] * B3[None, :, :, 1]
-        cross.buffer[cross.rows] = PB.transpose(2, 0, 1).reshape(-1, 18)
-        n = cross.n_views
-        H_corr = ne.H_pc[:, :, cross.c0 : cross.c0 + 6 * n].reshape(k, 3, n, 6)
-        H_corr += cross.buffer.reshape(k, n, 3, 6).transpose(0, 2, 1, 3)
+        # per observation, the sum over its two rows of B[c] P[a], (m, 6, 3) by one batched
+        # product; (view, point) pairs are unique within a camera: no block written twice
+        cross, n = plan.cross, plan.cross.n_views
+        PB = np.matmul(
+            B.reshape(6, -1, 2).transpose(1, 0, 2), P.reshape(3, -1, 2).transpose(1, 2, 0)
+        )
+        H_corr = ne.H_point[:, cross.c0 : cross.c0 + 6 * n].reshape(k, n, 18)
+        if crossed:
+            H_corr[cross.point, cross.view] += PB.reshape(-1, 18)
+        else:
+            H_corr[cross.point, cross.view] = PB.reshape(-1, 18)
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -307,7 +317,7 @@ def reduced_system(
     if damping:
         d = np.clip(np.diag(H), rth.LM_MIN_DIAGONAL, None)
         H = H + damping * np.diag(d)
-    if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
+    if ne.H_point is None or ne.H_pp is None or ne.g_p is None:
         return H, -ne.g_c, None, None
     blocks = ne.H_pp
     if damping:
@@ -321,7 +331,7 @@ def reduced_system(
             pass
     C_inv, undetermined = _inverse(blocks, damping)
     with np.errstate(all="ignore"):
-        H_pc = ne.H_pc.reshape(-1, nc)
+        H_pc = ne.H_pc.reshape(-1, nc)  # (3k, nc), a copy
         W = np.matmul(C_inv, ne.H_pc).reshape(-1, nc)  # H_pp^-1 H_pc, (3k, nc)
         S = H - H_pc.T @ W
         rhs = -(ne.g_c - W.T @ ne.g_p.ravel())
@@ -335,8 +345,8 @@ def _reduced_by_cholesky(
     ``U_j = L_j^-1 H_jc`` (one batched product over the point-major ``H_pc``), then
     ``S = H - U^T U`` as one BLAS product. Raises ``LinAlgError`` where a block is not
     positive definite."""
-    assert ne.H_pc is not None and ne.g_p is not None
-    k, _, nc = ne.H_pc.shape
+    assert ne.H_point is not None and ne.g_p is not None
+    k, nc, _ = ne.H_point.shape
     L_inv = np.linalg.inv(np.linalg.cholesky(blocks))  # (k, 3, 3) lower triangular
     U = np.matmul(L_inv, ne.H_pc).reshape(3 * k, nc)
     S = H - U.T @ U
@@ -357,8 +367,7 @@ def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
         dc = np.linalg.lstsq(S, rhs, rcond=None)[0]
     dx = np.empty(len(ne.c_index) + len(ne.p_index))
     dx[ne.c_index] = dc
-    if C_inv is not None and ne.H_pc is not None and ne.g_p is not None:
-        k = len(C_inv)
-        b_p = ne.g_p + (ne.H_pc.reshape(3 * k, -1) @ dc).reshape(k, 3)
+    if C_inv is not None and ne.H_point is not None and ne.g_p is not None:
+        b_p = ne.g_p + np.matmul(dc, ne.H_point)  # (k, 3)
         dx[ne.p_index] = -np.matmul(C_inv, b_p[:, :, None]).ravel()
     return dx
