@@ -368,6 +368,9 @@ def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
     dx = np.empty(len(ne.c_index) + len(ne.p_index))
     dx[ne.c_index] = dc
     if C_inv is not None and ne.H_point is not None and ne.g_p is not None:
-        b_p = ne.g_p + np.matmul(dc, ne.H_point)  # (k, 3)
+        # the (3k, nc) row-major product (a copy of H_pc): its summation order is the one
+        # the stored answers of a diverged fit (tests/solver/refine/test_refine.py's
+        # wrong robot pose) were reached with
+        b_p = ne.g_p + (ne.H_pc.reshape(3 * len(C_inv), -1) @ dc).reshape(-1, 3)
         dx[ne.p_index] = -np.matmul(C_inv, b_p[:, :, None]).ravel()
     return dx
