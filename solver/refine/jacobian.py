@@ -32,19 +32,20 @@ from solver.refine.model import BAData, BAModel, BAState, CameraSpec, Observed
 @dataclass(frozen=True)
 class JacobianBlock:
     """The Jacobian rows of one camera's observations, dense and column-major:
-    ``by_column[c, l, a]`` is the derivative of pixel coordinate ``a`` of observation
+    ``by_column[c, a, l]`` is the derivative of pixel coordinate ``a`` of observation
     ``l`` by unknown ``columns[l, c]`` (the columns of :meth:`Objective._row_columns`),
-    so that each column's ``2m`` values are contiguous (the normal equations are
-    products of whole columns, :mod:`solver.refine.schur`)."""
+    so that each column's ``2m`` values are contiguous, every u row then every v row
+    (the normal equations are products of whole columns, :mod:`solver.refine.schur`;
+    each product over the observations runs along a contiguous axis of length ``m``)."""
 
     observed: Observed
-    by_column: np.ndarray  # (width, m, 2)
+    by_column: np.ndarray  # (width, 2, m)
     columns: np.ndarray  # (m, width) int
 
     @property
     def values(self) -> np.ndarray:
         """The same values row-major, ``values[l, a, c]`` ``(m, 2, width)`` (a view)."""
-        return self.by_column.transpose(1, 2, 0)
+        return self.by_column.transpose(2, 1, 0)
 
 
 class Objective:
@@ -206,8 +207,8 @@ class Objective:
                 continue
             proj = project_with_jacobians(x_eval, cam.K, cam.dist)
             residual_parts.append((proj.uv - obs.uv).ravel())
-            # every block of columns below is column-major, (columns, m, 2)
-            d_x = np.ascontiguousarray(proj.d_x.transpose(2, 0, 1))  # d px / d x_eval
+            # every block of columns below is column-major, (columns, 2, m)
+            d_x = np.ascontiguousarray(proj.d_x.transpose(2, 1, 0))  # d px / d x_eval
             # d px / d x_camera (through the right-from-left transform for the right camera)
             Jx = _chain(state.R_right_left, d_x) if right else d_x
             cols = _Columns(len(obs), columns.shape[1])
@@ -244,20 +245,20 @@ class Objective:
         return np.tile(w, self.data.n_views)
 
     def _intrinsic_columns(self, cols: _Columns, proj: Any, spec: CameraSpec) -> None:
-        d = proj.d_intrinsics  # (m, 2, 5), row-major
         if spec.fixed_intrinsics:
             return
+        d = proj.d_intrinsics.transpose(2, 1, 0)  # (5, 2, m), a view of the row-major
         fx = cols.slot(1)[0]
-        fx[...] = d[:, :, 0]
+        fx[...] = d[0]
         if spec.aspect_ratio:
-            fx += spec.aspect_ratio * d[:, :, 1]
+            fx += spec.aspect_ratio * d[1]
         if spec.aspect_ratio is None:
-            cols.slot(1)[0] = d[:, :, 1]
-        cols.put(d[:, :, 2:4].transpose(2, 0, 1))
+            cols.slot(1)[0] = d[1]
+        cols.put(d[2:4])
         if spec.estimate_skew:
-            cols.slot(1)[0] = d[:, :, 4]
+            cols.slot(1)[0] = d[4]
         idx = [DIST_TERMS.index(t) for t in spec.dist_terms]
-        cols.put(proj.d_dist[:, :, idx].transpose(2, 0, 1))
+        cols.put(proj.d_dist.transpose(2, 1, 0)[idx])
 
     def _hand_eye_columns(self, cols: _Columns, Jx: np.ndarray, y: np.ndarray, x: np.ndarray):
         w = x[self.layout.blocks["he"]][:3]
@@ -287,22 +288,22 @@ class Objective:
 
 
 class _Columns:
-    """One camera's Jacobian values, column-major ``(width, m, 2)``, filled block by
+    """One camera's Jacobian values, column-major ``(width, 2, m)``, filled block by
     block in the order of :meth:`Objective._row_columns`, each block written in place
     (every column's rows contiguous)."""
 
     def __init__(self, m: int, width: int) -> None:
-        self.values = np.empty((width, m, 2))
+        self.values = np.empty((width, 2, m))
         self.at = 0
 
     def slot(self, width: int) -> np.ndarray:
-        """The next ``width`` columns ``(width, m, 2)`` (contiguous), to be written."""
+        """The next ``width`` columns ``(width, 2, m)`` (contiguous), to be written."""
         out = self.values[self.at : self.at + width]
         self.at += width
         return out
 
     def put(self, block: np.ndarray) -> None:
-        """Write the columns ``block`` ``(w, m, 2)`` into the next ``w``."""
+        """Write the columns ``block`` ``(w, 2, m)`` into the next ``w``."""
         self.slot(len(block))[...] = block
 
     def done(self) -> np.ndarray:
@@ -346,20 +347,19 @@ class _ByView:
 
     def chain(self, mats: np.ndarray, J: np.ndarray, out: np.ndarray) -> None:
         """:func:`_chain` by each observation's view's matrix of ``mats`` ``(n, 3, q)``:
-        ``out`` ``(q, m, 2)`` the columns of ``J`` ``(3, m, 2)`` times ``mats[view]``."""
+        ``out`` ``(q, 2, m)`` the columns of ``J`` ``(3, 2, m)`` times ``mats[view]``."""
         if self.segments is None:
-            out[...] = np.einsum("lab,alr->blr", mats[self.view], J)
+            out[...] = np.einsum("lab,arl->brl", mats[self.view], J)
             return
         for i, sl in self.segments:
-            # a view's rows of every column: contiguous within each column
-            out[:, sl] = np.matmul(mats[i].T, J[:, sl].reshape(3, -1)).reshape(
-                -1, sl.stop - sl.start, 2
-            )
+            # a view's u rows and v rows of every column, one BLAS product each
+            for a in range(2):
+                out[:, a, sl] = mats[i].T @ J[:, a, sl]
 
 
 def _chain(R: np.ndarray, J: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-    """The columns ``(q, m, 2)`` of ``d px / d u`` where ``x = R u`` (``R`` ``(3, q)``),
-    from those of ``d px / d x``, ``J`` ``(3, m, 2)``: ``J R`` row by row, one BLAS product."""
+    """The columns ``(q, 2, m)`` of ``d px / d u`` where ``x = R u`` (``R`` ``(3, q)``),
+    from those of ``d px / d x``, ``J`` ``(3, 2, m)``: ``J R`` row by row, one BLAS product."""
     flat = None if out is None else out.reshape(len(out), -1)
     res = np.matmul(R.T, J.reshape(3, -1), out=flat)
     return res.reshape(-1, *J.shape[1:])
@@ -372,12 +372,12 @@ def _directions(dR: np.ndarray, x: np.ndarray) -> np.ndarray:
 
 
 def _combine(J: np.ndarray, E: np.ndarray, out: np.ndarray) -> None:
-    """``out[q] = sum_a J[a] E[q, a]``: the columns ``(q, m, 2)`` of d px / d u_q from
-    those of d px / d x, ``J`` ``(3, m, 2)``, and each observation's d x / d u_q,
-    ``E`` ``(q, 3, m)``."""
-    np.multiply(J[0], E[:, 0, :, None], out=out)
-    out += J[1] * E[:, 1, :, None]
-    out += J[2] * E[:, 2, :, None]
+    """``out[q] = sum_a J[a] E[q, a]``: the columns ``(q, 2, m)`` of d px / d u_q from
+    those of d px / d x, ``J`` ``(3, 2, m)``, and each observation's d x / d u_q,
+    ``E`` ``(q, 3, m)`` (every product along the observations' contiguous axis)."""
+    np.multiply(J[0], E[:, 0, None, :], out=out)
+    out += J[1] * E[:, 1, None, :]
+    out += J[2] * E[:, 2, None, :]
 
 
 def pixel_residuals(state: BAState, data: BAData, model: BAModel) -> np.ndarray:

@@ -93,7 +93,7 @@ class _GroupPlan:
     point: np.ndarray | slice
     shared_c: np.ndarray | slice  # reduced index of the shared unknowns
     view_rows: list[tuple[slice, np.ndarray | slice]]  # (observations in view order, reduced index)
-    by_view: np.ndarray | None  # residual-row order by view (2m,); None when already in it
+    by_view: np.ndarray | None  # observation order by view (m,); None when already in it
     point_jacobian_t: sp.csc_matrix | None  # (3k, 2m) structure of the point columns, transposed
     cross: _CrossPlan | None  # the per-view-by-point blocks of H_pc; None without them
 
@@ -144,7 +144,8 @@ def _group_plan(
     point_jacobian_t = cross = None
     if k:
         point = group.observed.point
-        columns = np.repeat(3 * point[:, None] + np.arange(3), 2, axis=0).ravel()
+        # the rows in the Jacobian's column order: every u row, then every v row
+        columns = (3 * np.tile(point, 2)[:, None] + np.arange(3)).ravel()
         indptr = np.arange(0, 6 * m + 1, 3)
         point_jacobian_t = sp.csc_matrix((np.zeros(6 * m), columns, indptr), (3 * k, 2 * m))
         if per_view.any():
@@ -153,14 +154,13 @@ def _group_plan(
             # the per-view unknowns are the corrections, 6 per view in view order
             assert np.array_equal(per_view_c, c0 + 6 * view[:, None] + np.arange(6))
             cross = _CrossPlan(point, view, c0, n)
-    rows_by_view = (2 * order[:, None] + np.arange(2)).ravel()
     return _GroupPlan(
         _positions(np.flatnonzero(shared)),
         _positions(np.flatnonzero(per_view)),
         _positions(np.flatnonzero(is_point)),
         _positions(to_c[first[shared]]),
         view_rows,
-        None if in_order else rows_by_view,
+        None if in_order else order,
         point_jacobian_t,
         cross,
     )
@@ -203,10 +203,11 @@ def normal_equations(
     offset, crossed = 0, False
     for group, plan in zip(groups, _plans(objective, groups, to_c), strict=True):
         m = len(group.observed)
-        V = group.by_column.reshape(len(group.by_column), 2 * m)  # (width, 2m), a view
-        r_g = r[offset : offset + 2 * m]
+        # (width, 2m), a view, and the residuals in its row order (u rows, then v rows)
+        V = group.by_column.reshape(len(group.by_column), 2 * m)
+        r_g = r[offset : offset + 2 * m].reshape(m, 2).T.ravel()
         if row_scale is not None:
-            s = row_scale[offset : offset + 2 * m]
+            s = row_scale[offset : offset + 2 * m].reshape(m, 2).T.ravel()
             V, r_g = V * s, r_g * s
         offset += 2 * m
         if m:
@@ -227,7 +228,8 @@ def _accumulate(
     ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray, crossed: bool
 ) -> None:
     """Add one camera's Jacobian columns ``V`` ``(width, 2m)`` (column-major: each
-    column's rows contiguous) and residuals ``r`` ``(2m,)``: every block by BLAS
+    column's rows contiguous, u rows then v rows) and residuals ``r`` ``(2m,)`` in that
+    order: every block by BLAS
     products of whole columns or one sparse product per point, no scatter per view.
     ``crossed``: an earlier camera wrote the per-view cross blocks (else they are zero)."""
     A = V[plan.shared]  # (n_s, 2m)
@@ -237,16 +239,19 @@ def _accumulate(
     B = V[plan.per_view]  # (w_v, 2m)
     if plan.view_rows:
         # per view: the rows' per-view unknowns are one block (a view's corrections)
+        m = A.shape[1] // 2
+        A3, B3, r3 = A.reshape(len(A), 2, m), B.reshape(len(B), 2, m), r.reshape(2, m)
         o = plan.by_view
-        As, Bs, rs = (A, B, r) if o is None else (A[:, o], B[:, o], r[o])
+        if o is not None:
+            A3, B3, r3 = A3[:, :, o], B3[:, :, o], r3[:, o]
         for rows, c in plan.view_rows:
-            lo, hi = 2 * rows.start, 2 * rows.stop
-            A_v, B_v = As[:, lo:hi], Bs[:, lo:hi]
-            AB = A_v @ B_v.T
+            # the view's u rows and v rows, one BLAS product each
+            A_u, A_v, B_u, B_v = A3[:, 0, rows], A3[:, 1, rows], B3[:, 0, rows], B3[:, 1, rows]
+            AB = A_u @ B_u.T + A_v @ B_v.T
             ne.H_cc[s, c] += AB
             ne.H_cc[c, s] += AB.T
-            ne.H_cc[c, c] += B_v @ B_v.T
-            ne.g_c[c] += B_v @ rs[lo:hi]
+            ne.H_cc[c, c] += B_u @ B_u.T + B_v @ B_v.T
+            ne.g_c[c] += B_u @ r3[0, rows] + B_v @ r3[1, rows]
     if ne.H_point is None or ne.H_pp is None or ne.g_p is None:
         return
     assert plan.point_jacobian_t is not None
@@ -267,7 +272,7 @@ def _accumulate(
         # product; (view, point) pairs are unique within a camera: no block written twice
         cross, n = plan.cross, plan.cross.n_views
         PB = np.matmul(
-            B.reshape(6, -1, 2).transpose(1, 0, 2), P.reshape(3, -1, 2).transpose(1, 2, 0)
+            B.reshape(6, 2, -1).transpose(2, 0, 1), P.reshape(3, 2, -1).transpose(2, 1, 0)
         )
         H_corr = ne.H_point[:, cross.c0 : cross.c0 + 6 * n].reshape(k, n, 18)
         if crossed:
