@@ -5,6 +5,11 @@ Pixels by OpenCV's pinhole model with distortion (:mod:`solver.camera_model`,
 whose derivatives this module chains); the rotation derivative is Gallego and
 Yezzi's closed form (:func:`solver.camera_model.rotation_derivatives`). The
 same sparsity structure is the ``jac_sparsity`` of the finite-difference option.
+
+The values are kept column-major per camera, ``(width, 2, m)``: every block of
+columns is a product of the pixel derivative's three columns with per-view
+matrices (one BLAS product) or per-observation directions (three products
+along the observations), written in place, none strided.
 """
 
 from __future__ import annotations

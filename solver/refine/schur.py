@@ -17,14 +17,18 @@ block-diagonal ``H_pp``, one 3x3 block per point, so the points are eliminated:
 
 ``S`` is small (15-30 camera and hand-eye unknowns, plus 6 per view with the
 robot-pose model) and is solved densely. ``H`` and ``g`` are accumulated
-view by view from the dense per-observation Jacobian blocks
-(:class:`solver.refine.jacobian.JacobianBlock`): the columns of one view's
-observations other than their point are the same for all of them, so each
-view adds one small dense product, and the point parts are sums per point.
+from the dense Jacobian columns (:class:`solver.refine.jacobian.JacobianBlock`,
+column-major, each column's rows contiguous): the unknowns every row shares by
+one product of whole columns, a view's corrections by one small product per
+view, the points' parts (``H_pp``, ``g_p`` and ``H_pc`` over the shared
+unknowns) by one sparse product per camera, and each observation's block of
+its point by its view's corrections written as one contiguous row of
+``NormalEquations.H_point`` (``H_pc`` stored ``(k, nc, 3)``).
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import weakref
 from dataclasses import dataclass
@@ -54,6 +58,12 @@ class NormalEquations:
         """``H_pc`` as ``(k, 3, nc)``, point-major (a view of :attr:`H_point`, which keeps
         each observation's block of a view's corrections contiguous)."""
         return None if self.H_point is None else self.H_point.transpose(0, 2, 1)
+
+    @functools.cached_property
+    def H_pc_rows(self) -> np.ndarray | None:
+        """``H_pc`` as a row-major ``(3k, nc)`` matrix (a copy, made once: the damped
+        steps of one evaluation share it)."""
+        return None if self.H_point is None else self.H_pc.reshape(-1, self.H_point.shape[1])
 
     @property
     def H_cp(self) -> np.ndarray | None:
@@ -268,17 +278,18 @@ def _accumulate(
     ne.H_pp += sums[:, :, n_s : n_s + 3]
     ne.g_p += sums[:, :, -1]
     if plan.cross is not None:
-        # per observation, the sum over its two rows of B[c] P[a], (m, 6, 3) by one batched
-        # product; (view, point) pairs are unique within a camera: no block written twice
+        # per observation, the sum over its u and v rows of B[c] P[a], (6, 3, m), written
+        # as its (m, 18) rows; (view, point) pairs are unique within a camera: no block
+        # written twice
         cross, n = plan.cross, plan.cross.n_views
-        PB = np.matmul(
-            B.reshape(6, 2, -1).transpose(2, 0, 1), P.reshape(3, 2, -1).transpose(2, 1, 0)
-        )
+        P3, B3 = P.reshape(3, 2, -1), B.reshape(6, 2, -1)
+        PB = B3[:, None, 0] * P3[None, :, 0]
+        PB += B3[:, None, 1] * P3[None, :, 1]
         H_corr = ne.H_point[:, cross.c0 : cross.c0 + 6 * n].reshape(k, n, 18)
         if crossed:
-            H_corr[cross.point, cross.view] += PB.reshape(-1, 18)
+            H_corr[cross.point, cross.view] += PB.reshape(18, -1).T
         else:
-            H_corr[cross.point, cross.view] = PB.reshape(-1, 18)
+            H_corr[cross.point, cross.view] = PB.reshape(18, -1).T
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -336,7 +347,8 @@ def reduced_system(
             pass
     C_inv, undetermined = _inverse(blocks, damping)
     with np.errstate(all="ignore"):
-        H_pc = ne.H_pc.reshape(-1, nc)  # (3k, nc), a copy
+        H_pc = ne.H_pc_rows
+        assert H_pc is not None
         W = np.matmul(C_inv, ne.H_pc).reshape(-1, nc)  # H_pp^-1 H_pc, (3k, nc)
         S = H - H_pc.T @ W
         rhs = -(ne.g_c - W.T @ ne.g_p.ravel())
@@ -376,6 +388,7 @@ def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
         # the (3k, nc) row-major product (a copy of H_pc): its summation order is the one
         # the stored answers of a diverged fit (tests/solver/refine/test_refine.py's
         # wrong robot pose) were reached with
-        b_p = ne.g_p + (ne.H_pc.reshape(3 * len(C_inv), -1) @ dc).reshape(-1, 3)
+        assert ne.H_pc_rows is not None
+        b_p = ne.g_p + (ne.H_pc_rows @ dc).reshape(-1, 3)
         dx[ne.p_index] = -np.matmul(C_inv, b_p[:, :, None]).ravel()
     return dx

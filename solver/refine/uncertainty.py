@@ -65,7 +65,7 @@ def information_of(objective: Objective, x: np.ndarray):
     r, groups = objective.blocks(x)
     ne = normal_equations(objective, r, groups)
     S, _, C_inv, undetermined = reduced_system(ne)
-    H_gp = None if ne.H_pc is None else ne.H_pc.reshape(-1, len(ne.c_index)).T
+    H_gp = None if ne.H_pc_rows is None else ne.H_pc_rows.T
     return S, H_gp, C_inv, undetermined
 
 
