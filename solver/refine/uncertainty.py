@@ -135,11 +135,13 @@ def track_clustered_covariance(
         offset += 2 * m
         if not m:
             continue
-        share = np.einsum("laj,la->lj", group.values, r_g)  # (m, width)
-        c = to_c[group.columns]
-        rows = np.broadcast_to(group.observed.point[:, None], c.shape)
-        keep = c >= 0
-        np.add.at(U, (rows[keep], c[keep]), share[keep])
+        share = np.einsum("cal,la->cl", group.by_column, r_g)  # (width, m)
+        point = group.observed.point
+        for i, c in enumerate(to_c[group.columns].T):  # each column's unknown per row
+            if c[0] >= 0 and np.all(c == c[0]):  # shared by every row: a sum per track
+                U[:, c[0]] += np.bincount(point, share[i], minlength=k)
+            elif np.all(c >= 0):  # a view's correction
+                np.add.at(U, (point, c), share[i])
     clusters = [U]
     if objective.model.pose_sigma is not None:
         corr = to_c[np.arange(layout.size)[layout.blocks["corr"]]]
