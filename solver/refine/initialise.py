@@ -218,6 +218,8 @@ class ViewPair:
     R_tcp_motion: np.ndarray  # B_ij rotation: TCP coordinates of view i -> view j
     homography: np.ndarray | None  # when the pair sees a plane
     homography_rms_px: float
+    rows_i: np.ndarray | None = None  # the common points' observation rows (view_pairs' input)
+    rows_j: np.ndarray | None = None
 
 
 def view_pairs(
@@ -244,15 +246,16 @@ def view_pairs(
             angle = np.degrees(Rotation.from_matrix(B[:3, :3]).magnitude())
             if angle < rth.MIN_PAIR_ROTATION_DEG:
                 continue
-            uv_i = tracked.uv[row[i, common]]
-            uv_j = tracked.uv[row[j, common]]
+            rows_i, rows_j = row[i, common], row[j, common]
+            uv_i, uv_j = tracked.uv[rows_i], tracked.uv[rows_j]
             H = _homography(uv_i, uv_j)
             rms = float("inf")
             if H is not None:
                 h = np.column_stack([uv_i, np.ones(len(uv_i))]) @ H.T
                 rms = float(np.sqrt(np.mean(np.sum((h[:, :2] / h[:, 2:] - uv_j) ** 2, axis=1))))
             planar = rms < rth.PLANAR_HOMOGRAPHY_RMS_FRACTION * diag
-            pairs.append(ViewPair(i, j, uv_i, uv_j, B[:3, :3], H if planar else None, rms))
+            H_planar = H if planar else None
+            pairs.append(ViewPair(i, j, uv_i, uv_j, B[:3, :3], H_planar, rms, rows_i, rows_j))
     return pairs
 
 
@@ -268,7 +271,9 @@ def _homography(uv_i: np.ndarray, uv_j: np.ndarray) -> np.ndarray | None:
     return H
 
 
-def camera_rotation_candidates(pair: ViewPair, K: np.ndarray) -> list[np.ndarray]:
+def camera_rotation_candidates(
+    pair: ViewPair, K: np.ndarray, rays: np.ndarray | None = None
+) -> list[np.ndarray]:
     """Physically possible rotations of the camera from view ``i`` to view ``j``.
 
     Planar pair: the decompositions of ``H = K (R + t n^T / d) K^-1`` that keep
@@ -277,23 +282,32 @@ def camera_rotation_candidates(pair: ViewPair, K: np.ndarray) -> list[np.ndarray
     empty list) where OpenCV's estimators fail on degenerate points: e.g. a
     view whose points all sit at one pixel makes ``findEssentialMat``'s
     polynomial solver assert (``solvePoly``), which raises ``cv2.error``.
+    ``rays``: :func:`normalised_rays` of every observation the pair's rows index
+    (computed once per ``K`` for all pairs; the same values as per pair).
     """
     try:
-        return _rotation_candidates(pair, K)
+        return _rotation_candidates(pair, K, rays)
     except cv2.error:
         return []
 
 
-def _rotation_candidates(pair: ViewPair, K: np.ndarray) -> list[np.ndarray]:
+def _pair_rays(pair: ViewPair, K: np.ndarray, rays: np.ndarray | None):
+    if rays is None or pair.rows_i is None or pair.rows_j is None:
+        return normalised_rays(pair.uv_i, K), normalised_rays(pair.uv_j, K)
+    return rays[pair.rows_i], rays[pair.rows_j]
+
+
+def _rotation_candidates(
+    pair: ViewPair, K: np.ndarray, rays: np.ndarray | None
+) -> list[np.ndarray]:
+    xi, xj = _pair_rays(pair, K, rays)
     if pair.homography is not None:
         _, Rs, _, normals = cv2.decomposeHomographyMat(pair.homography, K)
-        xi = normalised_rays(pair.uv_i, K).reshape(-1, 1, 2).astype(np.float32)
-        xj = normalised_rays(pair.uv_j, K).reshape(-1, 1, 2).astype(np.float32)
+        xi = xi.reshape(-1, 1, 2).astype(np.float32)
+        xj = xj.reshape(-1, 1, 2).astype(np.float32)
         keep = cv2.filterHomographyDecompByVisibleRefpoints(Rs, normals, xi, xj)
         idx = range(len(Rs)) if keep is None else [int(k) for k in np.ravel(keep)]
         return [np.asarray(Rs[k]) for k in idx]
-    xi = normalised_rays(pair.uv_i, K)
-    xj = normalised_rays(pair.uv_j, K)
     thresh = 2.0 / K[0, 0]
     E, mask = cv2.findEssentialMat(xi, xj, np.eye(3), cv2.RANSAC, 0.999, thresh)
     if E is None or E.shape != (3, 3):
@@ -366,8 +380,9 @@ def initialise_with_K(
 ) -> Initialisation:
     """Steps 1-3 for one nominal ``K``; ``diagnostics['median_reprojection_px']`` scores it."""
     cands, R_tcp = [], []
+    rays = normalised_rays(tracked.uv, K)  # every observation's, once for all pairs
     for pair in pairs:
-        c = camera_rotation_candidates(pair, K)
+        c = camera_rotation_candidates(pair, K, rays)
         if c:
             cands.append(c)
             R_tcp.append(pair.R_tcp_motion)
