@@ -142,15 +142,25 @@ def calibrate_camera(doc: dict[str, Any], board: np.ndarray) -> None:
     cv2.calibrateCamera(obj, img, size, None, None)
 
 
-def measure(repeats: int, quick: bool) -> dict[str, dict[str, Any]]:
-    """Per problem: CPU and wall seconds of refine (pose model, exact poses) and calibrateCamera."""
+def _solve(obs: Any, sigma: str) -> None:
+    solve_refine(obs, robot_pose_sigma=sigma)
+
+
+def measure(repeats: int, quick: bool, today: Any = None) -> dict[str, dict[str, Any]]:
+    """Per problem: CPU and wall seconds of refine (pose model, exact poses) and
+    calibrateCamera; with ``today`` (a :class:`TodayWorker`), today's solver on the
+    same problem, each of its runs alternated with one of the new solver's (so a
+    load that changes during the run weighs on both alike)."""
     rows: dict[str, dict[str, Any]] = {}
     for name, (doc, board) in problems(quick).items():
         obs = parse_observations(doc)
         n = 1 if name.startswith("50x") else repeats
         row: dict[str, Any] = {}
         for sigma in ("default", "exact"):
-            row[sigma] = best_of(lambda o=obs, s=sigma: solve_refine(o, robot_pose_sigma=s), n)
+            if today is not None and not name.startswith("50x"):
+                row[sigma], row[f"today_{sigma}"] = _alternated(obs, name, sigma, n, today)
+            else:
+                row[sigma] = best_of(lambda o=obs, s=sigma: _solve(o, s), n)
         if board is not None:
             row["cv"] = best_of(lambda d=doc, b=board: calibrate_camera(d, b), max(repeats, 3))
         if name.startswith("50x"):
@@ -163,33 +173,70 @@ def measure(repeats: int, quick: bool) -> dict[str, dict[str, Any]]:
     return rows
 
 
-def measure_today(rev: str, repeats: int) -> dict[str, dict[str, Any]]:
-    """:func:`measure` run by the code of commit ``rev`` (this file's problems)."""
-    with tempfile.TemporaryDirectory() as tmp:
-        tree = Path(tmp) / "today"
+def _alternated(obs: Any, name: str, sigma: str, n: int, today: Any):
+    """Best (CPU, wall) of ``n`` runs of the new solver and of today's, alternated."""
+    new, old = [], []
+    for _ in range(n):
+        new.append(best_of(lambda: _solve(obs, sigma), 1))
+        old.append(today.run(name, sigma))
+    best = lambda runs: (min(c for c, _ in runs), min(w for _, w in runs))  # noqa: E731
+    return best(new), best(old)
+
+
+def serve() -> None:
+    """The worker of :class:`TodayWorker`: the quick problems, then one solve per
+    request line ``name<TAB>sigma``, answered by a JSON ``[cpu, wall]`` line."""
+    observations = {name: parse_observations(doc) for name, (doc, _) in problems(True).items()}
+    print("ready", flush=True)
+    for line in sys.stdin:
+        name, sigma = line.rstrip("\n").split("\t")
+        cpu, wall = best_of(lambda o=observations[name], s=sigma: _solve(o, s), 1)
+        print(json.dumps([cpu, wall]), flush=True)
+
+
+class TodayWorker:
+    """Today's solver (the code of commit ``rev``, a ``git worktree`` in a temporary
+    directory) in a subprocess running this file's :func:`serve`."""
+
+    def __init__(self, rev: str) -> None:
+        self.tmp = tempfile.TemporaryDirectory()
+        self.tree = Path(self.tmp.name) / "today"
         subprocess.run(
-            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
+            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(self.tree), rev],
             check=True,
             capture_output=True,
         )
-        try:
-            env = {**os.environ, "PYTHONPATH": str(tree)}
-            cmd = [sys.executable, __file__, "--json", "--quick", "--repeats", str(repeats)]
-            out = subprocess.run(
-                cmd,
-                env=env,
-                cwd=tree,
-                capture_output=True,
-                text=True,
-                check=True,
-            )
-        finally:
-            subprocess.run(
-                ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
-                check=True,
-                capture_output=True,
-            )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+        env = {**os.environ, "PYTHONPATH": str(self.tree)}
+        self.proc = subprocess.Popen(
+            [sys.executable, __file__, "--serve"],
+            env=env,
+            cwd=self.tree,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert self.proc.stdout is not None
+        if self.proc.stdout.readline().strip() != "ready":
+            self.close()
+            raise RuntimeError("today's worker did not start")
+
+    def run(self, name: str, sigma: str) -> tuple[float, float]:
+        assert self.proc.stdin is not None and self.proc.stdout is not None
+        self.proc.stdin.write(f"{name}\t{sigma}\n")
+        self.proc.stdin.flush()
+        cpu, wall = json.loads(self.proc.stdout.readline())
+        return cpu, wall
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(self.tree)],
+            check=True,
+            capture_output=True,
+        )
+        self.tmp.cleanup()
 
 
 TARGETS: dict[tuple[str, str], tuple[str, Any]] = {
@@ -216,13 +263,13 @@ def _ms(pair: tuple[float, float] | None) -> str:
     return "-" if pair is None else f"{1000 * pair[0]:.0f} ({1000 * pair[1]:.0f})"
 
 
-def print_table(new: dict[str, dict[str, Any]], today: dict[str, dict[str, Any]] | None) -> None:
+def print_table(new: dict[str, dict[str, Any]]) -> None:
     print("whole default refine vs cv2.calibrateCamera: best CPU ms (best wall ms)")
     head = f"{'problem':12s} | {'poses':7s} | {'today':>13s} | {'new':>11s} | "
     print(head + f"{'calibrateCamera':>15s} | {'new/cc':>6s} | {'today/new':>9s} | target")
     for name, row in new.items():
         for sigma in ("default", "exact"):
-            t = today.get(name, {}).get(sigma) if today else None
+            t = row.get(f"today_{sigma}")
             cv = row.get("cv")
             ratio = f"{row[sigma][0] / cv[0]:6.1f}" if cv else f"{'-':>6s}"
             speedup = f"{t[0] / row[sigma][0]:9.1f}" if t else f"{'-':>9s}"
@@ -239,14 +286,18 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="best of N (default 3)")
     parser.add_argument("--today", default="", help="git revision of the solver to compare with")
     parser.add_argument("--quick", action="store_true", help="without the 50 x 2000 problem")
-    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    new = measure(args.repeats, args.quick)
-    if args.json:
-        print(json.dumps(new))
+    if args.serve:
+        serve()
         return
-    today = measure_today(args.today, args.repeats) if args.today else None
-    print_table(new, today)
+    today = TodayWorker(args.today) if args.today else None
+    try:
+        new = measure(args.repeats, args.quick, today)
+    finally:
+        if today is not None:
+            today.close()
+    print_table(new)
 
 
 if __name__ == "__main__":
