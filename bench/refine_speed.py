@@ -146,18 +146,21 @@ def _solve(obs: Any, sigma: str) -> None:
     solve_refine(obs, robot_pose_sigma=sigma)
 
 
-def measure(repeats: int, quick: bool, today: Any = None) -> dict[str, dict[str, Any]]:
+def measure(
+    repeats: int, quick: bool, today: Any = None, today_large: bool = False
+) -> dict[str, dict[str, Any]]:
     """Per problem: CPU and wall seconds of refine (pose model, exact poses) and
     calibrateCamera; with ``today`` (a :class:`TodayWorker`), today's solver on the
     same problem, each of its runs alternated with one of the new solver's (so a
-    load that changes during the run weighs on both alike)."""
+    load that changes during the run weighs on both alike); on 50 x 2000 only with
+    ``today_large``."""
     rows: dict[str, dict[str, Any]] = {}
     for name, (doc, board) in problems(quick).items():
         obs = parse_observations(doc)
         n = 1 if name.startswith("50x") else repeats
         row: dict[str, Any] = {}
         for sigma in ("default", "exact"):
-            if today is not None and not name.startswith("50x"):
+            if today is not None and (today_large or not name.startswith("50x")):
                 row[sigma], row[f"today_{sigma}"] = _alternated(obs, name, sigma, n, today)
             else:
                 row[sigma] = best_of(lambda o=obs, s=sigma: _solve(o, s), n)
@@ -183,10 +186,11 @@ def _alternated(obs: Any, name: str, sigma: str, n: int, today: Any):
     return best(new), best(old)
 
 
-def serve() -> None:
-    """The worker of :class:`TodayWorker`: the quick problems, then one solve per
-    request line ``name<TAB>sigma``, answered by a JSON ``[cpu, wall]`` line."""
-    observations = {name: parse_observations(doc) for name, (doc, _) in problems(True).items()}
+def serve(large: bool) -> None:
+    """The worker of :class:`TodayWorker`: the problems (50 x 2000 with ``large``), then
+    one solve per request line ``name<TAB>sigma``, answered by a JSON ``[cpu, wall]`` line."""
+    found = problems(not large).items()
+    observations = {name: parse_observations(doc) for name, (doc, _) in found}
     print("ready", flush=True)
     for line in sys.stdin:
         name, sigma = line.rstrip("\n").split("\t")
@@ -198,7 +202,7 @@ class TodayWorker:
     """Today's solver (the code of commit ``rev``, a ``git worktree`` in a temporary
     directory) in a subprocess running this file's :func:`serve`."""
 
-    def __init__(self, rev: str) -> None:
+    def __init__(self, rev: str, large: bool = False) -> None:
         self.tmp = tempfile.TemporaryDirectory()
         self.tree = Path(self.tmp.name) / "today"
         subprocess.run(
@@ -208,7 +212,7 @@ class TodayWorker:
         )
         env = {**os.environ, "PYTHONPATH": str(self.tree)}
         self.proc = subprocess.Popen(
-            [sys.executable, __file__, "--serve"],
+            [sys.executable, __file__, "--serve"] + (["--today-50x2000"] if large else []),
             env=env,
             cwd=self.tree,
             stdin=subprocess.PIPE,
@@ -286,14 +290,20 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="best of N (default 3)")
     parser.add_argument("--today", default="", help="git revision of the solver to compare with")
     parser.add_argument("--quick", action="store_true", help="without the 50 x 2000 problem")
+    parser.add_argument(
+        "--today-50x2000",
+        action="store_true",
+        help="today's solver on 50 x 2000 too (one run each; not for the scipy solver)",
+    )
     parser.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.serve:
-        serve()
+        serve(args.today_50x2000)
         return
-    today = TodayWorker(args.today) if args.today else None
+    large = args.today_50x2000 and not args.quick
+    today = TodayWorker(args.today, large) if args.today else None
     try:
-        new = measure(args.repeats, args.quick, today)
+        new = measure(args.repeats, args.quick, today, large)
     finally:
         if today is not None:
             today.close()

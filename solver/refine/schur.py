@@ -365,7 +365,8 @@ def _reduced_by_cholesky(
     assert ne.H_point is not None and ne.g_p is not None
     k, nc, _ = ne.H_point.shape
     L_inv = np.linalg.inv(np.linalg.cholesky(blocks))  # (k, 3, 3) lower triangular
-    U = np.matmul(L_inv, ne.H_pc).reshape(3 * k, nc)
+    assert ne.H_pc_rows is not None  # contiguous: one BLAS product per point
+    U = np.matmul(L_inv, ne.H_pc_rows.reshape(k, 3, nc)).reshape(3 * k, nc)
     S = H - U.T @ U
     rhs = -(ne.g_c - U.T @ np.matmul(L_inv, ne.g_p[:, :, None]).ravel())
     C_inv = np.matmul(L_inv.transpose(0, 2, 1), L_inv)
