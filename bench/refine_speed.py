@@ -151,9 +151,9 @@ def measure(
 ) -> dict[str, dict[str, Any]]:
     """Per problem: CPU and wall seconds of refine (pose model, exact poses) and
     calibrateCamera; with ``today`` (a :class:`TodayWorker`), today's solver on the
-    same problem, each of its runs alternated with one of the new solver's (so a
-    load that changes during the run weighs on both alike); on 50 x 2000 only with
-    ``today_large``."""
+    same problem, each of its runs at the same time as one of the new solver's (so
+    a load that changes during the run weighs on both alike); on 50 x 2000 only
+    with ``today_large``."""
     rows: dict[str, dict[str, Any]] = {}
     for name, (doc, board) in problems(quick).items():
         obs = parse_observations(doc)
@@ -161,7 +161,7 @@ def measure(
         row: dict[str, Any] = {}
         for sigma in ("default", "exact"):
             if today is not None and (today_large or not name.startswith("50x")):
-                row[sigma], row[f"today_{sigma}"] = _alternated(obs, name, sigma, n, today)
+                row[sigma], row[f"today_{sigma}"] = _side_by_side(obs, name, sigma, n, today)
             else:
                 row[sigma] = best_of(lambda o=obs, s=sigma: _solve(o, s), n)
         if board is not None:
@@ -176,12 +176,14 @@ def measure(
     return rows
 
 
-def _alternated(obs: Any, name: str, sigma: str, n: int, today: Any):
-    """Best (CPU, wall) of ``n`` runs of the new solver and of today's, alternated."""
+def _side_by_side(obs: Any, name: str, sigma: str, n: int, today: Any):
+    """Best (CPU, wall) of ``n`` runs of the new solver and of today's, each pair of
+    runs started together (today's in its worker process)."""
     new, old = [], []
     for _ in range(n):
+        today.start(name, sigma)
         new.append(best_of(lambda: _solve(obs, sigma), 1))
-        old.append(today.run(name, sigma))
+        old.append(today.result())
     best = lambda runs: (min(c for c, _ in runs), min(w for _, w in runs))  # noqa: E731
     return best(new), best(old)
 
@@ -224,10 +226,14 @@ class TodayWorker:
             self.close()
             raise RuntimeError("today's worker did not start")
 
-    def run(self, name: str, sigma: str) -> tuple[float, float]:
-        assert self.proc.stdin is not None and self.proc.stdout is not None
+    def start(self, name: str, sigma: str) -> None:
+        """Ask for one solve; :meth:`result` waits for its (CPU, wall) seconds."""
+        assert self.proc.stdin is not None
         self.proc.stdin.write(f"{name}\t{sigma}\n")
         self.proc.stdin.flush()
+
+    def result(self) -> tuple[float, float]:
+        assert self.proc.stdout is not None
         cpu, wall = json.loads(self.proc.stdout.readline())
         return cpu, wall
 
