@@ -19,28 +19,34 @@ shared) with the wall time beside it. The problems:
   memory (tracemalloc of numpy and Python, and the process's peak RSS).
 
 ``today`` is the solver this issue replaced (scipy ``least_squares``:
-trust-region reflective with ``lsmr``, MINPACK for small problems), measured
-from the commit given with ``--today REV`` (a ``git worktree`` of it in a
-temporary directory, run in a subprocess; without the 50 x 2000 problem, which
-the old solver did not finish in 10 CPU minutes); without it the column is
-omitted.
+trust-region reflective with ``lsmr``, MINPACK for small problems), or any
+commit given with ``--today REV``: a ``git worktree`` of it in a temporary
+directory, served by a worker process running this file (``--serve``); each of
+its runs starts together with one of the new solver's, so that both see the
+same load (this machine is shared: with the runs alternated instead, 12x132's
+main/new read 0.8, side by side 1.0, and two processes solving it at once 1.08).
+50 x 2000 only with ``--today-50x2000`` (the scipy solver did not finish it in
+10 CPU minutes); without ``--today`` the column is omitted.
 
-Measured 2026-12-18 (issue 14, third stop, h14b; ``--today`` the landed main,
-509b348, whose solver/refine is 63071ea's; ``--repeats 5``; 2 CPUs shared with six
-other sessions, load average 8-14: every figure is inflated, the ratios in one run
-are the figure). Best CPU ms:
+Measured 2026-12-18 (issue 14, fourth pass, h14c: the Jacobian column-major and the
+normal equations built from whole columns; ``--today main --today-50x2000 --repeats 5``,
+main at f2a274e; 2 CPUs shared with six other sessions, load average 15-21, wall
+4-5x CPU: every figure is inflated, the ratios in one run are the figure). Best CPU ms:
 
-    | problem | poses   | main  | new    | calibrateCamera | new/cc | main/new |
-    | 12x132  | default |   275 |    181 |               - |      - |      1.5 |
-    | 12x132  | exact   |    55 |     49 |               - |      - |      1.1 |
-    | 15x100  | default |   652 |    613 |              27 |     23 |      1.1 |
-    | 15x100  | exact   |   184 |    172 |              27 |    6.4 |      1.1 |
-    | 30x476  | default |  2066 |   1422 |             108 |     13 |      1.5 |
-    | 30x476  | exact   |   639 |    641 |             108 |    6.0 |      1.0 |
-    | 50x2000 | default |     - |  12277 |             685 |     18 |        - |
-    | 50x2000 | exact   |     - |   4432 |             685 |    6.5 |        - |
-    50 x 2000 peak memory: 333 MB traced, 538 MB RSS. Main's 50 x 2000, one run
-    each outside the table: default 16.5 s, exact 5.6 s (this code 11.9 s, 4.0 s).
+    | problem | poses   | main  | new   | calibrateCamera | new/cc | main/new |
+    | 12x132  | default |   191 |   182 |               - |      - |      1.0 |
+    | 12x132  | exact   |    55 |    55 |               - |      - |      1.0 |
+    | 15x100  | default |   812 |   805 |              33 |     24 |      1.0 |
+    | 15x100  | exact   |   237 |   224 |              33 |    6.7 |      1.1 |
+    | 30x476  | default |  1714 |  1458 |             105 |     14 |      1.2 |
+    | 30x476  | exact   |   876 |   785 |             105 |    7.5 |      1.1 |
+    | 50x2000 | default | 14772 | 11216 |             786 |     14 |      1.3 |
+    | 50x2000 | exact   |  5446 |  4130 |             786 |    5.3 |      1.3 |
+    50 x 2000 peak memory: 301 MB traced (main 333), 501 MB RSS. One evaluation
+    (the first fit with the robot-pose model, main -> new, best CPU ms in one
+    process): 30x476 Jacobian 9.0 -> 6.1, normal equations 7.7 -> 5.3, step 3.4 ->
+    3.7; 50x2000 86.5 -> 59.8, 75.6 -> 48.1, 23.8 -> 25.5. The previous pass's table
+    (h14b, against 509b348): 12x132 default 275 -> 181, 30x476 default 2066 -> 1422.
 
 Evaluations of the whole default refine (main -> new): 12x132 73 -> 54, 15x100
 163 -> 163 (its prior estimate converges at once), 30x476 68 -> 50, 50x2000 64 ->
