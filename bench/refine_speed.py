@@ -19,28 +19,34 @@ shared) with the wall time beside it. The problems:
   memory (tracemalloc of numpy and Python, and the process's peak RSS).
 
 ``today`` is the solver this issue replaced (scipy ``least_squares``:
-trust-region reflective with ``lsmr``, MINPACK for small problems), measured
-from the commit given with ``--today REV`` (a ``git worktree`` of it in a
-temporary directory, run in a subprocess; without the 50 x 2000 problem, which
-the old solver did not finish in 10 CPU minutes); without it the column is
-omitted.
+trust-region reflective with ``lsmr``, MINPACK for small problems), or any
+commit given with ``--today REV``: a ``git worktree`` of it in a temporary
+directory, served by a worker process running this file (``--serve``); each of
+its runs starts together with one of the new solver's, so that both see the
+same load (this machine is shared: with the runs alternated instead, 12x132's
+main/new read 0.8, side by side 1.0, and two processes solving it at once 1.08).
+50 x 2000 only with ``--today-50x2000`` (the scipy solver did not finish it in
+10 CPU minutes); without ``--today`` the column is omitted.
 
-Measured 2026-12-18 (issue 14, third stop, h14b; ``--today`` the landed main,
-509b348, whose solver/refine is 63071ea's; ``--repeats 5``; 2 CPUs shared with six
-other sessions, load average 8-14: every figure is inflated, the ratios in one run
-are the figure). Best CPU ms:
+Measured 2026-12-18 (issue 14, fourth pass, h14c: the Jacobian column-major and the
+normal equations built from whole columns; ``--today main --today-50x2000 --repeats 5``,
+main at f2a274e; 2 CPUs shared with six other sessions, load average 15-21, wall
+4-5x CPU: every figure is inflated, the ratios in one run are the figure). Best CPU ms:
 
-    | problem | poses   | main  | new    | calibrateCamera | new/cc | main/new |
-    | 12x132  | default |   275 |    181 |               - |      - |      1.5 |
-    | 12x132  | exact   |    55 |     49 |               - |      - |      1.1 |
-    | 15x100  | default |   652 |    613 |              27 |     23 |      1.1 |
-    | 15x100  | exact   |   184 |    172 |              27 |    6.4 |      1.1 |
-    | 30x476  | default |  2066 |   1422 |             108 |     13 |      1.5 |
-    | 30x476  | exact   |   639 |    641 |             108 |    6.0 |      1.0 |
-    | 50x2000 | default |     - |  12277 |             685 |     18 |        - |
-    | 50x2000 | exact   |     - |   4432 |             685 |    6.5 |        - |
-    50 x 2000 peak memory: 333 MB traced, 538 MB RSS. Main's 50 x 2000, one run
-    each outside the table: default 16.5 s, exact 5.6 s (this code 11.9 s, 4.0 s).
+    | problem | poses   | main  | new   | calibrateCamera | new/cc | main/new |
+    | 12x132  | default |   191 |   182 |               - |      - |      1.0 |
+    | 12x132  | exact   |    55 |    55 |               - |      - |      1.0 |
+    | 15x100  | default |   812 |   805 |              33 |     24 |      1.0 |
+    | 15x100  | exact   |   237 |   224 |              33 |    6.7 |      1.1 |
+    | 30x476  | default |  1714 |  1458 |             105 |     14 |      1.2 |
+    | 30x476  | exact   |   876 |   785 |             105 |    7.5 |      1.1 |
+    | 50x2000 | default | 14772 | 11216 |             786 |     14 |      1.3 |
+    | 50x2000 | exact   |  5446 |  4130 |             786 |    5.3 |      1.3 |
+    50 x 2000 peak memory: 301 MB traced (main 333), 501 MB RSS. One evaluation
+    (the first fit with the robot-pose model, main -> new, best CPU ms in one
+    process): 30x476 Jacobian 9.0 -> 6.1, normal equations 7.7 -> 5.3, step 3.4 ->
+    3.7; 50x2000 86.5 -> 59.8, 75.6 -> 48.1, 23.8 -> 25.5. The previous pass's table
+    (h14b, against 509b348): 12x132 default 275 -> 181, 30x476 default 2066 -> 1422.
 
 Evaluations of the whole default refine (main -> new): 12x132 73 -> 54, 15x100
 163 -> 163 (its prior estimate converges at once), 30x476 68 -> 50, 50x2000 64 ->
@@ -142,15 +148,28 @@ def calibrate_camera(doc: dict[str, Any], board: np.ndarray) -> None:
     cv2.calibrateCamera(obj, img, size, None, None)
 
 
-def measure(repeats: int, quick: bool) -> dict[str, dict[str, Any]]:
-    """Per problem: CPU and wall seconds of refine (pose model, exact poses) and calibrateCamera."""
+def _solve(obs: Any, sigma: str) -> None:
+    solve_refine(obs, robot_pose_sigma=sigma)
+
+
+def measure(
+    repeats: int, quick: bool, today: Any = None, today_large: bool = False
+) -> dict[str, dict[str, Any]]:
+    """Per problem: CPU and wall seconds of refine (pose model, exact poses) and
+    calibrateCamera; with ``today`` (a :class:`TodayWorker`), today's solver on the
+    same problem, each of its runs at the same time as one of the new solver's (so
+    a load that changes during the run weighs on both alike); on 50 x 2000 only
+    with ``today_large``."""
     rows: dict[str, dict[str, Any]] = {}
     for name, (doc, board) in problems(quick).items():
         obs = parse_observations(doc)
         n = 1 if name.startswith("50x") else repeats
         row: dict[str, Any] = {}
         for sigma in ("default", "exact"):
-            row[sigma] = best_of(lambda o=obs, s=sigma: solve_refine(o, robot_pose_sigma=s), n)
+            if today is not None and (today_large or not name.startswith("50x")):
+                row[sigma], row[f"today_{sigma}"] = _side_by_side(obs, name, sigma, n, today)
+            else:
+                row[sigma] = best_of(lambda o=obs, s=sigma: _solve(o, s), n)
         if board is not None:
             row["cv"] = best_of(lambda d=doc, b=board: calibrate_camera(d, b), max(repeats, 3))
         if name.startswith("50x"):
@@ -163,33 +182,77 @@ def measure(repeats: int, quick: bool) -> dict[str, dict[str, Any]]:
     return rows
 
 
-def measure_today(rev: str, repeats: int) -> dict[str, dict[str, Any]]:
-    """:func:`measure` run by the code of commit ``rev`` (this file's problems)."""
-    with tempfile.TemporaryDirectory() as tmp:
-        tree = Path(tmp) / "today"
+def _side_by_side(obs: Any, name: str, sigma: str, n: int, today: Any):
+    """Best (CPU, wall) of ``n`` runs of the new solver and of today's, each pair of
+    runs started together (today's in its worker process)."""
+    new, old = [], []
+    for _ in range(n):
+        today.start(name, sigma)
+        new.append(best_of(lambda: _solve(obs, sigma), 1))
+        old.append(today.result())
+    best = lambda runs: (min(c for c, _ in runs), min(w for _, w in runs))  # noqa: E731
+    return best(new), best(old)
+
+
+def serve(large: bool) -> None:
+    """The worker of :class:`TodayWorker`: the problems (50 x 2000 with ``large``), then
+    one solve per request line ``name<TAB>sigma``, answered by a JSON ``[cpu, wall]`` line."""
+    found = problems(not large).items()
+    observations = {name: parse_observations(doc) for name, (doc, _) in found}
+    print("ready", flush=True)
+    for line in sys.stdin:
+        name, sigma = line.rstrip("\n").split("\t")
+        cpu, wall = best_of(lambda o=observations[name], s=sigma: _solve(o, s), 1)
+        print(json.dumps([cpu, wall]), flush=True)
+
+
+class TodayWorker:
+    """Today's solver (the code of commit ``rev``, a ``git worktree`` in a temporary
+    directory) in a subprocess running this file's :func:`serve`."""
+
+    def __init__(self, rev: str, large: bool = False) -> None:
+        self.tmp = tempfile.TemporaryDirectory()
+        self.tree = Path(self.tmp.name) / "today"
         subprocess.run(
-            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(tree), rev],
+            ["git", "-C", str(ROOT), "worktree", "add", "--detach", str(self.tree), rev],
             check=True,
             capture_output=True,
         )
-        try:
-            env = {**os.environ, "PYTHONPATH": str(tree)}
-            cmd = [sys.executable, __file__, "--json", "--quick", "--repeats", str(repeats)]
-            out = subprocess.run(
-                cmd,
-                env=env,
-                cwd=tree,
-                capture_output=True,
-                text=True,
-                check=True,
-            )
-        finally:
-            subprocess.run(
-                ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(tree)],
-                check=True,
-                capture_output=True,
-            )
-    return json.loads(out.stdout.strip().splitlines()[-1])
+        env = {**os.environ, "PYTHONPATH": str(self.tree)}
+        self.proc = subprocess.Popen(
+            [sys.executable, __file__, "--serve"] + (["--today-50x2000"] if large else []),
+            env=env,
+            cwd=self.tree,
+            stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        assert self.proc.stdout is not None
+        if self.proc.stdout.readline().strip() != "ready":
+            self.close()
+            raise RuntimeError("today's worker did not start")
+
+    def start(self, name: str, sigma: str) -> None:
+        """Ask for one solve; :meth:`result` waits for its (CPU, wall) seconds."""
+        assert self.proc.stdin is not None
+        self.proc.stdin.write(f"{name}\t{sigma}\n")
+        self.proc.stdin.flush()
+
+    def result(self) -> tuple[float, float]:
+        assert self.proc.stdout is not None
+        cpu, wall = json.loads(self.proc.stdout.readline())
+        return cpu, wall
+
+    def close(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()
+        self.proc.wait(timeout=60)
+        subprocess.run(
+            ["git", "-C", str(ROOT), "worktree", "remove", "--force", str(self.tree)],
+            check=True,
+            capture_output=True,
+        )
+        self.tmp.cleanup()
 
 
 TARGETS: dict[tuple[str, str], tuple[str, Any]] = {
@@ -216,13 +279,13 @@ def _ms(pair: tuple[float, float] | None) -> str:
     return "-" if pair is None else f"{1000 * pair[0]:.0f} ({1000 * pair[1]:.0f})"
 
 
-def print_table(new: dict[str, dict[str, Any]], today: dict[str, dict[str, Any]] | None) -> None:
+def print_table(new: dict[str, dict[str, Any]]) -> None:
     print("whole default refine vs cv2.calibrateCamera: best CPU ms (best wall ms)")
     head = f"{'problem':12s} | {'poses':7s} | {'today':>13s} | {'new':>11s} | "
     print(head + f"{'calibrateCamera':>15s} | {'new/cc':>6s} | {'today/new':>9s} | target")
     for name, row in new.items():
         for sigma in ("default", "exact"):
-            t = today.get(name, {}).get(sigma) if today else None
+            t = row.get(f"today_{sigma}")
             cv = row.get("cv")
             ratio = f"{row[sigma][0] / cv[0]:6.1f}" if cv else f"{'-':>6s}"
             speedup = f"{t[0] / row[sigma][0]:9.1f}" if t else f"{'-':>9s}"
@@ -239,14 +302,24 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=3, help="best of N (default 3)")
     parser.add_argument("--today", default="", help="git revision of the solver to compare with")
     parser.add_argument("--quick", action="store_true", help="without the 50 x 2000 problem")
-    parser.add_argument("--json", action="store_true", help=argparse.SUPPRESS)
+    parser.add_argument(
+        "--today-50x2000",
+        action="store_true",
+        help="today's solver on 50 x 2000 too (one run each; not for the scipy solver)",
+    )
+    parser.add_argument("--serve", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
-    new = measure(args.repeats, args.quick)
-    if args.json:
-        print(json.dumps(new))
+    if args.serve:
+        serve(args.today_50x2000)
         return
-    today = measure_today(args.today, args.repeats) if args.today else None
-    print_table(new, today)
+    large = args.today_50x2000 and not args.quick
+    today = TodayWorker(args.today, large) if args.today else None
+    try:
+        new = measure(args.repeats, args.quick, today, large)
+    finally:
+        if today is not None:
+            today.close()
+    print_table(new)
 
 
 if __name__ == "__main__":

@@ -17,14 +17,18 @@ block-diagonal ``H_pp``, one 3x3 block per point, so the points are eliminated:
 
 ``S`` is small (15-30 camera and hand-eye unknowns, plus 6 per view with the
 robot-pose model) and is solved densely. ``H`` and ``g`` are accumulated
-view by view from the dense per-observation Jacobian blocks
-(:class:`solver.refine.jacobian.JacobianBlock`): the columns of one view's
-observations other than their point are the same for all of them, so each
-view adds one small dense product, and the point parts are sums per point.
+from the dense Jacobian columns (:class:`solver.refine.jacobian.JacobianBlock`,
+column-major, each column's rows contiguous): the unknowns every row shares by
+one product of whole columns, a view's corrections by one small product per
+view, the points' parts (``H_pp``, ``g_p`` and ``H_pc`` over the shared
+unknowns) by one sparse product per camera, and each observation's block of
+its point by its view's corrections written as one contiguous row of
+``NormalEquations.H_point`` (``H_pc`` stored ``(k, nc, 3)``).
 """
 
 from __future__ import annotations
 
+import functools
 import itertools
 import weakref
 from dataclasses import dataclass
@@ -43,16 +47,28 @@ class NormalEquations:
 
     H_cc: np.ndarray  # (nc, nc)
     g_c: np.ndarray  # (nc,)
-    H_pc: np.ndarray | None  # (k, 3, nc), point-major; None without free scene points
+    H_point: np.ndarray | None  # (k, nc, 3): H_pc[j, a, c] at [j, c, a]; None without points
     H_pp: np.ndarray | None  # (k, 3, 3) the points' information blocks
     g_p: np.ndarray | None  # (k, 3)
     c_index: np.ndarray  # parameter-vector index of each reduced unknown
     p_index: np.ndarray  # parameter-vector index of each point coordinate (3j + a order)
 
     @property
+    def H_pc(self) -> np.ndarray | None:
+        """``H_pc`` as ``(k, 3, nc)``, point-major (a view of :attr:`H_point`, which keeps
+        each observation's block of a view's corrections contiguous)."""
+        return None if self.H_point is None else self.H_point.transpose(0, 2, 1)
+
+    @functools.cached_property
+    def H_pc_rows(self) -> np.ndarray | None:
+        """``H_pc`` as a row-major ``(3k, nc)`` matrix (a copy, made once: the damped
+        steps of one evaluation share it)."""
+        return None if self.H_point is None else self.H_pc.reshape(-1, self.H_point.shape[1])
+
+    @property
     def H_cp(self) -> np.ndarray | None:
-        """``H_cp`` as ``(nc, k, 3)`` (a view of :attr:`H_pc`)."""
-        return None if self.H_pc is None else self.H_pc.transpose(2, 0, 1)
+        """``H_cp`` as ``(nc, k, 3)`` (a view of :attr:`H_point`)."""
+        return None if self.H_point is None else self.H_point.transpose(1, 0, 2)
 
     def gradient(self) -> np.ndarray:
         """``J^T W r`` in parameter-vector order."""
@@ -75,23 +91,34 @@ class NormalEquations:
 class _GroupPlan:
     """Where one camera's Jacobian columns go, fixed for an objective: the positions
     (within a row's columns) of the unknowns every row shares, of those that
-    depend on the view (robot-pose corrections) and of the point; the rows of
-    each view (contiguous when the rows are in view order, else gathered once);
-    the point incidence (``(k, 2m)``, sums per point as one sparse product); the
+    depend on the view (robot-pose corrections) and of the point; the observations
+    of each view (contiguous when they are in view order, else gathered once); the
     rows' point columns, transposed (``P^T``: a CSC structure, the CSR one of ``P``
     read by columns, whose values are refilled every evaluation, so that no
-    evaluation transposes a sparse matrix); and where each row's per-view-by-point
-    products go in ``H_pc``."""
+    evaluation transposes a sparse matrix); and where each observation's
+    per-view-by-point products go in ``H_pc``."""
 
     shared: np.ndarray | slice  # positions (a slice where contiguous: no copy)
     per_view: np.ndarray | slice
     point: np.ndarray | slice
     shared_c: np.ndarray | slice  # reduced index of the shared unknowns
-    view_rows: list[tuple[slice, np.ndarray | slice]]  # (rows in view order, reduced index)
-    by_view: np.ndarray | None  # row order by view; None when already in it
-    incidence: sp.csr_matrix | None  # (k, 2m) 0/1 over the residual rows; None without points
+    view_rows: list[tuple[slice, np.ndarray | slice]]  # (observations in view order, reduced index)
+    by_view: np.ndarray | None  # observation order by view (m,); None when already in it
     point_jacobian_t: sp.csc_matrix | None  # (3k, 2m) structure of the point columns, transposed
-    cross_index: np.ndarray | None  # (m * 3 * w_v,) flat index into H_pc of P^T B
+    cross: _CrossPlan | None  # the per-view-by-point blocks of H_pc; None without them
+
+
+@dataclass(frozen=True)
+class _CrossPlan:
+    """Where each observation's block of ``H_pc`` by its view's corrections goes: the
+    ``6 x 3`` at ``H_point[point, c0 + 6 view : c0 + 6 view + 6]`` (the corrections in
+    view order), contiguous, so one row copy per observation (a scatter of single
+    elements costs about twice as much)."""
+
+    point: np.ndarray  # (m,)
+    view: np.ndarray  # (m,)
+    c0: int  # reduced index of view 0's first correction
+    n_views: int
 
 
 _PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
@@ -105,8 +132,9 @@ def _positions(idx: np.ndarray) -> np.ndarray | slice:
     return idx
 
 
-def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int):
-    n_c = int((~point_mask).sum())
+def _group_plan(
+    group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int, n_views: int
+) -> _GroupPlan:
     cols, m = group.columns, len(group.columns)
     is_point = point_mask[cols[0]] if m else np.zeros(cols.shape[1], bool)
     same = (cols == cols[:1]).all(axis=0) if m else np.ones(cols.shape[1], bool)
@@ -123,18 +151,19 @@ def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, 
         for a, b in itertools.pairwise(starts.tolist()):
             if b > a:
                 view_rows.append((slice(a, b), _positions(per_view_c[order[a]])))
-    incidence = point_jacobian_t = cross_index = None
+    point_jacobian_t = cross = None
     if k:
         point = group.observed.point
-        rows = np.repeat(point, 2)  # each observation's two residual rows
-        incidence = sp.csr_matrix((np.ones(2 * m), (rows, np.arange(2 * m))), shape=(k, 2 * m))
-        columns = np.repeat(3 * point[:, None] + np.arange(3), 2, axis=0).ravel()
+        # the rows in the Jacobian's column order: every u row, then every v row
+        columns = (3 * np.tile(point, 2)[:, None] + np.arange(3)).ravel()
         indptr = np.arange(0, 6 * m + 1, 3)
         point_jacobian_t = sp.csc_matrix((np.zeros(6 * m), columns, indptr), (3 * k, 2 * m))
         if per_view.any():
-            # into H_pc (k, 3, nc): (point, coordinate, unknown), ordered as B^T P's (l, c, b)
-            flat = (3 * point[:, None, None] + np.arange(3)[:, None]) * n_c + per_view_c[:, None]
-            cross_index = flat.ravel()
+            n = n_views
+            c0 = int(per_view_c[0, 0] - 6 * view[0])
+            # the per-view unknowns are the corrections, 6 per view in view order
+            assert np.array_equal(per_view_c, c0 + 6 * view[:, None] + np.arange(6))
+            cross = _CrossPlan(point, view, c0, n)
     return _GroupPlan(
         _positions(np.flatnonzero(shared)),
         _positions(np.flatnonzero(per_view)),
@@ -142,9 +171,8 @@ def _group_plan(group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, 
         _positions(to_c[first[shared]]),
         view_rows,
         None if in_order else order,
-        incidence,
         point_jacobian_t,
-        cross_index,
+        cross,
     )
 
 
@@ -153,7 +181,8 @@ def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) 
         return _PLANS[objective]
     point_mask = objective.layout.is_point_column()
     k = int(point_mask.sum()) // 3
-    plans = [_group_plan(group, point_mask, to_c, k) for group in groups]
+    n = objective.data.n_views
+    plans = [_group_plan(group, point_mask, to_c, k, n) for group in groups]
     _PLANS[objective] = plans
     return plans
 
@@ -175,22 +204,25 @@ def normal_equations(
     ne = NormalEquations(
         np.zeros((nc, nc)),
         np.zeros(nc),
-        np.zeros((k, 3, nc)) if k else None,
+        np.zeros((k, nc, 3)) if k else None,
         np.zeros((k, 3, 3)) if k else None,
         np.zeros((k, 3)) if k else None,
         c_index,
         p_index,
     )
-    offset = 0
+    offset, crossed = 0, False
     for group, plan in zip(groups, _plans(objective, groups, to_c), strict=True):
         m = len(group.observed)
-        V, r_g = group.values, r[offset : offset + 2 * m].reshape(m, 2)
+        # (width, 2m), a view, and the residuals in its row order (u rows, then v rows)
+        V = group.by_column.reshape(len(group.by_column), 2 * m)
+        r_g = r[offset : offset + 2 * m].reshape(m, 2).T.ravel()
         if row_scale is not None:
-            s = row_scale[offset : offset + 2 * m].reshape(m, 2)
-            V, r_g = V * s[:, :, None], r_g * s
+            s = row_scale[offset : offset + 2 * m].reshape(m, 2).T.ravel()
+            V, r_g = V * s, r_g * s
         offset += 2 * m
         if m:
-            _accumulate(ne, plan, V, r_g)
+            _accumulate(ne, plan, V, r_g, crossed)
+            crossed |= plan.cross is not None
     if objective.model.pose_sigma is not None:
         # the prior's rows: residual w * correction, Jacobian diag(w)
         corr = to_c[np.arange(layout.size)[layout.blocks["corr"]]]
@@ -202,58 +234,62 @@ def normal_equations(
     return ne
 
 
-_UPPER = ((0, 0), (0, 1), (0, 2), (1, 1), (1, 2), (2, 2))
-"""The upper triangle of a 3x3 block, as (row, column)."""
-
-
-def _accumulate(ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray) -> None:
-    """Add one camera's rows ``V`` ``(m, 2, width)``, residuals ``r`` ``(m, 2)``: every
-    block by BLAS products of row blocks or sparse sums per point, no scatter per view."""
-    A, P = V[:, :, plan.shared], V[:, :, plan.point]
-    s, m = plan.shared_c, len(V)
-    A2 = A.reshape(2 * m, -1)
-    ne.H_cc[s, s] += A2.T @ A2
-    ne.g_c[s] += A2.T @ r.ravel()
+def _accumulate(
+    ne: NormalEquations, plan: _GroupPlan, V: np.ndarray, r: np.ndarray, crossed: bool
+) -> None:
+    """Add one camera's Jacobian columns ``V`` ``(width, 2m)`` (column-major: each
+    column's rows contiguous, u rows then v rows) and residuals ``r`` ``(2m,)`` in that
+    order: every block by BLAS
+    products of whole columns or one sparse product per point, no scatter per view.
+    ``crossed``: an earlier camera wrote the per-view cross blocks (else they are zero)."""
+    A = V[plan.shared]  # (n_s, 2m)
+    s = plan.shared_c
+    ne.H_cc[s, s] += A @ A.T
+    ne.g_c[s] += A @ r
+    B = V[plan.per_view]  # (w_v, 2m)
     if plan.view_rows:
         # per view: the rows' per-view unknowns are one block (a view's corrections)
-        B = V[:, :, plan.per_view]
+        m = A.shape[1] // 2
+        A3, B3, r3 = A.reshape(len(A), 2, m), B.reshape(len(B), 2, m), r.reshape(2, m)
         o = plan.by_view
-        As, Bs, rs = (A2, B, r) if o is None else (A[o].reshape(2 * m, -1), B[o], r[o])
-        Bs2, rs2 = Bs.reshape(2 * m, -1), rs.ravel()
+        if o is not None:
+            A3, B3, r3 = A3[:, :, o], B3[:, :, o], r3[:, o]
         for rows, c in plan.view_rows:
-            lo, hi = 2 * rows.start, 2 * rows.stop
-            A_v, B_v = As[lo:hi], Bs2[lo:hi]
-            AB = A_v.T @ B_v
+            # the view's u rows and v rows, one BLAS product each
+            A_u, A_v, B_u, B_v = A3[:, 0, rows], A3[:, 1, rows], B3[:, 0, rows], B3[:, 1, rows]
+            AB = A_u @ B_u.T + A_v @ B_v.T
             ne.H_cc[s, c] += AB
             ne.H_cc[c, s] += AB.T
-            ne.H_cc[c, c] += B_v.T @ B_v
-            ne.g_c[c] += B_v.T @ rs2[lo:hi]
-    if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
+            ne.H_cc[c, c] += B_u @ B_u.T + B_v @ B_v.T
+            ne.g_c[c] += B_u @ r3[0, rows] + B_v @ r3[1, rows]
+    if ne.H_point is None or ne.H_pp is None or ne.g_p is None:
         return
-    assert plan.incidence is not None and plan.point_jacobian_t is not None
-    k = ne.H_pc.shape[0]
-    # H_pc's shared columns: P^T A with P as the sparse (2m, 3k) point Jacobian
+    assert plan.point_jacobian_t is not None
+    k, n_s = ne.H_point.shape[0], A.shape[0]
+    P = V[plan.point]  # (3, 2m)
+    # one sparse product P^T [A | P | r] (P: the (2m, 3k) point Jacobian): per point its
+    # H_pc over the shared unknowns, its 3x3 block of H_pp and g_p
     P_t = plan.point_jacobian_t
-    P_t.data = P.ravel()
-    ne.H_pc[:, :, s] += (P_t @ A2).reshape(k, 3, -1)
-    # per point: the six products of the point columns (contiguous per coordinate), summed
-    Pc = np.ascontiguousarray(P.transpose(2, 0, 1)).reshape(3, 2 * m)
-    r2 = r.ravel()
-    terms = np.empty((2 * m, 9))
-    for i, (a, b) in enumerate(_UPPER):
-        np.multiply(Pc[a], Pc[b], out=terms[:, i])
-    terms[:, 6:] = (Pc * r2).T
-    sums = plan.incidence @ terms  # (k, 9): the upper triangle of H_pp, then g_p
-    for i, (a, b) in enumerate(_UPPER):
-        ne.H_pp[:, a, b] += sums[:, i]
-        if a != b:
-            ne.H_pp[:, b, a] += sums[:, i]
-    ne.g_p += sums[:, 6:]
-    if plan.cross_index is not None:
-        # (view, point) pairs are unique within a camera: the indices do not repeat
-        H_flat = ne.H_pc.reshape(-1)
-        B = V[:, :, plan.per_view]
-        H_flat[plan.cross_index] += np.matmul(P.transpose(0, 2, 1), B).ravel()
+    P_t.data = P.T.ravel()
+    D = np.empty((P.shape[1], n_s + 4))
+    D[:, :n_s], D[:, n_s : n_s + 3], D[:, -1] = A.T, P.T, r
+    sums = (P_t @ D).reshape(k, 3, n_s + 4)
+    ne.H_point[:, s, :] += sums[:, :, :n_s].transpose(0, 2, 1)
+    ne.H_pp += sums[:, :, n_s : n_s + 3]
+    ne.g_p += sums[:, :, -1]
+    if plan.cross is not None:
+        # per observation, the sum over its u and v rows of B[c] P[a], (6, 3, m), written
+        # as its (m, 18) rows; (view, point) pairs are unique within a camera: no block
+        # written twice
+        cross, n = plan.cross, plan.cross.n_views
+        P3, B3 = P.reshape(3, 2, -1), B.reshape(6, 2, -1)
+        PB = B3[:, None, 0] * P3[None, :, 0]
+        PB += B3[:, None, 1] * P3[None, :, 1]
+        H_corr = ne.H_point[:, cross.c0 : cross.c0 + 6 * n].reshape(k, n, 18)
+        if crossed:
+            H_corr[cross.point, cross.view] += PB.reshape(18, -1).T
+        else:
+            H_corr[cross.point, cross.view] = PB.reshape(18, -1).T
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -297,7 +333,7 @@ def reduced_system(
     if damping:
         d = np.clip(np.diag(H), rth.LM_MIN_DIAGONAL, None)
         H = H + damping * np.diag(d)
-    if ne.H_pc is None or ne.H_pp is None or ne.g_p is None:
+    if ne.H_point is None or ne.H_pp is None or ne.g_p is None:
         return H, -ne.g_c, None, None
     blocks = ne.H_pp
     if damping:
@@ -311,7 +347,8 @@ def reduced_system(
             pass
     C_inv, undetermined = _inverse(blocks, damping)
     with np.errstate(all="ignore"):
-        H_pc = ne.H_pc.reshape(-1, nc)
+        H_pc = ne.H_pc_rows
+        assert H_pc is not None
         W = np.matmul(C_inv, ne.H_pc).reshape(-1, nc)  # H_pp^-1 H_pc, (3k, nc)
         S = H - H_pc.T @ W
         rhs = -(ne.g_c - W.T @ ne.g_p.ravel())
@@ -325,10 +362,11 @@ def _reduced_by_cholesky(
     ``U_j = L_j^-1 H_jc`` (one batched product over the point-major ``H_pc``), then
     ``S = H - U^T U`` as one BLAS product. Raises ``LinAlgError`` where a block is not
     positive definite."""
-    assert ne.H_pc is not None and ne.g_p is not None
-    k, _, nc = ne.H_pc.shape
+    assert ne.H_point is not None and ne.g_p is not None
+    k, nc, _ = ne.H_point.shape
     L_inv = np.linalg.inv(np.linalg.cholesky(blocks))  # (k, 3, 3) lower triangular
-    U = np.matmul(L_inv, ne.H_pc).reshape(3 * k, nc)
+    assert ne.H_pc_rows is not None  # contiguous: one BLAS product per point
+    U = np.matmul(L_inv, ne.H_pc_rows.reshape(k, 3, nc)).reshape(3 * k, nc)
     S = H - U.T @ U
     rhs = -(ne.g_c - U.T @ np.matmul(L_inv, ne.g_p[:, :, None]).ravel())
     C_inv = np.matmul(L_inv.transpose(0, 2, 1), L_inv)
@@ -347,8 +385,11 @@ def damped_step(ne: NormalEquations, damping: float) -> np.ndarray:
         dc = np.linalg.lstsq(S, rhs, rcond=None)[0]
     dx = np.empty(len(ne.c_index) + len(ne.p_index))
     dx[ne.c_index] = dc
-    if C_inv is not None and ne.H_pc is not None and ne.g_p is not None:
-        k = len(C_inv)
-        b_p = ne.g_p + (ne.H_pc.reshape(3 * k, -1) @ dc).reshape(k, 3)
+    if C_inv is not None and ne.H_point is not None and ne.g_p is not None:
+        # the (3k, nc) row-major product (a copy of H_pc): its summation order is the one
+        # the stored answers of a diverged fit (tests/solver/refine/test_refine.py's
+        # wrong robot pose) were reached with
+        assert ne.H_pc_rows is not None
+        b_p = ne.g_p + (ne.H_pc_rows @ dc).reshape(-1, 3)
         dx[ne.p_index] = -np.matmul(C_inv, b_p[:, :, None]).ravel()
     return dx
