@@ -1,0 +1,243 @@
+"""Where the routine's mean fx error comes from: the tracker or the solver (issue 13)?
+
+Two tables.
+
+1. The routine on the simulated cell (mono, ``--views`` views), per seed: fx's
+   normalised error (error / reported 1-sigma) solved, the way the routine solves,
+   from (a) the tracked observations, (b) the truth's projections of the same
+   tracks (the 3-D point under the first view's pixel, projected into every view),
+   exact, and (c) those projections plus independent Gaussian noise of the tracked
+   points' own RMS error. (a) against (c) is what the tracker adds beyond noise;
+   (b) is the solver's own bias at zero noise. Then the tracked points' mean error
+   against the truth per radial ring (distance from the principal point; radial
+   and tangential components, mean not median) and per view.
+2. A flat textured plane seen straight on, the camera shifted parallel to it by
+   sub-pixel steps (pure image translations, known exactly): the tracker's mean
+   error per fractional shift, the bias of its sub-pixel interpolation.
+
+    python bench/tracking_bias.py [--seeds 6] [--first-seed 0] [--views 8] [--skip-routine]
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+# bench/planner.py would shadow the planner package: import the package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np  # noqa: E402
+
+from planner import plan  # noqa: E402
+from service.calibration import plan_request_for  # noqa: E402
+from service.routine import run_routine  # noqa: E402
+from service.solve_progress import solve_reporting  # noqa: E402
+from sim_backend.arm import SimArm  # noqa: E402
+from sim_backend.camera import CameraTruth, SimCamera  # noqa: E402
+from sim_backend.render import make_canvas, render  # noqa: E402
+from sim_backend.scene3d import Scene, make_facet  # noqa: E402
+from solver.documents.observations import parse_observations  # noqa: E402
+from tracking import TrackingOptions, track_views  # noqa: E402
+
+RINGS_PX = (0, 150, 300, 450, 800)
+"""Radial rings (distance from the principal point, px) of the per-ring table."""
+
+
+def truth_points(doc: dict[str, Any], truth: CameraTruth) -> dict[str, np.ndarray]:
+    """Per track, the base-frame 3-D point under its first view's pixel."""
+    points: dict[str, np.ndarray] = {}
+    for view in doc["views"]:
+        new = [tid for tid in view["points"] if tid not in points]
+        if new:
+            uv = np.array([view["points"][tid] for tid in new])
+            for tid, X in zip(new, truth.scene_points(uv, view["tcp_pose"]), strict=True):
+                points[tid] = X
+    return points
+
+
+def substituted(
+    doc: dict[str, Any],
+    truth: CameraTruth,
+    points: dict[str, np.ndarray],
+    rng: np.random.Generator | None,
+    noise_px: float,
+) -> dict[str, Any]:
+    """``doc`` with every tracked point replaced by the truth's projection of its 3-D
+    point (plus Gaussian noise of ``noise_px`` per coordinate when ``rng`` is given)."""
+    out = copy.deepcopy(doc)
+    for view in out["views"]:
+        tids = [t for t in view["points"] if np.isfinite(points[t]).all()]
+        uv = truth.project(np.array([points[t] for t in tids]), view["tcp_pose"])
+        if rng is not None:
+            uv = uv + rng.normal(0.0, noise_px, uv.shape)
+        view["points"] = {t: [float(a), float(b)] for t, (a, b) in zip(tids, uv, strict=True)}
+    return out
+
+
+def fx_norm(doc: dict[str, Any], fx_true: float) -> float:
+    """fx's normalised error of the routine's solve (``auto``) of ``doc``."""
+    obs = parse_observations(doc)
+    res = solve_reporting(obs, "auto", None)
+    if res.get("verdict") != "ok":
+        return float("nan")
+    intr = res["intrinsics"]
+    return (float(intr["K"][0][0]) - fx_true) / float(intr["uncertainty"]["fx"])
+
+
+def track_errors(doc: dict[str, Any], truth: CameraTruth, points: dict[str, np.ndarray]):
+    """Tracked minus true pixels of every later view: ``(view, uv_true, error)`` rows."""
+    rows = []
+    first: set[str] = set()
+    for i, view in enumerate(doc["views"]):
+        tids = [t for t in view["points"] if t in first and np.isfinite(points[t]).all()]
+        first.update(view["points"])
+        if not tids:
+            continue
+        uv_true = truth.project(np.array([points[t] for t in tids]), view["tcp_pose"])
+        err = np.array([view["points"][t] for t in tids]) - uv_true
+        rows.extend((i, u, e) for u, e in zip(uv_true, err, strict=True))
+    return rows
+
+
+def ring_table(rows: list[tuple[int, np.ndarray, np.ndarray]], c: np.ndarray) -> None:
+    uv = np.array([r[1] for r in rows])
+    err = np.array([r[2] for r in rows])
+    d = uv - c
+    r = np.linalg.norm(d, axis=1)
+    radial = np.sum(err * d, axis=1) / np.maximum(r, 1e-9)
+    tangential = (err[:, 1] * d[:, 0] - err[:, 0] * d[:, 1]) / np.maximum(r, 1e-9)
+    print("\n| ring px | points | mean radial px (± s.e.) | mean tangential px | mean u, v px |")
+    print("|---" * 5 + "|")
+    for lo, hi in zip(RINGS_PX[:-1], RINGS_PX[1:], strict=True):
+        s = (r >= lo) & (r < hi)
+        if not s.any():
+            continue
+        se = radial[s].std() / np.sqrt(s.sum())
+        mu = err[s].mean(axis=0)
+        print(
+            f"| {lo}-{hi} | {s.sum()} | {radial[s].mean():+.4f} (± {se:.4f}) "
+            f"| {tangential[s].mean():+.4f} | {mu[0]:+.4f}, {mu[1]:+.4f} |"
+        )
+    views = np.array([r[0] for r in rows])
+    print("\n| view | points | mean radial px | mean u, v px | RMS px |")
+    print("|---" * 5 + "|")
+    for v in np.unique(views):
+        s = views == v
+        mu = err[s].mean(axis=0)
+        rms = np.sqrt(np.mean(np.sum(err[s] ** 2, axis=1)))
+        print(
+            f"| {v} | {s.sum()} | {radial[s].mean():+.4f} | {mu[0]:+.4f}, {mu[1]:+.4f} "
+            f"| {rms:.4f} |"
+        )
+
+
+def routine_tables(seeds: range, n_views: int) -> None:
+    print(f"\n## The routine, mono, {n_views} views: fx / sigma from each source\n")
+    print("| seed | tracked | truth exact | truth + noise | tracked RMS px per coord |")
+    print("|---" * 5 + "|", flush=True)
+    all_rows, norms = [], []
+    for seed in seeds:
+        arm = SimArm()
+        camera = SimCamera(arm, seed=seed)
+        the_plan = plan(plan_request_for(arm, camera, n_views=n_views, seed=seed))
+        with tempfile.TemporaryDirectory() as job_dir:
+            out = run_routine(arm, camera, the_plan, Path(job_dir))
+        truth, doc = camera.ground_truth, out.observations
+        if doc is None or out.result is None or out.result.get("verdict") != "ok":
+            print(f"| {seed} | verdict {out.state} | | | |")
+            continue
+        points = truth_points(doc, truth)
+        rows = track_errors(doc, truth, points)
+        all_rows.extend(rows)
+        noise = float(np.sqrt(np.mean(np.array([r[2] for r in rows]) ** 2)))
+        fx_true = truth.K[0, 0]
+        intr = out.result["intrinsics"]
+        row = [
+            (float(intr["K"][0][0]) - fx_true) / float(intr["uncertainty"]["fx"]),
+            fx_norm(substituted(doc, truth, points, None, 0.0), fx_true),
+            fx_norm(
+                substituted(doc, truth, points, np.random.default_rng(seed), noise), fx_true
+            ),
+        ]
+        norms.append(row)
+        print(
+            f"| {seed} | {row[0]:+.2f} | {row[1]:+.2f} | {row[2]:+.2f} | {noise:.4f} |",
+            flush=True,
+        )
+    if norms:
+        m = np.array(norms)
+        se = np.nanstd(m, axis=0) / np.sqrt(len(m))
+        print(
+            "| mean (± s.e.) | "
+            + " | ".join(f"{a:+.2f} (± {b:.2f})" for a, b in zip(np.nanmean(m, axis=0), se))
+            + " | |"
+        )
+    if all_rows:
+        ring_table(all_rows, np.asarray(SimCamera(SimArm()).ground_truth.K[:2, 2]))
+
+
+# --------------------------------------------------------------------------- flat plane
+
+PLANE_DISTANCE_M = 0.5
+PLANE_SIZE_M = 0.8
+SHIFTS_PX = np.arange(8) / 8.0
+"""The flat plane: 0.5 m in front of the camera, 0.8 m wide (fills the image);
+image shifts of 0, 1/8, ..., 7/8 px along u and v."""
+
+
+def plane_table(noise_grey: float) -> None:
+    """The tracker on pure sub-pixel translations of a flat plane, no distortion."""
+    K = np.array([[880.0, 0.0, 643.5], [0.0, 880.0, 396.0], [0.0, 0.0, 1.0]])
+    size = (1280, 800)
+    half = PLANE_SIZE_M / 2
+    facet = make_facet(
+        np.random.default_rng(7), np.array([-half, half, PLANE_DISTANCE_M]),
+        np.array([PLANE_SIZE_M, 0.0, 0.0]), np.array([0.0, -PLANE_SIZE_M, 0.0]), 0.001, 1.0,
+    )  # fmt: skip (its front, x cross -y, faces the camera)
+    scene = Scene((facet,))
+    canvas = make_canvas(K, None, size)
+    rng = np.random.default_rng(0)
+    frames, poses, shifts = [], [], []
+    for du in SHIFTS_PX:
+        for dv in (0.0, 0.5):
+            T = np.eye(4)  # camera at -d * z / f: the image moves by +d px
+            T[:3, 3] = [du * PLANE_DISTANCE_M / K[0, 0], dv * PLANE_DISTANCE_M / K[1, 1], 0.0]
+            frames.append(render(scene, T, canvas, rng, noise_grey))
+            poses.append([-T[0, 3], -T[1, 3], 0.0, 0.0, 0.0, 0.0])
+            shifts.append((du, dv))
+    obs, _ = track_views(frames, poses, TrackingOptions(predict=True))
+    print(f"\n## Flat plane, pure image shifts, noise {noise_grey} grey\n")
+    print("| shift u, v px | points | mean error u, v px | RMS px |")
+    print("|---" * 4 + "|")
+    first = obs.views[0].points
+    for i, (du, dv) in enumerate(shifts):
+        if i == 0:
+            continue
+        pts = obs.views[i].points
+        tids = [t for t in pts if t in first]
+        err = np.array([np.asarray(pts[t]) - np.asarray(first[t]) - [du, dv] for t in tids])
+        rms = np.sqrt(np.mean(np.sum(err**2, axis=1)))
+        mu = err.mean(axis=0)
+        print(f"| {du:.3f}, {dv:.2f} | {len(tids)} | {mu[0]:+.4f}, {mu[1]:+.4f} | {rms:.4f} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seeds", type=int, default=6)
+    ap.add_argument("--first-seed", type=int, default=0)
+    ap.add_argument("--views", type=int, default=8)
+    ap.add_argument("--skip-routine", action="store_true")
+    ap.add_argument("--skip-plane", action="store_true")
+    args = ap.parse_args()
+    if not args.skip_plane:
+        plane_table(0.0)
+    if not args.skip_routine:
+        routine_tables(range(args.first_seed, args.first_seed + args.seeds), args.views)
+
+
+if __name__ == "__main__":
+    main()
