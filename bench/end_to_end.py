@@ -19,7 +19,8 @@ Two tables.
    solver.refine.pose_prior), the poses taken as exact, and the previous
    default (a fixed UR-level width), and the estimated robot-pose error.
 
-    python bench/end_to_end.py [--seeds 20] [--scenes 20] [--views 8] [--skip-stereo]
+    python bench/end_to_end.py [--seeds 20] [--first-seed 0] [--scenes 20] [--views 8]
+        [--skip-stereo]
 """
 
 from __future__ import annotations
@@ -208,11 +209,11 @@ def pooled_line(rows: list[dict[str, Any]]) -> str:
     )
 
 
-def routine_table(seeds: int, stereo: bool, n_views: int) -> None:
+def routine_table(seeds: range, stereo: bool, n_views: int) -> None:
     print(f"\n## The routine, {'stereo' if stereo else 'mono'}, {n_views} views\n")
     print(ROUTINE_HEADER, flush=True)
     rows = []
-    for s in range(seeds):
+    for s in seeds:
         rows.append(routine_seed(s, stereo, n_views))
         print(routine_row(rows[-1]), flush=True)
     print("\n" + pooled_line(rows), flush=True)
@@ -288,6 +289,7 @@ def synthetic_table(n_scenes: int) -> None:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=20)
+    ap.add_argument("--first-seed", type=int, default=0)
     ap.add_argument("--scenes", type=int, default=20)
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--skip-stereo", action="store_true")
@@ -298,7 +300,7 @@ def main() -> None:
     if not args.skip_routine:
         kinds = [True] if args.only_stereo else [False] if args.skip_stereo else [False, True]
         for stereo in kinds:
-            routine_table(args.seeds, stereo, args.views)
+            routine_table(range(args.first_seed, args.first_seed + args.seeds), stereo, args.views)
     if not args.skip_synthetic:
         synthetic_table(args.scenes)
 

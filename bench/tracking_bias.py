@@ -22,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import itertools
 import sys
 import tempfile
 from pathlib import Path
@@ -112,7 +113,7 @@ def ring_table(rows: list[tuple[int, np.ndarray, np.ndarray]], c: np.ndarray) ->
     tangential = (err[:, 1] * d[:, 0] - err[:, 0] * d[:, 1]) / np.maximum(r, 1e-9)
     print("\n| ring px | points | mean radial px (± s.e.) | mean tangential px | mean u, v px |")
     print("|---" * 5 + "|")
-    for lo, hi in zip(RINGS_PX[:-1], RINGS_PX[1:], strict=True):
+    for lo, hi in itertools.pairwise(RINGS_PX):
         s = (r >= lo) & (r < hi)
         if not s.any():
             continue
@@ -159,9 +160,7 @@ def routine_tables(seeds: range, n_views: int) -> None:
         row = [
             (float(intr["K"][0][0]) - fx_true) / float(intr["uncertainty"]["fx"]),
             fx_norm(substituted(doc, truth, points, None, 0.0), fx_true),
-            fx_norm(
-                substituted(doc, truth, points, np.random.default_rng(seed), noise), fx_true
-            ),
+            fx_norm(substituted(doc, truth, points, np.random.default_rng(seed), noise), fx_true),
         ]
         norms.append(row)
         print(
@@ -173,7 +172,9 @@ def routine_tables(seeds: range, n_views: int) -> None:
         se = np.nanstd(m, axis=0) / np.sqrt(len(m))
         print(
             "| mean (± s.e.) | "
-            + " | ".join(f"{a:+.2f} (± {b:.2f})" for a, b in zip(np.nanmean(m, axis=0), se))
+            + " | ".join(
+                f"{a:+.2f} (± {b:.2f})" for a, b in zip(np.nanmean(m, axis=0), se, strict=True)
+            )
             + " | |"
         )
     if all_rows:
@@ -195,8 +196,12 @@ def plane_table(noise_grey: float) -> None:
     size = (1280, 800)
     half = PLANE_SIZE_M / 2
     facet = make_facet(
-        np.random.default_rng(7), np.array([-half, half, PLANE_DISTANCE_M]),
-        np.array([PLANE_SIZE_M, 0.0, 0.0]), np.array([0.0, -PLANE_SIZE_M, 0.0]), 0.001, 1.0,
+        np.random.default_rng(7),
+        np.array([-half, half, PLANE_DISTANCE_M]),
+        np.array([PLANE_SIZE_M, 0.0, 0.0]),
+        np.array([0.0, -PLANE_SIZE_M, 0.0]),
+        0.001,
+        1.0,
     )  # fmt: skip (its front, x cross -y, faces the camera)
     scene = Scene((facet,))
     canvas = make_canvas(K, None, size)
