@@ -23,6 +23,7 @@ from __future__ import annotations
 import argparse
 import copy
 import itertools
+import json
 import sys
 import tempfile
 from pathlib import Path
@@ -79,6 +80,29 @@ def substituted(
     return out
 
 
+def track_constant(
+    doc: dict[str, Any], truth: CameraTruth, points: dict[str, np.ndarray]
+) -> dict[str, Any]:
+    """The truth's projections (as :func:`substituted`) plus, in every view after a
+    track's first, that track's mean tracked error (the part of the error that follows
+    the track)."""
+    out = substituted(doc, truth, points, None, 0.0)
+    errors: dict[str, list[np.ndarray]] = {}
+    seen: set[str] = set()
+    for view, exact in zip(doc["views"], out["views"], strict=True):
+        for t, uv in exact["points"].items():
+            if t in seen:
+                errors.setdefault(t, []).append(np.subtract(view["points"][t], uv))
+        seen.update(view["points"])
+    seen = set()
+    for exact in out["views"]:
+        for t, uv in exact["points"].items():
+            if t in seen:
+                exact["points"][t] = [float(a) for a in np.add(uv, np.mean(errors[t], axis=0))]
+        seen.update(exact["points"])
+    return out
+
+
 def fx_norm(doc: dict[str, Any], fx_true: float) -> float:
     """fx's normalised error of the routine's solve (``auto``) of ``doc``."""
     obs = parse_observations(doc)
@@ -90,21 +114,30 @@ def fx_norm(doc: dict[str, Any], fx_true: float) -> float:
 
 
 def track_errors(doc: dict[str, Any], truth: CameraTruth, points: dict[str, np.ndarray]):
-    """Tracked minus true pixels of every later view: ``(view, uv_true, error)`` rows."""
+    """Tracked minus true pixels of every later view: ``(view, uv_true, error, uv_first)``
+    rows (``uv_first``: the track's pixel in its first view)."""
     rows = []
-    first: set[str] = set()
+    first: dict[str, np.ndarray] = {}
     for i, view in enumerate(doc["views"]):
         tids = [t for t in view["points"] if t in first and np.isfinite(points[t]).all()]
-        first.update(view["points"])
+        first.update({t: np.asarray(p) for t, p in view["points"].items() if t not in first})
         if not tids:
             continue
         uv_true = truth.project(np.array([points[t] for t in tids]), view["tcp_pose"])
         err = np.array([view["points"][t] for t in tids]) - uv_true
-        rows.extend((i, u, e) for u, e in zip(uv_true, err, strict=True))
+        rows.extend((i, u, e, first[t]) for u, e, t in zip(uv_true, err, tids, strict=True))
     return rows
 
 
-def ring_table(rows: list[tuple[int, np.ndarray, np.ndarray]], c: np.ndarray) -> None:
+def motion_scale(rows: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]) -> float:
+    """The least-squares ``eps`` of ``error = eps (uv_true - uv_first)``: a tracker that
+    over- (``eps > 0``) or under-states the image motion, in parts per million."""
+    d = np.array([r[1] - r[3] for r in rows])
+    e = np.array([r[2] for r in rows])
+    return float(1e6 * np.sum(e * d) / np.sum(d * d))
+
+
+def ring_table(rows: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]], c: np.ndarray) -> None:
     uv = np.array([r[1] for r in rows])
     err = np.array([r[2] for r in rows])
     d = uv - c
@@ -136,21 +169,29 @@ def ring_table(rows: list[tuple[int, np.ndarray, np.ndarray]], c: np.ndarray) ->
         )
 
 
-def routine_tables(seeds: range, n_views: int) -> None:
-    print(f"\n## The routine, mono, {n_views} views: fx / sigma from each source\n")
-    print("| seed | tracked | truth exact | truth + noise | tracked RMS px per coord |")
-    print("|---" * 5 + "|", flush=True)
+def routine_tables(
+    seeds: range, n_views: int, save: Path | None, with_noise: bool, distortion: bool
+) -> None:
+    lens = "" if distortion else ", no lens distortion"
+    print(f"\n## The routine, mono, {n_views} views{lens}: fx / sigma from each source\n")
+    print(
+        "| seed | tracked | truth exact | truth + track-constant error | truth + noise "
+        "| tracked RMS px per coord | motion scale ppm |"
+    )
+    print("|---" * 7 + "|", flush=True)
     all_rows, norms = [], []
     for seed in seeds:
         arm = SimArm()
-        camera = SimCamera(arm, seed=seed)
+        camera = SimCamera(arm, seed=seed, dist=None if distortion else np.zeros(5))
         the_plan = plan(plan_request_for(arm, camera, n_views=n_views, seed=seed))
         with tempfile.TemporaryDirectory() as job_dir:
             out = run_routine(arm, camera, the_plan, Path(job_dir))
         truth, doc = camera.ground_truth, out.observations
         if doc is None or out.result is None or out.result.get("verdict") != "ok":
-            print(f"| {seed} | verdict {out.state} | | | |")
+            print(f"| {seed} | verdict {out.state} | | | | | |")
             continue
+        if save is not None:
+            (save / f"observations_{seed}.json").write_text(json.dumps(doc))
         points = truth_points(doc, truth)
         rows = track_errors(doc, truth, points)
         all_rows.extend(rows)
@@ -160,11 +201,16 @@ def routine_tables(seeds: range, n_views: int) -> None:
         row = [
             (float(intr["K"][0][0]) - fx_true) / float(intr["uncertainty"]["fx"]),
             fx_norm(substituted(doc, truth, points, None, 0.0), fx_true),
-            fx_norm(substituted(doc, truth, points, np.random.default_rng(seed), noise), fx_true),
+            fx_norm(track_constant(doc, truth, points), fx_true),
+            fx_norm(substituted(doc, truth, points, np.random.default_rng(seed), noise), fx_true)
+            if with_noise
+            else float("nan"),
         ]
         norms.append(row)
         print(
-            f"| {seed} | {row[0]:+.2f} | {row[1]:+.2f} | {row[2]:+.2f} | {noise:.4f} |",
+            f"| {seed} | {row[0]:+.2f} | {row[1]:+.2f} | {row[2]:+.2f} | {row[3]:+.2f} "
+            f"| {noise:.4f} "
+            f"| {motion_scale(rows):+.1f} |",
             flush=True,
         )
     if norms:
@@ -175,7 +221,7 @@ def routine_tables(seeds: range, n_views: int) -> None:
             + " | ".join(
                 f"{a:+.2f} (± {b:.2f})" for a, b in zip(np.nanmean(m, axis=0), se, strict=True)
             )
-            + " | |"
+            + " | | |"
         )
     if all_rows:
         ring_table(all_rows, np.asarray(SimCamera(SimArm()).ground_truth.K[:2, 2]))
@@ -237,11 +283,15 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=8)
     ap.add_argument("--skip-routine", action="store_true")
     ap.add_argument("--skip-plane", action="store_true")
+    ap.add_argument("--save", type=Path, help="a directory for each seed's observations")
+    ap.add_argument("--with-noise", action="store_true", help="also truth + Gaussian noise")
+    ap.add_argument("--no-distortion", action="store_true", help="the lens without distortion")
     args = ap.parse_args()
     if not args.skip_plane:
         plane_table(0.0)
     if not args.skip_routine:
-        routine_tables(range(args.first_seed, args.first_seed + args.seeds), args.views)
+        seeds = range(args.first_seed, args.first_seed + args.seeds)
+        routine_tables(seeds, args.views, args.save, args.with_noise, not args.no_distortion)
 
 
 if __name__ == "__main__":

@@ -44,6 +44,8 @@ removed that (+0.004 px beyond 450 px) but let interpolation error into the
 position of an exactly affine warp (0.036 px, tests/tracking); taken from the planes,
 where hundreds of ORB matches fix it, it costs the alignment nothing."""
 
+PATCH_INTERPOLATION = cv2.INTER_LINEAR
+
 AFFINE_MIN_TEXTURE_STD = 2.0
 """A first-view patch with less grey-level spread than this cannot be aligned."""
 
@@ -95,7 +97,7 @@ def _sample_patches(
     xs, ys = xs + cf[:, 0, None, None], ys + cf[:, 1, None, None]
     k, P = len(c), gx.shape[0]
     out = cv2.remap(
-        image, xs.reshape(k * P, P), ys.reshape(k * P, P), cv2.INTER_LINEAR,
+        image, xs.reshape(k * P, P), ys.reshape(k * P, P), PATCH_INTERPOLATION,
         borderMode=cv2.BORDER_CONSTANT, borderValue=-1.0,
     )  # fmt: skip
     return out.reshape(k, P, P)
