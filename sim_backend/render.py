@@ -8,9 +8,17 @@ its mask; a z-buffer on ``1/z`` (affine in the pixel coordinates for a plane)
 keeps the nearest facet. The cost is proportional to the area the facets
 cover, about 20-40 ms for a 1280 x 800 view.
 
-Lens distortion (OpenCV's ``k1, k2, p1, p2, k3``) is applied afterwards: the
-ideal image is rendered on a canvas large enough for every distorted pixel,
-then ``cv2.remap`` samples it at each pixel's undistorted position.
+Lens distortion (OpenCV's ``k1, k2, p1, p2, k3``): the ideal image is rasterised
+on a canvas large enough for every distorted pixel, which says which facet each
+pixel sees (the nearest canvas pixel to its undistorted position); each pixel's
+grey level is then sampled from that facet's texture directly, at the texel its
+undistorted position maps to (:func:`render`). The texture is interpolated once,
+as without distortion: resampling the ideal image instead (a second bilinear
+interpolation, at a sub-pixel phase that follows the distortion over the image)
+moved the image content by up to a few thousandths of a pixel in a pattern
+fixed to the image, which the tracker followed (simulated cell, 8 views: fx
++0.55 sigma over 9 seeds from the error that follows each track; none without
+distortion, bench/tracking_bias.py).
 
 Frames: ``T_camera_base`` maps base-frame coordinates to camera-frame ones
 (``x`` right, ``y`` down, ``z`` along the optical axis). Pixels: origin at the
@@ -36,6 +44,20 @@ DISTORTION_MARGIN_PX = 4
 DISTORTION_GRID_PX = 16
 """Spacing of the grid on which the undistortion is computed exactly; a bicubic
 spline in between is within 1e-4 px for lens distortions of a few pixels."""
+
+
+REMAP_ROW = 1024
+"""Texels sampled per row of ``cv2.remap``'s maps (it limits a map's width)."""
+
+
+@dataclass(frozen=True)
+class FacetSampler:
+    """How a drawn facet's texture is sampled: the mipmap level and the homography
+    from canvas pixels to that level's texel coordinates."""
+
+    texture: np.ndarray
+    canvas_to_texel: np.ndarray  # 3x3
+    shade: float
 
 
 @dataclass(frozen=True)
@@ -101,16 +123,20 @@ def _draw_facet(
     canvas: Canvas,
     image: np.ndarray,
     inv_depth: np.ndarray,
-) -> None:
+    facet_index: np.ndarray | None = None,
+    index: int = 0,
+) -> FacetSampler | None:
+    """Draw ``facet`` where it is nearest; with ``facet_index``, write ``index`` there.
+    Returns how its texture was sampled (``None``: not drawn)."""
     R, t = T_camera_base[:3, :3], T_camera_base[:3, 3]
     n_c = R @ facet.normal
     o_c = R @ facet.origin + t
     plane_d = float(n_c @ o_c)  # n . x = d for points x of the plane (camera frame)
     if plane_d >= 0:  # the camera is behind the facet (or in its plane)
-        return
+        return None
     poly = _clip_near(facet.corners() @ R.T + t)
     if len(poly) < 3:
-        return
+        return None
     K = canvas.K
     uvw = poly @ K.T
     uv = uvw[:, :2] / uvw[:, 2:3]
@@ -118,7 +144,7 @@ def _draw_facet(
     x0, y0 = np.maximum(np.floor(uv.min(axis=0)).astype(int), 0)
     x1, y1 = np.minimum(np.ceil(uv.max(axis=0)).astype(int), [W - 1, H - 1])
     if x1 < x0 or y1 < y0:
-        return
+        return None
     bw, bh = x1 - x0 + 1, y1 - y0 + 1
     mask = np.zeros((bh, bw), np.uint8)
     shift = 4
@@ -141,7 +167,7 @@ def _draw_facet(
     zb = inv_depth[y0 : y1 + 1, x0 : x1 + 1]
     sel = (mask > 0) & (invz > zb)
     if not sel.any():
-        return
+        return None
 
     # Texel -> pixel homography, then the mipmap level with texels of about a pixel.
     H0 = K @ (R @ facet.texel_to_base() + np.outer(t, [0.0, 0.0, 1.0]))
@@ -158,6 +184,9 @@ def _draw_facet(
     region = image[y0 : y1 + 1, x0 : x1 + 1]
     region[sel] = warped[sel].astype(np.float32) * np.float32(facet.shade)
     zb[sel] = invz[sel]
+    if facet_index is not None:
+        facet_index[y0 : y1 + 1, x0 : x1 + 1][sel] = index
+    return FacetSampler(levels[level], np.linalg.inv(Hl), float(facet.shade))
 
 
 def _texel_footprint_px(
@@ -177,12 +206,57 @@ def render_ideal(
     scene: Scene, T_camera_base: np.ndarray, canvas: Canvas
 ) -> tuple[np.ndarray, np.ndarray]:
     """The distortion-free canvas image (float32 grey levels) and its ``1/z`` buffer."""
+    image, inv_depth, _, _ = _rasterise(scene, T_camera_base, canvas, with_index=False)
+    return image, inv_depth
+
+
+def _rasterise(
+    scene: Scene, T_camera_base: np.ndarray, canvas: Canvas, with_index: bool
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list[FacetSampler | None]]:
+    """The canvas image, its ``1/z`` buffer, the index of the facet each canvas pixel
+    sees (-1: the background; with ``with_index``) and each facet's sampler."""
     W, H = canvas.size
     image = np.full((H, W), scene.background, np.float32)
     inv_depth = np.zeros((H, W), np.float32)
-    for facet in scene.facets:
-        _draw_facet(facet, T_camera_base, canvas, image, inv_depth)
-    return image, inv_depth
+    index = np.full((H, W), -1, np.int32) if with_index else None
+    samplers = [
+        _draw_facet(facet, T_camera_base, canvas, image, inv_depth, index, i)
+        for i, facet in enumerate(scene.facets)
+    ]
+    return image, inv_depth, index, samplers
+
+
+def _distorted(scene: Scene, T_camera_base: np.ndarray, canvas: Canvas) -> np.ndarray:
+    """The distorted image: each pixel sees the facet nearest along its ray (the canvas
+    pixel nearest to its undistorted position) and takes that facet's texture sampled
+    once, bilinearly, at the texel of its undistorted position."""
+    assert canvas.map_x is not None and canvas.map_y is not None
+    _, _, index, samplers = _rasterise(scene, T_camera_base, canvas, with_index=True)
+    assert index is not None
+    W, H = canvas.size
+    cols = np.clip(np.rint(canvas.map_x).astype(np.intp), 0, W - 1)
+    rows = np.clip(np.rint(canvas.map_y).astype(np.intp), 0, H - 1)
+    seen = index[rows, cols].ravel()
+    order = np.argsort(seen, kind="stable")  # the pixels grouped by the facet they see
+    bounds = np.concatenate([[0], np.cumsum(np.bincount(seen + 1, minlength=len(samplers) + 1))])
+    map_x, map_y = canvas.map_x.ravel(), canvas.map_y.ravel()
+    out = np.full(seen.shape, scene.background, np.float32)
+    for i, sampler in enumerate(samplers):
+        pixels = order[bounds[i + 1] : bounds[i + 2]]
+        if sampler is None or len(pixels) == 0:
+            continue
+        x, y = map_x[pixels].astype(np.float64), map_y[pixels].astype(np.float64)
+        M = sampler.canvas_to_texel
+        w = M[2, 0] * x + M[2, 1] * y + M[2, 2]
+        st = np.zeros((2, -(-len(x) // REMAP_ROW) * REMAP_ROW), np.float32)  # whole rows
+        st[0, : len(x)] = (M[0, 0] * x + M[0, 1] * y + M[0, 2]) / w
+        st[1, : len(x)] = (M[1, 0] * x + M[1, 1] * y + M[1, 2]) / w
+        grey = cv2.remap(
+            sampler.texture, st[0].reshape(-1, REMAP_ROW), st[1].reshape(-1, REMAP_ROW),
+            cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE,
+        )  # fmt: skip
+        out[pixels] = grey.ravel()[: len(x)].astype(np.float32) * np.float32(sampler.shade)
+    return out.reshape(canvas.map_x.shape)
 
 
 def render(
@@ -192,10 +266,12 @@ def render(
     rng: np.random.Generator | None = None,
     noise_grey: float = 0.0,
 ) -> np.ndarray:
-    """The camera's ``H x W`` uint8 image: rendered, distorted, with Gaussian pixel noise."""
-    image, _ = render_ideal(scene, T_camera_base, canvas)
-    if canvas.map_x is not None:
-        image = cv2.remap(image, canvas.map_x, canvas.map_y, cv2.INTER_LINEAR)
+    """The camera's ``H x W`` uint8 image: rendered (with the lens distortion, the
+    texture sampled once, :func:`_distorted`), with Gaussian pixel noise."""
+    if canvas.map_x is None:
+        image, _ = render_ideal(scene, T_camera_base, canvas)
+    else:
+        image = _distorted(scene, T_camera_base, canvas)
     if noise_grey > 0:
         rng = rng if rng is not None else np.random.default_rng()
         image = image + rng.normal(0.0, noise_grey, image.shape).astype(np.float32)
