@@ -6,9 +6,11 @@ Two tables.
    normalised error (error / reported 1-sigma) solved, the way the routine solves,
    from (a) the tracked observations, (b) the truth's projections of the same
    tracks (the 3-D point under the first view's pixel, projected into every view),
-   exact, and (c) those projections plus independent Gaussian noise of the tracked
-   points' own RMS error. (a) against (c) is what the tracker adds beyond noise;
-   (b) is the solver's own bias at zero noise. Then the tracked points' mean error
+   exact, (c) those projections plus, in each view after a track's first, that
+   track's mean tracked error (the error that follows the track), and with
+   ``--with-noise`` (d) the projections plus independent Gaussian noise of the
+   tracked points' own RMS error. (b) is the solver's own bias at zero noise, (d)
+   against (a) what the tracker adds beyond noise. Then the tracked points' mean error
    against the truth per radial ring (distance from the principal point; radial
    and tangential components, mean not median) and per view.
 2. A flat textured plane seen straight on, the camera shifted parallel to it by
@@ -16,6 +18,7 @@ Two tables.
    error per fractional shift, the bias of its sub-pixel interpolation.
 
     python bench/tracking_bias.py [--seeds 6] [--first-seed 0] [--views 8] [--skip-routine]
+        [--no-distortion] [--with-noise] [--save DIR]
 """
 
 from __future__ import annotations

@@ -45,6 +45,10 @@ position of an exactly affine warp (0.036 px, tests/tracking); taken from the pl
 where hundreds of ORB matches fix it, it costs the alignment nothing."""
 
 PATCH_INTERPOLATION = cv2.INTER_LINEAR
+"""How a later view's patches are sampled. Bilinear: on pure sub-pixel shifts of a flat
+plane (bench/tracking_bias.py, noise-free) it errs by at most 0.005 px on average over
+the points (by the shift's phase, about zero over all phases); OpenCV's bicubic
+(a = -0.75, not exact for quadratics) pulled the points 0.04 px towards whole pixels."""
 
 AFFINE_MIN_TEXTURE_STD = 2.0
 """A first-view patch with less grey-level spread than this cannot be aligned."""
