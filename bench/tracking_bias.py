@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import itertools
 import json
 import sys
@@ -47,6 +48,7 @@ from sim_backend.render import make_canvas, render  # noqa: E402
 from sim_backend.scene3d import Scene, make_facet  # noqa: E402
 from solver.documents.observations import parse_observations  # noqa: E402
 from tracking import TrackingOptions, track_views  # noqa: E402
+from tracking.lucas_kanade import AFFINE_HALF_WINDOW_PX  # noqa: E402
 
 RINGS_PX = (0, 150, 300, 450, 800)
 """Radial rings (distance from the principal point, px) of the per-ring table."""
@@ -104,6 +106,57 @@ def track_constant(
                 exact["points"][t] = [float(a) for a in np.add(uv, np.mean(errors[t], axis=0))]
         seen.update(exact["points"])
     return out
+
+
+def window_shifts(
+    doc: dict[str, Any], truth: CameraTruth, points: dict[str, np.ndarray]
+) -> dict[tuple[int, str], np.ndarray]:
+    """Per later view of each track, where an affine fit of the true warp (first view's
+    patch to this view, through the point's facet plane, with the lens) over a uniform
+    21 x 21 window puts the centre, against the true projection: the centre shift of an
+    affine patch model on the warp's bending."""
+    g = np.arange(-AFFINE_HALF_WINDOW_PX, AFFINE_HALF_WINDOW_PX + 1, dtype=float)
+    grid = np.stack([a.ravel() for a in np.meshgrid(g, g)], axis=1)
+    fit = np.linalg.pinv(np.column_stack([grid, np.ones(len(grid))]))  # (3, P)
+    centre = len(grid) // 2
+    first: dict[str, tuple[int, np.ndarray]] = {}
+    for i, view in enumerate(doc["views"]):
+        for t, p in view["points"].items():
+            first.setdefault(t, (i, np.asarray(p, float)))
+    out = {}
+    for i, view in enumerate(doc["views"]):
+        for t in view["points"]:
+            i0, p0 = first[t]
+            if i0 == i or not np.isfinite(points[t]).all():
+                continue
+            origin, dirs = truth.rays_base(p0 + grid, doc["views"][i0]["tcp_pose"])
+            _, hit = truth.scene.raycast(origin[None], dirs[centre : centre + 1])
+            facet = truth.scene.facets[hit[0]]
+            depth = ((facet.origin - origin) @ facet.normal) / (dirs @ facet.normal)
+            y = truth.project(origin + depth[:, None] * dirs, view["tcp_pose"])
+            out[(i, t)] = (fit @ y)[2] - y[centre]
+    return out
+
+
+def lens_bending(
+    doc: dict[str, Any], truth: CameraTruth, points: dict[str, np.ndarray]
+) -> tuple[float, float]:
+    """The lens's part of :func:`window_shifts` (with the distortion less without it):
+    its RMS (px) and the fx error (ppm) it alone gives on the truth's projections."""
+    with_lens = window_shifts(doc, truth, points)
+    without = window_shifts(doc, dataclasses.replace(truth, dist=np.zeros(5)), points)
+    out = substituted(doc, truth, points, None, 0.0)
+    shifts = []
+    for i, view in enumerate(out["views"]):
+        for t, uv in view["points"].items():
+            if (i, t) in with_lens:
+                d = with_lens[(i, t)] - without[(i, t)]
+                shifts.append(d)
+                view["points"][t] = [float(a) for a in np.add(uv, d)]
+    res = solve_reporting(parse_observations(out), "auto", None)
+    fx = float(res["intrinsics"]["K"][0][0]) if res.get("verdict") == "ok" else float("nan")
+    rms = float(np.sqrt(np.mean(np.sum(np.array(shifts) ** 2, axis=1))))
+    return rms, 1e6 * (fx / truth.K[0, 0] - 1)
 
 
 def fx_norm(doc: dict[str, Any], fx_true: float) -> float:
@@ -173,15 +226,20 @@ def ring_table(rows: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]], c: np
 
 
 def routine_tables(
-    seeds: range, n_views: int, save: Path | None, with_noise: bool, distortion: bool
+    seeds: range,
+    n_views: int,
+    save: Path | None,
+    with_noise: bool,
+    distortion: bool,
+    with_bending: bool,
 ) -> None:
     lens = "" if distortion else ", no lens distortion"
     print(f"\n## The routine, mono, {n_views} views{lens}: fx / sigma from each source\n")
     print(
         "| seed | tracked | truth exact | truth + track-constant error | truth + noise "
-        "| tracked RMS px per coord | motion scale ppm |"
+        "| tracked RMS px per coord | motion scale ppm | lens bending px RMS / fx ppm |"
     )
-    print("|---" * 7 + "|", flush=True)
+    print("|---" * 8 + "|", flush=True)
     all_rows, norms = [], []
     for seed in seeds:
         arm = SimArm()
@@ -191,7 +249,7 @@ def routine_tables(
             out = run_routine(arm, camera, the_plan, Path(job_dir))
         truth, doc = camera.ground_truth, out.observations
         if doc is None or out.result is None or out.result.get("verdict") != "ok":
-            print(f"| {seed} | verdict {out.state} | | | | | |")
+            print(f"| {seed} | verdict {out.state} | | | | | | |")
             continue
         if save is not None:
             (save / f"observations_{seed}.json").write_text(json.dumps(doc))
@@ -210,10 +268,14 @@ def routine_tables(
             else float("nan"),
         ]
         norms.append(row)
+        bending = ""
+        if with_bending and distortion:
+            b_rms, b_fx = lens_bending(doc, truth, points)
+            bending = f"{b_rms:.5f} / {b_fx:+.1f}"
         print(
             f"| {seed} | {row[0]:+.2f} | {row[1]:+.2f} | {row[2]:+.2f} | {row[3]:+.2f} "
             f"| {noise:.4f} "
-            f"| {motion_scale(rows):+.1f} |",
+            f"| {motion_scale(rows):+.1f} | {bending} |",
             flush=True,
         )
     if norms:
@@ -224,7 +286,7 @@ def routine_tables(
             + " | ".join(
                 f"{a:+.2f} (± {b:.2f})" for a, b in zip(np.nanmean(m, axis=0), se, strict=True)
             )
-            + " | | |"
+            + " | | | |"
         )
     if all_rows:
         ring_table(all_rows, np.asarray(SimCamera(SimArm()).ground_truth.K[:2, 2]))
@@ -289,12 +351,18 @@ def main() -> None:
     ap.add_argument("--save", type=Path, help="a directory for each seed's observations")
     ap.add_argument("--with-noise", action="store_true", help="also truth + Gaussian noise")
     ap.add_argument("--no-distortion", action="store_true", help="the lens without distortion")
+    ap.add_argument(
+        "--lens-bending", action="store_true", help="the fx error of the lens's patch bending"
+    )
     args = ap.parse_args()
     if not args.skip_plane:
         plane_table(0.0)
     if not args.skip_routine:
         seeds = range(args.first_seed, args.first_seed + args.seeds)
-        routine_tables(seeds, args.views, args.save, args.with_noise, not args.no_distortion)
+        routine_tables(
+            seeds, args.views, args.save, args.with_noise, not args.no_distortion,
+            args.lens_bending,
+        )  # fmt: skip
 
 
 if __name__ == "__main__":
