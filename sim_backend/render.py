@@ -68,6 +68,7 @@ class Canvas:
     size: tuple[int, int]  # (width, height)
     map_x: np.ndarray | None  # per output pixel, its position on the canvas
     map_y: np.ndarray | None
+    nearest: np.ndarray | None = None  # per output pixel, the flat index of its canvas pixel
 
 
 def make_canvas(K: np.ndarray, dist: np.ndarray | None, image_size: tuple[int, int]) -> Canvas:
@@ -99,7 +100,9 @@ def make_canvas(K: np.ndarray, dist: np.ndarray | None, image_size: tuple[int, i
     size = (int(hi[0] - lo[0]) + 1, int(hi[1] - lo[1]) + 1)
     map_x = (ideal[..., 0] - lo[0]).astype(np.float32)
     map_y = (ideal[..., 1] - lo[1]).astype(np.float32)
-    return Canvas(K_canvas, size, map_x, map_y)
+    cols = np.clip(np.rint(map_x).astype(np.intp), 0, size[0] - 1)
+    rows = np.clip(np.rint(map_y).astype(np.intp), 0, size[1] - 1)
+    return Canvas(K_canvas, size, map_x, map_y, (rows * size[0] + cols).ravel())
 
 
 def _clip_near(points_camera: np.ndarray) -> np.ndarray:
@@ -233,10 +236,8 @@ def _distorted(scene: Scene, T_camera_base: np.ndarray, canvas: Canvas) -> np.nd
     assert canvas.map_x is not None and canvas.map_y is not None
     _, _, index, samplers = _rasterise(scene, T_camera_base, canvas, with_index=True)
     assert index is not None
-    W, H = canvas.size
-    cols = np.clip(np.rint(canvas.map_x).astype(np.intp), 0, W - 1)
-    rows = np.clip(np.rint(canvas.map_y).astype(np.intp), 0, H - 1)
-    seen = index[rows, cols].ravel()
+    assert canvas.nearest is not None
+    seen = index.ravel()[canvas.nearest]
     order = np.argsort(seen, kind="stable")  # the pixels grouped by the facet they see
     bounds = np.concatenate([[0], np.cumsum(np.bincount(seen + 1, minlength=len(samplers) + 1))])
     map_x, map_y = canvas.map_x.ravel(), canvas.map_y.ravel()
@@ -246,7 +247,7 @@ def _distorted(scene: Scene, T_camera_base: np.ndarray, canvas: Canvas) -> np.nd
         if sampler is None or len(pixels) == 0:
             continue
         x, y = map_x[pixels].astype(np.float64), map_y[pixels].astype(np.float64)
-        M = sampler.canvas_to_texel
+        M = sampler.canvas_to_texel  # float64 (float32 errs by up to 5e-4 texel)
         w = M[2, 0] * x + M[2, 1] * y + M[2, 2]
         st = np.zeros((2, -(-len(x) // REMAP_ROW) * REMAP_ROW), np.float32)  # whole rows
         st[0, : len(x)] = (M[0, 0] * x + M[0, 1] * y + M[0, 2]) / w
