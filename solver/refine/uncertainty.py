@@ -186,6 +186,11 @@ def estimate_uncertainty(
             S_inv = np.linalg.inv(S)
         except np.linalg.LinAlgError:
             unavailable = "information matrix singular"
+    if unavailable is None and not np.all(np.diag(S_inv) > 0):
+        # round-off on a nearly singular S (condition ~1e17) gives an inverse with
+        # negative variances: no covariance to stand behind
+        unavailable = "information matrix not positive definite"
+        S_inv = np.full_like(S, np.nan)
     cov = sigma**2 * S_inv
     inflation = None
     if clustered and sigma_px is None and unavailable is None:

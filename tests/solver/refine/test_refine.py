@@ -564,3 +564,16 @@ def test_weakest_direction_and_point_blocks_survive_degenerate_information() -> 
     assert undetermined.tolist() == [False, True, True] and np.all(np.isfinite(C_inv))
     assert np.allclose(C_inv[0], np.diag([0.5, 0.25, 0.125]))
     assert np.allclose(C_inv[1], np.diag([1.0, 1.0, 0.0])) and not np.any(C_inv[2])
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+def test_a_nearly_singular_information_gives_no_covariance_not_negative_variances() -> None:
+    # seed 000's default (affine) camera with 0.5 px noise: the fit does not converge and its
+    # information matrix has a condition near 1e17, whose inverse held negative variances
+    # (and overflowed the track-clustered inflation); it now says the covariance is unavailable
+    doc, _ = seed000_scene(np.random.default_rng(3), noise_px=0.5)
+    res = solve_refine(parse_observations(doc))
+    unavailable = res["diagnostics"]["uncertainty_unavailable"]
+    assert unavailable == "information matrix not positive definite"
+    assert "uncertainty_unavailable" in res["warnings"]
+    assert res["verdict"] != "ok"
