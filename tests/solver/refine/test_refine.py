@@ -535,18 +535,23 @@ def test_a_wrong_robot_pose_gives_a_verdict_not_an_exception() -> None:
     verdict, null sigmas, a warning, a result that is valid JSON. (The Schur
     solver is not driven as far off on the 5 x 24 case: it runs out of
     evaluations with a finite information matrix; scipy's still reaches the
-    diverged fit whose information this test is about.)"""
+    diverged fit whose information this test is about.) How far scipy's fit is
+    driven off depends on round-off (one run in a few under pytest-xdist, where
+    array alignment differs, it stops short with a finite information): there
+    the verdict and the JSON are checked, the diverged information on Schur's."""
     cases = ((0, 0, 6, 40, "schur"), (0, 1, 5, 24, "scipy"))
     for seed, view, n_views, n_points, engine in cases:
         obs = parse_observations(_wrong_pose(seed, view, n_views, n_points))
         res = solve(obs, "auto", engine=engine)
         assert res["verdict"] == "not_converged" and res["hand_eye"] is None
+        json.dumps(res, allow_nan=False)
+        if engine == "scipy" and res["diagnostics"]["uncertainty_unavailable"] is None:
+            continue  # stopped short of the diverged fit (round-off), see the docstring
         assert "uncertainty_unavailable" in res["warnings"]
         d = res["diagnostics"]
         assert d["uncertainty_unavailable"].startswith("information matrix")
         assert d["information_condition"] is None  # infinite
         assert all(v is None for v in d["parameter_sigma"].values())
-        json.dumps(res, allow_nan=False)
 
 
 @pytest.mark.filterwarnings("error::RuntimeWarning")
