@@ -82,13 +82,14 @@ issue 11, well under ``ur_rtde``'s ``UR_TOOL_ACCELERATION_MAX`` (150 m/s^2) and 
 times UR's own ``moveL`` default (1.2 m/s^2)."""
 
 
-TRACKER_NOISE_PX = 0.028
+TRACKER_NOISE_PX = 0.026
 """Pixel noise (per image coordinate, 1-sigma) the plan's prediction assumes: the
 tracker's error against the true projections on the simulated cell over the central
-90 % of the image it tracks (issue 13), 0.028 px per coordinate over the 20 seeds of
-bench/planner_accuracy.py (8 views, mono; 0.03-0.04 at 5 views, 0.028 at 12). Tracking
-the 5 cm scene circle only, it was 0.05. The request's ``noise_px`` overrides it (a
-camera with more noise, a scene with less texture)."""
+90 % of the image it tracks (issue 13), 0.026 px per coordinate at 5, 8 and 12 views
+(bench/planner_accuracy.py, mono, 10-20 seeds each) since the simulated camera samples
+its texture once (issue 13: the second resampling for the lens distortion made it
+0.028). Tracking the 5 cm scene circle only, it was 0.05. The request's ``noise_px``
+overrides it (a camera with more noise, a scene with less texture)."""
 
 ACCURACY_UNITS = {"deg": "rotation_deg", "mm": "camera_centre_mm", "%": "fx_pct"}
 """The units of an accuracy written as text (``0.1deg,1mm,0.2%``) and the figure each
