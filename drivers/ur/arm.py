@@ -314,6 +314,9 @@ class URArm:
         op_before = self._start_motion(command, target, args)
         self._watch_motion(command, target, op_before, duration)
         self._settle()
+        # a stop that landed while the arm settled may have braked its last fraction of a
+        # millimetre (within the reached tolerance): this move answers it, not the next one
+        self._stop.check(f"{command} to {fmt(target_pose)}")
         self._check_reached(command, target_pose)
 
     def _start_motion(self, command: str, target: list[float], args: list[Any]) -> int:
