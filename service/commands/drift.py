@@ -76,7 +76,9 @@ def table(report: dict[str, Any]) -> str:
     shift = report["mount_position_change_mm"]
     xyz = ", ".join(f"{v:+.3f}" for v in shift["xyz"])
     sd = ", ".join(f"{v:.3f}" for v in shift["sigma_xyz"])
-    lines.append(f"  camera position on the tool moved [{xyz}] mm (1-sigma [{sd}] mm, TCP frame)")
+    where = "in the cell" if shift.get("frame") == "base" else "on the tool"
+    frame = "base" if shift.get("frame") == "base" else "TCP"
+    lines.append(f"  camera position {where} moved [{xyz}] mm (1-sigma [{sd}] mm, {frame} frame)")
     lines.append(f"  false-alarm rate {report['false_alarm_rate']:.0%}")
     return "\n".join(lines)
 
