@@ -129,8 +129,9 @@ def _draw_facet(
     facet_index: np.ndarray | None = None,
     index: int = 0,
 ) -> FacetSampler | None:
-    """Draw ``facet`` where it is nearest; with ``facet_index``, write ``index`` there.
-    Returns how its texture was sampled (``None``: not drawn)."""
+    """Draw ``facet`` where it is nearest (its texture into ``image``, its ``1/z``); with
+    ``facet_index``, write ``index`` there instead of the texture (the distorted image
+    samples it itself). Returns how its texture is sampled (``None``: not drawn)."""
     R, t = T_camera_base[:3, :3], T_camera_base[:3, 3]
     n_c = R @ facet.normal
     o_c = R @ facet.origin + t
@@ -179,16 +180,17 @@ def _draw_facet(
     levels = facet.mipmaps or (facet.texture,)
     level = int(np.clip(np.floor(np.log2(max(1.0 / max(scale, 1e-9), 1.0))), 0, len(levels) - 1))
     Hl = H0 @ np.diag([2.0**level, 2.0**level, 1.0])
-    shift_m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
-    warped = cv2.warpPerspective(
-        levels[level], shift_m @ Hl, (bw, bh), flags=cv2.INTER_LINEAR,
-        borderMode=cv2.BORDER_REPLICATE,
-    )  # fmt: skip
-    region = image[y0 : y1 + 1, x0 : x1 + 1]
-    region[sel] = warped[sel].astype(np.float32) * np.float32(facet.shade)
     zb[sel] = invz[sel]
-    if facet_index is not None:
+    if facet_index is not None:  # the distorted image samples the texture itself
         facet_index[y0 : y1 + 1, x0 : x1 + 1][sel] = index
+    else:
+        shift_m = np.array([[1.0, 0.0, -x0], [0.0, 1.0, -y0], [0.0, 0.0, 1.0]])
+        warped = cv2.warpPerspective(
+            levels[level], shift_m @ Hl, (bw, bh), flags=cv2.INTER_LINEAR,
+            borderMode=cv2.BORDER_REPLICATE,
+        )  # fmt: skip
+        region = image[y0 : y1 + 1, x0 : x1 + 1]
+        region[sel] = warped[sel].astype(np.float32) * np.float32(facet.shade)
     return FacetSampler(levels[level], np.linalg.inv(Hl), float(facet.shade))
 
 
@@ -216,8 +218,9 @@ def render_ideal(
 def _rasterise(
     scene: Scene, T_camera_base: np.ndarray, canvas: Canvas, with_index: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None, list[FacetSampler | None]]:
-    """The canvas image, its ``1/z`` buffer, the index of the facet each canvas pixel
-    sees (-1: the background; with ``with_index``) and each facet's sampler."""
+    """The canvas image (the background only, with ``with_index``), its ``1/z`` buffer,
+    the index of the facet each canvas pixel sees (-1: the background; with
+    ``with_index``) and each facet's sampler."""
     W, H = canvas.size
     image = np.full((H, W), scene.background, np.float32)
     inv_depth = np.zeros((H, W), np.float32)
