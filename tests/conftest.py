@@ -46,7 +46,9 @@ class StopAtLine:
     after its checks, before the motion is sent, during the motion. The command's thread
     waits at that line until ``latched()`` says the stop has landed, so the stop arrives
     exactly there (what a stop from another thread at the worst moment does);
-    ``at_stop()`` is called then, to note where the arm is."""
+    ``at_stop()`` is called then, to note where the arm is. With ``functions``, only the
+    lines of the functions of those names count (a phase of the command whose place in
+    the whole command's line count varies with the polling loops before it)."""
 
     def __init__(
         self,
@@ -54,12 +56,14 @@ class StopAtLine:
         stop: Callable[[], None],
         latched: Callable[[], bool],
         at_stop: Callable[[], Any] = lambda: None,
+        functions: frozenset[str] | None = None,
     ) -> None:
         self.files = {str(Path(f).resolve()) for f in files}
         self.stop, self.latched, self.at_stop = stop, latched, at_stop
+        self.functions = functions
 
     def _trace(self, on_line: Callable[[], None]) -> Callable[..., Any]:
-        files = self.files
+        files, functions = self.files, self.functions
 
         def local(frame: FrameType, event: str, arg: Any) -> Any:
             if event == "line":
@@ -67,7 +71,9 @@ class StopAtLine:
             return local
 
         def global_(frame: FrameType, event: str, arg: Any) -> Any:
-            return local if event == "call" and frame.f_code.co_filename in files else None
+            if event != "call" or frame.f_code.co_filename not in files:
+                return None
+            return local if functions is None or frame.f_code.co_name in functions else None
 
         return global_
 

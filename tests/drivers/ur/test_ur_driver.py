@@ -158,11 +158,12 @@ def test_a_stop_at_any_point_of_a_move_is_never_lost(
     """Issue 12, finding 2: ``move_linear`` cleared its stop flag after its checks, so a
     stop 0-15 ms after it was entered was lost (26 of 32 trials made the whole move). A
     stop sent at every line the driver executes before the ``moveL`` goes out, and at
-    lines spread over the motion, the settling and the check of the pose reached: before
-    the send nothing is sent and the arm stays put; during the motion the arm goes no
-    farther than one RTDE tick's travel (plus the ``stopL`` braking and the joints' lag)
-    after the stop reached the controller; after the motion the next move answers it;
-    the move after that runs."""
+    lines spread over the motion and the settling, and at every line of the check of the
+    pose reached: before the send nothing is sent and the arm stays put; during the
+    motion or the settling the move answers it and the arm goes no farther than one RTDE
+    tick's travel (plus the ``stopL`` braking and the joints' lag) after the stop reached
+    the controller; during the check of the pose reached the move has ended where it
+    should and the next move answers it; the move after that runs."""
     import drivers.ur.arm
     import drivers.ur.checks
     import planner.limits
@@ -192,16 +193,32 @@ def test_a_stop_at_any_point_of_a_move_is_never_lost(
         now = arm.actual_tcp_pose()
         return shifted(now, dy=0.03 if now[1] <= home[1] else -0.03)
 
+    # the check of the pose reached, probed line by line on its own: its place in the
+    # whole move's line count varies with the polling loops before it, so the stride of
+    # the whole-move sweep can step over it
+    reached = stop_at_line(
+        probe.files, stop, arm._stop.pending, at_stop=emu.state,
+        functions=frozenset({"_check_reached"}),
+    )  # fmt: skip
     n_lines = probe.count(lambda: arm.move_linear(target(), speed, acc))
+    n_reached = reached.count(lambda: arm.move_linear(target(), speed, acc))
+    assert n_reached > 0
     outcomes = {"refused": 0, "stopped": 0, "after": 0}
-    k = 0
-    while k < n_lines:
-        k += 1 if outcomes["stopped"] == 0 else max(1, n_lines // 30)
+
+    def sweep() -> Iterator[tuple[object, int]]:
+        k = 0
+        while k < n_lines:  # every line up to the first stopped motion, then a stride
+            k += 1 if outcomes["stopped"] == 0 else max(1, n_lines // 30)
+            yield probe, k
+        yield from ((reached, k) for k in range(1, n_reached + 1))
+
+    for which, k in sweep():
         motions, goal = n_motions(emu), target()
-        error, at_stop = probe.run(lambda: arm.move_linear(goal, speed, acc), k)  # noqa: B023
+        error, at_stop = which.run(lambda: arm.move_linear(goal, speed, acc), k)  # noqa: B023
         end = emu.wait_until_still()
         if at_stop is None:  # this run had fewer than k lines
             continue
+        assert which is probe or error is None, (k, error)  # the move had ended, on target
         if error is None:  # landed after the motion: the next move answers it, sends nothing
             outcomes["after"] += 1
             assert pose_distance(end["actual_tcp_pose"], goal)[0] < 1e-6
