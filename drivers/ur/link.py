@@ -291,15 +291,20 @@ class RTDELink:
         if problem is not None:
             return problem
         r = self.receive
+        # each getter reads the newest packet, which may change between the calls: the
+        # effects (robot mode, program state) are read before their cause (the safety
+        # bits), so a stopped program seen is never blamed on itself when a protective
+        # stop stopped it (the cause is in the same packet or an earlier one)
+        mode_code = int(r.getRobotMode())
+        runtime = int(r.getRuntimeState())
         fault = safety_fault(int(r.getSafetyStatusBits()))
         if fault is not None:
             mode = safety_mode_name(r.getSafetyMode())
             return f"{fault} on the robot at {self.host} (safety mode {mode})"
-        mode_code = int(r.getRobotMode())
         if mode_code != ROBOT_MODE_RUNNING:
             name = robot_mode_name(mode_code)
             return f"the robot at {self.host} is not running (robot mode {name})"
-        if int(r.getRuntimeState()) != RUNTIME_PLAYING:
+        if runtime != RUNTIME_PLAYING:
             return f"the control program on the robot at {self.host} stopped"
         if not self.control.isConnected():
             return f"lost connection to the robot at {self.host} (the RTDE control link closed)"
