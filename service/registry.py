@@ -150,23 +150,31 @@ _open_lock = threading.Lock()
 
 
 def _remember(url: str, device: Any) -> Any:
-    """Keep a weak reference to ``device`` (opened at ``url``) until it is closed."""
-    close = device.close
+    """Keep a weak reference to ``device`` (opened at ``url``) until it is closed.
+
+    The wrapped ``close`` holds the device weakly too: a strong reference (the bound
+    method, or the device in the closure) would make a cycle through the device's own
+    attribute, and a device dropped without ``close`` would stay reported as connected
+    until the cyclic garbage collector happened to run."""
+    ref = weakref.ref(device)
+    close = type(device).close
 
     def close_and_forget() -> None:
         try:
-            close()
+            target = ref()
+            if target is not None:
+                close(target)
         finally:
             with _open_lock:
                 refs = _open_devices.get(url, [])
-                refs[:] = [r for r in refs if r() is not None and r() is not device]
+                refs[:] = [r for r in refs if r() is not None and r is not ref]
 
     try:
         device.close = close_and_forget
     except AttributeError:  # a device with __slots__: not tracked
         return device
     with _open_lock:
-        _open_devices.setdefault(url, []).append(weakref.ref(device))
+        _open_devices.setdefault(url, []).append(ref)
     return device
 
 

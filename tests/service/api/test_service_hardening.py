@@ -278,6 +278,16 @@ def test_an_open_device_is_reported_from_its_connection(tmp_path) -> None:
     assert registry.connected("sim") is None
 
 
+def test_a_device_dropped_without_close_is_not_reported_connected() -> None:
+    """The registry holds its devices weakly, close wrapper included (a cycle through the
+    wrapper kept a dropped arm reported until the cyclic collector ran, and a later test
+    of this worker process saw that arm instead of its own)."""
+    arm = registry.open_arm("sim:ur5e?seed=7")
+    assert registry.connected("sim:ur5e?seed=7") is arm
+    del arm
+    assert registry.connected("sim:ur5e?seed=7") is None
+
+
 # --------------------------------------------------------------------------- finding 10
 
 
