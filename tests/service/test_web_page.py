@@ -77,7 +77,10 @@ def fixed_server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[str]:
 def _serve(data: Path, config: Path | None = None) -> Iterator[str]:
     host = "127.0.0.1"
     port = _free_port(host)
-    env = {**os.environ, "MOTIONCAL_TOKEN": TOKEN}
+    # the probe opens the simulated camera, which builds its scene and texture (2.0 s at
+    # load 22 here): on a loaded machine that can pass the 3 s default, and the page then
+    # shows it as not answering
+    env = {**os.environ, "MOTIONCAL_TOKEN": TOKEN, "MOTIONCAL_DEVICE_PROBE_TIMEOUT_S": "30"}
     env.pop("MOTIONCAL_CONFIG", None)
     if config is not None:
         env["MOTIONCAL_CONFIG"] = str(config)
