@@ -83,10 +83,34 @@ def project(x_camera: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None)
     return np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
 
 
-def project_with_jacobians(
-    x_camera: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None
-) -> Projection:
-    """Pixels of camera-frame points and the analytic derivatives (see module text)."""
+@dataclass(frozen=True)
+class ProjectionColumns:
+    """Pixels and first derivatives of a batch of projections, column-major: each
+    derivative's ``2k`` values contiguous (every ``u`` row, then every ``v`` row).
+
+    ``uv`` ``(k, 2)``; ``d_x`` ``(3, 2, k)`` with respect to ``x_camera``; ``xd``,
+    ``yd`` ``(k,)`` the distorted normalised coordinates (the intrinsics' derivatives:
+    ``du/dfx = xd``, ``du/dskew = dv/dfy = yd``, ``du/dcx = dv/dcy = 1``); ``d_dist``
+    ``(t, 2, k)`` with respect to the requested distortion terms only.
+    """
+
+    uv: np.ndarray
+    d_x: np.ndarray
+    xd: np.ndarray
+    yd: np.ndarray
+    d_dist: np.ndarray
+
+
+def project_columns(
+    x_camera: np.ndarray,
+    K: np.ndarray,
+    dist: np.ndarray | None = None,
+    dist_terms: tuple[str, ...] = DIST_TERMS,
+    out_dist: np.ndarray | None = None,
+) -> ProjectionColumns:
+    """Pixels of camera-frame points and the analytic derivatives (see module text),
+    column-major; the distortion derivatives only by ``dist_terms`` (written into
+    ``out_dist`` ``(len(dist_terms), 2, k)`` when given)."""
     x, y, z = x_camera[:, 0], x_camera[:, 1], x_camera[:, 2]
     k1, k2, p1, p2, k3 = d = full_dist(dist)
     fx, s, fy = K[0, 0], K[0, 1], K[1, 1]
@@ -105,27 +129,54 @@ def project_with_jacobians(
     du_dyn = fx * cross + s * dyd_dyn
     dv_dxn = fy * cross
     dv_dyn = fy * dyd_dyn
-    k = len(z)
-    d_x = np.empty((k, 2, 3))
-    d_x[:, 0, 0] = du_dxn * iz
-    d_x[:, 0, 1] = du_dyn * iz
-    d_x[:, 0, 2] = -(du_dxn * xn + du_dyn * yn) * iz
-    d_x[:, 1, 0] = dv_dxn * iz
-    d_x[:, 1, 1] = dv_dyn * iz
-    d_x[:, 1, 2] = -(dv_dxn * xn + dv_dyn * yn) * iz
-
-    d_intr = np.zeros((k, 2, 5))
-    d_intr[:, 0, 0] = xd
-    d_intr[:, 1, 1] = yd
-    d_intr[:, 0, 2] = 1.0
-    d_intr[:, 1, 3] = 1.0
-    d_intr[:, 0, 4] = yd
+    d_x = np.empty((3, 2, len(z)))
+    np.multiply(du_dxn, iz, out=d_x[0, 0])
+    np.multiply(du_dyn, iz, out=d_x[1, 0])
+    np.multiply(-(du_dxn * xn + du_dyn * yn), iz, out=d_x[2, 0])
+    np.multiply(dv_dxn, iz, out=d_x[0, 1])
+    np.multiply(dv_dyn, iz, out=d_x[1, 1])
+    np.multiply(-(dv_dxn * xn + dv_dyn * yn), iz, out=d_x[2, 1])
 
     # d(xd, yd) / d(k1, k2, p1, p2, k3), then through [[fx, s], [0, fy]]
-    dxd = np.stack([xn * r2, xn * r2 * r2, 2.0 * xn * yn, r2 + 2.0 * xn * xn, xn * r2**3], axis=1)
-    dyd = np.stack([yn * r2, yn * r2 * r2, r2 + 2.0 * yn * yn, 2.0 * xn * yn, yn * r2**3], axis=1)
-    d_dist = np.stack([fx * dxd + s * dyd, fy * dyd], axis=1)
-    return Projection(uv, d_x, d_intr, d_dist)
+    d_dist = np.empty((len(dist_terms), 2, len(z))) if out_dist is None else out_dist
+    for t, term in enumerate(dist_terms):
+        dxd, dyd = _dist_derivative(term, xn, yn, r2)
+        np.add(fx * dxd, s * dyd, out=d_dist[t, 0])
+        np.multiply(fy, dyd, out=d_dist[t, 1])
+    return ProjectionColumns(uv, d_x, xd, yd, d_dist)
+
+
+def _dist_derivative(term: str, xn: np.ndarray, yn: np.ndarray, r2: np.ndarray):
+    """``(d xd / d term, d yd / d term)`` for one of :data:`DIST_TERMS`."""
+    if term == "k1":
+        return xn * r2, yn * r2
+    if term == "k2":
+        return xn * r2 * r2, yn * r2 * r2
+    if term == "p1":
+        xy = 2.0 * xn * yn
+        return xy, r2 + 2.0 * yn * yn
+    if term == "p2":
+        return r2 + 2.0 * xn * xn, 2.0 * xn * yn
+    if term == "k3":
+        r6 = r2**3
+        return xn * r6, yn * r6
+    raise ValueError(f"unknown distortion term {term!r}")
+
+
+def project_with_jacobians(
+    x_camera: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None
+) -> Projection:
+    """Pixels of camera-frame points and the analytic derivatives (see module text),
+    row-major (:func:`project_columns`, transposed)."""
+    cols = project_columns(x_camera, K, dist)
+    k = len(cols.uv)
+    d_intr = np.zeros((k, 2, 5))
+    d_intr[:, 0, 0] = cols.xd
+    d_intr[:, 1, 1] = cols.yd
+    d_intr[:, 0, 2] = 1.0
+    d_intr[:, 1, 3] = 1.0
+    d_intr[:, 0, 4] = cols.yd
+    return Projection(cols.uv, cols.d_x.transpose(2, 1, 0), d_intr, cols.d_dist.transpose(2, 1, 0))
 
 
 def rotation_derivatives(rotvec: np.ndarray) -> np.ndarray:

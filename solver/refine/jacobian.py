@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -24,9 +25,9 @@ import scipy.sparse as sp
 from scipy.spatial.transform import Rotation
 
 from solver.camera_model import (
-    DIST_TERMS,
+    ProjectionColumns,
     project,
-    project_with_jacobians,
+    project_columns,
     rotation_derivatives,
     rotation_derivatives_batch,
 )
@@ -66,6 +67,8 @@ class Objective:
         self._cache_x: np.ndarray | None = None
         self._cache: tuple[np.ndarray, list[JacobianBlock] | None, Any] | None = None
         self._columns = [self._row_columns(obs, right) for obs, right in self._cameras()]
+        self._dist_at = [self._dist_position(right) for _, right in self._cameras()]
+        self._buffers: list[np.ndarray | None] = [None] * len(self._columns)
         self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
         self._T_tcp_base = np.linalg.inv(data.T_base_tcp)
 
@@ -91,6 +94,24 @@ class Objective:
         if self.model.pose_sigma is not None:
             parts.append(b["corr"].start + 6 * obs.view[:, None] + np.arange(6))
         return np.concatenate(parts, axis=1)
+
+    def _dist_position(self, right: bool) -> int:
+        """Where a camera's distortion columns start among its row's columns."""
+        b = self.layout.blocks
+        if right:
+            return 6 + (b["intr_r"].stop - b["intr_r"].start)
+        return b["intr"].stop - b["intr"].start
+
+    def _buffer(self, i: int, m: int, width: int) -> np.ndarray:
+        """Camera ``i``'s Jacobian values ``(width, 2, m)``: the previous evaluation's
+        array again when nothing outside this objective holds it (a block or a view of it:
+        a view keeps its base referenced), a new one otherwise. Reusing it spares the
+        kernel's zeroing of tens of MB of fresh pages per evaluation at 50 x 2000."""
+        buf = self._buffers[i]
+        # references: the list, ``buf`` and getrefcount's argument
+        if buf is None or sys.getrefcount(buf) > 3:
+            buf = self._buffers[i] = np.empty((width, 2, m))
+        return buf
 
     @functools.cached_property
     def _structure(self) -> tuple[np.ndarray, np.ndarray, int]:
@@ -165,6 +186,8 @@ class Objective:
             and (self._cache[1] is not None or not with_jacobian)
         ):
             return self._cache[0], self._cache[1]
+        if with_jacobian:
+            self._cache_x = self._cache = None  # its blocks' arrays may be reused
         r, groups = self._compute(x, with_jacobian)
         self._cache_x, self._cache = x.copy(), (r, groups, None)
         return r, groups
@@ -192,7 +215,7 @@ class Objective:
         residual_parts: list[np.ndarray] = []
         groups: list[JacobianBlock] = []
         cameras = zip(self._cameras(), self._columns, self._by_view, strict=True)
-        for (obs, right), columns, by_view in cameras:
+        for i, ((obs, right), columns, by_view) in enumerate(cameras):
             v, j = obs.view, obs.point
             x_tcp = by_view.rows(X[j], R_tb.transpose(0, 2, 1)) + t_tb[v]
             y = x_tcp
@@ -210,13 +233,17 @@ class Objective:
             if not with_jacobian:
                 residual_parts.append((project(x_eval, cam.K, cam.dist) - obs.uv).ravel())
                 continue
-            proj = project_with_jacobians(x_eval, cam.K, cam.dist)
-            residual_parts.append((proj.uv - obs.uv).ravel())
             # every block of columns below is column-major, (columns, 2, m)
-            d_x = np.ascontiguousarray(proj.d_x.transpose(2, 1, 0))  # d px / d x_eval
+            cols = _Columns(self._buffer(i, len(obs), columns.shape[1]))
+            terms = () if spec.fixed_intrinsics else spec.dist_terms
+            at = self._dist_at[i]
+            proj = project_columns(
+                x_eval, cam.K, cam.dist, terms, cols.values[at : at + len(terms)]
+            )
+            residual_parts.append((proj.uv - obs.uv).ravel())
+            d_x = proj.d_x  # d px / d x_eval
             # d px / d x_camera (through the right-from-left transform for the right camera)
             Jx = _chain(state.R_right_left, d_x) if right else d_x
-            cols = _Columns(len(obs), columns.shape[1])
             if right:
                 self._hand_eye_columns(cols, Jx, y, x)
                 self._intrinsic_columns(cols, proj, spec)
@@ -249,21 +276,27 @@ class Objective:
         w = np.array([1 / s_rot] * 3 + [1 / s_trans] * 3) * self.model.prior_scale_px
         return np.tile(w, self.data.n_views)
 
-    def _intrinsic_columns(self, cols: _Columns, proj: Any, spec: CameraSpec) -> None:
+    def _intrinsic_columns(self, cols: _Columns, proj: ProjectionColumns, spec: CameraSpec):
+        """The intrinsics' columns (u row, v row): fx ``(xd, aspect yd)`` (``(xd, 0)`` with
+        fy free), fy ``(0, yd)``, cx ``(1, 0)``, cy ``(0, 1)``, skew ``(yd, 0)``; then the
+        distortion's, which :func:`project_columns` wrote in place."""
         if spec.fixed_intrinsics:
             return
-        d = proj.d_intrinsics.transpose(2, 1, 0)  # (5, 2, m), a view of the row-major
         fx = cols.slot(1)[0]
-        fx[...] = d[0]
+        fx[0] = proj.xd
         if spec.aspect_ratio:
-            fx += spec.aspect_ratio * d[1]
+            np.multiply(spec.aspect_ratio, proj.yd, out=fx[1])
+        else:
+            fx[1] = 0.0
         if spec.aspect_ratio is None:
-            cols.slot(1)[0] = d[1]
-        cols.put(d[2:4])
+            fy = cols.slot(1)[0]
+            fy[0], fy[1] = 0.0, proj.yd
+        c = cols.slot(2)
+        c[0, 0], c[0, 1], c[1, 0], c[1, 1] = 1.0, 0.0, 0.0, 1.0
         if spec.estimate_skew:
-            cols.slot(1)[0] = d[4]
-        idx = [DIST_TERMS.index(t) for t in spec.dist_terms]
-        cols.put(proj.d_dist.transpose(2, 1, 0)[idx])
+            skew = cols.slot(1)[0]
+            skew[0], skew[1] = proj.yd, 0.0
+        cols.slot(len(spec.dist_terms))  # written by the projection
 
     def _hand_eye_columns(self, cols: _Columns, Jx: np.ndarray, y: np.ndarray, x: np.ndarray):
         w = x[self.layout.blocks["he"]][:3]
@@ -297,8 +330,8 @@ class _Columns:
     block in the order of :meth:`Objective._row_columns`, each block written in place
     (every column's rows contiguous)."""
 
-    def __init__(self, m: int, width: int) -> None:
-        self.values = np.empty((width, 2, m))
+    def __init__(self, values: np.ndarray) -> None:
+        self.values = values
         self.at = 0
 
     def slot(self, width: int) -> np.ndarray:
