@@ -31,7 +31,7 @@ from __future__ import annotations
 import functools
 import itertools
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
@@ -106,6 +106,7 @@ class _GroupPlan:
     by_view: np.ndarray | None  # observation order by view (m,); None when already in it
     point_jacobian_t: sp.csc_matrix | None  # (3k, 2m) structure of the point columns, transposed
     cross: _CrossPlan | None  # the per-view-by-point blocks of H_pc; None without them
+    scratch: dict[str, np.ndarray] = field(default_factory=dict)  # arrays reused, see _scratch
 
 
 @dataclass(frozen=True)
@@ -187,6 +188,27 @@ def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) 
     return plans
 
 
+def _scratch(plan: _GroupPlan, name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A work array of ``plan``'s, kept from one evaluation to the next: at 50 x 2000
+    the row-weighted columns and the point product's operand are 25-30 MB each, whose
+    fresh pages the kernel would zero again every evaluation (a third of the CPU time)."""
+    out = plan.scratch.get(name)
+    if out is None or out.shape != shape:
+        out = plan.scratch[name] = np.empty(shape)
+    return out
+
+
+_TRANSPOSE_CHUNK = 2048
+"""Rows per chunk of a blocked transpose copy (the chunk's source and destination stay
+in cache: twice as fast as one strided copy at 2 x 10^5 rows)."""
+
+
+def _transpose_into(src: np.ndarray, out: np.ndarray) -> None:
+    """``out[...] = src.T`` for ``src`` ``(w, n)``, ``out`` ``(n, w)``, chunk by chunk."""
+    for a in range(0, src.shape[1], _TRANSPOSE_CHUNK):
+        out[a : a + _TRANSPOSE_CHUNK] = src[:, a : a + _TRANSPOSE_CHUNK].T
+
+
 def normal_equations(
     objective: Objective,
     r: np.ndarray,
@@ -218,7 +240,7 @@ def normal_equations(
         r_g = r[offset : offset + 2 * m].reshape(m, 2).T.ravel()
         if row_scale is not None:
             s = row_scale[offset : offset + 2 * m].reshape(m, 2).T.ravel()
-            V, r_g = V * s, r_g * s
+            V, r_g = np.multiply(V, s, out=_scratch(plan, "weighted", V.shape)), r_g * s
         offset += 2 * m
         if m:
             _accumulate(ne, plan, V, r_g, crossed)
@@ -271,8 +293,15 @@ def _accumulate(
     # H_pc over the shared unknowns, its 3x3 block of H_pp and g_p
     P_t = plan.point_jacobian_t
     P_t.data = P.T.ravel()
-    D = np.empty((P.shape[1], n_s + 4))
-    D[:, :n_s], D[:, n_s : n_s + 3], D[:, -1] = A.T, P.T, r
+    D = _scratch(plan, "point_operand", (P.shape[1], n_s + 4))
+    if isinstance(plan.shared, slice) and isinstance(plan.point, slice) and (
+        plan.point.start == plan.shared.stop
+    ):
+        _transpose_into(V[plan.shared.start : plan.point.stop], D[:, : n_s + 3])
+    else:
+        _transpose_into(A, D[:, :n_s])
+        _transpose_into(P, D[:, n_s : n_s + 3])
+    D[:, -1] = r
     sums = (P_t @ D).reshape(k, 3, n_s + 4)
     ne.H_point[:, s, :] += sums[:, :, :n_s].transpose(0, 2, 1)
     ne.H_pp += sums[:, :, n_s : n_s + 3]
