@@ -67,6 +67,16 @@ class Initialisation:
     diagnostics: dict[str, Any] = field(default_factory=dict)
 
 
+START_SUBSET_TRACKS = 200
+"""The general initialisation chooses its start (the focal length from the grid, the
+hand-eye rotation) from at most this many tracks spread over the image
+(:func:`start_subset`); the chosen start's translation and points are then solved
+from every track. The start only changes where the refinement begins, not its
+minimum: at 50 x 2000 the focal grid over all the tracks cost about 1.2 s CPU, most
+of the start (issue 14, bench/refine_speed.py); problems with no more tracks than
+this keep the start from all of them."""
+
+
 # --------------------------------------------------------------------------- linear pieces
 
 
@@ -379,6 +389,17 @@ def initialise_with_K(
     tracked: TrackedPoints, T_base_tcp: np.ndarray, K: np.ndarray, pairs: list[ViewPair]
 ) -> Initialisation:
     """Steps 1-3 for one nominal ``K``; ``diagnostics['median_reprojection_px']`` scores it."""
+    ini = _rotation_with_K(tracked, T_base_tcp, K, pairs)
+    if ini.verdict != "ok":
+        return ini
+    assert ini.R_camera_tcp is not None
+    return _translation_and_points_with_K(tracked, T_base_tcp, K, ini.R_camera_tcp, ini.diagnostics)
+
+
+def _rotation_with_K(
+    tracked: TrackedPoints, T_base_tcp: np.ndarray, K: np.ndarray, pairs: list[ViewPair]
+) -> Initialisation:
+    """Steps 1-2 for one nominal ``K``: the hand-eye rotation (verdict ``ok``) or why not."""
     cands, R_tcp = [], []
     rays = normalised_rays(tracked.uv, K)  # every observation's, once for all pairs
     for pair in pairs:
@@ -405,6 +426,18 @@ def initialise_with_K(
         Rotation.from_matrix(RA @ (R_ct @ RB @ R_ct.T).transpose(0, 2, 1)).magnitude()
     )
     diag["rotation_residual_deg_median"] = float(np.median(resid))
+    return Initialisation("ok", K, R_ct, diagnostics=diag)
+
+
+def _translation_and_points_with_K(
+    tracked: TrackedPoints,
+    T_base_tcp: np.ndarray,
+    K: np.ndarray,
+    R_ct: np.ndarray,
+    diagnostics: dict[str, Any],
+) -> Initialisation:
+    """Step 3 for one nominal ``K`` and its hand-eye rotation, and the score."""
+    diag = dict(diagnostics)
     t, X, cond = translation_and_points(tracked, K, R_ct, T_base_tcp)
     diag["translation_condition"] = cond
     if not np.all(np.isfinite(t)):
@@ -415,6 +448,43 @@ def initialise_with_K(
     diag["median_reprojection_px"] = float(np.median(err))
     diag["in_front_fraction"] = float(np.mean(np.isfinite(err)))
     return Initialisation("ok", K, R_ct, t, X, diag)
+
+
+def start_subset(tracked: TrackedPoints, image_size: tuple[int, int]) -> TrackedPoints:
+    """The observations of at most ``START_SUBSET_TRACKS`` tracks, spread over the image,
+    for the choice of the start (all of ``tracked`` when it has no more).
+
+    The tracks seen in two views or more are binned by their mean image position on a
+    ``g x g`` grid (``g = ceil(sqrt(START_SUBSET_TRACKS))``); from each occupied cell the
+    track seen most often (the first such), then, to make up the number, the others
+    evenly in track order. Deterministic."""
+    counts = np.bincount(tracked.point, minlength=tracked.n_points)
+    eligible = np.flatnonzero(counts >= 2)
+    n = START_SUBSET_TRACKS
+    if len(eligible) <= n:
+        return tracked
+    mean_uv = (
+        np.column_stack(
+            [np.bincount(tracked.point, tracked.uv[:, a], tracked.n_points) for a in (0, 1)]
+        )[eligible]
+        / counts[eligible, None]
+    )
+    g = int(np.ceil(np.sqrt(n)))
+    cell_xy = np.clip((mean_uv / np.asarray(image_size, float) * g).astype(int), 0, g - 1)
+    cell = cell_xy[:, 1] * g + cell_xy[:, 0]
+    order = np.lexsort((np.arange(len(eligible)), -counts[eligible], cell))  # by cell, most seen
+    first = order[np.r_[True, np.diff(cell[order]) != 0]]
+    chosen = np.sort(first)[:n]
+    if len(chosen) < n:
+        rest = np.setdiff1d(np.arange(len(eligible)), chosen)
+        pick = np.linspace(0, len(rest) - 1, n - len(chosen)).round().astype(int)
+        chosen = np.sort(np.concatenate([chosen, rest[pick]]))
+    keep = np.zeros(tracked.n_points, bool)
+    keep[eligible[chosen]] = True
+    rows = keep[tracked.point]
+    return TrackedPoints(
+        tracked.uv[rows], tracked.view[rows], tracked.point[rows], tracked.n_points
+    )
 
 
 def initialise(
@@ -440,6 +510,7 @@ def initialise(
         tracked = TrackedPoints(
             tracked.uv[keep], tracked.view[keep], tracked.point[keep], tracked.n_points
         )
+    full, tracked = tracked, start_subset(tracked, image_size)
     pairs = view_pairs(tracked, T_base_tcp, image_size)
     planar = sum(p.homography is not None for p in pairs)
     diag: dict[str, Any] = {
@@ -447,6 +518,7 @@ def initialise(
         "pairs": len(pairs),
         "planar_pairs": planar,
         "excluded_views": excluded,
+        "tracks_used": len(np.unique(tracked.point)),
     }
     if len(pairs) < 2:
         return Initialisation("degenerate_motion", diagnostics=diag)
@@ -468,6 +540,14 @@ def initialise(
     diag["candidates"] = tried
     if best is None:
         return Initialisation("degenerate_motion", diagnostics=diag)
+    if tracked is not full:  # the chosen camera's translation and every track's point
+        assert best.K is not None and best.R_camera_tcp is not None
+        best = _translation_and_points_with_K(
+            full, T_base_tcp, best.K, best.R_camera_tcp, best.diagnostics
+        )
+        if best.verdict != "ok":
+            diag.update(best.diagnostics)
+            return Initialisation(best.verdict, diagnostics=diag)
     diag.update(best.diagnostics)
     best.diagnostics = diag
     if not best.diagnostics["median_reprojection_px"] < rth.MAX_INIT_RMS_PX:
