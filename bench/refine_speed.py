@@ -127,6 +127,12 @@ def problems(quick: bool) -> dict[str, tuple[dict[str, Any], np.ndarray | None]]
     return out
 
 
+LARGE_REPEATS = 2
+"""50 x 2000 is solved best of 2 (of ``--repeats`` when fewer): its first run in a
+process pays for fresh memory pages that later ones reuse, and one run varied by 30 %
+under load."""
+
+
 def best_of(fn, repeats: int) -> tuple[float, float]:
     """Best CPU and best wall seconds of ``repeats`` runs of ``fn``."""
     cpu, wall = [], []
@@ -163,7 +169,7 @@ def measure(
     rows: dict[str, dict[str, Any]] = {}
     for name, (doc, board) in problems(quick).items():
         obs = parse_observations(doc)
-        n = 1 if name.startswith("50x") else repeats
+        n = min(LARGE_REPEATS, repeats) if name.startswith("50x") else repeats
         row: dict[str, Any] = {}
         for sigma in ("default", "exact"):
             if today is not None and (today_large or not name.startswith("50x")):

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-import sys
 from dataclasses import dataclass
 from typing import Any
 
@@ -68,7 +67,6 @@ class Objective:
         self._cache: tuple[np.ndarray, list[JacobianBlock] | None, Any] | None = None
         self._columns = [self._row_columns(obs, right) for obs, right in self._cameras()]
         self._dist_at = [self._dist_position(right) for _, right in self._cameras()]
-        self._buffers: list[np.ndarray | None] = [None] * len(self._columns)
         self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
         self._T_tcp_base = np.linalg.inv(data.T_base_tcp)
 
@@ -101,17 +99,6 @@ class Objective:
         if right:
             return 6 + (b["intr_r"].stop - b["intr_r"].start)
         return b["intr"].stop - b["intr"].start
-
-    def _buffer(self, i: int, m: int, width: int) -> np.ndarray:
-        """Camera ``i``'s Jacobian values ``(width, 2, m)``: the previous evaluation's
-        array again when nothing outside this objective holds it (a block or a view of it:
-        a view keeps its base referenced), a new one otherwise. Reusing it spares the
-        kernel's zeroing of tens of MB of fresh pages per evaluation at 50 x 2000."""
-        buf = self._buffers[i]
-        # references: the list, ``buf`` and getrefcount's argument
-        if buf is None or sys.getrefcount(buf) > 3:
-            buf = self._buffers[i] = np.empty((width, 2, m))
-        return buf
 
     @functools.cached_property
     def _structure(self) -> tuple[np.ndarray, np.ndarray, int]:
@@ -186,8 +173,6 @@ class Objective:
             and (self._cache[1] is not None or not with_jacobian)
         ):
             return self._cache[0], self._cache[1]
-        if with_jacobian:
-            self._cache_x = self._cache = None  # its blocks' arrays may be reused
         r, groups = self._compute(x, with_jacobian)
         self._cache_x, self._cache = x.copy(), (r, groups, None)
         return r, groups
@@ -234,7 +219,7 @@ class Objective:
                 residual_parts.append((project(x_eval, cam.K, cam.dist) - obs.uv).ravel())
                 continue
             # every block of columns below is column-major, (columns, 2, m)
-            cols = _Columns(self._buffer(i, len(obs), columns.shape[1]))
+            cols = _Columns(np.empty((columns.shape[1], 2, len(obs))))
             terms = () if spec.fixed_intrinsics else spec.dist_terms
             at = self._dist_at[i]
             proj = project_columns(

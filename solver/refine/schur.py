@@ -30,8 +30,9 @@ from __future__ import annotations
 
 import functools
 import itertools
+import threading
 import weakref
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
@@ -106,7 +107,6 @@ class _GroupPlan:
     by_view: np.ndarray | None  # observation order by view (m,); None when already in it
     point_jacobian_t: sp.csc_matrix | None  # (3k, 2m) structure of the point columns, transposed
     cross: _CrossPlan | None  # the per-view-by-point blocks of H_pc; None without them
-    scratch: dict[str, np.ndarray] = field(default_factory=dict)  # arrays reused, see _scratch
 
 
 @dataclass(frozen=True)
@@ -188,13 +188,23 @@ def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) 
     return plans
 
 
-def _scratch(plan: _GroupPlan, name: str, shape: tuple[int, ...]) -> np.ndarray:
-    """A work array of ``plan``'s, kept from one evaluation to the next: at 50 x 2000
-    the row-weighted columns and the point product's operand are 25-30 MB each, whose
-    fresh pages the kernel would zero again every evaluation (a third of the CPU time)."""
-    out = plan.scratch.get(name)
-    if out is None or out.shape != shape:
-        out = plan.scratch[name] = np.empty(shape)
+_WORK = threading.local()
+_WORK_ARRAYS_MAX = 4
+"""Work arrays kept per thread (two per camera of a stereo rig)."""
+
+
+def _scratch(name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """A work array of this thread's, kept from one evaluation to the next (and from one
+    objective to the next of the same size): at 50 x 2000 the row-weighted columns and
+    the point product's operand are 25-30 MB each, whose fresh pages the kernel would
+    zero again every evaluation. At most :data:`_WORK_ARRAYS_MAX` are kept; the
+    contents never outlive one call of :func:`_accumulate` or :func:`normal_equations`."""
+    arrays: dict[tuple[str, tuple[int, ...]], np.ndarray] = _WORK.__dict__.setdefault("arrays", {})
+    out = arrays.get((name, shape))
+    if out is None:
+        if len(arrays) >= _WORK_ARRAYS_MAX:
+            arrays.clear()
+        out = arrays[(name, shape)] = np.empty(shape)
     return out
 
 
@@ -240,7 +250,7 @@ def normal_equations(
         r_g = r[offset : offset + 2 * m].reshape(m, 2).T.ravel()
         if row_scale is not None:
             s = row_scale[offset : offset + 2 * m].reshape(m, 2).T.ravel()
-            V, r_g = np.multiply(V, s, out=_scratch(plan, "weighted", V.shape)), r_g * s
+            V, r_g = np.multiply(V, s, out=_scratch("weighted", V.shape)), r_g * s
         offset += 2 * m
         if m:
             _accumulate(ne, plan, V, r_g, crossed)
@@ -293,9 +303,11 @@ def _accumulate(
     # H_pc over the shared unknowns, its 3x3 block of H_pp and g_p
     P_t = plan.point_jacobian_t
     P_t.data = P.T.ravel()
-    D = _scratch(plan, "point_operand", (P.shape[1], n_s + 4))
-    if isinstance(plan.shared, slice) and isinstance(plan.point, slice) and (
-        plan.point.start == plan.shared.stop
+    D = _scratch("point_operand", (P.shape[1], n_s + 4))
+    if (
+        isinstance(plan.shared, slice)
+        and isinstance(plan.point, slice)
+        and (plan.point.start == plan.shared.stop)
     ):
         _transpose_into(V[plan.shared.start : plan.point.stop], D[:, : n_s + 3])
     else:
