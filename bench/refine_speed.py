@@ -48,6 +48,25 @@ main at f2a274e; 2 CPUs shared with six other sessions, load average 15-21, wall
     3.7; 50x2000 86.5 -> 59.8, 75.6 -> 48.1, 23.8 -> 25.5. The previous pass's table
     (h14b, against 509b348): 12x132 default 275 -> 181, 30x476 default 2066 -> 1422.
 
+Measured 2026-12-18 (issue 14, h14f: the projection's derivatives column-major and only
+the estimated terms', the start chosen from 200 tracks, the normal equations' work
+arrays kept; ``--today main --today-50x2000 --repeats 3``, main at 892c3ce, 50 x 2000
+best of 2; load average 18-22 on 2 CPUs, wall 4-6x CPU). Best CPU ms:
+
+    | problem | poses   | main | new  | calibrateCamera | new/cc | main/new |
+    | 12x132  | default |   88 |   84 |               - |      - |      1.1 |
+    | 12x132  | exact   |   60 |   59 |               - |      - |      1.0 |
+    | 15x100  | default | 1073 | 1078 |              35 |     31 |      1.0 |
+    | 15x100  | exact   |  334 |  315 |              35 |    8.9 |      1.1 |
+    | 30x476  | default |  928 |  764 |             116 |    6.6 |      1.2 |
+    | 30x476  | exact   |  957 |  771 |             116 |    6.6 |      1.2 |
+    | 50x2000 | default | 6479 | 4453 |             758 |    5.9 |      1.5 |
+    | 50x2000 | exact   | 4927 | 3417 |             758 |    4.5 |      1.4 |
+    50 x 2000 peak memory: 238 MB traced, 436 MB RSS (main in a separate run: 181 MB
+    traced, 360 MB RSS; the normal equations' two work arrays, 56 MB). Final answers
+    against main: bitwise on 12x132 and the real set (no more than 200 tracks), to
+    3e-7 relative on 30x476 and 5e-8 on 50x2000 (parameters, covariance), same verdicts.
+
 Evaluations of the whole default refine (main -> new): 12x132 73 -> 54, 15x100
 163 -> 163 (its prior estimate converges at once), 30x476 68 -> 50, 50x2000 64 ->
 54: the robot-pose prior's widths and fit now converge together
