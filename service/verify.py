@@ -7,9 +7,16 @@
    the routine checks them (reach, workspace) before anything moves, moves,
    grabs and saves the frames under ``JOB/verify/NNN/`` (a dry run stops after
    the checks). Nothing is solved.
-3. The calibration's frames and the new ones are tracked together
-   (:func:`tracking.track_views`): the first view is the same, so the track ids
-   are the calibration's and its scene points are found in the new views.
+3. The calibration's frames and the new ones are tracked together, the way the
+   routine tracked the calibration (a :class:`tracking.IncrementalTracker`: each view
+   from the nearest earlier one, in the order they were gathered): the calibration's
+   views get back exactly the calibration's tracks (same ids, same positions), and its
+   scene points are found in the new views, each tracked from its nearest calibration
+   view. (Tracking all the poses at once, :func:`tracking.track_views`, builds a
+   spanning tree over them: the calibration's views then come out up to 0.4 px from the
+   tracks the calibration fitted, 0.035 px RMS, and views reached through long parent
+   chains carry a shift shared by all their tracks; on the eye-to-hand cell that alone
+   made right calibrations fail the pose test, docs/eye_to_hand.md.)
 4. :func:`solver.verification.verify_views` predicts where those points must
    appear from the calibration (K, distortion, hand-eye, scene points, the
    robot poses reached; a stereo rig's right camera through ``T_right_left``, both
@@ -50,7 +57,7 @@ from solver.verification import (
     perturbed_result,
     verify_views,
 )
-from tracking import TrackingOptions, track_views
+from tracking import IncrementalTracker, TrackingOptions
 
 VERIFY_DIR = "verify"
 VERIFICATION_FILE = "verification.json"
@@ -167,8 +174,10 @@ def gather_and_track(
         SavedFrames(job_dir, len(cal_obs.views), stereo),
         SavedFrames(run_dir, len(new_poses), stereo),
     )
-    options = TrackingOptions(roi=scene_roi(cal_plan, cal_obs.image_size))
-    tracked, _ = track_views(frames, [*used, *new_poses], options)
+    options = TrackingOptions(roi=scene_roi(cal_plan, cal_obs.image_size, recorded.method))
+    tracker = IncrementalTracker(options)  # as the routine tracked: the calibration's tracks
+    tracker.extend(frames, [*used, *new_poses])
+    tracked, _ = tracker.observations()
     views = [
         (list(v.tcp_pose), dict(v.points), dict(v.points_right or {}) if stereo else None)
         for v in tracked.views[len(used) :]

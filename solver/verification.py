@@ -87,6 +87,7 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 from scipy.stats import chi2
+from scipy.stats import f as f_dist
 
 from solver.camera_model import (
     DIST_TERMS,
@@ -172,6 +173,9 @@ class CalibratedModel:
     nuisance_terms: list[str] = field(default_factory=list)  # fixed distortion, with a prior
     mount: str = "hand"  # "fixed": a camera fixed in the cell (module docstring)
     right: RightCamera | None = None  # a stereo rig's right camera (module docstring)
+    view_excess: float = 1.0  # the tracks' error shared within a view (module docstring)
+    error_moment4: float = 3.0  # E[(r / sigma)^4] of the tracks' errors (3: normal)
+    excess_views: int = 0  # the views view_excess was measured on
 
     def robot_pose(self, tcp_pose: Any) -> np.ndarray:
         """The pose of a view as the model sees it: ``T_base_tcpk``, or for a fixed
@@ -384,8 +388,107 @@ def calibrated_model(result: dict[str, Any], distortion_prior: bool = True) -> C
         mount=mount,
         right=_right_camera(result, mount),
     )
-    model.covariance = _as_reported(model, _covariance(model, _fitted_views(result)), result)
+    fitted = _fitted_views(result)
+    plain = _covariance(model, fitted)
+    model.view_excess = _view_excess(model, fitted, plain)
+    model.error_moment4 = _error_moment4(model, fitted)
+    model.excess_views = len(fitted)
+    cov = _covariance(model, fitted) if model.view_excess > 1.0 else plain
+    model.covariance = _as_reported(model, cov, result)
     return model
+
+
+def _view_projection(d_pose: np.ndarray) -> np.ndarray:
+    """``D (D^T D)^-1 D^T``: the projection of a view's coordinates onto the six directions
+    an apparent rigid motion of its points takes (``D`` its pose-correction columns)."""
+    return d_pose @ np.linalg.solve(d_pose.T @ d_pose, d_pose.T)
+
+
+def _view_excess(model: CalibratedModel, views: list, cov: np.ndarray) -> float:
+    """How much more of the tracking error lies along each view's six rigid-motion
+    directions than independent errors put there: ``kappa = sum_v q_v / sum_v e_v``
+    over the calibration's own views (at least 1), with ``q_v = r_v^T P_v r_v / sigma^2``
+    (``r_v`` the view's residuals at the calibration's estimate, ``P_v``
+    :func:`_view_projection`) and ``e_v = 6 - tr(P_v H_vv)`` its expectation for
+    independent errors of 1-sigma ``sigma`` (the hat matrix ``H_vv = J_v cov J_v^T /
+    sigma^2``, ``cov`` the plain rebuilt covariance: what the shared parameters absorb of
+    the view). Module docstring, "errors shared within a view"."""
+    s2, nc = model.sigma_px**2, model.n_camera
+    rows = []
+    for view in views:
+        uv, preds, J = _view_rows(model, view)
+        if preds and len(uv) > 6:
+            r = uv - np.concatenate([pred.uv.ravel() for _, _, pred in preds])
+            rows.append((r, J, np.vstack([pred.d_pose for _, _, pred in preds])))
+    if not rows:
+        return 1.0
+    # the camera pose's correction common to the views taken out first: the excess is the
+    # views' scatter about it (a result whose camera pose alone was moved, as the
+    # benchmark's wrong calibrations, keeps its kappa)
+    A = np.vstack([J[:, nc - 6 : nc] for _, J, _ in rows])
+    common = np.linalg.lstsq(A, np.concatenate([r for r, _, _ in rows]), rcond=None)[0]
+    q = e = 0.0
+    for r, J, d_pose in rows:
+        r = r - J[:, nc - 6 : nc] @ common
+        P = _view_projection(d_pose)
+        q += float(r @ P @ r) / s2
+        e += 6.0 - float(np.sum(P * (J @ cov @ J.T))) / s2
+    return max(1.0, q / e) if e > 0 else 1.0
+
+
+def _error_moment4(model: CalibratedModel, views: list) -> float:
+    """``E[(r / sigma)^4]`` of the calibration's residuals (its inliers, at its estimate):
+    the tails of the tracking error, which set the spread of the whole-residual test's
+    sum of squares (:func:`_residual_p_value`); 3 for normal errors, and never taken
+    below it."""
+    z = []
+    for view in views:
+        uv, preds, _ = _view_rows(model, view)
+        if preds:
+            z.append(uv - np.concatenate([pred.uv.ravel() for _, _, pred in preds]))
+    if not z:
+        return 3.0
+    return max(3.0, float(np.mean((np.concatenate(z) / model.sigma_px) ** 4)))
+
+
+def _residual_p_value(
+    t2: float, dof: int, moment4: float, alpha: float = FALSE_ALARM_RATE
+) -> tuple[float, float]:
+    """The whole-residual test's p-value and its threshold at ``alpha / 2``, as a scaled
+    chi-square ``g chi2(h)`` with the statistic's mean ``dof`` and variance
+    ``dof (m4 - 1)`` (``m4`` :func:`_error_moment4`; Satterthwaite): with normal errors
+    ``m4 = 3``, ``g = 1``, ``h = dof``, the plain ``chi2(dof)``. Heavy-tailed tracking
+    errors (a few tracks several sigma off, most well inside) spread a sum of squares
+    more than ``chi2`` does."""
+    g = (moment4 - 1.0) / 2.0
+    h = dof / g
+    return float(chi2.sf(t2 / g, h)), g * float(chi2.isf(alpha / 2, h))
+
+
+def _pose_test_dof(cov_d: np.ndarray, cov_known: np.ndarray, n_views: int) -> float:
+    """The pose test's denominator degrees of freedom: ``q / 6 ~ F(6, nu_eff)``. The share
+    ``f = 1 - tr(cov_d^-1 cov_known) / 6`` of the correction's covariance is the error
+    shared within a view, whose size was estimated from ``n_views`` views (``6 (n - 1)``
+    degrees of freedom: each view's six rigid-motion components about the common
+    camera-pose correction, :func:`_view_excess`, :func:`_check_excess`);
+    Welch-Satterthwaite, ``nu_eff = nu / f^2`` (infinite, the plain ``chi2(6)``, when
+    nothing was estimated)."""
+    share = 1.0 - float(np.trace(np.linalg.solve(cov_d, cov_known))) / 6.0
+    nu = 6.0 * max(n_views - 1, 1)
+    return float(nu / share**2) if share > 1e-9 else 1e12
+
+
+def _n_views(model: CalibratedModel) -> int:
+    """How many views the calibration's excess was measured on."""
+    return model.excess_views
+
+
+def _view_noise(model: CalibratedModel, d_pose: np.ndarray) -> np.ndarray:
+    """A view's tracking-error covariance beyond the independent ``sigma^2 I``: the error
+    shared by its tracks, ``(kappa - 1) sigma^2 P_v`` (:func:`_view_excess`)."""
+    if model.view_excess <= 1.0:
+        return np.zeros((len(d_pose), len(d_pose)))
+    return (model.view_excess - 1.0) * model.sigma_px**2 * _view_projection(d_pose)
 
 
 def _as_reported(model: CalibratedModel, cov: np.ndarray, result: dict[str, Any]) -> np.ndarray:
@@ -462,6 +565,7 @@ def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
     nc, k, n = model.n_camera, len(model.point_ids), len(views)
     keep = len(model.names)
     info = np.zeros((keep + 6 * n, keep + 6 * n))
+    shared = np.zeros_like(info)  # the errors shared within a view, through the estimate
     for v, view in enumerate(views):
         _, preds, J = _view_rows(model, view)
         if not preds:
@@ -470,6 +574,8 @@ def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
         J = np.hstack([J, d_pose]) / model.sigma_px
         cols = np.concatenate([np.arange(keep), keep + 6 * v + np.arange(6)])
         info[np.ix_(cols, cols)] += J.T @ J
+        if model.view_excess > 1.0:
+            shared[np.ix_(cols, cols)] += J.T @ _view_noise(model, d_pose) @ J / model.sigma_px**2
     nn = len(model.nuisance_terms)
     prior = [DISTORTION_PRIOR_SIGMA[t] for t in model.nuisance_terms]
     info[nc + 3 * k : nc + 3 * k + nn, nc + 3 * k : nc + 3 * k + nn] += np.diag(
@@ -478,8 +584,13 @@ def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
     rho, phi = model.pose_sigma
     if rho > 0 and phi > 0:
         info[keep:, keep:] += np.diag(1.0 / np.tile([rho] * 3 + [phi] * 3, n) ** 2)
-        return np.linalg.inv(info)[:keep, :keep]
-    return np.linalg.inv(info[:keep, :keep])  # exact poses: no corrections
+        idx = np.arange(len(info))
+    else:
+        idx = np.arange(keep)  # exact poses: no corrections
+    inv = np.linalg.inv(info[np.ix_(idx, idx)])
+    if model.view_excess > 1.0:  # the sandwich: the estimate weighs the views as independent
+        inv = inv + inv @ shared[np.ix_(idx, idx)] @ inv
+    return inv[:keep, :keep]
 
 
 # --------------------------------------------------------------------------- new views
@@ -495,10 +606,11 @@ class _Stacked:
     views: list[tuple[int, slice, np.ndarray]]  # (view, rows, depth)
     count: int  # points
     cameras: list[str] = field(default_factory=list)  # the cameras whose points are in r
+    rigid: np.ndarray | None = None  # (N, N): each view's rigid-motion projection, by block
 
 
 def _stack(model: CalibratedModel, views: list) -> _Stacked:
-    rs, Js, noise_blocks, rows, start, cameras = [], [], [], [], 0, set()
+    rs, Js, noise_blocks, rows, start, cameras, rigid = [], [], [], [], 0, set(), []
     rho, phi = model.pose_sigma
     pose_cov = np.diag([rho**2] * 3 + [phi**2] * 3)
     for v, view in enumerate(views):
@@ -508,7 +620,12 @@ def _stack(model: CalibratedModel, views: list) -> _Stacked:
         d_pose = np.vstack([pred.d_pose for _, _, pred in preds])
         rs.append(uv - np.concatenate([pred.uv.ravel() for _, _, pred in preds]))
         Js.append(J)
-        noise_blocks.append(model.sigma_px**2 * np.eye(len(uv)) + d_pose @ pose_cov @ d_pose.T)
+        rigid.append(_view_projection(d_pose))
+        noise_blocks.append(
+            model.sigma_px**2 * np.eye(len(uv))
+            + d_pose @ pose_cov @ d_pose.T
+            + _view_noise(model, d_pose)
+        )
         depth = np.concatenate([pred.depth for _, _, pred in preds])
         cameras.update(camera for camera, _, _ in preds)
         rows.append((v, slice(start, start + len(uv)), depth))
@@ -518,10 +635,32 @@ def _stack(model: CalibratedModel, views: list) -> _Stacked:
             "none of the calibration's scene points was tracked in the new views"
         )
     N = start
-    noise = np.zeros((N, N))
-    for (_, sl, _), block in zip(rows, noise_blocks, strict=True):
-        noise[sl, sl] = block
-    return _Stacked(np.concatenate(rs), np.vstack(Js), noise, rows, N // 2, sorted(cameras))
+    noise, projection = np.zeros((N, N)), np.zeros((N, N))
+    for (_, sl, _), block, P in zip(rows, noise_blocks, rigid, strict=True):
+        noise[sl, sl], projection[sl, sl] = block, P
+    return _Stacked(
+        np.concatenate(rs), np.vstack(Js), noise, rows, N // 2, sorted(cameras), projection
+    )
+
+
+def _check_excess(
+    model: CalibratedModel, S: np.ndarray, r: np.ndarray, A: np.ndarray, W: np.ndarray
+) -> float:
+    """The new views' own excess of error shared within a view, beyond what ``S`` (their
+    predicted covariance) holds: ``delta`` such that the views' rigid-motion components
+    about the camera-pose correction common to them (``r' = (I - H) r``, ``H`` the
+    least-squares fit of ``A``, the camera pose's columns) have the size they show,
+    ``E[r'^T W r'] = tr(W M S M^T) + delta sigma^2 tr(W M W M^T)`` with ``M = I - H`` and
+    ``W`` the views' rigid-motion projections (:func:`_view_projection`, by block); 0
+    when they show no more. A wrong camera pose moves the views together: the common
+    fit takes it, the scatter about it does not grow (module docstring)."""  # fmt: skip
+    M = -A @ np.linalg.solve(A.T @ A, A.T)
+    M[np.diag_indices_from(M)] += 1.0
+    rp = M @ r
+    WM = W @ M
+    expected = float(np.sum(WM * (S @ M.T).T))  # tr(W M S M^T)
+    per_unit = model.sigma_px**2 * float(np.sum(WM * WM.T))  # sigma^2 tr(W M W M)
+    return max(0.0, (float(rp @ W @ rp) - expected) / per_unit)
 
 
 def _gls(A: np.ndarray, S: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -577,13 +716,22 @@ def verify_views(
     if outlier_fraction > MAX_OUTLIER_FRACTION:  # not mismatches: every coordinate tested
         keep = np.ones_like(keep)
     Sk, rk = S[np.ix_(keep, keep)], st.r[keep]
+    A = st.J[keep][:, nc - 6 : nc]
+    assert st.rigid is not None
+    Wk = st.rigid[np.ix_(keep, keep)]
+    delta = _check_excess(model, Sk, rk, A, Wk)
+    shared = (model.view_excess - 1.0 + delta) * model.sigma_px**2 * Wk  # estimated
+    Sk = Sk + delta * model.sigma_px**2 * Wk
     L = np.linalg.cholesky(Sk)
     w = np.linalg.solve(L, rk)
     t2, dof = float(w @ w), int(keep.sum())
-    A = st.J[keep][:, nc - 6 : nc]
     d, cov_d = _gls(A, Sk, rk)
     q = float(d @ np.linalg.solve(cov_d, d))
-    p_all, p_pose = float(chi2.sf(t2, dof)), float(chi2.sf(q, 6))
+    _, cov_known = _gls(A, Sk - shared, rk)  # without the estimated shared error
+    n_views = len(st.views) if delta > 0 else _n_views(model)
+    pose_dof = _pose_test_dof(cov_d, cov_known, n_views)
+    p_all, residual_threshold = _residual_p_value(t2, dof, model.error_moment4, alpha)
+    p_pose = float(f_dist.sf(q / 6.0, 6, pose_dof))
     f = 0.5 * (model.K[0, 0] + model.K[1, 1])
     per_view = _per_view(st, f)
     e = st.r.reshape(-1, 2)
@@ -603,18 +751,21 @@ def verify_views(
         "tracking_sigma_px": model.sigma_px,
         "outliers": round(outlier_fraction * len(z)),
         "outlier_fraction": outlier_fraction,
+        "view_excess": {"calibration": model.view_excess, "check": model.view_excess + delta},
         "tests": {
             "residual": {
                 "chi2": t2,
                 "dof": dof,
                 "p_value": p_all,
-                "threshold": float(chi2.isf(alpha / 2, dof)),
+                "threshold": residual_threshold,
+                "error_moment4": model.error_moment4,
             },
             "pose": {
                 "chi2": q,
                 "dof": 6,
                 "p_value": p_pose,
-                "threshold": float(chi2.isf(alpha / 2, 6)),
+                "threshold": 6.0 * float(f_dist.isf(alpha / 2, 6, pose_dof)),
+                "denominator_dof": pose_dof,
             },
         },
         "camera_pose_error": _pose_report(d, cov_d),
