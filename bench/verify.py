@@ -118,7 +118,10 @@ def _ok(report: dict[str, Any]) -> str:
 def _row(row: dict[str, Any]) -> str:
     r, e, j, c = row["right"], row["each"], row["joint"], row["consistent"]
     rt, jt = r["tests"], j["tests"]
-    right = f"{rt['residual']['chi2']:6.0f}/{rt['residual']['dof']:<4d} {rt['pose']['chi2']:7.2f}"
+    right = (
+        f"{rt['residual']['chi2']:6.0f}/{rt['residual']['dof']:<4d} {rt['pose']['chi2']:7.2f}"
+        f" ({rt['pose']['threshold']:4.1f})"
+    )
     return (
         f"{r['rms_px']:6.3f}  {right}  {_ok(r)} | {e['rms_px']:6.3f}  {_ok(e)} |"
         f" {j['rms_px']:6.3f}  {jt['pose']['chi2']:9.1f}  {_ok(j)} |"
@@ -136,7 +139,7 @@ def main() -> None:
     args = ap.parse_args()
     print(f"mount {args.mount}; verify {args.views} new views; calibration {args.cal_views} views; "
           f"perturbation {PERTURBATION_SIGMAS:g} sigma; false-alarm rate 1%")  # fmt: skip
-    print("seed | right: rms px  chi2/dof   pose chi2  pass | 3s each: rms px  pass | "
+    print("seed | right: rms px  chi2/dof   pose chi2 (threshold)  pass | 3s each: rms px  pass | "
           "3s joint: rms px  pose chi2  pass | consistent: rms px  pose chi2  pass | "
           "s cal  s check")  # fmt: skip
     counts = {"right": 0, "each": 0, "joint": 0, "consistent": 0, "n": 0}

@@ -55,8 +55,9 @@ calibration is right, covariance
     S = J Sigma J^T + sigma^2 I + J_pose Sigma_pose J_pose^T
 
 (the calibration's uncertainty propagated, the tracking noise, the robot's
-repeatability at the new poses). Two tests, each at half of the stated false
-alarm rate :data:`FALSE_ALARM_RATE` (Bonferroni: the pair at most that rate):
+repeatability at the new poses; with the error shared within a view below). Two
+tests, each at half of the stated false alarm rate :data:`FALSE_ALARM_RATE`
+(Bonferroni: the pair at most that rate):
 
 - the whole residual, ``r^T S^-1 r ~ chi2(n)``;
 - the pose through the scene: the 6-dof correction of the camera pose (in the
@@ -64,6 +65,27 @@ alarm rate :data:`FALSE_ALARM_RATE` (Bonferroni: the pair at most that rate):
   ``d = (A^T S^-1 A)^-1 A^T S^-1 r``, ``d^T (A^T S^-1 A) d ~ chi2(6)`` (the
   focused test of a wrong hand-eye or a moved camera; it is also reported in mm
   and degrees).
+
+**Errors shared within a view.** The tracker's errors are not independent across the
+tracks of a view: part of them moves all the tracks of a view together, as a small rigid
+motion of the scene would (on the eye-to-hand cell, with the true camera and poses, a
+view's six rigid-motion components of the track errors have chi2 about 10 where
+independent errors give 6, and up to 66-198 on single views; docs/eye_to_hand.md). A
+pose test over few views sees that error as a camera-pose error. It is measured, not
+assumed: ``kappa`` (:func:`_view_excess`) is the ratio of the calibration's own residuals
+along each view's six rigid-motion directions (``P_v``, :func:`_view_projection`), about
+the camera-pose correction common to the views, to what independent errors of 1-sigma
+``sigma`` leave there; a view's tracking error is then ``sigma^2 (I + (kappa - 1) P_v)``.
+The rebuilt covariance carries it as the sandwich of the estimate that weighed the
+views' errors as independent, ``H^-1 (H + B) H^-1`` (``B`` the shared part seen through
+the Jacobian), the new views' noise as that term, and the check adds its own views'
+excess where they show more (:func:`_check_excess`: the same measure on the new views,
+about their common camera-pose correction, which a wrong camera pose moves and the
+scatter about it does not). The pose test's reference is then ``6 F(6, nu_eff)``, the
+estimated share of its covariance counted with the degrees of freedom it was estimated
+from (:func:`_pose_test_dof`); the whole-residual test's the scaled chi-square of the
+residuals' own fourth moment (:func:`_residual_p_value`: a few tracks several sigma
+off and most well inside spread a sum of squares more than ``chi2(n)``).
 
 **Drift** (:func:`drift_estimate`). The new views' residuals are
 ``r = J_c delta - J e + n``: ``delta`` the change of the camera parameters
