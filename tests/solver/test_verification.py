@@ -372,3 +372,47 @@ def test_a_stereo_rig_is_checked_on_both_cameras(cell) -> None:
     assert not wrong["passed"]
     left_only = verify_views(model, [(p, left) for p, left, _ in both(truth, new_poses, SIGMA_PX)])
     assert left_only["passed"] and left_only["cameras"] == ["left"]
+
+
+def _fitted(model: CalibratedModel, views: list) -> CalibratedModel:
+    """The calibration's estimate from ``views``: one Gauss-Newton step from ``model`` (the
+    truth; the problem is linear at this noise)."""
+    from solver.verification import _view_rows
+
+    rows = [_view_rows(model, v) for v in views]
+    J = np.vstack([J for _, _, J in rows])
+    r = np.concatenate(
+        [uv - np.concatenate([p.uv.ravel() for _, _, p in preds]) for uv, preds, _ in rows]
+    )
+    return shifted(model, np.linalg.lstsq(J, r, rcond=None)[0])
+
+
+def test_the_error_shared_within_a_view_is_measured_on_the_calibration(cell) -> None:
+    """``kappa`` (the excess of the tracks' error along each view's six rigid-motion
+    directions) is about 1 for independent errors and finds an injected shared error of
+    ``(kappa - 1) sigma^2`` per direction; a camera pose moved alone does not change it."""
+    from solver.verification import _view_excess, _view_projection
+
+    model, rng = cell["model"], np.random.default_rng(21)
+    poses = _poses(np.random.default_rng(8), 16)
+    measured = {}
+    for kappa in (1.0, 4.0):
+        views = []
+        for pose, points in _observe(model, poses, rng, SIGMA_PX):
+            pred = predict_view(model, pose, np.arange(len(model.point_ids)))
+            shared = (kappa - 1.0) * SIGMA_PX**2 * _view_projection(pred.d_pose)
+            w, V = np.linalg.eigh(shared)
+            e = (V * np.sqrt(np.clip(w, 0.0, None))) @ rng.normal(size=len(w))
+            uv = np.array([points[t] for t in model.point_ids]).ravel() + e
+            views.append((pose, {t: tuple(p) for t, p in zip(model.point_ids, uv.reshape(-1, 2),
+                                                              strict=True)}))  # fmt: skip
+        fit = _fitted(model, views)
+        fit = dataclasses.replace(fit, covariance=_covariance(fit, views))
+        measured[kappa] = _view_excess(fit, views, fit.covariance)
+        moved = shifted(fit, np.r_[np.zeros(4), 3e-4, -2e-4, 1e-4, 5e-4, 0, -4e-4,
+                                   np.zeros(len(fit.names) - 10)])  # fmt: skip
+        assert _view_excess(moved, views, fit.covariance) == pytest.approx(
+            measured[kappa], rel=0.05
+        )
+    assert measured[1.0] < 1.4
+    assert 2.8 < measured[4.0] < 5.5
