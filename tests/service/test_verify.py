@@ -138,8 +138,8 @@ def test_an_eye_to_hand_job_is_verified_and_drift_checked(tmp_path: Path) -> Non
     """Issue 17: a camera fixed in the cell (``sim?mount=fixed``) is checked through
     ``T_camera_base``: its calibration 3 sigma off in every component of its pose is
     flagged, the right one passes here (seed 3; over 20 seeds bench/verify.py --mount
-    fixed flags 12 right calibrations: the eye-to-hand cell is over-confident, issue 17's
-    open statistics), and a drift check reports the camera's pose in the base frame."""
+    fixed flags 2 right calibrations, docs/eye_to_hand.md), and a drift check reports the
+    camera's pose in the base frame."""
     job_dir = tmp_path / "fixed"
     spec = CalibrationSpec(
         Device("sim", "sim?seed=3"), Device("sim", "sim?mount=fixed&seed=3"), plan={"n_views": 8}
