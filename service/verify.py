@@ -21,7 +21,7 @@
 service a check is a job of its own (:func:`check_as_job`, run by
 :meth:`service.jobs.JobManager.check`): the robot held through the store's lock, its
 events on its stream, its report in a ``checked`` event and in the check job's
-``check.json``, cancelled like any job until the routine has returned.
+``check.json``, cancelled like any job until it has compared.
 """
 
 from __future__ import annotations
@@ -41,7 +41,7 @@ from service.calibration import (
     read_job,
     recheck,
 )
-from service.routine import EventSink, JobDirError, SavedFrames, scene_roi
+from service.routine import EventSink, JobDirError, RoutineOutcome, SavedFrames, scene_roi
 from solver.documents.result import to_jsonable
 from solver.verification import (
     CalibratedModel,
@@ -84,8 +84,11 @@ class DirectoryHooks(CalibrationHooks):
 
 
 class _RunHooks(CalibrationHooks):
-    """A caller's hooks (a job's: its events, cancel, plan stored) with the routine run
-    in the check's directory ``JOB/<kind>/NNN``."""
+    """A check job's hooks (its events, cancel, plan stored) with the routine run in the
+    check's directory ``JOB/<kind>/NNN``, in the calling thread: not through the job's
+    own ``run``, which decides the job's outcome once its body returns
+    (:meth:`service.jobs.JobManager._seal`); a check's body returns after tracking and
+    comparing (:func:`check_as_job`), so a cancel is taken until then."""
 
     def __init__(self, hooks: CalibrationHooks, directory: Path) -> None:
         self.hooks, self.directory = hooks, directory
@@ -94,9 +97,6 @@ class _RunHooks(CalibrationHooks):
     def planned(self, the_plan: Any) -> Path:
         self.hooks.planned(the_plan)
         return self.directory
-
-    def run(self, routine: Callable[[], Any]) -> Any:
-        return self.hooks.run(routine)
 
 
 class _Joined(Sequence):
@@ -193,10 +193,12 @@ def run_check(
     """A check of the job's calibration (``result``: the job's own when ``None``): the
     re-check run (:func:`gather_and_track`), then ``estimate(model, views)``; the report,
     also written to ``JOB/<kind>/NNN/<kind>.json`` (:data:`CHECKS`)."""
-    return _check(
+    _, report, run_dir = _check(
         job_dir, kind, n_views, estimate, result=result, dry_run=dry_run,
         camera_url=camera_url, on_event=on_event, hooks=hooks, spec=spec,
-    )[1]  # fmt: skip
+    )  # fmt: skip
+    _write_run_report(run_dir, kind, report)
+    return report
 
 
 def _check(
@@ -207,7 +209,9 @@ def _check(
     *,
     result: dict[str, Any] | None,
     **gather: Any,
-) -> tuple[CalibrationOutcome, dict[str, Any]]:
+) -> tuple[CalibrationOutcome, dict[str, Any], Path]:
+    """The re-check run, then the estimate (skipped when a job's cancel is set once the
+    views are tracked); the outcome, the report and the run's directory."""
     model = calibrated_model(read_result(job_dir) if result is None else result)
     outcome, run_dir, views = gather_and_track(job_dir, kind, n_views, **gather)
     report: dict[str, Any] = {"format": CHECKS[kind][0], "directory": str(run_dir)}
@@ -217,13 +221,20 @@ def _check(
     report["state"] = routine.state if routine is not None else "not_run"
     if routine is not None and routine.error:
         report["error"] = routine.error
-    if views:
+    if views and not _cancel_set(gather.get("hooks")):
         report.update(estimate(model, views))
-    elif report["state"] == "succeeded":
+    elif report["state"] == "succeeded" and not views:
         report["error"] = "no view at a new pose: nothing to check against"
+    return outcome, report, run_dir
+
+
+def _cancel_set(hooks: CalibrationHooks | None) -> bool:
+    return hooks is not None and hooks.cancel is not None and hooks.cancel.is_set()
+
+
+def _write_run_report(run_dir: Path, kind: str, report: dict[str, Any]) -> None:
     run_dir.mkdir(parents=True, exist_ok=True)
     (run_dir / CHECKS[kind][1]).write_text(json.dumps(to_jsonable(report), indent=1))
-    return outcome, report
 
 
 def check_as_job(
@@ -236,13 +247,39 @@ def check_as_job(
 ) -> CalibrationOutcome:
     """The body of a check job (:meth:`service.jobs.JobManager.check`): the check of the
     calibration in ``job_dir`` run with the job's ``hooks`` and ``spec`` (its devices as
-    configured, ``dry_run``), the report in a ``checked`` event and in
-    ``check_dir/check.json``; the re-check's outcome (the job's state)."""
-    outcome, report = _check(
-        job_dir, kind, n_views, ESTIMATES[kind], result=None, hooks=hooks, spec=spec,
-        dry_run=spec.dry_run,
-    )  # fmt: skip
-    report = to_jsonable(report)
+    configured, ``dry_run``), the report in a ``checked`` event, in ``check_dir/check.json``
+    and in the run's directory; the re-check's outcome (the job's state).
+
+    The whole check (moving, tracking, comparing) is what the job's ``hooks.run`` runs, so
+    a cancel is taken until it has compared: one taken while the routine moves ends it
+    there (the routine's own ``cancelled``), one taken after it returned ends the job
+    ``cancelled`` at the next stage (after tracking, after comparing) or, taken after
+    that, when the job's outcome is decided (``JobManager._cancelled_late``). A cancelled
+    check writes no report and sends no ``checked`` event: it checked nothing."""
+    done: dict[str, Any] = {}
+
+    def whole_check() -> RoutineOutcome:
+        done["outcome"], done["report"], done["run_dir"] = _check(
+            job_dir, kind, n_views, ESTIMATES[kind], result=None, hooks=hooks, spec=spec,
+            dry_run=spec.dry_run,
+        )  # fmt: skip
+        routine = done["outcome"].routine
+        assert routine is not None  # _RunHooks always runs the routine
+        if routine.state != "cancelled" and _cancel_set(hooks):
+            stage = "comparing" if "tests" in done["report"] else "tracking"
+            routine.state = "cancelled"
+            routine.error = f"cancelled after the re-check's routine ({stage})"
+            if hooks.on_event is not None:
+                hooks.on_event({"type": "cancelled", "error": routine.error})
+        return routine
+
+    routine = hooks.run(whole_check)  # the job's outcome decided when this returns
+    outcome = done["outcome"]
+    outcome.routine = routine
+    if routine.state == "cancelled":
+        return outcome
+    report = to_jsonable(done["report"])
+    _write_run_report(done["run_dir"], kind, report)
     Path(check_dir).mkdir(parents=True, exist_ok=True)
     (Path(check_dir) / CHECK_FILE).write_text(json.dumps(report, indent=1))
     if hooks.on_event is not None:

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import threading
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from fastapi.testclient import TestClient
 
+import service.verify
 from service.app import create_app
 from service.config import Device, Settings
 
@@ -117,3 +120,61 @@ def test_a_check_is_a_job_holding_the_robot_with_events_and_a_cancel(calibrated)
     assert client.get(f"/v1/calibrations/{cancel_id}", headers=AUTH).json()["state"] == "cancelled"
     history = client.get(f"/v1/calibrations/{job_id}/drift", headers=AUTH).json()["checks"]
     assert all(c["state"] == "succeeded" for c in history)  # the cancelled one estimated nothing
+
+
+class _Gate:
+    """Replaces ``owner[key]`` (or ``owner.key``) with a call that says it was entered and
+    waits for :attr:`open` before the original runs."""
+
+    def __init__(self, monkeypatch, owner: Any, key: str) -> None:
+        self.entered, self.open = threading.Event(), threading.Event()
+        is_map = isinstance(owner, dict)
+        original = owner[key] if is_map else getattr(owner, key)
+
+        def gated(*args: Any, **kwargs: Any) -> Any:
+            self.entered.set()
+            self.open.wait(JOB_TIMEOUT_S)
+            return original(*args, **kwargs)
+
+        if is_map:
+            monkeypatch.setitem(owner, key, gated)
+        else:
+            monkeypatch.setattr(owner, key, gated)
+
+
+@pytest.mark.parametrize(
+    ("where", "stage"),
+    [(lambda: (service.verify, "track_views"), "tracking"),
+     (lambda: (service.verify.ESTIMATES, "drift"), "comparing")],
+    ids=["tracking", "comparing"],
+)  # fmt: skip
+def test_a_cancel_after_the_check_routine_returned_ends_the_check_cancelled(
+    calibrated, monkeypatch, where, stage
+) -> None:
+    """Issue 17: a check job cancelled after its routine returned (tracking the re-check's
+    views, comparing them with the calibration) is taken (202) and ends ``cancelled``: no
+    report, no ``checked`` event, nothing in the drift history."""
+    client, job_id = calibrated
+    gate = _Gate(monkeypatch, *where())
+    before = client.get(f"/v1/calibrations/{job_id}/drift", headers=AUTH).json()["checks"]
+    r = client.post(
+        f"/v1/calibrations/{job_id}/drift", json={"views": 3, "wait": False}, headers=AUTH
+    )
+    assert r.status_code == 202, r.text
+    check_id = r.json()["id"]
+    try:
+        assert gate.entered.wait(JOB_TIMEOUT_S), f"the check never reached {stage}"
+        assert "pose_reached" in [e["type"] for e in _events(client, check_id)]
+        answer = client.post(f"/v1/calibrations/{check_id}/cancel", headers=AUTH)
+    finally:
+        gate.open.set()
+    assert answer.status_code == 202, answer.text
+    assert client.app.state.services.jobs.wait(check_id, JOB_TIMEOUT_S)
+    job = client.get(f"/v1/calibrations/{check_id}", headers=AUTH).json()
+    assert job["state"] == "cancelled", job["error"]
+    assert job["error"] == f"cancelled after the re-check's routine ({stage})"
+    kinds = [e["type"] for e in _events(client, check_id)]
+    assert "checked" not in kinds and kinds[-1] == "cancelled"
+    assert client.get(f"/v1/calibrations/{check_id}/check", headers=AUTH).status_code == 404
+    after = client.get(f"/v1/calibrations/{job_id}/drift", headers=AUTH).json()["checks"]
+    assert after == before
