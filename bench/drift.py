@@ -40,11 +40,8 @@ import numpy as np  # noqa: E402
 from bench.verify import calibrated_sim_job  # noqa: E402
 from service.drift import drift_job  # noqa: E402
 from service.verify import gather_and_track  # noqa: E402
-from solver.verification import (  # noqa: E402
-    calibrated_model,
-    drift_estimate,
-    perturbed_result,
-)
+from solver.drift import drift_estimate  # noqa: E402
+from solver.verification import calibrated_model, perturbed_result  # noqa: E402
 
 SHIFT_SIGMAS = 3.0
 

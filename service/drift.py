@@ -5,11 +5,12 @@ designs ``--views`` new poses (3-4 are enough: each view's points pin the
 camera's pose and, with the stored scene, its intrinsics), the routine moves
 there through its motion checks and grabs (``JOB/drift/NNN/``), and the
 frames are tracked with the calibration's (:func:`service.verify.gather_and_track`).
-:func:`solver.verification.drift_estimate` then estimates the change of every
-estimated parameter (intrinsics, hand-eye) with the scene held at the stored
-calibration's, with its 1-sigma (the stored calibration's own uncertainty
-included), the significance per block at a stated false-alarm rate, and a
-verdict, ``drift`` or ``no_drift``; ``drift.json`` in the run's directory.
+:func:`solver.drift.drift_estimate` then estimates the change of every
+estimated parameter (intrinsics, hand-eye; a stereo rig's right camera's intrinsics
+and ``T_right_left`` too) with the scene held at the stored calibration's, with its
+1-sigma (the stored calibration's own uncertainty included), the significance per
+block at a stated false-alarm rate, and a verdict, ``drift`` or ``no_drift``;
+``drift.json`` in the run's directory.
 :func:`drift_history` lists a job's checks, oldest first.
 
 Against a device's factory calibration (an OAK's EEPROM or its depthai JSON,
@@ -30,7 +31,7 @@ from service.calibration import CalibrationSpec, calibrate
 from service.routine import EventSink
 from service.verify import CHECKS, DirectoryHooks, run_check
 from solver.documents.result import to_jsonable
-from solver.verification import drift_estimate
+from solver.drift import drift_estimate
 
 DRIFT_DIR = "drift"
 DRIFT_FILE = CHECKS[DRIFT_DIR][1]

@@ -43,10 +43,10 @@ from service.calibration import (
 )
 from service.routine import EventSink, JobDirError, RoutineOutcome, SavedFrames, scene_roi
 from solver.documents.result import to_jsonable
+from solver.drift import drift_estimate
 from solver.verification import (
     CalibratedModel,
     calibrated_model,
-    drift_estimate,
     perturbed_result,
     verify_views,
 )

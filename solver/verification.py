@@ -65,17 +65,8 @@ alarm rate :data:`FALSE_ALARM_RATE` (Bonferroni: the pair at most that rate):
   focused test of a wrong hand-eye or a moved camera; it is also reported in mm
   and degrees).
 
-**Drift** (:func:`drift_estimate`). The new views' residuals are
-``r = J_c delta - J e + n``: ``delta`` the change of the camera parameters
-(intrinsics, hand-eye) since the calibration, ``e`` the stored calibration's
-error (covariance ``Sigma``, the scene points held at the stored ones), ``n``
-the new views' noise. The best linear unbiased estimate of the change is the
-generalised least-squares fit ``d = (J_c^T V^-1 J_c)^-1 J_c^T V^-1 r`` with
-``V = J Sigma J^T + N`` (the verification's ``S``), and ``(J_c^T V^-1 J_c)^-1``
-its covariance: the stored calibration's own uncertainty is part of the
-1-sigma of the change, which is never smaller than the stored 1-sigma. Significance per block
-(intrinsics, hand-eye rotation, hand-eye translation) as ``chi2`` at
-:data:`FALSE_ALARM_RATE` split over the blocks.
+**Drift**: :mod:`solver.drift` estimates the change of the camera parameters from
+re-check views on this model.
 """
 
 from __future__ import annotations
@@ -129,7 +120,7 @@ CAMERA_PARAMETERS = {"hand": "hand_eye", FIXED: "camera_base"}
 """The name of the camera's pose among the model's parameters, by mount: the hand-eye
 (``T_camera_tcp``'s perturbation) on the arm, ``T_camera_base``'s fixed in the cell
 (a drift check reports the latter as ``base_camera``, the camera's pose in the base
-frame: :data:`DRIFT_POSE_NAMES`)."""
+frame: :data:`solver.drift.DRIFT_POSE_NAMES`)."""
 
 
 class VerificationError(ValueError):
@@ -619,155 +610,6 @@ def verify_views(
         },
         "camera_pose_error": _pose_report(d, cov_d),
         "per_view": per_view,
-    }
-
-
-# --------------------------------------------------------------------------- drift
-
-
-DRIFT_BLOCKS = ("intrinsics", "hand_eye_rotation", "hand_eye_translation")
-
-
-def _robust_gls(
-    A: np.ndarray, V: np.ndarray, r: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`_gls` with tracking mismatches set aside one at a time (Baarda's data
-    snooping): while the point worst fitted is beyond :data:`OUTLIER_Z` of its predicted
-    1-sigma after the fit, it goes (both coordinates) and the fit is redone, for at most
-    :data:`MAX_OUTLIER_FRACTION` of the points; ``d``, ``cov(d)`` and the coordinates
-    kept. A real drift moves every point and the fit follows it: only mismatches stay
-    off (one, hundreds of sigma off, made a 1 mm shift of the simulated mount read as
-    20-sigma rotations)."""
-    sigma = np.sqrt(np.diag(V))
-    keep = np.ones(len(r), bool)
-    for _ in range(int(MAX_OUTLIER_FRACTION * len(r) / 2)):
-        d, cov = _gls(A[keep], V[np.ix_(keep, keep)], r[keep])
-        off = (np.abs(r - A @ d) / sigma).reshape(-1, 2).max(axis=1)
-        off[~keep[::2]] = 0.0
-        worst = int(np.argmax(off))
-        if off[worst] <= OUTLIER_Z:
-            return d, cov, keep
-        keep[2 * worst : 2 * worst + 2] = False
-    d, cov = _gls(A[keep], V[np.ix_(keep, keep)], r[keep])
-    return d, cov, keep
-
-
-def _blocks(model: CalibratedModel) -> dict[str, np.ndarray]:
-    ni = len(model.intrinsic_terms)
-    blocks = {
-        "hand_eye_rotation": np.arange(ni, ni + 3),
-        "hand_eye_translation": np.arange(ni + 3, ni + 6),
-    }
-    if ni:
-        blocks = {"intrinsics": np.arange(ni), **blocks}
-    return blocks
-
-
-def drift_estimate(
-    model: CalibratedModel, views: list, alpha: float = FALSE_ALARM_RATE
-) -> dict[str, Any]:
-    """The change of every estimated camera parameter since ``model``'s calibration,
-    from ``views`` (re-check views, the scene points held), its 1-sigma (the stored
-    calibration's uncertainty included), significance and a verdict (module docstring)."""
-    st = _stack(model, views)
-    nc = model.n_camera
-    V = st.J @ model.covariance @ st.J.T + st.noise
-    d, cov, keep = _robust_gls(st.J[:, :nc], V, st.r)
-    position = _mount_position_change(model, d[nc - 6 :], cov[nc - 6 :, nc - 6 :])
-    d, cov, names = _reported(model, d, cov)
-    sd = np.sqrt(np.diag(cov))
-    values = _camera_values(model)
-    parameters = [
-        {
-            "name": n,
-            "stored": float(values[i]),
-            "recheck": float(values[i] + d[i]),
-            "change": float(d[i]),
-            "sigma": float(sd[i]),
-            "z": float(d[i] / sd[i]),
-        }
-        for i, n in enumerate(names)
-    ]
-    blocks = _blocks(model)
-    level = alpha / len(blocks)
-    tests = {}
-    for name, idx in blocks.items():
-        q = float(d[idx] @ np.linalg.solve(cov[np.ix_(idx, idx)], d[idx]))
-        tests[name] = {
-            "chi2": q,
-            "dof": len(idx),
-            "p_value": float(chi2.sf(q, len(idx))),
-            "threshold": float(chi2.isf(level, len(idx))),
-            "significant": bool(chi2.sf(q, len(idx)) < level),
-        }
-    drift = any(t["significant"] for t in tests.values())
-    return {
-        "verdict": "drift" if drift else "no_drift",
-        "false_alarm_rate": alpha,
-        "views": len(st.views),
-        "points": st.count,
-        "cameras": st.cameras,
-        "parameters": parameters,
-        "tests": tests,
-        "mount_position_change_mm": position,
-        "outliers": int((~keep).sum() // 2),
-    }
-
-
-DRIFT_POSE_NAMES = {"hand": "hand_eye", FIXED: "base_camera"}
-"""The camera pose's parameters a drift check reports, by mount: the hand-eye's
-perturbation on the arm, the change of the camera's pose in the base frame
-(``T_base_camera``: its rotation in the base frame, its position) fixed in the cell."""
-
-
-def _pose_jacobian(model: CalibratedModel) -> np.ndarray:
-    """``d(w', dt') / d(w, dt)``: the perturbation of ``T^-1`` from ``T``'s (module
-    docstring; rows 3-5 are the change of the camera centre ``-R^T t``)."""
-    R0, t0 = model.R_camera_tcp, model.t_camera_tcp
-    J = np.zeros((6, 6))
-    J[:3, :3] = -R0.T
-    J[3:] = -R0.T @ np.hstack([_skew(t0[None, :])[0], np.eye(3)])
-    return J
-
-
-def _reported(
-    model: CalibratedModel, d: np.ndarray, cov: np.ndarray
-) -> tuple[np.ndarray, np.ndarray, list[str]]:
-    """The change ``d`` and its covariance in the parameters a drift check reports
-    (:data:`DRIFT_POSE_NAMES`), and their names."""
-    nc, ni = model.n_camera, len(model.intrinsic_terms)
-    names = [
-        *model.intrinsic_terms,
-        *(f"{DRIFT_POSE_NAMES[model.mount]}.{t}" for t in HAND_EYE_TERMS),
-    ]
-    if model.mount != FIXED:
-        return d, cov, names
-    A = np.eye(nc)
-    A[ni:, ni:] = _pose_jacobian(model)
-    return A @ d, A @ cov @ A.T, names
-
-
-def _camera_values(model: CalibratedModel) -> np.ndarray:
-    """The stored values of the camera parameters (the hand-eye perturbation is 0)."""
-    K, dist = model.K, model.dist
-    table = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "skew": K[0, 1]}
-    table.update(dict(zip(DIST_TERMS, dist, strict=False)))
-    return np.array([table[t] for t in model.intrinsic_terms] + [0.0] * 6)
-
-
-def _mount_position_change(
-    model: CalibratedModel, d: np.ndarray, cov: np.ndarray
-) -> dict[str, Any]:
-    """The camera's position on the tool (``-R^T t``, TCP frame; fixed in the cell: in
-    the base frame) change, mm, with 1-sigma and covariance: ``dc = -R0^T ([t0]x w + dt)``
-    (the axes are correlated: the depth along the optical axis is the least certain)."""
-    M = _pose_jacobian(model)[3:]
-    c, C = M @ d, M @ cov @ M.T
-    return {
-        "xyz": (1e3 * c).tolist(),
-        "sigma_xyz": (1e3 * np.sqrt(np.diag(C))).tolist(),
-        "covariance_mm2": (1e6 * C).tolist(),
-        "frame": "base" if model.mount == FIXED else "tcp",
     }
 
 

@@ -12,7 +12,8 @@ A check moves the robot, so it is a job of its own like a calibration or a redo
 the robot is held through the store's lock (a 409 naming the job that holds it),
 the re-check's events (``pose_reached``, ``frame_grabbed``, ...) and then a
 ``checked`` event with the report are on the check job's stream, and
-``POST /v1/calibrations/{check id}/cancel`` stops it until its routine has returned.
+``POST /v1/calibrations/{check id}/cancel`` stops it until it has compared (after
+that its report is being written: a 409).
 With ``"wait": true`` (the default) the request waits for the check job and answers
 with its report (``job_id``: the check job's id); with ``"wait": false`` it answers
 202 with the check job at once (``Location``), the report then in the ``checked``

@@ -15,6 +15,7 @@ from sim_backend.fixed_cell import fixed_scene, fixed_viewing_tcp_poses, observe
 from sim_backend.synthetic import seed000_pinhole_camera
 from solver.camera_model import camera_matrix, project
 from solver.documents.observations import parse_observations
+from solver.drift import drift_estimate
 from solver.methods import solve
 from solver.poses import pose_to_matrix
 from solver.verification import (
@@ -25,7 +26,6 @@ from solver.verification import (
     VerificationError,
     _covariance,
     calibrated_model,
-    drift_estimate,
     perturbed_result,
     predict_view,
     shifted,

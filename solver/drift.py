@@ -1,0 +1,247 @@
+"""Has the camera moved since its calibration? The change of every camera parameter.
+
+On the linear model of a stored calibration's predictions
+(:class:`solver.verification.CalibratedModel`: the prediction, its Jacobians and the
+calibration's joint covariance ``Sigma`` rebuilt from the observations it fitted), a
+short re-check run's views give the residuals
+
+    r = J_c delta - J e + n
+
+``delta`` the change of the camera parameters (intrinsics, hand-eye) since the
+calibration, ``e`` the stored calibration's error (covariance ``Sigma``, the scene
+points held at the stored ones), ``n`` the new views' noise. The best linear unbiased
+estimate of the change is the generalised least-squares fit
+``d = (J_c^T V^-1 J_c)^-1 J_c^T V^-1 r`` with ``V = J Sigma J^T + N`` (the
+verification's ``S``), and ``(J_c^T V^-1 J_c)^-1`` its covariance: the stored
+calibration's own uncertainty is part of the 1-sigma of the change, which is never
+smaller than the stored 1-sigma. Significance per block (intrinsics, hand-eye rotation,
+hand-eye translation) as ``chi2`` at :data:`~solver.verification.FALSE_ALARM_RATE`
+split over the blocks (Bonferroni: the check as a whole at most that rate).
+
+**A stereo rig**: the right camera's estimated intrinsics and ``T_right_left`` (its
+perturbation ``exp([w]x) R``, ``t + dt`` in the right camera's frame, as the model's)
+are in ``J_c`` too when the re-check saw the right camera: their change is reported
+with its 1-sigma like the left camera's, in three more blocks (right intrinsics,
+``T_right_left`` rotation and translation) over which the false-alarm rate is split as
+well; ``right_left_change`` gives ``T_right_left``'s change in degrees and mm.
+
+**A camera fixed in the cell** (``mount: "fixed"``): the model's camera pose is
+``T_camera_base``; the change is reported as that of ``T_base_camera`` (its rotation in
+the base frame, the camera's position in the cell: ``w' = -R^T w``,
+``dt' = -R^T ([t]x w + dt)``, :func:`_pose_jacobian`).
+
+Tracking mismatches are set aside one at a time (:func:`_robust_gls`).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from scipy.stats import chi2
+
+from solver.camera_model import DIST_TERMS
+from solver.eye_to_hand import FIXED
+from solver.verification import (
+    FALSE_ALARM_RATE,
+    HAND_EYE_TERMS,
+    MAX_OUTLIER_FRACTION,
+    OUTLIER_Z,
+    CalibratedModel,
+    _gls,
+    _pose_report,
+    _skew,
+    _stack,
+)
+
+DRIFT_BLOCKS = ("intrinsics", "hand_eye_rotation", "hand_eye_translation")
+"""The left camera's blocks, each tested on its own (a mono calibration with no
+intrinsics estimated has the two pose blocks only)."""
+
+RIGHT_DRIFT_BLOCKS = ("right_intrinsics", "right_left_rotation", "right_left_translation")
+"""A stereo rig's right camera's blocks: its intrinsics and ``T_right_left``."""
+
+DRIFT_POSE_NAMES = {"hand": "hand_eye", FIXED: "base_camera"}
+"""The camera pose's parameters a drift check reports, by mount: the hand-eye's
+perturbation on the arm, the change of the camera's pose in the base frame
+(``T_base_camera``: its rotation in the base frame, its position) fixed in the cell."""
+
+
+def _robust_gls(
+    A: np.ndarray, V: np.ndarray, r: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`solver.verification._gls` with tracking mismatches set aside one at a time
+    (Baarda's data snooping): while the point worst fitted is beyond
+    :data:`~solver.verification.OUTLIER_Z` of its predicted 1-sigma after the fit, it goes
+    (both coordinates) and the fit is redone, for at most
+    :data:`~solver.verification.MAX_OUTLIER_FRACTION` of the points; ``d``, ``cov(d)`` and
+    the coordinates kept. A real drift moves every point and the fit follows it: only
+    mismatches stay off (one, hundreds of sigma off, made a 1 mm shift of the simulated
+    mount read as 20-sigma rotations)."""
+    sigma = np.sqrt(np.diag(V))
+    keep = np.ones(len(r), bool)
+    for _ in range(int(MAX_OUTLIER_FRACTION * len(r) / 2)):
+        d, cov = _gls(A[keep], V[np.ix_(keep, keep)], r[keep])
+        off = (np.abs(r - A @ d) / sigma).reshape(-1, 2).max(axis=1)
+        off[~keep[::2]] = 0.0
+        worst = int(np.argmax(off))
+        if off[worst] <= OUTLIER_Z:
+            return d, cov, keep
+        keep[2 * worst : 2 * worst + 2] = False
+    d, cov = _gls(A[keep], V[np.ix_(keep, keep)], r[keep])
+    return d, cov, keep
+
+
+def _estimated_columns(model: CalibratedModel, right: bool) -> np.ndarray:
+    """The model's columns a drift check estimates: the left camera's (intrinsics, pose),
+    then, with ``right``, the right camera's (its intrinsics, ``T_right_left``: the last
+    ones of :attr:`CalibratedModel.names`)."""
+    columns = np.arange(model.n_camera)
+    if right and model.right is not None:
+        width = len(model.names)
+        columns = np.concatenate([columns, np.arange(width - model.right.n_parameters, width)])
+    return columns
+
+
+def _blocks(model: CalibratedModel, right: bool) -> dict[str, np.ndarray]:
+    """Each block's indices among the estimated parameters (:func:`_estimated_columns`)."""
+    ni = len(model.intrinsic_terms)
+    blocks = {
+        "hand_eye_rotation": np.arange(ni, ni + 3),
+        "hand_eye_translation": np.arange(ni + 3, ni + 6),
+    }
+    if ni:
+        blocks = {"intrinsics": np.arange(ni), **blocks}
+    if right and model.right is not None:
+        start, nr = model.n_camera, len(model.right.intrinsic_terms)
+        if nr:
+            blocks["right_intrinsics"] = np.arange(start, start + nr)
+        blocks["right_left_rotation"] = np.arange(start + nr, start + nr + 3)
+        blocks["right_left_translation"] = np.arange(start + nr + 3, start + nr + 6)
+    return blocks
+
+
+def _block_tests(
+    d: np.ndarray, cov: np.ndarray, blocks: dict[str, np.ndarray], alpha: float
+) -> dict[str, dict[str, Any]]:
+    """``d^T cov^-1 d`` per block against ``chi2`` at ``alpha`` split over the blocks."""
+    level = alpha / len(blocks)
+    tests = {}
+    for name, idx in blocks.items():
+        q = float(d[idx] @ np.linalg.solve(cov[np.ix_(idx, idx)], d[idx]))
+        p = float(chi2.sf(q, len(idx)))
+        tests[name] = {
+            "chi2": q,
+            "dof": len(idx),
+            "p_value": p,
+            "threshold": float(chi2.isf(level, len(idx))),
+            "significant": bool(p < level),
+        }
+    return tests
+
+
+def drift_estimate(
+    model: CalibratedModel, views: list, alpha: float = FALSE_ALARM_RATE
+) -> dict[str, Any]:
+    """The change of every estimated camera parameter since ``model``'s calibration,
+    from ``views`` (re-check views, the scene points held), its 1-sigma (the stored
+    calibration's uncertainty included), significance and a verdict (module docstring);
+    a stereo rig's right camera too when the views hold its points."""
+    st = _stack(model, views)
+    right = model.right is not None and "right" in st.cameras
+    V = st.J @ model.covariance @ st.J.T + st.noise
+    d, cov, keep = _robust_gls(st.J[:, _estimated_columns(model, right)], V, st.r)
+    nc = model.n_camera
+    position = _mount_position_change(model, d[nc - 6 : nc], cov[nc - 6 : nc, nc - 6 : nc])
+    right_left = _pose_report(d[-6:], cov[-6:, -6:]) if right else None
+    d, cov, names = _reported(model, d, cov, right)
+    sd = np.sqrt(np.diag(cov))
+    values = _camera_values(model, right)
+    parameters = [
+        {
+            "name": n,
+            "stored": float(values[i]),
+            "recheck": float(values[i] + d[i]),
+            "change": float(d[i]),
+            "sigma": float(sd[i]),
+            "z": float(d[i] / sd[i]),
+        }
+        for i, n in enumerate(names)
+    ]
+    tests = _block_tests(d, cov, _blocks(model, right), alpha)
+    drift = any(t["significant"] for t in tests.values())
+    report = {
+        "verdict": "drift" if drift else "no_drift",
+        "false_alarm_rate": alpha,
+        "views": len(st.views),
+        "points": st.count,
+        "cameras": st.cameras,
+        "parameters": parameters,
+        "tests": tests,
+        "mount_position_change_mm": position,
+        "outliers": int((~keep).sum() // 2),
+    }
+    if right_left is not None:
+        report["right_left_change"] = {**right_left, "frame": "right camera"}
+    return report
+
+
+def _pose_jacobian(model: CalibratedModel) -> np.ndarray:
+    """``d(w', dt') / d(w, dt)``: the perturbation of ``T^-1`` from ``T``'s (module
+    docstring; rows 3-5 are the change of the camera centre ``-R^T t``)."""
+    R0, t0 = model.R_camera_tcp, model.t_camera_tcp
+    J = np.zeros((6, 6))
+    J[:3, :3] = -R0.T
+    J[3:] = -R0.T @ np.hstack([_skew(t0[None, :])[0], np.eye(3)])
+    return J
+
+
+def _reported(
+    model: CalibratedModel, d: np.ndarray, cov: np.ndarray, right: bool
+) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The change ``d`` and its covariance in the parameters a drift check reports
+    (:data:`DRIFT_POSE_NAMES`; the right camera's as the model's), and their names."""
+    ni = len(model.intrinsic_terms)
+    names = [
+        *model.intrinsic_terms,
+        *(f"{DRIFT_POSE_NAMES[model.mount]}.{t}" for t in HAND_EYE_TERMS),
+    ]
+    if right and model.right is not None:
+        names += [f"right.{t}" for t in model.right.intrinsic_terms]
+        names += [f"right_left.{t}" for t in HAND_EYE_TERMS]
+    if model.mount != FIXED:
+        return d, cov, names
+    A = np.eye(len(d))
+    A[ni : ni + 6, ni : ni + 6] = _pose_jacobian(model)
+    return A @ d, A @ cov @ A.T, names
+
+
+def _intrinsic_values(K: np.ndarray, dist: np.ndarray, terms: list[str]) -> list[float]:
+    table = {"fx": K[0, 0], "fy": K[1, 1], "cx": K[0, 2], "cy": K[1, 2], "skew": K[0, 1]}
+    table.update(dict(zip(DIST_TERMS, dist, strict=False)))
+    return [float(table[t]) for t in terms]
+
+
+def _camera_values(model: CalibratedModel, right: bool) -> np.ndarray:
+    """The stored values of the estimated parameters (a pose perturbation is 0)."""
+    values = _intrinsic_values(model.K, model.dist, model.intrinsic_terms) + [0.0] * 6
+    if right and model.right is not None:
+        rig = model.right
+        values += _intrinsic_values(rig.K, rig.dist, rig.intrinsic_terms) + [0.0] * 6
+    return np.array(values)
+
+
+def _mount_position_change(
+    model: CalibratedModel, d: np.ndarray, cov: np.ndarray
+) -> dict[str, Any]:
+    """The camera's position on the tool (``-R^T t``, TCP frame; fixed in the cell: in
+    the base frame) change, mm, with 1-sigma and covariance: ``dc = -R0^T ([t0]x w + dt)``
+    (the axes are correlated: the depth along the optical axis is the least certain)."""
+    M = _pose_jacobian(model)[3:]
+    c, C = M @ d, M @ cov @ M.T
+    return {
+        "xyz": (1e3 * c).tolist(),
+        "sigma_xyz": (1e3 * np.sqrt(np.diag(C))).tolist(),
+        "covariance_mm2": (1e6 * C).tolist(),
+        "frame": "base" if model.mount == FIXED else "tcp",
+    }
