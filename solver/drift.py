@@ -23,7 +23,8 @@ perturbation ``exp([w]x) R``, ``t + dt`` in the right camera's frame, as the mod
 are in ``J_c`` too when the re-check saw the right camera: their change is reported
 with its 1-sigma like the left camera's, in three more blocks (right intrinsics,
 ``T_right_left`` rotation and translation) over which the false-alarm rate is split as
-well; ``right_left_change`` gives ``T_right_left``'s change in degrees and mm.
+well; ``right_left_change`` gives ``T_right_left``'s change in degrees and mm (its
+translation's covariance too).
 
 **A camera fixed in the cell** (``mount: "fixed"``): the model's camera pose is
 ``T_camera_base``; the change is reported as that of ``T_base_camera`` (its rotation in
@@ -52,6 +53,7 @@ from solver.verification import (
     _pose_report,
     _skew,
     _stack,
+    _view_rows,
 )
 
 DRIFT_BLOCKS = ("intrinsics", "hand_eye_rotation", "hand_eye_translation")
@@ -65,6 +67,21 @@ DRIFT_POSE_NAMES = {"hand": "hand_eye", FIXED: "base_camera"}
 """The camera pose's parameters a drift check reports, by mount: the hand-eye's
 perturbation on the arm, the change of the camera's pose in the base frame
 (``T_base_camera``: its rotation in the base frame, its position) fixed in the cell."""
+
+
+VIEW_POSE_ROUNDS = 5
+"""Rounds of the new views' pose-error estimate and the refit it changes (it settles in
+2-3 on the simulated eye-to-hand cell)."""
+
+VIEW_POSE_TEST_LEVEL = 0.05
+"""The new views' pose errors are estimated only where their residuals' pose-like part is
+significant at 5 % (``chi2(6 n - 6)``): a cell whose views fit as the model says (the
+hand-mounted one, bench/drift.py) keeps the model's noise and its answers."""
+
+POSE_DOF_ABSORBED = 6
+"""Of the new views' ``6 n`` pose-correction directions, the fit of the change absorbs
+the camera pose's 6 (a camera moved is one pose change common to every view): the
+moments' degrees of freedom are ``6 n - 6``."""
 
 
 def _robust_gls(
@@ -150,7 +167,17 @@ def drift_estimate(
     st = _stack(model, views)
     right = model.right is not None and "right" in st.cameras
     V = st.J @ model.covariance @ st.J.T + st.noise
-    d, cov, keep = _robust_gls(st.J[:, _estimated_columns(model, right)], V, st.r)
+    A = st.J[:, _estimated_columns(model, right)]
+    d, cov, keep = _robust_gls(A, V, st.r)
+    poses = _view_pose_jacobians(model, views, st)
+    V0, kappa2 = V, 0.0
+    for _ in range(VIEW_POSE_ROUNDS):  # the new views' own pose errors (module docstring)
+        estimate = _view_pose_excess(model, poses, st.r - A @ d, keep, POSE_DOF_ABSORBED)
+        if estimate <= kappa2 * (1 + 1e-3):
+            break
+        kappa2 = estimate
+        V = V0 + _view_pose_covariance(poses, kappa2, model.sigma_px, len(st.r))
+        d, cov, keep = _robust_gls(A, V, st.r)
     nc = model.n_camera
     position = _mount_position_change(model, d[nc - 6 : nc], cov[nc - 6 : nc, nc - 6 : nc])
     right_left = _pose_report(d[-6:], cov[-6:, -6:]) if right else None
@@ -180,10 +207,64 @@ def drift_estimate(
         "tests": tests,
         "mount_position_change_mm": position,
         "outliers": int((~keep).sum() // 2),
+        "view_pose_excess": kappa2,
     }
     if right_left is not None:
-        report["right_left_change"] = {**right_left, "frame": "right camera"}
+        C = 1e6 * cov[-3:, -3:]  # T_right_left's translation, mm^2 (not in the fixed rotation)
+        report["right_left_change"] = {
+            **right_left, "covariance_translation_mm2": C.tolist(), "frame": "right camera"
+        }  # fmt: skip
     return report
+
+
+def _view_pose_jacobians(
+    model: CalibratedModel, views: list, st: Any
+) -> list[tuple[slice, np.ndarray]]:
+    """Each new view's rows and their derivative by a 6-dof correction of its TCP pose."""
+    out = []
+    for v, sl, _ in st.views:
+        _, preds, _ = _view_rows(model, views[v])
+        out.append((sl, np.vstack([pred.d_pose for _, _, pred in preds])))
+    return out
+
+
+def _view_pose_excess(
+    model: CalibratedModel,
+    poses: list[tuple[slice, np.ndarray]],
+    e: np.ndarray,
+    keep: np.ndarray,
+    absorbed: int,
+) -> float:
+    """``kappa^2``: the new views' pose errors beyond the tracking noise, from the fit's
+    residuals ``e``. Each view's 6-dof pose correction that best explains its residual has
+    ``q_v = |P_v x_v|^2 / sigma^2 ~ chi2(6)`` with no pose error; a pose error of
+    covariance ``kappa^2 sigma^2 F_v^-1`` (``F_v = P_v^T P_v``, the view's own shape) adds
+    ``6 kappa^2`` to its mean, so ``kappa^2 = max(0, mean(q_v) / 6 - 1)`` (moments).
+    Zero when the views fit as the model says; a real drift is common to all views and
+    absorbed by the fit, not counted here."""
+    qs = []
+    for sl, P in poses:
+        rows = keep[sl]
+        if rows.sum() <= 6:
+            continue
+        x, *_ = np.linalg.lstsq(P[rows], e[sl][rows], rcond=None)
+        fit = P[rows] @ x
+        qs.append(float(fit @ fit) / model.sigma_px**2)
+    dof = 6 * len(qs) - absorbed
+    if dof <= 0 or chi2.sf(float(np.sum(qs)), dof) > VIEW_POSE_TEST_LEVEL:
+        return 0.0  # no evidence of pose errors: the model's noise as it is
+    return max(0.0, float(np.sum(qs)) / dof - 1.0)
+
+
+def _view_pose_covariance(
+    poses: list[tuple[slice, np.ndarray]], kappa2: float, sigma_px: float, n: int
+) -> np.ndarray:
+    """``P_v (kappa^2 sigma^2 F_v^-1) P_v^T`` per view, block diagonal over the views."""
+    out = np.zeros((n, n))
+    for sl, P in poses:
+        F = P.T @ P
+        out[sl, sl] = kappa2 * sigma_px**2 * (P @ np.linalg.solve(F, P.T))
+    return out
 
 
 def _pose_jacobian(model: CalibratedModel) -> np.ndarray:

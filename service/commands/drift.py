@@ -3,9 +3,10 @@
 A short re-check run (``--views`` new poses, planned and checked like any
 routine; ``--dry-run`` stops after the checks) against the job's stored
 calibration (:mod:`service.drift`): every estimated parameter's change with
-its 1-sigma and z, the significance per block and the verdict, ``drift`` or
-``no_drift``. Exit status: 0 no drift (or a dry run), 2 bad input, 3 drift,
-4 the routine failed, 5 a device did not answer.
+its 1-sigma and z (a stereo rig's right camera's and ``T_right_left``'s too),
+the significance per block and the verdict, ``drift`` or ``no_drift``. Exit
+status: 0 no drift (or a dry run), 2 bad input, 3 drift, 4 the routine failed, 5 a
+device did not answer.
 """
 
 from __future__ import annotations
@@ -79,6 +80,14 @@ def table(report: dict[str, Any]) -> str:
     where = "in the cell" if shift.get("frame") == "base" else "on the tool"
     frame = "base" if shift.get("frame") == "base" else "TCP"
     lines.append(f"  camera position {where} moved [{xyz}] mm (1-sigma [{sd}] mm, {frame} frame)")
+    rl = report.get("right_left_change")
+    if rl is not None:
+        t = ", ".join(f"{v:+.3f}" for v in rl["translation_mm_xyz"])
+        t_sd = ", ".join(f"{v:.3f}" for v in rl["sigma_translation_mm_xyz"])
+        w = ", ".join(f"{v:+.4f}" for v in rl["rotation_deg_xyz"])
+        w_sd = ", ".join(f"{v:.4f}" for v in rl["sigma_rotation_deg_xyz"])
+        lines.append(f"  T_right_left moved [{t}] mm (1-sigma [{t_sd}] mm), turned [{w}] deg "
+                     f"(1-sigma [{w_sd}] deg), right camera frame")  # fmt: skip
     lines.append(f"  false-alarm rate {report['false_alarm_rate']:.0%}")
     return "\n".join(lines)
 

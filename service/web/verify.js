@@ -46,9 +46,15 @@ function showDrift(r) {
   const tests = Object.entries(r.tests).map(([name, t]) =>
     [name, `${fixed(t.chi2, 2)} / ${t.dof}`, Number(t.p_value).toPrecision(3), t.significant ? "significant" : "—"]);
   const shift = r.mount_position_change_mm;
+  const where = shift.frame === "base" ? "in the cell (base frame)" : "on the tool";
+  const xyz = (values, digits) => values.map((v) => fixed(v, digits)).join(", ");
+  const rl = r.right_left_change;
+  const rig = rl ? `<br><span class="muted" id="drift-right-left">T_right_left moved
+    [${xyz(rl.translation_mm_xyz, 3)}] ± [${xyz(rl.sigma_translation_mm_xyz, 3)}] mm, turned
+    [${xyz(rl.rotation_deg_xyz, 4)}] ± [${xyz(rl.sigma_rotation_deg_xyz, 4)}] deg (right camera frame)</span>` : "";
   return `<p>drift check <span class="badge ${r.verdict === "no_drift" ? "ok" : "bad"}" id="drift-verdict">${esc(r.verdict)}</span>
-    <span class="muted">${r.views} re-check views; camera moved on the tool
-    [${shift.xyz.map((v) => fixed(v, 3)).join(", ")}] ± [${shift.sigma_xyz.map((v) => fixed(v, 3)).join(", ")}] mm</span></p>
+    <span class="muted">${r.views} re-check views; camera moved ${where}
+    [${xyz(shift.xyz, 3)}] ± [${xyz(shift.sigma_xyz, 3)}] mm</span>${rig}</p>
     <table id="drift-params"><thead><tr><th>parameter</th><th>stored</th><th>change</th><th>1-sigma</th><th>z</th></tr></thead>
     <tbody>${rowsHtml(params)}</tbody></table>
     <table><thead><tr><th>block</th><th>chi2 / dof</th><th>p</th><th></th></tr></thead><tbody>${rowsHtml(tests)}</tbody></table>`;

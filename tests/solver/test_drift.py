@@ -1,0 +1,89 @@
+"""solver.drift on a synthetic stereo rig (no rendering): the right camera's own drift.
+
+The stereo cell of tests/solver/test_verification.py (its helpers imported: pytest puts
+this directory on the path): a calibration whose covariance is rebuilt from both
+cameras' views, re-checked at new poses with both cameras' points."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from test_verification import SIGMA_PX, _poses, _stereo, make_cell
+
+from solver.drift import RIGHT_DRIFT_BLOCKS, drift_estimate
+from solver.verification import HAND_EYE_TERMS, CalibratedModel, _covariance, predict_view
+
+
+def _both(truth: CalibratedModel, poses, rng, noise: float) -> list:
+    """Both cameras' views of ``truth`` at ``poses`` with pixel noise."""
+    ids = np.arange(len(truth.point_ids))
+    out = []
+    for pose in poses:
+        seen = []
+        for camera in ("left", "right"):
+            uv = predict_view(truth, pose, ids, camera).uv
+            uv = uv + rng.normal(0, noise, uv.shape)
+            seen.append({t: tuple(p) for t, p in zip(truth.point_ids, uv, strict=True)})
+        out.append((pose, *seen))
+    return out
+
+
+@pytest.fixture(scope="module")
+def rig() -> CalibratedModel:
+    cell = make_cell()
+    model = _stereo(cell["model"])
+    exact = _both(model, [v[0] for v in cell["views"]], np.random.default_rng(0), 0.0)
+    model.covariance = _covariance(model, exact)
+    return model
+
+
+def test_a_still_rig_reports_the_right_cameras_parameters_and_no_drift(rig) -> None:
+    rng = np.random.default_rng(41)
+    new_poses = _poses(np.random.default_rng(8), 5)[1:]
+    still = drift_estimate(rig, _both(rig, new_poses, rng, SIGMA_PX))
+    assert still["verdict"] == "no_drift", still["tests"]
+    assert still["cameras"] == ["left", "right"]
+    names = [p["name"] for p in still["parameters"]]
+    right_names = [f"right.{t}" for t in rig.right.intrinsic_terms]
+    assert names[-10:] == right_names + [f"right_left.{t}" for t in HAND_EYE_TERMS]
+    assert set(RIGHT_DRIFT_BLOCKS) <= set(still["tests"])
+    by_name = {p["name"]: p for p in still["parameters"]}
+    assert by_name["right.fx"]["stored"] == pytest.approx(rig.right.K[0, 0])
+    # the change's 1-sigma includes the stored calibration's own
+    stored = np.sqrt(np.diag(rig.covariance))[-10:]
+    recheck = np.array([p["sigma"] for p in still["parameters"][-10:]])
+    assert np.all(recheck >= stored * (1 - 1e-9))
+    change = still["right_left_change"]
+    assert change["frame"] == "right camera"
+    sd = [by_name[f"right_left.t{a}"]["sigma"] * 1e3 for a in "xyz"]
+    np.testing.assert_allclose(change["sigma_translation_mm_xyz"], sd, rtol=1e-9)
+
+
+def test_a_shifted_t_right_left_is_found_and_measured(rig) -> None:
+    """``T_right_left`` moved by 4 of the re-check's 1-sigma along x (the left camera and
+    the hand-eye as they were): drift, in the ``right_left_translation`` block, and the
+    estimated change within 3 sigma of the true one."""
+    new_poses = _poses(np.random.default_rng(8), 5)[1:]
+    still = drift_estimate(rig, _both(rig, new_poses, np.random.default_rng(42), SIGMA_PX))
+    sigma = next(p["sigma"] for p in still["parameters"] if p["name"] == "right_left.tx")
+    shift = np.array([4 * sigma, 0.0, 0.0])
+    moved_rig = dataclasses.replace(rig.right, t_right_left=rig.right.t_right_left + shift)
+    truth = dataclasses.replace(rig, right=moved_rig)
+    moved = drift_estimate(rig, _both(truth, new_poses, np.random.default_rng(43), SIGMA_PX))
+    assert moved["verdict"] == "drift"
+    assert moved["tests"]["right_left_translation"]["significant"], moved["tests"]
+    assert not moved["tests"]["hand_eye_translation"]["significant"]
+    tx = next(p for p in moved["parameters"] if p["name"] == "right_left.tx")
+    assert abs(tx["change"] - shift[0]) < 3 * tx["sigma"]
+    assert moved["right_left_change"]["translation_mm_xyz"][0] == pytest.approx(1e3 * tx["change"])
+
+
+def test_left_only_views_report_the_left_camera_only(rig) -> None:
+    new_poses = _poses(np.random.default_rng(8), 5)[1:]
+    views = [(p, left) for p, left, _ in _both(rig, new_poses, np.random.default_rng(44), SIGMA_PX)]
+    report = drift_estimate(rig, views)
+    assert report["cameras"] == ["left"] and "right_left_change" not in report
+    assert not any(p["name"].startswith("right") for p in report["parameters"])
+    assert set(report["tests"]) == {"intrinsics", "hand_eye_rotation", "hand_eye_translation"}
