@@ -18,7 +18,8 @@ camera moved by the shift), on the same re-check views; the shift is of the came
 position in the base frame, 3 x its 1-sigma along each axis of the change's own
 uncertainty ellipsoid (the base axes are correlated through the depth).
 
-Prints one row per seed (the estimated shift against the true one) and the counts.
+Prints one row per seed (the estimated shift against the true one, the re-check views'
+pose-error variance component ``view_pose_excess`` of :mod:`solver.drift`) and the counts.
 
     python bench/drift.py [--seeds 20] [--views 4] [--mount fixed]
 """
@@ -104,7 +105,8 @@ def main() -> None:
             est = ", ".join(f"{v:+.3f}" for v in moved["mount_position_change_mm"]["xyz"])
             print(
                 f"{seed:4d} | {still['verdict']:9s} {_p(still)} | {_p(row['exact'])} |"
-                f" [{true}] [{est}] {moved['verdict']}",
+                f" [{true}] [{est}] {moved['verdict']}"
+                f"  kappa2 {still.get('view_pose_excess', 0.0):.2f}",
                 flush=True,
             )
     print(f"false alarms (no shift, 'drift'): {false_alarms} of {n}")

@@ -31,6 +31,19 @@ translation's covariance too).
 the base frame, the camera's position in the cell: ``w' = -R^T w``,
 ``dt' = -R^T ([t]x w + dt)``, :func:`_pose_jacobian`).
 
+**The new views' own pose errors.** ``N`` is the tracking noise and the robot's
+repeatability at the new poses as the stored calibration modelled it (often none: its
+poses were found exact). A re-check view can still be off as a whole, as if the TCP
+pose were (on the simulated eye-to-hand cell each new view's 6-dof pose-like residual
+has ``chi2`` 48-110 on 6 dof on the right calibrations that the check flagged): an error
+the fit of the change half absorbs, so the change looks significant. It is carried as
+a variance component, ``N_v + kappa^2 sigma^2 P_v F_v^-1 P_v^T`` per view (``P_v`` the
+view's derivative by a correction of its TCP pose, ``F_v = P_v^T P_v``), ``kappa^2`` by
+moments from the fit's residuals (:func:`_view_pose_excess`) where their pose-like part
+is significant (:data:`VIEW_POSE_TEST_LEVEL`), refitted until it settles; reported as
+``view_pose_excess``. A camera moved is one pose change common to all views: the fit
+takes it, it is not counted as pose error.
+
 Tracking mismatches are set aside one at a time (:func:`_robust_gls`).
 """
 

@@ -10,9 +10,11 @@ import dataclasses
 
 import numpy as np
 import pytest
-from test_verification import SIGMA_PX, _poses, _stereo, make_cell
+from test_verification import SIGMA_PX, _observe, _poses, _stereo, make_cell
 
+import solver.drift
 from solver.drift import RIGHT_DRIFT_BLOCKS, drift_estimate
+from solver.poses import pose_to_matrix
 from solver.verification import HAND_EYE_TERMS, CalibratedModel, _covariance, predict_view
 
 
@@ -87,3 +89,49 @@ def test_left_only_views_report_the_left_camera_only(rig) -> None:
     assert report["cameras"] == ["left"] and "right_left_change" not in report
     assert not any(p["name"].startswith("right") for p in report["parameters"])
     assert set(report["tests"]) == {"intrinsics", "hand_eye_rotation", "hand_eye_translation"}
+
+
+def _jittered(poses, rng, mm: float, deg: float) -> list:
+    """``poses`` with a random error of ``mm`` and ``deg`` (1-sigma per axis) each: what
+    the arm reports when it is not quite where it says."""
+    from scipy.spatial.transform import Rotation
+
+    out = []
+    for pose in poses:
+        T = pose_to_matrix(pose)
+        T[:3, :3] = Rotation.from_rotvec(np.radians(rng.normal(0, deg, 3))).as_matrix() @ T[:3, :3]
+        T[:3, 3] += rng.normal(0, mm * 1e-3, 3)
+        out.append([*T[:3, 3], *Rotation.from_matrix(T[:3, :3]).as_rotvec()])
+    return out
+
+
+def test_the_new_views_own_pose_errors_are_carried_not_called_drift(monkeypatch) -> None:
+    """Re-check views whose reported poses are off (0.02 mm, 0.002 deg per axis, the
+    model's poses exact): the pose-like part of their residuals is estimated as a
+    variance component and carried, so a still camera is not called drifted, where
+    the model's noise alone flags most; views that fit as the model says keep its
+    answer (no excess estimated)."""
+    model = make_cell()["model"]
+    new_poses = _poses(np.random.default_rng(4), 5)[1:]
+    rng = np.random.default_rng(51)
+    carried = plain = 0
+    trials = 10
+    for _ in range(trials):
+        seen = _observe(model, new_poses, rng, SIGMA_PX)  # the true poses
+        views = [
+            (p, pts)
+            for p, (_, pts) in zip(_jittered(new_poses, rng, 0.02, 0.002), seen, strict=True)
+        ]
+        report = drift_estimate(model, views)
+        assert report["view_pose_excess"] > 0
+        carried += report["verdict"] == "drift"
+        with monkeypatch.context() as m:
+            m.setattr(solver.drift, "VIEW_POSE_ROUNDS", 0)
+            plain += drift_estimate(model, views)["verdict"] == "drift"
+    assert carried <= 1 and plain >= trials // 2, (carried, plain)
+    exact = _observe(model, new_poses, np.random.default_rng(52), SIGMA_PX)
+    report = drift_estimate(model, exact)
+    assert report["view_pose_excess"] == 0.0
+    with monkeypatch.context() as m:
+        m.setattr(solver.drift, "VIEW_POSE_ROUNDS", 0)
+        assert drift_estimate(model, exact)["tests"] == report["tests"]
