@@ -11,10 +11,9 @@ from pathlib import Path
 
 import numpy as np
 
-from service.calibration import CalibrationSpec, calibrate
+from service.cli import main
 from service.commands.drift import table
-from service.config import Device
-from service.verify import DirectoryHooks, gather_and_track, read_result
+from service.verify import gather_and_track, read_result
 from solver.drift import drift_estimate
 from solver.verification import calibrated_model
 
@@ -25,10 +24,8 @@ def test_a_stereo_rigs_right_camera_drift_is_reported_and_a_moved_one_found(
     tmp_path: Path,
 ) -> None:
     job_dir = tmp_path / "stereo"
-    spec = CalibrationSpec(
-        Device("sim", "sim?seed=4"), Device("sim", "sim:stereo?seed=4"), plan={"n_views": 6}
-    )
-    calibrate(spec, DirectoryHooks(job_dir, None))
+    rig = ["--robot", "sim?seed=4", "--camera", "sim:stereo?seed=4", "--views", "6"]
+    assert main(["calibrate", *rig, "--job-dir", str(job_dir)]) == 0
     result = read_result(job_dir)
     assert result["verdict"] == "ok" and "right" in result["intrinsics"]
     _, run_dir, views = gather_and_track(job_dir, "drift", 4)
