@@ -89,7 +89,7 @@ VIEW_POSE_ROUNDS = 5
 VIEW_POSE_TEST_LEVEL = 0.05
 """The new views' pose errors are estimated only where their residuals' pose-like part is
 significant at 5 % (``chi2(6 n - 6)``): views that fit as the model says keep the model's
-noise and its answers (on the simulated cells, 4 re-check views: excess found on 14 of 20
+noise and its answers (on the simulated cells, 4 re-check views: excess found on 12 of 20
 eye-to-hand seeds, ``kappa^2`` 0.98-7.2, and on 4 of 10 hand-mounted ones, 0.69-2.6)."""
 
 POSE_DOF_ABSORBED = 6
