@@ -144,7 +144,7 @@ class _Gate:
 
 @pytest.mark.parametrize(
     ("where", "stage"),
-    [(lambda: (service.verify, "track_views"), "tracking"),
+    [(lambda: (service.verify, "IncrementalTracker"), "tracking"),
      (lambda: (service.verify.ESTIMATES, "drift"), "comparing")],
     ids=["tracking", "comparing"],
 )  # fmt: skip
