@@ -319,18 +319,40 @@ def make_result(
     return doc
 
 
+_PLAIN = frozenset((str, int, bool, type(None)))
+"""Types that are already JSON as they are (floats too, when finite)."""
+_PLAIN_OR_FLOAT = _PLAIN | {float}
+
+
 def to_jsonable(value: Any) -> Any:
     """numpy scalars and arrays to plain Python; non-finite floats to ``None``."""
     if isinstance(value, dict):
-        return {str(k): to_jsonable(v) for k, v in value.items()}
+        out = {}
+        for k, v in value.items():
+            kind = type(v)
+            if kind in _PLAIN:
+                out[str(k)] = v  # as it is (no call per entry: dicts of 100s of floats)
+            elif kind is float:
+                out[str(k)] = v if math.isfinite(v) else None
+            else:
+                out[str(k)] = to_jsonable(v)
+        return out
     if isinstance(value, list | tuple):
-        if value and all(type(v) is float for v in value) and math.isfinite(sum(value)):
+        kinds = set(map(type, value))
+        if kinds <= _PLAIN:
+            return list(value)  # strings, ints, booleans (a list of track ids): as they are
+        if kinds <= _PLAIN_OR_FLOAT and math.isfinite(
+            sum(v for v in value if type(v) is float)
+        ):
             return list(value)  # finite Python floats (a point, a matrix row): as they are
         return [to_jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
-        if value.dtype.kind == "f":  # one pass in C: Python floats, None where not finite
-            out = value.astype(object)
-            out[~np.isfinite(value)] = None
+        if value.dtype.kind == "f":
+            finite = np.isfinite(value)
+            if finite.all():
+                return value.tolist()  # one pass in C, Python floats
+            out = value.astype(object)  # None where not finite
+            out[~finite] = None
             return out.tolist()
         if value.dtype.kind in "biu":
             return value.tolist()

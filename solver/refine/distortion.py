@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from solver.refine import thresholds as rth
-from solver.refine.jacobian import Objective, pixel_residuals
+from solver.refine.jacobian import Objective
 from solver.refine.layout import make_reference, pack
 from solver.refine.model import BAData, BAModel, BAState
 from solver.refine.optimiser import (
@@ -26,6 +26,7 @@ from solver.refine.optimiser import (
     conform,
     full_state,
     inlier_mask,
+    outcome_pixel_residuals,
 )
 from solver.refine.progress import Progress
 from solver.refine.schur import normal_equations, reduced_system
@@ -99,7 +100,7 @@ def fit_model(
     m_res = 2 * int(common.sum())
     bic, rms = {}, {}
     for name, o, m in fits:
-        r = pixel_residuals(full_state(o), data, m)[common]
+        r = outcome_pixel_residuals(o, data, m)[common]
         bic[name] = _bic(float(np.sum(r**2)), m_res, o.objective.layout.size)
         rms[name] = float(np.sqrt(np.mean(np.sum(r**2, axis=1)))) if len(r) else None
     best = 0

@@ -154,6 +154,11 @@ class Objective:
         assert groups is not None
         return r, groups
 
+    def remember(self, x: np.ndarray, r: np.ndarray, groups: list[JacobianBlock]) -> None:
+        """Take ``r`` and ``groups`` (:meth:`blocks` at ``x``) as the cached evaluation again:
+        an optimiser's accepted point, after a rejected trial step replaced it."""
+        self._cache_x, self._cache = x.copy(), (r, groups, None)
+
     def _evaluate(
         self, x: np.ndarray, with_jacobian: bool
     ) -> tuple[np.ndarray, list[JacobianBlock] | None]:

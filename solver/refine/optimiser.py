@@ -107,6 +107,7 @@ def lm_stage(
     r, groups = objective.blocks(x)
     cost, scale = _loss(r, loss, f_scale)
     nfev, iteration, damping, nu = 1, 0, rth.LM_INITIAL_DAMPING, 2.0
+    cached = False  # whether the objective's cached evaluation is at x
     status, message = 0, "the maximum number of function evaluations is exceeded"
     while nfev < max_nfev and status == 0:
         ne = normal_equations(objective, r, groups, scale)
@@ -140,6 +141,7 @@ def lm_stage(
                     on_iteration(iteration, cost)
                 if small:
                     status, message = 2, "`ftol` termination condition is satisfied"
+                    cached = True  # the last evaluation (residuals only) is at x
                 else:
                     r, groups = objective.blocks(x)
                 break
@@ -150,6 +152,10 @@ def lm_stage(
                 break
             damping *= nu
             nu *= 2.0
+    if not cached:
+        # a rejected trial was evaluated last: the accepted point's evaluation is the one
+        # the report, the outlier test and the uncertainty ask for
+        objective.remember(x, r, groups)
     return x, _report(objective, x, loss, nfev, status, message, cost, f_scale)
 
 
@@ -552,6 +558,17 @@ def inlier_mask(outcome: BAOutcome) -> np.ndarray:
     if outcome.inlier_right is not None:
         parts.append(outcome.inlier_right)
     return np.concatenate(parts)
+
+
+def outcome_pixel_residuals(outcome: BAOutcome, data: BAData, model: BAModel) -> np.ndarray:
+    """The reprojection residuals ``(m, 2)`` of :func:`full_state` on every observation of
+    ``data`` by ``model`` (:func:`~solver.refine.jacobian.pixel_residuals`): the fit's own
+    last evaluation where it was made on ``data`` with that model (the prior's pixel scale
+    aside, which weighs no pixel residual), else a new one."""
+    obj = outcome.objective
+    if outcome.data is data and replace(obj.model, prior_scale_px=model.prior_scale_px) == model:
+        return obj.residuals(outcome.x)[: obj.n_pixel_residuals].reshape(-1, 2)
+    return pixel_residuals(full_state(outcome), data, model)
 
 
 def full_state(outcome: BAOutcome) -> BAState:

@@ -17,9 +17,8 @@ from solver.documents.observations import Observations
 from solver.documents.result import make_result
 from solver.poses import matrix_to_pose
 from solver.refine import thresholds as rth
-from solver.refine.jacobian import pixel_residuals
 from solver.refine.model import BAData, BAModel, BAState, CameraSpec, CameraState, Problem
-from solver.refine.optimiser import BAOutcome, full_state, inlier_mask
+from solver.refine.optimiser import BAOutcome, inlier_mask, outcome_pixel_residuals
 from solver.refine.uncertainty import Uncertainty, estimate_uncertainty
 
 
@@ -128,7 +127,7 @@ def _residual_diagnostics(
 ) -> dict[str, Any]:
     """Per-view reprojection RMS and the residual vectors, on every observation
     (the excluded mismatches flagged), for the report."""
-    r = pixel_residuals(full_state(outcome), full_data, model)
+    r = outcome_pixel_residuals(outcome, full_data, model)
     inl = inlier_mask(outcome)
     cams = [("left", full_data.left)]
     if full_data.right is not None:
