@@ -341,9 +341,7 @@ def to_jsonable(value: Any) -> Any:
         kinds = set(map(type, value))
         if kinds <= _PLAIN:
             return list(value)  # strings, ints, booleans (a list of track ids): as they are
-        if kinds <= _PLAIN_OR_FLOAT and math.isfinite(
-            sum(v for v in value if type(v) is float)
-        ):
+        if kinds <= _PLAIN_OR_FLOAT and math.isfinite(sum(v for v in value if type(v) is float)):
             return list(value)  # finite Python floats (a point, a matrix row): as they are
         return [to_jsonable(v) for v in value]
     if isinstance(value, np.ndarray):

@@ -64,12 +64,18 @@ def fit_model(
     max_nfev: int = rth.MAX_EVALUATIONS,
     engine: Engine = "schur",
     progress: Progress | None = None,
+    first_fit: BAOutcome | None = None,
 ) -> tuple[BAOutcome, BAModel, dict[str, Any]]:
     """The bundle adjustment with the distortion model chosen (``distortion``: a
-    key of :data:`DISTORTION_MODELS` or ``auto``; not used when the camera is known)."""
+    key of :data:`DISTORTION_MODELS` or ``auto``; not used when the camera is known).
+    ``first_fit``: the linear-loss fit of the first model already made
+    (:func:`~solver.refine.optimiser.bundle_adjust`'s ``linear``), which that model's
+    fit goes on from."""
     how = (engine, progress)
     if model.left.fixed_intrinsics:
-        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev, *how)
+        out = bundle_adjust(
+            data, model, initial, robust, jacobian, lsmr_tol, max_nfev, *how, first_fit
+        )
         return out, model, {"model": "given", "selected_by": "known camera"}
     if distortion != "auto":
         if distortion not in DISTORTION_MODELS:
@@ -77,7 +83,9 @@ def fit_model(
                 f"distortion: expected one of {[*DISTORTION_MODELS, 'auto']}, got {distortion!r}"
             )
         model = _with_dist(model, DISTORTION_MODELS[distortion])
-        out = bundle_adjust(data, model, initial, robust, jacobian, lsmr_tol, max_nfev, *how)
+        out = bundle_adjust(
+            data, model, initial, robust, jacobian, lsmr_tol, max_nfev, *how, first_fit
+        )
         return out, model, {"model": distortion, "selected_by": "option"}
     fits: list[tuple[str, BAOutcome, BAModel]] = []
     start = initial
@@ -88,7 +96,8 @@ def fit_model(
             score[name] = predicted_bic_gain(fits[-1][1], m)
             if score[name] <= rth.DISTORTION_BIC_MARGIN:
                 break  # the score test says the richer model would not be chosen
-        o = bundle_adjust(data, m, start, robust, jacobian, lsmr_tol, max_nfev, *how)
+        linear = None if fits else first_fit
+        o = bundle_adjust(data, m, start, robust, jacobian, lsmr_tol, max_nfev, *how, linear)
         if not o.converged:
             if not fits:
                 return o, m, {"model": name, "selected_by": "auto: the first fit failed"}

@@ -439,6 +439,7 @@ def bundle_adjust(
     max_nfev: int = rth.MAX_EVALUATIONS,
     engine: Engine = "schur",
     progress: Progress | None = None,
+    linear: BAOutcome | None = None,
 ) -> BAOutcome:
     """Linear loss; if any observation is beyond the outlier limit, the robust
     (pseudo-Huber) loss from that minimum, then the linear loss again without the mismatches.
@@ -446,8 +447,16 @@ def bundle_adjust(
     With a robot-pose prior, the prior's pixel scale is the robust noise of a
     first fit with the poses exact (or of the start, when it comes with
     corrections), so that the prior means what its sigmas say.
+
+    ``linear``: the first, linear-loss fit already made (this function's outcome with
+    ``robust=False``, same data and a model without a prior): the rest goes on from it
+    (``initial`` is not used).
     """
     opts = StageOptions(jacobian, lsmr_tol, max_nfev, engine, progress)
+    if linear is not None:
+        assert model.pose_sigma is None and linear.data is data
+        stages, objective, x = list(linear.stages), linear.objective, linear.x
+        return _after_linear(data, model, objective, x, stages, linear.converged, robust, opts)
     stages: list[StageReport] = []
     initial = conform(initial, model)
     if model.pose_sigma is not None:
@@ -459,7 +468,21 @@ def bundle_adjust(
     objective = Objective(data, model, ref)
     x, rep = _solve_stage(objective, pack(initial, objective.layout, ref), "linear", 1.0, opts)
     stages.append(rep)
-    converged = rep.status > 0
+    return _after_linear(data, model, objective, x, stages, rep.status > 0, robust, opts)
+
+
+def _after_linear(
+    data: BAData,
+    model: BAModel,
+    objective: Objective,
+    x: np.ndarray,
+    stages: list[StageReport],
+    converged: bool,
+    robust: bool,
+    opts: StageOptions,
+) -> BAOutcome:
+    """:func:`bundle_adjust` after its linear-loss fit ``x`` of ``objective``: the outcome
+    when no residual is beyond the outlier limit, else the robust stage and the refit."""
     n_left = len(data.left)
     inlier_left = np.ones(n_left, dtype=bool)
     inlier_right = None if data.right is None else np.ones(len(data.right), dtype=bool)
@@ -483,7 +506,7 @@ def bundle_adjust(
         inlier_right = inlier_all[n_left:]
     if inlier_all.all() or not converged:
         return _outcome(objective, x, stages, data, inlier_left, sigma, converged, inlier_right)
-    state = unpack(x, objective.layout, ref)
+    state = unpack(x, objective.layout, objective.ref)
     return _refit_without_outliers(data, model, state, inlier_left, inlier_right, stages, opts)
 
 
@@ -558,6 +581,20 @@ def inlier_mask(outcome: BAOutcome) -> np.ndarray:
     if outcome.inlier_right is not None:
         parts.append(outcome.inlier_right)
     return np.concatenate(parts)
+
+
+def recentred(outcome: BAOutcome) -> BAOutcome:
+    """``outcome`` with its objective's rotations referred to its own solution (``w = 0``
+    there: :func:`~solver.refine.layout.make_reference`), as a fit started from that
+    solution has them, so that the covariance of the rotations is that of a
+    perturbation at the solution. Evaluated there with the Jacobian (every later
+    question of the fit, the uncertainty's or a robust stage's, asks for it)."""
+    obj = outcome.objective
+    ref = make_reference(outcome.state, obj.model)
+    objective = Objective(outcome.data, obj.model, ref)
+    x = pack(outcome.state, objective.layout, ref)
+    objective.blocks(x)
+    return replace(outcome, x=x, objective=objective)
 
 
 def outcome_pixel_residuals(outcome: BAOutcome, data: BAData, model: BAModel) -> np.ndarray:

@@ -102,6 +102,7 @@ from solver.refine.optimiser import (
     bundle_adjust,
     full_state,
     lm_stage,
+    recentred,
 )
 from solver.refine.progress import Progress
 from solver.refine.schur import normal_equations, reduced_system
@@ -146,18 +147,31 @@ class ExactPoseTest:
         return self.z < POSE_EXACT_SCORE_Z or unresolved
 
 
-def _corrections_score(
+@dataclass(frozen=True)
+class _ScoreSystem:
+    """The reduced system (scene points eliminated) of an exact-poses fit with the
+    corrections added at zero, in pixels: ``S``, its right-hand side, where the
+    corrections and the nuisance distortion terms (those the fit did not estimate)
+    sit in it, the prior rows' weights, the pixel residuals' sum of squares and
+    count, and the unknowns' count."""
+
+    S: np.ndarray
+    rhs: np.ndarray
+    corr: np.ndarray
+    nuisance: np.ndarray
+    nested: bool  # the fit's own distortion terms among the system's: it holds the fit's test
+    w: np.ndarray
+    rss: float
+    n: int
+    size: int
+
+
+def _score_system(
     outcome: BAOutcome, shape: tuple[float, float], dist_terms: tuple[str, ...] | None
-) -> tuple[np.ndarray, np.ndarray, float, int, int] | None:
-    """At the exact-poses ``outcome``: the corrections' whitened gradient
-    ``Sigma^1/2 B^T r`` and information ``Sigma^1/2 D Sigma^1/2`` (pixels; every other
-    unknown eliminated), the residual sum of squares, the pixel residuals' and the
-    exact model's unknowns' counts; ``None`` where the reduced system cannot be
-    solved. With ``dist_terms`` the model's distortion is those terms (the fit's own
-    at zero where it had none): their gradient is eliminated with the other
-    unknowns and their predicted drop taken from the sum of squares, the score test
-    at a fit that is not the minimum over them (Neyman's C(alpha) test: to first
-    order the test at the richer model's minimum)."""
+) -> _ScoreSystem:
+    """:class:`_ScoreSystem` at the exact-poses ``outcome`` for errors of ``shape``, with the
+    model's distortion ``dist_terms`` when given (the fit's own at zero where it had
+    none; :func:`_corrections_score`)."""
     exact = outcome.objective
     data = exact.data
     state = replace(outcome.state, corrections=np.zeros((data.n_views, len(_AXES))))
@@ -168,12 +182,52 @@ def _corrections_score(
     obj = Objective(data, model, ref)
     r, groups = obj.blocks(pack(state, obj.layout, ref))
     S, rhs, _, _ = reduced_system(normal_equations(obj, r, groups))
+    reduced = np.cumsum(~obj.layout.is_point_column()) - 1
+    extra, nested = [], True
+    cameras = [("dist", exact.model.left, model.left)]
+    if model.right is not None and exact.model.right is not None:
+        cameras.append(("dist_r", exact.model.right, model.right))
+    for block, own, spec in cameras:
+        columns = reduced[obj.layout.blocks[block]]
+        terms = zip(columns, spec.dist_terms, strict=True)
+        extra += [i for i, t in terms if t not in own.dist_terms]
+        nested &= set(own.dist_terms) <= set(spec.dist_terms)
+    r_px = r[: obj.n_pixel_residuals]
+    return _ScoreSystem(
+        S,
+        rhs,
+        reduced[obj.layout.blocks["corr"]],
+        np.array(extra, dtype=int),
+        nested,
+        obj.prior_weights(),
+        float(r_px @ r_px),
+        len(r_px),
+        obj.layout.size,
+    )
+
+
+def _corrections_score(
+    system: _ScoreSystem, with_nuisance: bool = True
+) -> tuple[np.ndarray, np.ndarray, float, int, int] | None:
+    """From ``system``: the corrections' whitened gradient ``Sigma^1/2 B^T r`` and
+    information ``Sigma^1/2 D Sigma^1/2`` (pixels; every other unknown eliminated), the
+    residual sum of squares, the pixel residuals' and the exact model's unknowns'
+    counts; ``None`` where the reduced system cannot be solved. With the nuisance
+    distortion terms (``with_nuisance``), their gradient is eliminated with the other
+    unknowns and their predicted drop taken from the sum of squares, the score test at
+    a fit that is not the minimum over them (Neyman's C(alpha) test: to first order the
+    test at the richer model's minimum); without them, the test of the fit's own model
+    (the same system with their rows and columns left out)."""
+    keep = np.ones(len(system.S), dtype=bool)
+    if not with_nuisance:
+        keep[system.nuisance] = False
+    index = np.cumsum(keep) - 1  # position in the kept system
+    S, rhs = system.S[np.ix_(keep, keep)], system.rhs[keep]
     if information_problem(S) is not None:
         return None
-    reduced = np.cumsum(~obj.layout.is_point_column()) - 1
-    c = reduced[obj.layout.blocks["corr"]]
+    c = index[system.corr]
     o = np.setdiff1d(np.arange(len(S)), c)
-    w = obj.prior_weights()  # the prior's rows: 1 / width, taken out of S (a random effect)
+    w = system.w  # the prior's rows: 1 / width, taken out of S (a random effect)
     S_cc = S[np.ix_(c, c)] - np.diag(w**2)
     try:
         X = np.linalg.solve(S[np.ix_(o, o)], np.column_stack([S[np.ix_(o, c)], rhs[o]]))
@@ -181,19 +235,33 @@ def _corrections_score(
         return None
     D = S_cc - S[np.ix_(c, o)] @ X[:, :-1]
     g = rhs[c] - S[np.ix_(c, o)] @ X[:, -1]
-    r_px = r[: obj.n_pixel_residuals]
-    rss = float(r_px @ r_px) - float(rhs[o] @ X[:, -1])  # the other unknowns' step taken
-    return g / w, D / np.outer(w, w), rss, len(r_px), obj.layout.size - len(c)
+    rss = system.rss - float(rhs[o] @ X[:, -1])  # the other unknowns' step taken
+    size = system.size - (0 if with_nuisance else len(system.nuisance))
+    return g / w, D / np.outer(w, w), rss, system.n, size - len(c)
 
 
 def exact_pose_test(
-    outcome: BAOutcome, shape: tuple[float, float], dist_terms: tuple[str, ...] | None = None
+    outcome: BAOutcome,
+    shape: tuple[float, float],
+    dist_terms: tuple[str, ...] | None = None,
+    system: _ScoreSystem | None = None,
 ) -> ExactPoseTest | None:
     """The score test of a zero pose-error component at the exact-poses fit
     ``outcome`` (the module docstring), for errors of the prior's ``shape`` (``(rad,
-    m)``), with the distortion ``dist_terms`` when given (:func:`_corrections_score`);
-    ``None`` where it cannot be computed (then the iterated estimate decides)."""
-    score = _corrections_score(outcome, shape, dist_terms)
+    m)``), with the distortion ``dist_terms`` as nuisance unknowns when given
+    (:func:`_corrections_score`); ``None`` where it cannot be computed (then the
+    iterated estimate decides). ``system``: the :class:`_ScoreSystem` already made at
+    ``outcome`` (with more distortion terms, left out here unless ``dist_terms``)."""
+    if system is None:
+        system = _score_system(outcome, shape, dist_terms)
+    return _score_test(system, shape, with_nuisance=dist_terms is not None)
+
+
+def _score_test(
+    system: _ScoreSystem, shape: tuple[float, float], with_nuisance: bool
+) -> ExactPoseTest | None:
+    """:func:`exact_pose_test` from its reduced ``system``."""
+    score = _corrections_score(system, with_nuisance)
     if score is None:
         return None
     g, D, rss, n, p = score
@@ -425,17 +493,22 @@ def fit_pose_prior(
         return _estimated(data, outcome, fitted, ddiag, None, robust, how[1:5])
     exact_model = replace(model, pose_sigma=None)
     screen_fit = bundle_adjust(data, replace(first, pose_sigma=None), initial, False, *how[1:])
-    screen = (
-        exact_pose_test(screen_fit, model.pose_sigma, richest) if screen_fit.converged else None
-    )
+    system = _score_system(screen_fit, model.pose_sigma, richest) if screen_fit.converged else None
+    screen = None if system is None else _score_test(system, model.pose_sigma, richest is not None)
     start, test = initial, None
     if screen is not None and screen.exact:
+        # the first model's exact-poses fit is the screen's: the selection goes on from it
+        # (its rotations referred to its solution, as a fit started there has them)
+        first_fit = recentred(screen_fit)
         outcome, fitted, ddiag = fit_model(
-            data, exact_model, full_state(screen_fit), distortion, *how
+            data, exact_model, initial, distortion, *how, first_fit=first_fit
         )
-        test = exact_pose_test(outcome, model.pose_sigma) if outcome.converged else None
+        if outcome.converged:
+            # where the selection ended at the screen's fit, its system holds the test
+            same = outcome.objective is first_fit.objective and outcome.x is first_fit.x
+            known = system if same and system is not None and system.nested else None
+            test = exact_pose_test(outcome, model.pose_sigma, system=known)
         if test is not None and test.exact:
-            _began_with(outcome, fitted, first, screen_fit)
             return outcome, fitted, ddiag, _exact_by_test(test)
     elif screen_fit.converged:
         # the prior's fit would start with this very fit: start it from there
