@@ -14,6 +14,8 @@ matrices are assembled from ``Rotation`` here.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 from scipy.spatial.transform import Rotation
 
@@ -35,10 +37,13 @@ def pose_to_matrix(pose: tuple[float, ...] | list[float] | np.ndarray) -> np.nda
     return T
 
 
-def matrix_to_pose(T: np.ndarray) -> list[float]:
-    """4x4 homogeneous transform to a UR pose ``[x, y, z, rx, ry, rz]``."""
-    rotvec = Rotation.from_matrix(T[:3, :3]).as_rotvec()
-    return [float(v) for v in (*T[:3, 3], *rotvec)]
+def matrix_to_pose(T: np.ndarray) -> list[Any]:
+    """4x4 homogeneous transform to a UR pose ``[x, y, z, rx, ry, rz]``; a stack
+    ``(n, 4, 4)`` to a list of them (one conversion: scipy's costs ~60 us a call)."""
+    T = np.asarray(T, dtype=float)
+    rotvec = Rotation.from_matrix(T[..., :3, :3]).as_rotvec()
+    pose = np.concatenate([T[..., :3, 3], rotvec], axis=-1)
+    return pose.tolist()
 
 
 def motion_tcp1_to_tcpi(T_base_tcp: np.ndarray) -> np.ndarray:

@@ -225,7 +225,7 @@ def _fit_diagnostics(
     diag.update(_residual_diagnostics(outcome, problem, problem.data, model))
     diag["robot_pose"] = _pose_diagnostics(outcome, model)
     diag["tcp_poses"] = [list(v.tcp_pose) for v in obs.views if v.tcp_pose is not None]
-    diag["camera_poses_base"] = [matrix_to_pose(T) for T in state.T_base_camera(data)]
+    diag["camera_poses_base"] = matrix_to_pose(state.T_base_camera(data))
     diag["parameter_sigma"] = {
         n: float(np.sqrt(max(unc.covariance[i, i], 0.0)))
         for i, n in enumerate(unc.names)
