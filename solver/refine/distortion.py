@@ -9,14 +9,14 @@ is compared on the observations every fit keeps.
 
 from __future__ import annotations
 
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from solver.refine import thresholds as rth
 from solver.refine.jacobian import Objective
-from solver.refine.layout import make_reference, pack
+from solver.refine.layout import Layout, make_reference, pack
 from solver.refine.model import BAData, BAModel, BAState
 from solver.refine.optimiser import (
     BAOutcome,
@@ -43,6 +43,47 @@ DISTORTION_MODELS: dict[str, tuple[str, ...]] = {
 criterion."""
 
 
+@dataclass(frozen=True)
+class ReducedSystem:
+    """The undamped reduced system of a fit's objective at a point (scene points
+    eliminated, :func:`solver.refine.schur.reduced_system`): ``S``, its right-hand side,
+    the names of its unknowns (:class:`~solver.refine.layout.Layout`'s), the pixel
+    residuals' sum of squares and count, the sum of squares of all residuals (the
+    robot-pose prior's rows included), and the count of all unknowns (points
+    included). Its rows and columns of a subset of the unknowns are the reduced system
+    of the model without the others (held at their values), at the same point."""
+
+    S: np.ndarray
+    rhs: np.ndarray
+    names: list[str]
+    rss: float
+    n: int
+    rss_all: float
+    size: int
+
+    def select(self, names: list[str]) -> tuple[np.ndarray, np.ndarray] | None:
+        """``S`` and the right-hand side over ``names`` (``None`` unless all are here)."""
+        position = {n: i for i, n in enumerate(self.names)}
+        if any(n not in position for n in names):
+            return None
+        idx = np.array([position[n] for n in names], dtype=int)
+        return self.S[np.ix_(idx, idx)], self.rhs[idx]
+
+
+def _reduced_names(layout: Layout) -> list[str]:
+    return [n for n, p in zip(layout.names, layout.is_point_column(), strict=True) if not p]
+
+
+def reduced_system_at(obj: Objective, x: np.ndarray) -> ReducedSystem:
+    """:class:`ReducedSystem` of ``obj`` at ``x`` (one Jacobian evaluation)."""
+    r, groups = obj.blocks(x)
+    S, rhs, _, _ = reduced_system(normal_equations(obj, r, groups))
+    r_px = r[: obj.n_pixel_residuals]
+    names = _reduced_names(obj.layout)
+    rss = float(r_px @ r_px)
+    return ReducedSystem(S, rhs, names, rss, len(r_px), float(r @ r), obj.layout.size)
+
+
 def _with_dist(model: BAModel, terms: tuple[str, ...]) -> BAModel:
     right = None if model.right is None else replace(model.right, dist_terms=terms)
     return replace(model, left=replace(model.left, dist_terms=terms), right=right)
@@ -65,12 +106,15 @@ def fit_model(
     engine: Engine = "schur",
     progress: Progress | None = None,
     first_fit: BAOutcome | None = None,
+    first_system: ReducedSystem | None = None,
 ) -> tuple[BAOutcome, BAModel, dict[str, Any]]:
     """The bundle adjustment with the distortion model chosen (``distortion``: a
     key of :data:`DISTORTION_MODELS` or ``auto``; not used when the camera is known).
     ``first_fit``: the linear-loss fit of the first model already made
     (:func:`~solver.refine.optimiser.bundle_adjust`'s ``linear``), which that model's
-    fit goes on from."""
+    fit goes on from; ``first_system``: a :class:`ReducedSystem` at that fit's solution
+    with more unknowns, from which the score test of the next model is taken when that
+    fit is the first model's answer."""
     how = (engine, progress)
     if model.left.fixed_intrinsics:
         out = bundle_adjust(
@@ -93,7 +137,9 @@ def fit_model(
     for name in rth.DISTORTION_AUTO_CANDIDATES:
         m = _with_dist(model, DISTORTION_MODELS[name])
         if fits:
-            score[name] = predicted_bic_gain(fits[-1][1], m)
+            at_first = first_fit is not None and fits[-1][1].x is first_fit.x
+            known = first_system if len(fits) == 1 and at_first else None
+            score[name] = predicted_bic_gain(fits[-1][1], m, known)
             if score[name] <= rth.DISTORTION_BIC_MARGIN:
                 break  # the score test says the richer model would not be chosen
         linear = None if fits else first_fit
@@ -122,21 +168,31 @@ def fit_model(
     return o, m, diag
 
 
-def predicted_bic_gain(previous: BAOutcome, richer: BAModel) -> float:
+def predicted_bic_gain(
+    previous: BAOutcome, richer: BAModel, known: ReducedSystem | None = None
+) -> float:
     """The score (Lagrange multiplier) test for a richer model at the previous
     model's minimum: one Gauss-Newton step's predicted drop of the residual sum
     of squares, ``g^T (J^T J)^-1 g`` with ``g = J^T r`` (the scene points
     eliminated by the Schur complement), turned into the BIC gain
     ``m log(RSS / (RSS - drop)) - (extra parameters) log m``. Positive: the
-    richer model is worth fitting."""
+    richer model is worth fitting. ``known``: a :class:`ReducedSystem` at the previous
+    model's minimum holding the richer model's unknowns (taken from it, no evaluation)."""
     state, data = previous.state, previous.data
     richer = replace(richer, prior_scale_px=previous.objective.model.prior_scale_px)
-    ref = make_reference(state, richer)
-    obj = Objective(data, richer, ref)
-    x = pack(conform(state, richer), obj.layout, ref)
-    r, groups = obj.blocks(x)
+    sub = None
+    if known is not None:
+        layout = Layout(data, richer)
+        sub = known.select(_reduced_names(layout))
+    if sub is not None and known is not None:
+        S, rhs = sub
+        system = replace(known, S=S, rhs=rhs, size=layout.size)
+    else:
+        ref = make_reference(state, richer)
+        obj = Objective(data, richer, ref)
+        system = reduced_system_at(obj, pack(conform(state, richer), obj.layout, ref))
     # g_g - H_gp H_pp^-1 g_p is minus the undamped reduced system's right-hand side
-    S, rhs, _, _ = reduced_system(normal_equations(obj, r, groups))
+    S, rhs = system.S, system.rhs
     if information_problem(S) is not None:
         return float("inf")  # cannot tell: fit it
     g_g = -rhs
@@ -146,8 +202,8 @@ def predicted_bic_gain(previous: BAOutcome, richer: BAModel) -> float:
         return float("inf")  # cannot tell: fit it
     if not np.isfinite(drop):
         return float("inf")
-    m_res = obj.n_pixel_residuals
-    rss = max(float(r @ r), m_res * rth.EXACT_RSS_FLOOR_PX**2)
+    m_res = system.n
+    rss = max(system.rss_all, m_res * rth.EXACT_RSS_FLOOR_PX**2)
     drop = min(max(drop, 0.0), rss * (1 - 1e-12))
-    extra = obj.layout.size - previous.objective.layout.size
+    extra = system.size - previous.objective.layout.size
     return float(m_res * np.log(rss / (rss - drop)) - extra * np.log(m_res))

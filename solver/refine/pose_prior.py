@@ -90,7 +90,13 @@ from typing import Any
 import numpy as np
 
 from solver.refine import thresholds as rth
-from solver.refine.distortion import DISTORTION_MODELS, _with_dist, fit_model
+from solver.refine.distortion import (
+    DISTORTION_MODELS,
+    ReducedSystem,
+    _with_dist,
+    fit_model,
+    reduced_system_at,
+)
 from solver.refine.jacobian import Objective
 from solver.refine.layout import make_reference, pack, unpack
 from solver.refine.model import BAData, BAModel, BAState
@@ -105,7 +111,6 @@ from solver.refine.optimiser import (
     recentred,
 )
 from solver.refine.progress import Progress
-from solver.refine.schur import normal_equations, reduced_system
 from solver.refine.uncertainty import information_of, information_problem
 
 _AXES = ("rx", "ry", "rz", "tx", "ty", "tz")
@@ -149,21 +154,16 @@ class ExactPoseTest:
 
 @dataclass(frozen=True)
 class _ScoreSystem:
-    """The reduced system (scene points eliminated) of an exact-poses fit with the
-    corrections added at zero, in pixels: ``S``, its right-hand side, where the
+    """The reduced system (:class:`~solver.refine.distortion.ReducedSystem`) of an
+    exact-poses fit with the corrections added at zero, in pixels, where the
     corrections and the nuisance distortion terms (those the fit did not estimate)
-    sit in it, the prior rows' weights, the pixel residuals' sum of squares and
-    count, and the unknowns' count."""
+    sit in it, and the prior rows' weights."""
 
-    S: np.ndarray
-    rhs: np.ndarray
+    system: ReducedSystem
     corr: np.ndarray
     nuisance: np.ndarray
     nested: bool  # the fit's own distortion terms among the system's: it holds the fit's test
     w: np.ndarray
-    rss: float
-    n: int
-    size: int
 
 
 def _score_system(
@@ -180,8 +180,7 @@ def _score_system(
         model = _with_dist(model, dist_terms)
     ref = make_reference(state, model)
     obj = Objective(data, model, ref)
-    r, groups = obj.blocks(pack(state, obj.layout, ref))
-    S, rhs, _, _ = reduced_system(normal_equations(obj, r, groups))
+    system = reduced_system_at(obj, pack(state, obj.layout, ref))
     reduced = np.cumsum(~obj.layout.is_point_column()) - 1
     extra, nested = [], True
     cameras = [("dist", exact.model.left, model.left)]
@@ -192,18 +191,8 @@ def _score_system(
         terms = zip(columns, spec.dist_terms, strict=True)
         extra += [i for i, t in terms if t not in own.dist_terms]
         nested &= set(own.dist_terms) <= set(spec.dist_terms)
-    r_px = r[: obj.n_pixel_residuals]
-    return _ScoreSystem(
-        S,
-        rhs,
-        reduced[obj.layout.blocks["corr"]],
-        np.array(extra, dtype=int),
-        nested,
-        obj.prior_weights(),
-        float(r_px @ r_px),
-        len(r_px),
-        obj.layout.size,
-    )
+    corr = reduced[obj.layout.blocks["corr"]]
+    return _ScoreSystem(system, corr, np.array(extra, dtype=int), nested, obj.prior_weights())
 
 
 def _corrections_score(
@@ -218,11 +207,11 @@ def _corrections_score(
     a fit that is not the minimum over them (Neyman's C(alpha) test: to first order the
     test at the richer model's minimum); without them, the test of the fit's own model
     (the same system with their rows and columns left out)."""
-    keep = np.ones(len(system.S), dtype=bool)
+    keep = np.ones(len(system.system.S), dtype=bool)
     if not with_nuisance:
         keep[system.nuisance] = False
     index = np.cumsum(keep) - 1  # position in the kept system
-    S, rhs = system.S[np.ix_(keep, keep)], system.rhs[keep]
+    S, rhs = system.system.S[np.ix_(keep, keep)], system.system.rhs[keep]
     if information_problem(S) is not None:
         return None
     c = index[system.corr]
@@ -235,9 +224,9 @@ def _corrections_score(
         return None
     D = S_cc - S[np.ix_(c, o)] @ X[:, :-1]
     g = rhs[c] - S[np.ix_(c, o)] @ X[:, -1]
-    rss = system.rss - float(rhs[o] @ X[:, -1])  # the other unknowns' step taken
-    size = system.size - (0 if with_nuisance else len(system.nuisance))
-    return g / w, D / np.outer(w, w), rss, system.n, size - len(c)
+    rss = system.system.rss - float(rhs[o] @ X[:, -1])  # the other unknowns' step taken
+    size = system.system.size - (0 if with_nuisance else len(system.nuisance))
+    return g / w, D / np.outer(w, w), rss, system.system.n, size - len(c)
 
 
 def exact_pose_test(
@@ -500,8 +489,9 @@ def fit_pose_prior(
         # the first model's exact-poses fit is the screen's: the selection goes on from it
         # (its rotations referred to its solution, as a fit started there has them)
         first_fit = recentred(screen_fit)
+        known = None if system is None else system.system
         outcome, fitted, ddiag = fit_model(
-            data, exact_model, initial, distortion, *how, first_fit=first_fit
+            data, exact_model, initial, distortion, *how, first_fit=first_fit, first_system=known
         )
         if outcome.converged:
             # where the selection ended at the screen's fit, its system holds the test
