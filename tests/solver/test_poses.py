@@ -33,6 +33,13 @@ def test_poses_convert_in_batches_as_one_by_one() -> None:
     np.testing.assert_allclose(pose_to_matrix(poses), np.stack([pose_to_matrix(p) for p in poses]))
 
 
+def test_a_stack_of_matrices_converts_as_one_by_one() -> None:
+    rng = np.random.default_rng(2)
+    T = pose_to_matrix(np.column_stack([rng.normal(size=(6, 3)), rng.normal(size=(6, 3))]))
+    assert matrix_to_pose(T) == [matrix_to_pose(t) for t in T]
+    assert all(type(v) is float for v in matrix_to_pose(T[0]))
+
+
 def test_implausible_poses_say_why() -> None:
     assert pose_problem([0.4, -0.1, 0.35, 3.1, 0.02, -0.05]) is None
     assert "100 m" in pose_problem([0.4, -0.1, 350.0, 3.1, 0.02, -0.05])

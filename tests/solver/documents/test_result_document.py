@@ -114,6 +114,31 @@ def test_the_builder_keeps_the_json_plain() -> None:
     json.dumps(doc, allow_nan=False)
 
 
+def test_plain_values_are_kept_and_non_finite_ones_become_null() -> None:
+    """The fast paths of to_jsonable (lists and dicts of plain values as they are, a finite
+    float array by one tolist) give what the element-by-element conversion gives."""
+    ids = ["3", "17", "4"]
+    assert to_jsonable(ids) == ids and to_jsonable([1, True, None, "a", 2.5]) == [
+        1,
+        True,
+        None,
+        "a",
+        2.5,
+    ]
+    assert to_jsonable([1.0, math.inf, None]) == [1.0, None, None]
+    assert to_jsonable({"a": 1.5, "b": math.nan, "c": "x", 4: np.float32(2.0)}) == {
+        "a": 1.5,
+        "b": None,
+        "c": "x",
+        "4": 2.0,
+    }
+    values = np.array([[1.0, 2.0], [math.nan, -math.inf]])
+    assert to_jsonable(values) == [[1.0, 2.0], [None, None]]
+    finite = np.random.default_rng(0).normal(size=(4, 2))
+    assert to_jsonable(finite) == [[float(v) for v in row] for row in finite]
+    assert all(type(v) is float for row in to_jsonable(finite) for v in row)
+
+
 def test_the_api_describes_results_with_this_schema(tmp_path) -> None:
     api = create_app(Settings(data_dir=tmp_path, token="t" * 20)).openapi()
     ok = api["paths"]["/v1/solve"]["post"]["responses"]["200"]["content"]["application/json"]

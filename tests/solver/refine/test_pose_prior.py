@@ -65,3 +65,47 @@ def test_poses_worse_than_the_arm_should_deliver_are_a_warning() -> None:
     assert (
         "robot_pose_error_above_prior" not in solve_refine(_scene(102, POSE_ERROR)[0])["warnings"]
     )
+
+
+def test_the_score_tests_share_one_reduced_system() -> None:
+    """The test at the fit's own model taken from the screen's system (the nuisance
+    distortion rows left out) is the test computed afresh; so is the score test of the
+    next distortion model (solver/refine/distortion.py) from the same system."""
+    from dataclasses import replace
+
+    from solver.refine import BAModel, camera_spec, flatten_observations
+    from solver.refine.distortion import DISTORTION_MODELS, _with_dist, predicted_bic_gain
+    from solver.refine.optimiser import bundle_adjust
+    from solver.refine.pose_prior import _score_system, exact_pose_test
+    from solver.refine.start import initial_state
+    from solver.refine.thresholds import ROBOT_POSE_SIGMA_DEG, ROBOT_POSE_SIGMA_MM
+
+    obs, _ = _scene(104, None)
+    problem = flatten_observations(obs)
+    state, _, _ = initial_state(obs, problem, "auto", 0.5)
+    fit = bundle_adjust(problem.data, BAModel(camera_spec(obs)), state, robust=False)
+    shape = (np.radians(ROBOT_POSE_SIGMA_DEG), ROBOT_POSE_SIGMA_MM / 1000.0)
+    system = _score_system(fit, shape, DISTORTION_MODELS["full_k3"])
+    shared, fresh = exact_pose_test(fit, shape, system=system), exact_pose_test(fit, shape)
+    assert shared is not None and fresh is not None
+    assert shared.scale == pytest.approx(fresh.scale, rel=1e-8, abs=1e-12)
+    assert shared.scale_sigma == pytest.approx(fresh.scale_sigma, rel=1e-8)
+    np.testing.assert_allclose(shared.resolved, fresh.resolved, rtol=1e-8, atol=1e-14)
+    nuisance = exact_pose_test(fit, shape, DISTORTION_MODELS["full_k3"], system=system)
+    again = exact_pose_test(fit, shape, DISTORTION_MODELS["full_k3"])
+    assert nuisance is not None and again is not None and nuisance.z == again.z
+    full = _with_dist(replace(fit.objective.model), DISTORTION_MODELS["full"])
+    gain = predicted_bic_gain(fit, full, system.system)
+    assert gain == pytest.approx(predicted_bic_gain(fit, full), rel=1e-8)
+
+
+def test_exact_poses_are_one_fit() -> None:
+    """Where the screen finds the poses exact, the default refine's fit is the screen's:
+    one stage, the exact-poses answer."""
+    obs, _ = _scene(105, None)
+    default = solve_refine(obs)
+    assert default["diagnostics"]["robot_pose_prior"]["poses_exact"]
+    assert len(default["diagnostics"]["refinement"]) == 1
+    exact = solve_refine(obs, robot_pose_sigma="exact")
+    assert default["diagnostics"]["refinement"] == exact["diagnostics"]["refinement"]
+    np.testing.assert_array_equal(default["intrinsics"]["K"], exact["intrinsics"]["K"])

@@ -1,0 +1,69 @@
+"""The refinement's optimiser (solver/refine/optimiser.py): what a fit leaves for the
+questions asked of it afterwards, and the selection going on from a fit already made."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
+from solver.documents.observations import parse_observations
+from solver.refine import BAModel, camera_spec, estimate_uncertainty, flatten_observations
+from solver.refine.jacobian import Objective
+from solver.refine.optimiser import bundle_adjust, outcome_pixel_residuals, recentred
+from solver.refine.start import initial_state
+
+
+@pytest.fixture(scope="module")
+def problem():
+    doc, _ = seed000_scene(np.random.default_rng(0), seed000_pinhole_camera(), noise_px=0.5)
+    obs = parse_observations(doc)
+    problem = flatten_observations(obs)
+    state, verdict, _ = initial_state(obs, problem, "auto", 0.5)
+    assert state is not None, verdict
+    return problem.data, BAModel(camera_spec(obs)), state
+
+
+def _count_evaluations(monkeypatch) -> list[bool]:
+    calls: list[bool] = []
+    compute = Objective._compute
+
+    def counted(self, x, with_jacobian):
+        calls.append(with_jacobian)
+        return compute(self, x, with_jacobian)
+
+    monkeypatch.setattr(Objective, "_compute", counted)
+    return calls
+
+
+def test_a_fit_leaves_its_answer_evaluated(problem, monkeypatch) -> None:
+    """After the fit (whose last trial step is rejected on this problem), the residuals and
+    the uncertainty at its answer are the fit's own evaluation: no new one."""
+    data, model, state = problem
+    outcome = bundle_adjust(data, model, state)
+    calls = _count_evaluations(monkeypatch)
+    r = outcome_pixel_residuals(outcome, data, model)
+    estimate_uncertainty(outcome, clustered=True)
+    assert calls == []
+    # the residuals of a new evaluation of the answer (to round-off: that one re-packs the
+    # rotations about themselves, w ~ 1e-17 instead of its value)
+    monkeypatch.undo()
+    from solver.refine.jacobian import pixel_residuals
+    from solver.refine.optimiser import full_state
+
+    np.testing.assert_allclose(r, pixel_residuals(full_state(outcome), data, model), atol=1e-9)
+
+
+def test_going_on_from_a_linear_fit_is_the_fit_from_the_start(problem) -> None:
+    """bundle_adjust(linear=) from the linear-loss fit gives the fit from the start; re-referred
+    to its solution (recentred) the answer is the same and the uncertainty that of a fit
+    started there."""
+    data, model, state = problem
+    whole = bundle_adjust(data, model, state)
+    linear = bundle_adjust(data, model, state, robust=False)
+    going_on = bundle_adjust(data, model, state, linear=recentred(linear))
+    assert [s.loss for s in going_on.stages] == [s.loss for s in whole.stages]
+    np.testing.assert_allclose(going_on.state.camera.K, whole.state.camera.K, rtol=1e-12)
+    again = bundle_adjust(data, model, going_on.state)  # a fit started at the solution
+    u, v = estimate_uncertainty(going_on), estimate_uncertainty(again)
+    np.testing.assert_allclose(u.covariance, v.covariance, rtol=1e-6, atol=1e-18)
