@@ -61,6 +61,12 @@ and on the 12 x 132 and 30 x 476 benches, and pose errors of 0.005-0.2 deg are
 never (z 30-500); the Jacobian evaluations of the default refine fall 57 -> 21
 (12 x 132) and 51 -> 31 (30 x 476, exact 18 and 28), and with pose errors the
 path and its answers are the iterated estimate's as before (one evaluation more).
+Where the screen finds the poses exact, the selection goes on from the screen's fit
+itself (no re-fit from its minimum), and the test at the selected fit and the next
+distortion model's score test are taken from the screen's reduced system when that
+fit is the screen's: the default refine then costs the exact-poses fit and one
+Jacobian of the corrections (12 x 132: 17 Jacobian and 18 residual evaluations, the
+exact-poses refine 16 and 18; before 20 / 23).
 
 The data only narrow the prior: the width stays at most the starting one (the
 arm's specification, :data:`~solver.refine.thresholds.ROBOT_POSE_SIGMA_DEG` and
