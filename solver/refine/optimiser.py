@@ -583,6 +583,40 @@ def inlier_mask(outcome: BAOutcome) -> np.ndarray:
     return np.concatenate(parts)
 
 
+RECENTRE_TOL_RAD = 1e-6
+"""How far a fit's rotations may lie from the reference they are perturbations of before
+:func:`at_own_solution` refers them to the solution again: the covariance of ``w`` maps
+to that of a perturbation at the solution through the left Jacobian of SO(3),
+``I + [w]x / 2 + ...``, so below this angle the two agree to ~5e-7 relative."""
+
+
+def _rotations_at_reference(outcome: BAOutcome) -> bool:
+    """Whether every estimated rotation of ``outcome`` is within :data:`RECENTRE_TOL_RAD`
+    of the reference rotation it perturbs."""
+    ref, state = outcome.objective.ref, outcome.state
+    pairs = [(ref.R_camera_tcp, state.R_camera_tcp)]
+    if ref.R_right_left is not None and state.R_right_left is not None:
+        pairs.append((ref.R_right_left, state.R_right_left))
+    if ref.R_base_target is not None and state.T_base_target is not None:
+        pairs.append((ref.R_base_target, state.T_base_target[:3, :3]))
+    for R0, R in pairs:
+        cos = (np.trace(R0.T @ R) - 1.0) / 2.0
+        if np.arccos(np.clip(cos, -1.0, 1.0)) > RECENTRE_TOL_RAD:
+            return False
+    return True
+
+
+def at_own_solution(outcome: BAOutcome) -> BAOutcome:
+    """``outcome`` with its rotations referred to its own solution (:func:`recentred`)
+    unless they already are (within :data:`RECENTRE_TOL_RAD`): the parametrisation the
+    uncertainty must be computed in, since the result reports the rotations' covariance
+    as a perturbation at the solution (``rotation_frame``). A fit that went far from its
+    start's rotations otherwise reports the covariance of the start's ``w`` (on a
+    12 x 132 scene whose start was 30 % off in fx, the hand-eye wz 1-sigma 7.10e-4 rad
+    against 4.59e-4 at the solution)."""
+    return outcome if _rotations_at_reference(outcome) else recentred(outcome)
+
+
 def recentred(outcome: BAOutcome) -> BAOutcome:
     """``outcome`` with its objective's rotations referred to its own solution (``w = 0``
     there: :func:`~solver.refine.layout.make_reference`), as a fit started from that

@@ -18,7 +18,12 @@ from solver.documents.result import make_result
 from solver.poses import matrix_to_pose
 from solver.refine import thresholds as rth
 from solver.refine.model import BAData, BAModel, BAState, CameraSpec, CameraState, Problem
-from solver.refine.optimiser import BAOutcome, inlier_mask, outcome_pixel_residuals
+from solver.refine.optimiser import (
+    BAOutcome,
+    at_own_solution,
+    inlier_mask,
+    outcome_pixel_residuals,
+)
 from solver.refine.uncertainty import Uncertainty, estimate_uncertainty
 
 
@@ -320,6 +325,7 @@ def refinement_result(
     warnings: list[str] | None = None,
 ) -> dict[str, Any]:
     """The ``motioncal.result/1`` document of a refinement, verdict included."""
+    outcome = at_own_solution(outcome)  # the covariance of a perturbation at the solution
     unc = estimate_uncertainty(outcome, clustered=True)  # track-correlated errors
     verdict, vdiag = assess(outcome, unc)
     state, data = outcome.state, outcome.data

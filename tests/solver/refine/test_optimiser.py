@@ -67,3 +67,26 @@ def test_going_on_from_a_linear_fit_is_the_fit_from_the_start(problem) -> None:
     again = bundle_adjust(data, model, going_on.state)  # a fit started at the solution
     u, v = estimate_uncertainty(going_on), estimate_uncertainty(again)
     np.testing.assert_allclose(u.covariance, v.covariance, rtol=1e-6, atol=1e-18)
+
+
+def test_the_uncertainty_is_that_of_a_perturbation_at_the_solution(problem) -> None:
+    """The result reports the rotations' covariance as a perturbation at the solution: a
+    fit far from its start's rotations (this scene's start is 30 % off in fx) gives,
+    through :func:`at_own_solution`, the covariance of a fit started at its own answer;
+    the covariance of the start's ``w`` differs (the hand-eye wz 1-sigma by ~50 %)."""
+    from solver.refine.optimiser import at_own_solution, full_state
+
+    data, model, state = problem
+    far = bundle_adjust(data, model, state, False)
+    again = bundle_adjust(data, model, full_state(far), False)
+    rot = slice(0, 3)  # wx, wy, wz
+    names = estimate_uncertainty(far).names
+    he = [i for i, n in enumerate(names) if n.startswith("hand_eye.w")]
+    assert len(he) == 3
+    cov_far = estimate_uncertainty(far).covariance
+    cov_here = estimate_uncertainty(at_own_solution(far)).covariance
+    cov_again = estimate_uncertainty(at_own_solution(again)).covariance
+    sd = np.sqrt(np.diag(cov_again))
+    assert np.all(np.abs(cov_here - cov_again) <= 1e-6 * np.outer(sd, sd))
+    sd_far = np.sqrt(np.diag(cov_far))[he][rot]
+    assert np.max(np.abs(sd_far / sd[he][rot] - 1)) > 0.1  # what the start's w reports
