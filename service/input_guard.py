@@ -128,6 +128,34 @@ def check_values(value: Any, path: str = "") -> None:
             check_values(item, _key_path(path, index))
 
 
+_KEEP_STRUCTURE = bytes(set(range(256)) - set(b'[]{}"'))
+"""Every byte but the brackets and the quote: what :func:`structure` deletes."""
+_DEPTH_STEP = np.zeros(256, np.int8)
+_DEPTH_STEP[list(b"[{")], _DEPTH_STEP[list(b"]}")] = 1, -1
+
+
+def structure(data: bytes) -> bytes:
+    """The brackets of ``data`` (JSON) outside its strings, in order: escaped
+    backslashes and quotes removed, then every byte but brackets and quotes (C-speed
+    ``bytes`` methods), then what lies between a quote and the next (an unterminated
+    last string's brackets counted, as :func:`nesting_depth` counts them). The
+    strings' contents never nest; a JSON number or name holds no bracket."""
+    if b"\\" in data:  # one memchr; bytes.replace costs ~0.07 ms even where nothing matches
+        data = data.replace(b"\\\\", b"").replace(b'\\"', b"")
+    kept = data.translate(None, _KEEP_STRUCTURE)
+    parts = kept.split(b'"')
+    return b"".join(parts[::2] if len(parts) % 2 else [*parts[::2], parts[-1]])
+
+
+def deepest_nesting(data: bytes) -> int:
+    """The deepest nesting of ``data`` (JSON) as :func:`nesting_depth` counts it on
+    valid JSON, in one cheap pass (:func:`structure`): 0.03 ms for the 75 KB of a
+    12 x 132 solve body, where :func:`nesting_depth`'s string blanking takes 0.6 ms
+    (issue 14). :func:`check_bytes` refuses only on :func:`nesting_depth`'s count."""
+    brackets = np.frombuffer(structure(data), np.uint8)
+    return int(np.cumsum(_DEPTH_STEP[brackets], dtype=np.int32).max(initial=0))
+
+
 def nesting_depth(data: bytes) -> tuple[int, int]:
     """The deepest nesting of ``data`` (JSON) and the byte offset where it is first
     reached, counted on the brackets outside strings."""
@@ -149,7 +177,9 @@ def check_bytes(data: bytes, max_bytes: int | None = None, max_depth: int = MAX_
         data.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise DocumentRefusedError(DOCUMENT, f"not UTF-8 at byte {exc.start}") from None
-    depth, offset = nesting_depth(data)
+    if deepest_nesting(data) <= max_depth:
+        return
+    depth, offset = nesting_depth(data)  # the offset, for the refusal's message
     if depth > max_depth:
         raise DocumentRefusedError(
             DOCUMENT, f"nested {depth} levels deep at byte {offset}; the limit is {max_depth}"

@@ -52,6 +52,8 @@ from multiprocessing.connection import Connection
 from pathlib import Path
 from typing import Any
 
+import anyio.to_thread
+
 from drivers.interfaces import Arm, Camera
 from planner import Plan, check, plan
 from service.calibration import (
@@ -210,6 +212,17 @@ RETRY_AFTER_BOUNDS_S = (1.0, 60.0)
 """The ``Retry-After`` given with a 429 (:meth:`SolvePool.retry_after_s`) stays within these."""
 
 
+INLINE_SLOTS = 2
+"""Short tasks (:meth:`SolvePool.run_short_async`) run at once in a thread of the server's
+pool, at most this many at a time (one per core of the machine measured); more go to
+the workers, their queue and its 429, as any task."""
+INLINE_TIMEOUT_MIN_S = 1.0
+"""Short tasks run inline only where the timeout is at least this: 100x the longest a
+short task is let to take (the solve route's ``INLINE_BODY_BYTES``: ~10 ms), so that a
+timeout no thread could enforce is never reached. A shorter timeout (a test's) sends
+every task to the workers, which enforce it."""
+
+
 class PoolTask:
     """One admitted task: what to run, and the future its caller waits on."""
 
@@ -250,6 +263,7 @@ class SolvePool:
         self._queue: queue.Queue[PoolTask | None] = queue.Queue()
         self._lock = threading.Lock()
         self._in_flight = 0
+        self._inline = 0  # short tasks running in the server's threads (run_short_async)
         self._mean_s = 1.0  # running mean of a task's duration, for Retry-After
         self._threads: list[threading.Thread] = []
         self._closed = False
@@ -307,6 +321,36 @@ class SolvePool:
     async def run_async(self, task: str, *args: Any, **kwargs: Any) -> Any:
         """The task's result, awaited on the event loop (no thread waits for it)."""
         return await asyncio.wrap_future(self.submit(task, *args, **kwargs))
+
+    async def run_short_async(self, task: str, *args: Any, **kwargs: Any) -> Any:
+        """A task its caller knows to take milliseconds (the solve route's small affine
+        solve), run in a thread of the server's pool: without the hop to a worker and
+        back (the arguments pickled, a pipe, two thread wake-ups; ~0.4 ms of CPU, issue
+        14). Its refusals and crashes are the same :class:`SolveFailedError` as a
+        worker's (:func:`run_task`). Where all :data:`INLINE_SLOTS` are taken, the
+        timeout is under :data:`INLINE_TIMEOUT_MIN_S` or the pool is closing: as
+        :meth:`run_async` (the workers, the queue's 429, the timeout)."""
+        if task not in self.tasks:
+            raise KeyError(f"no task {task!r}")
+        with self._lock:
+            inline = (
+                not self._closed
+                and self.timeout_s >= INLINE_TIMEOUT_MIN_S
+                and self._inline < INLINE_SLOTS
+            )
+            self._inline += inline
+        if not inline:
+            return await self.run_async(task, *args, **kwargs)
+        try:
+            kind, payload, field_path = await anyio.to_thread.run_sync(
+                run_task, self.tasks[task], args, kwargs
+            )
+        finally:
+            with self._lock:
+                self._inline -= 1
+        if kind != "ok":
+            raise SolveFailedError(kind, payload, field_path)
+        return payload
 
     def solve(self, obs: Observations, method: str, options: dict[str, Any]) -> dict[str, Any]:
         return self.run("solve", obs, method, **options)

@@ -1,6 +1,8 @@
 """``POST /v1/solve``: a ``motioncal.observations/1`` body in, ``motioncal.result/1`` out.
 
-One walk, in a worker process (:func:`solve_document`) with a timeout (504):
+One walk, in a worker process (:func:`solve_document`) with a timeout (504), or, for
+a small affine body (:func:`runs_inline`), in a thread of the server's pool without
+the hop to a worker:
 the values guard (:func:`service.input_guard.load_document`: lone surrogates,
 huge integers, named by field path; the depth and size were checked before the
 body reached the route, :mod:`service.api.middleware`), then validation against
@@ -60,6 +62,28 @@ OBSERVATIONS_BODY = {
         },
     }
 }
+
+
+INLINE_METHODS = ("affine",)
+"""Methods whose solve of a small body runs in the server's threads, not a worker
+(:meth:`service.jobs.SolvePool.run_short_async`): seed 000's closed form, a fixed
+number of small factorizations (:mod:`solver.affine`)."""
+INLINE_BODY_BYTES = 256 * 1024
+"""Largest body solved inline. The whole affine task (:func:`solve_document`) measured
+at load 16 on the 2-core machine, CPU per body: 73 KiB (12 x 132) 3.6 ms, 185 KiB
+(20 x 200) 7.1 ms, 277 KiB (20 x 300) 9.9 ms, 553 KiB (20 x 600) 17 ms: linear, so a
+body under this bound takes ~10 ms at most (``INLINE_TIMEOUT_MIN_S``'s 100x)."""
+
+
+def runs_inline(method: str, body: bytes, factory: str | None, factory_prior: str | None) -> bool:
+    """Whether the solve is short enough to run inline (:data:`INLINE_BODY_BYTES`):
+    a method of :data:`INLINE_METHODS`, no factory start (a device to open)."""
+    return (
+        method in INLINE_METHODS
+        and factory is None
+        and factory_prior is None
+        and len(body) <= INLINE_BODY_BYTES
+    )
 
 
 def count_points(obs: Observations) -> int:
@@ -210,8 +234,11 @@ async def solve_observations(
     except DocumentRefusedError as exc:
         item = {"loc": ["query", "F"], "msg": exc.reason, "type": "refused", "field": "F"}
         raise HTTPException(status.HTTP_422_UNPROCESSABLE_CONTENT, detail=[item]) from None
-    try:  # parsing too runs in the worker: the event loop only moves bytes
-        result = await services.solver.run_async(
+    solver = services.solver
+    short = runs_inline(method, body, factory, factory_prior)
+    run = solver.run_short_async if short else solver.run_async
+    try:  # parsing too runs in the worker (or a thread): the event loop only moves bytes
+        result = await run(
             "solve_document",
             body,
             method,
