@@ -392,7 +392,7 @@ def echo_bench(args: argparse.Namespace) -> None:
     import httpx
 
     from service.api.solve import parse_body, result_json, solve_document
-    from service.input_guard import load_document
+    from service.input_guard import check_bytes, load_document
     from sim_backend.synthetic import seed000_scene
     from solver.affine import solve_affine
     from solver.documents.observations import parse_observations, parse_observations_json
@@ -405,6 +405,7 @@ def echo_bench(args: argparse.Namespace) -> None:
         "parse_observations_json (with the plausibility limits)": lambda: parse_observations_json(
             payload
         ),
+        "the middleware's depth check (check_bytes)": lambda: check_bytes(payload),
         "the route's parse (parse_body)": lambda: parse_body(payload),
         "the guarded parse (load_document + parse_observations)": lambda: parse_observations(
             load_document(payload)
@@ -433,6 +434,8 @@ def echo_bench(args: argparse.Namespace) -> None:
     try:
         for port in ports:
             wait_ready(f"http://127.0.0.1:{port}/healthz", timeout=300.0)
+        for proc in services:
+            settle(proc.pid)
         endpoints = [
             (name, f"http://127.0.0.1:{port}/v1/solve?method=affine", proc.pid)
             for (name, _), port, proc in zip(trees, ports, services, strict=False)
@@ -448,15 +451,16 @@ def echo_bench(args: argparse.Namespace) -> None:
             f"{args.requests} sequential requests each, interleaved in rounds; "
             f"{args.clients} concurrent clients"
         )
-        head = f"{'endpoint':26s} {'p50 ms':>8s} {'p99 ms':>8s} {'req/s':>8s}"
+        head = f"{'endpoint':26s} {'p50 ms':>8s} {'p90 ms':>8s} {'p99 ms':>8s} {'req/s':>8s}"
         print(head + f" {'CPU ms/req':>10s}")
         for (name, _, _), row in zip(endpoints, rows, strict=True):
-            cells = f"{1e3 * row['p50']:8.2f} {1e3 * row['p99']:8.2f} {row['tput']:8.1f}"
-            print(f"{name:26s} {cells} {1e3 * row['cpu']:10.2f}")
-        s, e = rows[0], rows[-1]
-        ratios = f"{s['p50'] / e['p50']:8.2f} {s['p99'] / e['p99']:8.2f}"
-        ratios += f" {s['tput'] / e['tput']:8.2f} {s['cpu'] / e['cpu']:10.2f}"
-        print(f"{'ratio solve / echo':26s} {ratios}")
+            cells = " ".join(f"{1e3 * row[q]:8.2f}" for q in ("p50", "p90", "p99"))
+            print(f"{name:26s} {cells} {row['tput']:8.1f} {1e3 * row['cpu']:10.2f}")
+        e = rows[-1]
+        for (name, _, _), s in zip(endpoints[:-1], rows[:-1], strict=True):
+            ratios = " ".join(f"{s[q] / e[q]:8.2f}" for q in ("p50", "p90", "p99"))
+            ratios += f" {s['tput'] / e['tput']:8.2f} {s['cpu'] / e['cpu']:10.2f}"
+            print(f"{'ratio / echo: ' + name.strip()[:12]:26s} {ratios}")
         print("in-process medians: " + ", ".join(f"{k} {v:.2f} ms" for k, v in in_process.items()))
         print(f"load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
 
@@ -497,6 +501,17 @@ def process_cpu_s(pid: int) -> float:
     return total / os.sysconf("SC_CLK_TCK")
 
 
+def settle(pid: int, quiet_cpu_s: float = 0.05, period_s: float = 1.0) -> None:
+    """Wait until process ``pid`` and its children (solver workers importing the solvers
+    after the service answers: seconds of CPU) use under ``quiet_cpu_s`` per
+    ``period_s``, so that their start is not counted in the CPU per request."""
+    for _ in range(120):
+        before = process_cpu_s(pid)
+        time.sleep(period_s)
+        if process_cpu_s(pid) - before < quiet_cpu_s:
+            return
+
+
 def interleaved(
     endpoints: list[tuple[str, str, int]], payload: bytes, n: int, rounds: int = 10
 ) -> list[dict[str, float]]:
@@ -521,8 +536,8 @@ def interleaved(
                     lat[k].append(time.perf_counter() - t0)
                 cpu[k] += process_cpu_s(pid) - c0
     return [
-        {"p50": float(np.percentile(t, 50)), "p99": float(np.percentile(t, 99)),
-         "cpu": c / len(t)}
+        {"p50": float(np.percentile(t, 50)), "p90": float(np.percentile(t, 90)),
+         "p99": float(np.percentile(t, 99)), "cpu": c / len(t)}
         for t, c in zip(lat, cpu, strict=True)
     ]  # fmt: skip
 
