@@ -212,10 +212,12 @@ RETRY_AFTER_BOUNDS_S = (1.0, 60.0)
 """The ``Retry-After`` given with a 429 (:meth:`SolvePool.retry_after_s`) stays within these."""
 
 
-INLINE_SLOTS = 2
+INLINE_SLOTS = 1
 """Short tasks (:meth:`SolvePool.run_short_async`) run at once in a thread of the server's
-pool, at most this many at a time (one per core of the machine measured); more go to
-the workers, their queue and its 429, as any task."""
+pool, at most this many at a time; more go to the workers, their queue and its 429, as
+any task. One: inline tasks share the server's GIL with its event loop, so concurrent
+clients must still reach the workers' cores (with 2 slots, 4 clients got 49 solves/s
+against 86 for the workers alone, bench/service.py --echo at load 20)."""
 INLINE_TIMEOUT_MIN_S = 1.0
 """Short tasks run inline only where the timeout is at least this: 100x the longest a
 short task is let to take (the solve route's ``INLINE_BODY_BYTES``: ~10 ms), so that a

@@ -23,4 +23,6 @@ def lq_decomposition(N: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     signs[signs == 0] = 1.0
     A = A * signs  # flips columns of A ...
     R23 = R23 * signs[:, None]  # ... and the matching rows of R
-    return A, np.vstack([R23, np.cross(R23[0], R23[1])])
+    (a1, a2, a3), (b1, b2, b3) = R23
+    r3 = [a2 * b3 - a3 * b2, a3 * b1 - a1 * b3, a1 * b2 - a2 * b1]  # np.cross's own products
+    return A, np.vstack([R23, r3])  # (np.cross costs ~0.1 ms of set-up for 3 numbers)

@@ -138,6 +138,13 @@ def complete_tracks(
     maps = [(v.points_right or {}) if right else v.points for v in views]
     if not maps:
         return [], np.zeros((0, 0, 2))
+    keys = list(maps[0])
+    if all(list(m) == keys for m in maps[1:]):  # every view the same ids in the same order
+        order = sorted(range(len(keys)), key=lambda j: _track_sort_key(keys[j]))
+        flat = chain.from_iterable(chain.from_iterable(m.values() for m in maps))
+        pts = np.fromiter(flat, dtype=float, count=2 * len(maps) * len(keys))
+        uv = np.ascontiguousarray(pts.reshape(len(maps), len(keys), 2)[:, order])
+        return [keys[j] for j in order], uv
     common = set(maps[0])
     for m in maps[1:]:
         common &= set(m)
