@@ -64,6 +64,30 @@ bytes; the views' poses are converted in one batch, complete tracks gathered by 
     the hop to the worker and back (0.3-0.4 ms CPU against an in-thread pool), FastAPI's
     routing and the token check.
 
+Measured for issue 14, third pass (h14g; ``--echo --tree`` the landed main, interleaved
+rounds, load average 20-24 from five other sessions: the CPU column and the ratios are
+the figures, not the milliseconds). The body's depth is counted in one cheap pass
+(``input_guard.deepest_nesting``: 0.11 ms instead of 0.6), a small affine solve runs in
+the server's threads without the worker hop (``SolvePool.run_short_async``: bodies up to
+``INLINE_BODY_BYTES``, one slot), and complete tracks are read in one pass:
+
+    | run | endpoint             | p50 ms | p90 ms | CPU ms/req | p50 / echo | CPU / echo |
+    | 1   | POST /v1/solve, new  |   5.55 |  16.95 |  5.73      |  4.73      |  9.6       |
+    | 1   | POST /v1/solve, main |   7.47 |  27.80 |  7.70      |  6.36      | 12.8       |
+    | 1   | bare FastAPI echo    |   1.17 |   2.00 |  0.60      |            |            |
+    | 2   | POST /v1/solve, new  |  12.65 |  44.35 |  7.05      |  3.30      |  6.7       |
+    | 2   | POST /v1/solve, main |  39.99 |  78.27 | 10.98      | 10.44      | 10.5       |
+    | 2   | bare FastAPI echo    |   3.83 |  15.20 |  1.05      |            |            |
+
+    (run 1 had two inline slots: 4 concurrent clients then got 49 solves/s against
+    main's 86, the inline solves sharing the server's GIL; with one slot, run 2, 51
+    against main's 30.) In-process, the ASGI app called directly (no uvicorn, load 22):
+    the echo app 0.06 ms, the solve route with a task that returns at once 0.63 ms
+    (middleware, routing, token, the thread hop), with the real task 4.7 ms. So the 2x is
+    out of reach while the task (pydantic's parse 0.6-0.8 ms, at the floor of
+    pydantic_core.from_json's 0.5 ms for 3,240 17-digit floats; the closed form ~2 ms of
+    some twenty small LAPACK calls and the result's building) is several echoes of CPU.
+
     .venv/bin/python bench/service.py [--load] [--duration 10] [--tree DIR]
     .venv/bin/python bench/service.py --echo [--requests 300] [--clients 4] [--jobs 200]
 """
