@@ -65,8 +65,8 @@ bytes; the views' poses are converted in one batch, complete tracks gathered by 
     routing and the token check.
 
 Measured for issue 14, third pass (h14g; ``--echo --tree`` the landed main, interleaved
-rounds, load average 20-24 from five other sessions: the CPU column and the ratios are
-the figures, not the milliseconds). The body's depth is counted in one cheap pass
+rounds; runs 1-2 at load average 20-24 from five other sessions, where the CPU column and
+the ratios are the figures, not the milliseconds). The body's depth is counted in one cheap pass
 (``input_guard.deepest_nesting``: 0.11 ms instead of 0.6), a small affine solve runs in
 the server's threads without the worker hop (``SolvePool.run_short_async``: bodies up to
 ``INLINE_BODY_BYTES``, one slot), and complete tracks are read in one pass:
@@ -78,6 +78,12 @@ the server's threads without the worker hop (``SolvePool.run_short_async``: bodi
     | 2   | POST /v1/solve, new  |  12.65 |  44.35 |  7.05      |  3.30      |  6.7       |
     | 2   | POST /v1/solve, main |  39.99 |  78.27 | 10.98      | 10.44      | 10.5       |
     | 2   | bare FastAPI echo    |   3.83 |  15.20 |  1.05      |            |            |
+    | 3   | POST /v1/solve, new  |   5.21 |   9.25 |  4.90      |  4.02      |  7.0       |
+    | 3   | POST /v1/solve, main |   6.99 |  13.44 |  6.93      |  5.40      |  9.9       |
+    | 3   | bare FastAPI echo    |   1.29 |   2.60 |  0.70      |            |            |
+
+    (run 3 at load average 1.4-3.2: the in-process task 2.92 ms, solve_affine 1.68 ms,
+    parse_body 0.89 ms, the depth check 0.12 ms; 4 clients 143 solves/s, main 140.)
 
     (run 1 had two inline slots: 4 concurrent clients then got 49 solves/s against
     main's 86, the inline solves sharing the server's GIL; with one slot, run 2, 51
