@@ -64,6 +64,36 @@ bytes; the views' poses are converted in one batch, complete tracks gathered by 
     the hop to the worker and back (0.3-0.4 ms CPU against an in-thread pool), FastAPI's
     routing and the token check.
 
+Measured for issue 14, third pass (h14g; ``--echo --tree`` the landed main, interleaved
+rounds; runs 1-2 at load average 20-24 from five other sessions, where the CPU column and
+the ratios are the figures, not the milliseconds). The body's depth is counted in one cheap pass
+(``input_guard.deepest_nesting``: 0.11 ms instead of 0.6), a small affine solve runs in
+the server's threads without the worker hop (``SolvePool.run_short_async``: bodies up to
+``INLINE_BODY_BYTES``, one slot), and complete tracks are read in one pass:
+
+    | run | endpoint             | p50 ms | p90 ms | CPU ms/req | p50 / echo | CPU / echo |
+    | 1   | POST /v1/solve, new  |   5.55 |  16.95 |  5.73      |  4.73      |  9.6       |
+    | 1   | POST /v1/solve, main |   7.47 |  27.80 |  7.70      |  6.36      | 12.8       |
+    | 1   | bare FastAPI echo    |   1.17 |   2.00 |  0.60      |            |            |
+    | 2   | POST /v1/solve, new  |  12.65 |  44.35 |  7.05      |  3.30      |  6.7       |
+    | 2   | POST /v1/solve, main |  39.99 |  78.27 | 10.98      | 10.44      | 10.5       |
+    | 2   | bare FastAPI echo    |   3.83 |  15.20 |  1.05      |            |            |
+    | 3   | POST /v1/solve, new  |   5.21 |   9.25 |  4.90      |  4.02      |  7.0       |
+    | 3   | POST /v1/solve, main |   6.99 |  13.44 |  6.93      |  5.40      |  9.9       |
+    | 3   | bare FastAPI echo    |   1.29 |   2.60 |  0.70      |            |            |
+
+    (run 3 at load average 1.4-3.2: the in-process task 2.92 ms, solve_affine 1.68 ms,
+    parse_body 0.89 ms, the depth check 0.12 ms; 4 clients 143 solves/s, main 140.)
+
+    (run 1 had two inline slots: 4 concurrent clients then got 49 solves/s against
+    main's 86, the inline solves sharing the server's GIL; with one slot, run 2, 51
+    against main's 30.) In-process, the ASGI app called directly (no uvicorn, load 22):
+    the echo app 0.06 ms, the solve route with a task that returns at once 0.63 ms
+    (middleware, routing, token, the thread hop), with the real task 4.7 ms. So the 2x is
+    out of reach while the task (pydantic's parse 0.6-0.8 ms, at the floor of
+    pydantic_core.from_json's 0.5 ms for 3,240 17-digit floats; the closed form ~2 ms of
+    some twenty small LAPACK calls and the result's building) is several echoes of CPU.
+
     .venv/bin/python bench/service.py [--load] [--duration 10] [--tree DIR]
     .venv/bin/python bench/service.py --echo [--requests 300] [--clients 4] [--jobs 200]
 """
@@ -392,7 +422,7 @@ def echo_bench(args: argparse.Namespace) -> None:
     import httpx
 
     from service.api.solve import parse_body, result_json, solve_document
-    from service.input_guard import load_document
+    from service.input_guard import check_bytes, load_document
     from sim_backend.synthetic import seed000_scene
     from solver.affine import solve_affine
     from solver.documents.observations import parse_observations, parse_observations_json
@@ -405,6 +435,7 @@ def echo_bench(args: argparse.Namespace) -> None:
         "parse_observations_json (with the plausibility limits)": lambda: parse_observations_json(
             payload
         ),
+        "the middleware's depth check (check_bytes)": lambda: check_bytes(payload),
         "the route's parse (parse_body)": lambda: parse_body(payload),
         "the guarded parse (load_document + parse_observations)": lambda: parse_observations(
             load_document(payload)
@@ -433,6 +464,8 @@ def echo_bench(args: argparse.Namespace) -> None:
     try:
         for port in ports:
             wait_ready(f"http://127.0.0.1:{port}/healthz", timeout=300.0)
+        for proc in services:
+            settle(proc.pid)
         endpoints = [
             (name, f"http://127.0.0.1:{port}/v1/solve?method=affine", proc.pid)
             for (name, _), port, proc in zip(trees, ports, services, strict=False)
@@ -448,15 +481,16 @@ def echo_bench(args: argparse.Namespace) -> None:
             f"{args.requests} sequential requests each, interleaved in rounds; "
             f"{args.clients} concurrent clients"
         )
-        head = f"{'endpoint':26s} {'p50 ms':>8s} {'p99 ms':>8s} {'req/s':>8s}"
+        head = f"{'endpoint':26s} {'p50 ms':>8s} {'p90 ms':>8s} {'p99 ms':>8s} {'req/s':>8s}"
         print(head + f" {'CPU ms/req':>10s}")
         for (name, _, _), row in zip(endpoints, rows, strict=True):
-            cells = f"{1e3 * row['p50']:8.2f} {1e3 * row['p99']:8.2f} {row['tput']:8.1f}"
-            print(f"{name:26s} {cells} {1e3 * row['cpu']:10.2f}")
-        s, e = rows[0], rows[-1]
-        ratios = f"{s['p50'] / e['p50']:8.2f} {s['p99'] / e['p99']:8.2f}"
-        ratios += f" {s['tput'] / e['tput']:8.2f} {s['cpu'] / e['cpu']:10.2f}"
-        print(f"{'ratio solve / echo':26s} {ratios}")
+            cells = " ".join(f"{1e3 * row[q]:8.2f}" for q in ("p50", "p90", "p99"))
+            print(f"{name:26s} {cells} {row['tput']:8.1f} {1e3 * row['cpu']:10.2f}")
+        e = rows[-1]
+        for (name, _, _), s in zip(endpoints[:-1], rows[:-1], strict=True):
+            ratios = " ".join(f"{s[q] / e[q]:8.2f}" for q in ("p50", "p90", "p99"))
+            ratios += f" {s['tput'] / e['tput']:8.2f} {s['cpu'] / e['cpu']:10.2f}"
+            print(f"{'ratio / echo: ' + name.strip()[:12]:26s} {ratios}")
         print("in-process medians: " + ", ".join(f"{k} {v:.2f} ms" for k, v in in_process.items()))
         print(f"load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
 
@@ -497,6 +531,17 @@ def process_cpu_s(pid: int) -> float:
     return total / os.sysconf("SC_CLK_TCK")
 
 
+def settle(pid: int, quiet_cpu_s: float = 0.05, period_s: float = 1.0) -> None:
+    """Wait until process ``pid`` and its children (solver workers importing the solvers
+    after the service answers: seconds of CPU) use under ``quiet_cpu_s`` per
+    ``period_s``, so that their start is not counted in the CPU per request."""
+    for _ in range(120):
+        before = process_cpu_s(pid)
+        time.sleep(period_s)
+        if process_cpu_s(pid) - before < quiet_cpu_s:
+            return
+
+
 def interleaved(
     endpoints: list[tuple[str, str, int]], payload: bytes, n: int, rounds: int = 10
 ) -> list[dict[str, float]]:
@@ -521,8 +566,8 @@ def interleaved(
                     lat[k].append(time.perf_counter() - t0)
                 cpu[k] += process_cpu_s(pid) - c0
     return [
-        {"p50": float(np.percentile(t, 50)), "p99": float(np.percentile(t, 99)),
-         "cpu": c / len(t)}
+        {"p50": float(np.percentile(t, 50)), "p90": float(np.percentile(t, 90)),
+         "p99": float(np.percentile(t, 99)), "cpu": c / len(t)}
         for t, c in zip(lat, cpu, strict=True)
     ]  # fmt: skip
 
