@@ -66,7 +66,6 @@ from solver.verification import (
     _pose_report,
     _skew,
     _stack,
-    _view_rows,
 )
 
 DRIFT_BLOCKS = ("intrinsics", "hand_eye_rotation", "hand_eye_translation")
@@ -183,14 +182,14 @@ def drift_estimate(
     V = st.J @ model.covariance @ st.J.T + st.noise
     A = st.J[:, _estimated_columns(model, right)]
     d, cov, keep = _robust_gls(A, V, st.r)
-    poses = _view_pose_jacobians(model, views, st)
+    poses = [(sl, P) for (_, sl, _), P in zip(st.views, st.d_pose, strict=True)]
     V0, kappa2 = V, 0.0
     for _ in range(VIEW_POSE_ROUNDS):  # the new views' own pose errors (module docstring)
         estimate = _view_pose_excess(model, poses, st.r - A @ d, keep, POSE_DOF_ABSORBED)
         if estimate <= kappa2 * (1 + 1e-3):
             break
         kappa2 = estimate
-        V = V0 + _view_pose_covariance(poses, kappa2, model.sigma_px, len(st.r))
+        V = V0 + kappa2 * model.sigma_px**2 * st.rigid  # P_v (kappa^2 sigma^2 F_v^-1) P_v^T
         d, cov, keep = _robust_gls(A, V, st.r)
     nc = model.n_camera
     position = _mount_position_change(model, d[nc - 6 : nc], cov[nc - 6 : nc, nc - 6 : nc])
@@ -231,17 +230,6 @@ def drift_estimate(
     return report
 
 
-def _view_pose_jacobians(
-    model: CalibratedModel, views: list, st: Any
-) -> list[tuple[slice, np.ndarray]]:
-    """Each new view's rows and their derivative by a 6-dof correction of its TCP pose."""
-    out = []
-    for v, sl, _ in st.views:
-        _, preds, _ = _view_rows(model, views[v])
-        out.append((sl, np.vstack([pred.d_pose for _, _, pred in preds])))
-    return out
-
-
 def _view_pose_excess(
     model: CalibratedModel,
     poses: list[tuple[slice, np.ndarray]],
@@ -268,17 +256,6 @@ def _view_pose_excess(
     if dof <= 0 or chi2.sf(float(np.sum(qs)), dof) > VIEW_POSE_TEST_LEVEL:
         return 0.0  # no evidence of pose errors: the model's noise as it is
     return max(0.0, float(np.sum(qs)) / dof - 1.0)
-
-
-def _view_pose_covariance(
-    poses: list[tuple[slice, np.ndarray]], kappa2: float, sigma_px: float, n: int
-) -> np.ndarray:
-    """``P_v (kappa^2 sigma^2 F_v^-1) P_v^T`` per view, block diagonal over the views."""
-    out = np.zeros((n, n))
-    for sl, P in poses:
-        F = P.T @ P
-        out[sl, sl] = kappa2 * sigma_px**2 * (P @ np.linalg.solve(F, P.T))
-    return out
 
 
 def _pose_jacobian(model: CalibratedModel) -> np.ndarray:

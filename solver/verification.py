@@ -496,12 +496,16 @@ def _n_views(model: CalibratedModel) -> int:
     return model.excess_views
 
 
-def _view_noise(model: CalibratedModel, d_pose: np.ndarray) -> np.ndarray:
+def _view_noise(
+    model: CalibratedModel, d_pose: np.ndarray, projection: np.ndarray | None = None
+) -> np.ndarray:
     """A view's tracking-error covariance beyond the independent ``sigma^2 I``: the error
-    shared by its tracks, ``(kappa - 1) sigma^2 P_v`` (:func:`_view_excess`)."""
+    shared by its tracks, ``(kappa - 1) sigma^2 P_v`` (:func:`_view_excess`; ``projection``
+    the view's ``P_v`` where the caller has it)."""
     if model.view_excess <= 1.0:
         return np.zeros((len(d_pose), len(d_pose)))
-    return (model.view_excess - 1.0) * model.sigma_px**2 * _view_projection(d_pose)
+    P = _view_projection(d_pose) if projection is None else projection
+    return (model.view_excess - 1.0) * model.sigma_px**2 * P
 
 
 def _as_reported(model: CalibratedModel, cov: np.ndarray, result: dict[str, Any]) -> np.ndarray:
@@ -618,12 +622,14 @@ class _Stacked:
     noise: np.ndarray  # (N, N): tracking noise and robot repeatability
     views: list[tuple[int, slice, np.ndarray]]  # (view, rows, depth)
     count: int  # points
-    cameras: list[str] = field(default_factory=list)  # the cameras whose points are in r
-    rigid: np.ndarray | None = None  # (N, N): each view's rigid-motion projection, by block
+    cameras: list[str]  # the cameras whose points are in r
+    rigid: np.ndarray  # (N, N): each view's rigid-motion projection, by block
+    d_pose: list[np.ndarray]  # per entry of views: its rows' derivative by a TCP-pose correction
 
 
 def _stack(model: CalibratedModel, views: list) -> _Stacked:
     rs, Js, noise_blocks, rows, start, cameras, rigid = [], [], [], [], 0, set(), []
+    d_poses = []
     rho, phi = model.pose_sigma
     pose_cov = np.diag([rho**2] * 3 + [phi**2] * 3)
     for v, view in enumerate(views):
@@ -633,11 +639,12 @@ def _stack(model: CalibratedModel, views: list) -> _Stacked:
         d_pose = np.vstack([pred.d_pose for _, _, pred in preds])
         rs.append(uv - np.concatenate([pred.uv.ravel() for _, _, pred in preds]))
         Js.append(J)
+        d_poses.append(d_pose)
         rigid.append(_view_projection(d_pose))
         noise_blocks.append(
             model.sigma_px**2 * np.eye(len(uv))
             + d_pose @ pose_cov @ d_pose.T
-            + _view_noise(model, d_pose)
+            + _view_noise(model, d_pose, rigid[-1])
         )
         depth = np.concatenate([pred.depth for _, _, pred in preds])
         cameras.update(camera for camera, _, _ in preds)
@@ -652,8 +659,9 @@ def _stack(model: CalibratedModel, views: list) -> _Stacked:
     for (_, sl, _), block, P in zip(rows, noise_blocks, rigid, strict=True):
         noise[sl, sl], projection[sl, sl] = block, P
     return _Stacked(
-        np.concatenate(rs), np.vstack(Js), noise, rows, N // 2, sorted(cameras), projection
-    )
+        np.concatenate(rs), np.vstack(Js), noise, rows, N // 2, sorted(cameras), projection,
+        d_poses,
+    )  # fmt: skip
 
 
 def _check_excess(
@@ -730,7 +738,6 @@ def verify_views(
         keep = np.ones_like(keep)
     Sk, rk = S[np.ix_(keep, keep)], st.r[keep]
     A = st.J[keep][:, nc - 6 : nc]
-    assert st.rigid is not None
     Wk = st.rigid[np.ix_(keep, keep)]
     delta = _check_excess(model, Sk, rk, A, Wk)
     shared = (model.view_excess - 1.0 + delta) * model.sigma_px**2 * Wk  # estimated
