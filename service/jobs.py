@@ -233,6 +233,14 @@ class PoolTask:
         self.future: concurrent.futures.Future[Any] = concurrent.futures.Future()
 
 
+def _payload_of(reply: Reply) -> Any:
+    """The result of a :func:`run_task` reply, or its :class:`SolveFailedError`."""
+    kind, payload, field_path = reply
+    if kind != "ok":
+        raise SolveFailedError(kind, payload, field_path)
+    return payload
+
+
 class SolvePool:
     """``workers`` processes that run solves and plans (``tasks``, by name) with a timeout;
     ``workers == 0`` runs them in one thread of this process, where a timeout cannot be
@@ -344,15 +352,11 @@ class SolvePool:
         if not inline:
             return await self.run_async(task, *args, **kwargs)
         try:
-            kind, payload, field_path = await anyio.to_thread.run_sync(
-                run_task, self.tasks[task], args, kwargs
-            )
+            reply = await anyio.to_thread.run_sync(run_task, self.tasks[task], args, kwargs)
         finally:
             with self._lock:
                 self._inline -= 1
-        if kind != "ok":
-            raise SolveFailedError(kind, payload, field_path)
-        return payload
+        return _payload_of(reply)
 
     def solve(self, obs: Observations, method: str, options: dict[str, Any]) -> dict[str, Any]:
         return self.run("solve", obs, method, **options)
@@ -373,12 +377,8 @@ class SolvePool:
                     reply = run_task(self.tasks[item.task], item.args, item.kwargs)
                 else:
                     reply = self._remote(worker, item.task, item.args, item.kwargs)
-                kind, payload, field_path = reply
-                if kind == "ok":
-                    item.future.set_result(payload)
-                else:
-                    item.future.set_exception(SolveFailedError(kind, payload, field_path))
-            except BaseException as exc:  # SolveTimeoutError, SolverBusyError: the caller's
+                item.future.set_result(_payload_of(reply))
+            except BaseException as exc:  # SolveFailedError, SolveTimeoutError, SolverBusyError
                 item.future.set_exception(exc)
             finally:
                 self._finished(time.monotonic() - t0)
