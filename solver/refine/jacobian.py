@@ -35,22 +35,56 @@ from solver.refine.model import BAData, BAModel, BAState, CameraSpec, Observed
 
 
 @dataclass(frozen=True)
+class ColumnRun:
+    """A run of ``width`` consecutive columns of every row of one camera's observations:
+    the unknowns ``start .. start + width`` of every row (``index`` ``None``: unknowns
+    every row shares), or ``start + stride index[l] ..`` for row ``l`` (a point's
+    coordinates, ``index`` the rows' points, or a view's corrections, their views)."""
+
+    start: int
+    width: int
+    stride: int = 0
+    index: np.ndarray | None = None  # (m,) int
+
+
+@dataclass(frozen=True)
 class JacobianBlock:
     """The Jacobian rows of one camera's observations, dense and column-major:
     ``by_column[c, a, l]`` is the derivative of pixel coordinate ``a`` of observation
-    ``l`` by unknown ``columns[l, c]`` (the columns of :meth:`Objective._row_columns`),
-    so that each column's ``2m`` values are contiguous, every u row then every v row
-    (the normal equations are products of whole columns, :mod:`solver.refine.schur`;
-    each product over the observations runs along a contiguous axis of length ``m``)."""
+    ``l`` by unknown ``columns[l, c]`` (the columns of :meth:`Objective._row_columns`,
+    described by ``runs``), so that each column's ``2m`` values are contiguous, every u
+    row then every v row (the normal equations are products of whole columns,
+    :mod:`solver.refine.schur`; each product over the observations runs along a
+    contiguous axis of length ``m``)."""
 
     observed: Observed
     by_column: np.ndarray  # (width, 2, m)
-    columns: np.ndarray  # (m, width) int
+    runs: tuple[ColumnRun, ...]
 
     @property
     def values(self) -> np.ndarray:
         """The same values row-major, ``values[l, a, c]`` ``(m, 2, width)`` (a view)."""
         return self.by_column.transpose(2, 1, 0)
+
+    @functools.cached_property
+    def columns(self) -> np.ndarray:
+        """Column indices ``(m, width)`` of each observation's two residual rows (made
+        when first asked for: the normal equations read the runs)."""
+        return run_columns(self.runs, len(self.observed))
+
+
+def run_columns(runs: tuple[ColumnRun, ...], m: int) -> np.ndarray:
+    """The ``(m, width)`` column indices of ``runs``."""
+    parts = []
+    for run in runs:
+        step = np.arange(run.start, run.start + run.width)
+        if run.index is None:
+            parts.append(np.broadcast_to(step, (m, run.width)))
+        else:
+            parts.append(run.stride * run.index[:, None] + step)
+    if not parts:
+        return np.zeros((m, 0), dtype=int)
+    return np.concatenate(parts, axis=1)
 
 
 class Objective:
@@ -65,7 +99,7 @@ class Objective:
         self.layout = Layout(data, model)
         self._cache_x: np.ndarray | None = None
         self._cache: tuple[np.ndarray, list[JacobianBlock] | None, Any] | None = None
-        self._columns = [self._row_columns(obs, right) for obs, right in self._cameras()]
+        self._runs = [self._row_runs(obs, right) for obs, right in self._cameras()]
         self._dist_at = [self._dist_position(right) for _, right in self._cameras()]
         self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
         self._T_tcp_base = np.linalg.inv(data.T_base_tcp)
@@ -74,24 +108,26 @@ class Objective:
 
     def _row_columns(self, obs: Observed, right: bool) -> np.ndarray:
         """Column indices ``(m, width)`` of each observation's two residual rows."""
-        b, m = self.layout.blocks, len(obs)
-        parts = []
+        return run_columns(self._row_runs(obs, right), len(obs))
 
-        def block(name: str) -> np.ndarray:
-            s = b[name]
-            return np.broadcast_to(np.arange(s.start, s.stop), (m, s.stop - s.start))
+    def _row_runs(self, obs: Observed, right: bool) -> tuple[ColumnRun, ...]:
+        """The columns of each observation's two residual rows, as runs (:class:`ColumnRun`)."""
+        b = self.layout.blocks
+
+        def block(name: str) -> ColumnRun:
+            return ColumnRun(b[name].start, b[name].stop - b[name].start)
 
         if right:
-            parts += [block("he"), block("intr_r"), block("dist_r"), block("rl")]
+            runs = [block("he"), block("intr_r"), block("dist_r"), block("rl")]
         else:
-            parts += [block("intr"), block("dist"), block("he")]
+            runs = [block("intr"), block("dist"), block("he")]
         if self.data.target_points is not None:
-            parts.append(block("scene"))
+            runs.append(block("scene"))
         else:
-            parts.append(b["scene"].start + 3 * obs.point[:, None] + np.arange(3))
+            runs.append(ColumnRun(b["scene"].start, 3, 3, obs.point))
         if self.model.pose_sigma is not None:
-            parts.append(b["corr"].start + 6 * obs.view[:, None] + np.arange(6))
-        return np.concatenate(parts, axis=1)
+            runs.append(ColumnRun(b["corr"].start, 6, 6, obs.view))
+        return tuple(run for run in runs if run.width)
 
     def _dist_position(self, right: bool) -> int:
         """Where a camera's distortion columns start among its row's columns."""
@@ -204,8 +240,8 @@ class Objective:
 
         residual_parts: list[np.ndarray] = []
         groups: list[JacobianBlock] = []
-        cameras = zip(self._cameras(), self._columns, self._by_view, strict=True)
-        for i, ((obs, right), columns, by_view) in enumerate(cameras):
+        cameras = zip(self._cameras(), self._runs, self._by_view, strict=True)
+        for i, ((obs, right), runs, by_view) in enumerate(cameras):
             v, j = obs.view, obs.point
             x_tcp = by_view.rows(X[j], R_tb.transpose(0, 2, 1)) + t_tb[v]
             y = x_tcp
@@ -224,7 +260,7 @@ class Objective:
                 residual_parts.append((project(x_eval, cam.K, cam.dist) - obs.uv).ravel())
                 continue
             # every block of columns below is column-major, (columns, 2, m)
-            cols = _Columns(np.empty((columns.shape[1], 2, len(obs))))
+            cols = _Columns(np.empty((sum(run.width for run in runs), 2, len(obs))))
             terms = () if spec.fixed_intrinsics else spec.dist_terms
             at = self._dist_at[i]
             proj = project_columns(
@@ -252,7 +288,7 @@ class Objective:
                 GR = np.matmul(R_ct, G).reshape(n, 9, 3)  # rows (k, a) of R_ct G_i[k]
                 _combine(Jx, by_view.columns(GR, x_tcp).reshape(3, 3, -1), cols.slot(3))
                 _chain(R_ct, Jx, out=cols.slot(3))
-            groups.append(JacobianBlock(obs, cols.done(), columns))
+            groups.append(JacobianBlock(obs, cols.done(), runs))
         if model.pose_sigma is not None:
             assert state.corrections is not None
             w = self.prior_weights()

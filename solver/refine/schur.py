@@ -32,14 +32,14 @@ import functools
 import itertools
 import threading
 import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
 from solver.refine import thresholds as rth
-from solver.refine.jacobian import JacobianBlock, Objective
+from solver.refine.jacobian import ColumnRun, JacobianBlock, Objective, run_columns
 
 
 @dataclass
@@ -133,38 +133,58 @@ def _positions(idx: np.ndarray) -> np.ndarray | slice:
     return idx
 
 
+def _first_row(run: ColumnRun) -> ColumnRun:
+    """``run`` restricted to its first row."""
+    return run if run.index is None else replace(run, index=run.index[:1])
+
+
 def _group_plan(
     group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int, n_views: int
 ) -> _GroupPlan:
-    cols, m = group.columns, len(group.columns)
-    is_point = point_mask[cols[0]] if m else np.zeros(cols.shape[1], bool)
-    same = (cols == cols[:1]).all(axis=0) if m else np.ones(cols.shape[1], bool)
+    runs, m = group.runs, len(group.observed)
+    # per column of a row: whether it is a point's, and whether every row has the same
+    # unknown there (a run without an index, or whose rows all index the same one)
+    width = [run.width for run in runs]
+    first = (
+        run_columns(tuple(_first_row(r) for r in runs), 1)[0] if m else np.zeros(sum(width), int)
+    )
+    is_point = point_mask[first] if m else np.zeros(len(first), bool)
+    same_run = [r.index is None or not m or bool(np.all(r.index == r.index[0])) for r in runs]
+    same = np.repeat(np.array(same_run, dtype=bool), width)
     shared, per_view = same & ~is_point, ~same & ~is_point
-    first = cols[0] if m else np.zeros(cols.shape[1], int)
-    per_view_c = to_c[cols[:, per_view]]  # (m, w_v)
     view = group.observed.view
-    order = np.argsort(view, kind="stable")
-    in_order = np.array_equal(order, np.arange(m))
+    in_order = bool(np.all(view[1:] >= view[:-1]))
+    order = np.arange(m) if in_order else np.argsort(view, kind="stable")
     sorted_view = view[order]
     starts = np.concatenate([[0], np.flatnonzero(np.diff(sorted_view)) + 1, [m]]).astype(int)
     view_rows = []
+    varying = [r for r, same_r in zip(runs, same_run, strict=True) if not same_r]
+    c0 = 0
     if per_view.any():
+        # the per-view unknowns are the corrections, 6 per view in view order
+        (corr,) = [r for r in varying if not point_mask[r.start]]
+        assert corr.width == corr.stride == 6 and np.array_equal(corr.index, view)
+        step = np.arange(corr.start, corr.start + 6)
+        c0 = int(to_c[corr.start])
+        assert np.array_equal(
+            to_c[corr.stride * np.arange(n_views)[:, None] + step],
+            c0 + 6 * np.arange(n_views)[:, None] + np.arange(6),
+        )
         for a, b in itertools.pairwise(starts.tolist()):
             if b > a:
-                view_rows.append((slice(a, b), _positions(per_view_c[order[a]])))
+                v = int(sorted_view[a])
+                view_rows.append((slice(a, b), slice(c0 + 6 * v, c0 + 6 * v + 6)))
     point_jacobian_t = cross = None
     if k:
         point = group.observed.point
         # the rows in the Jacobian's column order: every u row, then every v row
-        columns = (3 * np.tile(point, 2)[:, None] + np.arange(3)).ravel()
-        indptr = np.arange(0, 6 * m + 1, 3)
+        columns = np.empty((2, m, 3), dtype=np.int32)
+        columns[:] = 3 * point.astype(np.int32)[:, None] + np.arange(3, dtype=np.int32)
+        columns = columns.ravel()
+        indptr = np.arange(0, 6 * m + 1, 3, dtype=np.int32)
         point_jacobian_t = sp.csc_matrix((np.zeros(6 * m), columns, indptr), (3 * k, 2 * m))
         if per_view.any():
-            n = n_views
-            c0 = int(per_view_c[0, 0] - 6 * view[0])
-            # the per-view unknowns are the corrections, 6 per view in view order
-            assert np.array_equal(per_view_c, c0 + 6 * view[:, None] + np.arange(6))
-            cross = _CrossPlan(point, view, c0, n)
+            cross = _CrossPlan(point, view, c0, n_views)
     return _GroupPlan(
         _positions(np.flatnonzero(shared)),
         _positions(np.flatnonzero(per_view)),
