@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-import threading
 import weakref
 from dataclasses import dataclass, replace
 
@@ -105,7 +104,7 @@ class _GroupPlan:
     shared_c: np.ndarray | slice  # reduced index of the shared unknowns
     view_rows: list[tuple[slice, np.ndarray | slice]]  # (observations in view order, reduced index)
     by_view: np.ndarray | None  # observation order by view (m,); None when already in it
-    point_jacobian_t: sp.csc_matrix | None  # (3k, 2m) structure of the point columns, transposed
+    point_jacobian_t: list[tuple[slice, sp.csc_matrix]] | None  # per chunk of rows: P^T's columns
     cross: _CrossPlan | None  # the per-view-by-point blocks of H_pc; None without them
 
 
@@ -182,7 +181,16 @@ def _group_plan(
         columns[:] = 3 * point.astype(np.int32)[:, None] + np.arange(3, dtype=np.int32)
         columns = columns.ravel()
         indptr = np.arange(0, 6 * m + 1, 3, dtype=np.int32)
-        point_jacobian_t = sp.csc_matrix((np.zeros(6 * m), columns, indptr), (3 * k, 2 * m))
+        point_jacobian_t = [
+            (
+                slice(a, b),
+                sp.csc_matrix(
+                    (np.zeros(3 * (b - a)), columns[3 * a : 3 * b], indptr[: b - a + 1]),
+                    (3 * k, b - a),
+                ),
+            )
+            for a, b in _chunks(2 * m, _POINT_CHUNK)
+        ]
         if per_view.any():
             cross = _CrossPlan(point, view, c0, n_views)
     return _GroupPlan(
@@ -208,24 +216,15 @@ def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) 
     return plans
 
 
-_WORK = threading.local()
-_WORK_ARRAYS_MAX = 4
-"""Work arrays kept per thread (two per camera of a stereo rig)."""
+_POINT_CHUNK = 8192
+"""Rows per chunk of the point product ``P^T [A | P | r]``: its row-major operand is made
+one chunk at a time (1.2 MB at 14 shared unknowns, in cache for the sparse product
+that reads it) instead of whole (25-30 MB at 50 x 2000, whose fresh pages cost more
+than the product)."""
 
 
-def _scratch(name: str, shape: tuple[int, ...]) -> np.ndarray:
-    """A work array of this thread's, kept from one evaluation to the next (and from one
-    objective to the next of the same size): at 50 x 2000 the row-weighted columns and
-    the point product's operand are 25-30 MB each, whose fresh pages the kernel would
-    zero again every evaluation. At most :data:`_WORK_ARRAYS_MAX` are kept; the
-    contents never outlive one call of :func:`_accumulate` or :func:`normal_equations`."""
-    arrays: dict[tuple[str, tuple[int, ...]], np.ndarray] = _WORK.__dict__.setdefault("arrays", {})
-    out = arrays.get((name, shape))
-    if out is None:
-        if len(arrays) >= _WORK_ARRAYS_MAX:
-            arrays.clear()
-        out = arrays[(name, shape)] = np.empty(shape)
-    return out
+def _chunks(n: int, size: int) -> list[tuple[int, int]]:
+    return [(a, min(a + size, n)) for a in range(0, n, size)]
 
 
 _TRANSPOSE_CHUNK = 2048
@@ -270,7 +269,7 @@ def normal_equations(
         r_g = r[offset : offset + 2 * m].reshape(m, 2).T.ravel()
         if row_scale is not None:
             s = row_scale[offset : offset + 2 * m].reshape(m, 2).T.ravel()
-            V, r_g = np.multiply(V, s, out=_scratch("weighted", V.shape)), r_g * s
+            V, r_g = V * s, r_g * s
         offset += 2 * m
         if m:
             _accumulate(ne, plan, V, r_g, crossed)
@@ -319,22 +318,26 @@ def _accumulate(
     assert plan.point_jacobian_t is not None
     k, n_s = ne.H_point.shape[0], A.shape[0]
     P = V[plan.point]  # (3, 2m)
-    # one sparse product P^T [A | P | r] (P: the (2m, 3k) point Jacobian): per point its
-    # H_pc over the shared unknowns, its 3x3 block of H_pp and g_p
-    P_t = plan.point_jacobian_t
-    P_t.data = P.T.ravel()
-    D = _scratch("point_operand", (P.shape[1], n_s + 4))
-    if (
+    # P^T [A | P | r] (P: the (2m, 3k) point Jacobian), chunk by chunk of rows: per point
+    # its H_pc over the shared unknowns, its 3x3 block of H_pp and g_p
+    together = (
         isinstance(plan.shared, slice)
         and isinstance(plan.point, slice)
         and (plan.point.start == plan.shared.stop)
-    ):
-        _transpose_into(V[plan.shared.start : plan.point.stop], D[:, : n_s + 3])
-    else:
-        _transpose_into(A, D[:, :n_s])
-        _transpose_into(P, D[:, n_s : n_s + 3])
-    D[:, -1] = r
-    sums = (P_t @ D).reshape(k, 3, n_s + 4)
+    )
+    D = np.empty((min(_POINT_CHUNK, P.shape[1]), n_s + 4))
+    sums = np.zeros((3 * k, n_s + 4))
+    for rows, P_t in plan.point_jacobian_t:
+        d = D[: rows.stop - rows.start]
+        if together:
+            _transpose_into(V[plan.shared.start : plan.point.stop, rows], d[:, : n_s + 3])
+        else:
+            _transpose_into(A[:, rows], d[:, :n_s])
+            _transpose_into(P[:, rows], d[:, n_s : n_s + 3])
+        d[:, -1] = r[rows]
+        P_t.data = P[:, rows].T.ravel()
+        sums += P_t @ d
+    sums = sums.reshape(k, 3, n_s + 4)
     ne.H_point[:, s, :] += sums[:, :, :n_s].transpose(0, 2, 1)
     ne.H_pp += sums[:, :, n_s : n_s + 3]
     ne.g_p += sums[:, :, -1]
@@ -351,6 +354,14 @@ def _accumulate(
             H_corr[cross.point, cross.view] += PB.reshape(18, -1).T
         else:
             H_corr[cross.point, cross.view] = PB.reshape(18, -1).T
+
+
+CHOLESKY_MIN_UNKNOWNS = 64
+"""From this many reduced unknowns the undamped Schur complement is formed as ``H - U^T U``
+(the point blocks' Cholesky factors, one symmetric product) rather than ``H - H_cp
+(H_pp^-1 H_pc)``: measured at 50 x 2000 (issue 14), 315 unknowns (the corrections' score
+test) 30.5 -> 21.0 ms, but 14 unknowns 3.7 -> 5.0 ms (the batched 3 x 3 factorisations
+cost more than the product they save)."""
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -407,6 +418,12 @@ def reduced_system(
         except np.linalg.LinAlgError:
             pass
     C_inv, undetermined = _inverse(blocks, damping)
+    if not damping and nc >= CHOLESKY_MIN_UNKNOWNS and not undetermined.any():
+        # every block well conditioned: positive definite but for round-off
+        try:
+            return _reduced_by_cholesky(ne, H, blocks)
+        except np.linalg.LinAlgError:
+            pass
     with np.errstate(all="ignore"):
         H_pc = ne.H_pc_rows
         assert H_pc is not None
