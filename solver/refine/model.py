@@ -10,6 +10,7 @@ stereo rig, ``x_right = R_right_left x_camera + t_right_left``.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -147,19 +148,18 @@ def flatten_observations(obs: Observations, track_ids: list[str] | None = None) 
     index = {t: j for j, t in enumerate(keep)}
 
     def observed(right: bool) -> Observed:
-        uv, vi, pj = [], [], []
+        uv, vi, pj = [np.zeros((0, 2))], [np.zeros(0, dtype=int)], [np.zeros(0, dtype=int)]
         for i, view in enumerate(obs.views):
             pts = (view.points_right or {}) if right else view.points
-            for tid, p in pts.items():
-                if tid in index:
-                    uv.append(p)
-                    vi.append(i)
-                    pj.append(index[tid])
-        return Observed(
-            np.array(uv, dtype=float).reshape(-1, 2),
-            np.array(vi, dtype=int),
-            np.array(pj, dtype=int),
-        )
+            n = len(pts)
+            # each view's tracks in one pass: their indices (-1: not kept) and pixels
+            j = np.fromiter(map(index.get, pts, itertools.repeat(-1)), dtype=int, count=n)
+            p = np.fromiter(itertools.chain.from_iterable(pts.values()), float, 2 * n)
+            kept = j >= 0
+            uv.append(p.reshape(n, 2)[kept])
+            pj.append(j[kept])
+            vi.append(np.full(int(kept.sum()), i))
+        return Observed(np.concatenate(uv), np.concatenate(vi), np.concatenate(pj))
 
     right = observed(True) if obs.rig == "stereo" else None
     data = BAData(observed(False), obs.T_base_tcp_all(), len(keep), right)
