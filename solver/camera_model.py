@@ -58,9 +58,13 @@ def camera_matrix(fx: float, fy: float, cx: float, cy: float, skew: float = 0.0)
 
 
 def _distort(xn: np.ndarray, yn: np.ndarray, dist: np.ndarray):
+    """``(xd, yd, r2, radial)``; the terms of zero coefficients left out (the same
+    values for finite points: each of them adds an exact zero)."""
     k1, k2, p1, p2, k3 = dist
     r2 = xn * xn + yn * yn
-    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3))
+    radial = 1.0 + r2 * (k1 + r2 * (k2 + r2 * k3)) if k3 else 1.0 + r2 * (k1 + r2 * k2)
+    if not (p1 or p2):
+        return xn * radial, yn * radial, r2, radial
     xd = xn * radial + 2.0 * p1 * xn * yn + p2 * (r2 + 2.0 * xn * xn)
     yd = yn * radial + p1 * (r2 + 2.0 * yn * yn) + 2.0 * p2 * xn * yn
     return xd, yd, r2, radial
@@ -121,12 +125,20 @@ def project_columns(
 
     # d(xd, yd) / d(xn, yn)
     D = k1 + r2 * (2.0 * k2 + 3.0 * k3 * r2)  # d radial / d r2
-    dxd_dxn = radial + 2.0 * D * xn * xn + 2.0 * p1 * yn + 6.0 * p2 * xn
-    cross = 2.0 * D * xn * yn + 2.0 * p1 * xn + 2.0 * p2 * yn
-    dyd_dyn = radial + 2.0 * D * yn * yn + 6.0 * p1 * yn + 2.0 * p2 * xn
+    if p1 or p2:
+        dxd_dxn = radial + 2.0 * D * xn * xn + 2.0 * p1 * yn + 6.0 * p2 * xn
+        cross = 2.0 * D * xn * yn + 2.0 * p1 * xn + 2.0 * p2 * yn
+        dyd_dyn = radial + 2.0 * D * yn * yn + 6.0 * p1 * yn + 2.0 * p2 * xn
+    else:  # the same values without the tangential terms' exact zeros
+        dxd_dxn = radial + 2.0 * D * xn * xn
+        cross = 2.0 * D * xn * yn
+        dyd_dyn = radial + 2.0 * D * yn * yn
     # d(u, v) / d(xn, yn) = [[fx, s], [0, fy]] @ d(xd, yd) / d(xn, yn)
-    du_dxn = fx * dxd_dxn + s * cross
-    du_dyn = fx * cross + s * dyd_dyn
+    if s:
+        du_dxn = fx * dxd_dxn + s * cross
+        du_dyn = fx * cross + s * dyd_dyn
+    else:  # no skew: the same values without its exact zeros
+        du_dxn, du_dyn = fx * dxd_dxn, fx * cross
     dv_dxn = fy * cross
     dv_dyn = fy * dyd_dyn
     d_x = np.empty((3, 2, len(z)))
@@ -141,7 +153,10 @@ def project_columns(
     d_dist = np.empty((len(dist_terms), 2, len(z))) if out_dist is None else out_dist
     for t, term in enumerate(dist_terms):
         dxd, dyd = _dist_derivative(term, xn, yn, r2)
-        np.add(fx * dxd, s * dyd, out=d_dist[t, 0])
+        if s:
+            np.add(fx * dxd, s * dyd, out=d_dist[t, 0])
+        else:
+            np.multiply(fx, dxd, out=d_dist[t, 0])
         np.multiply(fy, dyd, out=d_dist[t, 1])
     return ProjectionColumns(uv, d_x, xd, yd, d_dist)
 
