@@ -137,11 +137,19 @@ def track_clustered_covariance(
             continue
         share = np.einsum("cal,la->cl", group.by_column, r_g)  # (width, m)
         point = group.observed.point
-        for i, c in enumerate(to_c[group.columns].T):  # each column's unknown per row
-            if c[0] >= 0 and np.all(c == c[0]):  # shared by every row: a sum per track
-                U[:, c[0]] += np.bincount(point, share[i], minlength=k)
-            elif np.all(c >= 0):  # a view's correction
-                np.add.at(U, (point, c), share[i])
+        i = 0
+        for run in group.runs:  # each column's unknown per row
+            for q in range(run.width):
+                if run.index is None:  # shared by every row: a sum per track
+                    if to_c[run.start + q] >= 0:
+                        U[:, to_c[run.start + q]] += np.bincount(point, share[i], minlength=k)
+                else:
+                    c = to_c[run.start + q + run.stride * run.index]
+                    if c[0] >= 0 and np.all(c == c[0]):  # the same for every row
+                        U[:, c[0]] += np.bincount(point, share[i], minlength=k)
+                    elif np.all(c >= 0):  # a view's correction
+                        np.add.at(U, (point, c), share[i])
+                i += 1
     clusters = [U]
     if objective.model.pose_sigma is not None:
         corr = to_c[np.arange(layout.size)[layout.blocks["corr"]]]
