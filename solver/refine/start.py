@@ -46,14 +46,12 @@ def _central_ids(views: list[View] | tuple[View, ...], image_size: tuple[int, in
     """The tracks whose first point (left camera) is central (see above); all when too few."""
     w, h = image_size
     first: dict[str, tuple[float, float]] = {}
-    for view in views:
-        for tid, uv in view.points.items():
-            first.setdefault(tid, uv)
+    for view in reversed(views):  # each track's point in the first view that has it
+        first.update(view.points)
     centre = np.array([(w - 1) / 2, (h - 1) / 2])
-    central = {
-        t for t, uv in first.items()
-        if np.hypot(*(np.asarray(uv) - centre)) <= CLOSED_FORM_RADIUS_FRACTION * w
-    }  # fmt: skip
+    uv = np.array(list(first.values()), dtype=float).reshape(-1, 2) - centre
+    near = np.hypot(uv[:, 0], uv[:, 1]) <= CLOSED_FORM_RADIUS_FRACTION * w
+    central = {t for t, c in zip(first, near.tolist(), strict=True) if c}
     return central if len(central) >= CLOSED_FORM_MIN_TRACKS else set(first)
 
 
