@@ -161,30 +161,34 @@ def translation_and_points(
     when the reduced system is singular: no view pair constrains ``t``).
     """
     T_tcp_base = np.linalg.inv(T_base_tcp)
-    xy = normalised_rays(tracked.uv, K)
-    a = _ray_rows(xy)
     M = R_camera_tcp @ T_tcp_base[:, :3, :3]  # (n, 3, 3)
     c = T_tcp_base[:, :3, 3] @ R_camera_tcp.T  # (n, 3)
-    A = a @ M[tracked.view]  # coefficient of X
-    Bt = a  # coefficient of t
-    beta = -np.matmul(a, c[tracked.view][:, :, None])[..., 0]
     k = tracked.n_points
     # only points seen in two views or more carry information on t
     use = np.bincount(tracked.point, minlength=k)[tracked.point] >= 2
-    p = tracked.point[use]
-    A, Bt, beta = A[use], Bt[use], beta[use]
-    At = A.transpose(0, 2, 1)
-    # per observation A^T A, A^T B, A^T beta; summed per point by one sparse product
-    terms = np.concatenate(
-        [(At @ A).reshape(-1, 9), (At @ Bt).reshape(-1, 9), (At @ beta[:, :, None])[..., 0]],
-        axis=1,
-    )
+    p, view = tracked.point[use], tracked.view[use]
+    x, y = normalised_rays(tracked.uv[use], K).T
+    # the ray rows a_0 = (-1, 0, x), a_1 = (0, -1, y) (:func:`_ray_rows`) times the view's
+    # M (the coefficients of X) and c (beta = -a . c), row by row
+    Mv, cv = M[view], c[view]
+    A0 = x[:, None] * Mv[:, 2] - Mv[:, 0]
+    A1 = y[:, None] * Mv[:, 2] - Mv[:, 1]
+    beta0, beta1 = cv[:, 0] - x * cv[:, 2], cv[:, 1] - y * cv[:, 2]
+    # per observation A^T A, A^T B (B = the ray rows, the coefficients of t), A^T beta;
+    # summed per point by one sparse product
     m = len(p)
+    terms = np.empty((m, 21))
+    AtA, AtB = terms[:, :9].reshape(m, 3, 3), terms[:, 9:18].reshape(m, 3, 3)
+    np.multiply(A0[:, :, None], A0[:, None, :], out=AtA)
+    AtA += A1[:, :, None] * A1[:, None, :]
+    AtB[:, :, 0], AtB[:, :, 1] = -A0, -A1
+    AtB[:, :, 2] = A0 * x[:, None] + A1 * y[:, None]
+    terms[:, 18:] = A0 * beta0[:, None] + A1 * beta1[:, None]
     sums = sp.csr_matrix((np.ones(m), (p, np.arange(m))), shape=(k, m)) @ terms
     N_pp, N_pt, b_p = sums[:, :9].reshape(k, 3, 3), sums[:, 9:18].reshape(k, 3, 3), sums[:, 18:]
-    B2 = Bt.reshape(-1, 3)
-    N_tt = B2.T @ B2
-    b_t = B2.T @ beta.ravel()
+    # B^T B and B^T beta over every row
+    N_tt = np.array([[m, 0.0, -x.sum()], [0.0, m, -y.sum()], [-x.sum(), -y.sum(), x @ x + y @ y]])
+    b_t = np.array([-beta0.sum(), -beta1.sum(), x @ beta0 + y @ beta1])
     ok = np.abs(np.linalg.det(N_pp)) > 1e-30
     N_pp_inv = np.zeros_like(N_pp)
     N_pp_inv[ok] = np.linalg.inv(N_pp[ok])
