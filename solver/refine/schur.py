@@ -326,7 +326,7 @@ def _accumulate(
         and (plan.point.start == plan.shared.stop)
     )
     D = np.empty((min(_POINT_CHUNK, P.shape[1]), n_s + 4))
-    sums = np.zeros((3 * k, n_s + 4))
+    sums = None
     for rows, P_t in plan.point_jacobian_t:
         d = D[: rows.stop - rows.start]
         if together:
@@ -336,7 +336,11 @@ def _accumulate(
             _transpose_into(P[:, rows], d[:, n_s : n_s + 3])
         d[:, -1] = r[rows]
         P_t.data = P[:, rows].T.ravel()
-        sums += P_t @ d
+        if sums is None:
+            sums = P_t @ d
+        else:
+            sums += P_t @ d
+    assert sums is not None
     sums = sums.reshape(k, 3, n_s + 4)
     ne.H_point[:, s, :] += sums[:, :, :n_s].transpose(0, 2, 1)
     ne.H_pp += sums[:, :, n_s : n_s + 3]
