@@ -28,46 +28,35 @@ main/new read 0.8, side by side 1.0, and two processes solving it at once 1.08).
 50 x 2000 only with ``--today-50x2000`` (the scipy solver did not finish it in
 10 CPU minutes); without ``--today`` the column is omitted.
 
-Measured 2026-12-18 (issue 14, fourth pass, h14c: the Jacobian column-major and the
-normal equations built from whole columns; ``--today main --today-50x2000 --repeats 5``,
-main at f2a274e; 2 CPUs shared with six other sessions, load average 15-21, wall
-4-5x CPU: every figure is inflated, the ratios in one run are the figure). Best CPU ms:
+Earlier passes (issue 14, best CPU ms under load 15-22, main -> new in one run): h14b
+and h14c, 12x132 default 275 -> 181, 30x476 default 2066 -> 1422, 50x2000 default
+14772 -> 11216; h14f (the projection's derivatives column-major and only the estimated
+terms', the start chosen from 200 tracks), 30x476 default 928 -> 764, 50x2000 default
+6479 -> 4453 and exact 4927 -> 3417, 238 MB traced and 436 MB RSS at 50 x 2000; final
+answers to 3e-7 (30x476) and 5e-8 (50x2000) relative of its main's.
 
-    | problem | poses   | main  | new   | calibrateCamera | new/cc | main/new |
-    | 12x132  | default |   191 |   182 |               - |      - |      1.0 |
-    | 12x132  | exact   |    55 |    55 |               - |      - |      1.0 |
-    | 15x100  | default |   812 |   805 |              33 |     24 |      1.0 |
-    | 15x100  | exact   |   237 |   224 |              33 |    6.7 |      1.1 |
-    | 30x476  | default |  1714 |  1458 |             105 |     14 |      1.2 |
-    | 30x476  | exact   |   876 |   785 |             105 |    7.5 |      1.1 |
-    | 50x2000 | default | 14772 | 11216 |             786 |     14 |      1.3 |
-    | 50x2000 | exact   |  5446 |  4130 |             786 |    5.3 |      1.3 |
-    50 x 2000 peak memory: 301 MB traced (main 333), 501 MB RSS. One evaluation
-    (the first fit with the robot-pose model, main -> new, best CPU ms in one
-    process): 30x476 Jacobian 9.0 -> 6.1, normal equations 7.7 -> 5.3, step 3.4 ->
-    3.7; 50x2000 86.5 -> 59.8, 75.6 -> 48.1, 23.8 -> 25.5. The previous pass's table
-    (h14b, against 509b348): 12x132 default 275 -> 181, 30x476 default 2066 -> 1422.
-
-Measured 2026-12-18 (issue 14, h14f: the projection's derivatives column-major and only
-the estimated terms', the start chosen from 200 tracks, the normal equations' work
-arrays kept; ``--today main --today-50x2000 --repeats 3``, main at 892c3ce, 50 x 2000
-best of 2; load average 18-22 on 2 CPUs, wall 4-6x CPU). Best CPU ms:
+Measured 2026-12-18 (issue 14, h14i: the Jacobian's row columns kept as runs and the
+normal equations' plan read from them, the point product made in chunks of 8192 rows
+with no work arrays kept between calls, the undamped Schur complement by Cholesky
+factors from 64 unknowns, the projection without its zero terms, the start's products
+row by row; ``--today main --today-50x2000 --repeats 3``, main at 2402a3c, 50 x 2000
+best of 2; load average 18-20 on 2 CPUs, wall 5-7x CPU). Best CPU ms:
 
     | problem | poses   | main | new  | calibrateCamera | new/cc | main/new |
-    | 12x132  | default |   88 |   84 |               - |      - |      1.1 |
-    | 12x132  | exact   |   60 |   59 |               - |      - |      1.0 |
-    | 15x100  | default | 1073 | 1078 |              35 |     31 |      1.0 |
-    | 15x100  | exact   |  334 |  315 |              35 |    8.9 |      1.1 |
-    | 30x476  | default |  928 |  764 |             116 |    6.6 |      1.2 |
-    | 30x476  | exact   |  957 |  771 |             116 |    6.6 |      1.2 |
-    | 50x2000 | default | 6479 | 4453 |             758 |    5.9 |      1.5 |
-    | 50x2000 | exact   | 4927 | 3417 |             758 |    4.5 |      1.4 |
-    50 x 2000 peak memory: 238 MB traced, 436 MB RSS (main in a separate run: 181 MB
-    traced, 360 MB RSS; the normal equations' two work arrays, 56 MB). Final answers
-    against main: bitwise on 12x132 and the real set (no more than 200 tracks), to
-    3e-7 relative on 30x476 and 5e-8 on 50x2000 (parameters, covariance), same verdicts.
+    | 12x132  | default |   42 |   42 |               - |      - |      1.0 |
+    | 12x132  | exact   |   37 |   37 |               - |      - |      1.0 |
+    | 15x100  | default |  585 |  627 |              27 |     24 |      0.9 |
+    | 15x100  | exact   |  147 |  144 |              27 |    5.4 |      1.0 |
+    | 30x476  | default |  472 |  425 |             101 |    4.2 |      1.1 |
+    | 30x476  | exact   |  411 |  371 |             101 |    3.7 |      1.1 |
+    | 50x2000 | default | 2952 | 2472 |             718 |    3.4 |      1.2 |
+    | 50x2000 | exact   | 2167 | 1936 |             718 |    2.7 |      1.1 |
+    50 x 2000 peak memory: 145 MB traced, 327 MB RSS (main 258 MB, 470 MB). 15x100
+    default is within the noise: 546 / 562 and 579 / 566 ms (main / new, best of 5, one
+    after the other) in two later runs. Final answers against main within 1e-9 relative (parameters,
+    covariance) on the four problems, with the same verdicts and evaluation counts.
 
-Evaluations of the whole default refine (main -> new): 12x132 73 -> 54, 15x100
+An earlier pass's evaluations of the whole default refine (main -> new): 12x132 73 -> 54, 15x100
 163 -> 163 (its prior estimate converges at once), 30x476 68 -> 50, 50x2000 64 ->
 54: the robot-pose prior's widths and fit now converge together
 (solver/refine/pose_prior.py). On 30x476 and 50x2000 (exact poses simulated) the
