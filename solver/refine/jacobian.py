@@ -103,6 +103,9 @@ class Objective:
         self._dist_at = [self._dist_position(right) for _, right in self._cameras()]
         self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
         self._T_tcp_base = np.linalg.inv(data.T_base_tcp)
+        self.derived: dict[str, Any] = {}
+        """What a solver derives once from the fixed structure (e.g. the normal equations'
+        plan, :mod:`solver.refine.schur`), kept for the objective's life."""
 
     # ---- structure
 

@@ -30,7 +30,6 @@ from __future__ import annotations
 
 import functools
 import itertools
-import weakref
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -121,9 +120,6 @@ class _CrossPlan:
     n_views: int
 
 
-_PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
-
-
 def _positions(idx: np.ndarray) -> np.ndarray | slice:
     """``idx`` as a slice where it is a contiguous ascending range (a view, no copy)."""
     idx = np.asarray(idx)
@@ -206,13 +202,15 @@ def _group_plan(
 
 
 def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) -> list[_GroupPlan]:
-    if objective in _PLANS:
-        return _PLANS[objective]
+    """The plans of ``objective``'s cameras, made once and kept in its ``derived`` (they
+    live and go with the objective)."""
+    if "schur_plans" in objective.derived:
+        return objective.derived["schur_plans"]
     point_mask = objective.layout.is_point_column()
     k = int(point_mask.sum()) // 3
     n = objective.data.n_views
     plans = [_group_plan(group, point_mask, to_c, k, n) for group in groups]
-    _PLANS[objective] = plans
+    objective.derived["schur_plans"] = plans
     return plans
 
 
