@@ -30,16 +30,14 @@ from __future__ import annotations
 
 import functools
 import itertools
-import threading
-import weakref
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
 from solver.refine import thresholds as rth
-from solver.refine.jacobian import JacobianBlock, Objective
+from solver.refine.jacobian import ColumnRun, JacobianBlock, Objective, run_columns
 
 
 @dataclass
@@ -105,7 +103,7 @@ class _GroupPlan:
     shared_c: np.ndarray | slice  # reduced index of the shared unknowns
     view_rows: list[tuple[slice, np.ndarray | slice]]  # (observations in view order, reduced index)
     by_view: np.ndarray | None  # observation order by view (m,); None when already in it
-    point_jacobian_t: sp.csc_matrix | None  # (3k, 2m) structure of the point columns, transposed
+    point_jacobian_t: list[tuple[slice, sp.csc_matrix]] | None  # per chunk of rows: P^T's columns
     cross: _CrossPlan | None  # the per-view-by-point blocks of H_pc; None without them
 
 
@@ -122,9 +120,6 @@ class _CrossPlan:
     n_views: int
 
 
-_PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
-
-
 def _positions(idx: np.ndarray) -> np.ndarray | slice:
     """``idx`` as a slice where it is a contiguous ascending range (a view, no copy)."""
     idx = np.asarray(idx)
@@ -133,38 +128,67 @@ def _positions(idx: np.ndarray) -> np.ndarray | slice:
     return idx
 
 
+def _first_row(run: ColumnRun) -> ColumnRun:
+    """``run`` restricted to its first row."""
+    return run if run.index is None else replace(run, index=run.index[:1])
+
+
 def _group_plan(
     group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int, n_views: int
 ) -> _GroupPlan:
-    cols, m = group.columns, len(group.columns)
-    is_point = point_mask[cols[0]] if m else np.zeros(cols.shape[1], bool)
-    same = (cols == cols[:1]).all(axis=0) if m else np.ones(cols.shape[1], bool)
+    runs, m = group.runs, len(group.observed)
+    # per column of a row: whether it is a point's, and whether every row has the same
+    # unknown there (a run without an index, or whose rows all index the same one)
+    width = [run.width for run in runs]
+    first = (
+        run_columns(tuple(_first_row(r) for r in runs), 1)[0] if m else np.zeros(sum(width), int)
+    )
+    is_point = point_mask[first] if m else np.zeros(len(first), bool)
+    same_run = [r.index is None or not m or bool(np.all(r.index == r.index[0])) for r in runs]
+    same = np.repeat(np.array(same_run, dtype=bool), width)
     shared, per_view = same & ~is_point, ~same & ~is_point
-    first = cols[0] if m else np.zeros(cols.shape[1], int)
-    per_view_c = to_c[cols[:, per_view]]  # (m, w_v)
     view = group.observed.view
-    order = np.argsort(view, kind="stable")
-    in_order = np.array_equal(order, np.arange(m))
+    in_order = bool(np.all(view[1:] >= view[:-1]))
+    order = np.arange(m) if in_order else np.argsort(view, kind="stable")
     sorted_view = view[order]
     starts = np.concatenate([[0], np.flatnonzero(np.diff(sorted_view)) + 1, [m]]).astype(int)
     view_rows = []
+    varying = [r for r, same_r in zip(runs, same_run, strict=True) if not same_r]
+    c0 = 0
     if per_view.any():
+        # the per-view unknowns are the corrections, 6 per view in view order
+        (corr,) = [r for r in varying if not point_mask[r.start]]
+        assert corr.width == corr.stride == 6 and np.array_equal(corr.index, view)
+        step = np.arange(corr.start, corr.start + 6)
+        c0 = int(to_c[corr.start])
+        assert np.array_equal(
+            to_c[corr.stride * np.arange(n_views)[:, None] + step],
+            c0 + 6 * np.arange(n_views)[:, None] + np.arange(6),
+        )
         for a, b in itertools.pairwise(starts.tolist()):
             if b > a:
-                view_rows.append((slice(a, b), _positions(per_view_c[order[a]])))
+                v = int(sorted_view[a])
+                view_rows.append((slice(a, b), slice(c0 + 6 * v, c0 + 6 * v + 6)))
     point_jacobian_t = cross = None
     if k:
         point = group.observed.point
         # the rows in the Jacobian's column order: every u row, then every v row
-        columns = (3 * np.tile(point, 2)[:, None] + np.arange(3)).ravel()
-        indptr = np.arange(0, 6 * m + 1, 3)
-        point_jacobian_t = sp.csc_matrix((np.zeros(6 * m), columns, indptr), (3 * k, 2 * m))
+        columns = np.empty((2, m, 3), dtype=np.int32)
+        columns[:] = 3 * point.astype(np.int32)[:, None] + np.arange(3, dtype=np.int32)
+        columns = columns.ravel()
+        indptr = np.arange(0, 6 * m + 1, 3, dtype=np.int32)
+        point_jacobian_t = [
+            (
+                slice(a, b),
+                sp.csc_matrix(
+                    (np.zeros(3 * (b - a)), columns[3 * a : 3 * b], indptr[: b - a + 1]),
+                    (3 * k, b - a),
+                ),
+            )
+            for a, b in _chunks(2 * m, _POINT_CHUNK)
+        ]
         if per_view.any():
-            n = n_views
-            c0 = int(per_view_c[0, 0] - 6 * view[0])
-            # the per-view unknowns are the corrections, 6 per view in view order
-            assert np.array_equal(per_view_c, c0 + 6 * view[:, None] + np.arange(6))
-            cross = _CrossPlan(point, view, c0, n)
+            cross = _CrossPlan(point, view, c0, n_views)
     return _GroupPlan(
         _positions(np.flatnonzero(shared)),
         _positions(np.flatnonzero(per_view)),
@@ -178,34 +202,27 @@ def _group_plan(
 
 
 def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) -> list[_GroupPlan]:
-    if objective in _PLANS:
-        return _PLANS[objective]
+    """The plans of ``objective``'s cameras, made once and kept in its ``derived`` (they
+    live and go with the objective)."""
+    if "schur_plans" in objective.derived:
+        return objective.derived["schur_plans"]
     point_mask = objective.layout.is_point_column()
     k = int(point_mask.sum()) // 3
     n = objective.data.n_views
     plans = [_group_plan(group, point_mask, to_c, k, n) for group in groups]
-    _PLANS[objective] = plans
+    objective.derived["schur_plans"] = plans
     return plans
 
 
-_WORK = threading.local()
-_WORK_ARRAYS_MAX = 4
-"""Work arrays kept per thread (two per camera of a stereo rig)."""
+_POINT_CHUNK = 8192
+"""Rows per chunk of the point product ``P^T [A | P | r]``: its row-major operand is made
+one chunk at a time (1.2 MB at 14 shared unknowns, in cache for the sparse product
+that reads it) instead of whole (25-30 MB at 50 x 2000, whose fresh pages cost more
+than the product)."""
 
 
-def _scratch(name: str, shape: tuple[int, ...]) -> np.ndarray:
-    """A work array of this thread's, kept from one evaluation to the next (and from one
-    objective to the next of the same size): at 50 x 2000 the row-weighted columns and
-    the point product's operand are 25-30 MB each, whose fresh pages the kernel would
-    zero again every evaluation. At most :data:`_WORK_ARRAYS_MAX` are kept; the
-    contents never outlive one call of :func:`_accumulate` or :func:`normal_equations`."""
-    arrays: dict[tuple[str, tuple[int, ...]], np.ndarray] = _WORK.__dict__.setdefault("arrays", {})
-    out = arrays.get((name, shape))
-    if out is None:
-        if len(arrays) >= _WORK_ARRAYS_MAX:
-            arrays.clear()
-        out = arrays[(name, shape)] = np.empty(shape)
-    return out
+def _chunks(n: int, size: int) -> list[tuple[int, int]]:
+    return [(a, min(a + size, n)) for a in range(0, n, size)]
 
 
 _TRANSPOSE_CHUNK = 2048
@@ -250,7 +267,7 @@ def normal_equations(
         r_g = r[offset : offset + 2 * m].reshape(m, 2).T.ravel()
         if row_scale is not None:
             s = row_scale[offset : offset + 2 * m].reshape(m, 2).T.ravel()
-            V, r_g = np.multiply(V, s, out=_scratch("weighted", V.shape)), r_g * s
+            V, r_g = V * s, r_g * s
         offset += 2 * m
         if m:
             _accumulate(ne, plan, V, r_g, crossed)
@@ -299,22 +316,30 @@ def _accumulate(
     assert plan.point_jacobian_t is not None
     k, n_s = ne.H_point.shape[0], A.shape[0]
     P = V[plan.point]  # (3, 2m)
-    # one sparse product P^T [A | P | r] (P: the (2m, 3k) point Jacobian): per point its
-    # H_pc over the shared unknowns, its 3x3 block of H_pp and g_p
-    P_t = plan.point_jacobian_t
-    P_t.data = P.T.ravel()
-    D = _scratch("point_operand", (P.shape[1], n_s + 4))
-    if (
+    # P^T [A | P | r] (P: the (2m, 3k) point Jacobian), chunk by chunk of rows: per point
+    # its H_pc over the shared unknowns, its 3x3 block of H_pp and g_p
+    together = (
         isinstance(plan.shared, slice)
         and isinstance(plan.point, slice)
         and (plan.point.start == plan.shared.stop)
-    ):
-        _transpose_into(V[plan.shared.start : plan.point.stop], D[:, : n_s + 3])
-    else:
-        _transpose_into(A, D[:, :n_s])
-        _transpose_into(P, D[:, n_s : n_s + 3])
-    D[:, -1] = r
-    sums = (P_t @ D).reshape(k, 3, n_s + 4)
+    )
+    D = np.empty((min(_POINT_CHUNK, P.shape[1]), n_s + 4))
+    sums = None
+    for rows, P_t in plan.point_jacobian_t:
+        d = D[: rows.stop - rows.start]
+        if together:
+            _transpose_into(V[plan.shared.start : plan.point.stop, rows], d[:, : n_s + 3])
+        else:
+            _transpose_into(A[:, rows], d[:, :n_s])
+            _transpose_into(P[:, rows], d[:, n_s : n_s + 3])
+        d[:, -1] = r[rows]
+        P_t.data = P[:, rows].T.ravel()
+        if sums is None:
+            sums = P_t @ d
+        else:
+            sums += P_t @ d
+    assert sums is not None
+    sums = sums.reshape(k, 3, n_s + 4)
     ne.H_point[:, s, :] += sums[:, :, :n_s].transpose(0, 2, 1)
     ne.H_pp += sums[:, :, n_s : n_s + 3]
     ne.g_p += sums[:, :, -1]
@@ -331,6 +356,14 @@ def _accumulate(
             H_corr[cross.point, cross.view] += PB.reshape(18, -1).T
         else:
             H_corr[cross.point, cross.view] = PB.reshape(18, -1).T
+
+
+CHOLESKY_MIN_UNKNOWNS = 64
+"""From this many reduced unknowns the undamped Schur complement is formed as ``H - U^T U``
+(the point blocks' Cholesky factors, one symmetric product) rather than ``H - H_cp
+(H_pp^-1 H_pc)``: measured at 50 x 2000 (issue 14), 315 unknowns (the corrections' score
+test) 30.5 -> 21.0 ms, but 14 unknowns 3.7 -> 5.0 ms (the batched 3 x 3 factorisations
+cost more than the product they save)."""
 
 
 def invert_point_blocks(blocks: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -387,6 +420,12 @@ def reduced_system(
         except np.linalg.LinAlgError:
             pass
     C_inv, undetermined = _inverse(blocks, damping)
+    if not damping and nc >= CHOLESKY_MIN_UNKNOWNS and not undetermined.any():
+        # every block well conditioned: positive definite but for round-off
+        try:
+            return _reduced_by_cholesky(ne, H, blocks)
+        except np.linalg.LinAlgError:
+            pass
     with np.errstate(all="ignore"):
         H_pc = ne.H_pc_rows
         assert H_pc is not None
