@@ -191,11 +191,11 @@ def rotation_derivatives(rotvec: np.ndarray) -> np.ndarray:
     if theta2 < 1e-24:
         return np.stack([_skew(e) for e in np.eye(3)])
     R = Rotation.from_rotvec(v).as_matrix()
-    I_minus_R = np.eye(3) - R
     out = np.empty((3, 3, 3))
     vx = _skew(v)
+    cross = vx @ (np.eye(3) - R)  # column k: v x ((I - R) e_k), without np.cross's overhead
     for k in range(3):
-        out[k] = (v[k] * vx + _skew(np.cross(v, I_minus_R[:, k]))) @ R / theta2
+        out[k] = (v[k] * vx + _skew(cross[:, k])) @ R / theta2
     return out
 
 
