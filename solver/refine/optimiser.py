@@ -22,13 +22,15 @@ from typing import Any, Literal
 
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
 
 from solver.camera_model import (
     DIST_TERMS,
     full_dist,
+    rotation_derivatives,
 )
 from solver.refine import thresholds as rth
-from solver.refine.jacobian import Objective, pixel_residuals
+from solver.refine.jacobian import JacobianBlock, Objective, pixel_residuals
 from solver.refine.layout import make_reference, pack, unpack
 from solver.refine.model import BAData, BAModel, BAState, CameraSpec, CameraState, Observed
 from solver.refine.progress import Progress, ProgressEvent, Stage
@@ -631,14 +633,51 @@ def recentred(outcome: BAOutcome) -> BAOutcome:
     """``outcome`` with its objective's rotations referred to its own solution (``w = 0``
     there: :func:`~solver.refine.layout.make_reference`), as a fit started from that
     solution has them, so that the covariance of the rotations is that of a
-    perturbation at the solution. Evaluated there with the Jacobian (every later
-    question of the fit, the uncertainty's or a robust stage's, asks for it)."""
+    perturbation at the solution. Its evaluation there (every later question of the
+    fit, the uncertainty's or a robust stage's, asks for the Jacobian) is the fit's
+    own last one, the same residuals, with the rotations' columns mapped to the new
+    parametrisation (:func:`_referred_to_solution`) instead of projected again."""
     obj = outcome.objective
+    r, groups = obj.blocks(outcome.x)  # the fit's own last evaluation (cached)
     ref = make_reference(outcome.state, obj.model)
     objective = Objective(outcome.data, obj.model, ref)
     x = pack(outcome.state, objective.layout, ref)
-    objective.blocks(x)
+    objective.remember(x, r, _referred_to_solution(obj, outcome.x, groups))
     return replace(outcome, x=x, objective=objective)
+
+
+def _referred_to_solution(
+    objective: Objective, x: np.ndarray, groups: list[JacobianBlock]
+) -> list[JacobianBlock]:
+    """``groups`` (``objective``'s Jacobian at ``x``) with the columns of each rotation
+    ``R = exp([w]x) R_0`` by ``w`` turned into those by ``d``, ``R' = exp([d]x) R``
+    at ``d = 0``: ``exp([w + dw]x) = exp([J_l(w) dw]x) exp([w]x)`` to first order (the
+    left Jacobian of SO(3), whose column ``k`` is the axis of ``dR/dw_k R^T``,
+    :func:`~solver.camera_model.rotation_derivatives`), so ``J_d = J_w J_l(w)^-1``: the
+    Jacobian a fit started at ``R`` has there, to round-off."""
+    layout = objective.layout
+    blocks = ["he"] + [b for b in ("rl",) if b in layout.blocks]
+    if objective.ref.R_base_target is not None:
+        blocks.append("scene")
+    maps = []
+    for name in blocks:
+        first = layout.blocks[name].start
+        w = x[first : first + 3]
+        A = rotation_derivatives(w) @ Rotation.from_rotvec(w).as_matrix().T  # [J_l e_k]x
+        J_l = np.stack([A[:, 2, 1], A[:, 0, 2], A[:, 1, 0]])  # column k: axis of A[k]
+        maps.append((first, np.linalg.inv(J_l)))
+    out = []
+    for group in groups:
+        by_column = group.by_column
+        if len(group.columns):
+            by_column = by_column.copy()
+            for first, J_l_inv in maps:
+                at = np.flatnonzero(group.columns[0] == first)
+                if len(at):
+                    c = slice(int(at[0]), int(at[0]) + 3)  # w's three columns, in order
+                    by_column[c] = np.einsum("jal,jk->kal", group.by_column[c], J_l_inv)
+        out.append(JacobianBlock(group.observed, by_column, group.columns))
+    return out
 
 
 def outcome_pixel_residuals(outcome: BAOutcome, data: BAData, model: BAModel) -> np.ndarray:

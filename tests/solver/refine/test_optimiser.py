@@ -90,3 +90,59 @@ def test_the_uncertainty_is_that_of_a_perturbation_at_the_solution(problem) -> N
     assert np.all(np.abs(cov_here - cov_again) <= 1e-6 * np.outer(sd, sd))
     sd_far = np.sqrt(np.diag(cov_far))[he][rot]
     assert np.max(np.abs(sd_far / sd[he][rot] - 1)) > 0.1  # what the start's w reports
+
+
+@pytest.mark.parametrize("variant", ["mono", "stereo", "target"])
+def test_recentred_maps_the_rotation_columns_as_a_new_evaluation_gives_them(
+    problem, variant
+) -> None:
+    """recentred() takes the fit's own evaluation with each rotation's columns mapped by the
+    left Jacobian of SO(3): the Jacobian a new objective referred to the solution computes
+    there, to round-off, for the hand-eye, the right-from-left and a target's rotation."""
+    from dataclasses import replace
+
+    from scipy.spatial.transform import Rotation
+
+    from solver.camera_model import camera_matrix
+    from solver.refine.layout import make_reference, pack
+    from solver.refine.model import CameraSpec, CameraState
+    from solver.refine.optimiser import _outcome
+
+    data, model, state = problem
+    rng = np.random.default_rng(3)
+    if variant == "stereo":
+        model = replace(model, right=CameraSpec(dist_terms=("k1",)))
+        R_rl = Rotation.from_rotvec([0.01, 0.05, -0.02]).as_matrix()
+        right = CameraState(camera_matrix(1400.0, 1405.0, 630.0, 470.0), np.zeros(5))
+        state = replace(
+            state, right=right, R_right_left=R_rl, t_right_left=np.array([-0.075, 0, 0])
+        )
+        data = replace(data, right=data.left)
+    elif variant == "target":
+        T = np.eye(4)
+        T[:3, :3] = Rotation.from_rotvec([0.2, -0.1, 0.3]).as_matrix()
+        T[:3, 3] = state.points_base.mean(axis=0)
+        data = replace(data, target_points=(state.points_base - T[:3, 3]) @ T[:3, :3])
+        state = replace(state, points_base=None, T_base_target=T)
+    ref = make_reference(state, model)
+    objective = Objective(data, model, ref)
+    x = pack(state, objective.layout, ref)
+    rotations = [b for b in ("he", "rl", "scene") if b in objective.layout.blocks]
+    if variant != "target":
+        rotations.remove("scene")
+    for name in rotations:  # far from the reference: w of 0.1-0.3 rad
+        x[objective.layout.blocks[name].start + np.arange(3)] = rng.uniform(-0.3, 0.3, 3)
+    objective.blocks(x)
+    inliers = np.ones(len(data.left), bool)
+    right = None if data.right is None else np.ones(len(data.right), bool)
+    outcome = _outcome(objective, x, [], data, inliers, 0.5, True, right)
+    mapped = recentred(outcome)
+    fresh = Objective(data, model, make_reference(outcome.state, model))
+    x_fresh = pack(outcome.state, fresh.layout, fresh.ref)
+    np.testing.assert_array_equal(mapped.x, x_fresh)
+    r_new, groups_new = fresh.blocks(x_fresh)
+    r_mapped, groups_mapped = mapped.objective.blocks(mapped.x)
+    np.testing.assert_allclose(r_mapped, r_new, rtol=0, atol=1e-9)
+    for a, b in zip(groups_mapped, groups_new, strict=True):
+        scale = np.abs(b.by_column).max(axis=(1, 2))[:, None, None]
+        assert np.all(np.abs(a.by_column - b.by_column) <= 1e-12 * scale)
