@@ -143,23 +143,29 @@ def _residual_diagnostics(
     stride = max(1, int(np.ceil(n_total / rth.MAX_REPORTED_RESIDUALS)))
     residual_views = []
     per_view_rms, per_view_count, outliers = [], [], []
+    n, ids = full_data.n_views, problem.track_ids
     for name, obs in cams:
         rc = r[start : start + len(obs)]
         ic = inl[start : start + len(obs)]
         start += len(obs)
-        rms_v, cnt_v = [], []
-        for i in range(full_data.n_views):
-            sel = (obs.view == i) & ic
-            cnt_v.append(int(sel.sum()))
-            rms_v.append(
-                float(np.sqrt(np.mean(np.sum(rc[sel] ** 2, axis=1)))) if sel.any() else None
-            )
-            idx = np.flatnonzero(obs.view == i)[::stride]
+        # per view, in one pass: the inliers' count and sum of squares, and where each
+        # view's observations sit in the view-sorted order (the observations' own order)
+        count = np.bincount(obs.view[ic], minlength=n)
+        squares = np.bincount(obs.view[ic], np.sum(rc[ic] ** 2, axis=1), minlength=n)
+        order = np.argsort(obs.view, kind="stable")
+        bounds = np.searchsorted(obs.view[order], np.arange(n + 1))
+        cnt_v = count.tolist()
+        rms_v = [
+            float(np.sqrt(sq / c)) if c else None
+            for sq, c in zip(squares.tolist(), cnt_v, strict=True)
+        ]
+        for i in range(n):
+            idx = order[bounds[i] : bounds[i + 1]][::stride]
             residual_views.append(
                 {
                     "camera": name,
                     "view": i,
-                    "tracks": [problem.track_ids[j] for j in obs.point[idx]],
+                    "tracks": [ids[j] for j in obs.point[idx].tolist()],
                     # arrays: make_result converts them in one pass each
                     "uv": obs.uv[idx],
                     "residual": rc[idx],
