@@ -78,8 +78,8 @@ def full_dist(dist: np.ndarray | list[float] | None) -> np.ndarray:
 def project(x_camera: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None) -> np.ndarray:
     """Pixels ``(k, 2)`` of camera-frame points ``(k, 3)`` (the model above)."""
     x_camera = np.asarray(x_camera, dtype=float)
-    z = x_camera[:, 2]
-    xd, yd, _, _ = _distort(x_camera[:, 0] / z, x_camera[:, 1] / z, full_dist(dist))
+    iz = 1.0 / x_camera[:, 2]  # as project_columns: the same pixels to the bit
+    xd, yd, _, _ = _distort(x_camera[:, 0] * iz, x_camera[:, 1] * iz, full_dist(dist))
     return np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
 
 

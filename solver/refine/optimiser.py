@@ -110,6 +110,7 @@ def lm_stage(
     cost, scale = _loss(r, loss, f_scale)
     nfev, iteration, damping, nu = 1, 0, rth.LM_INITIAL_DAMPING, 2.0
     cached = False  # whether the objective's cached evaluation is at x
+    trust = True  # whether the last trial step was taken (the next is evaluated with its Jacobian)
     status, message = 0, "the maximum number of function evaluations is exceeded"
     while nfev < max_nfev and status == 0:
         ne = normal_equations(objective, r, groups, scale)
@@ -126,8 +127,14 @@ def lm_stage(
                 status, message = 3, "`xtol` termination condition is satisfied"
                 break
             x_new = x + dx
-            # the residuals first: the Jacobian only where the step is taken and the fit goes on
-            r_new = objective.residuals(x_new)
+            # after an accepted step the next is most often accepted too: its Jacobian with
+            # its residuals (one projection); else the residuals first, the Jacobian only
+            # where the step is taken and the fit goes on
+            groups_new = None
+            if trust:
+                r_new, groups_new = objective.blocks(x_new)
+            else:
+                r_new = objective.residuals(x_new)
             nfev += 1
             cost_new, scale_new = _loss(r_new, loss, f_scale)
             d = np.clip(ne.diagonal(), rth.LM_MIN_DIAGONAL, None)
@@ -137,16 +144,19 @@ def lm_stage(
                 small = cost - cost_new <= tol * cost
                 x, r, scale, cost = x_new, r_new, scale_new, cost_new
                 damping *= max(rth.LM_MIN_DAMPING_FACTOR, 1.0 - (2.0 * ratio - 1.0) ** 3)
-                nu = 2.0
+                nu, trust = 2.0, True
                 iteration += 1
                 if on_iteration is not None:
                     on_iteration(iteration, cost)
+                if groups_new is not None:
+                    groups = groups_new
                 if small:
                     status, message = 2, "`ftol` termination condition is satisfied"
-                    cached = True  # the last evaluation (residuals only) is at x
-                else:
+                    cached = True  # the last evaluation is at x
+                elif groups_new is None:
                     r, groups = objective.blocks(x)
                 break
+            trust = False
             if np.isfinite(cost_new) and max(abs(cost - cost_new), predicted) <= tol * cost:
                 # MINPACK's ftol test on a rejected step: neither the actual nor the predicted
                 # change is above round-off, so no damping will find a decrease

@@ -146,3 +146,25 @@ def test_recentred_maps_the_rotation_columns_as_a_new_evaluation_gives_them(
     for a, b in zip(groups_mapped, groups_new, strict=True):
         scale = np.abs(b.by_column).max(axis=(1, 2))[:, None, None]
         assert np.all(np.abs(a.by_column - b.by_column) <= 1e-12 * scale)
+
+
+def test_the_residuals_with_the_jacobian_are_those_without_to_the_bit(problem) -> None:
+    """The fit evaluates a trial step after an accepted one with its Jacobian: those
+    residuals must be the residual-only evaluation's to the bit, so that which evaluation
+    a step got never changes the fit's path (a non-converged fit, run to its evaluation
+    limit, amplifies any round-off)."""
+    from dataclasses import replace
+
+    from solver.refine.layout import make_reference, pack
+    from solver.refine.model import CameraSpec
+
+    data, model, state = problem
+    rng = np.random.default_rng(4)
+    for spec in (model.left, CameraSpec(True, None, ("k1", "k2", "p1", "p2", "k3"))):
+        m = replace(model, left=spec)
+        ref = make_reference(state, m)
+        x = pack(state, Objective(data, m, ref).layout, ref)
+        x = x + rng.normal(0, 1e-3, len(x))
+        r_alone = Objective(data, m, ref).residuals(x)
+        r_with, _ = Objective(data, m, ref).blocks(x)
+        np.testing.assert_array_equal(r_with, r_alone)
