@@ -14,6 +14,7 @@ along the observations), written in place, none strided.
 
 from __future__ import annotations
 
+import copy
 import functools
 import itertools
 from dataclasses import dataclass
@@ -69,6 +70,13 @@ class Objective:
         self._dist_at = [self._dist_position(right) for _, right in self._cameras()]
         self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
         self._T_tcp_base = np.linalg.inv(data.T_base_tcp)
+
+    def with_reference(self, ref: Reference) -> Objective:
+        """The same objective (data, model, structure, the normal equations' plans)
+        about other reference rotations, nothing evaluated yet."""
+        other = copy.copy(self)
+        other.ref, other._cache_x, other._cache = ref, None, None
+        return other
 
     # ---- structure
 

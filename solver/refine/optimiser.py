@@ -640,7 +640,7 @@ def recentred(outcome: BAOutcome) -> BAOutcome:
     obj = outcome.objective
     r, groups = obj.blocks(outcome.x)  # the fit's own last evaluation (cached)
     ref = make_reference(outcome.state, obj.model)
-    objective = Objective(outcome.data, obj.model, ref)
+    objective = obj.with_reference(ref)
     x = pack(outcome.state, objective.layout, ref)
     objective.remember(x, r, _referred_to_solution(obj, outcome.x, groups))
     return replace(outcome, x=x, objective=objective)
