@@ -322,6 +322,7 @@ def make_result(
 _PLAIN = frozenset((str, int, bool, type(None)))
 """Types that are already JSON as they are (floats too, when finite)."""
 _PLAIN_OR_FLOAT = _PLAIN | {float}
+_FLOAT = {float}
 
 
 def to_jsonable(value: Any) -> Any:
@@ -341,8 +342,10 @@ def to_jsonable(value: Any) -> Any:
         kinds = set(map(type, value))
         if kinds <= _PLAIN:
             return list(value)  # strings, ints, booleans (a list of track ids): as they are
-        if kinds <= _PLAIN_OR_FLOAT and math.isfinite(sum(v for v in value if type(v) is float)):
+        if kinds == _FLOAT and math.isfinite(sum(value)):  # one pass in C
             return list(value)  # finite Python floats (a point, a matrix row): as they are
+        if kinds <= _PLAIN_OR_FLOAT and math.isfinite(sum(v for v in value if type(v) is float)):
+            return list(value)  # the same, with strings, ints, booleans among them
         return [to_jsonable(v) for v in value]
     if isinstance(value, np.ndarray):
         if value.dtype.kind == "f":
