@@ -8,6 +8,7 @@ poses are missing or there are too few views or points.
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import replace
 from typing import Any
 
@@ -99,12 +100,16 @@ def exclude_collapsed_views(obs: Observations) -> tuple[Observations, list[dict[
     points go: of both cameras of a stereo rig when either collapses (seed
     001's closed form pairs each left point with its right one).
     """
+    suspects = _narrow_views([v.points for v in obs.views])
+    if any(v.points_right for v in obs.views):
+        suspects |= _narrow_views([v.points_right or {} for v in obs.views])
     views, excluded = [], []
     for i, view in enumerate(obs.views):
-        left = collapsed_view(np.array(list(view.points.values()), dtype=float))
-        right = None
-        if view.points_right:
-            right = collapsed_view(np.array(list(view.points_right.values()), dtype=float))
+        left = right = None
+        if i in suspects:
+            left = collapsed_view(np.array(list(view.points.values()), dtype=float))
+            if view.points_right:
+                right = collapsed_view(np.array(list(view.points_right.values()), dtype=float))
         for camera, why in (("left", left), ("right", right)):
             if why is not None:
                 excluded.append({"view": i, "camera": camera, **why})
@@ -114,6 +119,24 @@ def exclude_collapsed_views(obs: Observations) -> tuple[Observations, list[dict[
     if not excluded:
         return obs, []
     return replace(obs, views=tuple(views)), excluded
+
+
+def _narrow_views(points: list[dict[str, tuple[float, float]]]) -> set[int]:
+    """The views whose points' RMS spread about their centroid is within round-off of
+    ``MIN_VIEW_SPREAD_PX`` or below, all views in one pass: the only ones
+    :func:`~solver.refine.initialise.collapsed_view` can find collapsed (it decides)."""
+    counts = np.array([len(p) for p in points])
+    uv = np.fromiter(
+        itertools.chain.from_iterable(itertools.chain.from_iterable(p.values() for p in points)),
+        dtype=float,
+        count=2 * int(counts.sum()),
+    ).reshape(-1, 2)
+    view = np.repeat(np.arange(len(points)), counts)
+    n = np.maximum(counts, 1)[:, None]
+    centre = np.stack([np.bincount(view, uv[:, a], len(points)) for a in (0, 1)], axis=1) / n
+    spread2 = np.bincount(view, np.sum((uv - centre[view]) ** 2, axis=1), len(points)) / n[:, 0]
+    narrow = spread2 <= (rth.MIN_VIEW_SPREAD_PX * (1 + 1e-6)) ** 2
+    return set(np.flatnonzero(narrow & (counts >= 2)).tolist())
 
 
 def _pose_prior_warnings(estimate: dict[str, Any]) -> list[str]:
