@@ -121,6 +121,7 @@ def lm_stage(
         if cost == 0.0 or not np.any(g):
             status, message = 1, "the gradient is zero"
             break
+        d = np.clip(ne.diagonal(), rth.LM_MIN_DIAGONAL, None)  # Marquardt's scaling
         while nfev < max_nfev:
             dx = damped_step(ne, damping)
             if np.all(np.isfinite(dx)) and np.linalg.norm(dx) <= tol * (tol + np.linalg.norm(x)):
@@ -137,7 +138,6 @@ def lm_stage(
                 r_new = objective.residuals(x_new)
             nfev += 1
             cost_new, scale_new = _loss(r_new, loss, f_scale)
-            d = np.clip(ne.diagonal(), rth.LM_MIN_DIAGONAL, None)
             predicted = 0.5 * float(-g @ dx + damping * dx @ (d * dx))
             if np.isfinite(cost_new) and cost_new < cost and predicted > 0:
                 ratio = (cost - cost_new) / predicted
