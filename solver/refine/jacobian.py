@@ -71,13 +71,6 @@ class Objective:
         self._by_view = [_ByView(obs.view, data.n_views) for obs, _ in self._cameras()]
         self._T_tcp_base = np.linalg.inv(data.T_base_tcp)
 
-    def with_reference(self, ref: Reference) -> Objective:
-        """The same objective (data, model, structure, the normal equations' plans)
-        about other reference rotations, nothing evaluated yet."""
-        other = copy.copy(self)
-        other.ref, other._cache_x, other._cache = ref, None, None
-        return other
-
     # ---- structure
 
     def _row_columns(self, obs: Observed, right: bool) -> np.ndarray:
@@ -174,6 +167,13 @@ class Objective:
         """Take ``r`` and ``groups`` (:meth:`blocks` at ``x``) as the cached evaluation again:
         an optimiser's accepted point, after a rejected trial step replaced it."""
         self._cache_x, self._cache = x.copy(), (r, groups, None)
+
+    def with_reference(self, ref: Reference) -> Objective:
+        """The same objective (data, model, structure, what solvers derived from it)
+        about other reference rotations, nothing evaluated yet."""
+        other = copy.copy(self)
+        other.ref, other._cache_x, other._cache = ref, None, None
+        return other
 
     def _evaluate(
         self, x: np.ndarray, with_jacobian: bool

@@ -40,7 +40,6 @@ import scipy.sparse as sp
 
 from solver.refine import thresholds as rth
 from solver.refine.jacobian import JacobianBlock, Objective
-from solver.refine.layout import Layout
 
 
 @dataclass
@@ -123,8 +122,7 @@ class _CrossPlan:
     n_views: int
 
 
-_PLANS: weakref.WeakKeyDictionary[Layout, list[_GroupPlan]] = weakref.WeakKeyDictionary()
-"""The plans by layout (its data and model): objectives that share one share them."""
+_PLANS: weakref.WeakKeyDictionary[Objective, list[_GroupPlan]] = weakref.WeakKeyDictionary()
 
 
 def _positions(idx: np.ndarray) -> np.ndarray | slice:
@@ -180,13 +178,13 @@ def _group_plan(
 
 
 def _plans(objective: Objective, groups: list[JacobianBlock], to_c: np.ndarray) -> list[_GroupPlan]:
-    if objective.layout in _PLANS:
-        return _PLANS[objective.layout]
+    if objective in _PLANS:
+        return _PLANS[objective]
     point_mask = objective.layout.is_point_column()
     k = int(point_mask.sum()) // 3
     n = objective.data.n_views
     plans = [_group_plan(group, point_mask, to_c, k, n) for group in groups]
-    _PLANS[objective.layout] = plans
+    _PLANS[objective] = plans
     return plans
 
 

@@ -50,9 +50,10 @@ def _central_ids(views: list[View] | tuple[View, ...], image_size: tuple[int, in
         for tid, uv in view.points.items():
             first.setdefault(tid, uv)
     centre = np.array([(w - 1) / 2, (h - 1) / 2])
-    offset = np.array(list(first.values()), dtype=float).reshape(-1, 2) - centre  # all at once
-    near = np.hypot(offset[:, 0], offset[:, 1]) <= CLOSED_FORM_RADIUS_FRACTION * w
-    central = {t for t, ok in zip(first, near.tolist(), strict=True) if ok}
+    central = {
+        t for t, uv in first.items()
+        if np.hypot(*(np.asarray(uv) - centre)) <= CLOSED_FORM_RADIUS_FRACTION * w
+    }  # fmt: skip
     return central if len(central) >= CLOSED_FORM_MIN_TRACKS else set(first)
 
 
