@@ -676,7 +676,7 @@ def _referred_to_solution(
                 if len(at):
                     c = slice(int(at[0]), int(at[0]) + 3)  # w's three columns, in order
                     by_column[c] = np.einsum("jal,jk->kal", group.by_column[c], J_l_inv)
-        out.append(JacobianBlock(group.observed, by_column, group.columns))
+        out.append(replace(group, by_column=by_column))
     return out
 
 
