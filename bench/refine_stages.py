@@ -19,6 +19,32 @@ the first solve in the process against the best (imports done, a solve of anothe
 before it): the figure moves with the seed (the start's distance from the answer) and
 with what ran before in the process.
 
+Measured 2026-12-18 (issue 14, h14h), seed 0, exact poses, against main at 2402a3c. The
+machine's load went from 0.4 to 22 during the work and CPU milliseconds moved with it by
+up to 30 % for the same code (two solves side by side alone: +10-13 %), so the figure
+of record is the instruction count of one solve, which does not (valgrind
+``--tool=cachegrind --cache-sim=no``, three solves less one, halved; ~7.5 G
+instructions/s here, main's 262.6 M = 35 ms at load 0.4):
+
+    | change (cumulative)                                  | exact, M instr | default |
+    | main (2402a3c)                                       |  262.6         |  287.9  |
+    | rotation_derivatives without np.cross                |  257.6  -1.9 % |         |
+    | + the trial after an accepted step with its Jacobian |  240.0  -8.6 % |         |
+    | + recentred by SO(3)'s left Jacobian, residual diag. |  235.6 -10.3 % |  257.4  |
+    | + recentred's copy sharing the structure and plans   |  231.9 -11.7 % |         |
+    | + to_jsonable's float lists, collapsed-view screen   |  228.2 -13.1 % |         |
+
+Evaluations per seed, main and now (the same stops): 19, 10, 10, 9, 11, 12, 10, 10 for
+seeds 0-7; with the Jacobian / residuals only, seed 0 17 / 18 -> 18 / 3, the others
+11 / 9 -> 11 / 0 or so. Seed 0 (the bench's scene) is the slowest: its start is 43 % low
+in fx (857 against 1503 px), and after four iterations the fit slides along a curved
+valley of cx and the hand-eye rotation (cx 710 -> 624 px, wx, wy -0.05 -> -0.12 rad) for
+eight more, each Gauss-Newton step meeting its predicted decrease to 1-15 % and the next
+linearisation finding more: 15 iterations and 4 rejected steps, against 8-11 and none
+on seeds 1-7. Split of seed 0 (load ~15, main -> now, ms): fits 30.4 -> 23.3, score
+test 2.8 -> 2.7, start 3.5 -> 3.2, at solution 1.15 -> 0.61, uncertainty 1.9 -> 1.5,
+result build and to_jsonable 2.9 -> 2.6, checks 1.40 -> 1.07.
+
     python bench/refine_stages.py [--poses exact|default] [--seeds 8] [--repeats 7]
 """
 
