@@ -33,8 +33,8 @@ instructions/s here, main's 262.6 M = 35 ms at load 0.4):
     | + recentred by SO(3)'s left Jacobian, residual diag. |  235.6 -10.3 % |  257.4  |
     | + recentred's copy sharing the structure and plans   |  231.9 -11.7 % |         |
     | + to_jsonable's float lists, collapsed-view screen   |  228.2 -13.1 % |         |
-    | main after h14i's merge (702ea8c)                    |  247.5  -5.7 % |         |
-    | 702ea8c with this branch's changes                   |  216.8 -17.4 % |         |
+    | main after h14i's merge (702ea8c)                    |  247.5  -5.7 % |  270.5  |
+    | 702ea8c with this branch's changes                   |  216.8 -17.4 % |  238.0  |
 
 Evaluations per seed, main and now (the same stops): 19, 10, 10, 9, 11, 12, 10, 10 for
 seeds 0-7; with the Jacobian / residuals only, seed 0 17 / 18 -> 18 / 3, the others
