@@ -82,8 +82,8 @@ def full_dist(dist: np.ndarray | list[float] | None) -> np.ndarray:
 def project(x_camera: np.ndarray, K: np.ndarray, dist: np.ndarray | None = None) -> np.ndarray:
     """Pixels ``(k, 2)`` of camera-frame points ``(k, 3)`` (the model above)."""
     x_camera = np.asarray(x_camera, dtype=float)
-    z = x_camera[:, 2]
-    xd, yd, _, _ = _distort(x_camera[:, 0] / z, x_camera[:, 1] / z, full_dist(dist))
+    iz = 1.0 / x_camera[:, 2]  # as project_columns: the same pixels to the bit
+    xd, yd, _, _ = _distort(x_camera[:, 0] * iz, x_camera[:, 1] * iz, full_dist(dist))
     return np.column_stack([K[0, 0] * xd + K[0, 1] * yd + K[0, 2], K[1, 1] * yd + K[1, 2]])
 
 
@@ -206,11 +206,11 @@ def rotation_derivatives(rotvec: np.ndarray) -> np.ndarray:
     if theta2 < 1e-24:
         return np.stack([_skew(e) for e in np.eye(3)])
     R = Rotation.from_rotvec(v).as_matrix()
-    I_minus_R = np.eye(3) - R
     out = np.empty((3, 3, 3))
     vx = _skew(v)
+    cross = vx @ (np.eye(3) - R)  # column k: v x ((I - R) e_k), without np.cross's overhead
     for k in range(3):
-        out[k] = (v[k] * vx + _skew(np.cross(v, I_minus_R[:, k]))) @ R / theta2
+        out[k] = (v[k] * vx + _skew(cross[:, k])) @ R / theta2
     return out
 
 

@@ -14,6 +14,7 @@ along the observations), written in place, none strided.
 
 from __future__ import annotations
 
+import copy
 import functools
 import itertools
 from dataclasses import dataclass
@@ -205,6 +206,13 @@ class Objective:
         """Take ``r`` and ``groups`` (:meth:`blocks` at ``x``) as the cached evaluation again:
         an optimiser's accepted point, after a rejected trial step replaced it."""
         self._cache_x, self._cache = x.copy(), (r, groups, None)
+
+    def with_reference(self, ref: Reference) -> Objective:
+        """The same objective (data, model, structure, what solvers derived from it)
+        about other reference rotations, nothing evaluated yet."""
+        other = copy.copy(self)
+        other.ref, other._cache_x, other._cache = ref, None, None
+        return other
 
     def _evaluate(
         self, x: np.ndarray, with_jacobian: bool
