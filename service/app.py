@@ -32,9 +32,9 @@ from service.api.middleware import RequestGuard
 from service.config import RefusedError, Settings
 from service.exports import ExportError
 from service.input_guard import DocumentRefusedError, field_loc, printable
-from service.jobs import (
+from service.jobs import JobManager
+from service.solve_pool import (
     TASKS,
-    JobManager,
     SolveFailedError,
     SolvePool,
     SolverBusyError,

@@ -20,8 +20,9 @@ from fastapi import Depends, HTTPException, Path, Request, status
 from fastapi.responses import JSONResponse
 
 from service.config import Settings
-from service.jobs import JobManager, SolvePool
+from service.jobs import JobManager
 from service.models import JobId
+from service.solve_pool import SolvePool
 from service.store import JobRecord, Store
 from solver.documents.result import to_jsonable
 

@@ -3,7 +3,7 @@ takes writes, the data directory takes a block, every finished job's outcome is 
 ``service.jobs.JobManager.storage_checks``).
 
 ``/healthz`` is a coroutine on the event loop, with no dependency: no load of
-solves (they hold no thread, :class:`service.jobs.SolvePool`) can delay it.
+solves (they hold no thread, :class:`service.solve_pool.SolvePool`) can delay it.
 """
 
 from __future__ import annotations

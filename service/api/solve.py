@@ -34,7 +34,6 @@ from service.api.deps import FiniteJSONResponse, ServicesDep
 from service.auth import require_token
 from service.factory_request import factory_request, split_factory_body
 from service.input_guard import MAX_SAFE_INTEGER, DocumentRefusedError, load_document
-from service.jobs import RequestTooLargeError, SolveFailedError
 from service.models import (
     Eq10Form,
     ErrorBody,
@@ -43,6 +42,7 @@ from service.models import (
     ResultDocument,
     ValidationErrorBody,
 )
+from service.solve_pool import RequestTooLargeError, SolveFailedError
 from service.solve_progress import solve_reporting
 from solver.documents.observations import (
     ObservationError,
@@ -66,7 +66,7 @@ OBSERVATIONS_BODY = {
 
 INLINE_METHODS = ("affine",)
 """Methods whose solve of a small body runs in the server's threads, not a worker
-(:meth:`service.jobs.SolvePool.run_short_async`): seed 000's closed form, a fixed
+(:meth:`service.solve_pool.SolvePool.run_short_async`): seed 000's closed form, a fixed
 number of small factorizations (:mod:`solver.affine`)."""
 INLINE_BODY_BYTES = 256 * 1024
 """Largest body solved inline. The whole affine task (:func:`solve_document`) measured

@@ -24,7 +24,7 @@ from service.cli import main
 from service.client import ServiceClient, ServiceError
 from service.config import Device, Settings
 from service.input_guard import MAX_DEPTH, field_loc, load_document
-from service.jobs import SolvePool, SolverBusyError
+from service.solve_pool import SolvePool, SolverBusyError
 from sim_backend.stereo_rig import seed001_scene
 from sim_backend.synthetic import seed000_pinhole_camera, seed000_scene
 

@@ -1,4 +1,4 @@
-"""The solve pool's short tasks (service/jobs.py, ``SolvePool.run_short_async``, issue 14):
+"""The solve pool's short tasks (service/solve_pool.py, ``SolvePool.run_short_async``, issue 14):
 run in a thread of this process while a slot is free and the timeout is long, else on the
 workers; refusals are the workers' ``SolveFailedError`` either way."""
 
@@ -10,7 +10,7 @@ import threading
 
 import pytest
 
-from service.jobs import INLINE_SLOTS, INLINE_TIMEOUT_MIN_S, SolveFailedError, SolvePool
+from service.solve_pool import INLINE_SLOTS, INLINE_TIMEOUT_MIN_S, SolveFailedError, SolvePool
 
 
 def refuse(why: str) -> None:
