@@ -25,6 +25,8 @@ future on the event loop: a solve in flight holds no thread, and a full queue is
 
 from __future__ import annotations
 
+from collections.abc import Iterator
+from itertools import chain
 from typing import Annotated, Any
 
 import pydantic_core
@@ -115,22 +117,41 @@ def parse_fundamental(text: str | None) -> list[list[float]] | None:
 
 _INTEGER_DIGITS = len(str(MAX_SAFE_INTEGER))
 """An integer literal of fewer digits is within the guard's range (2**53 has 16)."""
-_CLASSES = b"".join(
-    b"d" if 48 <= c <= 57 else b"s" if c in b"[,: \t\n\r" else b"-" if c == 45 else b"x"
-    for c in range(256)
-)
-"""Bytes -> their class for :func:`may_hold_huge_integer`: digits ``d``, the bytes
-that may precede a JSON number (separators, whitespace) ``s``, ``-`` itself, the
-rest ``x``."""
+HUGE_VALUE = 10 ** (_INTEGER_DIGITS - 1)
+"""The least integer of :data:`_INTEGER_DIGITS` digits (1e15): a parsed value this large
+may have been an integer literal beyond 2**53 (:func:`holds_huge_value`)."""
 
 
-def may_hold_huge_integer(body: bytes) -> bool:
-    """Whether ``body`` may hold an integer literal of :data:`_INTEGER_DIGITS` digits or
-    more (a separator, an optional minus, the digits): never false for one, true also
-    for such digits inside a string. Fractions and exponents follow ``.`` or ``e``."""
-    run = b"d" * _INTEGER_DIGITS
-    classes = (b" " + body).translate(_CLASSES)
-    return b"s" + run in classes or b"s-" + run in classes
+def _unbounded_numbers(obs: Observations) -> Iterator[Any]:
+    """The document's numbers that no plausibility limit bounds: ``image_size``, the
+    priors, the target's points and whatever ``meta`` holds (walked without recursion).
+    The image points and the poses are bounded far below :data:`HUGE_VALUE`
+    (:mod:`solver.documents.observations`' limits), so that a document holding a huge
+    one is refused by the fast parse and takes the guarded path anyway."""
+    yield from obs.image_size
+    yield obs.priors.aspect_ratio
+    yield obs.priors.aspect_ratio_right
+    if obs.target is not None:
+        yield from chain.from_iterable(obs.target.points.values())
+    stack: list[Any] = [obs.meta]
+    while stack:
+        value = stack.pop()
+        if isinstance(value, dict):
+            stack.extend(value.values())
+        elif isinstance(value, list):
+            stack.extend(value)
+        else:
+            yield value
+
+
+def holds_huge_value(obs: Observations) -> bool:
+    """Whether a parsed document holds a number of :data:`HUGE_VALUE` or more in
+    magnitude where an integer literal beyond 2**53 could have been taken: never false
+    for such a literal (pydantic's parser takes it, as an ``int`` or a ``float``), true
+    also for a float that large (which the guarded path then takes as it is). Checked
+    on the few values the limits leave unbounded instead of scanning the body's bytes
+    (0.2 ms for the 75 KB of a 12 x 132 body, issue 14)."""
+    return any(type(x) in (int, float) and abs(x) >= HUGE_VALUE for x in _unbounded_numbers(obs))
 
 
 def parse_body(body: bytes) -> Observations | None:
@@ -139,17 +160,17 @@ def parse_body(body: bytes) -> Observations | None:
 
     pydantic's own JSON parser validates straight from the bytes (no intermediate
     Python document; it refuses lone surrogates as invalid JSON). ``None`` where it
-    refuses, or where the body may hold an integer beyond 2**53 (which it would
-    take): the guarded path (:func:`service.input_guard.load_document`, then
-    :func:`parse_observations`) then names each refusal's field as it always has. The
-    size and depth were checked on the bytes before the route
-    (:mod:`service.api.middleware`)."""
-    if may_hold_huge_integer(body):
-        return None
+    refuses, or where the document may have held an integer beyond 2**53 (which it
+    takes: :func:`holds_huge_value`; one beyond a float's range overflows the limits'
+    check): the guarded path
+    (:func:`service.input_guard.load_document`, then :func:`parse_observations`) then
+    names each refusal's field as it always has. The size and depth were checked on
+    the bytes before the route (:mod:`service.api.middleware`)."""
     try:
-        return parse_observations_json(body)
-    except ObservationError:
+        obs = parse_observations_json(body)
+    except (ObservationError, OverflowError):  # an integer no float holds: the guarded path's
         return None
+    return None if holds_huge_value(obs) else obs
 
 
 def result_json(result: dict[str, Any]) -> bytes:

@@ -240,12 +240,12 @@ def solve_affine(obs: Observations, eq10: Eq10Form = "substituted") -> dict[str,
     ``fy/fx = c/a`` (the priors' convention); the paper's ``A'`` has ``a/c``.
     """
     ids, uv = complete_tracks(obs.views)
-    all_ids = obs.track_ids
+    n_tracks = len(set().union(*(v.points for v in obs.views)))  # obs.track_ids, unsorted
     T = obs.T_base_tcp_all()
     sol = solve_affine_arrays(uv, T, eq10)
     diag = sol.diagnostics
-    diag["tracks"] = len(all_ids)
-    diag["dropped_incomplete"] = len(all_ids) - len(ids)
+    diag["tracks"] = n_tracks
+    diag["dropped_incomplete"] = n_tracks - len(ids)
     excluded = []
     if sol.inliers is not None:
         resid = diag.pop("track_residual_px", None)
@@ -265,6 +265,7 @@ def solve_affine(obs: Observations, eq10: Eq10Form = "substituted") -> dict[str,
     assert sol.A is not None and sol.R_camera_tcp is not None and sol.points_tcp1 is not None
     assert sol.n is not None and sol.inliers is not None
     inlier_ids = [ids[j] for j in np.flatnonzero(sol.inliers)]
+    points = sol.points_tcp1.tolist()  # one conversion, not one per point
     return make_result(
         "affine",
         "ok",
@@ -272,5 +273,5 @@ def solve_affine(obs: Observations, eq10: Eq10Form = "substituted") -> dict[str,
         diag,
         intrinsics=describe_intrinsics(sol.A, sol.n),
         hand_eye={"R_camera_tcp": sol.R_camera_tcp.tolist()},
-        points_tcp={tid: p.tolist() for tid, p in zip(inlier_ids, sol.points_tcp1, strict=True)},
+        points_tcp=dict(zip(inlier_ids, points, strict=True)),
     )

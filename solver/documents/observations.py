@@ -140,7 +140,7 @@ def complete_tracks(
         return [], np.zeros((0, 0, 2))
     keys = list(maps[0])
     if all(list(m) == keys for m in maps[1:]):  # every view the same ids in the same order
-        order = sorted(range(len(keys)), key=lambda j: _track_sort_key(keys[j]))
+        order = sorted(range(len(keys)), key=list(map(_track_sort_key, keys)).__getitem__)
         flat = chain.from_iterable(chain.from_iterable(m.values() for m in maps))
         pts = np.fromiter(flat, dtype=float, count=2 * len(maps) * len(keys))
         uv = np.ascontiguousarray(pts.reshape(len(maps), len(keys), 2)[:, order])
@@ -273,12 +273,9 @@ def _plausible(doc: ObservationsDocument) -> bool:
     """Every number within the limits (one vectorised pass; the common case)."""
     lo, hi = _image_bounds(doc.image_size)
     poses = np.array([v.tcp_pose for v in doc.views if v.tcp_pose is not None]).reshape(-1, 6)
-    uv = np.fromiter(
-        chain.from_iterable(
-            uv for v in doc.views for pts in (v.points, v.points_right or {}) for uv in pts.values()
-        ),
-        dtype=float,
-    ).reshape(-1, 2)
+    maps = [v.points for v in doc.views] + [v.points_right for v in doc.views if v.points_right]
+    flat = chain.from_iterable(chain.from_iterable(map(dict.values, maps)))  # u, v of each
+    uv = np.fromiter(flat, dtype=float, count=2 * sum(map(len, maps))).reshape(-1, 2)
     return bool(
         np.all(np.abs(poses[:, :3]) <= POSITION_LIMIT_M)
         and np.all(np.linalg.norm(poses[:, 3:], axis=1) <= ROTATION_LIMIT_RAD)

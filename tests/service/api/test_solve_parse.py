@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from service.api.solve import may_hold_huge_integer, parse_body, solve_document
+from service.api.solve import parse_body, solve_document
 from service.input_guard import DocumentRefusedError, load_document
 from sim_backend.synthetic import seed000_scene
 from solver.documents.observations import ObservationError, parse_observations
@@ -18,34 +18,55 @@ SCENE, _ = seed000_scene(np.random.default_rng(0), noise_px=0.5)
 BODY = json.dumps(SCENE).encode()
 
 
+def _with(path: str, literal: str) -> bytes:
+    """BODY with the JSON text ``literal`` put at ``path`` (a few places of the format)."""
+    doc = json.loads(BODY)
+    marker = "__LITERAL__"
+    if path == "image_size":
+        doc["image_size"][0] = marker
+    elif path == "priors":
+        doc["priors"] = {"aspect_ratio": marker}
+    elif path == "target":
+        doc["target"] = {"points": {"0": [0.0, marker, 0.0]}}
+    elif path == "meta":
+        doc["meta"] = {"a": [0.5, {"b": marker}]}
+    elif path == "points":
+        doc["views"][2]["points"]["7"] = [marker, 3.0]
+    elif path == "points_right":
+        doc["rig"] = "stereo"
+        doc["views"][1]["points_right"] = {"7": [3.0, marker]}
+    elif path == "tcp_pose":
+        doc["views"][4]["tcp_pose"][4] = marker
+    return json.dumps(doc).encode().replace(f'"{marker}"'.encode(), literal.encode())
+
+
+PLACES = ("image_size", "priors", "target", "meta", "points", "points_right", "tcp_pose")
+
+
+@pytest.mark.parametrize("place", PLACES)
 @pytest.mark.parametrize(
-    "text",
-    [
-        b"1234567890123456",
-        b"-1234567890123456",
-        b"[1,9007199254740993]",
-        b'{"a": 99999999999999999999}',
-        b'{"a":\n\t-12345678901234567890}',
-        b'{"a": [0.5, 1234567890123456]}',
-    ],
+    "literal", ["1234567890123456", "-1234567890123456", "9007199254740993", "9" * 30]
 )
-def test_every_integer_of_16_digits_or_more_is_flagged(text: bytes) -> None:
-    assert may_hold_huge_integer(text)
+def test_every_integer_of_16_digits_or_more_takes_the_guarded_path(
+    place: str, literal: str
+) -> None:
+    body = _with(place, literal)
+    assert parse_body(body) is None
+    if abs(int(literal)) <= 2**53:
+        return  # within I-JSON's range: the guarded path takes it or refuses it as any value
+    with pytest.raises(DocumentRefusedError) as route:  # named by its field, as always
+        solve_document(body, "affine", "substituted", 10**6)
+    assert place in route.value.field and "digits" in route.value.reason
 
 
 @pytest.mark.parametrize(
-    "text",
-    [
-        BODY,  # floats with 17-digit fractions
-        b"[0.12345678901234567890]",
-        b"[1e-12345678901234567]",
-        b"[1.5E+12345678901234567]",
-        b'{"a": 123456789012345}',  # 15 digits: within 2**53
-        b'{"a": "x1234567890123456"}',
-    ],
+    "literal",
+    ["0.12345678901234567890", "1e-12345678901234567", "123456789012345", '"x1234567890123456"'],
 )
-def test_fractions_exponents_and_short_integers_are_not(text: bytes) -> None:
-    assert not may_hold_huge_integer(text)
+def test_fractions_exponents_short_integers_and_strings_take_the_one_pass(literal: str) -> None:
+    body = _with("meta", literal)
+    fast = parse_body(body)
+    assert fast is not None and fast == parse_observations(load_document(body))
 
 
 def test_the_one_pass_parse_gives_the_guarded_parse() -> None:
