@@ -143,6 +143,12 @@ def structure(data: bytes) -> bytes:
     if b"\\" in data:  # one memchr; bytes.replace costs ~0.07 ms even where nothing matches
         data = data.replace(b"\\\\", b"").replace(b'\\"', b"")
     kept = data.translate(None, _KEEP_STRUCTURE)
+    # the common case, no bracket in any string: every string is now an adjacent pair of
+    # quotes, which one replace removes (left to right, the pairs are the strings' own:
+    # a string with a bracket keeps at least its opening quote, and takes the split)
+    bare = kept.replace(b'""', b"")
+    if b'"' not in bare:
+        return bare
     parts = kept.split(b'"')
     return b"".join(parts[::2] if len(parts) % 2 else [*parts[::2], parts[-1]])
 
