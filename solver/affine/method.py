@@ -172,9 +172,12 @@ def euclidean_rms(
     t: np.ndarray,
     uv_inliers: np.ndarray,
 ) -> float:
-    """RMS (px) of the Euclidean model's reprojection ``p_ji = N (R_i P_j + t_i) + n``."""
-    x_tcpi = np.einsum("iab,kb->ika", R, points) + t[:, None, :]
-    reproj = x_tcpi @ N_cam.T + n_cam - uv_inliers
+    """RMS (px) of the Euclidean model's reprojection ``p_ji = N (R_i P_j + t_i) + n``,
+    computed as ``(N R_i) P_j + (N t_i + n)``: one product for every view's points."""
+    n_views = len(R)
+    NR = (N_cam @ R).reshape(2 * n_views, 3)  # the rows of every view's N R_i
+    offset = (t @ N_cam.T + n_cam).reshape(2 * n_views, 1)  # N t_i + n
+    reproj = NR @ points.T + offset - uv_inliers.transpose(0, 2, 1).reshape(2 * n_views, -1)
     return float(np.sqrt(np.mean(reproj**2)))
 
 
@@ -206,8 +209,10 @@ def solve_affine_arrays(
     if not rank2:
         return AffineSolution("degenerate_camera", warnings, diag, inliers=inliers)
     A, R_camera_tcp = lq_decomposition(N_cam)  # eq. (5)
-    diag["euclidean_rms_px"] = euclidean_rms(points, N_cam, n_cam, R, t, uv[:, inliers])
-    if _perspective_effects(diag, fact.singular_values, n_views, int(inliers.sum())):
+    k_in = diag["inlier_tracks"]
+    uv_inliers = uv if k_in == k else uv[:, inliers]
+    diag["euclidean_rms_px"] = euclidean_rms(points, N_cam, n_cam, R, t, uv_inliers)
+    if _perspective_effects(diag, fact.singular_values, n_views, k_in):
         warnings.append("perspective_effects")
     diag["track_residual_px"] = track_rms
     return AffineSolution("ok", warnings, diag, A, R_camera_tcp, n_cam, points, inliers)

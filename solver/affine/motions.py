@@ -31,7 +31,9 @@ def analyse_motions(R: np.ndarray, t: np.ndarray) -> MotionAnalysis:
     """Seed 000, section 4: (i) two distinct rotation axes, (ii) a translation not
     orthogonal to its axis; and the stronger scale test of docs/seed_notes.md (all
     motions rotations about axes through one point)."""
-    rotvecs = Rotation.from_matrix(R[1:]).as_rotvec()
+    # the motions' rotations are products of the poses' own (orthonormal to round-off):
+    # scipy's orthonormality check would cost 35 us of the 50 (issue 14)
+    rotvecs = Rotation.from_matrix(R[1:], assume_valid=True).as_rotvec()
     angles = np.linalg.norm(rotvecs, axis=1)
     rotating = angles > np.deg2rad(th.MIN_ROTATION_DEG)
     axes = rotvecs[rotating] / angles[rotating, None]
