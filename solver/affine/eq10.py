@@ -58,12 +58,9 @@ def solve_eq10(
     B, b = eq10_system(N, n, X1_unit, R, t, form)
     col = np.linalg.norm(B, axis=0)
     col[col == 0] = 1.0
-    # one SVD gives both the singular values and the least-squares solution (as
-    # numpy's lstsq: singular values below eps * max(shape) of the largest dropped)
-    U, s, Vt = np.linalg.svd(B / col, full_matrices=False)
-    kept = s > np.finfo(float).eps * max(B.shape) * s[0]
-    sol_scaled = Vt[kept].T @ ((U[:, kept].T @ b) / s[kept])
+    sol_scaled, *_ = np.linalg.lstsq(B / col, b, rcond=None)
     sol = sol_scaled / col
+    s = np.linalg.svd(B / col, compute_uv=False)
     mu = float(sol[0])
     # substituted form: sol[1:] = mu c, and x_1 = X_1 c = mu X1_unit c
     x1 = sol[1:] if form == "paper" else X1_unit @ sol[1:]

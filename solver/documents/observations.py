@@ -33,7 +33,15 @@ from itertools import chain
 from typing import Annotated, Any, Literal
 
 import numpy as np
-from pydantic import BaseModel, ConfigDict, Field, Strict, ValidationError, model_validator
+from pydantic import (
+    BaseModel,
+    ConfigDict,
+    Field,
+    PrivateAttr,
+    Strict,
+    ValidationError,
+    model_validator,
+)
 
 from solver.poses import POSITION_LIMIT_M, ROTATION_LIMIT_RAD, pose_problem, pose_to_matrix
 
@@ -70,6 +78,14 @@ class View:
     tcp_pose: tuple[float, ...] | None
     points: dict[str, tuple[float, float]]
     points_right: dict[str, tuple[float, float]] | None = None
+    uv: np.ndarray | None = field(default=None, init=False, compare=False, repr=False)
+    """``points``' values as a read-only ``(m, 2)`` array in their order, where the parse
+    made one (:meth:`ObservationsDocument.to_observations`), for :func:`complete_tracks`.
+    Not an argument: a view made from another (``dataclasses.replace``) has none."""
+
+    def _with_uv(self, uv: np.ndarray | None) -> View:
+        object.__setattr__(self, "uv", uv)  # frozen: set once, by the parse
+        return self
 
     @property
     def T_base_tcp(self) -> np.ndarray:
@@ -141,8 +157,12 @@ def complete_tracks(
     keys = list(maps[0])
     if all(list(m) == keys for m in maps[1:]):  # every view the same ids in the same order
         order = sorted(range(len(keys)), key=list(map(_track_sort_key, keys)).__getitem__)
-        flat = chain.from_iterable(chain.from_iterable(m.values() for m in maps))
-        pts = np.fromiter(flat, dtype=float, count=2 * len(maps) * len(keys))
+        arrays = [None if right else v.uv for v in views]
+        if all(a is not None and len(a) == len(keys) for a in arrays):  # the parse's arrays
+            pts = np.stack(arrays)  # type: ignore[arg-type]
+        else:
+            flat = chain.from_iterable(chain.from_iterable(m.values() for m in maps))
+            pts = np.fromiter(flat, dtype=float, count=2 * len(maps) * len(keys))
         uv = np.ascontiguousarray(pts.reshape(len(maps), len(keys), 2)[:, order])
         return [keys[j] for j in order], uv
     common = set(maps[0])
@@ -219,6 +239,9 @@ class ObservationsDocument(BaseModel):
     target: TargetDocument | None = None
     meta: dict[str, Any] = Field(default_factory=dict, description="free")
 
+    _uv: list[np.ndarray] | None = PrivateAttr(None)
+    """Every view's ``points`` as an array (:func:`_flat_points`, made by the limits check)."""
+
     @model_validator(mode="after")
     def _consistent_and_plausible(self) -> ObservationsDocument:
         _check_rig(self)
@@ -227,7 +250,11 @@ class ObservationsDocument(BaseModel):
 
     def to_observations(self) -> Observations:
         """The solvers' value of this (validated) document."""
-        views = tuple(View(v.tcp_pose, v.points, v.points_right) for v in self.views)
+        uv = self._uv or [None] * len(self.views)
+        views = tuple(
+            View(v.tcp_pose, v.points, v.points_right)._with_uv(a)
+            for v, a in zip(self.views, uv, strict=True)
+        )
         p, t = self.priors, self.target
         priors = (
             Priors() if p is None else Priors(p.aspect_ratio, p.aspect_ratio_right, p.zero_skew)
@@ -269,13 +296,25 @@ def _image_bounds(image_size: tuple[int, ...]) -> tuple[np.ndarray, np.ndarray]:
     return -IMAGE_MARGIN * size, (1 + IMAGE_MARGIN) * size
 
 
+def _flat_points(doc: ObservationsDocument) -> np.ndarray:
+    """Every image point of the document, ``(m, 2)``: each view's ``points`` in order, then
+    each view's ``points_right``. The left ones are kept, a read-only array per view
+    (``doc._uv``, then :attr:`View.uv`)."""
+    maps = [v.points for v in doc.views] + [v.points_right for v in doc.views if v.points_right]
+    sizes = list(map(len, maps))
+    flat = chain.from_iterable(chain.from_iterable(map(dict.values, maps)))  # u, v of each
+    uv = np.fromiter(flat, dtype=float, count=2 * sum(sizes)).reshape(-1, 2)
+    uv.setflags(write=False)
+    ends = np.cumsum(sizes[: len(doc.views)]).tolist()
+    doc._uv = [uv[a:b] for a, b in zip([0, *ends[:-1]], ends, strict=True)]
+    return uv
+
+
 def _plausible(doc: ObservationsDocument) -> bool:
     """Every number within the limits (one vectorised pass; the common case)."""
     lo, hi = _image_bounds(doc.image_size)
     poses = np.array([v.tcp_pose for v in doc.views if v.tcp_pose is not None]).reshape(-1, 6)
-    maps = [v.points for v in doc.views] + [v.points_right for v in doc.views if v.points_right]
-    flat = chain.from_iterable(chain.from_iterable(map(dict.values, maps)))  # u, v of each
-    uv = np.fromiter(flat, dtype=float, count=2 * sum(map(len, maps))).reshape(-1, 2)
+    uv = _flat_points(doc)
     return bool(
         np.all(np.abs(poses[:, :3]) <= POSITION_LIMIT_M)
         and np.all(np.linalg.norm(poses[:, 3:], axis=1) <= ROTATION_LIMIT_RAD)
