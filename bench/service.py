@@ -19,7 +19,7 @@ echo endpoint receives the same bytes and sends them back. Reported:
 
 - latency p50 / p99 of sequential requests, and throughput with concurrent
   clients, for both servers; the ratio solve / echo is the figure;
-- in-process medians of the steps a solve request makes (parsing, the
+- in-process CPU (best of 7 x 30 calls) of the steps a solve request makes (parsing, the
   plausibility limits, the solve), to read the ratio against, and the load
   average (the machine is shared: the figures move with it);
 - memory per stored job: database bytes per job (observations of 12 x 132,
@@ -164,13 +164,16 @@ def rss_kib(pid: int) -> int:
     raise RuntimeError("no VmRSS")
 
 
-def median_ms(step: Callable[[], object], n: int) -> float:
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+def best_cpu_ms(step: Callable[[], object], n: int, rounds: int = 7) -> float:
+    """CPU ms of one call of ``step``: the best of ``rounds`` means over ``n`` calls (the
+    process's CPU time, which the machine's load moves least)."""
+    best = float("inf")
+    for _ in range(rounds):
+        t0 = time.process_time()
+        for _ in range(n):
+            step()
+        best = min(best, (time.process_time() - t0) / n)
+    return 1e3 * best
 
 
 def throughput(url: str, payload: bytes, clients: int, per_client: int) -> float:
@@ -420,6 +423,7 @@ def load_bench(args: argparse.Namespace) -> None:
 
 def echo_bench(args: argparse.Namespace) -> None:
     import httpx
+    import pydantic_core
 
     from service.api.solve import parse_body, result_json, solve_document
     from service.input_guard import check_bytes, load_document
@@ -432,6 +436,8 @@ def echo_bench(args: argparse.Namespace) -> None:
     obs = parse_observations(doc)
     result = solve_affine(obs)
     steps = {
+        "json.loads alone": lambda: json.loads(payload),
+        "pydantic_core.from_json alone": lambda: pydantic_core.from_json(payload),
         "parse_observations_json (with the plausibility limits)": lambda: parse_observations_json(
             payload
         ),
@@ -446,7 +452,7 @@ def echo_bench(args: argparse.Namespace) -> None:
             payload, "affine", "substituted", 10**6
         ),
     }
-    in_process = {name: median_ms(step, 50) for name, step in steps.items()}
+    in_process = {name: best_cpu_ms(step, 30) for name, step in steps.items()}
     load0 = os.getloadavg()[0]
 
     tmp = Path(tempfile.mkdtemp(prefix="motioncal-bench-"))
@@ -491,7 +497,10 @@ def echo_bench(args: argparse.Namespace) -> None:
             ratios = " ".join(f"{s[q] / e[q]:8.2f}" for q in ("p50", "p90", "p99"))
             ratios += f" {s['tput'] / e['tput']:8.2f} {s['cpu'] / e['cpu']:10.2f}"
             print(f"{'ratio / echo: ' + name.strip()[:12]:26s} {ratios}")
-        print("in-process medians: " + ", ".join(f"{k} {v:.2f} ms" for k, v in in_process.items()))
+        print(
+            "in-process CPU, best of 7 x 30: "
+            + ", ".join(f"{k} {v:.2f} ms" for k, v in in_process.items())
+        )
         print(f"load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
 
         size0 = db_bytes(tmp / "0")
