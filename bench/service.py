@@ -421,8 +421,9 @@ def load_bench(args: argparse.Namespace) -> None:
 # --------------------------------------------------------------------------- echo comparison
 
 
-def echo_bench(args: argparse.Namespace) -> None:
-    import httpx
+def in_process_steps() -> dict[str, float]:
+    """CPU ms (:func:`best_cpu_ms`) of each step of a 12 x 132 affine solve request, in the
+    code this process imports (``--in-process-json TREE`` imports another checkout's)."""
     import pydantic_core
 
     from service.api.solve import parse_body, result_json, solve_document
@@ -438,21 +439,55 @@ def echo_bench(args: argparse.Namespace) -> None:
     steps = {
         "json.loads alone": lambda: json.loads(payload),
         "pydantic_core.from_json alone": lambda: pydantic_core.from_json(payload),
-        "parse_observations_json (with the plausibility limits)": lambda: parse_observations_json(
-            payload
-        ),
+        "parse_observations_json (limits included)": lambda: parse_observations_json(payload),
         "the middleware's depth check (check_bytes)": lambda: check_bytes(payload),
         "the route's parse (parse_body)": lambda: parse_body(payload),
-        "the guarded parse (load_document + parse_observations)": lambda: parse_observations(
+        "the guarded parse (load_document + parse)": lambda: parse_observations(
             load_document(payload)
         ),
         "solve_affine": lambda: solve_affine(obs),
         "the response's JSON (result_json)": lambda: result_json(result),
-        "the worker's whole task (solve_document)": lambda: solve_document(
+        "the whole task (solve_document)": lambda: solve_document(
             payload, "affine", "substituted", 10**6
         ),
     }
-    in_process = {name: best_cpu_ms(step, 30) for name, step in steps.items()}
+    return {name: best_cpu_ms(step, 30) for name, step in steps.items()}
+
+
+def in_process_table(trees: list[Path], rounds: int = 3) -> str:
+    """:func:`in_process_steps` of each checkout, each in its own process, in ``rounds``
+    that take turns (the best of them kept): a table, this checkout first."""
+    best: list[dict[str, float]] = [{} for _ in trees]
+    for _ in range(rounds):
+        for k, tree in enumerate(trees):
+            out = subprocess.run(
+                [sys.executable, __file__, "--in-process-json", str(tree)],
+                env={**os.environ, "PYTHONPATH": str(tree)},
+                capture_output=True, text=True, check=True,
+            ).stdout  # fmt: skip
+            for name, ms in json.loads(out).items():
+                best[k][name] = min(ms, best[k].get(name, float("inf")))
+    head = f"in-process CPU ms, best of {rounds} x 7 x 30 calls"
+    names = [f"{tree.name:>10s}" for tree in trees]
+    lines = [f"{head:48s} " + " ".join(names) + ("  ratio" if len(trees) > 1 else "")]
+    for name, ms in best[0].items():
+        cells = " ".join(f"{b.get(name, float('nan')):10.3f}" for b in best)
+        ratio = f"  {ms / best[1][name]:5.2f}" if len(trees) > 1 and name in best[1] else ""
+        lines.append(f"  {name:46s} {cells}{ratio}")
+    return "\n".join(lines)
+
+
+def echo_bench(args: argparse.Namespace) -> None:
+    import httpx
+
+    from sim_backend.synthetic import seed000_scene
+    from solver.affine import solve_affine
+    from solver.documents.observations import parse_observations
+
+    doc, _ = seed000_scene(np.random.default_rng(0), noise_px=0.5)
+    payload = json.dumps(doc).encode()
+    result = solve_affine(parse_observations(doc))
+    in_process = in_process_table([ROOT] + ([Path(args.tree)] if args.tree else []))
     load0 = os.getloadavg()[0]
 
     tmp = Path(tempfile.mkdtemp(prefix="motioncal-bench-"))
@@ -497,10 +532,7 @@ def echo_bench(args: argparse.Namespace) -> None:
             ratios = " ".join(f"{s[q] / e[q]:8.2f}" for q in ("p50", "p90", "p99"))
             ratios += f" {s['tput'] / e['tput']:8.2f} {s['cpu'] / e['cpu']:10.2f}"
             print(f"{'ratio / echo: ' + name.strip()[:12]:26s} {ratios}")
-        print(
-            "in-process CPU, best of 7 x 30: "
-            + ", ".join(f"{k} {v:.2f} ms" for k, v in in_process.items())
-        )
+        print(in_process)
         print(f"load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
 
         size0 = db_bytes(tmp / "0")
@@ -595,7 +627,12 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=4)
     parser.add_argument("--jobs", type=int, default=200)
     parser.add_argument("--echo-server", type=int, metavar="PORT", help=argparse.SUPPRESS)
+    parser.add_argument("--in-process-json", metavar="TREE", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.in_process_json:  # the steps of another checkout: its code first on the path
+        sys.path.insert(0, str(Path(args.in_process_json).resolve()))
+        print(json.dumps(in_process_steps()))
+        return
     if args.echo_server:
         import uvicorn
 
