@@ -125,9 +125,10 @@ may have been an integer literal beyond 2**53 (:func:`holds_huge_value`)."""
 def _unbounded_numbers(obs: Observations) -> Iterator[Any]:
     """The document's numbers that no plausibility limit bounds: ``image_size``, the
     priors, the target's points and whatever ``meta`` holds (walked without recursion).
-    The image points and the poses are bounded far below :data:`HUGE_VALUE`
-    (:mod:`solver.documents.observations`' limits), so that a document holding a huge
-    one is refused by the fast parse and takes the guarded path anyway."""
+    The poses are bounded far below :data:`HUGE_VALUE` and the image points within twice
+    ``image_size`` (:mod:`solver.documents.observations`' limits): a point beyond 2**53
+    passes them only with an ``image_size`` over 2**52, itself flagged; a document
+    holding one is otherwise refused by the fast parse and takes the guarded path."""
     yield from obs.image_size
     yield obs.priors.aspect_ratio
     yield obs.priors.aspect_ratio_right
