@@ -94,6 +94,36 @@ the server's threads without the worker hop (``SolvePool.run_short_async``: bodi
     pydantic_core.from_json's 0.5 ms for 3,240 17-digit floats; the closed form ~2 ms of
     some twenty small LAPACK calls and the result's building) is several echoes of CPU.
 
+Measured for issue 14, fourth pass (h14j; ``--echo --tree`` the landed main, interleaved
+rounds, load average 12-15 from five other sessions: the CPU columns are the figures).
+The huge-integer check runs on the few parsed values no limit bounds instead of a scan
+of the body (``holds_huge_value``: 0.2 ms -> 1 us); the parse's flat array of the
+points is kept per view for ``complete_tracks``; the depth check skips its split where
+no string holds a bracket; the closed form drops scipy's orthonormality check of the
+motions, copies no inlier tracks and reprojects in one product:
+
+    | run | endpoint             | p50 ms | p90 ms | CPU ms/req | 4 clients req/s | p50 / echo |
+    | 1   | POST /v1/solve, new  |  10.55 |  16.02 |  4.67      | 120.5           |  8.00      |
+    | 1   | POST /v1/solve, main |  12.38 |  16.32 |  5.23      |  82.1           |  9.39      |
+    | 1   | bare FastAPI echo    |   1.32 |   6.02 |  0.53      | 324.7           |            |
+    | 2   | POST /v1/solve, new  |  16.95 |  27.04 |  5.90      |  90.9           |  4.36      |
+    | 2   | POST /v1/solve, main |  20.10 |  32.24 |  7.07      |  43.6           |  5.17      |
+    | 2   | bare FastAPI echo    |   3.89 |   8.17 |  0.80      | 201.7           |            |
+
+    in-process CPU ms (best of 3 x 7 x 30, run 1 | run 2), new / main:
+      the route's parse (parse_body)   0.674 / 0.916 | 0.772 / 0.881
+      solve_affine                     1.278 / 1.693 | 1.453 / 1.574
+      the whole task (solve_document)  2.357 / 2.893 | 2.511 / 2.834
+      the depth check (check_bytes)    0.093 / 0.119 | 0.094 / 0.122
+      json.loads 0.90, pydantic_core.from_json 0.35 (orjson is not installed)
+
+    The 2x stays out of reach: the task alone is 4-5 echoes of CPU. What is left of it:
+    pydantic's parse at 0.40 ms (from_json alone 0.35) plus 0.1 ms of the limits' flat
+    array; solve_affine ~1.3 ms, of which the 24 x 132 SVD 0.16, scipy's rotation
+    vectors 0.015, some 60 small numpy calls of 2-10 us, the result's to_jsonable of the
+    132 points 0.12 (solver/documents/result.py); the route's FastAPI and middleware
+    0.3 ms and the thread hop 0.1 (an executor measured the same).
+
     .venv/bin/python bench/service.py [--load] [--duration 10] [--tree DIR]
     .venv/bin/python bench/service.py --echo [--requests 300] [--clients 4] [--jobs 200]
 """
