@@ -140,3 +140,28 @@ def test_complete_tracks_keeps_only_tracks_in_every_view() -> None:
     ids, uv = complete_tracks(obs.views)
     assert ids == ["17"] and uv.shape == (2, 1, 2)
     assert obs.track_ids == ["17", "18"]
+
+
+def test_complete_tracks_of_a_parsed_document_are_those_of_its_points() -> None:
+    """The parse keeps each view's points as an array (``View.uv``) for complete_tracks
+    (issue 14); a view made from another, or by hand, has none and reads its points."""
+    import dataclasses
+
+    import numpy as np
+
+    from sim_backend.synthetic import seed000_scene
+    from solver.documents.observations import View
+
+    doc, _ = seed000_scene(np.random.default_rng(1), noise_px=0.5)
+    for parse in (parse_observations, lambda d: parse_observations_json(json.dumps(d))):
+        obs = parse(doc)
+        assert all(v.uv is not None and not v.uv.flags.writeable for v in obs.views)
+        by_hand = [View(v.tcp_pose, dict(v.points)) for v in obs.views]
+        ids, uv = complete_tracks(obs.views)
+        ids_hand, uv_hand = complete_tracks(by_hand)
+        assert ids == ids_hand and np.array_equal(uv, uv_hand)
+        shifted = {k: (u + 1.0, v) for k, (u, v) in obs.views[0].points.items()}
+        moved = dataclasses.replace(obs.views[0], points=shifted)
+        assert moved.uv is None
+        _, uv_moved = complete_tracks((moved, *obs.views[1:]))
+        assert np.array_equal(uv_moved[0, :, 0], uv[0, :, 0] + 1.0)
