@@ -109,6 +109,12 @@ motions, copies no inlier tracks and reprojects in one product:
     | 2   | POST /v1/solve, new  |  16.95 |  27.04 |  5.90      |  90.9           |  4.36      |
     | 2   | POST /v1/solve, main |  20.10 |  32.24 |  7.07      |  43.6           |  5.17      |
     | 2   | bare FastAPI echo    |   3.89 |   8.17 |  0.80      | 201.7           |            |
+    | 3   | POST /v1/solve, new  |  12.92 |  23.80 |  4.53      |  95.4           | 11.20      |
+    | 3   | POST /v1/solve, main |  12.82 |  24.68 |  5.03      |  90.3           | 11.11      |
+    | 3   | bare FastAPI echo    |   1.15 |   8.09 |  0.50      | 390.7           |            |
+
+    (run 3 at load 6-7, its latencies moved by the other sessions' bursts: the CPU
+    column is its figure; in-process task 2.29 / 2.72 ms, solve_affine 1.28 / 1.54.)
 
     in-process CPU ms (best of 3 x 7 x 30, run 1 | run 2), new / main:
       the route's parse (parse_body)   0.674 / 0.916 | 0.772 / 0.881
