@@ -19,7 +19,7 @@ echo endpoint receives the same bytes and sends them back. Reported:
 
 - latency p50 / p99 of sequential requests, and throughput with concurrent
   clients, for both servers; the ratio solve / echo is the figure;
-- in-process medians of the steps a solve request makes (parsing, the
+- in-process CPU (best of 7 x 30 calls) of the steps a solve request makes (parsing, the
   plausibility limits, the solve), to read the ratio against, and the load
   average (the machine is shared: the figures move with it);
 - memory per stored job: database bytes per job (observations of 12 x 132,
@@ -94,6 +94,42 @@ the server's threads without the worker hop (``SolvePool.run_short_async``: bodi
     pydantic_core.from_json's 0.5 ms for 3,240 17-digit floats; the closed form ~2 ms of
     some twenty small LAPACK calls and the result's building) is several echoes of CPU.
 
+Measured for issue 14, fourth pass (h14j; ``--echo --tree`` the landed main, interleaved
+rounds, load average 12-15 from five other sessions: the CPU columns are the figures).
+The huge-integer check runs on the few parsed values no limit bounds instead of a scan
+of the body (``holds_huge_value``: 0.2 ms -> 1 us); the parse's flat array of the
+points is kept per view for ``complete_tracks``; the depth check skips its split where
+no string holds a bracket; the closed form drops scipy's orthonormality check of the
+motions, copies no inlier tracks and reprojects in one product:
+
+    | run | endpoint             | p50 ms | p90 ms | CPU ms/req | 4 clients req/s | p50 / echo |
+    | 1   | POST /v1/solve, new  |  10.55 |  16.02 |  4.67      | 120.5           |  8.00      |
+    | 1   | POST /v1/solve, main |  12.38 |  16.32 |  5.23      |  82.1           |  9.39      |
+    | 1   | bare FastAPI echo    |   1.32 |   6.02 |  0.53      | 324.7           |            |
+    | 2   | POST /v1/solve, new  |  16.95 |  27.04 |  5.90      |  90.9           |  4.36      |
+    | 2   | POST /v1/solve, main |  20.10 |  32.24 |  7.07      |  43.6           |  5.17      |
+    | 2   | bare FastAPI echo    |   3.89 |   8.17 |  0.80      | 201.7           |            |
+    | 3   | POST /v1/solve, new  |  12.92 |  23.80 |  4.53      |  95.4           | 11.20      |
+    | 3   | POST /v1/solve, main |  12.82 |  24.68 |  5.03      |  90.3           | 11.11      |
+    | 3   | bare FastAPI echo    |   1.15 |   8.09 |  0.50      | 390.7           |            |
+
+    (run 3 at load 6-7, its latencies moved by the other sessions' bursts: the CPU
+    column is its figure; in-process task 2.29 / 2.72 ms, solve_affine 1.28 / 1.54.)
+
+    in-process CPU ms (best of 3 x 7 x 30, run 1 | run 2), new / main:
+      the route's parse (parse_body)   0.674 / 0.916 | 0.772 / 0.881
+      solve_affine                     1.278 / 1.693 | 1.453 / 1.574
+      the whole task (solve_document)  2.357 / 2.893 | 2.511 / 2.834
+      the depth check (check_bytes)    0.093 / 0.119 | 0.094 / 0.122
+      json.loads 0.90, pydantic_core.from_json 0.35 (orjson is not installed)
+
+    The 2x stays out of reach: the task alone is 4-5 echoes of CPU. What is left of it:
+    pydantic's parse at 0.40 ms (from_json alone 0.35) plus 0.1 ms of the limits' flat
+    array; solve_affine ~1.3 ms, of which the 24 x 132 SVD 0.16, scipy's rotation
+    vectors 0.015, some 60 small numpy calls of 2-10 us, the result's to_jsonable of the
+    132 points 0.12 (solver/documents/result.py); the route's FastAPI and middleware
+    0.3 ms and the thread hop 0.1 (an executor measured the same).
+
     .venv/bin/python bench/service.py [--load] [--duration 10] [--tree DIR]
     .venv/bin/python bench/service.py --echo [--requests 300] [--clients 4] [--jobs 200]
 """
@@ -164,13 +200,16 @@ def rss_kib(pid: int) -> int:
     raise RuntimeError("no VmRSS")
 
 
-def median_ms(step: Callable[[], object], n: int) -> float:
-    times = []
-    for _ in range(n):
-        t0 = time.perf_counter()
-        step()
-        times.append(time.perf_counter() - t0)
-    return 1e3 * float(np.median(times))
+def best_cpu_ms(step: Callable[[], object], n: int, rounds: int = 7) -> float:
+    """CPU ms of one call of ``step``: the best of ``rounds`` means over ``n`` calls (the
+    process's CPU time, which the machine's load moves least)."""
+    best = float("inf")
+    for _ in range(rounds):
+        t0 = time.process_time()
+        for _ in range(n):
+            step()
+        best = min(best, (time.process_time() - t0) / n)
+    return 1e3 * best
 
 
 def throughput(url: str, payload: bytes, clients: int, per_client: int) -> float:
@@ -418,8 +457,10 @@ def load_bench(args: argparse.Namespace) -> None:
 # --------------------------------------------------------------------------- echo comparison
 
 
-def echo_bench(args: argparse.Namespace) -> None:
-    import httpx
+def in_process_steps() -> dict[str, float]:
+    """CPU ms (:func:`best_cpu_ms`) of each step of a 12 x 132 affine solve request, in the
+    code this process imports (``--in-process-json TREE`` imports another checkout's)."""
+    import pydantic_core
 
     from service.api.solve import parse_body, result_json, solve_document
     from service.input_guard import check_bytes, load_document
@@ -432,21 +473,57 @@ def echo_bench(args: argparse.Namespace) -> None:
     obs = parse_observations(doc)
     result = solve_affine(obs)
     steps = {
-        "parse_observations_json (with the plausibility limits)": lambda: parse_observations_json(
-            payload
-        ),
+        "json.loads alone": lambda: json.loads(payload),
+        "pydantic_core.from_json alone": lambda: pydantic_core.from_json(payload),
+        "parse_observations_json (limits included)": lambda: parse_observations_json(payload),
         "the middleware's depth check (check_bytes)": lambda: check_bytes(payload),
         "the route's parse (parse_body)": lambda: parse_body(payload),
-        "the guarded parse (load_document + parse_observations)": lambda: parse_observations(
+        "the guarded parse (load_document + parse)": lambda: parse_observations(
             load_document(payload)
         ),
         "solve_affine": lambda: solve_affine(obs),
         "the response's JSON (result_json)": lambda: result_json(result),
-        "the worker's whole task (solve_document)": lambda: solve_document(
+        "the whole task (solve_document)": lambda: solve_document(
             payload, "affine", "substituted", 10**6
         ),
     }
-    in_process = {name: median_ms(step, 50) for name, step in steps.items()}
+    return {name: best_cpu_ms(step, 30) for name, step in steps.items()}
+
+
+def in_process_table(trees: list[Path], rounds: int = 3) -> str:
+    """:func:`in_process_steps` of each checkout, each in its own process, in ``rounds``
+    that take turns (the best of them kept): a table, this checkout first."""
+    best: list[dict[str, float]] = [{} for _ in trees]
+    for _ in range(rounds):
+        for k, tree in enumerate(trees):
+            out = subprocess.run(
+                [sys.executable, __file__, "--in-process-json", str(tree)],
+                env={**os.environ, "PYTHONPATH": str(tree)},
+                capture_output=True, text=True, check=True,
+            ).stdout  # fmt: skip
+            for name, ms in json.loads(out).items():
+                best[k][name] = min(ms, best[k].get(name, float("inf")))
+    head = f"in-process CPU ms, best of {rounds} x 7 x 30 calls"
+    names = [f"{tree.name:>10s}" for tree in trees]
+    lines = [f"{head:48s} " + " ".join(names) + ("  ratio" if len(trees) > 1 else "")]
+    for name, ms in best[0].items():
+        cells = " ".join(f"{b.get(name, float('nan')):10.3f}" for b in best)
+        ratio = f"  {ms / best[1][name]:5.2f}" if len(trees) > 1 and name in best[1] else ""
+        lines.append(f"  {name:46s} {cells}{ratio}")
+    return "\n".join(lines)
+
+
+def echo_bench(args: argparse.Namespace) -> None:
+    import httpx
+
+    from sim_backend.synthetic import seed000_scene
+    from solver.affine import solve_affine
+    from solver.documents.observations import parse_observations
+
+    doc, _ = seed000_scene(np.random.default_rng(0), noise_px=0.5)
+    payload = json.dumps(doc).encode()
+    result = solve_affine(parse_observations(doc))
+    in_process = in_process_table([ROOT] + ([Path(args.tree)] if args.tree else []))
     load0 = os.getloadavg()[0]
 
     tmp = Path(tempfile.mkdtemp(prefix="motioncal-bench-"))
@@ -491,7 +568,7 @@ def echo_bench(args: argparse.Namespace) -> None:
             ratios = " ".join(f"{s[q] / e[q]:8.2f}" for q in ("p50", "p90", "p99"))
             ratios += f" {s['tput'] / e['tput']:8.2f} {s['cpu'] / e['cpu']:10.2f}"
             print(f"{'ratio / echo: ' + name.strip()[:12]:26s} {ratios}")
-        print("in-process medians: " + ", ".join(f"{k} {v:.2f} ms" for k, v in in_process.items()))
+        print(in_process)
         print(f"load average (1 min) {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at the end")
 
         size0 = db_bytes(tmp / "0")
@@ -586,7 +663,12 @@ def main() -> None:
     parser.add_argument("--clients", type=int, default=4)
     parser.add_argument("--jobs", type=int, default=200)
     parser.add_argument("--echo-server", type=int, metavar="PORT", help=argparse.SUPPRESS)
+    parser.add_argument("--in-process-json", metavar="TREE", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.in_process_json:  # the steps of another checkout: its code first on the path
+        sys.path.insert(0, str(Path(args.in_process_json).resolve()))
+        print(json.dumps(in_process_steps()))
+        return
     if args.echo_server:
         import uvicorn
 
