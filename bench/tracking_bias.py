@@ -16,9 +16,18 @@ Two tables.
 2. A flat textured plane seen straight on, the camera shifted parallel to it by
    sub-pixel steps (pure image translations, known exactly): the tracker's mean
    error per fractional shift, the bias of its sub-pixel interpolation.
+3. With ``--fixed N``: the eye-to-hand cell (``sim?mount=fixed``), seeds
+   ``--first-seed`` on, a calibration (8 views) and a verification's re-check (3 new
+   views; one at a pose the calibration used is left out), all tracked as the check
+   tracks them (an :class:`IncrementalTracker`), with the tracks' projective parts
+   from their own planes and from the prediction's chain
+   (``planes_from_tracks``, :mod:`tracking.projective`): per view, the tracked error
+   against the truth in the view's six rigid-motion directions (:func:`shared_chi2`),
+   median and max over the calibration's views and the new ones, and the tracking's
+   CPU time.
 
     python bench/tracking_bias.py [--seeds 6] [--first-seed 0] [--views 8] [--skip-routine]
-        [--no-distortion] [--with-noise] [--save DIR]
+        [--no-distortion] [--with-noise] [--save DIR] [--fixed N]
 """
 
 from __future__ import annotations
@@ -30,24 +39,35 @@ import itertools
 import json
 import sys
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
 # bench/planner.py would shadow the planner package: import the package.
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
 
+import cv2  # noqa: E402
 import numpy as np  # noqa: E402
 
 from planner import plan  # noqa: E402
-from service.calibration import plan_request_for  # noqa: E402
-from service.routine import run_routine  # noqa: E402
+from service.calibration import (  # noqa: E402
+    CalibrationSpec,
+    calibrate,
+    is_new_pose,
+    plan_request_for,
+    read_job,
+)
+from service.config import Device  # noqa: E402
+from service.routine import SavedFrames, run_routine, scene_roi  # noqa: E402
 from service.solve_progress import solve_reporting  # noqa: E402
+from service.verify import DirectoryHooks, gather_and_track  # noqa: E402
 from sim_backend.arm import SimArm  # noqa: E402
 from sim_backend.camera import CameraTruth, SimCamera  # noqa: E402
+from sim_backend.fixed_cell import FixedSimCamera  # noqa: E402
 from sim_backend.render import make_canvas, render  # noqa: E402
 from sim_backend.scene3d import Scene, make_facet  # noqa: E402
 from solver.documents.observations import parse_observations  # noqa: E402
-from tracking import TrackingOptions, track_views  # noqa: E402
+from tracking import IncrementalTracker, TrackingOptions, track_views  # noqa: E402
 from tracking.lucas_kanade import AFFINE_HALF_WINDOW_PX  # noqa: E402
 
 RINGS_PX = (0, 150, 300, 450, 800)
@@ -341,6 +361,114 @@ def plane_table(noise_grey: float) -> None:
         print(f"| {du:.3f}, {dv:.2f} | {len(tids)} | {mu[0]:+.4f}, {mu[1]:+.4f} | {rms:.4f} |")
 
 
+# --------------------------------------------------------------------------- fixed cell
+
+
+def fixed_truth_errors(obs: Any, poses: list[list[float]], truth: Any) -> list[Any]:
+    """Per view of a fixed-camera tracking: ``(error (k, 2), d uv / d camera pose (2k, 6))``
+    of the tracks against the truth (the plate's point under the first view's pixel,
+    projected with the lens), ``None`` for a track's first view or a view of few tracks."""
+    K, dist = truth.K, truth.dist
+    first: dict[str, int] = {}
+    X: dict[str, np.ndarray] = {}
+    out: list[Any] = []
+    for i, view in enumerate(obs.views):
+        T_camera_tcp = truth.T_camera_tcp(poses[i])
+        R, t = T_camera_tcp[:3, :3], T_camera_tcp[:3, 3]
+        new = [tid for tid in view.points if tid not in X]
+        if new:
+            uv = np.array([view.points[tid] for tid in new], float).reshape(-1, 1, 2)
+            criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 50, 1e-14)
+            ideal = cv2.undistortPoints(uv, K, dist, criteria=criteria).reshape(-1, 2)
+            rays = np.column_stack([ideal, np.ones(len(ideal))]) @ R  # R^T d, TCP frame
+            rays /= np.linalg.norm(rays, axis=1, keepdims=True)
+            hits, _ = truth.scene.raycast((-R.T @ t)[None], rays)
+            X.update(zip(new, hits, strict=True))
+            first.update(dict.fromkeys(new, i))
+        tids = [tid for tid in view.points if first[tid] != i and np.isfinite(X[tid]).all()]
+        if len(tids) < 8:
+            out.append(None)
+            continue
+        x_camera = np.array([X[tid] for tid in tids]) @ R.T + t
+        uv, jac = cv2.projectPoints(x_camera, np.zeros(3), np.zeros(3), K, dist)
+        err = np.array([view.points[tid] for tid in tids]) - uv.reshape(-1, 2)
+        out.append((err, jac[:, :6]))
+    return out
+
+
+def shared_chi2(errors: list[Any]) -> tuple[np.ndarray, float]:
+    """Per view, ``e^T P e / s^2`` with ``P`` the projection on the view's six rigid-motion
+    directions and ``s^2`` the pooled (median over views) variance of the error orthogonal
+    to them: about 6 for errors independent from track to track (NaN: no view); and ``s``."""
+    q, rest = [], []
+    for x in errors:
+        if x is None:
+            q.append(np.nan)
+            continue
+        err, J = x
+        r = err.ravel()
+        qv = float(r @ J @ np.linalg.solve(J.T @ J, J.T @ r))
+        q.append(qv)
+        rest.append((float(r @ r) - qv) / (len(r) - 6))
+    s2 = float(np.median(rest))
+    return np.array(q) / s2, float(np.sqrt(s2))
+
+
+def fixed_table(seeds: range) -> None:
+    """Table 3 of the module docstring."""
+    print(
+        "\n## The eye-to-hand cell: shared error per view, chi2 in its 6 rigid-motion directions\n"
+    )
+    print(
+        "| seed | q from | sigma px | calibration views median / max "
+        "| new views median / max | RMS px | tracking CPU s |"
+    )
+    print("|---" * 7 + "|", flush=True)
+    for seed in seeds:
+        with tempfile.TemporaryDirectory() as tmp:
+            job = Path(tmp)
+            spec = CalibrationSpec(
+                robot=Device("sim", f"sim?seed={seed}"),
+                camera=Device("sim", f"sim?mount=fixed&seed={seed}"),
+                plan={"n_views": 8},
+            )
+            calibrate(spec, DirectoryHooks(job, None))
+            _, run_dir, _ = gather_and_track(job, "verify", 3)
+            recorded, cal_plan, cal_obs = read_job(job)
+            new = json.loads((run_dir / "observations.json").read_text())
+            poses = [list(v.tcp_pose) for v in cal_obs.views]
+            n_cal = len(poses)
+            poses += [list(v["tcp_pose"]) for v in new["views"]]
+            frames = [
+                *SavedFrames(job, n_cal, False),
+                *SavedFrames(run_dir, len(poses) - n_cal, False),
+            ]
+            roi = scene_roi(cal_plan, cal_obs.image_size, recorded.method)
+            truth = FixedSimCamera(None, seed=seed).ground_truth
+            for from_tracks in (True, False):
+                t0 = time.process_time()
+                tracker = IncrementalTracker(
+                    TrackingOptions(roi=roi, planes_from_tracks=from_tracks)
+                )
+                tracker.extend(frames, poses)
+                obs, _ = tracker.observations()
+                cpu = time.process_time() - t0
+                errors = fixed_truth_errors(obs, poses, truth)
+                chi2, s = shared_chi2(errors)
+                fresh = [
+                    i for i in range(n_cal, len(poses)) if is_new_pose(poses[i], poses[:n_cal])
+                ]
+                cal, later = chi2[1:n_cal], chi2[fresh]
+                rms = np.sqrt(np.mean(np.concatenate([x[0] for x in errors if x]) ** 2))
+                print(
+                    f"| {seed} | {'tracks' if from_tracks else 'chain'} | {s:.4f} "
+                    f"| {np.nanmedian(cal):.1f} / {np.nanmax(cal):.1f} "
+                    f"| {np.nanmedian(later):.1f} / {np.nanmax(later):.1f} | {rms:.4f} "
+                    f"| {cpu:.1f} |",
+                    flush=True,
+                )
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seeds", type=int, default=6)
@@ -354,7 +482,11 @@ def main() -> None:
     ap.add_argument(
         "--lens-bending", action="store_true", help="the fx error of the lens's patch bending"
     )
+    ap.add_argument("--fixed", type=int, default=0, help="seeds of the eye-to-hand table")
     args = ap.parse_args()
+    if args.fixed:
+        fixed_table(range(args.first_seed, args.first_seed + args.fixed))
+        return
     if not args.skip_plane:
         plane_table(0.0)
     if not args.skip_routine:

@@ -57,6 +57,7 @@ class TrackingOptions:
     track_min_ncc: float = TRACK_MIN_NCC  # below it in any view: the track goes
     epipolar_max_px: float = EPIPOLAR_MAX_PX
     predict: bool = True  # ORB planes + dense flow (False: dense flow on the raw images)
+    planes_from_tracks: bool = True  # projective parts from the tracks (tracking.projective)
     seed: int = 0  # OpenCV's RNG for RANSAC (deterministic results)
 
 

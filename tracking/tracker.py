@@ -31,6 +31,7 @@ from tracking.lucas_kanade import Templates, make_templates, refine_tracks
 from tracking.options import TrackingError, TrackingOptions
 from tracking.order import nearest_tracked, tracking_order
 from tracking.prediction import OrbFeatures, orb_features, predict_motion
+from tracking.projective import refit_projective
 from tracking.report import TrackingReport, ViewStats
 from tracking.stereo import stereo_candidates, stereo_filter
 
@@ -205,7 +206,8 @@ class _Tracker:
     def _follow(
         self, view: int, parent: int, image: np.ndarray, stats: ViewStats
     ) -> tuple[np.ndarray, np.ndarray]:
-        """The parent's alive tracks predicted, refined against the first view's patches,
+        """The parent's alive tracks predicted, refined against the first view's patches
+        (aligned again with their planes' projective part, :mod:`tracking.projective`),
         and tested against the first view's epipolar geometry."""
         assert self.templates is not None
         options, points = self.options, self.points
@@ -223,6 +225,10 @@ class _Tracker:
         pts, A, q, ncc, stats.retried, stats.recovered = refine_tracks(
             self.templates, ids, image, prev_pts, A_parent, pred, options.min_ncc, q_parent
         )
+        if options.planes_from_tracks:
+            pts, A, q, ncc, _ = refit_projective(
+                self.templates, ids, image, self.first_pts[ids], pts, A, q, ncc, options.min_ncc
+            )
         good = ncc >= options.min_ncc
         stats.lost_affine = int((~good).sum())
         self.straddling.update(ids[good & (ncc < options.track_min_ncc)].tolist())
