@@ -17,7 +17,9 @@ point in every view:
    Lucas-Kanade of the *first view's* patch into the view (no drift, the
    patch's foreshortening followed), coarse to fine, accepted on normalised
    cross-correlation; failed tracks are tried again from the local affine map
-   of their successful neighbours (:func:`refine_tracks`);
+   of their successful neighbours (:func:`refine_tracks`); the patch's projective
+   part, held fixed, is then taken from homographies fitted to the tracks
+   themselves and the tracks aligned again (:mod:`tracking.projective`);
 5. geometric outlier rejection: a robust fit (LMedS) of the epipolar geometry
    between the first view and each later one; a track failing it anywhere is
    removed from every view (a mismatch may have started earlier);
@@ -27,11 +29,12 @@ point in every view:
    views at once (the rig is rigid, so one matrix holds for every view).
 
 Modules, one stage each: :mod:`tracking.features` (1), :mod:`tracking.order`
-(2), :mod:`tracking.prediction` (3), :mod:`tracking.lucas_kanade` (4),
-:mod:`tracking.epipolar` (5), :mod:`tracking.stereo` (6), :mod:`tracking.build`
-(the :class:`~solver.documents.observations.Observations` value), :mod:`tracking.tracker`
-(:func:`track_views`, composing them, and :class:`IncrementalTracker`, the same
-for views that arrive one at a time, each tracked once); :mod:`tracking.options` and
+(2), :mod:`tracking.prediction` (3), :mod:`tracking.lucas_kanade` and
+:mod:`tracking.projective` (4), :mod:`tracking.epipolar` (5), :mod:`tracking.stereo` (6),
+:mod:`tracking.build` (the :class:`~solver.documents.observations.Observations` value),
+:mod:`tracking.tracker` (:func:`track_views`, composing them, and
+:class:`IncrementalTracker`, the same for views that arrive one at a time, each
+tracked once); :mod:`tracking.options` and
 :mod:`tracking.report` (the knobs and the counts); :mod:`tracking.boards`
 (known calibration boards found in images, for the target method). Imports
 only :mod:`solver` (and numpy, scipy, OpenCV).

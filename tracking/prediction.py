@@ -156,7 +156,7 @@ def _homography_jacobian(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return J / (w**2)[:, None, None]
 
 
-def _homography_projective(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
+def homography_projective(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
     """``(k, 2)`` projective part ``l`` of the homography about each point: with ``x = p + u``
     and ``x' = p' + u'``, ``u' = J u / (1 + l . u)`` where ``l = H[2, :2] / (H[2] . [p, 1])``
     (``J``: :func:`_homography_jacobian`)."""
@@ -205,7 +205,7 @@ def predict_motion(
         q = _apply_h(plane.H, pts_from)
         guesses.append(q + _sample(parallax, q) if k == 0 else q)
         jacobians.append(_homography_jacobian(plane.H, pts_from))
-        projective.append(_homography_projective(plane.H, pts_from))
+        projective.append(homography_projective(plane.H, pts_from))
     order = _plane_preference(planes, pts_from)[:, :PLANE_ATTEMPTS]  # (n, attempts)
     rows = np.arange(n)
     g, J, L = np.stack(guesses), np.stack(jacobians), np.stack(projective)

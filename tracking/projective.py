@@ -20,9 +20,12 @@ points themselves, the first view's corners to their refined positions in this v
 (sub-pixel, ~0.03 px), plane after plane by RANSAC (:data:`PLANE_FIT_PX`), and aligns
 the tracks on a plane once more with it, from where they converged. Against the
 truth's projective part (an 8-parameter fit of the true warp, lens included, over the
-window): the ORB-chain ``q`` errs by 0.8-15e-4 /px (mean over a view), this by
-0.06-0.5e-4 (seed 12, 10 views). A track on no plane (a small face, a mismatch)
-keeps the prediction's ``q``.
+window), on the tracks of a plane: the ORB-chain ``q`` errs by 0.8-15e-4 /px (mean over
+a view), this by 0.06-0.5e-4 (seed 12, 10 views). A track on no plane (a face of fewer
+than :data:`MIN_PLANE_TRACKS`, a mismatch) keeps the prediction's ``q``. The far view's
+chi2 263 -> 6.2 (seed 12), 97 -> 15 (seed 10); the calibration views' median 11.6 ->
+5.7 and 9.4 -> 10.2 (bench/tracking_bias.py ``--fixed``). The second alignment starts
+where the first converged.
 """
 
 from __future__ import annotations
@@ -31,6 +34,7 @@ import cv2
 import numpy as np
 
 from tracking.lucas_kanade import Templates, affine_refine
+from tracking.prediction import homography_projective
 
 PLANE_FIT_PX = 0.5
 """RANSAC inlier distance of a tracked point to its plane's homography (first view to
@@ -41,8 +45,12 @@ pieces that each fit, which serves as well: ``q`` is a local quantity); a track 
 another surface is off by the parallax, pixels."""
 
 MIN_PLANE_TRACKS = 8
-"""Tracks a homography needs to count as a plane (8 parameters; as the prediction's
-:data:`tracking.prediction.MIN_PREDICTION_MATCHES`)."""
+"""Tracks a homography needs to count as a plane (twice its 8 parameters' 4 points). The
+block faces of the simulated scenes hold 10-15 tracks each: at 15 (the prediction's
+:data:`tracking.prediction.MIN_PREDICTION_MATCHES`) only the plate was found and 46 of
+the far view's 119 tracks kept the chain's ``q`` (its chi2 162 against the truth); at 8
+every face with 10 or more (seed 12: 4-6 planes a view, 5-10 tracks on none), chi2 6.2.
+Points of two faces do not fit one homography to 0.5 px (parallax of 10-40 px)."""
 
 MAX_TRACK_PLANES = 8
 """Planes fitted to the tracks of one view: the plate or table, the block tops and
@@ -67,13 +75,6 @@ def track_planes(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, list[np.
         planes.append(H)
         left = left[~inl]
     return label, planes
-
-
-def projective_of(H: np.ndarray, pts: np.ndarray) -> np.ndarray:
-    """``(k, 2)`` projective part ``l = H[2, :2] / (H[2] . [p, 1])`` of the homography about
-    each point ``p`` (as :func:`tracking.prediction._homography_projective`)."""
-    w = np.column_stack([pts, np.ones(len(pts))]) @ H[2]
-    return H[None, 2, :2] / w[:, None]
 
 
 def refit_projective(
@@ -103,7 +104,7 @@ def refit_projective(
     q_on = np.empty((len(on), 2))
     for k, H in enumerate(planes):
         mine = label[label >= 0] == k
-        q_on[mine] = projective_of(H, first_pts[on[mine]])
+        q_on[mine] = homography_projective(H, first_pts[on[mine]])
     c_on, A_on, ncc_on = affine_refine(templates, index[on], image, A[on], pts[on], q_on)
     take = ncc_on >= min_ncc
     at = on[take]

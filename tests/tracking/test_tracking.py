@@ -26,7 +26,7 @@ from tracking import (
     track_views,
     tracking_order,
 )
-from tracking.prediction import _homography_jacobian, _homography_projective
+from tracking.prediction import _homography_jacobian, homography_projective
 
 
 @dataclass
@@ -364,7 +364,7 @@ def test_the_projective_part_of_a_warp_removes_the_affine_fits_bias() -> None:
     templates = make_templates(tex, pts)
     truth = cv2.perspectiveTransform(pts.reshape(-1, 1, 2), H).reshape(-1, 2)
     J = _homography_jacobian(H, pts)
-    q = _homography_projective(H, pts)
+    q = homography_projective(H, pts)
     guess = truth + rng.uniform(-1, 1, (40, 2))
     errors = {}
     for name, q_given in (("affine", None), ("projective", q)):
