@@ -25,7 +25,12 @@ a view), this by 0.06-0.5e-4 (seed 12, 10 views). A track on no plane (a face of
 than :data:`MIN_PLANE_TRACKS`, a mismatch) keeps the prediction's ``q``. The far view's
 chi2 263 -> 6.2 (seed 12), 97 -> 15 (seed 10); the calibration views' median 11.6 ->
 5.7 and 9.4 -> 10.2 (bench/tracking_bias.py ``--fixed``). The second alignment starts
-where the first converged.
+where the first converged and moves a track by 0.04-0.35 px (the largest per view).
+
+It changes positions only: which tracks are lost or straddle two surfaces
+(:data:`tracking.options.TRACK_MIN_NCC`) is still decided on the first alignment's NCC.
+Decided on the second's, a track at a depth edge of the eye-to-hand cell's seed 1 rose
+above 0.97 and stayed, 11.7 px off in one view (that seed's tracks 0.26 px RMS).
 """
 
 from __future__ import annotations

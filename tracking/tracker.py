@@ -225,8 +225,8 @@ class _Tracker:
         pts, A, q, ncc, stats.retried, stats.recovered = refine_tracks(
             self.templates, ids, image, prev_pts, A_parent, pred, options.min_ncc, q_parent
         )
-        if options.planes_from_tracks:
-            pts, A, q, ncc, _ = refit_projective(
+        if options.planes_from_tracks:  # positions only: the tracks kept are decided below
+            pts, A, q, _, _ = refit_projective(
                 self.templates, ids, image, self.first_pts[ids], pts, A, q, ncc, options.min_ncc
             )
         good = ncc >= options.min_ncc
