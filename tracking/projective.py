@@ -9,8 +9,8 @@ prediction's ``q`` comes from ORB homographies between the parent and this view 
 resolution, a 4 px RANSAC threshold), composed along the parent chain
 (:func:`tracking.lucas_kanade.refine_tracks`), so its errors add up from view to view.
 On the eye-to-hand cell (a 20 cm plate, ~300 px across, whose homographies fix the
-projective row poorly) it was off by up to 2e-3 /px (five times its true value) in a
-view 480 px from the centre, mean 1.5e-3 over the view's tracks: an apparent rigid
+projective row poorly) it was off by 2.1e-3 /px on average over the tracks of a view
+480 px from the centre (five times its true size): an apparent rigid
 motion of the plate of 0.05-0.08 px (its six rigid-motion directions' chi2 263 against
 the truth where independent errors give 6; seed 12, bench/tracking_bias.py
 ``--fixed``), the last verification false alarms (docs/eye_to_hand.md).
@@ -22,15 +22,21 @@ the tracks on a plane once more with it, from where they converged. Against the
 truth's projective part (an 8-parameter fit of the true warp, lens included, over the
 window), on the tracks of a plane: the ORB-chain ``q`` errs by 0.8-15e-4 /px (mean over
 a view), this by 0.06-0.5e-4 (seed 12, 10 views). A track on no plane (a face of fewer
-than :data:`MIN_PLANE_TRACKS`, a mismatch) keeps the prediction's ``q``. The far view's
-chi2 263 -> 6.2 (seed 12), 97 -> 15 (seed 10); the calibration views' median 11.6 ->
-5.7 and 9.4 -> 10.2 (bench/tracking_bias.py ``--fixed``). The second alignment starts
-where the first converged and moves a track by 0.04-0.35 px (the largest per view).
+than :data:`MIN_PLANE_TRACKS`, a mismatch) keeps the prediction's ``q``.
+
+Per view, chi2 against the truth in its six rigid-motion directions over seeds 5-14
+(bench/tracking_bias.py ``--fixed``): the far view 263 -> 6.2 (seed 12), 97 -> 15
+(seed 10); the seeds' largest new view, median 32.6 -> 15.9; the calibration views'
+median 8.3 -> 7.6. The second alignment starts where the first converged and moves a
+track by 0.04-0.35 px (the largest per view); it costs about 40 % more tracking CPU (2.3
+-> 3.3 s for 11 views of that cell).
 
 It changes positions only: which tracks are lost or straddle two surfaces
-(:data:`tracking.options.TRACK_MIN_NCC`) is still decided on the first alignment's NCC.
-Decided on the second's, a track at a depth edge of the eye-to-hand cell's seed 1 rose
-above 0.97 and stayed, 11.7 px off in one view (that seed's tracks 0.26 px RMS).
+(:data:`tracking.options.TRACK_MIN_NCC`, chosen on the first alignment's NCC) is decided
+on the first alignment's NCC, as before. The parents' positions still steer the later
+views' predictions, so the tracks kept can differ a little: on the eye-to-hand cell's
+seed 1 one track mismatched by 11.7 px along its epipolar line in one view is kept
+where the chain's tracking had none over 0.5 px (seed 13 has one such track with either).
 """
 
 from __future__ import annotations
