@@ -21,12 +21,18 @@ uncertainty ellipsoid (the base axes are correlated through the depth).
 Prints one row per seed (the estimated shift against the true one, the re-check views'
 pose-error variance component ``view_pose_excess`` of :mod:`solver.drift`) and the counts.
 
-    python bench/drift.py [--seeds 20] [--views 4] [--mount fixed]
+``--keep DIR``: the seeds' calibration jobs and still re-check views are kept in ``DIR``
+and reused by a later run with the same ``DIR`` (the estimate re-run on the same
+rendered views; a hand-mounted cell's moved run is rendered again, its shift being of
+the re-check's own 1-sigma).
+
+    python bench/drift.py [--seeds 20] [--views 4] [--mount fixed] [--keep DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import pickle
 import sys
 import tempfile
 from pathlib import Path
@@ -49,12 +55,10 @@ SHIFT_SIGMAS = 3.0
 
 def one_seed(seed: int, views: int, root: Path, mount: str = "hand") -> dict[str, Any]:
     rng = np.random.default_rng(2000 + seed)
-    job = root / f"seed{seed:02d}"
-    result = calibrated_sim_job(seed, job, mount=mount)
+    job = root / f"{mount}{seed:02d}"
+    result, new_views = _calibration_and_views(seed, views, job, mount)
     if result.get("verdict") != "ok":
         return {"seed": seed, "verdict": result.get("verdict")}
-    camera = f"sim?mount=fixed&seed={seed}" if mount == "fixed" else f"sim?seed={seed}"
-    _, _, new_views = gather_and_track(job, "drift", views, camera_url=camera)
     still = drift_estimate(calibrated_model(result), new_views)
     exact = drift_estimate(calibrated_model(result, distortion_prior=False), new_views)
     signs = rng.choice([-1.0, 1.0], 3)
@@ -74,6 +78,23 @@ def one_seed(seed: int, views: int, root: Path, mount: str = "hand") -> dict[str
             "exact": exact}  # fmt: skip
 
 
+def _calibration_and_views(seed: int, views: int, job: Path, mount: str) -> tuple[dict, list]:
+    """The seed's calibration and its still re-check views, from ``job`` when an earlier
+    run kept them there (``--keep``)."""
+    kept = job / f"still_views_{views}.pickle"
+    if kept.is_file():
+        with kept.open("rb") as f:
+            return pickle.load(f)
+    result = calibrated_sim_job(seed, job, mount=mount)
+    new_views: list = []
+    if result.get("verdict") == "ok":
+        camera = f"sim?mount=fixed&seed={seed}" if mount == "fixed" else f"sim?seed={seed}"
+        _, _, new_views = gather_and_track(job, "drift", views, camera_url=camera)
+    with kept.open("wb") as f:
+        pickle.dump((result, new_views), f)
+    return result, new_views
+
+
 def _p(report: dict[str, Any]) -> str:
     return " ".join(f"{t['p_value']:8.2g}" for t in report["tests"].values())
 
@@ -83,6 +104,7 @@ def main() -> None:
     ap.add_argument("--seeds", type=int, default=20)
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--mount", choices=["hand", "fixed"], default="hand")
+    ap.add_argument("--keep", type=Path, help="keep (and reuse) the seeds' jobs here")
     args = ap.parse_args()
     print(f"mount {args.mount}; re-check {args.views} new views; shift {SHIFT_SIGMAS:g} x "
           "the re-check's 1-sigma per axis; false-alarm rate 1%; "
@@ -91,8 +113,10 @@ def main() -> None:
           " moved: true shift mm       estimated mm              verdict")  # fmt: skip
     false_alarms = exact_alarms = found = n = 0
     with tempfile.TemporaryDirectory() as tmp:
+        root = Path(tmp) if args.keep is None else args.keep
+        root.mkdir(parents=True, exist_ok=True)
         for seed in range(args.seeds):
-            row = one_seed(seed, args.views, Path(tmp), args.mount)
+            row = one_seed(seed, args.views, root, args.mount)
             if row["verdict"] != "ok":
                 print(f"{seed:4d} | calibration verdict {row['verdict']}: skipped")
                 continue
