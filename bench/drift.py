@@ -21,12 +21,25 @@ uncertainty ellipsoid (the base axes are correlated through the depth).
 Prints one row per seed (the estimated shift against the true one, the re-check views'
 pose-error variance component ``view_pose_excess`` of :mod:`solver.drift`) and the counts.
 
+``--synthetic``: no rendering, the statistic's own calibration (:func:`synthetic_runs`):
+an eye-to-hand calibration solved from a synthetic cell (sim_backend.fixed_cell, 12
+views at 0.2 px), its model's shared per-view error set to ``--kappa``; per trial the
+truth drawn from the stored calibration's own covariance, ``--views`` new views with
+exactly the noise the model carries (``sigma^2 I + (kappa - 1) sigma^2 P_v``; with
+``--extra K2``, ``K2 sigma^2 P_v`` more, a pose error per view the model does not hold),
+the still run's p-values (uniform where the model holds) and the verdict, then the same
+views with the camera moved in the cell by 3 x the still run's 1-sigma along each axis
+of its translation block's uncertainty ellipsoid (non-centrality 27 in that block): its
+detection against the power of the block's test, ``chi2(3)`` at 1 % / 3 (Bonferroni over
+the three blocks), ``ncx2(3, 27)``.
+
 ``--keep DIR``: the seeds' calibration jobs and still re-check views are kept in ``DIR``
 and reused by a later run with the same ``DIR`` (the estimate re-run on the same
 rendered views; a hand-mounted cell's moved run is rendered again, its shift being of
 the re-check's own 1-sigma).
 
     python bench/drift.py [--seeds 20] [--views 4] [--mount fixed] [--keep DIR]
+    python bench/drift.py --synthetic [--trials 500] [--kappa 3] [--extra 0]
 """
 
 from __future__ import annotations
@@ -43,14 +56,30 @@ sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__)
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 import numpy as np  # noqa: E402
+from scipy.stats import chi2, kstest, ncx2  # noqa: E402
 
 from bench.verify import calibrated_sim_job  # noqa: E402
 from service.drift import drift_job  # noqa: E402
 from service.verify import gather_and_track  # noqa: E402
-from solver.drift import drift_estimate  # noqa: E402
-from solver.verification import calibrated_model, perturbed_result  # noqa: E402
+from sim_backend.fixed_cell import fixed_scene, fixed_viewing_tcp_poses  # noqa: E402
+from sim_backend.synthetic import seed000_pinhole_camera  # noqa: E402
+from solver.documents.observations import parse_observations  # noqa: E402
+from solver.drift import _pose_jacobian, drift_estimate  # noqa: E402
+from solver.methods import solve  # noqa: E402
+from solver.poses import matrix_to_pose  # noqa: E402
+from solver.verification import (  # noqa: E402
+    FALSE_ALARM_RATE,
+    CalibratedModel,
+    calibrated_model,
+    perturbed_result,
+    predict_view,
+    shifted,
+)
 
 SHIFT_SIGMAS = 3.0
+SYNTHETIC_NOISE_PX = 0.2
+"""The synthetic eye-to-hand calibration's pixel noise (as tests/solver/test_verification.py's
+fixed cell)."""
 
 
 def one_seed(seed: int, views: int, root: Path, mount: str = "hand") -> dict[str, Any]:
@@ -95,6 +124,95 @@ def _calibration_and_views(seed: int, views: int, job: Path, mount: str) -> tupl
     return result, new_views
 
 
+def _synthetic_cell(seed: int, kappa: float) -> tuple[CalibratedModel, Any]:
+    """A refined eye-to-hand calibration of a synthetic cell, its model's shared per-view
+    error set to ``kappa``; the model and the cell's truth (for the new views' poses)."""
+    rng = np.random.default_rng(seed)
+    doc, truth = fixed_scene(rng, camera=seed000_pinhole_camera(), noise_px=SYNTHETIC_NOISE_PX)
+    model = calibrated_model(solve(parse_observations(doc), "refine"))
+    model.view_excess = kappa
+    return model, truth
+
+
+def _views(truth: CalibratedModel, poses: list, noise: list[np.ndarray]) -> list:
+    ids = np.arange(len(truth.point_ids))
+    out = []
+    for pose, e in zip(poses, noise, strict=True):
+        uv = predict_view(truth, pose, ids).uv + e.reshape(-1, 2)
+        out.append((pose, {t: tuple(p) for t, p in zip(truth.point_ids, uv, strict=True)}))
+    return out
+
+
+def _noise(model: CalibratedModel, truth: CalibratedModel, poses: list, shared: float, rng):
+    """Per view: ``sigma`` white plus ``shared sigma^2 P_v`` along its rigid-motion
+    directions (``P_v`` from the view's pose-correction columns)."""
+    ids = np.arange(len(truth.point_ids))
+    out = []
+    for pose in poses:
+        basis = np.linalg.qr(predict_view(truth, pose, ids).d_pose)[0]
+        e = rng.normal(0.0, model.sigma_px, len(basis))
+        out.append(e + np.sqrt(max(shared, 0.0)) * model.sigma_px * basis @ rng.normal(size=6))
+    return out
+
+
+def synthetic_runs(
+    trials: int, n_views: int, kappa: float, extra: float = 0.0, seed: int = 11
+) -> list[dict[str, Any]]:
+    """Per trial (module docstring, ``--synthetic``): the still run's p-values and
+    verdict, the moved run's translation-block significance and verdict."""
+    model, cell = _synthetic_cell(seed, kappa)
+    rng = np.random.default_rng(seed + 1)
+    L = np.linalg.cholesky(model.covariance)
+    ni = len(model.intrinsic_terms)
+    centre = cell.points_tcp.mean(axis=0)
+    rows = []
+    for _ in range(trials):
+        truth = shifted(model, L @ rng.normal(size=len(L)))  # the stored calibration's error
+        poses = [
+            matrix_to_pose(T)
+            for T in fixed_viewing_tcp_poses(rng, cell.T_base_camera, centre, n_views)
+        ]
+        noise = _noise(model, truth, poses, kappa - 1.0 + extra, rng)
+        still = drift_estimate(model, _views(truth, poses, noise))
+        C = np.array(still["mount_position_change_mm"]["covariance_mm2"]) * 1e-6
+        variances, axes = np.linalg.eigh(C)
+        s = axes @ (SHIFT_SIGMAS * np.sqrt(variances) * rng.choice([-1.0, 1.0], 3))
+        step = np.zeros(len(L))
+        step[ni : ni + 6] = np.linalg.solve(_pose_jacobian(model), np.r_[np.zeros(3), s])
+        moved = drift_estimate(model, _views(shifted(truth, step), poses, noise))
+        rows.append({
+            "p": {k: t["p_value"] for k, t in still["tests"].items()},
+            "still": still["verdict"],
+            "kappa2": still["view_pose_excess"],
+            "moved_translation": moved["tests"]["hand_eye_translation"]["significant"],
+            "moved": moved["verdict"],
+        })  # fmt: skip
+    return rows
+
+
+def synthetic_main(args: argparse.Namespace) -> None:
+    rows = synthetic_runs(args.trials, args.views, args.kappa, args.extra)
+    n = len(rows)
+    print(f"synthetic eye-to-hand; {n} trials; {args.views} new views; model kappa "
+          f"{args.kappa:g}, data kappa {args.kappa:g} + extra {args.extra:g}")  # fmt: skip
+    print("block               | p<0.01 p<0.05 p<0.1  p<0.5 | median p | KS p (uniform)")
+    for block in rows[0]["p"]:
+        p = np.array([r["p"][block] for r in rows])
+        frac = " ".join(f"{np.mean(p < a):6.3f}" for a in (0.01, 0.05, 0.1, 0.5))
+        print(f"{block:19s} | {frac} | {np.median(p):8.3f} | {kstest(p, 'uniform').pvalue:.3g}")
+    k2 = np.array([r["kappa2"] for r in rows])
+    print(f"view_pose_excess: mean {k2.mean():.3f}, > 0 in {np.mean(k2 > 0):.3f}, "
+          f"quartiles {np.percentile(k2, [25, 50, 75]).round(3).tolist()}")  # fmt: skip
+    level = FALSE_ALARM_RATE / 3
+    power = float(ncx2.sf(chi2.isf(level, 3), 3, SHIFT_SIGMAS**2 * 3))
+    print(f"still: 'drift' {sum(r['still'] == 'drift' for r in rows)} of {n} "
+          f"(at most {FALSE_ALARM_RATE:g} x {n} = {FALSE_ALARM_RATE * n:g} due)")  # fmt: skip
+    found = sum(r["moved_translation"] for r in rows)
+    print(f"moved 3 sigma: translation block significant {found} of {n} (power of chi2(3) "
+          f"at {level:.4f}, ncx2(3, 27): {power:.3f} -> {power * n:.1f}); "
+          f"verdict 'drift' {sum(r['moved'] == 'drift' for r in rows)} of {n}")  # fmt: skip
+
+
 def _p(report: dict[str, Any]) -> str:
     return " ".join(f"{t['p_value']:8.2g}" for t in report["tests"].values())
 
@@ -105,7 +223,14 @@ def main() -> None:
     ap.add_argument("--views", type=int, default=4)
     ap.add_argument("--mount", choices=["hand", "fixed"], default="hand")
     ap.add_argument("--keep", type=Path, help="keep (and reuse) the seeds' jobs here")
+    ap.add_argument("--synthetic", action="store_true", help="no rendering (module docstring)")
+    ap.add_argument("--trials", type=int, default=500)
+    ap.add_argument("--kappa", type=float, default=3.0)
+    ap.add_argument("--extra", type=float, default=0.0)
     args = ap.parse_args()
+    if args.synthetic:
+        synthetic_main(args)
+        return
     print(f"mount {args.mount}; re-check {args.views} new views; shift {SHIFT_SIGMAS:g} x "
           "the re-check's 1-sigma per axis; false-alarm rate 1%; "
           "p: intrinsics, rotation, translation")  # fmt: skip

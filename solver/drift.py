@@ -33,16 +33,19 @@ the base frame, the camera's position in the cell: ``w' = -R^T w``,
 
 **The new views' own pose errors.** ``N`` is the tracking noise and the robot's
 repeatability at the new poses as the stored calibration modelled it (often none: its
-poses were found exact). A re-check view can still be off as a whole, as if the TCP
-pose were (on the simulated eye-to-hand cell each new view's 6-dof pose-like residual
-has ``chi2`` 48-110 on 6 dof on the right calibrations that the check flagged): an error
-the fit of the change half absorbs, so the change looks significant. It is carried as
-a variance component, ``N_v + kappa^2 sigma^2 P_v F_v^-1 P_v^T`` per view (``P_v`` the
-view's derivative by a correction of its TCP pose, ``F_v = P_v^T P_v``), ``kappa^2`` by
-moments from the fit's residuals (:func:`_view_pose_excess`) where their pose-like part
-is significant (:data:`VIEW_POSE_TEST_LEVEL`), refitted until it settles; reported as
-``view_pose_excess``. A camera moved is one pose change common to all views: the fit
-takes it, it is not counted as pose error.
+poses were found exact), with the calibration's measured error shared within a view,
+``(kappa_cal - 1) sigma^2 P_v`` (:func:`solver.verification._view_noise`). A re-check
+view can still be off as a whole by more than that, as if the TCP pose were (on the
+simulated eye-to-hand cell each new view's 6-dof pose-like residual had ``chi2`` 48-110
+on 6 dof on the right calibrations that the check flagged): an error the fit of the
+change half absorbs, so the change looks significant. It is carried as a variance
+component, ``N_v + kappa^2 sigma^2 P_v F_v^-1 P_v^T`` per view (``P_v`` the view's
+derivative by a correction of its TCP pose, ``F_v = P_v^T P_v``), ``kappa^2`` by moments
+from the fit's residuals, whitened by the full ``N_v``, beyond what ``V`` already holds
+(:func:`_view_pose_excess`: the calibration's shared error is counted once), where their
+pose-like part is significant (:data:`VIEW_POSE_TEST_LEVEL`), refitted until it
+settles; reported as ``view_pose_excess``. A camera moved is one pose change common to
+all views: the fit takes it, it is not counted as pose error.
 
 Tracking mismatches are set aside one at a time (:func:`_robust_gls`).
 """
@@ -53,6 +56,7 @@ from typing import Any
 
 import numpy as np
 from scipy.stats import chi2
+from scipy.stats import f as f_dist
 
 from solver.camera_model import DIST_TERMS
 from solver.eye_to_hand import FIXED
@@ -66,6 +70,7 @@ from solver.verification import (
     _pose_report,
     _skew,
     _stack,
+    _Stacked,
 )
 
 DRIFT_BLOCKS = ("intrinsics", "hand_eye_rotation", "hand_eye_translation")
@@ -85,16 +90,14 @@ VIEW_POSE_ROUNDS = 5
 """Rounds of the new views' pose-error estimate and the refit it changes (it settles in
 2-3 on the simulated eye-to-hand cell)."""
 
-VIEW_POSE_TEST_LEVEL = 0.05
+VIEW_POSE_TEST_LEVEL = 0.2
 """The new views' pose errors are estimated only where their residuals' pose-like part is
-significant at 5 % (``chi2(6 n - 6)``): views that fit as the model says keep the model's
-noise and its answers (on the simulated cells, 4 re-check views: excess found on 12 of 20
-eye-to-hand seeds, ``kappa^2`` 0.98-7.2, and on 4 of 10 hand-mounted ones, 0.69-2.6)."""
-
-POSE_DOF_ABSORBED = 6
-"""Of the new views' ``6 n`` pose-correction directions, the fit of the change absorbs
-the camera pose's 6 (a camera moved is one pose change common to every view): the
-moments' degrees of freedom are ``6 n - 6``."""
+significant at 20 % against the noise held (:func:`_view_pose_excess`): views that fit as
+the model says keep the model's noise and its answers. Not 5 %: a pre-test that passes
+pose errors too small to be found but large enough to move the change made false alarms
+(synthetic hand cell, 4 new views with 0.02 mm / 0.002 deg pose errors, the truth drawn
+from the stored covariance: 5 of 60 still runs called drift at 5 %, 2 of 60 at 20 % and
+at 50 % and with no pre-test; without pose errors 1 of 60 at every level)."""
 
 
 def _robust_gls(
@@ -152,21 +155,34 @@ def _blocks(model: CalibratedModel, right: bool) -> dict[str, np.ndarray]:
 
 
 def _block_tests(
-    d: np.ndarray, cov: np.ndarray, blocks: dict[str, np.ndarray], alpha: float
+    d: np.ndarray,
+    cov: np.ndarray,
+    blocks: dict[str, np.ndarray],
+    alpha: float,
+    known: tuple[np.ndarray, float] | None = None,
 ) -> dict[str, dict[str, Any]]:
-    """``d^T cov^-1 d`` per block against ``chi2`` at ``alpha`` split over the blocks."""
+    """``d^T cov^-1 d`` per block against ``chi2`` at ``alpha`` split over the blocks.
+    ``known``: where part of ``cov`` comes from the new views' pose errors estimated on
+    them, the covariance without it and the estimate's degrees of freedom ``nu``: the
+    block's ``q / k ~ F(k, nu / f^2)``, ``f = 1 - tr(cov^-1 cov_known) / k`` the estimated
+    share (Welch-Satterthwaite, as :func:`solver.verification._pose_test_dof`)."""
     level = alpha / len(blocks)
     tests = {}
     for name, idx in blocks.items():
-        q = float(d[idx] @ np.linalg.solve(cov[np.ix_(idx, idx)], d[idx]))
-        p = float(chi2.sf(q, len(idx)))
-        tests[name] = {
-            "chi2": q,
-            "dof": len(idx),
-            "p_value": p,
-            "threshold": float(chi2.isf(level, len(idx))),
-            "significant": bool(p < level),
-        }
+        k, block = len(idx), cov[np.ix_(idx, idx)]
+        q = float(d[idx] @ np.linalg.solve(block, d[idx]))
+        test = {"chi2": q, "dof": k}
+        share = 0.0
+        if known is not None:
+            share = 1.0 - float(np.trace(np.linalg.solve(block, known[0][np.ix_(idx, idx)]))) / k
+        if share > 1e-9:
+            nu = known[1] / share**2  # type: ignore[index]
+            p = float(f_dist.sf(q / k, k, nu))
+            test.update(threshold=k * float(f_dist.isf(level, k, nu)), denominator_dof=nu)
+        else:
+            p = float(chi2.sf(q, k))
+            test["threshold"] = float(chi2.isf(level, k))
+        tests[name] = {**test, "p_value": p, "significant": bool(p < level)}
     return tests
 
 
@@ -182,18 +198,26 @@ def drift_estimate(
     V = st.J @ model.covariance @ st.J.T + st.noise
     A = st.J[:, _estimated_columns(model, right)]
     d, cov, keep = _robust_gls(A, V, st.r)
-    poses = [(sl, P) for (_, sl, _), P in zip(st.views, st.d_pose, strict=True)]
-    V0, kappa2 = V, 0.0
-    for _ in range(VIEW_POSE_ROUNDS):  # the new views' own pose errors (module docstring)
-        estimate = _view_pose_excess(model, poses, st.r - A @ d, keep, POSE_DOF_ABSORBED)
-        if estimate <= kappa2 * (1 + 1e-3):
-            break
+    V0, kappa2, nu = V, 0.0, 0.0
+    for round_ in range(VIEW_POSE_ROUNDS):  # the new views' own pose errors (module docstring)
+        estimate, p_value, nu = _view_pose_excess(model, st, A, V, V0, keep)
+        if round_ == 0 and p_value > VIEW_POSE_TEST_LEVEL:
+            break  # no evidence of pose errors beyond the noise held: the model's answers
+        settled = abs(estimate - kappa2) <= 1e-3 * kappa2
         kappa2 = estimate
         V = V0 + kappa2 * model.sigma_px**2 * st.rigid  # P_v (kappa^2 sigma^2 F_v^-1) P_v^T
         d, cov, keep = _robust_gls(A, V, st.r)
+        if settled:
+            break
     nc = model.n_camera
     position = _mount_position_change(model, d[nc - 6 : nc], cov[nc - 6 : nc, nc - 6 : nc])
     right_left = _pose_report(d[-6:], cov[-6:, -6:]) if right else None
+    known = None
+    if kappa2 > 0.0:  # the 1-sigma without the estimated pose errors, for the F reference
+        known = (
+            _reported(model, d, _gls(A[keep], V0[np.ix_(keep, keep)], st.r[keep])[1], right)[1],
+            nu,
+        )
     d, cov, names = _reported(model, d, cov, right)
     sd = np.sqrt(np.diag(cov))
     values = _camera_values(model, right)
@@ -208,7 +232,7 @@ def drift_estimate(
         }
         for i, n in enumerate(names)
     ]
-    tests = _block_tests(d, cov, _blocks(model, right), alpha)
+    tests = _block_tests(d, cov, _blocks(model, right), alpha, known)
     drift = any(t["significant"] for t in tests.values())
     report = {
         "verdict": "drift" if drift else "no_drift",
@@ -232,30 +256,60 @@ def drift_estimate(
 
 def _view_pose_excess(
     model: CalibratedModel,
-    poses: list[tuple[slice, np.ndarray]],
-    e: np.ndarray,
+    st: _Stacked,
+    A: np.ndarray,
+    V: np.ndarray,
+    V0: np.ndarray,
     keep: np.ndarray,
-    absorbed: int,
-) -> float:
-    """``kappa^2``: the new views' pose errors beyond the tracking noise, from the fit's
-    residuals ``e``. Each view's 6-dof pose correction that best explains its residual has
-    ``q_v = |P_v x_v|^2 / sigma^2 ~ chi2(6)`` with no pose error; a pose error of
-    covariance ``kappa^2 sigma^2 F_v^-1`` (``F_v = P_v^T P_v``, the view's own shape) adds
-    ``6 kappa^2`` to its mean, so ``kappa^2 = max(0, mean(q_v) / 6 - 1)`` (moments).
-    Zero when the views fit as the model says; a real drift is common to all views and
-    absorbed by the fit, not counted here."""
-    qs = []
-    for sl, P in poses:
-        rows = keep[sl]
-        if rows.sum() <= 6:
+) -> tuple[float, float, float]:
+    """``kappa^2``, the new views' pose errors beyond the noise ``V0`` already holds, the
+    p-value of their pose-like residuals against ``V0`` (meaningful where ``V`` is
+    ``V0``: the test of the first round) and the degrees of freedom of the pose-like
+    variance they measure at ``V`` (``h`` below with ``V`` for ``V0``).
+
+    Each view's pose-like part is whitened by the view's full noise ``N_v`` (tracking,
+    the robot's repeatability, the calibration's error shared within a view,
+    ``(kappa_cal - 1) sigma^2 P_v``): ``q = sum_v |U_v^T e_v|^2`` with ``U_v = N_v^-1 P_v
+    L_v^-T``, ``L_v L_v^T = P_v^T N_v^-1 P_v`` (the GLS statistic of the view's best 6-dof
+    pose correction, ``chi2(6)`` for a view alone), ``e = M r`` the residuals of the fit
+    of the change (``M = I - A (A^T V^-1 A)^-1 A^T V^-1``, which absorbs the camera pose's
+    common part). With ``U`` the views' ``U_v`` by block, ``Z = M^T U``, the moments give
+    ``E[q] = tr(Z^T V0 Z) + kappa^2 sigma^2 tr(Z^T R Z)`` (``R`` the views' rigid-motion
+    projections, by block, the component's shape), so ``kappa^2 = max(0, (q - tr(Z^T V0
+    Z)) / (sigma^2 tr(Z^T R Z)))``: 0 on average where the data hold exactly the noise
+    the model carries (the calibration's ``kappa`` counted once), like
+    :func:`solver.verification._check_excess`. The test: ``q`` against the scaled
+    ``g chi2(h)`` of its mean ``tr G`` and variance ``2 |G|_F^2``, ``G = Z^T V0 Z``
+    (Satterthwaite; ``chi2(6 n - 6)`` where the noise is white and the stored
+    calibration exact)."""
+    rows = np.flatnonzero(keep)
+    position = np.full(len(keep), -1)
+    position[rows] = np.arange(len(rows))
+    U = np.zeros((len(rows), 6 * len(st.views)))
+    for v, ((_, sl, _), P) in enumerate(zip(st.views, st.d_pose, strict=True)):
+        kept = keep[sl]
+        if kept.sum() <= 6:
             continue
-        x, *_ = np.linalg.lstsq(P[rows], e[sl][rows], rcond=None)
-        fit = P[rows] @ x
-        qs.append(float(fit @ fit) / model.sigma_px**2)
-    dof = 6 * len(qs) - absorbed
-    if dof <= 0 or chi2.sf(float(np.sum(qs)), dof) > VIEW_POSE_TEST_LEVEL:
-        return 0.0  # no evidence of pose errors: the model's noise as it is
-    return max(0.0, float(np.sum(qs)) / dof - 1.0)
+        at = position[np.arange(sl.start, sl.stop)[kept]]
+        N_inv_P = np.linalg.solve(st.noise[sl, sl][np.ix_(kept, kept)], P[kept])
+        L = np.linalg.cholesky(P[kept].T @ N_inv_P)
+        U[at, 6 * v : 6 * v + 6] = np.linalg.solve(L, N_inv_P.T).T
+    Ak, rk = A[rows], st.r[rows]
+    Vk, V0k, Rk = (X[np.ix_(rows, rows)] for X in (V, V0, st.rigid))
+    V_inv_A = np.linalg.solve(Vk, Ak)
+    B = np.linalg.solve(Ak.T @ V_inv_A, V_inv_A.T)  # (A^T V^-1 A)^-1 A^T V^-1
+    Z = U - B.T @ (Ak.T @ U)  # M^T U
+    q = float(np.sum((Z.T @ rk) ** 2))  # |U^T M r|^2
+    G = Z.T @ V0k @ Z
+    expected = float(np.trace(G))
+    if expected <= 0.0:
+        return 0.0, 1.0, 0.0
+    per_unit = model.sigma_px**2 * float(np.sum(Z * (Rk @ Z)))
+    g = float(np.sum(G * G)) / expected
+    p_value = float(chi2.sf(q / g, expected / g))
+    G = Z.T @ Vk @ Z
+    nu = float(np.trace(G)) ** 2 / float(np.sum(G * G))
+    return max(0.0, (q - expected) / per_unit), p_value, nu
 
 
 def _pose_jacobian(model: CalibratedModel) -> np.ndarray:

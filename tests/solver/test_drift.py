@@ -10,7 +10,7 @@ import dataclasses
 
 import numpy as np
 import pytest
-from test_verification import SIGMA_PX, _observe, _poses, _stereo, make_cell
+from test_verification import SIGMA_PX, _estimate, _observe, _poses, _stereo, make_cell
 
 import solver.drift
 from solver.drift import RIGHT_DRIFT_BLOCKS, drift_estimate
@@ -107,31 +107,77 @@ def _jittered(poses, rng, mm: float, deg: float) -> list:
 
 def test_the_new_views_own_pose_errors_are_carried_not_called_drift(monkeypatch) -> None:
     """Re-check views whose reported poses are off (0.02 mm, 0.002 deg per axis, the
-    model's poses exact): the pose-like part of their residuals is estimated as a
-    variance component and carried, so a still camera is not called drifted, where
-    the model's noise alone flags most; views that fit as the model says keep its
-    answer (no excess estimated)."""
+    model's poses exact; the truth drawn from the stored calibration's own uncertainty):
+    the pose-like part of their residuals is estimated as a variance component and
+    carried, so a still camera is not called drifted, where the model's noise alone
+    flags most; views that fit as the model says keep its answer (no excess estimated)."""
     model = make_cell()["model"]
     new_poses = _poses(np.random.default_rng(4), 5)[1:]
     rng = np.random.default_rng(51)
-    carried = plain = 0
-    trials = 10
+    carried = plain = found = 0
+    trials = 20
     for _ in range(trials):
-        seen = _observe(model, new_poses, rng, SIGMA_PX)  # the true poses
+        truth = _estimate(model, rng)
+        seen = _observe(model, new_poses, rng, SIGMA_PX, truth=truth)  # the true poses
         views = [
             (p, pts)
             for p, (_, pts) in zip(_jittered(new_poses, rng, 0.02, 0.002), seen, strict=True)
         ]
         report = drift_estimate(model, views)
-        assert report["view_pose_excess"] > 0
+        found += report["view_pose_excess"] > 0
         carried += report["verdict"] == "drift"
         with monkeypatch.context() as m:
             m.setattr(solver.drift, "VIEW_POSE_ROUNDS", 0)
             plain += drift_estimate(model, views)["verdict"] == "drift"
-    assert carried <= 1 and plain >= trials // 2, (carried, plain)
+    assert found >= trials - 2 and carried <= 1 and plain >= trials // 2, (found, carried, plain)
     exact = _observe(model, new_poses, np.random.default_rng(52), SIGMA_PX)
     report = drift_estimate(model, exact)
     assert report["view_pose_excess"] == 0.0
     with monkeypatch.context() as m:
         m.setattr(solver.drift, "VIEW_POSE_ROUNDS", 0)
         assert drift_estimate(model, exact)["tests"] == report["tests"]
+
+
+def _shared_views(model: CalibratedModel, truth: CalibratedModel, poses, rng, shared: float):
+    """Views of ``truth`` with the tracking noise ``sigma^2 I`` plus ``shared sigma^2 P_v``
+    along each view's rigid-motion directions (the error shared by a view's tracks)."""
+    ids = np.arange(len(truth.point_ids))
+    out = []
+    for pose in poses:
+        pred = predict_view(truth, pose, ids)
+        basis = np.linalg.qr(pred.d_pose)[0]
+        e = rng.normal(0, SIGMA_PX, len(basis)) + np.sqrt(shared) * SIGMA_PX * basis @ rng.normal(
+            size=6
+        )
+        uv = pred.uv + e.reshape(-1, 2)
+        out.append((pose, {t: tuple(p) for t, p in zip(truth.point_ids, uv, strict=True)}))
+    return out
+
+
+def _excess_and_p(model: CalibratedModel, shared: float, trials: int, seed: int) -> tuple:
+    """``view_pose_excess`` and the blocks' p-values over ``trials`` re-checks of 4 new
+    views whose data carry ``shared`` (the truth drawn from the stored covariance)."""
+    rng = np.random.default_rng(seed)
+    excess, p = [], []
+    for _ in range(trials):
+        poses = _poses(rng, 5)[1:]
+        views = _shared_views(model, _estimate(model, rng), poses, rng, shared)
+        report = drift_estimate(model, views)
+        excess.append(report["view_pose_excess"])
+        p += [t["p_value"] for t in report["tests"].values()]
+    return np.array(excess), np.array(p)
+
+
+def test_the_calibrations_shared_error_is_counted_once() -> None:
+    """A model carrying the calibration's shared per-view error (``kappa`` 3) and data with
+    exactly that noise: the views' pose excess is ~0 (it was 1.1-3.6, mean 2.3, when the
+    fit's pose-like residuals were measured against ``sigma^2`` alone and ``kappa^2``
+    added on top of the ``(kappa - 1) sigma^2 P_v`` already in the noise); data with 3
+    more (``kappa - 1 + 3``) give the 3 beyond what the model carries."""
+    model = dataclasses.replace(make_cell()["model"], view_excess=3.0)
+    matched, p = _excess_and_p(model, 2.0, 30, 61)
+    assert np.mean(matched) < 0.3 and np.median(matched) == 0.0, matched
+    assert 0.3 < np.median(p) < 0.7 and np.mean(p < 0.05) < 0.15
+    more, _ = _excess_and_p(model, 5.0, 30, 62)
+    assert np.all(more[more > 0] > 0.5) and np.mean(more > 0) > 0.8
+    assert 1.8 < np.median(more) < 4.5, np.sort(more)
