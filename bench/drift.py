@@ -237,6 +237,7 @@ def main() -> None:
     print("seed | still: verdict   p (3 blocks)          | p, distortion exact       |"
           " moved: true shift mm       estimated mm              verdict")  # fmt: skip
     false_alarms = exact_alarms = found = n = 0
+    still_p: list[list[float]] = []
     with tempfile.TemporaryDirectory() as tmp:
         root = Path(tmp) if args.keep is None else args.keep
         root.mkdir(parents=True, exist_ok=True)
@@ -247,6 +248,7 @@ def main() -> None:
                 continue
             still, moved = row["still"], row["moved"]
             n += 1
+            still_p.append([t["p_value"] for t in still["tests"].values()])
             false_alarms += still["verdict"] == "drift"
             exact_alarms += row["exact"]["verdict"] == "drift"
             found += moved["verdict"] == "drift"
@@ -261,6 +263,9 @@ def main() -> None:
     print(f"false alarms (no shift, 'drift'): {false_alarms} of {n}")
     print(f"... with the fixed distortion taken as exact (no prior): {exact_alarms} of {n}")
     print(f"shift of 3 x the re-check's 1-sigma found: {found} of {n}")
+    if still_p:
+        low = ", ".join(str(int(c)) for c in np.sum(np.array(still_p) < 0.1, axis=0))
+        print(f"still runs' p-values below 0.1 per block: {low} of {n} ({0.1 * n:g} due)")
 
 
 if __name__ == "__main__":

@@ -146,9 +146,8 @@ def _shared_views(model: CalibratedModel, truth: CalibratedModel, poses, rng, sh
     for pose in poses:
         pred = predict_view(truth, pose, ids)
         basis = np.linalg.qr(pred.d_pose)[0]
-        e = rng.normal(0, SIGMA_PX, len(basis)) + np.sqrt(shared) * SIGMA_PX * basis @ rng.normal(
-            size=6
-        )
+        sigma = model.sigma_px
+        e = rng.normal(0, sigma, len(basis)) + np.sqrt(shared) * sigma * basis @ rng.normal(size=6)
         uv = pred.uv + e.reshape(-1, 2)
         out.append((pose, {t: tuple(p) for t, p in zip(truth.point_ids, uv, strict=True)}))
     return out
@@ -181,3 +180,47 @@ def test_the_calibrations_shared_error_is_counted_once() -> None:
     more, _ = _excess_and_p(model, 5.0, 30, 62)
     assert np.all(more[more > 0] > 0.5) and np.mean(more > 0) > 0.8
     assert 1.8 < np.median(more) < 4.5, np.sort(more)
+
+
+def test_a_fixed_camera_moved_three_sigma_is_found_at_the_tests_power() -> None:
+    """The drift statistic's calibration on a refined eye-to-hand calibration whose model
+    carries a shared per-view error (``kappa`` 3) and data that match it, the truth drawn
+    from the stored covariance (bench/drift.py ``--synthetic`` is the 500-trial run): the
+    still runs' p-values spread as uniform ones, and a camera moved in the cell by 3 of
+    the still run's 1-sigma along each axis of its translation's uncertainty ellipsoid
+    (non-centrality 27) is found in the translation block at about the power of its test,
+    ``chi2(3)`` at 1 % / 3: ``ncx2(3, 27)`` 0.958."""
+    from sim_backend.fixed_cell import fixed_scene, fixed_viewing_tcp_poses
+    from sim_backend.synthetic import seed000_pinhole_camera
+    from solver.documents.observations import parse_observations
+    from solver.drift import _pose_jacobian
+    from solver.methods import solve
+    from solver.poses import matrix_to_pose
+    from solver.verification import calibrated_model, shifted
+
+    rng = np.random.default_rng(11)
+    doc, cell = fixed_scene(rng, camera=seed000_pinhole_camera(), noise_px=0.2)
+    model = dataclasses.replace(calibrated_model(solve(parse_observations(doc), "refine")))
+    model.view_excess = 3.0
+    ni, centre = len(model.intrinsic_terms), cell.points_tcp.mean(axis=0)
+    trials, p, alarms, found = 20, [], 0, 0
+    for _ in range(trials):
+        truth = _estimate(model, rng)
+        poses = [
+            matrix_to_pose(T) for T in fixed_viewing_tcp_poses(rng, cell.T_base_camera, centre, 4)
+        ]
+        state = rng.bit_generator.state
+        still = drift_estimate(model, _shared_views(model, truth, poses, rng, 2.0))
+        p.append(still["tests"]["hand_eye_translation"]["p_value"])
+        alarms += still["verdict"] == "drift"
+        variances, axes = np.linalg.eigh(
+            np.array(still["mount_position_change_mm"]["covariance_mm2"]) * 1e-6
+        )
+        s = axes @ (3.0 * np.sqrt(variances) * rng.choice([-1.0, 1.0], 3))
+        step = np.zeros(len(model.covariance))
+        step[ni : ni + 6] = np.linalg.solve(_pose_jacobian(model), np.r_[np.zeros(3), s])
+        rng.bit_generator.state = state  # the same noise as the still run
+        moved = drift_estimate(model, _shared_views(model, shifted(truth, step), poses, rng, 2.0))
+        found += moved["tests"]["hand_eye_translation"]["significant"]
+    assert 0.25 < np.median(p) < 0.75 and np.mean(np.array(p) < 0.1) <= 0.25, np.sort(p)
+    assert alarms <= 2 and found >= 16, (alarms, found)
