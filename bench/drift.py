@@ -40,6 +40,21 @@ the re-check's own 1-sigma).
 
     python bench/drift.py [--seeds 20] [--views 4] [--mount fixed] [--keep DIR]
     python bench/drift.py --synthetic [--trials 500] [--kappa 3] [--extra 0]
+
+Measured (stop 23, 4 new views; "main" the estimate before the pose excess was measured
+beyond the noise held, on the same rendered views and synthetic trials):
+
+| run | main | now |
+| --- | --- | --- |
+| rendered fixed, 20 seeds: false alarms / 3 sigma found | 1 / 16 | 0 / 16 |
+| ... still translation p < 0.1 (2 due); mean chi2 / 3 | 5; 1.27 | 5; 1.41 |
+| rendered hand, 10 seeds: false alarms / found | 0 / 10 | 0 / 10 |
+| synthetic, kappa 3, data matched (500): mean kappa^2; > 0 | 1.97; 92 % | 0.33; 18 % |
+| ... translation p KS vs uniform; p < 0.1 | 2.6e-10; 4.0 % | 0.91; 9.2 % |
+| ... false alarms (5 due) / found (power 0.958: 479) | 4 / 485 | 9 / 473 |
+| synthetic, kappa 1, matched (300): false alarms / found (287) | - | 1 / 289 |
+| synthetic, kappa 3, 3 more in the data (200): mean kappa^2 (3 due) | 4.70 | 2.73 |
+| ... translation p KS; false alarms (2 due) / found (192) | 0.54; 2 / 195 | 0.004; 6 / 188 |
 """
 
 from __future__ import annotations
