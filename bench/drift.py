@@ -51,6 +51,7 @@ beyond the noise held, on the same rendered views and synthetic trials):
 | rendered hand, 10 seeds: false alarms / found | 0 / 10 | 0 / 10 |
 | rendered fixed on main 3aa8641 (h17k's tracker), 20 seeds | - | 1 / 19 |
 | ... still translation p < 0.1 (2 due); mean chi2 / 3 | - | 2; 1.03 |
+| rendered hand on main 3aa8641, 10 seeds: false alarms / found | - | 0 / 9 |
 | synthetic, kappa 3, data matched (500): mean kappa^2; > 0 | 1.97; 92 % | 0.33; 18 % |
 | ... translation p KS vs uniform; p < 0.1 | 2.6e-10; 4.0 % | 0.91; 9.2 % |
 | ... false alarms (5 due) / found (power 0.958: 479) | 4 / 485 | 9 / 473 |
