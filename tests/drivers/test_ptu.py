@@ -19,6 +19,7 @@ from scipy.spatial.transform import Rotation
 from drivers.interfaces import Arm, MotionError
 from drivers.ptu import (
     ARCSEC_PER_RAD,
+    REPLY_TIMEOUT_S,
     PanTiltArm,
     PtuBusyError,
     PtuDisconnectedError,
@@ -172,13 +173,16 @@ def test_unplugging_mid_move_fails_clearly_and_nothing_more_is_sent(emulator):
 
 
 def test_a_unit_that_stops_answering_times_out(emulator):
-    unit = _open(emulator, query="&timeout=0.2")
+    # The default reply timeout: opening with a short one (0.2 s) made the handshake's
+    # first reply race the emulator's thread on a loaded machine (one CI run).
+    unit = _open(emulator)
     try:
         emulator.stall()
         t0 = time.monotonic()
         with pytest.raises(PtuError, match="no reply to 'PP'"):
             unit.positions()
-        assert time.monotonic() - t0 < 0.6
+        waited = time.monotonic() - t0
+        assert REPLY_TIMEOUT_S * 0.9 < waited < REPLY_TIMEOUT_S + 0.6, waited
     finally:
         emulator.stall(False)
         unit.close()
@@ -332,6 +336,8 @@ def test_the_routine_runs_a_head_opened_through_the_registry(tmp_path):
 def test_bad_urls_are_named():
     assert parse_ptu_url("ptu:///dev/ttyUSB0?baud=19200")[0].baudrate == 19200
     assert parse_ptu_url("ptu:///dev/ttyUSB0")[0].port == "/dev/ttyUSB0"
+    assert parse_ptu_url("ptu:///dev/ttyUSB0?timeout=0.2")[0].reply_timeout == 0.2
+    assert parse_ptu_url("ptu:///dev/ttyUSB0")[0].reply_timeout == REPLY_TIMEOUT_S
     with pytest.raises(ValueError, match="no serial port"):
         parse_ptu_url("ptu://")
     with pytest.raises(ValueError, match=r"baud=.fast. is not an integer"):
