@@ -17,7 +17,7 @@ from __future__ import annotations
 import copy
 import functools
 import itertools
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -52,7 +52,7 @@ class ColumnRun:
 class JacobianBlock:
     """The Jacobian rows of one camera's observations, dense and column-major:
     ``by_column[c, a, l]`` is the derivative of pixel coordinate ``a`` of observation
-    ``l`` by unknown ``columns[l, c]`` (the columns of :meth:`Objective._row_columns`,
+    ``l`` by unknown ``columns[l, c]`` (the columns of :meth:`Objective._row_runs`,
     described by ``runs``), so that each column's ``2m`` values are contiguous, every u
     row then every v row (the normal equations are products of whole columns,
     :mod:`solver.refine.schur`; each product over the observations runs along a
@@ -72,6 +72,13 @@ class JacobianBlock:
         """Column indices ``(m, width)`` of each observation's two residual rows (made
         when first asked for: the normal equations read the runs)."""
         return run_columns(self.runs, len(self.observed))
+
+    @property
+    def first_columns(self) -> np.ndarray:
+        """The column indices ``(width,)`` of the first observation's rows (the first row
+        of :attr:`columns`, without making the others); at least one observation."""
+        first = tuple(r if r.index is None else replace(r, index=r.index[:1]) for r in self.runs)
+        return run_columns(first, 1)[0]
 
 
 def run_columns(runs: tuple[ColumnRun, ...], m: int) -> np.ndarray:
@@ -110,10 +117,6 @@ class Objective:
 
     # ---- structure
 
-    def _row_columns(self, obs: Observed, right: bool) -> np.ndarray:
-        """Column indices ``(m, width)`` of each observation's two residual rows."""
-        return run_columns(self._row_runs(obs, right), len(obs))
-
     def _row_runs(self, obs: Observed, right: bool) -> tuple[ColumnRun, ...]:
         """The columns of each observation's two residual rows, as runs (:class:`ColumnRun`)."""
         b = self.layout.blocks
@@ -145,8 +148,8 @@ class Objective:
         """CSR ``indices`` and ``indptr`` of the Jacobian, and the number of rows (built
         when first asked for: only the sparse Jacobian and scipy's engine use it)."""
         idx, counts = [], []
-        for obs, right in self._cameras():
-            cols = self._row_columns(obs, right)
+        for (obs, _), runs in zip(self._cameras(), self._runs, strict=True):
+            cols = run_columns(runs, len(obs))
             idx.append(np.repeat(cols[:, None, :], 2, axis=1).ravel())
             counts.append(np.full(2 * len(obs), cols.shape[1]))
         if self.model.pose_sigma is not None:
@@ -364,7 +367,7 @@ class Objective:
 
 class _Columns:
     """One camera's Jacobian values, column-major ``(width, 2, m)``, filled block by
-    block in the order of :meth:`Objective._row_columns`, each block written in place
+    block in the order of :meth:`Objective._row_runs`, each block written in place
     (every column's rows contiguous)."""
 
     def __init__(self, values: np.ndarray) -> None:

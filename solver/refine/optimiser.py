@@ -669,10 +669,11 @@ def _referred_to_solution(
     out = []
     for group in groups:
         by_column = group.by_column
-        if len(group.columns):
+        if len(group.observed):
             by_column = by_column.copy()
+            columns = group.first_columns  # every row holds a rotation's columns at one place
             for first, J_l_inv in maps:
-                at = np.flatnonzero(group.columns[0] == first)
+                at = np.flatnonzero(columns == first)
                 if len(at):
                     c = slice(int(at[0]), int(at[0]) + 3)  # w's three columns, in order
                     by_column[c] = np.einsum("jal,jk->kal", group.by_column[c], J_l_inv)

@@ -30,14 +30,14 @@ from __future__ import annotations
 
 import functools
 import itertools
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
 import scipy.sparse as sp
 
 from solver.refine import thresholds as rth
-from solver.refine.jacobian import ColumnRun, JacobianBlock, Objective, run_columns
+from solver.refine.jacobian import JacobianBlock, Objective
 
 
 @dataclass
@@ -128,11 +128,6 @@ def _positions(idx: np.ndarray) -> np.ndarray | slice:
     return idx
 
 
-def _first_row(run: ColumnRun) -> ColumnRun:
-    """``run`` restricted to its first row."""
-    return run if run.index is None else replace(run, index=run.index[:1])
-
-
 def _group_plan(
     group: JacobianBlock, point_mask: np.ndarray, to_c: np.ndarray, k: int, n_views: int
 ) -> _GroupPlan:
@@ -140,9 +135,7 @@ def _group_plan(
     # per column of a row: whether it is a point's, and whether every row has the same
     # unknown there (a run without an index, or whose rows all index the same one)
     width = [run.width for run in runs]
-    first = (
-        run_columns(tuple(_first_row(r) for r in runs), 1)[0] if m else np.zeros(sum(width), int)
-    )
+    first = group.first_columns if m else np.zeros(sum(width), int)
     is_point = point_mask[first] if m else np.zeros(len(first), bool)
     same_run = [r.index is None or not m or bool(np.all(r.index == r.index[0])) for r in runs]
     same = np.repeat(np.array(same_run, dtype=bool), width)
