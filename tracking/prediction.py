@@ -88,19 +88,39 @@ def predict_planes(features_from: OrbFeatures, features_to: OrbFeatures) -> list
     good = [p[0] for p in pairs if len(p) == 2 and p[0].distance < ORB_RATIO * p[1].distance]
     src = features_from.points[[m.queryIdx for m in good]].reshape(-1, 2)
     dst = features_to.points[[m.trainIdx for m in good]].reshape(-1, 2)
-    planes: list[PlanePrediction] = []
+    label, homographies = sequential_homographies(
+        src, dst, PREDICTION_RANSAC_PX, MIN_PREDICTION_MATCHES, MAX_PLANES, max_iters=1000
+    )
+    return [PlanePrediction(H, src[label == k]) for k, H in enumerate(homographies)]
+
+
+def sequential_homographies(
+    src: np.ndarray,
+    dst: np.ndarray,
+    inlier_px: float,
+    min_inliers: int,
+    max_planes: int,
+    max_iters: int,
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Homographies ``src -> dst`` fitted one after the other by RANSAC (``inlier_px``,
+    ``max_iters``), each to the points the previous ones left, until one explains fewer
+    than ``min_inliers`` or ``max_planes`` are found; the largest first. Returns each
+    point's plane (``(n,)`` index into the homographies, -1: on none) and the
+    homographies."""
+    label = np.full(len(src), -1)
+    planes: list[np.ndarray] = []
     left = np.arange(len(src))
-    while len(planes) < MAX_PLANES and len(left) >= MIN_PREDICTION_MATCHES:
+    while len(planes) < max_planes and len(left) >= min_inliers:
         H, inl = cv2.findHomography(
-            src[left], dst[left], cv2.RANSAC, PREDICTION_RANSAC_PX, maxIters=1000,
-            confidence=0.999,
-        )  # fmt: skip
-        if H is None or inl is None or int(inl.sum()) < MIN_PREDICTION_MATCHES:
+            src[left], dst[left], cv2.RANSAC, inlier_px, maxIters=max_iters, confidence=0.999
+        )
+        if H is None or inl is None or int(inl.sum()) < min_inliers:
             break
         inl = inl.ravel().astype(bool)
-        planes.append(PlanePrediction(H, src[left[inl]]))
+        label[left[inl]] = len(planes)
+        planes.append(H)
         left = left[~inl]
-    return planes
+    return label, planes
 
 
 def _plane_preference(planes: list[PlanePrediction], pts: np.ndarray) -> np.ndarray:

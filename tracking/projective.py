@@ -41,11 +41,10 @@ where the chain's tracking had none over 0.5 px (seed 13 has one such track with
 
 from __future__ import annotations
 
-import cv2
 import numpy as np
 
 from tracking.lucas_kanade import Templates, affine_refine
-from tracking.prediction import homography_projective
+from tracking.prediction import homography_projective, sequential_homographies
 
 PLANE_FIT_PX = 0.5
 """RANSAC inlier distance of a tracked point to its plane's homography (first view to
@@ -69,23 +68,12 @@ sides that hold enough tracks, and pieces of a plane the lens bends."""
 
 
 def track_planes(src: np.ndarray, dst: np.ndarray) -> tuple[np.ndarray, list[np.ndarray]]:
-    """Homographies ``src -> dst`` of the planes the tracks lie on, the largest first
-    (RANSAC, each on the tracks the previous ones left), and each track's plane
-    (``(k,)`` index into them, -1: on none)."""
-    label = np.full(len(src), -1)
-    planes: list[np.ndarray] = []
-    left = np.arange(len(src))
-    while len(planes) < MAX_TRACK_PLANES and len(left) >= MIN_PLANE_TRACKS:
-        H, inl = cv2.findHomography(
-            src[left], dst[left], cv2.RANSAC, PLANE_FIT_PX, maxIters=2000, confidence=0.999
-        )
-        if H is None or inl is None or int(inl.sum()) < MIN_PLANE_TRACKS:
-            break
-        inl = inl.ravel().astype(bool)
-        label[left[inl]] = len(planes)
-        planes.append(H)
-        left = left[~inl]
-    return label, planes
+    """Each track's plane (``(k,)`` index, -1: on none) and the homographies ``src -> dst``
+    of the planes the tracks lie on, the largest first
+    (:func:`tracking.prediction.sequential_homographies`)."""
+    return sequential_homographies(
+        src, dst, PLANE_FIT_PX, MIN_PLANE_TRACKS, MAX_TRACK_PLANES, max_iters=2000
+    )
 
 
 def refit_projective(
