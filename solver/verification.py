@@ -402,12 +402,15 @@ def calibrated_model(result: dict[str, Any], distortion_prior: bool = True) -> C
         right=_right_camera(result, mount),
     )
     fitted = _fitted_views(result)
-    plain = _covariance(model, fitted)
-    model.view_excess = _view_excess(model, fitted, plain)
-    model.error_moment4 = _error_moment4(model, fitted)
+    rows = [_view_rows(model, view) for view in fitted]
+    idx, inv = _inverse_information(model, rows)
+    keep = len(model.names)
+    model.view_excess = _view_excess(model, rows, inv[:keep, :keep])
+    model.error_moment4 = _error_moment4(model, rows)
     model.excess_views = len(fitted)
-    cov = _covariance(model, fitted) if model.view_excess > 1.0 else plain
-    model.covariance = _as_reported(model, cov, result)
+    if model.view_excess > 1.0:
+        inv = _sandwich(model, rows, idx, inv)
+    model.covariance = _as_reported(model, inv[:keep, :keep], result)
     return model
 
 
@@ -417,31 +420,31 @@ def _view_projection(d_pose: np.ndarray) -> np.ndarray:
     return d_pose @ np.linalg.solve(d_pose.T @ d_pose, d_pose.T)
 
 
-def _view_excess(model: CalibratedModel, views: list, cov: np.ndarray) -> float:
+def _view_excess(model: CalibratedModel, rows: list, cov: np.ndarray) -> float:
     """How much more of the tracking error lies along each view's six rigid-motion
     directions than independent errors put there: ``kappa = sum_v q_v / sum_v e_v``
-    over the calibration's own views (at least 1), with ``q_v = r_v^T P_v r_v / sigma^2``
+    over the calibration's own views (``rows``, their :func:`_view_rows`; at least 1), with
+    ``q_v = r_v^T P_v r_v / sigma^2``
     (``r_v`` the view's residuals at the calibration's estimate, ``P_v``
     :func:`_view_projection`) and ``e_v = 6 - tr(P_v H_vv)`` its expectation for
     independent errors of 1-sigma ``sigma`` (the hat matrix ``H_vv = J_v cov J_v^T /
     sigma^2``, ``cov`` the plain rebuilt covariance: what the shared parameters absorb of
     the view). Module docstring, "errors shared within a view"."""
     s2, nc = model.sigma_px**2, model.n_camera
-    rows = []
-    for view in views:
-        uv, preds, J = _view_rows(model, view)
+    used = []
+    for uv, preds, J in rows:
         if preds and len(uv) > 6:
             r = uv - np.concatenate([pred.uv.ravel() for _, _, pred in preds])
-            rows.append((r, J, np.vstack([pred.d_pose for _, _, pred in preds])))
-    if not rows:
+            used.append((r, J, np.vstack([pred.d_pose for _, _, pred in preds])))
+    if not used:
         return 1.0
     # the camera pose's correction common to the views taken out first: the excess is the
     # views' scatter about it (a result whose camera pose alone was moved, as the
     # benchmark's wrong calibrations, keeps its kappa)
-    A = np.vstack([J[:, nc - 6 : nc] for _, J, _ in rows])
-    common = np.linalg.lstsq(A, np.concatenate([r for r, _, _ in rows]), rcond=None)[0]
+    A = np.vstack([J[:, nc - 6 : nc] for _, J, _ in used])
+    common = np.linalg.lstsq(A, np.concatenate([r for r, _, _ in used]), rcond=None)[0]
     q = e = 0.0
-    for r, J, d_pose in rows:
+    for r, J, d_pose in used:
         r = r - J[:, nc - 6 : nc] @ common
         P = _view_projection(d_pose)
         q += float(r @ P @ r) / s2
@@ -449,14 +452,14 @@ def _view_excess(model: CalibratedModel, views: list, cov: np.ndarray) -> float:
     return max(1.0, q / e) if e > 0 else 1.0
 
 
-def _error_moment4(model: CalibratedModel, views: list) -> float:
-    """``E[(r / sigma)^4]`` of the calibration's residuals (its inliers, at its estimate):
+def _error_moment4(model: CalibratedModel, rows: list) -> float:
+    """``E[(r / sigma)^4]`` of the calibration's residuals (its inliers, at its estimate;
+    ``rows`` its views' :func:`_view_rows`):
     the tails of the tracking error, which set the spread of the whole-residual test's
     sum of squares (:func:`_residual_p_value`); 3 for normal errors, and never taken
     below it."""
     z = []
-    for view in views:
-        uv, preds, _ = _view_rows(model, view)
+    for uv, preds, _ in rows:
         if preds:
             z.append(uv - np.concatenate([pred.uv.ravel() for _, _, pred in preds]))
     if not z:
@@ -575,24 +578,42 @@ def _view_rows(model: CalibratedModel, view: tuple) -> tuple[np.ndarray, list, n
 
 
 def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
+    """The rebuilt covariance over camera, points, the fixed distortion terms and a stereo
+    rig's right camera, the view poses marginalised (:func:`_inverse_information`), with
+    the errors shared within a view carried where ``model.view_excess`` says so
+    (:func:`_sandwich`)."""
+    rows = [_view_rows(model, view) for view in views]
+    idx, inv = _inverse_information(model, rows)
+    if model.view_excess > 1.0:
+        inv = _sandwich(model, rows, idx, inv)
+    keep = len(model.names)
+    return inv[:keep, :keep]
+
+
+def _view_columns(model: CalibratedModel, v: int, d_pose: np.ndarray, J: np.ndarray):
+    """View ``v``'s rows whitened (``[J | d_pose] / sigma``) and the unknowns they are of
+    (all but the poses, then its own pose's six)."""
+    keep = len(model.names)
+    cols = np.concatenate([np.arange(keep), keep + 6 * v + np.arange(6)])
+    return np.hstack([J, d_pose]) / model.sigma_px, cols
+
+
+def _inverse_information(model: CalibratedModel, rows: list) -> tuple[np.ndarray, np.ndarray]:
     """``(J^T J / sigma^2 + P)^-1`` over camera, points, the fixed distortion terms (their
     prior :data:`DISTORTION_PRIOR_SIGMA`), a stereo rig's right camera and the view poses
-    (the robot-pose prior, one correction per pose for both cameras), marginalised to
-    all but the poses."""
-    nc, k, n = model.n_camera, len(model.point_ids), len(views)
+    (the robot-pose prior, one correction per pose for both cameras), from the views'
+    :func:`_view_rows`; ``(idx, inverse)``, ``idx`` the unknowns it is over (without the
+    poses where they are exact). Its first ``len(model.names)`` rows and columns are the
+    covariance with the poses marginalised."""
+    nc, k, n = model.n_camera, len(model.point_ids), len(rows)
     keep = len(model.names)
     info = np.zeros((keep + 6 * n, keep + 6 * n))
-    shared = np.zeros_like(info)  # the errors shared within a view, through the estimate
-    for v, view in enumerate(views):
-        _, preds, J = _view_rows(model, view)
+    for v, (_, preds, J) in enumerate(rows):
         if not preds:
             continue
         d_pose = np.vstack([pred.d_pose for _, _, pred in preds])
-        J = np.hstack([J, d_pose]) / model.sigma_px
-        cols = np.concatenate([np.arange(keep), keep + 6 * v + np.arange(6)])
-        info[np.ix_(cols, cols)] += J.T @ J
-        if model.view_excess > 1.0:
-            shared[np.ix_(cols, cols)] += J.T @ _view_noise(model, d_pose) @ J / model.sigma_px**2
+        Jw, cols = _view_columns(model, v, d_pose, J)
+        info[np.ix_(cols, cols)] += Jw.T @ Jw
     nn = len(model.nuisance_terms)
     prior = [DISTORTION_PRIOR_SIGMA[t] for t in model.nuisance_terms]
     info[nc + 3 * k : nc + 3 * k + nn, nc + 3 * k : nc + 3 * k + nn] += np.diag(
@@ -604,10 +625,23 @@ def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
         idx = np.arange(len(info))
     else:
         idx = np.arange(keep)  # exact poses: no corrections
-    inv = np.linalg.inv(info[np.ix_(idx, idx)])
-    if model.view_excess > 1.0:  # the sandwich: the estimate weighs the views as independent
-        inv = inv + inv @ shared[np.ix_(idx, idx)] @ inv
-    return inv[:keep, :keep]
+    return idx, np.linalg.inv(info[np.ix_(idx, idx)])
+
+
+def _sandwich(model: CalibratedModel, rows: list, idx: np.ndarray, inv: np.ndarray) -> np.ndarray:
+    """``inv + inv S inv``, the errors shared within a view (:func:`_view_noise`) carried
+    through the estimate, which weighs the views as independent: ``S = sum_v J_v^T N_v
+    J_v / sigma^2`` (``J_v`` the view's whitened rows; ``inv`` and ``idx``
+    :func:`_inverse_information`'s)."""
+    keep, n = len(model.names), len(rows)
+    shared = np.zeros((keep + 6 * n, keep + 6 * n))
+    for v, (_, preds, J) in enumerate(rows):
+        if not preds:
+            continue
+        d_pose = np.vstack([pred.d_pose for _, _, pred in preds])
+        Jw, cols = _view_columns(model, v, d_pose, J)
+        shared[np.ix_(cols, cols)] += Jw.T @ _view_noise(model, d_pose) @ Jw / model.sigma_px**2
+    return inv + inv @ shared[np.ix_(idx, idx)] @ inv
 
 
 # --------------------------------------------------------------------------- new views

@@ -391,7 +391,7 @@ def test_the_error_shared_within_a_view_is_measured_on_the_calibration(cell) -> 
     """``kappa`` (the excess of the tracks' error along each view's six rigid-motion
     directions) is about 1 for independent errors and finds an injected shared error of
     ``(kappa - 1) sigma^2`` per direction; a camera pose moved alone does not change it."""
-    from solver.verification import _view_excess, _view_projection
+    from solver.verification import _view_excess, _view_projection, _view_rows
 
     model, rng = cell["model"], np.random.default_rng(21)
     poses = _poses(np.random.default_rng(8), 16)
@@ -408,10 +408,12 @@ def test_the_error_shared_within_a_view_is_measured_on_the_calibration(cell) -> 
                                                               strict=True)}))  # fmt: skip
         fit = _fitted(model, views)
         fit = dataclasses.replace(fit, covariance=_covariance(fit, views))
-        measured[kappa] = _view_excess(fit, views, fit.covariance)
+        rows = [_view_rows(fit, v) for v in views]
+        measured[kappa] = _view_excess(fit, rows, fit.covariance)
         moved = shifted(fit, np.r_[np.zeros(4), 3e-4, -2e-4, 1e-4, 5e-4, 0, -4e-4,
                                    np.zeros(len(fit.names) - 10)])  # fmt: skip
-        assert _view_excess(moved, views, fit.covariance) == pytest.approx(
+        moved_rows = [_view_rows(moved, v) for v in views]
+        assert _view_excess(moved, moved_rows, fit.covariance) == pytest.approx(
             measured[kappa], rel=0.05
         )
     assert measured[1.0] < 1.4
