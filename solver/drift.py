@@ -68,6 +68,7 @@ from solver.verification import (
     CalibratedModel,
     _gls,
     _pose_report,
+    _satterthwaite_dof,
     _skew,
     _stack,
     _Stacked,
@@ -165,18 +166,19 @@ def _block_tests(
     ``known``: where part of ``cov`` comes from the new views' pose errors estimated on
     them, the covariance without it and the estimate's degrees of freedom ``nu``: the
     block's ``q / k ~ F(k, nu / f^2)``, ``f = 1 - tr(cov^-1 cov_known) / k`` the estimated
-    share (Welch-Satterthwaite, as :func:`solver.verification._pose_test_dof`)."""
+    share (Welch-Satterthwaite, :func:`solver.verification._satterthwaite_dof`)."""
     level = alpha / len(blocks)
     tests = {}
     for name, idx in blocks.items():
         k, block = len(idx), cov[np.ix_(idx, idx)]
         q = float(d[idx] @ np.linalg.solve(block, d[idx]))
         test = {"chi2": q, "dof": k}
-        share = 0.0
-        if known is not None:
-            share = 1.0 - float(np.trace(np.linalg.solve(block, known[0][np.ix_(idx, idx)]))) / k
-        if share > 1e-9:
-            nu = known[1] / share**2  # type: ignore[index]
+        nu = (
+            None
+            if known is None
+            else _satterthwaite_dof(block, known[0][np.ix_(idx, idx)], known[1])
+        )
+        if nu is not None:
             p = float(f_dist.sf(q / k, k, nu))
             test.update(threshold=k * float(f_dist.isf(level, k, nu)), denominator_dof=nu)
         else:

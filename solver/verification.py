@@ -489,9 +489,17 @@ def _pose_test_dof(cov_d: np.ndarray, cov_known: np.ndarray, n_views: int) -> fl
     camera-pose correction, :func:`_view_excess`, :func:`_check_excess`);
     Welch-Satterthwaite, ``nu_eff = nu / f^2`` (infinite, the plain ``chi2(6)``, when
     nothing was estimated)."""
-    share = 1.0 - float(np.trace(np.linalg.solve(cov_d, cov_known))) / 6.0
-    nu = 6.0 * max(n_views - 1, 1)
-    return float(nu / share**2) if share > 1e-9 else 1e12
+    nu_eff = _satterthwaite_dof(cov_d, cov_known, 6.0 * max(n_views - 1, 1))
+    return 1e12 if nu_eff is None else nu_eff
+
+
+def _satterthwaite_dof(cov: np.ndarray, cov_known: np.ndarray, nu: float) -> float | None:
+    """Welch-Satterthwaite's degrees of freedom of a ``k x k`` covariance ``cov`` whose
+    part beyond ``cov_known`` was estimated with ``nu`` degrees of freedom: ``nu / f^2``,
+    ``f = 1 - tr(cov^-1 cov_known) / k`` the estimated share; None where nothing was
+    estimated (``f`` at most 1e-9: the plain chi-square)."""
+    share = 1.0 - float(np.trace(np.linalg.solve(cov, cov_known))) / len(cov)
+    return float(nu / share**2) if share > 1e-9 else None
 
 
 def _n_views(model: CalibratedModel) -> int:
