@@ -132,7 +132,9 @@ def instrument() -> None:
         return x, report
 
     optimiser.lm_stage = lm_counted
-    _ = pose_prior  # its fits are optimiser's, timed there
+    # the robot-pose prior's update stage calls its own import of lm_stage (its time is the
+    # pose screen's; its stage and evaluations counted with the others)
+    pose_prior.lm_stage = lm_counted
 
 
 def scene(seed: int) -> Any:
