@@ -44,7 +44,7 @@ _STRING = re.compile(rb'"(?:[^"\\]|\\.)*"', re.DOTALL)
 _SURROGATE_ESCAPE = re.compile(rb"\\u[dD][89a-fA-F][0-9a-fA-F]{2}")
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 _PATH_TOKEN = re.compile(r'\[(\d+)\]|\["([^"]*)"\]|([^.\[\]]+)')
-_SAFE_DIGITS = len(str(MAX_SAFE_INTEGER)) - 1  # an integer of fewer digits is within it
+SAFE_DIGITS = len(str(MAX_SAFE_INTEGER)) - 1  # an integer of at most these digits is within it
 
 
 class HugeInteger(str):
@@ -54,9 +54,7 @@ class HugeInteger(str):
 
 def _parse_int(text: str) -> int | HugeInteger:
     digits = len(text.lstrip("-"))
-    if digits <= _SAFE_DIGITS or (
-        digits == _SAFE_DIGITS + 1 and abs(int(text)) <= MAX_SAFE_INTEGER
-    ):
+    if digits <= SAFE_DIGITS or (digits == SAFE_DIGITS + 1 and abs(int(text)) <= MAX_SAFE_INTEGER):
         return int(text)
     return HugeInteger(text)
 

@@ -35,7 +35,7 @@ from fastapi import APIRouter, Depends, HTTPException, Query, Request, Response,
 from service.api.deps import FiniteJSONResponse, ServicesDep
 from service.auth import require_token
 from service.factory_request import factory_request, split_factory_body
-from service.input_guard import MAX_SAFE_INTEGER, DocumentRefusedError, load_document
+from service.input_guard import SAFE_DIGITS, DocumentRefusedError, load_document
 from service.models import (
     Eq10Form,
     ErrorBody,
@@ -115,11 +115,10 @@ def parse_fundamental(text: str | None) -> list[list[float]] | None:
     return F
 
 
-_INTEGER_DIGITS = len(str(MAX_SAFE_INTEGER))
-"""An integer literal of fewer digits is within the guard's range (2**53 has 16)."""
-HUGE_VALUE = 10 ** (_INTEGER_DIGITS - 1)
-"""The least integer of :data:`_INTEGER_DIGITS` digits (1e15): a parsed value this large
-may have been an integer literal beyond 2**53 (:func:`holds_huge_value`)."""
+HUGE_VALUE = 10**SAFE_DIGITS
+"""The least integer of more than :data:`service.input_guard.SAFE_DIGITS` digits (1e15,
+2**53 has 16): a parsed value this large may have been an integer literal beyond 2**53
+(:func:`holds_huge_value`)."""
 
 
 def _unbounded_numbers(obs: Observations) -> Iterator[Any]:
