@@ -598,12 +598,17 @@ def _covariance(model: CalibratedModel, views: list) -> np.ndarray:
     return inv[:keep, :keep]
 
 
-def _view_columns(model: CalibratedModel, v: int, d_pose: np.ndarray, J: np.ndarray):
-    """View ``v``'s rows whitened (``[J | d_pose] / sigma``) and the unknowns they are of
-    (all but the poses, then its own pose's six)."""
+def _whitened_views(model: CalibratedModel, rows: list):
+    """Per view with points (``rows`` the views' :func:`_view_rows`): its rows whitened,
+    ``[J | d_pose] / sigma``, the unknowns they are of (all but the poses, then its own
+    pose's six) and its pose-correction columns ``d_pose``."""
     keep = len(model.names)
-    cols = np.concatenate([np.arange(keep), keep + 6 * v + np.arange(6)])
-    return np.hstack([J, d_pose]) / model.sigma_px, cols
+    for v, (_, preds, J) in enumerate(rows):
+        if not preds:
+            continue
+        d_pose = np.vstack([pred.d_pose for _, _, pred in preds])
+        cols = np.concatenate([np.arange(keep), keep + 6 * v + np.arange(6)])
+        yield np.hstack([J, d_pose]) / model.sigma_px, cols, d_pose
 
 
 def _inverse_information(model: CalibratedModel, rows: list) -> tuple[np.ndarray, np.ndarray]:
@@ -616,11 +621,7 @@ def _inverse_information(model: CalibratedModel, rows: list) -> tuple[np.ndarray
     nc, k, n = model.n_camera, len(model.point_ids), len(rows)
     keep = len(model.names)
     info = np.zeros((keep + 6 * n, keep + 6 * n))
-    for v, (_, preds, J) in enumerate(rows):
-        if not preds:
-            continue
-        d_pose = np.vstack([pred.d_pose for _, _, pred in preds])
-        Jw, cols = _view_columns(model, v, d_pose, J)
+    for Jw, cols, _ in _whitened_views(model, rows):
         info[np.ix_(cols, cols)] += Jw.T @ Jw
     nn = len(model.nuisance_terms)
     prior = [DISTORTION_PRIOR_SIGMA[t] for t in model.nuisance_terms]
@@ -643,11 +644,7 @@ def _sandwich(model: CalibratedModel, rows: list, idx: np.ndarray, inv: np.ndarr
     :func:`_inverse_information`'s)."""
     keep, n = len(model.names), len(rows)
     shared = np.zeros((keep + 6 * n, keep + 6 * n))
-    for v, (_, preds, J) in enumerate(rows):
-        if not preds:
-            continue
-        d_pose = np.vstack([pred.d_pose for _, _, pred in preds])
-        Jw, cols = _view_columns(model, v, d_pose, J)
+    for Jw, cols, d_pose in _whitened_views(model, rows):
         shared[np.ix_(cols, cols)] += Jw.T @ _view_noise(model, d_pose) @ Jw / model.sigma_px**2
     return inv + inv @ shared[np.ix_(idx, idx)] @ inv
 
